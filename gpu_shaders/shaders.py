@@ -1,0 +1,84 @@
+"""Create-info shaders of the add-on, built lazily and cached per process.
+
+Shaders are only ever created through ``gpu.types.GPUShaderCreateInfo`` and
+``gpu.shader.create_from_info`` (the ``GPUShader(vert, frag)`` constructor is gone in Blender
+5.x). GLSL bodies live in the ``*.glsl`` files beside this module. Nothing here touches the GPU
+at import or registration time: :func:`get` compiles a shader the first time something draws
+with it, and :func:`free_all` drops the cache (on unregister and on file load).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import gpu
+
+__all__ = ["get", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS"]
+
+_DIR = os.path.dirname(os.path.abspath(__file__))
+_cache: dict[str, gpu.types.GPUShader] = {}
+
+#: Number of float32 values in the clay shader's ``PRTViewParams`` uniform block (std140).
+CLAY_PARAMS_FLOATS = 16 + 4 + 4 + 4
+
+
+@functools.cache
+def glsl_source(name: str) -> str:
+    """Text of ``gpu_shaders/<name>.glsl``."""
+    with open(os.path.join(_DIR, name + ".glsl"), encoding="utf-8") as handle:
+        return handle.read()
+
+
+def _clay_info() -> gpu.types.GPUShaderCreateInfo:
+    iface = gpu.types.GPUStageInterfaceInfo("prt_clay_iface")
+    iface.smooth("VEC3", "v_normal")
+    iface.smooth("VEC3", "v_albedo")
+
+    info = gpu.types.GPUShaderCreateInfo()
+    info.typedef_source(glsl_source("clay_info"))
+    info.uniform_buf(0, "PRTViewParams", "params")
+    info.push_constant("MAT4", "model")
+    info.push_constant("MAT4", "normal_matrix")
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC3", "nor")
+    info.vertex_in(2, "VEC3", "color")
+    info.vertex_out(iface)
+    info.fragment_out(0, "VEC4", "frag_color")
+    info.vertex_source(glsl_source("clay_vert"))
+    info.fragment_source(glsl_source("clay_frag"))
+    return info
+
+
+_BUILDERS = {"clay": _clay_info}
+
+
+def get(name: str) -> gpu.types.GPUShader:
+    """The compiled shader ``name`` (built on first use; needs a GPU context).
+
+    Raises
+    ------
+    KeyError
+        For an unknown shader name.
+    RuntimeError
+        When compilation fails (Blender prints the GLSL log on stderr).
+    """
+    shader = _cache.get(name)
+    if shader is None:
+        info = _BUILDERS[name]()
+        try:
+            shader = gpu.shader.create_from_info(info)
+        except Exception as exc:
+            raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
+        _cache[name] = shader
+    return shader
+
+
+def free_all() -> None:
+    """Forget every cached shader (they are freed with their last reference)."""
+    _cache.clear()
+
+
+def cached_names() -> list[str]:
+    """Names of the shaders built so far (for tests and diagnostics)."""
+    return sorted(_cache)

@@ -1,0 +1,71 @@
+"""The add-on registers cleanly, exposes its operators and settings, and unregisters without leaks."""
+
+import blender_session
+import bpy
+import pytest
+
+OPERATORS = ("system_info", "render_preview")
+
+
+def our_handlers(module_prefix):
+    found = []
+    for name in dir(bpy.app.handlers):
+        handlers = getattr(bpy.app.handlers, name)
+        if isinstance(handlers, list):
+            found += [
+                f"{name}:{h.__name__}"
+                for h in handlers
+                if getattr(h, "__module__", "").startswith(module_prefix)
+            ]
+    return found
+
+
+def our_classes():
+    return sorted(name for name in dir(bpy.types) if name.startswith("PRT_"))
+
+
+def test_operators_and_settings_exist(empty_scene, addon):
+    for name in OPERATORS:
+        op = getattr(bpy.ops.prt, name)
+        assert op.poll() in (True, False)
+        rna = op.get_rna_type()
+        assert rna.description, f"prt.{name} has no tooltip"
+    assert isinstance(empty_scene.prt.ray_backend, str)
+    obj = bpy.data.objects.new("Empty", None)
+    assert obj.prt.use_prt is True
+    assert "PRT_PT_system" in dir(bpy.types)
+
+
+def test_register_unregister_twice_leaves_nothing(addon):
+    module = addon.__name__
+    for _ in range(2):
+        blender_session.disable(module)
+        assert our_classes() == []
+        assert not hasattr(bpy.types.Scene, "prt")
+        assert not hasattr(bpy.types.Object, "prt")
+        assert our_handlers(module) == []
+        assert not hasattr(bpy.ops.prt, "system_info") or "system_info" not in dir(bpy.ops.prt)
+        blender_session.enable(module)
+        assert our_classes() != []
+        assert our_handlers(module) == ["load_pre:_free_gpu_resources"]
+    shaders = __import__(module + ".gpu_shaders.shaders", fromlist=["x"])
+    blender_session.disable(module)
+    assert shaders.cached_names() == []
+    assert our_handlers(module) == []
+    blender_session.enable(module)
+
+
+def test_bake_backend_setting_reports_clearly(empty_scene):
+    assert bpy.ops.prt.system_info() == {"FINISHED"}
+    empty_scene.prt.ray_backend = "BVH"
+    assert bpy.ops.prt.system_info() == {"FINISHED"}
+
+
+def test_render_preview_without_camera_is_a_clear_error(empty_scene, tmp_path, capsys):
+    path = tmp_path / "frame.png"
+    before = (len(bpy.data.objects), len(bpy.data.images), len(bpy.data.scenes))
+    with pytest.raises(RuntimeError, match="has no camera"):
+        # In background mode an operator's ERROR report is raised as RuntimeError by bpy.ops.
+        bpy.ops.prt.render_preview(filepath=str(path))
+    assert not path.exists()
+    assert (len(bpy.data.objects), len(bpy.data.images), len(bpy.data.scenes)) == before
