@@ -34,6 +34,7 @@ def draw_triangles(render, shaders, triangles, size=32, **params):
         draws.append(
             render.MeshDraw("tri", batch, np.eye(4, dtype=np.float32), np.eye(4, dtype=np.float32), 3)
         )
+    params.setdefault("light_color", (1.0, 1.0, 1.0))
     return render.render_offscreen(size, size, draws, render.clay_params(np.eye(4), **params))
 
 
