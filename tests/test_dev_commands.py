@@ -1,0 +1,46 @@
+"""The project commands a user runs: `./dev run SCRIPT` and the demo's scene + render path."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from helpers import ROOT
+
+USER_SCRIPT = """
+import json, sys
+import bpy
+from bl_ext.prt_source.prt import api
+result = {"argv": sys.argv[1:], "ops": bpy.ops.prt.system_info() == {"FINISHED"},
+          "backend": api.info()["ray_backend"], "name": __name__}
+with open(sys.argv[1], "w") as handle:
+    json.dump(result, handle)
+"""
+
+
+@pytest.mark.gpu
+def test_run_script_enables_the_addon(tmp_path, gpu_backend):
+    script = tmp_path / "user_script.py"
+    script.write_text(USER_SCRIPT)
+    out = tmp_path / "result.json"
+    proc = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "tools", "run_script.py"), str(script), str(out), "extra"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(out.read_text())
+    assert result == {"argv": [str(out), "extra"], "ops": True, "backend": "EMBREE", "name": "__main__"}
+
+
+def test_run_script_reports_a_missing_script(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "tools", "run_script.py"), str(tmp_path / "nope.py")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "no such script" in proc.stderr
