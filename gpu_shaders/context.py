@@ -39,8 +39,8 @@ def ensure_gpu_context() -> None:
     RuntimeError
         When no GPU context can be created (for example, no OpenGL or Vulkan driver).
     """
-    if gpu_available():
-        return
+    if not bpy.app.background or gpu_available():
+        return  # the UI always has a GPU context
     if hasattr(gpu, "init"):  # Blender 5.3+
         try:
             gpu.init()

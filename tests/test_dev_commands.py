@@ -44,3 +44,21 @@ def test_run_script_reports_a_missing_script(tmp_path):
     )
     assert proc.returncode == 2
     assert "no such script" in proc.stderr
+
+
+def test_missing_interpreter_is_named_with_how_to_get_it(tmp_path):
+    """`./dev` never skips a Blender version silently: a missing Python stops it with its name."""
+    import shutil
+
+    copy = tmp_path / "checkout"
+    (copy / "tools").mkdir(parents=True)
+    shutil.copy(os.path.join(ROOT, "dev"), copy / "dev")
+    shutil.copy(os.path.join(ROOT, "tools", "requirements-blender-5.3.txt"), copy / "tools")
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "PRT_PYTHON313": str(tmp_path / "no-python")}
+    proc = subprocess.run(
+        ["bash", str(copy / "dev"), "setup", "5.3"], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert proc.returncode != 0
+    assert "Blender 5.3 needs Python 3.13" in proc.stderr
+    assert "pyenv install 3.13" in proc.stderr and "PRT_PYTHON313" in proc.stderr
+    assert not (copy / ".venv" / "blender-5.3").exists()

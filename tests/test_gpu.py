@@ -165,3 +165,31 @@ def test_render_preview_rejects_bad_input(addon, empty_scene, gpu_backend):
         api.render_preview(camera="Suzanne")
     with pytest.raises(ValueError, match="between 1 and 16384"):
         api.render_preview(width=0)
+
+
+CONTEXT = """
+import json
+import blender_session
+blender_session.prepare_environment()
+import bpy
+module = blender_session.enable_source_addon()
+context = blender_session.addon_module(module + ".gpu_shaders.context")
+def snapshot():
+    scene = bpy.context.scene
+    return [len(bpy.data.scenes), len(bpy.data.objects), len(bpy.data.cameras), scene.name,
+            scene.render.engine, scene.render.resolution_x, scene.camera.name if scene.camera else None]
+before = snapshot()
+available_before = context.gpu_available()
+context.ensure_gpu_context()
+print(json.dumps({"before": before, "after": snapshot(), "available": [available_before, context.gpu_available()],
+                  "backend": context.backend_description(), "has_init": hasattr(__import__("gpu"), "init")}))
+"""
+
+
+def test_gpu_context_creation_leaves_the_file_as_it_was(gpu_backend):
+    from helpers import run_python
+
+    result = run_python(CONTEXT)
+    assert result["available"] == [False, True]
+    assert result["after"] == result["before"]
+    assert result["backend"].startswith(gpu_backend + ": ")
