@@ -61,7 +61,9 @@ class BandChoice:
         what = "irradiance" if self.kind == "diffuse" else "radiance"
         captured = 100.0 * float(self.band_fraction[: self.lmax + 1].sum())
         verdict = "" if self.reached else f" (target {100 * self.target:.3g}% not reached)"
-        return f"lmax {self.lmax}: {what} error {100 * self.error:.3g}%, {captured:.4g}% of the energy{verdict}"
+        return (
+            f"lmax {self.lmax}: {what} error {100 * self.error:.3g}%, {captured:.4g}% of the energy{verdict}"
+        )
 
 
 def band_energies(coeffs) -> np.ndarray:

@@ -102,8 +102,13 @@ def load_exr(path) -> np.ndarray:
         raise ValueError(f"{path}: unreadable OpenEXR file ({exc})") from exc
     data_window, display_window = header.get("dataWindow"), header.get("displayWindow")
     if data_window is not None and display_window is not None:
-        if not all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(data_window, display_window, strict=True)):
-            raise ValueError(f"{path}: cropped EXR (data window {data_window} differs from display window {display_window})")
+        if not all(
+            np.array_equal(np.asarray(a), np.asarray(b))
+            for a, b in zip(data_window, display_window, strict=True)
+        ):
+            raise ValueError(
+                f"{path}: cropped EXR (data window {data_window} differs from display window {display_window})"
+            )
     picked, grey = _pick_channels(list(channels), path)
     planes = [np.asarray(channels[name], dtype=np.float32) for name in picked]
     if grey:
@@ -152,8 +157,10 @@ def load_hdr(path) -> np.ndarray:
     rgbe = _decode_rgbe(body, height, width, path)
     mantissa = rgbe[..., :3].astype(np.float32)
     exponent = rgbe[..., 3].astype(np.int32)
-    scale = np.where(exponent == 0, 0.0, np.ldexp(1.0, exponent - 136)).astype(np.float32)  # 2^(e-128) / 256
-    image = (mantissa + 0.5) * scale[..., None]
+    # value = mantissa * 2^(e - 128) / 256, as Blender's own reader decodes it (Ward's original
+    # adds 0.5 to the mantissa; matching Blender keeps PRT and Cycles on the same pixels).
+    scale = np.where(exponent == 0, 0.0, np.ldexp(1.0, exponent - 136)).astype(np.float32)
+    image = mantissa * scale[..., None]
     image[exponent == 0] = 0.0
     return image / np.float32(exposure)
 
@@ -163,7 +170,13 @@ def _decode_rgbe(body: np.ndarray, height: int, width: int, path: str) -> np.nda
     pos = 0
     n = len(body)
     for row in range(height):
-        rle = 8 <= width < 32768 and pos + 4 <= n and body[pos] == 2 and body[pos + 1] == 2 and not body[pos + 2] & 0x80
+        rle = (
+            8 <= width < 32768
+            and pos + 4 <= n
+            and body[pos] == 2
+            and body[pos + 1] == 2
+            and not body[pos + 2] & 0x80
+        )
         if not rle:  # flat scanline (old-style RLE is not supported)
             chunk = body[pos : pos + 4 * width]
             if len(chunk) < 4 * width:
@@ -229,7 +242,13 @@ def sanitize(image, *, name: str = "environment map") -> tuple[np.ndarray, int]:
     if count:
         img = np.where(bad, np.float32(0.0), img)
         kinds = ", ".join(
-            f"{n} {kind}" for n, kind in ((int(nan.sum()), "NaN"), (int(inf.sum()), "infinite"), (int((neg & ~inf).sum()), "negative")) if n
+            f"{n} {kind}"
+            for n, kind in (
+                (int(nan.sum()), "NaN"),
+                (int(inf.sum()), "infinite"),
+                (int((neg & ~inf).sum()), "negative"),
+            )
+            if n
         )
         warnings.warn(f"{name}: replaced {count} values by 0 ({kinds})", EnvmapWarning, stacklevel=2)
     return img, count

@@ -50,6 +50,7 @@ __all__ = [
     "mapping_node_rotation",
     "clamped_cosine_zonal",
     "irradiance",
+    "irradiance_reference",
 ]
 
 
@@ -62,7 +63,7 @@ def n_coeffs(lmax: int) -> int:
     return (int(lmax) + 1) ** 2
 
 
-def index(l: int, m: int) -> int:  # noqa: E741  (l is the band, as in every SH text)
+def index(l: int, m: int) -> int:
     """Flat index ``l * (l + 1) + m`` of ``Y_l^m``."""
     if not -l <= m <= l:
         raise ValueError(f"m must satisfy -l <= m <= l, got l={l}, m={m}")
@@ -113,7 +114,7 @@ def _recurrence_tables(lmax: int):
     a = np.zeros((lmax + 1, lmax + 1))
     b = np.zeros((lmax + 1, lmax + 1))
     for m in range(lmax + 1):
-        for l in range(m + 2, lmax + 1):  # noqa: E741
+        for l in range(m + 2, lmax + 1):
             a[l, m] = math.sqrt((4 * l * l - 1) / (l * l - m * m))
             b[l, m] = math.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))
     return sectoral, a, b
@@ -135,7 +136,7 @@ def _legendre_over_sin(z: np.ndarray, lmax: int) -> dict[tuple[int, int], np.nda
         q[m, m] = diag
         if m + 1 <= lmax:
             q[m + 1, m] = dtype.type(math.sqrt(2 * m + 3)) * z * diag
-        for l in range(m + 2, lmax + 1):  # noqa: E741
+        for l in range(m + 2, lmax + 1):
             q[l, m] = dtype.type(a[l, m]) * (z * q[l - 1, m] - dtype.type(b[l, m]) * q[l - 2, m])
     return q
 
@@ -171,7 +172,7 @@ def evaluate_basis(directions, lmax: int, *, dtype=np.float64) -> np.ndarray:
     for m in range(lmax + 1):
         if m > 0:
             c_m, s_m = c_m * x - s_m * y, c_m * y + s_m * x
-        for l in range(m, lmax + 1):  # noqa: E741
+        for l in range(m, lmax + 1):
             base = l * (l + 1)
             if m == 0:
                 out[:, base] = q[l, 0]
@@ -203,7 +204,7 @@ def evaluate_basis_reference(direction, lmax: int, *, digits: int = 50) -> list:
         s = mpmath.sqrt(max(mpmath.mpf(0), 1 - z * z))
         phi = mpmath.atan2(y, x)
         out = []
-        for l in range(lmax + 1):  # noqa: E741
+        for l in range(lmax + 1):
             row = {}
             for am in range(l + 1):
                 deriv = mpmath.mpf(0)
@@ -216,7 +217,10 @@ def evaluate_basis_reference(direction, lmax: int, *, digits: int = 50) -> list:
                     deriv += coeff * falling * z ** (power - am)
                 p = deriv / mpmath.mpf(2) ** l * s**am
                 norm = mpmath.sqrt(
-                    (2 * l + 1) / (4 * mpmath.pi) * mpmath.mpf(math.factorial(l - am)) / math.factorial(l + am)
+                    (2 * l + 1)
+                    / (4 * mpmath.pi)
+                    * mpmath.mpf(math.factorial(l - am))
+                    / math.factorial(l + am)
                 )
                 row[am] = norm * p
             for m in range(-l, l + 1):
@@ -246,7 +250,10 @@ def convert_phase(coeffs, lmax: int | None = None) -> np.ndarray:
     n = c.shape[0]
     l_found = math.isqrt(n) - 1
     if (l_found + 1) ** 2 != n or (lmax is not None and lmax != l_found):
-        raise ValueError(f"axis 0 has {n} coefficients, not (lmax + 1) ** 2" + (f" for lmax {lmax}" if lmax is not None else ""))
+        raise ValueError(
+            f"axis 0 has {n} coefficients, not (lmax + 1) ** 2"
+            + (f" for lmax {lmax}" if lmax is not None else "")
+        )
     _, ms = degrees_orders(l_found)
     signs = np.where(ms % 2 == 0, 1.0, -1.0).reshape((-1,) + (1,) * (c.ndim - 1))
     return c * signs
@@ -305,7 +312,7 @@ def _row_integrals(height: int, lmax: int) -> np.ndarray:
     q = _legendre_over_sin(z, lmax)
     sin_theta = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     table = np.empty((height, (lmax + 1) * (lmax + 2) // 2))
-    for l in range(lmax + 1):  # noqa: E741
+    for l in range(lmax + 1):
         for m in range(l + 1):
             values = q[l, m] * sin_theta**m * w
             table[:, l * (l + 1) // 2 + m] = values.reshape(height, n_nodes).sum(axis=1)
@@ -374,7 +381,7 @@ def project_equirect(image, lmax: int, *, rows_per_chunk: int = 256) -> np.ndarr
         # (rows, W, C) x (W, 2 lmax + 1) -> (rows, 2 lmax + 1, C): azimuthal integrals per row.
         per_row = np.einsum("rwc,wm->rmc", block, cols, optimize=True)
         row_w = rows[start : start + rows_per_chunk]
-        for l in range(lmax + 1):  # noqa: E741
+        for l in range(lmax + 1):
             base = l * (l + 1)
             tri = l * (l + 1) // 2
             # coefficient (l, m) = sum_r Pbar_l^|m| integral(r) * per_row[r, lmax + m]
@@ -426,7 +433,7 @@ def _check_rotation(R) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _band_tables(l: int):  # noqa: E741
+def _band_tables(l: int):
     """Constant parts of the Ivanic-Ruedenberg recurrence for band ``l >= 2``.
 
     Returns ``u, v, w`` ((2l+1, 2l+1) coefficient arrays) and the selection matrices that turn
@@ -489,7 +496,7 @@ def _rotation_blocks(r: np.ndarray, lmax: int) -> list[np.ndarray]:
     perm = [1, 2, 0]
     r1 = r[np.ix_(perm, perm)]
     blocks = [np.ones((1, 1)), r1]
-    for l in range(2, lmax + 1):  # noqa: E741
+    for l in range(2, lmax + 1):
         prev = blocks[-1]
         u, v, w, e0, v_plus, v_minus, w_plus, w_minus = _band_tables(l)
         size, n_prev = 2 * l + 1, 2 * l - 1
@@ -505,7 +512,9 @@ def _rotation_blocks(r: np.ndarray, lmax: int) -> list[np.ndarray]:
             p.append(prev @ b)
         p_minus, p_zero, p_plus = p
         blocks.append(
-            u * (e0 @ p_zero) + v * (v_plus @ p_plus + v_minus @ p_minus) + w * (w_plus @ p_plus + w_minus @ p_minus)
+            u * (e0 @ p_zero)
+            + v * (v_plus @ p_plus + v_minus @ p_minus)
+            + w * (w_plus @ p_plus + w_minus @ p_minus)
         )
     return blocks
 
@@ -532,7 +541,7 @@ def rotation_matrix(R, lmax: int) -> np.ndarray:
     if abs(r[2, 2] - 1.0) < 1e-12 and np.abs(r[2, :2]).max() < 1e-12 and np.abs(r[:2, 2]).max() < 1e-12:
         return rotation_matrix_z(math.atan2(r[1, 0], r[0, 0]), lmax)
     out = np.zeros((n_coeffs(lmax), n_coeffs(lmax)))
-    for l, block in enumerate(_rotation_blocks(r, lmax)):  # noqa: E741
+    for l, block in enumerate(_rotation_blocks(r, lmax)):
         out[l * l : (l + 1) ** 2, l * l : (l + 1) ** 2] = block
     return out
 
@@ -545,7 +554,7 @@ def rotation_matrix_z(angle: float, lmax: int) -> np.ndarray:
     if not math.isfinite(angle):
         raise ValueError(f"angle must be finite, got {angle!r}")
     out = np.zeros((n_coeffs(lmax), n_coeffs(lmax)))
-    for l in range(lmax + 1):  # noqa: E741
+    for l in range(lmax + 1):
         base = l * (l + 1)
         out[base, base] = 1.0
         for m in range(1, l + 1):
@@ -592,7 +601,7 @@ def clamped_cosine_zonal(lmax: int) -> np.ndarray:
     if lmax >= 1:
         a[1] = 2.0 * math.pi / 3.0
     central = 1.0  # l! / (2^l ((l/2)!)^2), updated by its ratio between even l
-    for l in range(2, lmax + 1, 2):  # noqa: E741
+    for l in range(2, lmax + 1, 2):
         central *= (l - 1) / l
         a[l] = 2.0 * math.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1)) * central
     return a
@@ -606,3 +615,31 @@ def irradiance(coeffs) -> np.ndarray:
         raise ValueError(f"axis 0 has {c.shape[0]} coefficients, not (lmax + 1) ** 2")
     ls, _ = degrees_orders(lmax)
     return c * clamped_cosine_zonal(lmax)[ls].reshape((-1,) + (1,) * (c.ndim - 1))
+
+
+def irradiance_reference(image, normals, *, chunk: int = 65536) -> np.ndarray:
+    """Irradiance by brute force over every pixel: ``E(n) = sum_p L_p max(0, n . d_p) dOmega_p``.
+
+    The slow reference for :func:`irradiance` (pixel centres, exact pixel solid angles, float64).
+
+    Parameters
+    ----------
+    image : (H, W, C) array_like
+        Equirectangular radiance, Blender's layout.
+    normals : (N, 3) array_like
+        Unit normals.
+
+    Returns
+    -------
+    (N, C) ndarray of float64
+    """
+    img = np.asarray(image, dtype=np.float64)
+    height, width, channels = img.shape
+    n = _unit_directions(normals, np.float64)
+    dirs = equirect_directions(height, width).reshape(-1, 3)
+    weighted = img.reshape(-1, channels) * np.repeat(equirect_solid_angles(height, width), width)[:, None]
+    out = np.zeros((len(n), channels))
+    for start in range(0, len(dirs), chunk):
+        cosines = np.maximum(0.0, n @ dirs[start : start + chunk].T)
+        out += cosines @ weighted[start : start + chunk]
+    return out

@@ -79,12 +79,16 @@ def test_convert_phase_matches_condon_shortley_and_is_an_involution():
     converted = sh.convert_phase(ours)
     # Condon-Shortley reference: mpmath.legenp includes the (-1)^m phase.
     theta, phi = math.acos(d[2] / np.linalg.norm(d)), math.atan2(d[1], d[0])
-    for l in range(7):  # noqa: E741
+    for l in range(7):
         for m in range(-l, l + 1):
             am = abs(m)
             norm = math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - am) / math.factorial(l + am))
             p = float(mpmath.legenp(l, am, math.cos(theta)))
-            value = norm * p if m == 0 else math.sqrt(2) * norm * p * (math.cos(am * phi) if m > 0 else math.sin(am * phi))
+            value = (
+                norm * p
+                if m == 0
+                else math.sqrt(2) * norm * p * (math.cos(am * phi) if m > 0 else math.sin(am * phi))
+            )
             assert converted[sh.index(l, m)] == pytest.approx(value, abs=1e-13)
     coeffs = RNG.normal(size=(49, 3))
     np.testing.assert_array_equal(sh.convert_phase(sh.convert_phase(coeffs)), coeffs)
@@ -145,7 +149,12 @@ def sample_on_grid(fn, height, width, supersample=1):
             u = (np.arange(width)[None, :] + (j + 0.5) / supersample) / width
             elevation = (v - 0.5) * np.pi
             phi = (0.5 - u) * 2 * np.pi
-            d = np.stack(np.broadcast_arrays(np.cos(elevation) * np.cos(phi), np.cos(elevation) * np.sin(phi), np.sin(elevation)), -1)
+            d = np.stack(
+                np.broadcast_arrays(
+                    np.cos(elevation) * np.cos(phi), np.cos(elevation) * np.sin(phi), np.sin(elevation)
+                ),
+                -1,
+            )
             total += fn(d.reshape(-1, 3)).reshape(total.shape)
     return total / supersample**2
 
@@ -167,7 +176,11 @@ def test_projection_recovers_band_limited_coefficients():
 def test_projection_layout_matches_blender_environment_texture():
     """A map that is bright only at +X (centre column) / +Y (quarter to the left) / +Z (top)."""
     height, width = 64, 128
-    for row, col, direction in ((height // 2, width // 2, [1, 0, 0]), (height // 2, width // 4, [0, 1, 0]), (0, 0, [0, 0, 1])):
+    for row, col, direction in (
+        (height // 2, width // 2, [1, 0, 0]),
+        (height // 2, width // 4, [0, 1, 0]),
+        (0, 0, [0, 0, 1]),
+    ):
         image = np.zeros((height, width, 1))
         image[row, col] = 1.0
         c = sh.project_equirect(image, 1)[:, 0]
@@ -233,7 +246,9 @@ def test_rotation_is_orthogonal_composes_and_rotates_the_basis(lmax):
     np.testing.assert_allclose(ma @ ma.T, np.eye(n), atol=1e-12)
     np.testing.assert_allclose(ma @ mb, mab, atol=1e-12)
     d = random_directions(50)
-    np.testing.assert_allclose(ma @ sh.evaluate_basis(d, lmax).T, sh.evaluate_basis(d @ a.T, lmax).T, atol=1e-11)
+    np.testing.assert_allclose(
+        ma @ sh.evaluate_basis(d, lmax).T, sh.evaluate_basis(d @ a.T, lmax).T, atol=1e-11
+    )
 
 
 def test_z_fast_path_agrees_with_the_general_recurrence():
@@ -242,7 +257,7 @@ def test_z_fast_path_agrees_with_the_general_recurrence():
     rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
     fast = sh.rotation_matrix(rz, 12)
     general = np.zeros_like(fast)
-    for l, block in enumerate(sh._rotation_blocks(rz, 12)):  # noqa: E741
+    for l, block in enumerate(sh._rotation_blocks(rz, 12)):
         general[l * l : (l + 1) ** 2, l * l : (l + 1) ** 2] = block
     np.testing.assert_allclose(fast, general, atol=1e-12)
     np.testing.assert_allclose(fast, sh.rotation_matrix_z(angle, 12), atol=0)
@@ -254,7 +269,9 @@ def test_rotation_agrees_with_projecting_the_rotated_image():
     r = random_rotation()
     # g(d) = f(R^T d), sampled on the grid and projected, against M @ c.
     rotated = sample_on_grid(lambda d: sh.evaluate_basis(d @ r, lmax) @ coeffs, 128, 256, supersample=6)
-    np.testing.assert_allclose(sh.project_equirect(rotated, lmax), sh.rotation_matrix(r, lmax) @ coeffs, atol=3e-4)
+    np.testing.assert_allclose(
+        sh.project_equirect(rotated, lmax), sh.rotation_matrix(r, lmax) @ coeffs, atol=3e-4
+    )
 
 
 def test_z_rotation_by_whole_pixels_equals_rolling_the_image():
@@ -264,12 +281,16 @@ def test_z_rotation_by_whole_pixels_equals_rolling_the_image():
     rolled = np.roll(image, shift, axis=1)
     angle = -shift * 2 * np.pi / 64
     np.testing.assert_allclose(
-        sh.project_equirect(rolled, 8), sh.rotation_matrix_z(angle, 8) @ sh.project_equirect(image, 8), atol=1e-12
+        sh.project_equirect(rolled, 8),
+        sh.rotation_matrix_z(angle, 8) @ sh.project_equirect(image, 8),
+        atol=1e-12,
     )
 
 
 def test_mapping_node_rotation_is_the_inverse_z_turn():
-    np.testing.assert_allclose(sh.mapping_node_rotation(0.4) @ np.array([1.0, 0, 0]), [math.cos(0.4), -math.sin(0.4), 0])
+    np.testing.assert_allclose(
+        sh.mapping_node_rotation(0.4) @ np.array([1.0, 0, 0]), [math.cos(0.4), -math.sin(0.4), 0]
+    )
 
 
 @pytest.mark.parametrize(
@@ -291,7 +312,7 @@ def test_clamped_cosine_zonal_factors():
     nodes, weights = np.polynomial.legendre.leggauss(40)
     t, w = 0.5 * (nodes + 1), 0.5 * weights
     big = sh.clamped_cosine_zonal(30)
-    for l in range(31):  # noqa: E741
+    for l in range(31):
         p = np.polynomial.legendre.Legendre.basis(l)(t)
         assert big[l] == pytest.approx(2 * np.pi * np.sum(w * p * t), abs=5e-14)
     assert np.isfinite(sh.clamped_cosine_zonal(400)).all()  # no factorial overflow
