@@ -18,6 +18,7 @@ Energies are summed over the colour channels (the error of the RGB vector).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -70,7 +71,7 @@ def band_energies(coeffs) -> np.ndarray:
     """``E_l = sum_m sum_channels c_lm^2`` per band, ``(lmax + 1,)`` float64."""
     c = np.asarray(coeffs, dtype=np.float64)
     c = c.reshape(c.shape[0], -1)
-    lmax = int(np.sqrt(c.shape[0])) - 1
+    lmax = math.isqrt(c.shape[0]) - 1
     squares = (c * c).sum(axis=1)
     return np.array([squares[l * l : (l + 1) ** 2].sum() for l in range(lmax + 1)])
 

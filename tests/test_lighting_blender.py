@@ -44,7 +44,8 @@ def test_image_datablock_matches_the_file_loader(empty_scene, environment):
     path = bundled_hdris()["courtyard"]
     image = bpy.data.images.load(path)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", envmap.EnvmapWarning)
+        # The add-on's copy of the engine has its own EnvmapWarning class; filter its base.
+        warnings.simplefilter("ignore", UserWarning)
         from_datablock = environment.image_to_array(image)
         from_file = envmap.load(path)
     assert from_datablock.shape == (512, 1024, 3)
