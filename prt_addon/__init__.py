@@ -12,11 +12,22 @@ Conventions used throughout the engine
 
 Modules
 -------
+sh
+    Real spherical harmonics: evaluation, projection of equirectangular maps, rotation,
+    clamped-cosine convolution.
+envmap
+    Reading EXR and HDR environment maps, Blender pixel buffers, sanitizing.
+windowing
+    Windows against ringing and the non-negative deringing window.
+bandlimit
+    Choosing the band count a lighting environment needs.
+transfer
+    Diffuse transfer vectors (unshadowed, shadowed) by Monte Carlo ray casting.
 raytrace
     Ray-casting backends: which one is available, and Embree occlusion queries with a
     brute-force numpy reference used by the tests.
 """
 
-__all__ = ["raytrace"]
+__all__ = ["bandlimit", "envmap", "raytrace", "sh", "transfer", "windowing"]
 
-from . import raytrace  # noqa: E402  (re-exported submodule)
+from . import bandlimit, envmap, raytrace, sh, transfer, windowing

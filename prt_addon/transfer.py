@@ -1,0 +1,172 @@
+"""Diffuse transfer vectors (Sloan, Kautz and Snyder, "Precomputed Radiance Transfer for
+Real-Time Rendering in Dynamic, Low-Frequency Lighting Environments", SIGGRAPH 2002).
+
+For a vertex with normal ``n`` the transfer vector is
+
+    T_k = integral Y_k(w) V(w) max(0, n . w) dw      (shadowed)
+    T_k = integral Y_k(w) max(0, n . w) dw           (unshadowed; closed form A_l Y_k(n))
+
+so that the irradiance under lighting ``L = sum_k L_k Y_k`` is ``E = T . L`` and the outgoing
+radiance of a Lambertian surface is ``albedo / pi * E``.
+
+Sampling: a spherical Fibonacci set of ``2 * samples`` directions over the whole sphere, of which
+about ``samples`` fall in each vertex's upper hemisphere and become rays. ``n_sets`` randomly
+rotated copies of the set are assigned to vertices at random, which decorrelates the error of
+neighbouring vertices, while the SH basis of each set is evaluated once, so projecting the
+visibility is a matrix product (``(vertices, directions) @ (directions, coefficients)``) and never
+the bottleneck next to ray casting.
+
+Self-intersection: rays start at ``point + offset * normal``; the default offset is ``1e-5`` of the
+scene's bounding-box diagonal, and at least ``4e-6`` of its largest coordinate (float32 spacing in
+Embree), so it scales with the scene (tested at 1e-3 and 1e3 units).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from . import sh, windowing
+
+__all__ = ["MODES", "unshadowed_exact", "sample_sets", "transfer_vectors", "default_offset"]
+
+MODES = ("UNSHADOWED", "SHADOWED")
+
+#: ``occluded(origins, directions) -> (N,) bool``: True where a ray hits geometry.
+Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def unshadowed_exact(normals, lmax: int) -> np.ndarray:
+    """Closed-form unshadowed transfer ``A_l Y_lm(n)`` (Funk-Hecke), ``(V, (lmax + 1) ** 2)`` float64."""
+    ls, _ = sh.degrees_orders(lmax)
+    return sh.evaluate_basis(normals, lmax) * sh.clamped_cosine_zonal(lmax)[ls][None, :]
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def sample_sets(samples: int, n_sets: int, seed: int = 0) -> np.ndarray:
+    """``n_sets`` randomly rotated spherical Fibonacci sets of ``2 * samples`` directions.
+
+    Returns
+    -------
+    (n_sets, 2 * samples, 3) ndarray of float64
+    """
+    if samples < 1 or n_sets < 1:
+        raise ValueError(f"samples and n_sets must be positive, got {samples} and {n_sets}")
+    rng = np.random.default_rng(seed)
+    base = windowing.fibonacci_sphere(2 * samples)
+    return np.stack([base @ _random_rotation(rng).T for _ in range(n_sets)])
+
+
+def default_offset(points) -> float:
+    """Ray-origin offset along the normal: ``max(1e-5 diagonal, 4e-6 max |coordinate|, 1e-12)``."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) == 0:
+        return 1e-12
+    diagonal = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+    return max(1e-5 * diagonal, 4e-6 * float(np.abs(p).max()), 1e-12)
+
+
+def transfer_vectors(
+    points,
+    normals,
+    lmax: int,
+    *,
+    samples: int = 1024,
+    mode: str = "SHADOWED",
+    occluded: Occluder | None = None,
+    offset: float | None = None,
+    n_sets: int = 16,
+    seed: int = 0,
+    progress: Callable[[int, int], bool | None] | None = None,
+    chunk: int = 256,
+    threads: int | None = None,
+) -> np.ndarray:
+    """Monte Carlo transfer vectors for every vertex.
+
+    Parameters
+    ----------
+    points, normals : (V, 3) array_like
+        World-space positions and normals (normals are normalized here; zero or non-finite
+        normals give a zero transfer vector, never NaN).
+    lmax : int
+    samples : int
+        Rays per vertex, on average (see the module docstring).
+    mode : {'UNSHADOWED', 'SHADOWED'}
+    occluded : callable, optional
+        Occlusion query (for example ``raytrace.EmbreeOccluder(...).occluded``); required for
+        'SHADOWED'.
+    offset : float, optional
+        Ray-origin offset along the normal; default :func:`default_offset`.
+    n_sets, seed
+        Rotated sample sets and the random seed (the bake is deterministic for a given seed).
+    progress : callable, optional
+        ``progress(done_vertices, total)``; returning True cancels (raises ``KeyboardInterrupt``).
+    chunk : int
+        Vertices per occlusion batch.
+    threads : int, optional
+        Worker threads (default: all cores). Embree and numpy release the GIL, so batches run in
+        parallel; ``occluded`` must be thread-safe (Embree's is) or ``threads=1`` used.
+
+    Returns
+    -------
+    (V, (lmax + 1) ** 2) ndarray of float32
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if mode == "SHADOWED" and occluded is None:
+        raise ValueError("SHADOWED transfer needs an occlusion query")
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
+        raise ValueError(f"points and normals must both have shape (V, 3), got {p.shape} and {n.shape}")
+    norms = np.linalg.norm(n, axis=1)
+    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
+    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
+    if offset is None:
+        offset = default_offset(p[valid]) if valid.any() else 1e-12
+
+    sets = sample_sets(samples, n_sets, seed)  # (K, S, 3)
+    sets32 = sets.astype(np.float32)  # Embree takes float32 rays
+    bases = np.stack([sh.evaluate_basis(s, lmax) for s in sets])  # (K, S, n)
+    weight = 4.0 * math.pi / sets.shape[1]
+    assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
+    out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=np.float64)
+    tasks = []
+    for k in range(n_sets):
+        members = np.nonzero((assignment == k) & valid)[0]
+        tasks += [(k, members[start : start + chunk]) for start in range(0, len(members), chunk)]
+
+    def run(task):
+        k, idx = task
+        directions = sets[k]
+        directions32 = sets32[k]
+        cosines = n[idx] @ directions.T  # (v, S)
+        upper = cosines > 0.0
+        weights = np.where(upper, cosines, 0.0)
+        if mode == "SHADOWED":
+            flat = np.flatnonzero(upper)  # row-major: rays of vertex 0 first, then vertex 1, ...
+            starts = (p[idx] + offset * n[idx]).astype(np.float32)
+            origins = np.repeat(starts, upper.sum(axis=1), axis=0)
+            hit = np.asarray(occluded(origins, directions32[flat % directions32.shape[0]]), dtype=bool)
+            weights.reshape(-1)[flat[hit]] = 0.0
+        out[idx] = weight * (weights @ bases[k])
+        return len(idx)
+
+    workers = max(1, threads or os.cpu_count() or 1)
+    done = 0
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for count in pool.map(run, tasks):  # results arrive in order; progress after each batch
+            done += count
+            if progress is not None and progress(done, len(p)):
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise KeyboardInterrupt("bake cancelled")
+    return out.astype(np.float32)

@@ -1,0 +1,153 @@
+"""Diffuse transfer vectors against closed forms and brute-force occlusion (engine only)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from prt_addon import raytrace, sh, transfer, windowing
+
+embree = pytest.mark.skipif(not raytrace.embree_status().available, reason="embreex not installed")
+
+
+def relative_l2(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_unshadowed_closed_form_is_the_clamped_cosine_projection():
+    """A_l Y(n) against direct quadrature of max(0, n . w) Y(w)."""
+    normals = windowing.fibonacci_sphere(7)
+    exact = transfer.unshadowed_exact(normals, 6)
+    nodes, weights = np.polynomial.legendre.leggauss(200)
+    phi = 2 * np.pi * (np.arange(400) + 0.5) / 400
+    z = np.repeat(nodes, 400)
+    s = np.sqrt(1 - z * z)
+    d = np.stack([s * np.cos(np.tile(phi, 200)), s * np.sin(np.tile(phi, 200)), z], 1)
+    w = np.repeat(weights, 400) * (2 * np.pi / 400)
+    quad = (np.maximum(0, normals @ d.T) * w) @ sh.evaluate_basis(d, 6)
+    np.testing.assert_allclose(exact, quad, atol=2e-5)
+
+
+@pytest.mark.parametrize("lmax", [2, 4, 8])
+def test_monte_carlo_unshadowed_converges_to_the_closed_form(lmax):
+    normals = windowing.fibonacci_sphere(300)
+    exact = transfer.unshadowed_exact(normals, lmax)
+    errors = [
+        relative_l2(transfer.transfer_vectors(normals, normals, lmax, samples=s, mode="UNSHADOWED"), exact)
+        for s in (256, 1024, 4096)
+    ]
+    assert errors[0] < 0.02 and errors[2] < errors[0] / 4, errors  # faster than 1/sqrt(N)
+
+
+def wall_scene(scale=1.0):
+    """A large vertical wall in the plane x = 0.01 (blocks every direction with x > 0 from the origin)."""
+    big = 1e3
+    v = np.array([[0.01, -big, -big], [0.01, big, -big], [0.01, big, big], [0.01, -big, big]]) * scale
+    return v, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def quarter_sphere_reference(lmax):
+    """int over {x < 0, z > 0} of z Y(w) dw by fine quadrature."""
+    nodes, weights = np.polynomial.legendre.leggauss(300)
+    z, wz = 0.5 * (nodes + 1), 0.5 * weights  # z in (0, 1)
+    phi = np.pi / 2 + np.pi * (np.arange(600) + 0.5) / 600  # x = cos(phi) < 0
+    zz = np.repeat(z, 600)
+    s = np.sqrt(1 - zz * zz)
+    d = np.stack([s * np.cos(np.tile(phi, 300)), s * np.sin(np.tile(phi, 300)), zz], 1)
+    w = np.repeat(wz, 600) * (np.pi / 600)
+    return (zz * w) @ sh.evaluate_basis(d, lmax)
+
+
+@embree
+def test_shadowed_transfer_behind_a_wall_matches_quadrature():
+    vertices, triangles = wall_scene()
+    occluder = raytrace.EmbreeOccluder(vertices, triangles)
+    points = np.zeros((64, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (64, 1))
+    t = transfer.transfer_vectors(points, normals, 4, samples=4096, occluded=occluder.occluded)
+    reference = quarter_sphere_reference(4)
+    assert relative_l2(t.mean(axis=0), reference) < 0.003
+    assert relative_l2(t[0], reference) < 0.02
+
+
+@embree
+def test_embree_and_brute_force_occlusion_give_the_same_transfer():
+    rng = np.random.default_rng(4)
+    vertices = rng.uniform(-1, 1, size=(30, 3))
+    triangles = rng.integers(0, 30, size=(20, 3))
+    points = rng.uniform(-0.5, 0.5, size=(6, 3))
+    normals = rng.normal(size=(6, 3))
+    occluder = raytrace.EmbreeOccluder(vertices, triangles)
+    fast = transfer.transfer_vectors(points, normals, 3, samples=128, occluded=occluder.occluded)
+    slow = transfer.transfer_vectors(
+        points,
+        normals,
+        3,
+        samples=128,
+        occluded=lambda o, d: raytrace.occluded_reference(vertices, triangles, o, d),
+    )
+    np.testing.assert_allclose(fast, slow, atol=1e-3 * np.abs(slow).max())
+
+
+@embree
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_transfer_is_the_same_at_tiny_and_huge_scales(scale):
+    """A box on a floor: transfer is scale invariant, so the bake must be too (offset scales)."""
+    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0.0]])
+    box = np.array([[x, y, z] for z in (0, 1) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], dtype=float) + [
+        1.0,
+        0,
+        0,
+    ]
+    vertices = np.concatenate([floor, box])
+    faces = [[0, 1, 2], [0, 2, 3]]
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    for a, b, c, d in quads:
+        faces += [[4 + a, 4 + b, 4 + c], [4 + a, 4 + c, 4 + d]]
+    triangles = np.array(faces)
+    rng = np.random.default_rng(9)
+    points = np.concatenate([rng.uniform(-1.5, 0.2, size=(40, 2)), np.zeros((40, 1))], 1)  # on the floor
+    normals = np.tile([0.0, 0.0, 1.0], (40, 1))
+    base = transfer.transfer_vectors(
+        points, normals, 4, samples=512, occluded=raytrace.EmbreeOccluder(vertices, triangles).occluded
+    )
+    scaled = transfer.transfer_vectors(
+        points * scale,
+        normals,
+        4,
+        samples=512,
+        occluded=raytrace.EmbreeOccluder(vertices * scale, triangles).occluded,
+    )
+    assert np.abs(base - transfer.unshadowed_exact(normals, 4)).max() > 0.05  # the box does shadow
+    np.testing.assert_allclose(scaled, base, atol=2e-3)
+
+
+def test_bad_normals_give_zero_transfer_not_nan():
+    points = np.zeros((3, 3))
+    normals = np.array([[0, 0, 0], [np.nan, 0, 1], [0, 0, 1.0]])
+    t = transfer.transfer_vectors(points, normals, 2, samples=64, mode="UNSHADOWED")
+    assert np.isfinite(t).all()
+    assert np.all(t[:2] == 0) and np.abs(t[2]).max() > 0
+
+
+def test_cancel_and_bad_arguments():
+    normals = windowing.fibonacci_sphere(50)
+    with pytest.raises(KeyboardInterrupt):
+        transfer.transfer_vectors(
+            normals, normals, 2, samples=16, mode="UNSHADOWED", progress=lambda done, total: True, chunk=8
+        )
+    with pytest.raises(ValueError, match="needs an occlusion query"):
+        transfer.transfer_vectors(normals, normals, 2)
+    with pytest.raises(ValueError, match="mode must be"):
+        transfer.transfer_vectors(normals, normals, 2, mode="GLOSSY")
+
+
+def test_irradiance_from_transfer_matches_the_lighting_path():
+    """Unshadowed transfer dotted with lighting equals SH irradiance at the normal."""
+    normals = windowing.fibonacci_sphere(20)
+    lighting = np.random.default_rng(1).normal(size=(25, 3))
+    lighting[0] += 5
+    via_transfer = transfer.unshadowed_exact(normals, 4) @ lighting
+    via_irradiance = sh.reconstruct(sh.irradiance(lighting), normals)
+    np.testing.assert_allclose(via_transfer, via_irradiance, atol=1e-12)
+    assert math.isclose(sh.clamped_cosine_zonal(0)[0], math.pi)
