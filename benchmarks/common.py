@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import glob
-import importlib.util
 import os
 import platform
 import sys
@@ -13,14 +11,16 @@ import warnings
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(ROOT, "benchmarks", "results")
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+
+from bundled import bundled_hdris as _bundled_hdris  # noqa: E402
 
 
 def bundled_hdris() -> dict[str, str]:
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or spec.origin is None:
+    maps = _bundled_hdris()
+    if not maps:
         raise SystemExit("benchmarks need the bpy wheel's HDRIs: run through ./dev bench")
-    pattern = os.path.join(os.path.dirname(spec.origin), "*", "datafiles", "studiolights", "world", "*.exr")
-    return {os.path.splitext(os.path.basename(p))[0]: p for p in sorted(glob.glob(pattern))}
+    return maps
 
 
 def load_hdri(path):

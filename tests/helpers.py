@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+from bundled import bundled_hdris  # noqa: F401  (re-exported for the tests; tools/ is on sys.path)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 BLOCKER = textwrap.dedent(
@@ -51,15 +53,3 @@ def run_python(code: str, *, timeout: float = 300, env: dict | None = None) -> d
     result = json.loads(lines[-1])
     result["_stdout"] = proc.stdout
     return result
-
-
-def bundled_hdris() -> dict[str, str]:
-    """The 8 CC0 HDRIs inside the bpy wheel, ``{name: path}``, found without importing bpy."""
-    import glob
-    import importlib.util
-
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or spec.origin is None:
-        return {}
-    pattern = os.path.join(os.path.dirname(spec.origin), "*", "datafiles", "studiolights", "world", "*.exr")
-    return {os.path.splitext(os.path.basename(p))[0]: p for p in sorted(glob.glob(pattern))}
