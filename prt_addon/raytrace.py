@@ -27,6 +27,7 @@ __all__ = [
     "resolve_backend",
     "describe_backend",
     "occluded_reference",
+    "intersect_reference",
 ]
 
 #: Backend identifiers accepted by :func:`resolve_backend`.
@@ -224,6 +225,31 @@ class EmbreeOccluder:
         # embreex returns the primitive id of an occluder, or -1 when unoccluded.
         return np.asarray(hits) != -1
 
+    def intersect(self, origins, directions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of each ray (``t > 0``).
+
+        Returns
+        -------
+        prim : (N,) ndarray of int64
+            Index of the triangle hit, or -1.
+        u, v : (N,) ndarray of float64
+            Barycentric coordinates of the hit: ``point = (1 - u - v) a + u b + v c`` for the
+            triangle's vertices ``(a, b, c)`` (0 where nothing is hit).
+        """
+        origins, directions = _check_rays(origins, directions)
+        if len(origins) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
+        return _intersect_batch(self._scene, origins, directions)
+
+
+def _intersect_batch(self_scene, origins, directions):
+    result = self_scene.run(origins, directions, query="INTERSECT", output=1)
+    return (
+        np.asarray(result["primID"], dtype=np.int64),
+        np.asarray(result["u"], dtype=np.float64),
+        np.asarray(result["v"], dtype=np.float64),
+    )
+
 
 def occluded_reference(vertices, triangles, origins, directions, *, t_near=0.0, t_far=np.inf) -> np.ndarray:
     """Brute-force occlusion in float64: every ray against every triangle.
@@ -252,3 +278,32 @@ def occluded_reference(vertices, triangles, origins, directions, *, t_near=0.0, 
         hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t >= t_near) & (t <= t_far)
         result[i] = bool(hit.any())
     return result
+
+
+def intersect_reference(
+    vertices, triangles, origins, directions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Brute-force nearest hit in float64 (Moller-Trumbore); same return value as
+    :meth:`EmbreeOccluder.intersect`. For tests and small meshes only."""
+    vertices, triangles = _check_mesh(vertices, triangles)
+    origins, directions = _check_rays(origins, directions)
+    v = vertices.astype(np.float64)
+    a, b, c = v[triangles[:, 0]], v[triangles[:, 1]], v[triangles[:, 2]]
+    e1, e2 = b - a, c - a
+    prim = np.full(len(origins), -1, dtype=np.int64)
+    bu, bv = np.zeros(len(origins)), np.zeros(len(origins))
+    for i, (o, d) in enumerate(zip(origins.astype(np.float64), directions.astype(np.float64), strict=True)):
+        p = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        ok = np.abs(det) > 1e-300
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        s = o - a
+        u = np.einsum("ij,ij->i", s, p) * inv
+        q = np.cross(s, e1)
+        w = (q @ d) * inv
+        t = np.einsum("ij,ij->i", e2, q) * inv
+        hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t > 0)
+        if hit.any():
+            j = int(np.argmin(np.where(hit, t, np.inf)))
+            prim[i], bu[i], bv[i] = j, u[j], w[j]
+    return prim, bu, bv

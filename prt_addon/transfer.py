@@ -32,7 +32,14 @@ import numpy as np
 
 from . import sh, windowing
 
-__all__ = ["MODES", "unshadowed_exact", "sample_sets", "transfer_vectors", "default_offset"]
+__all__ = [
+    "MODES",
+    "unshadowed_exact",
+    "sample_sets",
+    "transfer_vectors",
+    "interreflected_transfer",
+    "default_offset",
+]
 
 MODES = ("UNSHADOWED", "SHADOWED")
 
@@ -170,3 +177,159 @@ def transfer_vectors(
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise KeyboardInterrupt("bake cancelled")
     return out.astype(np.float32)
+
+
+#: ``intersect(origins, directions) -> (prim, u, v)``: nearest hit per ray (prim -1 for none).
+Intersector = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def interreflected_transfer(
+    points,
+    normals,
+    triangles,
+    albedo,
+    lmax: int,
+    *,
+    intersect: Intersector,
+    samples: int = 1024,
+    bounces: int | None = None,
+    bounce_threshold: float = 0.01,
+    max_bounces: int = 8,
+    offset: float | None = None,
+    n_sets: int = 16,
+    seed: int = 0,
+    progress: Callable[[int, int], bool | None] | None = None,
+    chunk: int = 256,
+    threads: int | None = None,
+) -> tuple[np.ndarray, list[float]]:
+    """Shadowed transfer plus diffuse interreflections for every vertex of a scene (Sloan 2002, 5).
+
+    Bounce 0 is the shadowed transfer ``T0``. Each later bounce gathers, over the same sample
+    directions, the light reflected by the surface each occluded ray hits:
+    ``dT_b(v) = sum_s (4 pi / S) max(0, n . w_s) (albedo_hit / pi) dT_{b-1}(hit)``, with
+    ``dT_{b-1}(hit)`` interpolated barycentrically from the hit triangle's vertices. A ray that
+    reaches the back of a triangle (``w . face normal > 0``) gathers nothing. The hit records are
+    computed once, so bounces after the first cost no rays.
+
+    Parameters
+    ----------
+    points, normals : (P, 3) array_like
+        Every vertex of the scene (world space), in the indexing of ``triangles``.
+    triangles : (T, 3) array_like of int
+        The scene's triangles: the same mesh that ``intersect`` traces.
+    albedo : (T, 3) array_like
+        Diffuse albedo per triangle, linear RGB in [0, 1].
+    lmax : int
+    intersect : callable
+        Nearest-hit query on the same mesh (e.g. ``raytrace.EmbreeOccluder(...).intersect``).
+    samples : int
+    bounces : int, optional
+        Number of bounces; ``None`` chooses: stop once a bounce adds less than
+        ``bounce_threshold`` of the light gathered so far (L2 norm of the transfer, i.e. of the
+        irradiance over all lightings), at most ``max_bounces``.
+    offset, n_sets, seed, progress, chunk, threads
+        As in :func:`transfer_vectors` (progress counts vertices of the gathering pass).
+
+    Returns
+    -------
+    transfer : (P, (lmax + 1) ** 2, 3) ndarray of float32
+        Per colour channel (bounces between coloured surfaces make it colour-dependent).
+    bounce_energy : list of float
+        L2 norm of each bounce's contribution relative to bounce 0 (entry 0 is 1.0).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64)
+    rho = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
+        raise ValueError(f"points and normals must both have shape (P, 3), got {p.shape} and {n.shape}")
+    if tris.ndim != 2 or tris.shape[1] != 3 or rho.shape != (len(tris), 3):
+        raise ValueError(f"need (T, 3) triangles and (T, 3) albedo, got {tris.shape} and {rho.shape}")
+    if bounces is not None and bounces < 0:
+        raise ValueError(f"bounces must be non-negative or None, got {bounces}")
+    norms = np.linalg.norm(n, axis=1)
+    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
+    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
+    if offset is None:
+        offset = default_offset(p[valid]) if valid.any() else 1e-12
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    face_normal = np.cross(b - a, c - a)
+
+    sets = sample_sets(samples, n_sets, seed)
+    sets32 = sets.astype(np.float32)
+    bases = np.stack([sh.evaluate_basis(s, lmax) for s in sets])
+    weight = 4.0 * math.pi / sets.shape[1]
+    assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
+    t0 = np.zeros((len(p), sh.n_coeffs(lmax)))
+    tasks = []
+    for k in range(n_sets):
+        members = np.nonzero((assignment == k) & valid)[0]
+        tasks += [(k, members[start : start + chunk]) for start in range(0, len(members), chunk)]
+
+    def run(task):
+        k, idx = task
+        directions = sets[k]
+        cosines = n[idx] @ directions.T
+        upper = cosines > 0.0
+        flat = np.flatnonzero(upper)
+        starts = (p[idx] + offset * n[idx]).astype(np.float32)
+        origins = np.repeat(starts, upper.sum(axis=1), axis=0)
+        ray_dirs = directions[flat % directions.shape[0]]
+        prim, u, v = intersect(origins, sets32[k][flat % directions.shape[0]])
+        prim = np.asarray(prim, dtype=np.int64)
+        hit = prim >= 0
+        weights = np.where(upper, cosines, 0.0)
+        weights.reshape(-1)[flat[hit]] = 0.0
+        t0[idx] = weight * (weights @ bases[k])
+        # Hit records for the bounces: receiving vertex, hit triangle, barycentrics, cosine weight.
+        front = hit.copy()
+        front[hit] = np.einsum("ij,ij->i", ray_dirs[hit], face_normal[prim[hit]]) < 0.0
+        rows = flat[front] // directions.shape[0]
+        return idx[rows], prim[front], u[front], v[front], weight * cosines.reshape(-1)[flat[front]]
+
+    workers = max(1, threads or os.cpu_count() or 1)
+    records = []
+    done = 0
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for task, record in zip(tasks, pool.map(run, tasks), strict=True):
+            records.append(record)
+            done += len(task[1])
+            if progress is not None and progress(done, len(p)):
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise KeyboardInterrupt("bake cancelled")
+    receiver = np.concatenate([r[0] for r in records]) if records else np.zeros(0, dtype=np.int64)
+    hit_tri = np.concatenate([r[1] for r in records]) if records else np.zeros(0, dtype=np.int64)
+    bu = np.concatenate([r[2] for r in records]) if records else np.zeros(0)
+    bv = np.concatenate([r[3] for r in records]) if records else np.zeros(0)
+    coef = np.concatenate([r[4] for r in records]) if records else np.zeros(0)
+    order = np.argsort(receiver, kind="stable")
+    receiver, hit_tri, bu, bv, coef = receiver[order], hit_tri[order], bu[order], bv[order], coef[order]
+    corners = tris[hit_tri]  # (H, 3)
+    bary = np.stack([1.0 - bu - bv, bu, bv], axis=1)  # (H, 3)
+    gain = coef[:, None] * rho[hit_tri] / math.pi  # (H, 3 channels)
+
+    total = np.repeat(t0[:, :, None], 3, axis=2)
+    previous = total.copy()
+    base = float(np.linalg.norm(t0)) or 1.0
+    gathered = float(np.linalg.norm(total))
+    energies = [1.0]
+    limit = max_bounces if bounces is None else bounces
+    step = 20_000  # hit records per batch: (step, n, 3) float64 temporaries stay small
+    for _ in range(limit):
+        if len(receiver) == 0:
+            break
+        current = np.zeros_like(total)
+        for lo in range(0, len(receiver), step):
+            hi = min(lo + step, len(receiver))
+            # Interpolated previous-bounce transfer at each hit, times the gain: (h, n, 3).
+            contrib = np.einsum("hk,hkjc->hjc", bary[lo:hi], previous[corners[lo:hi]]) * gain[lo:hi, None, :]
+            uniq, first = np.unique(receiver[lo:hi], return_index=True)  # receivers are sorted
+            current[uniq] += np.add.reduceat(contrib, first, axis=0)
+        added = float(np.linalg.norm(current))
+        energies.append(added / base)
+        total += current
+        previous = current
+        if bounces is None and added < bounce_threshold * gathered:
+            break
+        gathered = float(np.linalg.norm(total))
+    return total.astype(np.float32), energies

@@ -151,3 +151,105 @@ def test_irradiance_from_transfer_matches_the_lighting_path():
     via_irradiance = sh.reconstruct(sh.irradiance(lighting), normals)
     np.testing.assert_allclose(via_transfer, via_irradiance, atol=1e-12)
     assert math.isclose(sh.clamped_cosine_zonal(0)[0], math.pi)
+
+
+def box_on_floor():
+    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0.0]])
+    box = np.array([[x, y, z] for z in (0, 1) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], dtype=float) + [
+        1.0,
+        0,
+        0,
+    ]
+    faces = [[0, 1, 2], [0, 2, 3]]
+    for a, b, c, d in [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]:
+        faces += [[4 + a, 4 + b, 4 + c], [4 + a, 4 + c, 4 + d]]
+    vertices = np.concatenate([floor, box])
+    triangles = np.array(faces)
+    # orient the box faces outwards (the floor faces up)
+    centre = box.mean(axis=0)
+    for i in range(2, len(triangles)):
+        a, b, c = vertices[triangles[i]]
+        if np.cross(b - a, c - a) @ (a + b + c - 3 * centre) < 0:
+            triangles[i] = triangles[i][[0, 2, 1]]
+    # vertex normals: floor up, box corners along the outward diagonal
+    normals = np.concatenate([np.tile([0, 0, 1.0], (4, 1)), box - box.mean(axis=0)])
+    return vertices, triangles, normals / np.linalg.norm(normals, axis=1)[:, None]
+
+
+def interreflection_reference(points, normals, triangles, albedo, t0, sets, assignment, offset, bounces):
+    """Loop-by-loop gathering with brute-force intersection: the slow reference."""
+    total = np.repeat(t0[:, :, None].astype(np.float64), 3, axis=2)
+    previous = total.copy()
+    a, b, c = (points[triangles[:, i]] for i in range(3))
+    face_normal = np.cross(b - a, c - a)
+    records = []
+    for v in range(len(points)):
+        dirs = sets[assignment[v]]
+        for w in dirs:
+            cos = float(normals[v] @ w)
+            if cos <= 0:
+                continue
+            prim, bu, bv = raytrace.intersect_reference(
+                points, triangles, (points[v] + offset * normals[v])[None], w[None].astype(np.float32)
+            )
+            if prim[0] >= 0 and w @ face_normal[prim[0]] < 0:
+                records.append((v, prim[0], bu[0], bv[0], 4 * np.pi / len(dirs) * cos))
+    for _ in range(bounces):
+        current = np.zeros_like(total)
+        for v, t, bu, bv, coef in records:
+            corners = triangles[t]
+            interp = (
+                (1 - bu - bv) * previous[corners[0]] + bu * previous[corners[1]] + bv * previous[corners[2]]
+            )
+            current[v] += coef * albedo[t] / np.pi * interp
+        total += current
+        previous = current
+    return total
+
+
+@embree
+def test_interreflection_matches_the_loop_reference():
+    vertices, triangles, normals = box_on_floor()
+    albedo = np.tile([0.8, 0.5, 0.2], (len(triangles), 1))
+    occ = raytrace.EmbreeOccluder(vertices, triangles)
+    result, energies = transfer.interreflected_transfer(
+        vertices,
+        normals,
+        triangles,
+        albedo,
+        2,
+        intersect=occ.intersect,
+        samples=64,
+        bounces=2,
+        n_sets=2,
+        threads=1,
+    )
+    t0 = transfer.transfer_vectors(
+        vertices, normals, 2, samples=64, occluded=occ.occluded, n_sets=2, threads=1
+    )
+    sets = transfer.sample_sets(64, 2, 0)
+    assignment = np.random.default_rng(1).integers(0, 2, size=len(vertices))
+    reference = interreflection_reference(
+        vertices, normals, triangles, albedo, t0, sets, assignment, transfer.default_offset(vertices), 2
+    )
+    np.testing.assert_allclose(result, reference, atol=2e-3 * np.abs(reference).max())
+    assert len(energies) == 3 and energies[1] > energies[2] > 0
+    # colour: the red albedo (0.8) bounces more light than the blue one (0.2)
+    assert np.abs(result[:, :, 0] - t0).sum() > 3 * np.abs(result[:, :, 2] - t0).sum()
+
+
+@embree
+def test_automatic_bounces_stop_when_a_bounce_adds_little():
+    vertices, triangles, normals = box_on_floor()
+    occ = raytrace.EmbreeOccluder(vertices, triangles)
+    dark = np.full((len(triangles), 3), 0.05)
+    _, energies = transfer.interreflected_transfer(
+        vertices, normals, triangles, dark, 2, intersect=occ.intersect, samples=64
+    )
+    assert len(energies) == 2 and energies[1] < 0.01  # the first bounce adds < 1%: stop after it
+    bright = np.full((len(triangles), 3), 0.95)
+    _, more = transfer.interreflected_transfer(
+        vertices, normals, triangles, bright, 2, intersect=occ.intersect, samples=64
+    )
+    assert len(more) > 2
+    assert all(b < a for a, b in zip(more[1:], more[2:], strict=False))
