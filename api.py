@@ -23,7 +23,7 @@ from .gpu_shaders import context as gpu_context
 from .gpu_shaders import render as gpu_render
 from .prt_addon import raytrace
 
-__all__ = ["info", "render_preview"]
+__all__ = ["info", "render_preview", "bake", "relight", "bake_status"]
 
 
 def info() -> dict:
@@ -119,3 +119,116 @@ def render_preview(
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         gpu_render.write_png(pixels, path)
     return pixels
+
+
+def bake(objects, *, mode="SHADOWED", lmax=None, samples=1024, bounces=0, backend="AUTO", threads=None) -> dict:
+    """Bake diffuse transfer into the objects' mesh attributes (synchronously).
+
+    Parameters
+    ----------
+    objects : iterable of str or bpy.types.Object
+        Mesh objects to bake. Every visible, render-enabled mesh in the view layer occludes.
+    mode : {'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'}
+        'UNSHADOWED' is the closed-form clamped cosine (no rays); 'INTERREFLECTED' adds diffuse
+        bounces and stores transfer per colour channel.
+    lmax : int, optional
+        Highest SH band; None chooses it from the World's environment (2% irradiance error,
+        at most 10, at least 2; 4 without an Environment Texture).
+    samples : int
+        Rays per vertex.
+    bounces : int
+        Interreflection bounces; 0 with 'INTERREFLECTED' means automatic (stop when a bounce
+        adds less than 1% of the light).
+    backend : {'AUTO', 'EMBREE', 'BVH'}
+    threads : int, optional
+        Worker threads for Embree (default: all cores; the BVH runs on one).
+
+    Returns
+    -------
+    dict
+        ``time_s``, ``rays``, ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
+        ``samples``, ``backend``, ``warnings`` and ``objects`` (per object: mode, lmax, samples,
+        bounces, bounce_energy, vertices, storage, rays).
+
+    Raises
+    ------
+    ValueError
+        For bad settings or objects (names the object); nothing is changed.
+    RuntimeError
+        When the bake fails; nothing is changed.
+    """
+    from . import baking
+
+    if isinstance(objects, (str, bpy.types.Object)):
+        objects = [objects]
+    job = baking.BakeJob(
+        bpy.context, list(objects), mode=mode, lmax=lmax, samples=samples, bounces=bounces, backend=backend, threads=threads
+    )
+    if bpy.app.background:
+        print(f"PRT: baking {len(job.names)} object(s), {job.mode.lower()}, lmax {job.lmax}, {job.samples} samples", flush=True)
+    job.run()
+    return job.finish(bpy.context)
+
+
+def bake_status(obj) -> tuple[str, str]:
+    """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` for an object (by name or datablock)."""
+    from . import baking
+
+    obj = _lookup(bpy.data.objects, obj, "object")
+    return baking.status(obj, bpy.context.evaluated_depsgraph_get())
+
+
+_PROJECTIONS: dict = {}
+
+
+def _environment_coefficients(environment, lmax: int):
+    """(coefficients, mapping_z) of the World's environment or of a file, cached by source."""
+    from . import environment as env_module
+    from .prt_addon import envmap, sh
+
+    if environment is None:
+        found = env_module.world_environment(bpy.context.scene)
+        if found is None:
+            raise ValueError("the World has no Environment Texture with an image; pass environment=PATH")
+        image, mapping_z, strength = found
+        key = ("image", image.name, image.filepath, tuple(image.size), lmax)
+        if key not in _PROJECTIONS:
+            _PROJECTIONS[key] = sh.project_equirect(env_module.image_to_array(image), lmax)
+        return _PROJECTIONS[key] * strength, mapping_z
+    path = os.path.abspath(bpy.path.abspath(str(environment)))
+    key = ("file", path, os.path.getmtime(path) if os.path.exists(path) else None, lmax)
+    if key not in _PROJECTIONS:
+        _PROJECTIONS[key] = sh.project_equirect(envmap.load(path), lmax)
+    return _PROJECTIONS[key], 0.0
+
+
+def relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
+    """Per-vertex outgoing radiance of a baked object, ``(n_vertices, 3)`` float32.
+
+    Linear RGB with albedo applied (``albedo / pi * T . L``), for the vertices of the evaluated
+    mesh in their order, clamped at 0 (SH ringing can dip below).
+
+    Parameters
+    ----------
+    obj : str or bpy.types.Object
+    environment : str, optional
+        None: the scene World's Environment Texture (its Mapping node's Z rotation and the
+        Background strength are applied); a path: that EXR or HDR file.
+    rotation : float
+        Radians about world Z, in the same sense as the Mapping node (added to it).
+    """
+    from . import baking
+    from .prt_addon import sh
+
+    obj = _lookup(bpy.data.objects, obj, "object")
+    values = baking.read_transfer(obj)
+    lmax = obj.prt.baked_lmax
+    coeffs, mapping_z = _environment_coefficients(environment, lmax)
+    lighting = sh.rotation_matrix(sh.mapping_node_rotation(mapping_z + float(rotation)), lmax) @ coeffs
+    if values.ndim == 3:
+        irradiance = np.einsum("vkc,kc->vc", values.astype(np.float64), lighting)
+    else:
+        irradiance = values.astype(np.float64) @ lighting
+    mesh = obj.prt.transfer_mesh if obj.prt.baked_storage == "COMPANION" else obj.data
+    albedo = baking.vertex_albedo(obj, mesh)
+    return np.maximum(albedo / np.pi * irradiance, 0.0).astype(np.float32)

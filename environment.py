@@ -10,7 +10,7 @@ import numpy as np
 
 from .prt_addon import envmap
 
-__all__ = ["image_to_array"]
+__all__ = ["image_to_array", "world_environment"]
 
 
 def image_to_array(image, *, sanitize_pixels: bool = True) -> np.ndarray:
@@ -43,3 +43,33 @@ def _load(image) -> bool:
     except (IndexError, RuntimeError):
         return False
     return image.has_data
+
+
+def world_environment(scene):
+    """The World's environment: ``(image, mapping_z, strength)``, or None without one.
+
+    Finds the first Environment Texture node with an image in the World's node tree, the Z
+    rotation of a Mapping node linked into its Vector input (0 without one), and the Strength of
+    the Background node it feeds (1 when unknown).
+    """
+    world = scene.world
+    tree = world.node_tree if world is not None else None
+    if tree is None:
+        return None
+    texture = next((n for n in tree.nodes if n.type == "TEX_ENVIRONMENT" and n.image is not None), None)
+    if texture is None:
+        return None
+    mapping_z = 0.0
+    vector = texture.inputs["Vector"]
+    if vector.is_linked and vector.links[0].from_node.type == "MAPPING":
+        mapping = vector.links[0].from_node
+        rotation = mapping.inputs.get("Rotation")
+        if rotation is not None and not rotation.is_linked:
+            mapping_z = float(rotation.default_value[2])
+    strength = 1.0
+    for link in texture.outputs["Color"].links:
+        if link.to_node.type == "BACKGROUND":
+            socket = link.to_node.inputs["Strength"]
+            strength = 1.0 if socket.is_linked else float(socket.default_value)
+            break
+    return texture.image, mapping_z, strength

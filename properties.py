@@ -28,13 +28,31 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
 
 
 class PRT_PG_object(bpy.types.PropertyGroup):
-    """Per-object PRT settings."""
+    """Per-object PRT settings and the record of the last bake (written by the bake)."""
 
     use_prt: bpy.props.BoolProperty(
         name="Use PRT",
         description="Include this object in PRT bakes and PRT drawing",
         default=True,
     )
+    is_baked: bpy.props.BoolProperty(name="Baked", description="The object has PRT transfer", default=False)
+    baked_mode: bpy.props.StringProperty(name="Mode", description="Transfer mode of the last bake")
+    baked_lmax: bpy.props.IntProperty(name="lmax", description="Highest SH band of the last bake", min=0)
+    baked_samples: bpy.props.IntProperty(name="Samples", description="Rays per vertex of the last bake", min=0)
+    baked_bounces: bpy.props.IntProperty(name="Bounces", description="Interreflection bounces of the last bake", min=0)
+    baked_backend: bpy.props.StringProperty(name="Backend", description="Ray backend of the last bake")
+    baked_colored: bpy.props.BoolProperty(name="Per Channel", description="Transfer is stored per colour channel")
+    baked_storage: bpy.props.StringProperty(
+        name="Storage", description="MESH: on the object's mesh; COMPANION: on the transfer mesh"
+    )
+    transfer_mesh: bpy.props.PointerProperty(
+        name="Transfer Mesh",
+        type=bpy.types.Mesh,
+        description="Companion mesh holding the transfer when it cannot live on the object's own mesh",
+    )
+    geometry_hash: bpy.props.StringProperty(name="Geometry Fingerprint", options={"HIDDEN"})
+    scene_hash: bpy.props.StringProperty(name="Occluder Fingerprint", options={"HIDDEN"})
+    lmax_reason: bpy.props.StringProperty(name="lmax Reason", description="Why the bake used its lmax")
 
 
 _classes = (PRT_PG_scene, PRT_PG_object)

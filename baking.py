@@ -1,0 +1,564 @@
+"""Blender glue for baking diffuse transfer: scene geometry in, mesh attributes out.
+
+Everything that touches bpy runs on the main thread: :func:`gather_scene` reads the evaluated
+depsgraph into numpy arrays, :func:`compute` runs the engine (which may use worker threads and
+never sees bpy), and :func:`store` writes the results. Nothing is written before every object's
+transfer is computed, so a cancelled or failed bake leaves every mesh as it was.
+
+Storage (point domain, saved in the .blend, listed under Data > Attributes):
+
+- ``prt_T0``, ``prt_T1``, ...: ``FLOAT4X4`` attributes, 16 transfer coefficients each in flat SH
+  index order (``l * (l + 1) + m``), zero-padded; ``ceil((lmax + 1)^2 / 16)`` of them. Scalar
+  transfer (unshadowed, shadowed): albedo is applied when relighting.
+- ``prt_R0..``, ``prt_G0..``, ``prt_B0..``: the same per colour channel for interreflected
+  transfer (bounces between coloured surfaces make it colour-dependent).
+
+Where: on the object's own mesh when the evaluated mesh has the same vertices (no modifier adds
+or removes any) and no other object uses that mesh; otherwise on a companion mesh
+``PRT <object>`` made from the evaluated object (``Object.prt.transfer_mesh`` points to it), so
+the transfer stays bound to the vertices the viewport shows across save and reload, and linked
+duplicates (which see different occluders) each keep their own.
+
+Albedo: the Base Color of the Principled BSDF feeding the material output; when that input is
+linked (a texture), the material's viewport display colour is used instead and the report says so.
+Occluders: every mesh object visible in the view layer and enabled for rendering (as Cycles
+sees the scene), evaluated (modifiers, geometry nodes, instances), in world space.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import time
+
+import numpy as np
+
+from .prt_addon import raytrace, sh, transfer
+
+__all__ = ["SceneGeometry", "gather_scene", "make_tracer", "compute", "store", "read_transfer", "status"]
+
+DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
+ATTRIBUTE_FLOATS = 16
+MODES = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
+
+
+@dataclasses.dataclass
+class SceneGeometry:
+    """World-space triangles of the occluders, with per-object vertex ranges."""
+
+    points: np.ndarray  # (P, 3) float64
+    normals: np.ndarray  # (P, 3) float64
+    triangles: np.ndarray  # (T, 3) int64
+    albedo: np.ndarray  # (T, 3) float64
+    ranges: dict  # object name -> (first vertex, end vertex) for each non-instanced object
+    warnings: list
+    fingerprint: str  # geometry and albedo of all occluders
+
+    def object_fingerprint(self, name: str) -> str:
+        start, stop = self.ranges[name]
+        return _digest(self.points[start:stop], self.normals[start:stop])
+
+
+def _digest(*arrays) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=np.float32 if a.dtype.kind == "f" else np.int64).tobytes())
+    return h.hexdigest()
+
+
+def material_albedo(material, warnings: list) -> tuple[float, float, float]:
+    """Linear RGB albedo of a material (see the module docstring)."""
+    if material is None:
+        return DEFAULT_ALBEDO
+    tree = material.node_tree if getattr(material, "use_nodes", True) else None
+    if tree is not None:
+        output = next((n for n in tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output), None)
+        surface = output.inputs["Surface"] if output else None
+        if surface is not None and surface.is_linked:
+            node = surface.links[0].from_node
+            if node.type == "BSDF_PRINCIPLED":
+                base = node.inputs["Base Color"]
+                if not base.is_linked:
+                    return tuple(float(x) for x in base.default_value[:3])
+                warnings.append(
+                    f"material {material.name!r}: Base Color is textured; using its viewport display colour"
+                )
+    return tuple(float(x) for x in material.diffuse_color[:3])
+
+
+def _mesh_arrays(obj_eval, warnings: list):
+    """Local-space vertices, vertex normals, triangles and per-triangle albedo of an evaluated object."""
+    mesh = obj_eval.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        n_verts, n_tris = len(mesh.vertices), len(mesh.loop_triangles)
+        co = np.empty(n_verts * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        normals = np.empty(n_verts * 3, dtype=np.float64)
+        mesh.vertex_normals.foreach_get("vector", normals)
+        tris = np.empty(n_tris * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tris)
+        mats = np.empty(n_tris, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("material_index", mats)
+        palette = np.array(
+            [material_albedo(slot.material, warnings) for slot in obj_eval.material_slots] or [DEFAULT_ALBEDO]
+        )
+        albedo = palette[np.clip(mats, 0, len(palette) - 1)]
+        return co.reshape(-1, 3), normals.reshape(-1, 3), tris.reshape(-1, 3), albedo
+    finally:
+        obj_eval.to_mesh_clear()
+
+
+def gather_scene(depsgraph, *, include: set | None = None) -> SceneGeometry:
+    """Every visible, render-enabled mesh (plus the objects in ``include``) in world space."""
+    include = include or set()
+    warnings: list = []
+    cache: dict = {}
+    parts = []
+    ranges = {}
+    count = 0
+    for inst in depsgraph.object_instances:
+        obj = inst.object
+        if obj.type != "MESH" or not inst.show_self:
+            continue
+        original = obj.original
+        if original.hide_render and original.name not in include:
+            continue
+        key = obj.name
+        if key not in cache:
+            cache[key] = _mesh_arrays(obj, warnings)
+        co, normals, tris, albedo = cache[key]
+        if len(co) == 0:
+            continue
+        m = np.array(inst.matrix_world, dtype=np.float64)
+        world = co @ m[:3, :3].T + m[:3, 3]
+        normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > 1e-300 else np.zeros((3, 3))
+        wn = normals @ normal_matrix.T
+        lengths = np.linalg.norm(wn, axis=1, keepdims=True)
+        wn = np.where(lengths > 0, wn / np.where(lengths > 0, lengths, 1.0), 0.0)
+        if np.linalg.det(m[:3, :3]) < 0:  # a mirroring transform flips the winding
+            tris = tris[:, [0, 2, 1]]
+        if not inst.is_instance:
+            ranges[original.name] = (count, count + len(world))
+        parts.append((world, wn, tris + count, albedo))
+        count += len(world)
+    if parts:
+        points = np.concatenate([p[0] for p in parts])
+        normals = np.concatenate([p[1] for p in parts])
+        triangles = np.concatenate([p[2] for p in parts])
+        albedo = np.concatenate([p[3] for p in parts])
+    else:
+        points, normals = np.zeros((0, 3)), np.zeros((0, 3))
+        triangles, albedo = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3))
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        warnings.append(f"{int(bad.sum())} vertices with NaN or infinite coordinates are ignored")
+        points = np.where(bad[:, None], 0.0, points)
+    # Degenerate triangles never occlude; drop them from the tracer (Embree ignores them anyway).
+    a, b, c = (points[triangles[:, i]] for i in range(3)) if len(triangles) else (np.zeros((0, 3)),) * 3
+    area = np.linalg.norm(np.cross(b - a, c - a), axis=1) if len(triangles) else np.zeros(0)
+    keep = (area > 0) & ~bad[triangles].any(axis=1) if len(triangles) else np.zeros(0, dtype=bool)
+    triangles, albedo = triangles[keep], albedo[keep]
+    return SceneGeometry(
+        points=points,
+        normals=normals,
+        triangles=triangles,
+        albedo=albedo,
+        ranges=ranges,
+        warnings=sorted(set(warnings)),
+        fingerprint=_digest(points, triangles, albedo),
+    )
+
+
+def make_tracer(geometry: SceneGeometry, backend: str):
+    """An object with ``occluded`` and ``intersect`` for the resolved backend ('EMBREE' or 'BVH')."""
+    if len(geometry.triangles) == 0:
+        return None
+    if backend == "EMBREE":
+        return raytrace.EmbreeOccluder(geometry.points, geometry.triangles)
+    from .bvh import BVHOccluder
+
+    return BVHOccluder(geometry.points, geometry.triangles)
+
+
+@dataclasses.dataclass
+class BakeResult:
+    name: str
+    transfer: np.ndarray  # (V, n) or (V, n, 3) float32
+    mode: str
+    lmax: int
+    samples: int
+    bounces: int
+    rays: int
+    seconds: float
+    bounce_energy: list
+
+
+class _NoHits:
+    """Tracer stand-in for a scene without triangles: nothing is ever hit."""
+
+    @staticmethod
+    def occluded(origins, directions):
+        return np.zeros(len(origins), dtype=bool)
+
+    @staticmethod
+    def intersect(origins, directions):
+        n = len(origins)
+        return np.full(n, -1, dtype=np.int64), np.zeros(n), np.zeros(n)
+
+
+def compute(
+    geometry: SceneGeometry,
+    names: list,
+    *,
+    mode: str,
+    lmax: int,
+    samples: int,
+    bounces: int | None,
+    tracer,
+    threads: int | None,
+    progress=None,
+) -> list:
+    """Transfer for the objects ``names`` (which must be in ``geometry.ranges``). No bpy here."""
+    tracer = tracer or _NoHits()
+    results = []
+    if mode == "INTERREFLECTED":
+        start = time.perf_counter()
+        counter = _RayCounter(tracer.intersect)
+        full, energies = transfer.interreflected_transfer(
+            geometry.points,
+            geometry.normals,
+            geometry.triangles,
+            geometry.albedo,
+            lmax,
+            intersect=counter,
+            samples=samples,
+            bounces=bounces,
+            progress=progress,
+            threads=threads,
+        )
+        seconds = time.perf_counter() - start
+        for name in names:
+            lo, hi = geometry.ranges[name]
+            share = (hi - lo) / max(1, len(geometry.points))
+            results.append(
+                BakeResult(name, full[lo:hi], mode, lmax, samples, len(energies) - 1, int(counter.rays * share), seconds * share, energies)
+            )
+        return results
+    for name in names:
+        lo, hi = geometry.ranges[name]
+        start = time.perf_counter()
+        if mode == "UNSHADOWED":
+            values = transfer.unshadowed_exact(geometry.normals[lo:hi], lmax).astype(np.float32)
+            rays = 0
+        else:
+            counter = _RayCounter(tracer.occluded)
+            values = transfer.transfer_vectors(
+                geometry.points[lo:hi],
+                geometry.normals[lo:hi],
+                lmax,
+                samples=samples,
+                occluded=counter,
+                offset=transfer.default_offset(geometry.points),
+                progress=progress,
+                threads=threads,
+            )
+            rays = counter.rays
+        results.append(BakeResult(name, values, mode, lmax, samples, 0, rays, time.perf_counter() - start, [1.0]))
+    return results
+
+
+class _RayCounter:
+    """Wraps a query and counts the rays it was asked (thread-safe enough: += on ints under the GIL)."""
+
+    def __init__(self, query):
+        self.query = query
+        self.rays = 0
+
+    def __call__(self, origins, directions):
+        self.rays += len(origins)
+        return self.query(origins, directions)
+
+
+# ---------------------------------------------------------------------------------------------
+# Storage
+
+
+def _attribute_names(n_coeffs: int, colored: bool) -> list:
+    groups = math.ceil(n_coeffs / ATTRIBUTE_FLOATS)
+    prefixes = ("prt_R", "prt_G", "prt_B") if colored else ("prt_T",)
+    return [f"{p}{i}" for p in prefixes for i in range(groups)]
+
+
+def _remove_prt_attributes(mesh) -> None:
+    for name in [a.name for a in mesh.attributes if a.name.startswith(("prt_T", "prt_R", "prt_G", "prt_B"))]:
+        mesh.attributes.remove(mesh.attributes[name])
+
+
+def storage_mesh_needed(obj, depsgraph) -> bool:
+    """True when the transfer must go to a companion mesh (see the module docstring)."""
+    obj_eval = obj.evaluated_get(depsgraph)
+    evaluated = obj_eval.to_mesh()
+    try:
+        same = len(evaluated.vertices) == len(obj.data.vertices)
+    finally:
+        obj_eval.to_mesh_clear()
+    return not same or obj.data.users > 1
+
+
+def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGeometry, lmax_reason: str):
+    """Write one object's transfer and its bake settings (main thread)."""
+    import bpy
+
+    values = result.transfer
+    colored = values.ndim == 3
+    n = values.shape[1]
+    names = _attribute_names(n, colored)
+    groups = len(names) // (3 if colored else 1)
+    padded_n = groups * ATTRIBUTE_FLOATS
+    if storage_mesh_needed(obj, depsgraph):
+        old = obj.prt.transfer_mesh
+        target = bpy.data.meshes.new_from_object(obj.evaluated_get(depsgraph), preserve_all_data_layers=False, depsgraph=depsgraph)
+        target.name = f"PRT {obj.name}"
+        obj.prt.transfer_mesh = target
+        if old is not None and old.users == 0:
+            bpy.data.meshes.remove(old)
+        storage = "COMPANION"
+    else:
+        if obj.prt.transfer_mesh is not None:
+            old = obj.prt.transfer_mesh
+            obj.prt.transfer_mesh = None
+            if old.users == 0:
+                bpy.data.meshes.remove(old)
+        target = obj.data
+        storage = "MESH"
+    if len(target.vertices) != len(values):
+        raise RuntimeError(f"object {obj.name!r}: {len(values)} transfer vectors for {len(target.vertices)} vertices")
+    _remove_prt_attributes(target)
+    channels = [values[:, :, c] for c in range(3)] if colored else [values]
+    finite = np.nan_to_num(np.asarray(channels, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    for c, channel in enumerate(finite):
+        block = np.zeros((len(values), padded_n), dtype=np.float32)
+        block[:, :n] = channel
+        for g in range(groups):
+            attribute = target.attributes.new(names[c * groups + g], "FLOAT4X4", "POINT")
+            attribute.data.foreach_set("value", np.ascontiguousarray(block[:, g * 16 : (g + 1) * 16]).ravel())
+    settings = obj.prt
+    settings.is_baked = True
+    settings.baked_mode = result.mode
+    settings.baked_lmax = result.lmax
+    settings.baked_samples = result.samples
+    settings.baked_bounces = result.bounces
+    settings.baked_backend = backend
+    settings.baked_colored = colored
+    settings.baked_storage = storage
+    settings.geometry_hash = geometry.object_fingerprint(obj.name)
+    settings.scene_hash = geometry.fingerprint
+    settings.lmax_reason = lmax_reason
+    return storage
+
+
+def read_transfer(obj) -> np.ndarray:
+    """The stored transfer of ``obj``: ``(V, n)`` or ``(V, n, 3)`` float32."""
+    settings = obj.prt
+    if not settings.is_baked:
+        raise ValueError(f"object {obj.name!r} has no PRT bake")
+    mesh = settings.transfer_mesh if settings.baked_storage == "COMPANION" else obj.data
+    if mesh is None:
+        raise ValueError(f"object {obj.name!r}: its PRT companion mesh is missing; bake again")
+    n = sh.n_coeffs(settings.baked_lmax)
+    names = _attribute_names(n, settings.baked_colored)
+    missing = [name for name in names if name not in mesh.attributes]
+    if missing:
+        raise ValueError(f"object {obj.name!r}: transfer attributes {', '.join(missing)} are missing; bake again")
+    groups = len(names) // (3 if settings.baked_colored else 1)
+    channels = []
+    for c in range(3 if settings.baked_colored else 1):
+        block = np.empty((len(mesh.vertices), groups * 16), dtype=np.float32)
+        for g in range(groups):
+            flat = np.empty(len(mesh.vertices) * 16, dtype=np.float32)
+            mesh.attributes[names[c * groups + g]].data.foreach_get("value", flat)
+            block[:, g * 16 : (g + 1) * 16] = flat.reshape(-1, 16)
+        channels.append(block[:, :n])
+    return np.stack(channels, axis=2) if settings.baked_colored else channels[0]
+
+
+def status(obj, depsgraph, geometry: SceneGeometry | None = None) -> tuple[str, str]:
+    """('NOT_BAKED' | 'BAKED' | 'STALE', reason)."""
+    settings = obj.prt
+    if not settings.is_baked:
+        return "NOT_BAKED", "not baked"
+    geometry = geometry or gather_scene(depsgraph, include={obj.name})
+    if obj.name not in geometry.ranges:
+        return "STALE", "the object is hidden or has no geometry"
+    if geometry.object_fingerprint(obj.name) != settings.geometry_hash:
+        return "STALE", "the object's geometry or transform changed"
+    if settings.baked_mode != "UNSHADOWED" and geometry.fingerprint != settings.scene_hash:
+        return "STALE", "the occluders (other objects, their materials or transforms) changed"
+    return "BAKED", f"{settings.baked_mode.lower()}, lmax {settings.baked_lmax}, {settings.baked_samples} samples"
+
+
+# ---------------------------------------------------------------------------------------------
+# A bake job: prepare (main thread), run (any thread, no bpy), finish (main thread)
+
+
+class BakeJob:
+    """One bake of several objects, split so that a modal operator can run the middle part in a
+    worker thread. ``cancel()`` may be called from any thread."""
+
+    def __init__(self, context, objects, *, mode, lmax, samples, bounces, backend, threads=None):
+        import bpy
+
+        from . import environment
+        from .prt_addon import bandlimit
+
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if samples is None or int(samples) < 1:
+            raise ValueError(f"samples must be a positive integer, got {samples!r}")
+        if bounces is None or int(bounces) < 0:
+            raise ValueError(f"bounces must be 0 (automatic for INTERREFLECTED) or more, got {bounces!r}")
+        if int(bounces) > 0 and mode != "INTERREFLECTED":
+            raise ValueError("bounces > 0 needs mode='INTERREFLECTED'")
+        names = []
+        for item in objects:
+            obj = bpy.data.objects.get(item) if isinstance(item, str) else item
+            if obj is None:
+                raise ValueError(f"no object named {item!r}")
+            if obj.type != "MESH":
+                raise ValueError(f"object {obj.name!r} is a {obj.type.lower()}, not a mesh; only meshes can be baked")
+            if not obj.visible_get():
+                raise ValueError(f"object {obj.name!r} is hidden; show it to bake it")
+            if obj.name not in names:
+                names.append(obj.name)
+        if not names:
+            raise ValueError("no objects to bake")
+        self.names = names
+        self.mode = mode
+        self.samples = int(samples)
+        self.bounces = None if (mode == "INTERREFLECTED" and int(bounces) == 0) else int(bounces)
+        self.backend = raytrace.resolve_backend(backend)
+        self.threads = 1 if self.backend == "BVH" else threads
+        self.depsgraph = context.evaluated_depsgraph_get()
+        if lmax is None:
+            env = environment.world_environment(context.scene)
+            if env is None:
+                self.lmax, self.lmax_reason = 4, "no Environment Texture in the World: default lmax 4"
+            else:
+                choice = bandlimit.choose_lmax(environment.image_to_array(env[0]), 0.02, lmax_search=10)
+                self.lmax = max(2, choice.lmax)
+                self.lmax_reason = f"chosen for {env[0].name}: {choice.describe()}"
+        else:
+            if int(lmax) < 0 or int(lmax) > 30:
+                raise ValueError(f"lmax must be between 0 and 30, got {lmax!r}")
+            self.lmax, self.lmax_reason = int(lmax), "set by the user"
+        self.geometry = gather_scene(self.depsgraph, include=set(names))
+        empty = [name for name in names if name not in self.geometry.ranges]
+        if empty:
+            raise ValueError(f"object {empty[0]!r} has no vertices to bake")
+        self._cancel = False
+        self.done = 0
+        self.total = sum(hi - lo for lo, hi in (self.geometry.ranges[n] for n in names))
+        if mode == "INTERREFLECTED":
+            self.total = len(self.geometry.points)
+        self.results = None
+        self.error = None
+        self.started = None
+        self.seconds = 0.0
+
+    def cancel(self) -> None:
+        self._cancel = True
+
+    def _progress(self, done, total):
+        self.done = done if self.mode == "INTERREFLECTED" else self._base + done
+        return self._cancel
+
+    def run(self) -> None:
+        """The expensive part (engine only; safe in a worker thread). Sets ``results`` or ``error``."""
+        self.started = time.perf_counter()
+        try:
+            tracer = make_tracer(self.geometry, self.backend) if self.mode != "UNSHADOWED" else None
+            results = []
+            self._base = 0
+            names = self.names if self.mode != "INTERREFLECTED" else [self.names]
+            for group in names:
+                batch = group if isinstance(group, list) else [group]
+                results += compute(
+                    self.geometry,
+                    batch,
+                    mode=self.mode,
+                    lmax=self.lmax,
+                    samples=self.samples,
+                    bounces=self.bounces,
+                    tracer=tracer,
+                    threads=self.threads,
+                    progress=self._progress,
+                )
+                self._base += sum(self.geometry.ranges[n][1] - self.geometry.ranges[n][0] for n in batch)
+            self.results = results
+        except KeyboardInterrupt:
+            self.error = "cancelled"
+        except Exception as exc:  # reported to the user by finish()
+            self.error = f"{type(exc).__name__}: {exc}"
+        self.seconds = time.perf_counter() - self.started
+
+    def finish(self, context) -> dict:
+        """Write the results (main thread) and return the report; raises on cancel or error."""
+        import bpy
+
+        if self.error == "cancelled":
+            raise KeyboardInterrupt("bake cancelled; nothing was changed")
+        if self.error is not None:
+            raise RuntimeError(f"bake failed, nothing was changed: {self.error}")
+        report_objects = {}
+        for result in self.results:
+            obj = bpy.data.objects[result.name]
+            storage = store(obj, self.depsgraph, result, backend=self.backend, geometry=self.geometry, lmax_reason=self.lmax_reason)
+            report_objects[result.name] = {
+                "mode": result.mode,
+                "lmax": result.lmax,
+                "samples": result.samples,
+                "bounces": result.bounces,
+                "bounce_energy": [round(e, 6) for e in result.bounce_energy],
+                "vertices": len(result.transfer),
+                "storage": storage,
+                "rays": result.rays,
+            }
+        rays = sum(r.rays for r in self.results)
+        return {
+            "objects": report_objects,
+            "mode": self.mode,
+            "lmax": self.lmax,
+            "lmax_reason": self.lmax_reason,
+            "samples": self.samples,
+            "backend": self.backend,
+            "time_s": round(self.seconds, 4),
+            "rays": rays,
+            "rays_per_second": rays / self.seconds if self.seconds > 0 and rays else 0.0,
+            "warnings": list(self.geometry.warnings),
+        }
+
+
+def vertex_albedo(obj, mesh) -> np.ndarray:
+    """Per-vertex albedo ``(V, 3)``: the mean of the albedos of the faces around each vertex."""
+    warnings: list = []
+    mesh.calc_loop_triangles()
+    n_tris = len(mesh.loop_triangles)
+    tris = np.empty(n_tris * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    mats = np.empty(n_tris, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("material_index", mats)
+    slots = obj.material_slots
+    palette = np.array([material_albedo(slot.material, warnings) for slot in slots] or [DEFAULT_ALBEDO])
+    per_tri = palette[np.clip(mats, 0, len(palette) - 1)]
+    total = np.zeros((len(mesh.vertices), 3))
+    count = np.zeros(len(mesh.vertices))
+    corners = tris.reshape(-1, 3)
+    for k in range(3):
+        np.add.at(total, corners[:, k], per_tri)
+        np.add.at(count, corners[:, k], 1.0)
+    loose = count == 0
+    total[loose] = palette[0]
+    count[loose] = 1.0
+    return total / count[:, None]

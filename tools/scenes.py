@@ -1,0 +1,88 @@
+"""Deterministic test and reference scenes (dev tool, not shipped)."""
+
+from __future__ import annotations
+
+import math
+
+
+def principled(bpy, name: str, color) -> object:
+    material = bpy.data.materials.new(name)
+    if not material.use_nodes:  # nodes are the default from Blender 5.0
+        material.use_nodes = True
+    bsdf = material.node_tree.nodes.get("Principled BSDF")
+    bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    bsdf.inputs["Roughness"].default_value = 1.0
+    material.diffuse_color = (*color, 1.0)
+    return material
+
+
+def suzanne_on_plane(bpy, *, albedo=(0.8, 0.8, 0.8), subdivisions: int = 2):
+    """Suzanne (subdivision applied, 7,958 vertices at level 2) on a subdivided ground plane.
+
+    Returns the names ``(suzanne, plane)``. Both get a Principled BSDF of ``albedo``.
+    """
+    bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0.0, 0.0, 0.0))
+    plane = bpy.context.object
+    plane.name = "Ground"
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.subdivide(number_cuts=15)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.mesh.primitive_monkey_add(location=(0.0, 0.0, 0.72), rotation=(math.radians(-20), 0.0, math.radians(25)))
+    monkey = bpy.context.object
+    monkey.name = "Suzanne"
+    if subdivisions:
+        modifier = monkey.modifiers.new("Subdivision", "SUBSURF")
+        modifier.levels = subdivisions
+        modifier.render_levels = subdivisions
+        bpy.ops.object.modifier_apply(modifier=modifier.name)
+    bpy.ops.object.shade_smooth()
+    material = principled(bpy, "Grey", albedo)
+    plane.data.materials.append(material)
+    monkey.data.materials.append(material)
+    return monkey.name, plane.name
+
+
+def environment_world(bpy, hdri_path: str, *, rotation_z: float = 0.0, strength: float = 1.0):
+    """A World with Texture Coordinate > Mapping (Z rotation) > Environment Texture > Background."""
+    world = bpy.data.worlds.new("PRT environment")
+    if not world.use_nodes:
+        world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    texcoord = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.inputs["Rotation"].default_value = (0.0, 0.0, rotation_z)
+    texture = nodes.new("ShaderNodeTexEnvironment")
+    texture.image = bpy.data.images.load(hdri_path, check_existing=True)
+    background = nodes["Background"]
+    background.inputs["Strength"].default_value = strength
+    links.new(texcoord.outputs["Generated"], mapping.inputs["Vector"])
+    links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+    links.new(texture.outputs["Color"], background.inputs["Color"])
+    bpy.context.scene.world = world
+    return world
+
+
+def cycles_vertex_bake(bpy, object_name: str, passes: set[str], samples: int):
+    """Cycles DIFFUSE bake of one object to a FLOAT_COLOR point attribute; (V, 3) float32."""
+    import numpy as np
+
+    scene = bpy.context.scene
+    obj = bpy.data.objects[object_name]
+    mesh = obj.data
+    attribute = mesh.color_attributes.new("cycles_bake", "FLOAT_COLOR", "POINT")
+    mesh.color_attributes.active_color = attribute
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.cycles.use_denoising = False
+    scene.render.bake.target = "VERTEX_COLORS"
+    bpy.ops.object.select_all(action="DESELECT")
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    result = bpy.ops.object.bake(type="DIFFUSE", pass_filter=set(passes), target="VERTEX_COLORS")
+    if result != {"FINISHED"}:
+        raise RuntimeError(f"Cycles bake failed: {result}")
+    colors = np.empty(len(mesh.vertices) * 4, dtype=np.float32)
+    mesh.color_attributes["cycles_bake"].data.foreach_get("color", colors)
+    mesh.color_attributes.remove(mesh.color_attributes["cycles_bake"])
+    return colors.reshape(-1, 4)[:, :3].copy()
