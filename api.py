@@ -121,7 +121,9 @@ def render_preview(
     return pixels
 
 
-def bake(objects, *, mode="SHADOWED", lmax=None, samples=1024, bounces=0, backend="AUTO", threads=None) -> dict:
+def bake(
+    objects, *, mode="SHADOWED", lmax=None, samples=1024, bounces=0, backend="AUTO", threads=None
+) -> dict:
     """Bake diffuse transfer into the objects' mesh attributes (synchronously).
 
     Parameters
@@ -162,10 +164,20 @@ def bake(objects, *, mode="SHADOWED", lmax=None, samples=1024, bounces=0, backen
     if isinstance(objects, (str, bpy.types.Object)):
         objects = [objects]
     job = baking.BakeJob(
-        bpy.context, list(objects), mode=mode, lmax=lmax, samples=samples, bounces=bounces, backend=backend, threads=threads
+        bpy.context,
+        list(objects),
+        mode=mode,
+        lmax=lmax,
+        samples=samples,
+        bounces=bounces,
+        backend=backend,
+        threads=threads,
     )
     if bpy.app.background:
-        print(f"PRT: baking {len(job.names)} object(s), {job.mode.lower()}, lmax {job.lmax}, {job.samples} samples", flush=True)
+        print(
+            f"PRT: baking {len(job.names)} object(s), {job.mode.lower()}, lmax {job.lmax}, {job.samples} samples",
+            flush=True,
+        )
     job.run()
     return job.finish(bpy.context)
 

@@ -133,7 +133,9 @@ def gather_scene(depsgraph, *, include: set | None = None) -> SceneGeometry:
             continue
         m = np.array(inst.matrix_world, dtype=np.float64)
         world = co @ m[:3, :3].T + m[:3, 3]
-        normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > 1e-300 else np.zeros((3, 3))
+        normal_matrix = (
+            np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > 1e-300 else np.zeros((3, 3))
+        )
         wn = normals @ normal_matrix.T
         lengths = np.linalg.norm(wn, axis=1, keepdims=True)
         wn = np.where(lengths > 0, wn / np.where(lengths > 0, lengths, 1.0), 0.0)
@@ -243,7 +245,17 @@ def compute(
             lo, hi = geometry.ranges[name]
             share = (hi - lo) / max(1, len(geometry.points))
             results.append(
-                BakeResult(name, full[lo:hi], mode, lmax, samples, len(energies) - 1, int(counter.rays * share), seconds * share, energies)
+                BakeResult(
+                    name,
+                    full[lo:hi],
+                    mode,
+                    lmax,
+                    samples,
+                    len(energies) - 1,
+                    int(counter.rays * share),
+                    seconds * share,
+                    energies,
+                )
             )
         return results
     for name in names:
@@ -265,7 +277,9 @@ def compute(
                 threads=threads,
             )
             rays = counter.rays
-        results.append(BakeResult(name, values, mode, lmax, samples, 0, rays, time.perf_counter() - start, [1.0]))
+        results.append(
+            BakeResult(name, values, mode, lmax, samples, 0, rays, time.perf_counter() - start, [1.0])
+        )
     return results
 
 
@@ -319,7 +333,9 @@ def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGe
     padded_n = groups * ATTRIBUTE_FLOATS
     if storage_mesh_needed(obj, depsgraph):
         old = obj.prt.transfer_mesh
-        target = bpy.data.meshes.new_from_object(obj.evaluated_get(depsgraph), preserve_all_data_layers=False, depsgraph=depsgraph)
+        target = bpy.data.meshes.new_from_object(
+            obj.evaluated_get(depsgraph), preserve_all_data_layers=False, depsgraph=depsgraph
+        )
         target.name = f"PRT {obj.name}"
         obj.prt.transfer_mesh = target
         if old is not None and old.users == 0:
@@ -334,7 +350,9 @@ def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGe
         target = obj.data
         storage = "MESH"
     if len(target.vertices) != len(values):
-        raise RuntimeError(f"object {obj.name!r}: {len(values)} transfer vectors for {len(target.vertices)} vertices")
+        raise RuntimeError(
+            f"object {obj.name!r}: {len(values)} transfer vectors for {len(target.vertices)} vertices"
+        )
     _remove_prt_attributes(target)
     channels = [values[:, :, c] for c in range(3)] if colored else [values]
     finite = np.nan_to_num(np.asarray(channels, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
@@ -371,7 +389,9 @@ def read_transfer(obj) -> np.ndarray:
     names = _attribute_names(n, settings.baked_colored)
     missing = [name for name in names if name not in mesh.attributes]
     if missing:
-        raise ValueError(f"object {obj.name!r}: transfer attributes {', '.join(missing)} are missing; bake again")
+        raise ValueError(
+            f"object {obj.name!r}: transfer attributes {', '.join(missing)} are missing; bake again"
+        )
     groups = len(names) // (3 if settings.baked_colored else 1)
     channels = []
     for c in range(3 if settings.baked_colored else 1):
@@ -396,7 +416,10 @@ def status(obj, depsgraph, geometry: SceneGeometry | None = None) -> tuple[str, 
         return "STALE", "the object's geometry or transform changed"
     if settings.baked_mode != "UNSHADOWED" and geometry.fingerprint != settings.scene_hash:
         return "STALE", "the occluders (other objects, their materials or transforms) changed"
-    return "BAKED", f"{settings.baked_mode.lower()}, lmax {settings.baked_lmax}, {settings.baked_samples} samples"
+    return (
+        "BAKED",
+        f"{settings.baked_mode.lower()}, lmax {settings.baked_lmax}, {settings.baked_samples} samples",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -427,7 +450,9 @@ class BakeJob:
             if obj is None:
                 raise ValueError(f"no object named {item!r}")
             if obj.type != "MESH":
-                raise ValueError(f"object {obj.name!r} is a {obj.type.lower()}, not a mesh; only meshes can be baked")
+                raise ValueError(
+                    f"object {obj.name!r} is a {obj.type.lower()}, not a mesh; only meshes can be baked"
+                )
             if not obj.visible_get():
                 raise ValueError(f"object {obj.name!r} is hidden; show it to bake it")
             if obj.name not in names:
@@ -514,7 +539,14 @@ class BakeJob:
         report_objects = {}
         for result in self.results:
             obj = bpy.data.objects[result.name]
-            storage = store(obj, self.depsgraph, result, backend=self.backend, geometry=self.geometry, lmax_reason=self.lmax_reason)
+            storage = store(
+                obj,
+                self.depsgraph,
+                result,
+                backend=self.backend,
+                geometry=self.geometry,
+                lmax_reason=self.lmax_reason,
+            )
             report_objects[result.name] = {
                 "mode": result.mode,
                 "lmax": result.lmax,

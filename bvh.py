@@ -63,7 +63,9 @@ class BVHOccluder:
         o = np.asarray(origins, dtype=np.float64)
         d = np.asarray(directions, dtype=np.float64)
         if o.ndim != 2 or o.shape[1] != 3 or o.shape != d.shape:
-            raise ValueError(f"origins and directions must both have shape (N, 3), got {o.shape} and {d.shape}")
+            raise ValueError(
+                f"origins and directions must both have shape (N, 3), got {o.shape} and {d.shape}"
+            )
         prim = np.full(len(o), -1, dtype=np.int64)
         points = np.zeros((len(o), 3))
         cast = self._tree.ray_cast

@@ -38,10 +38,16 @@ class PRT_PG_object(bpy.types.PropertyGroup):
     is_baked: bpy.props.BoolProperty(name="Baked", description="The object has PRT transfer", default=False)
     baked_mode: bpy.props.StringProperty(name="Mode", description="Transfer mode of the last bake")
     baked_lmax: bpy.props.IntProperty(name="lmax", description="Highest SH band of the last bake", min=0)
-    baked_samples: bpy.props.IntProperty(name="Samples", description="Rays per vertex of the last bake", min=0)
-    baked_bounces: bpy.props.IntProperty(name="Bounces", description="Interreflection bounces of the last bake", min=0)
+    baked_samples: bpy.props.IntProperty(
+        name="Samples", description="Rays per vertex of the last bake", min=0
+    )
+    baked_bounces: bpy.props.IntProperty(
+        name="Bounces", description="Interreflection bounces of the last bake", min=0
+    )
     baked_backend: bpy.props.StringProperty(name="Backend", description="Ray backend of the last bake")
-    baked_colored: bpy.props.BoolProperty(name="Per Channel", description="Transfer is stored per colour channel")
+    baked_colored: bpy.props.BoolProperty(
+        name="Per Channel", description="Transfer is stored per colour channel"
+    )
     baked_storage: bpy.props.StringProperty(
         name="Storage", description="MESH: on the object's mesh; COMPANION: on the transfer mesh"
     )

@@ -235,7 +235,8 @@ def interreflected_transfer(
     transfer : (P, (lmax + 1) ** 2, 3) ndarray of float32
         Per colour channel (bounces between coloured surfaces make it colour-dependent).
     bounce_energy : list of float
-        L2 norm of each bounce's contribution relative to bounce 0 (entry 0 is 1.0).
+        L2 norm of each bounce's contribution relative to bounce 0, over all channels (entry 0
+        is 1.0).
     """
     p = np.asarray(points, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
@@ -254,6 +255,7 @@ def interreflected_transfer(
         offset = default_offset(p[valid]) if valid.any() else 1e-12
     a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
     face_normal = np.cross(b - a, c - a)
+    rho_pi = rho / math.pi
 
     sets = sample_sets(samples, n_sets, seed)
     sets32 = sets.astype(np.float32)
@@ -281,11 +283,20 @@ def interreflected_transfer(
         weights = np.where(upper, cosines, 0.0)
         weights.reshape(-1)[flat[hit]] = 0.0
         t0[idx] = weight * (weights @ bases[k])
-        # Hit records for the bounces: receiving vertex, hit triangle, barycentrics, cosine weight.
+        # Gathering entries for the bounces (receiver, corner vertex, weight per channel), merged
+        # here per batch: each receiver belongs to exactly one batch.
         front = hit.copy()
         front[hit] = np.einsum("ij,ij->i", ray_dirs[hit], face_normal[prim[hit]]) < 0.0
-        rows = flat[front] // directions.shape[0]
-        return idx[rows], prim[front], u[front], v[front], weight * cosines.reshape(-1)[flat[front]]
+        local = flat[front] // directions.shape[0]
+        tri = prim[front]
+        bary = np.stack([1.0 - u[front] - v[front], u[front], v[front]], axis=1)
+        coef = weight * cosines.reshape(-1)[flat[front]]
+        key = np.repeat(local, 3) * len(p) + tris[tri].reshape(-1)
+        vals = (coef[:, None, None] * bary[:, :, None] * rho_pi[tri][:, None, :]).reshape(-1, 3)
+        key, inverse = np.unique(key, return_inverse=True)
+        merged = np.zeros((len(key), 3))
+        np.add.at(merged, inverse.reshape(-1), vals) if len(vals) else None
+        return idx[key // len(p)], key % len(p), merged
 
     workers = max(1, threads or os.cpu_count() or 1)
     records = []
@@ -297,39 +308,43 @@ def interreflected_transfer(
             if progress is not None and progress(done, len(p)):
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise KeyboardInterrupt("bake cancelled")
-    receiver = np.concatenate([r[0] for r in records]) if records else np.zeros(0, dtype=np.int64)
-    hit_tri = np.concatenate([r[1] for r in records]) if records else np.zeros(0, dtype=np.int64)
-    bu = np.concatenate([r[2] for r in records]) if records else np.zeros(0)
-    bv = np.concatenate([r[3] for r in records]) if records else np.zeros(0)
-    coef = np.concatenate([r[4] for r in records]) if records else np.zeros(0)
-    order = np.argsort(receiver, kind="stable")
-    receiver, hit_tri, bu, bv, coef = receiver[order], hit_tri[order], bu[order], bv[order], coef[order]
-    corners = tris[hit_tri]  # (H, 3)
-    bary = np.stack([1.0 - bu - bv, bu, bv], axis=1)  # (H, 3)
-    gain = coef[:, None] * rho[hit_tri] / math.pi  # (H, 3 channels)
+    rows = np.concatenate([r[0] for r in records]) if records else np.zeros(0, dtype=np.int64)
+    cols = np.concatenate([r[1] for r in records]) if records else np.zeros(0, dtype=np.int64)
+    vals = np.concatenate([r[2] for r in records]) if records else np.zeros((0, 3))
+    row_starts = (
+        np.flatnonzero(np.concatenate([[True], rows[1:] != rows[:-1]]))
+        if len(rows)
+        else np.zeros(0, dtype=np.int64)
+    )
+    grey = bool(np.all(rho == rho[:, :1]))  # one channel suffices when no surface is coloured
 
-    total = np.repeat(t0[:, :, None], 3, axis=2)
-    previous = total.copy()
-    base = float(np.linalg.norm(t0)) or 1.0
-    gathered = float(np.linalg.norm(total))
+    channels = 1 if grey else 3
+    total = np.repeat(t0[:, :, None], channels, axis=2)
+    previous = total.astype(np.float32)
+    vals32 = vals[:, :channels].astype(np.float32)
+    base = float(np.linalg.norm(total)) or 1.0  # bounce 0 over the same channels
+    gathered = base
     energies = [1.0]
     limit = max_bounces if bounces is None else bounces
-    step = 20_000  # hit records per batch: (step, n, 3) float64 temporaries stay small
+    step = 200_000  # entries per batch: (step, n, channels) float32 temporaries stay near 60 MB
     for _ in range(limit):
-        if len(receiver) == 0:
+        if len(rows) == 0:
             break
         current = np.zeros_like(total)
-        for lo in range(0, len(receiver), step):
-            hi = min(lo + step, len(receiver))
-            # Interpolated previous-bounce transfer at each hit, times the gain: (h, n, 3).
-            contrib = np.einsum("hk,hkjc->hjc", bary[lo:hi], previous[corners[lo:hi]]) * gain[lo:hi, None, :]
-            uniq, first = np.unique(receiver[lo:hi], return_index=True)  # receivers are sorted
-            current[uniq] += np.add.reduceat(contrib, first, axis=0)
+        for lo in range(0, len(rows), step):
+            hi = min(lo + step, len(rows))
+            contrib = previous[cols[lo:hi]] * vals32[lo:hi, None, :]  # (h, n, channels)
+            seg = row_starts[(row_starts >= lo) & (row_starts < hi)]
+            if len(seg) == 0 or seg[0] != lo:
+                seg = np.concatenate([[lo], seg])
+            current[rows[seg]] += np.add.reduceat(contrib, seg - lo, axis=0)
         added = float(np.linalg.norm(current))
         energies.append(added / base)
         total += current
-        previous = current
+        previous = current.astype(np.float32)
         if bounces is None and added < bounce_threshold * gathered:
             break
         gathered = float(np.linalg.norm(total))
+    if grey:
+        total = np.repeat(total, 3, axis=2)
     return total.astype(np.float32), energies

@@ -29,7 +29,9 @@ ROTATIONS = (0.0, 1.0)
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--hdri", nargs="*", default=list(HDRIS))
     args = parser.parse_args(argv)

@@ -27,7 +27,9 @@ def suzanne_on_plane(bpy, *, albedo=(0.8, 0.8, 0.8), subdivisions: int = 2):
     bpy.ops.object.mode_set(mode="EDIT")
     bpy.ops.mesh.subdivide(number_cuts=15)
     bpy.ops.object.mode_set(mode="OBJECT")
-    bpy.ops.mesh.primitive_monkey_add(location=(0.0, 0.0, 0.72), rotation=(math.radians(-20), 0.0, math.radians(25)))
+    bpy.ops.mesh.primitive_monkey_add(
+        location=(0.0, 0.0, 0.72), rotation=(math.radians(-20), 0.0, math.radians(25))
+    )
     monkey = bpy.context.object
     monkey.name = "Suzanne"
     if subdivisions:
