@@ -61,9 +61,15 @@ class SceneGeometry:
 
 
 def _digest(*arrays) -> str:
+    """Fingerprint of arrays; floats are quantized to about 1e-6 of their magnitude, so that
+    moving something and moving it back (float round-off) does not count as a change."""
     h = hashlib.blake2b(digest_size=16)
     for a in arrays:
-        h.update(np.ascontiguousarray(a, dtype=np.float32 if a.dtype.kind == "f" else np.int64).tobytes())
+        if a.dtype.kind == "f":
+            peak = float(np.abs(a).max()) if a.size else 0.0
+            unit = 2.0 ** (math.floor(math.log2(peak)) - 20) if peak > 0 else 1.0
+            a = np.round(np.nan_to_num(a) / unit).astype(np.int64)
+        h.update(np.ascontiguousarray(a, dtype=np.int64).tobytes())
     return h.hexdigest()
 
 
@@ -71,7 +77,11 @@ def material_albedo(material, warnings: list) -> tuple[float, float, float]:
     """Linear RGB albedo of a material (see the module docstring)."""
     if material is None:
         return DEFAULT_ALBEDO
-    tree = material.node_tree if getattr(material, "use_nodes", True) else None
+    import bpy
+
+    # Before 5.0 a material may have a node tree that is switched off; from 5.0 nodes are always on.
+    legacy_off = bpy.app.version < (5, 0, 0) and not material.use_nodes
+    tree = None if legacy_off else material.node_tree
     if tree is not None:
         output = next((n for n in tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output), None)
         surface = output.inputs["Surface"] if output else None
@@ -430,7 +440,9 @@ class BakeJob:
     """One bake of several objects, split so that a modal operator can run the middle part in a
     worker thread. ``cancel()`` may be called from any thread."""
 
-    def __init__(self, context, objects, *, mode, lmax, samples, bounces, backend, threads=None):
+    def __init__(
+        self, context, objects, *, mode, lmax, samples, bounces, backend, threads=None, print_progress=False
+    ):
         import bpy
 
         from . import environment
@@ -483,6 +495,8 @@ class BakeJob:
         if empty:
             raise ValueError(f"object {empty[0]!r} has no vertices to bake")
         self._cancel = False
+        self._print_progress = print_progress
+        self._printed = -1
         self.done = 0
         self.total = sum(hi - lo for lo, hi in (self.geometry.ranges[n] for n in names))
         if mode == "INTERREFLECTED":
@@ -497,7 +511,21 @@ class BakeJob:
 
     def _progress(self, done, total):
         self.done = done if self.mode == "INTERREFLECTED" else self._base + done
+        if self._print_progress:
+            tenth = int(10 * self.done / max(1, self.total))
+            if tenth > self._printed:
+                self._printed = tenth
+                print(f"PRT: {self.status_line()}", flush=True)
         return self._cancel
+
+    def status_line(self) -> str:
+        """``'PRT bake: 45%, about 12 s left (Esc to cancel)'``."""
+        fraction = self.done / max(1, self.total)
+        if not self.started or fraction <= 0:
+            return "PRT bake: starting (Esc to cancel)"
+        elapsed = time.perf_counter() - self.started
+        left = elapsed * (1 - fraction) / fraction
+        return f"PRT bake: {100 * fraction:.0f}%, about {left:.0f} s left (Esc to cancel)"
 
     def run(self) -> None:
         """The expensive part (engine only; safe in a worker thread). Sets ``results`` or ``error``."""

@@ -18,6 +18,36 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         ],
         default="AUTO",
     )
+    bake_mode: bpy.props.EnumProperty(
+        name="Mode",
+        description="Light transport baked into the transfer",
+        items=[
+            ("UNSHADOWED", "Unshadowed", "Clamped cosine only (closed form, no rays)"),
+            ("SHADOWED", "Shadowed", "Visibility times cosine: shadows from every visible mesh"),
+            (
+                "INTERREFLECTED",
+                "Interreflected",
+                "Shadowed plus diffuse bounces between surfaces (per colour channel)",
+            ),
+        ],
+        default="SHADOWED",
+    )
+    bake_auto_lmax: bpy.props.BoolProperty(
+        name="Auto lmax",
+        description="Choose the SH band count from the World's environment (2% irradiance error)",
+        default=True,
+    )
+    bake_lmax: bpy.props.IntProperty(name="lmax", description="Highest SH band", default=4, min=0, max=30)
+    bake_samples: bpy.props.IntProperty(
+        name="Samples", description="Rays per vertex", default=1024, min=1, soft_max=16384
+    )
+    bake_bounces: bpy.props.IntProperty(
+        name="Bounces",
+        description="Interreflection bounces; 0 stops automatically once a bounce adds less than 1% of the light",
+        default=0,
+        min=0,
+        max=16,
+    )
     exposure: bpy.props.FloatProperty(
         name="Exposure",
         description="Exposure of PRT-drawn images in stops",

@@ -48,5 +48,111 @@ class PRT_OT_render_preview(bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
-_classes = (PRT_OT_system_info, PRT_OT_render_preview)
+class PRT_OT_bake(bpy.types.Operator):
+    """Bake PRT transfer for the selected (or all) mesh objects with the scene's PRT bake settings"""
+
+    bl_idname = "prt.bake"
+    bl_label = "Bake PRT Transfer"
+    bl_options = {"REGISTER", "UNDO"}
+
+    target: bpy.props.EnumProperty(
+        name="Objects",
+        items=[
+            ("SELECTED", "Selected", "The selected mesh objects"),
+            ("ALL", "All", "Every visible mesh object"),
+        ],
+        default="SELECTED",
+    )
+
+    _job = None
+    _thread = None
+    _timer = None
+
+    def _objects(self, context):
+        if self.target == "ALL":
+            return [
+                o.name
+                for o in context.view_layer.objects
+                if o.type == "MESH" and o.visible_get() and o.prt.use_prt
+            ]
+        return [o.name for o in context.selected_objects]
+
+    def _make_job(self, context):
+        from .. import baking
+
+        settings = context.scene.prt
+        return baking.BakeJob(
+            context,
+            self._objects(context),
+            mode=settings.bake_mode,
+            lmax=None if settings.bake_auto_lmax else settings.bake_lmax,
+            samples=settings.bake_samples,
+            bounces=settings.bake_bounces,
+            backend=settings.ray_backend,
+            print_progress=bpy.app.background,
+        )
+
+    def _finish(self, context, job):
+        try:
+            report = job.finish(context)
+        except KeyboardInterrupt:
+            self.report({"WARNING"}, "PRT: bake cancelled; nothing was changed")
+            return {"CANCELLED"}
+        except (RuntimeError, ValueError) as exc:
+            self.report({"ERROR"}, f"PRT: {exc}")
+            return {"CANCELLED"}
+        for warning in report["warnings"]:
+            self.report({"WARNING"}, f"PRT: {warning}")
+        self.report(
+            {"INFO"},
+            f"PRT: baked {len(report['objects'])} object(s), {report['mode'].lower()}, lmax {report['lmax']}, "
+            f"{report['rays'] / 1e6:.1f} M rays in {report['time_s']:.1f} s",
+        )
+        return {"FINISHED"}
+
+    def execute(self, context):
+        """Synchronous bake (scripts, background mode)."""
+        try:
+            job = self._make_job(context)
+        except (RuntimeError, ValueError) as exc:
+            self.report({"ERROR"}, f"PRT: {exc}")
+            return {"CANCELLED"}
+        job.run()
+        return self._finish(context, job)
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        import threading
+
+        try:
+            self._job = self._make_job(context)
+        except (RuntimeError, ValueError) as exc:
+            self.report({"ERROR"}, f"PRT: {exc}")
+            return {"CANCELLED"}
+        self._thread = threading.Thread(target=self._job.run, name="PRT bake", daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        wm.progress_begin(0, max(1, self._job.total))
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == "ESC":
+            job.cancel()
+        if event.type == "TIMER":
+            wm = context.window_manager
+            wm.progress_update(job.done)
+            context.workspace.status_text_set(job.status_line())
+            if not self._thread.is_alive():
+                wm.event_timer_remove(self._timer)
+                wm.progress_end()
+                context.workspace.status_text_set(None)
+                return self._finish(context, job)
+        return {"RUNNING_MODAL"}  # the scene must not change under a running bake
+
+
+_classes = (PRT_OT_system_info, PRT_OT_render_preview, PRT_OT_bake)
 register, unregister = bpy.utils.register_classes_factory(_classes)

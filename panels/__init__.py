@@ -27,5 +27,68 @@ class PRT_PT_system(bpy.types.Panel):
         layout.operator("prt.system_info", icon="QUESTION")
 
 
-_classes = (PRT_PT_system,)
-register, unregister = bpy.utils.register_classes_factory(_classes)
+_status_cache: dict = {}
+
+
+@bpy.app.handlers.persistent
+def _forget_status(*_args):
+    _status_cache.clear()
+
+
+def object_status(context, obj) -> tuple[str, str]:
+    """Bake status of an object for the UI, cached until the depsgraph changes."""
+    from .. import baking
+
+    if obj.name not in _status_cache:
+        _status_cache[obj.name] = baking.status(obj, context.evaluated_depsgraph_get())
+    return _status_cache[obj.name]
+
+
+class PRT_PT_bake(bpy.types.Panel):
+    """Bake PRT transfer"""
+
+    bl_idname = "PRT_PT_bake"
+    bl_label = "Bake"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "PRT"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.prt
+        layout.prop(settings, "bake_mode")
+        row = layout.row(align=True)
+        row.prop(settings, "bake_auto_lmax")
+        sub = row.row(align=True)
+        sub.enabled = not settings.bake_auto_lmax
+        sub.prop(settings, "bake_lmax")
+        layout.prop(settings, "bake_samples")
+        if settings.bake_mode == "INTERREFLECTED":
+            layout.prop(settings, "bake_bounces")
+        row = layout.row(align=True)
+        row.operator("prt.bake", text="Bake Selected").target = "SELECTED"
+        row.operator("prt.bake", text="Bake All").target = "ALL"
+        obj = context.active_object
+        if obj is not None and obj.type == "MESH":
+            state, reason = object_status(context, obj)
+            icon = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}[state]
+            layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()}", icon=icon)
+            layout.label(text=reason)
+
+
+_classes = (PRT_PT_system, PRT_PT_bake)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(_classes)
+
+
+def register():
+    _register_classes()
+    bpy.app.handlers.depsgraph_update_post.append(_forget_status)
+    bpy.app.handlers.load_post.append(_forget_status)
+
+
+def unregister():
+    for handlers in (bpy.app.handlers.depsgraph_update_post, bpy.app.handlers.load_post):
+        while _forget_status in handlers:
+            handlers.remove(_forget_status)
+    _status_cache.clear()
+    _unregister_classes()

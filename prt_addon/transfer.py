@@ -48,9 +48,18 @@ Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def unshadowed_exact(normals, lmax: int) -> np.ndarray:
-    """Closed-form unshadowed transfer ``A_l Y_lm(n)`` (Funk-Hecke), ``(V, (lmax + 1) ** 2)`` float64."""
-    ls, _ = sh.degrees_orders(lmax)
-    return sh.evaluate_basis(normals, lmax) * sh.clamped_cosine_zonal(lmax)[ls][None, :]
+    """Closed-form unshadowed transfer ``A_l Y_lm(n)`` (Funk-Hecke), ``(V, (lmax + 1) ** 2)`` float64.
+
+    Zero or non-finite normals (loose vertices) give a zero transfer vector.
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    norms = np.linalg.norm(n, axis=1) if n.ndim == 2 else np.zeros(0)
+    valid = np.isfinite(norms) & (norms > 1e-20)
+    out = np.zeros((len(n), sh.n_coeffs(lmax)))
+    if valid.any():
+        ls, _ = sh.degrees_orders(lmax)
+        out[valid] = sh.evaluate_basis(n[valid], lmax) * sh.clamped_cosine_zonal(lmax)[ls][None, :]
+    return out
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:

@@ -4,7 +4,7 @@ import blender_session
 import bpy
 import pytest
 
-OPERATORS = ("system_info", "render_preview")
+OPERATORS = ("system_info", "render_preview", "bake")
 
 
 def our_handlers(module_prefix):
@@ -33,7 +33,7 @@ def test_operators_and_settings_exist(empty_scene, addon):
     assert isinstance(empty_scene.prt.ray_backend, str)
     obj = bpy.data.objects.new("Empty", None)
     assert obj.prt.use_prt is True
-    assert "PRT_PT_system" in dir(bpy.types)
+    assert "PRT_PT_system" in dir(bpy.types) and "PRT_PT_bake" in dir(bpy.types)
 
 
 def test_register_unregister_twice_leaves_nothing(addon):
@@ -47,7 +47,11 @@ def test_register_unregister_twice_leaves_nothing(addon):
         assert not hasattr(bpy.ops.prt, "system_info") or "system_info" not in dir(bpy.ops.prt)
         blender_session.enable(module)
         assert our_classes() != []
-        assert our_handlers(module) == ["load_pre:_free_gpu_resources"]
+        assert sorted(our_handlers(module)) == [
+            "depsgraph_update_post:_forget_status",
+            "load_post:_forget_status",
+            "load_pre:_free_gpu_resources",
+        ]
     shaders = __import__(module + ".gpu_shaders.shaders", fromlist=["x"])
     blender_session.disable(module)
     assert shaders.cached_names() == []

@@ -71,7 +71,7 @@ def cycles_diffuse_bake(hdri_path, mapping_z, samples=48):
     sphere.data.color_attributes.active_color = attribute
 
     world = bpy.data.worlds.new("env")
-    if not world.use_nodes:  # always true from Blender 5.0; the property goes away in 6.0
+    if bpy.app.version < (5, 0, 0):  # always on from Blender 5.0; the property goes away in 6.0
         world.use_nodes = True
     nodes, links = world.node_tree.nodes, world.node_tree.links
     texcoord = nodes.new("ShaderNodeTexCoord")

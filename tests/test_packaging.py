@@ -105,7 +105,7 @@ blender_session.prepare_environment()
 import bpy
 module = blender_session.install_zip(__ZIP__)
 result = {"module": module,
-          "ops": sorted(n for n in ("system_info", "render_preview") if n in dir(bpy.ops.prt)),
+          "ops": sorted(n for n in ("system_info", "render_preview", "bake") if n in dir(bpy.ops.prt)),
           "scene_prt": hasattr(bpy.types.Scene, "prt"), "object_prt": hasattr(bpy.types.Object, "prt"),
           "backend": bpy.context.scene.prt.ray_backend}
 api = blender_session.addon_module(module + ".api")
@@ -125,7 +125,7 @@ def test_linux_zip_installs_enables_and_disables(built_zips, gpu_backend):
     zip_path = next(p for name, p in built_zips.items() if name.endswith("linux_x64.zip"))
     result = run_python(INSTALL.replace("__ZIP__", repr(zip_path)))
     assert result["module"] == "bl_ext.prt_installed.prt"
-    assert result["ops"] == ["render_preview", "system_info"]
+    assert result["ops"] == ["bake", "render_preview", "system_info"]
     assert result["scene_prt"] and result["object_prt"]
     assert result["backend"] == "AUTO"
     assert result["ray_backend"] == "EMBREE"  # from the bundled embreex wheel

@@ -7,7 +7,7 @@ import math
 
 def principled(bpy, name: str, color) -> object:
     material = bpy.data.materials.new(name)
-    if not material.use_nodes:  # nodes are the default from Blender 5.0
+    if bpy.app.version < (5, 0, 0):  # nodes are always on from Blender 5.0
         material.use_nodes = True
     bsdf = material.node_tree.nodes.get("Principled BSDF")
     bsdf.inputs["Base Color"].default_value = (*color, 1.0)
@@ -47,7 +47,7 @@ def suzanne_on_plane(bpy, *, albedo=(0.8, 0.8, 0.8), subdivisions: int = 2):
 def environment_world(bpy, hdri_path: str, *, rotation_z: float = 0.0, strength: float = 1.0):
     """A World with Texture Coordinate > Mapping (Z rotation) > Environment Texture > Background."""
     world = bpy.data.worlds.new("PRT environment")
-    if not world.use_nodes:
+    if bpy.app.version < (5, 0, 0):
         world.use_nodes = True
     nodes, links = world.node_tree.nodes, world.node_tree.links
     texcoord = nodes.new("ShaderNodeTexCoord")

@@ -1,0 +1,285 @@
+"""Baking transfer in Blender: storage, staleness, modifiers, duplicates, cancel, undo, hard cases."""
+
+import importlib
+import math
+
+import bpy
+import numpy as np
+import pytest
+import scenes
+from helpers import bundled_hdris
+
+
+@pytest.fixture
+def api(addon):
+    return importlib.import_module(addon.__name__ + ".api")
+
+
+@pytest.fixture
+def baking(addon):
+    return importlib.import_module(addon.__name__ + ".baking")
+
+
+@pytest.fixture
+def small_scene(empty_scene):
+    monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    return monkey, plane
+
+
+def attributes(obj_or_mesh):
+    mesh = obj_or_mesh.data if hasattr(obj_or_mesh, "data") else obj_or_mesh
+    return sorted(a.name for a in mesh.attributes if a.name.startswith("prt_"))
+
+
+def test_shadowed_bake_writes_attributes_and_relights(api, small_scene):
+    monkey, plane = small_scene
+    report = api.bake([monkey], mode="SHADOWED", lmax=4, samples=128)
+    obj = bpy.data.objects[monkey]
+    assert report["objects"][monkey]["storage"] == "MESH"
+    assert report["rays"] > 0.4 * 128 * len(obj.data.vertices) and report["rays_per_second"] > 0
+    assert report["lmax"] == 4 and report["lmax_reason"] == "set by the user"
+    assert attributes(obj) == ["prt_T0", "prt_T1"]  # 25 coefficients in two FLOAT4X4
+    assert obj.data.attributes["prt_T0"].data_type == "FLOAT4X4"
+    assert obj.data.attributes["prt_T0"].domain == "POINT"
+    assert obj.prt.is_baked and obj.prt.baked_mode == "SHADOWED" and obj.prt.baked_lmax == 4
+    assert api.bake_status(monkey)[0] == "BAKED"
+    radiance = api.relight(monkey)
+    assert radiance.shape == (len(obj.data.vertices), 3) and radiance.dtype == np.float32
+    assert np.isfinite(radiance).all() and (radiance >= 0).all() and radiance.max() > 0.1
+
+
+def test_automatic_lmax_follows_the_world(api, small_scene):
+    monkey, _ = small_scene
+    report = api.bake([monkey], mode="UNSHADOWED", samples=16)
+    assert report["lmax_reason"].startswith("chosen for forest.exr")
+    assert 2 <= report["lmax"] <= 10 and report["rays"] == 0
+
+
+def test_contact_shadow_on_the_plane(api, small_scene, baking):
+    monkey, plane = small_scene
+    api.bake([plane], mode="SHADOWED", lmax=2, samples=256)
+    obj = bpy.data.objects[plane]
+    radiance = api.relight(plane).mean(axis=1)
+    co = np.array([v.co[:] for v in obj.data.vertices])
+    near = np.linalg.norm(co[:, :2], axis=1) < 0.4
+    far = np.linalg.norm(co[:, :2], axis=1) > 3.0
+    assert radiance[near].mean() < 0.6 * radiance[far].mean()
+
+
+def test_stale_after_moving_the_object_or_an_occluder(api, small_scene):
+    monkey, plane = small_scene
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=64)
+    bpy.data.objects[plane].location.z -= 0.3
+    state, reason = api.bake_status(monkey)
+    assert state == "STALE" and "occluders" in reason
+    bpy.data.objects[plane].location.z += 0.3
+    assert api.bake_status(monkey)[0] == "BAKED"
+    bpy.data.objects[monkey].rotation_euler.z += 0.5
+    state, reason = api.bake_status(monkey)
+    assert state == "STALE" and "geometry or transform" in reason
+    api.bake([monkey], mode="UNSHADOWED", lmax=2, samples=1)
+    bpy.data.objects[plane].location.z -= 0.3
+    assert api.bake_status(monkey)[0] == "BAKED"  # unshadowed transfer ignores occluders
+
+
+def test_modifier_objects_use_a_companion_mesh_that_survives_save_and_reload(api, small_scene, tmp_path):
+    monkey, _ = small_scene
+    obj = bpy.data.objects[monkey]
+    obj.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    report = api.bake([monkey], mode="SHADOWED", lmax=2, samples=64)
+    assert report["objects"][monkey]["storage"] == "COMPANION"
+    evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    n_eval = len(evaluated.vertices)
+    obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh_clear()
+    assert n_eval > len(obj.data.vertices)
+    assert obj.prt.transfer_mesh is not None and attributes(obj.prt.transfer_mesh) == ["prt_T0"]
+    assert attributes(obj) == []  # the original mesh is untouched
+    before = api.relight(monkey)
+    assert before.shape == (n_eval, 3)
+    path = str(tmp_path / "baked.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert api.bake_status(monkey)[0] == "BAKED"
+    np.testing.assert_array_equal(api.relight(monkey), before)
+
+
+def test_linked_duplicates_keep_their_own_transfer(api, small_scene):
+    monkey, plane = small_scene
+    original = bpy.data.objects[monkey]
+    twin = original.copy()  # shares the mesh
+    twin.name = "Twin"
+    twin.location = (2.5, 2.5, 0.72)
+    bpy.context.scene.collection.objects.link(twin)
+    # a roof over the twin only
+    bpy.ops.mesh.primitive_plane_add(size=4.0, location=(2.5, 2.5, 1.6))
+    report = api.bake([monkey, "Twin"], mode="SHADOWED", lmax=2, samples=128)
+    assert report["objects"][monkey]["storage"] == report["objects"]["Twin"]["storage"] == "COMPANION"
+    a, b = api.relight(monkey), api.relight("Twin")
+    assert a.shape == b.shape and a.mean() > 1.5 * b.mean()  # the roof darkens the twin
+    assert attributes(original.data) == []
+
+
+def test_cancel_and_failure_leave_every_mesh_as_it_was(api, small_scene, baking, monkeypatch):
+    monkey, plane = small_scene
+    api.bake([plane], mode="SHADOWED", lmax=2, samples=32)
+    plane_before = np.empty(len(bpy.data.objects[plane].data.vertices) * 16, dtype=np.float32)
+    bpy.data.objects[plane].data.attributes["prt_T0"].data.foreach_get("value", plane_before)
+    job = baking.BakeJob(
+        bpy.context, [monkey, plane], mode="SHADOWED", lmax=4, samples=64, bounces=0, backend="AUTO"
+    )
+    job.cancel()
+    job.run()
+    with pytest.raises(KeyboardInterrupt, match="nothing was changed"):
+        job.finish(bpy.context)
+    assert attributes(bpy.data.objects[monkey]) == [] and not bpy.data.objects[monkey].prt.is_baked
+    after = np.empty_like(plane_before)
+    bpy.data.objects[plane].data.attributes["prt_T0"].data.foreach_get("value", after)
+    np.testing.assert_array_equal(after, plane_before)
+    assert bpy.data.objects[plane].prt.baked_lmax == 2
+
+    def broken(*args, **kwargs):
+        raise MemoryError("simulated")
+
+    monkeypatch.setattr(baking.transfer, "transfer_vectors", broken)
+    with pytest.raises(RuntimeError, match="bake failed, nothing was changed: MemoryError: simulated"):
+        api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    assert attributes(bpy.data.objects[monkey]) == []
+
+
+def test_operator_bakes_selected_in_one_undoable_step(small_scene):
+    """Undo itself needs a window (``ed.undo`` cannot run in background Blender); what makes it
+    work is that the whole bake is one operator with the UNDO flag that only changes ID data."""
+    monkey, plane = small_scene
+    settings = bpy.context.scene.prt
+    settings.bake_auto_lmax = False
+    settings.bake_lmax = 2
+    settings.bake_samples = 32
+    bpy.ops.object.select_all(action="DESELECT")
+    bpy.data.objects[monkey].select_set(True)
+    assert {"REGISTER", "UNDO"} <= set(bpy.types.PRT_OT_bake.bl_options)
+    assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
+    assert attributes(bpy.data.objects[monkey]) == ["prt_T0"]
+    assert attributes(bpy.data.objects[plane]) == []
+    assert bpy.ops.prt.bake(target="ALL") == {"FINISHED"}
+    assert attributes(bpy.data.objects[plane]) == ["prt_T0"]
+    bpy.ops.object.select_all(action="DESELECT")
+    with pytest.raises(RuntimeError, match="no objects to bake"):
+        bpy.ops.prt.bake(target="SELECTED")  # an ERROR report raises in background mode
+
+
+def test_bad_objects_are_clear_errors(api, small_scene):
+    monkey, _ = small_scene
+    bpy.ops.object.camera_add()
+    camera = bpy.context.object.name
+    with pytest.raises(ValueError, match=f"object '{camera}' is a camera, not a mesh"):
+        api.bake([monkey, camera], samples=8)
+    with pytest.raises(ValueError, match="no object named 'Nope'"):
+        api.bake(["Nope"], samples=8)
+    bpy.data.objects[monkey].hide_set(True)
+    with pytest.raises(ValueError, match="is hidden"):
+        api.bake([monkey], samples=8)
+    bpy.data.objects[monkey].hide_set(False)
+    empty = bpy.data.objects.new("Empty mesh", bpy.data.meshes.new("empty"))
+    bpy.context.scene.collection.objects.link(empty)
+    with pytest.raises(ValueError, match="'Empty mesh' has no vertices"):
+        api.bake(["Empty mesh"], samples=8)
+    with pytest.raises(ValueError, match="bounces > 0 needs mode='INTERREFLECTED'"):
+        api.bake([monkey], bounces=2, samples=8)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        api.bake([monkey], mode="GLOSSY", samples=8)
+    assert attributes(bpy.data.objects[monkey]) == []
+
+
+def test_hard_meshes_never_get_nan(api, empty_scene):
+    verts = [
+        (0, 0, 0),
+        (1, 0, 0),
+        (0, 1, 0),
+        (2, 0, 0),
+        (3, 0, 0),
+        (4, 0, 0),
+        (0, 0, 0.0),
+        (5, 5, 5),
+        (6, 6, 6),
+    ]
+    faces = [
+        (0, 1, 2),
+        (3, 4, 5),
+        (0, 1, 6),
+    ]  # a triangle, a collinear (zero-area) one, a sliver on a repeated point
+    mesh = bpy.data.meshes.new("hard")
+    mesh.from_pydata(verts, [], faces)  # vertices 7 and 8 are loose
+    obj = bpy.data.objects.new("Hard", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    # an inside-out closed cube next to it
+    bpy.ops.mesh.primitive_cube_add(location=(0, 3, 0))
+    cube = bpy.context.object
+    cube.data.flip_normals() if hasattr(cube.data, "flip_normals") else None
+    for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
+        api.bake(["Hard", cube.name], mode=mode, lmax=2, samples=32)
+        for name in ("Hard", cube.name):
+            radiance = api.relight(name, environment=bundled_hdris()["courtyard"])
+            assert np.isfinite(radiance).all(), (mode, name)
+            values = np.empty(len(bpy.data.objects[name].data.vertices) * 16, dtype=np.float32)
+            prefix = "prt_R0" if mode == "INTERREFLECTED" else "prt_T0"
+            bpy.data.objects[name].data.attributes[prefix].data.foreach_get("value", values)
+            assert np.isfinite(values).all()
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_tiny_and_huge_scenes_bake_the_same(api, empty_scene, scale):
+    monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=128)
+    reference = api.relight(monkey, environment=bundled_hdris()["forest"])
+    for name in (monkey, plane):
+        obj = bpy.data.objects[name]
+        obj.location = tuple(c * scale for c in obj.location)
+        obj.scale = (scale,) * 3
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=128)
+    scaled = api.relight(monkey, environment=bundled_hdris()["forest"])
+    assert np.abs(scaled - reference).mean() < 0.01 * reference.mean()
+
+
+def test_embree_and_bvh_bakes_agree(api, small_scene):
+    monkey, _ = small_scene
+    report = api.bake([monkey], mode="SHADOWED", lmax=2, samples=32, backend="EMBREE")
+    embree = api.relight(monkey)
+    report_bvh = api.bake([monkey], mode="SHADOWED", lmax=2, samples=32, backend="BVH")
+    bvh = api.relight(monkey)
+    assert report["backend"] == "EMBREE" and report_bvh["backend"] == "BVH"
+    assert np.abs(bvh - embree).max() < 0.02 * embree.max()
+    assert np.abs(bvh - embree).mean() < 1e-3 * embree.mean()
+
+
+def test_interreflection_bleeds_colour(api, small_scene):
+    monkey, plane = small_scene
+    red = scenes.principled(bpy, "Red", (0.9, 0.05, 0.05))
+    bpy.data.objects[plane].data.materials.clear()
+    bpy.data.objects[plane].data.materials.append(red)
+    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=128)
+    obj = bpy.data.objects[monkey]
+    assert obj.prt.baked_colored and attributes(obj) == ["prt_B0", "prt_G0", "prt_R0"]
+    assert report["objects"][monkey]["bounces"] >= 1
+    shadowed = api.bake([monkey], mode="SHADOWED", lmax=2, samples=128) and api.relight(monkey)
+    api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=128)
+    bounced = api.relight(monkey)
+    low = np.array([v.co.z for v in obj.data.vertices]) < np.percentile(
+        [v.co.z for v in obj.data.vertices], 20
+    )
+    gain = bounced[low].mean(axis=0) - shadowed[low].mean(axis=0)
+    assert gain[0] > 5 * max(gain[1], gain[2], 1e-6)  # the red floor lights the chin red
+
+
+def test_relight_rotation_follows_the_mapping_node(api, small_scene):
+    monkey, _ = small_scene
+    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    turned = api.relight(monkey, rotation=0.7)
+    world = bpy.context.scene.world
+    mapping = next(n for n in world.node_tree.nodes if n.type == "MAPPING")
+    mapping.inputs["Rotation"].default_value[2] = 0.7
+    np.testing.assert_allclose(api.relight(monkey), turned, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(api.relight(monkey, rotation=-0.7), turned)
+    mapping.inputs["Rotation"].default_value[2] = 0.0
+    full_turn = api.relight(monkey, rotation=2 * math.pi)
+    np.testing.assert_allclose(full_turn, api.relight(monkey), rtol=1e-5, atol=1e-6)
