@@ -70,7 +70,10 @@ def main(samples: int = 1024) -> None:
         "Relative RMSE / 99th percentile of per-vertex relative error, in %.",
         "",
         "Bake times here (lmax 8): "
-        + ", ".join(f"{mode.lower()} {seconds:.1f} s ({r['rays'] / 1e6:.1f} M rays)" for mode, (_, seconds, r) in baked.items())
+        + ", ".join(
+            f"{mode.lower()} {seconds:.1f} s ({r['rays'] / 1e6:.1f} M rays)"
+            for mode, (_, seconds, r) in baked.items()
+        )
         + ".",
         "",
         "| HDRI | rotation | mode | lmax 2 | lmax 4 | lmax 6 | lmax 8 |",

@@ -71,6 +71,14 @@ def main() -> None:
             lines.append(
                 f"| {lmax} | {threads} | {bake:.2f} | {n_rays:,} | {n_rays / bake / 1e6:.2f} | {n_rays / raw / 1e6:.2f} | {raw / bake:.2f} |"
             )
+    # The BVH fallback needs bpy's mathutils; measured when this runs inside Blender (./dev bench).
+    try:
+        import addon_utils  # noqa: F401  (only inside Blender)
+        import bvh_probe
+    except ImportError:
+        bvh_probe = None
+    if bvh_probe is not None:
+        lines += ["", bvh_probe.measure(vertices, triangles, points[:256], normals[:256], occluder)]
     print(write("transfer.md", "\n".join(lines) + "\n"))
 
 

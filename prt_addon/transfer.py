@@ -23,6 +23,7 @@ Embree), so it scales with the scene (tested at 1e-3 and 1e3 units).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from collections.abc import Callable
@@ -30,7 +31,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import sh, windowing
+from . import blas, sh, windowing
 
 __all__ = [
     "MODES",
@@ -169,17 +170,21 @@ def transfer_vectors(
         upper = cosines > 0.0
         weights = np.where(upper, cosines, 0.0)
         if mode == "SHADOWED":
-            flat = np.flatnonzero(upper)  # row-major: rays of vertex 0 first, then vertex 1, ...
+            rows, cols = np.nonzero(upper)  # row-major: rays of vertex 0 first, then vertex 1, ...
             starts = (p[idx] + offset * n[idx]).astype(np.float32)
             origins = np.repeat(starts, upper.sum(axis=1), axis=0)
-            hit = np.asarray(occluded(origins, directions32[flat % directions32.shape[0]]), dtype=bool)
-            weights.reshape(-1)[flat[hit]] = 0.0
+            hit = np.asarray(occluded(origins, np.take(directions32, cols, axis=0)), dtype=bool)
+            weights[rows[hit], cols[hit]] = 0.0
         out[idx] = weight * (weights @ bases[k])
         return len(idx)
 
     workers = max(1, threads or os.cpu_count() or 1)
     done = 0
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    # OpenBLAS's own threads would compete with ours for the cores: one BLAS thread while we run.
+    with (
+        blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
+        ThreadPoolExecutor(max_workers=workers) as pool,
+    ):
         for count in pool.map(run, tasks):  # results arrive in order; progress after each batch
             done += count
             if progress is not None and progress(done, len(p)):
@@ -310,7 +315,10 @@ def interreflected_transfer(
     workers = max(1, threads or os.cpu_count() or 1)
     records = []
     done = 0
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    with (
+        blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
+        ThreadPoolExecutor(max_workers=workers) as pool,
+    ):
         for task, record in zip(tasks, pool.map(run, tasks), strict=True):
             records.append(record)
             done += len(task[1])

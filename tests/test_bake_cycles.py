@@ -68,4 +68,4 @@ def test_references_are_what_the_script_says():
             data = np.load(os.path.join(REFS, f"{name}_{rotation:.1f}.npz"))
             assert data["direct"].shape == data["full"].shape == (7958, 3)
             assert int(data["samples"]) >= 256
-            assert (data["full"].astype(np.float64).sum() > data["direct"].astype(np.float64).sum())
+            assert data["full"].astype(np.float64).sum() > data["direct"].astype(np.float64).sum()

@@ -253,3 +253,16 @@ def test_automatic_bounces_stop_when_a_bounce_adds_little():
     )
     assert len(more) > 2
     assert all(b < a for a, b in zip(more[1:], more[2:], strict=False))
+
+
+def test_blas_is_single_threaded_during_a_bake_and_restored_after():
+    from prt_addon import blas
+
+    before = blas.openblas_threads()
+    a = np.random.default_rng(0).normal(size=(300, 300))
+    expected = a @ a
+    with blas.single_threaded():
+        if before is not None:  # numpy uses OpenBLAS here (the pinned wheels do)
+            assert blas.openblas_threads() == 1
+        np.testing.assert_allclose(a @ a, expected, rtol=1e-12)
+    assert blas.openblas_threads() == before

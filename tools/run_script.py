@@ -29,6 +29,7 @@ def main() -> int:
     module = blender_session.enable_source_addon()
     print(f"run: {module} enabled; running {sys.argv[1]}", flush=True)
     sys.argv = sys.argv[1:]
+    sys.path.insert(0, os.path.dirname(script))  # as `python script.py` does
     runpy.run_path(script, run_name="__main__")
     return 0
 
