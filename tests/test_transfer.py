@@ -264,5 +264,5 @@ def test_blas_is_single_threaded_during_a_bake_and_restored_after():
     with blas.single_threaded():
         if before is not None:  # numpy uses OpenBLAS here (the pinned wheels do)
             assert blas.openblas_threads() == 1
-        np.testing.assert_allclose(a @ a, expected, rtol=1e-12)
+        np.testing.assert_allclose(a @ a, expected, rtol=0, atol=1e-10)  # summation order may differ
     assert blas.openblas_threads() == before
