@@ -172,6 +172,7 @@ def bake(
         bounces=bounces,
         backend=backend,
         threads=threads,
+        print_progress=bpy.app.background,
     )
     if bpy.app.background:
         print(

@@ -10,8 +10,9 @@ Storage (point domain, saved in the .blend, listed under Data > Attributes):
 - ``prt_T0``, ``prt_T1``, ...: ``FLOAT4X4`` attributes, 16 transfer coefficients each in flat SH
   index order (``l * (l + 1) + m``), zero-padded; ``ceil((lmax + 1)^2 / 16)`` of them. Scalar
   transfer (unshadowed, shadowed): albedo is applied when relighting.
-- ``prt_R0..``, ``prt_G0..``, ``prt_B0..``: the same per colour channel for interreflected
-  transfer (bounces between coloured surfaces make it colour-dependent).
+- ``prt_R0..``, ``prt_G0..``, ``prt_B0..``: the same per colour channel, for interreflected
+  transfer when bounces between coloured surfaces make it colour-dependent (with grey albedos
+  only, interreflected transfer is stored as scalar ``prt_T*`` too).
 
 Where: on the object's own mesh when the evaluated mesh has the same vertices (no modifier adds
 or removes any) and no other object uses that mesh; otherwise on a companion mesh
@@ -251,6 +252,8 @@ def compute(
             threads=threads,
         )
         seconds = time.perf_counter() - start
+        if np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2]):
+            full = full[:, :, 0]  # grey surfaces only: the transfer is the same for every channel
         for name in names:
             lo, hi = geometry.ranges[name]
             share = (hi - lo) / max(1, len(geometry.points))
@@ -515,7 +518,7 @@ class BakeJob:
             tenth = int(10 * self.done / max(1, self.total))
             if tenth > self._printed:
                 self._printed = tenth
-                print(f"PRT: {self.status_line()}", flush=True)
+                print(self.status_line(), flush=True)
         return self._cancel
 
     def status_line(self) -> str:

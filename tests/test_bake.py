@@ -222,8 +222,7 @@ def test_hard_meshes_never_get_nan(api, empty_scene):
             radiance = api.relight(name, environment=bundled_hdris()["courtyard"])
             assert np.isfinite(radiance).all(), (mode, name)
             values = np.empty(len(bpy.data.objects[name].data.vertices) * 16, dtype=np.float32)
-            prefix = "prt_R0" if mode == "INTERREFLECTED" else "prt_T0"
-            bpy.data.objects[name].data.attributes[prefix].data.foreach_get("value", values)
+            bpy.data.objects[name].data.attributes["prt_T0"].data.foreach_get("value", values)  # grey: scalar
             assert np.isfinite(values).all()
 
 
@@ -283,3 +282,44 @@ def test_relight_rotation_follows_the_mapping_node(api, small_scene):
     mapping.inputs["Rotation"].default_value[2] = 0.0
     full_turn = api.relight(monkey, rotation=2 * math.pi)
     np.testing.assert_allclose(full_turn, api.relight(monkey), rtol=1e-5, atol=1e-6)
+
+
+def test_grey_interreflection_is_stored_as_scalar(api, small_scene):
+    monkey, _ = small_scene
+    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=64)
+    obj = bpy.data.objects[monkey]
+    assert not obj.prt.baked_colored and attributes(obj) == ["prt_T0"]
+    assert report["objects"][monkey]["bounces"] >= 1 and report["objects"][monkey]["bounce_energy"][1] > 0.01
+
+
+def test_render_disabled_objects_do_not_occlude(api, small_scene):
+    monkey, plane = small_scene
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=128)
+    with_plane = api.relight(monkey)
+    bpy.data.objects[plane].hide_render = True
+    assert api.bake_status(monkey)[0] == "STALE"
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=128)
+    without = api.relight(monkey)
+    low = np.array([v.co.z for v in bpy.data.objects[monkey].data.vertices]) < -0.3
+    assert without[low].mean() > 1.08 * with_plane[low].mean()  # no floor: the chin sees the lower sky
+
+
+def test_textured_base_color_is_reported(api, small_scene):
+    monkey, plane = small_scene
+    material = bpy.data.objects[plane].data.materials[0].copy()
+    tree = material.node_tree
+    texture = tree.nodes.new("ShaderNodeTexChecker")
+    tree.links.new(texture.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
+    material.diffuse_color = (0.2, 0.4, 0.6, 1.0)
+    bpy.data.objects[plane].data.materials[0] = material
+    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32)
+    assert any("Base Color is textured; using its viewport display colour" in w for w in report["warnings"])
+    assert bpy.data.objects[monkey].prt.baked_colored  # the plane's display colour is not grey
+
+
+def test_background_bake_prints_progress(api, small_scene, capfd):
+    monkey, _ = small_scene
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=32)
+    out = capfd.readouterr().out
+    assert "PRT: baking 1 object(s), shadowed, lmax 2, 32 samples" in out
+    assert "PRT bake: 100%" in out
