@@ -95,6 +95,38 @@ def main(samples: int = 1024) -> None:
                 rmse, p99 = metrics(relight_truncated(values, coeffs, rotation, lmax, albedo), target)
                 cells.append(f"{100 * rmse:.1f} / {100 * p99:.0f}")
             lines.append(f"| {name} | {rotation:.1f} | {mode.lower()} | " + " | ".join(cells) + " |")
+    # Time to a given error: Cycles at fewer samples against the same reference, and PRT.
+    reference = np.load(os.path.join(REFS, "forest_0.0.npz"))["direct"].astype(np.float64)
+    scenes.environment_world(bpy, maps["forest"])
+    values, seconds, report = baked["SHADOWED"]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", envmap.EnvmapWarning)
+        coeffs = sh.project_equirect(envmap.load(maps["forest"]), 8)
+    prt_error = metrics(relight_truncated(values, coeffs, 0.0, 8, albedo), reference)[0]
+    start = time.perf_counter()
+    for _ in range(20):
+        api.relight(monkey)
+    relight_ms = (time.perf_counter() - start) / 20 * 1e3
+    lines += [
+        "",
+        "## Time to an error (forest, rotation 0, shadowed / Cycles DIRECT, against the reference above)",
+        "",
+        "| method | time, s | relative RMSE |",
+        "|---|---:|---:|",
+        f"| PRT bake, shadowed, lmax 8, {samples} rays per vertex | {seconds:.2f} | {100 * prt_error:.1f}% |",
+    ]
+    for cycles_samples in (16, 32, 64, 128):
+        start = time.perf_counter()
+        colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT"}, cycles_samples)
+        took = time.perf_counter() - start
+        lines.append(f"| Cycles vertex bake, {cycles_samples} samples | {took:.2f} | {100 * metrics(colors, reference)[0]:.1f}% |")
+    lines += [
+        "",
+        f"A new HDRI rotation: PRT `api.relight` {relight_ms:.1f} ms (7,958 vertices, lmax 8) against a full Cycles",
+        "re-bake (the rows above).",
+    ]
     path = os.path.join(ROOT, "benchmarks", "results", "cycles_accuracy.md")
     with open(path, "w", encoding="utf-8") as handle:
         handle.write("\n".join(lines) + "\n")
