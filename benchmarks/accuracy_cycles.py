@@ -121,7 +121,9 @@ def main(samples: int = 1024) -> None:
         start = time.perf_counter()
         colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT"}, cycles_samples)
         took = time.perf_counter() - start
-        lines.append(f"| Cycles vertex bake, {cycles_samples} samples | {took:.2f} | {100 * metrics(colors, reference)[0]:.1f}% |")
+        lines.append(
+            f"| Cycles vertex bake, {cycles_samples} samples | {took:.2f} | {100 * metrics(colors, reference)[0]:.1f}% |"
+        )
     lines += [
         "",
         f"A new HDRI rotation: PRT `api.relight` {relight_ms:.1f} ms (7,958 vertices, lmax 8) against a full Cycles",
