@@ -75,7 +75,10 @@ class PRT_OT_bake(bpy.types.Operator):
                 for o in context.view_layer.objects
                 if o.type == "MESH" and o.visible_get() and o.prt.use_prt
             ]
-        return [o.name for o in context.selected_objects]
+        skipped = [o.name for o in context.selected_objects if o.type != "MESH"]
+        if skipped:
+            self.report({"WARNING"}, f"PRT: skipped {', '.join(skipped)} (not meshes)")
+        return [o.name for o in context.selected_objects if o.type == "MESH"]
 
     def _make_job(self, context):
         from .. import baking

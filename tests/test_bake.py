@@ -163,6 +163,9 @@ def test_operator_bakes_selected_in_one_undoable_step(small_scene):
     assert attributes(bpy.data.objects[plane]) == []
     assert bpy.ops.prt.bake(target="ALL") == {"FINISHED"}
     assert attributes(bpy.data.objects[plane]) == ["prt_T0"]
+    bpy.ops.object.camera_add()  # selected with Suzanne: skipped with a warning, not an error
+    bpy.data.objects[monkey].select_set(True)
+    assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
     bpy.ops.object.select_all(action="DESELECT")
     with pytest.raises(RuntimeError, match="no objects to bake"):
         bpy.ops.prt.bake(target="SELECTED")  # an ERROR report raises in background mode
@@ -323,3 +326,40 @@ def test_background_bake_prints_progress(api, small_scene, capfd):
     out = capfd.readouterr().out
     assert "PRT: baking 1 object(s), shadowed, lmax 2, 32 samples" in out
     assert "PRT bake: 100%" in out
+
+
+def test_a_job_cancelled_from_another_thread_changes_nothing(small_scene, baking):
+    """What the modal operator does: run in a worker thread, Esc calls cancel()."""
+    import threading
+    import time
+
+    monkey, _ = small_scene
+    job = baking.BakeJob(
+        bpy.context, [monkey], mode="SHADOWED", lmax=4, samples=4096, bounces=0, backend="EMBREE"
+    )
+    assert job.status_line() == "PRT bake: starting (Esc to cancel)"
+    worker = threading.Thread(target=job.run)
+    worker.start()
+    deadline = time.time() + 30
+    while job.done == 0 and time.time() < deadline:
+        time.sleep(0.005)
+    line = job.status_line()
+    job.cancel()
+    worker.join(60)
+    assert line.startswith("PRT bake: ") and "left (Esc to cancel)" in line
+    with pytest.raises(KeyboardInterrupt):
+        job.finish(bpy.context)
+    assert attributes(bpy.data.objects[monkey]) == [] and not bpy.data.objects[monkey].prt.is_baked
+
+
+def test_panel_status_is_cached_until_the_depsgraph_changes(addon, small_scene, api):
+    panels = importlib.import_module(addon.__name__ + ".panels")
+    monkey, plane = small_scene
+    obj = bpy.data.objects[monkey]
+    assert panels.object_status(bpy.context, obj)[0] == "NOT_BAKED"
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    bpy.context.view_layer.update()  # runs depsgraph_update_post, which clears the cache
+    assert panels.object_status(bpy.context, obj)[0] == "BAKED"
+    bpy.data.objects[plane].location.x += 1.0
+    bpy.context.view_layer.update()
+    assert panels.object_status(bpy.context, obj)[0] == "STALE"
