@@ -24,10 +24,12 @@ bandlimit
 transfer
     Diffuse transfer vectors (unshadowed, shadowed) by Monte Carlo ray casting.
 raytrace
-    Ray-casting backends: which one is available, and Embree occlusion queries with a
-    brute-force numpy reference used by the tests.
+    Ray-casting backends: which one is available, and Embree occlusion and nearest-hit queries
+    with brute-force numpy references used by the tests.
+blas
+    Keeping numpy's OpenBLAS to one thread while the baker's threads run.
 """
 
-__all__ = ["bandlimit", "envmap", "raytrace", "sh", "transfer", "windowing"]
+__all__ = ["bandlimit", "blas", "envmap", "raytrace", "sh", "transfer", "windowing"]
 
-from . import bandlimit, envmap, raytrace, sh, transfer, windowing
+from . import bandlimit, blas, envmap, raytrace, sh, transfer, windowing

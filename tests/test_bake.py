@@ -192,6 +192,14 @@ def test_bad_objects_are_clear_errors(api, small_scene):
     with pytest.raises(ValueError, match="mode must be one of"):
         api.bake([monkey], mode="GLOSSY", samples=8)
     assert attributes(bpy.data.objects[monkey]) == []
+    with pytest.raises(ValueError, match="has no PRT bake"):
+        api.relight(monkey)
+    api.bake([monkey], mode="UNSHADOWED", lmax=2, samples=1)
+    bpy.context.scene.world = None
+    with pytest.raises(ValueError, match="no Environment Texture"):
+        api.relight(monkey)
+    with pytest.raises(FileNotFoundError, match="missing.exr"):
+        api.relight(monkey, environment="/nonexistent/missing.exr")
 
 
 def test_hard_meshes_never_get_nan(api, empty_scene):
