@@ -251,21 +251,13 @@ def _intersect_batch(self_scene, origins, directions):
     )
 
 
-def occluded_reference(vertices, triangles, origins, directions, *, t_near=0.0, t_far=np.inf) -> np.ndarray:
-    """Brute-force occlusion in float64: every ray against every triangle.
-
-    The Moller-Trumbore test ("Fast, Minimum Storage Ray/Triangle Intersection", JGT 1997),
-    vectorised over triangles. O(N T): for tests and small meshes only.
-
-    Parameters and return value as in :meth:`EmbreeOccluder.occluded`.
-    """
-    vertices, triangles = _check_mesh(vertices, triangles)
-    origins, directions = _check_rays(origins, directions)
+def _moller_trumbore(vertices, triangles, origins, directions):
+    """Per ray: ``(t, u, v, inside)`` against every triangle, float64 (Moller and Trumbore,
+    "Fast, Minimum Storage Ray/Triangle Intersection", JGT 1997). ``inside`` ignores ``t``."""
     v = vertices.astype(np.float64)
     a, b, c = v[triangles[:, 0]], v[triangles[:, 1]], v[triangles[:, 2]]
     e1, e2 = b - a, c - a
-    result = np.zeros(len(origins), dtype=bool)
-    for i, (o, d) in enumerate(zip(origins.astype(np.float64), directions.astype(np.float64), strict=True)):
+    for o, d in zip(origins.astype(np.float64), directions.astype(np.float64), strict=True):
         p = np.cross(d, e2)
         det = np.einsum("ij,ij->i", e1, p)
         ok = np.abs(det) > 1e-300
@@ -275,8 +267,21 @@ def occluded_reference(vertices, triangles, origins, directions, *, t_near=0.0, 
         q = np.cross(s, e1)
         w = (q @ d) * inv
         t = np.einsum("ij,ij->i", e2, q) * inv
-        hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t >= t_near) & (t <= t_far)
-        result[i] = bool(hit.any())
+        yield t, u, w, ok & (u >= 0) & (w >= 0) & (u + w <= 1)
+
+
+def occluded_reference(vertices, triangles, origins, directions, *, t_near=0.0, t_far=np.inf) -> np.ndarray:
+    """Brute-force occlusion in float64: every ray against every triangle.
+
+    The Moller-Trumbore test, vectorised over triangles. O(N T): for tests and small meshes only.
+
+    Parameters and return value as in :meth:`EmbreeOccluder.occluded`.
+    """
+    vertices, triangles = _check_mesh(vertices, triangles)
+    origins, directions = _check_rays(origins, directions)
+    result = np.zeros(len(origins), dtype=bool)
+    for i, (t, _u, _w, hit) in enumerate(_moller_trumbore(vertices, triangles, origins, directions)):
+        result[i] = bool((hit & (t >= t_near) & (t <= t_far)).any())
     return result
 
 
@@ -287,22 +292,10 @@ def intersect_reference(
     :meth:`EmbreeOccluder.intersect`. For tests and small meshes only."""
     vertices, triangles = _check_mesh(vertices, triangles)
     origins, directions = _check_rays(origins, directions)
-    v = vertices.astype(np.float64)
-    a, b, c = v[triangles[:, 0]], v[triangles[:, 1]], v[triangles[:, 2]]
-    e1, e2 = b - a, c - a
     prim = np.full(len(origins), -1, dtype=np.int64)
     bu, bv = np.zeros(len(origins)), np.zeros(len(origins))
-    for i, (o, d) in enumerate(zip(origins.astype(np.float64), directions.astype(np.float64), strict=True)):
-        p = np.cross(d, e2)
-        det = np.einsum("ij,ij->i", e1, p)
-        ok = np.abs(det) > 1e-300
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        s = o - a
-        u = np.einsum("ij,ij->i", s, p) * inv
-        q = np.cross(s, e1)
-        w = (q @ d) * inv
-        t = np.einsum("ij,ij->i", e2, q) * inv
-        hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t > 0)
+    for i, (t, u, w, hit) in enumerate(_moller_trumbore(vertices, triangles, origins, directions)):
+        hit &= t > 0
         if hit.any():
             j = int(np.argmin(np.where(hit, t, np.inf)))
             prim[i], bu[i], bv[i] = j, u[j], w[j]

@@ -24,6 +24,7 @@ Embree), so it scales with the scene (tested at 1e-3 and 1e3 units).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 from collections.abc import Callable
@@ -92,6 +93,48 @@ def default_offset(points) -> float:
     return max(1e-5 * diagonal, 4e-6 * float(np.abs(p).max()), 1e-12)
 
 
+@dataclasses.dataclass
+class _Sampling:
+    """What both bakers share: cleaned inputs, sample sets and their bases, and the batches."""
+
+    points: np.ndarray  # (V, 3) float64
+    normals: np.ndarray  # (V, 3) float64, unit or zero
+    offset: float
+    sets: np.ndarray  # (K, S, 3) float64
+    sets32: np.ndarray  # (K, S, 3) float32, for Embree
+    bases: np.ndarray  # (K, S, n) float64
+    weight: float  # 4 pi / S
+    tasks: list  # (set index, vertex indices): every valid vertex once
+
+
+def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _Sampling:
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
+        raise ValueError(f"points and normals must both have shape (V, 3), got {p.shape} and {n.shape}")
+    norms = np.linalg.norm(n, axis=1)
+    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
+    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
+    if offset is None:
+        offset = default_offset(p[valid]) if valid.any() else 1e-12
+    sets = sample_sets(samples, n_sets, seed)
+    assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
+    tasks = []
+    for k in range(n_sets):
+        members = np.nonzero((assignment == k) & valid)[0]
+        tasks += [(k, members[start : start + chunk]) for start in range(0, len(members), chunk)]
+    return _Sampling(
+        points=p,
+        normals=n,
+        offset=offset,
+        sets=sets,
+        sets32=sets.astype(np.float32),
+        bases=np.stack([sh.evaluate_basis(d, lmax) for d in sets]),
+        weight=4.0 * math.pi / sets.shape[1],
+        tasks=tasks,
+    )
+
+
 def transfer_vectors(
     points,
     normals,
@@ -141,26 +184,10 @@ def transfer_vectors(
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "SHADOWED" and occluded is None:
         raise ValueError("SHADOWED transfer needs an occlusion query")
-    p = np.asarray(points, dtype=np.float64)
-    n = np.asarray(normals, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
-        raise ValueError(f"points and normals must both have shape (V, 3), got {p.shape} and {n.shape}")
-    norms = np.linalg.norm(n, axis=1)
-    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
-    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
-    if offset is None:
-        offset = default_offset(p[valid]) if valid.any() else 1e-12
-
-    sets = sample_sets(samples, n_sets, seed)  # (K, S, 3)
-    sets32 = sets.astype(np.float32)  # Embree takes float32 rays
-    bases = np.stack([sh.evaluate_basis(s, lmax) for s in sets])  # (K, S, n)
-    weight = 4.0 * math.pi / sets.shape[1]
-    assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
+    smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
+    p, n, offset, sets, sets32 = smp.points, smp.normals, smp.offset, smp.sets, smp.sets32
+    bases, weight, tasks = smp.bases, smp.weight, smp.tasks
     out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=np.float64)
-    tasks = []
-    for k in range(n_sets):
-        members = np.nonzero((assignment == k) & valid)[0]
-        tasks += [(k, members[start : start + chunk]) for start in range(0, len(members), chunk)]
 
     def run(task):
         k, idx = task
@@ -252,35 +279,19 @@ def interreflected_transfer(
         L2 norm of each bounce's contribution relative to bounce 0, over all channels (entry 0
         is 1.0).
     """
-    p = np.asarray(points, dtype=np.float64)
-    n = np.asarray(normals, dtype=np.float64)
     tris = np.asarray(triangles, dtype=np.int64)
     rho = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
-    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
-        raise ValueError(f"points and normals must both have shape (P, 3), got {p.shape} and {n.shape}")
     if tris.ndim != 2 or tris.shape[1] != 3 or rho.shape != (len(tris), 3):
         raise ValueError(f"need (T, 3) triangles and (T, 3) albedo, got {tris.shape} and {rho.shape}")
     if bounces is not None and bounces < 0:
         raise ValueError(f"bounces must be non-negative or None, got {bounces}")
-    norms = np.linalg.norm(n, axis=1)
-    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
-    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
-    if offset is None:
-        offset = default_offset(p[valid]) if valid.any() else 1e-12
+    smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
+    p, n, offset, sets, sets32 = smp.points, smp.normals, smp.offset, smp.sets, smp.sets32
+    bases, weight, tasks = smp.bases, smp.weight, smp.tasks
     a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
     face_normal = np.cross(b - a, c - a)
     rho_pi = rho / math.pi
-
-    sets = sample_sets(samples, n_sets, seed)
-    sets32 = sets.astype(np.float32)
-    bases = np.stack([sh.evaluate_basis(s, lmax) for s in sets])
-    weight = 4.0 * math.pi / sets.shape[1]
-    assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
     t0 = np.zeros((len(p), sh.n_coeffs(lmax)))
-    tasks = []
-    for k in range(n_sets):
-        members = np.nonzero((assignment == k) & valid)[0]
-        tasks += [(k, members[start : start + chunk]) for start in range(0, len(members), chunk)]
 
     def run(task):
         k, idx = task

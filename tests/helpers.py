@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 from bundled import bundled_hdris  # noqa: F401  (re-exported for the tests; tools/ is on sys.path)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -53,3 +54,27 @@ def run_python(code: str, *, timeout: float = 300, env: dict | None = None) -> d
     result = json.loads(lines[-1])
     result["_stdout"] = proc.stdout
     return result
+
+
+def box_on_floor():
+    """A 4x4 floor and a unit box on it (faces outwards): (vertices, triangles, vertex normals)."""
+    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0.0]])
+    box = np.array([[x, y, z] for z in (0, 1) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], dtype=float) + [
+        1.0,
+        0,
+        0,
+    ]
+    faces = [[0, 1, 2], [0, 2, 3]]
+    for a, b, c, d in [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]:
+        faces += [[4 + a, 4 + b, 4 + c], [4 + a, 4 + c, 4 + d]]
+    vertices = np.concatenate([floor, box])
+    triangles = np.array(faces)
+    # orient the box faces outwards (the floor faces up)
+    centre = box.mean(axis=0)
+    for i in range(2, len(triangles)):
+        a, b, c = vertices[triangles[i]]
+        if np.cross(b - a, c - a) @ (a + b + c - 3 * centre) < 0:
+            triangles[i] = triangles[i][[0, 2, 1]]
+    # vertex normals: floor up, box corners along the outward diagonal
+    normals = np.concatenate([np.tile([0, 0, 1.0], (4, 1)), box - box.mean(axis=0)])
+    return vertices, triangles, normals / np.linalg.norm(normals, axis=1)[:, None]

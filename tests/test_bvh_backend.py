@@ -4,6 +4,7 @@ import importlib
 
 import numpy as np
 import pytest
+from helpers import box_on_floor
 
 from prt_addon import raytrace, transfer
 
@@ -15,21 +16,8 @@ def bvh(addon):
     return importlib.import_module(addon.__name__ + ".bvh")
 
 
-def box_on_floor():
-    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0.0]])
-    box = np.array([[x, y, z] for z in (0, 1) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], dtype=float) + [
-        1.0,
-        0,
-        0,
-    ]
-    faces = [[0, 1, 2], [0, 2, 3]]
-    for a, b, c, d in [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]:
-        faces += [[4 + a, 4 + b, 4 + c], [4 + a, 4 + c, 4 + d]]
-    return np.concatenate([floor, box]), np.array(faces)
-
-
 def test_bvh_occlusion_matches_brute_force(bvh):
-    vertices, triangles = box_on_floor()
+    vertices, triangles, _ = box_on_floor()
     rng = np.random.default_rng(3)
     origins = rng.uniform(-1.5, 1.5, size=(300, 3)) + [0, 0, 0.6]
     directions = rng.normal(size=(300, 3))
@@ -46,7 +34,7 @@ def test_bvh_occlusion_matches_brute_force(bvh):
 
 @embree
 def test_bvh_and_embree_give_the_same_transfer(bvh):
-    vertices, triangles = box_on_floor()
+    vertices, triangles, _ = box_on_floor()
     rng = np.random.default_rng(8)
     points = np.concatenate([rng.uniform(-1.5, 0.2, size=(24, 2)), np.zeros((24, 1))], 1)
     normals = np.tile([0.0, 0.0, 1.0], (24, 1))

@@ -8,6 +8,7 @@ import warnings
 import bpy
 import numpy as np
 import pytest
+import scenes
 from helpers import bundled_hdris
 
 from prt_addon import envmap, sh
@@ -70,21 +71,7 @@ def cycles_diffuse_bake(hdri_path, mapping_z, samples=48):
     attribute = sphere.data.color_attributes.new("bake", "FLOAT_COLOR", "POINT")
     sphere.data.color_attributes.active_color = attribute
 
-    world = bpy.data.worlds.new("env")
-    if bpy.app.version < (5, 0, 0):  # always on from Blender 5.0; the property goes away in 6.0
-        world.use_nodes = True
-    nodes, links = world.node_tree.nodes, world.node_tree.links
-    texcoord = nodes.new("ShaderNodeTexCoord")
-    mapping = nodes.new("ShaderNodeMapping")
-    mapping.inputs["Rotation"].default_value = (0.0, 0.0, mapping_z)
-    texture = nodes.new("ShaderNodeTexEnvironment")
-    texture.image = bpy.data.images.load(hdri_path, check_existing=True)
-    background = nodes["Background"]
-    links.new(texcoord.outputs["Generated"], mapping.inputs["Vector"])
-    links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
-    links.new(texture.outputs["Color"], background.inputs["Color"])
-    scene.world = world
-
+    scenes.environment_world(bpy, hdri_path, rotation_z=mapping_z)
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = samples

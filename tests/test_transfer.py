@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import box_on_floor
 
 from prt_addon import raytrace, sh, transfer, windowing
 
@@ -151,29 +152,6 @@ def test_irradiance_from_transfer_matches_the_lighting_path():
     via_irradiance = sh.reconstruct(sh.irradiance(lighting), normals)
     np.testing.assert_allclose(via_transfer, via_irradiance, atol=1e-12)
     assert math.isclose(sh.clamped_cosine_zonal(0)[0], math.pi)
-
-
-def box_on_floor():
-    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0.0]])
-    box = np.array([[x, y, z] for z in (0, 1) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], dtype=float) + [
-        1.0,
-        0,
-        0,
-    ]
-    faces = [[0, 1, 2], [0, 2, 3]]
-    for a, b, c, d in [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]:
-        faces += [[4 + a, 4 + b, 4 + c], [4 + a, 4 + c, 4 + d]]
-    vertices = np.concatenate([floor, box])
-    triangles = np.array(faces)
-    # orient the box faces outwards (the floor faces up)
-    centre = box.mean(axis=0)
-    for i in range(2, len(triangles)):
-        a, b, c = vertices[triangles[i]]
-        if np.cross(b - a, c - a) @ (a + b + c - 3 * centre) < 0:
-            triangles[i] = triangles[i][[0, 2, 1]]
-    # vertex normals: floor up, box corners along the outward diagonal
-    normals = np.concatenate([np.tile([0, 0, 1.0], (4, 1)), box - box.mean(axis=0)])
-    return vertices, triangles, normals / np.linalg.norm(normals, axis=1)[:, None]
 
 
 def interreflection_reference(points, normals, triangles, albedo, t0, sets, assignment, offset, bounces):
