@@ -147,9 +147,33 @@ def test_cancel_and_failure_leave_every_mesh_as_it_was(api, small_scene, baking,
     assert attributes(bpy.data.objects[monkey]) == []
 
 
-def test_operator_bakes_selected_in_one_undoable_step(small_scene):
-    """Undo itself needs a window (``ed.undo`` cannot run in background Blender); what makes it
-    work is that the whole bake is one operator with the UNDO flag that only changes ID data."""
+def test_undo_after_a_bake_restores_the_old_state(small_scene, api):
+    monkey, plane = small_scene
+    settings = bpy.context.scene.prt
+    settings.bake_auto_lmax, settings.bake_lmax, settings.bake_samples = False, 2, 32
+    bpy.data.objects[monkey].modifiers.new("Subdivision", "SUBSURF").levels = 1  # a companion mesh too
+    bpy.ops.object.select_all(action="DESELECT")
+    bpy.data.objects[monkey].select_set(True)
+    bpy.data.objects[plane].select_set(True)
+    assert {"REGISTER", "UNDO"} <= set(bpy.types.PRT_OT_bake.bl_options)
+    window = bpy.context.window_manager.windows[0]  # the bpy module has one window; undo needs it
+    with bpy.context.temp_override(window=window, screen=window.screen):
+        bpy.ops.ed.undo_push(message="before the bake")
+        assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
+        # Called from Python an operator pushes no undo step; the UI pushes one for UNDO operators.
+        bpy.ops.ed.undo_push(message="Bake PRT Transfer")
+        assert attributes(bpy.data.objects[plane]) == ["prt_T0"]
+        assert bpy.data.objects[monkey].prt.transfer_mesh is not None
+        meshes = len(bpy.data.meshes)
+        bpy.ops.ed.undo()
+        assert attributes(bpy.data.objects[plane]) == [] and not bpy.data.objects[plane].prt.is_baked
+        assert bpy.data.objects[monkey].prt.transfer_mesh is None and len(bpy.data.meshes) == meshes - 1
+        bpy.ops.ed.redo()
+        assert attributes(bpy.data.objects[plane]) == ["prt_T0"]
+        assert api.bake_status(monkey)[0] == "BAKED"
+
+
+def test_operator_bakes_selected_and_all(small_scene):
     monkey, plane = small_scene
     settings = bpy.context.scene.prt
     settings.bake_auto_lmax = False
