@@ -3,8 +3,9 @@
 Shadowed transfer (lmax 4, 25 coefficients) of 2,000 vertices of the bench_transfer scene (a
 bumpy sphere on a floor), for three direction sets of the same size per vertex:
 uniform random (independent per vertex), one fixed spherical-Fibonacci set for every vertex, and
-the baker's choice (16 randomly rotated Fibonacci sets assigned to vertices at random).
-Reference: the baker's set at 65,536 directions. Error: relative L2 over all vertices and
+the baker's choice (a hemisphere Fibonacci set in each vertex's frame with a random twist about
+the normal, half as many directions, all of them in the upper hemisphere, so the same rays).
+Reference: the baker at 32,768 rays per vertex. Error: relative L2 over all vertices and
 coefficients. Writes benchmarks/results/sampling.md. Command: ./dev bench.
 """
 
@@ -48,10 +49,10 @@ def main() -> None:
         "# Sampling: transfer error against directions per vertex",
         "",
         f"Machine: {machine()}. Command: `./dev bench`. Relative L2 error of shadowed transfer (lmax {LMAX})",
-        "over 2,000 vertices against 65,536 rotated-Fibonacci directions. Directions cover the sphere; about",
-        "half of them become rays (the upper hemisphere).",
+        "over 2,000 vertices against the baker at 32,768 rays per vertex. The sphere sets' directions cover the",
+        "sphere and about half of them become rays; the baker casts that many rays on the hemisphere.",
         "",
-        "| directions per vertex | uniform random | one Fibonacci set | rotated Fibonacci sets (baker) |",
+        "| directions per vertex | uniform random | one Fibonacci set | per-vertex twisted hemisphere set (baker) |",
         "|---:|---:|---:|---:|",
     ]
     for total in (256, 1024, 4096):
@@ -73,9 +74,9 @@ def main() -> None:
         lines.append(f"| {total} | " + " | ".join(f"{100 * e:.2f}%" for e in errors) + " |")
     lines += [
         "",
-        "One fixed Fibonacci set has the lowest error, but every vertex uses the same directions, so its",
-        "error is correlated between neighbouring vertices; the rotated sets cost about 25% more error and",
-        "decorrelate it. Uniform random directions need about 50 times as many for the same error.",
+        "One fixed Fibonacci set repeats the same directions at every vertex, so its error is correlated",
+        "between neighbouring vertices; the baker's twisted hemisphere sets decorrelate it. Uniform random",
+        "directions need far more for the same error.",
         "",
     ]
     print(write("sampling.md", "\n".join(lines)))

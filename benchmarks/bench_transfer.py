@@ -44,7 +44,7 @@ def main() -> None:
         "# Transfer baking speed",
         "",
         f"Machine: {machine()}. Command: `./dev bench`. Scene: {len(points)} vertices baked, {len(triangles)} triangles,",
-        f"{samples} rays per vertex on average (shadowed).",
+        f"{samples} rays per vertex (shadowed). Best of three runs of each, interleaved.",
         "",
         "| lmax | threads | bake, s | rays | bake Mrays/s | raw Embree Mrays/s, same rays | ratio |",
         "|---:|---:|---:|---:|---:|---:|---:|",
@@ -59,15 +59,17 @@ def main() -> None:
 
             transfer.transfer_vectors(points, normals, lmax, samples=samples, occluded=recording, threads=1)
             n_rays = sum(len(o) for o, _ in rays)
-            start = time.perf_counter()
-            transfer.transfer_vectors(
-                points, normals, lmax, samples=samples, occluded=occluder.occluded, threads=threads
-            )
-            bake = time.perf_counter() - start
-            start = time.perf_counter()
-            with ThreadPoolExecutor(max_workers=threads) as pool:
-                list(pool.map(lambda r: occluder.occluded(*r), rays))
-            raw = time.perf_counter() - start
+            bake = raw = float("inf")
+            for _ in range(3):  # best of three of each, interleaved: the machine is shared
+                start = time.perf_counter()
+                transfer.transfer_vectors(
+                    points, normals, lmax, samples=samples, occluded=occluder.occluded, threads=threads
+                )
+                bake = min(bake, time.perf_counter() - start)
+                start = time.perf_counter()
+                with ThreadPoolExecutor(max_workers=threads) as pool:
+                    list(pool.map(lambda r: occluder.occluded(*r), rays))
+                raw = min(raw, time.perf_counter() - start)
             lines.append(
                 f"| {lmax} | {threads} | {bake:.2f} | {n_rays:,} | {n_rays / bake / 1e6:.2f} | {n_rays / raw / 1e6:.2f} | {raw / bake:.2f} |"
             )

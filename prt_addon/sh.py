@@ -643,3 +643,47 @@ def irradiance_reference(image, normals, *, chunk: int = 65536) -> np.ndarray:
         cosines = np.maximum(0.0, n @ dirs[start : start + chunk].T)
         out += cosines @ weighted[start : start + chunk]
     return out
+
+
+def rotation_blocks_batched(R, lmax: int) -> list:
+    """Per-band rotation blocks for many rotations at once.
+
+    Parameters
+    ----------
+    R : (B, 3, 3) array_like
+        Proper rotations (not checked; see :func:`rotation_matrix` for the single, checked form).
+    lmax : int
+
+    Returns
+    -------
+    list of ndarray
+        ``blocks[l]`` has shape ``(B, 2l + 1, 2l + 1)``; block ``l`` of ``rotation_matrix(R[b])``.
+    """
+    lmax = _check_lmax(lmax)
+    r = np.asarray(R, dtype=np.float64)
+    if r.ndim != 3 or r.shape[1:] != (3, 3):
+        raise ValueError(f"R must have shape (B, 3, 3), got {r.shape}")
+    count = len(r)
+    perm = [1, 2, 0]
+    r1 = r[:, perm][:, :, perm]  # band 1 in (y, z, x) order
+    blocks = [np.ones((count, 1, 1)), r1]
+    for l in range(2, lmax + 1):
+        prev = blocks[-1]
+        u, v, w, e0, v_plus, v_minus, w_plus, w_minus = _band_tables(l)
+        size, n_prev = 2 * l + 1, 2 * l - 1
+        p = []
+        for i in (0, 1, 2):
+            b = np.zeros((count, n_prev, size))
+            b[:, np.arange(n_prev), np.arange(1, size - 1)] = r1[:, i, 1, None]
+            b[:, n_prev - 1, size - 1] += r1[:, i, 2]
+            b[:, 0, size - 1] -= r1[:, i, 0]
+            b[:, 0, 0] += r1[:, i, 2]
+            b[:, n_prev - 1, 0] += r1[:, i, 0]
+            p.append(prev @ b)
+        p_minus, p_zero, p_plus = p
+        blocks.append(
+            u * (e0 @ p_zero)
+            + v * (v_plus @ p_plus + v_minus @ p_minus)
+            + w * (w_plus @ p_plus + w_minus @ p_minus)
+        )
+    return blocks

@@ -39,6 +39,9 @@ __all__ = [
     "unshadowed_exact",
     "sample_sets",
     "transfer_vectors",
+    "hemisphere_fibonacci",
+    "frame_rotations",
+    "rotate_rows",
     "interreflected_transfer",
     "default_offset",
 ]
@@ -135,6 +138,73 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     )
 
 
+def hemisphere_fibonacci(n: int) -> np.ndarray:
+    """``n`` near-uniform directions on the upper (+Z) hemisphere, ``(n, 3)`` float64."""
+    if n < 1:
+        raise ValueError(f"n must be positive, got {n}")
+    i = np.arange(n) + 0.5
+    z = 1.0 - i / n  # uniform in z is uniform in solid angle
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = i * (math.pi * (3.0 - math.sqrt(5.0)))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+#: ``Rx(-pi/2)``: maps +Z to +Y, so ``Ry(b) = X Rz(b) X^T`` (the "J matrix" factorization).
+_X = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def _rotate_z_rows(c: np.ndarray, angle: np.ndarray, lmax: int) -> np.ndarray:
+    """Rows of ``c`` (coefficients) each rotated about Z by its own angle (rotation_matrix_z)."""
+    out = c.copy()
+    for m in range(1, lmax + 1):
+        cm, sm = np.cos(m * angle)[:, None], np.sin(m * angle)[:, None]
+        plus = [l * (l + 1) + m for l in range(m, lmax + 1)]
+        minus = [l * (l + 1) - m for l in range(m, lmax + 1)]
+        a, b = c[:, plus], c[:, minus]
+        out[:, plus] = cm * a - sm * b
+        out[:, minus] = sm * a + cm * b
+    return out
+
+
+def frame_rotations(normals: np.ndarray, twist: np.ndarray):
+    """Euler angles ``(alpha, beta, gamma)`` of ``R = Rz(alpha) Ry(beta) Rz(gamma)`` mapping +Z to
+    each normal, with ``gamma = twist`` (a rotation about the normal), and the matrices ``(V, 3, 3)``."""
+    beta = np.arccos(np.clip(normals[:, 2], -1.0, 1.0))
+    alpha = np.arctan2(normals[:, 1], normals[:, 0])
+    gamma = np.asarray(twist, dtype=np.float64)
+    ca, sa, cb, sb, cg, sg = (
+        np.cos(alpha),
+        np.sin(alpha),
+        np.cos(beta),
+        np.sin(beta),
+        np.cos(gamma),
+        np.sin(gamma),
+    )
+    r = np.empty((len(normals), 3, 3))
+    r[:, 0, 0] = ca * cb * cg - sa * sg
+    r[:, 0, 1] = -ca * cb * sg - sa * cg
+    r[:, 0, 2] = ca * sb
+    r[:, 1, 0] = sa * cb * cg + ca * sg
+    r[:, 1, 1] = -sa * cb * sg + ca * cg
+    r[:, 1, 2] = sa * sb
+    r[:, 2, 0] = -sb * cg
+    r[:, 2, 1] = sb * sg
+    r[:, 2, 2] = cb
+    return (alpha, beta, gamma), r
+
+
+def rotate_rows(c: np.ndarray, angles, lmax: int) -> np.ndarray:
+    """``rotation_matrix(Rz(a) Ry(b) Rz(g), lmax) @ c[v]`` for every row, in
+    ``O(V (lmax + 1)^3)`` with one shared matrix per band: ``M(Ry(b)) = M(X) M(Rz(b)) M(X)^T``."""
+    alpha, beta, gamma = angles
+    mx = sh.rotation_matrix(_X, lmax)
+    c = _rotate_z_rows(c, gamma, lmax)
+    c = c @ mx  # row form of M(X)^T c
+    c = _rotate_z_rows(c, beta, lmax)
+    c = c @ mx.T  # row form of M(X) c
+    return _rotate_z_rows(c, alpha, lmax)
+
+
 def transfer_vectors(
     points,
     normals,
@@ -144,13 +214,18 @@ def transfer_vectors(
     mode: str = "SHADOWED",
     occluded: Occluder | None = None,
     offset: float | None = None,
-    n_sets: int = 16,
     seed: int = 0,
     progress: Callable[[int, int], bool | None] | None = None,
     chunk: int = 256,
     threads: int | None = None,
 ) -> np.ndarray:
     """Monte Carlo transfer vectors for every vertex.
+
+    Each vertex casts ``samples`` rays: a spherical-Fibonacci set on the hemisphere, carried to
+    the vertex's frame (+Z to its normal) with a random twist about the normal, so neighbouring
+    vertices get decorrelated directions. The visibility is projected in that local frame, where
+    the SH basis of the set is shared by every vertex (one matrix product per batch), and the
+    coefficients are then rotated to world space (:func:`rotate_rows`).
 
     Parameters
     ----------
@@ -159,15 +234,15 @@ def transfer_vectors(
         normals give a zero transfer vector, never NaN).
     lmax : int
     samples : int
-        Rays per vertex, on average (see the module docstring).
+        Rays per vertex.
     mode : {'UNSHADOWED', 'SHADOWED'}
     occluded : callable, optional
         Occlusion query (for example ``raytrace.EmbreeOccluder(...).occluded``); required for
         'SHADOWED'.
     offset : float, optional
         Ray-origin offset along the normal; default :func:`default_offset`.
-    n_sets, seed
-        Rotated sample sets and the random seed (the bake is deterministic for a given seed).
+    seed : int
+        Seed of the twists (the bake is deterministic for a given seed).
     progress : callable, optional
         ``progress(done_vertices, total)``; returning True cancels (raises ``KeyboardInterrupt``).
     chunk : int
@@ -184,25 +259,41 @@ def transfer_vectors(
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "SHADOWED" and occluded is None:
         raise ValueError("SHADOWED transfer needs an occlusion query")
-    smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
-    p, n, offset, sets, sets32 = smp.points, smp.normals, smp.offset, smp.sets, smp.sets32
-    bases, weight, tasks = smp.bases, smp.weight, smp.tasks
-    out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=np.float64)
+    if samples < 1:
+        raise ValueError(f"samples must be positive, got {samples}")
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
+        raise ValueError(f"points and normals must both have shape (V, 3), got {p.shape} and {n.shape}")
+    norms = np.linalg.norm(n, axis=1)
+    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
+    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
+    if offset is None:
+        offset = default_offset(p[valid]) if valid.any() else 1e-12
 
-    def run(task):
-        k, idx = task
-        directions = sets[k]
-        directions32 = sets32[k]
-        cosines = n[idx] @ directions.T  # (v, S)
-        upper = cosines > 0.0
-        weights = np.where(upper, cosines, 0.0)
-        if mode == "SHADOWED":
-            rows, cols = np.nonzero(upper)  # row-major: rays of vertex 0 first, then vertex 1, ...
-            starts = (p[idx] + offset * n[idx]).astype(np.float32)
-            origins = np.repeat(starts, upper.sum(axis=1), axis=0)
-            hit = np.asarray(occluded(origins, np.take(directions32, cols, axis=0)), dtype=bool)
-            weights[rows[hit], cols[hit]] = 0.0
-        out[idx] = weight * (weights @ bases[k])
+    local = hemisphere_fibonacci(samples)  # (H, 3)
+    local32 = local.astype(np.float32)
+    basis = sh.evaluate_basis(local, lmax)  # (H, n), shared by every vertex
+    cosine = local[:, 2]  # the clamped cosine is the local z
+    weight = 2.0 * math.pi / samples
+    twist = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=len(p))
+    angles, frames = frame_rotations(n, twist)
+    frames32 = frames.astype(np.float32)
+    local_t = np.zeros((len(p), sh.n_coeffs(lmax)))
+    members = np.nonzero(valid)[0]
+    tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
+    unshadowed = weight * (cosine @ basis)
+
+    def run(idx):
+        if mode == "UNSHADOWED":
+            local_t[idx] = unshadowed
+            return len(idx)
+        # (v, H, 3): every local direction carried to the vertex's frame (a batched matmul)
+        directions = np.matmul(local32[None], frames32[idx].transpose(0, 2, 1)).reshape(-1, 3)
+        starts = (p[idx] + offset * n[idx]).astype(np.float32)
+        origins = np.repeat(starts, samples, axis=0)
+        visible = ~np.asarray(occluded(origins, directions), dtype=bool).reshape(len(idx), samples)
+        local_t[idx] = weight * ((visible * cosine[None, :]) @ basis)
         return len(idx)
 
     workers = max(1, threads or os.cpu_count() or 1)
@@ -217,6 +308,8 @@ def transfer_vectors(
             if progress is not None and progress(done, len(p)):
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise KeyboardInterrupt("bake cancelled")
+    out = np.zeros_like(local_t)
+    out[valid] = rotate_rows(local_t[valid], tuple(a[valid] for a in angles), lmax)
     return out.astype(np.float32)
 
 

@@ -366,8 +366,11 @@ def test_a_job_cancelled_from_another_thread_changes_nothing(small_scene, baking
     import time
 
     monkey, _ = small_scene
+    bpy.data.objects[monkey].modifiers.new(
+        "Subdivision", "SUBSURF"
+    ).levels = 2  # 7,958 vertices: many batches
     job = baking.BakeJob(
-        bpy.context, [monkey], mode="SHADOWED", lmax=4, samples=4096, bounces=0, backend="EMBREE"
+        bpy.context, [monkey], mode="SHADOWED", lmax=4, samples=2048, bounces=0, backend="EMBREE"
     )
     assert job.status_line() == "PRT bake: starting (Esc to cancel)"
     worker = threading.Thread(target=job.run)

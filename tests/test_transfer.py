@@ -202,9 +202,18 @@ def test_interreflection_matches_the_loop_reference():
         n_sets=2,
         threads=1,
     )
-    t0 = transfer.transfer_vectors(
-        vertices, normals, 2, samples=64, occluded=occ.occluded, n_sets=2, threads=1
-    )
+    t0 = transfer.interreflected_transfer(
+        vertices,
+        normals,
+        triangles,
+        albedo,
+        2,
+        intersect=occ.intersect,
+        samples=64,
+        bounces=0,
+        n_sets=2,
+        threads=1,
+    )[0][:, :, 0]
     sets = transfer.sample_sets(64, 2, 0)
     assignment = np.random.default_rng(1).integers(0, 2, size=len(vertices))
     reference = interreflection_reference(
@@ -244,3 +253,28 @@ def test_blas_is_single_threaded_during_a_bake_and_restored_after():
             assert blas.openblas_threads() == 1
         np.testing.assert_allclose(a @ a, expected, rtol=0, atol=1e-10)  # summation order may differ
     assert blas.openblas_threads() == before
+
+
+def test_frames_map_z_to_the_normal_and_rows_rotate_like_the_full_matrix():
+    rng = np.random.default_rng(6)
+    normals = rng.normal(size=(40, 3))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    normals[:2] = [[0, 0, 1.0], [0, 0, -1.0]]  # the poles of the Euler angles
+    angles, frames = transfer.frame_rotations(normals, rng.uniform(0, 2 * np.pi, 40))
+    np.testing.assert_allclose(frames[:, :, 2], normals, atol=1e-14)
+    np.testing.assert_allclose(
+        np.einsum("vij,vkj->vik", frames, frames), np.tile(np.eye(3), (40, 1, 1)), atol=1e-14
+    )
+    assert np.all(np.linalg.det(frames) > 0.999999)
+    coeffs = rng.normal(size=(40, 81))
+    fast = transfer.rotate_rows(coeffs, angles, 8)
+    slow = np.stack([sh.rotation_matrix(frames[i], 8) @ coeffs[i] for i in range(40)])
+    np.testing.assert_allclose(fast, slow, atol=1e-13)
+
+
+def test_hemisphere_fibonacci_is_uniform_on_the_upper_hemisphere():
+    d = transfer.hemisphere_fibonacci(4096)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-15)
+    assert d[:, 2].min() > 0
+    assert abs(d[:, 2].mean() - 0.5) < 1e-3  # uniform in solid angle: mean z is 1/2
+    assert np.abs(d[:, :2].mean(axis=0)).max() < 1e-3
