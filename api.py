@@ -23,7 +23,7 @@ from .gpu_shaders import context as gpu_context
 from .gpu_shaders import render as gpu_render
 from .prt_addon import raytrace
 
-__all__ = ["info", "render_preview", "bake", "relight", "bake_status"]
+__all__ = ["info", "render_preview", "bake", "relight", "bake_status", "render", "gpu_relight"]
 
 
 def info() -> dict:
@@ -245,3 +245,132 @@ def relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
     mesh = obj.prt.transfer_mesh if obj.prt.baked_storage == "COMPANION" else obj.data
     albedo = baking.vertex_albedo(obj, mesh)
     return np.maximum(albedo / np.pi * irradiance, 0.0).astype(np.float32)
+
+
+def _lighting(obj, environment, rotation):
+    """Rotated lighting coefficients ``(n, 3)`` for a baked object's lmax."""
+    from .prt_addon import sh
+
+    lmax = obj.prt.baked_lmax
+    coeffs, mapping_z = _environment_coefficients(environment, lmax)
+    return sh.rotation_matrix(sh.mapping_node_rotation(mapping_z + float(rotation)), lmax) @ coeffs
+
+
+def _prt_mesh(obj):
+    """GPU resources of a baked object (built from its stored transfer)."""
+    from . import baking
+    from .gpu_shaders import prt_draw
+
+    values = baking.read_transfer(obj)
+    mesh = obj.prt.transfer_mesh if obj.prt.baked_storage == "COMPANION" else obj.data
+    mesh.calc_loop_triangles()
+    co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    albedo = baking.vertex_albedo(obj, mesh)
+    model = np.array(obj.matrix_world, dtype=np.float32)
+    return prt_draw.build(
+        obj.name, co.reshape(-1, 3), tris.reshape(-1, 3), albedo, values, obj.prt.baked_lmax, model
+    )
+
+
+def gpu_relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
+    """:func:`relight` computed by the PRT shader on the GPU and read back, ``(n_vertices, 3)``.
+
+    The same per-vertex radiance the viewport draws (one pixel per vertex, no rasterization);
+    tests compare it with :func:`relight`.
+    """
+    from .gpu_shaders import prt_draw
+
+    obj = _lookup(bpy.data.objects, obj, "object")
+    gpu_context.ensure_gpu_context()
+    mesh = _prt_mesh(obj)
+    return prt_draw.read_back_vertices(mesh, _lighting(obj, environment, rotation))
+
+
+def render(
+    objects=None,
+    *,
+    camera=None,
+    width: int = 512,
+    height: int = 512,
+    rotation: float = 0.0,
+    environment=None,
+    exposure: float | None = None,
+    path: str | None = None,
+) -> np.ndarray:
+    """Render baked objects through the PRT shader offscreen, as the viewport draws them.
+
+    Parameters
+    ----------
+    objects : iterable of str or bpy.types.Object, optional
+        Default: every visible baked object.
+    camera : str or bpy.types.Object, optional
+        Default: the scene camera.
+    width, height : int
+    rotation : float
+        Radians about world Z, in the Mapping node's sense (added to the World's Mapping node).
+    environment : str, optional
+        None: the World's Environment Texture; a path: that file.
+    exposure : float, optional
+        Stops; default ``Scene.prt.exposure``.
+    path : str, optional
+        Also write an 8-bit sRGB PNG.
+
+    Returns
+    -------
+    (height, width, 4) ndarray of float32
+        Linear RGB radiance times ``2 ** exposure`` and coverage alpha, row 0 at the top.
+    """
+    from .gpu_shaders import prt_draw
+
+    scene = bpy.context.scene
+    camera = _lookup(bpy.data.objects, camera, "object") or scene.camera
+    if camera is None:
+        raise ValueError(f"scene {scene.name!r} has no camera; pass camera=")
+    if camera.type != "CAMERA":
+        raise ValueError(f"object {camera.name!r} is a {camera.type.lower()}, not a camera")
+    if objects is None:
+        chosen = [o for o in scene.objects if o.type == "MESH" and o.prt.is_baked and o.visible_get()]
+    else:
+        chosen = [_lookup(bpy.data.objects, o, "object") for o in objects]
+        for obj in chosen:
+            if not obj.prt.is_baked:
+                raise ValueError(f"object {obj.name!r} has no PRT bake")
+    width, height = int(width), int(height)
+    if not (1 <= width <= 16384 and 1 <= height <= 16384):
+        raise ValueError(f"render size must be between 1 and 16384 pixels, got {width}x{height}")
+    exposure = scene.prt.exposure if exposure is None else float(exposure)
+    gpu_context.ensure_gpu_context()
+    import gpu
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
+    meshes = [(_prt_mesh(obj), _lighting(obj, environment, rotation)) for obj in chosen]
+    offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
+    pixels = np.empty((height, width, 4), dtype=np.float32)
+    saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
+    try:
+        with offscreen.bind():
+            framebuffer = gpu.state.active_framebuffer_get()
+            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            gpu.state.depth_test_set("LESS_EQUAL")
+            gpu.state.depth_mask_set(True)
+            gpu.state.blend_set("NONE")
+            for mesh, lighting in meshes:
+                prt_draw.draw(mesh, prt_draw.lighting_block(view_projection, lighting, exposure=exposure))
+            framebuffer.read_color(
+                0, 0, width, height, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", (height, width, 4), pixels)
+            )
+    finally:
+        gpu.state.depth_test_set(saved[0])
+        gpu.state.depth_mask_set(saved[1])
+        gpu.state.blend_set(saved[2])
+        offscreen.free()
+    pixels = pixels[::-1].copy()
+    if path:
+        path = bpy.path.abspath(path)
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        gpu_render.write_png(pixels, path)
+    return pixels

@@ -14,7 +14,10 @@ import os
 
 import gpu
 
-__all__ = ["get", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS"]
+__all__ = ["get", "prt", "prt_groups", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS", "TEXTURE_WIDTH"]
+
+#: Width in texels of the transfer textures (rows wrap; 16384 rows is the GPU limit).
+TEXTURE_WIDTH = 4096
 
 _DIR = os.path.dirname(os.path.abspath(__file__))
 _cache: dict[str, gpu.types.GPUShader] = {}
@@ -48,6 +51,48 @@ def _clay_info() -> gpu.types.GPUShaderCreateInfo:
     info.vertex_source(glsl_source("clay_vert"))
     info.fragment_source(glsl_source("clay_frag"))
     return info
+
+
+def prt_groups(n_coeffs: int) -> int:
+    """Texels (4 coefficients each) per vertex and channel."""
+    return (n_coeffs + 3) // 4
+
+
+def _prt_info(lmax: int, channels: int, readback: bool) -> gpu.types.GPUShaderCreateInfo:
+    n_coeffs = (lmax + 1) ** 2
+    iface = gpu.types.GPUStageInterfaceInfo(f"prt_iface_{lmax}_{channels}_{int(readback)}")
+    iface.smooth("VEC3", "v_color")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.define("PRT_NCOEFF", str(n_coeffs))
+    info.define("PRT_GROUPS", str(prt_groups(n_coeffs)))
+    info.define("PRT_CHANNELS", str(channels))
+    if readback:
+        info.define("PRT_READBACK", "1")
+    info.typedef_source(glsl_source("prt_info"))
+    info.uniform_buf(0, "PRTLighting", "light")
+    info.sampler(0, "FLOAT_2D", "transfer_tex")
+    info.push_constant("MAT4", "model")
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "INT", "vidx")
+    info.vertex_in(2, "VEC3", "albedo")
+    info.vertex_out(iface)
+    info.fragment_out(0, "VEC4", "frag_color")
+    info.vertex_source(glsl_source("prt_vert"))
+    info.fragment_source(glsl_source("prt_frag"))
+    return info
+
+
+def prt(lmax: int, channels: int, *, readback: bool = False) -> gpu.types.GPUShader:
+    """The PRT shader variant for ``lmax`` and 1 or 3 transfer channels (built on first use)."""
+    name = f"prt_l{lmax}_c{channels}" + ("_readback" if readback else "")
+    shader = _cache.get(name)
+    if shader is None:
+        try:
+            shader = gpu.shader.create_from_info(_prt_info(lmax, channels, readback))
+        except Exception as exc:
+            raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
+        _cache[name] = shader
+    return shader
 
 
 _BUILDERS = {"clay": _clay_info}

@@ -1,0 +1,93 @@
+"""The PRT shader: per-vertex radiance on the GPU against the CPU relight, and offscreen renders."""
+
+import importlib
+
+import bpy
+import numpy as np
+import pytest
+import scenes
+from helpers import bundled_hdris
+
+pytestmark = pytest.mark.gpu
+
+
+@pytest.fixture
+def api(addon):
+    return importlib.import_module(addon.__name__ + ".api")
+
+
+@pytest.fixture
+def baked_scene(empty_scene, gpu_backend, api):
+    monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    bpy.ops.object.camera_add(location=(0.6, -5.5, 2.2), rotation=(np.radians(72), 0, np.radians(6)))
+    bpy.context.scene.camera = bpy.context.object
+    return monkey, plane
+
+
+@pytest.mark.parametrize("rotation", [0.0, 1.3])
+def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation):
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    cpu = api.relight(monkey, rotation=rotation)
+    gpu = api.gpu_relight(monkey, rotation=rotation)
+    assert gpu.shape == cpu.shape
+    np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-5 * cpu.max())
+
+
+def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
+    monkey, plane = baked_scene
+    red = scenes.principled(bpy, "Red", (0.9, 0.1, 0.05))
+    bpy.data.objects[plane].data.materials[0] = red
+    api.bake([monkey, plane], mode="INTERREFLECTED", lmax=3, samples=64)
+    assert bpy.data.objects[monkey].prt.baked_colored
+    for name in (monkey, plane):
+        cpu = api.relight(name, rotation=0.4)
+        np.testing.assert_allclose(api.gpu_relight(name, rotation=0.4), cpu, rtol=0, atol=1e-5 * cpu.max())
+
+
+def test_render_draws_baked_objects_and_turns_with_the_light(api, baked_scene, tmp_path):
+    monkey, plane = baked_scene
+    api.bake([monkey, plane], mode="SHADOWED", lmax=4, samples=64)
+    path = tmp_path / "prt.png"
+    image = api.render(width=80, height=60, path=str(path))
+    assert image.shape == (60, 80, 4) and path.exists()
+    assert 0.3 < (image[..., 3] > 0).mean() < 1.0 and np.isfinite(image).all() and image.min() >= 0
+    turned = api.render(width=80, height=60, rotation=2.0)
+    covered = image[..., 3] > 0
+    assert np.array_equal(covered, turned[..., 3] > 0)  # same geometry
+    assert np.abs(turned[covered, :3] - image[covered, :3]).mean() > 0.02  # different light
+    same = api.render(width=80, height=60, rotation=2.0 + 2 * np.pi)
+    np.testing.assert_allclose(same, turned, atol=1e-5)
+    only_monkey = api.render([monkey], width=80, height=60)
+    assert (only_monkey[..., 3] > 0).mean() < covered.mean()
+    bright = api.render(width=80, height=60, exposure=1.0)
+    np.testing.assert_allclose(bright[covered, :3], 2 * image[covered, :3], rtol=1e-5, atol=1e-6)
+
+
+def test_render_in_orthographic_view(api, baked_scene):
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="UNSHADOWED", lmax=2, samples=1)
+    bpy.context.scene.camera.data.type = "ORTHO"
+    bpy.context.scene.camera.data.ortho_scale = 4.0
+    image = api.render(width=40, height=30)
+    assert (image[..., 3] > 0).mean() > 0.05
+
+
+def test_render_errors(api, baked_scene):
+    monkey, plane = baked_scene
+    with pytest.raises(ValueError, match="has no PRT bake"):
+        api.render([monkey])
+    bpy.context.scene.camera = None
+    with pytest.raises(ValueError, match="has no camera"):
+        api.render()
+
+
+def test_prt_shaders_are_built_on_first_draw(addon, api, baked_scene):
+    shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=3, samples=16)
+    shaders.free_all()
+    assert not [n for n in shaders.cached_names() if n.startswith("prt")]
+    api.render(width=16, height=16)
+    assert "prt_l3_c1" in shaders.cached_names()
