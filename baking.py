@@ -387,6 +387,7 @@ def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGe
     settings.geometry_hash = geometry.object_fingerprint(obj.name)
     settings.scene_hash = geometry.fingerprint
     settings.lmax_reason = lmax_reason
+    settings.bake_serial += 1
     return storage
 
 

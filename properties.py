@@ -48,6 +48,19 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         min=0,
         max=16,
     )
+    display_relight: bpy.props.BoolProperty(
+        name="Relight in Viewport",
+        description="Draw baked objects with PRT relighting in every 3D view",
+        default=True,
+    )
+    env_rotation: bpy.props.FloatProperty(
+        name="Rotation",
+        description="Environment rotation about Z; kept in the World's Mapping node, so renders agree",
+        subtype="ANGLE",
+        get=lambda self: _get_rotation(self),
+        set=lambda self, value: _set_rotation(self, value),
+    )
+    env_rotation_fallback: bpy.props.FloatProperty(options={"HIDDEN"})
     exposure: bpy.props.FloatProperty(
         name="Exposure",
         description="Exposure of PRT-drawn images in stops",
@@ -55,6 +68,31 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         soft_min=-10.0,
         soft_max=10.0,
     )
+
+
+def _mapping_node(scene):
+    world = scene.world
+    tree = world.node_tree if world is not None else None
+    if tree is None:
+        return None
+    texture = next((n for n in tree.nodes if n.type == "TEX_ENVIRONMENT"), None)
+    if texture is None or not texture.inputs["Vector"].is_linked:
+        return None
+    node = texture.inputs["Vector"].links[0].from_node
+    return node if node.type == "MAPPING" else None
+
+
+def _get_rotation(settings) -> float:
+    node = _mapping_node(settings.id_data)
+    return float(node.inputs["Rotation"].default_value[2]) if node else settings.env_rotation_fallback
+
+
+def _set_rotation(settings, value) -> None:
+    node = _mapping_node(settings.id_data)
+    if node is not None:
+        node.inputs["Rotation"].default_value[2] = value
+    else:
+        settings.env_rotation_fallback = value
 
 
 class PRT_PG_object(bpy.types.PropertyGroup):
@@ -89,6 +127,9 @@ class PRT_PG_object(bpy.types.PropertyGroup):
     geometry_hash: bpy.props.StringProperty(name="Geometry Fingerprint", options={"HIDDEN"})
     scene_hash: bpy.props.StringProperty(name="Occluder Fingerprint", options={"HIDDEN"})
     lmax_reason: bpy.props.StringProperty(name="lmax Reason", description="Why the bake used its lmax")
+    bake_serial: bpy.props.IntProperty(
+        name="Bake Serial", description="Counts bakes (the viewport rebuilds on change)", options={"HIDDEN"}
+    )
 
 
 _classes = (PRT_PG_scene, PRT_PG_object)

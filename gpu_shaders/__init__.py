@@ -1,28 +1,45 @@
 """GPU side of the add-on: create-info shaders (GLSL in ``*.glsl`` beside this file), a GPU
-context for background mode, and offscreen drawing.
+context for background mode, offscreen drawing and the viewport draw handler.
 
-Registration adds only a ``load_pre`` handler that drops cached GPU resources when another file
-is loaded; nothing touches the GPU until the first draw.
+Registration adds the 3D viewport draw handler and two app handlers: ``load_pre`` removes the
+draw handler and drops cached GPU resources before another file loads, ``load_post`` adds the
+draw handler again. Nothing touches the GPU until the first draw.
 """
 
 import bpy
 
-from . import shaders
+from . import shaders, viewport
 
 __all__ = ["register", "unregister"]
 
 
 @bpy.app.handlers.persistent
 def _free_gpu_resources(*_args):
+    viewport.remove_handler()
+    viewport.free()
     shaders.free_all()
+
+
+@bpy.app.handlers.persistent
+def _restore_draw_handler(*_args):
+    viewport.add_handler()
 
 
 def register():
     if _free_gpu_resources not in bpy.app.handlers.load_pre:
         bpy.app.handlers.load_pre.append(_free_gpu_resources)
+    if _restore_draw_handler not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(_restore_draw_handler)
+    viewport.add_handler()
 
 
 def unregister():
-    while _free_gpu_resources in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.remove(_free_gpu_resources)
+    for handlers, fn in (
+        (bpy.app.handlers.load_pre, _free_gpu_resources),
+        (bpy.app.handlers.load_post, _restore_draw_handler),
+    ):
+        while fn in handlers:
+            handlers.remove(fn)
+    viewport.remove_handler()
+    viewport.free()
     shaders.free_all()

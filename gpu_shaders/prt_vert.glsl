@@ -37,5 +37,8 @@ void main()
   gl_PointSize = 1.0;
 #else
   gl_Position = light.view_projection * (model * vec4(pos, 1.0));
+  /* A tiny depth bias towards the viewer: the same surface drawn by Blender underneath loses the
+   * depth test to ours instead of z-fighting, while other objects still occlude it. */
+  gl_Position.z -= 2e-5 * gl_Position.w;
 #endif
 }

@@ -1,5 +1,7 @@
 """The add-on registers cleanly, exposes its operators and settings, and unregisters without leaks."""
 
+import importlib
+
 import blender_session
 import bpy
 import pytest
@@ -50,11 +52,16 @@ def test_register_unregister_twice_leaves_nothing(addon):
         assert sorted(our_handlers(module)) == [
             "depsgraph_update_post:_forget_status",
             "load_post:_forget_status",
+            "load_post:_restore_draw_handler",
             "load_pre:_free_gpu_resources",
         ]
+        viewport = importlib.import_module(module + ".gpu_shaders.viewport")
+        assert viewport.handler_count() == 1
     shaders = __import__(module + ".gpu_shaders.shaders", fromlist=["x"])
+    viewport = importlib.import_module(module + ".gpu_shaders.viewport")
     blender_session.disable(module)
-    assert shaders.cached_names() == []
+    assert shaders.cached_names() == [] and viewport.cached_objects() == []
+    assert viewport.handler_count() == 0  # the draw handler is removed
     assert our_handlers(module) == []
     blender_session.enable(module)
 

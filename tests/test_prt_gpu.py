@@ -91,3 +91,66 @@ def test_prt_shaders_are_built_on_first_draw(addon, api, baked_scene):
     assert not [n for n in shaders.cached_names() if n.startswith("prt")]
     api.render(width=16, height=16)
     assert "prt_l3_c1" in shaders.cached_names()
+
+
+def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene):
+    import gpu
+
+    viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
+    shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
+    render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
+    monkey, plane = baked_scene
+    api.bake([monkey, plane], mode="SHADOWED", lmax=2, samples=16)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view_projection = render.camera_view_projection(depsgraph, bpy.context.scene.camera, 32, 32)
+    offscreen = gpu.types.GPUOffScreen(32, 32, format="RGBA32F")
+    try:
+        with offscreen.bind():
+            assert viewport.draw_scene(bpy.context, view_projection) == 2
+            first = {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()}
+            for _ in range(1000):  # a thousand redraws: nothing is rebuilt, nothing accumulates
+                viewport.draw_scene(bpy.context, view_projection, rotation=0.01)
+            assert {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()} == first
+            assert len([n for n in shaders.cached_names() if n.startswith("prt")]) == 2  # draw + read-back
+            api.bake([monkey], mode="SHADOWED", lmax=3, samples=16)  # a re-bake rebuilds that object only
+            viewport.draw_scene(bpy.context, view_projection)
+            assert (
+                id(viewport._meshes[monkey][1]) != first[monkey]
+                and id(viewport._meshes[plane][1]) == first[plane]
+            )
+            bpy.data.objects.remove(bpy.data.objects[plane])  # deleting frees its resources
+            assert viewport.draw_scene(bpy.context, view_projection) == 1
+            assert viewport.cached_objects() == [monkey]
+    finally:
+        offscreen.free()
+
+
+def test_draw_handler_survives_loading_another_file(addon, api, baked_scene, tmp_path):
+    viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    path = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    assert viewport.handler_count() == 1
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert (
+        viewport.handler_count() == 1 and viewport.cached_objects() == []
+    )  # removed, re-added, caches dropped
+    np.testing.assert_allclose(
+        api.gpu_relight(monkey), api.relight(monkey), atol=1e-5 * api.relight(monkey).max()
+    )
+
+
+def test_environment_rotation_lives_in_the_mapping_node(api, baked_scene):
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    settings = bpy.context.scene.prt
+    mapping = next(n for n in bpy.context.scene.world.node_tree.nodes if n.type == "MAPPING")
+    settings.env_rotation = 0.8
+    assert mapping.inputs["Rotation"].default_value[2] == pytest.approx(0.8)
+    np.testing.assert_allclose(api.relight(monkey), api.relight(monkey, rotation=0.0), atol=0)
+    mapping.inputs["Rotation"].default_value[2] = -0.25
+    assert settings.env_rotation == pytest.approx(-0.25)
+    bpy.context.scene.world = None  # no Mapping node: the setting is kept on the scene
+    settings.env_rotation = 0.3
+    assert settings.env_rotation == pytest.approx(0.3)
