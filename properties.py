@@ -132,7 +132,43 @@ class PRT_PG_object(bpy.types.PropertyGroup):
     )
 
 
-_classes = (PRT_PG_scene, PRT_PG_object)
+class PRT_AP_preferences(bpy.types.AddonPreferences):
+    """Add-on preferences: defaults for baking"""
+
+    bl_idname = __package__
+
+    default_backend: bpy.props.EnumProperty(
+        name="Default Ray Backend",
+        description="Ray backend new scenes start with",
+        items=[
+            ("AUTO", "Auto", "Embree when installed, otherwise Blender's BVH"),
+            ("EMBREE", "Embree", "Intel Embree (embreex)"),
+            ("BVH", "Blender BVH", "mathutils.bvhtree"),
+        ],
+        default="AUTO",
+    )
+    threads: bpy.props.IntProperty(
+        name="Bake Threads",
+        description="Worker threads for Embree bakes; 0 uses every core",
+        default=0,
+        min=0,
+        max=256,
+    )
+
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(self, "default_backend")
+        layout.prop(self, "threads")
+        layout.label(text=raytrace.describe_backend("AUTO"), icon="INFO")
+
+
+def preferences():
+    """The add-on's preferences, or None when it is not enabled through Blender's add-on system."""
+    addon = bpy.context.preferences.addons.get(__package__)
+    return addon.preferences if addon is not None else None
+
+
+_classes = (PRT_AP_preferences, PRT_PG_scene, PRT_PG_object)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_classes)
 
 

@@ -112,10 +112,13 @@ def read_back_vertices(mesh: PRTMesh, lighting, *, exposure: float = 0.0) -> np.
     ubo = lighting_block(np.eye(4), lighting, exposure=exposure, readback_size=(width, height))
     offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
     pixels = np.empty((height, width, 4), dtype=np.float32)
+    saved = (gpu.state.depth_test_get(), gpu.state.blend_get())
     try:
         with offscreen.bind():
             framebuffer = gpu.state.active_framebuffer_get()
-            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            gpu.state.depth_test_set("NONE")  # one point per pixel: nothing may be rejected
+            gpu.state.blend_set("NONE")
             shader = shaders.prt(mesh.lmax, mesh.channels, readback=True)
             _bind(shader, mesh, ubo, model=False)
             mesh.points.draw(shader)
@@ -123,5 +126,7 @@ def read_back_vertices(mesh: PRTMesh, lighting, *, exposure: float = 0.0) -> np.
                 0, 0, width, height, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", (height, width, 4), pixels)
             )
     finally:
+        gpu.state.depth_test_set(saved[0])
+        gpu.state.blend_set(saved[1])
         offscreen.free()
     return pixels.reshape(-1, 4)[: mesh.n_vertices, :3].copy()

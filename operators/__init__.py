@@ -82,8 +82,10 @@ class PRT_OT_bake(bpy.types.Operator):
 
     def _make_job(self, context):
         from .. import baking
+        from ..properties import preferences
 
         settings = context.scene.prt
+        prefs = preferences()
         return baking.BakeJob(
             context,
             self._objects(context),
@@ -92,6 +94,7 @@ class PRT_OT_bake(bpy.types.Operator):
             samples=settings.bake_samples,
             bounces=settings.bake_bounces,
             backend=settings.ray_backend,
+            threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,
         )
 
@@ -157,5 +160,55 @@ class PRT_OT_bake(bpy.types.Operator):
         return {"RUNNING_MODAL"}  # the scene must not change under a running bake
 
 
-_classes = (PRT_OT_system_info, PRT_OT_render_preview, PRT_OT_bake)
+def rotate_by_drag(scene, start_angle: float, pixels: float) -> float:
+    """The rotation after dragging ``pixels`` horizontally: a full turn per 1000 pixels."""
+    scene.prt.env_rotation = start_angle + pixels * (2.0 * 3.141592653589793 / 1000.0)
+    return scene.prt.env_rotation
+
+
+class PRT_OT_rotate_environment(bpy.types.Operator):
+    """Turn the environment about Z by dragging the mouse (Esc or right click restores the angle)"""
+
+    bl_idname = "prt.rotate_environment"
+    bl_label = "Rotate Environment"
+    bl_options = {"REGISTER", "UNDO", "GRAB_CURSOR", "BLOCKING"}
+
+    delta: bpy.props.FloatProperty(name="Angle", description="Rotation to add", subtype="ANGLE")
+
+    _start = 0.0
+    _x0 = 0
+
+    def execute(self, context):
+        context.scene.prt.env_rotation = context.scene.prt.env_rotation + self.delta
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        self._start = context.scene.prt.env_rotation
+        self._x0 = event.mouse_x
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "MOUSEMOVE":
+            angle = rotate_by_drag(context.scene, self._start, event.mouse_x - self._x0)
+            self.delta = angle - self._start
+            if context.area:
+                context.area.header_text_set(f"Environment rotation: {angle * 57.29577951308232:.1f}°")
+            for area in context.screen.areas if context.screen else ():
+                if area.type == "VIEW_3D":
+                    area.tag_redraw()
+            return {"RUNNING_MODAL"}
+        if event.type in {"LEFTMOUSE", "RET", "NUMPAD_ENTER"}:
+            if context.area:
+                context.area.header_text_set(None)
+            return {"FINISHED"}
+        if event.type in {"RIGHTMOUSE", "ESC"}:
+            context.scene.prt.env_rotation = self._start
+            if context.area:
+                context.area.header_text_set(None)
+            return {"CANCELLED"}
+        return {"RUNNING_MODAL"}
+
+
+_classes = (PRT_OT_system_info, PRT_OT_render_preview, PRT_OT_bake, PRT_OT_rotate_environment)
 register, unregister = bpy.utils.register_classes_factory(_classes)

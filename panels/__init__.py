@@ -76,7 +76,81 @@ class PRT_PT_bake(bpy.types.Panel):
             layout.label(text=reason)
 
 
-_classes = (PRT_PT_system, PRT_PT_bake)
+class PRT_PT_environment(bpy.types.Panel):
+    """The lighting environment PRT relights with"""
+
+    bl_idname = "PRT_PT_environment"
+    bl_label = "Environment"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "PRT"
+
+    def draw(self, context):
+        from .. import environment
+
+        layout = self.layout
+        settings = context.scene.prt
+        found = environment.world_environment(context.scene)
+        if found is None:
+            layout.label(text="World has no Environment Texture", icon="ERROR")
+        else:
+            layout.label(text=f"World: {found[0].name}", icon="WORLD")
+        row = layout.row(align=True)
+        row.prop(settings, "env_rotation")
+        row.operator("prt.rotate_environment", text="", icon="DRIVER_ROTATIONAL_DIFFERENCE")
+        layout.prop(settings, "exposure")
+
+
+class PRT_PT_display(bpy.types.Panel):
+    """How baked objects are drawn in the viewport"""
+
+    bl_idname = "PRT_PT_display"
+    bl_label = "Display"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "PRT"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(context.scene.prt, "display_relight")
+        baked = [o for o in context.view_layer.objects if o.type == "MESH"]
+        for obj in baked[:20]:
+            state, _reason = object_status(context, obj)
+            icon = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}[state]
+            detail = f"{obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}" if obj.prt.is_baked else ""
+            layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()} {detail}", icon=icon)
+
+
+class PRT_PT_object(bpy.types.Panel):
+    """PRT bake of the active object"""
+
+    bl_idname = "PRT_PT_object"
+    bl_label = "PRT"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "object"
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and context.object.type == "MESH"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.object
+        layout.prop(obj.prt, "use_prt")
+        state, reason = object_status(context, obj)
+        layout.label(text=f"Status: {state.replace('_', ' ').lower()}", icon="INFO")
+        layout.label(text=reason)
+        if obj.prt.is_baked:
+            col = layout.column(align=True)
+            col.label(
+                text=f"Mode {obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}, {obj.prt.baked_samples} samples"
+            )
+            col.label(text=f"Storage: {obj.prt.baked_storage.lower()}, backend {obj.prt.baked_backend}")
+            col.label(text=obj.prt.lmax_reason)
+
+
+_classes = (PRT_PT_system, PRT_PT_environment, PRT_PT_bake, PRT_PT_display, PRT_PT_object)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_classes)
 
 

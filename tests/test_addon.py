@@ -6,7 +6,7 @@ import blender_session
 import bpy
 import pytest
 
-OPERATORS = ("system_info", "render_preview", "bake")
+OPERATORS = ("system_info", "render_preview", "bake", "rotate_environment")
 
 
 def our_handlers(module_prefix):
@@ -80,3 +80,19 @@ def test_render_preview_without_camera_is_a_clear_error(empty_scene, tmp_path, c
         bpy.ops.prt.render_preview(filepath=str(path))
     assert not path.exists()
     assert (len(bpy.data.objects), len(bpy.data.images), len(bpy.data.scenes)) == before
+
+
+def test_panels_and_preferences_exist(addon, empty_scene):
+    for name in ("PRT_PT_system", "PRT_PT_environment", "PRT_PT_bake", "PRT_PT_display", "PRT_PT_object"):
+        assert name in dir(bpy.types), name
+    prefs = bpy.context.preferences.addons[addon.__name__].preferences
+    assert prefs.default_backend == "AUTO" and prefs.threads == 0
+
+
+def test_rotate_environment_operator(addon, empty_scene):
+    operators = importlib.import_module(addon.__name__ + ".operators")
+    settings = empty_scene.prt
+    assert bpy.ops.prt.rotate_environment(delta=0.5) == {"FINISHED"}
+    assert settings.env_rotation == pytest.approx(0.5)
+    angle = operators.rotate_by_drag(empty_scene, 0.5, 250)  # what a drag of 250 pixels does
+    assert angle == pytest.approx(0.5 + 250 * 2 * 3.141592653589793 / 1000)
