@@ -2,8 +2,9 @@
 context for background mode, offscreen drawing and the viewport draw handler.
 
 Registration adds the 3D viewport draw handler and two app handlers: ``load_pre`` removes the
-draw handler and drops cached GPU resources before another file loads, ``load_post`` adds the
-draw handler again. Nothing touches the GPU until the first draw.
+draw handler and drops cached per-object GPU data before another file loads, ``load_post`` adds
+the draw handler again. Shaders are compiled on first use and freed on unregister. Nothing
+touches the GPU until the first draw.
 """
 
 import bpy
@@ -15,9 +16,11 @@ __all__ = ["register", "unregister"]
 
 @bpy.app.handlers.persistent
 def _free_gpu_resources(*_args):
+    # Per-file data (batches, textures) goes; compiled shaders belong to the session and stay
+    # until unregister (recompiling them on every file load bought nothing and, measured on
+    # Blender 5.3's OpenGL backend, sometimes left the next draw empty).
     viewport.remove_handler()
     viewport.free()
-    shaders.free_all()
 
 
 @bpy.app.handlers.persistent

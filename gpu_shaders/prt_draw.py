@@ -18,7 +18,7 @@ from gpu_extras.batch import batch_for_shader
 
 from . import shaders
 
-__all__ = ["PRTMesh", "build", "lighting_block", "draw", "read_back_vertices"]
+__all__ = ["PRTMesh", "LightingBlock", "build", "lighting_block", "draw", "read_back_vertices"]
 
 
 @dataclasses.dataclass
@@ -31,9 +31,10 @@ class PRTMesh:
     points: gpu.types.GPUBatch  # one point per vertex (read-back)
     texture: gpu.types.GPUTexture
     model: np.ndarray  # (4, 4) object to world, row-major
+    texels: gpu.types.Buffer  # kept alive with the texture (a backend may upload it lazily)
 
 
-def _transfer_texture(values: np.ndarray) -> gpu.types.GPUTexture:
+def _transfer_texture(values: np.ndarray):
     """Pack (V, n) or (V, n, 3) transfer into RGBA32F texels (see prt_vert.glsl)."""
     channels = 3 if values.ndim == 3 else 1
     n = values.shape[1]
@@ -46,8 +47,9 @@ def _transfer_texture(values: np.ndarray) -> gpu.types.GPUTexture:
     height = max(1, math.ceil(len(texels) / width))
     data = np.zeros((height * width, 4), dtype=np.float32)
     data[: len(texels)] = texels
-    buffer = gpu.types.Buffer("FLOAT", data.size, data.ravel())
-    return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer)
+    buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
+    buffer[:] = data.ravel()
+    return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer), buffer
 
 
 def build(name: str, positions, triangles, albedo, transfer, lmax: int, model) -> PRTMesh:
@@ -66,6 +68,7 @@ def build(name: str, positions, triangles, albedo, transfer, lmax: int, model) -
     # The read-back variant places points by vertex index: OpenGL drivers drop its unused `pos`.
     used = {name for name, _type in readback.attrs_info_get()}
     points = batch_for_shader(readback, "POINTS", {k: v for k, v in attributes.items() if k in used})
+    texture, texels = _transfer_texture(values)
     return PRTMesh(
         name,
         lmax,
@@ -73,35 +76,46 @@ def build(name: str, positions, triangles, albedo, transfer, lmax: int, model) -
         n_vertices,
         batch,
         points,
-        _transfer_texture(values),
+        texture,
         np.asarray(model, dtype=np.float32),
+        texels,
     )
+
+
+@dataclasses.dataclass
+class LightingBlock:
+    """A ``PRTLighting`` uniform buffer and the memory it was made from (kept alive with it)."""
+
+    ubo: gpu.types.GPUUniformBuf
+    buffer: gpu.types.Buffer
 
 
 def lighting_block(
     view_projection, lighting, *, exposure: float = 0.0, readback_size=(1, 1)
-) -> gpu.types.GPUUniformBuf:
+) -> LightingBlock:
     """The ``PRTLighting`` uniform buffer: ``lighting`` is ``(n, 3)`` rotated radiance coefficients."""
     coeffs = np.asarray(lighting, dtype=np.float32)
     data = np.zeros(16 + 4 + 4 * len(coeffs), dtype=np.float32)
     data[:16] = np.asarray(view_projection, dtype=np.float32).reshape(4, 4).T.ravel()
     data[16:20] = (2.0**exposure, shaders.TEXTURE_WIDTH, readback_size[0], readback_size[1])
     data[20:].reshape(-1, 4)[:, :3] = coeffs
-    return gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", data.size, data))
+    buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
+    buffer[:] = data
+    return LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
 
 
-def _bind(shader, mesh: PRTMesh, ubo, *, model: bool = True) -> None:
+def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, model: bool = True) -> None:
     shader.bind()
-    shader.uniform_block("light", ubo)
+    shader.uniform_block("light", block.ubo)
     shader.uniform_sampler("transfer_tex", mesh.texture)
     if model:  # the read-back variant does not transform positions (OpenGL drops the uniform)
         shader.uniform_float("model", mesh.model.T.ravel().tolist())
 
 
-def draw(mesh: PRTMesh, ubo) -> None:
+def draw(mesh: PRTMesh, block: LightingBlock) -> None:
     """Draw one baked object into the bound framebuffer (depth state is the caller's)."""
     shader = shaders.prt(mesh.lmax, mesh.channels)
-    _bind(shader, mesh, ubo)
+    _bind(shader, mesh, block)
     mesh.batch.draw(shader)
 
 
@@ -109,7 +123,7 @@ def read_back_vertices(mesh: PRTMesh, lighting, *, exposure: float = 0.0) -> np.
     """What the shader computes per vertex, ``(V, 3)`` float32: one pixel per vertex, read back."""
     width = min(mesh.n_vertices, 4096)
     height = math.ceil(mesh.n_vertices / width)
-    ubo = lighting_block(np.eye(4), lighting, exposure=exposure, readback_size=(width, height))
+    block = lighting_block(np.eye(4), lighting, exposure=exposure, readback_size=(width, height))
     offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
     pixels = np.empty((height, width, 4), dtype=np.float32)
     saved = (gpu.state.depth_test_get(), gpu.state.blend_get())
@@ -120,7 +134,7 @@ def read_back_vertices(mesh: PRTMesh, lighting, *, exposure: float = 0.0) -> np.
             gpu.state.depth_test_set("NONE")  # one point per pixel: nothing may be rejected
             gpu.state.blend_set("NONE")
             shader = shaders.prt(mesh.lmax, mesh.channels, readback=True)
-            _bind(shader, mesh, ubo, model=False)
+            _bind(shader, mesh, block, model=False)
             mesh.points.draw(shader)
             framebuffer.read_color(
                 0, 0, width, height, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", (height, width, 4), pixels)

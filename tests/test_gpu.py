@@ -104,13 +104,14 @@ def test_gpu_state_is_restored(gpu_mod):
     assert gpu.state.depth_mask_get() is False
 
 
-def test_shaders_are_built_lazily_and_freed_on_file_load(gpu_mod, empty_scene):
+def test_shaders_are_built_lazily_and_kept_for_the_session(gpu_mod, empty_scene):
     render, shaders = gpu_mod
-    assert shaders.cached_names() == []  # the factory reset (load_pre) dropped them
-    draw_triangles(render, shaders, [(np.eye(3), (0, 0, 1), np.ones((3, 3)))], 4)
-    assert shaders.cached_names() == ["clay"]
-    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    shaders.free_all()
     assert shaders.cached_names() == []
+    draw_triangles(render, shaders, [(np.eye(3), (0, 0, 1), np.ones((3, 3)))], 4)
+    assert shaders.cached_names() == ["clay"]  # built by the first draw
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    assert shaders.cached_names() == ["clay"]  # a file load keeps compiled shaders (unregister frees them)
 
 
 def demo_scene():

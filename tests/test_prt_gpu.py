@@ -108,10 +108,11 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
         with offscreen.bind():
             assert viewport.draw_scene(bpy.context, view_projection) == 2
             first = {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()}
+            compiled = shaders.cached_names()
             for _ in range(1000):  # a thousand redraws: nothing is rebuilt, nothing accumulates
                 viewport.draw_scene(bpy.context, view_projection, rotation=0.01)
             assert {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()} == first
-            assert len([n for n in shaders.cached_names() if n.startswith("prt")]) == 2  # draw + read-back
+            assert shaders.cached_names() == compiled and "prt_l2_c1" in compiled
             api.bake([monkey], mode="SHADOWED", lmax=3, samples=16)  # a re-bake rebuilds that object only
             viewport.draw_scene(bpy.context, view_projection)
             assert (
