@@ -86,11 +86,10 @@ def test_render_errors(api, baked_scene):
 def test_prt_shaders_are_built_on_first_draw(addon, api, baked_scene):
     shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=3, samples=16)
-    shaders.free_all()
-    assert not [n for n in shaders.cached_names() if n.startswith("prt")]
+    api.bake([monkey], mode="SHADOWED", lmax=5, samples=16)  # a variant no other test draws
+    assert "prt_l5_c1" not in shaders.cached_names()  # baking compiles nothing
     api.render(width=16, height=16)
-    assert "prt_l3_c1" in shaders.cached_names()
+    assert "prt_l5_c1" in shaders.cached_names()
 
 
 def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene):
