@@ -154,7 +154,7 @@ def gather_scene(depsgraph, *, include: set | None = None) -> SceneGeometry:
             tris = tris[:, [0, 2, 1]]
         if not inst.is_instance:
             ranges[original.name] = (count, count + len(world))
-        parts.append((world, wn, tris + count, albedo))
+        parts.append((world, wn, tris + count, albedo, not original.hide_render, tris))
         count += len(world)
     if parts:
         points = np.concatenate([p[0] for p in parts])
@@ -173,6 +173,12 @@ def gather_scene(depsgraph, *, include: set | None = None) -> SceneGeometry:
     area = np.linalg.norm(np.cross(b - a, c - a), axis=1) if len(triangles) else np.zeros(0)
     keep = (area > 0) & ~bad[triangles].any(axis=1) if len(triangles) else np.zeros(0, dtype=bool)
     triangles, albedo = triangles[keep], albedo[keep]
+    # The fingerprint covers the render-enabled occluders only, so it does not depend on which
+    # render-disabled objects a particular bake or status check includes.
+    stable = [p for p in parts if p[4]]
+    fingerprint = _digest(
+        *(np.concatenate([p[i] for p in stable]) if stable else np.zeros((0, 3)) for i in (0, 5, 3))
+    )
     return SceneGeometry(
         points=points,
         normals=normals,
@@ -180,7 +186,7 @@ def gather_scene(depsgraph, *, include: set | None = None) -> SceneGeometry:
         albedo=albedo,
         ranges=ranges,
         warnings=sorted(set(warnings)),
-        fingerprint=_digest(points, triangles, albedo),
+        fingerprint=fingerprint,
     )
 
 

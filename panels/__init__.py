@@ -36,11 +36,19 @@ def _forget_status(*_args):
 
 
 def object_status(context, obj) -> tuple[str, str]:
-    """Bake status of an object for the UI, cached until the depsgraph changes."""
+    """Bake status of an object for the UI, cached until the depsgraph changes.
+
+    The scene's geometry is gathered once per change for all objects (not once per object).
+    """
     from .. import baking
 
     if obj.name not in _status_cache:
-        _status_cache[obj.name] = baking.status(obj, context.evaluated_depsgraph_get())
+        geometry = _status_cache.get(None)
+        if geometry is None or obj.name not in geometry.ranges:
+            meshes = {o.name for o in context.view_layer.objects if o is not None and o.type == "MESH"}
+            geometry = baking.gather_scene(context.evaluated_depsgraph_get(), include=meshes)
+            _status_cache[None] = geometry
+        _status_cache[obj.name] = baking.status(obj, context.evaluated_depsgraph_get(), geometry)
     return _status_cache[obj.name]
 
 

@@ -398,3 +398,14 @@ def test_panel_status_is_cached_until_the_depsgraph_changes(addon, small_scene, 
     bpy.data.objects[plane].location.x += 1.0
     bpy.context.view_layer.update()
     assert panels.object_status(bpy.context, obj)[0] == "STALE"
+
+
+def test_status_ignores_render_disabled_objects_it_includes(addon, api, small_scene):
+    panels = importlib.import_module(addon.__name__ + ".panels")
+    monkey, _ = small_scene
+    bpy.ops.mesh.primitive_cube_add(location=(3, 3, 0.5))
+    bpy.context.object.hide_render = True  # not an occluder; the panel's status check includes it
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    bpy.context.view_layer.update()
+    assert panels.object_status(bpy.context, bpy.data.objects[monkey]) == api.bake_status(monkey)
+    assert api.bake_status(monkey)[0] == "BAKED"
