@@ -192,27 +192,38 @@ def bake_status(obj) -> tuple[str, str]:
 
 
 _PROJECTIONS: dict = {}
+_IMAGES: dict = {}
 
 
-def _environment_coefficients(environment, lmax: int):
-    """(coefficients, mapping_z) of the World's environment or of a file, cached by source."""
+def _environment_source(environment):
+    """``(key, image array, mapping_z, strength)`` of the World's environment or of a file (cached)."""
     from . import environment as env_module
-    from .prt_addon import envmap, sh
+    from .prt_addon import envmap
 
     if environment is None:
         found = env_module.world_environment(bpy.context.scene)
         if found is None:
             raise ValueError("the World has no Environment Texture with an image; pass environment=PATH")
         image, mapping_z, strength = found
-        key = ("image", image.name, image.filepath, tuple(image.size), lmax)
-        if key not in _PROJECTIONS:
-            _PROJECTIONS[key] = sh.project_equirect(env_module.image_to_array(image), lmax)
-        return _PROJECTIONS[key] * strength, mapping_z
+        key = ("image", image.name, image.filepath, tuple(image.size))
+        if key not in _IMAGES:
+            _IMAGES[key] = env_module.image_to_array(image)
+        return key, _IMAGES[key], mapping_z, strength
     path = os.path.abspath(bpy.path.abspath(str(environment)))
-    key = ("file", path, os.path.getmtime(path) if os.path.exists(path) else None, lmax)
-    if key not in _PROJECTIONS:
-        _PROJECTIONS[key] = sh.project_equirect(envmap.load(path), lmax)
-    return _PROJECTIONS[key], 0.0
+    key = ("file", path, os.path.getmtime(path) if os.path.exists(path) else None)
+    if key not in _IMAGES:
+        _IMAGES[key] = envmap.load(path)
+    return key, _IMAGES[key], 0.0, 1.0
+
+
+def _environment_coefficients(environment, lmax: int):
+    """(coefficients, mapping_z) of the World's environment or of a file, cached by source."""
+    from .prt_addon import sh
+
+    key, image, mapping_z, strength = _environment_source(environment)
+    if (key, lmax) not in _PROJECTIONS:
+        _PROJECTIONS[key, lmax] = sh.project_equirect(image, lmax)
+    return _PROJECTIONS[key, lmax] * strength, mapping_z
 
 
 def relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
@@ -298,6 +309,7 @@ def render(
     rotation: float = 0.0,
     environment=None,
     exposure: float | None = None,
+    background: str | None = None,
     path: str | None = None,
 ) -> np.ndarray:
     """Render baked objects through the PRT shader offscreen, as the viewport draws them.
@@ -315,14 +327,19 @@ def render(
         None: the World's Environment Texture; a path: that file.
     exposure : float, optional
         Stops; default ``Scene.prt.exposure``.
+    background : {'NONE', 'MAP', 'SH'}, optional
+        The environment behind the objects (default ``Scene.prt.display_background``): the map,
+        or its SH reconstruction at the highest baked lmax (shows the band limit and ringing).
     path : str, optional
         Also write an 8-bit sRGB PNG.
 
     Returns
     -------
     (height, width, 4) ndarray of float32
-        Linear RGB radiance times ``2 ** exposure`` and coverage alpha, row 0 at the top.
+        Linear RGB radiance times ``2 ** exposure`` and coverage alpha (1 where a background is
+        drawn), row 0 at the top.
     """
+    from .gpu_shaders import background as gpu_background
     from .gpu_shaders import prt_draw
 
     scene = bpy.context.scene
@@ -342,6 +359,9 @@ def render(
     if not (1 <= width <= 16384 and 1 <= height <= 16384):
         raise ValueError(f"render size must be between 1 and 16384 pixels, got {width}x{height}")
     exposure = scene.prt.exposure if exposure is None else float(exposure)
+    background = scene.prt.display_background if background is None else background
+    if background not in gpu_background.MODES:
+        raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
     gpu_context.ensure_gpu_context()
     import gpu
 
@@ -360,6 +380,8 @@ def render(
             gpu.state.blend_set("NONE")
             for mesh, lighting in meshes:
                 prt_draw.draw(mesh, prt_draw.lighting_block(view_projection, lighting, exposure=exposure))
+            if background != "NONE":
+                _draw_background(background, environment, rotation, exposure, view_projection, chosen)
             framebuffer.read_color(
                 0, 0, width, height, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", (height, width, 4), pixels)
             )
@@ -374,3 +396,22 @@ def render(
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         gpu_render.write_png(pixels, path)
     return pixels
+
+
+def _draw_background(mode, environment, rotation, exposure, view_projection, objects):
+    """The environment behind the drawn objects (see :func:`render`)."""
+    from .gpu_shaders import background as gpu_background
+
+    key, image, mapping_z, strength = _environment_source(environment)
+    coeffs = None
+    if mode == "SH":
+        lmax = max([o.prt.baked_lmax for o in objects] or [4])
+        coeffs, _ = _environment_coefficients(environment, lmax)
+        coeffs = coeffs / strength if strength else coeffs
+    texture = gpu_background.environment_texture(key, image, mode=mode, coeffs=coeffs)
+    gpu_background.draw(
+        texture,
+        np.linalg.inv(np.asarray(view_projection, dtype=np.float64)),
+        rotation=mapping_z + float(rotation),
+        exposure=exposure + (np.log2(strength) if strength > 0 else 0.0),
+    )

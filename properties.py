@@ -53,6 +53,16 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         description="Draw baked objects with PRT relighting in every 3D view",
         default=True,
     )
+    display_background: bpy.props.EnumProperty(
+        name="Background",
+        description="Draw the environment behind the scene in PRT renders and the viewport",
+        items=[
+            ("NONE", "None", "No background"),
+            ("MAP", "Map", "The environment map itself"),
+            ("SH", "SH", "Its spherical-harmonics reconstruction: shows the band limit and any ringing"),
+        ],
+        default="NONE",
+    )
     env_rotation: bpy.props.FloatProperty(
         name="Rotation",
         description="Environment rotation about Z; kept in the World's Mapping node, so renders agree",

@@ -95,7 +95,22 @@ def prt(lmax: int, channels: int, *, readback: bool = False) -> gpu.types.GPUSha
     return shader
 
 
-_BUILDERS = {"clay": _clay_info}
+def _background_info() -> gpu.types.GPUShaderCreateInfo:
+    iface = gpu.types.GPUStageInterfaceInfo("prt_background_iface")
+    iface.smooth("VEC2", "v_ndc")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("MAT4", "inv_view_projection")
+    info.push_constant("VEC4", "params")  # x: rotation (Mapping node sense), y: 2^exposure
+    info.sampler(0, "FLOAT_2D", "env_tex")
+    info.vertex_in(0, "VEC2", "pos")
+    info.vertex_out(iface)
+    info.fragment_out(0, "VEC4", "frag_color")
+    info.vertex_source(glsl_source("background_vert"))
+    info.fragment_source(glsl_source("background_frag"))
+    return info
+
+
+_BUILDERS = {"clay": _clay_info, "background": _background_info}
 
 
 def get(name: str) -> gpu.types.GPUShader:

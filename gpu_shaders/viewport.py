@@ -52,7 +52,7 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0) -> int:
     names = {o.name for o in objects}
     for stale in [name for name in _meshes if name not in names]:
         del _meshes[stale]  # deleted, hidden or un-baked: free its GPU resources
-    if not objects:
+    if not objects and scene.prt.display_background == "NONE":
         return 0
     saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
     drawn = 0
@@ -74,6 +74,13 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0) -> int:
                 prt_draw.lighting_block(view_projection, lighting_by_lmax[lmax], exposure=scene.prt.exposure),
             )
             drawn += 1
+        if scene.prt.display_background != "NONE":
+            try:
+                api._draw_background(
+                    scene.prt.display_background, None, rotation, scene.prt.exposure, view_projection, objects
+                )
+            except (ValueError, OSError):
+                pass  # no environment to show
     finally:
         gpu.state.depth_test_set(saved[0])
         gpu.state.depth_mask_set(saved[1])
@@ -111,7 +118,10 @@ def remove_handler() -> None:
 
 def free() -> None:
     """Drop every cached batch and texture (they are freed with their last reference)."""
+    from . import background
+
     _meshes.clear()
+    background.free()
 
 
 def handler_count() -> int:

@@ -121,6 +121,7 @@ class PRT_PT_display(bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.prop(context.scene.prt, "display_relight")
+        layout.prop(context.scene.prt, "display_background")
         baked = [o for o in context.view_layer.objects if o.type == "MESH"]
         for obj in baked[:20]:
             state, _reason = object_status(context, obj)

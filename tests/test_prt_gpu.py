@@ -154,3 +154,64 @@ def test_environment_rotation_lives_in_the_mapping_node(api, baked_scene):
     bpy.context.scene.world = None  # no Mapping node: the setting is kept on the scene
     settings.env_rotation = 0.3
     assert settings.env_rotation == pytest.approx(0.3)
+
+
+def test_background_shows_the_environment_in_the_mapping_node_sense(api, empty_scene, gpu_backend, tmp_path):
+    import math
+
+    OpenEXR = pytest.importorskip("OpenEXR")
+    from prt_addon import sh
+
+    # A smooth environment, so that texture filtering cannot matter: L(d) = 1 + 0.4 x + 0.3 y + 0.2 z.
+    directions = sh.equirect_directions(256, 512)
+    radiance = 1.0 + directions @ np.array([0.4, 0.3, 0.2])
+    image = np.repeat(radiance[..., None], 3, axis=-1).astype(np.float32)
+    path = str(tmp_path / "smooth.exr")
+    with OpenEXR.File(
+        {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"RGB": image}
+    ) as exr:
+        exr.write(path)
+    bpy.ops.object.camera_add(location=(0, 0, 0), rotation=(math.radians(90), 0, math.radians(30)))
+    camera = bpy.context.object
+    bpy.context.scene.camera = camera
+    forward = np.array(camera.matrix_world.to_3x3() @ __import__("mathutils").Vector((0, 0, -1)))
+    for rotation in (0.0, 1.0):
+        pixels = api.render([], width=33, height=33, environment=path, background="MAP", rotation=rotation)
+        assert (pixels[..., 3] == 1.0).all()
+        c, s = math.cos(rotation), math.sin(rotation)
+        lookup = np.array([c * forward[0] - s * forward[1], s * forward[0] + c * forward[1], forward[2]])
+        expected = 1.0 + lookup @ np.array([0.4, 0.3, 0.2])
+        np.testing.assert_allclose(pixels[16, 16, :3], expected, rtol=0.01)
+    sh_pixels = api.render([], width=33, height=33, environment=path, background="SH", rotation=0.0)
+    np.testing.assert_allclose(
+        sh_pixels[16, 16, :3], 1.0 + forward @ np.array([0.4, 0.3, 0.2]), rtol=0.01
+    )  # band 1 is exact
+    with pytest.raises(ValueError, match="background must be one of"):
+        api.render([], width=8, height=8, environment=path, background="SKY")
+
+
+def test_viewport_draws_the_background_behind_baked_objects(addon, api, baked_scene):
+    import gpu
+
+    viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
+    render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
+    monkey, plane = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    bpy.context.scene.prt.display_background = "SH"
+    view_projection = render.camera_view_projection(
+        bpy.context.evaluated_depsgraph_get(), bpy.context.scene.camera, 24, 24
+    )
+    offscreen = gpu.types.GPUOffScreen(24, 24, format="RGBA32F")
+    try:
+        with offscreen.bind():
+            framebuffer = gpu.state.active_framebuffer_get()
+            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            viewport.draw_scene(bpy.context, view_projection)
+            pixels = np.array(
+                framebuffer.read_color(0, 0, 24, 24, 4, 0, "FLOAT").to_list(), dtype=np.float32
+            ).reshape(24, 24, 4)
+    finally:
+        offscreen.free()
+    assert (pixels[..., 3] == 1.0).all()  # the object, and the environment everywhere else
+    expected = api.render([monkey], width=24, height=24, background="SH")[::-1]
+    np.testing.assert_allclose(pixels, expected, atol=1e-4)
