@@ -394,7 +394,7 @@ def render(
     if path:
         path = bpy.path.abspath(path)
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        gpu_render.write_png(pixels, path)
+        gpu_render.write_view_transformed(pixels, path, scene)
     return pixels
 
 

@@ -250,3 +250,38 @@ def write_png(pixels: np.ndarray, path: str) -> None:
         image.save()
     finally:
         bpy.data.images.remove(image)
+
+
+def write_view_transformed(pixels: np.ndarray, path: str, scene) -> None:
+    """Write linear RGBA pixels (row 0 at the top) as an 8-bit PNG through ``scene``'s colour
+    management: its view transform (Standard, AgX, Filmic, ...), look, exposure, gamma and display
+    device, exactly as Blender saves a render of that scene (``Image.save_render``).
+    """
+    height, width = pixels.shape[:2]
+    image = bpy.data.images.new("PRT write", width, height, alpha=True, float_buffer=True)
+    settings = scene.render.image_settings
+    saved = (settings.file_format, settings.color_mode, settings.color_depth)
+    try:
+        image.colorspace_settings.name = _linear_colorspace()
+        rgba = np.ones((height, width, 4), dtype=np.float32)
+        rgba[..., : pixels.shape[2]] = np.nan_to_num(pixels, nan=0.0)
+        image.pixels.foreach_set(rgba[::-1].ravel())  # Blender stores rows bottom-up
+        settings.file_format = "PNG"
+        settings.color_mode = "RGBA"
+        settings.color_depth = "8"
+        image.save_render(path, scene=scene)
+    finally:
+        settings.file_format, settings.color_mode, settings.color_depth = saved
+        bpy.data.images.remove(image)
+
+
+def _linear_colorspace() -> str:
+    """Blender's name for scene-linear Rec.709 (renamed between versions)."""
+    names = {
+        item.identifier
+        for item in bpy.types.ColorManagedInputColorspaceSettings.bl_rna.properties["name"].enum_items
+    }
+    for name in ("Linear Rec.709", "Linear", "Linear BT.709"):
+        if name in names:
+            return name
+    return "Linear Rec.709"

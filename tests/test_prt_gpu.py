@@ -215,3 +215,47 @@ def test_viewport_draws_the_background_behind_baked_objects(addon, api, baked_sc
     assert (pixels[..., 3] == 1.0).all()  # the object, and the environment everywhere else
     expected = api.render([monkey], width=24, height=24, background="SH")[::-1]
     np.testing.assert_allclose(pixels, expected, atol=1e-4)
+
+
+def load_png(path):
+    image = bpy.data.images.load(path)
+    try:
+        data = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
+        image.pixels.foreach_get(data)
+        return data.reshape(image.size[1], image.size[0], 4)[::-1, :, :3]
+    finally:
+        bpy.data.images.remove(image)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("view_transform", ["Standard", "AgX"])
+def test_prt_render_looks_like_cycles_through_the_view_transform(
+    api, empty_scene, gpu_backend, tmp_path, view_transform
+):
+    scene = empty_scene
+    monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=1)
+    scenes.environment_world(bpy, bundled_hdris()["forest"], rotation_z=0.6)
+    bpy.ops.object.camera_add(location=(0.6, -5.5, 2.2), rotation=(np.radians(78), 0, np.radians(6)))
+    scene.camera = bpy.context.object
+    scene.view_settings.view_transform = view_transform
+    api.bake([monkey, plane], mode="INTERREFLECTED", lmax=6, samples=256)
+    prt_path = str(tmp_path / "prt.png")
+    api.render(width=48, height=36, background="MAP", path=prt_path)
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 64
+    scene.cycles.use_denoising = False
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 36, 100
+    scene.render.filter_size = 0.01  # like a rasterizer: no pixel filter blur
+    bpy.ops.render.render()
+    cycles_path = str(tmp_path / "cycles.png")
+    bpy.data.images["Render Result"].save_render(cycles_path, scene=scene)
+    prt, cycles = load_png(prt_path), load_png(cycles_path)
+    difference = np.abs(prt - cycles)
+    print(f"{view_transform}: mean |PRT - Cycles| = {difference.mean():.4f} in display values (0..1)")
+    assert difference.mean() < 0.04
+    assert np.percentile(difference, 90) < 0.08  # edges and noise aside, the images agree
+    other = "AgX" if view_transform == "Standard" else "Standard"
+    scene.view_settings.view_transform = other
+    other_path = str(tmp_path / "prt_other.png")
+    api.render(width=48, height=36, background="MAP", path=other_path)
+    assert np.abs(load_png(other_path) - prt).mean() > 0.02  # the view transform really is applied
