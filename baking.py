@@ -632,3 +632,15 @@ def vertex_albedo(obj, mesh) -> np.ndarray:
     total[loose] = palette[0]
     count[loose] = 1.0
     return total / count[:, None]
+
+
+def transfer_bytes(obj) -> int:
+    """Bytes the object's transfer takes in the .blend (its FLOAT4X4 attributes); 0 if not baked."""
+    settings = obj.prt
+    if not settings.is_baked:
+        return 0
+    mesh = settings.transfer_mesh if settings.baked_storage == "COMPANION" else obj.data
+    if mesh is None:
+        return 0
+    names = _attribute_names(sh.n_coeffs(settings.baked_lmax), settings.baked_colored)
+    return len(mesh.vertices) * ATTRIBUTE_FLOATS * 4 * len(names)

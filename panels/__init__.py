@@ -84,6 +84,12 @@ class PRT_PT_bake(bpy.types.Panel):
             layout.label(text=reason)
 
 
+def _megabytes(obj) -> str:
+    from .. import baking
+
+    return f"{baking.transfer_bytes(obj) / 1e6:.2f} MB"
+
+
 class PRT_PT_environment(bpy.types.Panel):
     """The lighting environment PRT relights with"""
 
@@ -126,7 +132,11 @@ class PRT_PT_display(bpy.types.Panel):
         for obj in baked[:20]:
             state, _reason = object_status(context, obj)
             icon = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}[state]
-            detail = f"{obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}" if obj.prt.is_baked else ""
+            detail = (
+                f"{obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}, {_megabytes(obj)}"
+                if obj.prt.is_baked
+                else ""
+            )
             layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()} {detail}", icon=icon)
 
 
@@ -155,7 +165,9 @@ class PRT_PT_object(bpy.types.Panel):
             col.label(
                 text=f"Mode {obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}, {obj.prt.baked_samples} samples"
             )
-            col.label(text=f"Storage: {obj.prt.baked_storage.lower()}, backend {obj.prt.baked_backend}")
+            col.label(
+                text=f"Storage: {obj.prt.baked_storage.lower()} ({_megabytes(obj)}), backend {obj.prt.baked_backend}"
+            )
             col.label(text=obj.prt.lmax_reason)
 
 

@@ -96,3 +96,54 @@ def test_rotate_environment_operator(addon, empty_scene):
     assert settings.env_rotation == pytest.approx(0.5)
     angle = operators.rotate_by_drag(empty_scene, 0.5, 250)  # what a drag of 250 pixels does
     assert angle == pytest.approx(0.5 + 250 * 2 * 3.141592653589793 / 1000)
+
+
+class _FakeLayout:
+    """Records what a panel draws (UI drawing itself needs a window)."""
+
+    def __init__(self):
+        self.calls = []
+        self.enabled = True
+
+    def _record(self, kind, *args, **kwargs):
+        self.calls.append((kind, args, kwargs))
+        return self
+
+    def label(self, **kwargs):
+        return self._record("label", **kwargs)
+
+    def prop(self, *args, **kwargs):
+        return self._record("prop", *args[1:], **kwargs)
+
+    def operator(self, *args, **kwargs):
+        self._record("operator", *args, **kwargs)
+        return type("OperatorProperties", (), {})()
+
+    def row(self, **kwargs):
+        return self
+
+    def column(self, **kwargs):
+        return self
+
+
+def test_every_panel_draws_without_errors(addon, empty_scene):
+    """Run each panel's draw() with a recording layout, before and after a bake."""
+    import scenes
+
+    api = importlib.import_module(addon.__name__ + ".api")
+    monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    bpy.context.view_layer.objects.active = bpy.data.objects[monkey]
+    panels = ("PRT_PT_system", "PRT_PT_environment", "PRT_PT_bake", "PRT_PT_display", "PRT_PT_object")
+    texts = []
+    for baked in (False, True):
+        if baked:
+            api.bake([monkey], mode="SHADOWED", lmax=2, samples=8)
+            bpy.context.view_layer.update()
+        for name in panels:
+            panel = getattr(bpy.types, name)
+            fake = type("FakePanel", (), {"layout": _FakeLayout()})()
+            panel.draw(fake, bpy.context)
+            texts += [kw.get("text", "") for kind, _, kw in fake.layout.calls if kind == "label"]
+    assert any("World has no Environment Texture" in t for t in texts)
+    assert any(t.startswith(f"{monkey}: baked shadowed, lmax 2,") and t.endswith("MB") for t in texts)
+    assert any(t.startswith("Storage: mesh (") for t in texts)

@@ -43,6 +43,8 @@ def test_shadowed_bake_writes_attributes_and_relights(api, small_scene):
     assert obj.data.attributes["prt_T0"].data_type == "FLOAT4X4"
     assert obj.data.attributes["prt_T0"].domain == "POINT"
     assert obj.prt.is_baked and obj.prt.baked_mode == "SHADOWED" and obj.prt.baked_lmax == 4
+    baking = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".baking")
+    assert baking.transfer_bytes(obj) == len(obj.data.vertices) * 2 * 16 * 4  # two FLOAT4X4 per vertex
     assert api.bake_status(monkey)[0] == "BAKED"
     radiance = api.relight(monkey)
     assert radiance.shape == (len(obj.data.vertices), 3) and radiance.dtype == np.float32
