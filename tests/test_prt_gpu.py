@@ -259,3 +259,31 @@ def test_prt_render_looks_like_cycles_through_the_view_transform(
     other_path = str(tmp_path / "prt_other.png")
     api.render(width=48, height=36, background="MAP", path=other_path)
     assert np.abs(load_png(other_path) - prt).mean() > 0.02  # the view transform really is applied
+
+
+def test_display_follows_undo_of_a_bake(addon, api, baked_scene):
+    import gpu
+
+    viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
+    render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
+    monkey, _ = baked_scene
+    view_projection = render.camera_view_projection(
+        bpy.context.evaluated_depsgraph_get(), bpy.context.scene.camera, 16, 16
+    )
+    window = bpy.context.window_manager.windows[0]
+    offscreen = gpu.types.GPUOffScreen(16, 16, format="RGBA32F")
+    try:
+        with bpy.context.temp_override(window=window, screen=window.screen), offscreen.bind():
+            api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+            bpy.ops.ed.undo_push(message="lmax 2")
+            assert viewport.draw_scene(bpy.context, view_projection) == 1
+            assert viewport._meshes[monkey][1].lmax == 2
+            api.bake([monkey], mode="SHADOWED", lmax=4, samples=16)
+            bpy.ops.ed.undo_push(message="lmax 4")
+            viewport.draw_scene(bpy.context, view_projection)
+            assert viewport._meshes[monkey][1].lmax == 4
+            bpy.ops.ed.undo()
+            viewport.draw_scene(bpy.context, view_projection)
+            assert viewport._meshes[monkey][1].lmax == 2  # the display follows the undone bake
+    finally:
+        offscreen.free()
