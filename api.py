@@ -56,6 +56,16 @@ def _lookup(collection, item, kind: str):
     return found
 
 
+def _camera(scene, camera):
+    """The camera object to render from (by name or datablock; default the scene camera)."""
+    camera = _lookup(bpy.data.objects, camera, "object") or scene.camera
+    if camera is None:
+        raise ValueError(f"scene {scene.name!r} has no camera; pass camera=")
+    if camera.type != "CAMERA":
+        raise ValueError(f"object {camera.name!r} is a {camera.type.lower()}, not a camera")
+    return camera
+
+
 def render_preview(
     objects=None,
     *,
@@ -94,11 +104,7 @@ def render_preview(
         For a missing object or camera, a camera that is not a camera, or a bad size.
     """
     scene = bpy.context.scene
-    camera = _lookup(bpy.data.objects, camera, "object") or scene.camera
-    if camera is None:
-        raise ValueError(f"scene {scene.name!r} has no camera; pass camera=")
-    if camera.type != "CAMERA":
-        raise ValueError(f"object {camera.name!r} is a {camera.type.lower()}, not a camera")
+    camera = _camera(scene, camera)
     names = None
     if objects is not None:
         names = {_lookup(bpy.data.objects, obj, "object").name for obj in objects}
@@ -343,11 +349,7 @@ def render(
     from .gpu_shaders import prt_draw
 
     scene = bpy.context.scene
-    camera = _lookup(bpy.data.objects, camera, "object") or scene.camera
-    if camera is None:
-        raise ValueError(f"scene {scene.name!r} has no camera; pass camera=")
-    if camera.type != "CAMERA":
-        raise ValueError(f"object {camera.name!r} is a {camera.type.lower()}, not a camera")
+    camera = _camera(scene, camera)
     if objects is None:
         chosen = [o for o in scene.objects if o.type == "MESH" and o.prt.is_baked and o.visible_get()]
     else:

@@ -110,7 +110,8 @@ class _Sampling:
     tasks: list  # (set index, vertex indices): every valid vertex once
 
 
-def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _Sampling:
+def _clean(points, normals, offset):
+    """float64 points, unit (or zero) normals, the valid mask and the ray offset."""
     p = np.asarray(points, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
@@ -120,6 +121,11 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
     if offset is None:
         offset = default_offset(p[valid]) if valid.any() else 1e-12
+    return p, n, valid, offset
+
+
+def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _Sampling:
+    p, n, valid, offset = _clean(points, normals, offset)
     sets = sample_sets(samples, n_sets, seed)
     assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
     tasks = []
@@ -261,16 +267,7 @@ def transfer_vectors(
         raise ValueError("SHADOWED transfer needs an occlusion query")
     if samples < 1:
         raise ValueError(f"samples must be positive, got {samples}")
-    p = np.asarray(points, dtype=np.float64)
-    n = np.asarray(normals, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
-        raise ValueError(f"points and normals must both have shape (V, 3), got {p.shape} and {n.shape}")
-    norms = np.linalg.norm(n, axis=1)
-    valid = np.isfinite(norms) & (norms > 1e-20) & np.isfinite(p).all(axis=1)
-    n = np.where(valid[:, None], n / np.where(valid, norms, 1.0)[:, None], 0.0)
-    if offset is None:
-        offset = default_offset(p[valid]) if valid.any() else 1e-12
-
+    p, n, valid, offset = _clean(points, normals, offset)
     local = hemisphere_fibonacci(samples)  # (H, 3)
     local32 = local.astype(np.float32)
     basis = sh.evaluate_basis(local, lmax)  # (H, n), shared by every vertex
