@@ -4,18 +4,21 @@ import bpy
 
 from .prt_addon import raytrace
 
+#: Ray backend choices, shared by the scene setting and the preferences.
+BACKEND_ITEMS = [
+    ("AUTO", "Auto", "Embree when installed, otherwise Blender's BVH"),
+    ("EMBREE", "Embree", "Intel Embree through the embreex package (fast, multi-threaded)"),
+    ("BVH", "Blender BVH", "mathutils.bvhtree: always available, slower"),
+]
+
 
 class PRT_PG_scene(bpy.types.PropertyGroup):
     """Scene-wide PRT settings."""
 
     ray_backend: bpy.props.EnumProperty(
         name="Ray Backend",
-        description="Ray casting engine used for baking",
-        items=[
-            ("AUTO", "Auto", "Embree when installed, otherwise Blender's BVH"),
-            ("EMBREE", "Embree", "Intel Embree through the embreex package (fast, multi-threaded)"),
-            ("BVH", "Blender BVH", "mathutils.bvhtree: always available, slower"),
-        ],
+        description="Ray casting engine used for baking; Auto follows the add-on preferences",
+        items=BACKEND_ITEMS,
         default="AUTO",
     )
     bake_mode: bpy.props.EnumProperty(
@@ -149,12 +152,8 @@ class PRT_AP_preferences(bpy.types.AddonPreferences):
 
     default_backend: bpy.props.EnumProperty(
         name="Default Ray Backend",
-        description="Ray backend new scenes start with",
-        items=[
-            ("AUTO", "Auto", "Embree when installed, otherwise Blender's BVH"),
-            ("EMBREE", "Embree", "Intel Embree (embreex)"),
-            ("BVH", "Blender BVH", "mathutils.bvhtree"),
-        ],
+        description="Backend used when a scene's Ray Backend is Auto",
+        items=BACKEND_ITEMS,
         default="AUTO",
     )
     threads: bpy.props.IntProperty(
@@ -194,6 +193,9 @@ def unregister():
     _unregister_classes()
 
 
-def resolved_backend(scene) -> str:
-    """The backend a bake in ``scene`` would use now ('EMBREE' or 'BVH')."""
-    return raytrace.resolve_backend(scene.prt.ray_backend)
+def requested_backend(scene) -> str:
+    """The backend a bake in ``scene`` asks for: the scene setting, or the preferences' for Auto."""
+    prefs = preferences()
+    if scene.prt.ray_backend == "AUTO" and prefs is not None:
+        return prefs.default_backend
+    return scene.prt.ray_backend

@@ -5,6 +5,7 @@ import bpy
 from bpy_extras.io_utils import ExportHelper
 
 from .. import api
+from ..properties import requested_backend
 from ..prt_addon import raytrace
 
 
@@ -18,7 +19,7 @@ class PRT_OT_system_info(bpy.types.Operator):
     def execute(self, context):
         try:
             details = api.info()
-            baking = raytrace.describe_backend(context.scene.prt.ray_backend)
+            baking = raytrace.describe_backend(requested_backend(context.scene))
         except (RuntimeError, ValueError) as exc:
             self.report({"ERROR"}, f"PRT: {exc}")
             return {"CANCELLED"}
@@ -93,7 +94,7 @@ class PRT_OT_bake(bpy.types.Operator):
             lmax=None if settings.bake_auto_lmax else settings.bake_lmax,
             samples=settings.bake_samples,
             bounces=settings.bake_bounces,
-            backend=settings.ray_backend,
+            backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,
         )

@@ -2,6 +2,7 @@
 
 import bpy
 
+from ..properties import requested_backend
 from ..prt_addon import raytrace
 
 
@@ -19,7 +20,7 @@ class PRT_PT_system(bpy.types.Panel):
         settings = context.scene.prt
         layout.prop(settings, "ray_backend")
         try:
-            layout.label(text=raytrace.describe_backend(settings.ray_backend), icon="INFO")
+            layout.label(text=raytrace.describe_backend(requested_backend(context.scene)), icon="INFO")
         except ValueError as exc:
             layout.label(text=str(exc), icon="ERROR")
         layout.prop(settings, "exposure")
@@ -28,6 +29,9 @@ class PRT_PT_system(bpy.types.Panel):
 
 
 _status_cache: dict = {}
+
+#: Icon of each bake status in the panels.
+STATUS_ICONS = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}
 
 
 @bpy.app.handlers.persistent
@@ -79,7 +83,7 @@ class PRT_PT_bake(bpy.types.Panel):
         obj = context.active_object
         if obj is not None and obj.type == "MESH":
             state, reason = object_status(context, obj)
-            icon = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}[state]
+            icon = STATUS_ICONS[state]
             layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()}", icon=icon)
             layout.label(text=reason)
 
@@ -131,7 +135,7 @@ class PRT_PT_display(bpy.types.Panel):
         baked = [o for o in context.view_layer.objects if o.type == "MESH"]
         for obj in baked[:20]:
             state, _reason = object_status(context, obj)
-            icon = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}[state]
+            icon = STATUS_ICONS[state]
             detail = (
                 f"{obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}, {_megabytes(obj)}"
                 if obj.prt.is_baked

@@ -411,3 +411,21 @@ def test_status_ignores_render_disabled_objects_it_includes(addon, api, small_sc
     bpy.context.view_layer.update()
     assert panels.object_status(bpy.context, bpy.data.objects[monkey]) == api.bake_status(monkey)
     assert api.bake_status(monkey)[0] == "BAKED"
+
+
+def test_auto_backend_follows_the_preferences(addon, small_scene):
+    monkey, _ = small_scene
+    prefs = bpy.context.preferences.addons[addon.__name__].preferences
+    settings = bpy.context.scene.prt
+    settings.bake_auto_lmax, settings.bake_lmax, settings.bake_samples = False, 2, 8
+    bpy.ops.object.select_all(action="DESELECT")
+    bpy.data.objects[monkey].select_set(True)
+    try:
+        prefs.default_backend = "BVH"
+        assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
+        assert bpy.data.objects[monkey].prt.baked_backend == "BVH"
+        settings.ray_backend = "EMBREE"  # an explicit scene choice wins
+        assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
+        assert bpy.data.objects[monkey].prt.baked_backend == "EMBREE"
+    finally:
+        prefs.default_backend = "AUTO"

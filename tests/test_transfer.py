@@ -190,30 +190,23 @@ def test_interreflection_matches_the_loop_reference():
     vertices, triangles, normals = box_on_floor()
     albedo = np.tile([0.8, 0.5, 0.2], (len(triangles), 1))
     occ = raytrace.EmbreeOccluder(vertices, triangles)
-    result, energies = transfer.interreflected_transfer(
-        vertices,
-        normals,
-        triangles,
-        albedo,
-        2,
-        intersect=occ.intersect,
-        samples=64,
-        bounces=2,
-        n_sets=2,
-        threads=1,
-    )
-    t0 = transfer.interreflected_transfer(
-        vertices,
-        normals,
-        triangles,
-        albedo,
-        2,
-        intersect=occ.intersect,
-        samples=64,
-        bounces=0,
-        n_sets=2,
-        threads=1,
-    )[0][:, :, 0]
+
+    def bake(bounces):
+        return transfer.interreflected_transfer(
+            vertices,
+            normals,
+            triangles,
+            albedo,
+            2,
+            intersect=occ.intersect,
+            samples=64,
+            bounces=bounces,
+            n_sets=2,
+            threads=1,
+        )
+
+    result, energies = bake(2)
+    t0 = bake(0)[0][:, :, 0]  # the shadowed transfer the bounces start from
     sets = transfer.sample_sets(64, 2, 0)
     assignment = np.random.default_rng(1).integers(0, 2, size=len(vertices))
     reference = interreflection_reference(
