@@ -400,7 +400,7 @@ def render(
     return pixels
 
 
-def _draw_background(mode, environment, rotation, exposure, view_projection, objects):
+def _draw_background(mode, environment, rotation, exposure, view_projection, objects, display_lut=None):
     """The environment behind the drawn objects (see :func:`render`)."""
     from .gpu_shaders import background as gpu_background
 
@@ -416,4 +416,5 @@ def _draw_background(mode, environment, rotation, exposure, view_projection, obj
         np.linalg.inv(np.asarray(view_projection, dtype=np.float64)),
         rotation=mapping_z + float(rotation),
         exposure=exposure + (np.log2(strength) if strength > 0 else 0.0),
+        display_lut=display_lut,
     )

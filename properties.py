@@ -56,6 +56,14 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         description="Draw baked objects with PRT relighting in every 3D view",
         default=True,
     )
+    display_view_transform: bpy.props.BoolProperty(
+        name="View Transform",
+        description=(
+            "Show relit objects through the scene's colour management (view transform, look, exposure),"
+            " as a render of the scene looks; off shows clamped linear radiance"
+        ),
+        default=True,
+    )
     display_background: bpy.props.EnumProperty(
         name="Background",
         description="Draw the environment behind the scene in PRT renders and the viewport",

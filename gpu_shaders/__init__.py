@@ -9,7 +9,7 @@ touches the GPU until the first draw.
 
 import bpy
 
-from . import shaders, viewport
+from . import display, shaders, viewport
 
 __all__ = ["register", "unregister"]
 
@@ -45,4 +45,5 @@ def unregister():
             handlers.remove(fn)
     viewport.remove_handler()
     viewport.free()
+    display.unregister()
     shaders.free_all()

@@ -39,9 +39,12 @@ def environment_texture(key, image: np.ndarray, *, mode: str, coeffs=None):
     return _textures[cache_key][0]
 
 
-def draw(texture, inv_view_projection, *, rotation: float, exposure: float) -> None:
-    """Draw the environment where nothing was drawn yet (depth test against the far plane)."""
-    shader = shaders.get("background")
+def draw(texture, inv_view_projection, *, rotation: float, exposure: float, display_lut=None) -> None:
+    """Draw the environment where nothing was drawn yet (depth test against the far plane).
+
+    ``display_lut``: as for :func:`prt_draw.draw`.
+    """
+    shader = shaders.get("background" if display_lut is None else "background_display")
     if "tri" not in _batch:
         _batch["tri"] = batch_for_shader(shader, "TRIS", {"pos": [(-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0)]})
     saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get())
@@ -54,6 +57,8 @@ def draw(texture, inv_view_projection, *, rotation: float, exposure: float) -> N
         )
         shader.uniform_float("params", (rotation, 2.0**exposure, 0.0, 0.0))
         shader.uniform_sampler("env_tex", texture)
+        if display_lut is not None:
+            shader.uniform_sampler("display_lut", display_lut)
         _batch["tri"].draw(shader)
     finally:
         gpu.state.depth_test_set(saved[0])

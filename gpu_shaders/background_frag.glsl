@@ -1,6 +1,7 @@
 /* Environment background, fragment stage: the view direction through this pixel, turned as the
  * Mapping node turns the lookup vector (Rz(params.x) d), looked up in an equirectangular texture
- * laid out as Blender's Environment Texture (row 0 at the top, +X at the centre). */
+ * laid out as Blender's Environment Texture (row 0 at the top, +X at the centre); through the
+ * scene's view transform in a 3D view (PRT_DISPLAY_LUT, display_lut.glsl). */
 void main()
 {
   vec4 far = inv_view_projection * vec4(v_ndc, 1.0, 1.0);
@@ -11,5 +12,5 @@ void main()
   float u = fract(0.5 - atan(l.y, l.x) / 6.28318530717959);
   float v = 0.5 + asin(clamp(l.z, -1.0, 1.0)) / 3.14159265358979;
   vec3 radiance = texture(env_tex, vec2(u, 1.0 - v)).rgb;
-  frag_color = vec4(max(radiance, vec3(0.0)) * params.y, 1.0);
+  frag_color = vec4(prt_display(max(radiance, vec3(0.0)) * params.y), 1.0);
 }

@@ -104,18 +104,24 @@ def lighting_block(
     return LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
 
 
-def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, model: bool = True) -> None:
+def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, model: bool = True, display_lut=None) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
     shader.uniform_sampler("transfer_tex", mesh.texture)
+    if display_lut is not None:
+        shader.uniform_sampler("display_lut", display_lut)
     if model:  # the read-back variant does not transform positions (OpenGL drops the uniform)
         shader.uniform_float("model", mesh.model.T.ravel().tolist())
 
 
-def draw(mesh: PRTMesh, block: LightingBlock) -> None:
-    """Draw one baked object into the bound framebuffer (depth state is the caller's)."""
-    shader = shaders.prt(mesh.lmax, mesh.channels)
-    _bind(shader, mesh, block)
+def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
+    """Draw one baked object into the bound framebuffer (depth state is the caller's).
+
+    ``display_lut``: the scene's view-transform table (gpu_shaders/display.py) when drawing into
+    a 3D view; None writes scene-linear radiance.
+    """
+    shader = shaders.prt(mesh.lmax, mesh.channels, display=display_lut is not None)
+    _bind(shader, mesh, block, display_lut=display_lut)
     mesh.batch.draw(shader)
 
 

@@ -252,8 +252,8 @@ def write_png(pixels: np.ndarray, path: str) -> None:
         bpy.data.images.remove(image)
 
 
-def write_view_transformed(pixels: np.ndarray, path: str, scene) -> None:
-    """Write linear RGBA pixels (row 0 at the top) as an 8-bit PNG through ``scene``'s colour
+def write_view_transformed(pixels: np.ndarray, path: str, scene, *, depth: str = "8") -> None:
+    """Write linear RGBA pixels (row 0 at the top) as an 8-bit (or ``depth="16"``) PNG through ``scene``'s colour
     management: its view transform (Standard, AgX, Filmic, ...), look, exposure, gamma and display
     device, exactly as Blender saves a render of that scene (``Image.save_render``).
     """
@@ -268,7 +268,7 @@ def write_view_transformed(pixels: np.ndarray, path: str, scene) -> None:
         image.pixels.foreach_set(rgba[::-1].ravel())  # Blender stores rows bottom-up
         settings.file_format = "PNG"
         settings.color_mode = "RGBA"
-        settings.color_depth = "8"
+        settings.color_depth = depth
         image.save_render(path, scene=scene)
     finally:
         settings.file_format, settings.color_mode, settings.color_depth = saved

@@ -58,9 +58,23 @@ def prt_groups(n_coeffs: int) -> int:
     return (n_coeffs + 3) // 4
 
 
-def _prt_info(lmax: int, channels: int, readback: bool) -> gpu.types.GPUShaderCreateInfo:
+def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
+    """Declare the view-transform table (gpu_shaders/display.py) on a fragment shader."""
+    from . import display
+
+    info.define("PRT_DISPLAY_LUT", "1")
+    info.define("LUT_SIZE", f"{float(display.LUT_SIZE)!r}")
+    info.define("LUT_LOG2_MIN", f"{display.LOG2_MIN!r}")
+    info.define("LUT_LOG2_MAX", f"{display.LOG2_MAX!r}")
+    info.define("OVERLAY_GAMMA", f"{display.OVERLAY_GAMMA!r}")
+    info.sampler(slot, "FLOAT_3D", "display_lut")
+
+
+def _prt_info(
+    lmax: int, channels: int, readback: bool, display: bool = False
+) -> gpu.types.GPUShaderCreateInfo:
     n_coeffs = (lmax + 1) ** 2
-    iface = gpu.types.GPUStageInterfaceInfo(f"prt_iface_{lmax}_{channels}_{int(readback)}")
+    iface = gpu.types.GPUStageInterfaceInfo(f"prt_iface_{lmax}_{channels}_{int(readback)}_{int(display)}")
     iface.smooth("VEC3", "v_color")
     info = gpu.types.GPUShaderCreateInfo()
     info.define("PRT_NCOEFF", str(n_coeffs))
@@ -71,6 +85,8 @@ def _prt_info(lmax: int, channels: int, readback: bool) -> gpu.types.GPUShaderCr
     info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
     info.sampler(0, "FLOAT_2D", "transfer_tex")
+    if display:
+        _display_lut(info, 1)
     info.push_constant("MAT4", "model")
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "INT", "vidx")
@@ -78,39 +94,49 @@ def _prt_info(lmax: int, channels: int, readback: bool) -> gpu.types.GPUShaderCr
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
     info.vertex_source(glsl_source("prt_vert"))
-    info.fragment_source(glsl_source("prt_frag"))
+    info.fragment_source(glsl_source("display_lut") + glsl_source("prt_frag"))
     return info
 
 
-def prt(lmax: int, channels: int, *, readback: bool = False) -> gpu.types.GPUShader:
-    """The PRT shader variant for ``lmax`` and 1 or 3 transfer channels (built on first use)."""
-    name = f"prt_l{lmax}_c{channels}" + ("_readback" if readback else "")
+def prt(lmax: int, channels: int, *, readback: bool = False, display: bool = False) -> gpu.types.GPUShader:
+    """The PRT shader variant for ``lmax`` and 1 or 3 transfer channels (built on first use).
+
+    ``display=True``: the variant for a 3D view, whose output goes through the scene's view
+    transform table (``display_lut`` sampler, see gpu_shaders/display.py).
+    """
+    name = f"prt_l{lmax}_c{channels}" + ("_readback" if readback else "") + ("_display" if display else "")
     shader = _cache.get(name)
     if shader is None:
         try:
-            shader = gpu.shader.create_from_info(_prt_info(lmax, channels, readback))
+            shader = gpu.shader.create_from_info(_prt_info(lmax, channels, readback, display))
         except Exception as exc:
             raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
         _cache[name] = shader
     return shader
 
 
-def _background_info() -> gpu.types.GPUShaderCreateInfo:
-    iface = gpu.types.GPUStageInterfaceInfo("prt_background_iface")
+def _background_info(display: bool = False) -> gpu.types.GPUShaderCreateInfo:
+    iface = gpu.types.GPUStageInterfaceInfo(f"prt_background_iface_{int(display)}")
     iface.smooth("VEC2", "v_ndc")
     info = gpu.types.GPUShaderCreateInfo()
     info.push_constant("MAT4", "inv_view_projection")
     info.push_constant("VEC4", "params")  # x: rotation (Mapping node sense), y: 2^exposure
     info.sampler(0, "FLOAT_2D", "env_tex")
+    if display:
+        _display_lut(info, 1)
     info.vertex_in(0, "VEC2", "pos")
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
     info.vertex_source(glsl_source("background_vert"))
-    info.fragment_source(glsl_source("background_frag"))
+    info.fragment_source(glsl_source("display_lut") + glsl_source("background_frag"))
     return info
 
 
-_BUILDERS = {"clay": _clay_info, "background": _background_info}
+_BUILDERS = {
+    "clay": _clay_info,
+    "background": _background_info,
+    "background_display": lambda: _background_info(display=True),
+}
 
 
 def get(name: str) -> gpu.types.GPUShader:

@@ -12,7 +12,7 @@ import bpy
 import gpu
 import numpy as np
 
-from . import prt_draw
+from . import display, prt_draw
 
 __all__ = ["add_handler", "remove_handler", "draw_scene", "free", "handler_count", "cached_objects"]
 
@@ -36,9 +36,11 @@ def _mesh_for(obj, api):
     return entry
 
 
-def draw_scene(context, view_projection, *, rotation: float = 0.0) -> int:
+def draw_scene(context, view_projection, *, rotation: float = 0.0, display_lut=None) -> int:
     """Draw every visible baked object of the view layer into the bound framebuffer.
 
+    ``display_lut``: the scene's view-transform table (:func:`display.texture_for`) for a 3D
+    view's overlay; None draws scene-linear radiance (as ``api.render``).
     Returns the number of objects drawn. GPU state is restored afterwards.
     """
     from .. import api
@@ -72,12 +74,19 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0) -> int:
             prt_draw.draw(
                 mesh,
                 prt_draw.lighting_block(view_projection, lighting_by_lmax[lmax], exposure=scene.prt.exposure),
+                display_lut=display_lut,
             )
             drawn += 1
         if scene.prt.display_background != "NONE":
             try:
                 api._draw_background(
-                    scene.prt.display_background, None, rotation, scene.prt.exposure, view_projection, objects
+                    scene.prt.display_background,
+                    None,
+                    rotation,
+                    scene.prt.exposure,
+                    view_projection,
+                    objects,
+                    display_lut=display_lut,
                 )
             except (ValueError, OSError):
                 pass  # no environment to show
@@ -100,7 +109,8 @@ def _draw_callback():
     if not context.scene.prt.display_relight or context.region_data is None:
         return
     view_projection = np.array(context.region_data.perspective_matrix, dtype=np.float32)
-    draw_scene(context, view_projection, rotation=scene_rotation(context.scene))
+    lut = display.texture_for(context.scene) if context.scene.prt.display_view_transform else None
+    draw_scene(context, view_projection, rotation=scene_rotation(context.scene), display_lut=lut)
 
 
 def add_handler() -> None:
@@ -122,6 +132,7 @@ def free() -> None:
 
     _meshes.clear()
     background.free()
+    display.free()
 
 
 def handler_count() -> int:

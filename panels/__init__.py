@@ -131,6 +131,7 @@ class PRT_PT_display(bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.prop(context.scene.prt, "display_relight")
+        layout.prop(context.scene.prt, "display_view_transform")
         layout.prop(context.scene.prt, "display_background")
         baked = [o for o in context.view_layer.objects if o.type == "MESH"]
         for obj in baked[:20]:

@@ -147,3 +147,25 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
     assert any("World has no Environment Texture" in t for t in texts)
     assert any(t.startswith(f"{monkey}: baked shadowed, lmax 2,") and t.endswith("MB") for t in texts)
     assert any(t.startswith("Storage: mesh (") for t in texts)
+
+
+def test_blender_merges_draw_handlers_after_the_view_transform():
+    """gpu_shaders/display.py rests on how this Blender shows POST_VIEW drawing: its display
+    shader (compiled into bpy) merges the overlay after OCIO_to_display, with a 2.2 power.
+    If a Blender version changes that, this fails and the table must be revisited."""
+    import mmap
+    import pathlib
+
+    # bpy.__file__ is the Python package inside the wheel (bpy/<version>/scripts/modules/bpy).
+    candidates = [parent / "__init__.so" for parent in pathlib.Path(bpy.__file__).parents]
+    binary = next((path for path in candidates if path.is_file()), None)
+    if binary is None:
+        pytest.skip("no bpy shared library found")
+    with open(binary, "rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        start = data.find(b"OCIO_ProcessColor(float4 col, float4 col_overlay)")
+        assert start >= 0
+        body = data[start : start + 2500]
+    to_display = body.find(b"col = OCIO_to_display(col);")
+    merge = body.find(b"col += col_overlay;")
+    assert 0 <= to_display < merge  # the overlay is added after the view transform
+    assert b"2.2))" in body[to_display:merge] and b"(1.0 / 2.2))" in body[merge:]

@@ -217,8 +217,11 @@ def test_viewport_draws_the_background_behind_baked_objects(addon, api, baked_sc
     np.testing.assert_allclose(pixels, expected, atol=1e-4)
 
 
-def load_png(path):
+def load_png(path, *, encoded=False):
+    """Pixels of a PNG, row 0 at the top: linear (Blender's reading) or, ``encoded``, as stored."""
     image = bpy.data.images.load(path)
+    if encoded:
+        image.colorspace_settings.name = "Non-Color"
     try:
         data = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
         image.pixels.foreach_get(data)
@@ -287,3 +290,66 @@ def test_display_follows_undo_of_a_bake(addon, api, baked_scene):
             assert viewport._meshes[monkey][1].lmax == 2  # the display follows the undone bake
     finally:
         offscreen.free()
+
+
+@pytest.mark.parametrize("view_transform", ["Standard", "AgX", "Filmic"])
+def test_viewport_shows_objects_through_the_scene_view_transform(
+    addon, api, baked_scene, tmp_path, view_transform
+):
+    """The 3D view's overlay is shown as written^(1/2.2) without the view transform (Blender's
+    OCIO_ProcessColor); drawn with the table, an object must look as ``save_render`` shows it."""
+    import gpu
+
+    viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
+    render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
+    display = importlib.import_module(addon.__name__ + ".gpu_shaders.display")
+    scene = bpy.context.scene
+    try:
+        scene.view_settings.view_transform = view_transform
+    except TypeError:
+        pytest.skip(f"no {view_transform} view transform in this Blender")
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    scene.prt.display_background = "MAP"
+    scene.view_settings.exposure = 0.7  # the view's exposure is part of the transform too
+    width, height = 40, 30
+    view_projection = render.camera_view_projection(
+        bpy.context.evaluated_depsgraph_get(), scene.camera, width, height
+    )
+
+    def draw(lut):
+        offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
+        try:
+            with offscreen.bind():
+                framebuffer = gpu.state.active_framebuffer_get()
+                framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+                viewport.draw_scene(bpy.context, view_projection, display_lut=lut)
+                written = np.array(framebuffer.read_color(0, 0, width, height, 4, 0, "FLOAT").to_list())
+        finally:
+            offscreen.free()
+        written = written.reshape(height, width, 4)[::-1, :, :3]  # row 0 at the top
+        return np.clip(written, 0.0, 1.0) ** (1.0 / display.OVERLAY_GAMMA)  # what the 3D view shows
+
+    lut = display.texture_for(scene, build=True)
+    shown = draw(lut)
+    linear = api.render([monkey], width=width, height=height, background="MAP")
+    path = str(tmp_path / "expected.png")
+    render.write_view_transformed(linear, path, scene, depth="16")
+    expected = load_png(path, encoded=True)
+    difference = np.abs(shown - expected)
+    print(
+        f"{view_transform}: viewport vs save_render, mean {difference.mean():.5f},"
+        f" p99 {np.percentile(difference, 99):.5f}, max {difference.max():.5f} (display values)"
+    )
+    assert difference.mean() < 0.003  # 0.0003 to 0.0011 measured (llvmpipe, 5.3)
+    assert np.percentile(difference, 99) < 0.01  # under 3/255
+    untransformed = draw(None)  # what the 3D view would show without the table
+    assert np.abs(untransformed - expected).mean() > 0.02
+    assert display.texture_for(scene) is lut  # cached while the settings stay
+    scene.view_settings.exposure = 0.0
+    # In a draw callback the table cannot be made (it writes ID data): a timer makes it.
+    assert display.texture_for(scene) is None
+    assert bpy.app.timers.is_registered(display.run_pending)
+    display.run_pending()
+    assert display.texture_for(scene) is not None and display.texture_for(scene) is not lut
+    bpy.app.timers.unregister(display.run_pending)
