@@ -128,7 +128,7 @@ def render_preview(
 
 
 def bake(
-    objects, *, mode="SHADOWED", lmax=None, samples=1024, bounces=0, backend="AUTO", threads=None
+    objects, *, mode="AUTO", lmax=None, samples=None, bounces=0, backend="AUTO", threads=None, target=0.02
 ) -> dict:
     """Bake diffuse transfer into the objects' mesh attributes (synchronously).
 
@@ -136,17 +136,23 @@ def bake(
     ----------
     objects : iterable of str or bpy.types.Object
         Mesh objects to bake. Every visible, render-enabled mesh in the view layer occludes.
-    mode : {'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'}
+    mode : {'AUTO', 'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'}
         'UNSHADOWED' is the closed-form clamped cosine (no rays); 'INTERREFLECTED' adds diffuse
-        bounces and stores transfer per colour channel.
+        bounces and stores transfer per colour channel. 'AUTO' (the default, as in the UI)
+        chooses per object with a short pilot (``prt_addon/auto.py``): unshadowed when shadowing
+        changes the lighting by less than a quarter of ``target``, interreflected when the first
+        bounce adds more than half of ``target``, shadowed otherwise.
     lmax : int, optional
-        Highest SH band; None chooses it from the World's environment (2% irradiance error,
-        at most 10, at least 2; 4 without an Environment Texture).
-    samples : int
-        Rays per vertex.
+        Highest SH band; None chooses it from the World's environment (``target`` irradiance
+        error, at most 10, at least 2; 4 without an Environment Texture).
+    samples : int, optional
+        Rays per vertex; None chooses them per object: the first count (64, 128, ... 4096) that
+        doubling changes by less than half of ``target``.
     bounces : int
-        Interreflection bounces; 0 with 'INTERREFLECTED' means automatic (stop when a bounce
-        adds less than 1% of the light).
+        Interreflection bounces; 0 with 'INTERREFLECTED' or 'AUTO' means automatic (stop when a
+        bounce adds less than 1% of the light).
+    target : float
+        Relative error target of the automatic choices (0.02 = 2%).
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: all cores; the BVH runs on one).
@@ -155,8 +161,10 @@ def bake(
     -------
     dict
         ``time_s``, ``rays``, ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
-        ``samples``, ``backend``, ``warnings`` and ``objects`` (per object: mode, lmax, samples,
-        bounces, bounce_energy, vertices, storage, rays).
+        ``samples`` ('AUTO' when chosen), ``target``, ``backend``, ``warnings`` and ``objects``
+        (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage, rays,
+        ``lmax_reason``, ``reasons`` (mode, samples, bounces: one sentence each) and
+        ``measures`` (shadow_effect, bounce_share, sample_change)).
 
     Raises
     ------
@@ -179,14 +187,22 @@ def bake(
         backend=backend,
         threads=threads,
         print_progress=bpy.app.background,
+        target=target,
     )
     if bpy.app.background:
+        samples_text = "automatic samples" if job.samples is None else f"{job.samples} samples"
         print(
-            f"PRT: baking {len(job.names)} object(s), {job.mode.lower()}, lmax {job.lmax}, {job.samples} samples",
+            f"PRT: baking {len(job.names)} object(s), {job.mode.lower()}, lmax {job.lmax or 'automatic'}, {samples_text}",
             flush=True,
         )
     job.run()
-    return job.finish(bpy.context)
+    report = job.finish(bpy.context)
+    if bpy.app.background and job.choices:
+        for name, entry in report["objects"].items():
+            print(f"PRT: {name}: {entry['mode'].lower()}, {entry['samples']} samples", flush=True)
+            for key, text in entry["reasons"].items():
+                print(f"PRT:   {key}: {text}", flush=True)
+    return report
 
 
 def bake_status(obj) -> tuple[str, str]:

@@ -42,6 +42,12 @@ __all__ = ["SceneGeometry", "gather_scene", "make_tracer", "compute", "store", "
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 ATTRIBUTE_FLOATS = 16
 MODES = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
+#: Modes a bake may be asked for: AUTO chooses one of MODES per object (prt_addon/auto.py).
+REQUEST_MODES = ("AUTO",) + MODES
+#: Default relative error target of automatic choices (lmax, samples, mode).
+DEFAULT_TARGET = 0.02
+#: Orders the pilot chooses lmax from.
+AUTO_LMAX_RANGE = (2, 10)
 
 
 @dataclasses.dataclass
@@ -212,6 +218,7 @@ class BakeResult:
     rays: int
     seconds: float
     bounce_energy: list
+    reasons: dict = dataclasses.field(default_factory=dict)
 
 
 class _NoHits:
@@ -341,6 +348,7 @@ def storage_mesh_needed(obj, depsgraph) -> bool:
 
 
 def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGeometry, lmax_reason: str):
+    # (reasons of automatic choices, if any, go to Object.prt.bake_reasons)
     """Write one object's transfer and its bake settings (main thread)."""
     import bpy
 
@@ -393,6 +401,7 @@ def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGe
     settings.geometry_hash = geometry.object_fingerprint(obj.name)
     settings.scene_hash = geometry.fingerprint
     settings.lmax_reason = lmax_reason
+    settings.bake_reasons = "; ".join(f"{key}: {text}" for key, text in result.reasons.items())
     settings.bake_serial += 1
     return storage
 
@@ -451,21 +460,34 @@ class BakeJob:
     worker thread. ``cancel()`` may be called from any thread."""
 
     def __init__(
-        self, context, objects, *, mode, lmax, samples, bounces, backend, threads=None, print_progress=False
+        self,
+        context,
+        objects,
+        *,
+        mode,
+        lmax,
+        samples,
+        bounces,
+        backend,
+        threads=None,
+        print_progress=False,
+        target=DEFAULT_TARGET,
     ):
         import bpy
 
         from . import environment
         from .prt_addon import bandlimit
 
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-        if samples is None or int(samples) < 1:
-            raise ValueError(f"samples must be a positive integer, got {samples!r}")
+        if mode not in REQUEST_MODES:
+            raise ValueError(f"mode must be one of {', '.join(REQUEST_MODES)}, got {mode!r}")
+        if samples is not None and int(samples) < 1:
+            raise ValueError(f"samples must be a positive integer or None (automatic), got {samples!r}")
+        if not 0.0 < float(target) < 1.0:
+            raise ValueError(f"the error target must be between 0 and 1 (e.g. 0.02 for 2%), got {target!r}")
         if bounces is None or int(bounces) < 0:
             raise ValueError(f"bounces must be 0 (automatic for INTERREFLECTED) or more, got {bounces!r}")
-        if int(bounces) > 0 and mode != "INTERREFLECTED":
-            raise ValueError("bounces > 0 needs mode='INTERREFLECTED'")
+        if int(bounces) > 0 and mode not in ("INTERREFLECTED", "AUTO"):
+            raise ValueError("bounces > 0 needs mode='INTERREFLECTED' (or 'AUTO')")
         names = []
         for item in objects:
             obj = bpy.data.objects.get(item) if isinstance(item, str) else item
@@ -483,23 +505,37 @@ class BakeJob:
             raise ValueError("no objects to bake")
         self.names = names
         self.mode = mode
-        self.samples = int(samples)
-        self.bounces = None if (mode == "INTERREFLECTED" and int(bounces) == 0) else int(bounces)
+        self.target = float(target)
+        self.samples = None if samples is None else int(samples)
+        self.bounces = None if (mode in ("INTERREFLECTED", "AUTO") and int(bounces) == 0) else int(bounces)
         self.backend = raytrace.resolve_backend(backend)
         self.threads = 1 if self.backend == "BVH" else threads
         self.depsgraph = context.evaluated_depsgraph_get()
-        if lmax is None:
-            env = environment.world_environment(context.scene)
-            if env is None:
-                self.lmax, self.lmax_reason = 4, "no Environment Texture in the World: default lmax 4"
-            else:
-                choice = bandlimit.choose_lmax(environment.image_to_array(env[0]), 0.02, lmax_search=10)
-                self.lmax = max(2, choice.lmax)
-                self.lmax_reason = f"chosen for {env[0].name}: {choice.describe()}"
-        else:
+        env = environment.world_environment(context.scene)
+        image = environment.image_to_array(env[0]) if env is not None else None
+        self.needs_choice = mode == "AUTO" or (self.samples is None and mode != "UNSHADOWED")
+        if lmax is not None:
             if int(lmax) < 0 or int(lmax) > 30:
                 raise ValueError(f"lmax must be between 0 and 30, got {lmax!r}")
             self.lmax, self.lmax_reason = int(lmax), "set by the user"
+        elif self.needs_choice:
+            self.lmax, self.lmax_reason = None, "chosen by the pilot"  # set in run()
+        elif image is None:
+            self.lmax, self.lmax_reason = 4, "no Environment Texture in the World: default lmax 4"
+        else:
+            choice = bandlimit.choose_lmax(image, self.target, lmax_search=10)
+            self.lmax = max(2, choice.lmax)
+            self.lmax_reason = f"chosen for {env[0].name}: {choice.describe()}"
+        # The lighting automatic choices are judged under (uniform white without an environment).
+        top = self.lmax if self.lmax is not None else AUTO_LMAX_RANGE[1]
+        if image is not None:
+            from .prt_addon import sh
+
+            self.coeffs = sh.project_equirect(image, top)
+        else:
+            self.coeffs = np.zeros(((top + 1) ** 2, 3))
+            self.coeffs[0] = 2.0 * np.sqrt(np.pi)  # radiance 1 in every direction
+        self.choices = None
         self.geometry = gather_scene(self.depsgraph, include=set(names))
         empty = [name for name in names if name not in self.geometry.ranges]
         if empty:
@@ -509,8 +545,8 @@ class BakeJob:
         self._printed = -1
         self.done = 0
         self.total = sum(hi - lo for lo, hi in (self.geometry.ranges[n] for n in names))
-        if mode == "INTERREFLECTED":
-            self.total = len(self.geometry.points)
+        if mode in ("INTERREFLECTED", "AUTO"):
+            self.total = len(self.geometry.points)  # a guess for AUTO until the choices are made
         self.results = None
         self.error = None
         self.started = None
@@ -520,7 +556,7 @@ class BakeJob:
         self._cancel = True
 
     def _progress(self, done, total):
-        self.done = done if self.mode == "INTERREFLECTED" else self._base + done
+        self.done = self._base + done
         if self._print_progress:
             tenth = int(10 * self.done / max(1, self.total))
             if tenth > self._printed:
@@ -537,28 +573,87 @@ class BakeJob:
         left = elapsed * (1 - fraction) / fraction
         return f"PRT bake: {100 * fraction:.0f}%, about {left:.0f} s left (Esc to cancel)"
 
+    def _plan(self, tracer) -> list:
+        """Groups to compute: ``(mode, names, samples, bounces, reasons by name)``."""
+        ranges = self.geometry.ranges
+        if not self.needs_choice:
+            groups = [(self.mode, [name], self.samples or 0, self.bounces) for name in self.names]
+            if self.mode == "INTERREFLECTED":
+                groups = [(self.mode, list(self.names), self.samples, self.bounces)]
+            return [(mode, names, samples, bounces, {}) for mode, names, samples, bounces in groups]
+        from .prt_addon import auto
+
+        decided = auto.choose(
+            self.geometry.points,
+            self.geometry.normals,
+            self.geometry.triangles,
+            self.geometry.albedo,
+            ranges,
+            self.names,
+            self.coeffs,
+            occluded=tracer.occluded,
+            intersect=tracer.intersect,
+            lmax=self.lmax,
+            lmax_range=AUTO_LMAX_RANGE,
+            target=self.target,
+            mode=self.mode,
+            samples=self.samples,
+            threads=self.threads,
+        )
+        if self.lmax is None:
+            self.lmax, self.lmax_reason = decided.lmax, decided.lmax_reason
+        self.choices = decided.choices
+        plan = []
+        bounced = [name for name in self.names if self.choices[name].mode == "INTERREFLECTED"]
+        for name in self.names:
+            choice = self.choices[name]
+            if choice.mode != "INTERREFLECTED":
+                plan.append((choice.mode, [name], choice.samples, 0, {name: choice.reasons}))
+        if bounced:
+            samples = max(self.choices[name].samples for name in bounced)
+            bounces = self.bounces if self.mode == "AUTO" else self.bounces
+            plan.append(
+                (
+                    "INTERREFLECTED",
+                    bounced,
+                    samples,
+                    bounces,
+                    {name: self.choices[name].reasons for name in bounced},
+                )
+            )
+        return plan
+
     def run(self) -> None:
         """The expensive part (engine only; safe in a worker thread). Sets ``results`` or ``error``."""
         self.started = time.perf_counter()
         try:
             tracer = make_tracer(self.geometry, self.backend) if self.mode != "UNSHADOWED" else None
+            plan = self._plan(tracer)
+            ranges = self.geometry.ranges
+            size = {
+                "INTERREFLECTED": lambda names: len(self.geometry.points),
+                "SHADOWED": lambda names: sum(ranges[n][1] - ranges[n][0] for n in names),
+                "UNSHADOWED": lambda names: 0,
+            }
+            self.total = max(1, sum(size[mode](names) for mode, names, *_ in plan))
             results = []
             self._base = 0
-            names = self.names if self.mode != "INTERREFLECTED" else [self.names]
-            for group in names:
-                batch = group if isinstance(group, list) else [group]
-                results += compute(
+            for mode, names, samples, bounces, reasons in plan:
+                batch = compute(
                     self.geometry,
-                    batch,
-                    mode=self.mode,
+                    names,
+                    mode=mode,
                     lmax=self.lmax,
-                    samples=self.samples,
-                    bounces=self.bounces,
+                    samples=samples,
+                    bounces=bounces,
                     tracer=tracer,
                     threads=self.threads,
                     progress=self._progress,
                 )
-                self._base += sum(self.geometry.ranges[n][1] - self.geometry.ranges[n][0] for n in batch)
+                for result in batch:
+                    result.reasons = reasons.get(result.name, {})
+                results += batch
+                self._base += size[mode](names)
             self.results = results
         except KeyboardInterrupt:
             self.error = "cancelled"
@@ -594,6 +689,9 @@ class BakeJob:
                 "vertices": len(result.transfer),
                 "storage": storage,
                 "rays": result.rays,
+                "lmax_reason": self.lmax_reason,
+                "reasons": dict(result.reasons),
+                "measures": dict(self.choices[result.name].measures) if self.choices else {},
             }
         rays = sum(r.rays for r in self.results)
         return {
@@ -601,7 +699,8 @@ class BakeJob:
             "mode": self.mode,
             "lmax": self.lmax,
             "lmax_reason": self.lmax_reason,
-            "samples": self.samples,
+            "samples": self.samples if self.samples is not None else "AUTO",
+            "target": self.target,
             "backend": self.backend,
             "time_s": round(self.seconds, 4),
             "rays": rays,

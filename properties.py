@@ -25,6 +25,11 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         name="Mode",
         description="Light transport baked into the transfer",
         items=[
+            (
+                "AUTO",
+                "Auto",
+                "Per object, only what the scene needs: unshadowed, shadowed or interreflected, by a short pilot",
+            ),
             ("UNSHADOWED", "Unshadowed", "Clamped cosine only (closed form, no rays)"),
             ("SHADOWED", "Shadowed", "Visibility times cosine: shadows from every visible mesh"),
             (
@@ -33,11 +38,25 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
                 "Shadowed plus diffuse bounces between surfaces (per colour channel)",
             ),
         ],
-        default="SHADOWED",
+        default="AUTO",
+    )
+    bake_target: bpy.props.FloatProperty(
+        name="Error Target",
+        description="Relative error the automatic choices aim at (lmax, samples, and mode in Auto)",
+        default=0.02,
+        min=0.001,
+        max=0.5,
+        subtype="FACTOR",
+        precision=3,
     )
     bake_auto_lmax: bpy.props.BoolProperty(
         name="Auto lmax",
-        description="Choose the SH band count from the World's environment (2% irradiance error)",
+        description="Choose the SH band count from the World's environment at the error target",
+        default=True,
+    )
+    bake_auto_samples: bpy.props.BoolProperty(
+        name="Auto Samples",
+        description="Choose the rays per vertex by a convergence test at the error target",
         default=True,
     )
     bake_lmax: bpy.props.IntProperty(name="lmax", description="Highest SH band", default=4, min=0, max=30)
@@ -148,6 +167,9 @@ class PRT_PG_object(bpy.types.PropertyGroup):
     geometry_hash: bpy.props.StringProperty(name="Geometry Fingerprint", options={"HIDDEN"})
     scene_hash: bpy.props.StringProperty(name="Occluder Fingerprint", options={"HIDDEN"})
     lmax_reason: bpy.props.StringProperty(name="lmax Reason", description="Why the bake used its lmax")
+    bake_reasons: bpy.props.StringProperty(
+        name="Bake Reasons", description="Why an automatic bake chose its mode, samples and bounces"
+    )
     bake_serial: bpy.props.IntProperty(
         name="Bake Serial", description="Counts bakes (the viewport rebuilds on change)", options={"HIDDEN"}
     )

@@ -92,8 +92,9 @@ class PRT_OT_bake(bpy.types.Operator):
             self._objects(context),
             mode=settings.bake_mode,
             lmax=None if settings.bake_auto_lmax else settings.bake_lmax,
-            samples=settings.bake_samples,
+            samples=None if settings.bake_auto_samples else settings.bake_samples,
             bounces=settings.bake_bounces,
+            target=settings.bake_target,
             backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,
@@ -110,9 +111,13 @@ class PRT_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         for warning in report["warnings"]:
             self.report({"WARNING"}, f"PRT: {warning}")
+        chosen = ", ".join(
+            f"{name} {entry['mode'].lower()} ({entry['samples']} samples)"
+            for name, entry in report["objects"].items()
+        )
         self.report(
             {"INFO"},
-            f"PRT: baked {len(report['objects'])} object(s), {report['mode'].lower()}, lmax {report['lmax']}, "
+            f"PRT: baked {chosen}; lmax {report['lmax']}, "
             f"{report['rays'] / 1e6:.1f} M rays in {report['time_s']:.1f} s",
         )
         return {"FINISHED"}

@@ -74,9 +74,15 @@ class PRT_PT_bake(bpy.types.Panel):
         sub = row.row(align=True)
         sub.enabled = not settings.bake_auto_lmax
         sub.prop(settings, "bake_lmax")
-        layout.prop(settings, "bake_samples")
-        if settings.bake_mode == "INTERREFLECTED":
+        row = layout.row(align=True)
+        row.prop(settings, "bake_auto_samples")
+        sub = row.row(align=True)
+        sub.enabled = not settings.bake_auto_samples
+        sub.prop(settings, "bake_samples")
+        if settings.bake_mode in ("INTERREFLECTED", "AUTO"):
             layout.prop(settings, "bake_bounces")
+        if settings.bake_mode == "AUTO" or settings.bake_auto_lmax or settings.bake_auto_samples:
+            layout.prop(settings, "bake_target")
         row = layout.row(align=True)
         row.operator("prt.bake", text="Bake Selected").target = "SELECTED"
         row.operator("prt.bake", text="Bake All").target = "ALL"
@@ -174,6 +180,8 @@ class PRT_PT_object(bpy.types.Panel):
                 text=f"Storage: {obj.prt.baked_storage.lower()} ({_megabytes(obj)}), backend {obj.prt.baked_backend}"
             )
             col.label(text=obj.prt.lmax_reason)
+            for reason in filter(None, obj.prt.bake_reasons.split("; ")):
+                col.label(text=reason)
 
 
 _classes = (PRT_PT_system, PRT_PT_environment, PRT_PT_bake, PRT_PT_display, PRT_PT_object)

@@ -224,6 +224,7 @@ def transfer_vectors(
     progress: Callable[[int, int], bool | None] | None = None,
     chunk: int = 256,
     threads: int | None = None,
+    dtype=np.float32,
 ) -> np.ndarray:
     """Monte Carlo transfer vectors for every vertex.
 
@@ -256,10 +257,12 @@ def transfer_vectors(
     threads : int, optional
         Worker threads (default: all cores). Embree and numpy release the GIL, so batches run in
         parallel; ``occluded`` must be thread-safe (Embree's is) or ``threads=1`` used.
+    dtype : numpy dtype
+        Of the result (float32, as stored in the mesh attributes; the sums are float64).
 
     Returns
     -------
-    (V, (lmax + 1) ** 2) ndarray of float32
+    (V, (lmax + 1) ** 2) ndarray of ``dtype``
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -307,7 +310,7 @@ def transfer_vectors(
                 raise KeyboardInterrupt("bake cancelled")
     out = np.zeros_like(local_t)
     out[valid] = rotate_rows(local_t[valid], tuple(a[valid] for a in angles), lmax)
-    return out.astype(np.float32)
+    return out.astype(dtype)
 
 
 #: ``intersect(origins, directions) -> (prim, u, v)``: nearest hit per ray (prim -1 for none).
@@ -332,6 +335,7 @@ def interreflected_transfer(
     progress: Callable[[int, int], bool | None] | None = None,
     chunk: int = 256,
     threads: int | None = None,
+    bounce_terms: list | None = None,
 ) -> tuple[np.ndarray, list[float]]:
     """Shadowed transfer plus diffuse interreflections for every vertex of a scene (Sloan 2002, 5).
 
@@ -360,6 +364,10 @@ def interreflected_transfer(
         irradiance over all lightings), at most ``max_bounces``.
     offset, n_sets, seed, progress, chunk, threads
         As in :func:`transfer_vectors` (progress counts vertices of the gathering pass).
+    bounce_terms : list, optional
+        If given, each bounce's own contribution is appended to it, bounce 0 (the shadowed
+        transfer) first, as ``(P, (lmax + 1) ** 2, C)`` float32 arrays with C = 1 for grey
+        scenes, else 3 (used by :mod:`prt_addon.auto` to judge what a bounce adds per object).
 
     Returns
     -------
@@ -439,6 +447,8 @@ def interreflected_transfer(
     channels = 1 if grey else 3
     total = np.repeat(t0[:, :, None], channels, axis=2)
     previous = total.astype(np.float32)
+    if bounce_terms is not None:
+        bounce_terms.append(previous)
     vals32 = vals[:, :channels].astype(np.float32)
     base = float(np.linalg.norm(total)) or 1.0  # bounce 0 over the same channels
     gathered = base
@@ -460,6 +470,8 @@ def interreflected_transfer(
         energies.append(added / base)
         total += current
         previous = current.astype(np.float32)
+        if bounce_terms is not None:
+            bounce_terms.append(previous)
         if bounces is None and added < bounce_threshold * gathered:
             break
         gathered = float(np.linalg.norm(total))

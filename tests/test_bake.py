@@ -214,7 +214,7 @@ def test_bad_objects_are_clear_errors(api, small_scene):
     with pytest.raises(ValueError, match="'Empty mesh' has no vertices"):
         api.bake(["Empty mesh"], samples=8)
     with pytest.raises(ValueError, match="bounces > 0 needs mode='INTERREFLECTED'"):
-        api.bake([monkey], bounces=2, samples=8)
+        api.bake([monkey], mode="SHADOWED", bounces=2, samples=8)
     with pytest.raises(ValueError, match="mode must be one of"):
         api.bake([monkey], mode="GLOSSY", samples=8)
     assert attributes(bpy.data.objects[monkey]) == []
@@ -429,3 +429,33 @@ def test_auto_backend_follows_the_preferences(addon, small_scene):
         assert bpy.data.objects[monkey].prt.baked_backend == "EMBREE"
     finally:
         prefs.default_backend = "AUTO"
+
+
+def test_auto_bake_chooses_per_object_and_says_why(api, small_scene):
+    monkey, plane = small_scene
+    bpy.ops.mesh.primitive_uv_sphere_add(location=(0.0, 300.0, 5.0))  # far away: nothing near it
+    ball = bpy.context.object.name
+    report = api.bake([monkey, plane, ball])  # the defaults: mode='AUTO', lmax=None, samples=None
+    assert report["mode"] == "AUTO" and report["samples"] == "AUTO"
+    assert report["lmax"] >= 2 and report["lmax_reason"].startswith(f"lmax {report['lmax']}")
+    entries = report["objects"]
+    assert entries[ball]["mode"] == "UNSHADOWED" and entries[ball]["samples"] == 0
+    assert entries[monkey]["mode"] in ("SHADOWED", "INTERREFLECTED") and entries[monkey]["samples"] >= 64
+    for name, entry in entries.items():
+        assert set(entry["reasons"]) == {"mode", "samples", "bounces"}, name
+        assert "shadow_effect" in entry["measures"]
+        obj = bpy.data.objects[name]
+        assert obj.prt.baked_mode == entry["mode"] and obj.prt.bake_reasons.startswith("mode: ")
+    assert api.bake_status(monkey)[0] == "BAKED"
+    assert np.isfinite(api.relight(ball)).all()
+
+
+def test_operator_default_is_auto(small_scene):
+    monkey, _ = small_scene
+    settings = bpy.context.scene.prt
+    assert settings.bake_mode == "AUTO" and settings.bake_auto_samples and settings.bake_auto_lmax
+    bpy.ops.object.select_all(action="DESELECT")
+    bpy.data.objects[monkey].select_set(True)
+    settings.bake_target = 0.08  # a loose target keeps the test fast
+    assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
+    assert bpy.data.objects[monkey].prt.bake_reasons

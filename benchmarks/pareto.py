@@ -1,0 +1,334 @@
+"""Speed against error: PRT bake settings against Cycles, the Pareto front, and where Auto lands.
+
+Scene: tools/scenes.py suzanne_on_plane (Suzanne, 7,958 vertices, on a ground plane, albedo 0.8).
+Reference: the committed Cycles vertex bakes (tests/data/cycles, 512 samples) of Suzanne under
+forest, city (a hard sun) and sunset, at Mapping rotations 0 and 1 rad; the render a user sees
+is DIRECT+INDIRECT ("full"), so every setting is scored against it, and each mode also against
+the pass it models (unshadowed and shadowed: DIRECT).
+
+Each fixed setting (mode, lmax, samples) is one `api.bake` of Suzanne (the plane occludes and
+reflects), timed whole, then relit under each HDRI and rotation (the transfer does not depend on
+the light). Auto is `api.bake(mode='AUTO', lmax=None, samples=None)` with the HDRI in the World,
+timed whole (pilot included), and compared with the fastest fixed setting that reaches its error.
+
+Metrics (as benchmarks/accuracy_cycles.py): relative RMSE over vertices and the 99th percentile
+of per-vertex relative error, over both rotations.
+
+Also: Cycles vertex bakes at equal error (time to bake) and the time to show a new HDRI
+rotation (PRT relight against a Cycles re-bake); Embree against the BVH fallback, threads 1 and 2.
+
+Writes benchmarks/results/pareto.md and pareto.png. Run: ./dev run benchmarks/pareto.py
+(about 10 min on 2 cores; PRT_PARETO_QUICK=1 runs a small grid for a smoke test).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+import warnings
+
+import bpy
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import scenes  # noqa: E402  (tools/, on sys.path through common)
+from bl_ext.prt_source.prt import api, baking  # noqa: E402
+from bl_ext.prt_source.prt.prt_addon import envmap, sh  # noqa: E402
+from common import RESULTS, bundled_hdris, machine, write  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REFS = os.path.join(ROOT, "tests", "data", "cycles")
+HDRIS = ("forest", "city", "sunset")
+ROTATIONS = (0.0, 1.0)
+QUICK = os.environ.get("PRT_PARETO_QUICK") == "1"
+GRID = {
+    "UNSHADOWED": {"lmax": (2, 4, 6, 8), "samples": (0,)},
+    "SHADOWED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024, 4096)},
+    "INTERREFLECTED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024)},
+}
+if QUICK:
+    GRID = {
+        "UNSHADOWED": {"lmax": (2,), "samples": (0,)},
+        "SHADOWED": {"lmax": (2,), "samples": (64,)},
+        "INTERREFLECTED": {"lmax": (2,), "samples": (64,)},
+    }
+MODE_PASS = {"UNSHADOWED": "direct", "SHADOWED": "direct", "INTERREFLECTED": "full"}
+
+
+def metrics(prt, cycles):
+    rmse = math.sqrt(((prt - cycles) ** 2).sum() / (cycles**2).sum())
+    scale = np.abs(cycles).sum(axis=1)
+    rel = np.abs(prt - cycles).sum(axis=1) / np.maximum(scale, 0.05 * scale.mean())
+    return rmse, float(np.percentile(rel, 99))
+
+
+def combined(pairs):
+    """RMSE over both rotations (root mean square of the two), and the larger p99."""
+    return math.sqrt(sum(r * r for r, _ in pairs) / len(pairs)), max(p for _, p in pairs)
+
+
+def relight(values, coeffs, rotation, albedo):
+    lmax = int(round(math.sqrt(values.shape[1]))) - 1
+    lighting = sh.rotation_matrix(sh.mapping_node_rotation(rotation), lmax) @ coeffs[: sh.n_coeffs(lmax)]
+    if values.ndim == 3:
+        e = np.einsum("vkc,kc->vc", values.astype(np.float64), lighting)
+    else:
+        e = values.astype(np.float64) @ lighting
+    return np.maximum(albedo / np.pi * e, 0.0)
+
+
+def pareto_front(points):
+    """Indices of the points no other point beats in both time and error, by time."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best = [], float("inf")
+    for i in order:
+        if points[i][1] < best:
+            front.append(i)
+            best = points[i][1]
+    return front
+
+
+def main() -> None:
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    monkey, _plane = scenes.suzanne_on_plane(bpy)
+    obj = bpy.data.objects[monkey]
+    maps = bundled_hdris()
+    albedo = baking.vertex_albedo(obj, obj.data)
+    refs = {}
+    coeffs = {}
+    for name in HDRIS:
+        for rotation in ROTATIONS:
+            data = np.load(os.path.join(REFS, f"{name}_{rotation:.1f}.npz"))
+            refs[name, rotation] = {
+                "direct": data["direct"].astype(np.float64),
+                "full": data["global"].astype(np.float64)
+                if "global" in data.files
+                else data["full"].astype(np.float64),
+            }
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", envmap.EnvmapWarning)
+            coeffs[name] = sh.project_equirect(envmap.load(maps[name]), 10)
+    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)  # warm-up: imports, first Embree scene
+
+    rows = []  # (mode, lmax, samples, seconds, {hdri: (full rmse, full p99, own rmse, own p99)})
+    for mode, grid in GRID.items():
+        for lmax in grid["lmax"]:
+            for samples in grid["samples"]:
+                start = time.perf_counter()
+                api.bake([monkey], mode=mode, lmax=lmax, samples=max(samples, 1))
+                seconds = time.perf_counter() - start
+                values = baking.read_transfer(obj)
+                scores = {}
+                for name in HDRIS:
+                    full, own = [], []
+                    for rotation in ROTATIONS:
+                        lit = relight(values, coeffs[name], rotation, albedo)
+                        full.append(metrics(lit, refs[name, rotation]["full"]))
+                        own.append(metrics(lit, refs[name, rotation][MODE_PASS[mode]]))
+                    scores[name] = (*combined(full), *combined(own))
+                rows.append((mode, lmax, samples, seconds, scores))
+                print(f"pareto: {mode.lower()} lmax {lmax} samples {samples}: {seconds:.2f} s", flush=True)
+
+    autos = {}
+    for name in HDRIS:
+        scenes.environment_world(bpy, maps[name])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", envmap.EnvmapWarning)
+            start = time.perf_counter()
+            report = api.bake([monkey])  # mode='AUTO', lmax=None, samples=None
+            seconds = time.perf_counter() - start
+        values = baking.read_transfer(obj)
+        full = [metrics(relight(values, coeffs[name], r, albedo), refs[name, r]["full"]) for r in ROTATIONS]
+        entry = report["objects"][monkey]
+        autos[name] = (
+            entry["mode"],
+            entry["lmax"],
+            entry["samples"],
+            seconds,
+            combined(full),
+            entry["reasons"],
+        )
+        print(
+            f"pareto: auto under {name}: {entry['mode'].lower()} lmax {entry['lmax']} {entry['samples']} samples, {seconds:.2f} s",
+            flush=True,
+        )
+
+    # Cycles at equal error, and a new rotation: PRT relight against a Cycles re-bake.
+    scenes.environment_world(bpy, maps["forest"])
+    cycles_rows = []
+    for cycles_samples in (8, 16, 32, 64) if not QUICK else (4,):
+        start = time.perf_counter()
+        colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT", "INDIRECT"}, cycles_samples)
+        took = time.perf_counter() - start
+        cycles_rows.append(
+            (cycles_samples, took, metrics(colors.astype(np.float64), refs["forest", 0.0]["full"]))
+        )
+    api.bake([monkey], mode="INTERREFLECTED", lmax=autos["forest"][1], samples=max(autos["forest"][2], 1))
+    start = time.perf_counter()
+    for _ in range(20):
+        api.relight(monkey, rotation=0.3)
+    relight_s = (time.perf_counter() - start) / 20
+
+    # Backends and threads, one setting.
+    backend_rows = []
+    for backend, threads in (("EMBREE", 2), ("EMBREE", 1), ("BVH", 1)):
+        start = time.perf_counter()
+        api.bake(
+            [monkey],
+            mode="SHADOWED",
+            lmax=6,
+            samples=256 if not QUICK else 16,
+            backend=backend,
+            threads=threads,
+        )
+        backend_rows.append((backend, threads, time.perf_counter() - start))
+
+    write_report(rows, autos, cycles_rows, relight_s, backend_rows)
+
+
+def write_report(rows, autos, cycles_rows, relight_s, backend_rows):
+    lines = [
+        "# Speed against error: PRT bake settings against Cycles",
+        "",
+        f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/pareto.py`.",
+        "Suzanne (7,958 vertices) on a plane, albedo 0.8; errors against Cycles DIRECT+INDIRECT vertex bakes",
+        "(512 samples, about 1.25% noise of their own) of the same scene, over Mapping rotations 0 and 1 rad.",
+        "Relative RMSE / 99th percentile of per-vertex relative error, in %. Bake time: the whole `api.bake` call.",
+        "",
+    ]
+    for name in HDRIS:
+        points = [(r[3], r[4][name][0]) for r in rows]
+        front = set(pareto_front(points))
+        lines += [
+            f"## {name}",
+            "",
+            "| mode | lmax | samples | bake, s | vs full render | vs its own pass | front |",
+            "|---|---:|---:|---:|---:|---:|:-:|",
+        ]
+        for i, (mode, lmax, samples, seconds, scores) in enumerate(rows):
+            s = scores[name]
+            lines.append(
+                f"| {mode.lower()} | {lmax} | {samples or '-'} | {seconds:.2f} | {100 * s[0]:.1f} / {100 * s[1]:.0f} |"
+                f" {100 * s[2]:.1f} / {100 * s[3]:.0f} | {'*' if i in front else ''} |"
+            )
+        mode, lmax, samples, seconds, (rmse, p99), reasons = autos[name]
+        reaching = [r for r in rows if r[4][name][0] <= rmse]
+        best = min(reaching, key=lambda r: r[3]) if reaching else None
+        lines += [
+            "",
+            f"Auto: {mode.lower()}, lmax {lmax}, {samples} samples, {seconds:.2f} s (pilot included), "
+            f"{100 * rmse:.1f}% / {100 * p99:.0f}%.",
+        ]
+        if best is not None:
+            lines.append(
+                f"Fastest fixed setting at that error or better: {best[0].lower()} lmax {best[1]}"
+                f" {best[2] or '-'} samples, {best[3]:.2f} s ({100 * best[4][name][0]:.1f}%): Auto takes"
+                f" {seconds / best[3]:.2f} times its time."
+            )
+        else:
+            lines.append("No fixed setting of the grid reaches Auto's error.")
+        lines += [f"- {key}: {text}" for key, text in reasons.items()] + [""]
+    # Headline table.
+    lines += [
+        "## Headline",
+        "",
+        "| HDRI | Auto setting | Auto time, s | Auto error | best fixed at that error | its time, s | ratio |",
+        "|---|---|---:|---:|---|---:|---:|",
+    ]
+    for name in HDRIS:
+        mode, lmax, samples, seconds, (rmse, _), _ = autos[name]
+        reaching = [r for r in rows if r[4][name][0] <= rmse]
+        best = min(reaching, key=lambda r: r[3]) if reaching else None
+        best_text = f"{best[0].lower()} lmax {best[1]}, {best[2] or '-'} samples" if best else "none"
+        lines.append(
+            f"| {name} | {mode.lower()} lmax {lmax}, {samples} samples | {seconds:.2f} | {100 * rmse:.1f}% |"
+            f" {best_text} | {best[3] if best else float('nan'):.2f} | {seconds / best[3] if best else float('nan'):.2f} |"
+        )
+    lines += [
+        "",
+        "## PRT against what a Blender user would do instead (forest, rotation 0)",
+        "",
+        "| method | samples | time, s | relative RMSE vs the 512-sample reference |",
+        "|---|---:|---:|---:|",
+    ]
+    for cycles_samples, took, (rmse, _) in cycles_rows:
+        lines.append(
+            f"| Cycles vertex bake (DIRECT+INDIRECT) | {cycles_samples} | {took:.2f} | {100 * rmse:.1f}% |"
+        )
+    mode, lmax, samples, seconds, (rmse, _), _ = autos["forest"]
+    lines.append(
+        f"| PRT Auto bake ({mode.lower()}, lmax {lmax}) | {samples} | {seconds:.2f} | {100 * rmse:.1f}% |"
+    )
+    at_error = [row for row in cycles_rows if row[2][0] <= rmse]
+    cycles_time = min(row[1] for row in at_error) if at_error else max(row[1] for row in cycles_rows)
+    lines += [
+        "",
+        f"A new HDRI rotation: PRT `api.relight` (CPU, 7,958 vertices, lmax {lmax}, colour transfer) takes"
+        f" {1e3 * relight_s:.1f} ms; Cycles must re-bake, {cycles_time:.2f} s at"
+        f" {'the same error or better' if at_error else 'its best sample count here'}: "
+        f"{cycles_time / relight_s:,.0f} times longer. (In the viewport a turn is a uniform-buffer update,"
+        " 0.03 to 0.06 ms: benchmarks/results/viewport.md.)",
+        "",
+        "## Ray backends and threads (shadowed, lmax 6, 256 samples, whole `api.bake`)",
+        "",
+        "| backend | threads | bake, s |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {backend} | {threads} | {took:.2f} |" for backend, threads, took in backend_rows]
+    embree2 = backend_rows[0][2]
+    lines += [
+        "",
+        f"Embree with 2 threads is {backend_rows[2][2] / embree2:.1f} times faster than the BVH fallback and"
+        f" {backend_rows[1][2] / embree2:.2f} times faster than Embree on 1 thread, in this run.",
+        "",
+        "![Error against bake time](pareto.png)",
+        "",
+    ]
+    path = write("pareto.md", "\n".join(lines))
+    plot(rows, autos, os.path.join(RESULTS, "pareto.png"))
+    print(path)
+
+
+def plot(rows, autos, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"UNSHADOWED": "tab:green", "SHADOWED": "tab:blue", "INTERREFLECTED": "tab:red"}
+    figure, axes = plt.subplots(1, len(HDRIS), figsize=(5 * len(HDRIS), 4.2), sharey=True)
+    for axis, name in zip(np.atleast_1d(axes), HDRIS, strict=True):
+        for mode, colour in colours.items():
+            chosen = [r for r in rows if r[0] == mode]
+            axis.scatter(
+                [max(r[3], 1e-3) for r in chosen],
+                [100 * r[4][name][0] for r in chosen],
+                c=colour,
+                s=[12 + 6 * r[1] for r in chosen],
+                label=mode.lower(),
+                alpha=0.8,
+            )
+        points = [(max(r[3], 1e-3), 100 * r[4][name][0]) for r in rows]
+        front = pareto_front(points)
+        axis.plot(
+            [points[i][0] for i in front], [points[i][1] for i in front], "k--", lw=1, label="Pareto front"
+        )
+        _, _, _, seconds, (rmse, _), _ = autos[name]
+        axis.scatter(
+            [seconds], [100 * rmse], marker="*", s=220, c="gold", edgecolors="k", label="Auto", zorder=5
+        )
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_title(f"{name} (marker size: lmax)")
+        axis.set_xlabel("bake time, s")
+        axis.grid(True, which="both", alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("relative RMSE against Cycles, %")
+    np.atleast_1d(axes)[0].legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+main()
