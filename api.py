@@ -198,6 +198,7 @@ def bake(
     job.run()
     report = job.finish(bpy.context)
     if bpy.app.background and job.choices:
+        print(f"PRT: {report['lmax_reason']}", flush=True)
         for name, entry in report["objects"].items():
             print(f"PRT: {name}: {entry['mode'].lower()}, {entry['samples']} samples", flush=True)
             for key, text in entry["reasons"].items():

@@ -79,7 +79,16 @@ def test_zips_per_platform_bundle_only_their_wheels(built_zips):
             and "prt_addon/raytrace.py" in names
             and "gpu_shaders/clay_vert.glsl" in names
         )
-        for dev_only in ("tests/", "tools/", "benchmarks/", ".ci/", "dev", "pyproject.toml", ".gitignore"):
+        for dev_only in (
+            "tests/",
+            "tools/",
+            "benchmarks/",
+            "docs/",
+            ".ci/",
+            "dev",
+            "pyproject.toml",
+            ".gitignore",
+        ):
             assert not any(n == dev_only or n.startswith(dev_only) for n in names), dev_only
     assert set(manifest["permissions"]) == {"files"}
 
@@ -131,3 +140,60 @@ def test_linux_zip_installs_enables_and_disables(built_zips, gpu_backend):
     assert result["ray_backend"] == "EMBREE"  # from the bundled embreex wheel
     assert result["wheels_from"] == [["extensions", ".local"]] * 2
     assert result["after_disable"] == [False, False]
+
+
+@pytest.mark.slow
+def test_demo_bakes_relights_and_compares_with_cycles(built_zips, gpu_backend, tmp_path):
+    """The README's main command, at low quality: 8 frames of PRT and Cycles, error maps, report."""
+    zip_path = next(p for name, p in built_zips.items() if name.endswith("linux_x64.zip"))
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "tools", "demo.py"),
+            "--zip",
+            zip_path,
+            "--out",
+            str(out),
+            "--quality",
+            "low",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for name in ("prt_strip.png", "cycles_strip.png", "error_strip.png", "report.md"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "frames").glob("prt_*.png"))) == 8
+    report = (out / "report.md").read_text()
+    errors = [
+        float(line.split("|")[6].strip().rstrip("%"))
+        for line in report.splitlines()
+        if line.startswith("| ") and "deg" in line
+    ]
+    assert len(errors) == 8
+    assert max(errors) < 20.0  # PRT against Cycles (32 samples) per frame; about 6 to 12% measured
+    assert "frame 8/8" in proc.stdout  # progress on the terminal
+
+
+def test_demo_rejects_a_bad_hdri(built_zips, tmp_path):
+    zip_path = next(p for name, p in built_zips.items() if name.endswith("linux_x64.zip"))
+    bad = tmp_path / "bad.exr"
+    bad.write_bytes(b"not an image")
+    proc = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "tools", "demo.py"),
+            "--zip",
+            zip_path,
+            "--out",
+            str(tmp_path),
+            "--hdri",
+            str(bad),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 2 and "bad.exr" in proc.stderr

@@ -1,9 +1,22 @@
-"""The main job (``./dev demo``): install the built add-on into headless Blender, enable it,
-make a small scene and render one frame through the add-on's own GPU code to a PNG.
+"""The main job (``./dev demo``): bake a scene's light transport once, relight it through a full
+turn of the HDRI on the GPU, and measure every frame against Cycles.
 
-Later issues grow this into the full bake-and-relight demo.
+Steps: install the built extension zip into headless Blender and enable it; make the demo scene
+(Suzanne with two subdivision levels on a ground plane, and a red ball beside her for colour
+bleeding; or the mesh objects of your .blend on that plane); put the HDRI in the World; bake
+interreflected transfer of every object; render 8 frames with ``api.render`` while the HDRI turns
+through a full circle (the World's Mapping node turns with it), render the same 8 frames with
+Cycles, and write to the output folder:
 
-Usage: python tools/demo.py --zip dist/prt-<version>-linux_x64.zip [--out DIR] [--size W H]
+- ``prt_strip.png``, ``cycles_strip.png``: the 8 frames side by side (scene view transform);
+- ``error_strip.png``: per-pixel relative error of PRT against Cycles on the objects (black 0,
+  red 10%, yellow 20%, white 30% and more);
+- ``frames/``: every frame of each;
+- ``report.md``: bake time and settings, per-frame relight and render times, and the error per
+  frame (relative RMSE over the objects' pixels, linear radiance).
+
+Usage: python tools/demo.py --zip dist/prt-<version>-linux_x64.zip [--out DIR]
+    [--hdri FILE.exr|FILE.hdr] [--blend FILE.blend [--object NAME ...]] [--quality low|medium|high]
 """
 
 from __future__ import annotations
@@ -12,27 +25,105 @@ import argparse
 import math
 import os
 import sys
+import tempfile
 import time
 
 import blender_session
+import bundled
+import scenes
 
 ROOT = blender_session.ROOT
 
+#: quality -> (lmax, samples, width, height, Cycles samples)
+QUALITY = {
+    "low": (4, 256, 160, 120, 32),
+    "medium": (6, 512, 256, 192, 64),
+    "high": (8, 1024, 480, 360, 128),
+}
+FRAMES = 8
 
-def build_scene(bpy):
-    """Suzanne with two subdivision levels on a ground plane, a coloured cube, and a camera."""
+
+def say(text: str) -> None:
+    print(f"demo: {text}", flush=True)
+
+
+def build_scene(bpy, blend: str | None = None, objects: list | None = None) -> list:
+    """The demo scene; returns the names of the objects to bake (all its meshes)."""
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-    bpy.ops.mesh.primitive_plane_add(size=8)
-    bpy.ops.mesh.primitive_monkey_add(location=(0, 0, 1), rotation=(0, 0, math.radians(-20)))
-    monkey = bpy.context.object
-    monkey.modifiers.new("Subdivision", "SUBSURF").levels = 2
-    bpy.ops.object.shade_smooth()
-    bpy.ops.mesh.primitive_cube_add(size=1, location=(1.9, 0.6, 0.5))
-    red = bpy.data.materials.new("Red")
-    red.diffuse_color = (0.8, 0.1, 0.05, 1.0)
-    bpy.context.object.data.materials.append(red)
-    bpy.ops.object.camera_add(location=(1.0, -7.5, 3.0), rotation=(math.radians(75), 0, math.radians(7)))
+    if blend is None:
+        monkey, plane = scenes.suzanne_on_plane(bpy)
+        # Per-vertex transfer wants smooth surfaces: a ball rather than a box with 8 shared corners.
+        bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=4, radius=0.5, location=(1.75, 0.45, 0.5))
+        bpy.ops.object.shade_smooth()
+        ball = bpy.context.object
+        ball.name = "Red ball"
+        ball.data.materials.append(scenes.principled(bpy, "Red", (0.8, 0.08, 0.04)))
+        names = [monkey, plane, ball.name]
+    else:
+        names = append_objects(bpy, blend, objects)
+        bpy.ops.mesh.primitive_plane_add(size=8.0)
+        plane = bpy.context.object
+        plane.name = "Ground"
+        plane.data.materials.append(scenes.principled(bpy, "Grey", (0.8, 0.8, 0.8)))
+        names.append(plane.name)
+    bpy.ops.object.camera_add(location=(1.2, -6.6, 2.6), rotation=(math.radians(73), 0, math.radians(9)))
     bpy.context.scene.camera = bpy.context.object
+    return names
+
+
+def append_objects(bpy, blend: str, wanted: list | None) -> list:
+    """Link the mesh objects ``wanted`` (default: every mesh) of ``blend`` into the scene."""
+    if not os.path.isfile(blend):
+        raise SystemExit(f"demo: no such .blend file: {blend}")
+    with bpy.data.libraries.load(blend, link=False) as (data_from, data_to):
+        available = list(data_from.objects)
+        chosen = wanted or available
+        missing = [name for name in chosen if name not in available]
+        if missing:
+            raise SystemExit(
+                f"demo: {blend} has no object named {missing[0]!r} (it has: {', '.join(available)})"
+            )
+        data_to.objects = chosen
+    names = []
+    for obj in data_to.objects:
+        if obj is not None and obj.type == "MESH":
+            bpy.context.scene.collection.objects.link(obj)
+            names.append(obj.name)
+    if not names:
+        raise SystemExit(f"demo: {blend} has no mesh objects to bake")
+    return names
+
+
+def cycles_frame(bpy, envmap, scene, samples: int, width: int, height: int, folder: str, index: int):
+    """A Cycles render of the scene as it is: linear RGB (H, W, 3), row 0 at the top."""
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.cycles.use_denoising = False
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.filter_size = 0.01  # no pixel filter: comparable with a rasterizer
+    bpy.ops.render.render()
+    settings = scene.render.image_settings
+    saved = (settings.file_format, settings.color_depth)
+    path = os.path.join(folder, f"cycles_{index}.exr")
+    try:
+        settings.file_format, settings.color_depth = "OPEN_EXR", "32"
+        bpy.data.images["Render Result"].save_render(path, scene=scene)
+    finally:
+        settings.file_format, settings.color_depth = saved
+    return envmap.load_exr(path)
+
+
+def heat(relative, mask):
+    """Relative error to colours (linear RGB): black 0, red 0.1, yellow 0.2, white >= 0.3."""
+    import numpy as np
+
+    t = np.clip(relative / 0.3, 0.0, 1.0)
+    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], axis=-1)
+    rgb = rgb**2.2  # the PNG writer encodes sRGB: these become the ramp's display colours
+    rgb[~mask] = 0.18
+    return rgb
 
 
 def main(argv=None) -> int:
@@ -41,32 +132,139 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--zip", required=True, help="the built Linux extension zip")
     parser.add_argument("--out", default=os.path.join(ROOT, "out", "demo"), help="output folder")
-    parser.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
+    parser.add_argument("--hdri", help="an EXR or HDR environment (default: forest.exr from the bpy wheel)")
+    parser.add_argument("--blend", help="a .blend whose mesh objects replace Suzanne and the ball")
+    parser.add_argument(
+        "--object", nargs="*", default=None, help="objects of --blend to use (default: its meshes)"
+    )
+    parser.add_argument("--quality", choices=sorted(QUALITY), default="medium")
     args = parser.parse_args(argv)
+    lmax, samples, width, height, cycles_samples = QUALITY[args.quality]
 
     start = time.perf_counter()
     blender_session.prepare_environment()
     import bpy
+    import numpy as np
 
-    print(f"demo: Blender {bpy.app.version_string}, installing {os.path.relpath(args.zip, ROOT)}", flush=True)
+    hdri = args.hdri or bundled.bundled_hdris().get("forest")
+    if not hdri or not os.path.isfile(hdri):
+        print(f"demo: no such HDRI: {hdri}", file=sys.stderr)
+        return 2
+    say(f"Blender {bpy.app.version_string}, installing {os.path.relpath(args.zip, ROOT)}")
     module = blender_session.install_zip(args.zip)
     api = blender_session.addon_module(module + ".api")
+    render = blender_session.addon_module(module + ".gpu_shaders.render")
+    envmap = blender_session.addon_module(module + ".prt_addon.envmap")
     info = api.info()
-    print(f"demo: enabled {module}; baking would use {info['ray_backend_description']}", flush=True)
-    print(f"demo: GPU {info['gpu_backend']}", flush=True)
+    say(f"enabled {module}; rays: {info['ray_backend_description']}; GPU: {info['gpu_backend']}")
 
-    build_scene(bpy)
-    path = os.path.abspath(os.path.join(args.out, "prt-frame.png"))
-    t0 = time.perf_counter()
-    result = bpy.ops.prt.render_preview(filepath=path, width=args.size[0], height=args.size[1])
-    render_s = time.perf_counter() - t0
-    if result != {"FINISHED"} or not os.path.isfile(path):
-        print(f"demo: rendering failed ({result})", file=sys.stderr)
-        return 1
+    names = build_scene(bpy, args.blend, args.object)
+    scene = bpy.context.scene
+    try:
+        envmap.load(hdri)  # a clear error for a bad file before anything else
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"demo: {exc}", file=sys.stderr)
+        return 2
+    scenes.environment_world(bpy, os.path.abspath(hdri))
+    say(f"scene: {', '.join(names)}; HDRI {os.path.basename(hdri)}; quality {args.quality}")
+
+    say(f"baking interreflected transfer, lmax {lmax}, {samples} rays per vertex")
+    report = api.bake(names, mode="INTERREFLECTED", lmax=lmax, samples=samples)
+    bake_s = report["time_s"]
+    vertices = sum(entry["vertices"] for entry in report["objects"].values())
+    say(f"baked {vertices:,} vertices in {bake_s:.1f} s ({report['rays'] / 1e6:.1f} M rays)")
+
+    out = os.path.abspath(args.out)
+    frames_dir = os.path.join(out, "frames")
+    os.makedirs(frames_dir, exist_ok=True)
+    scratch = tempfile.mkdtemp(prefix="prt-demo-")
+    prt_frames, cycles_frames, heat_frames, rows = [], [], [], []
+    for index in range(FRAMES):
+        angle = 2.0 * math.pi * index / FRAMES
+        scene.prt.env_rotation = angle  # the World's Mapping node: Cycles turns with it
+        t0 = time.perf_counter()
+        for name in names:
+            api.relight(name)
+        relight_ms = 1e3 * (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        shown = api.render(width=width, height=height, background="MAP")
+        render_ms = 1e3 * (time.perf_counter() - t0)
+        coverage = api.render(width=width, height=height, background="NONE")[..., 3]
+        t0 = time.perf_counter()
+        cycles = cycles_frame(bpy, envmap, scene, cycles_samples, width, height, scratch, index)
+        cycles_s = time.perf_counter() - t0
+        # Objects' pixels, one pixel in from their outline (no anti-aliasing in the rasterizer).
+        inside = coverage > 0.99
+        inside[1:-1, 1:-1] &= inside[:-2, 1:-1] & inside[2:, 1:-1] & inside[1:-1, :-2] & inside[1:-1, 2:]
+        prt_rgb = shown[..., :3].astype(np.float64)
+        diff = prt_rgb[inside] - cycles[inside]
+        rmse = math.sqrt((diff**2).sum() / max((cycles[inside] ** 2).sum(), 1e-30))
+        relative = np.abs(prt_rgb - cycles).sum(axis=-1) / np.maximum(
+            cycles.sum(axis=-1), 0.05 * cycles[inside].sum(-1).mean()
+        )
+        for kind, pixels in (("prt", shown), ("cycles", cycles)):
+            render.write_view_transformed(pixels, os.path.join(frames_dir, f"{kind}_{index}.png"), scene)
+        heat_rgb = heat(relative, inside)
+        render.write_png(heat_rgb, os.path.join(frames_dir, f"error_{index}.png"))
+        prt_frames.append(shown[..., :3])
+        cycles_frames.append(cycles)
+        heat_frames.append(heat_rgb)
+        rows.append((index, angle, relight_ms, render_ms, cycles_s, rmse, float(np.median(relative[inside]))))
+        say(
+            f"frame {index + 1}/{FRAMES}: rotation {math.degrees(angle):.0f} deg, PRT relight {relight_ms:.1f} ms,"
+            f" render {render_ms:.0f} ms; Cycles {cycles_s:.1f} s; error {100 * rmse:.1f}%"
+        )
+    for kind, frames in (("prt", prt_frames), ("cycles", cycles_frames)):
+        render.write_view_transformed(
+            np.concatenate(frames, axis=1), os.path.join(out, f"{kind}_strip.png"), scene
+        )
+    render.write_png(np.concatenate(heat_frames, axis=1), os.path.join(out, "error_strip.png"))
+    write_report(
+        out, report, names, hdri, args.quality, (lmax, samples, width, height, cycles_samples), rows, bpy
+    )
     blender_session.disable(module)
-    print(f"demo: wrote {path} ({args.size[0]}x{args.size[1]}, render {render_s:.2f} s)")
-    print(f"demo: done in {time.perf_counter() - start:.1f} s")
+    say(f"wrote {out}/report.md, prt_strip.png, cycles_strip.png, error_strip.png and frames/")
+    say(f"done in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def write_report(out, report, names, hdri, quality, settings, rows, bpy) -> None:
+    lmax, samples, width, height, cycles_samples = settings
+    mean_rmse = sum(r[5] for r in rows) / len(rows)
+    lines = [
+        "# PRT demo: one bake, a full turn of the HDRI, every frame against Cycles",
+        "",
+        f"Blender {bpy.app.version_string}; scene {', '.join(names)}; HDRI `{os.path.basename(hdri)}`; quality {quality}.",
+        "",
+        f"Bake: interreflected, lmax {lmax}, {samples} rays per vertex, "
+        f"{sum(e['vertices'] for e in report['objects'].values()):,} vertices, {report['time_s']:.2f} s "
+        f"({report['rays'] / 1e6:.1f} M rays, {report['backend']}); bounces per object: "
+        + ", ".join(f"{n} {e['bounces']}" for n, e in report["objects"].items())
+        + ".",
+        f"Frames: {width}x{height}; Cycles {cycles_samples} samples per pixel, no denoising.",
+        "",
+        "| frame | HDRI rotation | PRT relight, ms (CPU, all objects) | PRT render, ms | Cycles render, s | relative RMSE | median per-pixel error |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for index, angle, relight_ms, render_ms, cycles_s, rmse, median in rows:
+        lines.append(
+            f"| {index} | {math.degrees(angle):.0f} deg | {relight_ms:.1f} | {render_ms:.0f} | {cycles_s:.1f} |"
+            f" {100 * rmse:.1f}% | {100 * median:.1f}% |"
+        )
+    lines += [
+        "",
+        f"Mean relative RMSE over the frames: {100 * mean_rmse:.1f}% (over the objects' pixels, linear"
+        " radiance; Cycles' own noise at this sample count is part of it).",
+        "",
+        "![PRT](prt_strip.png)",
+        "",
+        "![Cycles](cycles_strip.png)",
+        "",
+        "![Relative error: black 0, red 10%, yellow 20%, white 30% and more](error_strip.png)",
+        "",
+    ]
+    with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as handle:
+        handle.write("\n".join(lines))
 
 
 if __name__ == "__main__":
