@@ -141,13 +141,14 @@ def bake(
         bounces and stores transfer per colour channel. 'AUTO' (the default, as in the UI)
         chooses per object with a short pilot (``prt_addon/auto.py``): unshadowed when shadowing
         changes the lighting by less than a quarter of ``target``, interreflected when the first
-        bounce adds more than half of ``target``, shadowed otherwise.
+        bounce adds more than half of ``target``, shadowed otherwise; lmax (if None) and samples
+        (if None) share ``target`` in quadrature between truncation error and noise.
     lmax : int, optional
         Highest SH band; None chooses it from the World's environment (``target`` irradiance
         error, at most 10, at least 2; 4 without an Environment Texture).
     samples : int, optional
-        Rays per vertex; None chooses them per object: the first count (64, 128, ... 4096) that
-        doubling changes by less than half of ``target``.
+        Rays per vertex; None chooses them per object: what the noise budget needs (see
+        ``mode``), a multiple of 32 from 64 to 4096.
     bounces : int
         Interreflection bounces; 0 with 'INTERREFLECTED' or 'AUTO' means automatic (stop when a
         bounce adds less than 1% of the light).
@@ -160,7 +161,8 @@ def bake(
     Returns
     -------
     dict
-        ``time_s``, ``rays``, ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
+        ``time_s`` (pilot included), ``pilot_s`` (the automatic choices' pilot), ``rays``,
+        ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
         ``samples`` ('AUTO' when chosen), ``target``, ``backend``, ``warnings`` and ``objects``
         (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage, rays,
         ``lmax_reason``, ``reasons`` (mode, samples, bounces: one sentence each) and

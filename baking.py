@@ -245,8 +245,13 @@ def compute(
     tracer,
     threads: int | None,
     progress=None,
+    bounce_threshold: float = 0.01,
 ) -> list:
-    """Transfer for the objects ``names`` (which must be in ``geometry.ranges``). No bpy here."""
+    """Transfer for the objects ``names`` (which must be in ``geometry.ranges``). No bpy here.
+
+    ``bounce_threshold``: with ``bounces=None``, interreflection stops once a bounce adds less
+    than this share of the light.
+    """
     tracer = tracer or _NoHits()
     results = []
     if mode == "INTERREFLECTED":
@@ -261,6 +266,7 @@ def compute(
             intersect=counter,
             samples=samples,
             bounces=bounces,
+            bounce_threshold=bounce_threshold,
             progress=progress,
             threads=threads,
         )
@@ -536,6 +542,7 @@ class BakeJob:
             self.coeffs = np.zeros(((top + 1) ** 2, 3))
             self.coeffs[0] = 2.0 * np.sqrt(np.pi)  # radiance 1 in every direction
         self.choices = None
+        self.pilot_seconds = 0.0
         self.geometry = gather_scene(self.depsgraph, include=set(names))
         empty = [name for name in names if name not in self.geometry.ranges]
         if empty:
@@ -611,7 +618,15 @@ class BakeJob:
                 plan.append((choice.mode, [name], choice.samples, 0, {name: choice.reasons}))
         if bounced:
             samples = max(self.choices[name].samples for name in bounced)
-            bounces = self.bounces if self.mode == "AUTO" else self.bounces
+            for name in bounced:  # interreflection is one bake of all of them, at the largest count
+                if self.choices[name].samples < samples:
+                    self.choices[name].reasons["samples"] += (
+                        f"; baked with {samples}, the count another interreflected object needs"
+                    )
+            bounces = self.bounces  # None: automatic
+            if bounces is not None:
+                for name in bounced:
+                    self.choices[name].reasons["bounces"] = f"set by the user: {bounces}"
             plan.append(
                 (
                     "INTERREFLECTED",
@@ -628,7 +643,9 @@ class BakeJob:
         self.started = time.perf_counter()
         try:
             tracer = make_tracer(self.geometry, self.backend) if self.mode != "UNSHADOWED" else None
+            pilot_start = time.perf_counter()
             plan = self._plan(tracer)
+            self.pilot_seconds = time.perf_counter() - pilot_start if self.choices else 0.0
             ranges = self.geometry.ranges
             size = {
                 "INTERREFLECTED": lambda names: len(self.geometry.points),
@@ -649,6 +666,7 @@ class BakeJob:
                     tracer=tracer,
                     threads=self.threads,
                     progress=self._progress,
+                    bounce_threshold=0.5 * self.target if self.choices else 0.01,
                 )
                 for result in batch:
                     result.reasons = reasons.get(result.name, {})
@@ -703,6 +721,7 @@ class BakeJob:
             "target": self.target,
             "backend": self.backend,
             "time_s": round(self.seconds, 4),
+            "pilot_s": round(self.pilot_seconds, 4),
             "rays": rays,
             "rays_per_second": rays / self.seconds if self.seconds > 0 and rays else 0.0,
             "warnings": list(self.geometry.warnings),

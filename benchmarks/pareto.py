@@ -46,7 +46,7 @@ QUICK = os.environ.get("PRT_PARETO_QUICK") == "1"
 GRID = {
     "UNSHADOWED": {"lmax": (2, 4, 6, 8), "samples": (0,)},
     "SHADOWED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024, 4096)},
-    "INTERREFLECTED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024)},
+    "INTERREFLECTED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024, 4096)},
 }
 if QUICK:
     GRID = {
@@ -148,17 +148,47 @@ def main() -> None:
             entry["samples"],
             seconds,
             combined(full),
-            entry["reasons"],
+            dict(
+                entry["reasons"],
+                lmax=report["lmax_reason"],
+                pilot=f"{report['pilot_s']:.2f} s of the {seconds:.2f} s",
+            ),
         )
         print(
             f"pareto: auto under {name}: {entry['mode'].lower()} lmax {entry['lmax']} {entry['samples']} samples, {seconds:.2f} s",
             flush=True,
         )
 
+    # Auto against the fastest fixed setting at its error, re-timed interleaved (best of 3 each):
+    # the grid's single timings above vary by 10 to 15% on this shared machine.
+    duels = {}
+    for name in HDRIS:
+        rmse = autos[name][4][0]
+        reaching = [r for r in rows if r[4][name][0] <= rmse]
+        if not reaching:
+            continue
+        best = min(reaching, key=lambda r: r[3])
+        scenes.environment_world(bpy, maps[name])
+        auto_times, fixed_times = [], []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", envmap.EnvmapWarning)
+            for _ in range(3 if not QUICK else 1):
+                start = time.perf_counter()
+                api.bake([monkey])
+                auto_times.append(time.perf_counter() - start)
+                start = time.perf_counter()
+                api.bake([monkey], mode=best[0], lmax=best[1], samples=max(best[2], 1))
+                fixed_times.append(time.perf_counter() - start)
+        duels[name] = (min(auto_times), min(fixed_times), best)
+        print(
+            f"pareto: auto vs fixed under {name}: {min(auto_times):.2f} s vs {min(fixed_times):.2f} s",
+            flush=True,
+        )
+
     # Cycles at equal error, and a new rotation: PRT relight against a Cycles re-bake.
     scenes.environment_world(bpy, maps["forest"])
     cycles_rows = []
-    for cycles_samples in (8, 16, 32, 64) if not QUICK else (4,):
+    for cycles_samples in (8, 16, 32, 64, 128) if not QUICK else (4,):
         start = time.perf_counter()
         colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT", "INDIRECT"}, cycles_samples)
         took = time.perf_counter() - start
@@ -170,6 +200,7 @@ def main() -> None:
     for _ in range(20):
         api.relight(monkey, rotation=0.3)
     relight_s = (time.perf_counter() - start) / 20
+    turn_s = viewport_turn_seconds(monkey)
 
     # Backends and threads, one setting.
     backend_rows = []
@@ -185,10 +216,42 @@ def main() -> None:
         )
         backend_rows.append((backend, threads, time.perf_counter() - start))
 
-    write_report(rows, autos, cycles_rows, relight_s, backend_rows)
+    write_report(rows, autos, duels, cycles_rows, relight_s, turn_s, backend_rows)
 
 
-def write_report(rows, autos, cycles_rows, relight_s, backend_rows):
+def equal_error_time(cycles_rows, rmse):
+    """Cycles bake time at error ``rmse``: interpolated in log-log between the bracketing sample
+    counts (Cycles' error falls as a power of its time), else the nearest measured row."""
+    rows = sorted(cycles_rows, key=lambda row: row[1])
+    for (s0, t0, (e0, _)), (s1, t1, (e1, _)) in zip(rows, rows[1:], strict=False):
+        if e0 >= rmse >= e1 and e0 > e1:
+            f = math.log(e0 / rmse) / math.log(e0 / e1)
+            return math.exp(
+                math.log(t0) + f * math.log(t1 / t0)
+            ), f"interpolated between {s0} and {s1} samples"
+    nearest = min(rows, key=lambda row: abs(row[2][0] - rmse))
+    return nearest[1], f"{nearest[0]} samples, the nearest measured error"
+
+
+def viewport_turn_seconds(name: str) -> float:
+    """What the viewport does per frame when the HDRI turns: rotated lighting and its uniform buffer."""
+    import importlib
+
+    package = api.__name__.rsplit(".", 1)[0]
+    context = importlib.import_module(package + ".gpu_shaders.context")
+    prt_draw = importlib.import_module(package + ".gpu_shaders.prt_draw")
+    context.ensure_gpu_context()
+    obj = bpy.data.objects[name]
+    view_projection = np.eye(4, dtype=np.float32)
+    api._lighting(obj, None, 0.0)  # warm the environment caches, as a running viewport has them
+    start = time.perf_counter()
+    for step in range(200):
+        lighting = api._lighting(obj, None, 0.01 * step)
+        prt_draw.lighting_block(view_projection, lighting)
+    return (time.perf_counter() - start) / 200
+
+
+def write_report(rows, autos, duels, cycles_rows, relight_s, turn_s, backend_rows):
     lines = [
         "# Speed against error: PRT bake settings against Cycles",
         "",
@@ -234,17 +297,24 @@ def write_report(rows, autos, cycles_rows, relight_s, backend_rows):
     lines += [
         "## Headline",
         "",
-        "| HDRI | Auto setting | Auto time, s | Auto error | best fixed at that error | its time, s | ratio |",
-        "|---|---|---:|---:|---|---:|---:|",
+        "Auto against the fastest fixed setting of the grid whose error is at most Auto's, both re-timed"
+        " in the same run, interleaved, best of 3 (the goal: Auto within 1.5 times).",
+        "",
+        "| HDRI | Auto setting | Auto error | Auto time, s | fastest fixed setting at that error | its error | its time, s | ratio |",
+        "|---|---|---:|---:|---|---:|---:|---:|",
     ]
     for name in HDRIS:
-        mode, lmax, samples, seconds, (rmse, _), _ = autos[name]
-        reaching = [r for r in rows if r[4][name][0] <= rmse]
-        best = min(reaching, key=lambda r: r[3]) if reaching else None
-        best_text = f"{best[0].lower()} lmax {best[1]}, {best[2] or '-'} samples" if best else "none"
+        mode, lmax, samples, _, (rmse, _), _ = autos[name]
+        if name not in duels:
+            lines.append(
+                f"| {name} | {mode.lower()} lmax {lmax}, {samples} samples | {100 * rmse:.1f}% | | none reaches it | | | |"
+            )
+            continue
+        auto_s, fixed_s, best = duels[name]
         lines.append(
-            f"| {name} | {mode.lower()} lmax {lmax}, {samples} samples | {seconds:.2f} | {100 * rmse:.1f}% |"
-            f" {best_text} | {best[3] if best else float('nan'):.2f} | {seconds / best[3] if best else float('nan'):.2f} |"
+            f"| {name} | {mode.lower()} lmax {lmax}, {samples} samples | {100 * rmse:.1f}% | {auto_s:.2f} |"
+            f" {best[0].lower()} lmax {best[1]}, {best[2] or '-'} samples | {100 * best[4][name][0]:.1f}% |"
+            f" {fixed_s:.2f} | {auto_s / fixed_s:.2f} |"
         )
     lines += [
         "",
@@ -261,15 +331,16 @@ def write_report(rows, autos, cycles_rows, relight_s, backend_rows):
     lines.append(
         f"| PRT Auto bake ({mode.lower()}, lmax {lmax}) | {samples} | {seconds:.2f} | {100 * rmse:.1f}% |"
     )
-    at_error = [row for row in cycles_rows if row[2][0] <= rmse]
-    cycles_time = min(row[1] for row in at_error) if at_error else max(row[1] for row in cycles_rows)
+    cycles_time, how = equal_error_time(cycles_rows, rmse)
     lines += [
         "",
+        f"Cycles at Auto's error: {cycles_time:.2f} s ({how}), against {seconds:.2f} s for the PRT bake.",
+        "",
         f"A new HDRI rotation: PRT `api.relight` (CPU, 7,958 vertices, lmax {lmax}, colour transfer) takes"
-        f" {1e3 * relight_s:.1f} ms; Cycles must re-bake, {cycles_time:.2f} s at"
-        f" {'the same error or better' if at_error else 'its best sample count here'}: "
-        f"{cycles_time / relight_s:,.0f} times longer. (In the viewport a turn is a uniform-buffer update,"
-        " 0.03 to 0.06 ms: benchmarks/results/viewport.md.)",
+        f" {1e3 * relight_s:.1f} ms; Cycles must re-bake, {cycles_time:.2f} s at the same error: "
+        f"{cycles_time / relight_s:,.0f} times longer. In the viewport a turn is new rotated lighting and"
+        f" its uniform buffer: {1e3 * turn_s:.3f} ms of CPU, {cycles_time / turn_s:,.0f} times less than the"
+        " re-bake (the draw itself is the same for both).",
         "",
         "## Ray backends and threads (shadowed, lmax 6, 256 samples, whole `api.bake`)",
         "",

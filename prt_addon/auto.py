@@ -13,7 +13,8 @@ result, and keeps only what changes it measurably at the user's error target:
   INTERREFLECTED, and the bake adds bounces while each adds more than that share;
 - lmax and samples share the error budget in quadrature (see :func:`choose`): the smallest
   order whose truncation changes the lit pilot by at most ``target / sqrt(2)``, and the ray
-  count whose noise (measured from the two pilots, extrapolated as ``n^-1/2``) fits in the rest.
+  count whose noise (measured from the two pilots, extrapolated as ``n^-1/2``) fits in the rest
+  (a multiple of 32 rays).
 
 References: Sloan, Kautz, Snyder 2002 (shadowed and interreflected transfer); the error model is
 ours. Conventions as in :mod:`prt_addon.transfer` (Z up, linear radiance, ``l(l+1)+m``).
@@ -29,6 +30,12 @@ import numpy as np
 from . import sh, transfer
 
 __all__ = ["Choice", "Plan", "choose", "relative_rms", "ROTATIONS"]
+
+#: Granularity of the chosen ray count (the hemisphere sets take any count; no more rays than needed).
+SAMPLE_STEP = 32
+
+#: Order of the interreflection pilot (at most the bake's).
+BOUNCE_PILOT_LMAX = 4
 
 #: Rotations of the lighting about Z the pilot judges under (the artist will turn the HDRI).
 ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
@@ -120,7 +127,8 @@ def choose(
       highest order's by at most the budget (the largest over objects);
     - samples: the noise at ``pilot_samples`` rays is the pilots' difference divided by
       sqrt(1.5) (independent estimates with variance ~ 1/n); the count that brings it under the
-      rest of the budget, assuming noise ~ n^-1/2, rounded up to a power of two.
+      rest of the budget, assuming noise ~ n^-1/2, rounded up to a multiple of
+      :data:`SAMPLE_STEP`.
 
     Parameters
     ----------
@@ -233,12 +241,15 @@ def choose(
     candidates = [name for name in names if mode == "AUTO" and shadow_effect.get(name, 0.0) >= 0.25 * target]
     if candidates:
         terms: list = []
+        # Diffuse bounce light is smooth: its share is judged at a low order (cheaper pilot).
+        bounce_lmax = min(chosen_lmax, BOUNCE_PILOT_LMAX)
+        kb = sh.n_coeffs(bounce_lmax)
         transfer.interreflected_transfer(
             p,
             nrm,
             triangles,
             albedo,
-            chosen_lmax,
+            bounce_lmax,
             intersect=intersect,
             samples=pilot_bounce_samples,
             bounces=1,
@@ -249,8 +260,8 @@ def choose(
         )
         for name in candidates:
             idx = pilots[name][0]
-            direct = _lit(terms[0][idx], lit_k)
-            first = _lit(terms[1][idx], lit_k) if len(terms) > 1 else np.zeros_like(direct)
+            direct = _lit(terms[0][idx], lightings[:, :kb])
+            first = _lit(terms[1][idx], lightings[:, :kb]) if len(terms) > 1 else np.zeros_like(direct)
             bounce_share[name] = relative_rms(first, direct)
 
     choices: dict[str, Choice] = {}
@@ -296,9 +307,8 @@ def choose(
             measured = noise[name]
             measures["noise_at_pilot"] = measured
             needed = pilot_samples * (measured / budget) ** 2
-            n = min_samples
-            while n < needed and n < max_samples:
-                n *= 2
+            step = SAMPLE_STEP
+            n = int(min(max_samples, max(min_samples, step * math.ceil(needed / step))))
             expected = measured * math.sqrt(pilot_samples / n)
             measures["expected_noise"] = expected
             reasons["samples"] = (

@@ -62,3 +62,24 @@ def test_missing_interpreter_is_named_with_how_to_get_it(tmp_path):
     assert "Blender 5.3 needs Python 3.13" in proc.stderr
     assert "pyenv install 3.13" in proc.stderr and "PRT_PYTHON313" in proc.stderr
     assert not (copy / ".venv" / "blender-5.3").exists()
+
+
+def test_demo_takes_objects_from_a_blend(empty_scene, tmp_path):
+    """`./dev demo --blend FILE [--object NAME]`: those meshes on the ground plane."""
+    import bpy
+    import demo
+
+    bpy.ops.mesh.primitive_ico_sphere_add(location=(0, 0, 1))
+    bpy.context.object.name = "Ball"
+    bpy.ops.mesh.primitive_cube_add(location=(2, 0, 1))
+    bpy.context.object.name = "Crate"
+    bpy.ops.object.camera_add()
+    path = str(tmp_path / "mine.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
+    assert demo.build_scene(bpy, path, ["Ball"]) == ["Ball", "Ground"]
+    assert "Crate" not in bpy.data.objects and bpy.context.scene.camera is not None
+    assert sorted(demo.build_scene(bpy, path, None)) == ["Ball", "Crate", "Ground"]  # every mesh
+    with pytest.raises(SystemExit, match="has no object named 'Nope'"):
+        demo.build_scene(bpy, path, ["Nope"])
+    with pytest.raises(SystemExit, match="no such .blend"):
+        demo.build_scene(bpy, str(tmp_path / "missing.blend"), None)
