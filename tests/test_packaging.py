@@ -163,7 +163,7 @@ def test_demo_bakes_relights_and_compares_with_cycles(built_zips, gpu_backend, t
         timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    for name in ("prt_strip.png", "cycles_strip.png", "error_strip.png", "report.md"):
+    for name in ("prt_strip.png", "cycles_strip.png", "error_strip.png", "overview.png", "report.md"):
         assert (out / name).is_file(), name
     assert len(list((out / "frames").glob("prt_*.png"))) == 8
     report = (out / "report.md").read_text()

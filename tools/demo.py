@@ -11,6 +11,7 @@ Cycles, and write to the output folder:
 - ``prt_strip.png``, ``cycles_strip.png``: the 8 frames side by side (scene view transform);
 - ``error_strip.png``: per-pixel relative error of PRT against Cycles on the objects (black 0,
   red 10%, yellow 20%, white 30% and more);
+- ``overview.png``: the three strips stacked (the README's picture, docs/demo_strips.png);
 - ``frames/``: every frame of each;
 - ``report.md``: bake time and settings, per-frame relight and render times, and the error per
   frame (relative RMSE over the objects' pixels, linear radiance).
@@ -113,6 +114,31 @@ def cycles_frame(bpy, envmap, scene, samples: int, width: int, height: int, fold
     finally:
         settings.file_format, settings.color_depth = saved
     return envmap.load_exr(path)
+
+
+def stack_pngs(bpy, paths, out_path) -> None:
+    """Stack 8-bit PNGs of equal width top to bottom, byte for byte (no colour conversion)."""
+    import numpy as np
+
+    rows = []
+    for path in paths:
+        image = bpy.data.images.load(path)
+        try:
+            width, height = image.size
+            data = np.empty(width * height * 4, dtype=np.float32)
+            image.pixels.foreach_get(data)  # byte images: the stored values / 255
+            rows.append(data.reshape(height, width, 4))
+        finally:
+            bpy.data.images.remove(image)
+    stacked = np.concatenate(rows[::-1], axis=0)  # Blender's rows run bottom-up
+    image = bpy.data.images.new("PRT overview", stacked.shape[1], stacked.shape[0], alpha=True)
+    try:
+        image.pixels.foreach_set(stacked.ravel())
+        image.filepath_raw = out_path
+        image.file_format = "PNG"
+        image.save()
+    finally:
+        bpy.data.images.remove(image)
 
 
 def heat(relative, mask):
@@ -219,11 +245,16 @@ def main(argv=None) -> int:
             np.concatenate(frames, axis=1), os.path.join(out, f"{kind}_strip.png"), scene
         )
     render.write_png(np.concatenate(heat_frames, axis=1), os.path.join(out, "error_strip.png"))
+    stack_pngs(
+        bpy,
+        [os.path.join(out, f"{kind}_strip.png") for kind in ("prt", "cycles", "error")],
+        os.path.join(out, "overview.png"),
+    )
     write_report(
         out, report, names, hdri, args.quality, (lmax, samples, width, height, cycles_samples), rows, bpy
     )
     blender_session.disable(module)
-    say(f"wrote {out}/report.md, prt_strip.png, cycles_strip.png, error_strip.png and frames/")
+    say(f"wrote {out}/report.md, prt_strip.png, cycles_strip.png, error_strip.png, overview.png and frames/")
     say(f"done in {time.perf_counter() - start:.1f} s")
     return 0
 
