@@ -11,6 +11,7 @@ import importlib
 import time
 
 import addon_utils
+import bpy
 import gpu
 import mathutils
 import numpy as np
@@ -19,6 +20,7 @@ from gpu_extras.batch import batch_for_shader
 
 module = next(m.__name__ for m in addon_utils.modules() if m.__name__.endswith(".prt"))
 prt_draw = importlib.import_module(module + ".gpu_shaders.prt_draw")
+display = importlib.import_module(module + ".gpu_shaders.display")
 context = importlib.import_module(module + ".gpu_shaders.context")
 sh = importlib.import_module(module + ".prt_addon.sh")
 
@@ -75,10 +77,11 @@ def main() -> None:
         "",
         "## Draw time on the same batch: PRT shader (lmax 4, scalar) against Blender's built-in UNIFORM_COLOR",
         "",
-        "| vertices | triangles | transfer upload, s | PRT draw, ms | built-in draw, ms | ratio |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "| vertices | triangles | transfer upload, s | PRT draw, ms | PRT draw through the view transform, ms | built-in draw, ms | ratio | ratio with the view transform |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     builtin = gpu.shader.from_builtin("UNIFORM_COLOR")
+    lut = display.texture_for(bpy.context.scene, build=True)  # what the 3D view draws with
     for n in (317, 1000):  # about 100k and 1M vertices
         pos, tris = grid(n)
         transfer = rng.normal(size=(len(pos), 25)).astype(np.float32) * 0.1
@@ -99,9 +102,11 @@ def main() -> None:
                     plain.draw(builtin)
 
         t_prt = timed_draws(lambda mesh=mesh, block=block: prt_draw.draw(mesh, block))
+        t_lut = timed_draws(lambda mesh=mesh, block=block: prt_draw.draw(mesh, block, display_lut=lut))
         t_builtin = timed_draws(draw_builtin)
         lines.append(
-            f"| {len(pos):,} | {len(tris):,} | {upload:.2f} | {1e3 * t_prt:.1f} | {1e3 * t_builtin:.1f} | {t_prt / t_builtin:.2f} |"
+            f"| {len(pos):,} | {len(tris):,} | {upload:.2f} | {1e3 * t_prt:.1f} | {1e3 * t_lut:.1f} |"
+            f" {1e3 * t_builtin:.1f} | {t_prt / t_builtin:.2f} | {t_lut / t_builtin:.2f} |"
         )
     lines += [
         "",
