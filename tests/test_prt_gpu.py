@@ -353,3 +353,16 @@ def test_viewport_shows_objects_through_the_scene_view_transform(
     display.run_pending()
     assert display.texture_for(scene) is not None and display.texture_for(scene) is not lut
     bpy.app.timers.unregister(display.run_pending)
+
+
+def test_lmax_20_bakes_stores_and_draws(api, baked_scene):
+    """The hard case of a high order end to end: 441 coefficients in 28 attributes, a 441-entry
+    uniform buffer, and the GPU equal to the CPU relight."""
+    monkey, _ = baked_scene
+    api.bake([monkey], mode="SHADOWED", lmax=20, samples=128)
+    names = [a.name for a in bpy.data.objects[monkey].data.attributes if a.name.startswith("prt_")]
+    assert len(names) == 28  # ceil(441 / 16) FLOAT4X4 attributes
+    cpu, gpu_values = api.relight(monkey), api.gpu_relight(monkey)
+    assert np.isfinite(cpu).all()
+    np.testing.assert_allclose(gpu_values, cpu, atol=1e-5 * cpu.max())
+    assert api.render([monkey], width=16, height=16)[..., 3].max() == 1.0
