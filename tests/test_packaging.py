@@ -142,58 +142,35 @@ def test_linux_zip_installs_enables_and_disables(built_zips, gpu_backend):
     assert result["after_disable"] == [False, False]
 
 
+def run_demo(built_zips, *args, timeout=600):
+    zip_path = next(p for name, p in built_zips.items() if name.endswith("linux_x64.zip"))
+    return subprocess.run(
+        [sys.executable, os.path.join(ROOT, "tools", "demo.py"), "--zip", zip_path, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
 @pytest.mark.slow
 def test_demo_bakes_relights_and_compares_with_cycles(built_zips, gpu_backend, tmp_path):
     """The README's main command, at low quality: 8 frames of PRT and Cycles, error maps, report."""
-    zip_path = next(p for name, p in built_zips.items() if name.endswith("linux_x64.zip"))
     out = tmp_path / "demo"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(ROOT, "tools", "demo.py"),
-            "--zip",
-            zip_path,
-            "--out",
-            str(out),
-            "--quality",
-            "low",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    proc = run_demo(built_zips, "--out", out, "--quality", "low")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for name in ("prt_strip.png", "cycles_strip.png", "error_strip.png", "overview.png", "report.md"):
         assert (out / name).is_file(), name
     assert len(list((out / "frames").glob("prt_*.png"))) == 8
     report = (out / "report.md").read_text()
-    errors = [
-        float(line.split("|")[6].strip().rstrip("%"))
-        for line in report.splitlines()
-        if line.startswith("| ") and "deg" in line
-    ]
+    rows = [line.split("|") for line in report.splitlines() if line.startswith("| ") and "deg" in line]
+    errors = [float(row[6].strip().rstrip("%")) for row in rows]
     assert len(errors) == 8
     assert max(errors) < 20.0  # PRT against Cycles (32 samples) per frame; about 6 to 12% measured
     assert "frame 8/8" in proc.stdout  # progress on the terminal
 
 
 def test_demo_rejects_a_bad_hdri(built_zips, tmp_path):
-    zip_path = next(p for name, p in built_zips.items() if name.endswith("linux_x64.zip"))
     bad = tmp_path / "bad.exr"
     bad.write_bytes(b"not an image")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(ROOT, "tools", "demo.py"),
-            "--zip",
-            zip_path,
-            "--out",
-            str(tmp_path),
-            "--hdri",
-            str(bad),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    proc = run_demo(built_zips, "--out", tmp_path, "--hdri", bad, timeout=300)
     assert proc.returncode == 2 and "bad.exr" in proc.stderr
