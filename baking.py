@@ -543,6 +543,7 @@ class BakeJob:
             self.coeffs[0] = 2.0 * np.sqrt(np.pi)  # radiance 1 in every direction
         self.choices = None
         self.pilot_seconds = 0.0
+        self.warnings: list = []
         self.geometry = gather_scene(self.depsgraph, include=set(names))
         empty = [name for name in names if name not in self.geometry.ranges]
         if empty:
@@ -655,6 +656,18 @@ class BakeJob:
             self.total = max(1, sum(size[mode](names) for mode, names, *_ in plan))
             results = []
             self._base = 0
+            from .prt_addon import auto
+
+            bounced = [name for mode, names, *_ in plan if mode == "INTERREFLECTED" for name in names]
+            for pair in auto.coarse_bounce_sources(
+                self.geometry.points, self.geometry.triangles, self.geometry.ranges, bounced
+            ):
+                self.warnings.append(
+                    f"{pair['source']}: its triangles near {pair['receiver']} are"
+                    f" {pair['source_edge'] / pair['receiver_edge']:.0f} times larger than {pair['receiver']}'s"
+                    f" (longest edges {pair['source_edge']:.3g} against {pair['receiver_edge']:.3g}); the light it"
+                    " reflects is interpolated from its vertices, so subdivide it for accurate bounces"
+                )
             for mode, names, samples, bounces, reasons in plan:
                 batch = compute(
                     self.geometry,
@@ -724,7 +737,7 @@ class BakeJob:
             "pilot_s": round(self.pilot_seconds, 4),
             "rays": rays,
             "rays_per_second": rays / self.seconds if self.seconds > 0 and rays else 0.0,
-            "warnings": list(self.geometry.warnings),
+            "warnings": list(self.geometry.warnings) + self.warnings,
         }
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import sh, transfer
 
-__all__ = ["Choice", "Plan", "choose", "relative_rms", "ROTATIONS"]
+__all__ = ["Choice", "Plan", "choose", "coarse_bounce_sources", "relative_rms", "ROTATIONS"]
 
 #: Granularity of the chosen ray count (the hemisphere sets take any count; no more rays than needed).
 SAMPLE_STEP = 32
@@ -332,3 +332,66 @@ def choose(
 def shadowed_trunc(values: np.ndarray, k: int) -> np.ndarray:
     """The first ``k`` coefficients of transfer ``values``."""
     return values[:, :k]
+
+
+def coarse_bounce_sources(points, triangles, ranges: dict, receivers, *, ratio: float = 8.0) -> list[dict]:
+    """Objects whose triangles near a receiver are much larger than the receiver's own.
+
+    Interreflection gathers a bounce from the hit triangle's vertices, interpolated, so a coarse
+    surface next to a finely tessellated object smears its contact shadow in the light it
+    reflects (benchmarks/ground_resolution.py: Suzanne on a 17 x 17-vertex ground, 4.1% against
+    Cycles; 65 x 65, 2.9%).
+
+    Parameters
+    ----------
+    points : (P, 3) array_like
+    triangles : (T, 3) array_like of int
+    ranges : dict
+        ``name -> (lo, hi)`` vertex range of each object.
+    receivers : iterable of str
+        The interreflected objects.
+    ratio : float
+        How many times larger (median longest edge) a source's nearby triangles must be.
+
+    Returns
+    -------
+    list of dict
+        ``source``, ``receiver``, ``source_edge``, ``receiver_edge`` (scene units), one per pair.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64)
+    if len(tris) == 0:
+        return []
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    longest = np.max(
+        [np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0
+    )
+    tri_lo = np.minimum(np.minimum(a, b), c)
+    tri_hi = np.maximum(np.maximum(a, b), c)
+    owner = np.full(len(tris), -1)
+    names = list(ranges)
+    for k, name in enumerate(names):
+        lo, hi = ranges[name]
+        owner[(tris[:, 0] >= lo) & (tris[:, 0] < hi)] = k
+    found = []
+    for receiver in receivers:
+        if receiver not in ranges:
+            continue
+        mine = owner == names.index(receiver)
+        if not mine.any():
+            continue
+        lo, hi = ranges[receiver]
+        box_lo, box_hi = p[lo:hi].min(axis=0), p[lo:hi].max(axis=0)
+        reach = float(np.linalg.norm(box_hi - box_lo))
+        own_edge = float(np.median(longest[mine]))
+        near = np.all((tri_hi >= box_lo - reach) & (tri_lo <= box_hi + reach), axis=1)  # boxes overlap
+        for k, source in enumerate(names):
+            nearby = near & (owner == k) & ~mine
+            if source == receiver or not nearby.any():
+                continue
+            edge = float(np.median(longest[nearby]))
+            if own_edge > 0 and edge > ratio * own_edge:
+                found.append(
+                    {"source": source, "receiver": receiver, "source_edge": edge, "receiver_edge": own_edge}
+                )
+    return found

@@ -122,3 +122,32 @@ def test_lmax_follows_the_lighting():
 def test_bad_target_is_a_clear_error():
     with pytest.raises(ValueError, match="error target"):
         Scene(sphere(), floor=False).choose(target=0.0)
+
+
+def grid_mesh(n, size, z=0.0, offset=0):
+    """An n x n vertex grid of side ``size`` at height z: (points, triangles) with indices + offset."""
+    xs = np.linspace(-size / 2, size / 2, n)
+    x, y = np.meshgrid(xs, xs)
+    points = np.stack([x.ravel(), y.ravel(), np.full(n * n, z)], 1)
+    quads = [
+        (i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j)
+        for i in range(n - 1)
+        for j in range(n - 1)
+    ]
+    triangles = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]) + offset
+    return points, triangles
+
+
+@pytest.mark.parametrize("floor_vertices, warned", [(2, True), (41, False)])
+def test_coarse_bounce_sources_are_named(floor_vertices, warned):
+    floor, floor_tris = grid_mesh(floor_vertices, 8.0)
+    patch, patch_tris = grid_mesh(11, 0.5, z=0.2, offset=len(floor))
+    points = np.concatenate([floor, patch])
+    triangles = np.concatenate([floor_tris, patch_tris])
+    ranges = {"Ground": (0, len(floor)), "Patch": (len(floor), len(points))}
+    found = auto.coarse_bounce_sources(points, triangles, ranges, ["Patch"])
+    assert bool(found) == warned
+    if warned:
+        assert found[0]["source"] == "Ground" and found[0]["receiver"] == "Patch"
+        assert found[0]["source_edge"] > 8 * found[0]["receiver_edge"]
+    assert auto.coarse_bounce_sources(points, triangles, ranges, []) == []

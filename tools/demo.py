@@ -196,6 +196,8 @@ def main(argv=None) -> int:
 
     say(f"baking interreflected transfer, lmax {lmax}, {samples} rays per vertex")
     report = api.bake(names, mode="INTERREFLECTED", lmax=lmax, samples=samples)
+    for warning in report["warnings"]:
+        say(f"bake warning: {warning}")
     bake_s = report["time_s"]
     vertices = sum(entry["vertices"] for entry in report["objects"].values())
     say(f"baked {vertices:,} vertices in {bake_s:.1f} s ({report['rays'] / 1e6:.1f} M rays)")
