@@ -459,3 +459,10 @@ def test_operator_default_is_auto(small_scene):
     settings.bake_target = 0.08  # a loose target keeps the test fast
     assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
     assert bpy.data.objects[monkey].prt.bake_reasons
+
+
+def test_coarse_bounce_sources_are_reported(api, empty_scene):
+    monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=2)  # a fine Suzanne on a coarse plane
+    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32)
+    assert any(w.startswith(f"{plane}: its triangles near {monkey} are") for w in report["warnings"])
+    assert not api.bake([monkey], mode="SHADOWED", lmax=2, samples=32)["warnings"]  # no bounces, no warning
