@@ -128,7 +128,16 @@ def render_preview(
 
 
 def bake(
-    objects, *, mode="AUTO", lmax=None, samples=None, bounces=0, backend="AUTO", threads=None, target=0.02
+    objects,
+    *,
+    mode="AUTO",
+    lmax=None,
+    samples=None,
+    bounces=0,
+    backend="AUTO",
+    threads=None,
+    target=0.02,
+    refine=True,
 ) -> dict:
     """Bake diffuse transfer into the objects' mesh attributes (synchronously).
 
@@ -154,6 +163,11 @@ def bake(
         bounce adds less than 1% of the light).
     target : float
         Relative error target of the automatic choices (0.02 = 2%).
+    refine : bool
+        For interreflection, split occluders whose triangles near an interreflected object are
+        over 8 times the object's, until they are at most 4 times (bounced light is interpolated
+        from the vertices a ray hits; ``prt_addon/refine.py``). The split is for the bounces
+        only: no mesh changes. False names them in a warning instead.
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: all cores; the BVH runs on one).
@@ -163,7 +177,8 @@ def bake(
     dict
         ``time_s`` (pilot included), ``pilot_s`` (the automatic choices' pilot), ``rays``,
         ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
-        ``samples`` ('AUTO' when chosen), ``target``, ``backend``, ``warnings`` and ``objects``
+        ``samples`` ('AUTO' when chosen), ``target``, ``backend``, ``warnings``, ``notes`` (what
+        the bake did, e.g. a refined bounce source) and ``objects``
         (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage, rays,
         ``lmax_reason``, ``reasons`` (mode, samples, bounces: one sentence each) and
         ``measures`` (shadow_effect, bounce_share, sample_change)).
@@ -190,6 +205,7 @@ def bake(
         threads=threads,
         print_progress=bpy.app.background,
         target=target,
+        refine=refine,
     )
     if bpy.app.background:
         samples_text = "automatic samples" if job.samples is None else f"{job.samples} samples"
@@ -199,6 +215,9 @@ def bake(
         )
     job.run()
     report = job.finish(bpy.context)
+    if bpy.app.background:
+        for note in report["notes"]:
+            print(f"PRT: {note}", flush=True)
     if bpy.app.background and job.choices:
         print(f"PRT: {report['lmax_reason']}", flush=True)
         for name, entry in report["objects"].items():

@@ -46,6 +46,10 @@ MODES = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 REQUEST_MODES = ("AUTO",) + MODES
 #: Default relative error target of automatic choices (lmax, samples, mode).
 DEFAULT_TARGET = 0.02
+#: Coarse bounce sources are split until their triangles are at most this many times the
+#: interreflected object's (median longest edges), in at most MAX_SPLITS x MAX_SPLITS parts.
+REFINE_RATIO = 4.0
+MAX_SPLITS = 8
 #: Orders the pilot chooses lmax from.
 AUTO_LMAX_RANGE = (2, 10)
 
@@ -478,6 +482,7 @@ class BakeJob:
         threads=None,
         print_progress=False,
         target=DEFAULT_TARGET,
+        refine=True,
     ):
         import bpy
 
@@ -544,6 +549,8 @@ class BakeJob:
         self.choices = None
         self.pilot_seconds = 0.0
         self.warnings: list = []
+        self.notes: list = []  # what the bake did that the report should say (not a problem)
+        self.refine = bool(refine)
         self.geometry = gather_scene(self.depsgraph, include=set(names))
         empty = [name for name in names if name not in self.geometry.ranges]
         if empty:
@@ -639,6 +646,51 @@ class BakeJob:
             )
         return plan
 
+    def _bounce_sources(self, bounced, tracer):
+        """The geometry and tracer interreflection gathers from: coarse occluders near an
+        interreflected object split (``refine``, prt_addon/refine.py) so that their triangles
+        are at most :data:`REFINE_RATIO` times the object's, or named in a warning."""
+        from .prt_addon import auto, refine
+
+        geometry = self.geometry
+        pairs = auto.coarse_bounce_sources(geometry.points, geometry.triangles, geometry.ranges, bounced)
+        if not pairs:
+            return geometry, tracer
+        if not self.refine:
+            for pair in pairs:
+                self.warnings.append(
+                    f"{pair['source']}: its triangles near {pair['receiver']} are"
+                    f" {pair['source_edge'] / pair['receiver_edge']:.0f} times larger than {pair['receiver']}'s"
+                    f" (longest edges {pair['source_edge']:.3g} against {pair['receiver_edge']:.3g}); the light it"
+                    " reflects is interpolated from its vertices, so subdivide it for accurate bounces"
+                )
+            return geometry, tracer
+        splits_by_source: dict = {}
+        for pair in pairs:
+            n = math.ceil(pair["source_edge"] / (REFINE_RATIO * pair["receiver_edge"]))
+            splits_by_source[pair["source"]] = max(
+                splits_by_source.get(pair["source"], 1), min(MAX_SPLITS, n)
+            )
+        splits = np.ones(len(geometry.triangles), dtype=np.int64)
+        first = geometry.triangles[:, 0]
+        for source, n in splits_by_source.items():
+            lo, hi = geometry.ranges[source]
+            splits[(first >= lo) & (first < hi)] = n
+        points, normals, triangles, albedo = refine.subdivide(
+            geometry.points, geometry.normals, geometry.triangles, geometry.albedo, splits
+        )
+        for source, n in splits_by_source.items():
+            pair = next(p for p in pairs if p["source"] == source)
+            self.notes.append(
+                f"{source}: split {n} x {n} for the bounces (its triangles near {pair['receiver']} are"
+                f" {pair['source_edge'] / pair['receiver_edge']:.0f} times larger than {pair['receiver']}'s;"
+                f" bounced light is interpolated from the vertices it hits)"
+            )
+        refined = dataclasses.replace(
+            geometry, points=points, normals=normals, triangles=triangles, albedo=albedo
+        )
+        return refined, make_tracer(refined, self.backend)
+
     def run(self) -> None:
         """The expensive part (engine only; safe in a worker thread). Sets ``results`` or ``error``."""
         self.started = time.perf_counter()
@@ -648,35 +700,26 @@ class BakeJob:
             plan = self._plan(tracer)
             self.pilot_seconds = time.perf_counter() - pilot_start if self.choices else 0.0
             ranges = self.geometry.ranges
+            bounced = [name for mode, names, *_ in plan if mode == "INTERREFLECTED" for name in names]
+            bounce_geometry, bounce_tracer = self._bounce_sources(bounced, tracer)
             size = {
-                "INTERREFLECTED": lambda names: len(self.geometry.points),
+                "INTERREFLECTED": lambda names: len(bounce_geometry.points),
                 "SHADOWED": lambda names: sum(ranges[n][1] - ranges[n][0] for n in names),
                 "UNSHADOWED": lambda names: 0,
             }
             self.total = max(1, sum(size[mode](names) for mode, names, *_ in plan))
             results = []
             self._base = 0
-            from .prt_addon import auto
-
-            bounced = [name for mode, names, *_ in plan if mode == "INTERREFLECTED" for name in names]
-            for pair in auto.coarse_bounce_sources(
-                self.geometry.points, self.geometry.triangles, self.geometry.ranges, bounced
-            ):
-                self.warnings.append(
-                    f"{pair['source']}: its triangles near {pair['receiver']} are"
-                    f" {pair['source_edge'] / pair['receiver_edge']:.0f} times larger than {pair['receiver']}'s"
-                    f" (longest edges {pair['source_edge']:.3g} against {pair['receiver_edge']:.3g}); the light it"
-                    " reflects is interpolated from its vertices, so subdivide it for accurate bounces"
-                )
             for mode, names, samples, bounces, reasons in plan:
+                bouncing = mode == "INTERREFLECTED"
                 batch = compute(
-                    self.geometry,
+                    bounce_geometry if bouncing else self.geometry,
                     names,
                     mode=mode,
                     lmax=self.lmax,
                     samples=samples,
                     bounces=bounces,
-                    tracer=tracer,
+                    tracer=bounce_tracer if bouncing else tracer,
                     threads=self.threads,
                     progress=self._progress,
                     bounce_threshold=0.5 * self.target if self.choices else 0.01,
@@ -738,6 +781,7 @@ class BakeJob:
             "rays": rays,
             "rays_per_second": rays / self.seconds if self.seconds > 0 and rays else 0.0,
             "warnings": list(self.geometry.warnings) + self.warnings,
+            "notes": list(self.notes),
         }
 
 

@@ -49,6 +49,14 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         subtype="FACTOR",
         precision=3,
     )
+    bake_refine_sources: bpy.props.BoolProperty(
+        name="Refine Bounce Sources",
+        description=(
+            "For interreflection, split occluders much coarser than the object they light (bounced light"
+            " is interpolated from their vertices); only for the bake, no mesh changes"
+        ),
+        default=True,
+    )
     bake_auto_lmax: bpy.props.BoolProperty(
         name="Auto lmax",
         description="Choose the SH band count from the World's environment at the error target",

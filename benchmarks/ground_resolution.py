@@ -5,7 +5,8 @@ interpolated; a coarse ground plane smears its contact shadow in the light it re
 object. Cycles does not depend on the plane's tessellation (a flat plane is the same surface), so
 the committed references stay valid: only PRT's bake changes. Suzanne (7,958 vertices) on the
 8 m plane subdivided with 15 cuts (17 x 17 vertices, the benchmark scene) and 63 cuts (65 x 65),
-lmax 10, 1024 rays; errors at Mapping rotation 0 against DIRECT (shadowed) and DIRECT+INDIRECT
+lmax 10, 1024 rays, without and (15 cuts) with the bounce sources split by the bake
+(``refine=True``); errors at Mapping rotation 0 against DIRECT (shadowed) and DIRECT+INDIRECT
 (interreflected). Writes benchmarks/results/ground_resolution.md.
 Run: ./dev run benchmarks/ground_resolution.py
 """
@@ -74,16 +75,24 @@ def main() -> None:
         ground = bpy.data.objects[plane]
         obj = bpy.data.objects[monkey]
         albedo = baking.vertex_albedo(obj, obj.data)
-        for mode, key in (("SHADOWED", "direct"), ("INTERREFLECTED", "full")):
+        runs = [("SHADOWED", "direct", False), ("INTERREFLECTED", "full", False)]
+        if cuts == 15:
+            runs.append(("INTERREFLECTED", "full", True))  # the same coarse ground, split for the bounces
+        for mode, key, refine in runs:
             start = time.perf_counter()
-            api.bake([monkey], mode=mode, lmax=10, samples=1024)
+            report = api.bake([monkey], mode=mode, lmax=10, samples=1024, refine=refine)
             seconds = time.perf_counter() - start
             values = baking.read_transfer(obj)
             errors = [
                 relative_rmse(lit(values, coeffs[n], albedo), refs[n][key].astype(np.float64)) for n in HDRIS
             ]
+            how = (
+                f"{mode.lower()}, {report['notes'][0].split(' (')[0].split(': ')[1]}"
+                if report["notes"]
+                else mode.lower()
+            )
             lines.append(
-                f"| {len(ground.data.vertices):,} | {mode.lower()} | {seconds:.1f} | "
+                f"| {len(ground.data.vertices):,} | {how} | {seconds:.1f} | "
                 + " | ".join(f"{100 * e:.1f}%" for e in errors)
                 + " |"
             )
@@ -92,7 +101,8 @@ def main() -> None:
         "",
         "Shadowed transfer does not depend on the ground's vertices (it only occludes); interreflected",
         "transfer gathers the ground's reflected light from its vertices, so a finer ground lowers the",
-        "error against Cycles.",
+        "error against Cycles. `api.bake(refine=True)` (the default) splits the coarse ground for the",
+        "bounces only, without changing the mesh (prt_addon/refine.py).",
         "",
     ]
     print(write("ground_resolution.md", "\n".join(lines)))

@@ -95,6 +95,7 @@ class PRT_OT_bake(bpy.types.Operator):
             samples=None if settings.bake_auto_samples else settings.bake_samples,
             bounces=settings.bake_bounces,
             target=settings.bake_target,
+            refine=settings.bake_refine_sources,
             backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,
@@ -111,6 +112,8 @@ class PRT_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         for warning in report["warnings"]:
             self.report({"WARNING"}, f"PRT: {warning}")
+        for note in report["notes"]:
+            self.report({"INFO"}, f"PRT: {note}")
         chosen = ", ".join(
             f"{name} {entry['mode'].lower()} ({entry['samples']} samples)"
             for name, entry in report["objects"].items()

@@ -81,6 +81,7 @@ class PRT_PT_bake(bpy.types.Panel):
         sub.prop(settings, "bake_samples")
         if settings.bake_mode in ("INTERREFLECTED", "AUTO"):
             layout.prop(settings, "bake_bounces")
+            layout.prop(settings, "bake_refine_sources")
         if settings.bake_mode == "AUTO" or settings.bake_auto_lmax or settings.bake_auto_samples:
             layout.prop(settings, "bake_target")
         row = layout.row(align=True)

@@ -2,6 +2,7 @@
 
 import importlib
 import math
+import re
 
 import bpy
 import numpy as np
@@ -463,6 +464,16 @@ def test_operator_default_is_auto(small_scene):
 
 def test_coarse_bounce_sources_are_reported(api, empty_scene):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=2)  # a fine Suzanne on a coarse plane
-    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32)
+    vertices = len(bpy.data.objects[plane].data.vertices)
+    refined = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32)
+    assert len(refined["notes"]) == 1
+    pattern = (
+        rf"{plane}: split (\d) x \1 for the bounces \(its triangles near {monkey} are 16 times larger than"
+        rf" {monkey}'s; bounced light is interpolated from the vertices it hits\)"
+    )
+    assert re.fullmatch(pattern, refined["notes"][0]), refined["notes"]
+    assert not refined["warnings"]
+    assert len(bpy.data.objects[plane].data.vertices) == vertices  # the split is for the bake only
+    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, refine=False)
     assert any(w.startswith(f"{plane}: its triangles near {monkey} are") for w in report["warnings"])
     assert not api.bake([monkey], mode="SHADOWED", lmax=2, samples=32)["warnings"]  # no bounces, no warning
