@@ -137,7 +137,7 @@ def bake(
     backend="AUTO",
     threads=None,
     target=0.02,
-    refine=True,
+    refine="AUTO",
 ) -> dict:
     """Bake diffuse transfer into the objects' mesh attributes (synchronously).
 
@@ -163,11 +163,12 @@ def bake(
         bounce adds less than 1% of the light).
     target : float
         Relative error target of the automatic choices (0.02 = 2%).
-    refine : bool
+    refine : {'AUTO', True, False}
         For interreflection, split occluders whose triangles near an interreflected object are
         over 8 times the object's, until they are at most 4 times (bounced light is interpolated
         from the vertices a ray hits; ``prt_addon/refine.py``). The split is for the bounces
-        only: no mesh changes. False names them in a warning instead.
+        only: no mesh changes. 'AUTO' splits when a small pilot says it changes the lighting by
+        a quarter of ``target`` or more; False names them in a warning instead.
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: all cores; the BVH runs on one).

@@ -482,7 +482,7 @@ class BakeJob:
         threads=None,
         print_progress=False,
         target=DEFAULT_TARGET,
-        refine=True,
+        refine="AUTO",
     ):
         import bpy
 
@@ -550,7 +550,9 @@ class BakeJob:
         self.pilot_seconds = 0.0
         self.warnings: list = []
         self.notes: list = []  # what the bake did that the report should say (not a problem)
-        self.refine = bool(refine)
+        if refine not in (True, False, "AUTO"):
+            raise ValueError(f"refine must be True, False or 'AUTO', got {refine!r}")
+        self.refine = refine
         self.geometry = gather_scene(self.depsgraph, include=set(names))
         empty = [name for name in names if name not in self.geometry.ranges]
         if empty:
@@ -656,7 +658,7 @@ class BakeJob:
         pairs = auto.coarse_bounce_sources(geometry.points, geometry.triangles, geometry.ranges, bounced)
         if not pairs:
             return geometry, tracer
-        if not self.refine:
+        if self.refine is False:
             for pair in pairs:
                 self.warnings.append(
                     f"{pair['source']}: its triangles near {pair['receiver']} are"
@@ -679,17 +681,40 @@ class BakeJob:
         points, normals, triangles, albedo = refine.subdivide(
             geometry.points, geometry.normals, geometry.triangles, geometry.albedo, splits
         )
+        refined = dataclasses.replace(
+            geometry, points=points, normals=normals, triangles=triangles, albedo=albedo
+        )
+        refined_tracer = make_tracer(refined, self.backend)
+        effect_text = ""
+        if self.refine == "AUTO":  # split only where it changes the lit result at the target
+            receivers = sorted({pair["receiver"] for pair in pairs})
+            effect = auto.refinement_effect(
+                (geometry.points, geometry.normals, geometry.triangles, geometry.albedo),
+                (points, normals, triangles, albedo),
+                geometry.ranges,
+                receivers,
+                self.coeffs,
+                coarse_intersect=tracer.intersect,
+                fine_intersect=refined_tracer.intersect,
+                threads=self.threads,
+            )
+            worst = max(effect, key=effect.get)
+            if effect[worst] < 0.25 * self.target:
+                self.notes.append(
+                    f"bounce sources not split: splitting {', '.join(splits_by_source)} changes the lighting of"
+                    f" {worst} by {100 * effect[worst]:.2f}% (under {100 * 0.25 * self.target:.2f}%, a quarter of"
+                    " the target)"
+                )
+                return geometry, tracer
+            effect_text = f"; it changes the lighting of {worst} by {100 * effect[worst]:.1f}%"
         for source, n in splits_by_source.items():
             pair = next(p for p in pairs if p["source"] == source)
             self.notes.append(
                 f"{source}: split {n} x {n} for the bounces (its triangles near {pair['receiver']} are"
                 f" {pair['source_edge'] / pair['receiver_edge']:.0f} times larger than {pair['receiver']}'s;"
-                f" bounced light is interpolated from the vertices it hits)"
+                f" bounced light is interpolated from the vertices it hits{effect_text})"
             )
-        refined = dataclasses.replace(
-            geometry, points=points, normals=normals, triangles=triangles, albedo=albedo
-        )
-        return refined, make_tracer(refined, self.backend)
+        return refined, refined_tracer
 
     def run(self) -> None:
         """The expensive part (engine only; safe in a worker thread). Sets ``results`` or ``error``."""

@@ -49,13 +49,18 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         subtype="FACTOR",
         precision=3,
     )
-    bake_refine_sources: bpy.props.BoolProperty(
+    bake_refine_sources: bpy.props.EnumProperty(
         name="Refine Bounce Sources",
         description=(
             "For interreflection, split occluders much coarser than the object they light (bounced light"
             " is interpolated from their vertices); only for the bake, no mesh changes"
         ),
-        default=True,
+        items=[
+            ("AUTO", "Auto", "Split when a small pilot says it changes the lighting at the error target"),
+            ("ON", "On", "Always split coarse bounce sources"),
+            ("OFF", "Off", "Never split; name them in a warning"),
+        ],
+        default="AUTO",
     )
     bake_auto_lmax: bpy.props.BoolProperty(
         name="Auto lmax",

@@ -95,7 +95,7 @@ class PRT_OT_bake(bpy.types.Operator):
             samples=None if settings.bake_auto_samples else settings.bake_samples,
             bounces=settings.bake_bounces,
             target=settings.bake_target,
-            refine=settings.bake_refine_sources,
+            refine={"AUTO": "AUTO", "ON": True, "OFF": False}[settings.bake_refine_sources],
             backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,

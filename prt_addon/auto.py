@@ -29,7 +29,15 @@ import numpy as np
 
 from . import sh, transfer
 
-__all__ = ["Choice", "Plan", "choose", "coarse_bounce_sources", "relative_rms", "ROTATIONS"]
+__all__ = [
+    "Choice",
+    "Plan",
+    "choose",
+    "coarse_bounce_sources",
+    "refinement_effect",
+    "relative_rms",
+    "ROTATIONS",
+]
 
 #: Granularity of the chosen ray count (the hemisphere sets take any count; no more rays than needed).
 SAMPLE_STEP = 32
@@ -395,3 +403,56 @@ def coarse_bounce_sources(points, triangles, ranges: dict, receivers, *, ratio: 
                     {"source": source, "receiver": receiver, "source_edge": edge, "receiver_edge": own_edge}
                 )
     return found
+
+
+def refinement_effect(
+    coarse: tuple,
+    fine: tuple,
+    ranges: dict,
+    receivers,
+    coeffs,
+    *,
+    coarse_intersect,
+    fine_intersect,
+    lmax: int = 2,
+    samples: int = 64,
+    pilot_vertices: int = 768,
+    threads: int | None = None,
+) -> dict[str, float]:
+    """How much splitting the bounce sources changes each receiver's lit result.
+
+    ``coarse`` and ``fine`` are ``(points, normals, triangles, albedo)`` of the scene as it is and
+    with its coarse sources split (:func:`prt_addon.refine.subdivide`; the first P vertices are
+    the same). One low-order, low-sample interreflection pilot with one bounce on each, with the
+    same directions; returns, per receiver, the relative RMS change of its lit result (direct plus
+    first bounce) under the lighting turned four ways.
+    """
+    lightings = _lightings(coeffs, lmax)
+    offset = transfer.default_offset(np.asarray(coarse[0]))
+    lit = {}
+    for key, (points, normals, triangles, albedo), intersect in (
+        ("coarse", coarse, coarse_intersect),
+        ("fine", fine, fine_intersect),
+    ):
+        total, _ = transfer.interreflected_transfer(
+            points,
+            normals,
+            triangles,
+            albedo,
+            lmax,
+            intersect=intersect,
+            samples=samples,
+            bounces=1,
+            offset=offset,
+            n_sets=4,
+            threads=threads,
+        )
+        lit[key] = total
+    effect = {}
+    for name in receivers:
+        lo, hi = ranges[name]
+        idx = _subset(lo, hi, pilot_vertices)
+        a = _lit(lit["coarse"][idx], lightings)
+        b = _lit(lit["fine"][idx], lightings)
+        effect[name] = relative_rms(b - a, b)
+    return effect

@@ -151,3 +151,34 @@ def test_coarse_bounce_sources_are_named(floor_vertices, warned):
         assert found[0]["source"] == "Ground" and found[0]["receiver"] == "Patch"
         assert found[0]["source_edge"] > 8 * found[0]["receiver_edge"]
     assert auto.coarse_bounce_sources(points, triangles, ranges, []) == []
+
+
+def test_refinement_effect_is_zero_without_a_split_and_seen_with_one():
+    from prt_addon import refine
+
+    vertices, triangles, normals = box_on_floor()
+    # receivers just above the floor beside the box, facing down: they see only the floor's light
+    ring = np.array([[1.0 + 0.7 * np.cos(a), 0.7 * np.sin(a), 0.05] for a in np.linspace(0, 2 * np.pi, 24)])
+    points = np.concatenate([vertices, ring])
+    point_normals = np.concatenate([normals, np.tile([0.0, 0.0, -1.0], (len(ring), 1))])
+    albedo = np.full((len(triangles), 3), 0.8)
+    ranges = {"ring": (len(vertices), len(points))}
+    tracer = raytrace.EmbreeOccluder(vertices, triangles)
+    coarse = (points, point_normals, triangles, albedo)
+
+    def effect(fine, fine_tracer):
+        return auto.refinement_effect(
+            coarse,
+            fine,
+            ranges,
+            ["ring"],
+            sky_coeffs(),
+            coarse_intersect=tracer.intersect,
+            fine_intersect=fine_tracer.intersect,
+        )["ring"]
+
+    assert effect(coarse, tracer) == 0.0  # the same directions on the same scene
+    splits = np.where(np.arange(len(triangles)) < 2, 8, 1)  # the floor's two triangles, 8 x 8
+    fine = refine.subdivide(points, point_normals, triangles, albedo, splits)
+    # the floor's 4 corners, far from the box, miss the box's shadow that the split floor sees
+    assert effect(fine, raytrace.EmbreeOccluder(fine[0], fine[2])) > 0.05

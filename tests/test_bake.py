@@ -469,11 +469,17 @@ def test_coarse_bounce_sources_are_reported(api, empty_scene):
     assert len(refined["notes"]) == 1
     pattern = (
         rf"{plane}: split (\d) x \1 for the bounces \(its triangles near {monkey} are 16 times larger than"
-        rf" {monkey}'s; bounced light is interpolated from the vertices it hits\)"
+        rf" {monkey}'s; bounced light is interpolated from the vertices it hits; it changes the lighting of"
+        rf" {monkey} by ([0-9.]+)%\)"
     )
-    assert re.fullmatch(pattern, refined["notes"][0]), refined["notes"]
+    match = re.fullmatch(pattern, refined["notes"][0])
+    assert match and float(match.group(2)) > 0.5, refined["notes"]  # a quarter of the 2% target
     assert not refined["warnings"]
     assert len(bpy.data.objects[plane].data.vertices) == vertices  # the split is for the bake only
+    loose = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, target=0.4)
+    assert loose["notes"][0].startswith(f"bounce sources not split: splitting {plane} changes the lighting")
+    forced = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, target=0.4, refine=True)
+    assert forced["notes"][0].startswith(f"{plane}: split")
     report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, refine=False)
     assert any(w.startswith(f"{plane}: its triangles near {monkey} are") for w in report["warnings"])
     assert not api.bake([monkey], mode="SHADOWED", lmax=2, samples=32)["warnings"]  # no bounces, no warning
