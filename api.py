@@ -176,7 +176,7 @@ def bake(
     Returns
     -------
     dict
-        ``time_s`` (pilot included), ``pilot_s`` (the automatic choices' pilot), ``rays``,
+        ``time_s`` (pilot included), ``pilot_s`` (the pilots of the automatic choices), ``rays``,
         ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
         ``samples`` ('AUTO' when chosen), ``target``, ``backend``, ``warnings``, ``notes`` (what
         the bake did, e.g. a refined bounce source) and ``objects``

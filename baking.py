@@ -687,6 +687,7 @@ class BakeJob:
         refined_tracer = make_tracer(refined, self.backend)
         effect_text = ""
         if self.refine == "AUTO":  # split only where it changes the lit result at the target
+            pilot_start = time.perf_counter()
             receivers = sorted({pair["receiver"] for pair in pairs})
             effect = auto.refinement_effect(
                 (geometry.points, geometry.normals, geometry.triangles, geometry.albedo),
@@ -698,6 +699,7 @@ class BakeJob:
                 fine_intersect=refined_tracer.intersect,
                 threads=self.threads,
             )
+            self.pilot_seconds += time.perf_counter() - pilot_start
             worst = max(effect, key=effect.get)
             if effect[worst] < 0.25 * self.target:
                 self.notes.append(

@@ -188,7 +188,7 @@ def main() -> None:
     # Cycles at equal error, and a new rotation: PRT relight against a Cycles re-bake.
     scenes.environment_world(bpy, maps["forest"])
     cycles_rows = []
-    for cycles_samples in (8, 16, 32, 64, 128) if not QUICK else (4,):
+    for cycles_samples in (8, 16, 32, 64, 128, 256) if not QUICK else (4,):
         start = time.perf_counter()
         colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT", "INDIRECT"}, cycles_samples)
         took = time.perf_counter() - start
