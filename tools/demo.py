@@ -198,6 +198,8 @@ def main(argv=None) -> int:
     report = api.bake(names, mode="INTERREFLECTED", lmax=lmax, samples=samples)
     for warning in report["warnings"]:
         say(f"bake warning: {warning}")
+    for note in report["notes"]:
+        say(f"bake: {note}")
     bake_s = report["time_s"]
     vertices = sum(entry["vertices"] for entry in report["objects"].values())
     say(f"baked {vertices:,} vertices in {bake_s:.1f} s ({report['rays'] / 1e6:.1f} M rays)")
@@ -274,6 +276,7 @@ def write_report(out, report, names, hdri, quality, settings, rows, bpy) -> None
         f"({report['rays'] / 1e6:.1f} M rays, {report['backend']}); bounces per object: "
         + ", ".join(f"{n} {e['bounces']}" for n, e in report["objects"].items())
         + ".",
+        *(f"Bake note: {note}" for note in report["notes"]),
         f"Frames: {width}x{height}; Cycles {cycles_samples} samples per pixel, no denoising.",
         "",
         "| frame | HDRI rotation | PRT relight, ms (CPU, all objects) | PRT render, ms | Cycles render, s | relative RMSE | median per-pixel error |",
