@@ -358,8 +358,8 @@ def storage_mesh_needed(obj, depsgraph) -> bool:
 
 
 def store(obj, depsgraph, result: BakeResult, *, backend: str, geometry: SceneGeometry, lmax_reason: str):
-    # (reasons of automatic choices, if any, go to Object.prt.bake_reasons)
-    """Write one object's transfer and its bake settings (main thread)."""
+    """Write one object's transfer and its bake settings, with the reasons of automatic choices
+    (``Object.prt.bake_reasons``), on the main thread."""
     import bpy
 
     values = result.transfer
@@ -537,15 +537,18 @@ class BakeJob:
             choice = bandlimit.choose_lmax(image, self.target, lmax_search=10)
             self.lmax = max(2, choice.lmax)
             self.lmax_reason = f"chosen for {env[0].name}: {choice.describe()}"
-        # The lighting automatic choices are judged under (uniform white without an environment).
-        top = self.lmax if self.lmax is not None else AUTO_LMAX_RANGE[1]
-        if image is not None:
-            from .prt_addon import sh
+        # The lighting the pilots judge under (uniform white without an environment); only the
+        # automatic choices and the bounce-source check (interreflection) need it.
+        self.coeffs = None
+        if self.needs_choice or mode == "INTERREFLECTED":
+            top = self.lmax if self.lmax is not None else AUTO_LMAX_RANGE[1]
+            if image is not None:
+                from .prt_addon import sh
 
-            self.coeffs = sh.project_equirect(image, top)
-        else:
-            self.coeffs = np.zeros(((top + 1) ** 2, 3))
-            self.coeffs[0] = 2.0 * np.sqrt(np.pi)  # radiance 1 in every direction
+                self.coeffs = sh.project_equirect(image, top)
+            else:
+                self.coeffs = np.zeros(((top + 1) ** 2, 3))
+                self.coeffs[0] = 2.0 * np.sqrt(np.pi)  # radiance 1 in every direction
         self.choices = None
         self.pilot_seconds = 0.0
         self.warnings: list = []

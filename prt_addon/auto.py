@@ -206,13 +206,14 @@ def choose(
 
     # lmax: truncation error of each object's lit pilot against the highest order.
     truncation: dict[str, list[float]] = {}
+    truncated: dict[str, list[np.ndarray]] = {}  # lit pilot at each order
     for name, (_, _, _, best) in pilots.items():
-        full = _lit(best, lightings)
-        errors = []
-        for order in range(top + 1):
-            k = sh.n_coeffs(order)
-            errors.append(relative_rms(_lit(best[:, :k], lightings[:, :k]) - full, full))
-        truncation[name] = errors
+        truncated[name] = [
+            _lit(best[:, : sh.n_coeffs(order)], lightings[:, : sh.n_coeffs(order)])
+            for order in range(top + 1)
+        ]
+        full = truncated[name][top]
+        truncation[name] = [relative_rms(lit - full, full) for lit in truncated[name]]
     if lmax is not None:
         chosen_lmax = int(lmax)
         lmax_reason = "set by the user"
@@ -236,10 +237,10 @@ def choose(
 
     shadow_effect: dict[str, float] = {}
     noise: dict[str, float] = {}
-    for name, (idx, lit_a, lit_b, best) in pilots.items():
+    for name, (idx, lit_a, lit_b, _) in pilots.items():
         if lit_a is None:
             continue
-        a = _lit(shadowed_trunc(best, k), lit_k)
+        a = truncated[name][chosen_lmax]
         unshadowed = _lit(transfer.unshadowed_exact(nrm[idx], chosen_lmax), lit_k)
         shadow_effect[name] = relative_rms(a - unshadowed, unshadowed)
         noise[name] = relative_rms(lit_b - lit_a, lit_b) / math.sqrt(1.5)
@@ -337,11 +338,6 @@ def choose(
     return Plan(chosen_lmax, lmax_reason, choices)
 
 
-def shadowed_trunc(values: np.ndarray, k: int) -> np.ndarray:
-    """The first ``k`` coefficients of transfer ``values``."""
-    return values[:, :k]
-
-
 def coarse_bounce_sources(points, triangles, ranges: dict, receivers, *, ratio: float = 8.0) -> list[dict]:
     """Objects whose triangles near a receiver are much larger than the receiver's own.
 
@@ -395,7 +391,7 @@ def coarse_bounce_sources(points, triangles, ranges: dict, receivers, *, ratio: 
         near = np.all((tri_hi >= box_lo - reach) & (tri_lo <= box_hi + reach), axis=1)  # boxes overlap
         for k, source in enumerate(names):
             nearby = near & (owner == k) & ~mine
-            if source == receiver or not nearby.any():
+            if not nearby.any():
                 continue
             edge = float(np.median(longest[nearby]))
             if own_edge > 0 and edge > ratio * own_edge:
