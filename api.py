@@ -19,11 +19,26 @@ import os
 import bpy
 import numpy as np
 
+from .bridge import drawing, materials, storage, world
+from .bridge import scene as bridge_scene
+from .bridge.job import BakeJob
+from .gpu_shaders import background as gpu_background
 from .gpu_shaders import context as gpu_context
+from .gpu_shaders import offscreen, prt_draw
 from .gpu_shaders import render as gpu_render
-from .prt_addon import raytrace
+from .prt_addon import auto, methods, raytrace
 
-__all__ = ["info", "render_preview", "bake", "relight", "bake_status", "render", "gpu_relight"]
+__all__ = [
+    "info",
+    "render_preview",
+    "bake",
+    "bake_status",
+    "read_bake",
+    "delete_bake",
+    "relight",
+    "gpu_relight",
+    "render",
+]
 
 
 def info() -> dict:
@@ -78,7 +93,8 @@ def render_preview(
     """Draw mesh objects through the add-on's clay shader from a camera, offscreen.
 
     This exercises the add-on's own GPU path (create-info shader, uniform buffer, batches of
-    evaluated meshes) and works in background Blender.
+    evaluated meshes) and works in background Blender. Colours are the materials' albedo (the
+    Principled Base Color, as a bake reads it).
 
     Parameters
     ----------
@@ -108,23 +124,24 @@ def render_preview(
     names = None
     if objects is not None:
         names = {_lookup(bpy.data.objects, obj, "object").name for obj in objects}
-    width, height = int(width), int(height)
-    if not (1 <= width <= 16384 and 1 <= height <= 16384):
-        raise ValueError(f"render size must be between 1 and 16384 pixels, got {width}x{height}")
-
+    width, height = offscreen.check_size(width, height)
     gpu_context.ensure_gpu_context()
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
     params = gpu_render.clay_params(
         view_projection, exposure=scene.prt.exposure if exposure is None else exposure
     )
-    draws = gpu_render.mesh_draws(depsgraph, names)
+    draws = gpu_render.mesh_draws(bridge_scene.preview_meshes(depsgraph, names))
     pixels = gpu_render.render_offscreen(width, height, draws, params)
     if path:
-        path = bpy.path.abspath(path)
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        gpu_render.write_png(pixels, path)
+        gpu_render.write_png(pixels, _output_path(path))
     return pixels
+
+
+def _output_path(path: str) -> str:
+    path = os.path.abspath(bpy.path.abspath(path))
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    return path
 
 
 def bake(
@@ -136,39 +153,40 @@ def bake(
     bounces=0,
     backend="AUTO",
     threads=None,
-    target=0.02,
+    target=auto.DEFAULT_TARGET,
     refine="AUTO",
 ) -> dict:
-    """Bake diffuse transfer into the objects' mesh attributes (synchronously).
+    """Bake transfer into the objects' mesh attributes (synchronously).
 
     Parameters
     ----------
     objects : iterable of str or bpy.types.Object
         Mesh objects to bake. Every visible, render-enabled mesh in the view layer occludes.
-    mode : {'AUTO', 'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'}
-        'UNSHADOWED' is the closed-form clamped cosine (no rays); 'INTERREFLECTED' adds diffuse
-        bounces and stores transfer per colour channel. 'AUTO' (the default, as in the UI)
-        chooses per object with a short pilot (``prt_addon/auto.py``): unshadowed when shadowing
-        changes the lighting by less than a quarter of ``target``, interreflected when the first
-        bounce adds more than half of ``target``, shadowed otherwise; lmax (if None) and samples
-        (if None) share ``target`` in quadrature between truncation error and noise.
+    mode : str
+        'AUTO' (the default, as in the UI) or a transfer method: 'UNSHADOWED' (the closed-form
+        clamped cosine, no rays), 'SHADOWED', 'INTERREFLECTED' (diffuse bounces, per colour
+        channel when albedos are coloured); ``prt_addon.methods.names()`` lists them all.
+        'AUTO' chooses per object with a short pilot (``prt_addon/auto.py``): unshadowed when
+        shadowing changes the lighting by less than a quarter of ``target``, interreflected when
+        the first bounce adds more than half of ``target``, shadowed otherwise; lmax (if None)
+        and samples (if None) share ``target`` in quadrature between truncation and noise.
     lmax : int, optional
-        Highest SH band; None chooses it from the World's environment (``target`` irradiance
-        error, at most 10, at least 2; 4 without an Environment Texture).
+        Highest SH band; None chooses it (Auto's pilot, or the World's environment at
+        ``target``; at least 2, at most 10; 4 without an Environment Texture).
     samples : int, optional
-        Rays per vertex; None chooses them per object: what the noise budget needs (see
-        ``mode``), a multiple of 32 from 64 to 4096.
+        Rays per vertex; None chooses them per object: what the noise budget needs, a multiple
+        of 32 from 64 to 4096.
     bounces : int
-        Interreflection bounces; 0 with 'INTERREFLECTED' or 'AUTO' means automatic (stop when a
-        bounce adds less than 1% of the light).
+        Interreflection bounces; 0 with 'INTERREFLECTED' or 'AUTO' adds bounces while each adds
+        more than half of ``target`` of the light (1% at the default 2%).
     target : float
         Relative error target of the automatic choices (0.02 = 2%).
     refine : {'AUTO', True, False}
         For interreflection, split occluders whose triangles near an interreflected object are
         over 8 times the object's, until they are at most 4 times (bounced light is interpolated
-        from the vertices a ray hits; ``prt_addon/refine.py``). The split is for the bounces
-        only: no mesh changes. 'AUTO' splits when a small pilot says it changes the lighting by
-        a quarter of ``target`` or more; False names them in a warning instead.
+        from the vertices a ray hits; ``prt_addon/refine.py``). The split is for the bake only:
+        no mesh changes. 'AUTO' splits when a small pilot says it changes the lighting by a
+        quarter of ``target`` or more; False names them in a warning instead.
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: all cores; the BVH runs on one).
@@ -176,26 +194,25 @@ def bake(
     Returns
     -------
     dict
-        ``time_s`` (pilot included), ``pilot_s`` (the pilots of the automatic choices), ``rays``,
-        ``rays_per_second``, ``mode``, ``lmax``, ``lmax_reason``,
-        ``samples`` ('AUTO' when chosen), ``target``, ``backend``, ``warnings``, ``notes`` (what
-        the bake did, e.g. a refined bounce source) and ``objects``
-        (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage, rays,
-        ``lmax_reason``, ``reasons`` (mode, samples, bounces: one sentence each) and
-        ``measures`` (shadow_effect, bounce_share, sample_change)).
+        ``time_s`` (pilots included), ``pilot_s``, ``rays``, ``rays_per_second``, ``mode``,
+        ``lmax``, ``lmax_reason``, ``samples`` ('AUTO' when chosen), ``target``, ``backend``,
+        ``warnings``, ``notes`` (what the bake did, e.g. a refined bounce source) and
+        ``objects`` (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage,
+        rays, bytes, ``lmax_reason``, ``reasons`` (mode, samples, bounces: one line each) and
+        ``measures`` (shadow_effect, bounce_share, noise...)).
 
     Raises
     ------
     ValueError
         For bad settings or objects (names the object); nothing is changed.
     RuntimeError
-        When the bake fails; nothing is changed.
+        When the bake fails (chained to the cause); nothing is changed.
+    prt_addon.progress.Cancelled
+        When the bake was cancelled; nothing is changed.
     """
-    from . import baking
-
     if isinstance(objects, (str, bpy.types.Object)):
         objects = [objects]
-    job = baking.BakeJob(
+    job = BakeJob(
         bpy.context,
         list(objects),
         mode=mode,
@@ -209,73 +226,96 @@ def bake(
         refine=refine,
     )
     if bpy.app.background:
-        samples_text = "automatic samples" if job.samples is None else f"{job.samples} samples"
+        request = job.request
+        samples_text = "automatic samples" if request.samples is None else f"{request.samples} samples"
+        lmax_text = request.lmax if request.lmax is not None else "automatic"
         print(
-            f"PRT: baking {len(job.names)} object(s), {job.mode.lower()}, lmax {job.lmax or 'automatic'}, {samples_text}",
+            f"Baking {len(job.names)} object(s), {request.method.lower()}, lmax {lmax_text}, {samples_text}",
             flush=True,
         )
     job.run()
     report = job.finish(bpy.context)
     if bpy.app.background:
-        for note in report["notes"]:
-            print(f"PRT: {note}", flush=True)
-    if bpy.app.background and job.choices:
-        print(f"PRT: {report['lmax_reason']}", flush=True)
-        for name, entry in report["objects"].items():
-            print(f"PRT: {name}: {entry['mode'].lower()}, {entry['samples']} samples", flush=True)
-            for key, text in entry["reasons"].items():
-                print(f"PRT:   {key}: {text}", flush=True)
+        _print_report(report, job.outcome.plan.choices is not None)
     return report
+
+
+def _print_report(report: dict, automatic: bool) -> None:
+    for note in report["notes"]:
+        print(note, flush=True)
+    if automatic:
+        print(report["lmax_reason"], flush=True)
+        for name, entry in report["objects"].items():
+            print(f"{name}: {entry['mode'].lower()}, {entry['samples']} samples", flush=True)
+            for key, text in entry["reasons"].items():
+                print(f"  {key}: {text}", flush=True)
 
 
 def bake_status(obj) -> tuple[str, str]:
     """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` for an object (by name or datablock)."""
-    from . import baking
-
     obj = _lookup(bpy.data.objects, obj, "object")
-    return baking.status(obj, bpy.context.evaluated_depsgraph_get())
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    return storage.status(obj, bridge_scene.gather(depsgraph, include={obj.name}))
 
 
-_PROJECTIONS: dict = {}
-_IMAGES: dict = {}
+def read_bake(obj) -> dict:
+    """An object's stored bake as arrays, for pipelines and analysis.
+
+    Returns
+    -------
+    dict
+        ``method``, ``lmax``, ``samples``, ``bounces``, ``backend``, ``storage``; ``values``
+        (the method's transfer: for the diffuse SH methods ``(V, n)`` or ``(V, n, 3)`` float32
+        in ``l(l+1)+m`` order), ``albedo`` ``(V, 3)`` (the per-vertex albedo relighting
+        multiplies with), ``reasons`` (topic -> lines) and ``lmax_reason`` (lines).
+
+    Raises
+    ------
+    ValueError
+        Naming the object when it has no bake, or its attributes are missing.
+    """
+    obj = _lookup(bpy.data.objects, obj, "object")
+    record, values = storage.read_transfer(obj)
+    return {
+        "method": record.method,
+        "lmax": record.lmax,
+        "samples": record.samples,
+        "bounces": record.bounces,
+        "backend": record.backend,
+        "storage": record.storage,
+        "values": values,
+        "albedo": materials.vertex_albedo(obj, storage.holder(obj, record)),
+        "reasons": {topic: record.reason_text(topic) for topic in record.reasons},
+        "lmax_reason": record.reason_text(),
+    }
 
 
-def _environment_source(environment):
-    """``(key, image array, mapping_z, strength)`` of the World's environment or of a file (cached)."""
-    from . import environment as env_module
-    from .prt_addon import envmap
-
-    if environment is None:
-        found = env_module.world_environment(bpy.context.scene)
-        if found is None:
-            raise ValueError("the World has no Environment Texture with an image; pass environment=PATH")
-        image, mapping_z, strength = found
-        key = ("image", image.name, image.filepath, tuple(image.size))
-        if key not in _IMAGES:
-            _IMAGES[key] = env_module.image_to_array(image)
-        return key, _IMAGES[key], mapping_z, strength
-    path = os.path.abspath(bpy.path.abspath(str(environment)))
-    key = ("file", path, os.path.getmtime(path) if os.path.exists(path) else None)
-    if key not in _IMAGES:
-        _IMAGES[key] = envmap.load(path)
-    return key, _IMAGES[key], 0.0, 1.0
+def delete_bake(obj) -> bool:
+    """Remove an object's bake (attributes, companion mesh, record); False when it had none."""
+    return storage.remove(_lookup(bpy.data.objects, obj, "object"))
 
 
-def _environment_coefficients(environment, lmax: int):
-    """(coefficients, mapping_z) of the World's environment or of a file, cached by source."""
-    from .prt_addon import sh
+def _view_point(view):
+    """A world-space eye point from a camera (name or datablock) or a point; None stays None."""
+    if view is None:
+        return None
+    if isinstance(view, (str, bpy.types.Object)):
+        camera = _lookup(bpy.data.objects, view, "object")
+        if camera.type != "CAMERA":
+            raise ValueError(f"object {camera.name!r} is a {camera.type.lower()}, not a camera")
+        return np.array(camera.matrix_world.translation, dtype=np.float64)
+    point = np.asarray(view, dtype=np.float64)
+    if point.shape != (3,) or not np.isfinite(point).all():
+        raise ValueError(f"view must be a camera or a finite world-space point (x, y, z), got {view!r}")
+    return point
 
-    key, image, mapping_z, strength = _environment_source(environment)
-    if (key, lmax) not in _PROJECTIONS:
-        _PROJECTIONS[key, lmax] = sh.project_equirect(image, lmax)
-    return _PROJECTIONS[key, lmax] * strength, mapping_z
 
-
-def relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
+def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     """Per-vertex outgoing radiance of a baked object, ``(n_vertices, 3)`` float32.
 
-    Linear RGB with albedo applied (``albedo / pi * T . L``), for the vertices of the evaluated
-    mesh in their order, clamped at 0 (SH ringing can dip below).
+    Linear RGB with albedo applied, for the vertices of the evaluated mesh in their order,
+    clamped at 0 (SH ringing can dip below); computed on the CPU by the object's transfer method
+    (for diffuse methods ``albedo / pi * T . L``).
 
     Parameters
     ----------
@@ -285,49 +325,19 @@ def relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
         Background strength are applied); a path: that EXR or HDR file.
     rotation : float
         Radians about world Z, in the same sense as the Mapping node (added to it).
+    view : str, bpy.types.Object or (3,) array_like, optional
+        A camera or a world-space point the radiance goes toward; methods whose radiance does
+        not depend on the view (all diffuse ones) ignore it.
     """
-    from . import baking
-    from .prt_addon import sh
-
     obj = _lookup(bpy.data.objects, obj, "object")
-    values = baking.read_transfer(obj)
-    lmax = obj.prt.baked_lmax
-    coeffs, mapping_z = _environment_coefficients(environment, lmax)
-    lighting = sh.rotation_matrix(sh.mapping_node_rotation(mapping_z + float(rotation)), lmax) @ coeffs
-    if values.ndim == 3:
-        irradiance = np.einsum("vkc,kc->vc", values.astype(np.float64), lighting)
-    else:
-        irradiance = values.astype(np.float64) @ lighting
-    mesh = obj.prt.transfer_mesh if obj.prt.baked_storage == "COMPANION" else obj.data
-    albedo = baking.vertex_albedo(obj, mesh)
-    return np.maximum(albedo / np.pi * irradiance, 0.0).astype(np.float32)
-
-
-def _lighting(obj, environment, rotation):
-    """Rotated lighting coefficients ``(n, 3)`` for a baked object's lmax."""
-    from .prt_addon import sh
-
-    lmax = obj.prt.baked_lmax
-    coeffs, mapping_z = _environment_coefficients(environment, lmax)
-    return sh.rotation_matrix(sh.mapping_node_rotation(mapping_z + float(rotation)), lmax) @ coeffs
-
-
-def _prt_mesh(obj):
-    """GPU resources of a baked object (built from its stored transfer)."""
-    from . import baking
-    from .gpu_shaders import prt_draw
-
-    values = baking.read_transfer(obj)
-    mesh = obj.prt.transfer_mesh if obj.prt.baked_storage == "COMPANION" else obj.data
-    mesh.calc_loop_triangles()
-    co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-    mesh.vertices.foreach_get("co", co)
-    tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
-    mesh.loop_triangles.foreach_get("vertices", tris)
-    albedo = baking.vertex_albedo(obj, mesh)
-    model = np.array(obj.matrix_world, dtype=np.float32)
-    return prt_draw.build(
-        obj.name, co.reshape(-1, 3), tris.reshape(-1, 3), albedo, values, obj.prt.baked_lmax, model
+    point = _view_point(view)
+    record, values = storage.read_transfer(obj)
+    method = methods.get(record.method)
+    src = world.source(bpy.context.scene, environment)
+    lighting = src.lighting(method.basis, record.lmax)
+    albedo = materials.vertex_albedo(obj, storage.holder(obj, record))
+    return method.relight(
+        values, lighting, rotation=src.mapping_z + float(rotation), view=point, surface={"albedo": albedo}
     )
 
 
@@ -337,12 +347,13 @@ def gpu_relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
     The same per-vertex radiance the viewport draws (one pixel per vertex, no rasterization);
     tests compare it with :func:`relight`.
     """
-    from .gpu_shaders import prt_draw
-
     obj = _lookup(bpy.data.objects, obj, "object")
     gpu_context.ensure_gpu_context()
-    mesh = _prt_mesh(obj)
-    return prt_draw.read_back_vertices(mesh, _lighting(obj, environment, rotation))
+    mesh = prt_draw.build(drawing.draw_data(obj))
+    rows = drawing.lighting_rows(
+        bpy.context.scene, mesh.method, mesh.lmax, environment=environment, rotation=rotation
+    )
+    return prt_draw.read_back_vertices(mesh, rows)
 
 
 def render(
@@ -357,7 +368,7 @@ def render(
     background: str | None = None,
     path: str | None = None,
 ) -> np.ndarray:
-    """Render baked objects through the PRT shader offscreen, as the viewport draws them.
+    """Render baked objects through their PRT shaders offscreen, as the viewport draws them.
 
     Parameters
     ----------
@@ -376,7 +387,7 @@ def render(
         The environment behind the objects (default ``Scene.prt.display_background``): the map,
         or its SH reconstruction at the highest baked lmax (shows the band limit and ringing).
     path : str, optional
-        Also write an 8-bit sRGB PNG.
+        Also write an 8-bit PNG through the scene's colour management.
 
     Returns
     -------
@@ -384,9 +395,6 @@ def render(
         Linear RGB radiance times ``2 ** exposure`` and coverage alpha (1 where a background is
         drawn), row 0 at the top.
     """
-    from .gpu_shaders import background as gpu_background
-    from .gpu_shaders import prt_draw
-
     scene = bpy.context.scene
     camera = _camera(scene, camera)
     if objects is None:
@@ -396,64 +404,41 @@ def render(
         for obj in chosen:
             if not obj.prt.is_baked:
                 raise ValueError(f"object {obj.name!r} has no PRT bake")
-    width, height = int(width), int(height)
-    if not (1 <= width <= 16384 and 1 <= height <= 16384):
-        raise ValueError(f"render size must be between 1 and 16384 pixels, got {width}x{height}")
+    width, height = offscreen.check_size(width, height)
     exposure = scene.prt.exposure if exposure is None else float(exposure)
     background = scene.prt.display_background if background is None else background
     if background not in gpu_background.MODES:
         raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
     gpu_context.ensure_gpu_context()
-    import gpu
-
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
-    meshes = [(_prt_mesh(obj), _lighting(obj, environment, rotation)) for obj in chosen]
-    offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
-    pixels = np.empty((height, width, 4), dtype=np.float32)
-    saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
-    try:
-        with offscreen.bind():
-            framebuffer = gpu.state.active_framebuffer_get()
-            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-            gpu.state.depth_test_set("LESS_EQUAL")
-            gpu.state.depth_mask_set(True)
-            gpu.state.blend_set("NONE")
-            for mesh, lighting in meshes:
-                prt_draw.draw(mesh, prt_draw.lighting_block(view_projection, lighting, exposure=exposure))
-            if background != "NONE":
-                _draw_background(background, environment, rotation, exposure, view_projection, chosen)
-            framebuffer.read_color(
-                0, 0, width, height, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", (height, width, 4), pixels)
+    meshes = [prt_draw.build(drawing.draw_data(obj)) for obj in chosen]
+    rows = {
+        (m.method, m.lmax): drawing.lighting_rows(
+            scene, m.method, m.lmax, environment=environment, rotation=rotation
+        )
+        for m in meshes
+    }
+    source = world.source(scene, environment) if background != "NONE" else None
+
+    def draw_all():
+        for mesh in meshes:
+            prt_draw.draw(
+                mesh,
+                prt_draw.lighting_block(view_projection, rows[mesh.method, mesh.lmax], exposure=exposure),
             )
-    finally:
-        gpu.state.depth_test_set(saved[0])
-        gpu.state.depth_mask_set(saved[1])
-        gpu.state.blend_set(saved[2])
-        offscreen.free()
-    pixels = pixels[::-1].copy()
+        if source is not None:
+            lmax = max([m.lmax for m in meshes] or [4])
+            gpu_background.draw_source(
+                source,
+                background,
+                lmax,
+                rotation=rotation,
+                exposure=exposure,
+                view_projection=view_projection,
+            )
+
+    pixels = offscreen.render(width, height, draw_all)[::-1].copy()
     if path:
-        path = bpy.path.abspath(path)
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        gpu_render.write_view_transformed(pixels, path, scene)
+        gpu_render.write_view_transformed(pixels, _output_path(path), scene)
     return pixels
-
-
-def _draw_background(mode, environment, rotation, exposure, view_projection, objects, display_lut=None):
-    """The environment behind the drawn objects (see :func:`render`)."""
-    from .gpu_shaders import background as gpu_background
-
-    key, image, mapping_z, strength = _environment_source(environment)
-    coeffs = None
-    if mode == "SH":
-        lmax = max([o.prt.baked_lmax for o in objects] or [4])
-        coeffs, _ = _environment_coefficients(environment, lmax)
-        coeffs = coeffs / strength if strength else coeffs
-    texture = gpu_background.environment_texture(key, image, mode=mode, coeffs=coeffs)
-    gpu_background.draw(
-        texture,
-        np.linalg.inv(np.asarray(view_projection, dtype=np.float64)),
-        rotation=mapping_z + float(rotation),
-        exposure=exposure + (np.log2(strength) if strength > 0 else 0.0),
-        display_lut=display_lut,
-    )

@@ -2,7 +2,8 @@
 
 import bpy
 
-from .prt_addon import raytrace
+from .bridge import world
+from .prt_addon import auto, methods, raytrace
 
 #: Ray backend choices, shared by the scene setting and the preferences.
 BACKEND_ITEMS = [
@@ -10,6 +11,16 @@ BACKEND_ITEMS = [
     ("EMBREE", "Embree", "Intel Embree through the embreex package (fast, multi-threaded)"),
     ("BVH", "Blender BVH", "mathutils.bvhtree: always available, slower"),
 ]
+
+
+def _mode_items() -> list:
+    """Auto, then every registered transfer method (the engine's registry decides the list).
+
+    Each item carries its method's ``enum_number``, which .blend files store: numbers never
+    change, so adding or reordering methods keeps every saved choice.
+    """
+    items = [("AUTO", "Auto", "Per object, only what the scene needs, chosen by a short pilot", 0)]
+    return items + [(m.name, m.label, m.description, m.enum_number) for m in methods.items()]
 
 
 class PRT_PG_scene(bpy.types.PropertyGroup):
@@ -24,26 +35,13 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
     bake_mode: bpy.props.EnumProperty(
         name="Mode",
         description="Light transport baked into the transfer",
-        items=[
-            (
-                "AUTO",
-                "Auto",
-                "Per object, only what the scene needs: unshadowed, shadowed or interreflected, by a short pilot",
-            ),
-            ("UNSHADOWED", "Unshadowed", "Clamped cosine only (closed form, no rays)"),
-            ("SHADOWED", "Shadowed", "Visibility times cosine: shadows from every visible mesh"),
-            (
-                "INTERREFLECTED",
-                "Interreflected",
-                "Shadowed plus diffuse bounces between surfaces (per colour channel)",
-            ),
-        ],
+        items=_mode_items(),
         default="AUTO",
     )
     bake_target: bpy.props.FloatProperty(
         name="Error Target",
         description="Relative error the automatic choices aim at (lmax, samples, and mode in Auto)",
-        default=0.02,
+        default=auto.DEFAULT_TARGET,
         min=0.001,
         max=0.5,
         subtype="FACTOR",
@@ -78,7 +76,10 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
     )
     bake_bounces: bpy.props.IntProperty(
         name="Bounces",
-        description="Interreflection bounces; 0 stops automatically once a bounce adds less than 1% of the light",
+        description=(
+            "Interreflection bounces; 0 adds bounces while each adds more than half the error target of the"
+            " light (1% at the default 2%)"
+        ),
         default=0,
         min=0,
         max=16,
@@ -123,28 +124,13 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
     )
 
 
-def _mapping_node(scene):
-    world = scene.world
-    tree = world.node_tree if world is not None else None
-    if tree is None:
-        return None
-    texture = next((n for n in tree.nodes if n.type == "TEX_ENVIRONMENT"), None)
-    if texture is None or not texture.inputs["Vector"].is_linked:
-        return None
-    node = texture.inputs["Vector"].links[0].from_node
-    return node if node.type == "MAPPING" else None
-
-
 def _get_rotation(settings) -> float:
-    node = _mapping_node(settings.id_data)
-    return float(node.inputs["Rotation"].default_value[2]) if node else settings.env_rotation_fallback
+    value = world.mapping_rotation(settings.id_data)
+    return value if value is not None else settings.env_rotation_fallback
 
 
 def _set_rotation(settings, value) -> None:
-    node = _mapping_node(settings.id_data)
-    if node is not None:
-        node.inputs["Rotation"].default_value[2] = value
-    else:
+    if not world.set_mapping_rotation(settings.id_data, value):
         settings.env_rotation_fallback = value
 
 
@@ -157,31 +143,15 @@ class PRT_PG_object(bpy.types.PropertyGroup):
         default=True,
     )
     is_baked: bpy.props.BoolProperty(name="Baked", description="The object has PRT transfer", default=False)
-    baked_mode: bpy.props.StringProperty(name="Mode", description="Transfer mode of the last bake")
-    baked_lmax: bpy.props.IntProperty(name="lmax", description="Highest SH band of the last bake", min=0)
-    baked_samples: bpy.props.IntProperty(
-        name="Samples", description="Rays per vertex of the last bake", min=0
-    )
-    baked_bounces: bpy.props.IntProperty(
-        name="Bounces", description="Interreflection bounces of the last bake", min=0
-    )
-    baked_backend: bpy.props.StringProperty(name="Backend", description="Ray backend of the last bake")
-    baked_colored: bpy.props.BoolProperty(
-        name="Per Channel", description="Transfer is stored per colour channel"
-    )
-    baked_storage: bpy.props.StringProperty(
-        name="Storage", description="MESH: on the object's mesh; COMPANION: on the transfer mesh"
+    bake_record: bpy.props.StringProperty(
+        name="Bake Record",
+        description="What the last bake did (JSON, with a schema version; bridge/storage.py)",
+        options={"HIDDEN"},
     )
     transfer_mesh: bpy.props.PointerProperty(
         name="Transfer Mesh",
         type=bpy.types.Mesh,
         description="Companion mesh holding the transfer when it cannot live on the object's own mesh",
-    )
-    geometry_hash: bpy.props.StringProperty(name="Geometry Fingerprint", options={"HIDDEN"})
-    scene_hash: bpy.props.StringProperty(name="Occluder Fingerprint", options={"HIDDEN"})
-    lmax_reason: bpy.props.StringProperty(name="lmax Reason", description="Why the bake used its lmax")
-    bake_reasons: bpy.props.StringProperty(
-        name="Bake Reasons", description="Why an automatic bake chose its mode, samples and bounces"
     )
     bake_serial: bpy.props.IntProperty(
         name="Bake Serial", description="Counts bakes (the viewport rebuilds on change)", options={"HIDDEN"}

@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools"))
 import bundled  # noqa: E402
 import scenes  # noqa: E402
-from bl_ext.prt_source.prt import api, baking  # noqa: E402
+from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.prt_addon import envmap, sh  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -60,8 +60,8 @@ def main(samples: int = 1024) -> None:
     for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
         start = time.perf_counter()
         report = api.bake([monkey], mode=mode, lmax=8, samples=samples)
-        baked[mode] = (baking.read_transfer(obj), time.perf_counter() - start, report)
-    albedo = baking.vertex_albedo(obj, obj.data)
+        baked[mode] = (api.read_bake(obj)["values"], time.perf_counter() - start, report)
+    albedo = api.read_bake(obj)["albedo"]
     lines = [
         "# PRT against Cycles vertex bakes",
         "",

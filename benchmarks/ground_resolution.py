@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402
-from bl_ext.prt_source.prt import api, baking  # noqa: E402
+from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.prt_addon import envmap, sh  # noqa: E402
 from common import bundled_hdris, machine, write  # noqa: E402
 
@@ -74,7 +74,6 @@ def main() -> None:
             bpy.data.objects[plane].data.materials.append(material)
         ground = bpy.data.objects[plane]
         obj = bpy.data.objects[monkey]
-        albedo = baking.vertex_albedo(obj, obj.data)
         runs = [("SHADOWED", "direct", False), ("INTERREFLECTED", "full", False)]
         if cuts == 15:
             runs.append(("INTERREFLECTED", "full", True))  # the same coarse ground, split for the bounces
@@ -82,7 +81,8 @@ def main() -> None:
             start = time.perf_counter()
             report = api.bake([monkey], mode=mode, lmax=10, samples=1024, refine=refine)
             seconds = time.perf_counter() - start
-            values = baking.read_transfer(obj)
+            bake = api.read_bake(obj)
+            values, albedo = bake["values"], bake["albedo"]
             errors = [
                 relative_rmse(lit(values, coeffs[n], albedo), refs[n][key].astype(np.float64)) for n in HDRIS
             ]

@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402  (tools/, on sys.path through common)
-from bl_ext.prt_source.prt import api, baking  # noqa: E402
+from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.prt_addon import envmap, sh  # noqa: E402
 from common import RESULTS, bundled_hdris, machine, write  # noqa: E402
 
@@ -95,7 +95,6 @@ def main() -> None:
     monkey, _plane = scenes.suzanne_on_plane(bpy)
     obj = bpy.data.objects[monkey]
     maps = bundled_hdris()
-    albedo = baking.vertex_albedo(obj, obj.data)
     refs = {}
     coeffs = {}
     for name in HDRIS:
@@ -111,6 +110,7 @@ def main() -> None:
             warnings.simplefilter("ignore", envmap.EnvmapWarning)
             coeffs[name] = sh.project_equirect(envmap.load(maps[name]), 10)
     api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)  # warm-up: imports, first Embree scene
+    albedo = api.read_bake(obj)["albedo"]
 
     rows = []  # (mode, lmax, samples, seconds, {hdri: (full rmse, full p99, own rmse, own p99)})
     for mode, grid in GRID.items():
@@ -119,7 +119,7 @@ def main() -> None:
                 start = time.perf_counter()
                 api.bake([monkey], mode=mode, lmax=lmax, samples=max(samples, 1))
                 seconds = time.perf_counter() - start
-                values = baking.read_transfer(obj)
+                values = api.read_bake(obj)["values"]
                 scores = {}
                 for name in HDRIS:
                     full, own = [], []
@@ -139,7 +139,7 @@ def main() -> None:
             start = time.perf_counter()
             report = api.bake([monkey])  # mode='AUTO', lmax=None, samples=None
             seconds = time.perf_counter() - start
-        values = baking.read_transfer(obj)
+        values = api.read_bake(obj)["values"]
         full = [metrics(relight(values, coeffs[name], r, albedo), refs[name, r]["full"]) for r in ROTATIONS]
         entry = report["objects"][monkey]
         autos[name] = (
@@ -240,14 +240,19 @@ def viewport_turn_seconds(name: str) -> float:
     package = api.__name__.rsplit(".", 1)[0]
     context = importlib.import_module(package + ".gpu_shaders.context")
     prt_draw = importlib.import_module(package + ".gpu_shaders.prt_draw")
+    drawing = importlib.import_module(package + ".bridge.drawing")
     context.ensure_gpu_context()
-    obj = bpy.data.objects[name]
+    bake = api.read_bake(name)
     view_projection = np.eye(4, dtype=np.float32)
-    api._lighting(obj, None, 0.0)  # warm the environment caches, as a running viewport has them
+    scene = bpy.context.scene
+    # warm the environment caches, as a running viewport has them
+    drawing.lighting_rows(scene, bake["method"], bake["lmax"], recheck_after=1.0)
     start = time.perf_counter()
     for step in range(200):
-        lighting = api._lighting(obj, None, 0.01 * step)
-        prt_draw.lighting_block(view_projection, lighting)
+        rows = drawing.lighting_rows(
+            scene, bake["method"], bake["lmax"], rotation=0.01 * step, recheck_after=1.0
+        )
+        prt_draw.lighting_block(view_projection, rows)
     return (time.perf_counter() - start) / 200
 
 

@@ -16,6 +16,8 @@ from . import shaders
 __all__ = ["environment_texture", "draw", "free", "MODES"]
 
 MODES = ("NONE", "MAP", "SH")
+#: Textures kept (least recently used first out); keys change when an image is repainted.
+MAX_TEXTURES = 4
 _textures: dict = {}
 _batch = {}
 
@@ -23,7 +25,11 @@ _batch = {}
 def environment_texture(key, image: np.ndarray, *, mode: str, coeffs=None):
     """A float texture of the map (``mode='MAP'``) or of ``coeffs`` reconstructed (``'SH'``)."""
     cache_key = (key, mode, None if coeffs is None else coeffs.shape)
-    if cache_key not in _textures:
+    if cache_key in _textures:
+        _textures[cache_key] = _textures.pop(cache_key)  # most recently used last
+    else:
+        while len(_textures) >= MAX_TEXTURES:
+            _textures.pop(next(iter(_textures)))
         if mode == "SH":
             from ..prt_addon import sh
 
@@ -63,6 +69,24 @@ def draw(texture, inv_view_projection, *, rotation: float, exposure: float, disp
     finally:
         gpu.state.depth_test_set(saved[0])
         gpu.state.depth_mask_set(saved[1])
+
+
+def draw_source(
+    source, mode: str, lmax: int, *, rotation: float, exposure: float, view_projection, display_lut=None
+):
+    """Draw an environment (``source``: ``key``, ``image``, ``mapping_z``, ``strength`` and
+    ``projection(basis, order)``, as ``bridge.world.Source``) behind what was drawn: the map, or
+    its SH reconstruction at ``lmax`` (``mode`` 'MAP' or 'SH'), turned by the World's rotation
+    plus ``rotation``."""
+    coeffs = source.projection("SH", lmax).coeffs if mode == "SH" else None
+    texture = environment_texture(source.key, source.image, mode=mode, coeffs=coeffs)
+    draw(
+        texture,
+        np.linalg.inv(np.asarray(view_projection, dtype=np.float64)),
+        rotation=source.mapping_z + float(rotation),
+        exposure=exposure + (np.log2(source.strength) if source.strength > 0 else 0.0),
+        display_lut=display_lut,
+    )
 
 
 def free() -> None:

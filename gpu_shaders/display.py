@@ -37,6 +37,7 @@ __all__ = [
     "LOG2_MIN",
     "LOG2_MAX",
     "OVERLAY_GAMMA",
+    "linear_colorspace",
     "settings_key",
     "lut_axis",
     "build_lut",
@@ -101,12 +102,17 @@ def lut_axis(size: int = LUT_SIZE) -> np.ndarray:
     return 2.0 ** np.linspace(LOG2_MIN, LOG2_MAX, size) - 2.0**LOG2_MIN
 
 
-def _linear_colorspace(image) -> str:
-    names = {item.identifier for item in image.colorspace_settings.bl_rna.properties["name"].enum_items}
-    for candidate in ("Linear Rec.709", "Linear", "Linear CIE-XYZ E"):
+def linear_colorspace() -> str:
+    """Blender's name for scene-linear Rec.709 (renamed between versions); RuntimeError when the
+    OCIO configuration has none."""
+    names = {
+        item.identifier
+        for item in bpy.types.ColorManagedInputColorspaceSettings.bl_rna.properties["name"].enum_items
+    }
+    for candidate in ("Linear Rec.709", "Linear", "Linear BT.709"):
         if candidate in names:
             return candidate
-    raise RuntimeError("no scene-linear colour space in this Blender's OCIO configuration")
+    raise RuntimeError("no scene-linear Rec.709 colour space in this Blender's OCIO configuration")
 
 
 def build_lut(scene, size: int = LUT_SIZE) -> np.ndarray:
@@ -129,7 +135,7 @@ def build_lut(scene, size: int = LUT_SIZE) -> np.ndarray:
     loaded = None
     path = os.path.join(tempfile.mkdtemp(prefix="prt-lut-"), "lut.png")
     try:
-        image.colorspace_settings.name = _linear_colorspace(image)
+        image.colorspace_settings.name = linear_colorspace()
         image.pixels.foreach_set(pixels.ravel())  # Blender's row 0 is the bottom: row b = b
         settings.file_format = "PNG"
         settings.color_mode = "RGB"

@@ -1,10 +1,11 @@
-"""GPU resources and drawing of baked objects with the PRT shader.
+"""GPU resources and drawing of baked objects with the PRT shader of their method.
 
 Per baked object: one batch (positions, vertex index, albedo; the triangles as an index buffer)
-and one ``RGBA32F`` texture holding its transfer (:func:`build`). Per frame: one uniform buffer
-with the view-projection matrix, the exposure and the rotated lighting coefficients
-(:func:`lighting_block`); turning the HDRI changes only that buffer. Nothing here keeps Blender
-data: a :class:`PRTMesh` holds GPU objects and numpy arrays only.
+and the textures of its method's GPU payload (:func:`build`, from
+:class:`bridge.drawing.DrawData`: arrays only). Per frame: one uniform buffer with the
+view-projection matrix, the exposure and the method's lighting rows (:func:`lighting_block`);
+turning the HDRI changes only that buffer. Nothing here keeps Blender data: a :class:`PRTMesh`
+holds GPU objects and numpy arrays only.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from . import shaders
+from . import offscreen, shaders
 
 __all__ = ["PRTMesh", "LightingBlock", "build", "lighting_block", "draw", "read_back_vertices"]
 
@@ -24,25 +25,19 @@ __all__ = ["PRTMesh", "LightingBlock", "build", "lighting_block", "draw", "read_
 @dataclasses.dataclass
 class PRTMesh:
     name: str
+    method: str
     lmax: int
-    channels: int
+    payload: object  # the engine's GPUPayload (its texel arrays are dropped after upload)
     n_vertices: int
     batch: gpu.types.GPUBatch
     points: gpu.types.GPUBatch  # one point per vertex (read-back)
-    texture: gpu.types.GPUTexture
+    textures: dict  # sampler name -> GPUTexture
     model: np.ndarray  # (4, 4) object to world, row-major
-    texels: gpu.types.Buffer  # kept alive with the texture (a backend may upload it lazily)
+    buffers: list  # kept alive with the textures (a backend may upload them lazily)
 
 
-def _transfer_texture(values: np.ndarray):
-    """Pack (V, n) or (V, n, 3) transfer into RGBA32F texels (see prt_vert.glsl)."""
-    channels = 3 if values.ndim == 3 else 1
-    n = values.shape[1]
-    groups = shaders.prt_groups(n)
-    per_channel = values.transpose(0, 2, 1) if channels == 3 else values[:, None, :]  # (V, C, n)
-    padded = np.zeros((len(values), channels, groups * 4), dtype=np.float32)
-    padded[:, :, :n] = per_channel
-    texels = padded.reshape(-1, 4)
+def _texture(texels: np.ndarray):
+    """``(N, 4)`` float32 texels wrapped into rows of :data:`shaders.TEXTURE_WIDTH`."""
     width = shaders.TEXTURE_WIDTH
     height = max(1, math.ceil(len(texels) / width))
     data = np.zeros((height * width, 4), dtype=np.float32)
@@ -52,33 +47,38 @@ def _transfer_texture(values: np.ndarray):
     return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer), buffer
 
 
-def build(name: str, positions, triangles, albedo, transfer, lmax: int, model) -> PRTMesh:
-    """GPU resources for one baked object (positions in object space)."""
-    values = np.asarray(transfer, dtype=np.float32)
-    channels = 3 if values.ndim == 3 else 1
-    shader = shaders.prt(lmax, channels)
-    n_vertices = len(positions)
+def build(data) -> PRTMesh:
+    """GPU resources for one baked object (``data``: positions in object space, albedo per
+    vertex, triangles, model matrix and the method's payload)."""
+    payload = data.payload
+    shader = shaders.prt(payload)
+    n_vertices = len(data.positions)
     attributes = {
-        "pos": np.asarray(positions, dtype=np.float32),
+        "pos": np.asarray(data.positions, dtype=np.float32),
         "vidx": np.arange(n_vertices, dtype=np.int32),
-        "albedo": np.asarray(albedo, dtype=np.float32),
+        "albedo": np.asarray(data.albedo, dtype=np.float32),
     }
-    batch = batch_for_shader(shader, "TRIS", attributes, indices=np.asarray(triangles, dtype=np.int32))
-    readback = shaders.prt(lmax, channels, readback=True)
+    batch = batch_for_shader(shader, "TRIS", attributes, indices=np.asarray(data.triangles, dtype=np.int32))
+    readback = shaders.prt(payload, readback=True)
     # The read-back variant places points by vertex index: OpenGL drivers drop its unused `pos`.
     used = {name for name, _type in readback.attrs_info_get()}
     points = batch_for_shader(readback, "POINTS", {k: v for k, v in attributes.items() if k in used})
-    texture, texels = _transfer_texture(values)
+    textures, buffers = {}, []
+    for sampler, texels in payload.textures.items():
+        textures[sampler], buffer = _texture(texels)
+        buffers.append(buffer)
+    light_payload = dataclasses.replace(payload, textures=dict.fromkeys(payload.textures))
     return PRTMesh(
-        name,
-        lmax,
-        channels,
+        data.name,
+        data.method,
+        data.lmax,
+        light_payload,
         n_vertices,
         batch,
         points,
-        texture,
-        np.asarray(model, dtype=np.float32),
-        texels,
+        textures,
+        np.asarray(data.model, dtype=np.float32),
+        buffers,
     )
 
 
@@ -90,15 +90,13 @@ class LightingBlock:
     buffer: gpu.types.Buffer
 
 
-def lighting_block(
-    view_projection, lighting, *, exposure: float = 0.0, readback_size=(1, 1)
-) -> LightingBlock:
-    """The ``PRTLighting`` uniform buffer: ``lighting`` is ``(n, 3)`` rotated radiance coefficients."""
-    coeffs = np.asarray(lighting, dtype=np.float32)
-    data = np.zeros(16 + 4 + 4 * len(coeffs), dtype=np.float32)
+def lighting_block(view_projection, rows, *, exposure: float = 0.0, readback_size=(1, 1)) -> LightingBlock:
+    """The ``PRTLighting`` uniform buffer: ``rows`` is the method's ``(k, 4)`` lighting rows."""
+    rows = np.asarray(rows, dtype=np.float32).reshape(-1, 4)
+    data = np.zeros(16 + 4 + 4 * len(rows), dtype=np.float32)
     data[:16] = np.asarray(view_projection, dtype=np.float32).reshape(4, 4).T.ravel()
     data[16:20] = (2.0**exposure, shaders.TEXTURE_WIDTH, readback_size[0], readback_size[1])
-    data[20:].reshape(-1, 4)[:, :3] = coeffs
+    data[20:] = rows.ravel()
     buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
     buffer[:] = data
     return LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
@@ -107,7 +105,8 @@ def lighting_block(
 def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, model: bool = True, display_lut=None) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
-    shader.uniform_sampler("transfer_tex", mesh.texture)
+    for sampler, texture in mesh.textures.items():
+        shader.uniform_sampler(sampler, texture)
     if display_lut is not None:
         shader.uniform_sampler("display_lut", display_lut)
     if model:  # the read-back variant does not transform positions (OpenGL drops the uniform)
@@ -120,33 +119,21 @@ def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     ``display_lut``: the scene's view-transform table (gpu_shaders/display.py) when drawing into
     a 3D view; None writes scene-linear radiance.
     """
-    shader = shaders.prt(mesh.lmax, mesh.channels, display=display_lut is not None)
+    shader = shaders.prt(mesh.payload, display=display_lut is not None)
     _bind(shader, mesh, block, display_lut=display_lut)
     mesh.batch.draw(shader)
 
 
-def read_back_vertices(mesh: PRTMesh, lighting, *, exposure: float = 0.0) -> np.ndarray:
+def read_back_vertices(mesh: PRTMesh, rows, *, exposure: float = 0.0) -> np.ndarray:
     """What the shader computes per vertex, ``(V, 3)`` float32: one pixel per vertex, read back."""
     width = min(mesh.n_vertices, 4096)
     height = math.ceil(mesh.n_vertices / width)
-    block = lighting_block(np.eye(4), lighting, exposure=exposure, readback_size=(width, height))
-    offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
-    pixels = np.empty((height, width, 4), dtype=np.float32)
-    saved = (gpu.state.depth_test_get(), gpu.state.blend_get())
-    try:
-        with offscreen.bind():
-            framebuffer = gpu.state.active_framebuffer_get()
-            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-            gpu.state.depth_test_set("NONE")  # one point per pixel: nothing may be rejected
-            gpu.state.blend_set("NONE")
-            shader = shaders.prt(mesh.lmax, mesh.channels, readback=True)
-            _bind(shader, mesh, block, model=False)
-            mesh.points.draw(shader)
-            framebuffer.read_color(
-                0, 0, width, height, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", (height, width, 4), pixels)
-            )
-    finally:
-        gpu.state.depth_test_set(saved[0])
-        gpu.state.blend_set(saved[1])
-        offscreen.free()
+    block = lighting_block(np.eye(4), rows, exposure=exposure, readback_size=(width, height))
+
+    def draw_points():  # one point per pixel: no depth test, nothing may be rejected
+        shader = shaders.prt(mesh.payload, readback=True)
+        _bind(shader, mesh, block, model=False)
+        mesh.points.draw(shader)
+
+    pixels = offscreen.render(width, height, draw_points, depth=False)
     return pixels.reshape(-1, 4)[: mesh.n_vertices, :3].copy()

@@ -1,34 +1,11 @@
-/* PRT shader, vertex stage: outgoing radiance = albedo / pi * (transfer . lighting), per vertex.
- * Transfer lives in a float texture: texel (vertex * PRT_CHANNELS + channel) * PRT_GROUPS + group
- * holds 4 coefficients, wrapped into rows of params.y texels. Output: linear scene radiance times
- * the exposure multiplier, clamped at 0 (SH ringing can dip below). */
-vec4 transfer_texel(int index)
-{
-  int width = int(light.params.y);
-  return texelFetch(transfer_tex, ivec2(index % width, index / width), 0);
-}
-
+/* PRT shader, vertex stage shared by every transfer method: the method's GLSL file (included
+ * before this one, gpu_shaders/method_<name>.glsl) defines
+ *   vec3 prt_radiance(int vertex, vec3 albedo)
+ * the outgoing linear radiance of a vertex under the lighting block. This stage applies the
+ * exposure multiplier and clamps at 0 (SH ringing can dip below). */
 void main()
 {
-  vec3 irradiance = vec3(0.0);
-  for (int c = 0; c < PRT_CHANNELS; c++) {
-    int base = (vidx * PRT_CHANNELS + c) * PRT_GROUPS;
-    for (int g = 0; g < PRT_GROUPS; g++) {
-      vec4 t = transfer_texel(base + g);
-      for (int j = 0; j < 4; j++) {
-        int k = 4 * g + j;
-        if (k < PRT_NCOEFF) {
-          if (PRT_CHANNELS == 1) {
-            irradiance += t[j] * light.coeffs[k].rgb;
-          }
-          else {
-            irradiance[c] += t[j] * light.coeffs[k][c];
-          }
-        }
-      }
-    }
-  }
-  v_color = max(albedo * irradiance / 3.14159265358979 * light.params.x, vec3(0.0));
+  v_color = max(prt_radiance(vidx, albedo) * light.params.x, vec3(0.0));
 #ifdef PRT_READBACK
   /* one pixel per vertex, row-major in a framebuffer params.z pixels wide (tests, read-back) */
   int w = int(light.params.z);

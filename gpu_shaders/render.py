@@ -1,9 +1,9 @@
 """Offscreen drawing through the add-on's shaders, read back as numpy arrays.
 
-This is the code path that both the viewport draw handler and scripted renders go through:
-evaluated meshes become GPU batches (:func:`mesh_draws`), per-frame parameters go into one
-uniform buffer, and :func:`render_offscreen` draws into a float framebuffer and reads it back.
-GPU state (depth test, depth mask, blend, face culling) is restored after drawing.
+The clay preview (``api.render_preview``): preview meshes from the bridge become GPU batches
+(:func:`mesh_draws`), per-frame parameters go into one uniform buffer, and
+:func:`render_offscreen` draws into a float framebuffer and reads it back
+(:mod:`.offscreen`). Also the camera matrix and the writers of PNG files.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from . import shaders
+from . import display, offscreen, shaders
 
 __all__ = [
     "MeshDraw",
@@ -25,15 +25,13 @@ __all__ = [
     "camera_view_projection",
     "linear_to_srgb",
     "write_png",
+    "write_view_transformed",
 ]
-
-#: Albedo of a mesh or material slot without a material (linear RGB).
-DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 
 
 @dataclasses.dataclass
 class MeshDraw:
-    """One object (or instance) to draw: a batch and its matrices (column-major 4x4)."""
+    """One object (or instance) to draw: a batch and its matrices (row-major 4x4)."""
 
     name: str
     batch: gpu.types.GPUBatch
@@ -42,85 +40,24 @@ class MeshDraw:
     n_vertices: int
 
 
+def mesh_draws(meshes) -> list[MeshDraw]:
+    """Clay-shader batches for preview meshes (``bridge.scene.preview_meshes``: per-corner
+    ``pos``, ``nor``, ``color`` arrays and matrices); instances sharing arrays share a batch."""
+    shader = shaders.get("clay")
+    batches: dict[int, gpu.types.GPUBatch] = {}
+    draws = []
+    for mesh in meshes:
+        key = id(mesh.arrays)
+        if key not in batches:
+            batches[key] = batch_for_shader(shader, "TRIS", mesh.arrays)
+        draws.append(
+            MeshDraw(mesh.name, batches[key], mesh.model, mesh.normal_matrix, len(mesh.arrays["pos"]))
+        )
+    return draws
+
+
 def _matrix(m) -> np.ndarray:
     return np.array(m, dtype=np.float32).reshape(4, 4)
-
-
-def _mesh_arrays(obj_eval) -> dict[str, np.ndarray] | None:
-    """Per-corner position, normal and albedo arrays of an evaluated object's triangles."""
-    mesh = obj_eval.to_mesh()
-    try:
-        mesh.calc_loop_triangles()
-        n_tris = len(mesh.loop_triangles)
-        if n_tris == 0:
-            return None
-        verts = np.empty(n_tris * 3, dtype=np.int32)
-        loops = np.empty(n_tris * 3, dtype=np.int32)
-        mats = np.empty(n_tris, dtype=np.int32)
-        mesh.loop_triangles.foreach_get("vertices", verts)
-        mesh.loop_triangles.foreach_get("loops", loops)
-        mesh.loop_triangles.foreach_get("material_index", mats)
-        co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-        mesh.vertices.foreach_get("co", co)
-        normals = np.empty(len(mesh.loops) * 3, dtype=np.float32)
-        mesh.corner_normals.foreach_get("vector", normals)
-
-        slots = obj_eval.material_slots
-        palette = np.array(
-            [tuple(slot.material.diffuse_color[:3]) if slot.material else DEFAULT_ALBEDO for slot in slots]
-            or [DEFAULT_ALBEDO],
-            dtype=np.float32,
-        )
-        albedo = palette[np.clip(mats, 0, len(palette) - 1)]
-        return {
-            "pos": co.reshape(-1, 3)[verts],
-            "nor": normals.reshape(-1, 3)[loops],
-            "color": np.repeat(albedo, 3, axis=0),
-        }
-    finally:
-        obj_eval.to_mesh_clear()
-
-
-def mesh_draws(depsgraph, names: set[str] | None = None) -> list[MeshDraw]:
-    """Batches for the visible mesh objects and instances of an evaluated depsgraph.
-
-    Parameters
-    ----------
-    depsgraph : bpy.types.Depsgraph
-    names : set of str, optional
-        Original object names to draw; ``None`` draws every visible mesh whose
-        ``Object.prt.use_prt`` is set.
-
-    Returns
-    -------
-    list of MeshDraw
-        One entry per drawn object or instance; instances of one object share a batch.
-    """
-    shader = shaders.get("clay")
-    batches: dict[str, tuple[gpu.types.GPUBatch, int] | None] = {}
-    draws = []
-    for inst in depsgraph.object_instances:
-        obj = inst.object
-        if obj.type != "MESH" or not inst.show_self:
-            continue
-        original = obj.original
-        if names is None and not original.prt.use_prt:
-            continue
-        if names is not None and original.name not in names:
-            continue
-        key = obj.name
-        if key not in batches:
-            arrays = _mesh_arrays(obj)
-            batches[key] = (
-                None if arrays is None else (batch_for_shader(shader, "TRIS", arrays), len(arrays["pos"]))
-            )
-        entry = batches[key]
-        if entry is None:
-            continue
-        model = inst.matrix_world.copy()
-        normal_matrix = model.inverted_safe().transposed()
-        draws.append(MeshDraw(original.name, entry[0], _matrix(model), _matrix(normal_matrix), entry[1]))
-    return draws
 
 
 def camera_view_projection(depsgraph, camera, width: int, height: int) -> np.ndarray:
@@ -195,36 +132,19 @@ def render_offscreen(
     (height, width, 4) ndarray of float32
         Linear RGBA, row 0 at the top of the image.
     """
-    if not (1 <= width <= 16384 and 1 <= height <= 16384):
-        raise ValueError(f"render size must be between 1 and 16384 pixels, got {width}x{height}")
+    width, height = offscreen.check_size(width, height)
     shader = shaders.get("clay")
     ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", len(params), params))
-    offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
-    pixels = np.empty((height, width, 4), dtype=np.float32)
-    saved_depth_test = gpu.state.depth_test_get()
-    saved_depth_mask = gpu.state.depth_mask_get()
-    saved_blend = gpu.state.blend_get()
-    try:
-        with offscreen.bind():
-            framebuffer = gpu.state.active_framebuffer_get()
-            framebuffer.clear(color=tuple(background), depth=1.0)
-            gpu.state.depth_test_set("LESS_EQUAL")
-            gpu.state.depth_mask_set(True)
-            gpu.state.blend_set("NONE")
-            shader.bind()
-            shader.uniform_block("params", ubo)
-            for draw in draws:
-                shader.uniform_float("model", draw.model.T.ravel().tolist())
-                shader.uniform_float("normal_matrix", draw.normal_matrix.T.ravel().tolist())
-                draw.batch.draw(shader)
-            buffer = gpu.types.Buffer("FLOAT", (height, width, 4), pixels)
-            framebuffer.read_color(0, 0, width, height, 4, 0, "FLOAT", data=buffer)
-    finally:
-        gpu.state.depth_test_set(saved_depth_test)
-        gpu.state.depth_mask_set(saved_depth_mask)
-        gpu.state.blend_set(saved_blend)
-        offscreen.free()
-    return pixels[::-1].copy()
+
+    def draw_all():
+        shader.bind()
+        shader.uniform_block("params", ubo)
+        for draw in draws:
+            shader.uniform_float("model", draw.model.T.ravel().tolist())
+            shader.uniform_float("normal_matrix", draw.normal_matrix.T.ravel().tolist())
+            draw.batch.draw(shader)
+
+    return offscreen.render(width, height, draw_all, clear=background)[::-1].copy()
 
 
 def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
@@ -262,7 +182,7 @@ def write_view_transformed(pixels: np.ndarray, path: str, scene, *, depth: str =
     settings = scene.render.image_settings
     saved = (settings.file_format, settings.color_mode, settings.color_depth)
     try:
-        image.colorspace_settings.name = _linear_colorspace()
+        image.colorspace_settings.name = display.linear_colorspace()
         rgba = np.ones((height, width, 4), dtype=np.float32)
         rgba[..., : pixels.shape[2]] = np.nan_to_num(pixels, nan=0.0)
         image.pixels.foreach_set(rgba[::-1].ravel())  # Blender stores rows bottom-up
@@ -273,15 +193,3 @@ def write_view_transformed(pixels: np.ndarray, path: str, scene, *, depth: str =
     finally:
         settings.file_format, settings.color_mode, settings.color_depth = saved
         bpy.data.images.remove(image)
-
-
-def _linear_colorspace() -> str:
-    """Blender's name for scene-linear Rec.709 (renamed between versions)."""
-    names = {
-        item.identifier
-        for item in bpy.types.ColorManagedInputColorspaceSettings.bl_rna.properties["name"].enum_items
-    }
-    for name in ("Linear Rec.709", "Linear", "Linear BT.709"):
-        if name in names:
-            return name
-    return "Linear Rec.709"

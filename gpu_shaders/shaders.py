@@ -14,7 +14,7 @@ import os
 
 import gpu
 
-__all__ = ["get", "prt", "prt_groups", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS", "TEXTURE_WIDTH"]
+__all__ = ["get", "prt", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS", "TEXTURE_WIDTH"]
 
 #: Width in texels of the transfer textures (rows wrap; 16384 rows is the GPU limit).
 TEXTURE_WIDTH = 4096
@@ -53,11 +53,6 @@ def _clay_info() -> gpu.types.GPUShaderCreateInfo:
     return info
 
 
-def prt_groups(n_coeffs: int) -> int:
-    """Texels (4 coefficients each) per vertex and channel."""
-    return (n_coeffs + 3) // 4
-
-
 def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
     """Declare the view-transform table (gpu_shaders/display.py) on a fragment shader."""
     from . import display
@@ -70,45 +65,51 @@ def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
     info.sampler(slot, "FLOAT_3D", "display_lut")
 
 
-def _prt_info(
-    lmax: int, channels: int, readback: bool, display: bool = False
-) -> gpu.types.GPUShaderCreateInfo:
-    n_coeffs = (lmax + 1) ** 2
-    iface = gpu.types.GPUStageInterfaceInfo(f"prt_iface_{lmax}_{channels}_{int(readback)}_{int(display)}")
+def _prt_name(payload, readback: bool, display: bool) -> str:
+    return f"prt_{payload.variant}" + ("_readback" if readback else "") + ("_display" if display else "")
+
+
+def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCreateInfo:
+    """The create-info of a method's PRT shader (``payload``: a ``GPUPayload`` of the engine)."""
+    name = _prt_name(payload, readback, display)
+    iface = gpu.types.GPUStageInterfaceInfo(f"{name}_iface")
     iface.smooth("VEC3", "v_color")
     info = gpu.types.GPUShaderCreateInfo()
-    info.define("PRT_NCOEFF", str(n_coeffs))
-    info.define("PRT_GROUPS", str(prt_groups(n_coeffs)))
-    info.define("PRT_CHANNELS", str(channels))
+    for key, value in payload.defines.items():
+        info.define(key, value)
+    info.define("PRT_NLIGHT", str(payload.lighting_vec4))
     if readback:
         info.define("PRT_READBACK", "1")
     info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
-    info.sampler(0, "FLOAT_2D", "transfer_tex")
+    for slot, sampler in enumerate(payload.textures):
+        info.sampler(slot, "FLOAT_2D", sampler)
     if display:
-        _display_lut(info, 1)
+        _display_lut(info, len(payload.textures))
     info.push_constant("MAT4", "model")
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "INT", "vidx")
     info.vertex_in(2, "VEC3", "albedo")
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
-    info.vertex_source(glsl_source("prt_vert"))
+    info.vertex_source(
+        glsl_source("prt_common") + glsl_source(f"method_{payload.glsl}") + glsl_source("prt_vert")
+    )
     info.fragment_source(glsl_source("display_lut") + glsl_source("prt_frag"))
     return info
 
 
-def prt(lmax: int, channels: int, *, readback: bool = False, display: bool = False) -> gpu.types.GPUShader:
-    """The PRT shader variant for ``lmax`` and 1 or 3 transfer channels (built on first use).
+def prt(payload, *, readback: bool = False, display: bool = False) -> gpu.types.GPUShader:
+    """The PRT shader of a method's payload variant (built on first use).
 
     ``display=True``: the variant for a 3D view, whose output goes through the scene's view
     transform table (``display_lut`` sampler, see gpu_shaders/display.py).
     """
-    name = f"prt_l{lmax}_c{channels}" + ("_readback" if readback else "") + ("_display" if display else "")
+    name = _prt_name(payload, readback, display)
     shader = _cache.get(name)
     if shader is None:
         try:
-            shader = gpu.shader.create_from_info(_prt_info(lmax, channels, readback, display))
+            shader = gpu.shader.create_from_info(_prt_info(payload, readback, display))
         except Exception as exc:
             raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
         _cache[name] = shader

@@ -12,25 +12,24 @@ import bpy
 import gpu
 import numpy as np
 
-from . import display, prt_draw
+from ..bridge import drawing, world
+from . import background, display, prt_draw
 
 __all__ = ["add_handler", "remove_handler", "draw_scene", "free", "handler_count", "cached_objects"]
+
+#: Seconds the viewport trusts an environment image's last pixel checksum (a repainted image is
+#: picked up within this time; a frame does not read every pixel).
+IMAGE_RECHECK_S = 1.0
 
 _handle = None
 _meshes: dict[str, tuple[tuple, prt_draw.PRTMesh]] = {}
 
 
-def _bake_key(obj) -> tuple:
-    settings = obj.prt
-    mesh = settings.transfer_mesh if settings.baked_storage == "COMPANION" else obj.data
-    return (settings.bake_serial, settings.baked_lmax, settings.baked_colored, mesh.name if mesh else None)
-
-
-def _mesh_for(obj, api):
-    key = _bake_key(obj)
+def _mesh_for(obj) -> prt_draw.PRTMesh:
+    key = drawing.bake_key(obj)
     cached = _meshes.get(obj.name)
     if cached is None or cached[0] != key:
-        _meshes[obj.name] = (key, api._prt_mesh(obj))
+        _meshes[obj.name] = (key, prt_draw.build(drawing.draw_data(obj)))
     entry = _meshes[obj.name][1]
     entry.model = np.array(obj.matrix_world, dtype=np.float32)
     return entry
@@ -43,8 +42,6 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0, display_lut=N
     view's overlay; None draws scene-linear radiance (as ``api.render``).
     Returns the number of objects drawn. GPU state is restored afterwards.
     """
-    from .. import api
-
     scene = context.scene
     objects = [
         o
@@ -62,34 +59,38 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0, display_lut=N
         gpu.state.depth_test_set("LESS_EQUAL")
         gpu.state.depth_mask_set(True)
         gpu.state.blend_set("NONE")
-        lighting_by_lmax: dict[int, np.ndarray] = {}
+        rows: dict[tuple, np.ndarray] = {}  # (method, lmax) -> lighting rows, shared by objects
+        lmaxes = []
         for obj in objects:
             try:
-                mesh = _mesh_for(obj, api)
-                lmax = obj.prt.baked_lmax
-                if lmax not in lighting_by_lmax:
-                    lighting_by_lmax[lmax] = api._lighting(obj, None, rotation)
+                mesh = _mesh_for(obj)
+                key = (mesh.method, mesh.lmax)
+                if key not in rows:
+                    rows[key] = drawing.lighting_rows(
+                        scene, *key, rotation=rotation, recheck_after=IMAGE_RECHECK_S
+                    )
             except (ValueError, OSError):
                 continue  # no environment or a broken bake: Blender's own drawing shows the object
-            prt_draw.draw(
-                mesh,
-                prt_draw.lighting_block(view_projection, lighting_by_lmax[lmax], exposure=scene.prt.exposure),
-                display_lut=display_lut,
-            )
+            block = prt_draw.lighting_block(view_projection, rows[key], exposure=scene.prt.exposure)
+            prt_draw.draw(mesh, block, display_lut=display_lut)
+            lmaxes.append(mesh.lmax)
             drawn += 1
         if scene.prt.display_background != "NONE":
             try:
-                api._draw_background(
+                source = world.source(scene, recheck_after=IMAGE_RECHECK_S)
+            except (ValueError, OSError):
+                source = None  # no environment to show
+            if source is not None:
+                lmax = max(lmaxes or [4])
+                background.draw_source(
+                    source,
                     scene.prt.display_background,
-                    None,
-                    rotation,
-                    scene.prt.exposure,
-                    view_projection,
-                    objects,
+                    lmax,
+                    rotation=rotation,
+                    exposure=scene.prt.exposure,
+                    view_projection=view_projection,
                     display_lut=display_lut,
                 )
-            except (ValueError, OSError):
-                pass  # no environment to show
     finally:
         gpu.state.depth_test_set(saved[0])
         gpu.state.depth_mask_set(saved[1])
@@ -99,9 +100,7 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0, display_lut=N
 
 def scene_rotation(scene) -> float:
     """Extra rotation for drawing: 0 when the World's Mapping node holds it, else the fallback."""
-    from ..properties import _mapping_node
-
-    return 0.0 if _mapping_node(scene) is not None else scene.prt.env_rotation_fallback
+    return 0.0 if world.mapping_rotation(scene) is not None else scene.prt.env_rotation_fallback
 
 
 def _draw_callback():

@@ -1,11 +1,12 @@
 """Operators (``bpy.ops.prt.*``). Each ``execute`` reads its settings, calls one function of
-:mod:`..api` or the engine, and reports; errors go to the status bar, not a traceback."""
+:mod:`..api` or the bridge, and reports; errors go to the status bar, not a traceback."""
 
 import bpy
 from bpy_extras.io_utils import ExportHelper
 
 from .. import api
-from ..properties import requested_backend
+from ..bridge.job import BakeJob, Cancelled
+from ..properties import preferences, requested_backend
 from ..prt_addon import raytrace
 
 
@@ -21,9 +22,9 @@ class PRT_OT_system_info(bpy.types.Operator):
             details = api.info()
             baking = raytrace.describe_backend(requested_backend(context.scene))
         except (RuntimeError, ValueError) as exc:
-            self.report({"ERROR"}, f"PRT: {exc}")
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"PRT: baking uses {baking}; drawing uses {details['gpu_backend']}")
+        self.report({"INFO"}, f"Baking uses {baking}; drawing uses {details['gpu_backend']}")
         return {"FINISHED"}
 
 
@@ -43,9 +44,9 @@ class PRT_OT_render_preview(bpy.types.Operator, ExportHelper):
         try:
             api.render_preview(width=self.width, height=self.height, path=self.filepath)
         except (RuntimeError, ValueError, OSError) as exc:
-            self.report({"ERROR"}, f"PRT: {exc}")
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"PRT: wrote {self.filepath}")
+        self.report({"INFO"}, f"Wrote {self.filepath}")
         return {"FINISHED"}
 
 
@@ -78,16 +79,13 @@ class PRT_OT_bake(bpy.types.Operator):
             ]
         skipped = [o.name for o in context.selected_objects if o.type != "MESH"]
         if skipped:
-            self.report({"WARNING"}, f"PRT: skipped {', '.join(skipped)} (not meshes)")
+            self.report({"WARNING"}, f"Skipped {', '.join(skipped)} (not meshes)")
         return [o.name for o in context.selected_objects if o.type == "MESH"]
 
     def _make_job(self, context):
-        from .. import baking
-        from ..properties import preferences
-
         settings = context.scene.prt
         prefs = preferences()
-        return baking.BakeJob(
+        return BakeJob(
             context,
             self._objects(context),
             mode=settings.bake_mode,
@@ -104,23 +102,23 @@ class PRT_OT_bake(bpy.types.Operator):
     def _finish(self, context, job):
         try:
             report = job.finish(context)
-        except KeyboardInterrupt:
-            self.report({"WARNING"}, "PRT: bake cancelled; nothing was changed")
+        except Cancelled:
+            self.report({"WARNING"}, "Bake cancelled; nothing was changed")
             return {"CANCELLED"}
         except (RuntimeError, ValueError) as exc:
-            self.report({"ERROR"}, f"PRT: {exc}")
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         for warning in report["warnings"]:
-            self.report({"WARNING"}, f"PRT: {warning}")
+            self.report({"WARNING"}, warning)
         for note in report["notes"]:
-            self.report({"INFO"}, f"PRT: {note}")
+            self.report({"INFO"}, note)
         chosen = ", ".join(
             f"{name} {entry['mode'].lower()} ({entry['samples']} samples)"
             for name, entry in report["objects"].items()
         )
         self.report(
             {"INFO"},
-            f"PRT: baked {chosen}; lmax {report['lmax']}, "
+            f"Baked {chosen}; lmax {report['lmax']}, "
             f"{report['rays'] / 1e6:.1f} M rays in {report['time_s']:.1f} s",
         )
         return {"FINISHED"}
@@ -130,7 +128,7 @@ class PRT_OT_bake(bpy.types.Operator):
         try:
             job = self._make_job(context)
         except (RuntimeError, ValueError) as exc:
-            self.report({"ERROR"}, f"PRT: {exc}")
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         job.run()
         return self._finish(context, job)
@@ -143,12 +141,12 @@ class PRT_OT_bake(bpy.types.Operator):
         try:
             self._job = self._make_job(context)
         except (RuntimeError, ValueError) as exc:
-            self.report({"ERROR"}, f"PRT: {exc}")
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self._thread = threading.Thread(target=self._job.run, name="PRT bake", daemon=True)
         self._thread.start()
         wm = context.window_manager
-        wm.progress_begin(0, max(1, self._job.total))
+        wm.progress_begin(0, 100)
         self._timer = wm.event_timer_add(0.2, window=context.window)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
@@ -159,7 +157,7 @@ class PRT_OT_bake(bpy.types.Operator):
             job.cancel()
         if event.type == "TIMER":
             wm = context.window_manager
-            wm.progress_update(job.done)
+            wm.progress_update(int(100 * job.progress.fraction))
             context.workspace.status_text_set(job.status_line())
             if not self._thread.is_alive():
                 wm.event_timer_remove(self._timer)

@@ -1,7 +1,12 @@
-"""Panels: the 3D View sidebar tab "PRT"."""
+"""Panels: the 3D View sidebar tab "PRT". Panels read cached status and stored records; they
+never compute transfer."""
+
+import textwrap
 
 import bpy
 
+from ..bridge import scene as bridge_scene
+from ..bridge import storage, world
 from ..properties import requested_backend
 from ..prt_addon import raytrace
 
@@ -44,16 +49,30 @@ def object_status(context, obj) -> tuple[str, str]:
 
     The scene's geometry is gathered once per change for all objects (not once per object).
     """
-    from .. import baking
-
     if obj.name not in _status_cache:
-        geometry = _status_cache.get(None)
-        if geometry is None or obj.name not in geometry.ranges:
+        arrays = _status_cache.get(None)
+        if arrays is None or obj.name not in arrays.ranges:
             meshes = {o.name for o in context.view_layer.objects if o is not None and o.type == "MESH"}
-            geometry = baking.gather_scene(context.evaluated_depsgraph_get(), include=meshes)
-            _status_cache[None] = geometry
-        _status_cache[obj.name] = baking.status(obj, context.evaluated_depsgraph_get(), geometry)
+            arrays = bridge_scene.gather(context.evaluated_depsgraph_get(), include=meshes)
+            _status_cache[None] = arrays
+        _status_cache[obj.name] = storage.status(obj, arrays)
     return _status_cache[obj.name]
+
+
+#: Approximate width of a UI character in pixels at a resolution scale of 1 (for wrapping).
+CHAR_PIXELS = 7.0
+
+
+def wrapped(layout, context, text: str, *, icon: str = "NONE") -> None:
+    """``text`` as labels wrapped to the width of the panel's region (first line with ``icon``)."""
+    region = getattr(context, "region", None)
+    preferences = getattr(context, "preferences", None)
+    scale = preferences.system.ui_scale if preferences is not None else 1.0
+    width = region.width if region is not None and region.width > 1 else 300
+    chars = max(16, int(width / (CHAR_PIXELS * max(scale, 0.5))) - 2)
+    column = layout.column(align=True)
+    for k, line in enumerate(textwrap.wrap(text, chars) or [""]):
+        column.label(text=line, icon=icon if k == 0 else "NONE")
 
 
 class PRT_PT_bake(bpy.types.Panel):
@@ -92,13 +111,11 @@ class PRT_PT_bake(bpy.types.Panel):
             state, reason = object_status(context, obj)
             icon = STATUS_ICONS[state]
             layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()}", icon=icon)
-            layout.label(text=reason)
+            wrapped(layout, context, reason)
 
 
 def _megabytes(obj) -> str:
-    from .. import baking
-
-    return f"{baking.transfer_bytes(obj) / 1e6:.2f} MB"
+    return f"{storage.transfer_bytes(obj) / 1e6:.2f} MB"
 
 
 class PRT_PT_environment(bpy.types.Panel):
@@ -111,15 +128,15 @@ class PRT_PT_environment(bpy.types.Panel):
     bl_category = "PRT"
 
     def draw(self, context):
-        from .. import environment
-
         layout = self.layout
         settings = context.scene.prt
-        found = environment.world_environment(context.scene)
-        if found is None:
+        found = world.find(context.scene)
+        if found is None or found.image is None:
             layout.label(text="World has no Environment Texture", icon="ERROR")
         else:
-            layout.label(text=f"World: {found[0].name}", icon="WORLD")
+            layout.label(text=f"World: {found.image.name}", icon="WORLD")
+            for note in found.ignored:
+                wrapped(layout, context, f"Ignored: {note}", icon="INFO")
         row = layout.row(align=True)
         row.prop(settings, "env_rotation")
         row.operator("prt.rotate_environment", text="", icon="DRIVER_ROTATIONAL_DIFFERENCE")
@@ -144,12 +161,16 @@ class PRT_PT_display(bpy.types.Panel):
         for obj in baked[:20]:
             state, _reason = object_status(context, obj)
             icon = STATUS_ICONS[state]
-            detail = (
-                f"{obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}, {_megabytes(obj)}"
-                if obj.prt.is_baked
-                else ""
-            )
+            record = _record(obj)
+            detail = f"{storage.summary(record)}, {_megabytes(obj)}" if record is not None else ""
             layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()} {detail}", icon=icon)
+
+
+def _record(obj):
+    try:
+        return storage.read_record(obj)
+    except ValueError:
+        return None  # a newer add-on's record: the status line says so
 
 
 class PRT_PT_object(bpy.types.Panel):
@@ -171,18 +192,17 @@ class PRT_PT_object(bpy.types.Panel):
         layout.prop(obj.prt, "use_prt")
         state, reason = object_status(context, obj)
         layout.label(text=f"Status: {state.replace('_', ' ').lower()}", icon="INFO")
-        layout.label(text=reason)
-        if obj.prt.is_baked:
+        wrapped(layout, context, reason)
+        record = _record(obj)
+        if record is not None:
             col = layout.column(align=True)
-            col.label(
-                text=f"Mode {obj.prt.baked_mode.lower()}, lmax {obj.prt.baked_lmax}, {obj.prt.baked_samples} samples"
-            )
-            col.label(
-                text=f"Storage: {obj.prt.baked_storage.lower()} ({_megabytes(obj)}), backend {obj.prt.baked_backend}"
-            )
-            col.label(text=obj.prt.lmax_reason)
-            for reason in filter(None, obj.prt.bake_reasons.split("; ")):
-                col.label(text=reason)
+            col.label(text=storage.summary(record))
+            col.label(text=f"Storage: {record.storage.lower()} ({_megabytes(obj)}), backend {record.backend}")
+            for line in record.reason_text():
+                wrapped(col, context, line)
+            for topic in record.reasons:
+                for line in record.reason_text(topic):
+                    wrapped(col, context, f"{topic.capitalize()}: {line}")
 
 
 _classes = (PRT_PT_system, PRT_PT_environment, PRT_PT_bake, PRT_PT_display, PRT_PT_object)

@@ -22,7 +22,23 @@ windowing
 bandlimit
     Choosing the band count a lighting environment needs.
 transfer
-    Diffuse transfer vectors (unshadowed, shadowed) by Monte Carlo ray casting.
+    Diffuse transfer vectors (unshadowed, shadowed, interreflected) by Monte Carlo ray casting.
+methods
+    The transfer-method registry: one module a method (compute, encode, relight, GPU payload).
+bases
+    Lighting bases (spherical harmonics): projection, rotation, choice of bands.
+codecs
+    How a method's arrays become attribute blocks, with a schema version.
+pipeline
+    A bake on arrays: plan, refine, compute, encode, with one progress and cancel object.
+auto
+    Automatic settings from short pilots, with structured reasons (reasons).
+progress
+    Progress reports and the engine's ``Cancelled``.
+scene
+    The scene as arrays and its fingerprints.
+refine
+    Splitting coarse bounce sources for interreflection.
 raytrace
     Ray-casting backends: which one is available, and Embree occlusion and nearest-hit queries
     with brute-force numpy references used by the tests.
@@ -30,6 +46,40 @@ blas
     Keeping numpy's OpenBLAS to one thread while the baker's threads run.
 """
 
-__all__ = ["bandlimit", "blas", "envmap", "raytrace", "sh", "transfer", "windowing"]
+__all__ = [
+    "auto",
+    "bandlimit",
+    "bases",
+    "blas",
+    "codecs",
+    "envmap",
+    "methods",
+    "pipeline",
+    "progress",
+    "raytrace",
+    "reasons",
+    "refine",
+    "scene",
+    "sh",
+    "transfer",
+    "windowing",
+]
 
-from . import bandlimit, blas, envmap, raytrace, sh, transfer, windowing
+from . import (
+    auto,
+    bandlimit,
+    bases,
+    blas,
+    codecs,
+    envmap,
+    methods,
+    pipeline,
+    progress,
+    raytrace,
+    reasons,
+    refine,
+    scene,
+    sh,
+    transfer,
+    windowing,
+)

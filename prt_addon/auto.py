@@ -28,36 +28,77 @@ import math
 import numpy as np
 
 from . import sh, transfer
+from .progress import scaled
+from .reasons import Reason, texts
 
 __all__ = [
     "Choice",
     "Plan",
     "choose",
+    "decide_mode",
+    "decide_samples",
     "coarse_bounce_sources",
     "refinement_effect",
     "relative_rms",
     "ROTATIONS",
 ]
 
+# Thresholds of the automatic choices: each has one name and one value, used by every caller.
+
+#: Default relative error target of the automatic choices (lmax, samples, mode).
+DEFAULT_TARGET = 0.02
+#: Shadowing that changes the lit result by less than this share of the target: UNSHADOWED.
+UNSHADOWED_SHARE = 0.25
+#: A first bounce that adds more than this share of the target: INTERREFLECTED; bounces are then
+#: added while each adds more than this share of the target (1% of the light at 2%).
+BOUNCE_SHARE = 0.5
+#: Split coarse bounce sources when splitting changes the lit result by this share of the target.
+REFINE_EFFECT_SHARE = 0.25
+#: An occluder whose triangles near an interreflected object are this many times larger
+#: (median longest edge) is a coarse bounce source...
+COARSE_SOURCE_RATIO = 8.0
+#: ...and is split until they are at most this many times larger, in at most MAX_SPLITS per edge.
+REFINE_RATIO = 4.0
+MAX_SPLITS = 8
+#: The orders Auto chooses lmax from.
+LMAX_RANGE = (2, 10)
 #: Granularity of the chosen ray count (the hemisphere sets take any count; no more rays than needed).
 SAMPLE_STEP = 32
-
+#: Range of the chosen ray count.
+MIN_SAMPLES, MAX_SAMPLES = 64, 4096
+#: Vertices per object in the pilots, and the pilots' rays per vertex.
+PILOT_VERTICES = 768
+PILOT_SAMPLES = 64
+PILOT_BOUNCE_SAMPLES = 64
 #: Order of the interreflection pilot (at most the bake's).
 BOUNCE_PILOT_LMAX = 4
-
 #: Rotations of the lighting about Z the pilot judges under (the artist will turn the HDRI).
 ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
 
 
 @dataclasses.dataclass
 class Choice:
-    """What one object gets, and why (each reason is one sentence for the report and the UI)."""
+    """What one object gets, and why: ``reasons`` maps a topic ('mode', 'samples',
+    'bounces') to its :class:`~prt_addon.reasons.Reason` list."""
 
     mode: str
     samples: int
     bounces: int | None  # None: automatic (while a bounce adds more than the threshold)
-    reasons: dict[str, str]
+    reasons: dict[str, list[Reason]]
     measures: dict[str, float]
+
+    def text(self, topic: str) -> str:
+        """The reasons of one topic in words."""
+        return texts(self.reasons.get(topic, []))
+
+
+@dataclasses.dataclass
+class Plan:
+    """The choices for a whole bake: one SH order for all objects, and one :class:`Choice` each."""
+
+    lmax: int
+    lmax_reason: list  # of Reason
+    choices: dict  # name -> Choice
 
 
 def relative_rms(difference: np.ndarray, reference: np.ndarray) -> float:
@@ -92,12 +133,147 @@ def _subset(lo: int, hi: int, count: int) -> np.ndarray:
 
 
 @dataclasses.dataclass
-class Plan:
-    """The choices for a whole bake: one SH order for all objects, and one :class:`Choice` each."""
+class _Pilot:
+    idx: np.ndarray  # the object's pilot vertices
+    lit_a: np.ndarray | None  # lit result of the first shadowed pilot (None: unshadowed)
+    lit_b: np.ndarray | None  # of the second, with twice the rays
+    best: np.ndarray  # best transfer estimate (all pilot rays together)
 
-    lmax: int
-    lmax_reason: str
-    choices: dict  # name -> Choice
+
+def _pilots(p, nrm, ranges, names, mode, top, lightings, *, occluded, threads, progress) -> dict:
+    """Two independent shadowed pilots (``PILOT_SAMPLES`` and twice that) per object."""
+    offset = transfer.default_offset(p)
+    pilots = {}
+    for k, name in enumerate(names):
+        lo, hi = ranges[name]
+        idx = _subset(lo, hi, PILOT_VERTICES)
+        if mode == "UNSHADOWED":
+            pilots[name] = _Pilot(idx, None, None, transfer.unshadowed_exact(nrm[idx], top))
+            continue
+        runs = []
+        for j, (count, seed) in enumerate(((PILOT_SAMPLES, 11), (2 * PILOT_SAMPLES, 12))):
+            part = (2 * k + j) / (2 * len(names)), (2 * k + j + 1) / (2 * len(names))
+            runs.append(
+                transfer.transfer_vectors(
+                    p[idx],
+                    nrm[idx],
+                    top,
+                    samples=count,
+                    occluded=occluded,
+                    offset=offset,
+                    seed=seed,
+                    threads=threads,
+                    progress=scaled(progress, *part),
+                )
+            )
+        ta, tb = runs
+        best = (ta.astype(np.float64) + 2.0 * tb) / 3.0  # the 3n rays together
+        pilots[name] = _Pilot(idx, _lit(ta, lightings), _lit(tb, lightings), best)
+    return pilots
+
+
+def _truncations(pilots: dict, lightings: np.ndarray, top: int):
+    """Per object, the lit pilot at each order and its relative change against order ``top``."""
+    truncated, truncation = {}, {}
+    for name, pilot in pilots.items():
+        truncated[name] = [
+            _lit(pilot.best[:, : sh.n_coeffs(order)], lightings[:, : sh.n_coeffs(order)])
+            for order in range(top + 1)
+        ]
+        full = truncated[name][top]
+        truncation[name] = [relative_rms(lit - full, full) for lit in truncated[name]]
+    return truncated, truncation
+
+
+def _choose_lmax(truncation: dict, lmax_range, share: float) -> tuple[int, list]:
+    """The smallest order whose truncation error fits ``share`` for every object."""
+    low, top = int(lmax_range[0]), int(lmax_range[1])
+    per_object = {
+        name: next((o for o in range(low, top + 1) if errors[o] <= share), top)
+        for name, errors in truncation.items()
+    }
+    chosen = max(per_object.values())
+    worst = max(per_object, key=lambda name: truncation[name][chosen])
+    reasons = [
+        Reason(
+            "lmax_pilot",
+            {
+                "lmax": chosen,
+                "error": truncation[worst][chosen],
+                "object": worst,
+                "top": top,
+                "budget": share,
+            },
+        )
+    ]
+    if chosen == top and truncation[worst][top - 1] > share:
+        reasons.append(Reason("lmax_top", {"top": top}))
+    return chosen, reasons
+
+
+def _bounce_shares(
+    p, nrm, triangles, albedo, pilots, candidates, lightings, lmax, *, intersect, threads, progress
+):
+    """Share of each candidate's irradiance the first bounce adds (one interreflection pilot
+    of the whole scene, at a low order: diffuse bounce light is smooth)."""
+    terms: list = []
+    bounce_lmax = min(lmax, BOUNCE_PILOT_LMAX)
+    kb = sh.n_coeffs(bounce_lmax)
+    transfer.interreflected_transfer(
+        p,
+        nrm,
+        triangles,
+        albedo,
+        bounce_lmax,
+        intersect=intersect,
+        samples=PILOT_BOUNCE_SAMPLES,
+        bounces=1,
+        offset=transfer.default_offset(p),
+        n_sets=4,
+        threads=threads,
+        bounce_terms=terms,
+        progress=progress,
+    )
+    shares = {}
+    for name in candidates:
+        idx = pilots[name].idx
+        direct = _lit(terms[0][idx], lightings[:, :kb])
+        first = _lit(terms[1][idx], lightings[:, :kb]) if len(terms) > 1 else np.zeros_like(direct)
+        shares[name] = relative_rms(first, direct)
+    return shares
+
+
+def decide_mode(effect: float, bounce: float | None, target: float) -> tuple[str, Reason]:
+    """The transfer method an object needs, from the measured shadow effect and bounce share."""
+    limit = UNSHADOWED_SHARE * target
+    if effect < limit:
+        return "UNSHADOWED", Reason("mode_unshadowed", {"effect": effect, "limit": limit})
+    threshold = BOUNCE_SHARE * target
+    values = {"effect": effect, "bounce": bounce, "threshold": threshold}
+    if bounce > threshold:
+        return "INTERREFLECTED", Reason("mode_interreflected", values)
+    return "SHADOWED", Reason("mode_shadowed", values)
+
+
+def decide_samples(noise: float, truncation: float, target: float) -> tuple[int, list, dict]:
+    """Rays per vertex whose noise fits the budget the truncation error leaves (quadrature).
+
+    ``noise`` is the relative noise measured at :data:`PILOT_SAMPLES` rays; noise is taken to
+    fall as ``n^-1/2``. Returns the count (a multiple of :data:`SAMPLE_STEP` in
+    ``[MIN_SAMPLES, MAX_SAMPLES]``), its reasons and measures.
+    """
+    share = target / math.sqrt(2.0)
+    budget = math.sqrt(max(target**2 - truncation**2, share**2 / 2.0))
+    needed = PILOT_SAMPLES * (noise / budget) ** 2
+    n = int(min(MAX_SAMPLES, max(MIN_SAMPLES, SAMPLE_STEP * math.ceil(needed / SAMPLE_STEP))))
+    expected = noise * math.sqrt(PILOT_SAMPLES / n)
+    reasons = [
+        Reason("samples_noise", {"noise": noise, "pilot": PILOT_SAMPLES, "samples": n, "expected": expected}),
+        Reason("samples_within_budget", {"budget": budget})
+        if expected <= budget * 1.001
+        else Reason("samples_at_most"),
+    ]
+    return n, reasons, {"noise_at_pilot": noise, "expected_noise": expected}
 
 
 def choose(
@@ -112,31 +288,14 @@ def choose(
     occluded,
     intersect,
     lmax: int | None = None,
-    target: float = 0.02,
-    bounce_threshold: float | None = None,
+    target: float = DEFAULT_TARGET,
     mode: str = "AUTO",
     samples: int | None = None,
-    lmax_range: tuple[int, int] = (2, 10),
-    min_samples: int = 64,
-    max_samples: int = 4096,
-    pilot_vertices: int = 768,
-    pilot_samples: int = 64,
-    pilot_bounce_samples: int = 64,
+    lmax_range: tuple[int, int] = LMAX_RANGE,
     threads: int | None = None,
+    progress=None,
 ) -> Plan:
-    """Choose lmax, and per object mode, samples and bounces.
-
-    The error budget: the lit result's truncation error (lmax) and its Monte Carlo noise
-    (samples) add in quadrature to at most ``target``; each gets ``target / sqrt(2)`` unless one
-    needs less. Both are measured on the pilot: two independent shadowed pilots of
-    ``pilot_samples`` and twice that many rays at the highest order of ``lmax_range``.
-
-    - lmax: the smallest order whose truncation of the pilot's lit result differs from the
-      highest order's by at most the budget (the largest over objects);
-    - samples: the noise at ``pilot_samples`` rays is the pilots' difference divided by
-      sqrt(1.5) (independent estimates with variance ~ 1/n); the count that brings it under the
-      rest of the budget, assuming noise ~ n^-1/2, rounded up to a multiple of
-      :data:`SAMPLE_STEP`.
+    """Choose lmax, and per object mode, samples and bounces (see the module docstring).
 
     Parameters
     ----------
@@ -158,19 +317,13 @@ def choose(
         A fixed order (None chooses it in ``lmax_range``).
     target : float
         Relative error target (RMS of the lit result), e.g. 0.02.
-    bounce_threshold : float, optional
-        Share of the irradiance a bounce must add to be baked; default ``target / 2``.
     mode : {'AUTO', 'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'}
         'AUTO' chooses the mode too; otherwise only what is left to choose is chosen.
     samples : int, optional
         Fixed rays per vertex; None chooses them.
-    min_samples, max_samples : int
-        Range of the chosen sample count.
-    pilot_vertices : int
-        Vertices per object in the pilot (evenly spread over its vertex order).
-    pilot_samples, pilot_bounce_samples : int
-        Rays per vertex of the shadowed pilots and of the interreflection pilot.
     threads : int, optional
+    progress : callable, optional
+        ``progress(done, total)`` over all pilots (raises ``Cancelled`` when cancelled).
 
     Returns
     -------
@@ -178,167 +331,108 @@ def choose(
     """
     if not 0.0 < target < 1.0:
         raise ValueError(f"the error target must be between 0 and 1, got {target!r}")
-    threshold = 0.5 * target if bounce_threshold is None else float(bounce_threshold)
+    names = list(names)
     p = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     top = int(lmax) if lmax is not None else int(lmax_range[1])
     lightings = _lightings(coeffs, top)
-    offset = transfer.default_offset(p)
     share = target / math.sqrt(2.0)
-
-    def shadowed(idx, n, seed):
-        return transfer.transfer_vectors(
-            p[idx], nrm[idx], top, samples=n, occluded=occluded, offset=offset, seed=seed, threads=threads
-        )
-
-    pilots = {}  # name -> (subset, lit pilot A, lit pilot B (2x rays), best transfer estimate)
-    for name in names:
-        lo, hi = ranges[name]
-        idx = _subset(lo, hi, pilot_vertices)
-        if mode == "UNSHADOWED":
-            t = transfer.unshadowed_exact(nrm[idx], top)
-            pilots[name] = (idx, None, None, t)
-            continue
-        ta = shadowed(idx, pilot_samples, seed=11)
-        tb = shadowed(idx, 2 * pilot_samples, seed=12)
-        best = (ta.astype(np.float64) + 2.0 * tb) / 3.0  # the 3n rays together
-        pilots[name] = (idx, _lit(ta, lightings), _lit(tb, lightings), best)
-
-    # lmax: truncation error of each object's lit pilot against the highest order.
-    truncation: dict[str, list[float]] = {}
-    truncated: dict[str, list[np.ndarray]] = {}  # lit pilot at each order
-    for name, (_, _, _, best) in pilots.items():
-        truncated[name] = [
-            _lit(best[:, : sh.n_coeffs(order)], lightings[:, : sh.n_coeffs(order)])
-            for order in range(top + 1)
-        ]
-        full = truncated[name][top]
-        truncation[name] = [relative_rms(lit - full, full) for lit in truncated[name]]
+    pilots = _pilots(
+        p,
+        nrm,
+        ranges,
+        names,
+        mode,
+        top,
+        lightings,
+        occluded=occluded,
+        threads=threads,
+        progress=scaled(progress, 0, 0.7),
+    )
+    truncated, truncation = _truncations(pilots, lightings, top)
     if lmax is not None:
-        chosen_lmax = int(lmax)
-        lmax_reason = "set by the user"
+        chosen_lmax, lmax_reason = int(lmax), [Reason("user")]
     else:
-        low = int(lmax_range[0])
-        per_object = {
-            name: next((o for o in range(low, top + 1) if errors[o] <= share), top)
-            for name, errors in truncation.items()
-        }
-        chosen_lmax = max(per_object.values())
-        worst = max(per_object, key=lambda name: truncation[name][chosen_lmax])
-        lmax_reason = (
-            f"lmax {chosen_lmax}: truncating the lit transfer there changes it by at most"
-            f" {100 * truncation[worst][chosen_lmax]:.2f}% ({worst}) against lmax {top}, within"
-            f" {100 * share:.2f}% (the target over sqrt 2)"
-        )
-        if chosen_lmax == top and truncation[worst][top - 1] > share:
-            lmax_reason += f"; lmax {top} is the highest considered"
-    k = sh.n_coeffs(chosen_lmax)
-    lit_k = lightings[:, :k]
+        chosen_lmax, lmax_reason = _choose_lmax(truncation, lmax_range, share)
+    lit_k = lightings[:, : sh.n_coeffs(chosen_lmax)]
 
     shadow_effect: dict[str, float] = {}
     noise: dict[str, float] = {}
-    for name, (idx, lit_a, lit_b, _) in pilots.items():
-        if lit_a is None:
+    for name, pilot in pilots.items():
+        if pilot.lit_a is None:
             continue
-        a = truncated[name][chosen_lmax]
-        unshadowed = _lit(transfer.unshadowed_exact(nrm[idx], chosen_lmax), lit_k)
-        shadow_effect[name] = relative_rms(a - unshadowed, unshadowed)
-        noise[name] = relative_rms(lit_b - lit_a, lit_b) / math.sqrt(1.5)
+        unshadowed = _lit(transfer.unshadowed_exact(nrm[pilot.idx], chosen_lmax), lit_k)
+        shadow_effect[name] = relative_rms(truncated[name][chosen_lmax] - unshadowed, unshadowed)
+        noise[name] = relative_rms(pilot.lit_b - pilot.lit_a, pilot.lit_b) / math.sqrt(1.5)
 
-    # One interreflection pilot for the whole scene, when any object may need bounces.
-    bounce_share: dict[str, float] = {}
-    candidates = [name for name in names if mode == "AUTO" and shadow_effect.get(name, 0.0) >= 0.25 * target]
+    candidates = [
+        n for n in names if mode == "AUTO" and shadow_effect.get(n, 0.0) >= UNSHADOWED_SHARE * target
+    ]
+    bounce_share = {}
     if candidates:
-        terms: list = []
-        # Diffuse bounce light is smooth: its share is judged at a low order (cheaper pilot).
-        bounce_lmax = min(chosen_lmax, BOUNCE_PILOT_LMAX)
-        kb = sh.n_coeffs(bounce_lmax)
-        transfer.interreflected_transfer(
+        bounce_share = _bounce_shares(
             p,
             nrm,
             triangles,
             albedo,
-            bounce_lmax,
+            pilots,
+            candidates,
+            lightings,
+            chosen_lmax,
             intersect=intersect,
-            samples=pilot_bounce_samples,
-            bounces=1,
-            offset=offset,
-            n_sets=4,
             threads=threads,
-            bounce_terms=terms,
+            progress=scaled(progress, 0.7, 1.0),
         )
-        for name in candidates:
-            idx = pilots[name][0]
-            direct = _lit(terms[0][idx], lightings[:, :kb])
-            first = _lit(terms[1][idx], lightings[:, :kb]) if len(terms) > 1 else np.zeros_like(direct)
-            bounce_share[name] = relative_rms(first, direct)
-
-    choices: dict[str, Choice] = {}
-    for name in names:
-        reasons: dict[str, str] = {}
-        measures: dict[str, float] = {"truncation_error": truncation[name][chosen_lmax]}
-        effect = shadow_effect.get(name)
-        if effect is not None:
-            measures["shadow_effect"] = effect
-        chosen = mode
-        if mode == "AUTO":
-            if effect < 0.25 * target:
-                chosen = "UNSHADOWED"
-                reasons["mode"] = (
-                    f"shadowing changes its lighting by {100 * effect:.2f}% (under {100 * 0.25 * target:.2f}%,"
-                    " a quarter of the target): convex with nothing near it, so the closed form suffices"
-                )
-            else:
-                bounce = bounce_share[name]
-                measures["bounce_share"] = bounce
-                if bounce > threshold:
-                    chosen = "INTERREFLECTED"
-                    reasons["mode"] = (
-                        f"shadowing changes its lighting by {100 * effect:.1f}% and the first bounce adds"
-                        f" {100 * bounce:.1f}% (over {100 * threshold:.1f}%)"
-                    )
-                else:
-                    chosen = "SHADOWED"
-                    reasons["mode"] = (
-                        f"shadowing changes its lighting by {100 * effect:.1f}%; the first bounce adds only"
-                        f" {100 * bounce:.2f}% (under {100 * threshold:.1f}%)"
-                    )
-        else:
-            reasons["mode"] = "set by the user"
-        if chosen == "UNSHADOWED":
-            n = 0
-            reasons["samples"] = "none: the closed form casts no rays"
-        elif samples is not None:
-            n = int(samples)
-            reasons["samples"] = "set by the user"
-        else:
-            budget = math.sqrt(max(target**2 - truncation[name][chosen_lmax] ** 2, share**2 / 2.0))
-            measured = noise[name]
-            measures["noise_at_pilot"] = measured
-            needed = pilot_samples * (measured / budget) ** 2
-            step = SAMPLE_STEP
-            n = int(min(max_samples, max(min_samples, step * math.ceil(needed / step))))
-            expected = measured * math.sqrt(pilot_samples / n)
-            measures["expected_noise"] = expected
-            reasons["samples"] = (
-                f"noise {100 * measured:.2f}% at {pilot_samples} rays (two independent pilots);"
-                f" {n} rays bring it to about {100 * expected:.2f}%"
-                + (
-                    f", within the {100 * budget:.2f}% left of the target"
-                    if expected <= budget * 1.001
-                    else ", the most allowed"
-                )
-            )
-        bounces = None if chosen == "INTERREFLECTED" else 0
-        if chosen == "INTERREFLECTED":
-            reasons["bounces"] = f"added while a bounce adds more than {100 * threshold:.1f}% of the light"
-        else:
-            reasons["bounces"] = "none"
-        choices[name] = Choice(chosen, n, bounces, reasons, measures)
+    choices = {
+        name: _choice(
+            mode,
+            samples,
+            target,
+            truncation=truncation[name][chosen_lmax],
+            effect=shadow_effect.get(name),
+            bounce=bounce_share.get(name),
+            noise=noise.get(name),
+        )
+        for name in names
+    }
     return Plan(chosen_lmax, lmax_reason, choices)
 
 
-def coarse_bounce_sources(points, triangles, ranges: dict, receivers, *, ratio: float = 8.0) -> list[dict]:
+def _choice(mode, samples, target, *, truncation, effect, bounce, noise) -> Choice:
+    """One object's :class:`Choice` from its measurements."""
+    reasons: dict[str, list[Reason]] = {}
+    measures: dict[str, float] = {"truncation_error": truncation}
+    if effect is not None:
+        measures["shadow_effect"] = effect
+    chosen = mode
+    if mode == "AUTO":
+        chosen, reason = decide_mode(effect, bounce, target)
+        reasons["mode"] = [reason]
+        if chosen != "UNSHADOWED":
+            measures["bounce_share"] = bounce
+    else:
+        reasons["mode"] = [Reason("user")]
+    if chosen == "UNSHADOWED":
+        n = 0
+        reasons["samples"] = [Reason("samples_closed_form")]
+    elif samples is not None:
+        n = int(samples)
+        reasons["samples"] = [Reason("user")]
+    else:
+        n, reasons["samples"], extra = decide_samples(noise, truncation, target)
+        measures.update(extra)
+    if chosen == "INTERREFLECTED":
+        reasons["bounces"] = [Reason("bounces_auto", {"threshold": BOUNCE_SHARE * target})]
+        bounces = None
+    else:
+        reasons["bounces"] = [Reason("bounces_none")]
+        bounces = 0
+    return Choice(chosen, n, bounces, reasons, measures)
+
+
+def coarse_bounce_sources(
+    points, triangles, ranges: dict, receivers, *, ratio: float = COARSE_SOURCE_RATIO
+) -> list[dict]:
     """Objects whose triangles near a receiver are much larger than the receiver's own.
 
     Interreflection gathers a bounce from the hit triangle's vertices, interpolated, so a coarse
@@ -412,8 +506,9 @@ def refinement_effect(
     fine_intersect,
     lmax: int = 2,
     samples: int = 64,
-    pilot_vertices: int = 768,
+    pilot_vertices: int = PILOT_VERTICES,
     threads: int | None = None,
+    progress=None,
 ) -> dict[str, float]:
     """How much splitting the bounce sources changes each receiver's lit result.
 
@@ -426,9 +521,8 @@ def refinement_effect(
     lightings = _lightings(coeffs, lmax)
     offset = transfer.default_offset(np.asarray(coarse[0]))
     lit = {}
-    for key, (points, normals, triangles, albedo), intersect in (
-        ("coarse", coarse, coarse_intersect),
-        ("fine", fine, fine_intersect),
+    for k, (key, (points, normals, triangles, albedo), intersect) in enumerate(
+        (("coarse", coarse, coarse_intersect), ("fine", fine, fine_intersect))
     ):
         total, _ = transfer.interreflected_transfer(
             points,
@@ -442,6 +536,7 @@ def refinement_effect(
             offset=offset,
             n_sets=4,
             threads=threads,
+            progress=scaled(progress, k / 2, (k + 1) / 2),
         )
         lit[key] = total
     effect = {}

@@ -28,6 +28,8 @@ __all__ = [
     "describe_backend",
     "occluded_reference",
     "intersect_reference",
+    "NoHits",
+    "RayCounter",
 ]
 
 #: Backend identifiers accepted by :func:`resolve_backend`.
@@ -300,3 +302,30 @@ def intersect_reference(
             j = int(np.argmin(np.where(hit, t, np.inf)))
             prim[i], bu[i], bv[i] = j, u[j], w[j]
     return prim, bu, bv
+
+
+class NoHits:
+    """Tracer stand-in for a scene without triangles: nothing is ever hit."""
+
+    n_triangles = 0
+
+    @staticmethod
+    def occluded(origins, directions):
+        return np.zeros(len(origins), dtype=bool)
+
+    @staticmethod
+    def intersect(origins, directions):
+        n = len(origins)
+        return np.full(n, -1, dtype=np.int64), np.zeros(n), np.zeros(n)
+
+
+class RayCounter:
+    """Wraps a ray query and counts the rays it was asked (``+=`` on an int under the GIL)."""
+
+    def __init__(self, query):
+        self.query = query
+        self.rays = 0
+
+    def __call__(self, origins, directions):
+        self.rays += len(origins)
+        return self.query(origins, directions)

@@ -33,6 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from . import blas, sh, windowing
+from .progress import report
 
 __all__ = [
     "MODES",
@@ -144,6 +145,26 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     )
 
 
+def _run_batches(run, tasks, threads, on_result) -> None:
+    """``run(task)`` for every task on a thread pool; ``on_result(task, result)`` in task order.
+
+    OpenBLAS's own threads would compete with ours for the cores, so it is held to one thread
+    while the pool runs. When ``on_result`` raises (a cancel, or Ctrl-C arriving in the main
+    thread), the tasks not yet started are dropped before the exception propagates.
+    """
+    workers = max(1, threads or os.cpu_count() or 1)
+    with (
+        blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
+        ThreadPoolExecutor(max_workers=workers) as pool,
+    ):
+        try:
+            for task, result in zip(tasks, pool.map(run, tasks), strict=True):
+                on_result(task, result)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+
+
 def hemisphere_fibonacci(n: int) -> np.ndarray:
     """``n`` near-uniform directions on the upper (+Z) hemisphere, ``(n, 3)`` float64."""
     if n < 1:
@@ -251,7 +272,9 @@ def transfer_vectors(
     seed : int
         Seed of the twists (the bake is deterministic for a given seed).
     progress : callable, optional
-        ``progress(done_vertices, total)``; returning True cancels (raises ``KeyboardInterrupt``).
+        ``progress(done_vertices, total)`` after each batch: a :class:`prt_addon.progress.Progress`
+        (which raises :class:`~prt_addon.progress.Cancelled` once cancelled) or a plain callable
+        (returning True cancels: :class:`~prt_addon.progress.Cancelled` is raised here).
     chunk : int
         Vertices per occlusion batch.
     threads : int, optional
@@ -296,18 +319,13 @@ def transfer_vectors(
         local_t[idx] = weight * ((visible * cosine[None, :]) @ basis)
         return len(idx)
 
-    workers = max(1, threads or os.cpu_count() or 1)
-    done = 0
-    # OpenBLAS's own threads would compete with ours for the cores: one BLAS thread while we run.
-    with (
-        blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
-        ThreadPoolExecutor(max_workers=workers) as pool,
-    ):
-        for count in pool.map(run, tasks):  # results arrive in order; progress after each batch
-            done += count
-            if progress is not None and progress(done, len(p)):
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise KeyboardInterrupt("bake cancelled")
+    done = [0]
+
+    def batch_done(_task, count):
+        done[0] += count
+        report(progress, done[0], len(p))
+
+    _run_batches(run, tasks, threads, batch_done)
     out = np.zeros_like(local_t)
     out[valid] = rotate_rows(local_t[valid], tuple(a[valid] for a in angles), lmax)
     return out.astype(dtype)
@@ -384,12 +402,45 @@ def interreflected_transfer(
     if bounces is not None and bounces < 0:
         raise ValueError(f"bounces must be non-negative or None, got {bounces}")
     smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
+    t0, operator = _gather(smp, tris, rho, intersect, threads, progress)
+    grey = bool(np.all(rho == rho[:, :1]))  # one channel suffices when no surface is coloured
+    total, energies = _bounce(
+        t0,
+        operator,
+        channels=1 if grey else 3,
+        bounces=bounces,
+        bounce_threshold=bounce_threshold,
+        max_bounces=max_bounces,
+        bounce_terms=bounce_terms,
+        progress=progress,
+    )
+    if grey:
+        total = np.repeat(total, 3, axis=2)
+    return total.astype(np.float32), energies
+
+
+@dataclasses.dataclass
+class _GatherOperator:
+    """The sparse gathering operator of the bounces: ``current[rows] += vals * previous[cols]``.
+
+    Entries are sorted by receiver (``rows``), merged per (receiver, source vertex);
+    ``row_starts`` are the first entry of each receiver's run.
+    """
+
+    rows: np.ndarray  # (E,) int64 receiver vertex
+    cols: np.ndarray  # (E,) int64 source vertex
+    vals: np.ndarray  # (E, 3) float64 weight per colour channel
+    row_starts: np.ndarray  # (R,) int64
+
+
+def _gather(smp: _Sampling, tris, rho, intersect, threads, progress):
+    """The one ray pass: shadowed transfer ``t0`` ``(P, n)`` and the gathering operator."""
     p, n, offset, sets, sets32 = smp.points, smp.normals, smp.offset, smp.sets, smp.sets32
-    bases, weight, tasks = smp.bases, smp.weight, smp.tasks
+    bases, weight = smp.bases, smp.weight
     a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
     face_normal = np.cross(b - a, c - a)
     rho_pi = rho / math.pi
-    t0 = np.zeros((len(p), sh.n_coeffs(lmax)))
+    t0 = np.zeros((len(p), bases.shape[2]))
 
     def run(task):
         k, idx = task
@@ -421,19 +472,15 @@ def interreflected_transfer(
         np.add.at(merged, inverse.reshape(-1), vals) if len(vals) else None
         return idx[key // len(p)], key % len(p), merged
 
-    workers = max(1, threads or os.cpu_count() or 1)
     records = []
-    done = 0
-    with (
-        blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
-        ThreadPoolExecutor(max_workers=workers) as pool,
-    ):
-        for task, record in zip(tasks, pool.map(run, tasks), strict=True):
-            records.append(record)
-            done += len(task[1])
-            if progress is not None and progress(done, len(p)):
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise KeyboardInterrupt("bake cancelled")
+    done = [0]
+
+    def batch_done(task, record):
+        records.append(record)
+        done[0] += len(task[1])
+        report(progress, done[0], len(p))
+
+    _run_batches(run, smp.tasks, threads, batch_done)
     rows = np.concatenate([r[0] for r in records]) if records else np.zeros(0, dtype=np.int64)
     cols = np.concatenate([r[1] for r in records]) if records else np.zeros(0, dtype=np.int64)
     vals = np.concatenate([r[2] for r in records]) if records else np.zeros((0, 3))
@@ -442,14 +489,20 @@ def interreflected_transfer(
         if len(rows)
         else np.zeros(0, dtype=np.int64)
     )
-    grey = bool(np.all(rho == rho[:, :1]))  # one channel suffices when no surface is coloured
+    return t0, _GatherOperator(rows, cols, vals, row_starts)
 
-    channels = 1 if grey else 3
+
+def _bounce(
+    t0, operator: _GatherOperator, *, channels, bounces, bounce_threshold, max_bounces, bounce_terms, progress
+):
+    """Apply the gathering operator bounce after bounce: ``(P, n, channels)`` float64 total
+    transfer and each bounce's energy relative to bounce 0 (see :func:`interreflected_transfer`)."""
+    rows, cols, row_starts = operator.rows, operator.cols, operator.row_starts
     total = np.repeat(t0[:, :, None], channels, axis=2)
     previous = total.astype(np.float32)
     if bounce_terms is not None:
         bounce_terms.append(previous)
-    vals32 = vals[:, :channels].astype(np.float32)
+    vals32 = operator.vals[:, :channels].astype(np.float32)
     base = float(np.linalg.norm(total)) or 1.0  # bounce 0 over the same channels
     gathered = base
     energies = [1.0]
@@ -466,6 +519,7 @@ def interreflected_transfer(
             if len(seg) == 0 or seg[0] != lo:
                 seg = np.concatenate([[lo], seg])
             current[rows[seg]] += np.add.reduceat(contrib, seg - lo, axis=0)
+        report(progress, len(t0), len(t0))  # between bounces: a cancel stops here too
         added = float(np.linalg.norm(current))
         energies.append(added / base)
         total += current
@@ -475,6 +529,4 @@ def interreflected_transfer(
         if bounces is None and added < bounce_threshold * gathered:
             break
         gathered = float(np.linalg.norm(total))
-    if grey:
-        total = np.repeat(total, 3, axis=2)
-    return total.astype(np.float32), energies
+    return total, energies

@@ -32,6 +32,13 @@ _GPU_INFO: dict[str, str] = {}
 
 
 def pytest_configure(config):
+    # One policy for Embree: the suite requires it (./dev setup installs it); only the tests about
+    # its absence simulate that, by blocking the module in a subprocess.
+    from prt_addon import raytrace
+
+    status = raytrace.embree_status()
+    if not status.available:
+        raise pytest.UsageError(f"the test suite needs embreex (./dev setup installs it): {status.error}")
     config.addinivalue_line("markers", "gpu: needs a GPU context (run on every backend)")
     config.addinivalue_line("markers", "slow: takes more than a few seconds (still run by ./dev test)")
 

@@ -6,8 +6,6 @@ from helpers import box_on_floor
 
 from prt_addon import auto, raytrace, transfer
 
-pytestmark = pytest.mark.skipif(not raytrace.embree_status().available, reason="embreex not installed")
-
 
 def sphere(n=400, centre=(0.0, 0.0, 0.0), radius=0.5):
     i = np.arange(n) + 0.5
@@ -67,7 +65,7 @@ class Scene:
 def test_an_isolated_convex_object_is_baked_unshadowed():
     choice = Scene(sphere(centre=(0, 0, 5)), floor=False).choose().choices["object"]
     assert choice.mode == "UNSHADOWED" and choice.samples == 0
-    assert choice.measures["shadow_effect"] < 0.005 and "convex" in choice.reasons["mode"]
+    assert choice.measures["shadow_effect"] < 0.005 and "convex" in choice.text("mode")
 
 
 @pytest.mark.parametrize("albedo, expected", [(0.9, "INTERREFLECTED"), (0.0, "SHADOWED")])
@@ -116,7 +114,7 @@ def test_lmax_follows_the_lighting():
     sunny = scene.choose(sky_coeffs(sun=2000.0), mode="SHADOWED", samples=256)
     assert smooth.lmax < sunny.lmax
     assert smooth.choices["object"].measures["truncation_error"] <= 0.02 / np.sqrt(2)
-    assert smooth.lmax_reason.startswith(f"lmax {smooth.lmax}:")
+    assert smooth.lmax_reason[0].text().startswith(f"lmax {smooth.lmax}:")
 
 
 def test_bad_target_is_a_clear_error():

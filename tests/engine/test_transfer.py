@@ -7,8 +7,7 @@ import pytest
 from helpers import box_on_floor
 
 from prt_addon import raytrace, sh, transfer, windowing
-
-embree = pytest.mark.skipif(not raytrace.embree_status().available, reason="embreex not installed")
+from prt_addon.progress import Cancelled
 
 
 def relative_l2(a, b):
@@ -59,7 +58,6 @@ def quarter_sphere_reference(lmax):
     return (zz * w) @ sh.evaluate_basis(d, lmax)
 
 
-@embree
 def test_shadowed_transfer_behind_a_wall_matches_quadrature():
     vertices, triangles = wall_scene()
     occluder = raytrace.EmbreeOccluder(vertices, triangles)
@@ -71,7 +69,6 @@ def test_shadowed_transfer_behind_a_wall_matches_quadrature():
     assert relative_l2(t[0], reference) < 0.02
 
 
-@embree
 def test_embree_and_brute_force_occlusion_give_the_same_transfer():
     rng = np.random.default_rng(4)
     vertices = rng.uniform(-1, 1, size=(30, 3))
@@ -90,7 +87,6 @@ def test_embree_and_brute_force_occlusion_give_the_same_transfer():
     np.testing.assert_allclose(fast, slow, atol=1e-3 * np.abs(slow).max())
 
 
-@embree
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
 def test_transfer_is_the_same_at_tiny_and_huge_scales(scale):
     """A box on a floor: transfer is scale invariant, so the bake must be too (offset scales)."""
@@ -133,7 +129,7 @@ def test_bad_normals_give_zero_transfer_not_nan():
 
 def test_cancel_and_bad_arguments():
     normals = windowing.fibonacci_sphere(50)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(Cancelled):
         transfer.transfer_vectors(
             normals, normals, 2, samples=16, mode="UNSHADOWED", progress=lambda done, total: True, chunk=8
         )
@@ -185,7 +181,6 @@ def interreflection_reference(points, normals, triangles, albedo, t0, sets, assi
     return total
 
 
-@embree
 def test_interreflection_matches_the_loop_reference():
     vertices, triangles, normals = box_on_floor()
     albedo = np.tile([0.8, 0.5, 0.2], (len(triangles), 1))
@@ -218,7 +213,6 @@ def test_interreflection_matches_the_loop_reference():
     assert np.abs(result[:, :, 0] - t0).sum() > 3 * np.abs(result[:, :, 2] - t0).sum()
 
 
-@embree
 def test_automatic_bounces_stop_when_a_bounce_adds_little():
     vertices, triangles, normals = box_on_floor()
     occ = raytrace.EmbreeOccluder(vertices, triangles)

@@ -7,15 +7,13 @@ import sys
 
 import pytest
 
-from prt_addon import raytrace
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+sys.path.insert(
+    0,
+    os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks"),
+)
 import hard_cases  # noqa: E402
 
-pytestmark = [
-    pytest.mark.skipif(not raytrace.embree_status().available, reason="embreex not installed"),
-    pytest.mark.slow,
-]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

@@ -34,6 +34,7 @@ def relative_rms(estimate, reference):
     return float(np.sqrt(((estimate - reference) ** 2).sum() / (reference**2).sum()))
 
 
+@pytest.mark.slow
 def test_irradiance_against_brute_force_for_every_hdri(hdris, normals, capsys):
     rows = []
     for name, image in hdris.items():

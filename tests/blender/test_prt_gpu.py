@@ -40,7 +40,7 @@ def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
     red = scenes.principled(bpy, "Red", (0.9, 0.1, 0.05))
     bpy.data.objects[plane].data.materials[0] = red
     api.bake([monkey, plane], mode="INTERREFLECTED", lmax=3, samples=64)
-    assert bpy.data.objects[monkey].prt.baked_colored
+    assert api.read_bake(monkey)["values"].ndim == 3  # per colour channel
     for name in (monkey, plane):
         cpu = api.relight(name, rotation=0.4)
         np.testing.assert_allclose(api.gpu_relight(name, rotation=0.4), cpu, rtol=0, atol=1e-5 * cpu.max())
@@ -87,9 +87,9 @@ def test_prt_shaders_are_built_on_first_draw(addon, api, baked_scene):
     shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
     monkey, _ = baked_scene
     api.bake([monkey], mode="SHADOWED", lmax=5, samples=16)  # a variant no other test draws
-    assert "prt_l5_c1" not in shaders.cached_names()  # baking compiles nothing
+    assert "prt_sh_vector_l5_c1" not in shaders.cached_names()  # baking compiles nothing
     api.render(width=16, height=16)
-    assert "prt_l5_c1" in shaders.cached_names()
+    assert "prt_sh_vector_l5_c1" in shaders.cached_names()
 
 
 def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene):
@@ -111,7 +111,7 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
             for _ in range(1000):  # a thousand redraws: nothing is rebuilt, nothing accumulates
                 viewport.draw_scene(bpy.context, view_projection, rotation=0.01)
             assert {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()} == first
-            assert shaders.cached_names() == compiled and "prt_l2_c1" in compiled
+            assert shaders.cached_names() == compiled and "prt_sh_vector_l2_c1" in compiled
             api.bake([monkey], mode="SHADOWED", lmax=3, samples=16)  # a re-bake rebuilds that object only
             viewport.draw_scene(bpy.context, view_projection)
             assert (

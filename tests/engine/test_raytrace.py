@@ -5,8 +5,6 @@ import pytest
 
 from prt_addon import raytrace
 
-pytestmark = pytest.mark.skipif(not raytrace.embree_status().available, reason="embreex not installed")
-
 
 def height_field(n=8, scale=1.0):
     """An n x n grid of quads (2 triangles each) over [0, 1]^2 with a bumpy height, scaled."""

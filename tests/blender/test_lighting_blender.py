@@ -16,7 +16,7 @@ from prt_addon import envmap, sh
 
 @pytest.fixture
 def environment(addon):
-    return importlib.import_module(addon.__name__ + ".environment")
+    return importlib.import_module(addon.__name__ + ".bridge.world")
 
 
 def test_blender_written_hdr_reads_back_as_blender_reads_it(empty_scene, tmp_path):

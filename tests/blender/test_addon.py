@@ -29,7 +29,7 @@ def our_classes():
 def test_operators_and_settings_exist(empty_scene, addon):
     for name in OPERATORS:
         op = getattr(bpy.ops.prt, name)
-        assert op.poll() in (True, False)
+        assert op.poll() is True, f"prt.{name} refuses to run in an empty scene in Object Mode"
         rna = op.get_rna_type()
         assert rna.description, f"prt.{name} has no tooltip"
     assert isinstance(empty_scene.prt.ray_backend, str)
@@ -46,11 +46,15 @@ def test_register_unregister_twice_leaves_nothing(addon):
         assert not hasattr(bpy.types.Scene, "prt")
         assert not hasattr(bpy.types.Object, "prt")
         assert our_handlers(module) == []
-        assert not hasattr(bpy.ops.prt, "system_info") or "system_info" not in dir(bpy.ops.prt)
+        for name in OPERATORS:
+            assert name not in dir(bpy.ops.prt)
+            with pytest.raises(KeyError):
+                getattr(bpy.ops.prt, name).get_rna_type()
         blender_session.enable(module)
         assert our_classes() != []
         assert sorted(our_handlers(module)) == [
             "depsgraph_update_post:_forget_status",
+            "load_post:_clear_caches",
             "load_post:_forget_status",
             "load_post:_restore_draw_handler",
             "load_pre:_free_gpu_resources",

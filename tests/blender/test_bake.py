@@ -17,8 +17,25 @@ def api(addon):
 
 
 @pytest.fixture
-def baking(addon):
-    return importlib.import_module(addon.__name__ + ".baking")
+def bridge(addon):
+    """The add-on's bridge modules: ``bridge.job``, ``bridge.storage``."""
+    return importlib.import_module(addon.__name__ + ".bridge")
+
+
+@pytest.fixture
+def storage(addon):
+    return importlib.import_module(addon.__name__ + ".bridge.storage")
+
+
+@pytest.fixture
+def job_module(addon):
+    return importlib.import_module(addon.__name__ + ".bridge.job")
+
+
+def record(obj):
+    """The object's bake record (bridge/storage.py)."""
+    storage = importlib.import_module(obj.prt.__module__.rsplit(".", 1)[0] + ".bridge.storage")
+    return storage.read_record(obj)
 
 
 @pytest.fixture
@@ -43,9 +60,10 @@ def test_shadowed_bake_writes_attributes_and_relights(api, small_scene):
     assert attributes(obj) == ["prt_T0", "prt_T1"]  # 25 coefficients in two FLOAT4X4
     assert obj.data.attributes["prt_T0"].data_type == "FLOAT4X4"
     assert obj.data.attributes["prt_T0"].domain == "POINT"
-    assert obj.prt.is_baked and obj.prt.baked_mode == "SHADOWED" and obj.prt.baked_lmax == 4
-    baking = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".baking")
-    assert baking.transfer_bytes(obj) == len(obj.data.vertices) * 2 * 16 * 4  # two FLOAT4X4 per vertex
+    assert obj.prt.is_baked and record(obj).method == "SHADOWED" and record(obj).lmax == 4
+    storage = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.storage")
+    assert storage.transfer_bytes(obj) == len(obj.data.vertices) * 2 * 16 * 4  # two FLOAT4X4 per vertex
+    assert report["objects"][monkey]["bytes"] == storage.transfer_bytes(obj)
     assert api.bake_status(monkey)[0] == "BAKED"
     radiance = api.relight(monkey)
     assert radiance.shape == (len(obj.data.vertices), 3) and radiance.dtype == np.float32
@@ -59,7 +77,7 @@ def test_automatic_lmax_follows_the_world(api, small_scene):
     assert 2 <= report["lmax"] <= 10 and report["rays"] == 0
 
 
-def test_contact_shadow_on_the_plane(api, small_scene, baking):
+def test_contact_shadow_on_the_plane(api, small_scene):
     monkey, plane = small_scene
     api.bake([plane], mode="SHADOWED", lmax=2, samples=256)
     obj = bpy.data.objects[plane]
@@ -123,30 +141,34 @@ def test_linked_duplicates_keep_their_own_transfer(api, small_scene):
     assert attributes(original.data) == []
 
 
-def test_cancel_and_failure_leave_every_mesh_as_it_was(api, small_scene, baking, monkeypatch):
+def test_cancel_and_failure_leave_every_mesh_as_it_was(addon, api, small_scene, job_module, monkeypatch):
     monkey, plane = small_scene
     api.bake([plane], mode="SHADOWED", lmax=2, samples=32)
     plane_before = np.empty(len(bpy.data.objects[plane].data.vertices) * 16, dtype=np.float32)
     bpy.data.objects[plane].data.attributes["prt_T0"].data.foreach_get("value", plane_before)
-    job = baking.BakeJob(
+    job = job_module.BakeJob(
         bpy.context, [monkey, plane], mode="SHADOWED", lmax=4, samples=64, bounces=0, backend="AUTO"
     )
     job.cancel()
     job.run()
-    with pytest.raises(KeyboardInterrupt, match="nothing was changed"):
+    with pytest.raises(job_module.Cancelled, match="nothing was changed"):
         job.finish(bpy.context)
     assert attributes(bpy.data.objects[monkey]) == [] and not bpy.data.objects[monkey].prt.is_baked
     after = np.empty_like(plane_before)
     bpy.data.objects[plane].data.attributes["prt_T0"].data.foreach_get("value", after)
     np.testing.assert_array_equal(after, plane_before)
-    assert bpy.data.objects[plane].prt.baked_lmax == 2
+    assert record(bpy.data.objects[plane]).lmax == 2
 
     def broken(*args, **kwargs):
         raise MemoryError("simulated")
 
-    monkeypatch.setattr(baking.transfer, "transfer_vectors", broken)
-    with pytest.raises(RuntimeError, match="bake failed, nothing was changed: MemoryError: simulated"):
+    engine_transfer = importlib.import_module(addon.__name__ + ".prt_addon.transfer")
+    monkeypatch.setattr(engine_transfer, "transfer_vectors", broken)
+    with pytest.raises(
+        RuntimeError, match="bake failed, nothing was changed: MemoryError: simulated"
+    ) as failed:
         api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    assert isinstance(failed.value.__cause__, MemoryError)  # the traceback of the cause is kept
     assert attributes(bpy.data.objects[monkey]) == []
 
 
@@ -253,7 +275,12 @@ def test_hard_meshes_never_get_nan(api, empty_scene):
     # an inside-out closed cube next to it
     bpy.ops.mesh.primitive_cube_add(location=(0, 3, 0))
     cube = bpy.context.object
-    cube.data.flip_normals() if hasattr(cube.data, "flip_normals") else None
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.mesh.flip_normals()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    outward = [p.normal.dot(p.center) for p in cube.data.polygons]  # the cube is centred on its origin
+    assert max(outward) < 0  # really inside out
     for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
         api.bake(["Hard", cube.name], mode=mode, lmax=2, samples=32)
         for name in ("Hard", cube.name):
@@ -296,7 +323,7 @@ def test_interreflection_bleeds_colour(api, small_scene):
     bpy.data.objects[plane].data.materials.append(red)
     report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=128)
     obj = bpy.data.objects[monkey]
-    assert obj.prt.baked_colored and attributes(obj) == ["prt_B0", "prt_G0", "prt_R0"]
+    assert record(obj).channels == 3 and attributes(obj) == ["prt_B0", "prt_G0", "prt_R0"]
     assert report["objects"][monkey]["bounces"] >= 1
     shadowed = api.bake([monkey], mode="SHADOWED", lmax=2, samples=128) and api.relight(monkey)
     api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=128)
@@ -326,7 +353,7 @@ def test_grey_interreflection_is_stored_as_scalar(api, small_scene):
     monkey, _ = small_scene
     report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=64)
     obj = bpy.data.objects[monkey]
-    assert not obj.prt.baked_colored and attributes(obj) == ["prt_T0"]
+    assert record(obj).channels == 1 and attributes(obj) == ["prt_T0"]
     assert report["objects"][monkey]["bounces"] >= 1 and report["objects"][monkey]["bounce_energy"][1] > 0.01
 
 
@@ -352,18 +379,18 @@ def test_textured_base_color_is_reported(api, small_scene):
     bpy.data.objects[plane].data.materials[0] = material
     report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32)
     assert any("Base Color is textured; using its viewport display colour" in w for w in report["warnings"])
-    assert bpy.data.objects[monkey].prt.baked_colored  # the plane's display colour is not grey
+    assert record(bpy.data.objects[monkey]).channels == 3  # the plane's display colour is not grey
 
 
 def test_background_bake_prints_progress(api, small_scene, capfd):
     monkey, _ = small_scene
     api.bake([monkey], mode="SHADOWED", lmax=2, samples=32)
     out = capfd.readouterr().out
-    assert "PRT: baking 1 object(s), shadowed, lmax 2, 32 samples" in out
-    assert "PRT bake: 100%" in out
+    assert "Baking 1 object(s), shadowed, lmax 2, 32 samples" in out
+    assert "Bake: baking 100%" in out
 
 
-def test_a_job_cancelled_from_another_thread_changes_nothing(small_scene, baking):
+def test_a_job_cancelled_from_another_thread_changes_nothing(small_scene, job_module):
     """What the modal operator does: run in a worker thread, Esc calls cancel()."""
     import threading
     import time
@@ -372,20 +399,21 @@ def test_a_job_cancelled_from_another_thread_changes_nothing(small_scene, baking
     bpy.data.objects[monkey].modifiers.new(
         "Subdivision", "SUBSURF"
     ).levels = 2  # 7,958 vertices: many batches
-    job = baking.BakeJob(
+    job = job_module.BakeJob(
         bpy.context, [monkey], mode="SHADOWED", lmax=4, samples=2048, bounces=0, backend="EMBREE"
     )
-    assert job.status_line() == "PRT bake: starting (Esc to cancel)"
+    assert job.status_line() == "Bake: choosing settings 0% (Esc to cancel)"
     worker = threading.Thread(target=job.run)
     worker.start()
     deadline = time.time() + 30
-    while job.done == 0 and time.time() < deadline:
+    while not (job.progress.phase == "compute" and job.progress.fraction > 0) and time.time() < deadline:
         time.sleep(0.005)
     line = job.status_line()
     job.cancel()
     worker.join(60)
-    assert line.startswith("PRT bake: ") and "left (Esc to cancel)" in line
-    with pytest.raises(KeyboardInterrupt):
+    assert line.startswith("Bake: baking ") and "left (Esc to cancel)" in line
+    assert job.progress.fraction < 1.0  # stopped part-way, not after the last batch
+    with pytest.raises(job_module.Cancelled):
         job.finish(bpy.context)
     assert attributes(bpy.data.objects[monkey]) == [] and not bpy.data.objects[monkey].prt.is_baked
 
@@ -424,10 +452,10 @@ def test_auto_backend_follows_the_preferences(addon, small_scene):
     try:
         prefs.default_backend = "BVH"
         assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
-        assert bpy.data.objects[monkey].prt.baked_backend == "BVH"
+        assert record(bpy.data.objects[monkey]).backend == "BVH"
         settings.ray_backend = "EMBREE"  # an explicit scene choice wins
         assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
-        assert bpy.data.objects[monkey].prt.baked_backend == "EMBREE"
+        assert record(bpy.data.objects[monkey]).backend == "EMBREE"
     finally:
         prefs.default_backend = "AUTO"
 
@@ -445,8 +473,9 @@ def test_auto_bake_chooses_per_object_and_says_why(api, small_scene):
     for name, entry in entries.items():
         assert set(entry["reasons"]) == {"mode", "samples", "bounces"}, name
         assert "shadow_effect" in entry["measures"]
-        obj = bpy.data.objects[name]
-        assert obj.prt.baked_mode == entry["mode"] and obj.prt.bake_reasons.startswith("mode: ")
+        stored = record(bpy.data.objects[name])
+        assert stored.method == entry["mode"] and set(stored.reasons) == {"mode", "samples", "bounces"}
+        assert [r["code"] for r in stored.reasons["mode"]] == [f"mode_{entry['mode'].lower()}"]
     assert api.bake_status(monkey)[0] == "BAKED"
     assert np.isfinite(api.relight(ball)).all()
 
@@ -459,7 +488,7 @@ def test_operator_default_is_auto(small_scene):
     bpy.data.objects[monkey].select_set(True)
     settings.bake_target = 0.08  # a loose target keeps the test fast
     assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
-    assert bpy.data.objects[monkey].prt.bake_reasons
+    assert record(bpy.data.objects[monkey]).reasons["mode"]
 
 
 def test_coarse_bounce_sources_are_reported(api, empty_scene):

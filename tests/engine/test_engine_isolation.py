@@ -58,7 +58,7 @@ def test_engine_source_has_no_blender_imports():
     pattern = re.compile(r"^\s*(import|from)\s+(bpy|gpu|mathutils|bmesh)\b", re.M)
     offenders = [
         str(p)
-        for p in pathlib.Path(__file__).parents[1].joinpath("prt_addon").rglob("*.py")
+        for p in pathlib.Path(__file__).parents[2].joinpath("prt_addon").rglob("*.py")
         if pattern.search(p.read_text())
     ]
     assert offenders == []

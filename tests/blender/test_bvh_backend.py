@@ -8,12 +8,10 @@ from helpers import box_on_floor
 
 from prt_addon import raytrace, transfer
 
-embree = pytest.mark.skipif(not raytrace.embree_status().available, reason="embreex not installed")
-
 
 @pytest.fixture
 def bvh(addon):
-    return importlib.import_module(addon.__name__ + ".bvh")
+    return importlib.import_module(addon.__name__ + ".bridge.bvh")
 
 
 def test_bvh_occlusion_matches_brute_force(bvh):
@@ -32,7 +30,6 @@ def test_bvh_occlusion_matches_brute_force(bvh):
     )
 
 
-@embree
 def test_bvh_and_embree_give_the_same_transfer(bvh):
     vertices, triangles, _ = box_on_floor()
     rng = np.random.default_rng(8)

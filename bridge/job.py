@@ -1,0 +1,211 @@
+"""A bake job: prepare (main thread), run (any thread, no Blender data), finish (main thread).
+
+:class:`BakeJob` reads the scene and the World into arrays when it is made, runs
+:func:`prt_addon.pipeline.run` in :meth:`~BakeJob.run` (the modal operator calls it from a worker
+thread; scripts call it directly), and stores the results in :meth:`~BakeJob.finish`. Nothing is
+written before every object's transfer is computed, so a cancelled or failed bake leaves every
+mesh as it was. ``cancel()`` may be called from any thread (Esc in the UI); a real Ctrl-C in
+``blender -b`` is not a cancel: it propagates from :meth:`~BakeJob.run` and stops the script.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from ..prt_addon import auto, methods, pipeline, raytrace
+from ..prt_addon.progress import Cancelled, Progress
+from ..prt_addon.reasons import texts, to_dicts
+from . import scene as bridge_scene
+from . import storage, world
+
+__all__ = ["BakeJob", "Cancelled", "make_tracer"]
+
+
+def make_tracer(backend: str):
+    """``make_tracer(points, triangles)`` for a resolved backend ('EMBREE' or 'BVH')."""
+    if backend == "EMBREE":
+        return raytrace.EmbreeOccluder
+    from .bvh import BVHOccluder
+
+    return BVHOccluder
+
+
+def _objects(objects) -> list[str]:
+    names = []
+    for item in objects:
+        obj = bpy.data.objects.get(item) if isinstance(item, str) else item
+        if obj is None:
+            raise ValueError(f"no object named {item!r}")
+        if obj.type != "MESH":
+            raise ValueError(
+                f"object {obj.name!r} is a {obj.type.lower()}, not a mesh; only meshes can be baked"
+            )
+        if not obj.visible_get():
+            raise ValueError(f"object {obj.name!r} is hidden; show it to bake it")
+        if obj.name not in names:
+            names.append(obj.name)
+    if not names:
+        raise ValueError("no objects to bake")
+    return names
+
+
+def _bounces(mode: str, bounces) -> int | None:
+    """The request's bounce count: 0 with an interreflecting or automatic mode is automatic."""
+    if bounces is None or int(bounces) < 0:
+        raise ValueError(f"bounces must be 0 (automatic for interreflection) or more, got {bounces!r}")
+    interreflects = mode == pipeline.AUTO or (mode in methods.names() and methods.get(mode).interreflects)
+    if int(bounces) > 0 and not interreflects:
+        raise ValueError("bounces > 0 needs mode='INTERREFLECTED' (or 'AUTO')")
+    return None if interreflects and int(bounces) == 0 else int(bounces)
+
+
+class BakeJob:
+    """One bake of several objects (see the module docstring)."""
+
+    def __init__(
+        self,
+        context,
+        objects,
+        *,
+        mode,
+        lmax,
+        samples,
+        bounces,
+        backend,
+        threads=None,
+        print_progress=False,
+        target=auto.DEFAULT_TARGET,
+        refine="AUTO",
+    ):
+        names = _objects(objects)
+        self.backend = raytrace.resolve_backend(backend)
+        environment = world.find(context.scene)
+        image = None
+        if environment is not None and environment.image is not None:
+            image = world.image_array(environment.image)[1]
+        self.request = pipeline.Request(
+            names,
+            method=mode,
+            lmax=None if lmax is None else int(lmax),
+            samples=None if samples is None else int(samples),
+            bounces=_bounces(mode, bounces),
+            target=float(target),
+            refine=refine,
+            threads=1 if self.backend == "BVH" else threads,
+            environment=image,
+            environment_name=environment.image.name if image is not None else "",
+        )
+        self.depsgraph = context.evaluated_depsgraph_get()
+        self.scene = bridge_scene.gather(self.depsgraph, include=set(names))
+        empty = [name for name in names if name not in self.scene.ranges]
+        if empty:
+            raise ValueError(f"object {empty[0]!r} has no vertices to bake")
+        self.progress = Progress(self._printer() if print_progress else None)
+        self.outcome = None
+        self.error = None
+        self.cancelled = False
+
+    # -- what the operator and the API show --------------------------------------------------
+    @property
+    def names(self) -> list[str]:
+        return self.request.names
+
+    def cancel(self) -> None:
+        self.progress.cancel()
+
+    def status_line(self) -> str:
+        return self.progress.status_line()
+
+    def _printer(self):
+        printed = {"key": None}
+
+        def show(progress):
+            key = (progress.phase, int(10 * progress.fraction))
+            if key != printed["key"]:
+                printed["key"] = key
+                print(progress.status_line(), flush=True)
+
+        return show
+
+    # -- the three steps ---------------------------------------------------------------------
+    def run(self) -> None:
+        """The expensive part (engine only; safe in a worker thread). Sets ``outcome``, or
+        ``cancelled``, or ``error`` (the exception, with its traceback)."""
+        try:
+            self.outcome = pipeline.run(self.scene, self.request, make_tracer(self.backend), self.progress)
+        except Cancelled:
+            self.cancelled = True
+        except Exception as exc:  # reported to the user by finish(), which re-raises from it
+            self.error = exc
+
+    def finish(self, context) -> dict:
+        """Store the results (main thread) and return the report.
+
+        Raises
+        ------
+        Cancelled
+            When the bake was cancelled (nothing was changed).
+        RuntimeError
+            When it failed (nothing was changed), chained to the original exception.
+        """
+        if self.cancelled:
+            raise Cancelled("bake cancelled; nothing was changed")
+        if self.error is not None:
+            raise RuntimeError(
+                f"bake failed, nothing was changed: {type(self.error).__name__}: {self.error}"
+            ) from (self.error)
+        outcome = self.outcome
+        lmax_reason = texts(outcome.plan.lmax_reason)
+        reasons_by_name = {
+            name: group.reasons.get(name, {}) for group in outcome.plan.groups for name in group.names
+        }
+        objects = {}
+        for name, result in outcome.results.items():
+            reasons = reasons_by_name.get(name, {})
+            where = storage.write(
+                bpy.data.objects[name],
+                self.depsgraph,
+                outcome.encoded[name],
+                {
+                    "method": result.method,
+                    "lmax": result.lmax,
+                    "samples": result.samples,
+                    "bounces": result.bounces,
+                    "backend": self.backend,
+                    "geometry_hash": self.scene.object_fingerprint(name),
+                    "scene_hash": self.scene.fingerprint,
+                    "lmax_reason": [r.to_dict() for r in outcome.plan.lmax_reason],
+                    "reasons": to_dicts(reasons),
+                },
+            )
+            choice = outcome.plan.choices.get(name) if outcome.plan.choices else None
+            objects[name] = {
+                "mode": result.method,
+                "lmax": result.lmax,
+                "samples": result.samples,
+                "bounces": result.bounces,
+                "bounce_energy": [round(e, 6) for e in result.bounce_energy],
+                "vertices": len(result.values),
+                "storage": where,
+                "rays": result.rays,
+                "bytes": outcome.encoded[name].nbytes,
+                "lmax_reason": lmax_reason,
+                "reasons": {topic: texts(items) for topic, items in reasons.items()},
+                "measures": dict(choice.measures) if choice else {},
+            }
+        rays = sum(r.rays for r in outcome.results.values())
+        return {
+            "objects": objects,
+            "mode": self.request.method,
+            "lmax": outcome.plan.lmax,
+            "lmax_reason": lmax_reason,
+            "samples": self.request.samples if self.request.samples is not None else "AUTO",
+            "target": self.request.target,
+            "backend": self.backend,
+            "time_s": round(outcome.seconds, 4),
+            "pilot_s": round(outcome.pilot_seconds, 4),
+            "rays": rays,
+            "rays_per_second": rays / outcome.seconds if outcome.seconds > 0 and rays else 0.0,
+            "warnings": list(self.scene.warnings) + [w.text() for w in outcome.warnings],
+            "notes": [n.text() for n in outcome.notes],
+        }

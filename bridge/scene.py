@@ -1,0 +1,179 @@
+"""The evaluated scene as arrays (:class:`prt_addon.scene.SceneArrays`) and mesh arrays for
+drawing. Main thread only; nothing here is kept between calls.
+
+Occluders are every mesh object visible in the view layer and enabled for rendering (as Cycles
+sees the scene), evaluated (modifiers, geometry nodes, instances), in world space, plus the
+objects a bake names even when they are render-disabled.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..prt_addon.scene import SceneArrays, digest
+from . import materials
+
+__all__ = ["gather", "mesh_arrays", "preview_meshes", "PreviewMesh"]
+
+
+def mesh_arrays(obj_eval, warnings: list | None = None):
+    """Local-space vertices, vertex normals, triangles and per-triangle albedo of an evaluated
+    object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)`` float64."""
+    mesh = obj_eval.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        n_verts, n_tris = len(mesh.vertices), len(mesh.loop_triangles)
+        co = np.empty(n_verts * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        normals = np.empty(n_verts * 3, dtype=np.float64)
+        mesh.vertex_normals.foreach_get("vector", normals)
+        tris = np.empty(n_tris * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tris)
+        albedo = materials.triangle_albedo(obj_eval, mesh, warnings)
+        return co.reshape(-1, 3), normals.reshape(-1, 3), tris.reshape(-1, 3), albedo
+    finally:
+        obj_eval.to_mesh_clear()
+
+
+def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
+    linear = m[:3, :3]
+    normal_matrix = np.linalg.inv(linear).T if abs(np.linalg.det(linear)) > 1e-300 else np.zeros((3, 3))
+    wn = normals @ normal_matrix.T
+    lengths = np.linalg.norm(wn, axis=1, keepdims=True)
+    return np.where(lengths > 0, wn / np.where(lengths > 0, lengths, 1.0), 0.0)
+
+
+def _instances(depsgraph, include: set, warnings: list):
+    """Per drawn mesh instance: world points, normals, triangles (local indexing), albedo, the
+    original object's name, whether it is an instance and whether it renders."""
+    cache: dict = {}
+    for inst in depsgraph.object_instances:
+        obj = inst.object
+        if obj.type != "MESH" or not inst.show_self:
+            continue
+        original = obj.original
+        if original.hide_render and original.name not in include:
+            continue
+        if obj.name not in cache:
+            cache[obj.name] = mesh_arrays(obj, warnings)
+        co, normals, tris, albedo = cache[obj.name]
+        if len(co) == 0:
+            continue
+        m = np.array(inst.matrix_world, dtype=np.float64)
+        world = co @ m[:3, :3].T + m[:3, 3]
+        if np.linalg.det(m[:3, :3]) < 0:  # a mirroring transform flips the winding
+            tris = tris[:, [0, 2, 1]]
+        yield (
+            world,
+            _world_normals(normals, m),
+            tris,
+            albedo,
+            original.name,
+            inst.is_instance,
+            not original.hide_render,
+        )
+
+
+def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
+    """Every visible, render-enabled mesh (plus the objects in ``include``) in world space."""
+    include = include or set()
+    warnings: list = []
+    parts, ranges, count = [], {}, 0
+    for world, normals, tris, albedo, name, is_instance, renders in _instances(depsgraph, include, warnings):
+        if not is_instance:
+            ranges[name] = (count, count + len(world))
+        parts.append((world, normals, tris + count, albedo, renders, tris))
+        count += len(world)
+    if parts:
+        points, normals, triangles, albedo = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    else:
+        points, normals = np.zeros((0, 3)), np.zeros((0, 3))
+        triangles, albedo = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3))
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        warnings.append(f"{int(bad.sum())} vertices with NaN or infinite coordinates are ignored")
+        points = np.where(bad[:, None], 0.0, points)
+    # Degenerate triangles never occlude; drop them from the tracer (Embree ignores them anyway).
+    if len(triangles):
+        a, b, c = (points[triangles[:, i]] for i in range(3))
+        keep = (np.linalg.norm(np.cross(b - a, c - a), axis=1) > 0) & ~bad[triangles].any(axis=1)
+        triangles, albedo = triangles[keep], albedo[keep]
+    # The fingerprint covers the render-enabled occluders only, so it does not depend on which
+    # render-disabled objects a particular bake or status check includes.
+    stable = [p for p in parts if p[4]]
+    fingerprint = digest(
+        *(np.concatenate([p[i] for p in stable]) if stable else np.zeros((0, 3)) for i in (0, 5, 3))
+    )
+    return SceneArrays(
+        points=points,
+        normals=normals,
+        triangles=triangles,
+        surface={"albedo": albedo},
+        ranges=ranges,
+        warnings=sorted(set(warnings)),
+        fingerprint=fingerprint,
+    )
+
+
+class PreviewMesh:
+    """Per-corner arrays of one drawn object or instance for the clay preview."""
+
+    def __init__(self, name, arrays, model, normal_matrix):
+        self.name = name
+        self.arrays = arrays  # 'pos', 'nor', 'color': (3 T, 3) float32, shared by instances
+        self.model = model  # (4, 4) float32 object to world, row-major
+        self.normal_matrix = normal_matrix  # (4, 4) float32
+
+
+def _corner_arrays(obj_eval) -> dict | None:
+    """Per-corner position, normal and albedo of an evaluated object's triangles."""
+    mesh = obj_eval.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        n_tris = len(mesh.loop_triangles)
+        if n_tris == 0:
+            return None
+        verts = np.empty(n_tris * 3, dtype=np.int32)
+        loops = np.empty(n_tris * 3, dtype=np.int32)
+        mesh.loop_triangles.foreach_get("vertices", verts)
+        mesh.loop_triangles.foreach_get("loops", loops)
+        co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+        mesh.vertices.foreach_get("co", co)
+        normals = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+        mesh.corner_normals.foreach_get("vector", normals)
+        albedo = materials.triangle_albedo(obj_eval, mesh).astype(np.float32)
+        return {
+            "pos": co.reshape(-1, 3)[verts],
+            "nor": normals.reshape(-1, 3)[loops],
+            "color": np.repeat(albedo, 3, axis=0),
+        }
+    finally:
+        obj_eval.to_mesh_clear()
+
+
+def preview_meshes(depsgraph, names: set | None = None) -> list:
+    """:class:`PreviewMesh` of the visible mesh objects and instances (``names``: original object
+    names to draw; None: every visible mesh with ``Object.prt.use_prt``)."""
+    arrays: dict = {}
+    out = []
+    for inst in depsgraph.object_instances:
+        obj = inst.object
+        if obj.type != "MESH" or not inst.show_self:
+            continue
+        original = obj.original
+        if (names is None and not original.prt.use_prt) or (names is not None and original.name not in names):
+            continue
+        if obj.name not in arrays:
+            arrays[obj.name] = _corner_arrays(obj)
+        if arrays[obj.name] is None:
+            continue
+        model = inst.matrix_world.copy()
+        out.append(
+            PreviewMesh(
+                original.name,
+                arrays[obj.name],
+                np.array(model, dtype=np.float32),
+                np.array(model.inverted_safe().transposed(), dtype=np.float32),
+            )
+        )
+    return out

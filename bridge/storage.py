@@ -1,0 +1,318 @@
+"""Where a bake lives: the bake record, the attribute blocks, and which mesh holds them.
+
+A bake of an object stores
+
+- the blocks of its method's codec (:mod:`prt_addon.codecs`) as point-domain mesh attributes
+  named ``prt_*`` (saved in the .blend, listed under Data > Attributes), and
+- a :class:`Record` in ``Object.prt.bake_record`` (JSON): the method, its settings and reasons,
+  the codec and its version, the block names, the fingerprints that make a bake stale, and the
+  record's own schema version (:data:`SCHEMA`).
+
+Which mesh holds the blocks is decided here only (:func:`holder` to read, :func:`_target` to
+write): the object's own mesh when the evaluated mesh has the same vertices (no modifier adds
+or removes any) and no other object uses that mesh; otherwise a companion mesh
+``PRT <object>`` made from the evaluated object (``Object.prt.transfer_mesh``), so the transfer
+stays bound to the vertices the viewport shows, across save and reload, and linked duplicates
+(which see different occluders) each keep their own.
+
+Records of schema 1 (the first release: separate ``baked_*`` properties) are read and upgraded
+in memory (:func:`read_record`); they are rewritten as schema 2 by the next bake.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import bpy
+import numpy as np
+
+from ..prt_addon import codecs, methods
+from ..prt_addon.codecs import sh_vector
+from ..prt_addon.reasons import Reason, from_dicts, texts, to_dicts
+
+__all__ = [
+    "SCHEMA",
+    "Record",
+    "holder",
+    "read_record",
+    "write",
+    "read_encoded",
+    "read_transfer",
+    "remove",
+    "transfer_bytes",
+    "status",
+]
+
+#: Version of the bake record layout. 1: the first release's ``baked_*`` properties; 2: JSON.
+SCHEMA = 2
+
+#: The attribute value property of each block kind (``foreach_get`` / ``foreach_set``).
+_VALUE = {
+    "FLOAT4X4": "value",
+    "FLOAT_COLOR": "color",
+    "FLOAT_VECTOR": "vector",
+    "FLOAT": "value",
+    "INT": "value",
+}
+
+
+@dataclasses.dataclass
+class Record:
+    """What the last bake of an object did (see the module docstring)."""
+
+    method: str
+    lmax: int
+    samples: int
+    bounces: int
+    backend: str
+    storage: str  # 'MESH' or 'COMPANION'
+    codec: str
+    codec_version: int
+    codec_meta: dict
+    blocks: list  # [name, kind] per attribute
+    vertices: int
+    geometry_hash: str = ""
+    scene_hash: str = ""
+    lmax_reason: list = dataclasses.field(default_factory=list)  # of Reason dicts
+    reasons: dict = dataclasses.field(default_factory=dict)  # topic -> list of Reason dicts
+    basis: str = "SH"
+    schema: int = SCHEMA
+
+    @property
+    def channels(self) -> int:
+        return int(self.codec_meta.get("channels", 1))
+
+    def reason_text(self, topic: str | None = None) -> list[str]:
+        """Each reason as its own line (``topic`` None: the lmax reason)."""
+        items = self.lmax_reason if topic is None else self.reasons.get(topic, [])
+        return [reason.text() for reason in from_dicts({"x": items})["x"]]
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, where: str) -> Record:
+        data = json.loads(text)
+        schema = int(data.get("schema", 0))
+        if schema > SCHEMA:
+            raise ValueError(
+                f"{where}: its bake was made by a newer add-on (record schema {schema}); bake again"
+            )
+        fields = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in fields})
+
+
+def _legacy_record(obj) -> Record | None:
+    """A schema-1 record (separate ``baked_*`` ID properties) upgraded in memory."""
+    props = obj.prt
+    mode = props.get("baked_mode")
+    if not props.is_baked or not mode:
+        return None
+    lmax = int(props.get("baked_lmax", 0))
+    channels = 3 if props.get("baked_colored") else 1
+    n = (lmax + 1) ** 2
+    text = props.get("bake_reasons", "")
+    legacy = {
+        "lmax_reason": [Reason("legacy", {"text": props.get("lmax_reason", "")}).to_dict()],
+        "reasons": {"record": [Reason("legacy", {"text": text}).to_dict()]} if text else {},
+    }
+    return Record(
+        method=str(mode),
+        lmax=lmax,
+        samples=int(props.get("baked_samples", 0)),
+        bounces=int(props.get("baked_bounces", 0)),
+        backend=str(props.get("baked_backend", "")),
+        storage=str(props.get("baked_storage", "MESH")),
+        codec=sh_vector.NAME,
+        codec_version=1,
+        codec_meta={"n_coeffs": n, "channels": channels},
+        blocks=[[name, "FLOAT4X4"] for name in sh_vector.block_names(n, channels)],
+        vertices=-1,
+        geometry_hash=str(props.get("geometry_hash", "")),
+        scene_hash=str(props.get("scene_hash", "")),
+        schema=1,
+        **legacy,
+    )
+
+
+def read_record(obj) -> Record | None:
+    """The object's bake record, or None when it is not baked."""
+    props = obj.prt
+    if not props.is_baked:
+        return None
+    if props.bake_record:
+        return Record.from_json(props.bake_record, f"object {obj.name!r}")
+    return _legacy_record(obj)
+
+
+def holder(obj, record: Record | None = None):
+    """The mesh that holds ``obj``'s transfer blocks (None when it is missing)."""
+    record = record or read_record(obj)
+    if record is None:
+        return None
+    return obj.prt.transfer_mesh if record.storage == "COMPANION" else obj.data
+
+
+def _needs_companion(obj, depsgraph) -> bool:
+    obj_eval = obj.evaluated_get(depsgraph)
+    evaluated = obj_eval.to_mesh()
+    try:
+        same = len(evaluated.vertices) == len(obj.data.vertices)
+    finally:
+        obj_eval.to_mesh_clear()
+    return not same or obj.data.users > 1
+
+
+def _target(obj, depsgraph) -> tuple[object, str]:
+    """The mesh a new bake of ``obj`` writes to, and 'MESH' or 'COMPANION' (see the docstring)."""
+    old = obj.prt.transfer_mesh
+    if _needs_companion(obj, depsgraph):
+        target = bpy.data.meshes.new_from_object(
+            obj.evaluated_get(depsgraph), preserve_all_data_layers=False, depsgraph=depsgraph
+        )
+        target.name = f"PRT {obj.name}"
+        obj.prt.transfer_mesh = target
+        storage = "COMPANION"
+    else:
+        obj.prt.transfer_mesh = None
+        target, storage = obj.data, "MESH"
+    if old is not None and old.users == 0:
+        bpy.data.meshes.remove(old)
+    return target, storage
+
+
+def _remove_blocks(mesh) -> None:
+    for name in [a.name for a in mesh.attributes if a.name.startswith("prt_")]:
+        mesh.attributes.remove(mesh.attributes[name])
+
+
+def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
+    """Store one object's encoded transfer and its record (main thread); returns the storage.
+
+    ``record`` holds the :class:`Record` fields that are not about storage (method, lmax,
+    samples, bounces, backend, hashes, reasons).
+    """
+    target, storage = _target(obj, depsgraph)
+    if len(target.vertices) != encoded.n_vertices:
+        raise RuntimeError(
+            f"object {obj.name!r}: {encoded.n_vertices} transfer rows for {len(target.vertices)} vertices"
+        )
+    _remove_blocks(target)
+    for block in encoded.blocks:
+        attribute = target.attributes.new(block.name, block.kind, "POINT")
+        attribute.data.foreach_set(_VALUE[block.kind], block.data.ravel())
+    full = Record(
+        storage=storage,
+        codec=encoded.codec,
+        codec_version=encoded.version,
+        codec_meta=dict(encoded.meta),
+        blocks=[[b.name, b.kind] for b in encoded.blocks],
+        vertices=encoded.n_vertices,
+        **record,
+    )
+    obj.prt.is_baked = True
+    obj.prt.bake_record = full.to_json()
+    obj.prt.bake_serial += 1
+    return storage
+
+
+def read_encoded(obj) -> tuple[Record, codecs.Encoded]:
+    """The stored record and blocks of a baked object; ValueError naming the object otherwise."""
+    record = read_record(obj)
+    if record is None:
+        raise ValueError(f"object {obj.name!r} has no PRT bake")
+    mesh = holder(obj, record)
+    if mesh is None:
+        raise ValueError(f"object {obj.name!r}: its PRT companion mesh is missing; bake again")
+    missing = [name for name, _kind in record.blocks if name not in mesh.attributes]
+    if missing:
+        raise ValueError(
+            f"object {obj.name!r}: transfer attributes {', '.join(missing)} are missing; bake again"
+        )
+    blocks = []
+    for name, kind in record.blocks:
+        width, dtype = codecs.BLOCK_KINDS[kind]
+        flat = np.empty(len(mesh.vertices) * width, dtype=dtype)
+        mesh.attributes[name].data.foreach_get(_VALUE[kind], flat)
+        blocks.append(codecs.Block(name, kind, flat.reshape(-1, width)))
+    return record, codecs.Encoded(record.codec, record.codec_version, blocks, dict(record.codec_meta))
+
+
+def read_transfer(obj) -> tuple[Record, np.ndarray]:
+    """The record and the decoded transfer of a baked object (its method's own array)."""
+    record, encoded = read_encoded(obj)
+    try:
+        method = methods.get(record.method)
+    except KeyError:
+        raise ValueError(
+            f"object {obj.name!r}: baked with an unknown method {record.method!r}; bake again"
+        ) from None
+    try:
+        return record, method.decode(encoded)
+    except ValueError as exc:
+        raise ValueError(f"object {obj.name!r}: {exc}") from exc
+
+
+def remove(obj) -> bool:
+    """Delete ``obj``'s bake (blocks, companion mesh, record); False when it had none."""
+    record = read_record(obj)
+    if record is None:
+        return False
+    mesh = holder(obj, record)
+    if mesh is not None:
+        _remove_blocks(mesh)
+    companion = obj.prt.transfer_mesh
+    obj.prt.transfer_mesh = None
+    if companion is not None and companion.users == 0:
+        bpy.data.meshes.remove(companion)
+    obj.prt.is_baked = False
+    obj.prt.bake_record = ""
+    obj.prt.bake_serial += 1
+    return True
+
+
+def transfer_bytes(obj) -> int:
+    """Bytes the object's transfer blocks take in the .blend; 0 if not baked."""
+    record = read_record(obj)
+    mesh = holder(obj, record) if record is not None else None
+    if mesh is None:
+        return 0
+    return sum(len(mesh.vertices) * codecs.BLOCK_KINDS[kind][0] * 4 for _name, kind in record.blocks)
+
+
+def summary(record: Record) -> str:
+    """A few words on a bake, from its method (``'shadowed, lmax 8, 1024 samples'``)."""
+    try:
+        method = methods.get(record.method)
+    except KeyError:
+        return f"{record.method.lower()} (unknown method)"
+    return method.summary(dataclasses.asdict(record))
+
+
+def status(obj, scene_arrays) -> tuple[str, str]:
+    """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` of ``obj`` against the gathered scene."""
+    try:
+        record = read_record(obj)
+    except ValueError as exc:
+        return "STALE", str(exc)
+    if record is None:
+        return "NOT_BAKED", "not baked"
+    if obj.name not in scene_arrays.ranges:
+        return "STALE", "the object is hidden or has no geometry"
+    if scene_arrays.object_fingerprint(obj.name) != record.geometry_hash:
+        return "STALE", "the object's geometry or transform changed"
+    method = methods.get(record.method) if record.method in methods.names() else None
+    if (method is None or method.rays is not None) and scene_arrays.fingerprint != record.scene_hash:
+        return "STALE", "the occluders (other objects, their materials or transforms) changed"
+    return "BAKED", summary(record)
+
+
+def reasons_text(record: Record) -> dict:
+    """``{topic: text}`` of a record's reasons (for reports)."""
+    return {topic: texts(items) for topic, items in from_dicts(record.reasons).items()}
+
+
+def reasons_to_store(reasons: dict) -> dict:
+    """``{topic: [Reason]}`` as stored in a record."""
+    return to_dicts(reasons)

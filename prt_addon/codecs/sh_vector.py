@@ -1,0 +1,97 @@
+"""SH transfer vectors, scalar or per colour channel, as ``FLOAT4X4`` attributes.
+
+Layout (schema version 1, unchanged since the first release, so older files still read):
+
+- scalar transfer ``(V, n)``: attributes ``prt_T0``, ``prt_T1``, ..., 16 coefficients each in
+  flat SH index order (``l(l+1)+m``), the last zero-padded; ``ceil(n / 16)`` of them;
+- per channel ``(V, n, 3)``: the same as ``prt_R*``, ``prt_G*``, ``prt_B*``.
+
+Non-finite values are stored as 0. For the GPU the coefficients are repacked as RGBA texels:
+texel ``(vertex * channels + channel) * groups + group`` holds 4 coefficients (``groups =
+ceil(n / 4)``), the layout ``gpu_shaders/method_sh_vector.glsl`` reads.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from . import Block, Encoded, check_blocks, register
+
+__all__ = ["NAME", "VERSION", "encode", "decode", "block_names", "texels", "texel_groups"]
+
+NAME = "sh_vector"
+VERSION = 1
+FLOATS = 16  # per FLOAT4X4 attribute
+PREFIXES = {1: ("prt_T",), 3: ("prt_R", "prt_G", "prt_B")}
+
+
+def block_names(n_coeffs: int, channels: int) -> list[str]:
+    """Attribute names of a transfer of ``n_coeffs`` coefficients and 1 or 3 channels."""
+    groups = math.ceil(n_coeffs / FLOATS)
+    return [f"{prefix}{g}" for prefix in PREFIXES[channels] for g in range(groups)]
+
+
+def _channels(values: np.ndarray) -> list[np.ndarray]:
+    if values.ndim == 2:
+        return [values]
+    if values.ndim == 3 and values.shape[2] == 3:
+        return [values[:, :, c] for c in range(3)]
+    raise ValueError(f"SH transfer must have shape (V, n) or (V, n, 3), got {values.shape}")
+
+
+def encode(values) -> Encoded:
+    """``(V, n)`` or ``(V, n, 3)`` transfer vectors as blocks (see the module docstring)."""
+    values = np.asarray(values)
+    channels = _channels(values)
+    n = values.shape[1]
+    names = block_names(n, len(channels))
+    groups = len(names) // len(channels)
+    blocks = []
+    for c, channel in enumerate(channels):
+        padded = np.zeros((len(values), groups * FLOATS), dtype=np.float32)
+        padded[:, :n] = np.nan_to_num(channel.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        for g in range(groups):
+            blocks.append(Block(names[c * groups + g], "FLOAT4X4", padded[:, g * FLOATS : (g + 1) * FLOATS]))
+    return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": len(channels)})
+
+
+def decode(encoded: Encoded) -> np.ndarray:
+    """The transfer vectors back: ``(V, n)`` or ``(V, n, 3)`` float32."""
+    if encoded.version > VERSION:
+        raise ValueError(f"SH vector transfer of schema version {encoded.version} needs a newer add-on")
+    n, channels = int(encoded.meta["n_coeffs"]), int(encoded.meta["channels"])
+    names = block_names(n, channels)
+    by_name = {b.name: b for b in encoded.blocks}
+    missing = [name for name in names if name not in by_name]
+    if missing:
+        raise ValueError(f"transfer attributes {', '.join(missing)} are missing; bake again")
+    check_blocks([by_name[name] for name in names], len(by_name[names[0]].data), "SH transfer")
+    groups = len(names) // channels
+    out = []
+    for c in range(channels):
+        block = np.concatenate([by_name[names[c * groups + g]].data for g in range(groups)], axis=1)
+        out.append(block[:, :n])
+    return np.stack(out, axis=2) if channels == 3 else out[0]
+
+
+def texel_groups(n_coeffs: int) -> int:
+    """RGBA texels (4 coefficients each) per vertex and channel."""
+    return (n_coeffs + 3) // 4
+
+
+def texels(values) -> np.ndarray:
+    """The transfer as ``(V * channels * groups, 4)`` float32 texels (see the module docstring)."""
+    values = np.asarray(values, dtype=np.float32)
+    channels = 3 if values.ndim == 3 else 1
+    n = values.shape[1]
+    groups = texel_groups(n)
+    per_channel = values.transpose(0, 2, 1) if channels == 3 else values[:, None, :]  # (V, C, n)
+    padded = np.zeros((len(values), channels, groups * 4), dtype=np.float32)
+    padded[:, :, :n] = per_channel
+    return padded.reshape(-1, 4)
+
+
+register(sys.modules[__name__])

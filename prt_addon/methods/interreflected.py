@@ -1,0 +1,75 @@
+"""Interreflected diffuse transfer: shadowed transfer plus diffuse bounces between every surface
+of the scene (Sloan, Kautz and Snyder 2002, section 5; the gathering operator in
+:func:`prt_addon.transfer.interreflected_transfer`).
+
+Computed once for the whole scene (``scope = 'SCENE'``): a bounce gathers light from every
+vertex, so the objects baked together share one pass, at the largest ray count any of them
+needs. Transfer is per colour channel when albedos are coloured, scalar otherwise.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import raytrace, transfer
+from . import SHVectorMethod, Transfer, register
+
+__all__ = ["Interreflected"]
+
+
+class Interreflected(SHVectorMethod):
+    name = "INTERREFLECTED"
+    label = "Interreflected"
+    description = "Shadowed plus diffuse bounces between surfaces (per colour channel)"
+    needs = frozenset({"normals", "albedo", "occluders"})
+    rays = "intersect"
+    scope = "SCENE"
+    interreflects = True
+    order = 30
+    enum_number = 3
+
+    def work(self, scene, names, settings) -> int:
+        return len(scene.points)  # the gathering pass visits every vertex of the scene
+
+    def compute(self, scene, names, settings, *, tracer, progress) -> dict:
+        start = time.perf_counter()
+        counter = raytrace.RayCounter(tracer.intersect)
+        full, energies = transfer.interreflected_transfer(
+            scene.points,
+            scene.normals,
+            scene.triangles,
+            scene.albedo,
+            settings.lmax,
+            intersect=counter,
+            samples=settings.samples,
+            bounces=settings.bounces,
+            bounce_threshold=settings.bounce_threshold,
+            progress=progress,
+            threads=settings.threads,
+        )
+        seconds = time.perf_counter() - start
+        if np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2]):
+            full = full[:, :, 0]  # grey surfaces only: the transfer is the same for every channel
+        out = {}
+        for name in names:
+            idx = self.sites(scene, name)
+            share = len(idx) / max(1, len(scene.points))
+            out[name] = Transfer(
+                self.name,
+                settings.lmax,
+                full[idx],
+                samples=settings.samples,
+                bounces=len(energies) - 1,
+                rays=int(counter.rays * share),
+                seconds=seconds * share,
+                bounce_energy=energies,
+            )
+        return out
+
+    def summary(self, record: dict) -> str:
+        return super().summary(record) + f", {record.get('bounces', 0)} bounces"
+
+
+METHOD = register(Interreflected())

@@ -1,0 +1,42 @@
+"""Unshadowed diffuse transfer: the clamped cosine in closed form (Sloan, Kautz and Snyder 2002,
+section 4; Funk-Hecke: ``T_lm = A_l Y_lm(n)``). No rays: the right model for a convex object with
+nothing near it, which is what Auto measures before choosing it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import transfer
+from . import SHVectorMethod, Transfer, register
+
+__all__ = ["Unshadowed"]
+
+
+class Unshadowed(SHVectorMethod):
+    name = "UNSHADOWED"
+    label = "Unshadowed"
+    description = "Clamped cosine only (closed form, no rays)"
+    order = 10
+    enum_number = 1
+
+    def work(self, scene, names, settings) -> int:
+        return 0
+
+    def compute(self, scene, names, settings, *, tracer, progress) -> dict:
+        out = {}
+        for name in names:
+            start = time.perf_counter()
+            values = transfer.unshadowed_exact(scene.normals[self.sites(scene, name)], settings.lmax)
+            out[name] = Transfer(
+                self.name, settings.lmax, values.astype(np.float32), seconds=time.perf_counter() - start
+            )
+        return out
+
+    def summary(self, record: dict) -> str:
+        return f"unshadowed, lmax {record.get('lmax')}"
+
+
+METHOD = register(Unshadowed())

@@ -1,0 +1,392 @@
+"""The bake pipeline on arrays: plan, refine, compute, encode.
+
+One function, :func:`run`, takes a scene (:class:`prt_addon.scene.SceneArrays`) and a
+:class:`Request` and returns an :class:`Outcome` with every object's transfer encoded for
+storage. It never sees Blender data, so the bridge can run it in a worker thread. Its phases:
+
+plan
+    Settings per object: what the user fixed, and what Auto's pilots choose for the rest
+    (:mod:`prt_addon.auto`): the transfer method, lmax, rays, bounces, each with its reasons.
+refine
+    For methods that gather bounced light from the vertices their rays hit
+    (``TransferMethod.interreflects``), coarse occluders near the object are split for the bake
+    only (:mod:`prt_addon.refine`), when a pilot says it matters (``refine='AUTO'``).
+compute
+    Each group of objects through its method (:mod:`prt_addon.methods`).
+encode
+    Each object's transfer through its method's codec (:mod:`prt_addon.codecs`).
+
+One :class:`prt_addon.progress.Progress` carries progress and the cancel flag through every
+phase; cancelling raises :class:`prt_addon.progress.Cancelled` from the next progress report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from . import auto, bases, methods, raytrace, refine
+from .progress import Progress, report, scaled
+from .reasons import Reason
+
+__all__ = ["Request", "Group", "BakePlan", "Outcome", "run", "plan", "bounce_sources", "compute", "encode"]
+
+#: Methods a request may ask for: AUTO chooses one per object.
+AUTO = "AUTO"
+
+
+def request_methods() -> list[str]:
+    """``'AUTO'`` and every registered method, in the UI's order."""
+    return [AUTO] + methods.names()
+
+
+@dataclasses.dataclass
+class Request:
+    """What a bake is asked for.
+
+    Attributes
+    ----------
+    names : list of str
+        Objects to bake (keys of ``SceneArrays.ranges``).
+    method : str
+        'AUTO' or a registered method name.
+    lmax, samples : int or None
+        None: chosen (Auto's pilot, or the environment's band limit).
+    bounces : int or None
+        None: added while a bounce adds more than ``auto.BOUNCE_SHARE * target`` of the light.
+    target : float
+        Relative error target of every automatic choice.
+    refine : {'AUTO', True, False}
+        Split coarse bounce sources: when a pilot says it matters, always, or never (warn).
+    threads : int or None
+    environment : (H, W, 3) ndarray or None
+        The scene's lighting (equirect linear radiance); None is a uniform white sky.
+    environment_name : str
+        For reasons ("chosen for forest.exr").
+    """
+
+    names: list
+    method: str = AUTO
+    lmax: int | None = None
+    samples: int | None = None
+    bounces: int | None = None
+    target: float = auto.DEFAULT_TARGET
+    refine: object = "AUTO"
+    threads: int | None = None
+    environment: np.ndarray | None = None
+    environment_name: str = ""
+
+    def __post_init__(self):
+        known = request_methods()
+        if self.method not in known:
+            raise ValueError(f"mode must be one of {', '.join(known)}, got {self.method!r}")
+        if self.samples is not None and int(self.samples) < 1:
+            raise ValueError(f"samples must be a positive integer or None (automatic), got {self.samples!r}")
+        if not 0.0 < float(self.target) < 1.0:
+            raise ValueError(
+                f"the error target must be between 0 and 1 (e.g. 0.02 for 2%), got {self.target!r}"
+            )
+        if self.bounces is not None and int(self.bounces) < 0:
+            raise ValueError(f"bounces must be 0 or more, got {self.bounces!r}")
+        if self.lmax is not None and not 0 <= int(self.lmax) <= 30:
+            raise ValueError(f"lmax must be between 0 and 30, got {self.lmax!r}")
+        if self.refine not in (True, False, "AUTO"):
+            raise ValueError(f"refine must be True, False or 'AUTO', got {self.refine!r}")
+        if not self.names:
+            raise ValueError("no objects to bake")
+
+    @property
+    def needs_choice(self) -> bool:
+        """Whether Auto's pilots run: for the method, or for the rays of a ray-casting method."""
+        return self.method == AUTO or (self.samples is None and methods.get(self.method).rays is not None)
+
+
+@dataclasses.dataclass
+class Group:
+    """Objects computed together by one method with one set of settings."""
+
+    method: str
+    names: list
+    settings: methods.Settings
+    reasons: dict  # name -> {topic: [Reason]}
+
+
+@dataclasses.dataclass
+class BakePlan:
+    lmax: int
+    lmax_reason: list  # of Reason
+    groups: list  # of Group
+    choices: dict | None  # name -> auto.Choice when Auto's pilots ran
+    lighting: np.ndarray | None  # (n, 3) SH lighting the pilots judge under
+
+
+@dataclasses.dataclass
+class Outcome:
+    """Everything a bake produced; the bridge stores ``encoded`` and reports the rest."""
+
+    plan: BakePlan
+    results: dict  # name -> methods.Transfer
+    encoded: dict  # name -> codecs.Encoded
+    notes: list  # of Reason: what the bake did that the report should say
+    warnings: list  # of Reason: what the user should fix
+    seconds: float
+    pilot_seconds: float
+
+
+#: ``make_tracer(points, triangles) -> tracer`` with ``occluded`` and ``intersect`` (the bridge
+#: chooses Embree or Blender's BVH).
+TracerFactory = Callable[[np.ndarray, np.ndarray], object]
+
+
+def _fixed_lmax(request: Request) -> tuple[int | None, list]:
+    """lmax and its reason when no pilot chooses it."""
+    if request.lmax is not None:
+        return int(request.lmax), [Reason("user")]
+    if request.needs_choice:
+        return None, []
+    if request.environment is None:
+        return 4, [Reason("lmax_no_environment", {"lmax": 4})]
+    basis = bases.get("SH")
+    choice = basis.choose_order(request.environment, request.target, search=auto.LMAX_RANGE[1])
+    lmax = max(2, choice.lmax)
+    reasons = [
+        Reason(
+            "lmax_environment",
+            {
+                "image": request.environment_name,
+                "lmax": choice.lmax,
+                "what": "irradiance" if choice.kind == "diffuse" else "radiance",
+                "error_percent": 100 * choice.error,
+                "captured_percent": 100.0 * float(choice.band_fraction[: choice.lmax + 1].sum()),
+            },
+        )
+    ]
+    if not choice.reached:
+        reasons.append(
+            Reason("lmax_environment_missed", {"target_percent": 100 * choice.target, "lmax": lmax})
+        )
+    return lmax, reasons
+
+
+def _pilot_lighting(request: Request, lmax: int | None) -> np.ndarray | None:
+    """SH lighting for the pilots, to the highest order they consider (only when one runs)."""
+    any_bounces = request.method != AUTO and methods.get(request.method).interreflects
+    if not (request.needs_choice or any_bounces):
+        return None
+    top = lmax if lmax is not None else auto.LMAX_RANGE[1]
+    basis = bases.get("SH")
+    if request.environment is None:
+        return basis.uniform(top).coeffs
+    return basis.project(request.environment, top).coeffs
+
+
+def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
+    """The groups to compute, with every automatic choice and its reasons."""
+    lmax, lmax_reason = _fixed_lmax(request)
+    lighting = _pilot_lighting(request, lmax)
+    threshold = auto.BOUNCE_SHARE * request.target
+    if not request.needs_choice:
+        method = methods.get(request.method)
+        settings = methods.Settings(lmax, request.samples or 0, request.bounces, threshold, request.threads)
+        if method.scope == "SCENE":
+            groups = [Group(method.name, list(request.names), settings, {})]
+        else:
+            groups = [Group(method.name, [name], settings, {}) for name in request.names]
+        return BakePlan(lmax, lmax_reason, groups, None, lighting)
+    decided = auto.choose(
+        scene.points,
+        scene.normals,
+        scene.triangles,
+        scene.albedo,
+        scene.ranges,
+        request.names,
+        lighting,
+        occluded=tracer.occluded,
+        intersect=tracer.intersect,
+        lmax=lmax,
+        lmax_range=auto.LMAX_RANGE,
+        target=request.target,
+        mode=request.method,
+        samples=request.samples,
+        threads=request.threads,
+        progress=progress,
+    )
+    if lmax is None:
+        lmax, lmax_reason = decided.lmax, decided.lmax_reason
+    groups = _groups_from_choices(decided.choices, request, lmax, threshold)
+    return BakePlan(lmax, lmax_reason, groups, decided.choices, lighting)
+
+
+def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: float) -> list:
+    """Per-object groups, and one group per scene-scope method (at the largest ray count)."""
+    groups = []
+    scene_wide: dict[str, list] = {}
+    for name in request.names:
+        choice = choices[name]
+        if methods.get(choice.mode).scope == "SCENE":
+            scene_wide.setdefault(choice.mode, []).append(name)
+            continue
+        settings = methods.Settings(lmax, choice.samples, choice.bounces or 0, threshold, request.threads)
+        groups.append(Group(choice.mode, [name], settings, {name: choice.reasons}))
+    for mode, names in scene_wide.items():
+        samples = max(choices[name].samples for name in names)
+        for name in names:  # one pass for all of them, at the largest count any needs
+            if choices[name].samples < samples:
+                choices[name].reasons["samples"].append(Reason("samples_shared", {"samples": samples}))
+            if request.bounces is not None:
+                choices[name].reasons["bounces"] = [Reason("user_bounces", {"bounces": request.bounces})]
+        settings = methods.Settings(lmax, samples, request.bounces, threshold, request.threads)
+        groups.append(Group(mode, names, settings, {name: choices[name].reasons for name in names}))
+    return groups
+
+
+def _split_counts(scene, pairs) -> tuple[dict, np.ndarray]:
+    """Splits per edge for each coarse source, and per triangle."""
+    by_source: dict = {}
+    for pair in pairs:
+        n = math.ceil(pair["source_edge"] / (auto.REFINE_RATIO * pair["receiver_edge"]))
+        by_source[pair["source"]] = max(by_source.get(pair["source"], 1), min(auto.MAX_SPLITS, n))
+    splits = np.ones(len(scene.triangles), dtype=np.int64)
+    first = scene.triangles[:, 0]
+    for source, n in by_source.items():
+        lo, hi = scene.ranges[source]
+        splits[(first >= lo) & (first < hi)] = n
+    return by_source, splits
+
+
+def bounce_sources(
+    scene, receivers, request: Request, tracer, make_tracer: TracerFactory, lighting, progress=None
+):
+    """The scene (and its tracer) that bounced light is gathered from, with notes, warnings and
+    the seconds the refinement pilot took.
+
+    Occluders whose triangles near a receiver are over :data:`auto.COARSE_SOURCE_RATIO` times
+    the receiver's are split until at most :data:`auto.REFINE_RATIO` times (for the bake only),
+    when ``request.refine`` says so; with ``refine=False`` they are named in a warning.
+    """
+    pairs = auto.coarse_bounce_sources(scene.points, scene.triangles, scene.ranges, receivers)
+    if not pairs:
+        return scene, tracer, [], [], 0.0
+    pair_values = [{**pair, "ratio": pair["source_edge"] / pair["receiver_edge"]} for pair in pairs]
+    if request.refine is False:
+        return scene, tracer, [], [Reason("coarse_source", values) for values in pair_values], 0.0
+    by_source, splits = _split_counts(scene, pairs)
+    points, normals, triangles, albedo = refine.subdivide(
+        scene.points, scene.normals, scene.triangles, scene.albedo, splits
+    )
+    refined = scene.replaced(points=points, normals=normals, triangles=triangles, surface={"albedo": albedo})
+    refined_tracer = make_tracer(points, triangles)
+    measured = {}
+    pilot_seconds = 0.0
+    if request.refine == "AUTO":  # split only where it changes the lit result at the target
+        pilot_start = time.perf_counter()
+        effect = auto.refinement_effect(
+            (scene.points, scene.normals, scene.triangles, scene.albedo),
+            (points, normals, triangles, albedo),
+            scene.ranges,
+            sorted({pair["receiver"] for pair in pairs}),
+            lighting,
+            coarse_intersect=tracer.intersect,
+            fine_intersect=refined_tracer.intersect,
+            threads=request.threads,
+            progress=progress,
+        )
+        pilot_seconds = time.perf_counter() - pilot_start
+        worst = max(effect, key=effect.get)
+        limit = auto.REFINE_EFFECT_SHARE * request.target
+        if effect[worst] < limit:
+            values = {
+                "sources": ", ".join(by_source),
+                "object": worst,
+                "effect": effect[worst],
+                "limit": limit,
+            }
+            return scene, tracer, [Reason("refine_skipped", values)], [], pilot_seconds
+        measured = {"object": worst, "effect": effect[worst]}
+    notes = []
+    for source, n in by_source.items():
+        values = {**next(v for v in pair_values if v["source"] == source), "splits": n, **measured}
+        notes.append(Reason("refine_split_measured" if measured else "refine_split", values))
+    return refined, refined_tracer, notes, [], pilot_seconds
+
+
+def compute(scene, bounce_scene, bake_plan: BakePlan, tracer, bounce_tracer, progress=None) -> dict:
+    """``{name: Transfer}`` for every group of the plan; bounce-gathering methods run on
+    ``bounce_scene`` (the scene with coarse sources split) with ``bounce_tracer``."""
+
+    def where(group):
+        method = methods.get(group.method)
+        return (bounce_scene, bounce_tracer) if method.interreflects else (scene, tracer)
+
+    work = [methods.get(g.method).work(where(g)[0], g.names, g.settings) for g in bake_plan.groups]
+    total = max(1, sum(work))
+    results = {}
+    base = 0
+    for group, units in zip(bake_plan.groups, work, strict=True):
+        group_scene, group_tracer = where(group)
+        method = methods.get(group.method)
+        part = scaled(progress, base / total, (base + units) / total)
+        results.update(
+            method.compute(
+                group_scene,
+                group.names,
+                group.settings,
+                tracer=group_tracer or raytrace.NoHits(),
+                progress=part,
+            )
+        )
+        base += units
+    return results
+
+
+def encode(results: dict, progress=None) -> dict:
+    """``{name: Encoded}``: each object's transfer through its method's codec."""
+    encoded = {}
+    for k, (name, result) in enumerate(results.items()):
+        encoded[name] = methods.get(result.method).encode(result)
+        report(progress, k + 1, len(results))
+    return encoded
+
+
+def run(scene, request: Request, make_tracer: TracerFactory, progress: Progress | None = None) -> Outcome:
+    """Plan, refine, compute and encode a bake (see the module docstring). No Blender data.
+
+    Raises
+    ------
+    prt_addon.progress.Cancelled
+        When ``progress`` was cancelled (nothing is returned; nothing was stored).
+    ValueError
+        For objects without vertices.
+    """
+    progress = progress or Progress()
+    started = time.perf_counter()
+    empty = [name for name in request.names if name not in scene.ranges]
+    if empty:
+        raise ValueError(f"object {empty[0]!r} has no vertices to bake")
+    tracer = None
+    if request.method == AUTO or methods.get(request.method).rays is not None:
+        tracer = make_tracer(scene.points, scene.triangles) if len(scene.triangles) else raytrace.NoHits()
+
+    progress.begin("plan")
+    plan_start = time.perf_counter()
+    bake_plan = plan(scene, request, tracer, progress)
+    pilot_seconds = time.perf_counter() - plan_start if bake_plan.choices else 0.0
+
+    progress.begin("refine")
+    receivers = [n for g in bake_plan.groups if methods.get(g.method).interreflects for n in g.names]
+    bounce_scene, bounce_tracer, notes, warnings = scene, tracer, [], []
+    if receivers:
+        bounce_scene, bounce_tracer, notes, warnings, refine_seconds = bounce_sources(
+            scene, receivers, request, tracer, make_tracer, bake_plan.lighting, progress
+        )
+        pilot_seconds += refine_seconds
+
+    progress.begin("compute")
+    results = compute(scene, bounce_scene, bake_plan, tracer, bounce_tracer, progress)
+    progress.begin("encode")
+    encoded = encode(results, progress)
+    return Outcome(bake_plan, results, encoded, notes, warnings, time.perf_counter() - started, pilot_seconds)

@@ -1,0 +1,84 @@
+"""A scene as arrays: what every transfer method reads, and its fingerprints.
+
+The Blender bridge (``bridge/scene.py``) fills a :class:`SceneArrays` from the evaluated
+depsgraph; the engine never sees Blender data. World space, Z up, scene units; per-triangle
+surface inputs in linear RGB.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+
+import numpy as np
+
+__all__ = ["SceneArrays", "digest", "SURFACE_INPUTS"]
+
+#: Per-triangle surface inputs a method may ask for (``TransferMethod.needs``), with their width.
+SURFACE_INPUTS = {"albedo": 3}
+
+
+def digest(*arrays) -> str:
+    """Fingerprint of arrays; floats are quantized to about 1e-6 of their magnitude, so that
+    moving something and moving it back (float round-off) does not count as a change."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.asarray(a)
+        if a.dtype.kind == "f":
+            peak = float(np.abs(a).max()) if a.size else 0.0
+            unit = 2.0 ** (math.floor(math.log2(peak)) - 20) if peak > 0 else 1.0
+            a = np.round(np.nan_to_num(a) / unit).astype(np.int64)
+        h.update(np.ascontiguousarray(a, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+@dataclasses.dataclass
+class SceneArrays:
+    """World-space triangles of every occluder, with per-object vertex ranges.
+
+    Attributes
+    ----------
+    points, normals : (P, 3) ndarray of float64
+        Every vertex of every occluder (normals unit or zero).
+    triangles : (T, 3) ndarray of int64
+        Indices into ``points``; degenerate triangles are already dropped.
+    surface : dict
+        Per-triangle surface inputs, e.g. ``'albedo'``: (T, 3) float64 linear RGB in [0, 1].
+    ranges : dict
+        ``name -> (lo, hi)``: the vertex range of each baked-or-bakeable object (not instances).
+    warnings : list of str
+        What gathering noticed (textured colours, bad coordinates).
+    fingerprint : str
+        Geometry and surface inputs of the render-enabled occluders (staleness).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    triangles: np.ndarray
+    surface: dict
+    ranges: dict
+    warnings: list = dataclasses.field(default_factory=list)
+    fingerprint: str = ""
+
+    @property
+    def albedo(self) -> np.ndarray:
+        """(T, 3) per-triangle diffuse albedo."""
+        return self.surface["albedo"]
+
+    def vertices(self, name: str) -> np.ndarray:
+        """Indices of ``name``'s vertices in :attr:`points`."""
+        lo, hi = self.ranges[name]
+        return np.arange(lo, hi)
+
+    def count(self, names) -> int:
+        """Vertices of the objects ``names`` together."""
+        return sum(self.ranges[n][1] - self.ranges[n][0] for n in names)
+
+    def object_fingerprint(self, name: str) -> str:
+        lo, hi = self.ranges[name]
+        return digest(self.points[lo:hi], self.normals[lo:hi])
+
+    def replaced(self, **changes) -> SceneArrays:
+        """A copy with some arrays replaced (e.g. bounce sources split by :mod:`prt_addon.refine`)."""
+        return dataclasses.replace(self, **changes)
