@@ -79,10 +79,6 @@ class BakeJob:
     ):
         names = _objects(objects)
         self.backend = raytrace.resolve_backend(backend)
-        environment = world.find(context.scene)
-        image = None
-        if environment is not None and environment.image is not None:
-            image = world.image_array(environment.image)[1]
         self.request = pipeline.Request(
             names,
             method=mode,
@@ -92,9 +88,11 @@ class BakeJob:
             target=float(target),
             refine=refine,
             threads=1 if self.backend == "BVH" else threads,
-            environment=image,
-            environment_name=environment.image.name if image is not None else "",
         )
+        environment = world.find(context.scene) if self.request.needs_environment else None
+        if environment is not None and environment.image is not None:
+            self.request.environment = world.image_array(environment.image)[1]
+            self.request.environment_name = environment.image.name
         self.depsgraph = context.evaluated_depsgraph_get()
         self.scene = bridge_scene.gather(self.depsgraph, include=set(names))
         empty = [name for name in names if name not in self.scene.ranges]

@@ -130,7 +130,14 @@ class PRT_OT_bake(bpy.types.Operator):
         except (RuntimeError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        job.run()
+        try:
+            job.run()
+        except KeyboardInterrupt:
+            # Ctrl-C in `blender -b` is not Esc: it is an error, so bpy.ops raises in the calling
+            # script and stops it (bpy.ops turns any exception of an operator into a RuntimeError,
+            # so a clear error report is what reaches the script). Nothing was changed.
+            self.report({"ERROR"}, "Bake interrupted by Ctrl-C; nothing was changed")
+            return {"CANCELLED"}
         return self._finish(context, job)
 
     def invoke(self, context, event):

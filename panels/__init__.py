@@ -67,9 +67,10 @@ def wrapped(layout, context, text: str, *, icon: str = "NONE") -> None:
     """``text`` as labels wrapped to the width of the panel's region (first line with ``icon``)."""
     region = getattr(context, "region", None)
     preferences = getattr(context, "preferences", None)
-    scale = preferences.system.ui_scale if preferences is not None else 1.0
+    scale = preferences.system.ui_scale if preferences is not None else 0.0
+    scale = scale if scale > 0 else 1.0  # 0 in background mode
     width = region.width if region is not None and region.width > 1 else 300
-    chars = max(16, int(width / (CHAR_PIXELS * max(scale, 0.5))) - 2)
+    chars = max(16, int(width / (CHAR_PIXELS * scale)) - 2)
     column = layout.column(align=True)
     for k, line in enumerate(textwrap.wrap(text, chars) or [""]):
         column.label(text=line, icon=icon if k == 0 else "NONE")

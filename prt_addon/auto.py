@@ -211,6 +211,20 @@ def _choose_lmax(truncation: dict, lmax_range, share: float) -> tuple[int, list]
     return chosen, reasons
 
 
+def _shadow_and_noise(pilots: dict, truncated: dict, nrm, lightings, lmax: int) -> tuple[dict, dict]:
+    """Per shadowed pilot: how much shadowing changes the lit result at ``lmax``, and the noise
+    of the first pilot (two independent estimates with variance ~ 1/n differ by sqrt(1.5) x)."""
+    lit_k = lightings[:, : sh.n_coeffs(lmax)]
+    shadow_effect, noise = {}, {}
+    for name, pilot in pilots.items():
+        if pilot.lit_a is None:
+            continue
+        unshadowed = _lit(transfer.unshadowed_exact(nrm[pilot.idx], lmax), lit_k)
+        shadow_effect[name] = relative_rms(truncated[name][lmax] - unshadowed, unshadowed)
+        noise[name] = relative_rms(pilot.lit_b - pilot.lit_a, pilot.lit_b) / math.sqrt(1.5)
+    return shadow_effect, noise
+
+
 def _bounce_shares(
     p, nrm, triangles, albedo, pilots, candidates, lightings, lmax, *, intersect, threads, progress
 ):
@@ -317,8 +331,9 @@ def choose(
         A fixed order (None chooses it in ``lmax_range``).
     target : float
         Relative error target (RMS of the lit result), e.g. 0.02.
-    mode : {'AUTO', 'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'}
-        'AUTO' chooses the mode too; otherwise only what is left to choose is chosen.
+    mode : str
+        'AUTO' chooses the transfer method too; a registered method's name fixes it, and only
+        what is left (lmax, samples) is chosen.
     samples : int, optional
         Fixed rays per vertex; None chooses them.
     threads : int, optional
@@ -354,16 +369,7 @@ def choose(
         chosen_lmax, lmax_reason = int(lmax), [Reason("user")]
     else:
         chosen_lmax, lmax_reason = _choose_lmax(truncation, lmax_range, share)
-    lit_k = lightings[:, : sh.n_coeffs(chosen_lmax)]
-
-    shadow_effect: dict[str, float] = {}
-    noise: dict[str, float] = {}
-    for name, pilot in pilots.items():
-        if pilot.lit_a is None:
-            continue
-        unshadowed = _lit(transfer.unshadowed_exact(nrm[pilot.idx], chosen_lmax), lit_k)
-        shadow_effect[name] = relative_rms(truncated[name][chosen_lmax] - unshadowed, unshadowed)
-        noise[name] = relative_rms(pilot.lit_b - pilot.lit_a, pilot.lit_b) / math.sqrt(1.5)
+    shadow_effect, noise = _shadow_and_noise(pilots, truncated, nrm, lightings, chosen_lmax)
 
     candidates = [
         n for n in names if mode == "AUTO" and shadow_effect.get(n, 0.0) >= UNSHADOWED_SHARE * target

@@ -100,6 +100,14 @@ class Request:
             raise ValueError("no objects to bake")
 
     @property
+    def needs_environment(self) -> bool:
+        """Whether planning reads the environment: a band limit or a pilot to choose, or the
+        bounce-source pilot of an interreflecting method."""
+        if self.lmax is None or self.needs_choice:
+            return True
+        return methods.get(self.method).interreflects and self.refine == "AUTO"
+
+    @property
     def needs_choice(self) -> bool:
         """Whether Auto's pilots run: for the method, or for the rays of a ray-casting method."""
         return self.method == AUTO or (self.samples is None and methods.get(self.method).rays is not None)

@@ -36,7 +36,6 @@ from . import blas, sh, windowing
 from .progress import report
 
 __all__ = [
-    "MODES",
     "unshadowed_exact",
     "sample_sets",
     "transfer_vectors",
@@ -46,8 +45,6 @@ __all__ = [
     "interreflected_transfer",
     "default_offset",
 ]
-
-MODES = ("UNSHADOWED", "SHADOWED")
 
 #: ``occluded(origins, directions) -> (N,) bool``: True where a ray hits geometry.
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -238,7 +235,7 @@ def transfer_vectors(
     lmax: int,
     *,
     samples: int = 1024,
-    mode: str = "SHADOWED",
+    visibility: bool = True,
     occluded: Occluder | None = None,
     offset: float | None = None,
     seed: int = 0,
@@ -263,10 +260,12 @@ def transfer_vectors(
     lmax : int
     samples : int
         Rays per vertex.
-    mode : {'UNSHADOWED', 'SHADOWED'}
+    visibility : bool
+        True: shadowed transfer (visibility times cosine); False: the clamped cosine alone,
+        sampled the same way (a Monte Carlo check of the closed form).
     occluded : callable, optional
-        Occlusion query (for example ``raytrace.EmbreeOccluder(...).occluded``); required for
-        'SHADOWED'.
+        Occlusion query (for example ``raytrace.EmbreeOccluder(...).occluded``); required with
+        ``visibility``.
     offset : float, optional
         Ray-origin offset along the normal; default :func:`default_offset`.
     seed : int
@@ -287,10 +286,8 @@ def transfer_vectors(
     -------
     (V, (lmax + 1) ** 2) ndarray of ``dtype``
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if mode == "SHADOWED" and occluded is None:
-        raise ValueError("SHADOWED transfer needs an occlusion query")
+    if visibility and occluded is None:
+        raise ValueError("shadowed transfer (visibility=True) needs an occlusion query")
     if samples < 1:
         raise ValueError(f"samples must be positive, got {samples}")
     p, n, valid, offset = _clean(points, normals, offset)
@@ -308,7 +305,7 @@ def transfer_vectors(
     unshadowed = weight * (cosine @ basis)
 
     def run(idx):
-        if mode == "UNSHADOWED":
+        if not visibility:
             local_t[idx] = unshadowed
             return len(idx)
         # (v, H, 3): every local direction carried to the vertex's frame (a batched matmul)

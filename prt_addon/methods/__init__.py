@@ -271,7 +271,7 @@ def get(name: str) -> TransferMethod:
     try:
         return _REGISTRY[name]
     except KeyError:
-        raise KeyError(f"unknown transfer method {name!r}; registered: {', '.join(_REGISTRY)}") from None
+        raise KeyError(f"unknown transfer method {name!r}; registered: {', '.join(names())}") from None
 
 
 def items() -> list[TransferMethod]:

@@ -69,7 +69,8 @@ class Interreflected(SHVectorMethod):
         return out
 
     def summary(self, record: dict) -> str:
-        return super().summary(record) + f", {record.get('bounces', 0)} bounces"
+        bounces = int(record.get("bounces", 0))
+        return super().summary(record) + f", {bounces} bounce" + ("" if bounces == 1 else "s")
 
 
 METHOD = register(Interreflected())

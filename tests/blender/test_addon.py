@@ -153,6 +153,37 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
     assert any(t.startswith("Storage: mesh (") for t in texts)
 
 
+def test_long_reasons_are_wrapped_to_the_panel(addon, empty_scene):
+    """An automatic bake's reasons are long; the object panel lays each out as wrapped lines."""
+    import scenes
+
+    api = importlib.import_module(addon.__name__ + ".api")
+    monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    bpy.context.view_layer.objects.active = bpy.data.objects[monkey]
+    report = api.bake([monkey], target=0.08)
+    fake = type("FakePanel", (), {"layout": _FakeLayout()})()
+
+    class NarrowContext:  # the context of a 300-pixel-wide properties region
+        region = type("Region", (), {"width": 300})()
+
+        def __getattr__(self, name):
+            return getattr(bpy.context, name)
+
+    bpy.types.PRT_PT_object.draw(fake, NarrowContext())
+    lines = [kw.get("text", "") for kind, _, kw in fake.layout.calls if kind == "label"]
+    mode = "Mode: " + report["objects"][monkey]["reasons"]["mode"]
+    assert len(mode) > 60  # long enough to need wrapping in a 300-pixel panel
+    start = next(k for k, line in enumerate(lines) if mode.startswith(line))
+    wrapped = []
+    for line in lines[start:]:
+        wrapped.append(line)
+        if " ".join(wrapped) == mode:
+            break
+    assert " ".join(wrapped) == mode and len(wrapped) > 1
+    scale = bpy.context.preferences.system.ui_scale or 1.0  # 0 in background mode
+    assert max(len(line) for line in wrapped) <= 300 / (7 * scale)
+
+
 def test_blender_merges_draw_handlers_after_the_view_transform():
     """gpu_shaders/display.py rests on how this Blender shows POST_VIEW drawing: its display
     shader (compiled into bpy) merges the overlay after OCIO_to_display, with a 2.2 power.

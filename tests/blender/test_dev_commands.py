@@ -83,3 +83,41 @@ def test_demo_takes_objects_from_a_blend(empty_scene, tmp_path):
         demo.build_scene(bpy, path, ["Nope"])
     with pytest.raises(SystemExit, match="no such .blend"):
         demo.build_scene(bpy, str(tmp_path / "missing.blend"), None)
+
+
+def test_lint_needs_no_blender_environment(tmp_path):
+    """`./dev lint` makes a small ruff-only environment; it never creates the bpy ones."""
+    import shutil
+
+    copy = tmp_path / "checkout"
+    (copy / "tools").mkdir(parents=True)
+    for name in ("dev", "pyproject.toml", "tools/requirements-lint.txt"):
+        shutil.copy(os.path.join(ROOT, name), copy / name)
+    (copy / "ok.py").write_text('"""Fine."""\n\nVALUE = 1\n')
+    proc = subprocess.run(["bash", str(copy / "dev"), "lint"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (copy / ".venv" / "lint" / "bin" / "python").exists()
+    assert not list((copy / ".venv").glob("blender-*"))
+    (copy / "bad.py").write_text("import os\n")  # an unused import
+    proc = subprocess.run(["bash", str(copy / "dev"), "lint"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "F401" in proc.stdout
+
+
+def test_quick_tests_are_the_engine_tests_and_bench_takes_a_name():
+    proc = subprocess.run(
+        ["bash", os.path.join(ROOT, "dev"), "test", "--quick", "--collect-only", "-qq"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    collected = [line for line in proc.stdout.splitlines() if "::" in line]
+    assert collected and all(line.startswith("tests/engine/") for line in collected)
+    assert (
+        "tests/engine/test_methods.py::test_the_registry_lists_the_diffuse_methods_cheapest_first"
+        in collected
+    )
+    proc = subprocess.run(
+        ["bash", os.path.join(ROOT, "dev"), "bench", "nope"], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 2 and "no benchmark named nope" in proc.stderr and "pareto" in proc.stderr

@@ -61,7 +61,7 @@ def test_missing_image_file_is_a_clear_error(empty_scene, environment, tmp_path)
         environment.image_to_array(image)
 
 
-def cycles_diffuse_bake(hdri_path, mapping_z, samples=48):
+def cycles_diffuse_bake(hdri_path, mapping_z, samples=48, vector_type="POINT"):
     """Bake DIFFUSE (direct + indirect, no colour) of a lone sphere to vertex colours."""
     scene = bpy.context.scene
     bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12, radius=1.0)
@@ -71,7 +71,8 @@ def cycles_diffuse_bake(hdri_path, mapping_z, samples=48):
     attribute = sphere.data.color_attributes.new("bake", "FLOAT_COLOR", "POINT")
     sphere.data.color_attributes.active_color = attribute
 
-    scenes.environment_world(bpy, hdri_path, rotation_z=mapping_z)
+    world = scenes.environment_world(bpy, hdri_path, rotation_z=mapping_z)
+    next(n for n in world.node_tree.nodes if n.type == "MAPPING").vector_type = vector_type
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = samples
@@ -111,3 +112,22 @@ def test_layout_and_mapping_rotation_sense_agree_with_cycles(empty_scene):
     assert results[0.0][1] < 0.05  # the layout: +X at the centre, +Y a quarter to the left, +Z up
     assert results[1.1][1] < 0.05
     assert results[1.1][-1] > 3 * results[1.1][1]  # the other sense is clearly wrong
+
+
+@pytest.mark.slow
+def test_texture_type_mapping_is_read_in_the_sense_cycles_renders(empty_scene, environment):
+    """A Mapping node of type Texture applies the inverse rotation; the World walker reports the
+    rotation the lighting must turn by, checked against a Cycles bake."""
+    path = bundled_hdris()["sunset"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", envmap.EnvmapWarning)
+        coeffs = sh.project_equirect(envmap.load(path), 6)
+    normals, baked = cycles_diffuse_bake(path, 1.1, vector_type="TEXTURE")
+    found = environment.find(bpy.context.scene)
+    assert found.mapping_z == pytest.approx(-1.1)
+    errors = {}
+    for angle in (found.mapping_z, -found.mapping_z):
+        rotated = sh.rotation_matrix(sh.mapping_node_rotation(angle), 6) @ coeffs
+        predicted = sh.reconstruct(sh.irradiance(rotated), normals) / math.pi
+        errors[angle] = float(np.sqrt(((predicted - baked) ** 2).sum() / (baked**2).sum()))
+    assert errors[found.mapping_z] < 0.05 and errors[-found.mapping_z] > 3 * errors[found.mapping_z], errors

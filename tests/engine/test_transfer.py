@@ -33,7 +33,7 @@ def test_monte_carlo_unshadowed_converges_to_the_closed_form(lmax):
     normals = windowing.fibonacci_sphere(300)
     exact = transfer.unshadowed_exact(normals, lmax)
     errors = [
-        relative_l2(transfer.transfer_vectors(normals, normals, lmax, samples=s, mode="UNSHADOWED"), exact)
+        relative_l2(transfer.transfer_vectors(normals, normals, lmax, samples=s, visibility=False), exact)
         for s in (256, 1024, 4096)
     ]
     assert errors[0] < 0.02 and errors[2] < errors[0] / 4, errors  # faster than 1/sqrt(N)
@@ -122,7 +122,7 @@ def test_transfer_is_the_same_at_tiny_and_huge_scales(scale):
 def test_bad_normals_give_zero_transfer_not_nan():
     points = np.zeros((3, 3))
     normals = np.array([[0, 0, 0], [np.nan, 0, 1], [0, 0, 1.0]])
-    t = transfer.transfer_vectors(points, normals, 2, samples=64, mode="UNSHADOWED")
+    t = transfer.transfer_vectors(points, normals, 2, samples=64, visibility=False)
     assert np.isfinite(t).all()
     assert np.all(t[:2] == 0) and np.abs(t[2]).max() > 0
 
@@ -131,12 +131,12 @@ def test_cancel_and_bad_arguments():
     normals = windowing.fibonacci_sphere(50)
     with pytest.raises(Cancelled):
         transfer.transfer_vectors(
-            normals, normals, 2, samples=16, mode="UNSHADOWED", progress=lambda done, total: True, chunk=8
+            normals, normals, 2, samples=16, visibility=False, progress=lambda done, total: True, chunk=8
         )
     with pytest.raises(ValueError, match="needs an occlusion query"):
         transfer.transfer_vectors(normals, normals, 2)
-    with pytest.raises(ValueError, match="mode must be"):
-        transfer.transfer_vectors(normals, normals, 2, mode="GLOSSY")
+    with pytest.raises(ValueError, match="samples must be positive"):
+        transfer.transfer_vectors(normals, normals, 2, samples=0, visibility=False)
 
 
 def test_irradiance_from_transfer_matches_the_lighting_path():

@@ -1,0 +1,371 @@
+"""The method registry, the SH basis, the vector codec and the bake pipeline on arrays, each
+against an independent computation (direct engine calls, brute-force sums)."""
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from helpers import box_on_floor
+
+from prt_addon import auto, bases, codecs, methods, pipeline, raytrace, reasons, sh, transfer
+from prt_addon.bases.sh import SHLighting
+from prt_addon.codecs import sh_vector
+from prt_addon.progress import Cancelled, Progress
+from prt_addon.scene import SceneArrays, digest
+
+
+def box_scene(albedo=0.6):
+    """The box on a floor as a SceneArrays with two objects: 'Floor' (4 vertices) and 'Box'."""
+    vertices, triangles, normals = box_on_floor()
+    surface = {"albedo": np.full((len(triangles), 3), albedo)}
+    return SceneArrays(vertices, normals, triangles, surface, {"Floor": (0, 4), "Box": (4, 12)})
+
+
+def lighting(lmax=4, seed=3):
+    coeffs = np.random.default_rng(seed).normal(size=(sh.n_coeffs(lmax), 3))
+    coeffs[0] += 4.0
+    return SHLighting(coeffs)
+
+
+# -- registry --------------------------------------------------------------------------------
+
+
+def test_the_registry_lists_the_diffuse_methods_cheapest_first():
+    assert methods.names() == ["UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
+    assert pipeline.request_methods() == ["AUTO", "UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
+    numbers = [m.enum_number for m in methods.items()]
+    assert numbers == [1, 2, 3]  # the numbers .blend files of the first release stored
+    assert methods.get("SHADOWED").rays == "occluded" and methods.get("UNSHADOWED").rays is None
+    assert methods.get("INTERREFLECTED").scope == "SCENE" and methods.get("INTERREFLECTED").interreflects
+    for method in methods.items():
+        assert method.label and method.description and method.basis in bases.names()
+        assert method.codec in codecs.names()
+
+
+def test_registering_a_clash_or_an_unknown_name_is_a_clear_error():
+    with pytest.raises(KeyError, match="unknown transfer method 'GLOSSY'; registered: UNSHADOWED"):
+        methods.get("GLOSSY")
+    with pytest.raises(KeyError, match="unknown lighting basis"):
+        bases.get("HAAR")
+    with pytest.raises(KeyError, match="unknown transfer codec"):
+        codecs.get("cpca")
+
+    class Copy(methods.SHVectorMethod):
+        name = "SHADOWED"
+        enum_number = 99
+
+    with pytest.raises(ValueError, match="already registered"):
+        methods.register(Copy())
+
+    class Reused(methods.SHVectorMethod):
+        name = "TEST_REUSED"
+        enum_number = 2  # SHADOWED's
+
+    with pytest.raises(ValueError, match="unique enum_number"):
+        methods.register(Reused())
+    assert "TEST_REUSED" not in methods.names()
+
+
+# -- SH basis --------------------------------------------------------------------------------
+
+
+def test_sh_lighting_pads_truncates_and_turns_as_the_mapping_node():
+    light = lighting(lmax=3)
+    assert light.lmax == 3
+    np.testing.assert_array_equal(light.at(2), light.coeffs[:9])
+    padded = light.at(5)
+    assert padded.shape == (36, 3) and not padded[16:].any()
+    angle = 0.7
+    expected = sh.rotation_matrix(sh.mapping_node_rotation(angle), 3) @ light.coeffs
+    np.testing.assert_allclose(light.rotated(angle), expected, atol=1e-14)
+    # turning the map by angle shows at direction d what it showed at Rz(angle) d (the node's sense)
+    d = np.array([[0.3, -0.5, 0.2]]) / np.linalg.norm([0.3, -0.5, 0.2])
+    c, s = math.cos(angle), math.sin(angle)
+    looked_up = d @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T
+    np.testing.assert_allclose(
+        sh.reconstruct(light.rotated(angle), d), sh.reconstruct(light.coeffs, looked_up)
+    )
+
+
+def test_uniform_sky_has_radiance_one_everywhere():
+    sky = bases.get("SH").uniform(4)
+    directions = np.random.default_rng(0).normal(size=(50, 3))
+    np.testing.assert_allclose(sh.reconstruct(sky.coeffs, directions), 1.0, atol=1e-12)
+
+
+# -- vector codec ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape", [(7, 9), (7, 25, 3), (5, 441)])
+def test_vector_codec_round_trips_and_zeroes_non_finite_values(shape):
+    values = np.random.default_rng(1).normal(size=shape).astype(np.float32)
+    values[0, 0] = np.nan
+    values[1, -1] = np.inf
+    encoded = sh_vector.encode(values)
+    n = shape[1]
+    channels = 3 if len(shape) == 3 else 1
+    assert [b.name for b in encoded.blocks] == sh_vector.block_names(n, channels)
+    assert len(encoded.blocks) == channels * math.ceil(n / 16)
+    assert all(b.kind == "FLOAT4X4" and b.data.shape == (shape[0], 16) for b in encoded.blocks)
+    decoded = sh_vector.decode(encoded)
+    expected = np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
+    np.testing.assert_array_equal(decoded, expected)
+    assert encoded.nbytes == channels * math.ceil(n / 16) * 16 * 4 * shape[0]
+
+
+def test_vector_codec_texels_follow_the_shader_layout():
+    """Texel (v * C + c) * G + g holds coefficients 4g..4g+3 of channel c of vertex v."""
+    values = np.random.default_rng(2).normal(size=(4, 10, 3)).astype(np.float32)
+    texels = sh_vector.texels(values)
+    groups = sh_vector.texel_groups(10)
+    assert groups == 3 and texels.shape == (4 * 3 * groups, 4)
+    for v in range(4):
+        for c in range(3):
+            for k in range(10):
+                g, j = divmod(k, 4)
+                assert texels[(v * 3 + c) * groups + g, j] == values[v, k, c]
+
+
+def test_decoding_a_newer_or_incomplete_encoding_is_refused():
+    encoded = sh_vector.encode(np.zeros((3, 9), dtype=np.float32))
+    newer = codecs.Encoded(encoded.codec, sh_vector.VERSION + 1, encoded.blocks, encoded.meta)
+    with pytest.raises(ValueError, match="needs a newer add-on"):
+        sh_vector.decode(newer)
+    missing = codecs.Encoded(encoded.codec, encoded.version, [], encoded.meta)
+    with pytest.raises(ValueError, match="prt_T0 are missing"):
+        sh_vector.decode(missing)
+
+
+# -- methods: relight and GPU payload ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_sh_vector_relight_is_albedo_over_pi_times_the_dot_product_clamped(channels):
+    rng = np.random.default_rng(4)
+    shape = (6, 16) if channels == 1 else (6, 16, 3)
+    values = rng.normal(size=shape).astype(np.float32)
+    albedo = rng.uniform(size=(6, 3))
+    light = lighting(lmax=3)
+    out = methods.get("SHADOWED").relight(values, light, rotation=0.4, surface={"albedo": albedo})
+    rotated = light.rotated(0.4)
+    for v in range(6):
+        for c in range(3):
+            t = values[v] if channels == 1 else values[v, :, c]
+            expected = max(0.0, albedo[v, c] / math.pi * float(np.dot(t.astype(np.float64), rotated[:, c])))
+            assert out[v, c] == pytest.approx(expected, rel=1e-6, abs=1e-7)
+    assert out.dtype == np.float32
+
+
+def test_gpu_payload_and_lighting_rows_of_a_vector_method():
+    values = np.zeros((5, 25), dtype=np.float32)
+    payload = methods.get("INTERREFLECTED").gpu_payload(values)
+    assert payload.glsl == "sh_vector" and payload.variant == "sh_vector_l4_c1"
+    assert payload.defines == {"PRT_NCOEFF": "25", "PRT_GROUPS": "7", "PRT_CHANNELS": "1"}
+    assert payload.textures["transfer_tex"].shape == (5 * 7, 4) and payload.lighting_vec4 == 25
+    light = lighting(lmax=6)
+    rows = methods.get("SHADOWED").gpu_lighting(light, 1.1, 4)
+    assert rows.shape == (25, 4) and rows.dtype == np.float32 and not rows[:, 3].any()
+    np.testing.assert_allclose(rows[:, :3], light.rotated(1.1, 4), rtol=1e-6, atol=1e-6)
+
+
+# -- the pipeline against direct engine calls -----------------------------------------------------
+
+
+def run(request, scene=None, progress=None):
+    scene = scene or box_scene()
+    return pipeline.run(scene, request, raytrace.EmbreeOccluder, progress)
+
+
+def test_fixed_settings_give_exactly_the_direct_engine_results():
+    scene = box_scene()
+    tracer = raytrace.EmbreeOccluder(scene.points, scene.triangles)
+    offset = transfer.default_offset(scene.points)
+    shadowed = run(pipeline.Request(["Floor", "Box"], method="SHADOWED", lmax=3, samples=128), scene)
+    for name in ("Floor", "Box"):
+        lo, hi = scene.ranges[name]
+        direct = transfer.transfer_vectors(
+            scene.points[lo:hi], scene.normals[lo:hi], 3, samples=128, occluded=tracer.occluded, offset=offset
+        )
+        np.testing.assert_array_equal(shadowed.results[name].values, direct)
+        assert shadowed.results[name].rays > 0
+        np.testing.assert_array_equal(sh_vector.decode(shadowed.encoded[name]), direct)
+    unshadowed = run(pipeline.Request(["Box"], method="UNSHADOWED", lmax=2), scene)
+    np.testing.assert_array_equal(
+        unshadowed.results["Box"].values, transfer.unshadowed_exact(scene.normals[4:12], 2).astype(np.float32)
+    )
+    assert unshadowed.results["Box"].rays == 0 and unshadowed.plan.lmax_reason[0].code == "user"
+    inter = run(
+        pipeline.Request(["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=64, bounces=2), scene
+    )
+    full, energies = transfer.interreflected_transfer(
+        scene.points,
+        scene.normals,
+        scene.triangles,
+        scene.albedo,
+        2,
+        intersect=tracer.intersect,
+        samples=64,
+        bounces=2,
+    )
+    np.testing.assert_array_equal(inter.results["Box"].values, full[4:12, :, 0])  # grey: stored as scalar
+    assert inter.results["Box"].bounces == 2 and inter.results["Box"].bounce_energy == energies
+    assert [g.method for g in inter.plan.groups] == ["INTERREFLECTED"]  # one pass for both objects
+
+
+def test_fixed_lmax_without_environment_is_the_default_with_its_reason():
+    outcome = run(pipeline.Request(["Box"], method="SHADOWED", samples=32))
+    assert outcome.plan.lmax == 4 and outcome.plan.lmax_reason[0].code == "lmax_no_environment"
+    assert outcome.plan.lmax_reason[0].text() == "no Environment Texture in the World: default lmax 4"
+
+
+def test_auto_plan_groups_and_reasons():
+    outcome = run(pipeline.Request(["Floor", "Box"], target=0.05))
+    assert outcome.plan.choices is not None and set(outcome.results) == {"Floor", "Box"}
+    for group in outcome.plan.groups:
+        for name in group.names:
+            assert set(group.reasons[name]) == {"mode", "samples", "bounces"}
+            assert all(isinstance(r, reasons.Reason) for items in group.reasons[name].values() for r in items)
+    assert outcome.pilot_seconds > 0 and outcome.seconds >= outcome.pilot_seconds
+
+
+def test_bad_requests_are_clear_errors():
+    with pytest.raises(ValueError, match="mode must be one of AUTO, UNSHADOWED"):
+        pipeline.Request(["Box"], method="GLOSSY")
+    with pytest.raises(ValueError, match="error target"):
+        pipeline.Request(["Box"], target=1.5)
+    with pytest.raises(ValueError, match="samples must be a positive integer"):
+        pipeline.Request(["Box"], samples=0)
+    with pytest.raises(ValueError, match="lmax must be between 0 and 30"):
+        pipeline.Request(["Box"], lmax=31)
+    with pytest.raises(ValueError, match="refine must be"):
+        pipeline.Request(["Box"], refine="yes")
+    with pytest.raises(ValueError, match="no objects to bake"):
+        pipeline.Request([])
+    with pytest.raises(ValueError, match="'Nope' has no vertices"):
+        run(pipeline.Request(["Nope"], method="UNSHADOWED", lmax=2))
+
+
+# -- progress, cancel and Ctrl-C ------------------------------------------------------------------
+
+
+def test_progress_goes_through_every_phase_and_ends_complete():
+    seen = []
+    progress = Progress(lambda p: seen.append((p.phase, p.fraction)))
+    run(pipeline.Request(["Floor", "Box"], target=0.05), progress=progress)
+    phases = [phase for phase, _ in seen]
+    assert [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p] == [
+        "plan",
+        "refine",
+        "compute",
+        "encode",
+    ]
+    assert any(phase == "plan" and 0 < f < 1 for phase, f in seen)  # the pilots report progress too
+    assert seen[-1] == ("encode", 1.0)
+    for phase in ("plan", "compute"):
+        fractions = [f for p, f in seen if p == phase]
+        assert fractions == sorted(fractions), phase  # never goes back within a phase
+
+
+@pytest.mark.parametrize("phase", ["plan", "compute"])
+def test_a_cancel_stops_each_phase_at_its_next_report(phase):
+    progress = Progress()
+    calls = {"after": 0}
+
+    def watch(p):
+        if p.phase == phase and p.fraction > 0:
+            if p.cancelled:
+                calls["after"] += 1
+            p.cancel()
+
+    progress._on_update = watch
+    with pytest.raises(Cancelled):
+        run(pipeline.Request(["Floor", "Box"], target=0.05, samples=None), progress=progress)
+    assert progress.phase == phase and calls["after"] == 0  # the report after the cancel raised
+
+
+def test_ctrl_c_is_not_a_cancel_and_drops_the_batches_not_started():
+    """A KeyboardInterrupt (Ctrl-C arriving in the main thread) propagates as itself."""
+    points = np.random.default_rng(5).normal(size=(4000, 3))
+    started = []
+    lock = threading.Lock()
+
+    def occluded(origins, directions):
+        with lock:
+            started.append(len(origins))
+        time.sleep(0.005)  # a batch takes a while, as real ray casting does
+        return np.zeros(len(origins), dtype=bool)
+
+    def interrupt(done, total):
+        if done >= 512:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        transfer.transfer_vectors(
+            points, points, 2, samples=8, occluded=occluded, progress=interrupt, chunk=64, threads=2
+        )
+    assert len(started) < 20  # of 63 batches: those not started when Ctrl-C came were dropped
+
+
+# -- reasons and fingerprints ---------------------------------------------------------------------
+
+
+def test_every_reason_code_is_worded_from_its_values():
+    samples = {
+        "text": "x",
+        "bounces": 2,
+        "lmax": 6,
+        "error": 0.0123,
+        "object": "Suzanne",
+        "top": 10,
+        "budget": 0.0141,
+        "image": "forest.exr",
+        "what": "irradiance",
+        "error_percent": 1.2,
+        "captured_percent": 99.1,
+        "target_percent": 1.0,
+        "effect": 0.131,
+        "limit": 0.005,
+        "threshold": 0.01,
+        "bounce": 0.018,
+        "noise": 0.0198,
+        "pilot": 64,
+        "samples": 96,
+        "expected": 0.0162,
+        "sources": "Ground",
+        "source": "Ground",
+        "receiver": "Suzanne",
+        "ratio": 8.3,
+        "splits": 3,
+        "source_edge": 0.5,
+        "receiver_edge": 0.06,
+    }
+    for code in reasons.WORDING:
+        text = reasons.Reason(code, samples).text()
+        assert text and "{" not in text, code
+    mode = reasons.Reason("mode_shadowed", {"effect": 0.131, "bounce": 0.0042, "threshold": 0.01})
+    assert (
+        mode.text()
+        == "shadowing changes its lighting by 13.1%; the first bounce adds only 0.42% (under 1.0%)"
+    )
+    assert reasons.Reason.from_dict(mode.to_dict()) == mode
+    assert reasons.from_dicts({"mode": [{"code": "from_a_newer_addon", "values": {}}]}) == {"mode": []}
+    with pytest.raises(ValueError, match="unknown reason code"):
+        reasons.Reason("nonsense")
+
+
+def test_auto_thresholds_have_one_value_each():
+    assert auto.UNSHADOWED_SHARE == 0.25 and auto.BOUNCE_SHARE == 0.5 and auto.REFINE_EFFECT_SHARE == 0.25
+    assert auto.COARSE_SOURCE_RATIO == 8.0 and auto.REFINE_RATIO == 4.0 and auto.LMAX_RANGE == (2, 10)
+    # a fixed-setting interreflected bake stops its bounces at the same share as Auto's
+    outcome = run(
+        pipeline.Request(["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=32, target=0.04)
+    )
+    assert outcome.plan.groups[0].settings.bounce_threshold == auto.BOUNCE_SHARE * 0.04
+
+
+def test_fingerprints_ignore_round_off_and_see_real_changes():
+    a = np.random.default_rng(6).normal(size=(100, 3))
+    assert digest(a) == digest(a + 1e-12)
+    assert digest(a) != digest(a + np.array([0.0, 0.0, 1e-3]))
