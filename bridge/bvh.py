@@ -1,10 +1,10 @@
 """Blender's BVH (``mathutils.bvhtree``) as the fallback occlusion backend for baking.
 
-Same contract as :meth:`.prt_addon.raytrace.EmbreeOccluder.occluded`, so the engine's
-:func:`.prt_addon.transfer.transfer_vectors` takes either. Rays are cast one by one in Python
-(about 0.26 M rays/s, roughly 17 times slower than one Embree thread): a fallback for platforms
-without an ``embreex`` wheel. It touches no Blender data, but ``mathutils`` is not documented as
-thread-safe, so use it with ``threads=1``.
+Same contract as :meth:`prt_addon.raytrace.EmbreeOccluder.occluded` and ``intersect``, so the
+engine takes either. Rays are cast one by one in Python, an order of magnitude slower than one
+Embree thread (``benchmarks/results/transfer.md`` has the measured rate): a fallback for
+platforms without an ``embreex`` wheel. It touches no Blender data, but ``mathutils`` is not
+documented as thread-safe, so it runs with ``threads=1``.
 """
 
 from __future__ import annotations

@@ -25,10 +25,19 @@ def baked_scene(empty_scene, gpu_backend, api):
     return monkey, plane
 
 
+def registered_methods():
+    """Every transfer method of the engine's registry (the read-back covers each)."""
+    from prt_addon import methods
+
+    return methods.names()
+
+
+@pytest.mark.parametrize("method", registered_methods())
 @pytest.mark.parametrize("rotation", [0.0, 1.3])
-def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation):
+def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation, method):
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    report = api.bake([monkey], mode=method, lmax=4, samples=64)
+    assert report["objects"][monkey]["mode"] == method
     cpu = api.relight(monkey, rotation=rotation)
     gpu = api.gpu_relight(monkey, rotation=rotation)
     assert gpu.shape == cpu.shape
