@@ -5,6 +5,7 @@ Engine tests (``prt_addon``) import no Blender module. Blender tests use the fix
 - ``blender``: bpy imported with throw-away user folders (see ``tools/blender_session.py``).
 - ``addon``: the add-on enabled from the source tree through a local extension repository;
   yields its package (``bl_ext.prt_source.prt``).
+- ``api``, ``storage``: the add-on's ``api`` and ``bridge.storage`` modules.
 - ``empty_scene``: the add-on enabled and the file reset to an empty factory scene.
 - ``gpu_backend``: a GPU context (Workbench frame or ``gpu.init()``); yields e.g. 'OPENGL'. Tests
   that use it carry the ``gpu`` marker and show their backend in the pytest output.
@@ -74,6 +75,22 @@ def addon(_addon_module, blender):
     if _addon_module not in blender.context.preferences.addons:
         blender_session.enable(_addon_module)
     return blender_session.addon_module(_addon_module)
+
+
+@pytest.fixture
+def api(addon):
+    """The add-on's scripting API (``bl_ext.prt_source.prt.api``)."""
+    from importlib import import_module
+
+    return import_module(addon.__name__ + ".api")
+
+
+@pytest.fixture
+def storage(addon):
+    """The add-on's ``bridge.storage`` (bake records and attribute blocks)."""
+    from importlib import import_module
+
+    return import_module(addon.__name__ + ".bridge.storage")
 
 
 @pytest.fixture

@@ -12,22 +12,6 @@ from helpers import bundled_hdris
 
 
 @pytest.fixture
-def api(addon):
-    return importlib.import_module(addon.__name__ + ".api")
-
-
-@pytest.fixture
-def bridge(addon):
-    """The add-on's bridge modules: ``bridge.job``, ``bridge.storage``."""
-    return importlib.import_module(addon.__name__ + ".bridge")
-
-
-@pytest.fixture
-def storage(addon):
-    return importlib.import_module(addon.__name__ + ".bridge.storage")
-
-
-@pytest.fixture
 def job_module(addon):
     return importlib.import_module(addon.__name__ + ".bridge.job")
 

@@ -25,16 +25,6 @@ def world(addon):
     return importlib.import_module(addon.__name__ + ".bridge.world")
 
 
-@pytest.fixture
-def storage(addon):
-    return importlib.import_module(addon.__name__ + ".bridge.storage")
-
-
-@pytest.fixture
-def api(addon):
-    return importlib.import_module(addon.__name__ + ".api")
-
-
 @pytest.fixture(autouse=True)
 def _quiet_negative_pixels():
     with warnings.catch_warnings():

@@ -12,11 +12,6 @@ pytestmark = pytest.mark.gpu
 
 
 @pytest.fixture
-def api(addon):
-    return importlib.import_module(addon.__name__ + ".api")
-
-
-@pytest.fixture
 def baked_scene(empty_scene, gpu_backend, api):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
