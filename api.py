@@ -326,22 +326,41 @@ def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     rotation : float
         Radians about world Z, in the same sense as the Mapping node (added to it).
     view : str, bpy.types.Object or (3,) array_like, optional
-        A camera or a world-space point the radiance goes toward; methods whose radiance does
-        not depend on the view (all diffuse ones) ignore it.
+        A camera or a world-space point the radiance goes toward. Methods whose radiance does
+        not depend on the view (all diffuse ones) ignore it; for the others None means the scene
+        camera (a ``ValueError`` naming the object when the scene has none).
     """
     obj = _lookup(bpy.data.objects, obj, "object")
-    point = _view_point(view)
     record, values = storage.read_transfer(obj)
     method = methods.get(record.method)
+    point = _eye_point(obj, method, view)
     src = world.source(bpy.context.scene, environment)
-    lighting = src.lighting(method.basis, record.lmax)
-    albedo = materials.vertex_albedo(obj, storage.holder(obj, record))
+    lighting = src.lighting(method, record.lmax)
     return method.relight(
-        values, lighting, rotation=src.mapping_z + float(rotation), view=point, surface={"albedo": albedo}
+        values,
+        lighting,
+        rotation=src.mapping_z + float(rotation),
+        view=point,
+        surface=drawing.surface(obj, record),
     )
 
 
-def gpu_relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
+def _eye_point(obj, method, view):
+    """The world-space eye point a view-dependent method relights toward (None otherwise)."""
+    if not method.view_dependent:
+        return None
+    if view is None:
+        camera = bpy.context.scene.camera
+        if camera is None:
+            raise ValueError(
+                f"object {obj.name!r} is baked with a view-dependent method ({method.label}); pass view= or"
+                " give the scene a camera"
+            )
+        view = camera
+    return _view_point(view)
+
+
+def gpu_relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     """:func:`relight` computed by the PRT shader on the GPU and read back, ``(n_vertices, 3)``.
 
     The same per-vertex radiance the viewport draws (one pixel per vertex, no rasterization);
@@ -350,10 +369,12 @@ def gpu_relight(obj, *, environment=None, rotation=0.0) -> np.ndarray:
     obj = _lookup(bpy.data.objects, obj, "object")
     gpu_context.ensure_gpu_context()
     mesh = prt_draw.build(drawing.draw_data(obj))
+    point = _eye_point(obj, methods.get(mesh.method), view)
+    eye = (0.0, 0.0, 1.0, 0.0) if point is None else (*point, 1.0)
     rows = drawing.lighting_rows(
         bpy.context.scene, mesh.method, mesh.lmax, environment=environment, rotation=rotation
     )
-    return prt_draw.read_back_vertices(mesh, rows)
+    return prt_draw.read_back_vertices(mesh, rows, eye=eye)
 
 
 def render(
@@ -412,6 +433,7 @@ def render(
     gpu_context.ensure_gpu_context()
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
+    eye = gpu_render.camera_eye(depsgraph, camera)
     meshes = [prt_draw.build(drawing.draw_data(obj)) for obj in chosen]
     rows = {
         (m.method, m.lmax): drawing.lighting_rows(
@@ -423,10 +445,10 @@ def render(
 
     def draw_all():
         for mesh in meshes:
-            prt_draw.draw(
-                mesh,
-                prt_draw.lighting_block(view_projection, rows[mesh.method, mesh.lmax], exposure=exposure),
+            block = prt_draw.lighting_block(
+                view_projection, rows[mesh.method, mesh.lmax], exposure=exposure, eye=eye
             )
+            prt_draw.draw(mesh, block)
         if source is not None:
             lmax = max([m.lmax for m in meshes] or [4])
             gpu_background.draw_source(

@@ -17,6 +17,7 @@ from ..prt_addon.progress import Cancelled, Progress
 from ..prt_addon.reasons import texts, to_dicts
 from . import scene as bridge_scene
 from . import storage, world
+from .interrupt import ctrl_c_raises
 
 __all__ = ["BakeJob", "Cancelled", "make_tracer"]
 
@@ -130,7 +131,10 @@ class BakeJob:
         """The expensive part (engine only; safe in a worker thread). Sets ``outcome``, or
         ``cancelled``, or ``error`` (the exception, with its traceback)."""
         try:
-            self.outcome = pipeline.run(self.scene, self.request, make_tracer(self.backend), self.progress)
+            with ctrl_c_raises():  # on the main thread of `blender -b`, Ctrl-C stops the bake
+                self.outcome = pipeline.run(
+                    self.scene, self.request, make_tracer(self.backend), self.progress
+                )
         except Cancelled:
             self.cancelled = True
         except Exception as exc:  # reported to the user by finish(), which re-raises from it
@@ -166,6 +170,7 @@ class BakeJob:
                 outcome.encoded[name],
                 {
                     "method": result.method,
+                    "basis": methods.get(result.method).basis,
                     "lmax": result.lmax,
                     "samples": result.samples,
                     "bounces": result.bounces,

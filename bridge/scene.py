@@ -13,7 +13,20 @@ import numpy as np
 from ..prt_addon.scene import SceneArrays, digest
 from . import materials
 
-__all__ = ["gather", "mesh_arrays", "preview_meshes", "PreviewMesh"]
+__all__ = ["gather", "mesh_vertices", "world_normals", "mesh_arrays", "preview_meshes", "PreviewMesh"]
+
+
+def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Object-space positions and vertex normals ``(V, 3)`` float64 and loop triangles
+    ``(T, 3)`` int64 of a mesh (``calc_loop_triangles`` is done here)."""
+    mesh.calc_loop_triangles()
+    co = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+    mesh.vertices.foreach_get("co", co)
+    normals = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+    mesh.vertex_normals.foreach_get("vector", normals)
+    tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    return co.reshape(-1, 3), normals.reshape(-1, 3), tris.reshape(-1, 3)
 
 
 def mesh_arrays(obj_eval, warnings: list | None = None):
@@ -21,21 +34,14 @@ def mesh_arrays(obj_eval, warnings: list | None = None):
     object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)`` float64."""
     mesh = obj_eval.to_mesh()
     try:
-        mesh.calc_loop_triangles()
-        n_verts, n_tris = len(mesh.vertices), len(mesh.loop_triangles)
-        co = np.empty(n_verts * 3, dtype=np.float64)
-        mesh.vertices.foreach_get("co", co)
-        normals = np.empty(n_verts * 3, dtype=np.float64)
-        mesh.vertex_normals.foreach_get("vector", normals)
-        tris = np.empty(n_tris * 3, dtype=np.int64)
-        mesh.loop_triangles.foreach_get("vertices", tris)
-        albedo = materials.triangle_albedo(obj_eval, mesh, warnings)
-        return co.reshape(-1, 3), normals.reshape(-1, 3), tris.reshape(-1, 3), albedo
+        co, normals, tris = mesh_vertices(mesh)
+        return co, normals, tris, materials.triangle_albedo(obj_eval, mesh, warnings)
     finally:
         obj_eval.to_mesh_clear()
 
 
-def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
+def world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Object-space normals ``(V, 3)`` through a 4x4 object-to-world matrix, unit (or zero)."""
     linear = m[:3, :3]
     normal_matrix = np.linalg.inv(linear).T if abs(np.linalg.det(linear)) > 1e-300 else np.zeros((3, 3))
     wn = normals @ normal_matrix.T
@@ -65,7 +71,7 @@ def _instances(depsgraph, include: set, warnings: list):
             tris = tris[:, [0, 2, 1]]
         yield (
             world,
-            _world_normals(normals, m),
+            world_normals(normals, m),
             tris,
             albedo,
             original.name,

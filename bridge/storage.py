@@ -29,7 +29,7 @@ import numpy as np
 
 from ..prt_addon import codecs, methods
 from ..prt_addon.codecs import sh_vector
-from ..prt_addon.reasons import Reason, from_dicts, texts, to_dicts
+from ..prt_addon.reasons import Reason, from_dicts
 
 __all__ = [
     "SCHEMA",
@@ -47,6 +47,8 @@ __all__ = [
 #: Version of the bake record layout. 1: the first release's ``baked_*`` properties; 2: JSON.
 SCHEMA = 2
 
+#: The ID property of the holder mesh that keeps a codec's per-object tables (name -> flat array).
+TABLES = "prt_tables"
 #: The attribute value property of each block kind (``foreach_get`` / ``foreach_set``).
 _VALUE = {
     "FLOAT4X4": "value",
@@ -72,6 +74,7 @@ class Record:
     codec_meta: dict
     blocks: list  # [name, kind] per attribute
     vertices: int
+    tables: dict = dataclasses.field(default_factory=dict)  # name -> [shape, dtype] (see TABLES)
     geometry_hash: str = ""
     scene_hash: str = ""
     lmax_reason: list = dataclasses.field(default_factory=list)  # of Reason dicts
@@ -185,6 +188,8 @@ def _target(obj, depsgraph) -> tuple[object, str]:
 def _remove_blocks(mesh) -> None:
     for name in [a.name for a in mesh.attributes if a.name.startswith("prt_")]:
         mesh.attributes.remove(mesh.attributes[name])
+    if TABLES in mesh:
+        del mesh[TABLES]
 
 
 def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
@@ -202,6 +207,8 @@ def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
     for block in encoded.blocks:
         attribute = target.attributes.new(block.name, block.kind, "POINT")
         attribute.data.foreach_set(_VALUE[block.kind], block.data.ravel())
+    if encoded.tables:  # ID property arrays: saved with the mesh, restored by undo
+        target[TABLES] = {name: np.asarray(table).ravel().tolist() for name, table in encoded.tables.items()}
     full = Record(
         storage=storage,
         codec=encoded.codec,
@@ -209,6 +216,7 @@ def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
         codec_meta=dict(encoded.meta),
         blocks=[[b.name, b.kind] for b in encoded.blocks],
         vertices=encoded.n_vertices,
+        tables={name: [list(t.shape), np.asarray(t).dtype.str] for name, t in encoded.tables.items()},
         **record,
     )
     obj.prt.is_baked = True
@@ -230,13 +238,29 @@ def read_encoded(obj) -> tuple[Record, codecs.Encoded]:
         raise ValueError(
             f"object {obj.name!r}: transfer attributes {', '.join(missing)} are missing; bake again"
         )
+    if record.vertices >= 0 and len(mesh.vertices) != record.vertices:
+        raise ValueError(
+            f"object {obj.name!r}: its mesh has {len(mesh.vertices)} vertices, the bake {record.vertices}; bake again"
+        )
     blocks = []
     for name, kind in record.blocks:
         width, dtype = codecs.BLOCK_KINDS[kind]
         flat = np.empty(len(mesh.vertices) * width, dtype=dtype)
         mesh.attributes[name].data.foreach_get(_VALUE[kind], flat)
         blocks.append(codecs.Block(name, kind, flat.reshape(-1, width)))
-    return record, codecs.Encoded(record.codec, record.codec_version, blocks, dict(record.codec_meta))
+    stored = mesh.get(TABLES, {})
+    if any(name not in stored for name in record.tables):
+        raise ValueError(f"object {obj.name!r}: its transfer tables are missing; bake again")
+    tables = {
+        name: np.asarray(_as_list(stored[name]), dtype=np.dtype(dtype)).reshape(shape)
+        for name, (shape, dtype) in record.tables.items()
+    }
+    encoded = codecs.Encoded(record.codec, record.codec_version, blocks, dict(record.codec_meta), tables)
+    return record, encoded
+
+
+def _as_list(value):
+    return value.to_list() if hasattr(value, "to_list") else list(value)
 
 
 def read_transfer(obj) -> tuple[Record, np.ndarray]:
@@ -273,12 +297,14 @@ def remove(obj) -> bool:
 
 
 def transfer_bytes(obj) -> int:
-    """Bytes the object's transfer blocks take in the .blend; 0 if not baked."""
+    """Bytes the object's transfer blocks and tables take in the .blend; 0 if not baked."""
     record = read_record(obj)
     mesh = holder(obj, record) if record is not None else None
     if mesh is None:
         return 0
-    return sum(len(mesh.vertices) * codecs.BLOCK_KINDS[kind][0] * 4 for _name, kind in record.blocks)
+    blocks = sum(len(mesh.vertices) * codecs.BLOCK_KINDS[kind][0] * 4 for _name, kind in record.blocks)
+    tables = sum(int(np.prod(shape)) * np.dtype(dtype).itemsize for shape, dtype in record.tables.values())
+    return blocks + tables
 
 
 def summary(record: Record) -> str:
@@ -306,13 +332,3 @@ def status(obj, scene_arrays) -> tuple[str, str]:
     if (method is None or method.rays is not None) and scene_arrays.fingerprint != record.scene_hash:
         return "STALE", "the occluders (other objects, their materials or transforms) changed"
     return "BAKED", summary(record)
-
-
-def reasons_text(record: Record) -> dict:
-    """``{topic: text}`` of a record's reasons (for reports)."""
-    return {topic: texts(items) for topic, items in from_dicts(record.reasons).items()}
-
-
-def reasons_to_store(reasons: dict) -> dict:
-    """``{topic: [Reason]}`` as stored in a record."""
-    return to_dicts(reasons)

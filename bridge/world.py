@@ -34,7 +34,7 @@ __all__ = [
     "image_to_array",
     "image_array",
     "file_array",
-    "lighting",
+    "source",
     "clear",
     "cache_sizes",
 ]
@@ -85,8 +85,18 @@ def _tree(scene):
     return world.node_tree
 
 
-def _linked_node(socket):
-    return socket.links[0].from_node if socket is not None and socket.is_linked and socket.links else None
+def _linked_node(socket, depth: int = 0):
+    """The node feeding an input socket, through Reroute nodes; None when unlinked or the link is
+    muted (as the render sees it)."""
+    if socket is None or not socket.is_linked or depth > 32:
+        return None
+    link = socket.links[0]
+    if getattr(link, "is_muted", False):
+        return None
+    node = link.from_node
+    if node.type == "REROUTE":
+        return _linked_node(node.inputs[0], depth + 1)
+    return node
 
 
 def _backgrounds(node, ignored: list, depth: int = 0) -> list:
@@ -162,9 +172,12 @@ def find(scene) -> Environment | None:
 
 
 def mapping_rotation(scene) -> float | None:
-    """The Z rotation of the environment's Mapping node (Mapping-node sense), or None."""
+    """The Z rotation of the environment's Mapping node (Mapping-node sense), or None when there
+    is no Mapping node whose rotation can be set (none, or its rotation is linked)."""
     env = find(scene)
-    return env.mapping_z if env is not None and env.mapping is not None else None
+    if env is None or env.mapping is None or _tree(scene).nodes[env.mapping].inputs["Rotation"].is_linked:
+        return None
+    return env.mapping_z
 
 
 def set_mapping_rotation(scene, value: float) -> bool:
@@ -249,27 +262,42 @@ def _identity(image) -> tuple:
     return ("image", image.name_full, image.filepath, tuple(image.size), image.source)
 
 
-def _image_key(image, recheck_after: float) -> tuple:
-    """Identity plus a checksum of the pixels, re-read at most every ``recheck_after`` s."""
-    identity = _identity(image)
-    now = time.monotonic()
-    seen = _checked.get(identity)
-    if seen is None or now - seen[0] >= recheck_after:
-        seen = (now, zlib.adler32(memoryview(_pixels(image)).cast("B")))
-        _checked[identity] = seen
-        if len(_checked) > 4 * MAX_IMAGES:
-            _checked.pop(next(iter(_checked)))
-    return identity + (seen[1],)
+def _file_stamp(image):
+    """``(modification time, size)`` of a clean image's file on disk, or None (packed, generated,
+    painted, or no file)."""
+    if image.is_dirty or image.packed_file is not None or image.source not in ("FILE", "SEQUENCE", "MOVIE"):
+        return None
+    try:
+        stat = os.stat(bpy.path.abspath(image.filepath, library=image.library))
+    except (OSError, ValueError):
+        return None
+    return (stat.st_mtime_ns, stat.st_size)
 
 
 def image_array(image, *, recheck_after: float = 0.0) -> tuple[tuple, np.ndarray]:
-    """``(key, (H, W, 3) array)`` of an image datablock, cached by identity and pixel checksum.
+    """``(key, (H, W, 3) array)`` of an image datablock, cached.
 
-    ``recheck_after``: seconds during which the last checksum is trusted (the viewport passes
-    1 s so that a frame does not read every pixel; scripts get a fresh check).
+    A clean image from a file is keyed by the file's modification time and size (nothing is read
+    when it is cached). A painted, packed or generated image is keyed by a checksum of its pixels,
+    re-read at most every ``recheck_after`` seconds (the viewport passes 1 s so that a frame does
+    not read every pixel; scripts get a fresh check), so a repainted image is read again.
     """
-    key = _image_key(image, recheck_after)
-    return key, _images.get_or(key, lambda: image_to_array(image))
+    identity = _identity(image)
+    stamp = _file_stamp(image)
+    if stamp is not None:
+        key = identity + ("file",) + stamp
+        return key, _images.get_or(key, lambda: image_to_array(image))
+    now = time.monotonic()
+    seen = _checked.get(identity)
+    flat = None
+    if seen is None or now - seen[0] >= recheck_after:
+        flat = _pixels(image)
+        seen = (now, zlib.adler32(memoryview(flat).cast("B")))
+        _checked[identity] = seen
+        if len(_checked) > 4 * MAX_IMAGES:
+            _checked.pop(next(iter(_checked)))
+    key = identity + ("pixels", seen[1])
+    return key, _images.get_or(key, lambda: _to_array(image, flat if flat is not None else _pixels(image)))
 
 
 def file_array(path: str) -> tuple[tuple, np.ndarray]:
@@ -281,11 +309,6 @@ def file_array(path: str) -> tuple[tuple, np.ndarray]:
     except OSError:
         key = ("file", path, None, None)
     return key, _images.get_or(key, lambda: envmap.load(path))
-
-
-def lighting(key: tuple, image: np.ndarray, basis: str, order: int):
-    """The environment projected on a basis at ``order`` (cached by source and order)."""
-    return _projections.get_or((key, basis, int(order)), lambda: bases.get(basis).project(image, order))
 
 
 def clear(*_args) -> None:
@@ -311,11 +334,15 @@ class Source:
 
     def projection(self, basis: str, order: int):
         """The environment on ``basis`` at ``order`` as the image holds it (cached)."""
-        return lighting(self.key, self.image, basis, order)
+        return _projections.get_or(
+            (self.key, basis, int(order)), lambda: bases.get(basis).project(self.image, order)
+        )
 
-    def lighting(self, basis: str, order: int):
-        """The environment on ``basis`` at ``order``, times the Background's strength."""
-        return self.projection(basis, order).scaled(self.strength)
+    def lighting(self, method, order: int):
+        """The environment as a transfer method relights with it at ``order`` (its
+        :meth:`~prt_addon.methods.TransferMethod.project`, cached), times the Background's strength."""
+        key = (self.key, *method.lighting_key(order))
+        return _projections.get_or(key, lambda: method.project(self.image, order)).scaled(self.strength)
 
 
 def source(scene, environment=None, *, recheck_after: float = 0.0) -> Source:

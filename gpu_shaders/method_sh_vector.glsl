@@ -3,8 +3,9 @@
  * transfer_tex: texel (vertex * PRT_CHANNELS + channel) * PRT_GROUPS + group holds 4
  * coefficients (prt_addon/codecs/sh_vector.py); light.coeffs[k].rgb: rotated lighting
  * coefficient k. Defines: PRT_NCOEFF (lmax+1)^2, PRT_GROUPS ceil(PRT_NCOEFF / 4), PRT_CHANNELS
- * 1 (scalar transfer) or 3 (per colour channel). */
-vec3 prt_radiance(int vertex, vec3 albedo)
+ * 1 (scalar transfer) or 3 (per colour channel). Diffuse: position, normal and view are baked
+ * into the transfer or unused. */
+vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)
 {
   vec3 irradiance = vec3(0.0);
   for (int c = 0; c < PRT_CHANNELS; c++) {

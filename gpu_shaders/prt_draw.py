@@ -36,15 +36,32 @@ class PRTMesh:
     buffers: list  # kept alive with the textures (a backend may upload them lazily)
 
 
-def _texture(texels: np.ndarray):
-    """``(N, 4)`` float32 texels wrapped into rows of :data:`shaders.TEXTURE_WIDTH`."""
+#: Rows of a 2D texture every GPU Blender supports takes.
+MAX_ROWS = 16384
+
+
+def _texture(texels: np.ndarray, name: str):
+    """``(N, 4)`` float32 texels wrapped into rows of :data:`shaders.TEXTURE_WIDTH`; ValueError
+    naming the object when they need more rows than a GPU texture has."""
     width = shaders.TEXTURE_WIDTH
     height = max(1, math.ceil(len(texels) / width))
+    if height > MAX_ROWS:
+        raise ValueError(
+            f"object {name!r}: its transfer needs a {width} x {height} texture, over the GPU limit of"
+            f" {MAX_ROWS} rows; bake it with fewer bands (lower lmax) or split the mesh"
+        )
     data = np.zeros((height * width, 4), dtype=np.float32)
     data[: len(texels)] = texels
     buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
     buffer[:] = data.ravel()
     return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer), buffer
+
+
+def _used(shader, attributes: dict) -> dict:
+    """The vertex attributes a compiled variant reads: drivers drop the ones its method leaves
+    unused (normals for a diffuse method, positions in the read-back variant)."""
+    used = {name for name, _type in shader.attrs_info_get()}
+    return {name: values for name, values in attributes.items() if name in used}
 
 
 def build(data) -> PRTMesh:
@@ -57,15 +74,16 @@ def build(data) -> PRTMesh:
         "pos": np.asarray(data.positions, dtype=np.float32),
         "vidx": np.arange(n_vertices, dtype=np.int32),
         "albedo": np.asarray(data.albedo, dtype=np.float32),
+        "nor": np.asarray(data.normals, dtype=np.float32),
     }
-    batch = batch_for_shader(shader, "TRIS", attributes, indices=np.asarray(data.triangles, dtype=np.int32))
+    batch = batch_for_shader(
+        shader, "TRIS", _used(shader, attributes), indices=np.asarray(data.triangles, dtype=np.int32)
+    )
     readback = shaders.prt(payload, readback=True)
-    # The read-back variant places points by vertex index: OpenGL drivers drop its unused `pos`.
-    used = {name for name, _type in readback.attrs_info_get()}
-    points = batch_for_shader(readback, "POINTS", {k: v for k, v in attributes.items() if k in used})
+    points = batch_for_shader(readback, "POINTS", _used(readback, attributes))
     textures, buffers = {}, []
     for sampler, texels in payload.textures.items():
-        textures[sampler], buffer = _texture(texels)
+        textures[sampler], buffer = _texture(texels, data.name)
         buffers.append(buffer)
     light_payload = dataclasses.replace(payload, textures=dict.fromkeys(payload.textures))
     return PRTMesh(
@@ -90,27 +108,38 @@ class LightingBlock:
     buffer: gpu.types.Buffer
 
 
-def lighting_block(view_projection, rows, *, exposure: float = 0.0, readback_size=(1, 1)) -> LightingBlock:
-    """The ``PRTLighting`` uniform buffer: ``rows`` is the method's ``(k, 4)`` lighting rows."""
+def lighting_block(
+    view_projection, rows, *, exposure: float = 0.0, eye=(0.0, 0.0, 1.0, 0.0), readback_size=(1, 1)
+) -> LightingBlock:
+    """The ``PRTLighting`` uniform buffer: ``rows`` is the method's ``(k, 4)`` lighting rows;
+    ``eye`` the world-space eye point ``(x, y, z, 1)`` or the direction towards an orthographic
+    viewer ``(x, y, z, 0)``."""
     rows = np.asarray(rows, dtype=np.float32).reshape(-1, 4)
-    data = np.zeros(16 + 4 + 4 * len(rows), dtype=np.float32)
+    data = np.zeros(16 + 4 + 4 + 4 * len(rows), dtype=np.float32)
     data[:16] = np.asarray(view_projection, dtype=np.float32).reshape(4, 4).T.ravel()
     data[16:20] = (2.0**exposure, shaders.TEXTURE_WIDTH, readback_size[0], readback_size[1])
-    data[20:] = rows.ravel()
+    data[20:24] = eye
+    data[24:] = rows.ravel()
     buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
     buffer[:] = data
     return LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
 
 
-def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, model: bool = True, display_lut=None) -> None:
+def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
     for sampler, texture in mesh.textures.items():
         shader.uniform_sampler(sampler, texture)
     if display_lut is not None:
         shader.uniform_sampler("display_lut", display_lut)
-    if model:  # the read-back variant does not transform positions (OpenGL drops the uniform)
-        shader.uniform_float("model", mesh.model.T.ravel().tolist())
+    normal_matrix = np.linalg.inv(mesh.model.astype(np.float64)).T.astype(np.float32)
+    for name, matrix in (("model", mesh.model), ("normal_matrix", normal_matrix)):
+        try:
+            shader.uniform_float(name, matrix.T.ravel().tolist())
+        except ValueError:
+            # A variant that leaves a matrix unused (the read-back one of a diffuse method) has it
+            # dropped by the GLSL compiler (OpenGL); there is nothing to set.
+            pass
 
 
 def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
@@ -124,15 +153,15 @@ def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     mesh.batch.draw(shader)
 
 
-def read_back_vertices(mesh: PRTMesh, rows, *, exposure: float = 0.0) -> np.ndarray:
+def read_back_vertices(mesh: PRTMesh, rows, *, exposure: float = 0.0, eye=(0.0, 0.0, 1.0, 0.0)) -> np.ndarray:
     """What the shader computes per vertex, ``(V, 3)`` float32: one pixel per vertex, read back."""
     width = min(mesh.n_vertices, 4096)
     height = math.ceil(mesh.n_vertices / width)
-    block = lighting_block(np.eye(4), rows, exposure=exposure, readback_size=(width, height))
+    block = lighting_block(np.eye(4), rows, exposure=exposure, eye=eye, readback_size=(width, height))
 
     def draw_points():  # one point per pixel: no depth test, nothing may be rejected
         shader = shaders.prt(mesh.payload, readback=True)
-        _bind(shader, mesh, block, model=False)
+        _bind(shader, mesh, block)
         mesh.points.draw(shader)
 
     pixels = offscreen.render(width, height, draw_points, depth=False)

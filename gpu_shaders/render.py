@@ -23,6 +23,7 @@ __all__ = [
     "clay_params",
     "render_offscreen",
     "camera_view_projection",
+    "camera_eye",
     "linear_to_srgb",
     "write_png",
     "write_view_transformed",
@@ -65,6 +66,17 @@ def camera_view_projection(depsgraph, camera, width: int, height: int) -> np.nda
     cam_eval = camera.evaluated_get(depsgraph)
     projection = cam_eval.calc_matrix_camera(depsgraph, x=width, y=height, scale_x=1.0, scale_y=1.0)
     return _matrix(projection @ cam_eval.matrix_world.inverted())
+
+
+def camera_eye(depsgraph, camera) -> tuple:
+    """The ``eye`` of the PRT lighting block for a camera: its position ``(x, y, z, 1)``, or for an
+    orthographic camera the direction towards it ``(x, y, z, 0)`` (world space)."""
+    cam_eval = camera.evaluated_get(depsgraph)
+    m = cam_eval.matrix_world
+    if cam_eval.data.type == "ORTHO":
+        axis = m.to_3x3().col[2].normalized()  # the camera looks along its -Z
+        return (axis.x, axis.y, axis.z, 0.0)
+    return (m.translation.x, m.translation.y, m.translation.z, 1.0)
 
 
 def clay_params(

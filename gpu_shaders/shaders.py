@@ -87,9 +87,11 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
     if display:
         _display_lut(info, len(payload.textures))
     info.push_constant("MAT4", "model")
+    info.push_constant("MAT4", "normal_matrix")
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "INT", "vidx")
     info.vertex_in(2, "VEC3", "albedo")
+    info.vertex_in(3, "VEC3", "nor")
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
     info.vertex_source(

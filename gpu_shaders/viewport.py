@@ -35,11 +35,14 @@ def _mesh_for(obj) -> prt_draw.PRTMesh:
     return entry
 
 
-def draw_scene(context, view_projection, *, rotation: float = 0.0, display_lut=None) -> int:
+def draw_scene(
+    context, view_projection, *, rotation: float = 0.0, display_lut=None, eye=(0.0, 0.0, 1.0, 0.0)
+) -> int:
     """Draw every visible baked object of the view layer into the bound framebuffer.
 
     ``display_lut``: the scene's view-transform table (:func:`display.texture_for`) for a 3D
-    view's overlay; None draws scene-linear radiance (as ``api.render``).
+    view's overlay; None draws scene-linear radiance (as ``api.render``). ``eye``: the viewer,
+    as :func:`prt_draw.lighting_block` takes it.
     Returns the number of objects drawn. GPU state is restored afterwards.
     """
     scene = context.scene
@@ -69,9 +72,9 @@ def draw_scene(context, view_projection, *, rotation: float = 0.0, display_lut=N
                     rows[key] = drawing.lighting_rows(
                         scene, *key, rotation=rotation, recheck_after=IMAGE_RECHECK_S
                     )
-            except (ValueError, OSError):
-                continue  # no environment or a broken bake: Blender's own drawing shows the object
-            block = prt_draw.lighting_block(view_projection, rows[key], exposure=scene.prt.exposure)
+            except (ValueError, OSError, RuntimeError):
+                continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
+            block = prt_draw.lighting_block(view_projection, rows[key], exposure=scene.prt.exposure, eye=eye)
             prt_draw.draw(mesh, block, display_lut=display_lut)
             lmaxes.append(mesh.lmax)
             drawn += 1
@@ -107,9 +110,25 @@ def _draw_callback():
     context = bpy.context
     if not context.scene.prt.display_relight or context.region_data is None:
         return
-    view_projection = np.array(context.region_data.perspective_matrix, dtype=np.float32)
+    region = context.region_data
+    view_projection = np.array(region.perspective_matrix, dtype=np.float32)
     lut = display.texture_for(context.scene) if context.scene.prt.display_view_transform else None
-    draw_scene(context, view_projection, rotation=scene_rotation(context.scene), display_lut=lut)
+    draw_scene(
+        context,
+        view_projection,
+        rotation=scene_rotation(context.scene),
+        display_lut=lut,
+        eye=view_eye(region),
+    )
+
+
+def view_eye(region_data) -> tuple:
+    """The ``eye`` of a 3D view (see :func:`prt_draw.lighting_block`)."""
+    inverse = region_data.view_matrix.inverted()
+    if region_data.is_perspective:
+        return (*inverse.translation, 1.0)
+    axis = inverse.to_3x3().col[2].normalized()
+    return (*axis, 0.0)
 
 
 def add_handler() -> None:

@@ -164,7 +164,7 @@ class PRT_OT_bake(bpy.types.Operator):
             job.cancel()
         if event.type == "TIMER":
             wm = context.window_manager
-            wm.progress_update(int(100 * job.progress.fraction))
+            wm.progress_update(int(100 * job.progress.overall))
             context.workspace.status_text_set(job.status_line())
             if not self._thread.is_alive():
                 wm.event_timer_remove(self._timer)

@@ -8,7 +8,7 @@ import bpy
 from ..bridge import scene as bridge_scene
 from ..bridge import storage, world
 from ..properties import requested_backend
-from ..prt_addon import raytrace
+from ..prt_addon import methods, raytrace
 
 
 class PRT_PT_system(bpy.types.Panel):
@@ -99,7 +99,7 @@ class PRT_PT_bake(bpy.types.Panel):
         sub = row.row(align=True)
         sub.enabled = not settings.bake_auto_samples
         sub.prop(settings, "bake_samples")
-        if settings.bake_mode in ("INTERREFLECTED", "AUTO"):
+        if settings.bake_mode == "AUTO" or methods.get(settings.bake_mode).interreflects:
             layout.prop(settings, "bake_bounces")
             layout.prop(settings, "bake_refine_sources")
         if settings.bake_mode == "AUTO" or settings.bake_auto_lmax or settings.bake_auto_samples:
@@ -136,6 +136,13 @@ class PRT_PT_environment(bpy.types.Panel):
             layout.label(text="World has no Environment Texture", icon="ERROR")
         else:
             layout.label(text=f"World: {found.image.name}", icon="WORLD")
+            if not found.rotation_reaches_render:
+                wrapped(
+                    layout,
+                    context,
+                    "No Mapping node: the rotation turns PRT drawing only, not renders",
+                    icon="INFO",
+                )
             for note in found.ignored:
                 wrapped(layout, context, f"Ignored: {note}", icon="INFO")
         row = layout.row(align=True)

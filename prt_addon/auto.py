@@ -261,7 +261,9 @@ def decide_mode(effect: float, bounce: float | None, target: float) -> tuple[str
     """The transfer method an object needs, from the measured shadow effect and bounce share."""
     limit = UNSHADOWED_SHARE * target
     if effect < limit:
-        return "UNSHADOWED", Reason("mode_unshadowed", {"effect": effect, "limit": limit})
+        return "UNSHADOWED", Reason(
+            "mode_unshadowed", {"effect": effect, "limit": limit, "share": UNSHADOWED_SHARE}
+        )
     threshold = BOUNCE_SHARE * target
     values = {"effect": effect, "bounce": bounce, "threshold": threshold}
     if bounce > threshold:

@@ -312,6 +312,7 @@ def bounce_sources(
                 "object": worst,
                 "effect": effect[worst],
                 "limit": limit,
+                "share": auto.REFINE_EFFECT_SHARE,
             }
             return scene, tracer, [Reason("refine_skipped", values)], [], pilot_seconds
         measured = {"object": worst, "effect": effect[worst]}

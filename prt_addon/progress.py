@@ -26,6 +26,8 @@ PHASES = {
     "compute": "baking",
     "encode": "encoding",
 }
+#: Each phase's share of a progress bar over the whole bake (typical shares of the time).
+WEIGHTS = {"plan": 0.15, "refine": 0.05, "compute": 0.75, "encode": 0.05}
 
 
 class Cancelled(Exception):
@@ -110,6 +112,12 @@ class Progress:
     def _notify(self) -> None:
         if self._on_update is not None:
             self._on_update(self)
+
+    @property
+    def overall(self) -> float:
+        """Fraction of the whole bake, phases weighted by :data:`WEIGHTS` (for a progress bar)."""
+        done = sum(WEIGHTS[p] for p in PHASES if list(PHASES).index(p) < list(PHASES).index(self.phase))
+        return min(1.0, done + WEIGHTS[self.phase] * self.fraction)
 
     # -- words -----------------------------------------------------------------------------
     def seconds_left(self) -> float | None:

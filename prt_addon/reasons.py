@@ -37,7 +37,7 @@ WORDING: dict[str, str] = {
     "lmax_no_environment": "no Environment Texture in the World: default lmax {lmax}",
     # transfer method
     "mode_unshadowed": (
-        "shadowing changes its lighting by {effect:.2%} (under {limit:.2%}, a quarter of the target):"
+        "shadowing changes its lighting by {effect:.2%} (under {limit:.2%}, {share:.0%} of the target):"
         " convex with nothing near it, so the closed form suffices"
     ),
     "mode_interreflected": (
@@ -60,7 +60,7 @@ WORDING: dict[str, str] = {
     # bounce sources (notes and warnings of the bake)
     "refine_skipped": (
         "bounce sources not split: splitting {sources} changes the lighting of {object} by {effect:.2%}"
-        " (under {limit:.2%}, a quarter of the target)"
+        " (under {limit:.2%}, {share:.0%} of the target)"
     ),
     "refine_split": (
         "{source}: split {splits} x {splits} for the bounces (its triangles near {receiver} are {ratio:.0f}"

@@ -13,10 +13,7 @@ import math
 
 import numpy as np
 
-__all__ = ["SceneArrays", "digest", "SURFACE_INPUTS"]
-
-#: Per-triangle surface inputs a method may ask for (``TransferMethod.needs``), with their width.
-SURFACE_INPUTS = {"albedo": 3}
+__all__ = ["SceneArrays", "digest"]
 
 
 def digest(*arrays) -> str:

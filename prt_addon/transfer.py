@@ -108,7 +108,7 @@ class _Sampling:
     tasks: list  # (set index, vertex indices): every valid vertex once
 
 
-def _clean(points, normals, offset):
+def clean_inputs(points, normals, offset):
     """float64 points, unit (or zero) normals, the valid mask and the ray offset."""
     p = np.asarray(points, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
@@ -123,7 +123,7 @@ def _clean(points, normals, offset):
 
 
 def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _Sampling:
-    p, n, valid, offset = _clean(points, normals, offset)
+    p, n, valid, offset = clean_inputs(points, normals, offset)
     sets = sample_sets(samples, n_sets, seed)
     assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
     tasks = []
@@ -142,7 +142,7 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     )
 
 
-def _run_batches(run, tasks, threads, on_result) -> None:
+def run_batches(run, tasks, threads, on_result) -> None:
     """``run(task)`` for every task on a thread pool; ``on_result(task, result)`` in task order.
 
     OpenBLAS's own threads would compete with ours for the cores, so it is held to one thread
@@ -290,7 +290,7 @@ def transfer_vectors(
         raise ValueError("shadowed transfer (visibility=True) needs an occlusion query")
     if samples < 1:
         raise ValueError(f"samples must be positive, got {samples}")
-    p, n, valid, offset = _clean(points, normals, offset)
+    p, n, valid, offset = clean_inputs(points, normals, offset)
     local = hemisphere_fibonacci(samples)  # (H, 3)
     local32 = local.astype(np.float32)
     basis = sh.evaluate_basis(local, lmax)  # (H, n), shared by every vertex
@@ -322,7 +322,7 @@ def transfer_vectors(
         done[0] += count
         report(progress, done[0], len(p))
 
-    _run_batches(run, tasks, threads, batch_done)
+    run_batches(run, tasks, threads, batch_done)
     out = np.zeros_like(local_t)
     out[valid] = rotate_rows(local_t[valid], tuple(a[valid] for a in angles), lmax)
     return out.astype(dtype)
@@ -477,7 +477,7 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress):
         done[0] += len(task[1])
         report(progress, done[0], len(p))
 
-    _run_batches(run, smp.tasks, threads, batch_done)
+    run_batches(run, smp.tasks, threads, batch_done)
     rows = np.concatenate([r[0] for r in records]) if records else np.zeros(0, dtype=np.int64)
     cols = np.concatenate([r[1] for r in records]) if records else np.zeros(0, dtype=np.int64)
     vals = np.concatenate([r[2] for r in records]) if records else np.zeros((0, 3))

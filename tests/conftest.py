@@ -45,11 +45,11 @@ def pytest_configure(config):
 
 
 def pytest_report_header(config):
-    try:
-        import bpy
+    from importlib import metadata
 
-        blender = f"Blender {bpy.app.version_string}"
-    except ImportError:
+    try:  # without importing bpy: the engine tests never start Blender
+        blender = f"bpy {metadata.version('bpy')}"
+    except metadata.PackageNotFoundError:
         blender = "no bpy in this interpreter"
     wanted = os.environ.get("PRT_GPU_BACKEND", "any")
     return f"prt: {blender}, Python {sys.version.split()[0]}, GPU backend requested: {wanted}"

@@ -1,8 +1,7 @@
 """Lighting bases: how an environment is projected, turned and truncated.
 
 A basis module provides one object with the :class:`LightingBasis` interface and registers it
-here. The spherical-harmonics basis (:mod:`.sh`) is the one every method uses today; an
-all-frequency basis (a cube-map grid with Haar wavelets) registers beside it.
+here: spherical harmonics (:mod:`.sh`).
 """
 
 from __future__ import annotations

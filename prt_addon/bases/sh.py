@@ -68,9 +68,5 @@ class SHBasis:
     def choose_order(self, image, target: float, *, search: int) -> bandlimit.BandChoice:
         return bandlimit.choose_lmax(image, target, lmax_search=int(search))
 
-    @staticmethod
-    def terms(order: int) -> int:
-        return shmath.n_coeffs(int(order))
-
 
 BASIS = register(SHBasis())

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .. import bases, codecs
+from .. import auto, bases, codecs
 
 __all__ = [
     "Settings",
@@ -30,6 +30,7 @@ __all__ = [
     "TransferMethod",
     "SHVectorMethod",
     "register",
+    "unregister",
     "get",
     "names",
     "items",
@@ -57,7 +58,7 @@ class Settings:
     lmax: int
     samples: int = 0
     bounces: int | None = 0
-    bounce_threshold: float = 0.01
+    bounce_threshold: float = auto.BOUNCE_SHARE * auto.DEFAULT_TARGET
     threads: int | None = None
 
 
@@ -78,10 +79,6 @@ class Transfer:
     seconds: float = 0.0
     bounce_energy: list = dataclasses.field(default_factory=lambda: [1.0])
 
-    @property
-    def channels(self) -> int:
-        return 3 if self.values.ndim == 3 else 1
-
 
 @dataclasses.dataclass
 class GPUPayload:
@@ -91,7 +88,7 @@ class GPUPayload:
     ----------
     glsl : str
         The method's GLSL file, ``gpu_shaders/method_<glsl>.glsl``: it defines
-        ``vec3 prt_radiance(int vertex, vec3 albedo)`` (see ``gpu_shaders/prt_vert.glsl``).
+        ``vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)`` (see ``gpu_shaders/prt_vert.glsl``).
     variant : str
         Shader cache key (one compiled shader per distinct variant).
     defines : dict
@@ -162,8 +159,14 @@ class TransferMethod:
 
     # -- relighting ------------------------------------------------------------------------
     def project(self, image, lmax: int):
-        """The environment in this method's basis at the bake's order."""
+        """The environment as this method relights with it, at the bake's order (by default its
+        basis's projection; the bridge caches it under :meth:`lighting_key`). The result has
+        ``scaled(factor)``."""
         return bases.get(self.basis).project(image, lmax)
+
+    def lighting_key(self, lmax: int) -> tuple:
+        """What :meth:`project`'s result depends on besides the image (a cache key)."""
+        return (self.basis, int(lmax))
 
     def relight(self, values, lighting, *, rotation: float = 0.0, view=None, surface: dict) -> np.ndarray:
         """Outgoing radiance per vertex, ``(V, 3)`` float32 linear RGB, clamped at 0.
@@ -264,6 +267,11 @@ def register(method: TransferMethod) -> TransferMethod:
     codecs.get(method.codec)
     _REGISTRY[method.name] = method
     return method
+
+
+def unregister(name: str) -> None:
+    """Remove a method from the registry (add-ons extending the registry, tests)."""
+    _REGISTRY.pop(name, None)
 
 
 def get(name: str) -> TransferMethod:

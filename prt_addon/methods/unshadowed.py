@@ -35,8 +35,5 @@ class Unshadowed(SHVectorMethod):
             )
         return out
 
-    def summary(self, record: dict) -> str:
-        return f"unshadowed, lmax {record.get('lmax')}"
-
 
 METHOD = register(Unshadowed())

@@ -90,6 +90,21 @@ def test_texture_mapping_turns_the_other_way_and_linked_rotations_are_named(empt
     env = world.find(empty_scene)
     assert env.mapping_z == 0.0 and any("driven by a link" in note for note in env.ignored)
     assert world.set_mapping_rotation(empty_scene, 1.0) is False  # the rotation cannot reach it
+    assert world.mapping_rotation(empty_scene) is None
+    empty_scene.prt.env_rotation = 0.6  # so the slider turns PRT drawing only, and says so
+    assert empty_scene.prt.env_rotation == pytest.approx(0.6)
+
+
+def test_reroutes_are_followed_and_muted_links_are_not(empty_scene, world):
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    nodes, links = tree().nodes, tree().links
+    texture = next(n for n in nodes if n.type == "TEX_ENVIRONMENT")
+    reroute = nodes.new("NodeReroute")
+    links.new(texture.outputs["Color"], reroute.inputs[0])
+    link = links.new(reroute.outputs[0], nodes["Background"].inputs["Color"])
+    assert world.find(empty_scene).image.name == "forest.exr"
+    link.is_muted = True  # the render sees no texture
+    assert world.find(empty_scene) is None
 
 
 def test_no_world_output_or_image_means_no_environment(empty_scene, world):
@@ -175,6 +190,38 @@ def test_a_record_from_a_newer_add_on_is_refused_clearly(empty_scene, api, stora
     assert state == "STALE" and "newer add-on" in reason
 
 
+def test_codec_tables_are_stored_with_the_mesh_and_survive_save_and_reload(
+    empty_scene, api, storage, tmp_path
+):
+    """Per-object tables of a codec (cluster bases, say) live in an ID property of the mesh."""
+    codecs = importlib.import_module(storage.__name__.rsplit(".", 2)[0] + ".prt_addon.codecs")
+    monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    api.bake([monkey], mode="UNSHADOWED", lmax=2)
+    obj = bpy.data.objects[monkey]
+    record, encoded = storage.read_encoded(obj)
+    rng = np.random.default_rng(3)
+    tables = {"basis": rng.normal(size=(4, 9, 3)).astype(np.float32), "ids": np.arange(7, dtype=np.int32)}
+    with_tables = codecs.Encoded(encoded.codec, encoded.version, encoded.blocks, encoded.meta, tables)
+    fields = {k: getattr(record, k) for k in ("method", "lmax", "samples", "bounces", "backend")}
+    storage.write(obj, bpy.context.evaluated_depsgraph_get(), with_tables, fields)
+    before = storage.transfer_bytes(obj)
+    path = str(tmp_path / "tables.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = bpy.data.objects[monkey]
+    _, read = storage.read_encoded(obj)
+    for name, table in tables.items():
+        assert read.tables[name].dtype == table.dtype
+        np.testing.assert_array_equal(read.tables[name], table)
+    assert (
+        storage.transfer_bytes(obj) == before == len(obj.data.vertices) * 64 + 4 * 108 + 4 * 7
+    )  # 1 block, 2 tables
+    del obj.data[storage.TABLES]
+    with pytest.raises(ValueError, match="tables are missing"):
+        storage.read_encoded(obj)
+
+
 def test_delete_bake_removes_attributes_companion_and_record(empty_scene, api):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
@@ -194,10 +241,19 @@ def test_delete_bake_removes_attributes_companion_and_record(empty_scene, api):
 # -- Ctrl-C in background Blender ---------------------------------------------------------------------
 
 SCRIPT = """
+import ctypes
+import ctypes.util
+import signal
 import sys
 import bpy
 import scenes
 from bundled import bundled_hdris
+
+c_signal = ctypes.CDLL(ctypes.util.find_library("c")).signal
+c_signal.restype, c_signal.argtypes = ctypes.c_size_t, [ctypes.c_int, ctypes.c_size_t]
+if BLENDER_HANDLER:
+    # as in `blender -b`: a handler installed in C, under which Ctrl-C raises nothing in Python
+    c_signal(signal.SIGINT, signal.SIG_IGN)
 
 bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
 scenes.environment_world(bpy, bundled_hdris()["forest"])
@@ -209,14 +265,17 @@ try:
     bpy.ops.prt.bake(target="ALL")
 finally:
     print("baked objects:", [o.name for o in bpy.data.objects if o.prt.is_baked], flush=True)
+    if BLENDER_HANDLER:
+        print("C handler restored:", c_signal(signal.SIGINT, signal.SIG_IGN) == signal.SIG_IGN, flush=True)
 print("the script went on", flush=True)
 """
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_a_background_bake_stops_the_script_and_changes_nothing(tmp_path):
+@pytest.mark.parametrize("blender_handler", [False, True], ids=["python-handler", "blender-c-handler"])
+def test_ctrl_c_during_a_background_bake_stops_the_script_and_changes_nothing(tmp_path, blender_handler):
     script = tmp_path / "bake.py"
-    script.write_text(textwrap.dedent(SCRIPT))
+    script.write_text(f"BLENDER_HANDLER = {blender_handler}\n" + textwrap.dedent(SCRIPT))
     proc = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, "tools", "run_script.py"), str(script)],
         stdout=subprocess.PIPE,
@@ -238,3 +297,5 @@ def test_ctrl_c_during_a_background_bake_stops_the_script_and_changes_nothing(tm
     assert "Bake interrupted by Ctrl-C; nothing was changed" in err
     assert "baked objects: []" in out and "the script went on" not in out
     assert "Bake: baking 100%" not in out and stopped_after < 20
+    if blender_handler:
+        assert "C handler restored: True" in out  # Blender's own handler is back after the bake

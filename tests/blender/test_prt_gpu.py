@@ -370,3 +370,74 @@ def test_lmax_20_bakes_stores_and_draws(api, baked_scene):
     assert np.isfinite(cpu).all()
     np.testing.assert_allclose(gpu_values, cpu, atol=1e-5 * cpu.max())
     assert api.render([monkey], width=16, height=16)[..., 3].max() == 1.0
+
+
+def test_a_method_registered_at_run_time_bakes_relights_draws_and_shows(addon, api, baked_scene):
+    """docs/architecture.md's promise: a new method is one class and its registration; the bake
+    job, the API, storage, the viewport and the panels take it without edits."""
+    engine = importlib.import_module(addon.__name__ + ".prt_addon")
+    methods, transfer = engine.methods, engine.transfer
+
+    class HalfSky(methods.SHVectorMethod):
+        name = "TEST_HALF_SKY"
+        label = "Half Sky"
+        description = "Half the clamped cosine (a test method)"
+        enum_number = 9001
+
+        def compute(self, scene, names, settings, *, tracer, progress):
+            return {
+                name: methods.Transfer(
+                    self.name,
+                    settings.lmax,
+                    (
+                        0.5 * transfer.unshadowed_exact(scene.normals[self.sites(scene, name)], settings.lmax)
+                    ).astype(np.float32),
+                )
+                for name in names
+            }
+
+    monkey, _ = baked_scene
+    methods.register(HalfSky())
+    try:
+        report = api.bake([monkey], mode="TEST_HALF_SKY", lmax=3)
+        assert report["objects"][monkey]["mode"] == "TEST_HALF_SKY"
+        assert api.bake_status(monkey) == ("BAKED", "half sky, lmax 3")
+        half = api.relight(monkey, rotation=0.3)
+        np.testing.assert_allclose(
+            api.gpu_relight(monkey, rotation=0.3), half, rtol=0, atol=1e-5 * half.max()
+        )
+        api.bake([monkey], mode="UNSHADOWED", lmax=3)
+        np.testing.assert_allclose(half, 0.5 * api.relight(monkey, rotation=0.3), rtol=1e-5, atol=1e-7)
+        api.bake([monkey], mode="TEST_HALF_SKY", lmax=3)
+        image = api.render(width=24, height=18)
+        assert (image[..., 3] > 0).any()
+        bpy.context.view_layer.objects.active = bpy.data.objects[monkey]
+        layout = _Layout()
+        for panel in ("PRT_PT_bake", "PRT_PT_display", "PRT_PT_object"):
+            getattr(bpy.types, panel).draw(type("Panel", (), {"layout": layout})(), bpy.context)
+        assert any("half sky, lmax 3" in text for text in layout.texts)
+    finally:
+        methods.unregister("TEST_HALF_SKY")
+
+
+class _Layout:
+    """Records the labels a panel draws."""
+
+    def __init__(self):
+        self.texts = []
+        self.enabled = True
+
+    def label(self, text="", **_kwargs):
+        self.texts.append(text)
+
+    def prop(self, *args, **kwargs):
+        pass
+
+    def operator(self, *args, **kwargs):
+        return type("OperatorProperties", (), {})()
+
+    def row(self, **kwargs):
+        return self
+
+    def column(self, **kwargs):
+        return self

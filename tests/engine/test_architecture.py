@@ -3,7 +3,6 @@ method registry is the only list of methods."""
 
 import ast
 import pathlib
-import re
 
 import pytest
 
@@ -61,10 +60,14 @@ def imports(path):
 
 @pytest.mark.parametrize("package", ["gpu_shaders", "bridge", "prt_addon"])
 def test_data_flows_down(package):
-    """gpu_shaders and bridge never import the API (nothing calls it back); the engine imports
-    neither the bridge, nor the GPU side, nor Blender."""
-    forbidden = {"gpu_shaders": ("api",), "bridge": ("api", "gpu_shaders", "operators", "panels")}
-    forbidden["prt_addon"] = ("api", "bridge", "gpu_shaders", "operators", "panels", "properties")
+    """gpu_shaders and bridge never import the API or the UI (nothing calls them back); the
+    engine imports neither the bridge, nor the GPU side, nor Blender."""
+    ui = ("api", "operators", "panels", "properties")
+    forbidden = {
+        "gpu_shaders": ui,
+        "bridge": (*ui, "gpu_shaders"),
+        "prt_addon": (*ui, "bridge", "gpu_shaders"),
+    }
     offenders = []
     for path in (ROOT / package).rglob("*.py"):
         for module, names in imports(path):
@@ -75,24 +78,46 @@ def test_data_flows_down(package):
 
 
 def test_gpu_shaders_use_no_private_names_of_other_modules():
-    pattern = re.compile(r"\b(api|bridge|world|drawing|storage|materials|properties)\._[a-z]")
-    offenders = [
-        f"{path.relative_to(ROOT)}:{k + 1}: {line.strip()}"
-        for path in (ROOT / "gpu_shaders").glob("*.py")
-        for k, line in enumerate(path.read_text().splitlines())
-        if pattern.search(line)
-    ]
+    """Neither ``from x import _name`` nor ``module._name`` on an imported module."""
+    offenders = []
+    for path in (ROOT / "gpu_shaders").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        modules = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                offenders += [
+                    f"{path.name}: from {node.module} import {a.name}"
+                    for a in node.names
+                    if a.name.startswith("_")
+                ]
+                modules |= {a.asname or a.name for a in node.names}
+            elif isinstance(node, ast.Import):
+                modules |= {(a.asname or a.name).split(".")[0] for a in node.names}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+                if node.value.id in modules and node.attr.startswith("_") and not node.attr.startswith("__"):
+                    offenders.append(f"{path.name}:{node.lineno}: {node.value.id}.{node.attr}")
     assert offenders == []
 
 
-def test_methods_are_listed_in_the_registry_only():
-    """No module outside the engine's registry spells out the list of transfer methods."""
-    literal = re.compile(r"""["']UNSHADOWED["'].{0,40}["']SHADOWED["']""")
-    offenders = [
-        str(path.relative_to(ROOT))
-        for path in SHIPPED
-        if "prt_addon/methods" not in str(path) and literal.search(path.read_text())
-    ]
+#: Modules that may name transfer methods: the registry's own, and Auto, whose decisions choose
+#: among the methods it knows how to measure.
+MAY_NAME_METHODS = ("prt_addon/methods/", "prt_addon/auto.py")
+
+
+def test_methods_are_named_only_in_the_registry_and_auto():
+    """No other shipped module spells a method's name: the rest works from the registry."""
+    from prt_addon import methods
+
+    names = set(methods.names())
+    offenders = []
+    for path in SHIPPED:
+        rel = str(path.relative_to(ROOT))
+        if rel.startswith(MAY_NAME_METHODS):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and node.value in names:
+                offenders.append(f"{rel}:{node.lineno}: {node.value!r}")
     assert offenders == []
 
 

@@ -251,8 +251,8 @@ def test_bad_requests_are_clear_errors():
 
 
 def test_progress_goes_through_every_phase_and_ends_complete():
-    seen = []
-    progress = Progress(lambda p: seen.append((p.phase, p.fraction)))
+    seen, overall = [], []
+    progress = Progress(lambda p: (seen.append((p.phase, p.fraction)), overall.append(p.overall)))
     run(pipeline.Request(["Floor", "Box"], target=0.05), progress=progress)
     phases = [phase for phase, _ in seen]
     assert [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p] == [
@@ -262,10 +262,11 @@ def test_progress_goes_through_every_phase_and_ends_complete():
         "encode",
     ]
     assert any(phase == "plan" and 0 < f < 1 for phase, f in seen)  # the pilots report progress too
-    assert seen[-1] == ("encode", 1.0)
+    assert seen[-1] == ("encode", 1.0) and progress.overall == 1.0
     for phase in ("plan", "compute"):
         fractions = [f for p, f in seen if p == phase]
         assert fractions == sorted(fractions), phase  # never goes back within a phase
+    assert overall == sorted(overall)  # the progress bar over the whole bake never goes back
 
 
 @pytest.mark.parametrize("phase", ["plan", "compute"])
@@ -327,6 +328,7 @@ def test_every_reason_code_is_worded_from_its_values():
         "target_percent": 1.0,
         "effect": 0.131,
         "limit": 0.005,
+        "share": 0.25,
         "threshold": 0.01,
         "bounce": 0.018,
         "noise": 0.0198,
@@ -355,10 +357,22 @@ def test_every_reason_code_is_worded_from_its_values():
         reasons.Reason("nonsense")
 
 
-def test_auto_thresholds_have_one_value_each():
-    assert auto.UNSHADOWED_SHARE == 0.25 and auto.BOUNCE_SHARE == 0.5 and auto.REFINE_EFFECT_SHARE == 0.25
-    assert auto.COARSE_SOURCE_RATIO == 8.0 and auto.REFINE_RATIO == 4.0 and auto.LMAX_RANGE == (2, 10)
-    # a fixed-setting interreflected bake stops its bounces at the same share as Auto's
+@pytest.mark.parametrize("target", [0.02, 0.08])
+def test_mode_decisions_follow_the_named_thresholds(target, monkeypatch):
+    """decide_mode switches exactly at UNSHADOWED_SHARE and BOUNCE_SHARE of the target, and its
+    reasons quote the thresholds it used (so changing a constant changes both)."""
+    eps = 1e-9
+    limit, threshold = auto.UNSHADOWED_SHARE * target, auto.BOUNCE_SHARE * target
+    assert auto.decide_mode(limit - eps, 0.0, target)[0] == "UNSHADOWED"
+    assert auto.decide_mode(limit + eps, threshold - eps, target)[0] == "SHADOWED"
+    mode, reason = auto.decide_mode(limit + eps, threshold + eps, target)
+    assert mode == "INTERREFLECTED" and f"(over {threshold:.1%})" in reason.text()
+    monkeypatch.setattr(auto, "UNSHADOWED_SHARE", 0.5)
+    mode, reason = auto.decide_mode(0.4 * target, 0.0, target)
+    assert mode == "UNSHADOWED" and "50% of the target" in reason.text()
+
+
+def test_fixed_settings_stop_bounces_at_the_share_auto_uses():
     outcome = run(
         pipeline.Request(["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=32, target=0.04)
     )
@@ -369,3 +383,47 @@ def test_fingerprints_ignore_round_off_and_see_real_changes():
     a = np.random.default_rng(6).normal(size=(100, 3))
     assert digest(a) == digest(a + 1e-12)
     assert digest(a) != digest(a + np.array([0.0, 0.0, 1e-3]))
+
+
+class HalfSky(methods.SHVectorMethod):
+    """A toy method: half the unshadowed transfer (a stand-in for a new method in the tests)."""
+
+    name = "TEST_HALF_SKY"
+    label = "Half Sky"
+    description = "Half the clamped cosine (a test method)"
+    enum_number = 9001
+    order = 99
+
+    def compute(self, scene, names, settings, *, tracer, progress):
+        out = {}
+        for name in names:
+            values = 0.5 * transfer.unshadowed_exact(scene.normals[self.sites(scene, name)], settings.lmax)
+            out[name] = methods.Transfer(self.name, settings.lmax, values.astype(np.float32))
+            progress(1, 1)
+        return out
+
+
+@pytest.fixture
+def half_sky():
+    method = methods.register(HalfSky())
+    yield method
+    methods.unregister(method.name)
+    assert method.name not in methods.names()
+
+
+def test_a_new_method_is_one_class_and_its_registration(half_sky):
+    """The pipeline, the codec and the relight take a registered method without other edits."""
+    assert "TEST_HALF_SKY" in pipeline.request_methods()
+    scene = box_scene()
+    outcome = run(pipeline.Request(["Box"], method="TEST_HALF_SKY", lmax=2), scene)
+    expected = 0.5 * transfer.unshadowed_exact(scene.normals[4:12], 2)
+    np.testing.assert_allclose(outcome.results["Box"].values, expected, rtol=1e-6)
+    decoded = half_sky.decode(outcome.encoded["Box"])
+    light = lighting(lmax=2)
+    albedo = np.full((8, 3), 0.5)
+    full = methods.get("UNSHADOWED").relight(
+        transfer.unshadowed_exact(scene.normals[4:12], 2), light, surface={"albedo": albedo}
+    )
+    np.testing.assert_allclose(
+        half_sky.relight(decoded, light, surface={"albedo": albedo}), 0.5 * full, rtol=1e-5
+    )
