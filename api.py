@@ -155,6 +155,8 @@ def bake(
     threads=None,
     target=auto.DEFAULT_TARGET,
     refine="AUTO",
+    options=None,
+    basis="AUTO",
 ) -> dict:
     """Bake transfer into the objects' mesh attributes (synchronously).
 
@@ -168,8 +170,10 @@ def bake(
         channel when albedos are coloured); ``prt_addon.methods.names()`` lists them all.
         'AUTO' chooses per object with a short pilot (``prt_addon/auto.py``): unshadowed when
         shadowing changes the lighting by less than a quarter of ``target``, interreflected when
-        the first bounce adds more than half of ``target``, shadowed otherwise; lmax (if None)
-        and samples (if None) share ``target`` in quadrature between truncation and noise.
+        the first bounce adds more than half of ``target``, shadowed otherwise, and shadows on the
+        all-frequency grid ('ALL_FREQUENCY', 'ALL_FREQUENCY_INTERREFLECTED') when the lighting has
+        a concentrated peak (see ``basis``); lmax (if None) and samples (if None) share
+        ``target`` in quadrature between truncation and noise.
     lmax : int, optional
         Highest SH band; None chooses it (Auto's pilot, or the World's environment at
         ``target``; at least 2, at most 10; 4 without an Environment Texture).
@@ -190,6 +194,15 @@ def bake(
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: all cores; the BVH runs on one).
+    basis : {'AUTO', 'SH', 'CUBE'}
+        Under Auto: sharp shadows on the all-frequency grid where the lighting has a concentrated
+        peak (a sun, a lamp) and spherical harmonics where it is smooth ('AUTO'), or always SH, or
+        always the grid.
+    options : dict, optional
+        Methods' own options, each method taking the keys it knows: for the all-frequency
+        methods ``relight`` ('SPLIT', the default, or 'HAAR'), ``cube_size`` (32 or 64),
+        ``rays_per_texel`` (1 or 4), ``jitter`` (0 to 1), ``lights`` (at most 32),
+        ``haar_terms`` (``prt_addon/methods/allfreq.py``).
 
     Returns
     -------
@@ -224,6 +237,8 @@ def bake(
         print_progress=bpy.app.background,
         target=target,
         refine=refine,
+        options=options,
+        basis=basis,
     )
     if bpy.app.background:
         request = job.request
@@ -331,17 +346,13 @@ def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
         camera (a ``ValueError`` naming the object when the scene has none).
     """
     obj = _lookup(bpy.data.objects, obj, "object")
-    record, values = storage.read_transfer(obj)
+    record, values, surface = drawing.relight_inputs(obj)  # cached while the bake is unchanged
     method = methods.get(record.method)
     point = _eye_point(obj, method, view)
     src = world.source(bpy.context.scene, environment)
-    lighting = src.lighting(method, record.lmax)
+    lighting = src.lighting(method, record.lmax, record.options)
     return method.relight(
-        values,
-        lighting,
-        rotation=src.mapping_z + float(rotation),
-        view=point,
-        surface=drawing.surface(obj, record),
+        values, lighting, rotation=src.mapping_z + float(rotation), view=point, surface=surface
     )
 
 
@@ -371,10 +382,15 @@ def gpu_relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray
     mesh = prt_draw.build(drawing.draw_data(obj))
     point = _eye_point(obj, methods.get(mesh.method), view)
     eye = (0.0, 0.0, 1.0, 0.0) if point is None else (*point, 1.0)
-    rows = drawing.lighting_rows(
-        bpy.context.scene, mesh.method, mesh.lmax, environment=environment, rotation=rotation
-    )
+    rows = _mesh_lighting(bpy.context.scene, mesh, environment, rotation)
     return prt_draw.read_back_vertices(mesh, rows, eye=eye)
+
+
+def _mesh_lighting(scene, mesh, environment, rotation):
+    """A drawn object's lighting block contents (its method's, at its order and options)."""
+    return drawing.lighting_rows(
+        scene, mesh.method, mesh.lmax, options=mesh.options, environment=environment, rotation=rotation
+    )
 
 
 def render(
@@ -435,18 +451,13 @@ def render(
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
     eye = gpu_render.camera_eye(depsgraph, camera)
     meshes = [prt_draw.build(drawing.draw_data(obj)) for obj in chosen]
-    rows = {
-        (m.method, m.lmax): drawing.lighting_rows(
-            scene, m.method, m.lmax, environment=environment, rotation=rotation
-        )
-        for m in meshes
-    }
+    rows = {m.lighting_key: _mesh_lighting(scene, m, environment, rotation) for m in meshes}
     source = world.source(scene, environment) if background != "NONE" else None
 
     def draw_all():
         for mesh in meshes:
             block = prt_draw.lighting_block(
-                view_projection, rows[mesh.method, mesh.lmax], exposure=exposure, eye=eye
+                view_projection, rows[mesh.lighting_key], exposure=exposure, eye=eye
             )
             prt_draw.draw(mesh, block)
         if source is not None:

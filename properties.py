@@ -47,6 +47,20 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         subtype="FACTOR",
         precision=3,
     )
+    bake_basis: bpy.props.EnumProperty(
+        name="Shadows",
+        description="How Auto bakes shadows: as the lighting needs, always smooth, or always sharp",
+        items=[
+            ("AUTO", "Auto", "Sharp where the lighting has a sun or a lamp, smooth where it is soft"),
+            ("SH", "Smooth", "Spherical harmonics: soft shadows, the least storage"),
+            (
+                "CUBE",
+                "Sharp",
+                "All-frequency visibility on a cube grid: sharp shadows that turn with the HDRI",
+            ),
+        ],
+        default="AUTO",
+    )
     bake_refine_sources: bpy.props.EnumProperty(
         name="Refine Bounce Sources",
         description=(

@@ -22,7 +22,11 @@ module = next(m.__name__ for m in addon_utils.modules() if m.__name__.endswith("
 prt_draw = importlib.import_module(module + ".gpu_shaders.prt_draw")
 display = importlib.import_module(module + ".gpu_shaders.display")
 context = importlib.import_module(module + ".gpu_shaders.context")
-sh = importlib.import_module(module + ".prt_addon.sh")
+drawing = importlib.import_module(module + ".bridge.drawing")
+engine = importlib.import_module(module + ".prt_addon")
+sh, methods = engine.sh, engine.methods
+cube_bits = importlib.import_module(module + ".prt_addon.codecs.cube_bits")
+cube = importlib.import_module(module + ".prt_addon.bases.cube")
 
 
 def grid(n):
@@ -33,6 +37,41 @@ def grid(n):
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
     return pos, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+
+
+def draw_data(name, pos, tris, method, values, lmax, options=None):
+    """What the bridge hands the GPU side for a baked object, for a synthetic mesh."""
+    normals = np.tile(np.array([0.0, 0.0, 1.0], np.float32), (len(pos), 1))
+    albedo = np.full((len(pos), 3), 0.8, np.float32)
+    payload = methods.get(method).gpu_payload(values)
+    return drawing.DrawData(
+        name,
+        method,
+        lmax,
+        dict(options or {}),
+        pos,
+        normals,
+        tris,
+        albedo,
+        np.eye(4, dtype=np.float32),
+        payload,
+    )
+
+
+def all_frequency_values(n_vertices, rng):
+    """Half the grid's texels visible at random, residual and bounce SH at lmax 6 (what an
+    interreflected all-frequency bake of that size stores)."""
+    words = rng.integers(0, 2**32, size=(n_vertices, 192), dtype=np.uint32, endpoint=False)
+    residual = rng.normal(size=(n_vertices, 49)).astype(np.float32) * 0.1
+    options = methods.get("ALL_FREQUENCY").check_options({})
+    return cube_bits.AFValues(words, residual, residual.copy(), 32, 6, 6, options)
+
+
+def sun_lighting(rng):
+    """A lighting with a sun: the lights and residual of a synthetic map."""
+    image = np.full((128, 256, 3), 0.5)
+    image[30:33, 60:63] = 3e4
+    return methods.get("ALL_FREQUENCY_INTERREFLECTED").project(image, 6)
 
 
 def timed_draws(draw, size=512, repeat=3):
@@ -50,6 +89,51 @@ def timed_draws(draw, size=512, repeat=3):
     finally:
         offscreen.free()
     return best
+
+
+def all_frequency_draws(rng) -> list[str]:
+    """The all-frequency shader (interreflected, lmax 6, 32 lights) against SH at lmax 8 and 10
+    (what Auto bakes under a sun in SH) on the same grids, and the per-turn CPU cost."""
+    lighting = sun_lighting(rng)
+    af = methods.get("ALL_FREQUENCY_INTERREFLECTED")
+    out = [
+        "",
+        "## All-frequency against SH (the same grids; all-frequency interreflected, lmax 6, the lights of a",
+        "sun map; SH scalar transfer at lmax 8 and 10)",
+        "",
+        "| vertices | all-frequency draw, ms | SH lmax 8 draw, ms | SH lmax 10 draw, ms | ratio to lmax 8 | ratio to lmax 10 | all-frequency upload, s |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in (317, 1000):
+        pos, tris = grid(n)
+        start = time.perf_counter()
+        af_mesh = prt_draw.build(draw_data("af", pos, tris, af.name, all_frequency_values(len(pos), rng), 6))
+        upload = time.perf_counter() - start
+        af_block = prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.3, 6, af_mesh.options))
+        times = {"af": timed_draws(lambda m=af_mesh, b=af_block: prt_draw.draw(m, b))}
+        for lmax in (8, 10):
+            k = sh.n_coeffs(lmax)
+            mesh = prt_draw.build(
+                draw_data(
+                    "sh", pos, tris, "SHADOWED", rng.normal(size=(len(pos), k)).astype(np.float32), lmax
+                )
+            )
+            block = prt_draw.lighting_block(np.eye(4), np.pad(rng.normal(size=(k, 3)), ((0, 0), (0, 1))))
+            times[lmax] = timed_draws(lambda m=mesh, b=block: prt_draw.draw(m, b))
+        out.append(
+            f"| {len(pos):,} | {1e3 * times['af']:.1f} | {1e3 * times[8]:.1f} | {1e3 * times[10]:.1f} |"
+            f" {times['af'] / times[8]:.2f} | {times['af'] / times[10]:.2f} | {upload:.2f} |"
+        )
+    count = 200
+    start = time.perf_counter()
+    for i in range(count):
+        prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.01 * i, 6, {}))
+    out += [
+        "",
+        f"A turn of the HDRI for the all-frequency shader (rotated lights, their filter taps and SH, a new uniform"
+        f" buffer): {1e3 * (time.perf_counter() - start) / count:.2f} ms of CPU.",
+    ]
+    return out
 
 
 def main() -> None:
@@ -71,7 +155,7 @@ def main() -> None:
         start = time.perf_counter()
         for i in range(count):
             lighting = sh.rotation_matrix_z(0.01 * i, lmax) @ coeffs
-            prt_draw.lighting_block(np.eye(4), lighting)
+            prt_draw.lighting_block(np.eye(4), np.pad(lighting, ((0, 0), (0, 1))))
         lines.append(f"| {lmax} | {1e3 * (time.perf_counter() - start) / count:.3f} |")
     lines += [
         "",
@@ -85,11 +169,10 @@ def main() -> None:
     for n in (317, 1000):  # about 100k and 1M vertices
         pos, tris = grid(n)
         transfer = rng.normal(size=(len(pos), 25)).astype(np.float32) * 0.1
-        albedo = np.full((len(pos), 3), 0.8, np.float32)
         start = time.perf_counter()
-        mesh = prt_draw.build("grid", pos, tris, albedo, transfer, 4, np.eye(4))
+        mesh = prt_draw.build(draw_data("grid", pos, tris, "SHADOWED", transfer, 4))
         upload = time.perf_counter() - start
-        block = prt_draw.lighting_block(np.eye(4), rng.normal(size=(25, 3)))
+        block = prt_draw.lighting_block(np.eye(4), np.pad(rng.normal(size=(25, 3)), ((0, 0), (0, 1))))
         plain = batch_for_shader(builtin, "TRIS", {"pos": pos}, indices=tris)
 
         def draw_builtin(plain=plain):
@@ -108,6 +191,7 @@ def main() -> None:
             f"| {len(pos):,} | {len(tris):,} | {upload:.2f} | {1e3 * t_prt:.1f} | {1e3 * t_lut:.1f} |"
             f" {1e3 * t_builtin:.1f} | {t_prt / t_builtin:.2f} | {t_lut / t_builtin:.2f} |"
         )
+    lines += all_frequency_draws(rng)
     lines += [
         "",
         "Upload covers building the batch (positions, vertex index, albedo, triangles) and the transfer",

@@ -29,12 +29,13 @@ the engine (``prt_addon``); nothing here imports ``api``.
 
 import bpy
 
-from . import world
+from . import drawing, world
 
 
 @bpy.app.handlers.persistent
 def _clear_caches(*_args):
     world.clear()
+    drawing.clear()
 
 
 def register():
@@ -47,3 +48,4 @@ def unregister():
     while _clear_caches in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(_clear_caches)
     world.clear()
+    drawing.clear()

@@ -77,6 +77,8 @@ class BakeJob:
         print_progress=False,
         target=auto.DEFAULT_TARGET,
         refine="AUTO",
+        options=None,
+        basis="AUTO",
     ):
         names = _objects(objects)
         self.backend = raytrace.resolve_backend(backend)
@@ -89,6 +91,8 @@ class BakeJob:
             target=float(target),
             refine=refine,
             threads=1 if self.backend == "BVH" else threads,
+            options=dict(options or {}),
+            basis=basis,
         )
         environment = world.find(context.scene) if self.request.needs_environment else None
         if environment is not None and environment.image is not None:
@@ -158,12 +162,10 @@ class BakeJob:
             ) from (self.error)
         outcome = self.outcome
         lmax_reason = texts(outcome.plan.lmax_reason)
-        reasons_by_name = {
-            name: group.reasons.get(name, {}) for group in outcome.plan.groups for name in group.names
-        }
+        groups = {name: group for group in outcome.plan.groups for name in group.names}
         objects = {}
         for name, result in outcome.results.items():
-            reasons = reasons_by_name.get(name, {})
+            reasons = groups[name].reasons.get(name, {})
             where = storage.write(
                 bpy.data.objects[name],
                 self.depsgraph,
@@ -179,6 +181,7 @@ class BakeJob:
                     "scene_hash": self.scene.fingerprint,
                     "lmax_reason": [r.to_dict() for r in outcome.plan.lmax_reason],
                     "reasons": to_dicts(reasons),
+                    "options": dict(groups[name].settings.options),
                 },
             )
             choice = outcome.plan.choices.get(name) if outcome.plan.choices else None

@@ -79,6 +79,7 @@ class Record:
     scene_hash: str = ""
     lmax_reason: list = dataclasses.field(default_factory=list)  # of Reason dicts
     reasons: dict = dataclasses.field(default_factory=dict)  # topic -> list of Reason dicts
+    options: dict = dataclasses.field(default_factory=dict)  # the method's own options
     basis: str = "SH"
     schema: int = SCHEMA
 

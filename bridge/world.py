@@ -338,11 +338,13 @@ class Source:
             (self.key, basis, int(order)), lambda: bases.get(basis).project(self.image, order)
         )
 
-    def lighting(self, method, order: int):
-        """The environment as a transfer method relights with it at ``order`` (its
-        :meth:`~prt_addon.methods.TransferMethod.project`, cached), times the Background's strength."""
-        key = (self.key, *method.lighting_key(order))
-        return _projections.get_or(key, lambda: method.project(self.image, order)).scaled(self.strength)
+    def lighting(self, method, order: int, options: dict | None = None):
+        """The environment as a transfer method relights with it at ``order`` and its options
+        (:meth:`~prt_addon.methods.TransferMethod.project`, cached), times the Background's strength."""
+        key = (self.key, *method.lighting_key(order, options))
+        return _projections.get_or(key, lambda: method.project(self.image, order, options)).scaled(
+            self.strength
+        )
 
 
 def source(scene, environment=None, *, recheck_after: float = 0.0) -> Source:

@@ -27,6 +27,7 @@ class PRTMesh:
     name: str
     method: str
     lmax: int
+    options: dict
     payload: object  # the engine's GPUPayload (its texel arrays are dropped after upload)
     n_vertices: int
     batch: gpu.types.GPUBatch
@@ -34,6 +35,11 @@ class PRTMesh:
     textures: dict  # sampler name -> GPUTexture
     model: np.ndarray  # (4, 4) object to world, row-major
     buffers: list  # kept alive with the textures (a backend may upload them lazily)
+
+    @property
+    def lighting_key(self) -> tuple:
+        """Objects with equal keys share one lighting block per frame."""
+        return (self.method, self.lmax, tuple(sorted(self.options.items())))
 
 
 #: Rows of a 2D texture every GPU Blender supports takes.
@@ -52,9 +58,10 @@ def _texture(texels: np.ndarray, name: str):
         )
     data = np.zeros((height * width, 4), dtype=np.float32)
     data[: len(texels)] = texels
-    buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
-    buffer[:] = data.ravel()
-    return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer), buffer
+    # A view of `data` (copying element by element costs about 90 ns a float); the caller keeps
+    # the returned pair alive with the texture, as a backend may upload lazily.
+    buffer = gpu.types.Buffer("FLOAT", data.size, data)
+    return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer), (buffer, data)
 
 
 def _used(shader, attributes: dict) -> dict:
@@ -90,6 +97,7 @@ def build(data) -> PRTMesh:
         data.name,
         data.method,
         data.lmax,
+        dict(data.options),
         light_payload,
         n_vertices,
         batch,
@@ -102,19 +110,23 @@ def build(data) -> PRTMesh:
 
 @dataclasses.dataclass
 class LightingBlock:
-    """A ``PRTLighting`` uniform buffer and the memory it was made from (kept alive with it)."""
+    """A ``PRTLighting`` uniform buffer and the memory it was made from (kept alive with it), and
+    the per-frame textures of methods that have them."""
 
     ubo: gpu.types.GPUUniformBuf
     buffer: gpu.types.Buffer
+    textures: dict = dataclasses.field(default_factory=dict)
+    texture_buffers: list = dataclasses.field(default_factory=list)
 
 
 def lighting_block(
     view_projection, rows, *, exposure: float = 0.0, eye=(0.0, 0.0, 1.0, 0.0), readback_size=(1, 1)
 ) -> LightingBlock:
-    """The ``PRTLighting`` uniform buffer: ``rows`` is the method's ``(k, 4)`` lighting rows;
-    ``eye`` the world-space eye point ``(x, y, z, 1)`` or the direction towards an orthographic
-    viewer ``(x, y, z, 0)``."""
-    rows = np.asarray(rows, dtype=np.float32).reshape(-1, 4)
+    """The ``PRTLighting`` uniform buffer: ``rows`` is the method's ``(k, 4)`` lighting rows or
+    a ``GPULighting`` (rows and per-frame textures); ``eye`` the world-space eye point
+    ``(x, y, z, 1)`` or the direction towards an orthographic viewer ``(x, y, z, 0)``."""
+    frame = getattr(rows, "textures", {})
+    rows = np.asarray(getattr(rows, "rows", rows), dtype=np.float32).reshape(-1, 4)
     data = np.zeros(16 + 4 + 4 + 4 * len(rows), dtype=np.float32)
     data[:16] = np.asarray(view_projection, dtype=np.float32).reshape(4, 4).T.ravel()
     data[16:20] = (2.0**exposure, shaders.TEXTURE_WIDTH, readback_size[0], readback_size[1])
@@ -122,13 +134,17 @@ def lighting_block(
     data[24:] = rows.ravel()
     buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
     buffer[:] = data
-    return LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
+    block = LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
+    for sampler, texels in frame.items():
+        block.textures[sampler], texture_buffer = _texture(texels, sampler)
+        block.texture_buffers.append(texture_buffer)
+    return block
 
 
 def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
-    for sampler, texture in mesh.textures.items():
+    for sampler, texture in (*mesh.textures.items(), *block.textures.items()):
         shader.uniform_sampler(sampler, texture)
     if display_lut is not None:
         shader.uniform_sampler("display_lut", display_lut)

@@ -82,10 +82,11 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
         info.define("PRT_READBACK", "1")
     info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
-    for slot, sampler in enumerate(payload.textures):
+    samplers = [*payload.textures, *payload.frame_textures]
+    for slot, sampler in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D", sampler)
     if display:
-        _display_lut(info, len(payload.textures))
+        _display_lut(info, len(samplers))
     info.push_constant("MAT4", "model")
     info.push_constant("MAT4", "normal_matrix")
     info.vertex_in(0, "VEC3", "pos")

@@ -62,15 +62,20 @@ def draw_scene(
         gpu.state.depth_test_set("LESS_EQUAL")
         gpu.state.depth_mask_set(True)
         gpu.state.blend_set("NONE")
-        rows: dict[tuple, np.ndarray] = {}  # (method, lmax) -> lighting rows, shared by objects
+        rows: dict[tuple, object] = {}  # lighting key -> the lighting block's contents, shared
         lmaxes = []
         for obj in objects:
             try:
                 mesh = _mesh_for(obj)
-                key = (mesh.method, mesh.lmax)
+                key = mesh.lighting_key
                 if key not in rows:
                     rows[key] = drawing.lighting_rows(
-                        scene, *key, rotation=rotation, recheck_after=IMAGE_RECHECK_S
+                        scene,
+                        mesh.method,
+                        mesh.lmax,
+                        options=mesh.options,
+                        rotation=rotation,
+                        recheck_after=IMAGE_RECHECK_S,
                     )
             except (ValueError, OSError, RuntimeError):
                 continue  # no environment, a broken bake, or too big for the GPU: Blender draws it

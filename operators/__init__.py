@@ -94,6 +94,7 @@ class PRT_OT_bake(bpy.types.Operator):
             bounces=settings.bake_bounces,
             target=settings.bake_target,
             refine={"AUTO": "AUTO", "ON": True, "OFF": False}[settings.bake_refine_sources],
+            basis=settings.bake_basis,
             backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,

@@ -99,6 +99,8 @@ class PRT_PT_bake(bpy.types.Panel):
         sub = row.row(align=True)
         sub.enabled = not settings.bake_auto_samples
         sub.prop(settings, "bake_samples")
+        if settings.bake_mode == "AUTO":
+            layout.prop(settings, "bake_basis")
         if settings.bake_mode == "AUTO" or methods.get(settings.bake_mode).interreflects:
             layout.prop(settings, "bake_bounces")
             layout.prop(settings, "bake_refine_sources")

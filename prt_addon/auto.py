@@ -36,7 +36,9 @@ __all__ = [
     "Plan",
     "choose",
     "decide_mode",
+    "decide_lighting",
     "decide_samples",
+    "peak_share",
     "coarse_bounce_sources",
     "refinement_effect",
     "relative_rms",
@@ -72,6 +74,13 @@ PILOT_SAMPLES = 64
 PILOT_BOUNCE_SAMPLES = 64
 #: Order of the interreflection pilot (at most the bake's).
 BOUNCE_PILOT_LMAX = 4
+#: Lighting whose PEAK_LIGHTS brightest cube texels (above the sky level) hold at least
+#: PEAK_SHARE of its energy has a concentrated peak (a sun, a lamp): Auto bakes its shadows on
+#: the all-frequency grid instead of in SH.
+PEAK_LIGHTS = 8
+PEAK_SHARE = 0.15
+#: What Auto maps each diffuse SH method to under peaked lighting.
+ALL_FREQUENCY_OF = {"SHADOWED": "ALL_FREQUENCY", "INTERREFLECTED": "ALL_FREQUENCY_INTERREFLECTED"}
 #: Rotations of the lighting about Z the pilot judges under (the artist will turn the HDRI).
 ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
 
@@ -269,6 +278,32 @@ def decide_mode(effect: float, bounce: float | None, target: float) -> tuple[str
     if bounce > threshold:
         return "INTERREFLECTED", Reason("mode_interreflected", values)
     return "SHADOWED", Reason("mode_shadowed", values)
+
+
+def peak_share(image) -> float:
+    """Share of an environment's energy in its :data:`PEAK_LIGHTS` brightest cube texels, above
+    the sky level (:func:`prt_addon.bases.cube.bright_lights`); 0 without an environment."""
+    if image is None:
+        return 0.0
+    from .bases import cube
+
+    return cube.bright_lights(image, PEAK_LIGHTS)[0].share
+
+
+def decide_lighting(mode: str, share: float, basis: str = "AUTO") -> tuple[str, Reason | None]:
+    """SH or the all-frequency grid for an object Auto bakes with ``mode``: all-frequency when the
+    lighting has a concentrated peak (``share`` at least :data:`PEAK_SHARE`) or ``basis`` is
+    'CUBE', SH when it is smooth or ``basis`` is 'SH'. Unshadowed objects cast no shadows: SH."""
+    if mode not in ALL_FREQUENCY_OF:
+        return mode, None
+    values = {"share": share, "limit": PEAK_SHARE, "lights": PEAK_LIGHTS}
+    if basis == "SH":
+        return mode, Reason("user")
+    if basis == "CUBE":
+        return ALL_FREQUENCY_OF[mode], Reason("user")
+    if share >= PEAK_SHARE:
+        return ALL_FREQUENCY_OF[mode], Reason("lighting_peaked", values)
+    return mode, Reason("lighting_smooth", values)
 
 
 def decide_samples(noise: float, truncation: float, target: float) -> tuple[int, list, dict]:

@@ -67,6 +67,12 @@ class Request:
         The scene's lighting (equirect linear radiance); None is a uniform white sky.
     environment_name : str
         For reasons ("chosen for forest.exr").
+    options : dict
+        Methods' own options (e.g. the all-frequency method's ``relight``); each method takes the
+        keys it knows (:attr:`prt_addon.methods.TransferMethod.OPTIONS`).
+    basis : {'AUTO', 'SH', 'CUBE'}
+        Under Auto: shadows in SH or on the all-frequency grid as the lighting needs
+        (:func:`prt_addon.auto.decide_lighting`), or always one of them.
     """
 
     names: list
@@ -79,6 +85,8 @@ class Request:
     threads: int | None = None
     environment: np.ndarray | None = None
     environment_name: str = ""
+    options: dict = dataclasses.field(default_factory=dict)
+    basis: str = "AUTO"
 
     def __post_init__(self):
         known = request_methods()
@@ -96,8 +104,18 @@ class Request:
             raise ValueError(f"lmax must be between 0 and 30, got {self.lmax!r}")
         if self.refine not in (True, False, "AUTO"):
             raise ValueError(f"refine must be True, False or 'AUTO', got {self.refine!r}")
+        if self.basis not in ("AUTO", "SH", "CUBE"):
+            raise ValueError(f"basis must be 'AUTO', 'SH' or 'CUBE', got {self.basis!r}")
         if not self.names:
             raise ValueError("no objects to bake")
+        known = {key for method in methods.items() for key in method.OPTIONS}
+        unknown = sorted(set(self.options) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown option {unknown[0]!r}; the methods' options are {', '.join(sorted(known))}"
+            )
+        for method in methods.items():
+            method.check_options(self.options)  # a bad value is an error now, not after the pilots
 
     @property
     def needs_environment(self) -> bool:
@@ -110,7 +128,7 @@ class Request:
     @property
     def needs_choice(self) -> bool:
         """Whether Auto's pilots run: for the method, or for the rays of a ray-casting method."""
-        return self.method == AUTO or (self.samples is None and methods.get(self.method).rays is not None)
+        return self.method == AUTO or (self.samples is None and methods.get(self.method).uses_samples)
 
 
 @dataclasses.dataclass
@@ -199,7 +217,10 @@ def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
     threshold = auto.BOUNCE_SHARE * request.target
     if not request.needs_choice:
         method = methods.get(request.method)
-        settings = methods.Settings(lmax, request.samples or 0, request.bounces, threshold, request.threads)
+        options = method.check_options(request.options)
+        settings = methods.Settings(
+            lmax, request.samples or 0, request.bounces, threshold, request.threads, options
+        )
         if method.scope == "SCENE":
             groups = [Group(method.name, list(request.names), settings, {})]
         else:
@@ -225,8 +246,25 @@ def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
     )
     if lmax is None:
         lmax, lmax_reason = decided.lmax, decided.lmax_reason
+    if request.method == AUTO:
+        _choose_lighting(decided.choices, request, lmax)
     groups = _groups_from_choices(decided.choices, request, lmax, threshold)
     return BakePlan(lmax, lmax_reason, groups, decided.choices, lighting)
+
+
+def _choose_lighting(choices: dict, request: Request, lmax: int) -> None:
+    """SH or the all-frequency grid per object (:func:`prt_addon.auto.decide_lighting`)."""
+    share = auto.peak_share(request.environment) if request.basis == "AUTO" else 0.0
+    for choice in choices.values():
+        mode, reason = auto.decide_lighting(choice.mode, share, request.basis)
+        if reason is None:
+            continue
+        choice.mode = mode
+        choice.reasons["lighting"] = [reason]
+        choice.measures["peak_share"] = share
+        top = getattr(methods.get(mode), "max_lmax", None)
+        if top is not None and lmax > top:
+            choice.reasons["lighting"].append(Reason("lmax_residual", {"lmax": top, "top": top}))
 
 
 def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: float) -> list:
@@ -238,7 +276,10 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
         if methods.get(choice.mode).scope == "SCENE":
             scene_wide.setdefault(choice.mode, []).append(name)
             continue
-        settings = methods.Settings(lmax, choice.samples, choice.bounces or 0, threshold, request.threads)
+        options = methods.get(choice.mode).check_options(request.options)
+        settings = methods.Settings(
+            lmax, choice.samples, choice.bounces or 0, threshold, request.threads, options
+        )
         groups.append(Group(choice.mode, [name], settings, {name: choice.reasons}))
     for mode, names in scene_wide.items():
         samples = max(choices[name].samples for name in names)
@@ -247,7 +288,8 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
                 choices[name].reasons["samples"].append(Reason("samples_shared", {"samples": samples}))
             if request.bounces is not None:
                 choices[name].reasons["bounces"] = [Reason("user_bounces", {"bounces": request.bounces})]
-        settings = methods.Settings(lmax, samples, request.bounces, threshold, request.threads)
+        options = methods.get(mode).check_options(request.options)
+        settings = methods.Settings(lmax, samples, request.bounces, threshold, request.threads, options)
         groups.append(Group(mode, names, settings, {name: choices[name].reasons for name in names}))
     return groups
 

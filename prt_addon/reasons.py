@@ -46,6 +46,16 @@ WORDING: dict[str, str] = {
     "mode_shadowed": (
         "shadowing changes its lighting by {effect:.1%}; the first bounce adds only {bounce:.2%} (under {threshold:.1%})"
     ),
+    # lighting basis
+    "lighting_peaked": (
+        "the {lights} brightest texels of the lighting hold {share:.0%} of its light (at least {limit:.0%}):"
+        " sharp shadows on the all-frequency grid"
+    ),
+    "lighting_smooth": (
+        "the {lights} brightest texels of the lighting hold {share:.0%} of its light (under {limit:.0%}):"
+        " smooth lighting, spherical harmonics"
+    ),
+    "lmax_residual": "lmax {lmax} for the light besides the bright texels (the grid's highest)",
     # rays
     "samples_closed_form": "none: the closed form casts no rays",
     "samples_noise": (

@@ -1,7 +1,7 @@
 """Lighting bases: how an environment is projected, turned and truncated.
 
 A basis module provides one object with the :class:`LightingBasis` interface and registers it
-here: spherical harmonics (:mod:`.sh`).
+here: spherical harmonics (:mod:`.sh`) and the cube-map grid with Haar wavelets (:mod:`.cube`).
 """
 
 from __future__ import annotations
@@ -56,6 +56,6 @@ def names() -> list[str]:
     return list(_REGISTRY)
 
 
-from . import sh  # noqa: E402  (registers itself)
+from . import cube, sh  # noqa: E402  (each registers itself)
 
-__all__ += ["sh"]
+__all__ += ["cube", "sh"]

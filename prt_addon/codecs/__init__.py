@@ -107,6 +107,6 @@ def names() -> list[str]:
     return list(_REGISTRY)
 
 
-from . import sh_vector  # noqa: E402  (registers itself)
+from . import cube_bits, sh_vector  # noqa: E402  (each registers itself)
 
-__all__ += ["sh_vector"]
+__all__ += ["cube_bits", "sh_vector"]

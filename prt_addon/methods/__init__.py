@@ -27,6 +27,7 @@ __all__ = [
     "Settings",
     "Transfer",
     "GPUPayload",
+    "GPULighting",
     "TransferMethod",
     "SHVectorMethod",
     "register",
@@ -53,6 +54,8 @@ class Settings:
         Share of the light below which automatic bounces stop.
     threads : int or None
         Worker threads (None: all cores).
+    options : dict
+        The method's own options (its :attr:`TransferMethod.OPTIONS`, checked).
     """
 
     lmax: int
@@ -60,6 +63,7 @@ class Settings:
     bounces: int | None = 0
     bounce_threshold: float = auto.BOUNCE_SHARE * auto.DEFAULT_TARGET
     threads: int | None = None
+    options: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -97,6 +101,8 @@ class GPUPayload:
         Sampler name -> ``(N, 4)`` float32 texels (wrapped into rows by the GPU side).
     lighting_vec4 : int
         ``vec4`` entries of the lighting block's ``coeffs`` array.
+    frame_textures : tuple of str
+        Samplers whose texels change with the lighting (:class:`GPULighting`), not per object.
     """
 
     glsl: str
@@ -104,6 +110,16 @@ class GPUPayload:
     defines: dict
     textures: dict
     lighting_vec4: int
+    frame_textures: tuple = ()
+
+
+@dataclasses.dataclass
+class GPULighting:
+    """A method's lighting for one rotation on the GPU: the block's rows and, for methods with
+    ``frame_textures``, their texels (sampler name -> ``(N, 4)`` float32)."""
+
+    rows: np.ndarray
+    textures: dict = dataclasses.field(default_factory=dict)
 
 
 class TransferMethod:
@@ -123,6 +139,8 @@ class TransferMethod:
     needs: frozenset = frozenset({"normals"})
     #: Ray queries it casts: None, 'occluded' or 'intersect'.
     rays: str | None = None
+    #: Whether ``Settings.samples`` (rays per vertex) matters to it (Auto chooses it then).
+    uses_samples: bool = False
     #: 'OBJECT': computed per object; 'SCENE': once for all its objects together.
     scope: str = "OBJECT"
     #: Whether it gathers bounced light from the vertices its rays hit (then coarse occluders
@@ -135,6 +153,13 @@ class TransferMethod:
     #: The number .blend files store for this method in enum settings: unique, never reused,
     #: never changed (0 is Auto; 1 to 3 are the first release's methods).
     enum_number: int = 0
+    #: The method's own options and their defaults (``api.bake(options=...)``).
+    OPTIONS: dict = {}
+
+    def check_options(self, options: dict | None) -> dict:
+        """This method's options from ``options`` (keys of other methods are left out), with
+        defaults filled in; ValueError for a bad value."""
+        return {key: (options or {}).get(key, default) for key, default in self.OPTIONS.items()}
 
     # -- baking ----------------------------------------------------------------------------
     def sites(self, scene, name: str) -> np.ndarray:
@@ -158,13 +183,13 @@ class TransferMethod:
         raise NotImplementedError
 
     # -- relighting ------------------------------------------------------------------------
-    def project(self, image, lmax: int):
-        """The environment as this method relights with it, at the bake's order (by default its
-        basis's projection; the bridge caches it under :meth:`lighting_key`). The result has
-        ``scaled(factor)``."""
+    def project(self, image, lmax: int, options: dict | None = None):
+        """The environment as this method relights with it, at the bake's order and options (by
+        default its basis's projection; the bridge caches it under :meth:`lighting_key`). The
+        result has ``scaled(factor)``."""
         return bases.get(self.basis).project(image, lmax)
 
-    def lighting_key(self, lmax: int) -> tuple:
+    def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
         """What :meth:`project`'s result depends on besides the image (a cache key)."""
         return (self.basis, int(lmax))
 
@@ -180,8 +205,9 @@ class TransferMethod:
     def gpu_payload(self, values) -> GPUPayload:
         raise NotImplementedError
 
-    def gpu_lighting(self, lighting, rotation: float, lmax: int) -> np.ndarray:
-        """``(lighting_vec4, 4)`` float32 entries of the lighting block for one rotation."""
+    def gpu_lighting(self, lighting, rotation: float, lmax: int, options: dict | None = None):
+        """The lighting block's ``(lighting_vec4, 4)`` float32 rows for one rotation, or a
+        :class:`GPULighting` with per-frame textures too."""
         raise NotImplementedError
 
     def summary(self, record: dict) -> str:
@@ -235,7 +261,7 @@ class SHVectorMethod(TransferMethod):
             lighting_vec4=n,
         )
 
-    def gpu_lighting(self, lighting, rotation: float, lmax: int) -> np.ndarray:
+    def gpu_lighting(self, lighting, rotation: float, lmax: int, options: dict | None = None) -> np.ndarray:
         coeffs = lighting.rotated(rotation, lmax)
         out = np.zeros((len(coeffs), 4), dtype=np.float32)
         out[:, :3] = coeffs
@@ -292,6 +318,6 @@ def names() -> list[str]:
     return [method.name for method in items()]
 
 
-from . import interreflected, shadowed, unshadowed  # noqa: E402  (each registers itself)
+from . import allfreq, interreflected, shadowed, unshadowed  # noqa: E402  (each registers itself)
 
-__all__ += ["interreflected", "shadowed", "unshadowed"]
+__all__ += ["allfreq", "interreflected", "shadowed", "unshadowed"]

@@ -25,6 +25,7 @@ class Interreflected(SHVectorMethod):
     description = "Shadowed plus diffuse bounces between surfaces (per colour channel)"
     needs = frozenset({"normals", "albedo", "occluders"})
     rays = "intersect"
+    uses_samples = True
     scope = "SCENE"
     interreflects = True
     order = 30

@@ -19,6 +19,7 @@ class Shadowed(SHVectorMethod):
     description = "Visibility times cosine: shadows from every visible mesh"
     needs = frozenset({"normals", "albedo", "occluders"})
     rays = "occluded"
+    uses_samples = True
     order = 20
     enum_number = 2
 

@@ -455,10 +455,11 @@ def test_auto_bake_chooses_per_object_and_says_why(api, small_scene):
     assert entries[ball]["mode"] == "UNSHADOWED" and entries[ball]["samples"] == 0
     assert entries[monkey]["mode"] in ("SHADOWED", "INTERREFLECTED") and entries[monkey]["samples"] >= 64
     for name, entry in entries.items():
-        assert set(entry["reasons"]) == {"mode", "samples", "bounces"}, name
+        topics = {"mode", "samples", "bounces"} | ({"lighting"} if entry["mode"] != "UNSHADOWED" else set())
+        assert set(entry["reasons"]) == topics, name
         assert "shadow_effect" in entry["measures"]
         stored = record(bpy.data.objects[name])
-        assert stored.method == entry["mode"] and set(stored.reasons) == {"mode", "samples", "bounces"}
+        assert stored.method == entry["mode"] and set(stored.reasons) == topics
         assert [r["code"] for r in stored.reasons["mode"]] == [f"mode_{entry['mode'].lower()}"]
     assert api.bake_status(monkey)[0] == "BAKED"
     assert np.isfinite(api.relight(ball)).all()

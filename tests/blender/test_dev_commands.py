@@ -113,10 +113,7 @@ def test_quick_tests_are_the_engine_tests_and_bench_takes_a_name():
     assert proc.returncode == 0, proc.stdout + proc.stderr
     collected = [line for line in proc.stdout.splitlines() if "::" in line]
     assert collected and all(line.startswith("tests/engine/") for line in collected)
-    assert (
-        "tests/engine/test_methods.py::test_the_registry_lists_the_diffuse_methods_cheapest_first"
-        in collected
-    )
+    assert "tests/engine/test_methods.py::test_the_registry_lists_the_methods_cheapest_first" in collected
     proc = subprocess.run(
         ["bash", os.path.join(ROOT, "dev"), "bench", "nope"], capture_output=True, text=True, timeout=300
     )

@@ -39,6 +39,22 @@ def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation, 
     np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-5 * cpu.max())
 
 
+@pytest.mark.parametrize("relight", ["SPLIT", "HAAR"])
+def test_all_frequency_gpu_relight_equals_the_cpu_in_both_modes_and_under_a_sun(api, baked_scene, relight):
+    monkey, plane = baked_scene
+    scenes.environment_world(bpy, bundled_hdris()["city"], rotation_z=0.4)
+    report = api.bake(
+        [monkey, plane], mode="ALL_FREQUENCY_INTERREFLECTED", lmax=4, samples=32, options={"relight": relight}
+    )
+    assert report["objects"][monkey]["bytes"] <= 1024 * len(bpy.data.objects[monkey].data.vertices)
+    for rotation in (0.0, 2.1):
+        cpu = api.relight(monkey, rotation=rotation)
+        gpu = api.gpu_relight(monkey, rotation=rotation)
+        np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-4 * cpu.max())
+    image = api.render(width=32, height=24, rotation=1.0)
+    assert np.isfinite(image).all() and (image[..., 3] > 0).any()
+
+
 def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
     monkey, plane = baked_scene
     red = scenes.principled(bpy, "Red", (0.9, 0.1, 0.05))

@@ -32,11 +32,12 @@ def lighting(lmax=4, seed=3):
 # -- registry --------------------------------------------------------------------------------
 
 
-def test_the_registry_lists_the_diffuse_methods_cheapest_first():
-    assert methods.names() == ["UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
-    assert pipeline.request_methods() == ["AUTO", "UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
+def test_the_registry_lists_the_methods_cheapest_first():
+    diffuse = ["UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
+    assert methods.names() == [*diffuse, "ALL_FREQUENCY", "ALL_FREQUENCY_INTERREFLECTED"]
+    assert pipeline.request_methods() == ["AUTO", *methods.names()]
     numbers = [m.enum_number for m in methods.items()]
-    assert numbers == [1, 2, 3]  # the numbers .blend files of the first release stored
+    assert numbers == [1, 2, 3, 4, 5]  # 1 to 3: the numbers .blend files of the first release stored
     assert methods.get("SHADOWED").rays == "occluded" and methods.get("UNSHADOWED").rays is None
     assert methods.get("INTERREFLECTED").scope == "SCENE" and methods.get("INTERREFLECTED").interreflects
     for method in methods.items():
@@ -225,7 +226,7 @@ def test_auto_plan_groups_and_reasons():
     assert outcome.plan.choices is not None and set(outcome.results) == {"Floor", "Box"}
     for group in outcome.plan.groups:
         for name in group.names:
-            assert set(group.reasons[name]) == {"mode", "samples", "bounces"}
+            assert {"mode", "samples", "bounces"} <= set(group.reasons[name])
             assert all(isinstance(r, reasons.Reason) for items in group.reasons[name].values() for r in items)
     assert outcome.pilot_seconds > 0 and outcome.seconds >= outcome.pilot_seconds
 
@@ -340,6 +341,7 @@ def test_every_reason_code_is_worded_from_its_values():
         "receiver": "Suzanne",
         "ratio": 8.3,
         "splits": 3,
+        "lights": 8,
         "source_edge": 0.5,
         "receiver_edge": 0.06,
     }

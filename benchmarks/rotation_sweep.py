@@ -1,0 +1,165 @@
+"""All-frequency against SH through full turns of the HDRI, against committed Cycles bakes.
+
+Scene: ``tools/scenes.py:suzanne_on_plane`` (Suzanne, 7,958 vertices, on the ground plane, grey
+0.8). References: Cycles DIFFUSE {COLOR, DIRECT, INDIRECT} vertex bakes at 256 samples of
+``tests/data/cycles/sweep/`` (``tools/cycles_references.py --sweep``): 16 rotations of the sun
+maps (city, sunrise, interior, night), 8 of the smooth ones (forest, courtyard, studio).
+
+For each map, Suzanne is baked once per setting with the World at rotation 0 and relit at every
+reference rotation (``api.relight(rotation=)``, the Mapping node's sense):
+
+- SH Auto: ``api.bake(basis='SH')`` (Auto as before the all-frequency method);
+- Auto: ``api.bake()`` (the default: all-frequency where the lighting has a peak);
+- all-frequency forced (``basis='CUBE'``), relit SPLIT and HAAR (``options={'relight': ...}``).
+
+Error: relative RMSE per vertex against Cycles (whose own noise at 256 samples is about 2%).
+Writes ``benchmarks/results/rotation_sweep.md`` and ``rotation_sweep.png``.
+Command: ``./dev bench rotation_sweep``.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import platform
+import sys
+import time
+import warnings
+
+import bpy
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tools"))
+import bundled  # noqa: E402
+import scenes  # noqa: E402
+from bl_ext.prt_source.prt import api  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REFS = os.path.join(ROOT, "tests", "data", "cycles", "sweep")
+OUT = os.path.join(ROOT, "benchmarks", "results")
+SUN_MAPS = ("city", "sunrise", "interior", "night")
+SMOOTH_MAPS = ("forest", "courtyard", "studio")
+QUICK = os.environ.get("PRT_BENCH_QUICK") == "1"
+
+SETTINGS = {
+    "SH Auto": {"basis": "SH"},
+    "Auto": {},
+    "all-frequency (SPLIT)": {"basis": "CUBE"},
+    "all-frequency (HAAR)": {"basis": "CUBE", "options": {"relight": "HAAR"}},
+}
+
+
+def references(name: str) -> list[tuple[float, np.ndarray]]:
+    rows = []
+    for path in sorted(glob.glob(os.path.join(REFS, f"{name}_*of*.npz"))):
+        data = np.load(path)
+        rows.append((float(data["rotation"]), data["full"].astype(np.float64)))
+    return rows[::4] if QUICK else rows
+
+
+def relative_rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
+    return float(np.sqrt(((estimate - reference) ** 2).sum() / (reference**2).sum()))
+
+
+def sweep(name: str, monkey: str) -> dict:
+    refs = references(name)
+    scenes.environment_world(bpy, bundled.bundled_hdris()[name])
+    results = {}
+    for label, kwargs in SETTINGS.items():
+        start = time.perf_counter()
+        report = api.bake([monkey], **kwargs)
+        seconds = time.perf_counter() - start
+        entry = report["objects"][monkey]
+        errors = [relative_rmse(api.relight(monkey, rotation=angle), ref) for angle, ref in refs]
+        start = time.perf_counter()
+        for angle, _ in refs[:8]:
+            api.relight(monkey, rotation=angle + 0.01)
+        relight_s = (time.perf_counter() - start) / min(8, len(refs))
+        results[label] = {
+            "mode": entry["mode"],
+            "lmax": entry["lmax"],
+            "bake_s": seconds,
+            "relight_s": relight_s,
+            "bytes_per_vertex": entry["bytes"] / entry["vertices"],
+            "errors": errors,
+            "angles": [angle for angle, _ in refs],
+            "reason": entry["reasons"].get("lighting", ""),
+        }
+        print(
+            f"sweep: {name} {label}: {entry['mode'].lower()} lmax {entry['lmax']}, bake {seconds:.1f} s,"
+            f" worst {100 * max(errors):.1f}%, median {100 * float(np.median(errors)):.1f}%",
+            flush=True,
+        )
+    return results
+
+
+def plot(all_results: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(all_results)
+    fig, axes = plt.subplots(
+        2, (len(names) + 1) // 2, figsize=(4 * ((len(names) + 1) // 2), 6.5), squeeze=False
+    )
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        for label, style in (("SH Auto", "o-"), ("Auto", "s-"), ("all-frequency (HAAR)", "^:")):
+            row = all_results[name][label]
+            ax.plot(
+                np.degrees(row["angles"]), 100 * np.array(row["errors"]), style, label=label, markersize=3
+            )
+        ax.axhline(3.5, color="grey", linewidth=0.8, linestyle="--")
+        ax.set_title(name)
+        ax.set_xlabel("HDRI rotation (degrees)")
+        ax.set_ylabel("error against Cycles (%)")
+        ax.set_ylim(bottom=0)
+    for ax in axes.ravel()[len(names) :]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def write_report(all_results: dict, path: str) -> None:
+    lines = [
+        "# All-frequency against SH through full turns of the HDRI",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Blender {bpy.app.version_string}."
+        " Command: `./dev bench rotation_sweep`.",
+        "Suzanne (7,958 vertices) on the ground plane, grey 0.8. Error: relative RMSE per vertex against Cycles"
+        " DIFFUSE {COLOR, DIRECT, INDIRECT} at 256 samples (`tests/data/cycles/sweep/`; Cycles' own noise there"
+        " is about 2%), at every rotation of the sweep (16 for the sun maps, 8 for the smooth ones).",
+        "",
+        "| HDRI | setting | baked as | lmax | bake, s | relight, ms | bytes a vertex | worst | median |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, results in all_results.items():
+        for label, row in results.items():
+            errors = np.array(row["errors"])
+            lines.append(
+                f"| {name} | {label} | {row['mode'].lower()} | {row['lmax']} | {row['bake_s']:.2f} |"
+                f" {1000 * row['relight_s']:.1f} | {row['bytes_per_vertex']:.0f} | {100 * errors.max():.1f}% |"
+                f" {100 * float(np.median(errors)):.1f}% |"
+            )
+    lines += ["", "Why Auto chose as it did (the lighting reason of each map):", ""]
+    for name, results in all_results.items():
+        lines.append(f"- {name}: {results['Auto']['reason'] or 'unshadowed'}")
+    lines += ["", "![error against rotation](rotation_sweep.png)", ""]
+    with open(path, "w", encoding="utf-8") as handle:
+        handle.write("\n".join(lines))
+
+
+def main() -> None:
+    warnings.simplefilter("ignore")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    monkey, _plane = scenes.suzanne_on_plane(bpy)
+    maps = [m for m in os.environ.get("PRT_SWEEP_MAPS", "").split(",") if m] or SUN_MAPS + SMOOTH_MAPS
+    all_results = {name: sweep(name, monkey) for name in maps if references(name)}
+    os.makedirs(OUT, exist_ok=True)
+    write_report(all_results, os.path.join(OUT, "rotation_sweep.md"))
+    plot(all_results, os.path.join(OUT, "rotation_sweep.png"))
+    print("sweep: wrote benchmarks/results/rotation_sweep.md and rotation_sweep.png", flush=True)
+
+
+main()

@@ -1,0 +1,438 @@
+"""All-frequency transfer: sharp shadows from concentrated light (suns, lamps) that turn with
+the HDRI (Ng, Ramamoorthi and Hanrahan 2003, on the cube grid of :mod:`prt_addon.bases.cube`).
+
+Transfer per vertex: visibility bits on the cube grid (:mod:`prt_addon.visibility`; cosine and
+solid angle are applied when relighting), the shadowed SH transfer of the same rays for the rest
+of the lighting, and for interreflection the SH transfer of the bounces (the existing diffuse
+gathering: direct light through the grid, bounced light through SH, never both).
+
+Relighting, two ways (``options['relight']``):
+
+``'SPLIT'`` (the default)
+    The brightest part of the map becomes point lights at their true directions
+    (:func:`prt_addon.bases.cube.bright_lights`), each lit through the vertex's bits, filtered
+    bilinearly between the four texel centres around it (across faces too), so a turning sun's
+    shadow moves smoothly instead of jumping texel to texel. The rest of the map (the residual) is
+    relit in SH through the residual transfer; the lights' bounced light through the bounce
+    transfer at ``BOUNCE_LMAX``.
+``'HAAR'``
+    Ng 03's non-linear wavelet approximation: the map turned and binned into the grid, its
+    ``K`` Haar terms of largest area-weighted magnitude kept, relit by the product with the
+    vertex's visibility-times-cosine (by orthonormality, the texel-domain sum). Bounced light
+    through the bounce transfer.
+
+Conventions: world space, Z up, linear RGB radiance; rotations in the Mapping node's sense.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .. import bases, raytrace, sh, transfer, visibility
+from ..bases import cube
+from ..codecs import cube_bits
+from . import GPULighting, GPUPayload, Transfer, TransferMethod, register
+
+__all__ = ["AllFrequency", "AllFrequencyInterreflected", "AFLighting", "OPTIONS", "MAX_LMAX"]
+
+#: The residual SH transfer's highest order (storage: bits and SH stay within 1 KB a vertex).
+MAX_LMAX = 6
+#: Highest order of the bounce transfer that relights the bright lights' bounced light (the
+#: residual's order when lower). Measured on the benchmark scene under city (benchmarks/
+#: rotation_sweep.py): order 2 left 4.6% worst against Cycles, order 6 3.8%.
+BOUNCE_LMAX = 6
+#: Bright lights the GPU relights at most (the lighting block holds four rows a light).
+MAX_LIGHTS = 32
+#: Relighting options and their defaults (``api.bake(options=...)``).
+OPTIONS = {
+    "relight": "SPLIT",  # 'SPLIT' or 'HAAR'
+    "cube_size": cube.DEFAULT_SIZE,  # 32, or 64 (four times the rays and storage)
+    "rays_per_texel": 1,  # 1, or 4 in 2 x 2 strata
+    "jitter": 0.0,  # 0: through the texel (stratum) centres (measured better); 1: uniformly jittered
+    "lights": 32,  # SPLIT: bright lights at most (MAX_LIGHTS)
+    "haar_terms": 200,  # HAAR: wavelet terms kept
+}
+RELIGHT_MODES = ("SPLIT", "HAAR")
+
+
+def check_options(options: dict | None) -> dict:
+    """The all-frequency options of ``options`` with defaults filled in (other keys are left
+    out); ValueError naming a bad value."""
+    merged = {key: (options or {}).get(key, default) for key, default in OPTIONS.items()}
+    if merged["relight"] not in RELIGHT_MODES:
+        raise ValueError(f"relight must be one of {', '.join(RELIGHT_MODES)}, got {merged['relight']!r}")
+    if merged["cube_size"] not in (16, 32, 64):
+        raise ValueError(f"cube_size must be 16, 32 or 64, got {merged['cube_size']!r}")
+    if merged["rays_per_texel"] not in (1, 4):
+        raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
+    for key in ("lights", "haar_terms"):
+        if int(merged[key]) < 0:
+            raise ValueError(f"{key} must be 0 or more, got {merged[key]!r}")
+    if int(merged["lights"]) > MAX_LIGHTS:
+        raise ValueError(f"lights must be at most {MAX_LIGHTS}, got {merged['lights']!r}")
+    return merged
+
+
+@dataclasses.dataclass(frozen=True)
+class AFLighting:
+    """An environment as the all-frequency method relights with it.
+
+    ``lights`` (bright point lights), ``residual`` (the rest in SH to the bake's order), ``image``
+    (the map, for the Haar mode), ``scale`` (the Background strength).
+    """
+
+    lights: cube.BrightLights
+    residual: bases.sh.SHLighting
+    image: np.ndarray
+    scale: float = 1.0
+
+    def scaled(self, factor: float) -> AFLighting:
+        return dataclasses.replace(self, scale=self.scale * float(factor))
+
+
+def _bilinear_taps(directions: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each direction the 4 texels around it and their bilinear weights: ``(M, 4)`` flat
+    texel indices and weights. A tap beyond the face's edge is the texel its (extended) centre
+    falls in on the neighbouring face, so the filter is continuous across edges and corners."""
+    face, _, _, x, y = cube.direction_to_texel(directions, n)
+    fx, fy = x - 0.5, y - 0.5
+    j0, i0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    tx, ty = fx - j0, fy - i0
+    index = np.empty((len(directions), 4), dtype=np.int64)
+    weight = np.empty((len(directions), 4))
+    for k, (di, dj) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        u = -1.0 + 2.0 * (j0 + dj + 0.5) / n
+        v = -1.0 + 2.0 * (i0 + di + 0.5) / n
+        d = np.zeros((len(directions), 3))
+        a = face // 2
+        rows = np.arange(len(directions))
+        d[rows, a] = np.where(face % 2 == 0, 1.0, -1.0)
+        b = np.where(a == 0, 1, 0)
+        c = np.where(a == 2, 1, 2)
+        d[rows, b] = u
+        d[rows, c] = v
+        f2, i2, j2, _, _ = cube.direction_to_texel(d, n)
+        index[:, k] = (f2 * n + i2) * n + j2
+        weight[:, k] = (tx if dj else 1.0 - tx) * (ty if di else 1.0 - ty)
+    return index, weight
+
+
+def _lights_sh(directions: np.ndarray, energy: np.ndarray, lmax: int) -> np.ndarray:
+    """SH coefficients ``((lmax+1)^2, 3)`` of point lights (``sum_m E_m Y(d_m)``)."""
+    if len(directions) == 0:
+        return np.zeros((sh.n_coeffs(lmax), 3))
+    return sh.evaluate_basis(directions, lmax).T @ energy
+
+
+def _rgb_rows(coeffs: np.ndarray) -> list:
+    """SH coefficients ``(k, 3)`` as lighting-block rows (rgb, 0)."""
+    return [[*row, 0.0] for row in np.asarray(coeffs, dtype=np.float64)]
+
+
+def _sh_dot(values: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 3:
+        return np.einsum("vkc,kc->vc", values, coeffs)
+    return values @ coeffs
+
+
+class AllFrequency(TransferMethod):
+    name = "ALL_FREQUENCY"
+    label = "All-Frequency"
+    description = "Sharp shadows from suns and lamps that turn with the HDRI (cube-map visibility)"
+    basis = "CUBE"
+    codec = "cube_bits"
+    glsl = "allfreq"
+    needs = frozenset({"normals", "albedo", "occluders"})
+    rays = "occluded"
+    order = 40
+    enum_number = 4
+    OPTIONS = OPTIONS
+    #: The residual SH transfer's highest order (:data:`MAX_LMAX`).
+    max_lmax = MAX_LMAX
+
+    def check_options(self, options: dict | None) -> dict:
+        return check_options(options)
+
+    # -- baking ----------------------------------------------------------------------------
+    def work(self, scene, names, settings) -> int:
+        return scene.count(names)
+
+    def _visibility(self, scene, names, settings, tracer, progress, options):
+        """Bits and residual SH transfer of each object, and the rays cast."""
+        out = {}
+        offset = transfer.default_offset(scene.points)
+        total, done = self.work(scene, names, settings), 0
+        lmax = min(int(settings.lmax), MAX_LMAX)
+        for name in names:
+            idx = self.sites(scene, name)
+
+            def report(count, _total, base=done):
+                return progress(base + count, total) if progress is not None else False
+
+            words, residual, rays = visibility.cube_visibility(
+                scene.points[idx],
+                scene.normals[idx],
+                n=int(options["cube_size"]),
+                lmax=lmax,
+                occluded=tracer.occluded,
+                rays_per_texel=int(options["rays_per_texel"]),
+                jitter=float(options["jitter"]),
+                offset=offset,
+                progress=report,
+                threads=settings.threads,
+            )
+            done += len(idx)
+            out[name] = (words, residual, rays)
+        return out, lmax
+
+    def compute(self, scene, names, settings, *, tracer, progress) -> dict:
+        options = check_options(settings.options)
+        start = time.perf_counter()
+        vis, lmax = self._visibility(scene, names, settings, tracer, progress, options)
+        seconds = time.perf_counter() - start
+        out = {}
+        for name in names:
+            words, residual, rays = vis[name]
+            values = cube_bits.AFValues(words, residual, None, int(options["cube_size"]), lmax, -1, options)
+            share = len(words) / max(1, scene.count(names))
+            out[name] = Transfer(self.name, lmax, values, samples=0, rays=rays, seconds=seconds * share)
+        return out
+
+    # -- storage ---------------------------------------------------------------------------
+    def encode(self, transfer_: Transfer):
+        return cube_bits.encode(transfer_.values)
+
+    def decode(self, encoded):
+        return cube_bits.decode(encoded)
+
+    # -- relighting ------------------------------------------------------------------------
+    def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
+        options = check_options(options)
+        return (self.basis, min(int(lmax), MAX_LMAX), int(options["cube_size"]), int(options["lights"]))
+
+    def project(self, image, lmax: int, options: dict | None = None) -> AFLighting:
+        options = check_options(options)
+        lights, residual = cube.bright_lights(image, int(options["lights"]), n=int(options["cube_size"]))
+        return AFLighting(
+            lights, bases.sh.SHLighting(sh.project_equirect(residual, min(int(lmax), MAX_LMAX))), image
+        )
+
+    def _direct_split(self, values, lighting: AFLighting, rotation: float, normals) -> np.ndarray:
+        dirs = lighting.lights.rotated(rotation)
+        if len(dirs) == 0:
+            return np.zeros((len(values), 3))
+        index, weight = _bilinear_taps(dirs, values.size)
+        flat = index.ravel()
+        picked = values.words_by_index[flat >> 5]  # (4 M, V): whole rows, no per-vertex gather
+        bits = ((picked >> (flat & 31).astype(np.uint32)[:, None]) & np.uint32(1)).astype(np.float32)
+        seen = np.einsum("mkv,mk->vm", bits.reshape(len(dirs), 4, -1), weight.astype(np.float32))  # (V, M)
+        cosine = np.maximum(np.asarray(normals, dtype=np.float32) @ dirs.T.astype(np.float32), 0.0)
+        return (seen * cosine).astype(np.float64) @ (lighting.lights.energy * lighting.scale)
+
+    def _direct_haar(
+        self, values, lighting: AFLighting, rotation: float, normals, chunk: int = 2048
+    ) -> np.ndarray:
+        n = values.size
+        terms = int(values.options.get("haar_terms", OPTIONS["haar_terms"]))
+        grid = cube.CubeLighting(cube.equirect_to_cube(lighting.image, n, angle=rotation)).approximated(terms)
+        radiance = grid.texels.reshape(-1, 3) * lighting.scale
+        centres = cube.face_directions(n).reshape(-1, 3)
+        solid = cube.texel_solid_angles(n).ravel()
+        out = np.zeros((len(values), 3))
+        for lo in range(0, len(values), chunk):
+            bits = visibility.unpack_bits(values.words[lo : lo + chunk], 6 * n * n)
+            weight = bits * np.maximum(np.asarray(normals[lo : lo + chunk]) @ centres.T, 0.0) * solid
+            out[lo : lo + chunk] = weight @ radiance
+        return out
+
+    def relight(self, values, lighting, *, rotation: float = 0.0, view=None, surface: dict) -> np.ndarray:
+        normals = surface["normals"]
+        if values.options.get("relight", OPTIONS["relight"]) == "HAAR":
+            light = self._direct_haar(values, lighting, rotation, normals)
+            if values.bounce is not None:  # all the light's bounces through the bounce transfer
+                full = bases.sh.SHLighting(sh.project_equirect(lighting.image, values.bounce_lmax))
+                light += _sh_dot(values.bounce, full.rotated(rotation) * lighting.scale)
+        else:
+            light = self._direct_split(values, lighting, rotation, normals)
+            light += _sh_dot(
+                values.residual, lighting.residual.rotated(rotation, values.lmax) * lighting.scale
+            )
+            if values.bounce is not None:  # the lights' bounces (the residual's are in its transfer)
+                dirs = lighting.lights.rotated(rotation)
+                light += _sh_dot(
+                    values.bounce,
+                    _lights_sh(dirs, lighting.lights.energy, values.bounce_lmax) * lighting.scale,
+                )
+        return np.maximum(surface["albedo"] / np.pi * light, 0.0).astype(np.float32)
+
+    # -- the GPU ----------------------------------------------------------------------------
+    def gpu_payload(self, values) -> GPUPayload:
+        bit_data, sh_data = cube_bits.texels(values)
+        options = {**OPTIONS, **values.options}
+        haar = options["relight"] == "HAAR"
+        n_res = sh.n_coeffs(values.lmax)
+        n_bounce = sh.n_coeffs(values.bounce_lmax) if values.bounce_lmax >= 0 else 0
+        defines = {
+            "AF_BIT_TEXELS": str(cube_bits.bit_texels(values.words.shape[1])),
+            "AF_SIZE": str(values.size),
+            "AF_NRES": str(n_res),
+            "AF_NBOUNCE": str(n_bounce),
+            "AF_SH_GROUPS": str((n_res + n_bounce + 3) // 4),
+            "AF_CHANNELS": str(values.channels),
+            "AF_MAX_LIGHTS": str(MAX_LIGHTS),
+        }
+        if haar:
+            defines["AF_HAAR"] = "1"
+        bounce = f"_b{values.bounce_lmax}" if values.bounce_lmax >= 0 else ""  # a GLSL identifier
+        variant = f"allfreq_n{values.size}_l{values.lmax}{bounce}_c{values.channels}" + (
+            "_haar" if haar else ""
+        )
+        rows = 1 + n_bounce + (0 if haar else 4 * MAX_LIGHTS + n_res)
+        return GPUPayload(
+            glsl=self.glsl,
+            variant=variant,
+            defines=defines,
+            textures={"bits_tex": bit_data, "sh_tex": sh_data},
+            lighting_vec4=rows,
+            frame_textures=("haar_tex",) if haar else (),
+        )
+
+    def gpu_lighting(self, lighting: AFLighting, rotation: float, lmax: int, options: dict | None = None):
+        options = check_options(options)
+        lmax = min(int(lmax), MAX_LMAX)
+        bounce_lmax = min(BOUNCE_LMAX, lmax) if self.interreflects else -1
+        rows = []
+        if options["relight"] == "HAAR":
+            n = int(options["cube_size"])
+            grid = cube.CubeLighting(cube.equirect_to_cube(lighting.image, n, angle=rotation))
+            grid = grid.approximated(int(options["haar_terms"]))
+            texels = np.zeros((6 * n * n, 4), dtype=np.float32)
+            texels[:, :3] = (
+                grid.texels.reshape(-1, 3) * cube.texel_solid_angles(n).reshape(-1, 1) * lighting.scale
+            )
+            rows.append([6 * n * n, 0.0, 0.0, 0.0])
+            if bounce_lmax >= 0:
+                full = bases.sh.SHLighting(sh.project_equirect(lighting.image, bounce_lmax))
+                rows += _rgb_rows(full.rotated(rotation) * lighting.scale)
+            return GPULighting(np.asarray(rows, dtype=np.float32), {"haar_tex": texels})
+        dirs = lighting.lights.rotated(rotation)[:MAX_LIGHTS]
+        energy = lighting.lights.energy[:MAX_LIGHTS] * lighting.scale
+        rows.append([len(dirs), 0.0, 0.0, 0.0])
+        index, weight = (
+            _bilinear_taps(dirs, int(options["cube_size"]))
+            if len(dirs)
+            else (np.zeros((0, 4)), np.zeros((0, 4)))
+        )
+        for m in range(MAX_LIGHTS):
+            if m < len(dirs):
+                rows += [
+                    [*dirs[m], 0.0],
+                    [*energy[m], 0.0],
+                    list(index[m].astype(np.float64)),
+                    list(weight[m]),
+                ]
+            else:
+                rows += [[0.0] * 4] * 4
+        rows += _rgb_rows(lighting.residual.rotated(rotation, lmax) * lighting.scale)
+        if bounce_lmax >= 0:
+            rows += _rgb_rows(_lights_sh(dirs, energy, bounce_lmax))
+        return np.asarray(rows, dtype=np.float32)
+
+    def summary(self, record: dict) -> str:
+        options = record.get("codec_meta", {}).get("options", {})
+        size = options.get("cube_size", OPTIONS["cube_size"])
+        return f"{self.label.lower()}, 6x{size}x{size} grid, lmax {record.get('lmax')}"
+
+
+class AllFrequencyInterreflected(AllFrequency):
+    name = "ALL_FREQUENCY_INTERREFLECTED"
+    label = "All-Frequency Interreflected"
+    description = "All-frequency shadows plus diffuse bounces between surfaces (bounced light in SH)"
+    rays = "intersect"
+    uses_samples = True  # the rays of the bounce pass (the grid's are one per texel)
+    scope = "SCENE"
+    interreflects = True
+    order = 50
+    enum_number = 5
+
+    def work(self, scene, names, settings) -> int:
+        return scene.count(names) + len(scene.points)  # the grid pass, then the gathering pass
+
+    def compute(self, scene, names, settings, *, tracer, progress) -> dict:
+        options = check_options(settings.options)
+        start = time.perf_counter()
+        total = self.work(scene, names, settings)
+        first = scene.count(names)
+
+        def grid_part(done, _total):
+            return progress(done, total) if progress is not None else False
+
+        def bounce_part(done, _total):
+            return progress(first + done, total) if progress is not None else False
+
+        vis, lmax = self._visibility(scene, names, settings, tracer, grid_part, options)
+        counter = raytrace.RayCounter(tracer.intersect)
+        terms: list = []
+        transfer.interreflected_transfer(
+            scene.points,
+            scene.normals,
+            scene.triangles,
+            scene.albedo,
+            lmax,
+            intersect=counter,
+            samples=max(1, int(settings.samples)),
+            bounces=settings.bounces,
+            bounce_threshold=settings.bounce_threshold,
+            progress=bounce_part,
+            threads=settings.threads,
+            bounce_terms=terms,
+        )
+        bounced = np.sum(terms[1:], axis=0) if len(terms) > 1 else np.zeros_like(terms[0])  # (P, n, C)
+        if (
+            bounced.shape[2] == 3
+            and np.array_equal(bounced[..., 0], bounced[..., 1])
+            and np.array_equal(bounced[..., 0], bounced[..., 2])
+        ):
+            bounced = bounced[..., :1]
+        seconds = time.perf_counter() - start
+        out = {}
+        for name in names:
+            idx = self.sites(scene, name)
+            words, direct, rays = vis[name]
+            own = bounced[idx]  # (V, n, C)
+            residual = direct[:, :, None] + own if own.shape[2] == 3 else direct + own[:, :, 0]
+            bounce_lmax = min(BOUNCE_LMAX, lmax)
+            bounce = own[:, : sh.n_coeffs(bounce_lmax)]
+            bounce = bounce if bounce.shape[2] == 3 else bounce[:, :, 0]
+            values = cube_bits.AFValues(
+                words,
+                residual.astype(np.float32),
+                bounce.astype(np.float32),
+                int(options["cube_size"]),
+                lmax,
+                bounce_lmax,
+                options,
+            )
+            share = len(idx) / max(1, len(scene.points))
+            out[name] = Transfer(
+                self.name,
+                lmax,
+                values,
+                samples=int(settings.samples),
+                bounces=len(terms) - 1,
+                rays=rays + int(counter.rays * share),
+                seconds=seconds * len(idx) / max(1, first),
+            )
+        return out
+
+    def summary(self, record: dict) -> str:
+        bounces = int(record.get("bounces", 0))
+        return super().summary(record) + f", {bounces} bounce" + ("" if bounces == 1 else "s")
+
+
+AF = register(AllFrequency())
+AF_INTERREFLECTED = register(AllFrequencyInterreflected())

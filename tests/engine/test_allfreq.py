@@ -1,0 +1,305 @@
+"""All-frequency transfer (prt_addon/visibility.py, prt_addon/codecs/cube_bits.py,
+prt_addon/methods/allfreq.py) against brute force: a vertex's light summed over every pixel of
+the map with exact visibility, on the hard cases of the issue (a one-pixel sun of 3e4 next to a
+0.3 sky at the zenith, on the horizon, on a cube edge and a corner; the night map; 1 and 4 rays
+per texel; a hemisphere fully blocked), and the bounce split without double counting."""
+
+import math
+
+import numpy as np
+import pytest
+from helpers import box_on_floor, bundled_hdris
+
+from prt_addon import envmap, methods, pipeline, raytrace, sh, transfer, visibility
+from prt_addon.codecs import cube_bits
+from prt_addon.scene import SceneArrays
+
+ALBEDO = 0.5
+
+
+@pytest.fixture(scope="module")
+def floor():
+    """Receivers on the floor around the box (normals up) and the box as occluder."""
+    vertices, triangles, normals = box_on_floor()
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-1.9, 1.9, size=(80, 2))
+    xy = xy[~((np.abs(xy[:, 0] - 1.0) < 0.55) & (np.abs(xy[:, 1]) < 0.55))]
+    points = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
+    up = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    scene = SceneArrays(
+        np.concatenate([vertices, points]),
+        np.concatenate([normals, up]),
+        triangles,
+        {"albedo": np.full((len(triangles), 3), ALBEDO)},
+        {"Receivers": (len(vertices), len(vertices) + len(points))},
+    )
+    return scene, points, up, raytrace.EmbreeOccluder(vertices, triangles)
+
+
+def brute_force(scene, points, normals, tracer, image):
+    """``albedo / pi * sum_p L_p dOmega_p V(d_p) max(0, n . d_p)`` with a ray per map pixel."""
+    h, w = image.shape[:2]
+    directions = sh.equirect_directions(h, w).reshape(-1, 3)
+    solid = np.repeat(sh.equirect_solid_angles(h, w), w)
+    offset = transfer.default_offset(scene.points)
+    out = np.zeros((len(points), 3))
+    for k, (p, n) in enumerate(zip(points, normals, strict=True)):
+        cosine = directions @ n
+        up = np.flatnonzero(cosine > 0)
+        origins = np.repeat((p + offset * n)[None], len(up), axis=0).astype(np.float32)
+        seen = ~tracer.occluded(origins, directions[up].astype(np.float32))
+        out[k] = (cosine[up][seen] * solid[up][seen]) @ image.reshape(-1, 3)[up][seen]
+    return ALBEDO / math.pi * out
+
+
+def bake_and_relight(scene, normals, image, *, method="ALL_FREQUENCY", lmax=4, rotation=0.0, **options):
+    request = pipeline.Request(
+        ["Receivers"], method=method, lmax=lmax, samples=64, bounces=1, options=options
+    )
+    outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    af = methods.get(method)
+    values = af.decode(outcome.encoded["Receivers"])
+    lighting = af.project(image, lmax, outcome.plan.groups[0].settings.options)
+    surface = {"albedo": np.full((len(normals), 3), ALBEDO), "normals": normals}
+    return af.relight(values, lighting, rotation=rotation, surface=surface), values
+
+
+def relative(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def one_pixel_sun(direction, h=128, w=256, sun=3e4, sky=0.3):
+    directions = sh.equirect_directions(h, w).reshape(-1, 3)
+    k = int(np.argmax(directions @ (np.asarray(direction) / np.linalg.norm(direction))))
+    image = np.full((h, w, 3), sky)
+    image.reshape(-1, 3)[k] = sun
+    return image
+
+
+#: Relative RMS error against brute force (measured: 0.2, 0.0, 5.7, 1.5, 4.5, 2.0%). Near a shadow
+#: edge a vertex can be off by most of the sun: the grid resolves 2.8 degrees, a one-pixel sun is
+#: a point; the RMS over the receivers is what these bound.
+SUNS = {
+    "zenith": ((0.0, 0.0, 1.0), 0.01),
+    "high": ((0.4, -0.3, 0.8), 0.01),
+    "horizon": ((1.0, 0.3, 0.02), 0.08),
+    "cube edge": ((1.0, 1.0, 0.3), 0.03),
+    "cube corner": ((1.0, 1.0, 1.0), 0.07),
+    "low": ((0.2, 1.0, 0.25), 0.04),
+}
+
+
+@pytest.mark.parametrize("where", list(SUNS))
+def test_a_one_pixel_sun_against_brute_force(floor, where):
+    scene, points, normals, tracer = floor
+    direction, tolerance = SUNS[where]
+    image = one_pixel_sun(direction)
+    reference = brute_force(scene, points, normals, tracer, image)
+    estimate, _ = bake_and_relight(scene, normals, image)
+    assert np.isfinite(estimate).all() and (estimate >= 0).all()
+    assert relative(estimate, reference) < tolerance
+
+
+def test_the_haar_product_with_every_term_is_the_grid_sum(floor):
+    """With all 6 x 32 x 32 terms the Haar relight is the texel sum: exact for a sun at the
+    centre of a texel (the zenith)."""
+    scene, points, normals, tracer = floor
+    image = one_pixel_sun((0.0, 0.0, 1.0))
+    reference = brute_force(scene, points, normals, tracer, image)
+    estimate, _ = bake_and_relight(scene, normals, image, relight="HAAR", haar_terms=6144)
+    assert relative(estimate, reference) < 0.01
+    fewer, _ = bake_and_relight(scene, normals, image, relight="HAAR", haar_terms=50)
+    assert relative(fewer, reference) > relative(estimate, reference)  # fewer terms, less accurate
+
+
+def test_the_night_map_against_brute_force(floor):
+    """A lamp over near-black: almost all of the light is the lamp."""
+    scene, points, normals, tracer = floor
+    image = envmap.load(bundled_hdris()["night"])
+    image = image.reshape(128, 4, 256, 4, 3).mean(axis=(1, 3))  # 256 x 128, energy kept
+    reference = brute_force(scene, points, normals, tracer, image)
+    split, _ = bake_and_relight(scene, normals, image)
+    sh_only = methods.get("SHADOWED")
+    outcome = pipeline.run(
+        scene,
+        pipeline.Request(["Receivers"], method="SHADOWED", lmax=8, samples=1024),
+        raytrace.EmbreeOccluder,
+    )
+    lighting = sh_only.project(image, 8)
+    sh_estimate = sh_only.relight(
+        outcome.results["Receivers"].values, lighting, surface={"albedo": np.full((len(points), 3), ALBEDO)}
+    )
+    print(
+        f"night: all-frequency {relative(split, reference):.2%}, SH lmax 8 {relative(sh_estimate, reference):.2%}"
+    )
+    assert relative(split, reference) < 0.03 and relative(split, reference) < relative(sh_estimate, reference)
+
+
+@pytest.mark.parametrize("rays", [1, 4])
+def test_bits_are_the_visibility_at_the_texel_centres_or_their_majority(floor, rays):
+    scene, points, normals, tracer = floor
+    words, transfer_sh, cast = visibility.cube_visibility(
+        points, normals, n=16, lmax=2, occluded=tracer.occluded, rays_per_texel=rays, jitter=0.0
+    )
+    bits = visibility.unpack_bits(words, 6 * 16 * 16)
+    from prt_addon.bases import cube
+
+    assert cast == sum(
+        int((visibility._ray_directions(16, visibility._STRATA[rays], 0.0, None, 1)[0] @ n > 0).sum())
+        for n in normals
+    )
+    for k in (0, len(points) // 2):
+        p, n = points[k], normals[k]
+        strata = visibility._ray_directions(16, visibility._STRATA[rays], 0.0, None, 1)[0]  # (S, T, 3)
+        seen = np.zeros(strata.shape[:2], dtype=bool)
+        for s, dirs in enumerate(strata):
+            up = dirs @ n > 0
+            origins = np.repeat((p + transfer.default_offset(points) * n)[None], up.sum(), axis=0)
+            hit = raytrace.occluded_reference(scene.points, scene.triangles, origins, dirs[up])
+            seen[s, np.flatnonzero(up)[~hit]] = True
+        expected = 2 * seen.sum(axis=0) >= rays
+        np.testing.assert_array_equal(bits[k], expected)
+    centres = cube.face_directions(16).reshape(-1, 3)
+    solid = cube.texel_solid_angles(16).ravel()
+    expected_sh = (bits * np.maximum(normals @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 2)
+    np.testing.assert_allclose(transfer_sh, expected_sh, rtol=1e-5, atol=1e-6)
+
+
+def test_a_fully_blocked_hemisphere_sees_nothing():
+    """A vertex inside a closed box: no bit set, no light, no NaN."""
+    vertices, triangles, _ = box_on_floor()
+    box = vertices[4:] - [1.0, 0.0, 0.0]  # the unit box at the origin, its faces outwards
+    inside = np.array([[0.0, 0.0, 0.5]])
+    tracer = raytrace.EmbreeOccluder(box * 3.0, triangles[2:] - 4)
+    words, residual, _ = visibility.cube_visibility(inside, [[0.0, 0.0, 1.0]], occluded=tracer.occluded)
+    assert not words.any() and not residual.any()
+
+
+def test_bits_survive_the_codec_and_the_gpu_layout_bit_for_bit():
+    rng = np.random.default_rng(2)
+    words = rng.integers(0, 2**32, size=(5, 192), dtype=np.uint64).astype(np.uint32)
+    words[0, :3] = [0x7FC00001, 0xFFFFFFFF, 0x7F800001]  # float NaN and infinity patterns
+    values = cube_bits.AFValues(words, rng.normal(size=(5, 25)).astype(np.float32), None, 32, 4)
+    decoded = cube_bits.decode(cube_bits.encode(values))
+    np.testing.assert_array_equal(decoded.words, words)
+    # SH coefficients are kept as half floats (11 bits: a relative 5e-4)
+    np.testing.assert_allclose(decoded.residual, values.residual, rtol=5e-4, atol=1e-7)
+    assert len(cube_bits.encode(values).blocks) == 12 + 1  # 192 words, 25 halves
+    bit_data, _ = cube_bits.texels(values)
+    per_vertex = cube_bits.bit_texels(192)
+    floats = bit_data.reshape(5, per_vertex * 4)
+    for t in (0, 1, 23, 24, 31, 32, 1000, 6143):  # bit t is bit t % 24 of float t // 24
+        expected = visibility.bits_at(words, np.array([t]))[:, 0]
+        got = (floats[:, t // 24].astype(np.uint32) >> (t % 24)) & 1
+        np.testing.assert_array_equal(got, expected)
+
+
+def test_bounces_are_added_once(floor):
+    """With black surfaces the interreflected method equals the shadowed one; with bright ones its
+    bounce part is the SH method's bounce part (direct light is never counted twice)."""
+    scene, points, normals, tracer = floor
+    image = one_pixel_sun((0.4, -0.3, 0.8), sky=1.0)
+    shadowed, _ = bake_and_relight(scene, normals, image)
+    black = SceneArrays(
+        scene.points,
+        scene.normals,
+        scene.triangles,
+        {"albedo": np.zeros((len(scene.triangles), 3))},
+        scene.ranges,
+    )
+    unlit, values = bake_and_relight(black, normals, image, method="ALL_FREQUENCY_INTERREFLECTED")
+    np.testing.assert_allclose(unlit, shadowed, rtol=1e-5, atol=1e-6)
+    assert values.bounce is not None and not values.bounce.any()
+    lit, _ = bake_and_relight(scene, normals, image, method="ALL_FREQUENCY_INTERREFLECTED")
+    sh_request = {"lmax": 4, "samples": 64, "bounces": 1}
+    sh_shadow = pipeline.run(
+        scene, pipeline.Request(["Receivers"], method="SHADOWED", **sh_request), raytrace.EmbreeOccluder
+    )
+    sh_bounce = pipeline.run(
+        scene, pipeline.Request(["Receivers"], method="INTERREFLECTED", **sh_request), raytrace.EmbreeOccluder
+    )
+    light = methods.get("SHADOWED").project(image, 4)
+    surface = {"albedo": np.full((len(points), 3), ALBEDO)}
+    gain_sh = methods.get("INTERREFLECTED").relight(
+        sh_bounce.results["Receivers"].values, light, surface=surface
+    ) - methods.get("SHADOWED").relight(sh_shadow.results["Receivers"].values, light, surface=surface)
+    gain_af = lit - shadowed
+    assert gain_af.mean() > 0.01 * shadowed.mean()  # the floor gets light back from the box
+    assert abs(gain_af.mean() - gain_sh.mean()) < 0.2 * gain_sh.mean()
+
+
+def test_a_turning_sun_moves_its_shadow_smoothly(floor):
+    """Over a slow turn, no receiver's light jumps by more than the sun's whole contribution
+    crossing a few tenths of a texel: the bilinear filter interpolates, nearest texels would pop."""
+    scene, points, normals, tracer = floor
+    image = one_pixel_sun((0.5, 0.0, 0.6))
+    _, values = bake_and_relight(scene, normals, image)
+    af = methods.get("ALL_FREQUENCY")
+    lighting = af.project(image, 4, values.options)
+    surface = {"albedo": np.full((len(normals), 3), ALBEDO), "normals": normals}
+    steps = np.radians(np.arange(0.0, 90.0, 0.25))  # a quarter turn in quarter degrees
+    frames = np.array([af.relight(values, lighting, rotation=a, surface=surface)[:, 0] for a in steps])
+    jump = np.abs(np.diff(frames, axis=0)).max() / frames.max()
+    texel_degrees = 90.0 / 32  # a texel at the face centre spans about 2.8 degrees
+    assert jump < 2.0 * 0.25 / texel_degrees  # twice the share of a texel one step crosses
+
+
+def test_auto_bakes_sharp_shadows_under_a_sun_and_sh_under_a_smooth_sky(floor):
+    scene, points, normals, tracer = floor
+    sunny = one_pixel_sun((0.4, -0.3, 0.8), h=64, w=128, sun=3e4, sky=0.3)
+    smooth = np.full((64, 128, 3), 0.3)
+    smooth[:32] = 1.0  # a bright sky over a dark ground: no peak
+    choices = {}
+    for label, image, basis in (
+        ("sun", sunny, "AUTO"),
+        ("sky", smooth, "AUTO"),
+        ("forced", smooth, "CUBE"),
+        ("sh", sunny, "SH"),
+    ):
+        request = pipeline.Request(
+            ["Receivers"], target=0.05, environment=image, environment_name="map", basis=basis
+        )
+        outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+        choices[label] = outcome.plan.choices["Receivers"]
+    assert choices["sun"].mode.startswith("ALL_FREQUENCY") and "sharp shadows" in choices["sun"].text(
+        "lighting"
+    )
+    assert choices["sun"].measures["peak_share"] > 0.9
+    assert not choices["sky"].mode.startswith("ALL_FREQUENCY") and "spherical harmonics" in choices[
+        "sky"
+    ].text("lighting")
+    assert (
+        choices["forced"].mode.startswith("ALL_FREQUENCY")
+        and choices["forced"].text("lighting") == "set by the user"
+    )
+    assert not choices["sh"].mode.startswith("ALL_FREQUENCY")
+    with pytest.raises(ValueError, match="basis must be"):
+        pipeline.Request(["Receivers"], basis="HAAR")
+
+
+def test_every_gpu_variant_is_a_glsl_identifier():
+    """Shader variants name GLSL interfaces: no '-' or '.' may slip in (OpenGL rejects them)."""
+    import re
+
+    rng = np.random.default_rng(0)
+    words = rng.integers(0, 2**32, size=(2, 192), dtype=np.uint32)
+    for bounce_lmax, bounce in ((-1, None), (4, rng.normal(size=(2, 25)).astype(np.float32))):
+        for relight in ("SPLIT", "HAAR"):
+            options = methods.get("ALL_FREQUENCY").check_options({"relight": relight})
+            values = cube_bits.AFValues(
+                words, rng.normal(size=(2, 25)).astype(np.float32), bounce, 32, 4, bounce_lmax, options
+            )
+            variant = methods.get("ALL_FREQUENCY").gpu_payload(values).variant
+            assert re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", variant), variant
+    assert re.fullmatch(
+        r"[A-Za-z_][A-Za-z0-9_]*", methods.get("SHADOWED").gpu_payload(np.zeros((2, 9, 3))).variant
+    )
+
+
+def test_bad_options_are_clear_errors():
+    with pytest.raises(ValueError, match="relight must be one of SPLIT, HAAR"):
+        pipeline.Request(["Receivers"], options={"relight": "BOTH"})
+    with pytest.raises(ValueError, match="unknown option 'colour'"):
+        pipeline.Request(["Receivers"], options={"colour": 1})
+    with pytest.raises(ValueError, match="lights must be at most 32"):
+        pipeline.Request(["Receivers"], options={"lights": 64})
