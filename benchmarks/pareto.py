@@ -35,7 +35,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402  (tools/, on sys.path through common)
 from bl_ext.prt_source.prt import api  # noqa: E402
-from bl_ext.prt_source.prt.prt_addon import envmap, sh  # noqa: E402
+from bl_ext.prt_source.prt.prt_addon import envmap  # noqa: E402
 from common import RESULTS, bundled_hdris, machine, write  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -47,14 +47,18 @@ GRID = {
     "UNSHADOWED": {"lmax": (2, 4, 6, 8), "samples": (0,)},
     "SHADOWED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024, 4096)},
     "INTERREFLECTED": {"lmax": (2, 4, 6, 8, 10), "samples": (64, 256, 1024, 4096)},
+    "ALL_FREQUENCY": {"lmax": (2, 4, 6), "samples": (0,)},
+    "ALL_FREQUENCY_INTERREFLECTED": {"lmax": (4, 6), "samples": (64, 256, 1024)},
 }
 if QUICK:
-    GRID = {
-        "UNSHADOWED": {"lmax": (2,), "samples": (0,)},
-        "SHADOWED": {"lmax": (2,), "samples": (64,)},
-        "INTERREFLECTED": {"lmax": (2,), "samples": (64,)},
-    }
-MODE_PASS = {"UNSHADOWED": "direct", "SHADOWED": "direct", "INTERREFLECTED": "full"}
+    GRID = {mode: {"lmax": grid["lmax"][:1], "samples": grid["samples"][:1]} for mode, grid in GRID.items()}
+MODE_PASS = {
+    "UNSHADOWED": "direct",
+    "SHADOWED": "direct",
+    "INTERREFLECTED": "full",
+    "ALL_FREQUENCY": "direct",
+    "ALL_FREQUENCY_INTERREFLECTED": "full",
+}
 
 
 def metrics(prt, cycles):
@@ -69,14 +73,9 @@ def combined(pairs):
     return math.sqrt(sum(r * r for r, _ in pairs) / len(pairs)), max(p for _, p in pairs)
 
 
-def relight(values, coeffs, rotation, albedo):
-    lmax = int(round(math.sqrt(values.shape[1]))) - 1
-    lighting = sh.rotation_matrix(sh.mapping_node_rotation(rotation), lmax) @ coeffs[: sh.n_coeffs(lmax)]
-    if values.ndim == 3:
-        e = np.einsum("vkc,kc->vc", values.astype(np.float64), lighting)
-    else:
-        e = values.astype(np.float64) @ lighting
-    return np.maximum(albedo / np.pi * e, 0.0)
+def relight(obj, path, rotation):
+    """The baked object relit under the map at ``path`` turned by ``rotation`` (any method)."""
+    return api.relight(obj, environment=path, rotation=rotation).astype(np.float64)
 
 
 def pareto_front(points):
@@ -96,7 +95,6 @@ def main() -> None:
     obj = bpy.data.objects[monkey]
     maps = bundled_hdris()
     refs = {}
-    coeffs = {}
     for name in HDRIS:
         for rotation in ROTATIONS:
             data = np.load(os.path.join(REFS, f"{name}_{rotation:.1f}.npz"))
@@ -106,11 +104,8 @@ def main() -> None:
                 if "global" in data.files
                 else data["full"].astype(np.float64),
             }
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", envmap.EnvmapWarning)
-            coeffs[name] = sh.project_equirect(envmap.load(maps[name]), 10)
+    warnings.simplefilter("ignore", envmap.EnvmapWarning)
     api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)  # warm-up: imports, first Embree scene
-    albedo = api.read_bake(obj)["albedo"]
 
     rows = []  # (mode, lmax, samples, seconds, {hdri: (full rmse, full p99, own rmse, own p99)})
     for mode, grid in GRID.items():
@@ -119,12 +114,11 @@ def main() -> None:
                 start = time.perf_counter()
                 api.bake([monkey], mode=mode, lmax=lmax, samples=max(samples, 1))
                 seconds = time.perf_counter() - start
-                values = api.read_bake(obj)["values"]
                 scores = {}
                 for name in HDRIS:
                     full, own = [], []
                     for rotation in ROTATIONS:
-                        lit = relight(values, coeffs[name], rotation, albedo)
+                        lit = relight(obj, maps[name], rotation)
                         full.append(metrics(lit, refs[name, rotation]["full"]))
                         own.append(metrics(lit, refs[name, rotation][MODE_PASS[mode]]))
                     scores[name] = (*combined(full), *combined(own))
@@ -139,8 +133,7 @@ def main() -> None:
             start = time.perf_counter()
             report = api.bake([monkey])  # mode='AUTO', lmax=None, samples=None
             seconds = time.perf_counter() - start
-        values = api.read_bake(obj)["values"]
-        full = [metrics(relight(values, coeffs[name], r, albedo), refs[name, r]["full"]) for r in ROTATIONS]
+        full = [metrics(relight(obj, maps[name], r), refs[name, r]["full"]) for r in ROTATIONS]
         entry = report["objects"][monkey]
         autos[name] = (
             entry["mode"],
@@ -373,7 +366,13 @@ def plot(rows, autos, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"UNSHADOWED": "tab:green", "SHADOWED": "tab:blue", "INTERREFLECTED": "tab:red"}
+    colours = {
+        "UNSHADOWED": "tab:green",
+        "SHADOWED": "tab:blue",
+        "INTERREFLECTED": "tab:red",
+        "ALL_FREQUENCY": "tab:purple",
+        "ALL_FREQUENCY_INTERREFLECTED": "tab:orange",
+    }
     figure, axes = plt.subplots(1, len(HDRIS), figsize=(5 * len(HDRIS), 4.2), sharey=True)
     for axis, name in zip(np.atleast_1d(axes), HDRIS, strict=True):
         for mode, colour in colours.items():

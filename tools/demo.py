@@ -3,21 +3,23 @@ turn of the HDRI on the GPU, and measure every frame against Cycles.
 
 Steps: install the built extension zip into headless Blender and enable it; make the demo scene
 (Suzanne with two subdivision levels on a ground plane, and a red ball beside her for colour
-bleeding; or the mesh objects of your .blend on that plane); put the HDRI in the World; bake
-interreflected transfer of every object; render 8 frames with ``api.render`` while the HDRI turns
-through a full circle (the World's Mapping node turns with it), render the same 8 frames with
-Cycles, and write to the output folder:
+bleeding; or the mesh objects of your .blend on that plane); for each HDRI (forest and city by
+default: a soft sky and a hard sun) put it in the World, bake every object with Auto (what the
+scene and that lighting need: sharp all-frequency shadows under the sun), render 8 frames with
+``api.render`` while the HDRI turns through a full circle (the World's Mapping node turns with
+it), render the same 8 frames with Cycles, and write to the output folder:
 
-- ``prt_strip.png``, ``cycles_strip.png``: the 8 frames side by side (scene view transform);
-- ``error_strip.png``: per-pixel relative error of PRT against Cycles on the objects (black 0,
-  red 10%, yellow 20%, white 30% and more);
-- ``overview.png``: the three strips stacked (the README's picture, docs/demo_strips.png);
+- ``<hdri>_prt_strip.png``, ``<hdri>_cycles_strip.png``: the 8 frames side by side (scene view
+  transform);
+- ``<hdri>_error_strip.png``: per-pixel relative error of PRT against Cycles on the objects
+  (black 0, red 10%, yellow 20%, white 30% and more);
+- ``overview.png``: every strip stacked, HDRI by HDRI (the README's picture, docs/demo_strips.png);
 - ``frames/``: every frame of each;
-- ``report.md``: bake time and settings, per-frame relight and render times, and the error per
-  frame (relative RMSE over the objects' pixels, linear radiance).
+- ``report.md``: per HDRI the bake's time and choices, per-frame relight and render times, and
+  the error per frame (relative RMSE over the objects' pixels, linear radiance).
 
 Usage: python tools/demo.py --zip dist/prt-<version>-linux_x64.zip [--out DIR]
-    [--hdri FILE.exr|FILE.hdr] [--blend FILE.blend [--object NAME ...]] [--quality low|medium|high]
+    [--hdri FILE.exr|FILE.hdr ...] [--blend FILE.blend [--object NAME ...]] [--quality low|medium|high]
 """
 
 from __future__ import annotations
@@ -158,55 +160,80 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--zip", required=True, help="the built Linux extension zip")
     parser.add_argument("--out", default=os.path.join(ROOT, "out", "demo"), help="output folder")
-    parser.add_argument("--hdri", help="an EXR or HDR environment (default: forest.exr from the bpy wheel)")
+    parser.add_argument(
+        "--hdri",
+        nargs="+",
+        help="EXR or HDR environments, one strip each (default: forest.exr and city.exr from the bpy wheel)",
+    )
     parser.add_argument("--blend", help="a .blend whose mesh objects replace Suzanne and the ball")
     parser.add_argument(
         "--object", nargs="*", default=None, help="objects of --blend to use (default: its meshes)"
     )
     parser.add_argument("--quality", choices=sorted(QUALITY), default="medium")
     args = parser.parse_args(argv)
-    lmax, samples, width, height, cycles_samples = QUALITY[args.quality]
+    settings = QUALITY[args.quality]
 
     start = time.perf_counter()
     blender_session.prepare_environment()
     import bpy
-    import numpy as np
 
-    hdri = args.hdri or bundled.bundled_hdris().get("forest")
-    if not hdri or not os.path.isfile(hdri):
-        print(f"demo: no such HDRI: {hdri}", file=sys.stderr)
-        return 2
+    hdris = args.hdri or [bundled.bundled_hdris().get(name) for name in ("forest", "city")]
+    for hdri in hdris:
+        if not hdri or not os.path.isfile(hdri):
+            print(f"demo: no such HDRI: {hdri}", file=sys.stderr)
+            return 2
     say(f"Blender {bpy.app.version_string}, installing {os.path.relpath(args.zip, ROOT)}")
     module = blender_session.install_zip(args.zip)
-    api = blender_session.addon_module(module + ".api")
-    render = blender_session.addon_module(module + ".gpu_shaders.render")
-    envmap = blender_session.addon_module(module + ".prt_addon.envmap")
-    info = api.info()
+    addon = {
+        "api": blender_session.addon_module(module + ".api"),
+        "render": blender_session.addon_module(module + ".gpu_shaders.render"),
+        "envmap": blender_session.addon_module(module + ".prt_addon.envmap"),
+    }
+    info = addon["api"].info()
     say(f"enabled {module}; rays: {info['ray_backend_description']}; GPU: {info['gpu_backend']}")
-
     names = build_scene(bpy, args.blend, args.object)
-    scene = bpy.context.scene
-    try:
-        envmap.load(hdri)  # a clear error for a bad file before anything else
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"demo: {exc}", file=sys.stderr)
-        return 2
-    scenes.environment_world(bpy, os.path.abspath(hdri))
-    say(f"scene: {', '.join(names)}; HDRI {os.path.basename(hdri)}; quality {args.quality}")
+    for hdri in hdris:
+        try:
+            addon["envmap"].load(hdri)  # a clear error for a bad file before anything else
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"demo: {exc}", file=sys.stderr)
+            return 2
+    out = os.path.abspath(args.out)
+    os.makedirs(os.path.join(out, "frames"), exist_ok=True)
+    runs = [run_hdri(bpy, addon, names, hdri, settings, out, args.quality) for hdri in hdris]
+    stack_pngs(bpy, [path for run in runs for path in run["strips"]], os.path.join(out, "overview.png"))
+    write_report(out, runs, names, args.quality, settings, bpy)
+    blender_session.disable(module)
+    say(f"wrote {out}/report.md, the strips of each HDRI, overview.png and frames/")
+    say(f"done in {time.perf_counter() - start:.1f} s")
+    return 0
 
-    say(f"baking interreflected transfer, lmax {lmax}, {samples} rays per vertex")
-    report = api.bake(names, mode="INTERREFLECTED", lmax=lmax, samples=samples)
+
+def run_hdri(bpy, addon, names, hdri, settings, out, quality) -> dict:
+    """Bake under one HDRI (Auto: what the scene and this lighting need), render the turn with PRT
+    and Cycles, and write the three strips of this HDRI."""
+    import numpy as np
+
+    api, render, envmap = addon["api"], addon["render"], addon["envmap"]
+    lmax, samples, width, height, cycles_samples = settings
+    scene = bpy.context.scene
+    tag = os.path.splitext(os.path.basename(hdri))[0]
+    scenes.environment_world(bpy, os.path.abspath(hdri))
+    say(f"scene: {', '.join(names)}; HDRI {os.path.basename(hdri)}; quality {quality}")
+    say(f"baking with Auto (lmax at most {lmax}, {samples} rays per vertex for the bounces)")
+    report = api.bake(names, lmax=lmax, samples=samples)
     for warning in report["warnings"]:
         say(f"bake warning: {warning}")
     for note in report["notes"]:
         say(f"bake: {note}")
-    bake_s = report["time_s"]
+    for name, entry in report["objects"].items():
+        say(
+            f"{name}: {entry['mode'].lower()}"
+            + (f" ({entry['reasons']['lighting']})" if "lighting" in entry["reasons"] else "")
+        )
     vertices = sum(entry["vertices"] for entry in report["objects"].values())
-    say(f"baked {vertices:,} vertices in {bake_s:.1f} s ({report['rays'] / 1e6:.1f} M rays)")
-
-    out = os.path.abspath(args.out)
+    say(f"baked {vertices:,} vertices in {report['time_s']:.1f} s ({report['rays'] / 1e6:.1f} M rays)")
     frames_dir = os.path.join(out, "frames")
-    os.makedirs(frames_dir, exist_ok=True)
     scratch = tempfile.mkdtemp(prefix="prt-demo-")
     prt_frames, cycles_frames, heat_frames, rows = [], [], [], []
     for index in range(FRAMES):
@@ -233,74 +260,73 @@ def main(argv=None) -> int:
             cycles.sum(axis=-1), 0.05 * cycles[inside].sum(-1).mean()
         )
         for kind, pixels in (("prt", shown), ("cycles", cycles)):
-            render.write_view_transformed(pixels, os.path.join(frames_dir, f"{kind}_{index}.png"), scene)
+            render.write_view_transformed(
+                pixels, os.path.join(frames_dir, f"{tag}_{kind}_{index}.png"), scene
+            )
         heat_rgb = heat(relative, inside)
-        render.write_png(heat_rgb, os.path.join(frames_dir, f"error_{index}.png"))
+        render.write_png(heat_rgb, os.path.join(frames_dir, f"{tag}_error_{index}.png"))
         prt_frames.append(shown[..., :3])
         cycles_frames.append(cycles)
         heat_frames.append(heat_rgb)
         rows.append((index, angle, relight_ms, render_ms, cycles_s, rmse, float(np.median(relative[inside]))))
         say(
-            f"frame {index + 1}/{FRAMES}: rotation {math.degrees(angle):.0f} deg, PRT relight {relight_ms:.1f} ms,"
+            f"{tag} frame {index + 1}/{FRAMES}: rotation {math.degrees(angle):.0f} deg, PRT relight {relight_ms:.1f} ms,"
             f" render {render_ms:.0f} ms; Cycles {cycles_s:.1f} s; error {100 * rmse:.1f}%"
         )
-    for kind, frames in (("prt", prt_frames), ("cycles", cycles_frames)):
-        render.write_view_transformed(
-            np.concatenate(frames, axis=1), os.path.join(out, f"{kind}_strip.png"), scene
-        )
-    render.write_png(np.concatenate(heat_frames, axis=1), os.path.join(out, "error_strip.png"))
-    stack_pngs(
-        bpy,
-        [os.path.join(out, f"{kind}_strip.png") for kind in ("prt", "cycles", "error")],
-        os.path.join(out, "overview.png"),
-    )
-    write_report(
-        out, report, names, hdri, args.quality, (lmax, samples, width, height, cycles_samples), rows, bpy
-    )
-    blender_session.disable(module)
-    say(f"wrote {out}/report.md, prt_strip.png, cycles_strip.png, error_strip.png, overview.png and frames/")
-    say(f"done in {time.perf_counter() - start:.1f} s")
-    return 0
+    strips = [os.path.join(out, f"{tag}_{kind}_strip.png") for kind in ("prt", "cycles", "error")]
+    for path, frames in zip(strips[:2], (prt_frames, cycles_frames), strict=True):
+        render.write_view_transformed(np.concatenate(frames, axis=1), path, scene)
+    render.write_png(np.concatenate(heat_frames, axis=1), strips[2])
+    return {"hdri": hdri, "tag": tag, "report": report, "rows": rows, "strips": strips}
 
 
-def write_report(out, report, names, hdri, quality, settings, rows, bpy) -> None:
+def write_report(out, runs, names, quality, settings, bpy) -> None:
     lmax, samples, width, height, cycles_samples = settings
-    mean_rmse = sum(r[5] for r in rows) / len(rows)
     lines = [
-        "# PRT demo: one bake, a full turn of the HDRI, every frame against Cycles",
+        "# PRT demo: one bake per HDRI, a full turn of it, every frame against Cycles",
         "",
-        f"Blender {bpy.app.version_string}; scene {', '.join(names)}; HDRI `{os.path.basename(hdri)}`; quality {quality}.",
-        "",
-        f"Bake: interreflected, lmax {lmax}, {samples} rays per vertex, "
-        f"{sum(e['vertices'] for e in report['objects'].values()):,} vertices, {report['time_s']:.2f} s "
-        f"({report['rays'] / 1e6:.1f} M rays, {report['backend']}); bounces per object: "
-        + ", ".join(f"{n} {e['bounces']}" for n, e in report["objects"].items())
-        + ".",
-        *(f"Bake note: {note}" for note in report["notes"]),
-        f"Frames: {width}x{height}; Cycles {cycles_samples} samples per pixel, no denoising.",
-        "",
-        "| frame | HDRI rotation | PRT relight, ms (CPU, all objects) | PRT render, ms | Cycles render, s | relative RMSE | median per-pixel error |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        f"Blender {bpy.app.version_string}; scene {', '.join(names)}; quality {quality}. Frames: {width}x{height};"
+        f" Cycles {cycles_samples} samples per pixel, no denoising. Bakes: Auto, lmax at most {lmax}, {samples}"
+        " rays per vertex for bounces.",
     ]
-    for index, angle, relight_ms, render_ms, cycles_s, rmse, median in rows:
-        lines.append(
-            f"| {index} | {math.degrees(angle):.0f} deg | {relight_ms:.1f} | {render_ms:.0f} | {cycles_s:.1f} |"
-            f" {100 * rmse:.1f}% | {100 * median:.1f}% |"
-        )
-    lines += [
-        "",
-        f"Mean relative RMSE over the frames: {100 * mean_rmse:.1f}% (over the objects' pixels, linear"
-        " radiance; Cycles' own noise at this sample count is part of it).",
-        "",
-        "![PRT](prt_strip.png)",
-        "",
-        "![Cycles](cycles_strip.png)",
-        "",
-        "![Relative error: black 0, red 10%, yellow 20%, white 30% and more](error_strip.png)",
-        "",
-    ]
+    for run in runs:
+        report, rows = run["report"], run["rows"]
+        mean_rmse = sum(r[5] for r in rows) / len(rows)
+        lines += [
+            "",
+            f"## {os.path.basename(run['hdri'])}",
+            "",
+            f"Bake: {report['time_s']:.2f} s, {sum(e['vertices'] for e in report['objects'].values()):,} vertices"
+            f" ({report['rays'] / 1e6:.1f} M rays, {report['backend']}); per object: "
+            + "; ".join(
+                f"{n} {e['mode'].lower()}, lmax {e['lmax']}, {e['bounces']} bounces"
+                for n, e in report["objects"].items()
+            )
+            + ".",
+            *(f"Bake note: {note}" for note in report["notes"]),
+            "",
+            "| frame | HDRI rotation | PRT relight, ms (CPU, all objects) | PRT render, ms | Cycles render, s | relative RMSE | median per-pixel error |",
+            "|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for index, angle, relight_ms, render_ms, cycles_s, rmse, median in rows:
+            lines.append(
+                f"| {index} | {math.degrees(angle):.0f} deg | {relight_ms:.1f} | {render_ms:.0f} | {cycles_s:.1f} |"
+                f" {100 * rmse:.1f}% | {100 * median:.1f}% |"
+            )
+        tag = run["tag"]
+        lines += [
+            "",
+            f"Mean relative RMSE over the frames: {100 * mean_rmse:.1f}% (over the objects' pixels, linear"
+            " radiance; Cycles' own noise at this sample count is part of it).",
+            "",
+            f"![PRT]({tag}_prt_strip.png)",
+            "",
+            f"![Cycles]({tag}_cycles_strip.png)",
+            "",
+            f"![Relative error: black 0, red 10%, yellow 20%, white 30% and more]({tag}_error_strip.png)",
+        ]
     with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as handle:
-        handle.write("\n".join(lines))
+        handle.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ OPTIONS = {
     "rays_per_texel": 1,  # 1, or 4 in 2 x 2 strata
     "jitter": 0.0,  # 0: through the texel (stratum) centres (measured better); 1: uniformly jittered
     "lights": 32,  # SPLIT: bright lights at most (MAX_LIGHTS)
+    "filter": "BILINEAR",  # SPLIT: the lights' visibility between texels; 'NEAREST' pops (measured)
     "haar_terms": 200,  # HAAR: wavelet terms kept
 }
 RELIGHT_MODES = ("SPLIT", "HAAR")
@@ -66,6 +67,8 @@ def check_options(options: dict | None) -> dict:
         raise ValueError(f"relight must be one of {', '.join(RELIGHT_MODES)}, got {merged['relight']!r}")
     if merged["cube_size"] not in (16, 32, 64):
         raise ValueError(f"cube_size must be 16, 32 or 64, got {merged['cube_size']!r}")
+    if merged["filter"] not in ("BILINEAR", "NEAREST"):
+        raise ValueError(f"filter must be 'BILINEAR' or 'NEAREST', got {merged['filter']!r}")
     if merged["rays_per_texel"] not in (1, 4):
         raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
     for key in ("lights", "haar_terms"):
@@ -91,6 +94,18 @@ class AFLighting:
 
     def scaled(self, factor: float) -> AFLighting:
         return dataclasses.replace(self, scale=self.scale * float(factor))
+
+
+def _taps(directions: np.ndarray, n: int, filter_: str = "BILINEAR") -> tuple[np.ndarray, np.ndarray]:
+    """The visibility lookups of point lights: 4 texels and weights each (NEAREST: the texel the
+    direction falls in, with weight 1)."""
+    if filter_ == "NEAREST":
+        face, i, j, _, _ = cube.direction_to_texel(directions, n)
+        index = np.repeat(((face * n + i) * n + j)[:, None], 4, axis=1)
+        weight = np.zeros((len(directions), 4))
+        weight[:, 0] = 1.0
+        return index, weight
+    return _bilinear_taps(directions, n)
 
 
 def _bilinear_taps(directions: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -225,7 +240,7 @@ class AllFrequency(TransferMethod):
         dirs = lighting.lights.rotated(rotation)
         if len(dirs) == 0:
             return np.zeros((len(values), 3))
-        index, weight = _bilinear_taps(dirs, values.size)
+        index, weight = _taps(dirs, values.size, values.options.get("filter", OPTIONS["filter"]))
         flat = index.ravel()
         picked = values.words_by_index[flat >> 5]  # (4 M, V): whole rows, no per-vertex gather
         bits = ((picked >> (flat & 31).astype(np.uint32)[:, None]) & np.uint32(1)).astype(np.float32)
@@ -322,11 +337,10 @@ class AllFrequency(TransferMethod):
         dirs = lighting.lights.rotated(rotation)[:MAX_LIGHTS]
         energy = lighting.lights.energy[:MAX_LIGHTS] * lighting.scale
         rows.append([len(dirs), 0.0, 0.0, 0.0])
-        index, weight = (
-            _bilinear_taps(dirs, int(options["cube_size"]))
-            if len(dirs)
-            else (np.zeros((0, 4)), np.zeros((0, 4)))
-        )
+        if len(dirs):
+            index, weight = _taps(dirs, int(options["cube_size"]), options["filter"])
+        else:
+            index, weight = np.zeros((0, 4)), np.zeros((0, 4))
         for m in range(MAX_LIGHTS):
             if m < len(dirs):
                 rows += [

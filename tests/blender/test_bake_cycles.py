@@ -69,3 +69,41 @@ def test_references_are_what_the_script_says():
             assert data["direct"].shape == data["full"].shape == (7958, 3)
             assert int(data["samples"]) >= 256
             assert data["full"].astype(np.float64).sum() > data["direct"].astype(np.float64).sum()
+
+
+#: The rotation sweep's subset in CI (benchmarks/rotation_sweep.py has every rotation of every map):
+#: city at 2 of its 16 rotations, against Cycles {COLOR, DIRECT, INDIRECT} at 512 samples. The
+#: all-frequency bound is its measured error plus a margin (benchmarks/results/rotation_sweep.md).
+SWEEP = os.path.join(REFS, "sweep")
+ALL_FREQUENCY_CITY = 0.039
+
+
+@pytest.fixture(scope="module")
+def city(_addon_module):
+    api = importlib.import_module(_addon_module + ".api")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    monkey, _ = scenes.suzanne_on_plane(bpy)
+    scenes.environment_world(bpy, bundled_hdris()["city"])
+    out = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        for basis in ("SH", "AUTO"):
+            report = api.bake([monkey], basis=basis)
+            refs = [np.load(os.path.join(SWEEP, f"city_{k:02d}of16.npz")) for k in (3, 11)]
+            out[basis] = (
+                report["objects"][monkey]["mode"],
+                [
+                    rmse(api.relight(monkey, rotation=float(r["rotation"])), r["full"].astype(np.float64))
+                    for r in refs
+                ],
+            )
+    return out
+
+
+def test_auto_bakes_sharp_shadows_under_city_and_beats_sh_against_cycles(city):
+    sh_mode, sh_errors = city["SH"]
+    af_mode, af_errors = city["AUTO"]
+    print(f"city sweep subset: SH Auto ({sh_mode}) {sh_errors}, Auto ({af_mode}) {af_errors}")
+    assert af_mode == "ALL_FREQUENCY_INTERREFLECTED" and sh_mode == "INTERREFLECTED"
+    assert max(af_errors) < ALL_FREQUENCY_CITY
+    assert all(a < s for a, s in zip(af_errors, sh_errors, strict=True))

@@ -158,15 +158,18 @@ def test_demo_bakes_relights_and_compares_with_cycles(built_zips, gpu_backend, t
     out = tmp_path / "demo"
     proc = run_demo(built_zips, "--out", out, "--quality", "low")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    for name in ("prt_strip.png", "cycles_strip.png", "error_strip.png", "overview.png", "report.md"):
-        assert (out / name).is_file(), name
-    assert len(list((out / "frames").glob("prt_*.png"))) == 8
+    for tag in ("forest", "city"):  # a soft sky and a hard sun
+        for kind in ("prt", "cycles", "error"):
+            assert (out / f"{tag}_{kind}_strip.png").is_file(), (tag, kind)
+        assert len(list((out / "frames").glob(f"{tag}_prt_*.png"))) == 8
+        assert f"{tag} frame 8/8" in proc.stdout  # progress on the terminal
+    assert (out / "overview.png").is_file()
+    assert "all_frequency" in proc.stdout  # Auto's sharp shadows under city's sun
     report = (out / "report.md").read_text()
     rows = [line.split("|") for line in report.splitlines() if line.startswith("| ") and "deg" in line]
     errors = [float(row[6].strip().rstrip("%")) for row in rows]
-    assert len(errors) == 8
+    assert len(errors) == 16
     assert max(errors) < 20.0  # PRT against Cycles (32 samples) per frame; about 6 to 12% measured
-    assert "frame 8/8" in proc.stdout  # progress on the terminal
 
 
 def test_demo_rejects_a_bad_hdri(built_zips, tmp_path):

@@ -229,19 +229,23 @@ def test_bounces_are_added_once(floor):
 
 
 def test_a_turning_sun_moves_its_shadow_smoothly(floor):
-    """Over a slow turn, no receiver's light jumps by more than the sun's whole contribution
-    crossing a few tenths of a texel: the bilinear filter interpolates, nearest texels would pop."""
+    """Over a slow turn, no receiver's light jumps by more than the sun's contribution times the
+    share of a texel one step crosses (twice, for the texels' uneven size): the bilinear filter
+    interpolates between texel centres. Nearest texels, the alternative, pop."""
     scene, points, normals, tracer = floor
     image = one_pixel_sun((0.5, 0.0, 0.6))
-    _, values = bake_and_relight(scene, normals, image)
-    af = methods.get("ALL_FREQUENCY")
-    lighting = af.project(image, 4, values.options)
-    surface = {"albedo": np.full((len(normals), 3), ALBEDO), "normals": normals}
     steps = np.radians(np.arange(0.0, 90.0, 0.25))  # a quarter turn in quarter degrees
-    frames = np.array([af.relight(values, lighting, rotation=a, surface=surface)[:, 0] for a in steps])
-    jump = np.abs(np.diff(frames, axis=0)).max() / frames.max()
+    surface = {"albedo": np.full((len(normals), 3), ALBEDO), "normals": normals}
+    af = methods.get("ALL_FREQUENCY")
+    jumps = {}
+    for filter_ in ("BILINEAR", "NEAREST"):
+        _, values = bake_and_relight(scene, normals, image, filter=filter_)
+        lighting = af.project(image, 4, values.options)
+        frames = np.array([af.relight(values, lighting, rotation=a, surface=surface)[:, 0] for a in steps])
+        jumps[filter_] = np.abs(np.diff(frames, axis=0)).max() / frames.max()
     texel_degrees = 90.0 / 32  # a texel at the face centre spans about 2.8 degrees
-    assert jump < 2.0 * 0.25 / texel_degrees  # twice the share of a texel one step crosses
+    assert jumps["BILINEAR"] < 2.0 * 0.25 / texel_degrees
+    assert jumps["NEAREST"] > 3 * jumps["BILINEAR"]
 
 
 def test_auto_bakes_sharp_shadows_under_a_sun_and_sh_under_a_smooth_sky(floor):
