@@ -123,7 +123,8 @@ class Request:
         bounce-source pilot of an interreflecting method."""
         if self.lmax is None or self.needs_choice:
             return True
-        return methods.get(self.method).interreflects and self.refine == "AUTO"
+        method = methods.get(self.method)
+        return "environment" in method.needs or (method.interreflects and self.refine == "AUTO")
 
     @property
     def needs_choice(self) -> bool:
@@ -219,7 +220,13 @@ def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
         method = methods.get(request.method)
         options = method.check_options(request.options)
         settings = methods.Settings(
-            lmax, request.samples or 0, request.bounces, threshold, request.threads, options
+            lmax,
+            request.samples or 0,
+            request.bounces,
+            threshold,
+            request.threads,
+            options,
+            request.environment,
         )
         if method.scope == "SCENE":
             groups = [Group(method.name, list(request.names), settings, {})]
@@ -278,7 +285,13 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
             continue
         options = methods.get(choice.mode).check_options(request.options)
         settings = methods.Settings(
-            lmax, choice.samples, choice.bounces or 0, threshold, request.threads, options
+            lmax,
+            choice.samples,
+            choice.bounces or 0,
+            threshold,
+            request.threads,
+            options,
+            request.environment,
         )
         groups.append(Group(choice.mode, [name], settings, {name: choice.reasons}))
     for mode, names in scene_wide.items():
@@ -289,7 +302,9 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
             if request.bounces is not None:
                 choices[name].reasons["bounces"] = [Reason("user_bounces", {"bounces": request.bounces})]
         options = methods.get(mode).check_options(request.options)
-        settings = methods.Settings(lmax, samples, request.bounces, threshold, request.threads, options)
+        settings = methods.Settings(
+            lmax, samples, request.bounces, threshold, request.threads, options, request.environment
+        )
         groups.append(Group(mode, names, settings, {name: choices[name].reasons for name in names}))
     return groups
 

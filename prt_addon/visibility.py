@@ -7,6 +7,10 @@ reach the sky (the majority of them with four). Texels below the horizon are 0, 
 give the shadowed SH transfer of the residual lighting by quadrature over the texels (texel
 centres, exact solid angles), so the all-frequency method casts no other direct rays.
 
+With ``fine`` only the texels it names get rays of their own; the others take the bit of the
+coarse grid's texel holding them (:mod:`prt_addon.methods.allfreq` names the texels its bright
+lights reach).
+
 Bits are packed little-endian into 32-bit words: bit ``t`` of the flat texel index
 ``(face * n + i) * n + j`` is bit ``t % 32`` of word ``t // 32``.
 
@@ -84,6 +88,36 @@ def _ray_directions(n: int, offsets, jitter: float, rng, count: int) -> np.ndarr
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
+def _ray_plan(n: int, offsets, fine, coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    """The shared rays of every vertex and which of them vote for each texel's bit.
+
+    Returns ``(R, 3)`` float32 directions (stratum centres) and ``(6 n^2, S)`` indices into them:
+    a texel in ``fine`` (or every texel when ``fine`` is None) has rays of its own; any other
+    texel takes the bit of the ``coarse``-grid texel holding it (that texel's rays)."""
+    texels, strata = 6 * n * n, len(offsets)
+    own = _ray_directions(n, offsets, 0.0, None, 1)[0]  # (S, T, 3)
+    if fine is None:
+        return own.reshape(-1, 3).astype(np.float32), np.arange(strata)[None, :] * texels + np.arange(texels)[
+            :, None
+        ]
+    fine = np.asarray(fine, dtype=bool).reshape(texels)
+    step = n // coarse
+    f, i, j = np.unravel_index(np.arange(texels), (6, n, n))
+    parent = (f * coarse + i // step) * coarse + j // step
+    wanted = np.unique(parent[~fine])  # coarse texels some texel takes its bit from
+    big = _ray_directions(coarse, offsets, 0.0, None, 1)[0]  # (S, Tc, 3)
+    fine_ids = np.flatnonzero(fine)
+    directions = np.concatenate([own[:, fine_ids].reshape(-1, 3), big[:, wanted].reshape(-1, 3)]).astype(
+        np.float32
+    )
+    source = np.empty((texels, strata), dtype=np.int64)
+    for s in range(strata):
+        source[fine_ids, s] = s * len(fine_ids) + np.arange(len(fine_ids))
+        coarse_slot = np.searchsorted(wanted, parent[~fine])
+        source[~fine, s] = strata * len(fine_ids) + s * len(wanted) + coarse_slot
+    return directions, source
+
+
 def cube_visibility(
     points,
     normals,
@@ -93,6 +127,8 @@ def cube_visibility(
     occluded,
     rays_per_texel: int = 1,
     jitter: float = 0.0,
+    fine=None,
+    coarse: int | None = None,
     offset: float | None = None,
     seed: int = 0,
     progress=None,
@@ -115,6 +151,12 @@ def cube_visibility(
         One ray per texel, or four in 2 x 2 strata (the bit is their majority, ties visible).
     jitter : float
         0 casts through the stratum centres; 1 jitters uniformly over each stratum (per vertex).
+    fine : (6 n^2,) array_like of bool, optional
+        Texels traced at the grid's own resolution; the bit of any other texel is that of the
+        ``coarse`` grid's texel holding it (rays through the coarse texel), so a bake traces finely
+        only where sharp light falls. None (the default) traces every texel. Needs ``jitter`` 0.
+    coarse : int, optional
+        Face size of the coarse grid (a power of two below ``n``; default ``n // 4``).
     offset, seed, progress, chunk, threads
         As :func:`prt_addon.transfer.transfer_vectors` (progress counts vertices).
 
@@ -132,6 +174,14 @@ def cube_visibility(
         raise ValueError(f"jitter must be between 0 and 1, got {jitter!r}")
     p, nrm, valid, offset = clean_inputs(points, normals, offset)
     n = int(n)
+    if fine is not None:
+        coarse = int(coarse) if coarse is not None else max(1, n // 4)
+        if jitter:
+            raise ValueError("a coarse grid outside the fine texels needs jitter 0")
+        if coarse < 1 or coarse >= n or n % coarse:
+            raise ValueError(f"coarse must divide the face size {n} and be smaller, got {coarse!r}")
+        if np.asarray(fine).size != 6 * n * n:
+            raise ValueError(f"fine must have one flag per texel ({6 * n * n}), got {np.asarray(fine).size}")
     texels = 6 * n * n
     centres = cube.face_directions(n).reshape(-1, 3)
     weights = cube.texel_solid_angles(n).ravel()
@@ -142,32 +192,39 @@ def cube_visibility(
     members = np.nonzero(valid)[0]
     tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
 
-    shared = _ray_directions(n, offsets, 0.0, None, 1)[0] if not jitter else None  # (S, T, 3)
-    shared_flat = shared.reshape(-1, 3).astype(np.float32) if shared is not None else None
+    shared, source = _ray_plan(n, offsets, fine, coarse) if not jitter else (None, None)
+    borrowed = None if fine is None else ~np.asarray(fine, dtype=bool).reshape(texels)
     basis32 = basis.astype(np.float32)
     centres32 = centres.astype(np.float32)
 
     def run(idx):
-        count = len(offsets) * texels
         if shared is None:  # per-vertex jitter: directions of their own
+            count = len(offsets) * texels
             rng = np.random.default_rng([seed, int(idx[0])])  # the same bits for any thread count
             dirs = _ray_directions(n, offsets, jitter, rng, len(idx)).reshape(len(idx), count, 3)
             up = np.einsum("btk,bk->bt", dirs, nrm[idx]) > 0.0
             flat = np.flatnonzero(up)
             ray_dirs = dirs.reshape(-1, 3)[flat].astype(np.float32)
         else:  # the same directions for every vertex: only the horizon differs
-            up = (nrm[idx].astype(np.float32) @ shared_flat.T) > 0.0
+            count = len(shared)
+            up = (nrm[idx].astype(np.float32) @ shared.T) > 0.0
             flat = np.flatnonzero(up)
-            ray_dirs = shared_flat[flat % count]
+            ray_dirs = shared[flat % count]
         starts = (p[idx] + offset * nrm[idx]).astype(np.float32)
         origins = np.repeat(starts, up.sum(axis=1), axis=0)
         hit = np.asarray(occluded(origins, ray_dirs), dtype=bool)
-        seen = np.zeros(up.size, dtype=np.int32)
+        seen = np.zeros(up.size, dtype=np.int8)
         seen[flat[~hit]] = 1
-        votes = seen.reshape(len(idx), len(offsets), texels).sum(axis=1)
-        bits = 2 * votes >= len(offsets)  # majority, ties visible
-        words[idx] = pack_bits(bits)
+        seen = seen.reshape(len(idx), count)
+        if shared is None:
+            votes = seen.reshape(len(idx), len(offsets), texels).sum(axis=1, dtype=np.int32)
+        else:
+            votes = seen[:, source].sum(axis=2, dtype=np.int32)  # (V, T)
         cosine = np.maximum(nrm[idx].astype(np.float32) @ centres32.T, 0.0)
+        bits = 2 * votes >= len(offsets)  # majority, ties visible
+        if borrowed is not None:  # a coarse texel's bit, but never below this texel's horizon
+            bits &= ~borrowed | (cosine > 0.0)
+        words[idx] = pack_bits(bits)
         transfer[idx] = (bits * cosine) @ basis32
         return len(idx), len(flat)
 

@@ -78,6 +78,17 @@ class AFValues:
             self.__dict__["_words_by_index"] = cached
         return cached
 
+    @property
+    def sh_joined(self) -> np.ndarray:
+        """Residual then bounce coefficients side by side, ``(V, n_res + n_bounce)`` (or with a
+        channel axis), contiguous: the relight's one pass over the SH part."""
+        cached = self.__dict__.get("_sh_joined")
+        if cached is None:
+            parts = [self.residual] + ([self.bounce] if self.bounce is not None else [])
+            cached = np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=np.float32)
+            self.__dict__["_sh_joined"] = cached
+        return cached
+
     def __len__(self) -> int:
         return len(self.words)
 
@@ -144,11 +155,14 @@ def decode(encoded: Encoded) -> AFValues:
     halves = np.ascontiguousarray(sh_raw).view("<f2")[:, : channels * width].astype(np.float32)
     per_channel = [halves[:, c * width : (c + 1) * width] for c in range(channels)]
     joined = np.stack(per_channel, axis=2) if channels == 3 else per_channel[0]
+    joined = np.ascontiguousarray(joined)
     residual = joined[:, :n_res]
     bounce = joined[:, n_res:width] if bounce_lmax >= 0 else None
-    return AFValues(
+    values = AFValues(
         words, residual, bounce, int(meta["size"]), lmax, bounce_lmax, dict(meta.get("options", {}))
     )
+    values.__dict__["_sh_joined"] = joined  # the views' own memory: no second copy
+    return values
 
 
 def bit_texels(n_words: int) -> int:

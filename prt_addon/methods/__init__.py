@@ -56,6 +56,9 @@ class Settings:
         Worker threads (None: all cores).
     options : dict
         The method's own options (its :attr:`TransferMethod.OPTIONS`, checked).
+    environment : (H, W, 3) ndarray or None
+        The scene's lighting (equirect linear radiance), for methods that need ``'environment'``
+        (None: not known, e.g. a uniform sky).
     """
 
     lmax: int
@@ -64,6 +67,7 @@ class Settings:
     bounce_threshold: float = auto.BOUNCE_SHARE * auto.DEFAULT_TARGET
     threads: int | None = None
     options: dict = dataclasses.field(default_factory=dict)
+    environment: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
 
 
 @dataclasses.dataclass
@@ -135,7 +139,8 @@ class TransferMethod:
     #: Lighting basis (:mod:`prt_addon.bases`) and codec (:mod:`prt_addon.codecs`).
     basis: str = "SH"
     codec: str = ""
-    #: Scene inputs the method reads: 'normals', 'occluders' and surface inputs such as 'albedo'.
+    #: Scene inputs the method reads: 'normals', 'occluders', 'environment' (the World's lighting,
+    #: at bake time) and surface inputs such as 'albedo'.
     needs: frozenset = frozenset({"normals"})
     #: Ray queries it casts: None, 'occluded' or 'intersect'.
     rays: str | None = None

@@ -6,6 +6,15 @@ solid angle are applied when relighting), the shadowed SH transfer of the same r
 of the lighting, and for interreflection the SH transfer of the bounces (the existing diffuse
 gathering: direct light through the grid, bounced light through SH, never both).
 
+Rays only where they are needed (``grid_rays`` 'LIGHTS', the default under SPLIT): the bright
+lights of the World being baked keep their heights as the HDRI turns about Z, so only the texels
+their filtered lookups can reach in a full turn (:func:`lit_texels`, a band a few texels high)
+get a ray of their own; every other texel takes its bit from a coarse ``6 x 8 x 8`` grid, which
+is all the SH quadrature of the residual needs. Measured on the benchmark scene under city
+(``benchmarks/allfreq.py``): a tenth of the rays, the same error against Cycles. A later HDRI
+whose lights sit at other heights still relights, with those lights' shadows at the coarse
+grid's resolution until the next bake.
+
 Relighting, two ways (``options['relight']``):
 
 ``'SPLIT'`` (the default)
@@ -55,7 +64,10 @@ OPTIONS = {
     "lights": 32,  # SPLIT: bright lights at most (MAX_LIGHTS)
     "filter": "BILINEAR",  # SPLIT: the lights' visibility between texels; 'NEAREST' pops (measured)
     "haar_terms": 200,  # HAAR: wavelet terms kept
+    "grid_rays": "LIGHTS",  # SPLIT: 'LIGHTS' traces finely only where the bright lights turn; 'ALL'
+    "coarse_size": 8,  # SPLIT with 'LIGHTS': the grid the other texels take their bits from
 }
+GRID_RAYS = ("LIGHTS", "ALL")
 RELIGHT_MODES = ("SPLIT", "HAAR")
 
 
@@ -69,6 +81,12 @@ def check_options(options: dict | None) -> dict:
         raise ValueError(f"cube_size must be 16, 32 or 64, got {merged['cube_size']!r}")
     if merged["filter"] not in ("BILINEAR", "NEAREST"):
         raise ValueError(f"filter must be 'BILINEAR' or 'NEAREST', got {merged['filter']!r}")
+    if merged["grid_rays"] not in GRID_RAYS:
+        raise ValueError(f"grid_rays must be one of {', '.join(GRID_RAYS)}, got {merged['grid_rays']!r}")
+    if merged["coarse_size"] not in (4, 8, 16) or merged["coarse_size"] >= merged["cube_size"]:
+        raise ValueError(
+            f"coarse_size must be 4, 8 or 16 and below cube_size {merged['cube_size']}, got {merged['coarse_size']!r}"
+        )
     if merged["rays_per_texel"] not in (1, 4):
         raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
     for key in ("lights", "haar_terms"):
@@ -91,6 +109,17 @@ class AFLighting:
     residual: bases.sh.SHLighting
     image: np.ndarray
     scale: float = 1.0
+    #: The lights in SH at ``BOUNCE_LMAX``, unturned (their bounced light; turned with the rest).
+    lights_sh: bases.sh.SHLighting | None = None
+
+    def sh_pair(self, rotation: float, lmax: int, bounce_lmax: int) -> tuple[np.ndarray, np.ndarray]:
+        """The residual to ``lmax`` and the lights to ``bounce_lmax``, turned by ``rotation`` with
+        one rotation matrix, scaled: ``((lmax+1)^2, 3)`` and ``((bounce_lmax+1)^2, 3)``."""
+        top = max(lmax, bounce_lmax, 0)
+        lights = self.lights_sh if self.lights_sh is not None else bases.sh.SHLighting(np.zeros((1, 3)))
+        both = bases.sh.SHLighting(np.concatenate([self.residual.at(top), lights.at(top)], axis=1))
+        turned = both.rotated(rotation) * self.scale
+        return turned[: sh.n_coeffs(lmax), :3], turned[: sh.n_coeffs(max(bounce_lmax, 0)), 3:]
 
     def scaled(self, factor: float) -> AFLighting:
         return dataclasses.replace(self, scale=self.scale * float(factor))
@@ -116,23 +145,36 @@ def _bilinear_taps(directions: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarr
     fx, fy = x - 0.5, y - 0.5
     j0, i0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
     tx, ty = fx - j0, fy - i0
-    index = np.empty((len(directions), 4), dtype=np.int64)
-    weight = np.empty((len(directions), 4))
-    for k, (di, dj) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-        u = -1.0 + 2.0 * (j0 + dj + 0.5) / n
-        v = -1.0 + 2.0 * (i0 + di + 0.5) / n
-        d = np.zeros((len(directions), 3))
-        a = face // 2
-        rows = np.arange(len(directions))
-        d[rows, a] = np.where(face % 2 == 0, 1.0, -1.0)
-        b = np.where(a == 0, 1, 0)
-        c = np.where(a == 2, 1, 2)
-        d[rows, b] = u
-        d[rows, c] = v
-        f2, i2, j2, _, _ = cube.direction_to_texel(d, n)
-        index[:, k] = (f2 * n + i2) * n + j2
-        weight[:, k] = (tx if dj else 1.0 - tx) * (ty if di else 1.0 - ty)
+    di = np.array([0, 0, 1, 1])
+    dj = np.array([0, 1, 0, 1])
+    u = -1.0 + 2.0 * (j0[:, None] + dj + 0.5) / n  # (M, 4): the four texel centres, extended
+    v = -1.0 + 2.0 * (i0[:, None] + di + 0.5) / n
+    a = np.repeat((face // 2)[:, None], 4, axis=1)
+    d = np.zeros((len(directions), 4, 3))
+    np.put_along_axis(d, a[..., None], np.where(face % 2 == 0, 1.0, -1.0)[:, None, None], axis=2)
+    np.put_along_axis(d, np.where(a == 0, 1, 0)[..., None], u[..., None], axis=2)
+    np.put_along_axis(d, np.where(a == 2, 1, 2)[..., None], v[..., None], axis=2)
+    f2, i2, j2, _, _ = cube.direction_to_texel(d, n)
+    index = (f2 * n + i2) * n + j2
+    weight = np.where(dj, tx[:, None], 1.0 - tx[:, None]) * np.where(di, ty[:, None], 1.0 - ty[:, None])
     return index, weight
+
+
+def lit_texels(heights, n: int, steps: int | None = None) -> np.ndarray:
+    """The texels a light's visibility lookup can read while the lighting turns a full turn about
+    Z: ``(6 n^2,)`` bool, the union of the bilinear taps (:func:`_bilinear_taps`) along the circle
+    of each height (the z of a light's direction) at ``steps`` azimuths (default ``64 n``, a
+    twelfth of the smallest texel: measured, 16 n misses taps where the circle grazes a texel
+    with weights under 1e-3, 64 n none in 2e5 random azimuths)."""
+    mask = np.zeros(6 * n * n, dtype=bool)
+    steps = int(steps or 64 * n)
+    azimuth = np.linspace(0.0, 2.0 * np.pi, steps, endpoint=False)
+    for z in np.asarray(heights, dtype=np.float64).ravel():
+        z = float(np.clip(z, -1.0, 1.0))
+        r = np.sqrt(max(0.0, 1.0 - z * z))
+        circle = np.stack([r * np.cos(azimuth), r * np.sin(azimuth), np.full(steps, z)], axis=1)
+        mask[_bilinear_taps(circle, n)[0].ravel()] = True
+    return mask
 
 
 def _lights_sh(directions: np.ndarray, energy: np.ndarray, lmax: int) -> np.ndarray:
@@ -148,10 +190,13 @@ def _rgb_rows(coeffs: np.ndarray) -> list:
 
 
 def _sh_dot(values: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
-    values = np.asarray(values, dtype=np.float64)
+    """``T . L`` per vertex in float32 (the stored transfer's precision, as the GPU sums; no
+    float64 copy of the transfer): ``(V, 3)`` float64. The residual holds no sun, and the bounce
+    transfer is smooth, so no large terms cancel here."""
+    coeffs = np.asarray(coeffs, dtype=np.float32)
     if values.ndim == 3:
-        return np.einsum("vkc,kc->vc", values, coeffs)
-    return values @ coeffs
+        return np.einsum("vkc,kc->vc", values, coeffs).astype(np.float64)
+    return (values @ coeffs).astype(np.float64)
 
 
 class AllFrequency(TransferMethod):
@@ -161,7 +206,7 @@ class AllFrequency(TransferMethod):
     basis = "CUBE"
     codec = "cube_bits"
     glsl = "allfreq"
-    needs = frozenset({"normals", "albedo", "occluders"})
+    needs = frozenset({"normals", "albedo", "occluders", "environment"})
     rays = "occluded"
     order = 40
     enum_number = 4
@@ -176,9 +221,25 @@ class AllFrequency(TransferMethod):
     def work(self, scene, names, settings) -> int:
         return scene.count(names)
 
+    def _fine_texels(self, settings, options: dict) -> np.ndarray | None:
+        """Texels to trace at full resolution, or None for all of them: under SPLIT with
+        ``grid_rays`` 'LIGHTS', those the World's bright lights reach in a full turn about Z
+        (:func:`lit_texels`); their heights go in ``options['light_heights']``."""
+        if options["grid_rays"] != "LIGHTS" or options["relight"] != "SPLIT" or float(options["jitter"]):
+            return None
+        if settings.environment is None:
+            return None
+        lights, _ = cube.bright_lights(
+            settings.environment, int(options["lights"]), n=int(options["cube_size"])
+        )
+        heights = [round(float(z), 6) for z in lights.directions[:, 2]]
+        options["light_heights"] = heights
+        return lit_texels(heights, int(options["cube_size"]))
+
     def _visibility(self, scene, names, settings, tracer, progress, options):
         """Bits and residual SH transfer of each object, and the rays cast."""
         out = {}
+        fine = self._fine_texels(settings, options)
         offset = transfer.default_offset(scene.points)
         total, done = self.work(scene, names, settings), 0
         lmax = min(int(settings.lmax), MAX_LMAX)
@@ -196,6 +257,8 @@ class AllFrequency(TransferMethod):
                 occluded=tracer.occluded,
                 rays_per_texel=int(options["rays_per_texel"]),
                 jitter=float(options["jitter"]),
+                fine=fine,
+                coarse=int(options["coarse_size"]),
                 offset=offset,
                 progress=report,
                 threads=settings.threads,
@@ -233,7 +296,10 @@ class AllFrequency(TransferMethod):
         options = check_options(options)
         lights, residual = cube.bright_lights(image, int(options["lights"]), n=int(options["cube_size"]))
         return AFLighting(
-            lights, bases.sh.SHLighting(sh.project_equirect(residual, min(int(lmax), MAX_LMAX))), image
+            lights,
+            bases.sh.SHLighting(sh.project_equirect(residual, min(int(lmax), MAX_LMAX))),
+            image,
+            lights_sh=bases.sh.SHLighting(_lights_sh(lights.directions, lights.energy, BOUNCE_LMAX)),
         )
 
     def _direct_split(self, values, lighting: AFLighting, rotation: float, normals) -> np.ndarray:
@@ -273,15 +339,10 @@ class AllFrequency(TransferMethod):
                 light += _sh_dot(values.bounce, full.rotated(rotation) * lighting.scale)
         else:
             light = self._direct_split(values, lighting, rotation, normals)
-            light += _sh_dot(
-                values.residual, lighting.residual.rotated(rotation, values.lmax) * lighting.scale
-            )
-            if values.bounce is not None:  # the lights' bounces (the residual's are in its transfer)
-                dirs = lighting.lights.rotated(rotation)
-                light += _sh_dot(
-                    values.bounce,
-                    _lights_sh(dirs, lighting.lights.energy, values.bounce_lmax) * lighting.scale,
-                )
+            residual, lights = lighting.sh_pair(rotation, values.lmax, values.bounce_lmax)
+            # with bounces, the lights' bounced light too (the residual's is in its transfer)
+            coeffs = np.concatenate([residual, lights]) if values.bounce is not None else residual
+            light += _sh_dot(values.sh_joined, coeffs)
         return np.maximum(surface["albedo"] / np.pi * light, 0.0).astype(np.float32)
 
     # -- the GPU ----------------------------------------------------------------------------
@@ -351,15 +412,20 @@ class AllFrequency(TransferMethod):
                 ]
             else:
                 rows += [[0.0] * 4] * 4
-        rows += _rgb_rows(lighting.residual.rotated(rotation, lmax) * lighting.scale)
+        residual, lights = lighting.sh_pair(rotation, lmax, bounce_lmax)
+        rows += _rgb_rows(residual)
         if bounce_lmax >= 0:
-            rows += _rgb_rows(_lights_sh(dirs, energy, bounce_lmax))
+            rows += _rgb_rows(lights)
         return np.asarray(rows, dtype=np.float32)
 
     def summary(self, record: dict) -> str:
         options = record.get("codec_meta", {}).get("options", {})
         size = options.get("cube_size", OPTIONS["cube_size"])
-        return f"{self.label.lower()}, 6x{size}x{size} grid, lmax {record.get('lmax')}"
+        text = f"{self.label.lower()}, 6x{size}x{size} grid, lmax {record.get('lmax')}"
+        heights = options.get("light_heights")
+        if heights is not None:
+            text += f", fine rays for {len(heights)} light" + ("" if len(heights) == 1 else "s")
+        return text
 
 
 class AllFrequencyInterreflected(AllFrequency):

@@ -54,7 +54,7 @@ def brute_force(scene, points, normals, tracer, image):
 
 def bake_and_relight(scene, normals, image, *, method="ALL_FREQUENCY", lmax=4, rotation=0.0, **options):
     request = pipeline.Request(
-        ["Receivers"], method=method, lmax=lmax, samples=64, bounces=1, options=options
+        ["Receivers"], method=method, lmax=lmax, samples=64, bounces=1, options=options, environment=image
     )
     outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
     af = methods.get(method)
@@ -70,13 +70,15 @@ def relative(a, b):
 
 def one_pixel_sun(direction, h=128, w=256, sun=3e4, sky=0.3):
     directions = sh.equirect_directions(h, w).reshape(-1, 3)
-    k = int(np.argmax(directions @ (np.asarray(direction) / np.linalg.norm(direction))))
+    closeness = np.round(directions @ (np.asarray(direction) / np.linalg.norm(direction)), 9)
+    k = int(np.flatnonzero(closeness == closeness.max())[0])  # ties (45 degrees falls between two
+    # pixels) go to the first, whatever the last bits of the dot products on this numpy
     image = np.full((h, w, 3), sky)
     image.reshape(-1, 3)[k] = sun
     return image
 
 
-#: Relative RMS error against brute force (measured: 0.2, 0.0, 5.7, 1.5, 4.5, 2.0%). Near a shadow
+#: Relative RMS error against brute force (measured: 0.7, 0.1, 5.9, 1.3, 3.9, 1.7%). Near a shadow
 #: edge a vertex can be off by most of the sun: the grid resolves 2.8 degrees, a one-pixel sun is
 #: a point; the RMS over the receivers is what these bound.
 SUNS = {
@@ -84,7 +86,7 @@ SUNS = {
     "high": ((0.4, -0.3, 0.8), 0.01),
     "horizon": ((1.0, 0.3, 0.02), 0.08),
     "cube edge": ((1.0, 1.0, 0.3), 0.03),
-    "cube corner": ((1.0, 1.0, 1.0), 0.07),
+    "cube corner": ((1.0, 1.0, 1.0), 0.05),
     "low": ((0.2, 1.0, 0.25), 0.04),
 }
 
@@ -163,6 +165,83 @@ def test_bits_are_the_visibility_at_the_texel_centres_or_their_majority(floor, r
     solid = cube.texel_solid_angles(16).ravel()
     expected_sh = (bits * np.maximum(normals @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 2)
     np.testing.assert_allclose(transfer_sh, expected_sh, rtol=1e-5, atol=1e-6)
+
+
+def test_fine_texels_have_rays_of_their_own_and_the_others_the_coarse_grids_bits(floor):
+    """``fine``: those texels' bits are the full grid's; any other texel's is the bit of the coarse
+    texel holding it (never above its own horizon), and the SH transfer their quadrature."""
+    scene, points, normals, tracer = floor
+    n, coarse = 16, 4
+    tilted = normals + np.array([0.31, -0.17, 0.0])  # horizons that cut texels (none on a centre)
+    tilted /= np.linalg.norm(tilted, axis=1, keepdims=True)
+    fine = np.zeros(6 * n * n, dtype=bool)
+    fine[np.random.default_rng(3).choice(6 * n * n, 400, replace=False)] = True
+    kw = {"lmax": 2, "occluded": tracer.occluded}
+    words, transfer_sh, rays = visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=coarse, **kw)
+    full, _, full_rays = visibility.cube_visibility(points, tilted, n=n, **kw)
+    big, _, _ = visibility.cube_visibility(points, tilted, n=coarse, **kw)
+    bits = visibility.unpack_bits(words, 6 * n * n)
+    np.testing.assert_array_equal(bits[:, fine], visibility.unpack_bits(full, 6 * n * n)[:, fine])
+    from prt_addon.bases import cube
+
+    f, i, j = np.unravel_index(np.arange(6 * n * n), (6, n, n))
+    parent = (f * coarse + i // (n // coarse)) * coarse + j // (n // coarse)
+    centres = cube.face_directions(n).reshape(-1, 3)
+    horizon = tilted.astype(np.float32) @ centres.astype(np.float32).T > 0  # as the bake, in float32
+    borrowed = visibility.unpack_bits(big, 6 * coarse * coarse)[:, parent] & horizon
+    np.testing.assert_array_equal(bits[:, ~fine], borrowed[:, ~fine])
+    assert rays < full_rays / 2
+    solid = cube.texel_solid_angles(n).ravel()
+    expected = (bits * np.maximum(tilted @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 2)
+    np.testing.assert_allclose(transfer_sh, expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="needs jitter 0"):
+        visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=coarse, jitter=1.0, **kw)
+    with pytest.raises(ValueError, match="coarse must divide"):
+        visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=6, **kw)
+
+
+@pytest.mark.parametrize("height", [0.0, 0.74, -0.3, 0.999, 1.0, 1 / math.sqrt(3)])
+def test_the_lit_texels_hold_every_lookup_of_a_turning_light(height):
+    """Every bilinear tap of a light at this height, at any azimuth, is a lit texel; a single
+    height lights a band, not the sphere."""
+    from prt_addon.methods import allfreq
+
+    n = 32
+    mask = allfreq.lit_texels([height], n)
+    azimuth = np.random.default_rng(4).uniform(0, 2 * np.pi, 20000)
+    r = math.sqrt(1 - height**2)
+    dirs = np.stack([r * np.cos(azimuth), r * np.sin(azimuth), np.full_like(azimuth, height)], axis=1)
+    index, weight = allfreq._bilinear_taps(dirs, n)
+    assert mask[index[weight > 0]].all()
+    assert mask.sum() < 0.1 * mask.size
+    assert not allfreq.lit_texels([], n).any()
+
+
+def test_a_bake_traces_finely_only_where_its_lights_turn(floor):
+    """Under the bake's own lighting the lights read the same bits as a full-grid bake (the
+    lights' direct light is identical) for far fewer rays; the heights are recorded."""
+    scene, points, normals, tracer = floor
+    image = one_pixel_sun((0.4, -0.3, 0.8))
+    af = methods.get("ALL_FREQUENCY")
+    outcomes = {}
+    for grid in ("LIGHTS", "ALL"):
+        request = pipeline.Request(
+            ["Receivers"], method="ALL_FREQUENCY", lmax=4, options={"grid_rays": grid}, environment=image
+        )
+        outcomes[grid] = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    values = {grid: af.decode(o.encoded["Receivers"]) for grid, o in outcomes.items()}
+    lighting = af.project(image, 4)
+    assert len(values["LIGHTS"].options["light_heights"]) == len(lighting.lights.directions) == 1
+    assert "light_heights" not in values["ALL"].options
+    for rotation in (0.0, 0.7, 2.9):
+        np.testing.assert_array_equal(
+            af._direct_split(values["LIGHTS"], lighting, rotation, normals),
+            af._direct_split(values["ALL"], lighting, rotation, normals),
+        )
+    rays = {grid: o.results["Receivers"].rays for grid, o in outcomes.items()}
+    assert rays["LIGHTS"] < 0.2 * rays["ALL"]
+    no_sky = pipeline.Request(["Receivers"], method="ALL_FREQUENCY", lmax=4)  # no environment: every texel
+    assert pipeline.run(scene, no_sky, raytrace.EmbreeOccluder).results["Receivers"].rays == rays["ALL"]
 
 
 def test_a_fully_blocked_hemisphere_sees_nothing():
@@ -305,5 +384,9 @@ def test_bad_options_are_clear_errors():
         pipeline.Request(["Receivers"], options={"relight": "BOTH"})
     with pytest.raises(ValueError, match="unknown option 'colour'"):
         pipeline.Request(["Receivers"], options={"colour": 1})
+    with pytest.raises(ValueError, match="grid_rays must be one of LIGHTS, ALL"):
+        pipeline.Request(["Receivers"], options={"grid_rays": "SOME"})
+    with pytest.raises(ValueError, match="coarse_size must be 4, 8 or 16 and below cube_size 16"):
+        pipeline.Request(["Receivers"], options={"coarse_size": 16, "cube_size": 16})
     with pytest.raises(ValueError, match="lights must be at most 32"):
         pipeline.Request(["Receivers"], options={"lights": 64})
