@@ -44,10 +44,12 @@ def pack_bits(bits: np.ndarray) -> np.ndarray:
     """``(V, T)`` bool to ``(V, ceil(T / 32))`` uint32 words (see the module docstring)."""
     bits = np.asarray(bits, dtype=bool)
     v, t = bits.shape
-    padded = np.zeros((v, math.ceil(t / 32) * 32), dtype=bool)
-    padded[:, :t] = bits
-    as_bytes = np.packbits(padded.reshape(v, -1, 8), axis=2, bitorder="little").reshape(v, -1)
-    return np.ascontiguousarray(as_bytes).view("<u4").astype(np.uint32)
+    if t % 32:
+        padded = np.zeros((v, math.ceil(t / 32) * 32), dtype=bool)
+        padded[:, :t] = bits
+        bits = padded
+    as_bytes = np.ascontiguousarray(np.packbits(bits, axis=1, bitorder="little"))  # (V, T / 8)
+    return as_bytes.view("<u4").astype(np.uint32)
 
 
 def unpack_bits(words: np.ndarray, count: int) -> np.ndarray:
@@ -218,10 +220,12 @@ def cube_visibility(
         seen = seen.reshape(len(idx), count)
         if shared is None:
             votes = seen.reshape(len(idx), len(offsets), texels).sum(axis=1, dtype=np.int32)
+        elif len(offsets) == 1:
+            votes = np.take(seen, source[:, 0], axis=1)  # (V, T): each texel's one ray
         else:
             votes = seen[:, source].sum(axis=2, dtype=np.int32)  # (V, T)
         cosine = np.maximum(nrm[idx].astype(np.float32) @ centres32.T, 0.0)
-        bits = 2 * votes >= len(offsets)  # majority, ties visible
+        bits = np.ascontiguousarray(2 * votes >= len(offsets))  # majority, ties visible
         if borrowed is not None:  # a coarse texel's bit, but never below this texel's horizon
             bits &= ~borrowed | (cosine > 0.0)
         words[idx] = pack_bits(bits)
