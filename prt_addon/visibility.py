@@ -120,6 +120,24 @@ def _ray_plan(n: int, offsets, fine, coarse: int) -> tuple[np.ndarray, np.ndarra
     return directions, source
 
 
+def _check_grid(n: int, rays_per_texel, jitter, fine, coarse) -> int | None:
+    """ValueError naming a bad argument of :func:`cube_visibility`; the coarse face size."""
+    if rays_per_texel not in _STRATA:
+        raise ValueError(f"rays_per_texel must be 1 or 4, got {rays_per_texel!r}")
+    if not 0.0 <= float(jitter) <= 1.0:
+        raise ValueError(f"jitter must be between 0 and 1, got {jitter!r}")
+    if fine is None:
+        return None
+    coarse = int(coarse) if coarse is not None else max(1, n // 4)
+    if jitter:
+        raise ValueError("a coarse grid outside the fine texels needs jitter 0")
+    if coarse < 1 or coarse >= n or n % coarse:
+        raise ValueError(f"coarse must divide the face size {n} and be smaller, got {coarse!r}")
+    if np.asarray(fine).size != 6 * n * n:
+        raise ValueError(f"fine must have one flag per texel ({6 * n * n}), got {np.asarray(fine).size}")
+    return coarse
+
+
 def cube_visibility(
     points,
     normals,
@@ -170,20 +188,9 @@ def cube_visibility(
     rays : int
         Rays cast.
     """
-    if rays_per_texel not in _STRATA:
-        raise ValueError(f"rays_per_texel must be 1 or 4, got {rays_per_texel!r}")
-    if not 0.0 <= float(jitter) <= 1.0:
-        raise ValueError(f"jitter must be between 0 and 1, got {jitter!r}")
     p, nrm, valid, offset = clean_inputs(points, normals, offset)
     n = int(n)
-    if fine is not None:
-        coarse = int(coarse) if coarse is not None else max(1, n // 4)
-        if jitter:
-            raise ValueError("a coarse grid outside the fine texels needs jitter 0")
-        if coarse < 1 or coarse >= n or n % coarse:
-            raise ValueError(f"coarse must divide the face size {n} and be smaller, got {coarse!r}")
-        if np.asarray(fine).size != 6 * n * n:
-            raise ValueError(f"fine must have one flag per texel ({6 * n * n}), got {np.asarray(fine).size}")
+    coarse = _check_grid(n, rays_per_texel, jitter, fine, coarse)
     texels = 6 * n * n
     centres = cube.face_directions(n).reshape(-1, 3)
     weights = cube.texel_solid_angles(n).ravel()
