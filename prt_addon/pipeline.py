@@ -227,6 +227,7 @@ def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
             request.threads,
             options,
             request.environment,
+            request.target,
         )
         if method.scope == "SCENE":
             groups = [Group(method.name, list(request.names), settings, {})]
@@ -292,6 +293,7 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
             request.threads,
             options,
             request.environment,
+            request.target,
         )
         groups.append(Group(choice.mode, [name], settings, {name: choice.reasons}))
     for mode, names in scene_wide.items():
@@ -303,7 +305,14 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
                 choices[name].reasons["bounces"] = [Reason("user_bounces", {"bounces": request.bounces})]
         options = methods.get(mode).check_options(request.options)
         settings = methods.Settings(
-            lmax, samples, request.bounces, threshold, request.threads, options, request.environment
+            lmax,
+            samples,
+            request.bounces,
+            threshold,
+            request.threads,
+            options,
+            request.environment,
+            request.target,
         )
         groups.append(Group(mode, names, settings, {name: choices[name].reasons for name in names}))
     return groups

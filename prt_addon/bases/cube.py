@@ -262,6 +262,24 @@ def keep_terms(coefficients, k: int) -> np.ndarray:
     return kept.reshape(c.shape)
 
 
+def terms_for_error(coefficients, error: float) -> int:
+    """The fewest terms :func:`keep_terms` keeps for the map's relative L2 error over the grid's
+    texels (``||L - L_k|| / ||L||``, Parseval: the Haar basis is orthonormal) to be at most
+    ``error``; 0 for a black map."""
+    c = np.asarray(coefficients, dtype=np.float64)
+    n = c.shape[1]
+    flat = c.reshape(6 * n * n, -1)
+    power = (flat**2).sum(axis=1)
+    total = float(power.sum())
+    if total <= 0.0:
+        return 0
+    weight = np.sqrt(power) * np.sqrt(np.broadcast_to(haar_support(n), (6, n, n)).ravel())
+    order = np.argsort(-weight, kind="stable")
+    left = total - np.cumsum(power[order])  # what is dropped after keeping 1, 2, ... terms
+    allowed = max(0.0, float(error)) ** 2 * total
+    return int(min(len(order), np.searchsorted(-left, -allowed, side="left") + 1))
+
+
 @dataclasses.dataclass(frozen=True)
 class CubeLighting:
     """An environment on the cube grid: ``texels`` ``(6, n, n, 3)`` mean radiance per texel."""
@@ -276,9 +294,13 @@ class CubeLighting:
         """Per texel ``radiance x solid angle``, ``(6, n, n, 3)``."""
         return self.texels * texel_solid_angles(self.size)[..., None]
 
-    def approximated(self, k: int) -> CubeLighting:
-        """The ``k``-term non-linear Haar approximation (:func:`keep_terms`)."""
-        return CubeLighting(haar_inverse(keep_terms(haar_forward(self.texels), k)))
+    def approximated(self, k: int | None = None, *, error: float | None = None) -> CubeLighting:
+        """The ``k``-term non-linear Haar approximation (:func:`keep_terms`), or with the fewest
+        terms for a relative error of at most ``error`` (:func:`terms_for_error`)."""
+        coefficients = haar_forward(self.texels)
+        if k is None:
+            k = terms_for_error(coefficients, 0.0 if error is None else error)
+        return CubeLighting(haar_inverse(keep_terms(coefficients, k)))
 
 
 # ---------------------------------------------------------------------------------------------

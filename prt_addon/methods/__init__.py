@@ -59,6 +59,8 @@ class Settings:
     environment : (H, W, 3) ndarray or None
         The scene's lighting (equirect linear radiance), for methods that need ``'environment'``
         (None: not known, e.g. a uniform sky).
+    target : float
+        The bake's relative error target (what a method's own automatic choices aim at).
     """
 
     lmax: int
@@ -68,6 +70,7 @@ class Settings:
     threads: int | None = None
     options: dict = dataclasses.field(default_factory=dict)
     environment: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
+    target: float = auto.DEFAULT_TARGET
 
 
 @dataclasses.dataclass

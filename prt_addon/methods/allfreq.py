@@ -63,11 +63,14 @@ OPTIONS = {
     "jitter": 0.0,  # 0: through the texel (stratum) centres (measured better); 1: uniformly jittered
     "lights": 32,  # SPLIT: bright lights at most (MAX_LIGHTS)
     "filter": "BILINEAR",  # SPLIT: the lights' visibility between texels; 'NEAREST' pops (measured)
-    "haar_terms": 200,  # HAAR: wavelet terms kept
+    "haar_terms": 200,  # HAAR: wavelet terms kept, or 'AUTO': the fewest for the bake's error target
     "grid_rays": "LIGHTS",  # SPLIT: 'LIGHTS' traces finely only where the bright lights turn; 'ALL'
     "coarse_size": 8,  # SPLIT with 'LIGHTS': the grid the other texels take their bits from
 }
 GRID_RAYS = ("LIGHTS", "ALL")
+#: What a bake adds to the options it stores: the heights of the lights traced finely, the
+#: error target 'AUTO' Haar terms are chosen for.
+BAKED = ("light_heights", "haar_target")
 RELIGHT_MODES = ("SPLIT", "HAAR")
 
 
@@ -75,6 +78,7 @@ def check_options(options: dict | None) -> dict:
     """The all-frequency options of ``options`` with defaults filled in (other keys are left
     out); ValueError naming a bad value."""
     merged = {key: (options or {}).get(key, default) for key, default in OPTIONS.items()}
+    merged.update({key: options[key] for key in BAKED if key in (options or {})})
     if merged["relight"] not in RELIGHT_MODES:
         raise ValueError(f"relight must be one of {', '.join(RELIGHT_MODES)}, got {merged['relight']!r}")
     if merged["cube_size"] not in (16, 32, 64):
@@ -89,9 +93,11 @@ def check_options(options: dict | None) -> dict:
         )
     if merged["rays_per_texel"] not in (1, 4):
         raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
-    for key in ("lights", "haar_terms"):
-        if int(merged[key]) < 0:
-            raise ValueError(f"{key} must be 0 or more, got {merged[key]!r}")
+    if int(merged["lights"]) < 0:
+        raise ValueError(f"lights must be 0 or more, got {merged['lights']!r}")
+    terms = merged["haar_terms"]
+    if terms != "AUTO" and (isinstance(terms, str) or int(terms) < 0):
+        raise ValueError(f"haar_terms must be 'AUTO' or 0 or more, got {terms!r}")
     if int(merged["lights"]) > MAX_LIGHTS:
         raise ValueError(f"lights must be at most {MAX_LIGHTS}, got {merged['lights']!r}")
     return merged
@@ -177,6 +183,16 @@ def lit_texels(heights, n: int, steps: int | None = None) -> np.ndarray:
     return mask
 
 
+def _haar_grid(image, n: int, rotation: float, options: dict) -> cube.CubeLighting:
+    """The map turned and binned into the grid, approximated by its kept Haar terms (``haar_terms``
+    of them, or under 'AUTO' the fewest for a relative error of ``haar_target`` on the grid)."""
+    grid = cube.CubeLighting(cube.equirect_to_cube(image, n, angle=rotation))
+    terms = options.get("haar_terms", OPTIONS["haar_terms"])
+    if terms == "AUTO":
+        return grid.approximated(error=float(options.get("haar_target", 0.02)))
+    return grid.approximated(int(terms))
+
+
 def _lights_sh(directions: np.ndarray, energy: np.ndarray, lmax: int) -> np.ndarray:
     """SH coefficients ``((lmax+1)^2, 3)`` of point lights (``sum_m E_m Y(d_m)``)."""
     if len(directions) == 0:
@@ -240,6 +256,8 @@ class AllFrequency(TransferMethod):
         """Bits and residual SH transfer of each object, and the rays cast."""
         out = {}
         fine = self._fine_texels(settings, options)
+        if options["relight"] == "HAAR" and options["haar_terms"] == "AUTO":
+            options["haar_target"] = float(settings.target)
         offset = transfer.default_offset(scene.points)
         total, done = self.work(scene, names, settings), 0
         lmax = min(int(settings.lmax), MAX_LMAX)
@@ -318,8 +336,7 @@ class AllFrequency(TransferMethod):
         self, values, lighting: AFLighting, rotation: float, normals, chunk: int = 2048
     ) -> np.ndarray:
         n = values.size
-        terms = int(values.options.get("haar_terms", OPTIONS["haar_terms"]))
-        grid = cube.CubeLighting(cube.equirect_to_cube(lighting.image, n, angle=rotation)).approximated(terms)
+        grid = _haar_grid(lighting.image, n, rotation, values.options)
         radiance = grid.texels.reshape(-1, 3) * lighting.scale
         centres = cube.face_directions(n).reshape(-1, 3)
         solid = cube.texel_solid_angles(n).ravel()
@@ -384,8 +401,7 @@ class AllFrequency(TransferMethod):
         rows = []
         if options["relight"] == "HAAR":
             n = int(options["cube_size"])
-            grid = cube.CubeLighting(cube.equirect_to_cube(lighting.image, n, angle=rotation))
-            grid = grid.approximated(int(options["haar_terms"]))
+            grid = _haar_grid(lighting.image, n, rotation, options)
             texels = np.zeros((6 * n * n, 4), dtype=np.float32)
             texels[:, :3] = (
                 grid.texels.reshape(-1, 3) * cube.texel_solid_angles(n).reshape(-1, 1) * lighting.scale

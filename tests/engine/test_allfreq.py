@@ -112,6 +112,9 @@ def test_the_haar_product_with_every_term_is_the_grid_sum(floor):
     assert relative(estimate, reference) < 0.01
     fewer, _ = bake_and_relight(scene, normals, image, relight="HAAR", haar_terms=50)
     assert relative(fewer, reference) > relative(estimate, reference)  # fewer terms, less accurate
+    chosen, values = bake_and_relight(scene, normals, image, relight="HAAR", haar_terms="AUTO")
+    assert values.options["haar_target"] == 0.02  # the bake's target, kept with it
+    assert relative(chosen, reference) < 0.02
 
 
 def test_the_night_map_against_brute_force(floor):
@@ -384,6 +387,10 @@ def test_bad_options_are_clear_errors():
         pipeline.Request(["Receivers"], options={"relight": "BOTH"})
     with pytest.raises(ValueError, match="unknown option 'colour'"):
         pipeline.Request(["Receivers"], options={"colour": 1})
+    with pytest.raises(ValueError, match="haar_terms must be 'AUTO' or 0 or more"):
+        pipeline.Request(["Receivers"], options={"haar_terms": "MANY"})
+    with pytest.raises(ValueError, match="unknown option 'haar_target'"):
+        pipeline.Request(["Receivers"], options={"haar_target": 0.1})  # a bake sets it
     with pytest.raises(ValueError, match="grid_rays must be one of LIGHTS, ALL"):
         pipeline.Request(["Receivers"], options={"grid_rays": "SOME"})
     with pytest.raises(ValueError, match="coarse_size must be 4, 8 or 16 and below cube_size 16"):

@@ -102,6 +102,33 @@ def test_keeping_every_term_reproduces_the_grid_and_fewer_terms_are_ordered_by_a
     assert abs(approx.texels[0].mean() - 1.0) < 0.2  # the six face averages are the terms kept
 
 
+@pytest.mark.parametrize("error", [0.3, 0.1, 0.02, 0.005])
+def test_terms_for_an_error_are_the_fewest_that_meet_it(error):
+    """Against the reconstruction itself: the chosen K meets the error over the texels, K - 1
+    does not; a sun over a sky needs far fewer terms than noise for the same error."""
+    rng = np.random.default_rng(2)
+    noise = rng.uniform(size=(6, 16, 16, 3))
+    sun = np.full((6, 16, 16, 3), 0.3)
+    sun[2, 5, 9] = 3e4
+    counts = {}
+    for name, texels in (("noise", noise), ("sun", sun)):
+        coefficients = cube.haar_forward(texels)
+        k = cube.terms_for_error(coefficients, error)
+        counts[name] = k
+
+        def relative(terms, texels=texels, coefficients=coefficients):
+            rebuilt = cube.haar_inverse(cube.keep_terms(coefficients, terms))
+            return np.linalg.norm(rebuilt - texels) / np.linalg.norm(texels)
+
+        assert relative(k) <= error * (1 + 1e-9)
+        assert k == 0 or relative(k - 1) > error
+        assert cube.CubeLighting(texels).approximated(error=error).texels == pytest.approx(
+            cube.haar_inverse(cube.keep_terms(coefficients, k))
+        )
+    assert counts["sun"] < counts["noise"] / 10
+    assert cube.terms_for_error(cube.haar_forward(np.zeros((6, 4, 4, 3))), error) == 0
+
+
 def test_bright_lights_take_the_sun_above_the_sky_and_leave_a_smooth_rest():
     h, w = 64, 128
     image = np.full((h, w, 3), 0.3)
