@@ -4,7 +4,7 @@ Scene: ``tools/scenes.py:suzanne_on_plane`` (Suzanne, 7,958 vertices, on the gro
 city (a hard sun). Measured, ratios in one run:
 
 - bake time against SH at the same error target (Auto's 2%), shadowed and Auto (interreflected),
-  interleaved, best of 2;
+  interleaved, best of 3, with each bake's error against Cycles;
 - the CPU cost of a new rotation in ``api.relight`` (the transfer already read) and storage;
 - sampling choices against Cycles' DIRECT pass (``tests/data/cycles/city_*.npz``, 512 samples):
   rays through texel centres or jittered, 1 or 4 rays per texel, a 32 or 64 grid, SPLIT or HAAR;
@@ -47,28 +47,42 @@ def best_of(count, fn):
     return min(times)
 
 
+#: The issue's goal: the all-frequency bake within this many times the SH bake.
+BAKE_RATIO_GOAL = 1.5
+
+
 def bake_times(monkey) -> list[str]:
+    """Interleaved, best of 3; the error of each against Cycles (512 samples) at rotation 0."""
     pairs = (
-        ("shadowed", {"mode": "SHADOWED", "basis": "SH"}, {"mode": "ALL_FREQUENCY"}),
-        ("Auto (interreflected here)", {"basis": "SH"}, {}),
+        ("shadowed", {"mode": "SHADOWED", "basis": "SH"}, {"mode": "ALL_FREQUENCY"}, "direct"),
+        ("Auto (interreflected here)", {"basis": "SH"}, {}, "full"),
     )
     lines = [
-        "## Bake time at the same error target (Auto's 2%), best of 2, interleaved",
+        "## Bake time at the same error target (Auto's 2%), best of 3, interleaved",
         "",
-        "| bake | SH, s | all-frequency, s | ratio | SH rays | all-frequency rays |",
-        "|---|---:|---:|---:|---:|---:|",
+        f"Goal: the all-frequency bake within {BAKE_RATIO_GOAL} times the SH bake. Error: against Cycles at"
+        " rotation 0 (DIRECT for shadowed, DIFFUSE for Auto), 512 samples.",
+        "",
+        "| bake | SH, s | all-frequency, s | ratio | SH rays | all-frequency rays | SH error | all-frequency error |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for label, sh_kwargs, af_kwargs in pairs:
-        sh_t, af_t = [], []
-        for _ in range(2):
-            sh_t.append(best_of(1, lambda kw=sh_kwargs: api.bake([monkey], **kw)))
-            sh_rays = api.bake([monkey], **sh_kwargs)["rays"]
-            af_t.append(best_of(1, lambda kw=af_kwargs: api.bake([monkey], **kw)))
-            af_rays = api.bake([monkey], **af_kwargs)["rays"]
+    for label, sh_kwargs, af_kwargs, kind in pairs:
+        reference = np.load(os.path.join(REFS, "city_0.0.npz"))[kind].astype(np.float64)
+        times = {"sh": [], "af": []}
+        rays, errors = {}, {}
+        for _ in range(3):
+            for key, kwargs in (("sh", sh_kwargs), ("af", af_kwargs)):
+                start = time.perf_counter()
+                report = api.bake([monkey], **kwargs)
+                times[key].append(time.perf_counter() - start)
+                rays[key] = report["rays"]
+                errors[key] = rmse(api.relight(monkey).astype(np.float64), reference)
+        sh_s, af_s = min(times["sh"]), min(times["af"])
         lines.append(
-            f"| {label} | {min(sh_t):.2f} | {min(af_t):.2f} | {min(af_t) / min(sh_t):.2f} | {sh_rays / 1e6:.1f} M |"
-            f" {af_rays / 1e6:.1f} M |"
+            f"| {label} | {sh_s:.2f} | {af_s:.2f} | {af_s / sh_s:.2f} | {rays['sh'] / 1e6:.2f} M |"
+            f" {rays['af'] / 1e6:.2f} M | {100 * errors['sh']:.2f}% | {100 * errors['af']:.2f}% |"
         )
+        print(f"allfreq: {label}: SH {sh_s:.2f} s, all-frequency {af_s:.2f} s", flush=True)
     return lines
 
 
@@ -77,8 +91,12 @@ def relight_costs(monkey) -> list[str]:
         "",
         "## A new rotation in `api.relight` (CPU, the transfer already read), and storage",
         "",
-        "| bake | vertices | ms a rotation | bytes a vertex |",
-        "|---|---:|---:|---:|",
+        "Goal: at most 5 ms of CPU a rotation for 10k vertices (the last column scales the measured time by",
+        "10,000 over the vertex count). HAAR turns and bins the map anew each rotation (the resampling is",
+        "most of its time).",
+        "",
+        "| bake | vertices | ms a rotation | per 10k vertices | bytes a vertex |",
+        "|---|---:|---:|---:|---:|",
     ]
     for label, kwargs in (
         ("SH Auto", {"basis": "SH"}),
@@ -95,7 +113,7 @@ def relight_costs(monkey) -> list[str]:
         per = (time.perf_counter() - start) / count
         lines.append(
             f"| {label} ({entry['mode'].lower()}) | {entry['vertices']:,} | {1e3 * per:.1f} |"
-            f" {entry['bytes'] / entry['vertices']:.0f} |"
+            f" {1e7 * per / entry['vertices']:.1f} | {entry['bytes'] / entry['vertices']:.0f} |"
         )
     return lines
 
@@ -106,14 +124,29 @@ def sampling_choices(monkey) -> list[str]:
     }
     lines = [
         "",
-        "## Sampling and relighting choices against Cycles DIRECT (512 samples, its noise about 1.5%)",
+        "## Sampling and relighting choices against Cycles DIRECT (512 samples, its noise about 1.2%)",
         "",
-        "| shadowed bake | bake, s | error at rotation 0 | at rotation 1 |",
-        "|---|---:|---:|---:|",
+        "| shadowed bake | bake, s | rays | error at rotation 0 | at rotation 1 |",
+        "|---|---:|---:|---:|---:|",
     ]
     variants = (
         ("SH, lmax 10, 1024 rays", {"mode": "SHADOWED", "lmax": 10, "samples": 1024}),
-        ("all-frequency, rays through texel centres (default)", {"mode": "ALL_FREQUENCY", "lmax": 6}),
+        (
+            "all-frequency, fine rays where the lights turn, the rest from 6 x 8 x 8 (default)",
+            {"mode": "ALL_FREQUENCY", "lmax": 6},
+        ),
+        (
+            "all-frequency, every texel traced",
+            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"grid_rays": "ALL"}},
+        ),
+        (
+            "all-frequency, the rest from 6 x 4 x 4",
+            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_size": 4}},
+        ),
+        (
+            "all-frequency, the rest from 6 x 16 x 16",
+            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_size": 16}},
+        ),
         ("all-frequency, jittered rays", {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"jitter": 1.0}}),
         (
             "all-frequency, 4 rays per texel",
@@ -124,6 +157,7 @@ def sampling_choices(monkey) -> list[str]:
             {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"cube_size": 64}},
         ),
         ("all-frequency, residual lmax 4", {"mode": "ALL_FREQUENCY", "lmax": 4}),
+        ("all-frequency, lmax automatic", {"mode": "ALL_FREQUENCY"}),
         (
             "all-frequency, HAAR 200 terms",
             {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR"}},
@@ -132,13 +166,19 @@ def sampling_choices(monkey) -> list[str]:
             "all-frequency, HAAR 1000 terms",
             {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR", "haar_terms": 1000}},
         ),
+        (
+            "all-frequency, HAAR terms for the 2% target",
+            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR", "haar_terms": "AUTO"}},
+        ),
     )
     for label, kwargs in variants:
         start = time.perf_counter()
-        api.bake([monkey], **kwargs)
+        rays = api.bake([monkey], **kwargs)["rays"]
         seconds = time.perf_counter() - start
         errors = [rmse(api.relight(monkey, rotation=r).astype(np.float64), ref) for r, ref in refs.items()]
-        lines.append(f"| {label} | {seconds:.1f} | {100 * errors[0]:.2f}% | {100 * errors[1]:.2f}% |")
+        lines.append(
+            f"| {label} | {seconds:.2f} | {rays / 1e6:.2f} M | {100 * errors[0]:.2f}% | {100 * errors[1]:.2f}% |"
+        )
         print(
             f"allfreq: {label}: {seconds:.1f} s, {100 * errors[0]:.2f}% / {100 * errors[1]:.2f}%", flush=True
         )

@@ -1,18 +1,21 @@
 """All-frequency against SH through full turns of the HDRI, against committed Cycles bakes.
 
 Scene: ``tools/scenes.py:suzanne_on_plane`` (Suzanne, 7,958 vertices, on the ground plane, grey
-0.8). References: Cycles DIFFUSE {COLOR, DIRECT, INDIRECT} vertex bakes at 256 samples of
+0.8). References: Cycles DIFFUSE {COLOR, DIRECT, INDIRECT} vertex bakes of
 ``tests/data/cycles/sweep/`` (``tools/cycles_references.py --sweep``): 16 rotations of the sun
-maps (city, sunrise, interior, night), 8 of the smooth ones (forest, courtyard, studio).
+maps (city, sunrise, interior, night) at 512 samples, 8 of the smooth ones (forest, courtyard,
+studio) at 256; each file records its sample count.
 
 For each map, Suzanne is baked once per setting with the World at rotation 0 and relit at every
 reference rotation (``api.relight(rotation=)``, the Mapping node's sense):
 
 - SH Auto: ``api.bake(basis='SH')`` (Auto as before the all-frequency method);
 - Auto: ``api.bake()`` (the default: all-frequency where the lighting has a peak);
-- all-frequency forced (``basis='CUBE'``), relit SPLIT and HAAR (``options={'relight': ...}``).
+- all-frequency forced (``basis='CUBE'``), relit SPLIT and HAAR (``options={'relight': ...}``,
+  200 terms and 'AUTO' terms for the error target).
 
-Error: relative RMSE per vertex against Cycles (whose own noise at 256 samples is about 2%).
+Error: relative RMSE per vertex against Cycles (Cycles' own noise: 256 samples differ from 1024
+by 1.8 to 2.0% on this scene, so about 1.7% at 256 and 1.2% at 512 by ``n^-1/2``).
 Writes ``benchmarks/results/rotation_sweep.md`` and ``rotation_sweep.png``.
 Command: ``./dev bench rotation_sweep``.
 """
@@ -46,7 +49,15 @@ SETTINGS = {
     "Auto": {},
     "all-frequency (SPLIT)": {"basis": "CUBE"},
     "all-frequency (HAAR)": {"basis": "CUBE", "options": {"relight": "HAAR"}},
+    "all-frequency (HAAR, terms for the target)": {
+        "basis": "CUBE",
+        "options": {"relight": "HAAR", "haar_terms": "AUTO"},
+    },
 }
+#: The issue's goals: all-frequency Auto's worst error on the sun maps, and no worse than SH on
+#: the smooth maps (within Cycles' noise, 0.2 points).
+SUN_GOAL = 0.035
+SMOOTH_SLACK = 0.002
 
 
 def references(name: str) -> list[tuple[float, np.ndarray]]:
@@ -55,6 +66,11 @@ def references(name: str) -> list[tuple[float, np.ndarray]]:
         data = np.load(path)
         rows.append((float(data["rotation"]), data["full"].astype(np.float64)))
     return rows[::4] if QUICK else rows
+
+
+def reference_samples(name: str) -> int:
+    paths = sorted(glob.glob(os.path.join(REFS, f"{name}_*of*.npz")))
+    return int(np.load(paths[0])["samples"]) if paths else 0
 
 
 def relative_rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
@@ -128,19 +144,35 @@ def write_report(all_results: dict, path: str) -> None:
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Blender {bpy.app.version_string}."
         " Command: `./dev bench rotation_sweep`.",
         "Suzanne (7,958 vertices) on the ground plane, grey 0.8. Error: relative RMSE per vertex against Cycles"
-        " DIFFUSE {COLOR, DIRECT, INDIRECT} at 256 samples (`tests/data/cycles/sweep/`; Cycles' own noise there"
-        " is about 2%), at every rotation of the sweep (16 for the sun maps, 8 for the smooth ones).",
+        " DIFFUSE {COLOR, DIRECT, INDIRECT} (`tests/data/cycles/sweep/`, the samples per map below; Cycles' own"
+        " noise: about 1.7% at 256 samples, 1.2% at 512, from 256 against 1024 differing by 1.8 to 2.0%), at every rotation of the sweep (16 for the sun"
+        " maps, 8 for the smooth ones). Bake and relight times are of one run on a shared machine.",
         "",
-        "| HDRI | setting | baked as | lmax | bake, s | relight, ms | bytes a vertex | worst | median |",
+        "| HDRI (Cycles samples) | setting | baked as | lmax | bake, s | relight, ms | bytes a vertex | worst | median |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, results in all_results.items():
         for label, row in results.items():
             errors = np.array(row["errors"])
             lines.append(
-                f"| {name} | {label} | {row['mode'].lower()} | {row['lmax']} | {row['bake_s']:.2f} |"
-                f" {1000 * row['relight_s']:.1f} | {row['bytes_per_vertex']:.0f} | {100 * errors.max():.1f}% |"
-                f" {100 * float(np.median(errors)):.1f}% |"
+                f"| {name} ({reference_samples(name)}) | {label} | {row['mode'].lower()} | {row['lmax']} |"
+                f" {row['bake_s']:.2f} | {1000 * row['relight_s']:.1f} | {row['bytes_per_vertex']:.0f} |"
+                f" {100 * errors.max():.2f}% | {100 * float(np.median(errors)):.2f}% |"
+            )
+    lines += ["", "Against the goals (all-frequency Auto, 'Auto' above, against SH Auto):", ""]
+    for name, results in all_results.items():
+        auto_worst, sh_worst = max(results["Auto"]["errors"]), max(results["SH Auto"]["errors"])
+        if name in SUN_MAPS:
+            verdict = "met" if auto_worst <= SUN_GOAL else "missed"
+            lines.append(
+                f"- {name}: worst {100 * auto_worst:.2f}% against SH's {100 * sh_worst:.2f}%; goal at most"
+                f" {100 * SUN_GOAL:.1f}%: {verdict}"
+            )
+        else:
+            verdict = "met" if auto_worst <= sh_worst + SMOOTH_SLACK else "missed"
+            lines.append(
+                f"- {name}: worst {100 * auto_worst:.2f}% against SH's {100 * sh_worst:.2f}%; goal no worse"
+                f" than SH (within {100 * SMOOTH_SLACK:.1f} points): {verdict}"
             )
     lines += ["", "Why Auto chose as it did (the lighting reason of each map):", ""]
     for name, results in all_results.items():

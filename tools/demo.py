@@ -163,7 +163,8 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--hdri",
         nargs="+",
-        help="EXR or HDR environments, one strip each (default: forest.exr and city.exr from the bpy wheel)",
+        help="EXR or HDR environments, one strip each: files, or the names of the HDRIs inside the bpy wheel"
+        " (city.exr, forest, ...; default: forest.exr and city.exr)",
     )
     parser.add_argument("--blend", help="a .blend whose mesh objects replace Suzanne and the ball")
     parser.add_argument(
@@ -177,11 +178,18 @@ def main(argv=None) -> int:
     blender_session.prepare_environment()
     import bpy
 
-    hdris = args.hdri or [bundled.bundled_hdris().get(name) for name in ("forest", "city")]
-    for hdri in hdris:
+    shipped = bundled.bundled_hdris()
+    hdris = []
+    for name in args.hdri or ["forest", "city"]:
+        bare = not os.path.dirname(name) and not os.path.isfile(name)  # 'city.exr': the wheel's
+        hdri = shipped.get(os.path.splitext(name)[0]) if bare else name
         if not hdri or not os.path.isfile(hdri):
-            print(f"demo: no such HDRI: {hdri}", file=sys.stderr)
+            print(
+                f"demo: no such HDRI: {name} (a file, or one of {', '.join(sorted(shipped))})",
+                file=sys.stderr,
+            )
             return 2
+        hdris.append(hdri)
     say(f"Blender {bpy.app.version_string}, installing {os.path.relpath(args.zip, ROOT)}")
     module = blender_session.install_zip(args.zip)
     addon = {
