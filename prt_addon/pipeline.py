@@ -175,6 +175,9 @@ def _fixed_lmax(request: Request) -> tuple[int | None, list]:
         return int(request.lmax), [Reason("user")]
     if request.needs_choice:
         return None, []
+    top = getattr(methods.get(request.method), "max_lmax", None)
+    if top is not None:  # the grid's residual: its highest order (measured best; the storage is fixed)
+        return int(top), [Reason("lmax_residual", {"lmax": int(top), "top": int(top)})]
     if request.environment is None:
         return 4, [Reason("lmax_no_environment", {"lmax": 4})]
     basis = bases.get("SH")

@@ -263,21 +263,35 @@ def keep_terms(coefficients, k: int) -> np.ndarray:
 
 
 def terms_for_error(coefficients, error: float) -> int:
-    """The fewest terms :func:`keep_terms` keeps for the map's relative L2 error over the grid's
-    texels (``||L - L_k|| / ||L||``, Parseval: the Haar basis is orthonormal) to be at most
-    ``error``; 0 for a black map."""
+    """The fewest terms :func:`keep_terms` keeps for the map's light to be off by at most
+    ``error``: ``sum_t |L_t - L_k,t| dOmega_t <= error * sum_t |L_t| dOmega_t`` (a bound on any
+    vertex's relit error relative to the whole map's light, visibility times cosine being at most
+    1; per channel, the largest). Found by bisection, so ``k`` meets it and ``k - 1`` does not;
+    0 for a black map. An error in radiance squared would let a sun's few terms pass while the
+    sky, most of the light a surface gets, is dropped."""
     c = np.asarray(coefficients, dtype=np.float64)
     n = c.shape[1]
-    flat = c.reshape(6 * n * n, -1)
-    power = (flat**2).sum(axis=1)
-    total = float(power.sum())
-    if total <= 0.0:
+    solid = texel_solid_angles(n)[..., None]
+    texels = haar_inverse(c)
+    total = (np.abs(texels) * solid).sum(axis=(0, 1, 2))
+    if not (total > 0.0).any():
         return 0
-    weight = np.sqrt(power) * np.sqrt(np.broadcast_to(haar_support(n), (6, n, n)).ravel())
-    order = np.argsort(-weight, kind="stable")
-    left = total - np.cumsum(power[order])  # what is dropped after keeping 1, 2, ... terms
-    allowed = max(0.0, float(error)) ** 2 * total
-    return int(min(len(order), np.searchsorted(-left, -allowed, side="left") + 1))
+    allowed = max(0.0, float(error)) * total
+
+    def meets(k: int) -> bool:
+        off = (np.abs(haar_inverse(keep_terms(c, k)) - texels) * solid).sum(axis=(0, 1, 2))
+        return bool((off <= allowed + 1e-12 * total).all())
+
+    lo, hi = 0, 6 * n * n  # lo fails (no terms: all of it off), hi meets (nothing off)
+    if meets(lo):
+        return 0
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if meets(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 @dataclasses.dataclass(frozen=True)

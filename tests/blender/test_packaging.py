@@ -177,3 +177,11 @@ def test_demo_rejects_a_bad_hdri(built_zips, tmp_path):
     bad.write_bytes(b"not an image")
     proc = run_demo(built_zips, "--out", tmp_path, "--hdri", bad, timeout=300)
     assert proc.returncode == 2 and "bad.exr" in proc.stderr
+
+
+def test_demo_names_a_missing_hdri_and_the_wheels_it_knows(built_zips, tmp_path):
+    """A bare name that is not a file is looked up among the wheel's HDRIs (`--hdri city.exr`);
+    an unknown one stops the demo naming it and those it knows, before anything is baked."""
+    proc = run_demo(built_zips, "--out", tmp_path, "--hdri", "nowhere.exr", timeout=300)
+    assert proc.returncode == 2 and "nowhere.exr" in proc.stderr and "city" in proc.stderr
+    assert not list(tmp_path.iterdir())

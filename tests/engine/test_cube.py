@@ -104,8 +104,9 @@ def test_keeping_every_term_reproduces_the_grid_and_fewer_terms_are_ordered_by_a
 
 @pytest.mark.parametrize("error", [0.3, 0.1, 0.02, 0.005])
 def test_terms_for_an_error_are_the_fewest_that_meet_it(error):
-    """Against the reconstruction itself: the chosen K meets the error over the texels, K - 1
-    does not; a sun over a sky needs far fewer terms than noise for the same error."""
+    """Against the reconstruction itself: the chosen K meets the error in the light (radiance
+    times solid angle), K - 1 does not; a sun over a sky keeps the sky too, so it needs more than
+    the sun's own terms, and far fewer than noise."""
     rng = np.random.default_rng(2)
     noise = rng.uniform(size=(6, 16, 16, 3))
     sun = np.full((6, 16, 16, 3), 0.3)
@@ -118,14 +119,16 @@ def test_terms_for_an_error_are_the_fewest_that_meet_it(error):
 
         def relative(terms, texels=texels, coefficients=coefficients):
             rebuilt = cube.haar_inverse(cube.keep_terms(coefficients, terms))
-            return np.linalg.norm(rebuilt - texels) / np.linalg.norm(texels)
+            solid = cube.texel_solid_angles(16)[..., None]
+            off = (np.abs(rebuilt - texels) * solid).sum(axis=(0, 1, 2))
+            return float((off / (np.abs(texels) * solid).sum(axis=(0, 1, 2))).max())
 
         assert relative(k) <= error * (1 + 1e-9)
         assert k == 0 or relative(k - 1) > error
         assert cube.CubeLighting(texels).approximated(error=error).texels == pytest.approx(
             cube.haar_inverse(cube.keep_terms(coefficients, k))
         )
-    assert counts["sun"] < counts["noise"] / 10
+    assert counts["sun"] < counts["noise"] / 4
     assert cube.terms_for_error(cube.haar_forward(np.zeros((6, 4, 4, 3))), error) == 0
 
 
