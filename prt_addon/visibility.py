@@ -120,6 +120,27 @@ def _ray_plan(n: int, offsets, fine, coarse: int) -> tuple[np.ndarray, np.ndarra
     return directions, source
 
 
+#: The finest grid the SH quadrature of the residual runs on: a finer grid's bits are averaged
+#: over each of its texels (fractional visibility), at a quarter of the cost at 64.
+QUADRATURE_SIZE = 32
+
+
+def slot_layout(n: int, fine, coarse: int) -> tuple[np.ndarray, int, np.ndarray]:
+    """Where each texel's bit is stored in the compact layout of a bake with ``fine`` texels:
+    first the fine texels in ascending order, then every texel of the ``coarse`` grid.
+
+    Returns ``fine_ids`` (ascending flat texel indices), ``count`` (bits a vertex) and
+    ``slot_of`` ``(6 n^2,)`` int64: the stored bit a lookup of each texel reads (its own, or its
+    coarse texel's)."""
+    fine = np.asarray(fine, dtype=bool).reshape(6 * n * n)
+    fine_ids = np.flatnonzero(fine)
+    step = n // coarse
+    f, i, j = np.unravel_index(np.arange(6 * n * n), (6, n, n))
+    slot_of = len(fine_ids) + (f * coarse + i // step) * coarse + j // step
+    slot_of[fine_ids] = np.arange(len(fine_ids))
+    return fine_ids, len(fine_ids) + 6 * coarse * coarse, slot_of
+
+
 def _check_grid(n: int, rays_per_texel, jitter, fine, coarse) -> int | None:
     """ValueError naming a bad argument of :func:`cube_visibility`; the coarse face size."""
     if rays_per_texel not in _STRATA:
@@ -149,6 +170,7 @@ def cube_visibility(
     jitter: float = 0.0,
     fine=None,
     coarse: int | None = None,
+    compact: bool = False,
     offset: float | None = None,
     seed: int = 0,
     progress=None,
@@ -177,67 +199,36 @@ def cube_visibility(
         only where sharp light falls. None (the default) traces every texel. Needs ``jitter`` 0.
     coarse : int, optional
         Face size of the coarse grid (a power of two below ``n``; default ``n // 4``).
+    compact : bool
+        With ``fine``: store only the fine texels' bits and the coarse grid's
+        (:func:`slot_layout`) instead of every texel of the grid.
     offset, seed, progress, chunk, threads
         As :func:`prt_addon.transfer.transfer_vectors` (progress counts vertices).
 
     Returns
     -------
-    words : (V, words_per_vertex(n)) ndarray of uint32
+    words : (V, W) ndarray of uint32
+        ``W = words_per_vertex(n)``, or for ``compact`` ``ceil(count / 32)`` (:func:`slot_layout`).
     transfer : (V, (lmax + 1) ** 2) ndarray of float32
-        ``sum_t bit(t) max(0, n . c_t) dOmega_t Y(c_t)`` over texel centres ``c_t``.
+        ``sum_t bit(t) max(0, n . c_t) dOmega_t Y(c_t)`` over texel centres ``c_t`` of the grid at
+        ``min(n, QUADRATURE_SIZE)`` (a finer grid's bits averaged over each texel).
     rays : int
         Rays cast.
     """
     p, nrm, valid, offset = clean_inputs(points, normals, offset)
     n = int(n)
     coarse = _check_grid(n, rays_per_texel, jitter, fine, coarse)
-    texels = 6 * n * n
-    centres = cube.face_directions(n).reshape(-1, 3)
-    weights = cube.texel_solid_angles(n).ravel()
-    basis = sh.evaluate_basis(centres, lmax) * weights[:, None]  # (T, k): dOmega_t Y(c_t)
-    words = np.zeros((len(p), words_per_vertex(n)), dtype=np.uint32)
+    grid = _Grid(n, lmax, _STRATA[rays_per_texel], jitter, fine, coarse, compact)
+    words = np.zeros((len(p), grid.width), dtype=np.uint32)
     transfer = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=np.float64)
-    offsets = _STRATA[rays_per_texel]
     members = np.nonzero(valid)[0]
     tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
 
-    shared, source = _ray_plan(n, offsets, fine, coarse) if not jitter else (None, None)
-    borrowed = None if fine is None else ~np.asarray(fine, dtype=bool).reshape(texels)
-    basis32 = basis.astype(np.float32)
-    centres32 = centres.astype(np.float32)
-
     def run(idx):
-        if shared is None:  # per-vertex jitter: directions of their own
-            count = len(offsets) * texels
-            rng = np.random.default_rng([seed, int(idx[0])])  # the same bits for any thread count
-            dirs = _ray_directions(n, offsets, jitter, rng, len(idx)).reshape(len(idx), count, 3)
-            up = np.einsum("btk,bk->bt", dirs, nrm[idx]) > 0.0
-            flat = np.flatnonzero(up)
-            ray_dirs = dirs.reshape(-1, 3)[flat].astype(np.float32)
-        else:  # the same directions for every vertex: only the horizon differs
-            count = len(shared)
-            up = (nrm[idx].astype(np.float32) @ shared.T) > 0.0
-            flat = np.flatnonzero(up)
-            ray_dirs = shared[flat % count]
-        starts = (p[idx] + offset * nrm[idx]).astype(np.float32)
-        origins = np.repeat(starts, up.sum(axis=1), axis=0)
-        hit = np.asarray(occluded(origins, ray_dirs), dtype=bool)
-        seen = np.zeros(up.size, dtype=np.int8)
-        seen[flat[~hit]] = 1
-        seen = seen.reshape(len(idx), count)
-        if shared is None:
-            votes = seen.reshape(len(idx), len(offsets), texels).sum(axis=1, dtype=np.int32)
-        elif len(offsets) == 1:
-            votes = np.take(seen, source[:, 0], axis=1)  # (V, T): each texel's one ray
-        else:
-            votes = seen[:, source].sum(axis=2, dtype=np.int32)  # (V, T)
-        cosine = np.maximum(nrm[idx].astype(np.float32) @ centres32.T, 0.0)
-        bits = np.ascontiguousarray(2 * votes >= len(offsets))  # majority, ties visible
-        if borrowed is not None:  # a coarse texel's bit, but never below this texel's horizon
-            bits &= ~borrowed | (cosine > 0.0)
-        words[idx] = pack_bits(bits)
-        transfer[idx] = (bits * cosine) @ basis32
-        return len(idx), len(flat)
+        rng = np.random.default_rng([seed, int(idx[0])])  # the same bits for any thread count
+        seen, cast = grid.trace(p[idx] + offset * nrm[idx], nrm[idx], occluded, rng)
+        words[idx], transfer[idx] = grid.bits_and_transfer(nrm[idx], seen)
+        return len(idx), cast
 
     done, rays = [0], [0]
 
@@ -248,3 +239,75 @@ def cube_visibility(
 
     run_batches(run, tasks, threads, batch_done)
     return words, transfer.astype(np.float32), rays[0]
+
+
+class _Grid:
+    """The rays of :func:`cube_visibility` and what their results become, for a chunk of vertices."""
+
+    def __init__(self, n, lmax, offsets, jitter, fine, coarse, compact):
+        self.n, self.offsets, self.jitter, self.coarse = n, offsets, float(jitter), coarse
+        self.texels = 6 * n * n
+        self.q = min(n, QUADRATURE_SIZE)
+        quad_centres = cube.face_directions(self.q).reshape(-1, 3)
+        weights = cube.texel_solid_angles(self.q).ravel()
+        self.basis32 = (sh.evaluate_basis(quad_centres, lmax) * weights[:, None]).astype(np.float32)
+        self.quad32 = quad_centres.astype(np.float32)
+        self.centres32 = cube.face_directions(n).reshape(-1, 3).astype(np.float32)
+        self.layout = slot_layout(n, fine, coarse) if (compact and fine is not None) else None
+        self.width = math.ceil(self.layout[1] / 32) if self.layout is not None else words_per_vertex(n)
+        self.shared, self.source = _ray_plan(n, offsets, fine, coarse) if not jitter else (None, None)
+        self.borrowed = None if fine is None else ~np.asarray(fine, dtype=bool).reshape(self.texels)
+        if self.layout is not None:  # the coarse texels some texel borrows from, in the plan's order
+            f, i, j = np.unravel_index(np.flatnonzero(self.borrowed), (6, n, n))
+            step = n // coarse
+            self.parents = np.unique((f * coarse + i // step) * coarse + j // step)
+
+    def trace(self, starts, normals, occluded, rng) -> tuple[np.ndarray, int]:
+        """``(V, R)`` int8: 1 where ray ``r`` of the vertex reaches the sky; and the rays cast."""
+        if self.shared is None:  # per-vertex jitter: directions of their own
+            count = len(self.offsets) * self.texels
+            dirs = _ray_directions(self.n, self.offsets, self.jitter, rng, len(starts))
+            dirs = dirs.reshape(len(starts), count, 3)
+            up = np.einsum("btk,bk->bt", dirs, normals) > 0.0
+            flat = np.flatnonzero(up)
+            ray_dirs = dirs.reshape(-1, 3)[flat].astype(np.float32)
+        else:  # the same directions for every vertex: only the horizon differs
+            count = len(self.shared)
+            up = (normals.astype(np.float32) @ self.shared.T) > 0.0
+            flat = np.flatnonzero(up)
+            ray_dirs = self.shared[flat % count]
+        origins = np.repeat(starts.astype(np.float32), up.sum(axis=1), axis=0)
+        hit = np.asarray(occluded(origins, ray_dirs), dtype=bool)
+        seen = np.zeros(up.size, dtype=np.int8)
+        seen[flat[~hit]] = 1
+        return seen.reshape(len(starts), count), len(flat)
+
+    def bits_and_transfer(self, normals, seen) -> tuple[np.ndarray, np.ndarray]:
+        """The stored words and the SH quadrature of a chunk's ray results."""
+        v, strata = len(seen), len(self.offsets)
+        if self.shared is None:
+            votes = seen.reshape(v, strata, self.texels).sum(axis=1, dtype=np.int32)
+        elif strata == 1:
+            votes = np.take(seen, self.source[:, 0], axis=1)  # (V, T): each texel's one ray
+        else:
+            votes = seen[:, self.source].sum(axis=2, dtype=np.int32)  # (V, T)
+        normal32 = normals.astype(np.float32)
+        bits = np.ascontiguousarray(2 * votes >= strata)  # majority, ties visible
+        if self.borrowed is not None:  # a coarse texel's bit, but never below this texel's horizon
+            bits &= ~self.borrowed | (normal32 @ self.centres32.T > 0.0)
+        n, q = self.n, self.q
+        cover = bits if q == n else bits.reshape(v, 6, q, n // q, q, n // q).mean(axis=(3, 5))
+        cosine = np.maximum(normal32 @ self.quad32.T, 0.0)
+        return self._stored(bits, seen), (cover.reshape(v, -1) * cosine) @ self.basis32
+
+    def _stored(self, bits, seen) -> np.ndarray:
+        if self.layout is None:
+            return pack_bits(bits)
+        fine_ids, count, _ = self.layout
+        strata = len(self.offsets)
+        stored = np.zeros((len(bits), count), dtype=bool)
+        stored[:, : len(fine_ids)] = bits[:, fine_ids]  # the fine texels' own rays
+        if len(self.parents):  # each coarse texel's rays' majority
+            rays_of = seen[:, strata * len(fine_ids) :].reshape(len(bits), strata, len(self.parents))
+            stored[:, len(fine_ids) + self.parents] = 2 * rays_of.sum(axis=1) >= strata
+        return pack_bits(stored)

@@ -1,9 +1,12 @@
 """All-frequency transfer as attribute blocks: visibility bits on the cube grid plus SH vectors.
 
-Layout (schema version 1):
+Layout (schema version 2):
 
 - ``prt_V0``, ``prt_V1``, ...: ``FLOAT4X4`` attributes holding the visibility words as raw 32-bit
-  patterns (16 words each; ``6 * 32 * 32`` bits are 192 words, 12 attributes). The bits are
+  patterns (16 words each). The whole grid (``6 * 32 * 32`` bits are 192 words, 12 attributes),
+  or in the compact layout (``options['layout']`` 'COMPACT') the bits of the texels the bright
+  lights reach followed by the coarse grid's (:func:`prt_addon.visibility.slot_layout`; about 120
+  bytes under a single sun at 6 x 64 x 64), whatever the words' count in the meta. The bits are
   stored bit for bit (Blender keeps attribute memory as written, through undo, save and load:
   tested), never as float values;
 - ``prt_S0``, ...: ``FLOAT4X4`` attributes of the SH coefficients as IEEE half floats, two to a
@@ -32,7 +35,10 @@ from . import Block, Encoded, check_blocks, register
 __all__ = ["NAME", "VERSION", "AFValues", "encode", "decode", "bit_texels", "texels"]
 
 NAME = "cube_bits"
-VERSION = 1
+#: 2: the compact layout (``options['layout']`` 'COMPACT': only the bits of the texels the bright
+#: lights reach, then the coarse grid's; :func:`prt_addon.visibility.slot_layout`); 1 stored the
+#: whole grid, which version 2 reads as before.
+VERSION = 2
 FLOATS = 16
 
 

@@ -36,6 +36,7 @@ Conventions: world space, Z up, linear RGB radiance; rotations in the Mapping no
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
@@ -58,7 +59,7 @@ MAX_LIGHTS = 32
 #: Relighting options and their defaults (``api.bake(options=...)``).
 OPTIONS = {
     "relight": "SPLIT",  # 'SPLIT' or 'HAAR'
-    "cube_size": cube.DEFAULT_SIZE,  # 32, or 64 (four times the rays and storage)
+    "cube_size": "AUTO",  # 'AUTO': 64 where only the lights' band is stored, else 32; or 16 to 128
     "rays_per_texel": 1,  # 1, or 4 in 2 x 2 strata
     "jitter": 0.0,  # 0: through the texel (stratum) centres (measured better); 1: uniformly jittered
     "lights": 32,  # SPLIT: bright lights at most (MAX_LIGHTS)
@@ -70,7 +71,16 @@ OPTIONS = {
 GRID_RAYS = ("LIGHTS", "ALL")
 #: What a bake adds to the options it stores: the heights of the lights traced finely, the
 #: error target 'AUTO' Haar terms are chosen for.
-BAKED = ("light_heights", "haar_target")
+BAKED = ("light_heights", "haar_target", "bounce_lmax", "layout")
+#: Bits a vertex the compact layout may take: 768 bytes, so that with the SH part (lmax 6 and
+#: bounces, 256 bytes) a vertex stays within 1 KB. 'AUTO' takes the finest grid that fits.
+BIT_BUDGET = 6144
+#: The grid sizes 'AUTO' tries for the compact layout, finest first. Measured under sunrise
+#: (benchmarks/allfreq.py): 64 halves the direct error of 32 where a low sun's shadows cross the
+#: face; 128 adds nothing over 64.
+COMPACT_SIZES = (64, 32, 16)
+#: The order the lights' SH is projected to (at least any bounce order a bake stores).
+LIGHTS_SH_LMAX = 10
 RELIGHT_MODES = ("SPLIT", "HAAR")
 
 
@@ -81,15 +91,16 @@ def check_options(options: dict | None) -> dict:
     merged.update({key: options[key] for key in BAKED if key in (options or {})})
     if merged["relight"] not in RELIGHT_MODES:
         raise ValueError(f"relight must be one of {', '.join(RELIGHT_MODES)}, got {merged['relight']!r}")
-    if merged["cube_size"] not in (16, 32, 64):
-        raise ValueError(f"cube_size must be 16, 32 or 64, got {merged['cube_size']!r}")
+    if merged["cube_size"] not in ("AUTO", 16, 32, 64, 128):
+        raise ValueError(f"cube_size must be 'AUTO', 16, 32, 64 or 128, got {merged['cube_size']!r}")
     if merged["filter"] not in ("BILINEAR", "NEAREST"):
         raise ValueError(f"filter must be 'BILINEAR' or 'NEAREST', got {merged['filter']!r}")
     if merged["grid_rays"] not in GRID_RAYS:
         raise ValueError(f"grid_rays must be one of {', '.join(GRID_RAYS)}, got {merged['grid_rays']!r}")
-    if merged["coarse_size"] not in (4, 8, 16) or merged["coarse_size"] >= merged["cube_size"]:
+    smallest = 32 if merged["cube_size"] == "AUTO" else merged["cube_size"]
+    if merged["coarse_size"] not in (4, 8, 16) or merged["coarse_size"] >= smallest:
         raise ValueError(
-            f"coarse_size must be 4, 8 or 16 and below cube_size {merged['cube_size']}, got {merged['coarse_size']!r}"
+            f"coarse_size must be 4, 8 or 16 and below cube_size {smallest}, got {merged['coarse_size']!r}"
         )
     if merged["rays_per_texel"] not in (1, 4):
         raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
@@ -115,7 +126,7 @@ class AFLighting:
     residual: bases.sh.SHLighting
     image: np.ndarray
     scale: float = 1.0
-    #: The lights in SH at ``BOUNCE_LMAX``, unturned (their bounced light; turned with the rest).
+    #: The lights in SH at ``LIGHTS_SH_LMAX``, unturned (their bounced light; turned with the rest).
     lights_sh: bases.sh.SHLighting | None = None
 
     def sh_pair(self, rotation: float, lmax: int, bounce_lmax: int) -> tuple[np.ndarray, np.ndarray]:
@@ -193,6 +204,57 @@ def _haar_grid(image, n: int, rotation: float, options: dict) -> cube.CubeLighti
     return grid.approximated(int(terms))
 
 
+@dataclasses.dataclass(frozen=True)
+class GridPlan:
+    """What a bake traces and stores: the grid size, and for the compact layout the texels with
+    rays (and stored bits) of their own and the heights of the lights that chose them."""
+
+    size: int
+    fine: np.ndarray | None = None
+    heights: tuple = ()
+
+
+def grid_plan(options: dict, environment) -> GridPlan:
+    """The grid of a bake with these (checked) options under ``environment``: compact (the bright
+    lights' band at the finest size within :data:`BIT_BUDGET`, the rest from the coarse grid)
+    under SPLIT with ``grid_rays`` 'LIGHTS', rays through texel centres and a known environment;
+    otherwise every texel of a 32 grid (or the size asked for)."""
+    asked = options["cube_size"]
+    compact = (
+        options["grid_rays"] == "LIGHTS"
+        and options["relight"] == "SPLIT"
+        and not float(options["jitter"])
+        and environment is not None
+    )
+    if not compact:
+        return GridPlan(cube.DEFAULT_SIZE if asked == "AUTO" else int(asked))
+    coarse = int(options["coarse_size"])
+    sizes = [n for n in COMPACT_SIZES if n > coarse] if asked == "AUTO" else [int(asked)]
+    for n in sizes:
+        lights, _ = cube.bright_lights(environment, int(options["lights"]), n=n)
+        heights = tuple(round(float(z), 6) for z in lights.directions[:, 2])
+        fine = lit_texels(heights, n)
+        if int(fine.sum()) + 6 * coarse * coarse <= BIT_BUDGET or n == sizes[-1]:
+            return GridPlan(n, fine, heights)
+    raise AssertionError("unreachable")
+
+
+@functools.lru_cache(maxsize=16)
+def _slots_cached(n: int, coarse: int, heights: tuple) -> np.ndarray:
+    slots = visibility.slot_layout(n, lit_texels(heights, n), coarse)[2]
+    slots.setflags(write=False)
+    return slots
+
+
+def stored_slots(options: dict) -> np.ndarray | None:
+    """``(6 n^2,)`` the stored bit each texel's lookup reads in a compact bake (None: the whole
+    grid is stored, texel ``t`` in bit ``t``)."""
+    if options.get("layout") != "COMPACT":
+        return None
+    heights = tuple(float(z) for z in options.get("light_heights", ()))
+    return _slots_cached(int(options["cube_size"]), int(options["coarse_size"]), heights)
+
+
 def _lights_sh(directions: np.ndarray, energy: np.ndarray, lmax: int) -> np.ndarray:
     """SH coefficients ``((lmax+1)^2, 3)`` of point lights (``sum_m E_m Y(d_m)``)."""
     if len(directions) == 0:
@@ -237,25 +299,14 @@ class AllFrequency(TransferMethod):
     def work(self, scene, names, settings) -> int:
         return scene.count(names)
 
-    def _fine_texels(self, settings, options: dict) -> np.ndarray | None:
-        """Texels to trace at full resolution, or None for all of them: under SPLIT with
-        ``grid_rays`` 'LIGHTS', those the World's bright lights reach in a full turn about Z
-        (:func:`lit_texels`); their heights go in ``options['light_heights']``."""
-        if options["grid_rays"] != "LIGHTS" or options["relight"] != "SPLIT" or float(options["jitter"]):
-            return None
-        if settings.environment is None:
-            return None
-        lights, _ = cube.bright_lights(
-            settings.environment, int(options["lights"]), n=int(options["cube_size"])
-        )
-        heights = [round(float(z), 6) for z in lights.directions[:, 2]]
-        options["light_heights"] = heights
-        return lit_texels(heights, int(options["cube_size"]))
-
     def _visibility(self, scene, names, settings, tracer, progress, options):
         """Bits and residual SH transfer of each object, and the rays cast."""
         out = {}
-        fine = self._fine_texels(settings, options)
+        plan = grid_plan(options, settings.environment)
+        options["cube_size"] = plan.size
+        options["layout"] = "COMPACT" if plan.fine is not None else "GRID"
+        if plan.fine is not None:
+            options["light_heights"] = list(plan.heights)
         if options["relight"] == "HAAR" and options["haar_terms"] == "AUTO":
             options["haar_target"] = float(settings.target)
         offset = transfer.default_offset(scene.points)
@@ -275,8 +326,9 @@ class AllFrequency(TransferMethod):
                 occluded=tracer.occluded,
                 rays_per_texel=int(options["rays_per_texel"]),
                 jitter=float(options["jitter"]),
-                fine=fine,
+                fine=plan.fine,
                 coarse=int(options["coarse_size"]),
+                compact=plan.fine is not None,
                 offset=offset,
                 progress=report,
                 threads=settings.threads,
@@ -308,16 +360,18 @@ class AllFrequency(TransferMethod):
     # -- relighting ------------------------------------------------------------------------
     def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
         options = check_options(options)
-        return (self.basis, min(int(lmax), MAX_LMAX), int(options["cube_size"]), int(options["lights"]))
+        return (self.basis, min(int(lmax), MAX_LMAX), str(options["cube_size"]), int(options["lights"]))
 
     def project(self, image, lmax: int, options: dict | None = None) -> AFLighting:
         options = check_options(options)
-        lights, residual = cube.bright_lights(image, int(options["lights"]), n=int(options["cube_size"]))
+        n = options["cube_size"]
+        n = grid_plan(options, image).size if n == "AUTO" else int(n)  # as a bake under this map
+        lights, residual = cube.bright_lights(image, int(options["lights"]), n=n)
         return AFLighting(
             lights,
             bases.sh.SHLighting(sh.project_equirect(residual, min(int(lmax), MAX_LMAX))),
             image,
-            lights_sh=bases.sh.SHLighting(_lights_sh(lights.directions, lights.energy, BOUNCE_LMAX)),
+            lights_sh=bases.sh.SHLighting(_lights_sh(lights.directions, lights.energy, LIGHTS_SH_LMAX)),
         )
 
     def _direct_split(self, values, lighting: AFLighting, rotation: float, normals) -> np.ndarray:
@@ -325,7 +379,8 @@ class AllFrequency(TransferMethod):
         if len(dirs) == 0:
             return np.zeros((len(values), 3))
         index, weight = _taps(dirs, values.size, values.options.get("filter", OPTIONS["filter"]))
-        flat = index.ravel()
+        slots = stored_slots(values.options)
+        flat = index.ravel() if slots is None else slots[index.ravel()]
         picked = values.words_by_index[flat >> 5]  # (4 M, V): whole rows, no per-vertex gather
         bits = ((picked >> (flat & 31).astype(np.uint32)[:, None]) & np.uint32(1)).astype(np.float32)
         seen = np.einsum("mkv,mk->vm", bits.reshape(len(dirs), 4, -1), weight.astype(np.float32))  # (V, M)
@@ -397,7 +452,7 @@ class AllFrequency(TransferMethod):
     def gpu_lighting(self, lighting: AFLighting, rotation: float, lmax: int, options: dict | None = None):
         options = check_options(options)
         lmax = min(int(lmax), MAX_LMAX)
-        bounce_lmax = min(BOUNCE_LMAX, lmax) if self.interreflects else -1
+        bounce_lmax = int(options.get("bounce_lmax", min(BOUNCE_LMAX, lmax))) if self.interreflects else -1
         rows = []
         if options["relight"] == "HAAR":
             n = int(options["cube_size"])
@@ -416,6 +471,8 @@ class AllFrequency(TransferMethod):
         rows.append([len(dirs), 0.0, 0.0, 0.0])
         if len(dirs):
             index, weight = _taps(dirs, int(options["cube_size"]), options["filter"])
+            slots = stored_slots(options)
+            index = index if slots is None else slots[index]
         else:
             index, weight = np.zeros((0, 4)), np.zeros((0, 4))
         for m in range(MAX_LIGHTS):
@@ -439,8 +496,8 @@ class AllFrequency(TransferMethod):
         size = options.get("cube_size", OPTIONS["cube_size"])
         text = f"{self.label.lower()}, 6x{size}x{size} grid, lmax {record.get('lmax')}"
         heights = options.get("light_heights")
-        if heights is not None:
-            text += f", fine rays for {len(heights)} light" + ("" if len(heights) == 1 else "s")
+        if options.get("layout") == "COMPACT" and heights is not None:
+            text += f" where its {len(heights)} light" + (" turns" if len(heights) == 1 else "s turn")
         return text
 
 
@@ -471,6 +528,8 @@ class AllFrequencyInterreflected(AllFrequency):
             return progress(first + done, total) if progress is not None else False
 
         vis, lmax = self._visibility(scene, names, settings, tracer, grid_part, options)
+        bounce_lmax = BOUNCE_LMAX
+        options["bounce_lmax"] = bounce_lmax
         counter = raytrace.RayCounter(tracer.intersect)
         terms: list = []
         transfer.interreflected_transfer(
@@ -478,7 +537,7 @@ class AllFrequencyInterreflected(AllFrequency):
             scene.normals,
             scene.triangles,
             scene.albedo,
-            lmax,
+            max(lmax, bounce_lmax),
             intersect=counter,
             samples=max(1, int(settings.samples)),
             bounces=settings.bounces,
@@ -500,8 +559,10 @@ class AllFrequencyInterreflected(AllFrequency):
             idx = self.sites(scene, name)
             words, direct, rays = vis[name]
             own = bounced[idx]  # (V, n, C)
-            residual = direct[:, :, None] + own if own.shape[2] == 3 else direct + own[:, :, 0]
-            bounce_lmax = min(BOUNCE_LMAX, lmax)
+            n_res = sh.n_coeffs(lmax)
+            residual = (
+                direct[:, :, None] + own[:, :n_res] if own.shape[2] == 3 else direct + own[:, :n_res, 0]
+            )
             bounce = own[:, : sh.n_coeffs(bounce_lmax)]
             bounce = bounce if bounce.shape[2] == 3 else bounce[:, :, 0]
             values = cube_bits.AFValues(
