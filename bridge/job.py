@@ -181,7 +181,9 @@ class BakeJob:
                     "scene_hash": self.scene.fingerprint,
                     "lmax_reason": [r.to_dict() for r in outcome.plan.lmax_reason],
                     "reasons": to_dicts(reasons),
-                    "options": dict(groups[name].settings.options),
+                    "options": dict(
+                        result.options if result.options is not None else groups[name].settings.options
+                    ),
                 },
             )
             choice = outcome.plan.choices.get(name) if outcome.plan.choices else None

@@ -39,7 +39,16 @@ class PRTMesh:
     @property
     def lighting_key(self) -> tuple:
         """Objects with equal keys share one lighting block per frame."""
-        return (self.method, self.lmax, tuple(sorted(self.options.items())))
+        return (self.method, self.lmax, _hashable(self.options))
+
+
+def _hashable(value):
+    """Options (dicts, lists of numbers) as nested tuples, for a dictionary key."""
+    if isinstance(value, dict):
+        return tuple(sorted((key, _hashable(item)) for key, item in value.items()))
+    if isinstance(value, (list, tuple)):
+        return tuple(_hashable(item) for item in value)
+    return value
 
 
 #: Rows of a 2D texture every GPU Blender supports takes.

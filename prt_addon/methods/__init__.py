@@ -89,6 +89,9 @@ class Transfer:
     rays: int = 0
     seconds: float = 0.0
     bounce_energy: list = dataclasses.field(default_factory=lambda: [1.0])
+    #: The method's options as baked, with what it resolved (an 'AUTO' size, the layout); None:
+    #: the settings' options as they were.
+    options: dict | None = None
 
 
 @dataclasses.dataclass

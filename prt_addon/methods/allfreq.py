@@ -347,7 +347,9 @@ class AllFrequency(TransferMethod):
             words, residual, rays = vis[name]
             values = cube_bits.AFValues(words, residual, None, int(options["cube_size"]), lmax, -1, options)
             share = len(words) / max(1, scene.count(names))
-            out[name] = Transfer(self.name, lmax, values, samples=0, rays=rays, seconds=seconds * share)
+            out[name] = Transfer(
+                self.name, lmax, values, samples=0, rays=rays, seconds=seconds * share, options=options
+            )
         return out
 
     # -- storage ---------------------------------------------------------------------------
@@ -436,7 +438,8 @@ class AllFrequency(TransferMethod):
         if haar:
             defines["AF_HAAR"] = "1"
         bounce = f"_b{values.bounce_lmax}" if values.bounce_lmax >= 0 else ""  # a GLSL identifier
-        variant = f"allfreq_n{values.size}_l{values.lmax}{bounce}_c{values.channels}" + (
+        bit_texels = cube_bits.bit_texels(values.words.shape[1])  # the compact layout's varies by bake
+        variant = f"allfreq_n{values.size}_w{bit_texels}_l{values.lmax}{bounce}_c{values.channels}" + (
             "_haar" if haar else ""
         )
         rows = 1 + n_bounce + (0 if haar else 4 * MAX_LIGHTS + n_res)
@@ -583,6 +586,7 @@ class AllFrequencyInterreflected(AllFrequency):
                 bounces=len(terms) - 1,
                 rays=rays + int(counter.rays * share),
                 seconds=seconds * len(idx) / max(1, first),
+                options=options,
             )
         return out
 

@@ -437,6 +437,29 @@ def test_every_gpu_variant_is_a_glsl_identifier():
     )
 
 
+def test_payloads_with_other_defines_have_other_variants():
+    """Compiled shaders are cached by variant name, so two bakes whose shaders differ (the compact
+    layout's bits a vertex vary with the World's lights) must not share a name."""
+    rng = np.random.default_rng(0)
+    af = methods.get("ALL_FREQUENCY")
+    seen = {}
+    for width, size, lmax in ((4, 64, 4), (13, 64, 4), (30, 64, 4), (192, 32, 4), (13, 64, 6)):
+        options = {**af.check_options({}), "layout": "COMPACT" if width < 192 else "GRID"}
+        values = cube_bits.AFValues(
+            rng.integers(0, 2**32, size=(2, width), dtype=np.uint32),
+            np.zeros((2, (lmax + 1) ** 2), dtype=np.float32),
+            None,
+            size,
+            lmax,
+            -1,
+            options,
+        )
+        payload = af.gpu_payload(values)
+        key = tuple(sorted(payload.defines.items()))
+        assert seen.setdefault(payload.variant, key) == key, payload.variant
+    assert len(seen) == 5
+
+
 def test_bad_options_are_clear_errors():
     with pytest.raises(ValueError, match="relight must be one of SPLIT, HAAR"):
         pipeline.Request(["Receivers"], options={"relight": "BOTH"})
