@@ -323,6 +323,35 @@ def test_bits_survive_the_codec_and_the_gpu_layout_bit_for_bit():
         np.testing.assert_array_equal(got, expected)
 
 
+def test_a_first_version_bake_reads_as_the_whole_grid_and_a_newer_one_is_refused(floor):
+    """Version 1 stored every texel of the grid (no layout in its options): read as before, and
+    relit through bit t for texel t; a version from a newer add-on names what it needs."""
+    import dataclasses
+
+    scene, points, normals, tracer = floor
+    image = one_pixel_sun((0.4, -0.3, 0.8))
+    request = pipeline.Request(
+        ["Receivers"], method="ALL_FREQUENCY", lmax=4, options={"grid_rays": "ALL"}, environment=image
+    )
+    encoded = pipeline.run(scene, request, raytrace.EmbreeOccluder).encoded["Receivers"]
+    af = methods.get("ALL_FREQUENCY")
+    now = af.decode(encoded)
+    old_meta = {
+        **encoded.meta,
+        "options": {k: v for k, v in encoded.meta["options"].items() if k != "layout"},
+    }
+    old = af.decode(dataclasses.replace(encoded, version=1, meta=old_meta))
+    np.testing.assert_array_equal(old.words, now.words)
+    assert allfreq.stored_slots(old.options) is None and allfreq.stored_slots(now.options) is None
+    lighting = af.project(image, 4, now.options)
+    surface = {"albedo": np.full((len(normals), 3), ALBEDO), "normals": normals}
+    np.testing.assert_array_equal(
+        af.relight(old, lighting, surface=surface), af.relight(now, lighting, surface=surface)
+    )
+    with pytest.raises(ValueError, match="schema version 3 needs a newer add-on"):
+        af.decode(dataclasses.replace(encoded, version=3))
+
+
 def test_bounces_are_added_once(floor):
     """With black surfaces the interreflected method equals the shadowed one; with bright ones its
     bounce part is the SH method's bounce part (direct light is never counted twice)."""
