@@ -170,7 +170,6 @@ def cube_visibility(
     jitter: float = 0.0,
     fine=None,
     coarse: int | None = None,
-    compact: bool = False,
     offset: float | None = None,
     seed: int = 0,
     progress=None,
@@ -194,31 +193,31 @@ def cube_visibility(
     jitter : float
         0 casts through the stratum centres; 1 jitters uniformly over each stratum (per vertex).
     fine : (6 n^2,) array_like of bool, optional
-        Texels traced at the grid's own resolution; the bit of any other texel is that of the
+        Texels traced at the grid's own resolution; any other texel takes the bit of the
         ``coarse`` grid's texel holding it (rays through the coarse texel), so a bake traces finely
-        only where sharp light falls. None (the default) traces every texel. Needs ``jitter`` 0.
+        only where sharp light falls, and only those bits and the coarse grid's are stored (the
+        compact layout, :func:`slot_layout`). None (the default) traces and stores every texel.
+        Needs ``jitter`` 0.
     coarse : int, optional
         Face size of the coarse grid (a power of two below ``n``; default ``n // 4``).
-    compact : bool
-        With ``fine``: store only the fine texels' bits and the coarse grid's
-        (:func:`slot_layout`) instead of every texel of the grid.
     offset, seed, progress, chunk, threads
         As :func:`prt_addon.transfer.transfer_vectors` (progress counts vertices).
 
     Returns
     -------
     words : (V, W) ndarray of uint32
-        ``W = words_per_vertex(n)``, or for ``compact`` ``ceil(count / 32)`` (:func:`slot_layout`).
+        ``W = words_per_vertex(n)``, or with ``fine`` ``ceil(count / 32)`` (:func:`slot_layout`).
     transfer : (V, (lmax + 1) ** 2) ndarray of float32
         ``sum_t bit(t) max(0, n . c_t) dOmega_t Y(c_t)`` over texel centres ``c_t`` of the grid at
-        ``min(n, QUADRATURE_SIZE)`` (a finer grid's bits averaged over each texel).
+        ``min(n, QUADRATURE_SIZE)`` (a finer grid's bits averaged over each texel, a borrowed bit
+        counting as its coarse texel's; the cosine at each texel's centre, clamped at 0).
     rays : int
         Rays cast.
     """
     p, nrm, valid, offset = clean_inputs(points, normals, offset)
     n = int(n)
     coarse = _check_grid(n, rays_per_texel, jitter, fine, coarse)
-    grid = _Grid(n, lmax, _STRATA[rays_per_texel], jitter, fine, coarse, compact)
+    grid = _Grid(n, lmax, _STRATA[rays_per_texel], jitter, fine, coarse)
     words = np.zeros((len(p), grid.width), dtype=np.uint32)
     transfer = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=np.float64)
     members = np.nonzero(valid)[0]
@@ -242,25 +241,34 @@ def cube_visibility(
 
 
 class _Grid:
-    """The rays of :func:`cube_visibility` and what their results become, for a chunk of vertices."""
+    """The rays of :func:`cube_visibility` and what their results become, for a chunk of vertices.
 
-    def __init__(self, n, lmax, offsets, jitter, fine, coarse, compact):
+    With ``fine`` the whole fine grid is never built: the stored bits are the fine texels' own
+    votes and the coarse grid's, and the quadrature grid's coverage is the mean of its children's
+    votes, each child voting with its own rays or its coarse texel's."""
+
+    def __init__(self, n, lmax, offsets, jitter, fine, coarse):
         self.n, self.offsets, self.jitter, self.coarse = n, offsets, float(jitter), coarse
         self.texels = 6 * n * n
-        self.q = min(n, QUADRATURE_SIZE)
-        quad_centres = cube.face_directions(self.q).reshape(-1, 3)
-        weights = cube.texel_solid_angles(self.q).ravel()
+        self.q = q = min(n, QUADRATURE_SIZE)
+        quad_centres = cube.face_directions(q).reshape(-1, 3)
+        weights = cube.texel_solid_angles(q).ravel()
         self.basis32 = (sh.evaluate_basis(quad_centres, lmax) * weights[:, None]).astype(np.float32)
         self.quad32 = quad_centres.astype(np.float32)
-        self.centres32 = cube.face_directions(n).reshape(-1, 3).astype(np.float32)
-        self.layout = slot_layout(n, fine, coarse) if (compact and fine is not None) else None
+        self.layout = slot_layout(n, fine, coarse) if fine is not None else None
         self.width = math.ceil(self.layout[1] / 32) if self.layout is not None else words_per_vertex(n)
         self.shared, self.source = _ray_plan(n, offsets, fine, coarse) if not jitter else (None, None)
-        self.borrowed = None if fine is None else ~np.asarray(fine, dtype=bool).reshape(self.texels)
+        r = n // q  # the children of quadrature texel (f, i, j): (f, r i + a, r j + b)
+        f, i, j = np.unravel_index(np.arange(6 * q * q), (6, q, q))
+        a, b = np.meshgrid(np.arange(r), np.arange(r), indexing="ij")
+        self.children = (f[:, None] * n + r * i[:, None] + a.ravel()) * n + r * j[:, None] + b.ravel()
+        if self.source is not None and len(offsets) == 1:
+            self._plan_cover(fine)
         if self.layout is not None:  # the coarse texels some texel borrows from, in the plan's order
-            f, i, j = np.unravel_index(np.flatnonzero(self.borrowed), (6, n, n))
+            borrowed = ~np.asarray(fine, dtype=bool).reshape(self.texels)
+            fb, ib, jb = np.unravel_index(np.flatnonzero(borrowed), (6, n, n))
             step = n // coarse
-            self.parents = np.unique((f * coarse + i // step) * coarse + j // step)
+            self.parents = np.unique((fb * coarse + ib // step) * coarse + jb // step)
 
     def trace(self, starts, normals, occluded, rng) -> tuple[np.ndarray, int]:
         """``(V, R)`` int8: 1 where ray ``r`` of the vertex reaches the sky; and the rays cast."""
@@ -282,32 +290,57 @@ class _Grid:
         seen[flat[~hit]] = 1
         return seen.reshape(len(starts), count), len(flat)
 
+    def _votes(self, seen, texels) -> np.ndarray:
+        """The bits of ``texels`` (any shape of fine texel indices): their rays' majority."""
+        strata = len(self.offsets)
+        if strata == 1:
+            return np.take(seen, self.source[texels, 0], axis=1).astype(bool)
+        return 2 * seen[:, self.source[texels]].sum(axis=-1, dtype=np.int32) >= strata
+
+    def _plan_cover(self, fine) -> None:
+        """One ray a texel: a quadrature texel's borrowed children all take the bit of the one
+        coarse texel holding it, so its coverage is that ray times their count plus its fine
+        children's own rays (added in one pass per child position: unique targets each)."""
+        rays = self.source[self.children, 0]  # (Tq, k): each child's ray
+        own = np.zeros(self.children.shape, dtype=bool) if fine is None else np.asarray(fine)[self.children]
+        if fine is None:
+            own[:] = True
+        self.borrowed_count = (~own).sum(axis=1).astype(np.float32)
+        first_borrowed = np.argmax(~own, axis=1)
+        self.parent_ray = rays[np.arange(len(rays)), first_borrowed]  # any borrowed child's ray
+        self.fine_passes = [(np.flatnonzero(own[:, c]), rays[own[:, c], c]) for c in range(rays.shape[1])]
+
+    def _cover(self, seen) -> np.ndarray:
+        """``(V, 6 q^2)`` float32: each quadrature texel's share of visible children."""
+        k = self.children.shape[1]
+        if len(self.offsets) == 1:
+            cover = np.take(seen, self.parent_ray, axis=1) * self.borrowed_count
+            for targets, rays in self.fine_passes:
+                cover[:, targets] += np.take(seen, rays, axis=1)
+        else:
+            votes = self._votes(seen, self.children)
+            cover = votes.sum(axis=2, dtype=np.float32)
+        return cover * np.float32(1.0 / k)
+
     def bits_and_transfer(self, normals, seen) -> tuple[np.ndarray, np.ndarray]:
         """The stored words and the SH quadrature of a chunk's ray results."""
         v, strata = len(seen), len(self.offsets)
-        if self.shared is None:
-            votes = seen.reshape(v, strata, self.texels).sum(axis=1, dtype=np.int32)
-        elif strata == 1:
-            votes = np.take(seen, self.source[:, 0], axis=1)  # (V, T): each texel's one ray
+        if self.shared is None:  # jittered: the whole grid, each texel's own strata
+            bits = 2 * seen.reshape(v, strata, self.texels).sum(axis=1, dtype=np.int32) >= strata
+            cover = bits[:, self.children].mean(axis=2, dtype=np.float32)
+            words = pack_bits(bits)
+        elif self.layout is None:  # the whole grid
+            bits = self._votes(seen, np.arange(self.texels))
+            cover = bits[:, self.children].mean(axis=2, dtype=np.float32) if self.q < self.n else bits
+            words = pack_bits(bits)
         else:
-            votes = seen[:, self.source].sum(axis=2, dtype=np.int32)  # (V, T)
-        normal32 = normals.astype(np.float32)
-        bits = np.ascontiguousarray(2 * votes >= strata)  # majority, ties visible
-        if self.borrowed is not None:  # a coarse texel's bit, but never below this texel's horizon
-            bits &= ~self.borrowed | (normal32 @ self.centres32.T > 0.0)
-        n, q = self.n, self.q
-        cover = bits if q == n else bits.reshape(v, 6, q, n // q, q, n // q).mean(axis=(3, 5))
-        cosine = np.maximum(normal32 @ self.quad32.T, 0.0)
-        return self._stored(bits, seen), (cover.reshape(v, -1) * cosine) @ self.basis32
-
-    def _stored(self, bits, seen) -> np.ndarray:
-        if self.layout is None:
-            return pack_bits(bits)
-        fine_ids, count, _ = self.layout
-        strata = len(self.offsets)
-        stored = np.zeros((len(bits), count), dtype=bool)
-        stored[:, : len(fine_ids)] = bits[:, fine_ids]  # the fine texels' own rays
-        if len(self.parents):  # each coarse texel's rays' majority
-            rays_of = seen[:, strata * len(fine_ids) :].reshape(len(bits), strata, len(self.parents))
-            stored[:, len(fine_ids) + self.parents] = 2 * rays_of.sum(axis=1) >= strata
-        return pack_bits(stored)
+            fine_ids, count, _ = self.layout
+            stored = np.zeros((v, count), dtype=bool)
+            stored[:, : len(fine_ids)] = self._votes(seen, fine_ids)  # the fine texels' own rays
+            if len(self.parents):  # each coarse texel's rays' majority
+                rays_of = seen[:, strata * len(fine_ids) :].reshape(v, strata, len(self.parents))
+                stored[:, len(fine_ids) + self.parents] = 2 * rays_of.sum(axis=1) >= strata
+            cover = self._cover(seen)
+            words = pack_bits(stored)
+        cosine = np.maximum(normals.astype(np.float32) @ self.quad32.T, 0.0)
+        return words, (cover.reshape(v, -1) * cosine) @ self.basis32

@@ -386,11 +386,11 @@ def bright_lights(
     lum = flat @ LUMINANCE
     total = float((lum * solid).sum())
     sky = 4.0 * float(np.median(lum))
-    excess = np.clip(1.0 - sky / np.maximum(lum, 1e-300), 0.0, 1.0)[:, None] * flat  # above the sky level
-    excess_lum = excess @ LUMINANCE
-    face, i, j, _, _ = direction_to_texel(directions, n)
+    above = np.flatnonzero(lum > sky)  # only these pixels have light above the sky level
+    excess = np.clip(1.0 - sky / lum[above], 0.0, 1.0)[:, None] * flat[above]
+    weight = (excess @ LUMINANCE) * solid[above]
+    face, i, j, _, _ = direction_to_texel(directions[above], n)
     texel = (face * n + i) * n + j
-    weight = excess_lum * solid
     per_texel = np.bincount(texel, weights=weight, minlength=6 * n * n)
     chosen = np.argsort(-per_texel, kind="stable")[: max(0, int(count))]
     chosen = chosen[
@@ -398,14 +398,13 @@ def bright_lights(
     ]
     residual = flat.copy()
     light_dirs, light_energy = [], []
-    member = np.isin(texel, chosen)
     for t in chosen:
-        pixels = np.flatnonzero(member & (texel == t))
-        w = weight[pixels]
-        mean = (directions[pixels] * w[:, None]).sum(axis=0)
+        members = np.flatnonzero(texel == t)  # into `above`
+        pixels = above[members]
+        mean = (directions[pixels] * weight[members, None]).sum(axis=0)
         light_dirs.append(mean / np.linalg.norm(mean))
-        light_energy.append((excess[pixels] * solid[pixels, None]).sum(axis=0))
-        residual[pixels] -= excess[pixels]
+        light_energy.append((excess[members] * solid[pixels, None]).sum(axis=0))
+        residual[pixels] -= excess[members]
     lights = BrightLights(
         np.array(light_dirs).reshape(-1, 3),
         np.array(light_energy).reshape(-1, 3),

@@ -328,7 +328,6 @@ class AllFrequency(TransferMethod):
                 jitter=float(options["jitter"]),
                 fine=plan.fine,
                 coarse=int(options["coarse_size"]),
-                compact=plan.fine is not None,
                 offset=offset,
                 progress=report,
                 threads=settings.threads,

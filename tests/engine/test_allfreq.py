@@ -176,8 +176,9 @@ def test_bits_are_the_visibility_at_the_texel_centres_or_their_majority(floor, r
 
 
 def test_fine_texels_have_rays_of_their_own_and_the_others_the_coarse_grids_bits(floor):
-    """``fine``: those texels' bits are the full grid's; any other texel's is the bit of the coarse
-    texel holding it (never above its own horizon), and the SH transfer their quadrature."""
+    """``fine``: those texels' stored bits are the full grid's; a lookup of any other texel reads
+    the bit of the coarse texel holding it (the compact layout, through ``slot_of``); the SH
+    transfer is the quadrature of those bits."""
     scene, points, normals, tracer = floor
     n, coarse = 16, 4
     tilted = normals + np.array([0.31, -0.17, 0.0])  # horizons that cut texels (none on a centre)
@@ -188,32 +189,22 @@ def test_fine_texels_have_rays_of_their_own_and_the_others_the_coarse_grids_bits
     words, transfer_sh, rays = visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=coarse, **kw)
     full, _, full_rays = visibility.cube_visibility(points, tilted, n=n, **kw)
     big, _, _ = visibility.cube_visibility(points, tilted, n=coarse, **kw)
-    bits = visibility.unpack_bits(words, 6 * n * n)
-    np.testing.assert_array_equal(bits[:, fine], visibility.unpack_bits(full, 6 * n * n)[:, fine])
+    fine_ids, count, slot_of = visibility.slot_layout(n, fine, coarse)
+    assert words.shape[1] == math.ceil(count / 32) and count == 400 + 6 * coarse * coarse
+    stored = visibility.unpack_bits(words, count)
+    read = stored[:, slot_of]  # what a lookup of each texel reads
+    np.testing.assert_array_equal(read[:, fine], visibility.unpack_bits(full, 6 * n * n)[:, fine])
     from prt_addon.bases import cube
 
     f, i, j = np.unravel_index(np.arange(6 * n * n), (6, n, n))
     parent = (f * coarse + i // (n // coarse)) * coarse + j // (n // coarse)
-    centres = cube.face_directions(n).reshape(-1, 3)
-    horizon = tilted.astype(np.float32) @ centres.astype(np.float32).T > 0  # as the bake, in float32
-    borrowed = visibility.unpack_bits(big, 6 * coarse * coarse)[:, parent] & horizon
-    np.testing.assert_array_equal(bits[:, ~fine], borrowed[:, ~fine])
+    coarse_bits = visibility.unpack_bits(big, 6 * coarse * coarse)[:, parent]
+    np.testing.assert_array_equal(read[:, ~fine], coarse_bits[:, ~fine])
     assert rays < full_rays / 2
+    centres = cube.face_directions(n).reshape(-1, 3)
     solid = cube.texel_solid_angles(n).ravel()
-    expected = (bits * np.maximum(tilted @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 2)
+    expected = (read * np.maximum(tilted @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 2)
     np.testing.assert_allclose(transfer_sh, expected, rtol=1e-5, atol=1e-6)
-    # the compact layout: the fine texels' bits, then the coarse grid's, read through slot_of
-    packed, packed_sh, _ = visibility.cube_visibility(
-        points, tilted, n=n, fine=fine, coarse=coarse, compact=True, **kw
-    )
-    fine_ids, count, slot_of = visibility.slot_layout(n, fine, coarse)
-    assert packed.shape[1] == math.ceil(count / 32) and count == 400 + 6 * coarse * coarse
-    stored = visibility.unpack_bits(packed, count)
-    np.testing.assert_array_equal(stored[:, slot_of[fine]], bits[:, fine])
-    np.testing.assert_array_equal(
-        stored[:, slot_of[~fine]] & horizon[:, ~fine], bits[:, ~fine]
-    )  # the coarse bit, the horizon applied by the relight's cosine
-    np.testing.assert_array_equal(packed_sh, transfer_sh)
     with pytest.raises(ValueError, match="needs jitter 0"):
         visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=coarse, jitter=1.0, **kw)
     with pytest.raises(ValueError, match="coarse must divide"):
@@ -292,6 +283,16 @@ def test_a_grid_finer_than_the_quadrature_averages_its_bits(floor):
     expected = (cover * np.maximum(normals @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 3)
     np.testing.assert_allclose(transfer_sh, expected, rtol=1e-4, atol=1e-6)
     assert 0.0 < cover.mean() < 0.5 and ((cover > 0) & (cover < 1)).any()  # shares, not bits
+    # compact: the children's bits as a lookup reads them (their own, or their coarse texel's)
+    fine = allfreq.lit_texels([0.5], 64)
+    words, transfer_sh, _ = visibility.cube_visibility(
+        points, normals, n=64, lmax=3, occluded=tracer.occluded, fine=fine, coarse=8
+    )
+    _, count, slot_of = visibility.slot_layout(64, fine, 8)
+    read = visibility.unpack_bits(words, count)[:, slot_of].reshape(len(points), 6, 32, 2, 32, 2)
+    cover = read.mean(axis=(3, 5)).reshape(len(points), -1)
+    expected = (cover * np.maximum(normals @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 3)
+    np.testing.assert_allclose(transfer_sh, expected, rtol=1e-4, atol=1e-6)
 
 
 def test_a_fully_blocked_hemisphere_sees_nothing():
