@@ -1,0 +1,436 @@
+"""The Principled BSDF's specular layer for glossy transfer: Fresnel, GGX albedo, zonal lobes.
+
+Glossy PRT (Sloan, Kautz and Snyder 2002, section 6) relights a glossy vertex from its
+*transferred incident radiance* ``L_T`` (SH, what reaches the vertex after self-shadowing) by
+convolving it with the BRDF's lobe about the reflection vector ``R``. This module supplies that
+lobe for Blender's Principled BSDF:
+
+- the microfacet model: GGX distribution (alpha = roughness squared), height-correlated Smith
+  masking-shadowing (Heitz, "Understanding the Masking-Shadowing Function in Microfacet-Based
+  BRDFs", JCGT 2014), Blender's energy compensation of multiple scattering by albedo scaling
+  (Turquin, "Practical multiple scattering compensation for microfacet models", 2019);
+- the Fresnel terms as Blender defines them: the dielectric layer's exact Fresnel with ``F0`` set
+  by IOR and Specular IOR Level (``F0 = F0(IOR) * 2 * level``) and tinted by Specular Tint; the
+  metal's F82-tint model (Hoffman, "Generalization of Adobe's Fresnel model", 2023) with Base
+  Color as ``F0`` and Specular Tint as the tint at ``cos = 1/7``;
+- per view angle, the lobe's directional albedo ``E(mu_o)`` (RGB, Fresnel and compensation
+  included) and its zonal band weights about ``R``:
+  ``Lambda_l(mu_o) = integral f cos P_l(w . R) dw / integral f cos dw`` (so ``Lambda_0 = 1``), by
+  which the specular radiance is ``E(mu_o) * sum_lm Lambda_l y_lm(R) L_T,lm`` (Funk-Hecke; the
+  zonal average of the lobe about ``R``, exact at normal view and measured elsewhere);
+- the layering of the dielectric specular over the diffuse base: the base is weighted by
+  ``1 - max_rgb E_dielectric(mu_o)``.
+
+Every integral is a deterministic quadrature over the half vector (``u`` in GGX's CDF, ``phi``
+uniform); :func:`specular_reference` is the slow brute force the tests compare the lobe with.
+
+Conventions: directions are unit vectors in the vertex's frame with the normal at +Z where a
+function says "local"; radiance in linear scene units; RGB on the last axis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+
+__all__ = [
+    "Principled",
+    "MU_GRID",
+    "alpha",
+    "ggx_d",
+    "smith_lambda",
+    "fresnel_dielectric",
+    "f0_from_ior",
+    "ior_from_f0",
+    "schlick",
+    "f82_tint",
+    "LobeTable",
+    "lobe_table",
+    "single_scatter",
+    "specular_reference",
+    "band_limit",
+    "band_power",
+]
+
+#: Roughness below which the lobe is clamped (GGX with alpha = 0 is a mirror).
+MIN_ROUGHNESS = 0.02
+#: View cosines of the tables (denser towards grazing, where the lobe changes fastest).
+MU_GRID = np.sin(np.linspace(0.02, 1.0, 24) * (np.pi / 2)).astype(np.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class Principled:
+    """The inputs of a Principled BSDF that glossy transfer models (one material slot).
+
+    Attributes
+    ----------
+    base_color : tuple of 3 float
+        Linear RGB; the diffuse albedo of the dielectric and ``F0`` of the metal.
+    metallic, roughness : float
+        In [0, 1]; roughness is perceptual (``alpha = roughness ** 2``).
+    ior : float
+        Index of refraction of the dielectric layer (1 or less: no specular reflection).
+    specular_ior_level : float
+        0.5 keeps ``F0(ior)``; 0 removes the dielectric's reflection; 1 doubles ``F0``.
+    specular_tint : tuple of 3 float
+        Tint of the dielectric's ``F0``; the metal's F82 tint.
+    """
+
+    base_color: tuple = (0.8, 0.8, 0.8)
+    metallic: float = 0.0
+    roughness: float = 0.5
+    ior: float = 1.5
+    specular_ior_level: float = 0.5
+    specular_tint: tuple = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        for field in ("base_color", "specular_tint"):
+            value = tuple(float(c) for c in getattr(self, field))
+            if len(value) != 3 or not all(math.isfinite(c) for c in value):
+                raise ValueError(f"{field} must be 3 finite numbers, got {getattr(self, field)!r}")
+            object.__setattr__(self, field, tuple(min(max(c, 0.0), 1.0) for c in value))
+        for field, low, high in (
+            ("metallic", 0.0, 1.0),
+            ("roughness", 0.0, 1.0),
+            ("ior", 0.0, 1e3),
+            ("specular_ior_level", 0.0, 1e3),
+        ):
+            value = float(getattr(self, field))
+            if not math.isfinite(value):
+                raise ValueError(f"{field} must be finite, got {value!r}")
+            object.__setattr__(self, field, min(max(value, low), high))
+
+    @property
+    def dielectric_f0(self) -> float:
+        """The dielectric's ``F0`` after Specular IOR Level (before the tint), clamped to 1."""
+        if self.ior <= 1.0:
+            return 0.0
+        return min(f0_from_ior(self.ior) * 2.0 * self.specular_ior_level, 1.0)
+
+
+def alpha(roughness) -> np.ndarray:
+    """GGX alpha from Blender's roughness (squared, clamped at :data:`MIN_ROUGHNESS`)."""
+    r = np.maximum(np.asarray(roughness, dtype=np.float64), MIN_ROUGHNESS)
+    return r * r
+
+
+def ggx_d(cos_h, a) -> np.ndarray:
+    """GGX normal distribution ``D(h)`` (per steradian of half vectors; ``integral D cos = 1``)."""
+    c2 = np.asarray(cos_h, dtype=np.float64) ** 2
+    a2 = np.asarray(a, dtype=np.float64) ** 2
+    return a2 / (np.pi * (c2 * (a2 - 1.0) + 1.0) ** 2)
+
+
+def smith_lambda(cos_t, a) -> np.ndarray:
+    """Smith's ``Lambda`` of GGX: ``(sqrt(1 + a^2 tan^2) - 1) / 2`` (0 at normal incidence)."""
+    c = np.clip(np.asarray(cos_t, dtype=np.float64), 1e-9, 1.0)
+    tan2 = (1.0 - c * c) / (c * c)
+    return 0.5 * (np.sqrt(1.0 + np.asarray(a, dtype=np.float64) ** 2 * tan2) - 1.0)
+
+
+def fresnel_dielectric(cos_i, eta) -> np.ndarray:
+    """Unpolarized Fresnel reflectance of a dielectric boundary (relative IOR ``eta`` > 0).
+
+    1 beyond total internal reflection (``eta < 1`` at grazing angles); 0 for ``eta = 1``.
+    """
+    c = np.clip(np.abs(np.asarray(cos_i, dtype=np.float64)), 0.0, 1.0)
+    eta = np.asarray(eta, dtype=np.float64)
+    g2 = eta * eta - 1.0 + c * c
+    tir = g2 < 0.0
+    g = np.sqrt(np.maximum(g2, 0.0))
+    a = (g - c) / np.maximum(g + c, 1e-300)
+    b = (c * (g + c) - 1.0) / np.maximum(c * (g - c) + 1.0, 1e-300)
+    f = 0.5 * a * a * (1.0 + b * b)
+    return np.where(tir, 1.0, np.clip(f, 0.0, 1.0))
+
+
+def f0_from_ior(eta) -> np.ndarray:
+    """``((eta - 1) / (eta + 1))^2``."""
+    eta = np.asarray(eta, dtype=np.float64)
+    return ((eta - 1.0) / (eta + 1.0)) ** 2
+
+
+def ior_from_f0(f0) -> np.ndarray:
+    """The IOR whose normal-incidence reflectance is ``f0`` (in [0, 1))."""
+    s = np.sqrt(np.clip(np.asarray(f0, dtype=np.float64), 0.0, 1.0 - 1e-9))
+    return (1.0 + s) / (1.0 - s)
+
+
+def schlick(f0, cos_i) -> np.ndarray:
+    """Schlick's ``F0 + (1 - F0)(1 - cos)^5`` (broadcasting)."""
+    c = np.clip(np.asarray(cos_i, dtype=np.float64), 0.0, 1.0)
+    return f0 + (1.0 - np.asarray(f0, dtype=np.float64)) * (1.0 - c) ** 5
+
+
+def f82_tint(f0, tint, cos_i) -> np.ndarray:
+    """The F82-tint metal Fresnel: Schlick minus ``a cos (1 - cos)^6``, with ``a`` such that the
+    reflectance at ``cos = 1/7`` is ``tint`` times Schlick's there (``F(1) = F0``).
+
+    ``f0``, ``tint``: (..., 3); ``cos_i`` broadcasts against them.
+    """
+    f0 = np.asarray(f0, dtype=np.float64)
+    tint = np.asarray(tint, dtype=np.float64)
+    mu_bar = 1.0 / 7.0
+    a = schlick(f0, mu_bar) * (1.0 - tint) / (mu_bar * (1.0 - mu_bar) ** 6)
+    c = np.clip(np.asarray(cos_i, dtype=np.float64), 0.0, 1.0)
+    return np.clip(schlick(f0, c) - a * c * (1.0 - c) ** 6, 0.0, 1.0)
+
+
+def _fresnel(material: Principled, cos_vh) -> np.ndarray:
+    """``(dielectric, metal)`` Fresnel reflectance, each ``cos_vh.shape + (3,)``."""
+    c = np.asarray(cos_vh, dtype=np.float64)[..., None]
+    tint = np.asarray(material.specular_tint)
+    f0 = material.dielectric_f0
+    if f0 <= 0.0:
+        dielectric = np.zeros(c.shape[:-1] + (3,))
+    else:
+        eta = float(ior_from_f0(f0))
+        s = (fresnel_dielectric(c, eta) - f0) / max(1.0 - f0, 1e-12)  # the real curve, 0 to 1
+        f0t = f0 * tint
+        dielectric = f0t + (1.0 - f0t) * np.clip(s, 0.0, 1.0)
+    metal = f82_tint(np.asarray(material.base_color), tint, c)
+    return dielectric, metal
+
+
+# ---------------------------------------------------------------------------------------------
+# Quadrature over the half vector
+
+
+@functools.lru_cache(maxsize=8)
+def _half_vector_nodes(n_u: int, n_phi: int):
+    """Midpoint nodes ``(u, phi)`` of the unit square, flattened (``u`` is GGX's CDF in
+    ``tan^2``: ``tan^2 theta_h = a^2 u / (1 - u)``, whose density is ``D cos theta_h``)."""
+    u = (np.arange(n_u) + 0.5) / n_u
+    phi = (np.arange(n_phi) + 0.5) / n_phi * 2.0 * np.pi
+    uu, pp = np.meshgrid(u, phi, indexing="ij")
+    return uu.ravel(), pp.ravel()
+
+
+def _lobe_samples(mu_o: float, a: float, n_u: int = 192, n_phi: int = 96):
+    """Half-vector quadrature of the single-scatter lobe seen from ``mu_o`` (local frame, the
+    view in the XZ plane): incident directions ``(N, 3)``, ``cos(v, h)`` and weights ``w`` with
+    ``integral f cos dw ~= sum w * F(cos_vh)`` (``w`` holds ``G2 (v . h) / (mu_o cos theta_h)``
+    times the node's share; 0 where the incident direction is below the horizon)."""
+    u, phi = _half_vector_nodes(n_u, n_phi)
+    tan2 = a * a * u / (1.0 - u)
+    cos_h = 1.0 / np.sqrt(1.0 + tan2)
+    sin_h = np.sqrt(np.maximum(0.0, 1.0 - cos_h * cos_h))
+    h = np.stack([sin_h * np.cos(phi), sin_h * np.sin(phi), cos_h], axis=1)
+    v = np.array([math.sqrt(max(0.0, 1.0 - mu_o * mu_o)), 0.0, mu_o])
+    vh = h @ v
+    wi = 2.0 * vh[:, None] * h - v
+    mu_i = wi[:, 2]
+    ok = (vh > 0.0) & (mu_i > 0.0)
+    g2 = 1.0 / (1.0 + smith_lambda(mu_i, a) + smith_lambda(mu_o, a))
+    w = np.where(ok, g2 * vh / (mu_o * cos_h), 0.0) / len(u)
+    return wi, np.clip(vh, 0.0, 1.0), w
+
+
+def _legendre(x: np.ndarray, lmax: int) -> np.ndarray:
+    """``P_0..P_lmax`` at ``x``: ``(lmax + 1, N)`` by Bonnet's recurrence."""
+    p = np.empty((lmax + 1,) + x.shape)
+    p[0] = 1.0
+    if lmax >= 1:
+        p[1] = x
+    for l in range(2, lmax + 1):
+        p[l] = ((2 * l - 1) * x * p[l - 1] - (l - 1) * p[l - 2]) / l
+    return p
+
+
+def single_scatter(mu_o, roughness) -> float:
+    """Directional albedo of the single-scatter GGX lobe with ``F = 1`` (``E_ss``)."""
+    _, _, w = _lobe_samples(float(mu_o), float(alpha(roughness)))
+    return float(w.sum())
+
+
+@functools.lru_cache(maxsize=64)
+def _shape_table(roughness: float, lmax: int):
+    """``E_ss(mu)`` (F = 1), the mean ``E_ss`` over the hemisphere, ``Lambda_l(mu)`` and the
+    lobe axis's angle from the normal (towards the reflection vector) on :data:`MU_GRID`, for
+    one roughness."""
+    a = float(alpha(roughness))
+    e_ss = np.empty(len(MU_GRID))
+    bands = np.empty((len(MU_GRID), lmax + 1))
+    axis = np.empty(len(MU_GRID))
+    for k, mu in enumerate(MU_GRID):
+        wi, _, w = _lobe_samples(float(mu), a)
+        e_ss[k] = w.sum()
+        mean = w @ wi  # the lobe's mean direction, in the plane of the normal and the view
+        axis[k] = math.atan2(-mean[0], mean[2])  # its angle from the normal, towards R
+        r = np.array([math.sin(axis[k]), 0.0, math.cos(axis[k])]) * np.array([-1.0, 1.0, 1.0])
+        bands[k] = _legendre(wi @ r, lmax) @ w / max(e_ss[k], 1e-300)
+    # E_avg = 2 integral E_ss(mu) mu dmu, trapezoid over the grid plus the end intervals
+    mu = np.concatenate([[0.0], MU_GRID, [1.0]])
+    e = np.concatenate([[e_ss[0]], e_ss, [e_ss[-1]]])
+    e_avg = float(np.sum(0.5 * (e[1:] * mu[1:] + e[:-1] * mu[:-1]) * np.diff(mu)) * 2.0)
+    return e_ss, e_avg, bands, axis
+
+
+def _hemisphere_zonal(lmax: int) -> np.ndarray:
+    """Legendre coefficients ``H_l`` of the upper hemisphere's indicator ``[cos theta > 0] =
+    sum_l H_l P_l(cos theta)``: ``H_l = (2l + 1) / 2 * integral_0^1 P_l``, with
+    ``integral_0^1 P_l = (P_{l-1}(0) - P_{l+1}(0)) / (2l + 1)`` for ``l >= 1``."""
+    p0 = _legendre(np.zeros(1), lmax + 1)[:, 0]
+    out = np.empty(lmax + 1)
+    out[0] = 0.5
+    for l in range(1, lmax + 1):
+        out[l] = 0.5 * (p0[l - 1] - p0[l + 1])
+    return out
+
+
+@dataclasses.dataclass
+class LobeTable:
+    """One material's specular lobe by view cosine (:data:`MU_GRID`).
+
+    Attributes
+    ----------
+    albedo : (M, 3) ndarray of float64
+        Directional albedo of the whole specular part (dielectric and metal by Metallic, Fresnel
+        and multiple-scattering compensation included) per view cosine, divided by the share of
+        the truncated zonal lobe that falls on the upper hemisphere (so that the relit specular
+        of an unshadowed vertex under a constant light is this albedo times the light).
+    dielectric : (M, 3) ndarray of float64
+        The dielectric layer's share of it (unweighted by Metallic): the diffuse base under it
+        is weighted by ``1 - max_rgb dielectric``.
+    bands : (M, lmax + 1) ndarray of float64
+        Zonal band weights ``Lambda_l`` of the lobe about its axis.
+    axis : (M,) ndarray of float64
+        The lobe axis's angle from the normal, in the plane of the normal and the reflection
+        vector ``R`` (radians; ``acos(mu_o)`` would be ``R`` itself): the lobe's mean
+        direction, which leans towards the normal at grazing views (the off-specular peak and
+        the horizon's cut), so the zonal lobe about it spills less below the horizon.
+    """
+
+    albedo: np.ndarray
+    dielectric: np.ndarray
+    bands: np.ndarray
+    axis: np.ndarray
+
+    def at(self, mu_o) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(albedo (N, 3), dielectric (N, 3), bands (N, lmax + 1), axis (N,))`` at view
+        cosines ``mu_o`` (linear interpolation; clamped to the grid's ends)."""
+        mu = np.clip(np.asarray(mu_o, dtype=np.float64), MU_GRID[0], 1.0)
+        pos = np.interp(mu, MU_GRID, np.arange(len(MU_GRID)))
+        i0 = np.minimum(pos.astype(np.int64), len(MU_GRID) - 2)
+        t = (pos - i0)[:, None]
+        pick = lambda table: table[i0] * (1.0 - t) + table[i0 + 1] * t  # noqa: E731
+        return pick(self.albedo), pick(self.dielectric), pick(self.bands), pick(self.axis[:, None])[:, 0]
+
+
+def lobe_table(material: Principled, lmax: int) -> LobeTable:
+    """The specular lobe of ``material`` for relighting at band limit ``lmax``.
+
+    Fresnel is integrated with the lobe per view cosine; the multiple-scattering compensation
+    scales the single-scatter albedo by ``1 + F_avg (1 - E_ss) / E_ss`` (Turquin 2019), where
+    ``F_avg`` is the hemispherical average of each Fresnel term.
+    """
+    e_ss, _, _, _ = _shape_table(round(float(material.roughness), 6), 0)
+    a = float(alpha(material.roughness))
+    dielectric = np.empty((len(MU_GRID), 3))
+    metal = np.empty((len(MU_GRID), 3))
+    bands = np.empty((len(MU_GRID), int(lmax) + 1))
+    axis = np.empty(len(MU_GRID))
+    m = material.metallic
+    grey = np.array([0.2126, 0.7152, 0.0722])
+    # hemispherical Fresnel averages 2 integral F(mu) mu dmu (midpoint rule, 256 nodes)
+    mu_nodes = (np.arange(256) + 0.5) / 256
+    f_d, f_m = _fresnel(material, mu_nodes)
+    avg_d = 2.0 * (f_d * mu_nodes[:, None]).mean(axis=0)
+    avg_m = 2.0 * (f_m * mu_nodes[:, None]).mean(axis=0)
+    for k, mu in enumerate(MU_GRID):
+        wi, vh, w = _lobe_samples(float(mu), a)
+        fd, fm = _fresnel(material, vh)
+        comp = (1.0 - e_ss[k]) / max(e_ss[k], 1e-12)
+        dielectric[k] = (w @ fd) * (1.0 + avg_d * comp)
+        metal[k] = (w @ fm) * (1.0 + avg_m * comp)
+        # the lobe's shape with its Fresnel (luminance of the Metallic mix), which at grazing
+        # views leans the dielectric's lobe towards the horizon
+        wf = w * (((1.0 - m) * fd + m * fm) @ grey)
+        if wf.sum() <= 0.0:
+            wf = w
+        mean = wf @ wi
+        axis[k] = math.atan2(-mean[0], mean[2])
+        r = np.array([-math.sin(axis[k]), 0.0, math.cos(axis[k])])
+        bands[k] = _legendre(wi @ r, int(lmax)) @ wf / max(wf.sum(), 1e-300)
+    # the zonal lobe about its axis spills below the horizon, where transferred radiance is 0:
+    # divide by its response to the upper hemisphere at this band limit, so a constant light
+    # returns the albedo at every view angle
+    horizon = _legendre(np.cos(axis), int(lmax)).T * (bands * _hemisphere_zonal(int(lmax)))
+    share = np.maximum(horizon.sum(axis=1), 0.25)[:, None]
+    dielectric_lobe, metal = dielectric / share, metal / share
+    return LobeTable(
+        albedo=(1.0 - m) * dielectric_lobe + m * metal, dielectric=dielectric, bands=bands, axis=axis
+    )
+
+
+def band_limit(roughness: float, power, target: float, lmax_cap: int = 8) -> tuple[int, float]:
+    """The lowest band limit at which the specular response keeps its relative L2 error within
+    ``target`` (capped at ``lmax_cap``): ``(lmax, error at it)``.
+
+    The response to lighting ``L`` as a function of the reflection vector has the coefficients
+    ``Lambda_l L_lm`` (normal view's lobe), so by Parseval its error from truncation at ``L`` is
+    ``sqrt(sum_{l > L} Lambda_l^2 P_l / sum_l Lambda_l^2 P_l)`` with the lighting's band powers
+    ``P_l = sum_m L_lm^2`` (:func:`band_power`; bands beyond ``power`` count as 0, so pass the
+    lighting to a band where the lobe has decayed).
+    """
+    power = np.asarray(power, dtype=np.float64)
+    top = len(power) - 1
+    _, _, bands, _ = _shape_table(round(float(roughness), 6), top)
+    energy = bands[-1] ** 2 * power  # MU_GRID[-1] = 1: normal view
+    total = energy.sum()
+    if total <= 0.0:
+        return 0, 0.0
+    err = 0.0
+    for lmax in range(0, min(lmax_cap, top) + 1):
+        err = math.sqrt(max(0.0, energy[lmax + 1 :].sum() / total))
+        if err <= target:
+            return lmax, err
+    return min(lmax_cap, top), err
+
+
+def band_power(coeffs) -> np.ndarray:
+    """Band powers ``P_l = sum_m |L_lm|^2`` (summed over colour channels) of SH coefficients
+    ``(n, ...)``; ``(lmax + 1,)``."""
+    c = np.asarray(coeffs, dtype=np.float64)
+    lmax = math.isqrt(c.shape[0]) - 1
+    sq = (c.reshape(c.shape[0], -1) ** 2).sum(axis=1)
+    return np.array([sq[l * l : (l + 1) ** 2].sum() for l in range(lmax + 1)])
+
+
+def specular_reference(material: Principled, view, normal, radiance, *, n_u: int = 384, n_phi: int = 192):
+    """Specular radiance toward ``view`` by brute force over the half vector: the single-scatter
+    lobe with its Fresnel, times the compensation of :func:`lobe_table`, against the incident
+    ``radiance(directions (N, 3)) -> (N, 3)`` (world directions; callers apply visibility).
+
+    The slow reference for ``E(mu_o) * sum Lambda_l y_lm(R) L_lm``. ``view`` and ``normal``:
+    world unit vectors (3,). Returns (3,).
+    """
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    v = np.asarray(view, dtype=np.float64)
+    v = v / np.linalg.norm(v)
+    mu_o = float(n @ v)
+    if mu_o <= 0.0:
+        return np.zeros(3)
+    tangent = v - mu_o * n
+    if np.linalg.norm(tangent) < 1e-9:
+        helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        tangent = helper - (helper @ n) * n
+    tangent /= np.linalg.norm(tangent)
+    frame = np.stack([tangent, np.cross(n, tangent), n], axis=1)  # local -> world columns
+    a = float(alpha(material.roughness))
+    wi, vh, w = _lobe_samples(mu_o, a, n_u, n_phi)
+    fd, fm = _fresnel(material, vh)
+    e_ss = w.sum()
+    comp = (1.0 - e_ss) / max(e_ss, 1e-12)
+    mu_nodes = (np.arange(256) + 0.5) / 256
+    f_d, f_m = _fresnel(material, mu_nodes)
+    avg_d = 2.0 * (f_d * mu_nodes[:, None]).mean(axis=0)
+    avg_m = 2.0 * (f_m * mu_nodes[:, None]).mean(axis=0)
+    m = material.metallic
+    fresnel = (1.0 - m) * fd * (1.0 + avg_d * comp) + m * fm * (1.0 + avg_m * comp)
+    incident = np.asarray(radiance(wi @ frame.T), dtype=np.float64)
+    return (w[:, None] * fresnel * incident).sum(axis=0)

@@ -1,0 +1,265 @@
+"""Clustered principal component analysis of per-vertex transfer (Sloan, Hall, Hart and Snyder,
+"Clustered Principal Components for Precomputed Radiance Transfer", SIGGRAPH 2003).
+
+Each vertex's transfer ``x`` (a row of length ``D``: an SH vector, or a packed glossy matrix)
+is approximated in its cluster ``k`` as ``x ~ mean_k + sum_i w_i basis_k,i``. Relighting a
+cluster is then linear: the CPU applies each cluster's mean and basis to the lighting once per
+rotation (``K (n' + 1)`` products) and a vertex sums its ``n'`` weights.
+
+The fit here:
+
+1. k-means (Lloyd) on the rows, seeded from a deterministic sample of them, distances by one
+   matrix product per pass (``|x|^2 - 2 x . c + |c|^2``);
+2. per cluster, PCA of its rows (eigenvectors of the ``D x D`` scatter, or of the Gram matrix
+   when the cluster has fewer rows than ``D``);
+3. Sloan's refinement: each vertex moves to the cluster whose mean and basis reconstruct it
+   best, among its few nearest means (the full search is ``K`` times the cost and moves almost
+   nothing more), then the bases are refitted; repeated a few times.
+
+:func:`shading_error` measures what the codec costs where it matters, the relit result: the
+relative RMSE of ``x . L`` over probe lightings (for example the bundled HDRIs' SH vectors).
+
+Shapes: ``X`` is ``(V, D)`` float32 or float64; results are float32 except the error figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = ["CPCA", "fit", "shading_error", "choose", "CANDIDATES"]
+
+#: (clusters, vectors) tried by :func:`choose`, in order of per-vertex storage then tables.
+CANDIDATES = (
+    (1, 4),
+    (16, 4),
+    (64, 4),
+    (64, 8),
+    (256, 8),
+    (256, 12),
+    (256, 16),
+    (256, 24),
+    (512, 24),
+)
+
+
+@dataclasses.dataclass
+class CPCA:
+    """A fitted CPCA model.
+
+    Attributes
+    ----------
+    means : (K, D) float32
+    bases : (K, n', D) float32
+        Orthonormal rows per cluster (zero rows where a cluster has fewer members than ``n'``).
+    cluster : (V,) int32
+    weights : (V, n') float32
+    """
+
+    means: np.ndarray
+    bases: np.ndarray
+    cluster: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def n_clusters(self) -> int:
+        return len(self.means)
+
+    @property
+    def n_vectors(self) -> int:
+        return self.bases.shape[1]
+
+    def reconstruct(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """``(V, D)`` float32 rows back (``rows``: a subset of vertex indices)."""
+        idx = np.arange(len(self.cluster)) if rows is None else np.asarray(rows)
+        k = self.cluster[idx]
+        return self.means[k] + np.einsum("vi,vid->vd", self.weights[idx], self.bases[k])
+
+    def apply(self, lighting: np.ndarray) -> np.ndarray:
+        """Per-vertex ``x . L`` for lighting ``(D,)`` or ``(D, C)``: the relighting path, cluster
+        products first (``K (n' + 1)`` of them), then ``n'`` weights a vertex."""
+        light = np.asarray(lighting, dtype=np.float32)
+        mean_dot = self.means @ light  # (K,) or (K, C)
+        basis_dot = np.einsum("kid,d...->ki...", self.bases, light)  # (K, n') or (K, n', C)
+        k = self.cluster
+        return mean_dot[k] + np.einsum("vi,vi...->v...", self.weights, basis_dot[k])
+
+    @property
+    def nbytes_per_vertex(self) -> int:
+        return 4 * self.n_vectors + 4
+
+    @property
+    def table_nbytes(self) -> int:
+        return int(self.means.nbytes + self.bases.nbytes)
+
+
+def _nearest(x, x_sq, centres, chunk=16384):
+    """Index of each row's nearest centre and the squared distance (one GEMM per chunk)."""
+    c_sq = (centres.astype(np.float64) ** 2).sum(axis=1)
+    best = np.empty(len(x), dtype=np.int64)
+    dist = np.empty(len(x))
+    for s in range(0, len(x), chunk):
+        d = x_sq[s : s + chunk, None] - 2.0 * (x[s : s + chunk] @ centres.T) + c_sq[None, :]
+        best[s : s + chunk] = d.argmin(axis=1)
+        dist[s : s + chunk] = d[np.arange(len(d)), best[s : s + chunk]]
+    return best, np.maximum(dist, 0.0)
+
+
+def _cluster_sums(x, assign, k):
+    """``(k, D)`` float64 sums of the rows of each cluster (sorted runs, one reduceat)."""
+    order = np.argsort(assign, kind="stable")
+    sorted_ids = assign[order]
+    starts = np.searchsorted(sorted_ids, np.arange(k))
+    sums = np.zeros((k, x.shape[1]))
+    present = np.bincount(assign, minlength=k) > 0
+    if present.any():
+        reduced = np.add.reduceat(x[order].astype(np.float64), starts[present], axis=0)
+        sums[present] = reduced
+    return sums
+
+
+def _kmeans(x, k, iterations, rng):
+    v = len(x)
+    x_sq = (x.astype(np.float64) ** 2).sum(axis=1)
+    # seeds: a random row, then rows drawn by their distance to the seeds so far (k-means++ on
+    # a sample, so seeding costs O(sample k D), not O(V k D))
+    sample = rng.choice(v, size=min(v, max(20 * k, 2000)), replace=False)
+    xs, xs_sq = x[sample], x_sq[sample]
+    centres = [xs[rng.integers(len(xs))]]
+    d = ((xs - centres[0]) ** 2).sum(axis=1).astype(np.float64)
+    for _ in range(1, k):
+        total = d.sum()
+        pick = rng.integers(len(xs)) if total <= 0 else rng.choice(len(xs), p=d / total)
+        centres.append(xs[pick])
+        d = np.minimum(d, ((xs - xs[pick]) ** 2).sum(axis=1))
+    centres = np.stack(centres).astype(x.dtype)
+    del xs_sq
+    assign = None
+    for _ in range(iterations):
+        new, _ = _nearest(x, x_sq, centres)
+        if assign is not None and np.array_equal(new, assign):
+            break
+        assign = new
+        counts = np.bincount(assign, minlength=k)
+        sums = _cluster_sums(x, assign, k)
+        empty = counts == 0
+        centres = np.where(empty[:, None], centres, sums / np.maximum(counts, 1)[:, None]).astype(x.dtype)
+    return assign, centres
+
+
+def _pca(rows, n_vectors):
+    """Mean and the top ``n_vectors`` principal directions ``(n', D)`` of ``rows``."""
+    mean = rows.mean(axis=0)
+    centred = (rows - mean).astype(np.float64)
+    d = rows.shape[1]
+    basis = np.zeros((n_vectors, d))
+    if len(rows) > 1:
+        if len(rows) < d:  # Gram matrix: the same non-zero spectrum, rows x rows
+            vals, vecs = np.linalg.eigh(centred @ centred.T)
+            top = np.argsort(vals)[::-1][: min(n_vectors, len(rows))]
+            dirs = (centred.T @ vecs[:, top]).T
+            norms = np.linalg.norm(dirs, axis=1, keepdims=True)
+            keep = norms[:, 0] > 1e-12 * max(1.0, float(norms.max(initial=0.0)))
+            basis[: keep.sum()] = dirs[keep] / norms[keep]
+        else:
+            vals, vecs = np.linalg.eigh(centred.T @ centred)
+            top = np.argsort(vals)[::-1][:n_vectors]
+            basis[: len(top)] = vecs[:, top].T
+    return mean, basis
+
+
+def fit(
+    x,
+    clusters: int,
+    vectors: int,
+    *,
+    iterations: int = 12,
+    refinements: int = 3,
+    candidates: int = 4,
+    seed: int = 0,
+) -> CPCA:
+    """Fit CPCA with ``clusters`` clusters of ``vectors`` PCA vectors to rows ``x`` ``(V, D)``.
+
+    ``clusters`` is capped at the number of rows; ``vectors`` at ``D``. Deterministic for a
+    given ``seed``. Non-finite rows are refused (ValueError).
+    """
+    x = np.asarray(x)
+    if x.ndim != 2 or len(x) == 0:
+        raise ValueError(f"CPCA needs rows of shape (V, D) with V > 0, got {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError("CPCA input has non-finite values")
+    x = x.astype(np.float32, copy=False)
+    v, d = x.shape
+    k = max(1, min(int(clusters), v))
+    n = max(0, min(int(vectors), d))
+    rng = np.random.default_rng(seed)
+    assign, centres = _kmeans(x, k, iterations, rng)
+    x_sq = (x.astype(np.float64) ** 2).sum(axis=1)
+    means = np.zeros((k, d), dtype=np.float32)
+    bases = np.zeros((k, n, d), dtype=np.float32)
+
+    def refit():
+        for c in range(k):
+            members = np.nonzero(assign == c)[0]
+            if len(members) == 0:
+                means[c], bases[c] = centres[c], 0.0
+                continue
+            mean, basis = _pca(x[members], n)
+            means[c], bases[c] = mean, basis
+
+    refit()
+    c_near = min(candidates, k)
+    for _ in range(refinements):
+        # candidates: the nearest means; choose by reconstruction error |x - m|^2 - |B (x - m)|^2
+        m_sq = (means.astype(np.float64) ** 2).sum(axis=1)
+        best = np.empty(v, dtype=np.int64)
+        for s in range(0, v, 8192):
+            xs = x[s : s + 8192]
+            dist = x_sq[s : s + 8192, None] - 2.0 * (xs @ means.T) + m_sq[None, :]
+            near = (
+                np.argpartition(dist, c_near - 1, axis=1)[:, :c_near]
+                if c_near < k
+                else np.tile(np.arange(k), (len(xs), 1))
+            )
+            err = np.take_along_axis(dist, near, axis=1)
+            for j in range(near.shape[1]):
+                cj = near[:, j]
+                proj = np.einsum("vd,vid->vi", xs - means[cj], bases[cj])
+                err[:, j] -= (proj.astype(np.float64) ** 2).sum(axis=1)
+            best[s : s + 8192] = near[np.arange(len(xs)), err.argmin(axis=1)]
+        if np.array_equal(best, assign):
+            break
+        assign = best
+        refit()
+    weights = np.einsum("vd,vid->vi", x - means[assign], bases[assign]).astype(np.float32)
+    return CPCA(means=means, bases=bases, cluster=assign.astype(np.int32), weights=weights)
+
+
+def shading_error(x, model: CPCA, probes) -> float:
+    """Relative RMSE of the relit values over probe lightings: ``|(X - X') P| / |X P|``.
+
+    ``probes``: ``(D, P)`` lighting columns (for SH vectors, one SH projection per probe map and
+    rotation and channel).
+    """
+    p = np.asarray(probes, dtype=np.float64)
+    exact = np.asarray(x, dtype=np.float64) @ p
+    approx = model.reconstruct().astype(np.float64) @ p
+    return float(np.linalg.norm(approx - exact) / max(np.linalg.norm(exact), 1e-300))
+
+
+def choose(x, probes, target: float, *, candidates=CANDIDATES, seed: int = 0):
+    """The first of ``candidates`` whose shading error (:func:`shading_error`) is within
+    ``target``, or the last; ``(model, error, tried)`` with ``tried`` a list of
+    ``(clusters, vectors, error)`` in the order fitted."""
+    tried = []
+    model = None
+    err = math.inf
+    for clusters, vectors in candidates:
+        model = fit(x, clusters, vectors, seed=seed)
+        err = shading_error(x, model, probes)
+        tried.append((model.n_clusters, model.n_vectors, err))
+        if err <= target:
+            break
+    return model, err, tried

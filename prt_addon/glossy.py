@@ -1,0 +1,247 @@
+"""Glossy transfer: per-vertex transfer matrices and their relighting toward a view.
+
+References
+----------
+- Sloan, Kautz and Snyder, "Precomputed Radiance Transfer for Real-Time Rendering in Dynamic,
+  Low-Frequency Lighting Environments", SIGGRAPH 2002, section 6: a transfer matrix ``T`` maps
+  the lighting's SH coefficients ``L`` to the *transferred incident radiance* ``L_T = T L``
+  (what reaches the vertex after self-shadowing); the BRDF is applied to ``L_T`` at run time.
+- Kautz, Sloan and Snyder, "Fast, Arbitrary BRDF Shading for Low-Frequency Lighting Using
+  Spherical Harmonics", EGWR 2002: a lobe that is radially symmetric about the reflection vector
+  is applied by a zonal convolution (:mod:`prt_addon.brdf` supplies its band weights).
+
+Conventions
+-----------
+- World frame, Z up; SH index order ``l(l+1)+m`` without the Condon-Shortley phase (:mod:`sh`).
+- ``T[v, i, j] = integral_{upper hemisphere of v} V(w) y_i(w) y_j(w) dw``: the surface itself
+  blocks the lower hemisphere, so ``T`` is symmetric and positive semi-definite, and the
+  unshadowed matrix of a vertex is the projection onto its hemisphere.
+- Radiance toward the eye ``= albedo_d / pi * (t . L) + E(mu_o) * sum_lm Lambda_l(mu_o)
+  y_lm(R) (T L)_lm`` with ``t`` the diffuse transfer vector (shadowed or interreflected),
+  ``albedo_d = base (1 - metallic)(1 - max_rgb E_dielectric(mu_o))``, ``R`` the view's
+  reflection about the normal.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import sh, transfer
+from .progress import report
+
+__all__ = [
+    "transfer_matrices",
+    "transfer_matrices_reference",
+    "pack",
+    "unpack",
+    "view_terms",
+    "specular",
+    "relight",
+]
+
+
+def transfer_matrices(
+    points,
+    normals,
+    lmax: int,
+    *,
+    samples: int = 1024,
+    occluded=None,
+    offset: float | None = None,
+    seed: int = 0,
+    progress=None,
+    chunk: int = 64,
+    threads: int | None = None,
+    diffuse_lmax: int | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Monte Carlo transfer matrices and, from the same rays, shadowed diffuse transfer vectors.
+
+    Each vertex casts ``samples`` rays on its hemisphere (a Fibonacci set with a random twist
+    about the normal, as :func:`prt_addon.transfer.transfer_vectors`); ``T = sum_r w V_r y(w_r)
+    y(w_r)^T`` with ``w = 2 pi / samples``.
+
+    Parameters
+    ----------
+    points, normals : (V, 3) array_like
+        World positions and normals (zero or non-finite normals give zero transfer).
+    lmax : int
+        Band limit of the matrices.
+    samples : int
+        Rays per vertex.
+    occluded : callable or None
+        Occlusion query; None: nothing occludes (the unshadowed hemisphere projection).
+    diffuse_lmax : int or None
+        Also return shadowed diffuse vectors at this band limit (None: don't).
+
+    Returns
+    -------
+    matrices : (V, n, n) ndarray of float32
+        ``n = (lmax + 1) ** 2``.
+    vectors : (V, (diffuse_lmax + 1) ** 2) ndarray of float32, or None
+    """
+    if samples < 1:
+        raise ValueError(f"samples must be positive, got {samples}")
+    p, nrm, valid, offset = transfer.clean_inputs(points, normals, offset)
+    n = sh.n_coeffs(lmax)
+    top = max(lmax, diffuse_lmax if diffuse_lmax is not None else 0)
+    local = transfer.hemisphere_fibonacci(samples).astype(np.float32)
+    cosine = local[:, 2].astype(np.float32)
+    weight = np.float32(2.0 * math.pi / samples)
+    twist = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=len(p))
+    _, frames = transfer.frame_rotations(nrm, twist)
+    frames32 = frames.astype(np.float32)
+    matrices = np.zeros((len(p), n, n), dtype=np.float32)
+    vectors = (
+        None if diffuse_lmax is None else np.zeros((len(p), sh.n_coeffs(diffuse_lmax)), dtype=np.float32)
+    )
+    members = np.nonzero(valid)[0]
+    tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
+
+    def run(idx):
+        directions = np.matmul(local[None], frames32[idx].transpose(0, 2, 1))  # (v, H, 3)
+        flat = directions.reshape(-1, 3)
+        if occluded is None:
+            visible = np.ones((len(idx), samples), dtype=np.float32)
+        else:
+            starts = (p[idx] + offset * nrm[idx]).astype(np.float32)
+            hit = np.asarray(occluded(np.repeat(starts, samples, axis=0), flat), dtype=bool)
+            visible = (~hit).reshape(len(idx), samples).astype(np.float32)
+        basis = sh.evaluate_basis(flat, top, dtype=np.float32).reshape(len(idx), samples, -1)
+        yb = basis[:, :, :n]
+        matrices[idx] = np.matmul((yb * (visible * weight)[:, :, None]).transpose(0, 2, 1), yb)
+        if vectors is not None:
+            nd = vectors.shape[1]
+            vectors[idx] = np.einsum("vh,vhk->vk", visible * (cosine * weight)[None, :], basis[:, :, :nd])
+        return len(idx)
+
+    done = [0]
+
+    def batch_done(_task, count):
+        done[0] += count
+        report(progress, done[0], len(p))
+
+    transfer.run_batches(run, tasks, threads, batch_done)
+    return matrices, vectors
+
+
+def transfer_matrices_reference(normals, visible_fn, lmax: int, *, samples: int = 4096) -> np.ndarray:
+    """The slow reference: per vertex, an independent stratified (z, phi) grid on its
+    hemisphere, ``visible_fn(vertex_index, directions (N, 3)) -> (N,) bool``; float64."""
+    nrm = np.asarray(normals, dtype=np.float64)
+    side = int(math.isqrt(samples))
+    z = (np.arange(side) + 0.5) / side
+    phi = (np.arange(side) + 0.5) / side * 2.0 * math.pi
+    zz, pp = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(1.0 - zz**2)
+    local = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
+    w = 2.0 * math.pi / len(local)
+    out = np.zeros((len(nrm), sh.n_coeffs(lmax), sh.n_coeffs(lmax)))
+    for v, nv in enumerate(nrm):
+        nv = nv / np.linalg.norm(nv)
+        helper = np.array([1.0, 0.0, 0.0]) if abs(nv[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        t = np.cross(nv, helper)
+        t /= np.linalg.norm(t)
+        b = np.cross(nv, t)
+        dirs = local @ np.stack([t, b, nv])
+        y = sh.evaluate_basis(dirs, lmax)
+        vis = np.asarray(visible_fn(v, dirs), dtype=np.float64)
+        out[v] = (y * (w * vis)[:, None]).T @ y
+    return out
+
+
+def pack(matrices) -> np.ndarray:
+    """Upper triangles (row-major, diagonal included) of symmetric ``(V, n, n)`` matrices:
+    ``(V, n (n + 1) / 2)``."""
+    m = np.asarray(matrices)
+    i, j = np.triu_indices(m.shape[1])
+    return m[:, i, j]
+
+
+def unpack(packed, n: int) -> np.ndarray:
+    """Symmetric ``(V, n, n)`` matrices from :func:`pack`'s rows."""
+    packed = np.asarray(packed)
+    i, j = np.triu_indices(n)
+    out = np.zeros((len(packed), n, n), dtype=packed.dtype)
+    out[:, i, j] = packed
+    out[:, j, i] = packed
+    return out
+
+
+def view_terms(normals, positions, eye, tables, material_index) -> dict:
+    """Per-vertex view quantities: ``mu_o`` (clamped at 0), the reflection vector ``R``, the lobe
+    axis (:attr:`prt_addon.brdf.LobeTable.axis`) and,
+    from each vertex's material table (:class:`prt_addon.brdf.LobeTable`), the specular albedo,
+    the dielectric albedo and the band weights.
+
+    ``eye``: a world point (3,) or per-vertex view directions ``(V, 3)`` toward the eye
+    (for a camera at infinity). A vertex facing away from the eye (``mu_o <= 0``) gets no
+    specular part.
+    """
+    nrm = np.asarray(normals, dtype=np.float64)
+    eye = np.asarray(eye, dtype=np.float64)
+    to_eye = eye - np.asarray(positions, dtype=np.float64) if eye.ndim == 1 else eye
+    to_eye = to_eye / np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-30)
+    mu = np.einsum("vk,vk->v", nrm, to_eye)
+    refl = 2.0 * mu[:, None] * nrm - to_eye
+    lmax = tables[0].bands.shape[1] - 1
+    albedo = np.zeros((len(nrm), 3))
+    dielectric = np.zeros((len(nrm), 3))
+    bands = np.zeros((len(nrm), lmax + 1))
+    angle = np.zeros(len(nrm))
+    index = np.asarray(material_index, dtype=np.int64)
+    for k, table in enumerate(tables):
+        sel = np.nonzero(index == k)[0]
+        if len(sel):
+            albedo[sel], dielectric[sel], bands[sel], angle[sel] = table.at(mu[sel])
+    facing = mu > 0.0
+    albedo[~facing] = 0.0
+    # the lobe axis: from the normal towards R by the table's angle (R itself at normal view)
+    side = refl - np.clip(mu, -1.0, 1.0)[:, None] * nrm
+    length = np.linalg.norm(side, axis=1, keepdims=True)
+    side = np.where(length > 1e-9, side / np.maximum(length, 1e-30), 0.0)
+    axis = np.cos(angle)[:, None] * nrm + np.sin(angle)[:, None] * side
+    return {
+        "mu": np.maximum(mu, 0.0),
+        "reflect": refl,
+        "axis": axis,
+        "albedo": albedo,
+        "dielectric": dielectric,
+        "bands": bands,
+    }
+
+
+def specular(matrices, lighting, terms) -> np.ndarray:
+    """Specular radiance ``E(mu_o) * sum_lm Lambda_l y_lm(axis) (T L)_lm``: ``(V, 3)`` float64.
+
+    ``matrices``: ``(V, n, n)``; ``lighting``: ``(n_L, 3)`` SH radiance (``n_L >= n``; its first
+    ``n`` coefficients are used); ``terms``: :func:`view_terms`'s dict.
+    """
+    t = np.asarray(matrices)
+    n = t.shape[1]
+    lmax = math.isqrt(n) - 1
+    ls, _ = sh.degrees_orders(lmax)
+    lobe = sh.evaluate_basis(terms["axis"], lmax) * terms["bands"][:, ls]  # (V, n)
+    # (lobe^T T) L: one matrix-vector product per vertex, then a dot with the lighting
+    u = np.einsum("vi,vij->vj", lobe.astype(t.dtype), t)
+    light = np.asarray(lighting, dtype=np.float64)[:n]
+    return terms["albedo"] * (u.astype(np.float64) @ light)
+
+
+def relight(matrices, vectors, lighting, terms, base_color, metallic) -> np.ndarray:
+    """Radiance toward the eye, diffuse plus specular, ``(V, 3)`` float32 clamped at 0.
+
+    ``vectors``: diffuse transfer ``(V, n_d)`` or ``(V, n_d, 3)``; ``base_color`` ``(V, 3)``,
+    ``metallic`` ``(V,)``.
+    """
+    light = np.asarray(lighting, dtype=np.float64)
+    vec = np.asarray(vectors, dtype=np.float64)
+    nd = vec.shape[1]
+    irr = np.einsum("vkc,kc->vc", vec, light[:nd]) if vec.ndim == 3 else vec @ light[:nd]
+    weight = (1.0 - np.asarray(metallic, dtype=np.float64))[:, None] * (
+        1.0 - terms["dielectric"].max(axis=1, keepdims=True)
+    )
+    diffuse = np.asarray(base_color, dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
+    out = diffuse + np.maximum(specular(matrices, light, terms), 0.0)
+    return out.astype(np.float32)

@@ -1,0 +1,101 @@
+"""CPCA (prt_addon.cpca): exact where the data allow it, the relighting path equal to the
+reconstruction, the error target met by the first candidate that meets it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prt_addon import cpca
+
+
+def _subspace_data(rng, clusters=5, dim=3, d=25, per=200):
+    """Rows that lie exactly on ``clusters`` affine subspaces of dimension ``dim``."""
+    rows = []
+    for _ in range(clusters):
+        centre = rng.normal(size=d) * 10.0
+        basis = np.linalg.qr(rng.normal(size=(d, dim)))[0].T
+        rows.append(centre + rng.normal(size=(per, dim)) @ basis)
+    return np.concatenate(rows).astype(np.float32)
+
+
+def test_exact_on_clustered_subspaces():
+    x = _subspace_data(np.random.default_rng(0))
+    model = cpca.fit(x, 5, 3)
+    assert np.abs(model.reconstruct() - x).max() < 1e-3 * np.abs(x).max()
+    # orthonormal bases
+    gram = np.einsum("kid,kjd->kij", model.bases, model.bases)
+    np.testing.assert_allclose(gram, np.broadcast_to(np.eye(3), gram.shape), atol=1e-5)
+
+
+def test_all_vectors_reproduce_the_rows():
+    x = np.random.default_rng(1).normal(size=(300, 16)).astype(np.float32)
+    model = cpca.fit(x, 4, 16)
+    np.testing.assert_allclose(model.reconstruct(), x, atol=1e-4)
+
+
+def test_apply_is_the_reconstruction_dotted_with_the_light():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(500, 25)).astype(np.float32)
+    model = cpca.fit(x, 8, 4)
+    light = rng.normal(size=(25, 3))
+    np.testing.assert_allclose(model.apply(light), model.reconstruct() @ light, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(
+        model.apply(light[:, 0]), model.reconstruct() @ light[:, 0], rtol=1e-4, atol=1e-4
+    )
+
+
+def test_shading_error_against_a_direct_sum():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(400, 9))
+    model = cpca.fit(x, 2, 2)
+    probes = rng.normal(size=(9, 5))
+    approx = model.reconstruct().astype(np.float64)
+    num = sum(((approx[v] - x[v]) @ probes[:, p]) ** 2 for v in range(len(x)) for p in range(5))
+    den = sum((x[v] @ probes[:, p]) ** 2 for v in range(len(x)) for p in range(5))
+    assert cpca.shading_error(x, model, probes) == pytest.approx(np.sqrt(num / den), rel=1e-6)
+
+
+def test_more_clusters_and_vectors_reduce_the_error():
+    rng = np.random.default_rng(4)
+    # smooth-ish data: a few latent factors with a nonlinear mix, like transfer over a mesh
+    t = rng.uniform(0, 2 * np.pi, size=(4000, 3))
+    feats = np.concatenate(
+        [np.cos(k * t) for k in range(1, 5)] + [np.sin(k * t) for k in range(1, 5)], axis=1
+    )
+    x = (feats @ rng.normal(size=(24, 49))).astype(np.float32)
+    probes = rng.normal(size=(49, 8))
+    errors = [
+        cpca.shading_error(x, cpca.fit(x, k, n), probes) for k, n in ((1, 4), (16, 4), (16, 12), (64, 12))
+    ]
+    assert errors == sorted(errors, reverse=True)
+    assert errors[-1] < 0.5 * errors[0]
+
+
+def test_choose_stops_at_the_first_candidate_within_the_target():
+    rng = np.random.default_rng(5)
+    x = (
+        _subspace_data(rng, clusters=12, dim=6, d=36, per=150)
+        + rng.normal(size=(1800, 36)).astype(np.float32) * 0.01
+    )
+    probes = rng.normal(size=(36, 6))
+    model, err, tried = cpca.choose(x, probes, 0.01)
+    assert err <= 0.01 and tried[-1][2] == err
+    assert all(e > 0.01 for _, _, e in tried[:-1])
+    assert (model.n_clusters, model.n_vectors) == tried[-1][:2]
+
+
+def test_bad_input_is_refused_and_fits_are_deterministic():
+    x = np.random.default_rng(6).normal(size=(200, 9)).astype(np.float32)
+    bad = x.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        cpca.fit(bad, 4, 2)
+    with pytest.raises(ValueError, match="shape"):
+        cpca.fit(np.zeros((0, 9)), 4, 2)
+    a, b = cpca.fit(x, 8, 3, seed=7), cpca.fit(x, 8, 3, seed=7)
+    np.testing.assert_array_equal(a.cluster, b.cluster)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    small = cpca.fit(x[:3], 10, 20)  # more clusters than rows, more vectors than dimensions
+    assert small.n_clusters == 3 and small.n_vectors == 9
+    np.testing.assert_allclose(small.reconstruct(), x[:3], atol=1e-5)

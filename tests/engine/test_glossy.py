@@ -1,0 +1,232 @@
+"""Glossy transfer: the Principled specular lobe (prt_addon.brdf) and transfer matrices
+(prt_addon.glossy), each against an independent reference (closed forms, brute-force
+quadrature of the microfacet BRDF, a second quadrature of the matrices)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from prt_addon import brdf, glossy, sh
+
+
+def _snell_fresnel(cos_i, eta):
+    """Fresnel from the s and p amplitudes via Snell's law (independent of the closed form)."""
+    sin_t = math.sqrt(max(0.0, 1.0 - cos_i**2)) / eta
+    if sin_t >= 1.0:
+        return 1.0
+    cos_t = math.sqrt(1.0 - sin_t**2)
+    rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    return 0.5 * (rs * rs + rp * rp)
+
+
+@pytest.mark.parametrize("eta", [1.0, 1.33, 1.5, 2.4, 0.7])
+def test_dielectric_fresnel_matches_snell(eta):
+    cos = np.linspace(0.0, 1.0, 41)
+    got = brdf.fresnel_dielectric(cos, eta)
+    want = np.array([_snell_fresnel(c, eta) if c > 0 else 1.0 for c in cos])
+    if eta == 1.0:
+        want[0] = got[0]  # 0/0 at grazing for a non-boundary: either limit is fine
+        assert np.abs(got[1:]).max() < 1e-12  # IOR 1: no reflection
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert brdf.fresnel_dielectric(1.0, eta) == pytest.approx(float(brdf.f0_from_ior(eta)), abs=1e-12)
+
+
+def test_f82_tint_meets_its_definition():
+    f0 = np.array([0.9, 0.6, 0.2])
+    tint = np.array([1.0, 0.5, 0.0])
+    np.testing.assert_allclose(brdf.f82_tint(f0, tint, 1.0), f0, atol=1e-12)
+    np.testing.assert_allclose(brdf.f82_tint(f0, tint, 1 / 7), tint * brdf.schlick(f0, 1 / 7), atol=1e-12)
+    np.testing.assert_allclose(brdf.f82_tint(f0, np.ones(3), 0.3), brdf.schlick(f0, 0.3), atol=1e-12)
+    assert float(brdf.ior_from_f0(brdf.f0_from_ior(1.45))) == pytest.approx(1.45)
+
+
+def _albedo_brute_force(mu_o, roughness, n=1200):
+    """Single-scatter GGX albedo (F = 1) on a uniform (cos theta_i, phi) grid of incident
+    directions: f cos = D G2 / (4 mu_o), the half vector from the two directions."""
+    a = float(brdf.alpha(roughness))
+    z = (np.arange(n) + 0.5) / n
+    phi = (np.arange(n) + 0.5) / n * 2 * np.pi
+    zz, pp = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(1 - zz**2)
+    wi = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
+    v = np.array([math.sqrt(1 - mu_o**2), 0.0, mu_o])
+    h = wi + v
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    g2 = 1 / (1 + brdf.smith_lambda(wi[:, 2], a) + brdf.smith_lambda(mu_o, a))
+    f_cos = brdf.ggx_d(h[:, 2], a) * g2 / (4 * mu_o)
+    return float(f_cos.sum() * 2 * np.pi / len(wi))
+
+
+@pytest.mark.parametrize("roughness", [0.5, 0.8, 1.0])
+@pytest.mark.parametrize("mu_o", [0.3, 0.7, 1.0])
+def test_single_scatter_albedo_matches_brute_force(roughness, mu_o):
+    # tolerance 2e-3: the brute-force grid's own error (it converges as 1/n at these roughnesses)
+    assert brdf.single_scatter(mu_o, roughness) == pytest.approx(
+        _albedo_brute_force(mu_o, roughness), abs=2e-3
+    )
+
+
+def _smooth_light(lmax=2, seed=3):
+    rng = np.random.default_rng(seed)
+    light = np.zeros((sh.n_coeffs(6), 3))
+    light[0] = 3.0
+    light[1:4] = rng.normal(size=(3, 3)) * 0.8
+    light[4:9] = rng.normal(size=(5, 3)) * 0.4
+    return light
+
+
+UP = np.array([[0.0, 0.0, 1.0]])
+ORIGIN = np.zeros((1, 3))
+
+
+@pytest.fixture(scope="module")
+def open_matrix():
+    matrices, _ = glossy.transfer_matrices(ORIGIN, UP, 6, samples=4096)
+    return matrices
+
+
+# Worst relative error of the specular part against brute force over the view angles 0, 30, 60
+# and 80 degrees (this smooth light, unshadowed), measured: metals 2.7% at roughness 0.4 and 5.8%
+# at 0.8 (80 degrees), dielectrics 3.0% at 0.4 and 8.8% at 0.8 (60 degrees, where the lobe is
+# least zonal); at normal view at most 2%.
+TOLERANCE = {(0.4, 1.0): 0.035, (0.8, 1.0): 0.07, (0.4, 0.0): 0.04, (0.8, 0.0): 0.10}
+
+
+@pytest.mark.parametrize("roughness,metallic", list(TOLERANCE))
+@pytest.mark.parametrize("theta", [0, 30, 60, 80])
+def test_zonal_lobe_matches_the_microfacet_brdf(open_matrix, roughness, metallic, theta):
+    material = brdf.Principled(base_color=(0.9, 0.6, 0.3), metallic=metallic, roughness=roughness)
+    table = brdf.lobe_table(material, 6)
+    light = _smooth_light()
+    t = math.radians(theta)
+    view = np.array([[math.sin(t), 0.0, math.cos(t)]])
+    got = glossy.specular(open_matrix, light, glossy.view_terms(UP, ORIGIN, view, [table], [0]))[0]
+    want = brdf.specular_reference(
+        material, view[0], UP[0], lambda d: (sh.evaluate_basis(d, 6) @ light) * (d[:, 2:3] > 0)
+    )
+    err = np.abs(got - want).max() / np.abs(want).max()
+    if theta == 0:
+        assert err < 0.025  # the lobe is exactly zonal at normal view: truncation and sampling only
+    assert err < TOLERANCE[(roughness, metallic)]
+
+
+@pytest.mark.parametrize("roughness", [0.02, 0.3, 0.7, 1.0])
+def test_white_furnace_returns_the_light(open_matrix, roughness):
+    """A white metal (F = 1 everywhere) under a constant light, unshadowed: energy compensation
+    and the horizon normalization give back the light at every view angle (Monte Carlo T)."""
+    material = brdf.Principled(
+        base_color=(1, 1, 1), metallic=1.0, roughness=roughness, specular_tint=(1, 1, 1)
+    )
+    table = brdf.lobe_table(material, 6)
+    light = np.zeros((49, 3))
+    light[0] = 2.0 * math.sqrt(4 * math.pi)  # radiance 2 everywhere
+    for theta in (0, 45, 75):
+        t = math.radians(theta)
+        view = np.array([[math.sin(t), 0.0, math.cos(t)]])
+        got = glossy.specular(open_matrix, light, glossy.view_terms(UP, ORIGIN, view, [table], [0]))[0]
+        np.testing.assert_allclose(got, 2.0, rtol=0.01)
+
+
+def test_transfer_matrices_match_a_second_quadrature():
+    """Fibonacci rays with a random twist against a stratified (z, phi) grid, unoccluded and
+    behind a half-space blocker; lmax 8 (81 x 81 matrices). Measured: 0.6% (open), 1.5%
+    (blocked) relative Frobenius error at 2048 rays."""
+    rng = np.random.default_rng(0)
+    normals = rng.normal(size=(5, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    points = rng.normal(size=(5, 3))
+    blocker = np.array([0.6, -0.8, 0.0])
+
+    def occluded(origins, directions):
+        return directions @ blocker.astype(np.float32) > 0
+
+    for occ, vis, tol in (
+        (None, lambda v, d: np.ones(len(d), bool), 0.01),
+        (occluded, lambda v, d: d @ blocker <= 0, 0.03),
+    ):
+        got, vectors = glossy.transfer_matrices(
+            points, normals, 8, samples=2048, occluded=occ, diffuse_lmax=4
+        )
+        want = glossy.transfer_matrices_reference(normals, vis, 8, samples=16384)
+        for v in range(len(points)):
+            assert np.linalg.norm(got[v] - want[v]) / np.linalg.norm(want[v]) < tol
+        # symmetric and positive semi-definite, as an integral of y y^T with weights >= 0
+        np.testing.assert_allclose(got, got.transpose(0, 2, 1), atol=1e-6)
+        assert np.linalg.eigvalsh(got.astype(np.float64)).min() > -1e-4
+        # the diffuse vectors from the same rays: the zonal cosine row of T's own directions
+        assert vectors.shape == (5, 25)
+    open_t, _ = glossy.transfer_matrices(points, normals, 2, samples=512)
+    np.testing.assert_allclose(open_t[:, 0, 0], 0.5, atol=1e-6)  # a hemisphere of y_00^2
+
+
+def test_shadowed_diffuse_vectors_match_transfer_vectors():
+    from prt_addon import transfer
+
+    rng = np.random.default_rng(2)
+    normals = rng.normal(size=(40, 3))
+    points = rng.normal(size=(40, 3))
+    blocker = np.array([0.0, 0.6, 0.8], dtype=np.float32)
+
+    def occluded(origins, directions):
+        return directions @ blocker > 0.3
+
+    _, got = glossy.transfer_matrices(points, normals, 2, samples=1024, occluded=occluded, diffuse_lmax=4)
+    want = transfer.transfer_vectors(points, normals, 4, samples=1024, occluded=occluded)
+    np.testing.assert_allclose(got, want, atol=2e-5)  # same rays, same twist: the same sums
+
+
+def test_pack_round_trip():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(3, 9, 9)).astype(np.float32)
+    m = a + a.transpose(0, 2, 1)
+    packed = glossy.pack(m)
+    assert packed.shape == (3, 45)
+    np.testing.assert_array_equal(glossy.unpack(packed, 9), m)
+
+
+def test_hard_views_and_materials(open_matrix):
+    light = _smooth_light()
+    cases = {
+        "ior 1": brdf.Principled(ior=1.0, roughness=0.5),
+        "black metal": brdf.Principled(base_color=(0, 0, 0), metallic=1.0, roughness=0.5),
+        "mirror": brdf.Principled(metallic=1.0, roughness=0.0),
+        "level 0": brdf.Principled(specular_ior_level=0.0),
+    }
+    views = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1e-4], [0.3, 0.0, -1.0]])  # normal, grazing, behind
+    views /= np.linalg.norm(views, axis=1, keepdims=True)
+    for label, material in cases.items():
+        table = brdf.lobe_table(material, 6)
+        assert np.isfinite(table.albedo).all() and np.isfinite(table.bands).all(), label
+        n = np.repeat(UP, 3, axis=0)
+        terms = glossy.view_terms(n, np.zeros((3, 3)), views, [table], [0, 0, 0])
+        out = glossy.relight(
+            np.repeat(open_matrix, 3, axis=0),
+            np.repeat(open_matrix[:, 0, :25] * 0 + 1.0, 3, axis=0),
+            light,
+            terms,
+            np.full((3, 3), material.base_color),
+            np.full(3, material.metallic),
+        )
+        assert np.isfinite(out).all() and (out >= 0).all(), label
+        assert terms["albedo"][2].max() == 0.0, label  # a view behind the surface: no specular
+    ior1 = brdf.lobe_table(cases["ior 1"], 4)
+    assert np.abs(ior1.dielectric).max() == 0.0  # IOR 1: no specular, the diffuse base in full
+    black = brdf.lobe_table(cases["black metal"], 4)
+    assert (
+        black.albedo[-1].max() < 1e-3 and black.albedo[0].max() > 0.01
+    )  # dark at normal view, an edge at grazing
+
+
+def test_band_limit_follows_roughness_and_light():
+    flat = 2.0 * np.arange(33) + 1.0  # a point light's band powers: equal per coefficient
+    constant = np.zeros(33)
+    constant[0] = 1.0
+    limits = [brdf.band_limit(r, flat, 0.05, lmax_cap=32)[0] for r in (0.3, 0.5, 0.7)]
+    assert limits[0] > limits[1] > limits[2]  # measured 26, 9, 5 (the horizon's cut keeps ~5)
+    assert brdf.band_limit(0.3, constant, 0.05)[0] == 0  # a constant light needs one band
+    lmax, err = brdf.band_limit(0.05, flat, 0.05, lmax_cap=8)
+    assert lmax == 8 and err > 0.05  # a near-mirror is beyond the cap: reported, not hidden
