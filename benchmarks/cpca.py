@@ -70,7 +70,7 @@ def main() -> None:
             seconds = time.perf_counter() - start
             errors = [cpca.shading_error(x, model, lights[n]) for n in names]
             total = cpca.shading_error(x, model, every)
-            relight = min(_timed(lambda: model.apply(light0)) for _ in range(5))
+            relight = min(_timed(model.apply, light0) for _ in range(5))
             lines.append(
                 f"| {len(points):,} | {model.n_clusters} x {model.n_vectors} | {seconds:.1f} | {total:.2%} | "
                 + " | ".join(f"{e:.2%}" for e in errors)
@@ -87,9 +87,9 @@ def main() -> None:
     print(write("cpca.md", "\n".join(lines) + "\n"))
 
 
-def _timed(fn) -> float:
+def _timed(fn, *args) -> float:
     start = time.perf_counter()
-    fn()
+    fn(*args)
     return time.perf_counter() - start
 
 
