@@ -63,7 +63,9 @@ def all_frequency_values(n_vertices, rng):
     interreflected all-frequency bake of that size stores)."""
     words = rng.integers(0, 2**32, size=(n_vertices, 192), dtype=np.uint32, endpoint=False)
     residual = rng.normal(size=(n_vertices, 49)).astype(np.float32) * 0.1
-    options = methods.get("ALL_FREQUENCY").check_options({})
+    # the whole 6 x 32 x 32 grid (a bake without the World's lights: the compact layout stores
+    # fewer bits than this)
+    options = methods.get("ALL_FREQUENCY").check_options({"cube_size": 32})
     return cube_bits.AFValues(words, residual, residual.copy(), 32, 6, 6, options)
 
 
@@ -71,7 +73,8 @@ def sun_lighting(rng):
     """A lighting with a sun: the lights and residual of a synthetic map."""
     image = np.full((128, 256, 3), 0.5)
     image[30:33, 60:63] = 3e4
-    return methods.get("ALL_FREQUENCY_INTERREFLECTED").project(image, 6)
+    options = methods.get("ALL_FREQUENCY").check_options({"cube_size": 32})
+    return methods.get("ALL_FREQUENCY_INTERREFLECTED").project(image, 6, options)
 
 
 def timed_draws(draw, size=512, repeat=3):
@@ -107,7 +110,8 @@ def all_frequency_draws(rng) -> list[str]:
     for n in (317, 1000):
         pos, tris = grid(n)
         start = time.perf_counter()
-        af_mesh = prt_draw.build(draw_data("af", pos, tris, af.name, all_frequency_values(len(pos), rng), 6))
+        values = all_frequency_values(len(pos), rng)
+        af_mesh = prt_draw.build(draw_data("af", pos, tris, af.name, values, 6, values.options))
         upload = time.perf_counter() - start
         af_block = prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.3, 6, af_mesh.options))
         times = {"af": timed_draws(lambda m=af_mesh, b=af_block: prt_draw.draw(m, b))}
@@ -127,7 +131,7 @@ def all_frequency_draws(rng) -> list[str]:
     count = 200
     start = time.perf_counter()
     for i in range(count):
-        prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.01 * i, 6, {}))
+        prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.01 * i, 6, af_mesh.options))
     out += [
         "",
         f"A turn of the HDRI for the all-frequency shader (rotated lights, their filter taps and SH, a new uniform"
