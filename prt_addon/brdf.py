@@ -195,6 +195,14 @@ def _fresnel(material: Principled, cos_vh) -> np.ndarray:
     return dielectric, metal
 
 
+def _fresnel_averages(material: Principled) -> tuple[np.ndarray, np.ndarray]:
+    """Hemispherical averages ``2 integral F(mu) mu dmu`` of the dielectric and metal Fresnel
+    terms (RGB each; midpoint rule, 256 nodes): the ``F_avg`` of the compensation."""
+    mu = (np.arange(256) + 0.5) / 256
+    f_d, f_m = _fresnel(material, mu)
+    return 2.0 * (f_d * mu[:, None]).mean(axis=0), 2.0 * (f_m * mu[:, None]).mean(axis=0)
+
+
 # ---------------------------------------------------------------------------------------------
 # Quadrature over the half vector
 
@@ -248,7 +256,7 @@ def single_scatter(mu_o, roughness) -> float:
 
 @functools.lru_cache(maxsize=64)
 def _shape_table(roughness: float, lmax: int):
-    """``E_ss(mu)`` (F = 1), the mean ``E_ss`` over the hemisphere, ``Lambda_l(mu)`` and the
+    """``E_ss(mu)`` (F = 1), ``Lambda_l(mu)`` and the
     lobe axis's angle from the normal (towards the reflection vector) on :data:`MU_GRID`, for
     one roughness."""
     a = float(alpha(roughness))
@@ -258,15 +266,18 @@ def _shape_table(roughness: float, lmax: int):
     for k, mu in enumerate(MU_GRID):
         wi, _, w = _lobe_samples(float(mu), a)
         e_ss[k] = w.sum()
-        mean = w @ wi  # the lobe's mean direction, in the plane of the normal and the view
-        axis[k] = math.atan2(-mean[0], mean[2])  # its angle from the normal, towards R
-        r = np.array([math.sin(axis[k]), 0.0, math.cos(axis[k])]) * np.array([-1.0, 1.0, 1.0])
-        bands[k] = _legendre(wi @ r, lmax) @ w / max(e_ss[k], 1e-300)
-    # E_avg = 2 integral E_ss(mu) mu dmu, trapezoid over the grid plus the end intervals
-    mu = np.concatenate([[0.0], MU_GRID, [1.0]])
-    e = np.concatenate([[e_ss[0]], e_ss, [e_ss[-1]]])
-    e_avg = float(np.sum(0.5 * (e[1:] * mu[1:] + e[:-1] * mu[:-1]) * np.diff(mu)) * 2.0)
-    return e_ss, e_avg, bands, axis
+        axis[k], bands[k] = _zonal_about_mean(wi, w, lmax)
+    return e_ss, bands, axis
+
+
+def _zonal_about_mean(wi: np.ndarray, w: np.ndarray, lmax: int) -> tuple[float, np.ndarray]:
+    """A lobe given by quadrature (directions ``wi`` in the local frame, the view in the XZ
+    plane on +X, weights ``w``): the angle of its mean direction from the normal, towards the
+    reflection vector (-X), and its normalized zonal band weights about that direction."""
+    mean = w @ wi
+    angle = math.atan2(-mean[0], mean[2])
+    axis = np.array([-math.sin(angle), 0.0, math.cos(angle)])
+    return angle, _legendre(wi @ axis, lmax) @ w / max(float(w.sum()), 1e-300)
 
 
 def _hemisphere_zonal(lmax: int) -> np.ndarray:
@@ -327,7 +338,7 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
     scales the single-scatter albedo by ``1 + F_avg (1 - E_ss) / E_ss`` (Turquin 2019), where
     ``F_avg`` is the hemispherical average of each Fresnel term.
     """
-    e_ss, _, _, _ = _shape_table(round(float(material.roughness), 6), 0)
+    e_ss, _, _ = _shape_table(round(float(material.roughness), 6), 0)
     a = float(alpha(material.roughness))
     dielectric = np.empty((len(MU_GRID), 3))
     metal = np.empty((len(MU_GRID), 3))
@@ -335,11 +346,7 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
     axis = np.empty(len(MU_GRID))
     m = material.metallic
     grey = np.array([0.2126, 0.7152, 0.0722])
-    # hemispherical Fresnel averages 2 integral F(mu) mu dmu (midpoint rule, 256 nodes)
-    mu_nodes = (np.arange(256) + 0.5) / 256
-    f_d, f_m = _fresnel(material, mu_nodes)
-    avg_d = 2.0 * (f_d * mu_nodes[:, None]).mean(axis=0)
-    avg_m = 2.0 * (f_m * mu_nodes[:, None]).mean(axis=0)
+    avg_d, avg_m = _fresnel_averages(material)
     for k, mu in enumerate(MU_GRID):
         wi, vh, w = _lobe_samples(float(mu), a)
         fd, fm = _fresnel(material, vh)
@@ -349,12 +356,7 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
         # the lobe's shape with its Fresnel (luminance of the Metallic mix), which at grazing
         # views leans the dielectric's lobe towards the horizon
         wf = w * (((1.0 - m) * fd + m * fm) @ grey)
-        if wf.sum() <= 0.0:
-            wf = w
-        mean = wf @ wi
-        axis[k] = math.atan2(-mean[0], mean[2])
-        r = np.array([-math.sin(axis[k]), 0.0, math.cos(axis[k])])
-        bands[k] = _legendre(wi @ r, int(lmax)) @ wf / max(wf.sum(), 1e-300)
+        axis[k], bands[k] = _zonal_about_mean(wi, wf if wf.sum() > 0.0 else w, int(lmax))
     # the zonal lobe about its axis spills below the horizon, where transferred radiance is 0:
     # divide by its response to the upper hemisphere at this band limit, so a constant light
     # returns the albedo at every view angle
@@ -378,7 +380,7 @@ def band_limit(roughness: float, power, target: float, lmax_cap: int = 8) -> tup
     """
     power = np.asarray(power, dtype=np.float64)
     top = len(power) - 1
-    _, _, bands, _ = _shape_table(round(float(roughness), 6), top)
+    _, bands, _ = _shape_table(round(float(roughness), 6), top)
     energy = bands[-1] ** 2 * power  # MU_GRID[-1] = 1: normal view
     total = energy.sum()
     if total <= 0.0:
@@ -426,10 +428,7 @@ def specular_reference(material: Principled, view, normal, radiance, *, n_u: int
     fd, fm = _fresnel(material, vh)
     e_ss = w.sum()
     comp = (1.0 - e_ss) / max(e_ss, 1e-12)
-    mu_nodes = (np.arange(256) + 0.5) / 256
-    f_d, f_m = _fresnel(material, mu_nodes)
-    avg_d = 2.0 * (f_d * mu_nodes[:, None]).mean(axis=0)
-    avg_m = 2.0 * (f_m * mu_nodes[:, None]).mean(axis=0)
+    avg_d, avg_m = _fresnel_averages(material)
     m = material.metallic
     fresnel = (1.0 - m) * fd * (1.0 + avg_d * comp) + m * fm * (1.0 + avg_m * comp)
     incident = np.asarray(radiance(wi @ frame.T), dtype=np.float64)

@@ -126,7 +126,7 @@ def _kmeans(x, k, iterations, rng):
     # seeds: a random row, then rows drawn by their distance to the seeds so far (k-means++ on
     # a sample, so seeding costs O(sample k D), not O(V k D))
     sample = rng.choice(v, size=min(v, max(20 * k, 2000)), replace=False)
-    xs, xs_sq = x[sample], x_sq[sample]
+    xs = x[sample]
     centres = [xs[rng.integers(len(xs))]]
     d = ((xs - centres[0]) ** 2).sum(axis=1).astype(np.float64)
     for _ in range(1, k):
@@ -135,7 +135,6 @@ def _kmeans(x, k, iterations, rng):
         centres.append(xs[pick])
         d = np.minimum(d, ((xs - xs[pick]) ** 2).sum(axis=1))
     centres = np.stack(centres).astype(x.dtype)
-    del xs_sq
     assign = None
     for _ in range(iterations):
         new, _ = _nearest(x, x_sq, centres)

@@ -157,8 +157,7 @@ def test_transfer_matrices_match_a_second_quadrature():
         # symmetric and positive semi-definite, as an integral of y y^T with weights >= 0
         np.testing.assert_allclose(got, got.transpose(0, 2, 1), atol=1e-6)
         assert np.linalg.eigvalsh(got.astype(np.float64)).min() > -1e-4
-        # the diffuse vectors from the same rays: the zonal cosine row of T's own directions
-        assert vectors.shape == (5, 25)
+        assert vectors.shape == (5, 25)  # their values: test_shadowed_diffuse_vectors_match_transfer_vectors
     open_t, _ = glossy.transfer_matrices(points, normals, 2, samples=512)
     np.testing.assert_allclose(open_t[:, 0, 0], 0.5, atol=1e-6)  # a hemisphere of y_00^2
 
@@ -205,7 +204,7 @@ def test_hard_views_and_materials(open_matrix):
         terms = glossy.view_terms(n, np.zeros((3, 3)), views, [table], [0, 0, 0])
         out = glossy.relight(
             np.repeat(open_matrix, 3, axis=0),
-            np.repeat(open_matrix[:, 0, :25] * 0 + 1.0, 3, axis=0),
+            np.ones((3, 25)),  # a diffuse transfer vector of ones: the diffuse part stays finite too
             light,
             terms,
             np.full((3, 3), material.base_color),
