@@ -30,12 +30,14 @@ def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def mesh_arrays(obj_eval, warnings: list | None = None):
-    """Local-space vertices, vertex normals, triangles and per-triangle albedo of an evaluated
-    object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)`` float64."""
+    """Local-space vertices, vertex normals, triangles and per-triangle albedo and specular
+    inputs of an evaluated object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)``
+    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows)."""
     mesh = obj_eval.to_mesh()
     try:
         co, normals, tris = mesh_vertices(mesh)
-        return co, normals, tris, materials.triangle_albedo(obj_eval, mesh, warnings)
+        albedo = materials.triangle_albedo(obj_eval, mesh, warnings)
+        return co, normals, tris, albedo, materials.triangle_specular(obj_eval, mesh, warnings)
     finally:
         obj_eval.to_mesh_clear()
 
@@ -62,7 +64,7 @@ def _instances(depsgraph, include: set, warnings: list):
             continue
         if obj.name not in cache:
             cache[obj.name] = mesh_arrays(obj, warnings)
-        co, normals, tris, albedo = cache[obj.name]
+        co, normals, tris, albedo, specular = cache[obj.name]
         if len(co) == 0:
             continue
         m = np.array(inst.matrix_world, dtype=np.float64)
@@ -74,6 +76,7 @@ def _instances(depsgraph, include: set, warnings: list):
             world_normals(normals, m),
             tris,
             albedo,
+            specular,
             original.name,
             inst.is_instance,
             not original.hide_render,
@@ -85,16 +88,20 @@ def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
     include = include or set()
     warnings: list = []
     parts, ranges, count = [], {}, 0
-    for world, normals, tris, albedo, name, is_instance, renders in _instances(depsgraph, include, warnings):
+    for world, normals, tris, albedo, specular, name, is_instance, renders in _instances(
+        depsgraph, include, warnings
+    ):
         if not is_instance:
             ranges[name] = (count, count + len(world))
-        parts.append((world, normals, tris + count, albedo, renders, tris))
+        parts.append((world, normals, tris + count, albedo, renders, tris, specular))
         count += len(world)
     if parts:
         points, normals, triangles, albedo = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        specular = np.concatenate([p[6] for p in parts])
     else:
         points, normals = np.zeros((0, 3)), np.zeros((0, 3))
         triangles, albedo = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3))
+        specular = np.zeros((0, len(materials.DEFAULT_SPECULAR)))
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         warnings.append(f"{int(bad.sum())} vertices with NaN or infinite coordinates are ignored")
@@ -103,7 +110,7 @@ def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
     if len(triangles):
         a, b, c = (points[triangles[:, i]] for i in range(3))
         keep = (np.linalg.norm(np.cross(b - a, c - a), axis=1) > 0) & ~bad[triangles].any(axis=1)
-        triangles, albedo = triangles[keep], albedo[keep]
+        triangles, albedo, specular = triangles[keep], albedo[keep], specular[keep]
     # The fingerprint covers the render-enabled occluders only, so it does not depend on which
     # render-disabled objects a particular bake or status check includes.
     stable = [p for p in parts if p[4]]
@@ -114,7 +121,7 @@ def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
         points=points,
         normals=normals,
         triangles=triangles,
-        surface={"albedo": albedo},
+        surface={"albedo": albedo, "specular": specular},
         ranges=ranges,
         warnings=sorted(set(warnings)),
         fingerprint=fingerprint,

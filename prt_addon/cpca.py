@@ -29,6 +29,8 @@ import math
 
 import numpy as np
 
+from . import blas
+
 __all__ = ["CPCA", "fit", "shading_error", "choose", "CANDIDATES"]
 
 #: (clusters, vectors) tried by :func:`choose`, in order of per-vertex storage then tables.
@@ -125,15 +127,21 @@ def _kmeans(x, k, iterations, rng):
     x_sq = (x.astype(np.float64) ** 2).sum(axis=1)
     # seeds: a random row, then rows drawn by their distance to the seeds so far (k-means++ on
     # a sample, so seeding costs O(sample k D), not O(V k D))
-    sample = rng.choice(v, size=min(v, max(20 * k, 2000)), replace=False)
-    xs = x[sample]
-    centres = [xs[rng.integers(len(xs))]]
-    d = ((xs - centres[0]) ** 2).sum(axis=1).astype(np.float64)
+    sample = rng.choice(v, size=min(v, max(8 * k, 2000)), replace=False)
+    xs = x[sample].astype(np.float64)
+    xs_sq = (xs**2).sum(axis=1)
+
+    def distances(row):  # squared distances of the sample to one of its rows (one GEMV)
+        return np.maximum(xs_sq - 2.0 * (xs @ xs[row]) + xs_sq[row], 0.0)
+
+    first = int(rng.integers(len(xs)))
+    centres = [xs[first]]
+    d = distances(first)
     for _ in range(1, k):
         total = d.sum()
-        pick = rng.integers(len(xs)) if total <= 0 else rng.choice(len(xs), p=d / total)
+        pick = int(rng.integers(len(xs))) if total <= 0 else int(rng.choice(len(xs), p=d / total))
         centres.append(xs[pick])
-        d = np.minimum(d, ((xs - xs[pick]) ** 2).sum(axis=1))
+        d = np.minimum(d, distances(pick))
     centres = np.stack(centres).astype(x.dtype)
     assign = None
     for _ in range(iterations):
@@ -148,12 +156,35 @@ def _kmeans(x, k, iterations, rng):
     return assign, centres
 
 
-def _pca(rows, n_vectors):
-    """Mean and the top ``n_vectors`` principal directions ``(n', D)`` of ``rows``."""
+#: Above this many times the vectors asked for (in the smaller side of a cluster's rows x D),
+#: PCA is a randomized range finder with power iterations instead of a full eigensolve.
+RANDOMIZED_ABOVE = 4
+OVERSAMPLE = 10
+POWER_ITERATIONS = 3
+
+
+def _pca(rows, n_vectors, rng=None):
+    """Mean and the top ``n_vectors`` principal directions ``(n', D)`` of ``rows``.
+
+    Small clusters: an exact eigensolve (of the Gram matrix when rows are fewer than ``D``).
+    Large ones (glossy matrices, ``D`` in the thousands): Halko, Martinsson and Tropp's
+    randomized range finder (``n' + 10`` columns, 3 power iterations), whose leading directions
+    match the exact ones to round-off on transfer data (tested against the eigensolve).
+    """
     mean = rows.mean(axis=0)
     centred = (rows - mean).astype(np.float64)
     d = rows.shape[1]
     basis = np.zeros((n_vectors, d))
+    rank = n_vectors + OVERSAMPLE
+    if len(rows) > 1 and n_vectors > 0 and min(len(rows), d) > RANDOMIZED_ABOVE * rank:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        q, _ = np.linalg.qr(centred @ rng.standard_normal((d, rank)))
+        for _ in range(POWER_ITERATIONS):
+            q, _ = np.linalg.qr(centred.T @ q)
+            q, _ = np.linalg.qr(centred @ q)
+        _, _, vt = np.linalg.svd(q.T @ centred, full_matrices=False)
+        basis[:] = vt[:n_vectors]
+        return mean, basis
     if len(rows) > 1:
         if len(rows) < d:  # Gram matrix: the same non-zero spectrum, rows x rows
             vals, vecs = np.linalg.eigh(centred @ centred.T)
@@ -200,13 +231,15 @@ def fit(
     bases = np.zeros((k, n, d), dtype=np.float32)
 
     def refit():
-        for c in range(k):
-            members = np.nonzero(assign == c)[0]
-            if len(members) == 0:
-                means[c], bases[c] = centres[c], 0.0
-                continue
-            mean, basis = _pca(x[members], n)
-            means[c], bases[c] = mean, basis
+        order = np.argsort(assign, kind="stable")
+        bounds = np.searchsorted(assign[order], np.arange(k + 1))
+        with blas.single_threaded():  # many small factorizations: threads only add overhead
+            for c in range(k):
+                members = order[bounds[c] : bounds[c + 1]]
+                if len(members) == 0:
+                    means[c], bases[c] = centres[c], 0.0
+                    continue
+                means[c], bases[c] = _pca(x[members], n, rng)
 
     refit()
     c_near = min(candidates, k)
@@ -224,16 +257,30 @@ def fit(
             )
             err = np.take_along_axis(dist, near, axis=1)
             for j in range(near.shape[1]):
-                cj = near[:, j]
-                proj = np.einsum("vd,vid->vi", xs - means[cj], bases[cj])
+                proj = _project(xs, means, bases, near[:, j])
                 err[:, j] -= (proj.astype(np.float64) ** 2).sum(axis=1)
             best[s : s + 8192] = near[np.arange(len(xs)), err.argmin(axis=1)]
         if np.array_equal(best, assign):
             break
         assign = best
         refit()
-    weights = np.einsum("vd,vid->vi", x - means[assign], bases[assign]).astype(np.float32)
+    weights = _project(x, means, bases, assign).astype(np.float32)
     return CPCA(means=means, bases=bases, cluster=assign.astype(np.int32), weights=weights)
+
+
+def _project(x, means, bases, assign):
+    """``B_c (x - m_c)`` for every row with its cluster ``c = assign[row]``: ``(V, n')``, one
+    GEMM per cluster (rows grouped by a stable sort), not a gathered ``(V, n', D)`` array."""
+    out = np.zeros((len(x), bases.shape[1]), dtype=np.float32)
+    if bases.shape[1] == 0:
+        return out
+    order = np.argsort(assign, kind="stable")
+    bounds = np.searchsorted(assign[order], np.arange(len(means) + 1))
+    for c in range(len(means)):
+        rows = order[bounds[c] : bounds[c + 1]]
+        if len(rows):
+            out[rows] = (x[rows] - means[c]) @ bases[c].T
+    return out
 
 
 def shading_error(x, model: CPCA, probes) -> float:

@@ -38,6 +38,8 @@ __all__ = [
     "unpack",
     "view_terms",
     "specular",
+    "lobe_vectors",
+    "specular_from_radiance",
     "relight",
 ]
 
@@ -55,6 +57,8 @@ def transfer_matrices(
     chunk: int = 64,
     threads: int | None = None,
     diffuse_lmax: int | None = None,
+    intersect=None,
+    bounced=None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Monte Carlo transfer matrices and, from the same rays, shadowed diffuse transfer vectors.
 
@@ -74,6 +78,12 @@ def transfer_matrices(
         Occlusion query; None: nothing occludes (the unshadowed hemisphere projection).
     diffuse_lmax : int or None
         Also return shadowed diffuse vectors at this band limit (None: don't).
+    intersect, bounced : callables, optional
+        Interreflection: ``intersect(origins, directions) -> (prim, u, v)`` (nearest hits, prim
+        -1 for none) replaces ``occluded``, and ``bounced(prim, u, v, directions) -> (N, n)``
+        gives the SH transfer of the radiance leaving each hit toward the vertex (0 for the back
+        of a triangle), so a blocked direction brings the light its occluder reflects:
+        ``T = sum_r w y(w_r) (V_r y(w_r) + (1 - V_r) g_r)^T``, no longer symmetric.
 
     Returns
     -------
@@ -102,7 +112,18 @@ def transfer_matrices(
     def run(idx):
         directions = np.matmul(local[None], frames32[idx].transpose(0, 2, 1))  # (v, H, 3)
         flat = directions.reshape(-1, 3)
-        if occluded is None:
+        gathered = None
+        if intersect is not None:
+            starts = (p[idx] + offset * nrm[idx]).astype(np.float32)
+            prim, u, v = intersect(np.repeat(starts, samples, axis=0), flat)
+            prim = np.asarray(prim, dtype=np.int64)
+            visible = (prim < 0).reshape(len(idx), samples).astype(np.float32)
+            hits = np.flatnonzero(prim >= 0)
+            gathered = np.zeros((len(flat), n), dtype=np.float32)
+            if len(hits) and bounced is not None:
+                gathered[hits] = bounced(prim[hits], u[hits], v[hits], flat[hits])[:, :n]
+            gathered = gathered.reshape(len(idx), samples, n)
+        elif occluded is None:
             visible = np.ones((len(idx), samples), dtype=np.float32)
         else:
             starts = (p[idx] + offset * nrm[idx]).astype(np.float32)
@@ -110,7 +131,10 @@ def transfer_matrices(
             visible = (~hit).reshape(len(idx), samples).astype(np.float32)
         basis = sh.evaluate_basis(flat, top, dtype=np.float32).reshape(len(idx), samples, -1)
         yb = basis[:, :, :n]
-        matrices[idx] = np.matmul((yb * (visible * weight)[:, :, None]).transpose(0, 2, 1), yb)
+        right = yb * visible[:, :, None]
+        if gathered is not None:
+            right += gathered * (1.0 - visible)[:, :, None]
+        matrices[idx] = weight * np.matmul(yb.transpose(0, 2, 1), right)
         if vectors is not None:
             nd = vectors.shape[1]
             vectors[idx] = np.einsum("vh,vhk->vk", visible * (cosine * weight)[None, :], basis[:, :, :nd])
@@ -220,13 +244,25 @@ def specular(matrices, lighting, terms) -> np.ndarray:
     """
     t = np.asarray(matrices)
     n = t.shape[1]
-    lmax = math.isqrt(n) - 1
-    ls, _ = sh.degrees_orders(lmax)
-    lobe = sh.evaluate_basis(terms["axis"], lmax) * terms["bands"][:, ls]  # (V, n)
+    lobe = lobe_vectors(terms, math.isqrt(n) - 1)
     # (lobe^T T) L: one matrix-vector product per vertex, then a dot with the lighting
     u = np.einsum("vi,vij->vj", lobe.astype(t.dtype), t)
     light = np.asarray(lighting, dtype=np.float64)[:n]
     return terms["albedo"] * (u.astype(np.float64) @ light)
+
+
+def lobe_vectors(terms, lmax: int) -> np.ndarray:
+    """Each vertex's zonal lobe in SH, ``Lambda_l y_lm(axis)``: ``(V, (lmax + 1) ** 2)``."""
+    ls, _ = sh.degrees_orders(lmax)
+    return sh.evaluate_basis(terms["axis"], lmax) * terms["bands"][:, ls]
+
+
+def specular_from_radiance(transferred, terms) -> np.ndarray:
+    """Specular radiance from each vertex's transferred radiance ``T L`` ``(V, n, 3)``:
+    ``(V, 3)`` float64 (the same as :func:`specular` with the product already made)."""
+    t = np.asarray(transferred, dtype=np.float64)
+    lobe = lobe_vectors(terms, math.isqrt(t.shape[1]) - 1)
+    return terms["albedo"] * np.einsum("vn,vnc->vc", lobe, t)
 
 
 def relight(matrices, vectors, lighting, terms, base_color, metallic) -> np.ndarray:

@@ -352,10 +352,16 @@ def bounce_sources(
     if request.refine is False:
         return scene, tracer, [], [Reason("coarse_source", values) for values in pair_values], 0.0
     by_source, splits = _split_counts(scene, pairs)
-    points, normals, triangles, albedo = refine.subdivide(
-        scene.points, scene.normals, scene.triangles, scene.albedo, splits
+    # every per-triangle surface input goes through the split as one stacked array (rows copied)
+    keys = list(scene.surface)
+    columns = [np.asarray(scene.surface[k], dtype=np.float64).reshape(len(scene.triangles), -1) for k in keys]
+    points, normals, triangles, stacked = refine.subdivide(
+        scene.points, scene.normals, scene.triangles, np.concatenate(columns, axis=1), splits
     )
-    refined = scene.replaced(points=points, normals=normals, triangles=triangles, surface={"albedo": albedo})
+    edges = np.cumsum([c.shape[1] for c in columns])[:-1]
+    surface = dict(zip(keys, np.split(stacked, edges, axis=1), strict=True))
+    albedo = surface["albedo"]
+    refined = scene.replaced(points=points, normals=normals, triangles=triangles, surface=surface)
     refined_tracer = make_tracer(points, triangles)
     measured = {}
     pilot_seconds = 0.0

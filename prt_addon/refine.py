@@ -48,7 +48,9 @@ def subdivide(
     ----------
     points, normals : (P, 3) array_like
     triangles : (T, 3) array_like of int
-    albedo : (T, 3) array_like
+    albedo : (T, C) array_like
+        Per-triangle rows (the albedo, or every surface input stacked), copied to the
+        sub-triangles.
     splits : (T,) array_like of int
         Splits per edge of each triangle. Neighbours should agree on their shared edge (give
         every triangle of an object the same count); where they do not, the finer side has
@@ -60,7 +62,7 @@ def subdivide(
         The first P rows are the input; normals of new vertices interpolate the corners'
         (normalized; zero where they cancel).
     triangles : (T', 3) ndarray of int64
-    albedo : (T', 3) ndarray of float64
+    albedo : (T', C) ndarray of float64
     """
     p = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)

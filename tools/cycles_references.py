@@ -11,8 +11,15 @@ count. CI compares against these files; it never re-bakes.
 turn, into ``tests/data/cycles/sweep/<hdri>_<k>of<N>.npz`` (keys ``full``, ``rotation``,
 ``samples``): the references of the rotation sweep (``benchmarks/rotation_sweep.py``).
 
+``--glossy`` bakes the glossy references: Suzanne with a grey dielectric (Base Color 0.5, IOR
+1.5) or a gold metal, at roughness 0.2, 0.4, 0.6 and 0.8, under forest, city and sunset, seen
+from two cameras (``GLOSSY_CAMERAS``): Cycles COMBINED with ``view_from = 'ACTIVE_CAMERA'``, the
+radiance toward the camera per vertex (diffuse and glossy, direct and indirect), into
+``tests/data/cycles/glossy/<material>_r<roughness>_<hdri>_cam<k>.npz`` (keys ``radiance``,
+``camera``, ``samples``, the material's inputs). About 50 s a bake at 256 samples.
+
 Usage: .venv/blender-5.3/bin/python tools/cycles_references.py [--samples 256] [--hdri forest ...]
-       [--sweep 16]
+       [--sweep 16] [--glossy]
 Takes about 30 s per bake on 2 cores at 256 samples.
 """
 
@@ -40,6 +47,9 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--hdri", nargs="*", default=list(HDRIS))
     parser.add_argument("--sweep", type=int, default=0, help="full-pass bakes at this many rotations")
+    parser.add_argument(
+        "--glossy", action="store_true", help="the glossy references (COMBINED toward a camera)"
+    )
     args = parser.parse_args(argv)
     blender_session.prepare_environment()
     import bpy
@@ -49,6 +59,8 @@ def main(argv=None) -> int:
     os.makedirs(OUT, exist_ok=True)
     if args.sweep:
         return sweep(bpy, np, maps, args)
+    if args.glossy:
+        return glossy(bpy, np, maps, args)
     for name in args.hdri:
         for rotation in ROTATIONS:
             bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
@@ -86,6 +98,63 @@ def sweep(bpy, np, maps, args) -> int:
                 blender=bpy.app.version_string,
             )  # fmt: skip
             print(f"{path}: {time.perf_counter() - start:.0f} s", flush=True)
+    return 0
+
+
+#: The glossy references' materials: Principled inputs by name (the rest at the node's defaults).
+GLOSSY_MATERIALS = {
+    "dielectric": {"Base Color": (0.5, 0.5, 0.5), "Metallic": 0.0, "IOR": 1.5},
+    "gold": {"Base Color": (1.0, 0.766, 0.336), "Metallic": 1.0},
+}
+GLOSSY_ROUGHNESS = (0.2, 0.4, 0.6, 0.8)
+#: Camera locations (looking at Suzanne's centre): in front of her face, and 50 degrees to her left.
+GLOSSY_CAMERAS = ((1.7, -3.6, 1.4), (3.9, -1.0, 1.9))
+GLOSSY_TARGET = (0.0, 0.0, 0.72)
+
+
+def glossy(bpy, np, maps, args) -> int:
+    """COMBINED radiance toward a camera per vertex of Suzanne, per material, roughness, map and
+    camera (resumable)."""
+    import mathutils
+
+    out = os.path.join(OUT, "glossy")
+    os.makedirs(out, exist_ok=True)
+    for material, inputs in GLOSSY_MATERIALS.items():
+        for roughness in GLOSSY_ROUGHNESS:
+            for name in args.hdri:
+                for k, location in enumerate(GLOSSY_CAMERAS):
+                    path = os.path.join(out, f"{material}_r{roughness:.1f}_{name}_cam{k}.npz")
+                    if os.path.exists(path):
+                        continue
+                    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+                    monkey, _ = scenes.suzanne_on_plane(bpy)
+                    obj = bpy.data.objects[monkey]
+                    mat = scenes.principled(bpy, f"{material} {roughness}", inputs["Base Color"])
+                    bsdf = mat.node_tree.nodes["Principled BSDF"]
+                    for key, value in inputs.items():
+                        bsdf.inputs[key].default_value = (*value, 1.0) if key == "Base Color" else value
+                    bsdf.inputs["Roughness"].default_value = roughness
+                    obj.data.materials.clear()
+                    obj.data.materials.append(mat)
+                    scenes.environment_world(bpy, maps[name])
+                    camera_data = bpy.data.cameras.new("Camera")
+                    camera = bpy.data.objects.new("Camera", camera_data)
+                    bpy.context.scene.collection.objects.link(camera)
+                    camera.location = location
+                    direction = mathutils.Vector(GLOSSY_TARGET) - mathutils.Vector(location)
+                    camera.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+                    bpy.context.scene.camera = camera
+                    bpy.context.scene.render.bake.view_from = "ACTIVE_CAMERA"
+                    start = time.perf_counter()
+                    radiance = scenes.cycles_vertex_bake(
+                        bpy, monkey, set(), args.samples, bake_type="COMBINED"
+                    )
+                    np.savez_compressed(
+                        path, radiance=radiance.astype(np.float32), camera=np.array(location), samples=args.samples,
+                        roughness=roughness, metallic=inputs["Metallic"], base_color=np.array(inputs["Base Color"]),
+                        ior=inputs.get("IOR", bsdf.inputs["IOR"].default_value), blender=bpy.app.version_string,
+                    )  # fmt: skip
+                    print(f"{path}: {time.perf_counter() - start:.0f} s", flush=True)
     return 0
 
 

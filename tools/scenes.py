@@ -64,8 +64,9 @@ def environment_world(bpy, hdri_path: str, *, rotation_z: float = 0.0, strength:
     return world
 
 
-def cycles_vertex_bake(bpy, object_name: str, passes: set[str], samples: int):
-    """Cycles DIFFUSE bake of one object to a FLOAT_COLOR point attribute; (V, 3) float32."""
+def cycles_vertex_bake(bpy, object_name: str, passes: set[str], samples: int, *, bake_type: str = "DIFFUSE"):
+    """Cycles bake (DIFFUSE with ``passes`` by default; COMBINED with every pass when ``passes``
+    is empty) of one object to a FLOAT_COLOR point attribute; (V, 3) float32."""
     import numpy as np
 
     scene = bpy.context.scene
@@ -81,7 +82,10 @@ def cycles_vertex_bake(bpy, object_name: str, passes: set[str], samples: int):
     bpy.ops.object.select_all(action="DESELECT")
     obj.select_set(True)
     bpy.context.view_layer.objects.active = obj
-    result = bpy.ops.object.bake(type="DIFFUSE", pass_filter=set(passes), target="VERTEX_COLORS")
+    if passes:
+        result = bpy.ops.object.bake(type=bake_type, pass_filter=set(passes), target="VERTEX_COLORS")
+    else:
+        result = bpy.ops.object.bake(type=bake_type, target="VERTEX_COLORS")
     if result != {"FINISHED"}:
         raise RuntimeError(f"Cycles bake failed: {result}")
     colors = np.empty(len(mesh.vertices) * 4, dtype=np.float32)

@@ -107,6 +107,6 @@ def names() -> list[str]:
     return list(_REGISTRY)
 
 
-from . import cube_bits, sh_vector  # noqa: E402  (each registers itself)
+from . import cube_bits, glossy_cpca, sh_vector  # noqa: E402  (each registers itself)
 
-__all__ += ["cube_bits", "sh_vector"]
+__all__ += ["cube_bits", "glossy_cpca", "sh_vector"]

@@ -159,7 +159,8 @@ def test_transfer_matrices_match_a_second_quadrature():
         assert np.linalg.eigvalsh(got.astype(np.float64)).min() > -1e-4
         assert vectors.shape == (5, 25)  # their values: test_shadowed_diffuse_vectors_match_transfer_vectors
     open_t, _ = glossy.transfer_matrices(points, normals, 2, samples=512)
-    np.testing.assert_allclose(open_t[:, 0, 0], 0.5, atol=1e-6)  # a hemisphere of y_00^2
+    # a hemisphere of y_00^2: exact up to float32 sums over 512 rays (about 512 x 6e-8)
+    np.testing.assert_allclose(open_t[:, 0, 0], 0.5, atol=3e-5)
 
 
 def test_shadowed_diffuse_vectors_match_transfer_vectors():

@@ -1,0 +1,116 @@
+"""Glossy transfer as attribute blocks: the diffuse SH vectors, and the transfer matrices by
+clustered PCA (:mod:`prt_addon.cpca`).
+
+Layout (schema version 1):
+
+- the diffuse transfer exactly as :mod:`.sh_vector` stores it (``prt_T*`` or ``prt_R*G*B*``);
+- ``prt_W0``, ``prt_W1``, ...: the CPCA weights of the packed matrices (16 a ``FLOAT4X4``);
+- ``prt_cluster`` (INT): each vertex's cluster; ``prt_material`` (INT): its row of ``materials``;
+- tables: ``cpca_means`` ``(K, D)``, ``cpca_bases`` ``(K, n', D)`` float32 with ``D = n n``
+  (row-major matrices: with interreflection they are not symmetric), and ``materials``
+  ``(M, 10)`` float32 (Base Color, then :data:`prt_addon.methods.glossy.SPECULAR`'s 7 inputs).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from .. import cpca
+from . import Block, Encoded, check_blocks, register, sh_vector
+
+__all__ = ["NAME", "VERSION", "GlossyValues", "encode", "decode"]
+
+NAME = "glossy_cpca"
+VERSION = 1
+FLOATS = 16
+
+
+class GlossyValues:
+    """A glossy bake's arrays.
+
+    Attributes
+    ----------
+    diffuse : (V, n_d) or (V, n_d, 3) float32
+        Diffuse SH transfer (shadowed or interreflected).
+    model : :class:`prt_addon.cpca.CPCA`
+        The transfer matrices (rows of ``n n``, row-major), compressed.
+    material : (V,) int32
+        Each vertex's row of ``materials``.
+    materials : (M, 10) float32
+        Base Color and the specular inputs of each material the object's vertices use.
+    lmax : int
+        Band limit of the matrices.
+    """
+
+    def __init__(self, diffuse, model, material, materials, lmax):
+        self.diffuse = np.asarray(diffuse, dtype=np.float32)
+        self.model = model
+        self.material = np.asarray(material, dtype=np.int32)
+        self.materials = np.asarray(materials, dtype=np.float32).reshape(-1, 10)
+        self.lmax = int(lmax)
+
+    def __len__(self) -> int:
+        return len(self.diffuse)
+
+
+def _weight_names(count: int) -> list[str]:
+    return [f"prt_W{g}" for g in range(math.ceil(count / FLOATS))]
+
+
+def encode(values: GlossyValues) -> Encoded:
+    diffuse = sh_vector.encode(values.diffuse)
+    model = values.model
+    n_vectors = model.n_vectors
+    names = _weight_names(n_vectors)
+    padded = np.zeros((len(values), len(names) * FLOATS), dtype=np.float32)
+    padded[:, :n_vectors] = model.weights
+    blocks = list(diffuse.blocks)
+    blocks += [
+        Block(name, "FLOAT4X4", padded[:, g * FLOATS : (g + 1) * FLOATS]) for g, name in enumerate(names)
+    ]
+    blocks.append(Block("prt_cluster", "INT", model.cluster))
+    blocks.append(Block("prt_material", "INT", values.material))
+    meta = {
+        "diffuse": diffuse.meta,
+        "lmax": values.lmax,
+        "n_vectors": int(n_vectors),
+        "n_clusters": int(model.n_clusters),
+    }
+    tables = {"cpca_means": model.means, "cpca_bases": model.bases, "materials": values.materials}
+    return Encoded(NAME, VERSION, blocks, meta, tables)
+
+
+def decode(encoded: Encoded) -> GlossyValues:
+    if encoded.version > VERSION:
+        raise ValueError(f"glossy transfer of schema version {encoded.version} needs a newer add-on")
+    meta = encoded.meta
+    diffuse = sh_vector.decode(Encoded(sh_vector.NAME, sh_vector.VERSION, encoded.blocks, meta["diffuse"]))
+    by_name = {b.name: b for b in encoded.blocks}
+    names = [*_weight_names(int(meta["n_vectors"])), "prt_cluster", "prt_material"]
+    missing = [name for name in names if name not in by_name]
+    if missing:
+        raise ValueError(f"glossy transfer attributes {', '.join(missing)} are missing; bake again")
+    check_blocks([by_name[name] for name in names], len(diffuse), "glossy transfer")
+    n_vectors = int(meta["n_vectors"])
+    if names[:-2]:
+        weights = np.concatenate([by_name[name].data for name in names[:-2]], axis=1)[:, :n_vectors]
+    else:
+        weights = np.zeros((len(diffuse), 0), dtype=np.float32)
+    tables = encoded.tables
+    model = cpca.CPCA(
+        means=np.asarray(tables["cpca_means"], dtype=np.float32),
+        bases=np.asarray(tables["cpca_bases"], dtype=np.float32),
+        cluster=by_name["prt_cluster"].data[:, 0].astype(np.int32),
+        weights=np.ascontiguousarray(weights, dtype=np.float32),
+    )
+    if len(model.means) and int(model.cluster.max(initial=0)) >= len(model.means):
+        raise ValueError("glossy transfer: a vertex names a cluster the tables do not have; bake again")
+    return GlossyValues(
+        diffuse, model, by_name["prt_material"].data[:, 0], tables["materials"], int(meta["lmax"])
+    )
+
+
+register(sys.modules[__name__])

@@ -1,0 +1,370 @@
+"""Glossy transfer for the Principled BSDF: interreflected diffuse SH vectors plus per-vertex
+transfer matrices of the self-shadowed incident light, relit toward a view through the
+specular lobe (Sloan, Kautz and Snyder 2002, section 6), the matrices compressed by clustered
+PCA (Sloan et al. 2003).
+
+- Diffuse: :mod:`.interreflected`'s transfer (bounces as the bake asks), weighted at relighting
+  by ``(1 - metallic)(1 - max_rgb E_dielectric(mu_o))`` (the specular layer on top).
+- Specular: ``T`` (incident light through self-shadowing, and what the occluders' diffuse
+  surfaces reflect into the blocked directions) at the glossy band limit (``options['glossy_lmax']``; 'AUTO' takes the lowest
+  at which the roughest-to-sharpest material's lobe keeps its response to the World's light
+  within the bake's target, :func:`prt_addon.brdf.band_limit`, capped at :data:`AUTO_LMAX_CAP`),
+  packed and compressed by CPCA to the smallest storage whose error on ``T L`` over the World's
+  light at 8 rotations is within half the target.
+- Relighting: per cluster the CPU applies the mean and basis matrices to the rotated light, a
+  vertex sums its weights, and the lobe of :func:`prt_addon.brdf.lobe_table` is evaluated about
+  the view's reflection (:mod:`prt_addon.glossy`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import numpy as np
+
+from .. import brdf, cpca, raytrace, sh, transfer
+from .. import glossy as gt
+from ..codecs.glossy_cpca import GlossyValues
+from . import SHVectorMethod, Transfer
+
+__all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "MAX_LMAX"]
+
+#: The specular inputs per row (after Base Color), as ``bridge.materials.DEFAULT_SPECULAR``.
+SPECULAR = ("metallic", "roughness", "ior", "specular_ior_level", "tint_r", "tint_g", "tint_b")
+#: What a vertex without a material gets: Blender's default grey and a new Principled BSDF's
+#: specular inputs.
+DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
+DEFAULT_SPECULAR = (0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)
+#: The highest band limit 'AUTO' takes for the matrices ((lmax + 1)^4 floats a vertex before
+#: compression), and the highest allowed by hand.
+AUTO_LMAX_CAP = 6
+MAX_LMAX = 8
+#: CPCA (clusters, vectors) tried, cheapest storage first for the mesh at hand.
+CPCA_CANDIDATES = ((1, 4), (8, 4), (16, 8), (32, 8), (64, 8), (64, 16), (128, 16), (256, 16), (256, 24))
+
+OPTIONS = {
+    "glossy_lmax": "AUTO",  # band limit of the transfer matrices, or 'AUTO'
+    "cpca_target": "AUTO",  # relative error of T L the compression may add ('AUTO': half the bake's target)
+}
+
+
+def principled(row) -> brdf.Principled:
+    """A material row (Base Color, then :data:`SPECULAR`) as :class:`prt_addon.brdf.Principled`."""
+    r = [float(x) for x in row]
+    return brdf.Principled(
+        base_color=tuple(r[0:3]),
+        metallic=r[3],
+        roughness=r[4],
+        ior=r[5],
+        specular_ior_level=r[6],
+        specular_tint=tuple(r[7:10]),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _lobe_table(row: tuple, lmax: int) -> brdf.LobeTable:
+    return brdf.lobe_table(principled(row), lmax)
+
+
+def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's material row (that of the first triangle using it) as indices into the
+    unique rows: ``(V,) int32``, ``(M, 10)`` float64."""
+    albedo = np.asarray(scene.surface["albedo"], dtype=np.float64)
+    specular = scene.surface.get("specular")
+    if specular is None:  # a scene gathered without specular inputs: a new Principled BSDF's
+        specular = np.tile(DEFAULT_SPECULAR, (len(albedo), 1))
+    rows = np.concatenate([albedo, np.asarray(specular, dtype=np.float64)], axis=1)
+    tris = scene.triangles
+    first = np.full(len(scene.points), len(tris), dtype=np.int64)
+    np.minimum.at(first, tris.ravel(), np.repeat(np.arange(len(tris)), 3))
+    owner = first[idx]
+    fallback = np.concatenate([DEFAULT_ALBEDO, DEFAULT_SPECULAR])  # a vertex of no triangle
+    padded = np.concatenate([rows, fallback[None]])
+    picked = padded[owner]
+    unique, inverse = np.unique(np.round(picked, 6), axis=0, return_inverse=True)
+    return inverse.reshape(-1).astype(np.int32), unique
+
+
+def _probe_lights(environment, lmax: int) -> np.ndarray:
+    """``(n, P)`` SH lights CPCA's error is measured under: the World's at 8 rotations (3
+    channels each), or a sky and 8 suns without one."""
+    if environment is not None:
+        coeffs = sh.project_equirect(environment, lmax)
+        cols = [sh.rotation_matrix_z(k * np.pi / 4, lmax) @ coeffs for k in range(8)]
+        return np.concatenate(cols, axis=1)
+    n = sh.n_coeffs(lmax)
+    dirs = transfer.hemisphere_fibonacci(8)
+    out = sh.evaluate_basis(dirs, lmax).T * 10.0
+    out[0] += 2.0 * math.sqrt(math.pi)
+    return out.reshape(n, -1)
+
+
+def _matrix_probes(lights: np.ndarray, n: int) -> np.ndarray:
+    """``(n n, n P)``: the linear map from a row-major flattened ``n x n`` matrix to its
+    products ``T L`` with each probe light."""
+    p = lights.shape[1]
+    out = np.zeros((n, n, n, p))
+    out[np.arange(n), :, np.arange(n), :] = lights[None, :, :]
+    return out.reshape(n * n, n * p)
+
+
+def bounce_rows(points, triangles, albedo, diffuse):
+    """``bounced(prim, u, v, directions)`` for :func:`prt_addon.glossy.transfer_matrices`: the
+    SH transfer of the radiance a diffuse hit sends back, ``rho / pi`` times the diffuse
+    transfer interpolated at the hit (grey: the channels' mean, so the matrices stay scalar);
+    0 on the back of a triangle, as the diffuse bounces."""
+    tris = np.asarray(triangles, dtype=np.int64)
+    p = np.asarray(points, dtype=np.float64)
+    face = np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]])
+    rho = np.asarray(albedo, dtype=np.float64) / math.pi  # (T, 3)
+    t = np.asarray(diffuse, dtype=np.float64)
+    per_channel = t.ndim == 3
+
+    def bounced(prim, u, v, directions):
+        corners = tris[prim]
+        bary = np.stack([1.0 - u - v, u, v], axis=1).astype(np.float64)
+        if per_channel:  # (N, n, 3): rho per channel times its transfer, then the mean
+            at = np.einsum("nk,nkic->nic", bary, t[corners])
+            rows = np.einsum("nic,nc->ni", at, rho[prim]) / 3.0
+        else:
+            rows = np.einsum("nk,nki->ni", bary, t[corners]) * rho[prim].mean(axis=1)[:, None]
+        front = np.einsum("ij,ij->i", np.asarray(directions, dtype=np.float64), face[prim]) < 0.0
+        return np.where(front[:, None], rows, 0.0).astype(np.float32)
+
+    return bounced
+
+
+def compress(packed: np.ndarray, probes: np.ndarray, target: float, seed: int = 0):
+    """CPCA of packed matrices at the smallest total storage (weights plus tables) whose error
+    on ``T L`` over ``probes`` is within ``target`` (the largest candidate when none is):
+    ``(model, error, tried)``, ``tried`` the ``(clusters, vectors, error)`` fitted."""
+    v, d = packed.shape
+    sized = sorted(
+        {(min(k, v), min(n, d)) for k, n in CPCA_CANDIDATES},
+        key=lambda kn: (v * (4 * kn[1] + 4) + 4 * kn[0] * (kn[1] + 1) * d, kn),
+    )
+    # bisection over the candidates by storage (the error falls as storage grows, not strictly:
+    # the answer is a candidate within the target with none cheaper among those tried)
+    tried, fits = [], {}
+
+    def attempt(i):
+        if i not in fits:
+            model = cpca.fit(packed, *sized[i], seed=seed)
+            fits[i] = (model, cpca.shading_error(packed, model, probes))
+            tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
+        return fits[i][1] <= target
+
+    lo, hi = 0, len(sized) - 1
+    if not attempt(hi):
+        return (*fits[hi], tried)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if attempt(mid):
+            hi = mid
+        else:
+            lo = mid + 1
+    return (*fits[hi], tried)
+
+
+def transferred(model: cpca.CPCA, light: np.ndarray, n: int) -> np.ndarray:
+    """``T L`` per vertex ``(V, n, 3)`` float64 from the compressed matrices: each cluster's mean
+    and basis matrices applied to ``light`` ``(n, 3)`` once, then each vertex's weights."""
+    k, nv, _ = model.bases.shape
+    light = np.asarray(light, dtype=np.float64)[:n]
+    means = model.means.reshape(k, n, n).astype(np.float64) @ light  # (K, n, 3)
+    bases = (model.bases.reshape(k * nv, n, n).astype(np.float64) @ light).reshape(k, nv, n, 3)
+    out = means[model.cluster]
+    if nv:
+        order = np.argsort(model.cluster, kind="stable")
+        bounds = np.searchsorted(model.cluster[order], np.arange(k + 1))
+        for c in range(k):
+            members = order[bounds[c] : bounds[c + 1]]
+            if len(members):
+                out[members] += (
+                    model.weights[members].astype(np.float64) @ bases[c].reshape(nv, -1)
+                ).reshape(-1, n, 3)
+    return out
+
+
+class Glossy(SHVectorMethod):
+    name = "GLOSSY"
+    label = "Glossy"
+    description = (
+        "Interreflected diffuse plus glossy reflections of the Principled BSDF (Metallic, Roughness)"
+    )
+    codec = "glossy_cpca"
+    glsl = "glossy"
+    needs = frozenset({"normals", "albedo", "specular", "occluders", "environment"})
+    rays = "intersect"
+    uses_samples = True
+    scope = "SCENE"
+    interreflects = True
+    view_dependent = True
+    order = 60
+    enum_number = 6
+    OPTIONS = OPTIONS
+
+    def check_options(self, options: dict | None) -> dict:
+        merged = super().check_options(options)
+        lmax = merged["glossy_lmax"]
+        if lmax != "AUTO" and (isinstance(lmax, str) or not 0 <= int(lmax) <= MAX_LMAX):
+            raise ValueError(f"glossy_lmax must be 'AUTO' or 0 to {MAX_LMAX}, got {lmax!r}")
+        target = merged["cpca_target"]
+        if target != "AUTO" and (isinstance(target, str) or not 0.0 < float(target) < 1.0):
+            raise ValueError(f"cpca_target must be 'AUTO' or between 0 and 1, got {target!r}")
+        return merged
+
+    def work(self, scene, names, settings) -> int:
+        return len(scene.points) + scene.count(names)
+
+    def glossy_lmax(self, materials: np.ndarray, environment, target: float, asked) -> tuple[int, float]:
+        """The matrices' band limit for these material rows and this light, and the lobe's
+        truncation error there (normal view)."""
+        if asked != "AUTO":
+            return int(asked), float("nan")
+        power = (
+            brdf.band_power(sh.project_equirect(environment, 24))
+            if environment is not None
+            else np.ones(25) * (2 * np.arange(25) + 1)
+        )
+        roughness = float(np.min(materials[:, 4])) if len(materials) else 0.5
+        return brdf.band_limit(roughness, power, target, lmax_cap=AUTO_LMAX_CAP)
+
+    def compute(self, scene, names, settings, *, tracer, progress) -> dict:
+        start = time.perf_counter()
+        options = self.check_options(settings.options)
+        total = self.work(scene, names, settings)
+        first = len(scene.points)
+
+        def diffuse_progress(done, _total):
+            return progress(done, total) if progress is not None else False
+
+        counter = raytrace.RayCounter(tracer.intersect)
+        full, energies = transfer.interreflected_transfer(
+            scene.points,
+            scene.normals,
+            scene.triangles,
+            scene.albedo,
+            settings.lmax,
+            intersect=counter,
+            samples=max(1, int(settings.samples)),
+            bounces=settings.bounces,
+            bounce_threshold=settings.bounce_threshold,
+            progress=diffuse_progress,
+            threads=settings.threads,
+        )
+        grey = np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2])
+        if grey:
+            full = full[:, :, 0]
+        bounced = bounce_rows(scene.points, scene.triangles, scene.albedo, full)
+        diffuse_rays, diffuse_seconds = counter.rays, time.perf_counter() - start
+        offset = transfer.default_offset(scene.points)
+        target = 0.5 * settings.target if options["cpca_target"] == "AUTO" else float(options["cpca_target"])
+        out, done = {}, 0
+        for name in names:
+            idx = self.sites(scene, name)
+            material, rows = _vertex_materials(scene, idx)
+            lmax, lobe_error = self.glossy_lmax(
+                rows, settings.environment, settings.target, options["glossy_lmax"]
+            )
+            lmax = min(lmax, int(settings.lmax))  # bounced light is known to the diffuse order
+            start = time.perf_counter()
+            counter = raytrace.RayCounter(tracer.intersect)
+
+            def report(count, _total, base=first + done):
+                return progress(base + count, total) if progress is not None else False
+
+            matrices, _ = gt.transfer_matrices(
+                scene.points[idx],
+                scene.normals[idx],
+                lmax,
+                samples=max(1, int(settings.samples)),
+                offset=offset,
+                progress=report,
+                threads=settings.threads,
+                intersect=counter,
+                bounced=bounced if settings.bounces != 0 else None,
+            )
+            done += len(idx)
+            n = sh.n_coeffs(lmax)
+            probes = _matrix_probes(_probe_lights(settings.environment, lmax), n)
+            model, error, tried = compress(matrices.reshape(len(idx), n * n), probes, target)
+            share = len(idx) / max(1, len(scene.points))
+            resolved = dict(
+                options,
+                glossy_lmax=int(lmax),
+                cpca_target=float(target),
+                cpca_error=float(error),
+                clusters=int(model.n_clusters),
+                vectors=int(model.n_vectors),
+                lobe_error=None if math.isnan(lobe_error) else float(lobe_error),
+            )
+            out[name] = Transfer(
+                self.name,
+                settings.lmax,
+                GlossyValues(full[idx], model, material, rows, lmax),
+                samples=settings.samples,
+                bounces=len(energies) - 1,
+                rays=int(diffuse_rays * share) + counter.rays,
+                seconds=diffuse_seconds * share + time.perf_counter() - start,
+                bounce_energy=energies,
+                options=resolved,
+            )
+        return out
+
+    # -- storage ---------------------------------------------------------------------------
+    def encode(self, transfer_: Transfer):
+        from .. import codecs
+
+        return codecs.get(self.codec).encode(transfer_.values)
+
+    def decode(self, encoded):
+        from .. import codecs
+
+        return codecs.get(self.codec).decode(encoded)
+
+    # -- relighting ------------------------------------------------------------------------
+    def _order(self, lmax: int, options: dict | None) -> int:
+        glossy_lmax = (options or {}).get("glossy_lmax", 0)
+        return max(int(lmax), int(glossy_lmax) if glossy_lmax != "AUTO" else 0)
+
+    def project(self, image, lmax: int, options: dict | None = None):
+        return super().project(image, self._order(lmax, options), options)
+
+    def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
+        return (self.basis, self._order(lmax, options))
+
+    def relight(self, values, lighting, *, rotation: float = 0.0, view=None, surface: dict) -> np.ndarray:
+        if view is None:
+            raise ValueError("glossy transfer needs a view point (api.relight passes the scene camera)")
+        nd = values.diffuse.shape[1]
+        lmax_d = math.isqrt(nd) - 1
+        top = max(lmax_d, values.lmax)
+        light = lighting.rotated(rotation, top)
+        diffuse = np.asarray(values.diffuse, dtype=np.float64)
+        irr = np.einsum("vkc,kc->vc", diffuse, light[:nd]) if diffuse.ndim == 3 else diffuse @ light[:nd]
+        tables = [_lobe_table(tuple(float(x) for x in row), values.lmax) for row in values.materials]
+        terms = gt.view_terms(surface["normals"], surface["positions"], view, tables, values.material)
+        metallic = values.materials[values.material, 3].astype(np.float64)
+        weight = (1.0 - metallic)[:, None] * (1.0 - terms["dielectric"].max(axis=1, keepdims=True))
+        radiance = np.asarray(surface["albedo"], dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
+        n = sh.n_coeffs(values.lmax)
+        radiance += np.maximum(gt.specular_from_radiance(transferred(values.model, light, n), terms), 0.0)
+        return radiance.astype(np.float32)
+
+    def summary(self, record: dict) -> str:
+        options = record.get("options") or {}
+        text = super().summary(record)
+        if options.get("glossy_lmax") is not None:
+            text += f", glossy lmax {options['glossy_lmax']}"
+        if options.get("clusters"):
+            text += f", {options['clusters']} x {options['vectors']} CPCA"
+        return text
+
+
+#: Not in the registry yet: the viewport shader and the per-object cluster products it needs
+#: each frame are still to come (issue 12), and every registered method must draw. Tests and
+#: scripts may ``register(METHOD)`` (and ``unregister('GLOSSY')``) to bake and relight on the CPU.
+METHOD = Glossy()

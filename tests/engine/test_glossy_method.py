@@ -1,0 +1,157 @@
+"""The glossy method (prt_addon.methods.glossy) through the pipeline, registered for the test
+(it joins the registry once its shader lands): materials per vertex, the codec round trip, the
+relight path through cluster products against the reconstructed matrices, the view, bounces."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from helpers import box_on_floor
+
+from prt_addon import glossy as gt
+from prt_addon import methods, pipeline, raytrace, sh
+from prt_addon.methods import glossy
+from prt_addon.scene import SceneArrays
+
+GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + SPECULAR
+
+
+@pytest.fixture
+def registered():
+    methods.register(glossy.METHOD)
+    try:
+        yield glossy.METHOD
+    finally:
+        methods.unregister("GLOSSY")
+
+
+def patch_scene(base=GOLD):
+    """The box on the floor plus a 12 x 12 patch just above the floor beside it (the baked
+    object), the patch in ``base``'s material, everything else grey and rough."""
+    vertices, triangles, normals = box_on_floor()
+    xs = np.linspace(-1.6, 0.3, 12)
+    gx, gy = np.meshgrid(xs, np.linspace(-0.9, 0.9, 12), indexing="ij")
+    patch = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 1e-3)], axis=1)
+    idx = np.arange(144).reshape(12, 12) + len(vertices)
+    quads = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], axis=-1).reshape(-1, 4)
+    patch_tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    points = np.concatenate([vertices, patch])
+    tris = np.concatenate([triangles, patch_tris])
+    rows = np.tile([0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.5, 1.0, 1.0, 1.0], (len(tris), 1))
+    rows[len(triangles) :] = base
+    scene = SceneArrays(
+        points,
+        np.concatenate([normals, np.tile([0.0, 0.0, 1.0], (144, 1))]),
+        tris,
+        {"albedo": rows[:, :3], "specular": rows[:, 3:]},
+        {"Patch": (len(vertices), len(points))},
+    )
+    return scene
+
+
+def sky_with_sun():
+    h, w = 32, 64
+    image = np.full((h, w, 3), 0.5)
+    image[4:7, 10:14] = 200.0
+    return image
+
+
+def bake(scene, image, **options):
+    request = pipeline.Request(
+        ["Patch"], method="GLOSSY", lmax=4, samples=64, bounces=options.pop("bounces", 1), options=options,
+        environment=image,
+    )  # fmt: skip
+    outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    method = methods.get("GLOSSY")
+    return outcome, method.decode(outcome.encoded["Patch"]), outcome.results["Patch"].options
+
+
+def surface(scene):
+    lo, hi = scene.ranges["Patch"]
+    return {
+        "albedo": np.tile(GOLD[:3], (hi - lo, 1)),
+        "positions": scene.points[lo:hi],
+        "normals": scene.normals[lo:hi],
+    }
+
+
+def test_bake_stores_materials_and_compresses_within_its_target(registered):
+    scene = patch_scene()
+    outcome, values, _ = bake(scene, sky_with_sun(), glossy_lmax=3)
+    record = outcome.results["Patch"].options
+    assert record["glossy_lmax"] == 3 and record["cpca_error"] <= record["cpca_target"]
+    np.testing.assert_allclose(values.materials[values.material], np.tile(GOLD, (144, 1)), atol=1e-6)
+    assert values.model.means.shape[1] == sh.n_coeffs(3) ** 2
+    again = registered.decode(registered.encode(outcome.results["Patch"]))
+    np.testing.assert_array_equal(again.model.weights, values.model.weights)
+    np.testing.assert_array_equal(again.model.cluster, values.model.cluster)
+    np.testing.assert_array_equal(again.diffuse, values.diffuse)
+
+
+def test_relight_through_cluster_products_equals_the_reconstructed_matrices(registered):
+    scene = patch_scene()
+    image = sky_with_sun()
+    _, values, options = bake(scene, image, glossy_lmax=3)
+    lighting = registered.project(image, 4, options)
+    surf = surface(scene)
+    eye = np.array([-3.0, 0.5, 1.5])
+    got = registered.relight(values, lighting, rotation=0.4, view=eye, surface=surf)
+    # the same radiance from the matrices rebuilt per vertex (no cluster products)
+    light = lighting.rotated(0.4, 4)
+    n = sh.n_coeffs(values.lmax)
+    matrices = values.model.reconstruct().reshape(-1, n, n)
+    table = glossy._lobe_table(tuple(float(x) for x in values.materials[0]), values.lmax)
+    terms = gt.view_terms(
+        surf["normals"], surf["positions"], eye, [table] * len(values.materials), values.material
+    )
+    want = np.maximum(gt.specular(matrices, light, terms), 0.0)  # metallic 1: no diffuse part
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    other = registered.relight(values, lighting, rotation=0.4, view=np.array([2.0, -3.0, 0.5]), surface=surf)
+    assert np.abs(other - got).max() > 0.05 * np.abs(got).max()  # the highlight moves with the view
+    with pytest.raises(ValueError, match="view"):
+        registered.relight(values, lighting, rotation=0.4, view=None, surface=surf)
+
+
+def test_bounced_light_reaches_the_reflection_of_the_box(registered):
+    """A metal floor patch seen so that it mirrors the box's sunlit side: with a bounce the box's
+    reflected light is in the transfer matrices; without, those directions are black."""
+    scene = patch_scene()
+    image = sky_with_sun()
+    surf = surface(scene)
+    eye = np.array([-3.0, 0.0, 0.6])  # low, looking past the patch at the box
+    out = {}
+    for bounces in (0, 1):
+        _, values, options = bake(scene, image, glossy_lmax=3, bounces=bounces)
+        lighting = registered.project(image, 4, options)
+        out[bounces] = registered.relight(values, lighting, view=eye, surface=surf)
+    assert out[1].sum() > out[0].sum()
+    assert np.isfinite(out[1]).all() and (out[1] >= 0).all()
+
+
+def test_glossy_band_limit_follows_roughness_and_bad_options_are_refused(registered):
+    smooth = np.full((32, 64, 3), 0.5)
+    smooth[:16] *= 2.0  # a brighter sky over a darker ground
+
+    def limit(roughness, image):
+        return registered.glossy_lmax(np.array([GOLD[:4] + (roughness,) + GOLD[5:]]), image, 0.02, "AUTO")[0]
+
+    # measured: 1 at roughness 0.9 and 6 (the cap) at 0.3 under the smooth map; a sun needs the
+    # cap already at 0.7, where the smooth map needs 1
+    assert limit(0.9, smooth) < limit(0.3, smooth) <= glossy.AUTO_LMAX_CAP
+    assert limit(0.7, smooth) < limit(0.7, sky_with_sun())
+    for bad in ({"glossy_lmax": 9}, {"glossy_lmax": "high"}, {"cpca_target": 0.0}, {"cpca_target": "x"}):
+        with pytest.raises(ValueError):
+            registered.check_options(bad)
+
+
+def test_matrix_probes_are_the_product_with_each_light():
+    rng = np.random.default_rng(0)
+    n, p = 9, 4
+    t = rng.normal(size=(3, n, n))
+    lights = rng.normal(size=(n, p))
+    got = t.reshape(3, n * n) @ glossy._matrix_probes(lights, n)
+    want = np.einsum("vij,jp->vip", t, lights).reshape(3, n * p)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert math.isclose(float(np.abs(got).max()), float(np.abs(want).max()))
