@@ -28,6 +28,7 @@ from .. import brdf, cpca, raytrace, sh, transfer
 from .. import glossy as gt
 from ..codecs.glossy_cpca import GlossyValues
 from . import SHVectorMethod, Transfer
+from .interreflected import scene_transfer
 
 __all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "MAX_LMAX"]
 
@@ -242,22 +243,7 @@ class Glossy(SHVectorMethod):
             return progress(done, total) if progress is not None else False
 
         counter = raytrace.RayCounter(tracer.intersect)
-        full, energies = transfer.interreflected_transfer(
-            scene.points,
-            scene.normals,
-            scene.triangles,
-            scene.albedo,
-            settings.lmax,
-            intersect=counter,
-            samples=max(1, int(settings.samples)),
-            bounces=settings.bounces,
-            bounce_threshold=settings.bounce_threshold,
-            progress=diffuse_progress,
-            threads=settings.threads,
-        )
-        grey = np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2])
-        if grey:
-            full = full[:, :, 0]
+        full, energies = scene_transfer(scene, settings, counter, diffuse_progress)
         bounced = bounce_rows(scene.points, scene.triangles, scene.albedo, full)
         diffuse_rays, diffuse_seconds = counter.rays, time.perf_counter() - start
         offset = transfer.default_offset(scene.points)

@@ -16,7 +16,7 @@ import numpy as np
 from .. import raytrace, transfer
 from . import SHVectorMethod, Transfer, register
 
-__all__ = ["Interreflected"]
+__all__ = ["Interreflected", "scene_transfer"]
 
 
 class Interreflected(SHVectorMethod):
@@ -37,22 +37,8 @@ class Interreflected(SHVectorMethod):
     def compute(self, scene, names, settings, *, tracer, progress) -> dict:
         start = time.perf_counter()
         counter = raytrace.RayCounter(tracer.intersect)
-        full, energies = transfer.interreflected_transfer(
-            scene.points,
-            scene.normals,
-            scene.triangles,
-            scene.albedo,
-            settings.lmax,
-            intersect=counter,
-            samples=settings.samples,
-            bounces=settings.bounces,
-            bounce_threshold=settings.bounce_threshold,
-            progress=progress,
-            threads=settings.threads,
-        )
+        full, energies = scene_transfer(scene, settings, counter, progress)
         seconds = time.perf_counter() - start
-        if np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2]):
-            full = full[:, :, 0]  # grey surfaces only: the transfer is the same for every channel
         out = {}
         for name in names:
             idx = self.sites(scene, name)
@@ -72,6 +58,27 @@ class Interreflected(SHVectorMethod):
     def summary(self, record: dict) -> str:
         bounces = int(record.get("bounces", 0))
         return super().summary(record) + f", {bounces} bounce" + ("" if bounces == 1 else "s")
+
+
+def scene_transfer(scene, settings, intersect, progress):
+    """Interreflected transfer of every vertex of the scene and the bounce energies: ``(P, n)``
+    float32 where every surface is grey, else ``(P, n, 3)`` (also the glossy method's)."""
+    full, energies = transfer.interreflected_transfer(
+        scene.points,
+        scene.normals,
+        scene.triangles,
+        scene.albedo,
+        settings.lmax,
+        intersect=intersect,
+        samples=settings.samples,
+        bounces=settings.bounces,
+        bounce_threshold=settings.bounce_threshold,
+        progress=progress,
+        threads=settings.threads,
+    )
+    if np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2]):
+        full = full[:, :, 0]  # grey surfaces only: the transfer is the same for every channel
+    return full, energies
 
 
 METHOD = register(Interreflected())
