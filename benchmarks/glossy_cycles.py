@@ -1,0 +1,129 @@
+"""Glossy transfer against Cycles: radiance toward a camera on Suzanne (issue 12's references).
+
+Writes benchmarks/results/glossy_cycles.md. For a subset of the committed references
+(``tests/data/cycles/glossy/``, Cycles COMBINED toward the camera, 256 samples; made by
+``tools/cycles_references.py --glossy``), bakes Suzanne with the glossy method (registered for
+this run: it is not in the registry until its shader lands) and, for comparison, with the
+diffuse interreflected method, at lmax 6, 512 rays, 2 bounces, and relights toward each
+reference's camera. Error: relative RMSE over the vertices that face the camera (cosine above
+0.2), against Cycles. Goal (issue 12): at most 5% at roughness 0.4 and above.
+Command: ./dev bench glossy_cycles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import bpy
+import numpy as np
+import scenes  # noqa: E402  (tools/, on sys.path through common)
+from bl_ext.prt_source.prt import api  # noqa: E402
+from bl_ext.prt_source.prt.prt_addon import methods  # noqa: E402  (the add-on's own registry)
+from bl_ext.prt_source.prt.prt_addon.methods import glossy  # noqa: E402
+from common import ROOT, bundled_hdris, machine, write
+
+REFS = os.path.join(ROOT, "tests", "data", "cycles", "glossy")
+MATERIALS = {
+    "dielectric": {"Base Color": (0.5, 0.5, 0.5), "Metallic": 0.0, "IOR": 1.5},
+    "gold": {"Base Color": (1.0, 0.766, 0.336), "Metallic": 1.0},
+}
+CASES = (
+    ("dielectric", 0.4, "forest"),
+    ("dielectric", 0.8, "forest"),
+    ("gold", 0.4, "forest"),
+    ("gold", 0.6, "forest"),
+    ("gold", 0.8, "forest"),
+    ("gold", 0.6, "city"),
+)
+GOAL = 0.05
+
+
+def scene_for(material, roughness, hdri):
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    monkey, _ = scenes.suzanne_on_plane(bpy)
+    obj = bpy.data.objects[monkey]
+    inputs = MATERIALS[material]
+    mat = scenes.principled(bpy, material, inputs["Base Color"])
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    for key, value in inputs.items():
+        bsdf.inputs[key].default_value = (*value, 1.0) if key == "Base Color" else value
+    bsdf.inputs["Roughness"].default_value = roughness
+    obj.data.materials.clear()
+    obj.data.materials.append(mat)
+    scenes.environment_world(bpy, bundled_hdris()[hdri])
+    return obj
+
+
+def facing(obj, eye):
+    mesh = obj.data
+    co = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", co)
+    nr = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("normal", nr)
+    m = np.array(obj.matrix_world)
+    world = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    normals = nr.reshape(-1, 3) @ np.linalg.inv(m[:3, :3])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    to_eye = eye - world
+    to_eye /= np.linalg.norm(to_eye, axis=1, keepdims=True)
+    return (normals * to_eye).sum(axis=1) > 0.2
+
+
+def rmse(a, b):
+    return float(np.sqrt(((a - b) ** 2).mean()) / np.sqrt((b**2).mean()))
+
+
+def main() -> None:
+    methods.register(glossy.METHOD)
+    lines = [
+        "# Glossy transfer against Cycles (radiance toward a camera)",
+        "",
+        f"Machine: {machine()}. Command: `./dev bench glossy_cycles`. Suzanne (7,958 vertices) on the ground",
+        "plane; references: Cycles COMBINED toward the camera, 256 samples (`tests/data/cycles/glossy/`). Error:",
+        "relative RMSE over the vertices facing the camera, against Cycles. Bakes: lmax 6, 512 rays, 2",
+        "bounces; glossy lmax automatic (at most 6). The diffuse column bakes the same scene",
+        "interreflected (Lambertian, Base Color) for comparison.",
+        "",
+        f"Goal: at most {GOAL:.0%} at roughness 0.4 and above.",
+        "",
+        "| material | roughness | HDRI | glossy lmax | CPCA | bake, s | relight, ms | camera 0 | camera 1 | diffuse only, camera 0 / 1 | goal |",
+        "|---|---:|---|---:|---|---:|---:|---:|---:|---:|---|",
+    ]
+    try:
+        for material, roughness, hdri in CASES:
+            obj = scene_for(material, roughness, hdri)
+            refs = [
+                np.load(os.path.join(REFS, f"{material}_r{roughness:.1f}_{hdri}_cam{k}.npz")) for k in (0, 1)
+            ]
+            start = time.perf_counter()
+            api.bake([obj.name], mode="GLOSSY", lmax=6, samples=512, bounces=2)
+            bake = time.perf_counter() - start
+            errors, times = [], []
+            for ref in refs:
+                api.relight(obj.name, view=ref["camera"])  # warm: lobe tables, decoded transfer
+                start = time.perf_counter()
+                out = api.relight(obj.name, view=ref["camera"])
+                times.append(time.perf_counter() - start)
+                keep = facing(obj, ref["camera"])
+                errors.append(rmse(out[keep], ref["radiance"][keep]))
+            options = json.loads(obj.prt.bake_record)["options"]
+            api.bake([obj.name], mode="INTERREFLECTED", lmax=6, samples=512, bounces=2)
+            diffuse = api.relight(obj.name)
+            flat = [
+                rmse(diffuse[facing(obj, r["camera"])], r["radiance"][facing(obj, r["camera"])]) for r in refs
+            ]
+            met = max(errors) <= GOAL
+            lines.append(
+                f"| {material} | {roughness} | {hdri} | {options['glossy_lmax']} | {options['clusters']} x"
+                f" {options['vectors']} ({options['cpca_error']:.2%}) | {bake:.0f} | {1e3 * min(times):.0f} |"
+                f" {errors[0]:.2%} | {errors[1]:.2%} | {flat[0]:.2%} / {flat[1]:.2%} | {'met' if met else 'missed'} |"
+            )
+            print(f"glossy: {material} {roughness} {hdri}: {errors[0]:.2%} / {errors[1]:.2%}", flush=True)
+    finally:
+        methods.unregister("GLOSSY")
+    print(write("glossy_cycles.md", "\n".join(lines) + "\n"))
+
+
+main()
