@@ -34,8 +34,6 @@ from .progress import report
 __all__ = [
     "transfer_matrices",
     "transfer_matrices_reference",
-    "pack",
-    "unpack",
     "view_terms",
     "specular",
     "lobe_vectors",
@@ -172,24 +170,6 @@ def transfer_matrices_reference(normals, visible_fn, lmax: int, *, samples: int 
         y = sh.evaluate_basis(dirs, lmax)
         vis = np.asarray(visible_fn(v, dirs), dtype=np.float64)
         out[v] = (y * (w * vis)[:, None]).T @ y
-    return out
-
-
-def pack(matrices) -> np.ndarray:
-    """Upper triangles (row-major, diagonal included) of symmetric ``(V, n, n)`` matrices:
-    ``(V, n (n + 1) / 2)``."""
-    m = np.asarray(matrices)
-    i, j = np.triu_indices(m.shape[1])
-    return m[:, i, j]
-
-
-def unpack(packed, n: int) -> np.ndarray:
-    """Symmetric ``(V, n, n)`` matrices from :func:`pack`'s rows."""
-    packed = np.asarray(packed)
-    i, j = np.triu_indices(n)
-    out = np.zeros((len(packed), n, n), dtype=packed.dtype)
-    out[:, i, j] = packed
-    out[:, j, i] = packed
     return out
 
 

@@ -179,15 +179,6 @@ def test_shadowed_diffuse_vectors_match_transfer_vectors():
     np.testing.assert_allclose(got, want, atol=2e-5)  # same rays, same twist: the same sums
 
 
-def test_pack_round_trip():
-    rng = np.random.default_rng(1)
-    a = rng.normal(size=(3, 9, 9)).astype(np.float32)
-    m = a + a.transpose(0, 2, 1)
-    packed = glossy.pack(m)
-    assert packed.shape == (3, 45)
-    np.testing.assert_array_equal(glossy.unpack(packed, 9), m)
-
-
 def test_hard_views_and_materials(open_matrix):
     light = _smooth_light()
     cases = {
