@@ -281,8 +281,12 @@ def read_bake(obj) -> dict:
     dict
         ``method``, ``lmax``, ``samples``, ``bounces``, ``backend``, ``storage``; ``values``
         (the method's transfer: for the diffuse SH methods ``(V, n)`` or ``(V, n, 3)`` float32
-        in ``l(l+1)+m`` order), ``albedo`` ``(V, 3)`` (the per-vertex albedo relighting
-        multiplies with), ``reasons`` (topic -> lines) and ``lmax_reason`` (lines).
+        in ``l(l+1)+m`` order; for GLOSSY a ``GlossyValues`` with the diffuse vectors, the
+        CPCA model and the material rows), ``albedo`` ``(V, 3)`` (the per-vertex albedo
+        relighting multiplies with), ``options`` (the method's options as baked, with what it
+        resolved, e.g. GLOSSY's ``glossy_lmax``, ``clusters``, ``vectors``, ``cpca_error``,
+        ``matrices_mb`` and ``compressed_mb``), ``reasons`` (topic -> lines) and
+        ``lmax_reason`` (lines).
 
     Raises
     ------
@@ -300,6 +304,7 @@ def read_bake(obj) -> dict:
         "storage": record.storage,
         "values": values,
         "albedo": materials.vertex_albedo(obj, storage.holder(obj, record)),
+        "options": dict(record.options),
         "reasons": {topic: record.reason_text(topic) for topic in record.reasons},
         "lmax_reason": record.reason_text(),
     }

@@ -2,8 +2,7 @@
 
 Writes benchmarks/results/glossy_cycles.md. For a subset of the committed references
 (``tests/data/cycles/glossy/``, Cycles COMBINED toward the camera, 256 samples; made by
-``tools/cycles_references.py --glossy``), bakes Suzanne with the glossy method (registered for
-this run: it is not in the registry until its shader lands) and, for comparison, with the
+``tools/cycles_references.py --glossy``), bakes Suzanne with the glossy method and, for comparison, with the
 diffuse interreflected method, at lmax 6, 512 rays, 2 bounces, and relights toward each
 reference's camera. Error: relative RMSE over the vertices that face the camera (cosine above
 0.2), against Cycles. Goal (issue 12): at most 5% at roughness 0.4 and above.
@@ -20,8 +19,6 @@ import bpy
 import numpy as np
 import scenes  # noqa: E402  (tools/, on sys.path through common)
 from bl_ext.prt_source.prt import api  # noqa: E402
-from bl_ext.prt_source.prt.prt_addon import methods  # noqa: E402  (the add-on's own registry)
-from bl_ext.prt_source.prt.prt_addon.methods import glossy  # noqa: E402
 from common import ROOT, bundled_hdris, machine, write
 
 REFS = os.path.join(ROOT, "tests", "data", "cycles", "glossy")
@@ -29,13 +26,11 @@ MATERIALS = {
     "dielectric": {"Base Color": (0.5, 0.5, 0.5), "Metallic": 0.0, "IOR": 1.5},
     "gold": {"Base Color": (1.0, 0.766, 0.336), "Metallic": 1.0},
 }
-CASES = (
-    ("dielectric", 0.4, "forest"),
-    ("dielectric", 0.8, "forest"),
-    ("gold", 0.4, "forest"),
-    ("gold", 0.6, "forest"),
-    ("gold", 0.8, "forest"),
-    ("gold", 0.6, "city"),
+CASES = tuple(
+    (material, roughness, hdri)
+    for hdri in ("forest", "city", "sunset")
+    for material in ("dielectric", "gold")
+    for roughness in (0.2, 0.4, 0.6, 0.8)
 )
 GOAL = 0.05
 
@@ -76,7 +71,6 @@ def rmse(a, b):
 
 
 def main() -> None:
-    methods.register(glossy.METHOD)
     lines = [
         "# Glossy transfer against Cycles (radiance toward a camera)",
         "",
@@ -84,45 +78,61 @@ def main() -> None:
         "plane; references: Cycles COMBINED toward the camera, 256 samples (`tests/data/cycles/glossy/`). Error:",
         "relative RMSE over the vertices facing the camera, against Cycles. Bakes: lmax 6, 512 rays, 2",
         "bounces; glossy lmax automatic (at most 6). The diffuse column bakes the same scene",
-        "interreflected (Lambertian, Base Color) for comparison.",
+        "interreflected (Lambertian, Base Color) for comparison; the shadowed bake casts the same 512",
+        "rays a vertex without bounces. Storage: bytes a vertex of the transfer matrices before CPCA",
+        "and of the whole glossy bake after (diffuse vectors, weights, cluster and material index, and",
+        "the tables' share).",
         "",
         f"Goal: at most {GOAL:.0%} at roughness 0.4 and above.",
         "",
-        "| material | roughness | HDRI | glossy lmax | CPCA | bake, s | relight, ms | camera 0 | camera 1 | diffuse only, camera 0 / 1 | goal |",
-        "|---|---:|---|---:|---|---:|---:|---:|---:|---:|---|",
+        "| material | roughness | HDRI | glossy lmax | CPCA | glossy bake, s | shadowed bake, s | ratio |"
+        " matrices, B/vertex | stored, B/vertex | relight, ms | camera 0 | camera 1 | diffuse only, camera 0 / 1 | goal |",
+        "|---|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    try:
-        for material, roughness, hdri in CASES:
-            obj = scene_for(material, roughness, hdri)
-            refs = [
-                np.load(os.path.join(REFS, f"{material}_r{roughness:.1f}_{hdri}_cam{k}.npz")) for k in (0, 1)
-            ]
+    by_roughness = {}
+    for material, roughness, hdri in CASES:
+        obj = scene_for(material, roughness, hdri)
+        refs = [np.load(os.path.join(REFS, f"{material}_r{roughness:.1f}_{hdri}_cam{k}.npz")) for k in (0, 1)]
+        start = time.perf_counter()
+        report = api.bake([obj.name], mode="GLOSSY", lmax=6, samples=512, bounces=2)
+        bake = time.perf_counter() - start
+        stored = report["objects"][obj.name]["bytes"] / len(obj.data.vertices)
+        errors, times = [], []
+        for ref in refs:
+            api.relight(obj.name, view=ref["camera"])  # warm: lobe tables, decoded transfer
             start = time.perf_counter()
-            api.bake([obj.name], mode="GLOSSY", lmax=6, samples=512, bounces=2)
-            bake = time.perf_counter() - start
-            errors, times = [], []
-            for ref in refs:
-                api.relight(obj.name, view=ref["camera"])  # warm: lobe tables, decoded transfer
-                start = time.perf_counter()
-                out = api.relight(obj.name, view=ref["camera"])
-                times.append(time.perf_counter() - start)
-                keep = facing(obj, ref["camera"])
-                errors.append(rmse(out[keep], ref["radiance"][keep]))
-            options = json.loads(obj.prt.bake_record)["options"]
-            api.bake([obj.name], mode="INTERREFLECTED", lmax=6, samples=512, bounces=2)
-            diffuse = api.relight(obj.name)
-            flat = [
-                rmse(diffuse[facing(obj, r["camera"])], r["radiance"][facing(obj, r["camera"])]) for r in refs
-            ]
-            met = max(errors) <= GOAL
-            lines.append(
-                f"| {material} | {roughness} | {hdri} | {options['glossy_lmax']} | {options['clusters']} x"
-                f" {options['vectors']} ({options['cpca_error']:.2%}) | {bake:.0f} | {1e3 * min(times):.0f} |"
-                f" {errors[0]:.2%} | {errors[1]:.2%} | {flat[0]:.2%} / {flat[1]:.2%} | {'met' if met else 'missed'} |"
-            )
-            print(f"glossy: {material} {roughness} {hdri}: {errors[0]:.2%} / {errors[1]:.2%}", flush=True)
-    finally:
-        methods.unregister("GLOSSY")
+            out = api.relight(obj.name, view=ref["camera"])
+            times.append(time.perf_counter() - start)
+            keep = facing(obj, ref["camera"])
+            errors.append(rmse(out[keep], ref["radiance"][keep]))
+        options = json.loads(obj.prt.bake_record)["options"]
+        before = options["matrices_mb"] * 1e6 / len(obj.data.vertices)
+        api.bake([obj.name], mode="INTERREFLECTED", lmax=6, samples=512, bounces=2)
+        diffuse = api.relight(obj.name)
+        flat = [
+            rmse(diffuse[facing(obj, r["camera"])], r["radiance"][facing(obj, r["camera"])]) for r in refs
+        ]
+        start = time.perf_counter()
+        api.bake([obj.name], mode="SHADOWED", lmax=6, samples=512)
+        shadowed = time.perf_counter() - start
+        met = max(errors) <= GOAL
+        by_roughness.setdefault((material, roughness), []).append(max(errors))
+        lines.append(
+            f"| {material} | {roughness} | {hdri} | {options['glossy_lmax']} | {options['clusters']} x"
+            f" {options['vectors']} ({options['cpca_error']:.2%}) | {bake:.0f} | {shadowed:.1f} |"
+            f" {bake / shadowed:.1f} | {before:,.0f} | {stored:,.0f} | {1e3 * min(times):.0f} |"
+            f" {errors[0]:.2%} | {errors[1]:.2%} | {flat[0]:.2%} / {flat[1]:.2%} |"
+            f" {('met' if met else 'missed') if roughness >= 0.4 else '(below the goal range)'} |"
+        )
+        print(f"glossy: {material} {roughness} {hdri}: {errors[0]:.2%} / {errors[1]:.2%}", flush=True)
+    lines += ["", "Worst error against Cycles by roughness (all HDRIs and cameras above):", ""]
+    for material in ("dielectric", "gold"):
+        cells = [
+            f"{roughness}: {max(errs):.1%}"
+            for (m, roughness), errs in sorted(by_roughness.items())
+            if m == material
+        ]
+        lines.append(f"- {material}: " + ", ".join(cells))
     print(write("glossy_cycles.md", "\n".join(lines) + "\n"))
 
 

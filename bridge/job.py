@@ -165,7 +165,7 @@ class BakeJob:
         groups = {name: group for group in outcome.plan.groups for name in group.names}
         objects = {}
         for name, result in outcome.results.items():
-            reasons = groups[name].reasons.get(name, {})
+            reasons = {**groups[name].reasons.get(name, {}), **result.reasons}
             where = storage.write(
                 bpy.data.objects[name],
                 self.depsgraph,
@@ -179,6 +179,9 @@ class BakeJob:
                     "backend": self.backend,
                     "geometry_hash": self.scene.object_fingerprint(name),
                     "scene_hash": self.scene.fingerprint,
+                    "surface_hash": self.scene.object_surface_fingerprint(name)
+                    if "specular" in methods.get(result.method).needs
+                    else "",
                     "lmax_reason": [r.to_dict() for r in outcome.plan.lmax_reason],
                     "reasons": to_dicts(reasons),
                     "options": dict(
@@ -214,6 +217,8 @@ class BakeJob:
             "pilot_s": round(outcome.pilot_seconds, 4),
             "rays": rays,
             "rays_per_second": rays / outcome.seconds if outcome.seconds > 0 and rays else 0.0,
-            "warnings": list(self.scene.warnings) + [w.text() for w in outcome.warnings],
+            "warnings": list(self.scene.warnings)
+            + [w.text() for w in outcome.warnings]
+            + [w.text() for r in outcome.results.values() for w in r.warnings],
             "notes": [n.text() for n in outcome.notes],
         }

@@ -16,6 +16,7 @@ import numpy as np
 __all__ = [
     "DEFAULT_ALBEDO",
     "DEFAULT_SPECULAR",
+    "NO_MATERIAL_SPECULAR",
     "material_albedo",
     "material_specular",
     "palette",
@@ -29,6 +30,9 @@ DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 #: The specular inputs glossy transfer reads, as one row (prt_addon.methods.glossy.SPECULAR):
 #: Metallic, Roughness, IOR, Specular IOR Level, Specular Tint (RGB); a new Principled BSDF's.
 DEFAULT_SPECULAR = (0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)
+#: Those of a slot without a material: Cycles and EEVEE draw it with a plain diffuse surface
+#: (no specular layer: Specular IOR Level 0).
+NO_MATERIAL_SPECULAR = (0.0, 0.5, 1.5, 0.0, 1.0, 1.0, 1.0)
 _SPECULAR_INPUTS = ("Metallic", "Roughness", "IOR", "Specular IOR Level")
 #: Principled layers glossy transfer does not model: input -> what a non-zero value adds.
 _UNMODELLED = {
@@ -62,7 +66,7 @@ def material_specular(material, warnings: list | None = None) -> tuple:
     transmission, subsurface and emission; a surface that is not a Principled BSDF, which keeps
     the viewport display's Metallic and Roughness)."""
     if material is None:
-        return DEFAULT_SPECULAR
+        return NO_MATERIAL_SPECULAR
     node = _principled(material)
     if node is None:
         if warnings is not None:
@@ -127,7 +131,7 @@ def triangle_specular(obj, mesh, warnings: list | None = None) -> np.ndarray:
     mats = np.empty(len(mesh.loop_triangles), dtype=np.int64)
     mesh.loop_triangles.foreach_get("material_index", mats)
     rows = np.array(
-        [material_specular(slot.material, warnings) for slot in obj.material_slots] or [DEFAULT_SPECULAR],
+        [material_specular(slot.material, warnings) for slot in obj.material_slots] or [NO_MATERIAL_SPECULAR],
         dtype=np.float64,
     )
     return rows[np.clip(mats, 0, len(rows) - 1)]

@@ -77,6 +77,8 @@ class Record:
     tables: dict = dataclasses.field(default_factory=dict)  # name -> [shape, dtype] (see TABLES)
     geometry_hash: str = ""
     scene_hash: str = ""
+    #: the baked object's specular inputs, for methods that read them ('' otherwise)
+    surface_hash: str = ""
     lmax_reason: list = dataclasses.field(default_factory=list)  # of Reason dicts
     reasons: dict = dataclasses.field(default_factory=dict)  # topic -> list of Reason dicts
     options: dict = dataclasses.field(default_factory=dict)  # the method's own options
@@ -332,4 +334,6 @@ def status(obj, scene_arrays) -> tuple[str, str]:
     method = methods.get(record.method) if record.method in methods.names() else None
     if (method is None or method.rays is not None) and scene_arrays.fingerprint != record.scene_hash:
         return "STALE", "the occluders (other objects, their materials or transforms) changed"
+    if record.surface_hash and scene_arrays.object_surface_fingerprint(obj.name) != record.surface_hash:
+        return "STALE", "its materials' specular inputs (Metallic, Roughness, IOR, Specular) changed"
     return "BAKED", summary(record)

@@ -4,8 +4,10 @@ Per baked object: one batch (positions, vertex index, albedo; the triangles as a
 and the textures of its method's GPU payload (:func:`build`, from
 :class:`bridge.drawing.DrawData`: arrays only). Per frame: one uniform buffer with the
 view-projection matrix, the exposure and the method's lighting rows (:func:`lighting_block`);
-turning the HDRI changes only that buffer. Nothing here keeps Blender data: a :class:`PRTMesh`
-holds GPU objects and numpy arrays only.
+turning the HDRI changes only that buffer, and the per-object lighting textures of methods that
+have them (the glossy method's cluster products), remade per object when the lighting's key
+changes. Nothing here keeps Blender data: a :class:`PRTMesh` holds GPU objects and numpy arrays
+only.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ class PRTMesh:
     textures: dict  # sampler name -> GPUTexture
     model: np.ndarray  # (4, 4) object to world, row-major
     buffers: list  # kept alive with the textures (a backend may upload them lazily)
+    #: (lighting key, sampler -> GPUTexture, buffers) of the method's per-object lighting
+    #: textures (``GPUPayload.object_textures``), remade when the lighting changes
+    object_frame: tuple | None = None
 
     @property
     def lighting_key(self) -> tuple:
@@ -126,6 +131,8 @@ class LightingBlock:
     buffer: gpu.types.Buffer
     textures: dict = dataclasses.field(default_factory=dict)
     texture_buffers: list = dataclasses.field(default_factory=list)
+    per_object: object = None  # GPULighting.per_object
+    key: object = None  # GPULighting.key
 
 
 def lighting_block(
@@ -135,6 +142,7 @@ def lighting_block(
     a ``GPULighting`` (rows and per-frame textures); ``eye`` the world-space eye point
     ``(x, y, z, 1)`` or the direction towards an orthographic viewer ``(x, y, z, 0)``."""
     frame = getattr(rows, "textures", {})
+    rows_in = rows
     rows = np.asarray(getattr(rows, "rows", rows), dtype=np.float32).reshape(-1, 4)
     data = np.zeros(16 + 4 + 4 + 4 * len(rows), dtype=np.float32)
     data[:16] = np.asarray(view_projection, dtype=np.float32).reshape(4, 4).T.ravel()
@@ -143,17 +151,40 @@ def lighting_block(
     data[24:] = rows.ravel()
     buffer = gpu.types.Buffer("FLOAT", data.size)  # owns its memory (no view of `data`)
     buffer[:] = data
-    block = LightingBlock(gpu.types.GPUUniformBuf(buffer), buffer)
+    block = LightingBlock(
+        gpu.types.GPUUniformBuf(buffer),
+        buffer,
+        per_object=getattr(rows_in, "per_object", None),
+        key=getattr(rows_in, "key", None),
+    )
     for sampler, texels in frame.items():
         block.textures[sampler], texture_buffer = _texture(texels, sampler)
         block.texture_buffers.append(texture_buffer)
     return block
 
 
+def _object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
+    """The object's per-lighting textures (``GPUPayload.object_textures``) under ``block``'s
+    lighting, remade only when its key changes."""
+    if not mesh.payload.object_textures:
+        return {}
+    if block.per_object is None:
+        raise ValueError(f"object {mesh.name!r}: its method's lighting gives no per-object textures")
+    cached = mesh.object_frame
+    if cached is None or block.key is None or cached[0] != block.key:
+        textures, buffers = {}, []
+        for sampler, texels in block.per_object(mesh.payload).items():
+            textures[sampler], buffer = _texture(texels, mesh.name)
+            buffers.append(buffer)
+        mesh.object_frame = cached = (block.key, textures, buffers)
+    return cached[1]
+
+
 def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
-    for sampler, texture in (*mesh.textures.items(), *block.textures.items()):
+    textures = (*mesh.textures.items(), *block.textures.items(), *_object_textures(mesh, block).items())
+    for sampler, texture in textures:
         shader.uniform_sampler(sampler, texture)
     if display_lut is not None:
         shader.uniform_sampler("display_lut", display_lut)

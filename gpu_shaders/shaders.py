@@ -82,7 +82,7 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
         info.define("PRT_READBACK", "1")
     info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
-    samplers = [*payload.textures, *payload.frame_textures]
+    samplers = [*payload.textures, *payload.frame_textures, *payload.object_textures]
     for slot, sampler in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D", sampler)
     if display:

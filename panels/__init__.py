@@ -117,8 +117,13 @@ class PRT_PT_bake(bpy.types.Panel):
             wrapped(layout, context, reason)
 
 
-def _megabytes(obj) -> str:
-    return f"{storage.transfer_bytes(obj) / 1e6:.2f} MB"
+def _megabytes(obj, record=None) -> str:
+    """What the bake stores, and for a compressed one (glossy CPCA) what it was before."""
+    text = f"{storage.transfer_bytes(obj) / 1e6:.2f} MB"
+    before = (record.options or {}).get("matrices_mb") if record is not None else None
+    if before is not None:
+        text += f", from {before:.2f} MB of transfer matrices before compression"
+    return text
 
 
 class PRT_PT_environment(bpy.types.Panel):
@@ -172,7 +177,7 @@ class PRT_PT_display(bpy.types.Panel):
             state, _reason = object_status(context, obj)
             icon = STATUS_ICONS[state]
             record = _record(obj)
-            detail = f"{storage.summary(record)}, {_megabytes(obj)}" if record is not None else ""
+            detail = f"{storage.summary(record)}, {_megabytes(obj, record)}" if record is not None else ""
             layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()} {detail}", icon=icon)
 
 
@@ -207,12 +212,14 @@ class PRT_PT_object(bpy.types.Panel):
         if record is not None:
             col = layout.column(align=True)
             col.label(text=storage.summary(record))
-            col.label(text=f"Storage: {record.storage.lower()} ({_megabytes(obj)}), backend {record.backend}")
+            col.label(
+                text=f"Storage: {record.storage.lower()} ({_megabytes(obj, record)}), backend {record.backend}"
+            )
             for line in record.reason_text():
                 wrapped(col, context, line)
             for topic in record.reasons:
                 for line in record.reason_text(topic):
-                    wrapped(col, context, f"{topic.capitalize()}: {line}")
+                    wrapped(col, context, f"{topic.replace('_', ' ').capitalize()}: {line}")
 
 
 _classes = (PRT_PT_system, PRT_PT_environment, PRT_PT_bake, PRT_PT_display, PRT_PT_object)

@@ -23,6 +23,7 @@ ours. Conventions as in :mod:`prt_addon.transfer` (Z up, linear radiance, ``l(l+
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -37,6 +38,8 @@ __all__ = [
     "choose",
     "decide_mode",
     "decide_lighting",
+    "decide_surface",
+    "specular_change",
     "decide_samples",
     "peak_share",
     "coarse_bounce_sources",
@@ -80,6 +83,11 @@ BOUNCE_PILOT_LMAX = 4
 PEAK_LIGHTS = 8
 PEAK_SHARE = 0.15
 #: What Auto maps each diffuse SH method to under peaked lighting.
+#: A specular part that changes an object's radiance by more than this share of the target:
+#: GLOSSY (:func:`decide_surface`).
+GLOSSY_SHARE = 1.0
+#: A material with Metallic at least this is a metal: always GLOSSY.
+METAL = 0.5
 ALL_FREQUENCY_OF = {"SHADOWED": "ALL_FREQUENCY", "INTERREFLECTED": "ALL_FREQUENCY_INTERREFLECTED"}
 #: Rotations of the lighting about Z the pilot judges under (the artist will turn the HDRI).
 ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
@@ -304,6 +312,48 @@ def decide_lighting(mode: str, share: float, basis: str = "AUTO") -> tuple[str, 
     if share >= PEAK_SHARE:
         return ALL_FREQUENCY_OF[mode], Reason("lighting_peaked", values)
     return mode, Reason("lighting_smooth", values)
+
+
+def specular_change(rows, weights, coeffs) -> float:
+    """Relative RMS change the specular part makes to the radiance of a surface with these
+    materials (:func:`prt_addon.glossy.specular_effect`, unshadowed, at :data:`ROTATIONS`).
+
+    ``rows``: ``(M, 10)`` material rows (:meth:`prt_addon.brdf.Principled.from_row`);
+    ``weights``: ``(M,)`` their shares of the surface; ``coeffs``: the lighting in SH.
+    """
+    from . import glossy
+
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    tables = [_lobe_table(tuple(float(x) for x in row)) for row in rows]
+    sums = glossy.specular_effect(tables, rows[:, :3], rows[:, 3], coeffs, rotations=ROTATIONS)
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    w = w / max(w.sum(), 1e-30)
+    num, den = float(w @ sums[:, 0]), float(w @ sums[:, 1])
+    return math.sqrt(num / den) if den > 0.0 else 0.0
+
+
+@functools.lru_cache(maxsize=64)
+def _lobe_table(row: tuple):
+    from . import brdf, glossy
+
+    return brdf.lobe_table(brdf.Principled.from_row(row), glossy.EFFECT_LMAX)
+
+
+def decide_surface(mode: str, rows, weights, coeffs, target: float) -> tuple[str, Reason, dict]:
+    """Diffuse transfer or GLOSSY for an object Auto bakes with ``mode``: a metal (any material
+    with Metallic at least :data:`METAL`) is always glossy; otherwise glossy when the specular
+    part changes the radiance by more than :data:`GLOSSY_SHARE` of the target
+    (:func:`specular_change`). Returns the mode, its reason and measures."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    metallic = float(rows[:, 3].max(initial=0.0))
+    if metallic >= METAL:
+        return "GLOSSY", Reason("surface_metal", {"metallic": metallic}), {"metallic": metallic}
+    effect = specular_change(rows, weights, coeffs)
+    limit = GLOSSY_SHARE * target
+    values = {"effect": effect, "limit": limit}
+    if effect > limit:
+        return "GLOSSY", Reason("surface_glossy", values), {"specular_change": effect}
+    return mode, Reason("surface_diffuse", values), {"specular_change": effect}
 
 
 def decide_samples(noise: float, truncation: float, target: float) -> tuple[int, list, dict]:

@@ -14,10 +14,11 @@ lobe for Blender's Principled BSDF:
   metal's F82-tint model (Hoffman, "Generalization of Adobe's Fresnel model", 2023) with Base
   Color as ``F0`` and Specular Tint as the tint at ``cos = 1/7``;
 - per view angle, the lobe's directional albedo ``E(mu_o)`` (RGB, Fresnel and compensation
-  included) and its zonal band weights about ``R``:
-  ``Lambda_l(mu_o) = integral f cos P_l(w . R) dw / integral f cos dw`` (so ``Lambda_0 = 1``), by
-  which the specular radiance is ``E(mu_o) * sum_lm Lambda_l y_lm(R) L_T,lm`` (Funk-Hecke; the
-  zonal average of the lobe about ``R``, exact at normal view and measured elsewhere);
+  included) and the lobe itself, per channel, projected on SH in the local frame and written as
+  zonal harmonics about fixed local directions (:class:`LobeTable`), so that the specular
+  radiance is the lobe's world SH vector dotted with ``L_T`` (exact to the band limit);
+- for choosing the band limit, the lobe's zonal band weights about ``R`` at normal view,
+  ``Lambda_l = integral f cos P_l(w . R) dw / integral f cos dw`` (:func:`band_limit`);
 - the layering of the dielectric specular over the diffuse base: the base is weighted by
   ``1 - max_rgb E_dielectric(mu_o)``.
 
@@ -52,6 +53,10 @@ __all__ = [
     "single_scatter",
     "specular_reference",
     "band_limit",
+    "lobe_directions",
+    "LOBE_CONDITION",
+    "min_roughness",
+    "CLAMP_LOSS",
     "band_power",
 ]
 
@@ -102,6 +107,15 @@ class Principled:
             if not math.isfinite(value):
                 raise ValueError(f"{field} must be finite, got {value!r}")
             object.__setattr__(self, field, min(max(value, low), high))
+
+    @classmethod
+    def from_row(cls, row) -> Principled:
+        """A material row: Base Color (3), Metallic, Roughness, IOR, Specular IOR Level, Specular
+        Tint (3), as the glossy method stores them."""
+        r = [float(x) for x in row]
+        if len(r) != 10:
+            raise ValueError(f"a material row has 10 numbers, got {len(r)}")
+        return cls(tuple(r[0:3]), r[3], r[4], r[5], r[6], tuple(r[7:10]))
 
     @property
     def dielectric_f0(self) -> float:
@@ -292,80 +306,147 @@ def _hemisphere_zonal(lmax: int) -> np.ndarray:
     return out
 
 
+#: The largest condition number a band's fit may have on :func:`lobe_directions` (float32 keeps
+#: about 1e-7 times it).
+LOBE_CONDITION = 30.0
+
+
+def _fibonacci_sphere(k: int) -> np.ndarray:
+    i = np.arange(k) + 0.5
+    z = 1.0 - 2.0 * i / k
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+@functools.lru_cache(maxsize=16)
+def lobe_directions(lmax: int) -> np.ndarray:
+    """The fixed local directions the lobe is written on (:class:`LobeTable`): ``(K, 3)``, the
+    smallest Fibonacci set on the sphere (``K >= 2 lmax + 1``, so that each band's zonal
+    harmonics about them can span it) on which every band's fit has a condition number of at
+    most :data:`LOBE_CONDITION` (13 directions at lmax 6, 17 at 8: each is an SH evaluation
+    per vertex in the shader)."""
+    from . import sh
+
+    lmax = int(lmax)
+    for k in range(2 * lmax + 1, (lmax + 1) ** 2 + 2):
+        d = _fibonacci_sphere(k)
+        y = sh.evaluate_basis(d, lmax)
+        worst = max(
+            (float(np.linalg.cond(y[:, l * l : (l + 1) ** 2].T)) for l in range(1, lmax + 1)), default=1.0
+        )
+        if worst <= LOBE_CONDITION:
+            return d
+    return _fibonacci_sphere((lmax + 1) ** 2 + 1)
+
+
+@functools.lru_cache(maxsize=16)
+def _zonal_fit(lmax: int) -> list:
+    """Per band ``l``: the ``(K, 2l + 1)`` pseudo-inverse of ``A_l[m, k] = 4 pi / (2l + 1)
+    y_lm(d_k)``, which takes a lobe's band-``l`` SH coefficients to the weights of the zonal
+    harmonics ``P_l(w . d_k)`` summing to it (Funk-Hecke)."""
+    from . import sh
+
+    y = sh.evaluate_basis(lobe_directions(lmax), lmax)
+    return [
+        np.linalg.pinv((4.0 * math.pi / (2 * l + 1)) * y[:, l * l : (l + 1) ** 2].T) for l in range(lmax + 1)
+    ]
+
+
 @dataclasses.dataclass
 class LobeTable:
     """One material's specular lobe by view cosine (:data:`MU_GRID`).
+
+    The lobe (BRDF times cosine, Fresnel and multiple-scattering compensation included, per
+    colour channel) is projected on SH in the vertex's local frame (normal +Z, the view in the
+    XZ plane on +X) and written as a sum of zonal harmonics about the fixed local directions
+    ``d_k`` of :func:`lobe_directions`: ``lobe(w) = sum_k sum_l weights[k, l] P_l(w . d_k)``.
+    Its world SH vector at a vertex is ``sum_k weights[k, l] 4 pi / (2l + 1) y_lm(F d_k)``
+    (``F`` the local frame): no per-vertex SH rotation, and exact for the lobe's projection to
+    ``lmax`` (Funk-Hecke; Sloan, Luna and Snyder, "Local, Deformable Precomputed Radiance
+    Transfer", SIGGRAPH 2005, write rotated functions by zonal harmonics the same way).
 
     Attributes
     ----------
     albedo : (M, 3) ndarray of float64
         Directional albedo of the whole specular part (dielectric and metal by Metallic, Fresnel
-        and multiple-scattering compensation included) per view cosine, divided by the share of
-        the truncated zonal lobe that falls on the upper hemisphere (so that the relit specular
-        of an unshadowed vertex under a constant light is this albedo times the light).
+        and multiple-scattering compensation included) per view cosine.
     dielectric : (M, 3) ndarray of float64
         The dielectric layer's share of it (unweighted by Metallic): the diffuse base under it
         is weighted by ``1 - max_rgb dielectric``.
-    bands : (M, lmax + 1) ndarray of float64
-        Zonal band weights ``Lambda_l`` of the lobe about its axis.
-    axis : (M,) ndarray of float64
-        The lobe axis's angle from the normal, in the plane of the normal and the reflection
-        vector ``R`` (radians; ``acos(mu_o)`` would be ``R`` itself): the lobe's mean
-        direction, which leans towards the normal at grazing views (the off-specular peak and
-        the horizon's cut), so the zonal lobe about it spills less below the horizon.
+    weights : (M, K, lmax + 1, 3) ndarray of float64
+        The zonal weights per view cosine, direction, band and channel, the ``4 pi / (2l + 1)``
+        included. Scaled so that the lobe's response to the band-limited upper hemisphere (a
+        constant light on an open vertex) is its albedo.
+    directions : (K, 3) ndarray of float64
+        :func:`lobe_directions` of ``lmax``.
     """
 
     albedo: np.ndarray
     dielectric: np.ndarray
-    bands: np.ndarray
-    axis: np.ndarray
+    weights: np.ndarray
+    directions: np.ndarray
+
+    @property
+    def lmax(self) -> int:
+        return self.weights.shape[2] - 1
 
     def at(self, mu_o) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(albedo (N, 3), dielectric (N, 3), bands (N, lmax + 1), axis (N,))`` at view
-        cosines ``mu_o`` (linear interpolation; clamped to the grid's ends)."""
+        """``(albedo (N, 3), dielectric (N, 3), weights (N, K, lmax + 1, 3))`` at view cosines
+        ``mu_o`` (linear interpolation; clamped to the grid's ends)."""
         mu = np.clip(np.asarray(mu_o, dtype=np.float64), MU_GRID[0], 1.0)
         pos = np.interp(mu, MU_GRID, np.arange(len(MU_GRID)))
         i0 = np.minimum(pos.astype(np.int64), len(MU_GRID) - 2)
-        t = (pos - i0)[:, None]
-        pick = lambda table: table[i0] * (1.0 - t) + table[i0 + 1] * t  # noqa: E731
-        return pick(self.albedo), pick(self.dielectric), pick(self.bands), pick(self.axis[:, None])[:, 0]
+        t = pos - i0
+
+        def pick(table):
+            tt = t.reshape((-1,) + (1,) * (table.ndim - 1))
+            return table[i0] * (1.0 - tt) + table[i0 + 1] * tt
+
+        return pick(self.albedo), pick(self.dielectric), pick(self.weights)
 
 
 def lobe_table(material: Principled, lmax: int) -> LobeTable:
     """The specular lobe of ``material`` for relighting at band limit ``lmax``.
 
-    Fresnel is integrated with the lobe per view cosine; the multiple-scattering compensation
-    scales the single-scatter albedo by ``1 + F_avg (1 - E_ss) / E_ss`` (Turquin 2019), where
-    ``F_avg`` is the hemispherical average of each Fresnel term.
+    Fresnel is integrated with the lobe per view cosine and channel; the multiple-scattering
+    compensation scales the single-scatter lobe by ``1 + F_avg (1 - E_ss) / E_ss`` (Turquin
+    2019), where ``F_avg`` is the hemispherical average of each Fresnel term.
     """
-    e_ss, _, _ = _shape_table(round(float(material.roughness), 6), 0)
+    from . import sh
+
+    lmax = int(lmax)
     a = float(alpha(material.roughness))
-    dielectric = np.empty((len(MU_GRID), 3))
-    metal = np.empty((len(MU_GRID), 3))
-    bands = np.empty((len(MU_GRID), int(lmax) + 1))
-    axis = np.empty(len(MU_GRID))
     m = material.metallic
-    grey = np.array([0.2126, 0.7152, 0.0722])
     avg_d, avg_m = _fresnel_averages(material)
+    fit = _zonal_fit(lmax)
+    directions = lobe_directions(lmax)
+    ls = np.arange(lmax + 1)
+    # the upper hemisphere's indicator in local SH (zonal): H_l sqrt(4 pi / (2l + 1))
+    hemisphere = _hemisphere_zonal(lmax) * np.sqrt(4.0 * math.pi / (2 * ls + 1))
+    albedo = np.empty((len(MU_GRID), 3))
+    dielectric = np.empty((len(MU_GRID), 3))
+    weights = np.empty((len(MU_GRID), len(directions), lmax + 1, 3))
     for k, mu in enumerate(MU_GRID):
         wi, vh, w = _lobe_samples(float(mu), a)
+        e_ss = float(w.sum())
+        comp = (1.0 - e_ss) / max(e_ss, 1e-12)
         fd, fm = _fresnel(material, vh)
-        comp = (1.0 - e_ss[k]) / max(e_ss[k], 1e-12)
-        dielectric[k] = (w @ fd) * (1.0 + avg_d * comp)
-        metal[k] = (w @ fm) * (1.0 + avg_m * comp)
-        # the lobe's shape with its Fresnel (luminance of the Metallic mix), which at grazing
-        # views leans the dielectric's lobe towards the horizon
-        wf = w * (((1.0 - m) * fd + m * fm) @ grey)
-        axis[k], bands[k] = _zonal_about_mean(wi, wf if wf.sum() > 0.0 else w, int(lmax))
-    # the zonal lobe about its axis spills below the horizon, where transferred radiance is 0:
-    # divide by its response to the upper hemisphere at this band limit, so a constant light
-    # returns the albedo at every view angle
-    horizon = _legendre(np.cos(axis), int(lmax)).T * (bands * _hemisphere_zonal(int(lmax)))
-    share = np.maximum(horizon.sum(axis=1), 0.25)[:, None]
-    dielectric_lobe, metal = dielectric / share, metal / share
-    return LobeTable(
-        albedo=(1.0 - m) * dielectric_lobe + m * metal, dielectric=dielectric, bands=bands, axis=axis
-    )
+        fd = fd * (1.0 + avg_d * comp)
+        fm = fm * (1.0 + avg_m * comp)
+        f = w[:, None] * ((1.0 - m) * fd + m * fm)  # (S, 3): each sample's share per channel
+        albedo[k] = f.sum(axis=0)
+        dielectric[k] = w @ fd
+        keep = w > 0.0
+        coeffs = sh.evaluate_basis(wi[keep], lmax).T @ f[keep]  # (n, 3): the lobe in local SH
+        # the truncated lobe's response to the truncated hemisphere falls short of the albedo
+        # where the lobe reaches the horizon: rescale (at most 4x)
+        response = hemisphere @ coeffs[ls * (ls + 1)]
+        scale = np.where(albedo[k] > 0.0, albedo[k] / np.maximum(response, 0.25 * albedo[k] + 1e-300), 1.0)
+        coeffs = coeffs * scale
+        for l in range(lmax + 1):
+            weights[k, :, l, :] = (4.0 * math.pi / (2 * l + 1)) * (fit[l] @ coeffs[l * l : (l + 1) ** 2])
+    return LobeTable(albedo=albedo, dielectric=dielectric, weights=weights, directions=directions)
 
 
 def band_limit(roughness: float, power, target: float, lmax_cap: int = 8) -> tuple[int, float]:
@@ -391,6 +472,33 @@ def band_limit(roughness: float, power, target: float, lmax_cap: int = 8) -> tup
         if err <= target:
             return lmax, err
     return min(lmax_cap, top), err
+
+
+#: A lobe that loses more than this share of its response to a point light beyond the band
+#: limit is drawn as the sharpest one that does not (:func:`min_roughness`).
+CLAMP_LOSS = 0.5
+
+
+def min_roughness(lmax: int, loss: float = CLAMP_LOSS, *, tolerance: float = 0.005) -> float:
+    """The smallest roughness whose lobe keeps its relative L2 response to a point light within
+    ``loss`` at band limit ``lmax`` (:func:`band_limit` with a point light's band powers
+    ``2l + 1``; bisection, as the loss falls with roughness). Sharper lobes are all nearly the
+    same after truncation (their band weights up to ``lmax`` barely differ) and ring the most;
+    the glossy method draws them at this roughness, with a warning."""
+    flat = 2.0 * np.arange(33) + 1.0
+
+    def fits(r):
+        return band_limit(r, flat, loss, lmax_cap=int(lmax))[1] <= loss
+
+    if fits(0.0):
+        return 0.0
+    if not fits(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    while hi - lo > tolerance:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    return round(hi, 4)
 
 
 def band_power(coeffs) -> np.ndarray:

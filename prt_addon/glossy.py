@@ -7,23 +7,28 @@ References
   the lighting's SH coefficients ``L`` to the *transferred incident radiance* ``L_T = T L``
   (what reaches the vertex after self-shadowing); the BRDF is applied to ``L_T`` at run time.
 - Kautz, Sloan and Snyder, "Fast, Arbitrary BRDF Shading for Low-Frequency Lighting Using
-  Spherical Harmonics", EGWR 2002: a lobe that is radially symmetric about the reflection vector
-  is applied by a zonal convolution (:mod:`prt_addon.brdf` supplies its band weights).
+  Spherical Harmonics", EGWR 2002: the BRDF's lobe for a view, projected on SH in the local
+  frame and rotated to the vertex, dotted with the incident radiance.
+- Sloan, Luna and Snyder, "Local, Deformable Precomputed Radiance Transfer", SIGGRAPH 2005: a
+  function written as zonal harmonics about fixed directions rotates by rotating the directions
+  (how :func:`view_terms` turns the local lobe of :mod:`prt_addon.brdf` to the vertex).
 
 Conventions
 -----------
 - World frame, Z up; SH index order ``l(l+1)+m`` without the Condon-Shortley phase (:mod:`sh`).
 - ``T[v, i, j] = integral_{upper hemisphere of v} V(w) y_i(w) y_j(w) dw``: the surface itself
-  blocks the lower hemisphere, so ``T`` is symmetric and positive semi-definite, and the
-  unshadowed matrix of a vertex is the projection onto its hemisphere.
-- Radiance toward the eye ``= albedo_d / pi * (t . L) + E(mu_o) * sum_lm Lambda_l(mu_o)
-  y_lm(R) (T L)_lm`` with ``t`` the diffuse transfer vector (shadowed or interreflected),
-  ``albedo_d = base (1 - metallic)(1 - max_rgb E_dielectric(mu_o))``, ``R`` the view's
-  reflection about the normal.
+  blocks the lower hemisphere, so without bounces ``T`` is symmetric and positive
+  semi-definite, and the unshadowed matrix of a vertex is the projection onto its hemisphere;
+  with bounces, blocked directions carry what the occluders reflect (no longer symmetric).
+- Radiance toward the eye ``= albedo_d / pi * (t . L) + sum_lm b_lm,c (T L)_lm,c`` with ``t``
+  the diffuse transfer vector (shadowed or interreflected), ``albedo_d = base (1 - metallic)(1 -
+  max_rgb E_dielectric(mu_o))`` and ``b`` the specular lobe toward the view in world SH per
+  channel (:class:`prt_addon.brdf.LobeTable`, rotated to the vertex by zonal harmonics).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -34,12 +39,20 @@ from .progress import report
 __all__ = [
     "transfer_matrices",
     "transfer_matrices_reference",
+    "local_frames",
     "view_terms",
     "specular",
     "lobe_vectors",
     "specular_from_radiance",
     "relight",
+    "specular_effect",
+    "EFFECT_LMAX",
 ]
+
+#: Band limit and sample counts of :func:`specular_effect` (an estimate for Auto, not a bake).
+EFFECT_LMAX = 4
+EFFECT_NORMALS = 64
+EFFECT_SAMPLES = 256
 
 
 def transfer_matrices(
@@ -173,11 +186,26 @@ def transfer_matrices_reference(normals, visible_fn, lmax: int, *, samples: int 
     return out
 
 
-def view_terms(normals, positions, eye, tables, material_index) -> dict:
-    """Per-vertex view quantities: ``mu_o`` (clamped at 0), the reflection vector ``R``, the lobe
-    axis (:attr:`prt_addon.brdf.LobeTable.axis`) and,
-    from each vertex's material table (:class:`prt_addon.brdf.LobeTable`), the specular albedo,
-    the dielectric albedo and the band weights.
+def local_frames(normals, to_eye) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's lobe frame: the unit tangent toward the view (the part of ``to_eye``
+    perpendicular to the normal) and ``normal x tangent``; where the view is along the normal,
+    a fixed perpendicular (the lobe is zonal there)."""
+    nrm = np.asarray(normals, dtype=np.float64)
+    mu = np.einsum("vk,vk->v", nrm, to_eye)
+    side = to_eye - mu[:, None] * nrm
+    length = np.linalg.norm(side, axis=1)
+    helper = np.where(np.abs(nrm[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    fallback = helper - np.einsum("vk,vk->v", helper, nrm)[:, None] * nrm
+    side = np.where((length > 1e-6)[:, None], side, fallback)
+    tangent = side / np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-30)
+    return tangent, np.cross(nrm, tangent)
+
+
+def view_terms(normals, positions, eye, tables, material_index, *, chunk: int = 8192) -> dict:
+    """Per-vertex view quantities: ``mu_o`` (clamped at 0), the reflection vector ``R``, and from
+    each vertex's material table (:class:`prt_addon.brdf.LobeTable`) the specular albedo, the
+    dielectric albedo and the lobe's world SH vector per channel ``lobe`` ``(V, n, 3)``:
+    ``sum_k weights[k, l] y_lm(F d_k)`` with ``F`` the vertex's frame (:func:`local_frames`).
 
     ``eye``: a world point (3,) or per-vertex view directions ``(V, 3)`` toward the eye
     (for a camera at infinity). A vertex facing away from the eye (``mu_o <= 0``) gets no
@@ -189,60 +217,62 @@ def view_terms(normals, positions, eye, tables, material_index) -> dict:
     to_eye = to_eye / np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-30)
     mu = np.einsum("vk,vk->v", nrm, to_eye)
     refl = 2.0 * mu[:, None] * nrm - to_eye
-    lmax = tables[0].bands.shape[1] - 1
+    lmax = tables[0].lmax
+    n = sh.n_coeffs(lmax)
+    ls, _ = sh.degrees_orders(lmax)
+    local = tables[0].directions  # (K, 3), the same for every table of one lmax
     albedo = np.zeros((len(nrm), 3))
     dielectric = np.zeros((len(nrm), 3))
-    bands = np.zeros((len(nrm), lmax + 1))
-    angle = np.zeros(len(nrm))
+    lobe = np.zeros((len(nrm), n, 3))
+    tangent, bitangent = local_frames(nrm, to_eye)
     index = np.asarray(material_index, dtype=np.int64)
     for k, table in enumerate(tables):
-        sel = np.nonzero(index == k)[0]
-        if len(sel):
-            albedo[sel], dielectric[sel], bands[sel], angle[sel] = table.at(mu[sel])
+        for start in range(0, len(nrm), chunk):
+            sel = start + np.nonzero(index[start : start + chunk] == k)[0]
+            if not len(sel):
+                continue
+            albedo[sel], dielectric[sel], weights = table.at(mu[sel])
+            frame = np.stack([tangent[sel], bitangent[sel], nrm[sel]], axis=1)  # (s, 3 axes, 3)
+            world = np.einsum("kj,sjc->skc", local, frame)  # (s, K, 3)
+            y = sh.evaluate_basis(world.reshape(-1, 3), lmax).reshape(len(sel), len(local), n)
+            lobe[sel] = np.einsum("ski,skic->sic", y, weights[:, :, ls, :])
     facing = mu > 0.0
     albedo[~facing] = 0.0
-    # the lobe axis: from the normal towards R by the table's angle (R itself at normal view)
-    side = refl - np.clip(mu, -1.0, 1.0)[:, None] * nrm
-    length = np.linalg.norm(side, axis=1, keepdims=True)
-    side = np.where(length > 1e-9, side / np.maximum(length, 1e-30), 0.0)
-    axis = np.cos(angle)[:, None] * nrm + np.sin(angle)[:, None] * side
+    lobe[~facing] = 0.0
     return {
         "mu": np.maximum(mu, 0.0),
         "reflect": refl,
-        "axis": axis,
         "albedo": albedo,
         "dielectric": dielectric,
-        "bands": bands,
+        "lobe": lobe,
     }
 
 
 def specular(matrices, lighting, terms) -> np.ndarray:
-    """Specular radiance ``E(mu_o) * sum_lm Lambda_l y_lm(axis) (T L)_lm``: ``(V, 3)`` float64.
+    """Specular radiance ``sum_lm lobe_lm,c (T L)_lm,c``: ``(V, 3)`` float64.
 
     ``matrices``: ``(V, n, n)``; ``lighting``: ``(n_L, 3)`` SH radiance (``n_L >= n``; its first
     ``n`` coefficients are used); ``terms``: :func:`view_terms`'s dict.
     """
     t = np.asarray(matrices)
     n = t.shape[1]
-    lobe = lobe_vectors(terms, math.isqrt(n) - 1)
-    # (lobe^T T) L: one matrix-vector product per vertex, then a dot with the lighting
-    u = np.einsum("vi,vij->vj", lobe.astype(t.dtype), t)
+    lobe = terms["lobe"][:, :n]
     light = np.asarray(lighting, dtype=np.float64)[:n]
-    return terms["albedo"] * (u.astype(np.float64) @ light)
+    # (lobe_c^T T) L_c: one matrix-vector product per vertex and channel, then a dot
+    u = np.einsum("vic,vij->vjc", lobe.astype(t.dtype), t).astype(np.float64)
+    return np.einsum("vjc,jc->vc", u, light)
 
 
-def lobe_vectors(terms, lmax: int) -> np.ndarray:
-    """Each vertex's zonal lobe in SH, ``Lambda_l y_lm(axis)``: ``(V, (lmax + 1) ** 2)``."""
-    ls, _ = sh.degrees_orders(lmax)
-    return sh.evaluate_basis(terms["axis"], lmax) * terms["bands"][:, ls]
+def lobe_vectors(terms) -> np.ndarray:
+    """Each vertex's lobe in world SH per channel (Fresnel and albedo included): ``(V, n, 3)``."""
+    return terms["lobe"]
 
 
 def specular_from_radiance(transferred, terms) -> np.ndarray:
     """Specular radiance from each vertex's transferred radiance ``T L`` ``(V, n, 3)``:
     ``(V, 3)`` float64 (the same as :func:`specular` with the product already made)."""
     t = np.asarray(transferred, dtype=np.float64)
-    lobe = lobe_vectors(terms, math.isqrt(t.shape[1]) - 1)
-    return terms["albedo"] * np.einsum("vn,vnc->vc", lobe, t)
+    return np.einsum("vnc,vnc->vc", terms["lobe"][:, : t.shape[1]], t)
 
 
 def relight(matrices, vectors, lighting, terms, base_color, metallic) -> np.ndarray:
@@ -261,3 +291,69 @@ def relight(matrices, vectors, lighting, terms, base_color, metallic) -> np.ndar
     diffuse = np.asarray(base_color, dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
     out = diffuse + np.maximum(specular(matrices, light, terms), 0.0)
     return out.astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _effect_frames(lmax: int, n_normals: int, samples: int):
+    """Normals over the sphere, their unshadowed transfer matrices (the projection onto each
+    hemisphere) and diffuse vectors, for :func:`specular_effect`."""
+    half = transfer.hemisphere_fibonacci(n_normals // 2)
+    normals = np.concatenate([half, half * np.array([1.0, 1.0, -1.0])])
+    matrices, _ = transfer_matrices(np.zeros_like(normals), normals, lmax, samples=samples)
+    return normals, matrices.astype(np.float64), transfer.unshadowed_exact(normals, lmax)
+
+
+def specular_effect(tables, base_color, metallic, lighting, *, rotations=(0.0,), min_mu: float = 0.05):
+    """How much the specular part changes an unshadowed surface's radiance: per material, the
+    sums of ``(glossy - diffuse only)^2`` and of ``glossy^2`` over normals spread on the sphere,
+    views toward them (cosine above ``min_mu``) and the lighting's rotations, each pair weighted
+    by its cosine (the screen area a surface covers falls with it).
+
+    Glossy: this module's relight with unshadowed transfer; diffuse only: ``base / pi``
+    times the irradiance, as a diffuse method relights. Their ratio's square root (summed over
+    an object's materials) is the relative RMS change the specular part makes.
+
+    Parameters
+    ----------
+    tables : list of :class:`prt_addon.brdf.LobeTable`
+        One per material, at one band limit ``lmax``.
+    base_color : (M, 3) array_like
+    metallic : (M,) array_like
+    lighting : (n_L, 3) array_like
+        SH radiance (beyond ``(lmax + 1) ** 2`` unused; fewer coefficients: the rest are 0).
+    rotations : sequence of float
+        Turns of the lighting about Z (radians).
+
+    Returns
+    -------
+    (M, 2) ndarray of float64
+        ``[sum (g - d)^2, sum g^2]`` per material.
+    """
+    lmax = tables[0].lmax
+    normals, matrices, vectors = _effect_frames(lmax, EFFECT_NORMALS, EFFECT_SAMPLES)
+    n = sh.n_coeffs(lmax)
+    light = np.zeros((n, 3))
+    given = np.asarray(lighting, dtype=np.float64)[:n]
+    light[: len(given)] = given  # a lighting known to fewer bands: the rest is 0
+    base = np.asarray(base_color, dtype=np.float64).reshape(-1, 3)
+    metal = np.asarray(metallic, dtype=np.float64).reshape(-1)
+    # every (normal, view) pair with the view above the normal's horizon
+    ni, vi = np.nonzero(normals @ normals.T > min_mu)
+    views = normals[vi]
+    out = np.zeros((len(tables), 2))
+    terms_of = [
+        view_terms(normals[ni], np.zeros_like(views), views, [table], np.zeros(len(ni), int))
+        for table in tables
+    ]
+    for angle in rotations:
+        rotated = sh.rotation_matrix_z(float(angle), lmax) @ light
+        irradiance = np.maximum(vectors @ rotated, 0.0)[ni]
+        transferred = np.einsum("vij,jc->vic", matrices, rotated)[ni]
+        for m, terms in enumerate(terms_of):
+            diffuse = base[m] / np.pi * irradiance
+            weight = (1.0 - metal[m]) * (1.0 - terms["dielectric"].max(axis=1, keepdims=True))
+            glossy = weight * diffuse + np.maximum(specular_from_radiance(transferred, terms), 0.0)
+            # each (normal, view) pair weighted by the screen area it covers (its cosine)
+            mu = terms["mu"][:, None]
+            out[m] += (((glossy - diffuse) ** 2 * mu).sum(), (glossy**2 * mu).sum())
+    return out

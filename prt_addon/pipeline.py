@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import auto, bases, methods, raytrace, refine
+from . import auto, bases, glossy, methods, raytrace, refine
 from .progress import Progress, report, scaled
 from .reasons import Reason
 
@@ -258,9 +258,56 @@ def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
     if lmax is None:
         lmax, lmax_reason = decided.lmax, decided.lmax_reason
     if request.method == AUTO:
+        _choose_surface(decided.choices, scene, request, lighting)
         _choose_lighting(decided.choices, request, lmax)
     groups = _groups_from_choices(decided.choices, request, lmax, threshold)
     return BakePlan(lmax, lmax_reason, groups, decided.choices, lighting)
+
+
+def object_materials(scene, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The material rows an object's triangles use (Base Color then the specular inputs, as
+    :meth:`prt_addon.brdf.Principled.from_row` reads them) and each row's share of its area:
+    ``(M, 10)``, ``(M,)`` float64."""
+    lo, hi = scene.ranges[name]
+    tris = np.asarray(scene.triangles)
+    mine = (tris[:, 0] >= lo) & (tris[:, 0] < hi)
+    specular = scene.surface.get("specular")
+    if specular is None or not mine.any():
+        return np.zeros((0, 10)), np.zeros(0)
+    rows = np.concatenate([scene.surface["albedo"][mine], np.asarray(specular)[mine]], axis=1)
+    p = np.asarray(scene.points, dtype=np.float64)
+    t = tris[mine]
+    area = 0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
+    unique, inverse = np.unique(np.round(rows, 6), axis=0, return_inverse=True)
+    share = np.bincount(inverse.reshape(-1), weights=area, minlength=len(unique))
+    return unique, share / max(share.sum(), 1e-30)
+
+
+def _choose_surface(choices: dict, scene, request: Request, lighting) -> None:
+    """Diffuse or glossy transfer per object (:func:`prt_addon.auto.decide_surface`), when a
+    glossy method is registered and the scene carries specular inputs."""
+    if lighting is None or "specular" not in scene.surface:
+        return
+    if request.environment is not None:  # the lobes need a few bands even where the bake needs fewer
+        lighting = bases.get("SH").project(request.environment, glossy.EFFECT_LMAX).coeffs
+    for name, choice in choices.items():
+        rows, weights = object_materials(scene, name)
+        if not len(rows):
+            continue
+        mode, reason, measures = auto.decide_surface(choice.mode, rows, weights, lighting, request.target)
+        if mode not in methods.names():
+            continue
+        if mode != choice.mode:
+            choice.reasons["bounces"] = [
+                Reason("bounces_auto", {"threshold": auto.BOUNCE_SHARE * request.target})
+            ]
+            choice.bounces = None
+            if not choice.samples:  # an unshadowed choice casts no rays; glossy needs them
+                choice.samples = auto.MIN_SAMPLES
+                choice.reasons["samples"] = [Reason("samples_at_least", {"samples": auto.MIN_SAMPLES})]
+        choice.mode = mode
+        choice.reasons["surface"] = [reason]
+        choice.measures.update(measures)
 
 
 def _choose_lighting(choices: dict, request: Request, lmax: int) -> None:

@@ -46,6 +46,36 @@ WORDING: dict[str, str] = {
     "mode_shadowed": (
         "shadowing changes its lighting by {effect:.1%}; the first bounce adds only {bounce:.2%} (under {threshold:.1%})"
     ),
+    # surface (diffuse or glossy)
+    "surface_metal": "a metal (Metallic {metallic:.2f}): glossy transfer, its look is all specular",
+    "surface_glossy": (
+        "its specular reflection changes its radiance by {effect:.1%} (over {limit:.1%}): glossy transfer"
+    ),
+    "surface_diffuse": (
+        "its specular reflection changes its radiance by only {effect:.2%} (under {limit:.1%}): diffuse"
+        " transfer suffices"
+    ),
+    "glossy_lmax_auto": (
+        "glossy band limit {lmax}: the roughest-to-sharpest lobe (roughness {roughness:.2f}) keeps its"
+        " response within {error:.1%} of the target {target:.1%}"
+    ),
+    "glossy_lmax_capped": (
+        "glossy band limit {lmax} (the most Auto takes; roughness {roughness:.2f} would need more: lobe"
+        " error {error:.1%}); all-frequency glossy is not available yet"
+    ),
+    "glossy_lmax_diffuse_order": "glossy band limit {lmax}: the bake's lmax (bounced light is known to it)",
+    "cpca_chosen": (
+        "{clusters} clusters x {vectors} vectors: the smallest storage whose shading error ({error:.2%})"
+        " is within {target:.1%}; {before_mb:.1f} MB of matrices stored in {after_mb:.2f} MB"
+    ),
+    "cpca_missed": (
+        "{clusters} clusters x {vectors} vectors, the largest tried, still add {error:.2%} (target"
+        " {target:.1%}); {before_mb:.1f} MB of matrices stored in {after_mb:.2f} MB"
+    ),
+    "roughness_clamped": (
+        "object {object!r}: roughness {roughness:.2f} is sharper than glossy lmax {lmax} holds; it is"
+        " drawn as roughness {clamped:.2f} (all-frequency glossy is not available yet)"
+    ),
     # lighting basis
     "lighting_peaked": (
         "the {lights} brightest texels of the lighting hold {share:.0%} of its light (at least {limit:.0%}):"
@@ -63,6 +93,7 @@ WORDING: dict[str, str] = {
     ),
     "samples_within_budget": "within the {budget:.2%} left of the target",
     "samples_at_most": "the most allowed",
+    "samples_at_least": "{samples}, the fewest glossy transfer casts (a convex object: no noise was measured)",
     "samples_shared": "baked with {samples}, the count another interreflected object needs",
     # bounces
     "bounces_none": "none",

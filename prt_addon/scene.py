@@ -76,6 +76,17 @@ class SceneArrays:
         lo, hi = self.ranges[name]
         return digest(self.points[lo:hi], self.normals[lo:hi])
 
+    def object_surface_fingerprint(self, name: str) -> str:
+        """The specular inputs of ``name``'s triangles (what a glossy bake of it depends on
+        besides its geometry); '' when the scene carries none."""
+        specular = self.surface.get("specular")
+        if specular is None:
+            return ""
+        lo, hi = self.ranges[name]
+        first = np.asarray(self.triangles)[:, 0] if len(self.triangles) else np.zeros(0, dtype=np.int64)
+        mine = (first >= lo) & (first < hi)
+        return digest(np.asarray(specular)[mine], np.asarray(self.surface["albedo"])[mine])
+
     def replaced(self, **changes) -> SceneArrays:
         """A copy with some arrays replaced (e.g. bounce sources split by :mod:`prt_addon.refine`)."""
         return dataclasses.replace(self, **changes)

@@ -20,6 +20,11 @@ it), render the same 8 frames with Cycles, and write to the output folder:
 
 Usage: python tools/demo.py --zip dist/prt-<version>-linux_x64.zip [--out DIR]
     [--hdri FILE.exr|FILE.hdr ...] [--blend FILE.blend [--object NAME ...]] [--quality low|medium|high]
+    [--material diffuse|gold|plastic]
+
+With ``--material gold`` (or ``plastic``) the objects are glossy: Auto bakes them with glossy
+transfer and the PRT frames are relit toward the camera, so the highlights are compared with
+Cycles' frame by frame too.
 """
 
 from __future__ import annotations
@@ -37,6 +42,12 @@ import scenes
 
 ROOT = blender_session.ROOT
 
+#: --material -> the Principled inputs given to the objects (not the ground); 'diffuse' keeps theirs
+MATERIALS = {
+    "diffuse": None,
+    "gold": {"Base Color": (1.0, 0.766, 0.336, 1.0), "Metallic": 1.0, "Roughness": 0.5},
+    "plastic": {"Base Color": (0.6, 0.05, 0.04, 1.0), "Metallic": 0.0, "Roughness": 0.4},
+}
 #: quality -> (lmax, samples, width, height, Cycles samples)
 QUALITY = {
     "low": (4, 256, 160, 120, 32),
@@ -48,6 +59,23 @@ FRAMES = 8
 
 def say(text: str) -> None:
     print(f"demo: {text}", flush=True)
+
+
+def apply_material(bpy, names, material: str) -> None:
+    """Give every object but the ground the ``--material`` (a new Principled BSDF each)."""
+    inputs = MATERIALS[material]
+    if inputs is None:
+        return
+    for name in names:
+        if name == "Ground":
+            continue
+        mat = scenes.principled(bpy, f"Demo {material}", inputs["Base Color"][:3])
+        bsdf = mat.node_tree.nodes["Principled BSDF"]
+        for key, value in inputs.items():
+            bsdf.inputs[key].default_value = value
+        obj = bpy.data.objects[name]
+        obj.data.materials.clear()
+        obj.data.materials.append(mat)
 
 
 def build_scene(bpy, blend: str | None = None, objects: list | None = None) -> list:
@@ -171,6 +199,13 @@ def main(argv=None) -> int:
         "--object", nargs="*", default=None, help="objects of --blend to use (default: its meshes)"
     )
     parser.add_argument("--quality", choices=sorted(QUALITY), default="medium")
+    parser.add_argument(
+        "--material",
+        choices=sorted(MATERIALS),
+        default="diffuse",
+        help="the objects' material (not the ground's): their own (diffuse), a gold metal at roughness 0.5,"
+        " or a red plastic at roughness 0.4 (both baked glossy by Auto)",
+    )
     args = parser.parse_args(argv)
     settings = QUALITY[args.quality]
 
@@ -200,6 +235,7 @@ def main(argv=None) -> int:
     info = addon["api"].info()
     say(f"enabled {module}; rays: {info['ray_backend_description']}; GPU: {info['gpu_backend']}")
     names = build_scene(bpy, args.blend, args.object)
+    apply_material(bpy, names, args.material)
     for hdri in hdris:
         try:
             addon["envmap"].load(hdri)  # a clear error for a bad file before anything else

@@ -11,7 +11,9 @@ GLSL file (``gpu_shaders/method_<glsl>.glsl``) and its :func:`register` call
 (``docs/architecture.md`` has the steps).
 
 Registered now: ``UNSHADOWED``, ``SHADOWED``, ``INTERREFLECTED`` (Sloan, Kautz and Snyder 2002),
-all diffuse SH transfer vectors sharing :class:`SHVectorMethod`.
+all diffuse SH transfer vectors sharing :class:`SHVectorMethod`; ``ALL_FREQUENCY`` and
+``ALL_FREQUENCY_INTERREFLECTED`` (Ng, Ramamoorthi and Hanrahan 2003); ``GLOSSY`` (transfer
+matrices relit through the Principled BSDF's specular lobe, Sloan 2002 and 2003).
 """
 
 from __future__ import annotations
@@ -92,6 +94,10 @@ class Transfer:
     #: The method's options as baked, with what it resolved (an 'AUTO' size, the layout); None:
     #: the settings' options as they were.
     options: dict | None = None
+    #: The method's own choices and why (topic -> [Reason]), added to the object's reasons.
+    reasons: dict = dataclasses.field(default_factory=dict)
+    #: What the user should fix or know (Reasons whose text names the object), for the report.
+    warnings: list = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -113,6 +119,12 @@ class GPUPayload:
         ``vec4`` entries of the lighting block's ``coeffs`` array.
     frame_textures : tuple of str
         Samplers whose texels change with the lighting (:class:`GPULighting`), not per object.
+    object_textures : tuple of str
+        Samplers whose texels change with the lighting *and* differ per object (e.g. a CPCA
+        model's cluster tables applied to the rotated light): made by
+        :attr:`GPULighting.per_object` from ``state`` each time the lighting changes.
+    state : object
+        What ``per_object`` needs of this object (kept after the textures are uploaded).
     """
 
     glsl: str
@@ -121,15 +133,24 @@ class GPUPayload:
     textures: dict
     lighting_vec4: int
     frame_textures: tuple = ()
+    object_textures: tuple = ()
+    state: object = dataclasses.field(default=None, repr=False, compare=False)
 
 
 @dataclasses.dataclass
 class GPULighting:
     """A method's lighting for one rotation on the GPU: the block's rows and, for methods with
-    ``frame_textures``, their texels (sampler name -> ``(N, 4)`` float32)."""
+    ``frame_textures``, their texels (sampler name -> ``(N, 4)`` float32).
+
+    For methods with ``object_textures``: ``per_object(payload)`` gives an object's texels under
+    this lighting (sampler name -> ``(N, 4)`` float32), and ``key`` identifies the lighting (equal
+    keys: equal texels, so a GPU cache may keep them while the light stands still).
+    """
 
     rows: np.ndarray
     textures: dict = dataclasses.field(default_factory=dict)
+    per_object: object = dataclasses.field(default=None, repr=False, compare=False)
+    key: object = None
 
 
 class TransferMethod:
@@ -329,6 +350,6 @@ def names() -> list[str]:
     return [method.name for method in items()]
 
 
-from . import allfreq, interreflected, shadowed, unshadowed  # noqa: E402  (each registers itself)
+from . import allfreq, glossy, interreflected, shadowed, unshadowed  # noqa: E402  (each registers itself)
 
-__all__ += ["allfreq", "interreflected", "shadowed", "unshadowed"]
+__all__ += ["allfreq", "glossy", "interreflected", "shadowed", "unshadowed"]

@@ -24,20 +24,21 @@ import time
 
 import numpy as np
 
-from .. import brdf, cpca, raytrace, sh, transfer
+from .. import brdf, codecs, cpca, raytrace, sh, transfer
 from .. import glossy as gt
 from ..codecs.glossy_cpca import GlossyValues
-from . import SHVectorMethod, Transfer
+from ..reasons import Reason
+from . import GPULighting, GPUPayload, SHVectorMethod, Transfer, register
 from .interreflected import scene_transfer
 
 __all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "MAX_LMAX"]
 
 #: The specular inputs per row (after Base Color), as ``bridge.materials.DEFAULT_SPECULAR``.
 SPECULAR = ("metallic", "roughness", "ior", "specular_ior_level", "tint_r", "tint_g", "tint_b")
-#: What a vertex without a material gets: Blender's default grey and a new Principled BSDF's
-#: specular inputs.
+#: What a vertex without a material gets: Blender's default grey and no specular layer (Cycles
+#: draws a slot without a material as a plain diffuse surface).
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
-DEFAULT_SPECULAR = (0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)
+DEFAULT_SPECULAR = (0.0, 0.5, 1.5, 0.0, 1.0, 1.0, 1.0)
 #: The highest band limit 'AUTO' takes for the matrices ((lmax + 1)^4 floats a vertex before
 #: compression), and the highest allowed by hand.
 AUTO_LMAX_CAP = 6
@@ -53,15 +54,7 @@ OPTIONS = {
 
 def principled(row) -> brdf.Principled:
     """A material row (Base Color, then :data:`SPECULAR`) as :class:`prt_addon.brdf.Principled`."""
-    r = [float(x) for x in row]
-    return brdf.Principled(
-        base_color=tuple(r[0:3]),
-        metallic=r[3],
-        roughness=r[4],
-        ior=r[5],
-        specular_ior_level=r[6],
-        specular_tint=tuple(r[7:10]),
-    )
+    return brdf.Principled.from_row(row)
 
 
 @functools.lru_cache(maxsize=64)
@@ -140,19 +133,34 @@ def bounce_rows(points, triangles, albedo, diffuse):
 def compress(packed: np.ndarray, probes: np.ndarray, target: float, seed: int = 0):
     """CPCA of packed matrices at the smallest total storage (weights plus tables) whose error
     on ``T L`` over ``probes`` is within ``target`` (the largest candidate when none is):
-    ``(model, error, tried)``, ``tried`` the ``(clusters, vectors, error)`` fitted."""
+    ``(model, error, tried)``, ``tried`` the ``(clusters, vectors, error)`` fitted.
+
+    Where storing every matrix whole (a cluster per vertex, no vectors: exact) is smaller than
+    the largest candidate, as on a small mesh, it replaces the candidates larger than it."""
     v, d = packed.shape
-    sized = sorted(
-        {(min(k, v), min(n, d)) for k, n in CPCA_CANDIDATES},
-        key=lambda kn: (v * (4 * kn[1] + 4) + 4 * kn[0] * (kn[1] + 1) * d, kn),
-    )
+
+    def storage(kn):
+        return v * (4 * kn[1] + 4) + 4 * kn[0] * (kn[1] + 1) * d
+
+    sized = sorted({(min(k, v), min(n, d)) for k, n in CPCA_CANDIDATES}, key=lambda kn: (storage(kn), kn))
+    whole = (v, 0)
+    if storage(whole) < storage(sized[-1]):  # exact and smaller than the larger candidates
+        sized = [kn for kn in sized if storage(kn) < storage(whole)] + [whole]
     # bisection over the candidates by storage (the error falls as storage grows, not strictly:
     # the answer is a candidate within the target with none cheaper among those tried)
     tried, fits = [], {}
 
     def attempt(i):
         if i not in fits:
-            model = cpca.fit(packed, *sized[i], seed=seed)
+            if sized[i] == whole:
+                model = cpca.CPCA(
+                    means=np.ascontiguousarray(packed, dtype=np.float32),
+                    bases=np.zeros((v, 0, d), dtype=np.float32),
+                    cluster=np.arange(v, dtype=np.int32),
+                    weights=np.zeros((v, 0), dtype=np.float32),
+                )
+            else:
+                model = cpca.fit(packed, *sized[i], seed=seed)
             fits[i] = (model, cpca.shading_error(packed, model, probes))
             tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
         return fits[i][1] <= target
@@ -220,18 +228,21 @@ class Glossy(SHVectorMethod):
     def work(self, scene, names, settings) -> int:
         return len(scene.points) + scene.count(names)
 
-    def glossy_lmax(self, materials: np.ndarray, environment, target: float, asked) -> tuple[int, float]:
-        """The matrices' band limit for these material rows and this light, and the lobe's
-        truncation error there (normal view)."""
+    def glossy_lmax(self, materials: np.ndarray, power, target: float, asked) -> tuple[int, float]:
+        """The matrices' band limit for these material rows and lighting band powers, and the
+        lobe's truncation error there (normal view; NaN when set by hand)."""
         if asked != "AUTO":
             return int(asked), float("nan")
-        power = (
-            brdf.band_power(sh.project_equirect(environment, 24))
-            if environment is not None
-            else np.ones(25) * (2 * np.arange(25) + 1)
-        )
         roughness = float(np.min(materials[:, 4])) if len(materials) else 0.5
         return brdf.band_limit(roughness, power, target, lmax_cap=AUTO_LMAX_CAP)
+
+    @staticmethod
+    def band_powers(environment) -> np.ndarray:
+        """The lighting's band powers to band 24 (:func:`prt_addon.brdf.band_power`), or those
+        of a white-noise light without an environment."""
+        if environment is None:
+            return np.ones(25) * (2 * np.arange(25) + 1)
+        return brdf.band_power(sh.project_equirect(environment, 24))
 
     def compute(self, scene, names, settings, *, tracer, progress) -> dict:
         start = time.perf_counter()
@@ -249,13 +260,35 @@ class Glossy(SHVectorMethod):
         offset = transfer.default_offset(scene.points)
         target = 0.5 * settings.target if options["cpca_target"] == "AUTO" else float(options["cpca_target"])
         out, done = {}, 0
+        power = self.band_powers(settings.environment)
         for name in names:
             idx = self.sites(scene, name)
             material, rows = _vertex_materials(scene, idx)
-            lmax, lobe_error = self.glossy_lmax(
-                rows, settings.environment, settings.target, options["glossy_lmax"]
-            )
-            lmax = min(lmax, int(settings.lmax))  # bounced light is known to the diffuse order
+            asked = options["glossy_lmax"]
+            lmax, lobe_error = self.glossy_lmax(rows, power, settings.target, asked)
+            sharpest = float(rows[:, 4].min()) if len(rows) else 0.5
+            if lmax > int(settings.lmax):  # bounced light is known to the diffuse order
+                lmax = int(settings.lmax)
+                why = [Reason("glossy_lmax_diffuse_order", {"lmax": lmax})]
+            elif asked != "AUTO":
+                why = [Reason("user")]
+            else:
+                code = "glossy_lmax_auto" if lobe_error <= settings.target else "glossy_lmax_capped"
+                why = [
+                    Reason(
+                        code,
+                        {"lmax": lmax, "roughness": sharpest, "error": lobe_error, "target": settings.target},
+                    )
+                ]
+            warnings = []
+            floor = brdf.min_roughness(lmax)
+            sharp = rows[:, 4] < floor - 1e-6
+            if sharp.any():
+                rows = rows.copy()
+                rows[sharp, 4] = floor
+                values = {"object": name, "roughness": sharpest, "lmax": lmax, "clamped": floor}
+                warnings.append(Reason("roughness_clamped", values))
+                why.append(Reason("roughness_clamped", values))
             start = time.perf_counter()
             counter = raytrace.RayCounter(tracer.intersect)
 
@@ -278,6 +311,15 @@ class Glossy(SHVectorMethod):
             probes = _matrix_probes(_probe_lights(settings.environment, lmax), n)
             model, error, tried = compress(matrices.reshape(len(idx), n * n), probes, target)
             share = len(idx) / max(1, len(scene.points))
+            sizes = {
+                "before_mb": 4.0 * len(idx) * n * n / 1e6,
+                "after_mb": (len(idx) * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
+                "clusters": int(model.n_clusters),
+                "vectors": int(model.n_vectors),
+                "error": float(error),
+                "target": float(target),
+            }
+            compression = [Reason("cpca_chosen" if error <= target else "cpca_missed", sizes)]
             resolved = dict(
                 options,
                 glossy_lmax=int(lmax),
@@ -286,6 +328,8 @@ class Glossy(SHVectorMethod):
                 clusters=int(model.n_clusters),
                 vectors=int(model.n_vectors),
                 lobe_error=None if math.isnan(lobe_error) else float(lobe_error),
+                matrices_mb=sizes["before_mb"],
+                compressed_mb=sizes["after_mb"],
             )
             out[name] = Transfer(
                 self.name,
@@ -297,18 +341,16 @@ class Glossy(SHVectorMethod):
                 seconds=diffuse_seconds * share + time.perf_counter() - start,
                 bounce_energy=energies,
                 options=resolved,
+                reasons={"glossy_lmax": why, "compression": compression},
+                warnings=warnings,
             )
         return out
 
     # -- storage ---------------------------------------------------------------------------
     def encode(self, transfer_: Transfer):
-        from .. import codecs
-
         return codecs.get(self.codec).encode(transfer_.values)
 
     def decode(self, encoded):
-        from .. import codecs
-
         return codecs.get(self.codec).decode(encoded)
 
     # -- relighting ------------------------------------------------------------------------
@@ -340,6 +382,87 @@ class Glossy(SHVectorMethod):
         radiance += np.maximum(gt.specular_from_radiance(transferred(values.model, light, n), terms), 0.0)
         return radiance.astype(np.float32)
 
+    # -- GPU ------------------------------------------------------------------------------
+    def gpu_payload(self, values) -> GPUPayload:
+        """Textures of ``gpu_shaders/method_glossy.glsl`` (its header has the layouts); ``state``
+        holds the cluster tables stacked and transposed, ``(n, K (n' + 1) n)`` float32 (row ``i``
+        of each mean or vector matrix is a column), which :meth:`gpu_lighting`'s ``per_object``
+        applies to each rotation's light."""
+        vec_codec = codecs.get("sh_vector")
+        diffuse = np.asarray(values.diffuse, dtype=np.float32)
+        nd = diffuse.shape[1]
+        channels = 3 if diffuse.ndim == 3 else 1
+        model, lmax = values.model, int(values.lmax)
+        n = sh.n_coeffs(lmax)
+        k, nv = model.n_clusters, model.n_vectors
+        v_texels = 1 + math.ceil(nv / 4)
+        vertex = np.zeros((len(values), 4 * v_texels), dtype=np.float32)
+        vertex[:, 0] = model.cluster
+        vertex[:, 1] = values.material
+        vertex[:, 4 : 4 + nv] = model.weights
+        tables = [_lobe_table(tuple(float(x) for x in row), lmax) for row in values.materials]
+        directions = brdf.lobe_directions(lmax)
+        n_dirs = len(directions)
+        m_texels = 2 + n_dirs * (lmax + 1)
+        rows = np.zeros((len(tables), len(brdf.MU_GRID), m_texels, 4), dtype=np.float32)
+        for m, table in enumerate(tables):
+            rows[m, :, 0, :3] = table.albedo
+            rows[m, :, 0, 3] = values.materials[m, 3]
+            rows[m, :, 1, :3] = table.dielectric
+            rows[m, :, 2:, :3] = table.weights.reshape(len(brdf.MU_GRID), n_dirs * (lmax + 1), 3)
+        mu_texels = math.ceil(len(brdf.MU_GRID) / 4)
+        grid = np.zeros(4 * mu_texels, dtype=np.float32)
+        grid[: len(brdf.MU_GRID)] = brdf.MU_GRID
+        header = np.zeros((mu_texels + n_dirs, 4), dtype=np.float32)
+        header[:mu_texels] = grid.reshape(-1, 4)
+        header[mu_texels:, :3] = directions
+        stacked = np.concatenate(
+            [model.means.reshape(k, 1, n * n), model.bases.reshape(k, nv, n * n)], axis=1
+        ).reshape(k * (nv + 1) * n, n)
+        return GPUPayload(
+            glsl=self.glsl,
+            variant=f"{self.glsl}_d{nd}_c{channels}_l{lmax}_v{nv}",
+            defines={
+                "GS_ND": str(nd),
+                "GS_DGROUPS": str(vec_codec.texel_groups(nd)),
+                "GS_DCHANNELS": str(channels),
+                "GS_N": str(n),
+                "GS_LMAX": str(lmax),
+                "GS_NV": str(nv),
+                "GS_VTEXELS": str(v_texels),
+                "GS_MTEXELS": str(m_texels),
+                "GS_NMU": str(len(brdf.MU_GRID)),
+                "GS_MU_TEXELS": str(mu_texels),
+                "GS_K": str(n_dirs),
+            },
+            textures={
+                "diffuse_tex": vec_codec.texels(diffuse),
+                "vertex_tex": vertex.reshape(-1, 4),
+                "material_tex": np.concatenate([header, rows.reshape(-1, 4)]),
+            },
+            lighting_vec4=nd,
+            object_textures=("cluster_tex",),
+            state=np.ascontiguousarray(stacked.T, dtype=np.float32),
+        )
+
+    def gpu_lighting(self, lighting, rotation: float, lmax: int, options: dict | None = None) -> GPULighting:
+        """The diffuse rows (as :class:`SHVectorMethod`) and, per object, its cluster tables
+        applied to the rotated light (``cluster_tex``)."""
+        light = lighting.rotated(rotation, self._order(lmax, options))
+        nd = sh.n_coeffs(lmax)
+        rows = np.zeros((nd, 4), dtype=np.float32)
+        rows[:, :3] = light[:nd]
+        light32 = np.ascontiguousarray(light, dtype=np.float32)
+
+        def per_object(payload) -> dict:
+            stacked_t = payload.state  # (n, rows): the light's rows times it is one GEMM
+            products = light32[: len(stacked_t)].T @ stacked_t  # (3, rows)
+            texels = np.zeros((products.shape[1], 4), dtype=np.float32)
+            texels[:, :3] = products.T
+            return {"cluster_tex": texels}
+
+        return GPULighting(rows, per_object=per_object, key=light32.tobytes())
+
     def summary(self, record: dict) -> str:
         options = record.get("options") or {}
         text = super().summary(record)
@@ -350,7 +473,4 @@ class Glossy(SHVectorMethod):
         return text
 
 
-#: Not in the registry yet: the viewport shader and the per-object cluster products it needs
-#: each frame are still to come (issue 12), and every registered method must draw. Tests and
-#: scripts may ``register(METHOD)`` (and ``unregister('GLOSSY')``) to bake and relight on the CPU.
-METHOD = Glossy()
+METHOD = register(Glossy())

@@ -223,7 +223,7 @@ def test_bad_objects_are_clear_errors(api, small_scene):
     with pytest.raises(ValueError, match="bounces > 0 needs mode='INTERREFLECTED'"):
         api.bake([monkey], mode="SHADOWED", bounces=2, samples=8)
     with pytest.raises(ValueError, match="mode must be one of"):
-        api.bake([monkey], mode="GLOSSY", samples=8)
+        api.bake([monkey], mode="SPECULAR", samples=8)
     assert attributes(bpy.data.objects[monkey]) == []
     with pytest.raises(ValueError, match="has no PRT bake"):
         api.relight(monkey)
@@ -453,9 +453,12 @@ def test_auto_bake_chooses_per_object_and_says_why(api, small_scene):
     assert report["lmax"] >= 2 and report["lmax_reason"].startswith(f"lmax {report['lmax']}")
     entries = report["objects"]
     assert entries[ball]["mode"] == "UNSHADOWED" and entries[ball]["samples"] == 0
+    assert "changes its radiance by only 0.00%" in entries[ball]["reasons"]["surface"]  # no material
     assert entries[monkey]["mode"] in ("SHADOWED", "INTERREFLECTED") and entries[monkey]["samples"] >= 64
     for name, entry in entries.items():
-        topics = {"mode", "samples", "bounces"} | ({"lighting"} if entry["mode"] != "UNSHADOWED" else set())
+        topics = {"mode", "samples", "bounces", "surface"} | (
+            {"lighting"} if entry["mode"] != "UNSHADOWED" else set()
+        )
         assert set(entry["reasons"]) == topics, name
         assert "shadow_effect" in entry["measures"]
         stored = record(bpy.data.objects[name])

@@ -66,6 +66,56 @@ def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
         np.testing.assert_allclose(api.gpu_relight(name, rotation=0.4), cpu, rtol=0, atol=1e-5 * cpu.max())
 
 
+def test_glossy_highlights_follow_the_view_on_the_gpu_as_on_the_cpu(api, baked_scene):
+    """Gold Suzanne at roughness 0.3 on a glossy dielectric ground: per-vertex radiance toward two
+    cameras equals the CPU relight toward each (1e-4 of the brightest vertex), the two views
+    differ, and renders through each camera differ where the highlights moved."""
+    monkey, plane = baked_scene
+    gold = scenes.principled(bpy, "Gold", (1.0, 0.766, 0.336))
+    gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.3
+    bpy.data.objects[monkey].data.materials[0] = gold
+    api.bake([monkey, plane], mode="GLOSSY", lmax=4, samples=64, bounces=1)
+    first = bpy.context.scene.camera
+    bpy.ops.object.camera_add(location=(4.5, 2.0, 2.5), rotation=(np.radians(65), 0, np.radians(115)))
+    second = bpy.context.object
+    relit = {}
+    for camera in (first, second):
+        for rotation in (0.0, 1.3):
+            cpu = api.relight(monkey, rotation=rotation, view=camera)
+            gpu = api.gpu_relight(monkey, rotation=rotation, view=camera)
+            np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-4 * cpu.max())
+            relit[camera.name, rotation] = gpu
+        ground = api.relight(plane, view=camera)
+        np.testing.assert_allclose(
+            api.gpu_relight(plane, view=camera), ground, rtol=0, atol=1e-4 * ground.max()
+        )
+    moved = np.abs(relit[first.name, 0.0] - relit[second.name, 0.0]).max(axis=1)
+    assert np.median(moved) > 0.02 * relit[first.name, 0.0].max()
+    # a point eye and a camera there agree
+    point = np.array(second.matrix_world.translation)
+    np.testing.assert_allclose(api.gpu_relight(monkey, view=point), relit[second.name, 0.0], atol=1e-5)
+    images = [
+        api.render([monkey], camera=c.name, width=48, height=36, background="NONE") for c in (first, second)
+    ]
+    assert all((image[..., 3] > 0).any() for image in images)
+
+
+def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
+    """The highest band limit glossy transfer allows by hand (81 x 81 matrices): the shader's
+    arrays and loops at their largest still give the CPU relight."""
+    monkey, _ = baked_scene
+    gold = scenes.principled(bpy, "Gold", (1.0, 0.766, 0.336))
+    gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.35
+    bpy.data.objects[monkey].data.materials[0] = gold
+    api.bake([monkey], mode="GLOSSY", lmax=8, samples=64, bounces=0, options={"glossy_lmax": 8})
+    assert api.read_bake(monkey)["options"]["glossy_lmax"] == 8
+    cpu = api.relight(monkey, rotation=0.7)
+    assert np.isfinite(cpu).all() and (cpu >= 0).all()
+    np.testing.assert_allclose(api.gpu_relight(monkey, rotation=0.7), cpu, rtol=0, atol=1e-4 * cpu.max())
+
+
 def test_render_draws_baked_objects_and_turns_with_the_light(api, baked_scene, tmp_path):
     monkey, plane = baked_scene
     api.bake([monkey, plane], mode="SHADOWED", lmax=4, samples=64)

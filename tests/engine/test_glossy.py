@@ -90,15 +90,17 @@ def open_matrix():
 
 
 # Worst relative error of the specular part against brute force over the view angles 0, 30, 60
-# and 80 degrees (this smooth light, unshadowed), measured: metals 2.7% at roughness 0.4 and 5.8%
-# at 0.8 (80 degrees), dielectrics 3.0% at 0.4 and 8.8% at 0.8 (60 degrees, where the lobe is
-# least zonal); at normal view at most 2%.
-TOLERANCE = {(0.4, 1.0): 0.035, (0.8, 1.0): 0.07, (0.4, 0.0): 0.04, (0.8, 0.0): 0.10}
+# and 80 degrees (this smooth light, unshadowed), measured with the lobe written as zonal
+# harmonics about fixed directions: metals 2.0% at roughness 0.4 and 0.05% at 0.8, dielectrics
+# 1.5% at 0.4 and 0.6% at 0.8 (the sharper lobe's share of the Monte Carlo transfer's noise and
+# of the horizon rescaling). The zonal lobe about the mean direction this replaced measured 2.7,
+# 5.8, 3.0 and 8.8%.
+TOLERANCE = {(0.4, 1.0): 0.025, (0.8, 1.0): 0.002, (0.4, 0.0): 0.02, (0.8, 0.0): 0.01}
 
 
 @pytest.mark.parametrize("roughness,metallic", list(TOLERANCE))
 @pytest.mark.parametrize("theta", [0, 30, 60, 80])
-def test_zonal_lobe_matches_the_microfacet_brdf(open_matrix, roughness, metallic, theta):
+def test_lobe_matches_the_microfacet_brdf(open_matrix, roughness, metallic, theta):
     material = brdf.Principled(base_color=(0.9, 0.6, 0.3), metallic=metallic, roughness=roughness)
     table = brdf.lobe_table(material, 6)
     light = _smooth_light()
@@ -110,8 +112,31 @@ def test_zonal_lobe_matches_the_microfacet_brdf(open_matrix, roughness, metallic
     )
     err = np.abs(got - want).max() / np.abs(want).max()
     if theta == 0:
-        assert err < 0.025  # the lobe is exactly zonal at normal view: truncation and sampling only
+        assert err < 0.025  # at normal view: truncation and sampling only
     assert err < TOLERANCE[(roughness, metallic)]
+
+
+def test_lobe_at_lmax_8_matches_the_microfacet_brdf():
+    """The highest glossy band limit: a metal at roughness 0.5 under a light with bands to 8,
+    against brute force with the same light. Measured: at most 2.1% over the four angles (at
+    roughness 0.3, sharper than band 8 holds by `brdf.min_roughness`, 6.6%)."""
+    matrices, _ = glossy.transfer_matrices(ORIGIN, UP, 8, samples=8192)
+    rng = np.random.default_rng(5)
+    light = rng.normal(size=(sh.n_coeffs(8), 3)) * 0.15
+    light[0] = 3.0
+    material = brdf.Principled(base_color=(0.9, 0.6, 0.3), metallic=1.0, roughness=0.5)
+    table = brdf.lobe_table(material, 8)
+    assert table.weights.shape[1] == len(brdf.lobe_directions(8)) >= 17
+    errors = []
+    for theta in (0, 30, 60, 80):
+        t = math.radians(theta)
+        view = np.array([[math.sin(t), 0.0, math.cos(t)]])
+        got = glossy.specular(matrices, light, glossy.view_terms(UP, ORIGIN, view, [table], [0]))[0]
+        want = brdf.specular_reference(
+            material, view[0], UP[0], lambda d: (sh.evaluate_basis(d, 8) @ light) * (d[:, 2:3] > 0)
+        )
+        errors.append(np.abs(got - want).max() / np.abs(want).max())
+    assert max(errors) < 0.03, errors
 
 
 @pytest.mark.parametrize("roughness", [0.02, 0.3, 0.7, 1.0])
@@ -191,7 +216,7 @@ def test_hard_views_and_materials(open_matrix):
     views /= np.linalg.norm(views, axis=1, keepdims=True)
     for label, material in cases.items():
         table = brdf.lobe_table(material, 6)
-        assert np.isfinite(table.albedo).all() and np.isfinite(table.bands).all(), label
+        assert np.isfinite(table.albedo).all() and np.isfinite(table.weights).all(), label
         n = np.repeat(UP, 3, axis=0)
         terms = glossy.view_terms(n, np.zeros((3, 3)), views, [table], [0, 0, 0])
         out = glossy.relight(

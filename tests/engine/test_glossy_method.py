@@ -1,6 +1,7 @@
-"""The glossy method (prt_addon.methods.glossy) through the pipeline, registered for the test
-(it joins the registry once its shader lands): materials per vertex, the codec round trip, the
-relight path through cluster products against the reconstructed matrices, the view, bounces."""
+"""The glossy method (prt_addon.methods.glossy) through the pipeline: materials per vertex, the
+codec round trip, the relight path through cluster products against the reconstructed matrices,
+the view, bounces, Auto's choice of diffuse or glossy transfer and its reasons, the roughness
+clamp, and the GPU payload's layouts against the CPU relight's inputs."""
 
 from __future__ import annotations
 
@@ -15,16 +16,13 @@ from prt_addon import methods, pipeline, raytrace, sh
 from prt_addon.methods import glossy
 from prt_addon.scene import SceneArrays
 
-GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + SPECULAR
+GOLD = (1.0, 0.766, 0.336, 1.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + SPECULAR
 
 
 @pytest.fixture
 def registered():
-    methods.register(glossy.METHOD)
-    try:
-        yield glossy.METHOD
-    finally:
-        methods.unregister("GLOSSY")
+    assert methods.get("GLOSSY") is glossy.METHOD
+    return glossy.METHOD
 
 
 def patch_scene(base=GOLD):
@@ -135,7 +133,8 @@ def test_glossy_band_limit_follows_roughness_and_bad_options_are_refused(registe
     smooth[:16] *= 2.0  # a brighter sky over a darker ground
 
     def limit(roughness, image):
-        return registered.glossy_lmax(np.array([GOLD[:4] + (roughness,) + GOLD[5:]]), image, 0.02, "AUTO")[0]
+        rows = np.array([GOLD[:4] + (roughness,) + GOLD[5:]])
+        return registered.glossy_lmax(rows, registered.band_powers(image), 0.02, "AUTO")[0]
 
     # measured: 1 at roughness 0.9 and 6 (the cap) at 0.3 under the smooth map; a sun needs the
     # cap already at 0.7, where the smooth map needs 1
@@ -155,3 +154,101 @@ def test_matrix_probes_are_the_product_with_each_light():
     want = np.einsum("vij,jp->vip", t, lights).reshape(3, n * p)
     np.testing.assert_allclose(got, want, atol=1e-12)
     assert math.isclose(float(np.abs(got).max()), float(np.abs(want).max()))
+
+
+def auto_bake(scene, image, target=0.02):
+    request = pipeline.Request(["Patch"], method="AUTO", environment=image, target=target, lmax=4)
+    return pipeline.run(scene, request, raytrace.EmbreeOccluder)
+
+
+def test_auto_bakes_a_metal_glossy_and_a_rough_dielectric_diffuse(registered):
+    image = sky_with_sun()
+    metal = auto_bake(patch_scene(), image)
+    choice = metal.plan.choices["Patch"]
+    assert choice.mode == "GLOSSY" and choice.reasons["surface"][0].code == "surface_metal"
+    result = metal.results["Patch"]
+    assert result.method == "GLOSSY"
+    assert {"glossy_lmax", "compression"} <= set(result.reasons)
+    assert result.reasons["compression"][0].code == "cpca_chosen"
+    # never more than the matrices stored whole (plus a cluster index a vertex)
+    assert result.options["compressed_mb"] <= result.options["matrices_mb"] + 4 * 144 / 1e6
+    rough = (0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.5, 1.0, 1.0, 1.0)
+    diffuse = auto_bake(patch_scene(rough), image)
+    choice = diffuse.plan.choices["Patch"]
+    assert choice.mode != "GLOSSY" and choice.reasons["surface"][0].code == "surface_diffuse"
+    assert choice.measures["specular_change"] < 0.02
+    # the same surface at a tighter target is glossy: what is modelled follows the target
+    tight = auto_bake(patch_scene(rough), image, target=0.004)
+    assert tight.plan.choices["Patch"].mode == "GLOSSY"
+
+
+def test_specular_change_is_zero_without_a_specular_layer_and_grows_as_roughness_falls():
+    from prt_addon import auto
+
+    light = np.zeros((sh.n_coeffs(4), 3))
+    light[0] = 3.0
+    light[2] = 1.5  # brighter above
+    none = (0.6, 0.6, 0.6, 0.0, 0.5, 1.0, 0.5, 1.0, 1.0, 1.0)  # IOR 1: no reflection at all
+    assert auto.specular_change([none], [1.0], light) == 0.0
+    changes = [
+        auto.specular_change([(0.6,) * 3 + (0.0, r, 1.5, 0.5, 1.0, 1.0, 1.0)], [1.0], light)
+        for r in (1.0, 0.6, 0.3)
+    ]
+    assert changes[0] < changes[1] < changes[2]
+    black = (0.0, 0.0, 0.0, 0.0, 1.0, 1.5, 0.5, 1.0, 1.0, 1.0)  # all its light is specular
+    assert auto.specular_change([black], [1.0], light) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_a_mirror_is_clamped_to_the_sharpest_lobe_the_band_limit_holds_with_a_warning(registered):
+    mirror = GOLD[:4] + (0.0,) + GOLD[5:]
+    outcome, values, _ = bake(patch_scene(mirror), sky_with_sun(), glossy_lmax=3)
+    result = outcome.results["Patch"]
+    assert [w.code for w in result.warnings] == ["roughness_clamped"]
+    assert "'Patch'" in result.warnings[0].text()
+    floor = result.warnings[0].values["clamped"]
+    assert 0.0 < floor < 1.0
+    np.testing.assert_allclose(values.materials[:, 4], floor)
+    # the floor is the sharpest lobe that keeps half its response to a point light at that band
+    # limit, and it falls as the band limit grows
+    from prt_addon import brdf
+
+    flat = 2.0 * np.arange(33) + 1.0
+    assert brdf.band_limit(floor, flat, 0.5, lmax_cap=3)[1] <= 0.5
+    assert brdf.band_limit(floor - 0.02, flat, 0.5, lmax_cap=3)[1] > 0.5
+    assert brdf.min_roughness(6) < floor
+    outcome, values, _ = bake(patch_scene(), sky_with_sun(), glossy_lmax=3)  # 0.5: not clamped
+    assert not outcome.results["Patch"].warnings and values.materials[0, 4] == pytest.approx(0.5)
+
+
+def test_gpu_payload_holds_the_relight_inputs(registered):
+    """The textures the shader reads are the CPU relight's inputs: per-vertex cluster, material
+    and weights, the material tables on the view-cosine grid, and the stacked cluster tables
+    whose product with a light is the per-cluster T L."""
+    from prt_addon import brdf
+
+    scene = patch_scene()
+    _, values, options = bake(scene, sky_with_sun(), glossy_lmax=3)
+    payload = registered.gpu_payload(values)
+    d = payload.defines
+    n, nv = int(d["GS_N"]), int(d["GS_NV"])
+    vt = payload.textures["vertex_tex"].reshape(len(values), -1)
+    np.testing.assert_array_equal(vt[:, 0], values.model.cluster)
+    np.testing.assert_array_equal(vt[:, 1], values.material)
+    np.testing.assert_array_equal(vt[:, 4 : 4 + nv], values.model.weights)
+    mt = payload.textures["material_tex"].reshape(-1)
+    np.testing.assert_allclose(mt[: len(brdf.MU_GRID)], brdf.MU_GRID, rtol=1e-7)
+    rng = np.random.default_rng(1)
+    light = rng.normal(size=(n, 3)).astype(np.float32)
+    products = (light.T @ payload.state).T.reshape(values.model.n_clusters, nv + 1, n, 3)
+    cluster_light = glossy.transferred(values.model, light, n)
+    want = products[values.model.cluster, 0] + np.einsum(
+        "vj,vjic->vic", values.model.weights, products[values.model.cluster, 1:]
+    )
+    np.testing.assert_allclose(want, cluster_light, rtol=1e-4, atol=1e-5 * np.abs(cluster_light).max())
+    lighting = registered.project(sky_with_sun(), 4, options)
+    frame = registered.gpu_lighting(lighting, 0.3, 4, options)
+    assert frame.rows.shape == (payload.lighting_vec4, 4)
+    texels = frame.per_object(payload)["cluster_tex"]
+    assert texels.shape == (values.model.n_clusters * (nv + 1) * n, 4)
+    assert frame.key == registered.gpu_lighting(lighting, 0.3, 4, options).key
+    assert frame.key != registered.gpu_lighting(lighting, 0.31, 4, options).key

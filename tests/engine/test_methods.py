@@ -34,10 +34,10 @@ def lighting(lmax=4, seed=3):
 
 def test_the_registry_lists_the_methods_cheapest_first():
     diffuse = ["UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
-    assert methods.names() == [*diffuse, "ALL_FREQUENCY", "ALL_FREQUENCY_INTERREFLECTED"]
+    assert methods.names() == [*diffuse, "ALL_FREQUENCY", "ALL_FREQUENCY_INTERREFLECTED", "GLOSSY"]
     assert pipeline.request_methods() == ["AUTO", *methods.names()]
     numbers = [m.enum_number for m in methods.items()]
-    assert numbers == [1, 2, 3, 4, 5]  # 1 to 3: the numbers .blend files of the first release stored
+    assert numbers == [1, 2, 3, 4, 5, 6]  # 1 to 3: the numbers .blend files of the first release stored
     assert methods.get("SHADOWED").rays == "occluded" and methods.get("UNSHADOWED").rays is None
     assert methods.get("INTERREFLECTED").scope == "SCENE" and methods.get("INTERREFLECTED").interreflects
     for method in methods.items():
@@ -46,8 +46,8 @@ def test_the_registry_lists_the_methods_cheapest_first():
 
 
 def test_registering_a_clash_or_an_unknown_name_is_a_clear_error():
-    with pytest.raises(KeyError, match="unknown transfer method 'GLOSSY'; registered: UNSHADOWED"):
-        methods.get("GLOSSY")
+    with pytest.raises(KeyError, match="unknown transfer method 'SPECULAR'; registered: UNSHADOWED"):
+        methods.get("SPECULAR")
     with pytest.raises(KeyError, match="unknown lighting basis"):
         bases.get("HAAR")
     with pytest.raises(KeyError, match="unknown transfer codec"):
@@ -233,7 +233,7 @@ def test_auto_plan_groups_and_reasons():
 
 def test_bad_requests_are_clear_errors():
     with pytest.raises(ValueError, match="mode must be one of AUTO, UNSHADOWED"):
-        pipeline.Request(["Box"], method="GLOSSY")
+        pipeline.Request(["Box"], method="SPECULAR")
     with pytest.raises(ValueError, match="error target"):
         pipeline.Request(["Box"], target=1.5)
     with pytest.raises(ValueError, match="samples must be a positive integer"):
