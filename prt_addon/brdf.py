@@ -8,7 +8,9 @@ lobe for Blender's Principled BSDF:
 - the microfacet model: GGX distribution (alpha = roughness squared), height-correlated Smith
   masking-shadowing (Heitz, "Understanding the Masking-Shadowing Function in Microfacet-Based
   BRDFs", JCGT 2014), Blender's energy compensation of multiple scattering by albedo scaling
-  (Turquin, "Practical multiple scattering compensation for microfacet models", 2019);
+  (Turquin, "Practical multiple scattering compensation for microfacet models", 2019) with the
+  multiply scattered light's Fresnel colour of Kulla and Conty ("Revisiting Physically Based
+  Shading at Imageworks", SIGGRAPH 2017 course, appendix), as Cycles scales its GGX closures;
 - the Fresnel terms as Blender defines them: the dielectric layer's exact Fresnel with ``F0`` set
   by IOR and Specular IOR Level (``F0 = F0(IOR) * 2 * level``) and tinted by Specular Tint; the
   metal's F82-tint model (Hoffman, "Generalization of Adobe's Fresnel model", 2023) with Base
@@ -207,6 +209,26 @@ def _fresnel(material: Principled, cos_vh) -> np.ndarray:
         dielectric = f0t + (1.0 - f0t) * np.clip(s, 0.0, 1.0)
     metal = f82_tint(np.asarray(material.base_color), tint, c)
     return dielectric, metal
+
+
+def _multiple_fresnel(f_avg, e_avg: float) -> np.ndarray:
+    """The Fresnel colour of the multiply scattered light (Kulla and Conty 2017, appendix, with
+    one ``F_avg`` taken out as Blender does: it scales a single-scatter lobe that already holds
+    one bounce of Fresnel): ``F_ms = F_avg E_avg / (1 - F_avg (1 - E_avg))``. 1 for a white
+    Fresnel; below ``F_avg`` for a coloured one, which each further bounce saturates."""
+    f = np.asarray(f_avg, dtype=np.float64)
+    return f * e_avg / np.maximum(1.0 - f * (1.0 - e_avg), 1e-12)
+
+
+@functools.lru_cache(maxsize=64)
+def albedo_average(roughness: float) -> float:
+    """``E_avg = 2 integral E_ss(mu) mu dmu`` of the single-scatter lobe with ``F = 1``
+    (Gauss-Legendre, 24 nodes in ``mu``)."""
+    x, w = np.polynomial.legendre.leggauss(24)
+    mu = 0.5 * (x + 1.0)
+    a = float(alpha(roughness))
+    e = np.array([_lobe_samples(float(m), a, 96, 48)[2].sum() for m in mu])
+    return float(np.clip((0.5 * w * e * mu).sum() * 2.0, 0.0, 1.0))
 
 
 def _fresnel_averages(material: Principled) -> tuple[np.ndarray, np.ndarray]:
@@ -410,8 +432,10 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
     """The specular lobe of ``material`` for relighting at band limit ``lmax``.
 
     Fresnel is integrated with the lobe per view cosine and channel; the multiple-scattering
-    compensation scales the single-scatter lobe by ``1 + F_avg (1 - E_ss) / E_ss`` (Turquin
-    2019), where ``F_avg`` is the hemispherical average of each Fresnel term.
+    compensation scales the single-scatter lobe by ``1 + F_ms (1 - E_ss) / E_ss`` (Turquin
+    2019), where ``F_ms = F_avg E_avg / (1 - F_avg (1 - E_avg))`` (Kulla and Conty 2017),
+    ``F_avg`` the hemispherical average of each Fresnel term and ``E_avg`` of ``E_ss``
+    (:func:`albedo_average`).
     """
     from . import sh
 
@@ -419,6 +443,8 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
     a = float(alpha(material.roughness))
     m = material.metallic
     avg_d, avg_m = _fresnel_averages(material)
+    e_avg = albedo_average(round(float(material.roughness), 6))
+    ms_d, ms_m = _multiple_fresnel(avg_d, e_avg), _multiple_fresnel(avg_m, e_avg)
     fit = _zonal_fit(lmax)
     directions = lobe_directions(lmax)
     ls = np.arange(lmax + 1)
@@ -432,8 +458,8 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
         e_ss = float(w.sum())
         comp = (1.0 - e_ss) / max(e_ss, 1e-12)
         fd, fm = _fresnel(material, vh)
-        fd = fd * (1.0 + avg_d * comp)
-        fm = fm * (1.0 + avg_m * comp)
+        fd = fd * (1.0 + ms_d * comp)
+        fm = fm * (1.0 + ms_m * comp)
         f = w[:, None] * ((1.0 - m) * fd + m * fm)  # (S, 3): each sample's share per channel
         albedo[k] = f.sum(axis=0)
         dielectric[k] = w @ fd
@@ -537,6 +563,8 @@ def specular_reference(material: Principled, view, normal, radiance, *, n_u: int
     e_ss = w.sum()
     comp = (1.0 - e_ss) / max(e_ss, 1e-12)
     avg_d, avg_m = _fresnel_averages(material)
+    e_avg = albedo_average(round(float(material.roughness), 6))
+    avg_d, avg_m = _multiple_fresnel(avg_d, e_avg), _multiple_fresnel(avg_m, e_avg)
     m = material.metallic
     fresnel = (1.0 - m) * fd * (1.0 + avg_d * comp) + m * fm * (1.0 + avg_m * comp)
     incident = np.asarray(radiance(wi @ frame.T), dtype=np.float64)
