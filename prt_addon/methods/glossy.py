@@ -197,6 +197,79 @@ def transferred(model: cpca.CPCA, light: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def material_texels(materials, lmax: int) -> tuple[np.ndarray, int, int, int]:
+    """The shader's ``material_tex`` (``gpu_shaders/method_glossy.glsl`` has the layout): the
+    view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
+    Metallic, dielectric albedo and zonal weights. Returns the texels and the texel counts per
+    material and cosine, of the grid, and of the directions."""
+    tables = [_lobe_table(tuple(float(x) for x in row), lmax) for row in materials]
+    directions = brdf.lobe_directions(lmax)
+    n_dirs = len(directions)
+    m_texels = 2 + n_dirs * (lmax + 1)
+    rows = np.zeros((len(tables), len(brdf.MU_GRID), m_texels, 4), dtype=np.float32)
+    for m, table in enumerate(tables):
+        rows[m, :, 0, :3] = table.albedo
+        rows[m, :, 0, 3] = materials[m, 3]
+        rows[m, :, 1, :3] = table.dielectric
+        rows[m, :, 2:, :3] = table.weights.reshape(len(brdf.MU_GRID), n_dirs * (lmax + 1), 3)
+    mu_texels = math.ceil(len(brdf.MU_GRID) / 4)
+    grid = np.zeros(4 * mu_texels, dtype=np.float32)
+    grid[: len(brdf.MU_GRID)] = brdf.MU_GRID
+    header = np.zeros((mu_texels + n_dirs, 4), dtype=np.float32)
+    header[:mu_texels] = grid.reshape(-1, 4)
+    header[mu_texels:, :3] = directions
+    return np.concatenate([header, rows.reshape(-1, 4)]), m_texels, mu_texels, n_dirs
+
+
+def auto_glossy_lmax(materials: np.ndarray, power, target: float, asked) -> tuple[int, float]:
+    """The matrices' band limit for these material rows and lighting band powers, and the
+    lobe's truncation error there (normal view; NaN when set by hand)."""
+    if asked != "AUTO":
+        return int(asked), float("nan")
+    roughness = float(np.min(materials[:, 4])) if len(materials) else 0.5
+    return brdf.band_limit(roughness, power, target, lmax_cap=AUTO_LMAX_CAP)
+
+
+def band_powers(environment) -> np.ndarray:
+    """The lighting's band powers to band 24 (:func:`prt_addon.brdf.band_power`), or those
+    of a white-noise light without an environment."""
+    if environment is None:
+        return np.ones(25) * (2 * np.arange(25) + 1)
+    return brdf.band_power(sh.project_equirect(environment, 24))
+
+
+def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tuple:
+    """An object's glossy band limit and its reasons, with its material rows clamped to the
+    sharpest roughness that band limit holds (and a warning naming the object):
+    ``(lmax, lobe_error, rows, reasons, warnings)``."""
+    asked = options["glossy_lmax"]
+    lmax, lobe_error = auto_glossy_lmax(rows, power, settings.target, asked)
+    sharpest = float(rows[:, 4].min()) if len(rows) else 0.5
+    if lmax > int(settings.lmax):  # bounced light is known to the diffuse order
+        lmax = int(settings.lmax)
+        why = [Reason("glossy_lmax_diffuse_order", {"lmax": lmax})]
+    elif asked != "AUTO":
+        why = [Reason("user")]
+    else:
+        code = "glossy_lmax_auto" if lobe_error <= settings.target else "glossy_lmax_capped"
+        why = [
+            Reason(
+                code,
+                {"lmax": lmax, "roughness": sharpest, "error": lobe_error, "target": settings.target},
+            )
+        ]
+    warnings = []
+    floor = brdf.min_roughness(lmax)
+    sharp = rows[:, 4] < floor - 1e-6
+    if sharp.any():
+        rows = rows.copy()
+        rows[sharp, 4] = floor
+        values = {"object": name, "roughness": sharpest, "lmax": lmax, "clamped": floor}
+        warnings.append(Reason("roughness_clamped", values))
+        why.append(Reason("roughness_clamped", values))
+    return lmax, lobe_error, rows, why, warnings
+
+
 class Glossy(SHVectorMethod):
     name = "GLOSSY"
     label = "Glossy"
@@ -228,22 +301,6 @@ class Glossy(SHVectorMethod):
     def work(self, scene, names, settings) -> int:
         return len(scene.points) + scene.count(names)
 
-    def glossy_lmax(self, materials: np.ndarray, power, target: float, asked) -> tuple[int, float]:
-        """The matrices' band limit for these material rows and lighting band powers, and the
-        lobe's truncation error there (normal view; NaN when set by hand)."""
-        if asked != "AUTO":
-            return int(asked), float("nan")
-        roughness = float(np.min(materials[:, 4])) if len(materials) else 0.5
-        return brdf.band_limit(roughness, power, target, lmax_cap=AUTO_LMAX_CAP)
-
-    @staticmethod
-    def band_powers(environment) -> np.ndarray:
-        """The lighting's band powers to band 24 (:func:`prt_addon.brdf.band_power`), or those
-        of a white-noise light without an environment."""
-        if environment is None:
-            return np.ones(25) * (2 * np.arange(25) + 1)
-        return brdf.band_power(sh.project_equirect(environment, 24))
-
     def compute(self, scene, names, settings, *, tracer, progress) -> dict:
         start = time.perf_counter()
         options = self.check_options(settings.options)
@@ -260,35 +317,11 @@ class Glossy(SHVectorMethod):
         offset = transfer.default_offset(scene.points)
         target = 0.5 * settings.target if options["cpca_target"] == "AUTO" else float(options["cpca_target"])
         out, done = {}, 0
-        power = self.band_powers(settings.environment)
+        power = band_powers(settings.environment)
         for name in names:
             idx = self.sites(scene, name)
             material, rows = _vertex_materials(scene, idx)
-            asked = options["glossy_lmax"]
-            lmax, lobe_error = self.glossy_lmax(rows, power, settings.target, asked)
-            sharpest = float(rows[:, 4].min()) if len(rows) else 0.5
-            if lmax > int(settings.lmax):  # bounced light is known to the diffuse order
-                lmax = int(settings.lmax)
-                why = [Reason("glossy_lmax_diffuse_order", {"lmax": lmax})]
-            elif asked != "AUTO":
-                why = [Reason("user")]
-            else:
-                code = "glossy_lmax_auto" if lobe_error <= settings.target else "glossy_lmax_capped"
-                why = [
-                    Reason(
-                        code,
-                        {"lmax": lmax, "roughness": sharpest, "error": lobe_error, "target": settings.target},
-                    )
-                ]
-            warnings = []
-            floor = brdf.min_roughness(lmax)
-            sharp = rows[:, 4] < floor - 1e-6
-            if sharp.any():
-                rows = rows.copy()
-                rows[sharp, 4] = floor
-                values = {"object": name, "roughness": sharpest, "lmax": lmax, "clamped": floor}
-                warnings.append(Reason("roughness_clamped", values))
-                why.append(Reason("roughness_clamped", values))
+            lmax, lobe_error, rows, why, warnings = band_limit_for(name, rows, power, settings, options)
             start = time.perf_counter()
             counter = raytrace.RayCounter(tracer.intersect)
 
@@ -400,22 +433,7 @@ class Glossy(SHVectorMethod):
         vertex[:, 0] = model.cluster
         vertex[:, 1] = values.material
         vertex[:, 4 : 4 + nv] = model.weights
-        tables = [_lobe_table(tuple(float(x) for x in row), lmax) for row in values.materials]
-        directions = brdf.lobe_directions(lmax)
-        n_dirs = len(directions)
-        m_texels = 2 + n_dirs * (lmax + 1)
-        rows = np.zeros((len(tables), len(brdf.MU_GRID), m_texels, 4), dtype=np.float32)
-        for m, table in enumerate(tables):
-            rows[m, :, 0, :3] = table.albedo
-            rows[m, :, 0, 3] = values.materials[m, 3]
-            rows[m, :, 1, :3] = table.dielectric
-            rows[m, :, 2:, :3] = table.weights.reshape(len(brdf.MU_GRID), n_dirs * (lmax + 1), 3)
-        mu_texels = math.ceil(len(brdf.MU_GRID) / 4)
-        grid = np.zeros(4 * mu_texels, dtype=np.float32)
-        grid[: len(brdf.MU_GRID)] = brdf.MU_GRID
-        header = np.zeros((mu_texels + n_dirs, 4), dtype=np.float32)
-        header[:mu_texels] = grid.reshape(-1, 4)
-        header[mu_texels:, :3] = directions
+        material_tex, m_texels, mu_texels, n_dirs = material_texels(values.materials, lmax)
         stacked = np.concatenate(
             [model.means.reshape(k, 1, n * n), model.bases.reshape(k, nv, n * n)], axis=1
         ).reshape(k * (nv + 1) * n, n)
@@ -438,7 +456,7 @@ class Glossy(SHVectorMethod):
             textures={
                 "diffuse_tex": vec_codec.texels(diffuse),
                 "vertex_tex": vertex.reshape(-1, 4),
-                "material_tex": np.concatenate([header, rows.reshape(-1, 4)]),
+                "material_tex": material_tex,
             },
             lighting_vec4=nd,
             object_textures=("cluster_tex",),

@@ -134,7 +134,7 @@ def test_glossy_band_limit_follows_roughness_and_bad_options_are_refused(registe
 
     def limit(roughness, image):
         rows = np.array([GOLD[:4] + (roughness,) + GOLD[5:]])
-        return registered.glossy_lmax(rows, registered.band_powers(image), 0.02, "AUTO")[0]
+        return glossy.auto_glossy_lmax(rows, glossy.band_powers(image), 0.02, "AUTO")[0]
 
     # measured: 1 at roughness 0.9 and 6 (the cap) at 0.3 under the smooth map; a sun needs the
     # cap already at 0.7, where the smooth map needs 1

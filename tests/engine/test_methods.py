@@ -344,6 +344,14 @@ def test_every_reason_code_is_worded_from_its_values():
         "lights": 8,
         "source_edge": 0.5,
         "receiver_edge": 0.06,
+        "metallic": 1.0,
+        "roughness": 0.05,
+        "target": 0.01,
+        "clamped": 0.35,
+        "clusters": 256,
+        "vectors": 16,
+        "before_mb": 412.0,
+        "after_mb": 9.1,
     }
     for code in reasons.WORDING:
         text = reasons.Reason(code, samples).text()
@@ -354,6 +362,10 @@ def test_every_reason_code_is_worded_from_its_values():
         == "shadowing changes its lighting by 13.1%; the first bounce adds only 0.42% (under 1.0%)"
     )
     assert reasons.Reason.from_dict(mode.to_dict()) == mode
+    clamp = reasons.Reason(
+        "roughness_clamped", {"object": "Suzanne", "roughness": 0.0, "lmax": 6, "clamped": 0.35}
+    )
+    assert clamp.text().startswith("object 'Suzanne': roughness 0.00 is sharper than glossy lmax 6 holds")
     assert reasons.from_dicts({"mode": [{"code": "from_a_newer_addon", "values": {}}]}) == {"mode": []}
     with pytest.raises(ValueError, match="unknown reason code"):
         reasons.Reason("nonsense")
