@@ -63,6 +63,10 @@ WORDING: dict[str, str] = {
         "glossy band limit {lmax} (the most Auto takes; roughness {roughness:.2f} would need more: lobe"
         " error {error:.1%}); all-frequency glossy is not available yet"
     ),
+    "glossy_lmax_floor": (
+        "glossy band limit {lmax}, the fewest Auto takes: the lobe alone needs {needed}, but the matrices"
+        " carry the shadows in the reflections too"
+    ),
     "glossy_lmax_diffuse_order": "glossy band limit {lmax}: the bake's lmax (bounced light is known to it)",
     "cpca_chosen": (
         "{clusters} clusters x {vectors} vectors: the smallest storage whose shading error ({error:.2%})"

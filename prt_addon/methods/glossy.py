@@ -31,7 +31,7 @@ from ..reasons import Reason
 from . import GPULighting, GPUPayload, SHVectorMethod, Transfer, register
 from .interreflected import scene_transfer
 
-__all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "MAX_LMAX"]
+__all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
 
 #: The specular inputs per row (after Base Color), as ``bridge.materials.DEFAULT_SPECULAR``.
 SPECULAR = ("metallic", "roughness", "ior", "specular_ior_level", "tint_r", "tint_g", "tint_b")
@@ -42,6 +42,11 @@ DEFAULT_SPECULAR = (0.0, 0.5, 1.5, 0.0, 1.0, 1.0, 1.0)
 #: The highest band limit 'AUTO' takes for the matrices ((lmax + 1)^4 floats a vertex before
 #: compression), and the highest allowed by hand.
 AUTO_LMAX_CAP = 6
+#: The lowest band limit 'AUTO' takes: the matrices carry the shadowing as well as the lobe, and
+#: below 4 bands the shadows in the reflections blur away (measured against Cycles: gold at
+#: roughness 0.8 under sunset.exr at glossy lmax 2, which the lobe alone asks for, missed by
+#: 17.4%, more than the diffuse bake's 16.8%).
+AUTO_LMAX_MIN = 4
 MAX_LMAX = 8
 #: CPCA (clusters, vectors) tried, cheapest storage first for the mesh at hand.
 CPCA_CANDIDATES = ((1, 4), (8, 4), (16, 8), (32, 8), (64, 8), (64, 16), (128, 16), (256, 16), (256, 24))
@@ -130,10 +135,27 @@ def bounce_rows(points, triangles, albedo, diffuse):
     return bounced
 
 
-def compress(packed: np.ndarray, probes: np.ndarray, target: float, seed: int = 0):
+#: Vertices the compression error is measured on (a fixed random subset of larger meshes).
+ERROR_ROWS = 4096
+
+
+def matrix_error(packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray) -> float:
+    """Relative RMSE of ``T L`` over the lights ``(n, P)`` between the matrices ``packed``
+    ``(V, n n)`` and their CPCA reconstruction, on the vertices ``rows``: the same as
+    :func:`prt_addon.cpca.shading_error` with :func:`_matrix_probes`, without multiplying by
+    its zeros."""
+    n = len(lights)
+    light = np.asarray(lights, dtype=np.float64)
+    exact = packed[rows].reshape(-1, n, n).astype(np.float64) @ light
+    approx = model.reconstruct(rows).reshape(-1, n, n).astype(np.float64) @ light
+    return float(np.linalg.norm(approx - exact) / max(np.linalg.norm(exact), 1e-300))
+
+
+def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 0):
     """CPCA of packed matrices at the smallest total storage (weights plus tables) whose error
-    on ``T L`` over ``probes`` is within ``target`` (the largest candidate when none is):
-    ``(model, error, tried)``, ``tried`` the ``(clusters, vectors, error)`` fitted.
+    on ``T L`` over the lights ``(n, P)`` is within ``target`` (:func:`matrix_error` on up to
+    :data:`ERROR_ROWS` vertices; the largest candidate when none is): ``(model, error,
+    tried)``, ``tried`` the ``(clusters, vectors, error)`` fitted.
 
     Where storing every matrix whole (a cluster per vertex, no vectors: exact) is smaller than
     the largest candidate, as on a small mesh, it replaces the candidates larger than it."""
@@ -149,6 +171,9 @@ def compress(packed: np.ndarray, probes: np.ndarray, target: float, seed: int = 
     # bisection over the candidates by storage (the error falls as storage grows, not strictly:
     # the answer is a candidate within the target with none cheaper among those tried)
     tried, fits = [], {}
+    rows = np.arange(v)
+    if v > ERROR_ROWS:
+        rows = np.sort(np.random.default_rng(seed).choice(v, ERROR_ROWS, replace=False))
 
     def attempt(i):
         if i not in fits:
@@ -161,7 +186,7 @@ def compress(packed: np.ndarray, probes: np.ndarray, target: float, seed: int = 
                 )
             else:
                 model = cpca.fit(packed, *sized[i], seed=seed)
-            fits[i] = (model, cpca.shading_error(packed, model, probes))
+            fits[i] = (model, matrix_error(packed, model, lights, rows))
             tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
         return fits[i][1] <= target
 
@@ -250,6 +275,10 @@ def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tup
         why = [Reason("glossy_lmax_diffuse_order", {"lmax": lmax})]
     elif asked != "AUTO":
         why = [Reason("user")]
+    elif lmax < min(AUTO_LMAX_MIN, int(settings.lmax)):
+        floor_lmax = min(AUTO_LMAX_MIN, int(settings.lmax))
+        why = [Reason("glossy_lmax_floor", {"lmax": floor_lmax, "needed": lmax})]
+        lmax = floor_lmax
     else:
         code = "glossy_lmax_auto" if lobe_error <= settings.target else "glossy_lmax_capped"
         why = [
@@ -341,8 +370,8 @@ class Glossy(SHVectorMethod):
             )
             done += len(idx)
             n = sh.n_coeffs(lmax)
-            probes = _matrix_probes(_probe_lights(settings.environment, lmax), n)
-            model, error, tried = compress(matrices.reshape(len(idx), n * n), probes, target)
+            lights = _probe_lights(settings.environment, lmax)
+            model, error, tried = compress(matrices.reshape(len(idx), n * n), lights, target)
             share = len(idx) / max(1, len(scene.points))
             sizes = {
                 "before_mb": 4.0 * len(idx) * n * n / 1e6,

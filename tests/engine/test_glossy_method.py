@@ -154,6 +154,14 @@ def test_matrix_probes_are_the_product_with_each_light():
     want = np.einsum("vij,jp->vip", t, lights).reshape(3, n * p)
     np.testing.assert_allclose(got, want, atol=1e-12)
     assert math.isclose(float(np.abs(got).max()), float(np.abs(want).max()))
+    # the compression error through the matrices' structure equals the codec's through the probes
+    from prt_addon import cpca
+
+    packed = rng.normal(size=(40, n * n)).astype(np.float32)
+    model = cpca.fit(packed, 4, 3)
+    direct = glossy.matrix_error(packed, model, lights, np.arange(40))
+    via_probes = cpca.shading_error(packed, model, glossy._matrix_probes(lights, n))
+    assert direct == pytest.approx(via_probes, rel=1e-9)
 
 
 def auto_bake(scene, image, target=0.02):

@@ -345,6 +345,7 @@ def test_every_reason_code_is_worded_from_its_values():
         "source_edge": 0.5,
         "receiver_edge": 0.06,
         "metallic": 1.0,
+        "needed": 2,
         "roughness": 0.05,
         "target": 0.01,
         "clamped": 0.35,
