@@ -1,6 +1,6 @@
 """Viewport costs: the per-frame work of an HDRI turn, PRT draw time against Blender's built-in
-shader on the same batch, and transfer upload time; the all-frequency and glossy shaders against
-SH on the same grids. Writes benchmarks/results/viewport.md.
+shader on the same batch, and transfer upload time; the all-frequency shader against SH on the
+same grids (the glossy shader: benchmarks/glossy_viewport.py). Writes benchmarks/results/viewport.md.
 
 Run inside headless Blender: ./dev bench (or ./dev run benchmarks/bench_viewport.py). The GPU
 here is Mesa's CPU rasterizer (llvmpipe); draw times on a real GPU are far lower.
@@ -17,6 +17,7 @@ import gpu
 import mathutils
 import numpy as np
 from common import machine, write
+from gpu_bench import draw_data, grid, timed_draws
 from gpu_extras.batch import batch_for_shader
 
 module = next(m.__name__ for m in addon_utils.modules() if m.__name__.endswith(".prt"))
@@ -28,37 +29,6 @@ engine = importlib.import_module(module + ".prt_addon")
 sh, methods = engine.sh, engine.methods
 cube_bits = importlib.import_module(module + ".prt_addon.codecs.cube_bits")
 cube = importlib.import_module(module + ".prt_addon.bases.cube")
-cpca = importlib.import_module(module + ".prt_addon.cpca")
-glossy_cpca = importlib.import_module(module + ".prt_addon.codecs.glossy_cpca")
-
-
-def grid(n):
-    """An n x n vertex grid in the camera's view, (n-1)^2 * 2 triangles."""
-    xs = np.linspace(-0.9, 0.9, n, dtype=np.float32)
-    x, y = np.meshgrid(xs, xs)
-    pos = np.stack([x.ravel(), y.ravel(), np.zeros(n * n, np.float32)], 1)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
-    return pos, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
-
-
-def draw_data(name, pos, tris, method, values, lmax, options=None):
-    """What the bridge hands the GPU side for a baked object, for a synthetic mesh."""
-    normals = np.tile(np.array([0.0, 0.0, 1.0], np.float32), (len(pos), 1))
-    albedo = np.full((len(pos), 3), 0.8, np.float32)
-    payload = methods.get(method).gpu_payload(values)
-    return drawing.DrawData(
-        name,
-        method,
-        lmax,
-        dict(options or {}),
-        pos,
-        normals,
-        tris,
-        albedo,
-        np.eye(4, dtype=np.float32),
-        payload,
-    )
 
 
 def all_frequency_values(n_vertices, rng):
@@ -78,23 +48,6 @@ def sun_lighting(rng):
     image[30:33, 60:63] = 3e4
     options = methods.get("ALL_FREQUENCY").check_options({"cube_size": 32})
     return methods.get("ALL_FREQUENCY_INTERREFLECTED").project(image, 6, options)
-
-
-def timed_draws(draw, size=512, repeat=3):
-    offscreen = gpu.types.GPUOffScreen(size, size, format="RGBA8")
-    best = float("inf")
-    try:
-        with offscreen.bind():
-            framebuffer = gpu.state.active_framebuffer_get()
-            for _ in range(repeat + 1):  # the first run warms up (shader, upload)
-                framebuffer.clear(color=(0, 0, 0, 0), depth=1.0)
-                start = time.perf_counter()
-                draw()
-                framebuffer.read_color(0, 0, 1, 1, 4, 0, "UBYTE")  # waits for the draw to finish
-                best = min(best, time.perf_counter() - start)
-    finally:
-        offscreen.free()
-    return best
 
 
 def all_frequency_draws(rng) -> list[str]:
@@ -140,94 +93,6 @@ def all_frequency_draws(rng) -> list[str]:
         f"A turn of the HDRI for the all-frequency shader (rotated lights, their filter taps and SH, a new uniform"
         f" buffer): {1e3 * (time.perf_counter() - start) / count:.2f} ms of CPU.",
     ]
-    return out
-
-
-GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + the specular inputs
-
-
-def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng):
-    """A synthetic glossy bake: diffuse SH at lmax 6 (scalar), a CPCA model of ``clusters`` x
-    ``vectors`` on matrices at ``glossy_lmax``, one gold material."""
-    n = sh.n_coeffs(glossy_lmax)
-    model = cpca.CPCA(
-        means=rng.normal(size=(clusters, n * n)).astype(np.float32) * 0.01,
-        bases=rng.normal(size=(clusters, vectors, n * n)).astype(np.float32) * 0.01,
-        cluster=rng.integers(0, clusters, size=n_vertices).astype(np.int32),
-        weights=rng.normal(size=(n_vertices, vectors)).astype(np.float32),
-    )
-    diffuse = rng.normal(size=(n_vertices, 49)).astype(np.float32) * 0.1
-    return glossy_cpca.GlossyValues(diffuse, model, np.zeros(n_vertices, np.int32), [GOLD], glossy_lmax)
-
-
-def glossy_draws(rng) -> list[str]:
-    """The glossy shader (256 clusters) against the diffuse one (SH lmax 6, scalar: what the
-    glossy bake's diffuse part is) on the same grids, and the per-turn CPU cost of the cluster
-    products (issue 12's goals: draw at most 2x the diffuse draw, a turn at most 2 ms)."""
-    glossy = methods.get("GLOSSY")
-    image = np.full((64, 128, 3), 0.5)
-    image[10:14, 30:34] = 50.0
-    out = [
-        "",
-        "## Glossy against diffuse (the same grids; glossy: 256 clusters x 16 vectors at glossy lmax 4 and 6,",
-        "diffuse part at lmax 6; diffuse: SH scalar transfer at lmax 6, the same as the glossy bake's diffuse part)",
-        "",
-        "| vertices | diffuse draw, ms | glossy lmax 4 draw, ms | ratio | glossy lmax 6 draw, ms | ratio | glossy upload, s |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    verdict = []
-    for n in (317, 1000):
-        pos, tris = grid(n)
-        diffuse = prt_draw.build(
-            draw_data("sh", pos, tris, "SHADOWED", rng.normal(size=(len(pos), 49)).astype(np.float32), 6)
-        )
-        block = prt_draw.lighting_block(np.eye(4), np.pad(rng.normal(size=(49, 3)), ((0, 0), (0, 1))))
-        times = {"diffuse": timed_draws(lambda m=diffuse, b=block: prt_draw.draw(m, b))}
-        upload = 0.0
-        for glossy_lmax in (4, 6):
-            start = time.perf_counter()
-            values = glossy_values(len(pos), glossy_lmax, 256, 16, rng)
-            options = {"glossy_lmax": glossy_lmax}
-            mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
-            upload = time.perf_counter() - start
-            lighting = glossy.project(image, 6, options)
-            frame = prt_draw.lighting_block(
-                np.eye(4), glossy.gpu_lighting(lighting, 0.3, 6, options), eye=(0.3, -2.0, 2.0, 1.0)
-            )
-            times[glossy_lmax] = timed_draws(lambda m=mesh, b=frame: prt_draw.draw(m, b))
-        ratios = [times[4] / times["diffuse"], times[6] / times["diffuse"]]
-        verdict.append(max(ratios))
-        out.append(
-            f"| {len(pos):,} | {1e3 * times['diffuse']:.1f} | {1e3 * times[4]:.1f} | {ratios[0]:.2f} |"
-            f" {1e3 * times[6]:.1f} | {ratios[1]:.2f} | {upload:.2f} |"
-        )
-    out += [
-        "",
-        f"Goal: at most 2x the diffuse draw: {'met' if max(verdict) <= 2.0 else 'missed'} on this GPU"
-        " (llvmpipe runs the vertex shader's per-vertex sum over the cluster's vectors on the CPU).",
-        "",
-        "### A turn of the HDRI for a glossy object (rotated SH, each cluster's mean and vectors applied to it on",
-        "the CPU, the per-object texture of those products uploaded)",
-        "",
-        "| glossy lmax | clusters x vectors | ms per turn | goal (2 ms) |",
-        "|---:|---|---:|---|",
-    ]
-    pos, tris = grid(64)
-    for glossy_lmax in (2, 3, 4, 6):
-        for vectors in (8, 16):
-            values = glossy_values(len(pos), glossy_lmax, 256, vectors, rng)
-            options = {"glossy_lmax": glossy_lmax}
-            mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
-            lighting = glossy.project(image, 6, options)
-            count = 40
-            start = time.perf_counter()
-            for i in range(count):
-                frame = prt_draw.lighting_block(
-                    np.eye(4), glossy.gpu_lighting(lighting, 0.01 * i, 6, options)
-                )
-                prt_draw._object_textures(mesh, frame)
-            ms = 1e3 * (time.perf_counter() - start) / count
-            out.append(f"| {glossy_lmax} | 256 x {vectors} | {ms:.2f} | {'met' if ms <= 2.0 else 'missed'} |")
     return out
 
 
@@ -287,7 +152,6 @@ def main() -> None:
             f" {1e3 * t_builtin:.1f} | {t_prt / t_builtin:.2f} | {t_lut / t_builtin:.2f} |"
         )
     lines += all_frequency_draws(rng)
-    lines += glossy_draws(rng)
     lines += [
         "",
         "Upload covers building the batch (positions, vertex index, albedo, triangles) and the transfer",

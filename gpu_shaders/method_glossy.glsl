@@ -12,8 +12,8 @@
  *   (specular albedo rgb, metallic), (dielectric albedo rgb, 0), and per direction k and band l
  *   the zonal weight rgb at 2 + k (GS_LMAX + 1) + l (prt_addon.brdf.LobeTable).
  * cluster_tex (per object, remade when the light turns): texel (cluster * (GS_NV + 1) + j) *
- *   GS_N + i holds coefficient i of the cluster's mean (j = 0) or basis vector j applied to the
- *   rotated light, rgb.
+ *   GS_BLOCK + i holds coefficient i < GS_N of the cluster's mean (j = 0) or basis vector j
+ *   applied to the rotated light, rgb (GS_BLOCK: GS_N rounded up to a power of two).
  * The lobe is evaluated in the real SH of prt_addon/sh.py (index l(l+1)+m, no Condon-Shortley
  * phase, Z up). */
 #define GS_PI 3.14159265358979
@@ -28,21 +28,20 @@ vec4 gs_material(int material, int k, int t)
   return PRT_TEXEL(material_tex, GS_MU_TEXELS + GS_K + (material * GS_NMU + k) * GS_MTEXELS + t);
 }
 
-void gs_store(inout float y[GS_N], int l, int m, float q, float cm, float sm)
-{
-  int base = l * (l + 1);
-  if (m == 0) {
-    y[base] = q;
+/* y[l(l+1)+m] of band l, order m >= 0, from Q = P_l^m / sin^m and Re/Im (x + iy)^m (a macro: a
+ * function taking the array inout would copy it in and out at every call) */
+#define GS_STORE(y, l, m, q, cm, sm) \
+  if ((m) == 0) { \
+    y[(l) * ((l) + 1)] = (q); \
+  } \
+  else { \
+    y[(l) * ((l) + 1) + (m)] = 1.41421356237310 * (q) * (cm); \
+    y[(l) * ((l) + 1) - (m)] = 1.41421356237310 * (q) * (sm); \
   }
-  else {
-    y[base + m] = 1.41421356237310 * q * cm;
-    y[base - m] = 1.41421356237310 * q * sm;
-  }
-}
 
 /* Real orthonormal SH at the unit direction d: normalized associated Legendre functions over
  * sin(theta)^m by their recurrences, times Re/Im (x + iy)^m (as prt_addon.sh.evaluate_basis) */
-void gs_sh(vec3 d, inout float y[GS_N])
+void gs_sh(vec3 d, out float y[GS_N])
 {
   float cm = 1.0;
   float sm = 0.0;
@@ -54,19 +53,19 @@ void gs_sh(vec3 d, inout float y[GS_N])
       cm = c2;
       diag *= sqrt(float(2 * m + 1) / float(2 * m));
     }
-    gs_store(y, m, m, diag, cm, sm);
+    GS_STORE(y, m, m, diag, cm, sm);
     float q2 = 0.0;
     float q1 = diag;
     if (m + 1 <= GS_LMAX) {
       q1 = sqrt(float(2 * m + 3)) * d.z * diag;
       q2 = diag;
-      gs_store(y, m + 1, m, q1, cm, sm);
+      GS_STORE(y, m + 1, m, q1, cm, sm);
     }
     for (int l = m + 2; l <= GS_LMAX; l++) {
       float a = sqrt(float(4 * l * l - 1) / float(l * l - m * m));
       float b = sqrt(float((l - 1) * (l - 1) - m * m) / float(4 * (l - 1) * (l - 1) - 1));
       float q = a * (d.z * q1 - b * q2);
-      gs_store(y, l, m, q, cm, sm);
+      GS_STORE(y, l, m, q, cm, sm);
       q2 = q1;
       q1 = q;
     }
@@ -150,15 +149,18 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
 
   /* the lobe dotted with T L = mean L + sum_j w_j basis_j L of the vertex's cluster */
   vec3 transferred = vec3(0.0);
-  int first = cluster * (GS_NV + 1) * GS_N;
+  int width = int(light.params.y);
   for (int j = 0; j <= GS_NV; j++) {
     float w = 1.0;
     if (j > 0) {
       w = PRT_TEXEL(vertex_tex, vertex * GS_VTEXELS + 1 + (j - 1) / 4)[(j - 1) % 4];
     }
+    /* a block never straddles a row: its row and column once, then consecutive texels */
+    int start = (cluster * (GS_NV + 1) + j) * GS_BLOCK;
+    ivec2 at = ivec2(start % width, start / width);
     vec3 sum = vec3(0.0);
     for (int i = 0; i < GS_N; i++) {
-      sum += lobe[i] * PRT_TEXEL(cluster_tex, first + j * GS_N + i).rgb;
+      sum += lobe[i] * texelFetch(cluster_tex, at + ivec2(i, 0), 0).rgb;
     }
     transferred += w * sum;
   }

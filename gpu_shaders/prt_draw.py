@@ -21,7 +21,15 @@ from gpu_extras.batch import batch_for_shader
 
 from . import offscreen, shaders
 
-__all__ = ["PRTMesh", "LightingBlock", "build", "lighting_block", "draw", "read_back_vertices"]
+__all__ = [
+    "PRTMesh",
+    "LightingBlock",
+    "build",
+    "lighting_block",
+    "object_textures",
+    "draw",
+    "read_back_vertices",
+]
 
 
 @dataclasses.dataclass
@@ -163,7 +171,7 @@ def lighting_block(
     return block
 
 
-def _object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
+def object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
     """The object's per-lighting textures (``GPUPayload.object_textures``) under ``block``'s
     lighting, remade only when its key changes."""
     if not mesh.payload.object_textures:
@@ -183,7 +191,7 @@ def _object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
 def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
-    textures = (*mesh.textures.items(), *block.textures.items(), *_object_textures(mesh, block).items())
+    textures = (*mesh.textures.items(), *block.textures.items(), *object_textures(mesh, block).items())
     for sampler, texture in textures:
         shader.uniform_sampler(sampler, texture)
     if display_lut is not None:

@@ -222,6 +222,13 @@ def transferred(model: cpca.CPCA, light: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def block_texels(n: int) -> int:
+    """Texels a cluster's mean or vector takes in ``cluster_tex``: ``n`` rounded up to a power
+    of two, so that a block never straddles a texture row (rows are 4096 texels) and the shader
+    finds a block's row and column once, not per texel."""
+    return 1 << max(0, int(n) - 1).bit_length()
+
+
 def material_texels(materials, lmax: int) -> tuple[np.ndarray, int, int, int]:
     """The shader's ``material_tex`` (``gpu_shaders/method_glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
@@ -481,6 +488,7 @@ class Glossy(SHVectorMethod):
                 "GS_NMU": str(len(brdf.MU_GRID)),
                 "GS_MU_TEXELS": str(mu_texels),
                 "GS_K": str(n_dirs),
+                "GS_BLOCK": str(block_texels(n)),
             },
             textures={
                 "diffuse_tex": vec_codec.texels(diffuse),
@@ -503,10 +511,12 @@ class Glossy(SHVectorMethod):
 
         def per_object(payload) -> dict:
             stacked_t = payload.state  # (n, rows): the light's rows times it is one GEMM
-            products = light32[: len(stacked_t)].T @ stacked_t  # (3, rows)
-            texels = np.zeros((products.shape[1], 4), dtype=np.float32)
-            texels[:, :3] = products.T
-            return {"cluster_tex": texels}
+            n = len(stacked_t)
+            products = light32[:n].T @ stacked_t  # (3, blocks * n)
+            block = block_texels(n)
+            texels = np.zeros((products.shape[1] // n, block, 4), dtype=np.float32)
+            texels[:, :n, :3] = products.T.reshape(-1, n, 3)
+            return {"cluster_tex": texels.reshape(-1, 4)}
 
         return GPULighting(rows, per_object=per_object, key=light32.tobytes())
 

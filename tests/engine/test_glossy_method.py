@@ -257,6 +257,13 @@ def test_gpu_payload_holds_the_relight_inputs(registered):
     frame = registered.gpu_lighting(lighting, 0.3, 4, options)
     assert frame.rows.shape == (payload.lighting_vec4, 4)
     texels = frame.per_object(payload)["cluster_tex"]
-    assert texels.shape == (values.model.n_clusters * (nv + 1) * n, 4)
+    block = int(d["GS_BLOCK"])
+    assert block >= n and block & (block - 1) == 0 and 4096 % block == 0
+    assert texels.shape == (values.model.n_clusters * (nv + 1) * block, 4)
+    laid = texels.reshape(values.model.n_clusters, nv + 1, block, 4)
+    turned = np.asarray(lighting.rotated(0.3, 4), dtype=np.float32)[:n]
+    want_products = (turned.T @ payload.state).T.reshape(values.model.n_clusters, nv + 1, n, 3)
+    np.testing.assert_allclose(laid[:, :, :n, :3], want_products, rtol=1e-5, atol=1e-6)
+    assert not laid[:, :, n:].any()  # the padding stays 0
     assert frame.key == registered.gpu_lighting(lighting, 0.3, 4, options).key
     assert frame.key != registered.gpu_lighting(lighting, 0.31, 4, options).key

@@ -1,0 +1,130 @@
+"""Glossy transfer in the viewport: the glossy shader's draw time against the diffuse one on the
+same grids at about 100k and 1M vertices, and the CPU cost of a turn of the HDRI with 256
+clusters (issue 12's goals: at most 2x the diffuse draw; a turn at most 2 ms). Writes
+benchmarks/results/glossy_viewport.md.
+
+Run inside headless Blender: ./dev bench glossy_viewport. The GPU here is Mesa's CPU rasterizer
+(llvmpipe), which runs the vertex shader on the CPU: a glossy vertex sums its cluster's vectors
+over the lobe (about (vectors + 1) x (glossy lmax + 1)^2 texel reads and 13 to 17 SH evaluations),
+where a diffuse one reads (lmax + 1)^2 coefficients.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+
+import numpy as np
+from common import machine, write
+from gpu_bench import draw_data, grid, module, timed_draws
+
+prt_draw = importlib.import_module(module + ".gpu_shaders.prt_draw")
+context = importlib.import_module(module + ".gpu_shaders.context")
+methods = importlib.import_module(module + ".prt_addon.methods")
+cpca = importlib.import_module(module + ".prt_addon.cpca")
+glossy_cpca = importlib.import_module(module + ".prt_addon.codecs.glossy_cpca")
+
+GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + the specular inputs
+
+
+def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng):
+    """A synthetic glossy bake: diffuse SH at lmax 6 (scalar), a CPCA model of ``clusters`` x
+    ``vectors`` on matrices at ``glossy_lmax``, one gold material."""
+    n = (glossy_lmax + 1) ** 2
+    model = cpca.CPCA(
+        means=rng.normal(size=(clusters, n * n)).astype(np.float32) * 0.01,
+        bases=rng.normal(size=(clusters, vectors, n * n)).astype(np.float32) * 0.01,
+        cluster=rng.integers(0, clusters, size=n_vertices).astype(np.int32),
+        weights=rng.normal(size=(n_vertices, vectors)).astype(np.float32),
+    )
+    diffuse = rng.normal(size=(n_vertices, 49)).astype(np.float32) * 0.1
+    return glossy_cpca.GlossyValues(diffuse, model, np.zeros(n_vertices, np.int32), [GOLD], glossy_lmax)
+
+
+def main() -> None:
+    context.ensure_gpu_context()
+    rng = np.random.default_rng(0)
+    glossy = methods.get("GLOSSY")
+    image = np.full((64, 128, 3), 0.5)
+    image[10:14, 30:34] = 50.0
+    lines = [
+        "# Glossy transfer in the viewport",
+        "",
+        f"Machine: {machine()}; GPU: {context.backend_description()}. Command: `./dev bench glossy_viewport`.",
+        "Synthetic bakes on a vertex grid: glossy with 256 clusters x 16 vectors at glossy lmax 4 (and 6",
+        "at 100k), its diffuse part at lmax 6; diffuse: SH scalar transfer at lmax 6, the same as the",
+        "glossy bake's diffuse part. Best of 2 draws after a warm-up (1M vertices: 1 draw).",
+        "",
+        "## Draw time",
+        "",
+        "| vertices | diffuse draw, ms | glossy lmax 4 draw, ms | ratio | glossy lmax 6 draw, ms | ratio | glossy upload, s |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    worst = 0.0
+    for n, sizes, repeat in ((317, (4, 6), 2), (1000, (4,), 1)):
+        pos, tris = grid(n)
+        diffuse = prt_draw.build(
+            draw_data("sh", pos, tris, "SHADOWED", rng.normal(size=(len(pos), 49)).astype(np.float32), 6)
+        )
+        block = prt_draw.lighting_block(np.eye(4), np.pad(rng.normal(size=(49, 3)), ((0, 0), (0, 1))))
+        times = {"diffuse": timed_draws(lambda m=diffuse, b=block: prt_draw.draw(m, b), repeat=repeat)}
+        upload = 0.0
+        for glossy_lmax in sizes:
+            start = time.perf_counter()
+            values = glossy_values(len(pos), glossy_lmax, 256, 16, rng)
+            options = {"glossy_lmax": glossy_lmax}
+            mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
+            upload = time.perf_counter() - start
+            lighting = glossy.project(image, 6, options)
+            frame = prt_draw.lighting_block(
+                np.eye(4), glossy.gpu_lighting(lighting, 0.3, 6, options), eye=(0.3, -2.0, 2.0, 1.0)
+            )
+            times[glossy_lmax] = timed_draws(lambda m=mesh, b=frame: prt_draw.draw(m, b), repeat=repeat)
+        cells = []
+        for glossy_lmax in (4, 6):
+            if glossy_lmax in times:
+                ratio = times[glossy_lmax] / times["diffuse"]
+                worst = max(worst, ratio)
+                cells += [f"{1e3 * times[glossy_lmax]:.1f}", f"{ratio:.2f}"]
+            else:
+                cells += ["-", "-"]
+        lines.append(
+            f"| {len(pos):,} | {1e3 * times['diffuse']:.1f} | " + " | ".join(cells) + f" | {upload:.2f} |"
+        )
+        print(lines[-1], flush=True)
+    lines += [
+        "",
+        f"Goal: at most 2x the diffuse draw: {'met' if worst <= 2.0 else 'missed'} on this GPU (worst ratio"
+        f" {worst:.1f}).",
+        "",
+        "## A turn of the HDRI for a glossy object",
+        "",
+        "Rotated SH, each cluster's mean and vectors applied to it on the CPU (one GEMM), the per-object",
+        "texture of those products uploaded; 40 turns.",
+        "",
+        "| glossy lmax | clusters x vectors | ms per turn | goal (2 ms) |",
+        "|---:|---|---:|---|",
+    ]
+    pos, tris = grid(64)
+    for glossy_lmax in (2, 3, 4, 6):
+        for vectors in (8, 16):
+            values = glossy_values(len(pos), glossy_lmax, 256, vectors, rng)
+            options = {"glossy_lmax": glossy_lmax}
+            mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
+            lighting = glossy.project(image, 6, options)
+            count = 40
+            start = time.perf_counter()
+            for i in range(count):
+                frame = prt_draw.lighting_block(
+                    np.eye(4), glossy.gpu_lighting(lighting, 0.01 * i, 6, options)
+                )
+                prt_draw.object_textures(mesh, frame)  # the object's cluster products for this turn
+            ms = 1e3 * (time.perf_counter() - start) / count
+            lines.append(
+                f"| {glossy_lmax} | 256 x {vectors} | {ms:.2f} | {'met' if ms <= 2.0 else 'missed'} |"
+            )
+            print(lines[-1], flush=True)
+    print(write("glossy_viewport.md", "\n".join(lines) + "\n"))
+
+
+main()
