@@ -22,10 +22,6 @@ from bl_ext.prt_source.prt import api  # noqa: E402
 from common import ROOT, bundled_hdris, machine, write
 
 REFS = os.path.join(ROOT, "tests", "data", "cycles", "glossy")
-MATERIALS = {
-    "dielectric": {"Base Color": (0.5, 0.5, 0.5), "Metallic": 0.0, "IOR": 1.5},
-    "gold": {"Base Color": (1.0, 0.766, 0.336), "Metallic": 1.0},
-}
 CASES = tuple(
     (material, roughness, hdri)
     for hdri in ("forest", "city", "sunset")
@@ -39,14 +35,10 @@ def scene_for(material, roughness, hdri):
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     monkey, _ = scenes.suzanne_on_plane(bpy)
     obj = bpy.data.objects[monkey]
-    inputs = MATERIALS[material]
-    mat = scenes.principled(bpy, material, inputs["Base Color"])
-    bsdf = mat.node_tree.nodes["Principled BSDF"]
-    for key, value in inputs.items():
-        bsdf.inputs[key].default_value = (*value, 1.0) if key == "Base Color" else value
-    bsdf.inputs["Roughness"].default_value = roughness
-    obj.data.materials.clear()
-    obj.data.materials.append(mat)
+    scenes.assign(
+        obj,
+        scenes.principled_with(bpy, material, {**scenes.GLOSSY_MATERIALS[material], "Roughness": roughness}),
+    )
     scenes.environment_world(bpy, bundled_hdris()[hdri])
     return obj
 

@@ -291,29 +291,11 @@ def single_scatter(mu_o, roughness) -> float:
 
 
 @functools.lru_cache(maxsize=64)
-def _shape_table(roughness: float, lmax: int):
-    """``E_ss(mu)`` (F = 1), ``Lambda_l(mu)`` and the
-    lobe axis's angle from the normal (towards the reflection vector) on :data:`MU_GRID`, for
-    one roughness."""
-    a = float(alpha(roughness))
-    e_ss = np.empty(len(MU_GRID))
-    bands = np.empty((len(MU_GRID), lmax + 1))
-    axis = np.empty(len(MU_GRID))
-    for k, mu in enumerate(MU_GRID):
-        wi, _, w = _lobe_samples(float(mu), a)
-        e_ss[k] = w.sum()
-        axis[k], bands[k] = _zonal_about_mean(wi, w, lmax)
-    return e_ss, bands, axis
-
-
-def _zonal_about_mean(wi: np.ndarray, w: np.ndarray, lmax: int) -> tuple[float, np.ndarray]:
-    """A lobe given by quadrature (directions ``wi`` in the local frame, the view in the XZ
-    plane on +X, weights ``w``): the angle of its mean direction from the normal, towards the
-    reflection vector (-X), and its normalized zonal band weights about that direction."""
-    mean = w @ wi
-    angle = math.atan2(-mean[0], mean[2])
-    axis = np.array([-math.sin(angle), 0.0, math.cos(angle)])
-    return angle, _legendre(wi @ axis, lmax) @ w / max(float(w.sum()), 1e-300)
+def _normal_view_bands(roughness: float, lmax: int) -> np.ndarray:
+    """The lobe's zonal band weights ``Lambda_l`` about the normal at normal view (where it is
+    symmetric about it), normalized so that ``Lambda_0 = 1``: ``(lmax + 1,)``."""
+    wi, _, w = _lobe_samples(1.0, float(alpha(roughness)))
+    return _legendre(wi[:, 2], lmax) @ w / max(float(w.sum()), 1e-300)
 
 
 def _hemisphere_zonal(lmax: int) -> np.ndarray:
@@ -487,8 +469,7 @@ def band_limit(roughness: float, power, target: float, lmax_cap: int = 8) -> tup
     """
     power = np.asarray(power, dtype=np.float64)
     top = len(power) - 1
-    _, bands, _ = _shape_table(round(float(roughness), 6), top)
-    energy = bands[-1] ** 2 * power  # MU_GRID[-1] = 1: normal view
+    energy = _normal_view_bands(round(float(roughness), 6), top) ** 2 * power
     total = energy.sum()
     if total <= 0.0:
         return 0, 0.0

@@ -42,7 +42,6 @@ __all__ = [
     "local_frames",
     "view_terms",
     "specular",
-    "lobe_vectors",
     "specular_from_radiance",
     "relight",
     "specular_effect",
@@ -261,11 +260,6 @@ def specular(matrices, lighting, terms) -> np.ndarray:
     # (lobe_c^T T) L_c: one matrix-vector product per vertex and channel, then a dot
     u = np.einsum("vic,vij->vjc", lobe.astype(t.dtype), t).astype(np.float64)
     return np.einsum("vjc,jc->vc", u, light)
-
-
-def lobe_vectors(terms) -> np.ndarray:
-    """Each vertex's lobe in world SH per channel (Fresnel and albedo included): ``(V, n, 3)``."""
-    return terms["lobe"]
 
 
 def specular_from_radiance(transferred, terms) -> np.ndarray:

@@ -101,11 +101,6 @@ def sweep(bpy, np, maps, args) -> int:
     return 0
 
 
-#: The glossy references' materials: Principled inputs by name (the rest at the node's defaults).
-GLOSSY_MATERIALS = {
-    "dielectric": {"Base Color": (0.5, 0.5, 0.5), "Metallic": 0.0, "IOR": 1.5},
-    "gold": {"Base Color": (1.0, 0.766, 0.336), "Metallic": 1.0},
-}
 GLOSSY_ROUGHNESS = (0.2, 0.4, 0.6, 0.8)
 #: Camera locations (looking at Suzanne's centre): in front of her face, and 50 degrees to her left.
 GLOSSY_CAMERAS = ((1.7, -3.6, 1.4), (3.9, -1.0, 1.9))
@@ -119,7 +114,7 @@ def glossy(bpy, np, maps, args) -> int:
 
     out = os.path.join(OUT, "glossy")
     os.makedirs(out, exist_ok=True)
-    for material, inputs in GLOSSY_MATERIALS.items():
+    for material, inputs in scenes.GLOSSY_MATERIALS.items():
         for roughness in GLOSSY_ROUGHNESS:
             for name in args.hdri:
                 for k, location in enumerate(GLOSSY_CAMERAS):
@@ -129,13 +124,10 @@ def glossy(bpy, np, maps, args) -> int:
                     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
                     monkey, _ = scenes.suzanne_on_plane(bpy)
                     obj = bpy.data.objects[monkey]
-                    mat = scenes.principled(bpy, f"{material} {roughness}", inputs["Base Color"])
-                    bsdf = mat.node_tree.nodes["Principled BSDF"]
-                    for key, value in inputs.items():
-                        bsdf.inputs[key].default_value = (*value, 1.0) if key == "Base Color" else value
-                    bsdf.inputs["Roughness"].default_value = roughness
-                    obj.data.materials.clear()
-                    obj.data.materials.append(mat)
+                    mat = scenes.principled_with(
+                        bpy, f"{material} {roughness}", {**inputs, "Roughness": roughness}
+                    )
+                    scenes.assign(obj, mat)
                     scenes.environment_world(bpy, maps[name])
                     camera_data = bpy.data.cameras.new("Camera")
                     camera = bpy.data.objects.new("Camera", camera_data)
@@ -152,7 +144,7 @@ def glossy(bpy, np, maps, args) -> int:
                     np.savez_compressed(
                         path, radiance=radiance.astype(np.float32), camera=np.array(location), samples=args.samples,
                         roughness=roughness, metallic=inputs["Metallic"], base_color=np.array(inputs["Base Color"]),
-                        ior=inputs.get("IOR", bsdf.inputs["IOR"].default_value), blender=bpy.app.version_string,
+                        ior=inputs.get("IOR", mat.node_tree.nodes["Principled BSDF"].inputs["IOR"].default_value), blender=bpy.app.version_string,
                     )  # fmt: skip
                     print(f"{path}: {time.perf_counter() - start:.0f} s", flush=True)
     return 0

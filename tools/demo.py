@@ -69,13 +69,7 @@ def apply_material(bpy, names, material: str) -> None:
     for name in names:
         if name == "Ground":
             continue
-        mat = scenes.principled(bpy, f"Demo {material}", inputs["Base Color"][:3])
-        bsdf = mat.node_tree.nodes["Principled BSDF"]
-        for key, value in inputs.items():
-            bsdf.inputs[key].default_value = value
-        obj = bpy.data.objects[name]
-        obj.data.materials.clear()
-        obj.data.materials.append(mat)
+        scenes.assign(bpy.data.objects[name], scenes.principled_with(bpy, f"Demo {material}", inputs))
 
 
 def build_scene(bpy, blend: str | None = None, objects: list | None = None) -> list:

@@ -16,6 +16,29 @@ def principled(bpy, name: str, color) -> object:
     return material
 
 
+#: The glossy references' materials (tools/cycles_references.py --glossy, benchmarks/glossy_cycles.py):
+#: Principled inputs by name, the rest at the node's defaults.
+GLOSSY_MATERIALS = {
+    "dielectric": {"Base Color": (0.5, 0.5, 0.5), "Metallic": 0.0, "IOR": 1.5},
+    "gold": {"Base Color": (1.0, 0.766, 0.336), "Metallic": 1.0},
+}
+
+
+def principled_with(bpy, name: str, inputs: dict) -> object:
+    """A Principled BSDF material (:func:`principled`) with these inputs set (Base Color as RGB)."""
+    material = principled(bpy, name, tuple(inputs["Base Color"])[:3])
+    bsdf = material.node_tree.nodes["Principled BSDF"]
+    for key, value in inputs.items():
+        bsdf.inputs[key].default_value = (*tuple(value)[:3], 1.0) if key == "Base Color" else value
+    return material
+
+
+def assign(obj, material) -> None:
+    """Make ``material`` the object's only material."""
+    obj.data.materials.clear()
+    obj.data.materials.append(material)
+
+
 def suzanne_on_plane(bpy, *, albedo=(0.8, 0.8, 0.8), subdivisions: int = 2):
     """Suzanne (subdivision applied, 7,958 vertices at level 2) on a subdivided ground plane.
 
