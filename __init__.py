@@ -3,11 +3,11 @@
 This file only registers and unregisters the add-on's parts; see README.md for the layout.
 """
 
-from . import bridge, gpu_shaders, operators, panels, properties
+from . import bridge, gpu_shaders, operators, panels, properties, render_engine
 from .prt_addon import raytrace
 
 # Registration order: settings first (operators and panels read them); unregistered in reverse.
-_modules = (properties, bridge, gpu_shaders, operators, panels)
+_modules = (properties, bridge, gpu_shaders, render_engine, operators, panels)
 
 
 def register():

@@ -38,6 +38,9 @@ __all__ = [
     "relight",
     "gpu_relight",
     "render",
+    "render_frame",
+    "load_hdri",
+    "export_colors",
 ]
 
 
@@ -105,7 +108,7 @@ def render_preview(
     width, height : int
         Image size in pixels.
     exposure : float, optional
-        Stops; default ``Scene.prt.exposure``.
+        Extra stops (default 0).
     path : str, optional
         Also write an 8-bit sRGB PNG there (folders are created).
 
@@ -128,9 +131,7 @@ def render_preview(
     gpu_context.ensure_gpu_context()
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
-    params = gpu_render.clay_params(
-        view_projection, exposure=scene.prt.exposure if exposure is None else exposure
-    )
+    params = gpu_render.clay_params(view_projection, exposure=0.0 if exposure is None else exposure)
     draws = gpu_render.mesh_draws(bridge_scene.preview_meshes(depsgraph, names))
     pixels = gpu_render.render_offscreen(width, height, draws, params)
     if path:
@@ -311,8 +312,96 @@ def read_bake(obj) -> dict:
 
 
 def delete_bake(obj) -> bool:
-    """Remove an object's bake (attributes, companion mesh, record); False when it had none."""
-    return storage.remove(_lookup(bpy.data.objects, obj, "object"))
+    """Remove an object's bake (attributes, companion mesh, record); False when it had none.
+
+    Raises ``ValueError`` naming the object when it is in Edit Mode (nothing is changed)."""
+    obj = _lookup(bpy.data.objects, obj, "object")
+    if obj.mode == "EDIT":
+        raise ValueError(f"object {obj.name!r} is in Edit Mode; leave it (Tab) to delete its bake")
+    return storage.remove(obj)
+
+
+def load_hdri(path: str, *, scene=None) -> dict:
+    """Light a scene (default the current one) with an EXR or HDR file through its World's nodes.
+
+    Creates or reuses the World, its Background, an Environment Texture, a Mapping and a Texture
+    Coordinate node, so the rotation reaches Cycles and EEVEE too (``bridge/hdri.py``).
+
+    Returns
+    -------
+    dict
+        ``image`` (name), ``created`` (what was added), ``notes`` (what was replaced or kept).
+
+    Raises
+    ------
+    ValueError
+        Naming the file when it is not an EXR or HDR file, is missing or unreadable; nothing is
+        changed then.
+    """
+    from .bridge import hdri
+
+    scene = _lookup(bpy.data.scenes, scene, "scene") or bpy.context.scene
+    return hdri.load_hdri(scene, path)
+
+
+#: Colour attribute types :func:`export_colors` writes.
+EXPORT_KINDS = {"BYTE": "BYTE_COLOR", "FLOAT": "FLOAT_COLOR"}
+
+
+def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotation=0.0, view=None) -> str:
+    """Write an object's relit radiance into a colour attribute of its mesh (point domain).
+
+    The radiance is :func:`relight`'s at the World's current rotation plus ``rotation`` (toward
+    ``view`` for glossy objects); the attribute becomes the active and render colour, so
+    Blender's glTF and FBX exporters and game engines receive the baked lighting.
+
+    Parameters
+    ----------
+    name : str
+        The attribute (replaced when it exists).
+    kind : {'BYTE', 'FLOAT'}
+        'BYTE': 8-bit sRGB-encoded (radiance above 1 clips); 'FLOAT': linear float, unclipped.
+
+    Returns
+    -------
+    str
+        The attribute's name.
+
+    Raises
+    ------
+    ValueError
+        Naming the object when it has no bake, is in Edit Mode, or its bake lives on a companion
+        mesh (modifiers change its vertices: apply them to export); nothing is changed then.
+    """
+    obj = _lookup(bpy.data.objects, obj, "object")
+    if kind not in EXPORT_KINDS:
+        raise ValueError(f"kind must be one of {', '.join(EXPORT_KINDS)}, got {kind!r}")
+    if not name or name.startswith("prt_"):
+        raise ValueError(
+            f"{name!r} cannot name a colour attribute (empty, or the prt_ prefix of the bake's own)"
+        )
+    if obj.mode == "EDIT":
+        raise ValueError(f"object {obj.name!r} is in Edit Mode; leave it (Tab) to export its colours")
+    record = storage.read_record(obj)
+    if record is None:
+        raise ValueError(f"object {obj.name!r} has no PRT bake")
+    if record.storage != "MESH":
+        raise ValueError(
+            f"object {obj.name!r}: its modifiers change its vertices, so its bake is on its evaluated mesh;"
+            " apply the modifiers and bake again to export colours"
+        )
+    radiance = relight(obj, rotation=rotation, view=view)
+    mesh = obj.data
+    rgba = np.ones((len(radiance), 4), dtype=np.float32)
+    rgba[:, :3] = radiance
+    if name in mesh.attributes:
+        mesh.attributes.remove(mesh.attributes[name])
+    attribute = mesh.color_attributes.new(name, EXPORT_KINDS[kind], "POINT")
+    attribute.data.foreach_set("color", rgba.ravel())  # scene-linear in; bytes are stored as sRGB
+    mesh.color_attributes.active_color = attribute
+    mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
+    mesh.update()
+    return attribute.name
 
 
 def _view_point(view):
@@ -424,7 +513,8 @@ def render(
     environment : str, optional
         None: the World's Environment Texture; a path: that file.
     exposure : float, optional
-        Stops; default ``Scene.prt.exposure``.
+        Extra stops on the linear radiance (default 0; the scene's Color Management exposure
+        applies when the image is written or shown, as for any render).
     background : {'NONE', 'MAP', 'SH'}, optional
         The environment behind the objects (default ``Scene.prt.display_background``): the map,
         or its SH reconstruction at the highest baked lmax (shows the band limit and ringing).
@@ -446,13 +536,44 @@ def render(
         for obj in chosen:
             if not obj.prt.is_baked:
                 raise ValueError(f"object {obj.name!r} has no PRT bake")
+    gpu_context.ensure_gpu_context()
+    pixels = render_frame(
+        scene,
+        bpy.context.evaluated_depsgraph_get(),
+        chosen,
+        camera,
+        width,
+        height,
+        rotation=rotation,
+        environment=environment,
+        exposure=exposure,
+        background=background,
+    )
+    if path:
+        gpu_render.write_view_transformed(pixels, _output_path(path), scene)
+    return pixels
+
+
+def render_frame(
+    scene,
+    depsgraph,
+    chosen,
+    camera,
+    width,
+    height,
+    *,
+    rotation=0.0,
+    environment=None,
+    exposure=None,
+    background=None,
+) -> np.ndarray:
+    """:func:`render`'s image for resolved objects and camera, in a GPU context that exists (the
+    render engine calls this from F12 with the render's depsgraph)."""
     width, height = offscreen.check_size(width, height)
-    exposure = scene.prt.exposure if exposure is None else float(exposure)
+    exposure = 0.0 if exposure is None else float(exposure)
     background = scene.prt.display_background if background is None else background
     if background not in gpu_background.MODES:
         raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
-    gpu_context.ensure_gpu_context()
-    depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
     eye = gpu_render.camera_eye(depsgraph, camera)
     meshes = [prt_draw.build(drawing.draw_data(obj)) for obj in chosen]
@@ -476,7 +597,4 @@ def render(
                 view_projection=view_projection,
             )
 
-    pixels = offscreen.render(width, height, draw_all)[::-1].copy()
-    if path:
-        gpu_render.write_view_transformed(pixels, _output_path(path), scene)
-    return pixels
+    return offscreen.render(width, height, draw_all)[::-1].copy()

@@ -33,8 +33,8 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         default="AUTO",
     )
     bake_mode: bpy.props.EnumProperty(
-        name="Mode",
-        description="Light transport baked into the transfer",
+        name="Bake Type",
+        description="What the bake captures: Auto chooses per object, or one transfer method for all",
         items=_mode_items(),
         default="AUTO",
     )
@@ -46,6 +46,22 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         max=0.5,
         subtype="FACTOR",
         precision=3,
+    )
+    bake_target_percent: bpy.props.FloatProperty(
+        name="Error Target",
+        description="Relative error the automatic choices aim at (detail, rays, and the bake type in Auto)",
+        subtype="PERCENTAGE",
+        min=0.1,
+        max=50.0,
+        precision=1,
+        get=lambda self: 100.0 * self.bake_target,
+        set=lambda self, value: setattr(self, "bake_target", value / 100.0),
+        options=set(),
+    )
+    active_mesh_index: bpy.props.IntProperty(
+        name="Active Mesh",
+        description="The row the Display panel's list shows the status of",
+        options={"HIDDEN"},
     )
     bake_basis: bpy.props.EnumProperty(
         name="Shadows",
@@ -75,18 +91,27 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         default="AUTO",
     )
     bake_auto_lmax: bpy.props.BoolProperty(
-        name="Auto lmax",
-        description="Choose the SH band count from the World's environment at the error target",
+        name="Auto Detail",
+        description="Choose the lighting detail (spherical-harmonic bands) from the World's HDRI at the error target",
         default=True,
     )
     bake_auto_samples: bpy.props.BoolProperty(
-        name="Auto Samples",
+        name="Auto Rays",
         description="Choose the rays per vertex by a convergence test at the error target",
         default=True,
     )
-    bake_lmax: bpy.props.IntProperty(name="lmax", description="Highest SH band", default=4, min=0, max=30)
+    bake_lmax: bpy.props.IntProperty(
+        name="Lighting Detail",
+        description=(
+            "Highest spherical-harmonic band the transfer keeps: 2 is soft, 8 and more sharper; storage grows"
+            " with its square"
+        ),
+        default=4,
+        min=0,
+        max=30,
+    )
     bake_samples: bpy.props.IntProperty(
-        name="Samples", description="Rays per vertex", default=1024, min=1, soft_max=16384
+        name="Rays", description="Rays per vertex", default=1024, min=1, soft_max=16384
     )
     bake_bounces: bpy.props.IntProperty(
         name="Bounces",
@@ -97,11 +122,6 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         default=0,
         min=0,
         max=16,
-    )
-    display_relight: bpy.props.BoolProperty(
-        name="Relight in Viewport",
-        description="Draw baked objects with PRT relighting in every 3D view",
-        default=True,
     )
     display_view_transform: bpy.props.BoolProperty(
         name="View Transform",
@@ -119,7 +139,7 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
             ("MAP", "Map", "The environment map itself"),
             ("SH", "SH", "Its spherical-harmonics reconstruction: shows the band limit and any ringing"),
         ],
-        default="NONE",
+        default="MAP",
     )
     env_rotation: bpy.props.FloatProperty(
         name="Rotation",
@@ -129,13 +149,6 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         set=lambda self, value: _set_rotation(self, value),
     )
     env_rotation_fallback: bpy.props.FloatProperty(options={"HIDDEN"})
-    exposure: bpy.props.FloatProperty(
-        name="Exposure",
-        description="Exposure of PRT-drawn images in stops",
-        default=0.0,
-        soft_min=-10.0,
-        soft_max=10.0,
-    )
 
 
 def _get_rotation(settings) -> float:
@@ -196,6 +209,11 @@ class PRT_AP_preferences(bpy.types.AddonPreferences):
         layout.prop(self, "default_backend")
         layout.prop(self, "threads")
         layout.label(text=raytrace.describe_backend("AUTO"), icon="INFO")
+        if context.scene is not None and hasattr(context.scene, "prt"):
+            layout.prop(context.scene.prt, "ray_backend", text="This Scene's Ray Backend")
+        row = layout.row()
+        row.operator("prt.system_info", icon="QUESTION")
+        row.operator("prt.render_preview", icon="RENDER_STILL")
 
 
 def preferences():
@@ -212,9 +230,15 @@ def register():
     _register_classes()
     bpy.types.Scene.prt = bpy.props.PointerProperty(type=PRT_PG_scene)
     bpy.types.Object.prt = bpy.props.PointerProperty(type=PRT_PG_object)
+    bpy.types.View3DShading.prt_relight = bpy.props.BoolProperty(
+        name="PRT Relighting",
+        description="Draw baked objects relit under the HDRI in this 3D view (Solid and Material Preview)",
+        default=True,
+    )
 
 
 def unregister():
+    del bpy.types.View3DShading.prt_relight
     del bpy.types.Object.prt
     del bpy.types.Scene.prt
     _unregister_classes()

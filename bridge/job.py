@@ -43,6 +43,8 @@ def _objects(objects) -> list[str]:
             )
         if not obj.visible_get():
             raise ValueError(f"object {obj.name!r} is hidden; show it to bake it")
+        if obj.mode == "EDIT":
+            raise ValueError(f"object {obj.name!r} is in Edit Mode; leave Edit Mode (Tab) to bake it")
         if obj.name not in names:
             names.append(obj.name)
     if not names:
@@ -98,8 +100,7 @@ class BakeJob:
         if environment is not None and environment.image is not None:
             self.request.environment = world.image_array(environment.image)[1]
             self.request.environment_name = environment.image.name
-        self.depsgraph = context.evaluated_depsgraph_get()
-        self.scene = bridge_scene.gather(self.depsgraph, include=set(names))
+        self.scene = bridge_scene.gather(context.evaluated_depsgraph_get(), include=set(names))
         empty = [name for name in names if name not in self.scene.ranges]
         if empty:
             raise ValueError(f"object {empty[0]!r} has no vertices to bake")
@@ -144,6 +145,22 @@ class BakeJob:
         except Exception as exc:  # reported to the user by finish(), which re-raises from it
             self.error = exc
 
+    @staticmethod
+    def _unstorable(outcome, depsgraph) -> dict[str, str]:
+        """Objects whose result cannot be stored any more (deleted, in Edit Mode or with other
+        vertices since the bake started: the UI bake lets the user work on), with the warning.
+        The others are stored; a change of the scene since the start makes them stale."""
+        dropped = {}
+        for name, encoded in outcome.encoded.items():
+            obj = bpy.data.objects.get(name)
+            if obj is None or obj.type != "MESH":
+                dropped[name] = f"{name} was deleted during the bake; its transfer was not stored"
+            elif obj.mode == "EDIT":
+                dropped[name] = f"{name} is in Edit Mode; its transfer was not stored (bake it again)"
+            elif len(obj.evaluated_get(depsgraph).data.vertices) != encoded.n_vertices:
+                dropped[name] = f"{name} changed its vertices during the bake; its transfer was not stored"
+        return dropped
+
     def finish(self, context) -> dict:
         """Store the results (main thread) and return the report.
 
@@ -164,11 +181,15 @@ class BakeJob:
         lmax_reason = texts(outcome.plan.lmax_reason)
         groups = {name: group for group in outcome.plan.groups for name in group.names}
         objects = {}
+        depsgraph = context.evaluated_depsgraph_get()  # the scene may have changed during the bake
+        dropped = self._unstorable(outcome, depsgraph)
         for name, result in outcome.results.items():
+            if name in dropped:
+                continue
             reasons = {**groups[name].reasons.get(name, {}), **result.reasons}
             where = storage.write(
                 bpy.data.objects[name],
-                self.depsgraph,
+                depsgraph,
                 outcome.encoded[name],
                 {
                     "method": result.method,
@@ -218,6 +239,7 @@ class BakeJob:
             "rays": rays,
             "rays_per_second": rays / outcome.seconds if outcome.seconds > 0 and rays else 0.0,
             "warnings": list(self.scene.warnings)
+            + list(dropped.values())
             + [w.text() for w in outcome.warnings]
             + [w.text() for r in outcome.results.values() for w in r.warnings],
             "notes": [n.text() for n in outcome.notes],

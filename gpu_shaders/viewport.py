@@ -15,7 +15,15 @@ import numpy as np
 from ..bridge import drawing, world
 from . import background, display, prt_draw
 
-__all__ = ["add_handler", "remove_handler", "draw_scene", "free", "handler_count", "cached_objects"]
+__all__ = [
+    "add_handler",
+    "remove_handler",
+    "draw_scene",
+    "overlay_wanted",
+    "free",
+    "handler_count",
+    "cached_objects",
+]
 
 #: Seconds the viewport trusts an environment image's last pixel checksum (a repainted image is
 #: picked up within this time; a frame does not read every pixel).
@@ -56,6 +64,9 @@ def draw_scene(
         del _meshes[stale]  # deleted, hidden or un-baked: free its GPU resources
     if not objects and scene.prt.display_background == "NONE":
         return 0
+    # One exposure control, Color Management's: in the view transform's table when there is one,
+    # applied here to the linear radiance when there is not.
+    exposure = 0.0 if display_lut is not None else float(scene.view_settings.exposure)
     saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
     drawn = 0
     try:
@@ -79,7 +90,7 @@ def draw_scene(
                     )
             except (ValueError, OSError, RuntimeError):
                 continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
-            block = prt_draw.lighting_block(view_projection, rows[key], exposure=scene.prt.exposure, eye=eye)
+            block = prt_draw.lighting_block(view_projection, rows[key], exposure=exposure, eye=eye)
             prt_draw.draw(mesh, block, display_lut=display_lut)
             lmaxes.append(mesh.lmax)
             drawn += 1
@@ -95,7 +106,7 @@ def draw_scene(
                     scene.prt.display_background,
                     lmax,
                     rotation=rotation,
-                    exposure=scene.prt.exposure,
+                    exposure=exposure,
                     view_projection=view_projection,
                     display_lut=display_lut,
                 )
@@ -111,9 +122,22 @@ def scene_rotation(scene) -> float:
     return 0.0 if world.mapping_rotation(scene) is not None else scene.prt.env_rotation_fallback
 
 
+#: Shading modes the overlay draws in: never over Wireframe or an engine's Rendered view (the
+#: PRT engine's Rendered view draws the same objects itself).
+OVERLAY_SHADING = frozenset({"SOLID", "MATERIAL"})
+
+
+def overlay_wanted(space) -> bool:
+    """Whether the PRT overlay draws in a 3D view: Solid or Material Preview shading, and the
+    view's own switch (``View3DShading.prt_relight``, in the Shading popover) on."""
+    if space is None or getattr(space, "type", "VIEW_3D") != "VIEW_3D":
+        return False
+    return space.shading.type in OVERLAY_SHADING and bool(getattr(space.shading, "prt_relight", True))
+
+
 def _draw_callback():
     context = bpy.context
-    if not context.scene.prt.display_relight or context.region_data is None:
+    if context.region_data is None or not overlay_wanted(context.space_data):
         return
     region = context.region_data
     view_projection = np.array(region.perspective_matrix, dtype=np.float32)

@@ -7,36 +7,14 @@ import bpy
 
 from ..bridge import scene as bridge_scene
 from ..bridge import storage, world
-from ..properties import requested_backend
-from ..prt_addon import methods, raytrace
-
-
-class PRT_PT_system(bpy.types.Panel):
-    """Ray backend and tools of the PRT add-on"""
-
-    bl_idname = "PRT_PT_system"
-    bl_label = "PRT"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "PRT"
-
-    def draw(self, context):
-        layout = self.layout
-        settings = context.scene.prt
-        layout.prop(settings, "ray_backend")
-        try:
-            layout.label(text=raytrace.describe_backend(requested_backend(context.scene)), icon="INFO")
-        except ValueError as exc:
-            layout.label(text=str(exc), icon="ERROR")
-        layout.prop(settings, "exposure")
-        layout.operator("prt.render_preview", icon="RENDER_STILL")
-        layout.operator("prt.system_info", icon="QUESTION")
-
+from ..prt_addon import methods
 
 _status_cache: dict = {}
 
 #: Icon of each bake status in the panels.
 STATUS_ICONS = {"BAKED": "CHECKMARK", "STALE": "ERROR", "NOT_BAKED": "BLANK1"}
+#: Words of each bake status in the panels.
+STATUS_TEXT = {"BAKED": "Baked", "STALE": "Stale", "NOT_BAKED": "Not Baked"}
 
 
 @bpy.app.handlers.persistent
@@ -87,33 +65,39 @@ class PRT_PT_bake(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
         settings = context.scene.prt
         layout.prop(settings, "bake_mode")
-        row = layout.row(align=True)
-        row.prop(settings, "bake_auto_lmax")
-        sub = row.row(align=True)
-        sub.enabled = not settings.bake_auto_lmax
-        sub.prop(settings, "bake_lmax")
-        row = layout.row(align=True)
-        row.prop(settings, "bake_auto_samples")
-        sub = row.row(align=True)
-        sub.enabled = not settings.bake_auto_samples
-        sub.prop(settings, "bake_samples")
         if settings.bake_mode == "AUTO":
             layout.prop(settings, "bake_basis")
+        if settings.bake_mode == "AUTO" or settings.bake_auto_lmax or settings.bake_auto_samples:
+            layout.prop(settings, "bake_target_percent")
+        col = layout.column(heading="Lighting Detail")
+        row = col.row(align=True)
+        row.prop(settings, "bake_auto_lmax", text="Auto")
+        sub = row.row(align=True)
+        sub.enabled = not settings.bake_auto_lmax
+        sub.prop(settings, "bake_lmax", text="")
+        col = layout.column(heading="Rays")
+        row = col.row(align=True)
+        row.prop(settings, "bake_auto_samples", text="Auto")
+        sub = row.row(align=True)
+        sub.enabled = not settings.bake_auto_samples
+        sub.prop(settings, "bake_samples", text="")
         if settings.bake_mode == "AUTO" or methods.get(settings.bake_mode).interreflects:
             layout.prop(settings, "bake_bounces")
             layout.prop(settings, "bake_refine_sources")
-        if settings.bake_mode == "AUTO" or settings.bake_auto_lmax or settings.bake_auto_samples:
-            layout.prop(settings, "bake_target")
-        row = layout.row(align=True)
-        row.operator("prt.bake", text="Bake Selected").target = "SELECTED"
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.scale_y = 1.4
+        row.operator("prt.bake", text="Bake Selected", icon="RENDER_STILL").target = "SELECTED"
         row.operator("prt.bake", text="Bake All").target = "ALL"
+        col.operator("prt.delete_bake", text="Delete Bake", icon="TRASH").target = "SELECTED"
         obj = context.active_object
         if obj is not None and obj.type == "MESH":
             state, reason = object_status(context, obj)
-            icon = STATUS_ICONS[state]
-            layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()}", icon=icon)
+            layout.label(text=f"{obj.name}: {STATUS_TEXT[state]}", icon=STATUS_ICONS[state])
             wrapped(layout, context, reason)
 
 
@@ -140,26 +124,47 @@ class PRT_PT_environment(bpy.types.Panel):
         settings = context.scene.prt
         found = world.find(context.scene)
         if found is None or found.image is None:
-            layout.label(text="World has no Environment Texture", icon="ERROR")
+            layout.label(text="The World has no HDRI", icon="ERROR")
         else:
-            layout.label(text=f"World: {found.image.name}", icon="WORLD")
+            layout.label(text=found.image.name, icon="WORLD")
             if not found.rotation_reaches_render:
                 wrapped(
                     layout,
                     context,
-                    "No Mapping node: the rotation turns PRT drawing only, not renders",
+                    "No Mapping node: the rotation turns PRT only, not Cycles or EEVEE (Load HDRI adds one)",
                     icon="INFO",
                 )
             for note in found.ignored:
                 wrapped(layout, context, f"Ignored: {note}", icon="INFO")
+        layout.operator("prt.load_hdri", icon="FILEBROWSER")
         row = layout.row(align=True)
         row.prop(settings, "env_rotation")
         row.operator("prt.rotate_environment", text="", icon="DRIVER_ROTATIONAL_DIFFERENCE")
-        layout.prop(settings, "exposure")
+
+
+class PRT_UL_meshes(bpy.types.UIList):
+    """Every mesh of the scene with its bake status and stored size"""
+
+    bl_idname = "PRT_UL_meshes"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        state, _reason = object_status(context, item)
+        row = layout.row(align=True)
+        row.label(text=item.name, icon="MESH_DATA")
+        record = _record(item) if state != "NOT_BAKED" else None
+        detail = (
+            f"{STATUS_TEXT[state]}, {_megabytes(item, record)}" if record is not None else STATUS_TEXT[state]
+        )
+        row.label(text=detail, icon=STATUS_ICONS[state])
+
+    def filter_items(self, context, data, propname):
+        objects = getattr(data, propname)
+        flags = [self.bitflag_filter_item if o.type == "MESH" else 0 for o in objects]
+        return flags, []
 
 
 class PRT_PT_display(bpy.types.Panel):
-    """How baked objects are drawn in the viewport"""
+    """How baked objects are drawn"""
 
     bl_idname = "PRT_PT_display"
     bl_label = "Display"
@@ -169,16 +174,29 @@ class PRT_PT_display(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        layout.prop(context.scene.prt, "display_relight")
-        layout.prop(context.scene.prt, "display_view_transform")
-        layout.prop(context.scene.prt, "display_background")
-        baked = [o for o in context.view_layer.objects if o.type == "MESH"]
-        for obj in baked[:20]:
-            state, _reason = object_status(context, obj)
-            icon = STATUS_ICONS[state]
-            record = _record(obj)
-            detail = f"{storage.summary(record)}, {_megabytes(obj, record)}" if record is not None else ""
-            layout.label(text=f"{obj.name}: {state.replace('_', ' ').lower()} {detail}", icon=icon)
+        scene = context.scene
+        space = context.space_data
+        if space is not None and space.type == "VIEW_3D":
+            layout.prop(space.shading, "prt_relight", text="Relight in This View")
+        layout.prop(scene.prt, "display_view_transform")
+        layout.prop(scene.prt, "display_background")
+        layout.template_list("PRT_UL_meshes", "", scene, "objects", scene.prt, "active_mesh_index", rows=4)
+        objects = scene.objects
+        if 0 <= scene.prt.active_mesh_index < len(objects):
+            obj = objects[scene.prt.active_mesh_index]
+            if obj.type == "MESH":
+                state, reason = object_status(context, obj)
+                record = _record(obj)
+                if record is not None:
+                    wrapped(layout, context, storage.summary(record))
+                wrapped(layout, context, reason)
+
+
+def _shading_popover(self, context):
+    """The per-view switch in the 3D View's Overlays popover."""
+    space = context.space_data
+    if space is not None and space.type == "VIEW_3D" and hasattr(space.shading, "prt_relight"):
+        self.layout.prop(space.shading, "prt_relight")
 
 
 def _record(obj):
@@ -206,7 +224,7 @@ class PRT_PT_object(bpy.types.Panel):
         obj = context.object
         layout.prop(obj.prt, "use_prt")
         state, reason = object_status(context, obj)
-        layout.label(text=f"Status: {state.replace('_', ' ').lower()}", icon="INFO")
+        layout.label(text=f"Status: {STATUS_TEXT[state]}", icon=STATUS_ICONS[state])
         wrapped(layout, context, reason)
         record = _record(obj)
         if record is not None:
@@ -222,12 +240,13 @@ class PRT_PT_object(bpy.types.Panel):
                     wrapped(col, context, f"{topic.replace('_', ' ').capitalize()}: {line}")
 
 
-_classes = (PRT_PT_system, PRT_PT_environment, PRT_PT_bake, PRT_PT_display, PRT_PT_object)
+_classes = (PRT_PT_environment, PRT_PT_bake, PRT_UL_meshes, PRT_PT_display, PRT_PT_object)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_classes)
 
 
 def register():
     _register_classes()
+    bpy.types.VIEW3D_PT_shading.append(_shading_popover)
     bpy.app.handlers.depsgraph_update_post.append(_forget_status)
     bpy.app.handlers.load_post.append(_forget_status)
 
@@ -237,4 +256,5 @@ def unregister():
         while _forget_status in handlers:
             handlers.remove(_forget_status)
     _status_cache.clear()
+    bpy.types.VIEW3D_PT_shading.remove(_shading_popover)
     _unregister_classes()

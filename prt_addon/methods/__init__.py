@@ -32,6 +32,7 @@ __all__ = [
     "GPULighting",
     "TransferMethod",
     "SHVectorMethod",
+    "bands",
     "register",
     "unregister",
     "get",
@@ -243,8 +244,9 @@ class TransferMethod:
         raise NotImplementedError
 
     def summary(self, record: dict) -> str:
-        """A few words on a stored bake for status lines, e.g. ``'shadowed, lmax 8, 1024 rays'``."""
-        return f"{self.label.lower()}, lmax {record.get('lmax')}"
+        """A few words on a stored bake for status lines, e.g. ``'shadowed, 9 SH bands, 1024 rays'``
+        (no jargon: the band count is ``lmax + 1``)."""
+        return f"{self.label.lower()}, {bands(record.get('lmax'))}"
 
 
 class SHVectorMethod(TransferMethod):
@@ -300,10 +302,18 @@ class SHVectorMethod(TransferMethod):
         return out
 
     def summary(self, record: dict) -> str:
-        text = f"{self.label.lower()}, lmax {record.get('lmax')}"
+        text = f"{self.label.lower()}, {bands(record.get('lmax'))}"
         if record.get("samples"):
-            text += f", {record['samples']} samples"
+            text += f", {record['samples']} rays"
         return text
+
+
+def bands(lmax) -> str:
+    """``'9 SH bands'`` for lmax 8: the words status lines use for a band limit."""
+    if lmax is None:
+        return "SH bands unknown"
+    count = int(lmax) + 1
+    return f"{count} SH band" + ("" if count == 1 else "s")
 
 
 _REGISTRY: dict[str, TransferMethod] = {}

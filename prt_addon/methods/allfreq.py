@@ -44,7 +44,7 @@ import numpy as np
 from .. import bases, raytrace, sh, transfer, visibility
 from ..bases import cube
 from ..codecs import cube_bits
-from . import GPULighting, GPUPayload, Transfer, TransferMethod, register
+from . import GPULighting, GPUPayload, Transfer, TransferMethod, bands, register
 
 __all__ = ["AllFrequency", "AllFrequencyInterreflected", "AFLighting", "OPTIONS", "MAX_LMAX"]
 
@@ -496,7 +496,7 @@ class AllFrequency(TransferMethod):
     def summary(self, record: dict) -> str:
         options = record.get("codec_meta", {}).get("options", {})
         size = options.get("cube_size", OPTIONS["cube_size"])
-        text = f"{self.label.lower()}, 6x{size}x{size} grid, lmax {record.get('lmax')}"
+        text = f"{self.label.lower()}, 6x{size}x{size} grid, {bands(record.get('lmax'))}"
         heights = options.get("light_heights")
         if options.get("layout") == "COMPACT" and heights is not None:
             text += f" where its {len(heights)} light" + (" turns" if len(heights) == 1 else "s turn")

@@ -27,8 +27,9 @@ import numpy as np
 from .. import brdf, codecs, cpca, raytrace, sh, transfer
 from .. import glossy as gt
 from ..codecs.glossy_cpca import GlossyValues
+from ..progress import report as progress_report
 from ..reasons import Reason
-from . import GPULighting, GPUPayload, SHVectorMethod, Transfer, register
+from . import GPULighting, GPUPayload, SHVectorMethod, Transfer, bands, register
 from .interreflected import scene_transfer
 
 __all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
@@ -151,14 +152,16 @@ def matrix_error(packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows:
     return float(np.linalg.norm(approx - exact) / max(np.linalg.norm(exact), 1e-300))
 
 
-def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 0):
+def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 0, checkpoint=None):
     """CPCA of packed matrices at the smallest total storage (weights plus tables) whose error
     on ``T L`` over the lights ``(n, P)`` is within ``target`` (:func:`matrix_error` on up to
     :data:`ERROR_ROWS` vertices; the largest candidate when none is): ``(model, error,
     tried)``, ``tried`` the ``(clusters, vectors, error)`` fitted.
 
     Where storing every matrix whole (a cluster per vertex, no vectors: exact) is smaller than
-    the largest candidate, as on a small mesh, it replaces the candidates larger than it."""
+    the largest candidate, as on a small mesh, it replaces the candidates larger than it.
+
+    ``checkpoint()``, when given, is called before each fit (a cancelled bake raises there)."""
     v, d = packed.shape
 
     def storage(kn):
@@ -177,6 +180,8 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
 
     def attempt(i):
         if i not in fits:
+            if checkpoint is not None:
+                checkpoint()
             if sized[i] == whole:
                 model = cpca.CPCA(
                     means=np.ascontiguousarray(packed, dtype=np.float32),
@@ -378,7 +383,12 @@ class Glossy(SHVectorMethod):
             done += len(idx)
             n = sh.n_coeffs(lmax)
             lights = _probe_lights(settings.environment, lmax)
-            model, error, tried = compress(matrices.reshape(len(idx), n * n), lights, target)
+            model, error, tried = compress(
+                matrices.reshape(len(idx), n * n),
+                lights,
+                target,
+                checkpoint=functools.partial(progress_report, report, len(idx), total),
+            )
             share = len(idx) / max(1, len(scene.points))
             sizes = {
                 "before_mb": 4.0 * len(idx) * n * n / 1e6,
@@ -524,7 +534,7 @@ class Glossy(SHVectorMethod):
         options = record.get("options") or {}
         text = super().summary(record)
         if options.get("glossy_lmax") is not None:
-            text += f", glossy lmax {options['glossy_lmax']}"
+            text += f", {bands(options['glossy_lmax'])} glossy"
         if options.get("clusters"):
             text += f", {options['clusters']} x {options['vectors']} CPCA"
         return text

@@ -6,7 +6,31 @@ import blender_session
 import bpy
 import pytest
 
-OPERATORS = ("system_info", "render_preview", "bake", "rotate_environment")
+OPERATORS = (
+    "system_info",
+    "render_preview",
+    "bake",
+    "delete_bake",
+    "export_colors",
+    "load_hdri",
+    "rotate_environment",
+)
+#: Operators that refuse in an empty scene (no HDRI, nothing baked), with the message they give.
+REFUSED_IN_AN_EMPTY_SCENE = {"bake": "The World has no HDRI", "export_colors": "Select a baked object"}
+
+
+#: Words Blender's Title Case leaves in lower case.
+SMALL_WORDS = {"a", "an", "and", "as", "at", "by", "for", "in", "of", "on", "or", "the", "to"}
+
+
+def is_title_case(label: str) -> bool:
+    words = label.split()
+    return all(w[0].isupper() or (k > 0 and w in SMALL_WORDS) for k, w in enumerate(words))
+
+
+def test_title_case_check():
+    assert is_title_case("Lighting to Color Attribute") and is_title_case("Bake PRT")
+    assert not is_title_case("Bake transfer") and not is_title_case("to Color")
 
 
 def our_handlers(module_prefix):
@@ -29,13 +53,15 @@ def our_classes():
 def test_operators_and_settings_exist(empty_scene, addon):
     for name in OPERATORS:
         op = getattr(bpy.ops.prt, name)
-        assert op.poll() is True, f"prt.{name} refuses to run in an empty scene in Object Mode"
+        assert op.poll() is (name not in REFUSED_IN_AN_EMPTY_SCENE), f"prt.{name}: poll in an empty scene"
         rna = op.get_rna_type()
         assert rna.description, f"prt.{name} has no tooltip"
+        assert is_title_case(rna.name), f"prt.{name}: label {rna.name!r} is not in Title Case"
+        assert not rna.name.lower().startswith("prt "), f"prt.{name}: the label repeats the add-on's name"
     assert isinstance(empty_scene.prt.ray_backend, str)
     obj = bpy.data.objects.new("Empty", None)
     assert obj.prt.use_prt is True
-    assert "PRT_PT_system" in dir(bpy.types) and "PRT_PT_bake" in dir(bpy.types)
+    assert "PRT_PT_bake" in dir(bpy.types) and "PRT_MT_object" in dir(bpy.types)
 
 
 def test_register_unregister_twice_leaves_nothing(addon):
@@ -87,7 +113,7 @@ def test_render_preview_without_camera_is_a_clear_error(empty_scene, tmp_path, c
 
 
 def test_panels_and_preferences_exist(addon, empty_scene):
-    for name in ("PRT_PT_system", "PRT_PT_environment", "PRT_PT_bake", "PRT_PT_display", "PRT_PT_object"):
+    for name in ("PRT_PT_environment", "PRT_PT_bake", "PRT_PT_display", "PRT_PT_object", "PRT_UL_meshes"):
         assert name in dir(bpy.types), name
     prefs = bpy.context.preferences.addons[addon.__name__].preferences
     assert prefs.default_backend == "AUTO" and prefs.threads == 0
@@ -129,6 +155,9 @@ class _FakeLayout:
     def column(self, **kwargs):
         return self
 
+    def template_list(self, *args, **kwargs):
+        return self._record("template_list", *args, **kwargs)
+
 
 def test_every_panel_draws_without_errors(addon, empty_scene):
     """Run each panel's draw() with a recording layout, before and after a bake."""
@@ -137,7 +166,7 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
     api = importlib.import_module(addon.__name__ + ".api")
     monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
     bpy.context.view_layer.objects.active = bpy.data.objects[monkey]
-    panels = ("PRT_PT_system", "PRT_PT_environment", "PRT_PT_bake", "PRT_PT_display", "PRT_PT_object")
+    panels = ("PRT_PT_environment", "PRT_PT_bake", "PRT_PT_display", "PRT_PT_object")
     texts = []
     for baked in (False, True):
         if baked:
@@ -148,9 +177,16 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
             fake = type("FakePanel", (), {"layout": _FakeLayout()})()
             panel.draw(fake, bpy.context)
             texts += [kw.get("text", "") for kind, _, kw in fake.layout.calls if kind == "label"]
-    assert any("World has no Environment Texture" in t for t in texts)
-    assert any(t.startswith(f"{monkey}: baked shadowed, lmax 2,") and t.endswith("MB") for t in texts)
+        row = type("FakeList", (), {})()
+        bpy.types.PRT_UL_meshes.draw_item(
+            row, bpy.context, fake.layout, None, bpy.data.objects[monkey], 0, None, ""
+        )
+        texts += [kw.get("text", "") for kind, _, kw in fake.layout.calls if kind == "label"]
+    assert any("The World has no HDRI" in t for t in texts)
+    assert "Not Baked" in texts  # the list's row before the bake
+    assert any(t.startswith("Baked, ") and t.endswith("MB") for t in texts)  # and after it
     assert any(t.startswith("Storage: mesh (") for t in texts)
+    assert not any("lmax" in t for t in texts if not t.startswith(("Storage", "Lmax")))
 
 
 def test_long_reasons_are_wrapped_to_the_panel(addon, empty_scene):

@@ -164,7 +164,7 @@ def test_undo_after_a_bake_restores_the_old_state(small_scene, api):
     bpy.ops.object.select_all(action="DESELECT")
     bpy.data.objects[monkey].select_set(True)
     bpy.data.objects[plane].select_set(True)
-    assert {"REGISTER", "UNDO"} <= set(bpy.types.PRT_OT_bake.bl_options)
+    assert set(bpy.types.PRT_OT_bake.bl_options) == {"UNDO"}  # undoable; F9 cannot re-run it (no REGISTER)
     window = bpy.context.window_manager.windows[0]  # the bpy module has one window; undo needs it
     with bpy.context.temp_override(window=window, screen=window.screen):
         bpy.ops.ed.undo_push(message="before the bake")
@@ -190,7 +190,7 @@ def test_operator_bakes_selected_and_all(small_scene):
     settings.bake_samples = 32
     bpy.ops.object.select_all(action="DESELECT")
     bpy.data.objects[monkey].select_set(True)
-    assert {"REGISTER", "UNDO"} <= set(bpy.types.PRT_OT_bake.bl_options)
+    assert set(bpy.types.PRT_OT_bake.bl_options) == {"UNDO"}  # undoable; F9 cannot re-run it (no REGISTER)
     assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
     assert attributes(bpy.data.objects[monkey]) == ["prt_T0"]
     assert attributes(bpy.data.objects[plane]) == []

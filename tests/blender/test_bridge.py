@@ -167,7 +167,7 @@ def test_a_file_baked_by_the_first_release_still_relights(addon, api, storage):
         record.schema == 1 and record.method == "INTERREFLECTED" and record.lmax == 2 and record.channels == 3
     )
     assert [name for name, _ in record.blocks] == ["prt_R0", "prt_G0", "prt_B0"]
-    assert api.bake_status("Ball") == ("BAKED", "interreflected, lmax 2, 64 samples, 1 bounce")
+    assert api.bake_status("Ball") == ("BAKED", "interreflected, 3 SH bands, 64 rays, 1 bounce")
     expected = np.load(os.path.join(DATA, "legacy_v1.relight.npy"))
     # the file's World pointed at the bundled courtyard.exr, turned 0.4 by its Mapping node
     relit = api.relight("Ball", environment=bundled_hdris()["courtyard"], rotation=0.7)

@@ -119,6 +119,7 @@ def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
 def test_render_draws_baked_objects_and_turns_with_the_light(api, baked_scene, tmp_path):
     monkey, plane = baked_scene
     api.bake([monkey, plane], mode="SHADOWED", lmax=4, samples=64)
+    bpy.context.scene.prt.display_background = "NONE"  # coverage: the objects only
     path = tmp_path / "prt.png"
     image = api.render(width=80, height=60, path=str(path))
     assert image.shape == (60, 80, 4) and path.exists()
@@ -414,7 +415,10 @@ def test_viewport_shows_objects_through_the_scene_view_transform(
     assert difference.mean() < 0.003  # 0.0003 to 0.0011 measured (llvmpipe, 5.3)
     assert np.percentile(difference, 99) < 0.01  # under 3/255
     untransformed = draw(None)  # what the 3D view would show without the table
-    assert np.abs(untransformed - expected).mean() > 0.02
+    if view_transform == "Standard":  # near sRGB: only the exposure, which both paths apply
+        assert np.abs(untransformed - expected).mean() < 0.02
+    else:
+        assert np.abs(untransformed - expected).mean() > 0.02
     assert display.texture_for(scene) is lut  # cached while the settings stay
     scene.view_settings.exposure = 0.0
     # In a draw callback the table cannot be made (it writes ID data): a timer makes it.
@@ -467,7 +471,7 @@ def test_a_method_registered_at_run_time_bakes_relights_draws_and_shows(addon, a
     try:
         report = api.bake([monkey], mode="TEST_HALF_SKY", lmax=3)
         assert report["objects"][monkey]["mode"] == "TEST_HALF_SKY"
-        assert api.bake_status(monkey) == ("BAKED", "half sky, lmax 3")
+        assert api.bake_status(monkey) == ("BAKED", "half sky, 4 SH bands")
         half = api.relight(monkey, rotation=0.3)
         np.testing.assert_allclose(
             api.gpu_relight(monkey, rotation=0.3), half, rtol=0, atol=1e-5 * half.max()
@@ -481,7 +485,7 @@ def test_a_method_registered_at_run_time_bakes_relights_draws_and_shows(addon, a
         layout = _Layout()
         for panel in ("PRT_PT_bake", "PRT_PT_display", "PRT_PT_object"):
             getattr(bpy.types, panel).draw(type("Panel", (), {"layout": layout})(), bpy.context)
-        assert any("half sky, lmax 3" in text for text in layout.texts)
+        assert any("half sky, 4 SH bands" in text for text in layout.texts)
     finally:
         methods.unregister("TEST_HALF_SKY")
 
@@ -507,3 +511,6 @@ class _Layout:
 
     def column(self, **kwargs):
         return self
+
+    def template_list(self, *args, **kwargs):
+        pass

@@ -164,6 +164,27 @@ def test_matrix_probes_are_the_product_with_each_light():
     assert direct == pytest.approx(via_probes, rel=1e-9)
 
 
+def test_a_cancel_stops_the_compression_between_two_fits():
+    """Esc during CPCA (the longest part of a glossy bake) stops it before the next fit."""
+    from prt_addon.progress import Cancelled
+
+    rng = np.random.default_rng(1)
+    packed = rng.normal(size=(600, 81)).astype(np.float32)
+    lights = rng.normal(size=(9, 4))
+    calls = []
+
+    def checkpoint():
+        calls.append(1)
+        if len(calls) > 1:
+            raise Cancelled("bake cancelled")
+
+    with pytest.raises(Cancelled):
+        glossy.compress(packed, lights, 1e-9, checkpoint=checkpoint)  # a target no fit meets: many fits
+    assert len(calls) == 2  # one fit ran, the second was refused
+    _model, _error, tried = glossy.compress(packed, lights, 1.0, checkpoint=lambda: None)
+    assert tried  # without a cancel it runs to its answer
+
+
 def auto_bake(scene, image, target=0.02):
     request = pipeline.Request(["Patch"], method="AUTO", environment=image, target=target, lmax=4)
     return pipeline.run(scene, request, raytrace.EmbreeOccluder)

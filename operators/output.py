@@ -1,0 +1,98 @@
+"""What leaves the add-on: baked lighting as a colour attribute (for glTF and game engines),
+the clay preview, and the system report."""
+
+import bpy
+from bpy_extras.io_utils import ExportHelper
+
+from .. import api
+from ..properties import requested_backend
+from ..prt_addon import raytrace
+
+
+class PRT_OT_export_colors(bpy.types.Operator):
+    """Store the relit lighting of the selected baked objects at the current HDRI rotation in a color attribute, which the glTF and FBX exporters and game engines read"""
+
+    bl_idname = "prt.export_colors"
+    bl_label = "Lighting to Color Attribute"
+    bl_options = {"REGISTER", "UNDO"}
+
+    name: bpy.props.StringProperty(name="Name", default="PRT Radiance", description="The color attribute")
+    kind: bpy.props.EnumProperty(
+        name="Type",
+        items=[
+            (
+                "BYTE",
+                "Byte (sRGB)",
+                "8-bit sRGB colors, what game engines and glTF viewers expect; above 1 clips",
+            ),
+            ("FLOAT", "Float", "Linear floating-point radiance, unclipped"),
+        ],
+        default="BYTE",
+    )
+
+    @classmethod
+    def poll(cls, context):
+        if context.mode.startswith("EDIT"):
+            cls.poll_message_set("Leave Edit Mode (Tab) first")
+            return False
+        if not any(o.type == "MESH" and o.prt.is_baked for o in context.selected_objects):
+            cls.poll_message_set("Select a baked object")
+            return False
+        return True
+
+    def execute(self, context):
+        done = []
+        for obj in context.selected_objects:
+            if obj.type != "MESH" or not obj.prt.is_baked:
+                continue
+            try:
+                api.export_colors(obj, name=self.name, kind=self.kind)
+            except (ValueError, RuntimeError, OSError) as exc:
+                self.report({"ERROR"}, str(exc))
+                return {"CANCELLED"}
+            done.append(obj.name)
+        self.report({"INFO"}, f"Lighting stored in {self.name!r} of {', '.join(done)}")
+        return {"FINISHED"}
+
+
+class PRT_OT_render_preview(bpy.types.Operator, ExportHelper):
+    """Render the scene camera's view through the add-on's clay shader to a PNG file (a check of the GPU path)"""
+
+    bl_idname = "prt.render_preview"
+    bl_label = "Render Clay Preview"
+    bl_options = {"REGISTER"}
+
+    filename_ext = ".png"
+    filter_glob: bpy.props.StringProperty(default="*.png", options={"HIDDEN"})
+    width: bpy.props.IntProperty(name="Width", default=512, min=1, max=16384)
+    height: bpy.props.IntProperty(name="Height", default=512, min=1, max=16384)
+
+    def execute(self, context):
+        try:
+            api.render_preview(width=self.width, height=self.height, path=self.filepath)
+        except (RuntimeError, ValueError, OSError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Wrote {self.filepath}")
+        return {"FINISHED"}
+
+
+class PRT_OT_system_info(bpy.types.Operator):
+    """Report which ray-casting backend baking uses and which GPU backend draws"""
+
+    bl_idname = "prt.system_info"
+    bl_label = "System Info"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        try:
+            details = api.info()
+            baking = raytrace.describe_backend(requested_backend(context.scene))
+        except (RuntimeError, ValueError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Baking uses {baking}; drawing uses {details['gpu_backend']}")
+        return {"FINISHED"}
+
+
+classes = (PRT_OT_export_colors, PRT_OT_render_preview, PRT_OT_system_info)

@@ -1,0 +1,100 @@
+"""The "PRT" render engine: F12 and Render Animation give what ``api.render`` gives."""
+
+import os
+
+import bpy
+import numpy as np
+import pytest
+import scenes
+from helpers import bundled_hdris
+
+pytestmark = pytest.mark.gpu
+
+WIDTH, HEIGHT = 80, 60
+
+
+@pytest.fixture
+def baked_scene(empty_scene, gpu_backend, api):
+    monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    bpy.ops.object.camera_add(location=(0.6, -5.5, 2.2), rotation=(np.radians(72), 0, np.radians(6)))
+    scene = bpy.context.scene
+    scene.camera = bpy.context.object
+    api.bake([monkey, plane], mode="SHADOWED", lmax=4, samples=64)
+    scene.render.engine = "PRT"
+    scene.render.resolution_x, scene.render.resolution_y = 2 * WIDTH, 2 * HEIGHT
+    scene.render.resolution_percentage = 50  # the output size is the resolution times this
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    return scene
+
+
+def read_exr(path):
+    image = bpy.data.images.load(path, check_existing=False)
+    try:
+        width, height = image.size
+        return np.array(image.pixels[:], dtype=np.float32).reshape(height, width, 4)[::-1]
+    finally:
+        bpy.data.images.remove(image)
+
+
+def test_prt_is_a_render_engine_with_blenders_output_panels(empty_scene):
+    empty_scene.render.engine = "PRT"  # an unknown engine would raise
+    assert empty_scene.render.engine == "PRT"
+    assert "PRT" in bpy.types.RENDER_PT_format.COMPAT_ENGINES
+    assert "PRT" in bpy.types.RENDER_PT_color_management.COMPAT_ENGINES
+
+
+def test_f12_written_as_exr_equals_api_render(api, baked_scene, tmp_path):
+    scene = baked_scene
+    scene.render.filepath = str(tmp_path / "still.exr")
+    bpy.ops.render.render(write_still=True)
+    frame = read_exr(str(tmp_path / "still.exr"))
+    expected = api.render(width=WIDTH, height=HEIGHT)
+    assert frame.shape == (HEIGHT, WIDTH, 4)
+    assert (expected[..., 3] > 0).mean() > 0.3  # the objects cover the frame
+    np.testing.assert_allclose(frame, expected, rtol=0, atol=1e-3 * expected[..., :3].max())
+
+
+def test_f12_draws_the_display_background_and_names_a_missing_camera(api, baked_scene, tmp_path):
+    scene = baked_scene
+    scene.prt.display_background = "MAP"
+    scene.render.filepath = str(tmp_path / "map.exr")
+    bpy.ops.render.render(write_still=True)
+    frame = read_exr(str(tmp_path / "map.exr"))
+    np.testing.assert_allclose(frame, api.render(width=WIDTH, height=HEIGHT), rtol=0, atol=1e-3 * frame.max())
+    assert (frame[..., 3] == 1).all()  # the map covers every pixel
+    scene.camera = None
+    with pytest.raises(RuntimeError, match="no camera"):
+        bpy.ops.render.render(write_still=True)
+
+
+@pytest.mark.parametrize("keyed", ["SCENE", "MAPPING"])
+def test_render_animation_turns_the_keyframed_hdri_frame_by_frame(api, baked_scene, tmp_path, keyed):
+    scene = baked_scene
+    mapping = next(n for n in scene.world.node_tree.nodes if n.type == "MAPPING")
+    for frame, angle in ((1, 0.0), (3, 2.0)):
+        if keyed == "SCENE":
+            scene.prt.env_rotation = angle
+            scene.keyframe_insert("prt.env_rotation", frame=frame)
+        else:
+            mapping.inputs["Rotation"].default_value[2] = angle
+            mapping.inputs["Rotation"].keyframe_insert("default_value", index=2, frame=frame)
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.render.filepath = str(tmp_path / "turn_")
+    bpy.ops.render.render(animation=True)
+    frames = []
+    for frame in (1, 2, 3):
+        scene.frame_set(frame)
+        assert abs(mapping.inputs["Rotation"].default_value[2] - scene.prt.env_rotation) < 1e-6  # in step
+        image = read_exr(str(tmp_path / f"turn_{frame:04d}.exr"))
+        # api.render at the frame's rotation, given explicitly on top of an unturned World
+        angle = scene.prt.env_rotation
+        mapping.inputs["Rotation"].default_value[2] = 0.0
+        expected = api.render(width=WIDTH, height=HEIGHT, rotation=angle)
+        scene.frame_set(frame)  # the keyframes again
+        np.testing.assert_allclose(image, expected, rtol=0, atol=1e-3 * expected[..., :3].max())
+        frames.append(image)
+    assert np.abs(frames[0] - frames[2]).max() > 0.05 * frames[0].max()  # the light did turn
+    assert scene.prt.env_rotation == pytest.approx(2.0)
+    assert os.path.exists(tmp_path / "turn_0002.exr")
