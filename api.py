@@ -26,7 +26,7 @@ from .gpu_shaders import background as gpu_background
 from .gpu_shaders import context as gpu_context
 from .gpu_shaders import offscreen, prt_draw
 from .gpu_shaders import render as gpu_render
-from .prt_addon import auto, methods, raytrace
+from .prt_addon import auto, frames, methods, raytrace
 
 __all__ = [
     "info",
@@ -443,11 +443,15 @@ def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     record, values, surface = drawing.relight_inputs(obj)  # cached while the bake is unchanged
     method = methods.get(record.method)
     point = _eye_point(obj, method, view)
+    frame = drawing.object_frame(obj, record)  # relit where it was baked: light and eye turned there
+    if point is not None:
+        point = np.asarray(frame.eye((*point, 1.0))[:3])
     src = world.source(bpy.context.scene, environment)
     lighting = src.lighting(method, record.lmax, record.options)
-    return method.relight(
-        values, lighting, rotation=src.mapping_z + float(rotation), view=point, surface=surface
+    turn = frames.effective_rotation(
+        src.mapping_z + float(rotation), frame.relative, z_only=method.basis != "SH"
     )
+    return method.relight(values, lighting, rotation=turn, view=point, surface=surface)
 
 
 def _eye_point(obj, method, view):
@@ -475,15 +479,28 @@ def gpu_relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray
     gpu_context.ensure_gpu_context()
     mesh = prt_draw.build(drawing.draw_data(obj))
     point = _eye_point(obj, methods.get(mesh.method), view)
-    eye = (0.0, 0.0, 1.0, 0.0) if point is None else (*point, 1.0)
-    rows = _mesh_lighting(bpy.context.scene, mesh, environment, rotation)
+    frame = drawing.object_frame(obj)
+    eye = (0.0, 0.0, 1.0, 0.0) if point is None else frame.eye((*point, 1.0))
+    rows = _mesh_lighting(bpy.context.scene, mesh, environment, rotation, frame.relative)
     return prt_draw.read_back_vertices(mesh, rows, eye=eye)
 
 
-def _mesh_lighting(scene, mesh, environment, rotation):
+def _frame_key(mesh, frame) -> tuple:
+    """Objects with equal keys share their lighting rows (same method, order, options, turn)."""
+    turn = None if frame.relative is None else frame.relative.round(9).tobytes()
+    return (mesh.lighting_key, turn)
+
+
+def _mesh_lighting(scene, mesh, environment, rotation, relative=None):
     """A drawn object's lighting block contents (its method's, at its order and options)."""
     return drawing.lighting_rows(
-        scene, mesh.method, mesh.lmax, options=mesh.options, environment=environment, rotation=rotation
+        scene,
+        mesh.method,
+        mesh.lmax,
+        options=mesh.options,
+        environment=environment,
+        rotation=rotation,
+        relative=relative,
     )
 
 
@@ -577,13 +594,21 @@ def render_frame(
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
     eye = gpu_render.camera_eye(depsgraph, camera)
     meshes = [prt_draw.build(drawing.draw_data(obj)) for obj in chosen]
-    rows = {m.lighting_key: _mesh_lighting(scene, m, environment, rotation) for m in meshes}
+    placed = [drawing.object_frame(obj) for obj in chosen]
+    rows = {}
+    for mesh, frame in zip(meshes, placed, strict=True):
+        key = _frame_key(mesh, frame)
+        if key not in rows:
+            rows[key] = _mesh_lighting(scene, mesh, environment, rotation, frame.relative)
     source = world.source(scene, environment) if background != "NONE" else None
 
     def draw_all():
-        for mesh in meshes:
+        for mesh, frame in zip(meshes, placed, strict=True):
             block = prt_draw.lighting_block(
-                view_projection, rows[mesh.lighting_key], exposure=exposure, eye=eye
+                frame.clip(view_projection),
+                rows[_frame_key(mesh, frame)],
+                exposure=exposure,
+                eye=frame.eye(eye),
             )
             prt_draw.draw(mesh, block)
         if source is not None:

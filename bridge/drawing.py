@@ -14,11 +14,64 @@ import dataclasses
 
 import numpy as np
 
-from ..prt_addon import methods
+from ..prt_addon import frames, methods
 from . import materials, storage, world
 from .scene import mesh_vertices, world_normals
 
-__all__ = ["DrawData", "draw_data", "surface", "relight_inputs", "lighting_rows", "bake_key", "clear"]
+__all__ = [
+    "DrawData",
+    "Frame",
+    "draw_data",
+    "object_frame",
+    "surface",
+    "relight_inputs",
+    "lighting_rows",
+    "bake_key",
+    "clear",
+]
+
+
+@dataclasses.dataclass
+class Frame:
+    """Where a baked object is against where it was baked (:mod:`prt_addon.frames`)."""
+
+    baked: np.ndarray  # (4, 4) float64 world matrix at the bake (the current one for old records)
+    current: np.ndarray  # (4, 4) float64 world matrix now
+    relative: np.ndarray | None  # (3, 3) rotation since the bake, None when it has not moved
+
+    @property
+    def to_bake(self) -> np.ndarray:
+        """``M0 M1^-1``: world points now into the bake's frame."""
+        return frames.to_bake_frame(self.baked, self.current)
+
+    def eye(self, eye) -> tuple:
+        """A lighting block's ``eye`` (a point ``(x, y, z, 1)`` or a direction ``(x, y, z, 0)``)
+        in the bake's frame."""
+        e = np.asarray(eye, dtype=np.float64)
+        if self.relative is None:
+            return tuple(float(x) for x in e)
+        if e[3] == 0.0:
+            return (*(self.relative.T @ e[:3]), 0.0)
+        return (*(self.to_bake @ e)[:3], 1.0)
+
+    def clip(self, view_projection) -> np.ndarray:
+        """The view-projection a shader drawing with the bake's model matrix needs to put the
+        object where it is now: ``VP M1 M0^-1`` (float32)."""
+        if self.relative is None:
+            return np.asarray(view_projection, dtype=np.float32)
+        return (np.asarray(view_projection, dtype=np.float64) @ np.linalg.inv(self.to_bake)).astype(
+            np.float32
+        )
+
+
+def object_frame(obj, record=None) -> Frame:
+    """The :class:`Frame` of a baked object (its record read when not given)."""
+    current = np.array(obj.matrix_world, dtype=np.float64)
+    record = record or storage.read_record(obj)
+    baked = record.bake_matrix if record is not None else None
+    if baked is None or not storage.moved(record, current):
+        return Frame(current if baked is None else baked, current, None)
+    return Frame(baked, current, frames.relative_rotation(baked, current))
 
 
 @dataclasses.dataclass
@@ -54,18 +107,20 @@ def draw_data(obj) -> DrawData:
         normals.astype(np.float32),
         tris.astype(np.int32),
         materials.vertex_albedo(obj, mesh).astype(np.float32),
-        np.array(obj.matrix_world, dtype=np.float32),
+        object_frame(obj, record).baked.astype(np.float32),
         methods.get(record.method).gpu_payload(values),
     )
 
 
 def surface(obj, record=None) -> dict:
     """Per-vertex inputs of a baked object's CPU relight: ``albedo``, world ``positions`` and
-    unit ``normals`` ``(V, 3)``, for the vertices of the mesh that holds its transfer."""
+    unit ``normals`` ``(V, 3)``, for the vertices of the mesh that holds its transfer, in the
+    frame of the bake (where the object was then: a lone object that moved is relit there, with
+    the light and the eye turned into that frame)."""
     record = record or storage.read_record(obj)
     mesh = storage.holder(obj, record)
     co, normals, _ = mesh_vertices(mesh)
-    m = np.array(obj.matrix_world, dtype=np.float64)
+    m = object_frame(obj, record).baked
     return {
         "albedo": materials.vertex_albedo(obj, mesh),
         "positions": co @ m[:3, :3].T + m[:3, 3],
@@ -110,12 +165,22 @@ def clear() -> None:
 
 
 def lighting_rows(
-    scene, method: str, lmax: int, *, options=None, environment=None, rotation: float = 0.0, recheck_after=0.0
+    scene,
+    method: str,
+    lmax: int,
+    *,
+    options=None,
+    environment=None,
+    rotation: float = 0.0,
+    recheck_after=0.0,
+    relative=None,
 ):
     """A method's lighting block for one rotation (its ``gpu_lighting``: ``(k, 4)`` rows, or a
     ``GPULighting`` with per-frame textures): the environment (the World's, or a file) turned by
-    the World's Mapping rotation plus ``rotation``."""
+    the World's Mapping rotation plus ``rotation``, and into the bake's frame of an object that
+    turned by ``relative`` since (:attr:`Frame.relative`)."""
     method = methods.get(method)
     src = world.source(scene, environment, recheck_after=recheck_after)
     lighting = src.lighting(method, lmax, options)
-    return method.gpu_lighting(lighting, src.mapping_z + float(rotation), lmax, options)
+    turn = frames.effective_rotation(src.mapping_z + float(rotation), relative, z_only=method.basis != "SH")
+    return method.gpu_lighting(lighting, turn, lmax, options)

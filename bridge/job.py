@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..prt_addon import auto, methods, pipeline, raytrace
+from ..prt_addon import auto, frames, methods, pipeline, raytrace
 from ..prt_addon.progress import Cancelled, Progress
 from ..prt_addon.reasons import texts, to_dicts
 from . import scene as bridge_scene
@@ -106,6 +106,7 @@ class BakeJob:
             raise ValueError(f"object {empty[0]!r} has no vertices to bake")
         self.progress = Progress(self._printer() if print_progress else None)
         self.outcome = None
+        self.reached = {}
         self.error = None
         self.cancelled = False
 
@@ -140,6 +141,11 @@ class BakeJob:
                 self.outcome = pipeline.run(
                     self.scene, self.request, make_tracer(self.backend), self.progress
                 )
+                # which other objects reach each baked one (a lone object may move unbaked)
+                self.reached = {
+                    name: frames.others_in_reach(self.scene, name, make_tracer(self.backend))
+                    for name in self.outcome.results
+                }
         except Cancelled:
             self.cancelled = True
         except Exception as exc:  # reported to the user by finish(), which re-raises from it
@@ -200,6 +206,11 @@ class BakeJob:
                     "backend": self.backend,
                     "geometry_hash": self.scene.object_fingerprint(name),
                     "scene_hash": self.scene.fingerprint,
+                    "frame": [float(x) for x in self.scene.frames[name].ravel()],
+                    "local_hash": self.scene.local_hashes[name],
+                    "lone": not self.reached.get(name, ["unknown"]),
+                    "reached": list(self.reached.get(name, [])),
+                    "occluder_hashes": dict(self.scene.object_hashes),
                     "surface_hash": self.scene.object_surface_fingerprint(name)
                     if "specular" in methods.get(result.method).needs
                     else "",

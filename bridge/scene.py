@@ -80,6 +80,8 @@ def _instances(depsgraph, include: set, warnings: list):
             original.name,
             inst.is_instance,
             not original.hide_render,
+            m,
+            (co, normals),
         )
 
 
@@ -88,13 +90,21 @@ def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
     include = include or set()
     warnings: list = []
     parts, ranges, count = [], {}, 0
-    for world, normals, tris, albedo, specular, name, is_instance, renders in _instances(
+    frames, local_hashes, per_object = {}, {}, {}
+    for world, normals, tris, albedo, specular, name, is_instance, renders, m, local in _instances(
         depsgraph, include, warnings
     ):
         if not is_instance:
             ranges[name] = (count, count + len(world))
+            frames[name] = m
+            local_hashes[name] = digest(*local)
+        if renders:
+            per_object.setdefault(name, []).append((world, tris, albedo))
         parts.append((world, normals, tris + count, albedo, renders, tris, specular))
         count += len(world)
+    object_hashes = {
+        name: digest(*(a for part in group for a in part)) for name, group in sorted(per_object.items())
+    }
     if parts:
         points, normals, triangles, albedo = (np.concatenate([p[i] for p in parts]) for i in range(4))
         specular = np.concatenate([p[6] for p in parts])
@@ -125,6 +135,9 @@ def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
         ranges=ranges,
         warnings=sorted(set(warnings)),
         fingerprint=fingerprint,
+        frames=frames,
+        local_hashes=local_hashes,
+        object_hashes=object_hashes,
     )
 
 

@@ -83,7 +83,22 @@ class Record:
     reasons: dict = dataclasses.field(default_factory=dict)  # topic -> list of Reason dicts
     options: dict = dataclasses.field(default_factory=dict)  # the method's own options
     basis: str = "SH"
+    #: the object's world matrix at the bake (16 floats, row-major; [] in older records)
+    frame: list = dataclasses.field(default_factory=list)
+    #: its geometry in its own frame (a rigid move keeps it)
+    local_hash: str = ""
+    #: no other object's geometry reached it at the bake: it may move without a re-bake
+    lone: bool = False
+    #: every render-enabled object's world-space fingerprint at the bake (name -> hash)
+    occluder_hashes: dict = dataclasses.field(default_factory=dict)
+    #: the other objects the reach test's rays hit at the bake (prt_addon.frames.others_in_reach)
+    reached: list = dataclasses.field(default_factory=list)
     schema: int = SCHEMA
+
+    @property
+    def bake_matrix(self):
+        """The world matrix at the bake as a (4, 4) array, or None for an older record."""
+        return np.asarray(self.frame, dtype=np.float64).reshape(4, 4) if len(self.frame) == 16 else None
 
     @property
     def channels(self) -> int:
@@ -319,6 +334,50 @@ def summary(record: Record) -> str:
     return method.summary(dataclasses.asdict(record))
 
 
+def moved(record: Record, matrix) -> bool:
+    """Whether an object's world matrix differs from the one it was baked at."""
+    baked = record.bake_matrix
+    if baked is None:
+        return False
+    m = np.asarray(matrix, dtype=np.float64)
+    return not np.allclose(m, baked, rtol=0.0, atol=1e-7 * max(1.0, float(np.abs(baked).max())))
+
+
+def _reach_box(scene_arrays, name):
+    lo, hi = scene_arrays.ranges[name]
+    points = scene_arrays.points[lo:hi]
+    low, high = points.min(axis=0), points.max(axis=0)
+    pad = float(np.linalg.norm(high - low))
+    return low - pad, high + pad
+
+
+def _near(scene_arrays, name) -> list[str]:
+    """Other objects whose bounds come within one object diagonal of ``name``'s."""
+    low, high = _reach_box(scene_arrays, name)
+    near = []
+    for other, (lo, hi) in scene_arrays.ranges.items():
+        if other == name or hi <= lo:
+            continue
+        points = scene_arrays.points[lo:hi]
+        if (points.min(axis=0) <= high).all() and (points.max(axis=0) >= low).all():
+            near.append(other)
+    return near
+
+
+def _occluder_change(record: Record, scene_arrays, name: str, candidates=None) -> str | None:
+    """The first other object added, removed or changed since the bake, in words (or None)."""
+    before, now = record.occluder_hashes, scene_arrays.object_hashes
+    names = sorted((set(before) | set(now)) - {name}) if candidates is None else sorted(candidates)
+    for other in names:
+        if other not in before and other in now:
+            return f"{other} was added near it"
+        if other in before and other not in now:
+            return f"{other} was removed or hidden"
+        if before.get(other) != now.get(other):
+            return f"{other} changed (moved, edited or its material)"
+    return None
+
+
 def status(obj, scene_arrays) -> tuple[str, str]:
     """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` of ``obj`` against the gathered scene."""
     try:
@@ -329,11 +388,45 @@ def status(obj, scene_arrays) -> tuple[str, str]:
         return "NOT_BAKED", "not baked"
     if obj.name not in scene_arrays.ranges:
         return "STALE", "the object is hidden or has no geometry"
-    if scene_arrays.object_fingerprint(obj.name) != record.geometry_hash:
-        return "STALE", "the object's geometry or transform changed"
     method = methods.get(record.method) if record.method in methods.names() else None
-    if (method is None or method.rays is not None) and scene_arrays.fingerprint != record.scene_hash:
-        return "STALE", "the occluders (other objects, their materials or transforms) changed"
+    if record.local_hash and record.occluder_hashes:  # a record that knows its frame
+        stale = _frame_status(obj, record, method, scene_arrays)
+        if stale is not None:
+            return "STALE", stale
+    else:
+        if scene_arrays.object_fingerprint(obj.name) != record.geometry_hash:
+            return "STALE", "the object's geometry or transform changed"
+        if (method is None or method.rays is not None) and scene_arrays.fingerprint != record.scene_hash:
+            return "STALE", "the occluders (other objects, their materials or transforms) changed"
     if record.surface_hash and scene_arrays.object_surface_fingerprint(obj.name) != record.surface_hash:
         return "STALE", "its materials' specular inputs (Metallic, Roughness, IOR, Specular) changed"
-    return "BAKED", summary(record)
+    return "BAKED", summary(record) + (
+        ", moved with its bake" if moved(record, scene_arrays.frames[obj.name]) else ""
+    )
+
+
+def _frame_status(obj, record: Record, method, scene_arrays) -> str | None:
+    """Why a record with its frame is stale, or None: its own mesh changed; it moved although
+    other objects shadow or light it; an all-frequency bake was tilted; an occluder changed."""
+    name = obj.name
+    if scene_arrays.local_hashes.get(name) != record.local_hash:
+        return "its mesh changed since the bake (edited, modifiers or deformation)"
+    lone = record.lone or (method is not None and method.rays is None)
+    has_moved = moved(record, scene_arrays.frames[name])
+    if has_moved and not lone:
+        which = ", ".join(record.reached[:3]) + (" and others" if len(record.reached) > 3 else "")
+        return f"it moved relative to the objects that shadow or light it ({which})"
+    if has_moved and method is not None and method.basis != "SH":
+        from ..prt_addon import frames
+
+        if frames.z_angle(frames.relative_rotation(record.bake_matrix, scene_arrays.frames[name])) is None:
+            return "it was tilted: all-frequency shadows turn with it about Z only; bake it again"
+    if method is not None and method.rays is None:
+        return None  # no rays: nothing else reaches its transfer
+    near = _near(scene_arrays, name)
+    if lone and has_moved and near:
+        return f"it moved near {near[0]}, which may shadow it now"
+    # what can change its light: the objects that reached it, and any object near it now
+    return _occluder_change(
+        record, scene_arrays, name, candidates=set(near) | set(record.reached) - {"instances"}
+    )

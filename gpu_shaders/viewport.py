@@ -33,14 +33,15 @@ _handle = None
 _meshes: dict[str, tuple[tuple, prt_draw.PRTMesh]] = {}
 
 
-def _mesh_for(obj) -> prt_draw.PRTMesh:
+def _mesh_for(obj) -> tuple[prt_draw.PRTMesh, drawing.Frame]:
     key = drawing.bake_key(obj)
     cached = _meshes.get(obj.name)
     if cached is None or cached[0] != key:
         _meshes[obj.name] = (key, prt_draw.build(drawing.draw_data(obj)))
     entry = _meshes[obj.name][1]
-    entry.model = np.array(obj.matrix_world, dtype=np.float32)
-    return entry
+    frame = drawing.object_frame(obj)  # drawn with the bake's matrix, placed where it is now
+    entry.model = frame.baked.astype(np.float32)
+    return entry, frame
 
 
 def draw_scene(
@@ -77,8 +78,9 @@ def draw_scene(
         lmaxes = []
         for obj in objects:
             try:
-                mesh = _mesh_for(obj)
-                key = mesh.lighting_key
+                mesh, frame = _mesh_for(obj)
+                turn = None if frame.relative is None else frame.relative.round(9).tobytes()
+                key = (mesh.lighting_key, turn)
                 if key not in rows:
                     rows[key] = drawing.lighting_rows(
                         scene,
@@ -87,10 +89,13 @@ def draw_scene(
                         options=mesh.options,
                         rotation=rotation,
                         recheck_after=IMAGE_RECHECK_S,
+                        relative=frame.relative,
                     )
             except (ValueError, OSError, RuntimeError):
                 continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
-            block = prt_draw.lighting_block(view_projection, rows[key], exposure=exposure, eye=eye)
+            block = prt_draw.lighting_block(
+                frame.clip(view_projection), rows[key], exposure=exposure, eye=frame.eye(eye)
+            )
             prt_draw.draw(mesh, block, display_lut=display_lut)
             lmaxes.append(mesh.lmax)
             drawn += 1

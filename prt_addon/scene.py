@@ -48,6 +48,14 @@ class SceneArrays:
         What gathering noticed (textured colours, bad coordinates).
     fingerprint : str
         Geometry and surface inputs of the render-enabled occluders (staleness).
+    frames : dict
+        ``name -> (4, 4)`` float64 object-to-world matrix of each object in :attr:`ranges`.
+    local_hashes : dict
+        ``name -> str``: its geometry in its own frame (points and normals in object space), so
+        that a rigid move does not change it.
+    object_hashes : dict
+        ``name -> str``: each render-enabled object's world-space geometry and albedo (its
+        instances included), to name the occluder that changed.
     """
 
     points: np.ndarray
@@ -57,6 +65,9 @@ class SceneArrays:
     ranges: dict
     warnings: list = dataclasses.field(default_factory=list)
     fingerprint: str = ""
+    frames: dict = dataclasses.field(default_factory=dict)
+    local_hashes: dict = dataclasses.field(default_factory=dict)
+    object_hashes: dict = dataclasses.field(default_factory=dict)
 
     @property
     def albedo(self) -> np.ndarray:

@@ -41,10 +41,14 @@ class SHLighting:
         out[: len(self.coeffs)] = self.coeffs
         return out
 
-    def rotated(self, angle: float, lmax: int | None = None) -> np.ndarray:
+    def rotated(self, angle, lmax: int | None = None) -> np.ndarray:
         """Coefficients to ``lmax`` (default all) of the environment turned by ``angle`` radians
-        about Z, as a Mapping node with that Z rotation turns it."""
+        about Z, as a Mapping node with that Z rotation turns it; or, for a (3, 3) ``angle``,
+        looked up through that rotation ``Q`` (the environment seen toward ``d`` is the image
+        toward ``Q d``; :mod:`prt_addon.frames`)."""
         lmax = self.lmax if lmax is None else int(lmax)
+        if np.ndim(angle) == 2:
+            return shmath.rotation_matrix(np.asarray(angle, dtype=np.float64).T, lmax) @ self.at(lmax)
         return shmath.rotation_matrix(shmath.mapping_node_rotation(float(angle)), lmax) @ self.at(lmax)
 
     def scaled(self, factor: float) -> SHLighting:

@@ -77,12 +77,23 @@ def test_stale_after_moving_the_object_or_an_occluder(api, small_scene):
     api.bake([monkey], mode="SHADOWED", lmax=2, samples=64)
     bpy.data.objects[plane].location.z -= 0.3
     state, reason = api.bake_status(monkey)
-    assert state == "STALE" and "occluders" in reason
+    assert (state, reason) == ("STALE", f"{plane} changed (moved, edited or its material)")  # names it
     bpy.data.objects[plane].location.z += 0.3
     assert api.bake_status(monkey)[0] == "BAKED"
-    bpy.data.objects[monkey].rotation_euler.z += 0.5
+    bpy.data.objects[monkey].rotation_euler.z += 0.5  # the ground shadows it: turning it is a change
     state, reason = api.bake_status(monkey)
-    assert state == "STALE" and "geometry or transform" in reason
+    assert (
+        state == "STALE"
+        and reason.startswith("it moved relative to the objects that shadow")
+        and plane in reason
+    )
+    bpy.data.objects[monkey].rotation_euler.z -= 0.5
+    bpy.data.objects[monkey].data.vertices[0].co.z += 0.1
+    bpy.data.objects[monkey].data.update()
+    state, reason = api.bake_status(monkey)
+    assert state == "STALE" and "its mesh changed" in reason
+    bpy.data.objects[monkey].data.vertices[0].co.z -= 0.1
+    bpy.data.objects[monkey].data.update()
     api.bake([monkey], mode="UNSHADOWED", lmax=2, samples=1)
     bpy.data.objects[plane].location.z -= 0.3
     assert api.bake_status(monkey)[0] == "BAKED"  # unshadowed transfer ignores occluders
