@@ -271,7 +271,8 @@ def bake_status(obj) -> tuple[str, str]:
     """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` for an object (by name or datablock)."""
     obj = _lookup(bpy.data.objects, obj, "object")
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    return storage.status(obj, bridge_scene.gather(depsgraph, include={obj.name}))
+    split = storage.split_names([obj], depsgraph)
+    return storage.status(obj, bridge_scene.gather(depsgraph, include={obj.name}, split=split))
 
 
 def read_bake(obj) -> dict:
@@ -349,7 +350,8 @@ EXPORT_KINDS = {"BYTE": "BYTE_COLOR", "FLOAT": "FLOAT_COLOR"}
 
 
 def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotation=0.0, view=None) -> str:
-    """Write an object's relit radiance into a colour attribute of its mesh (point domain).
+    """Write an object's relit radiance into a colour attribute of its mesh (point domain; corner
+    domain for a flat-shaded or sharp-edged mesh, whose bake is at its split sites).
 
     The radiance is :func:`relight`'s at the World's current rotation plus ``rotation`` (toward
     ``view`` for glossy objects); the attribute becomes the active and render colour, so
@@ -385,18 +387,31 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
     record = storage.read_record(obj)
     if record is None:
         raise ValueError(f"object {obj.name!r} has no PRT bake")
-    if record.storage != "MESH":
+    mesh = obj.data
+    holder = storage.holder(obj, record)
+    split = (  # a flat-shaded or sharp-edged mesh baked at its split sites: its corners are ours
+        record.storage == "COMPANION"
+        and holder is not None
+        and not len(obj.modifiers)
+        and mesh.users == 1
+        and len(holder.loops) == len(mesh.loops)
+    )
+    if record.storage != "MESH" and not split:
         raise ValueError(
             f"object {obj.name!r}: its modifiers change its vertices, so its bake is on its evaluated mesh;"
             " apply the modifiers and bake again to export colours"
         )
     radiance = relight(obj, rotation=rotation, view=view)
-    mesh = obj.data
+    domain = "POINT"
+    if split:  # each corner the colour of its site
+        site = np.empty(len(holder.loops), dtype=np.int64)
+        holder.loops.foreach_get("vertex_index", site)
+        radiance, domain = radiance[site], "CORNER"
     rgba = np.ones((len(radiance), 4), dtype=np.float32)
     rgba[:, :3] = radiance
     if name in mesh.attributes:
         mesh.attributes.remove(mesh.attributes[name])
-    attribute = mesh.color_attributes.new(name, EXPORT_KINDS[kind], "POINT")
+    attribute = mesh.color_attributes.new(name, EXPORT_KINDS[kind], domain)
     attribute.data.foreach_set("color", rgba.ravel())  # scene-linear in; bytes are stored as sRGB
     mesh.color_attributes.active_color = attribute
     mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
@@ -593,7 +608,7 @@ def render_frame(
         raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
     view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
     eye = gpu_render.camera_eye(depsgraph, camera)
-    meshes = [prt_draw.build(drawing.draw_data(obj)) for obj in chosen]
+    meshes = [prt_draw.build(drawing.draw_data(obj, depsgraph)) for obj in chosen]
     placed = [drawing.object_frame(obj) for obj in chosen]
     rows = {}
     for mesh, frame in zip(meshes, placed, strict=True):

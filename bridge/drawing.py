@@ -22,6 +22,8 @@ __all__ = [
     "DrawData",
     "Frame",
     "draw_data",
+    "current_geometry",
+    "deforms",
     "object_frame",
     "surface",
     "relight_inputs",
@@ -83,9 +85,40 @@ class DrawData:
     positions: np.ndarray  # (V, 3) float32, object space
     normals: np.ndarray  # (V, 3) float32, object space vertex normals
     triangles: np.ndarray  # (T, 3) int32
-    albedo: np.ndarray  # (V, 3) float32
+    albedo: np.ndarray  # (V, 3) float32, the mean of each vertex's corners
     model: np.ndarray  # (4, 4) float32 object to world, row-major
     payload: methods.GPUPayload
+    #: What is drawn when corners of a vertex differ in colour (materials.draw_sites):
+    #: ``(site_vertex (S,) int32, site_albedo (S, 3) float32, site_triangles (T, 3) int32)``;
+    #: None draws the vertices with ``albedo`` and ``triangles``.
+    sites: tuple | None = None
+
+
+def deforms(obj) -> bool:
+    """Whether ``obj``'s evaluated vertices may differ from its mesh's (modifiers, shape keys)."""
+    keys = getattr(obj.data, "shape_keys", None)
+    return bool(len(obj.modifiers) or (keys is not None and len(keys.key_blocks) > 1))
+
+
+def current_geometry(obj, mesh, depsgraph=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Object-space positions and vertex normals ``(V, 3)`` and triangles of the mesh holding
+    ``obj``'s transfer, at the object's deformed (evaluated) positions where it deforms
+    (Armature, shape keys, Displace) and the evaluated mesh has the same vertices; the holder's
+    own otherwise."""
+    co, normals, tris = mesh_vertices(mesh)
+    if not deforms(obj):
+        return co, normals, tris
+    import bpy
+
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    obj_eval = obj.evaluated_get(depsgraph)
+    evaluated = obj_eval.to_mesh()
+    try:
+        if len(evaluated.vertices) == len(co):
+            co, normals, _ = mesh_vertices(evaluated)
+    finally:
+        obj_eval.to_mesh_clear()
+    return co, normals, tris
 
 
 def bake_key(obj) -> tuple:
@@ -93,11 +126,15 @@ def bake_key(obj) -> tuple:
     return (obj.prt.is_baked, obj.prt.bake_serial, obj.prt.bake_record)
 
 
-def draw_data(obj) -> DrawData:
-    """Arrays and the GPU payload of a baked object; ValueError naming it when it is not."""
+def draw_data(obj, depsgraph=None) -> DrawData:
+    """Arrays and the GPU payload of a baked object, at its deformed positions
+    (:func:`current_geometry`), each corner with its own colour (:func:`materials.draw_sites`);
+    ValueError naming it when it is not baked."""
     record, values = storage.read_transfer(obj)
     mesh = storage.holder(obj, record)
-    co, normals, tris = mesh_vertices(mesh)
+    co, normals, tris = current_geometry(obj, mesh, depsgraph)
+    site_vertex, site_albedo, site_triangles, per_vertex = materials.draw_sites(obj, mesh)
+    split = len(site_vertex) > len(co)
     return DrawData(
         obj.name,
         record.method,
@@ -106,20 +143,22 @@ def draw_data(obj) -> DrawData:
         co.astype(np.float32),
         normals.astype(np.float32),
         tris.astype(np.int32),
-        materials.vertex_albedo(obj, mesh).astype(np.float32),
+        per_vertex.astype(np.float32),
         object_frame(obj, record).baked.astype(np.float32),
         methods.get(record.method).gpu_payload(values),
+        (site_vertex, site_albedo, site_triangles) if split else None,
     )
 
 
 def surface(obj, record=None) -> dict:
-    """Per-vertex inputs of a baked object's CPU relight: ``albedo``, world ``positions`` and
-    unit ``normals`` ``(V, 3)``, for the vertices of the mesh that holds its transfer, in the
-    frame of the bake (where the object was then: a lone object that moved is relit there, with
-    the light and the eye turned into that frame)."""
+    """Per-vertex inputs of a baked object's CPU relight: ``albedo`` (the mean of each vertex's
+    corners), world ``positions`` and unit ``normals`` ``(V, 3)``, for the vertices of the mesh
+    that holds its transfer at their deformed positions, in the frame of the bake (where the
+    object was then: a lone object that moved is relit there, with the light and the eye turned
+    into that frame)."""
     record = record or storage.read_record(obj)
     mesh = storage.holder(obj, record)
-    co, normals, _ = mesh_vertices(mesh)
+    co, normals, _ = current_geometry(obj, mesh)
     m = object_frame(obj, record).baked
     return {
         "albedo": materials.vertex_albedo(obj, mesh),
@@ -150,7 +189,9 @@ def relight_inputs(obj) -> tuple:
     )
     if key in _RELIGHT_CACHE:
         _RELIGHT_CACHE.move_to_end(key)
-        return _RELIGHT_CACHE[key]
+        record, values, cached = _RELIGHT_CACHE[key]
+        # A deforming object's positions follow its shape keys and modifiers: read them again.
+        return (record, values, surface(obj, record)) if deforms(obj) else (record, values, cached)
     record, values = storage.read_transfer(obj)
     entry = (record, values, surface(obj, record))
     _RELIGHT_CACHE[key] = entry

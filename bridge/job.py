@@ -163,7 +163,7 @@ class BakeJob:
                 dropped[name] = f"{name} was deleted during the bake; its transfer was not stored"
             elif obj.mode == "EDIT":
                 dropped[name] = f"{name} is in Edit Mode; its transfer was not stored (bake it again)"
-            elif len(obj.evaluated_get(depsgraph).data.vertices) != encoded.n_vertices:
+            elif bridge_scene.site_count(obj.evaluated_get(depsgraph)) != encoded.n_vertices:
                 dropped[name] = f"{name} changed its vertices during the bake; its transfer was not stored"
         return dropped
 

@@ -2,10 +2,13 @@
 preview.
 
 The albedo of a material is the Base Color of the Principled BSDF feeding its active Material
-Output; glossy transfer also reads its Metallic, Roughness, IOR, Specular IOR Level and Specular
-Tint (:func:`material_specular`). Where that input is linked (a texture), or the surface is not a Principled BSDF, the
-material's viewport display colour is used, and a warning naming the material says so. A slot
-without a material is :data:`DEFAULT_ALBEDO`.
+Output, per mesh corner (:func:`corner_albedo`): a constant, or where it is linked, the
+material's nodes evaluated at each corner's UV (:mod:`bridge.base_color`: Image Texture through
+Mix, Hue/Saturation, Color Ramp and other colour nodes). Where the chain holds a node that is
+not evaluated, or the surface is not a Principled BSDF, the material's viewport display colour
+is used, and a warning naming the material says so. A slot without a material is
+:data:`DEFAULT_ALBEDO`. Glossy transfer also reads Metallic, Roughness, IOR, Specular IOR Level
+and Specular Tint (:func:`material_specular`).
 """
 
 from __future__ import annotations
@@ -13,10 +16,14 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from . import base_color
+
 __all__ = [
     "DEFAULT_ALBEDO",
     "DEFAULT_SPECULAR",
     "NO_MATERIAL_SPECULAR",
+    "corner_albedo",
+    "draw_sites",
     "material_albedo",
     "material_specular",
     "palette",
@@ -96,7 +103,8 @@ def material_specular(material, warnings: list | None = None) -> tuple:
 
 
 def material_albedo(material, warnings: list | None = None) -> tuple[float, float, float]:
-    """Linear RGB albedo of a material (see the module docstring); appends to ``warnings``."""
+    """Linear RGB albedo of a material as one colour: its unlinked Base Color, else its viewport
+    display colour (appending why to ``warnings``)."""
     if material is None:
         return DEFAULT_ALBEDO
     # Before 5.0 a material may have a node tree that is switched off; from 5.0 nodes are always on.
@@ -109,21 +117,104 @@ def material_albedo(material, warnings: list | None = None) -> tuple[float, floa
             warnings.append(
                 f"material {material.name!r}: Base Color is textured; using its viewport display colour"
             )
+    elif warnings is not None and _surface_linked(material):
+        warnings.append(
+            f"material {material.name!r}: the surface is not a Principled BSDF; using its viewport display"
+            " colour as the albedo"
+        )
     return tuple(float(x) for x in material.diffuse_color[:3])
 
 
+def _surface_linked(material) -> bool:
+    legacy_off = bpy.app.version < (5, 0, 0) and not material.use_nodes
+    tree = None if legacy_off else material.node_tree
+    if tree is None:
+        return False
+    output = next((n for n in tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output), None)
+    return output is not None and output.inputs["Surface"].is_linked
+
+
+def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None) -> np.ndarray:
+    """``(len(loops), 3)`` albedo of one material at the given corners."""
+    node = _principled(material)
+    if node is not None:
+        normal = node.inputs.get("Normal")
+        if normal is not None and normal.is_linked and warnings is not None:
+            warnings.append(
+                f"material {material.name!r}: its normal or bump map is not modelled; the bake uses the"
+                " mesh's normals"
+            )
+        base = node.inputs["Base Color"]
+        if base.is_linked:
+            try:
+                colours, notes = base_color.evaluate(base, mesh, loops)
+            except base_color.Unsupported as exc:
+                if warnings is not None:
+                    warnings.append(
+                        f"material {material.name!r}: Base Color comes through {exc}, which the bake does"
+                        " not evaluate; using its viewport display colour"
+                    )
+                return np.tile(np.array(material.diffuse_color[:3], dtype=np.float64), (len(loops), 1))
+            if warnings is not None:
+                warnings.extend(f"material {material.name!r}: {note}" for note in notes)
+            return colours
+    return np.tile(np.array(material_albedo(material, warnings), dtype=np.float64), (len(loops), 1))
+
+
 def palette(obj, warnings: list | None = None) -> np.ndarray:
-    """``(slots, 3)`` float64 albedo per material slot of ``obj`` (one row without slots)."""
+    """``(slots, 3)`` float64 one colour per material slot of ``obj`` (one row without slots);
+    textured slots give their viewport display colour (see :func:`corner_albedo`)."""
     rows = [material_albedo(slot.material, warnings) for slot in obj.material_slots]
     return np.array(rows or [DEFAULT_ALBEDO], dtype=np.float64)
 
 
-def triangle_albedo(obj, mesh, warnings: list | None = None) -> np.ndarray:
-    """``(T, 3)`` albedo of each loop triangle of ``mesh`` (``calc_loop_triangles`` done)."""
-    mats = np.empty(len(mesh.loop_triangles), dtype=np.int64)
-    mesh.loop_triangles.foreach_get("material_index", mats)
-    colours = palette(obj, warnings)
-    return colours[np.clip(mats, 0, len(colours) - 1)]
+def _loop_materials(obj, mesh) -> np.ndarray:
+    """The material slot of each corner ``(L,)``, clipped to the slots there are."""
+    faces = len(mesh.polygons)
+    starts = np.empty(faces, dtype=np.int64)
+    totals = np.empty(faces, dtype=np.int64)
+    slots = np.empty(faces, dtype=np.int64)
+    mesh.polygons.foreach_get("loop_start", starts)
+    mesh.polygons.foreach_get("loop_total", totals)
+    mesh.polygons.foreach_get("material_index", slots)
+    order = np.argsort(starts, kind="stable")  # faces own consecutive runs of corners
+    per_loop = np.repeat(slots[order], totals[order])
+    if len(per_loop) != len(mesh.loops):
+        raise RuntimeError(f"mesh {mesh.name!r}: its faces do not cover its corners")
+    return np.clip(per_loop, 0, max(len(obj.material_slots), 1) - 1)
+
+
+def corner_albedo(obj, mesh, warnings: list | None = None) -> np.ndarray:
+    """``(L, 3)`` float64 linear albedo at each corner (loop) of ``mesh``: a material's constant
+    Base Color, or its textured Base Color evaluated at the corner's UV (see the module
+    docstring)."""
+    n_loops = len(mesh.loops)
+    out = np.empty((n_loops, 3), dtype=np.float64)
+    if not obj.material_slots:
+        out[:] = DEFAULT_ALBEDO
+        return out
+    per_loop = _loop_materials(obj, mesh)
+    for index, slot in enumerate(obj.material_slots):
+        loops = np.flatnonzero(per_loop == index)
+        if not len(loops):
+            continue
+        out[loops] = (
+            DEFAULT_ALBEDO if slot.material is None else _slot_corners(slot.material, mesh, loops, warnings)
+        )
+    return out
+
+
+def _triangle_loops(mesh) -> np.ndarray:
+    loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    return loops.reshape(-1, 3)
+
+
+def triangle_albedo(obj, mesh, warnings: list | None = None, corners: np.ndarray | None = None) -> np.ndarray:
+    """``(T, 3)`` albedo of each loop triangle of ``mesh`` (``calc_loop_triangles`` done): the mean
+    of its three corners' (``corners``: :func:`corner_albedo`, computed when not given)."""
+    corners = corner_albedo(obj, mesh, warnings) if corners is None else corners
+    return corners[_triangle_loops(mesh)].mean(axis=1)
 
 
 def triangle_specular(obj, mesh, warnings: list | None = None) -> np.ndarray:
@@ -137,20 +228,60 @@ def triangle_specular(obj, mesh, warnings: list | None = None) -> np.ndarray:
     return rows[np.clip(mats, 0, len(rows) - 1)]
 
 
-def vertex_albedo(obj, mesh) -> np.ndarray:
-    """Per-vertex albedo ``(V, 3)``: the mean of the albedos of the triangles around each vertex
-    (loose vertices get the first slot's)."""
-    mesh.calc_loop_triangles()
-    tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
-    mesh.loop_triangles.foreach_get("vertices", tris)
-    per_tri = triangle_albedo(obj, mesh)
-    total = np.zeros((len(mesh.vertices), 3))
-    count = np.zeros(len(mesh.vertices))
-    corners = tris.reshape(-1, 3)
-    for k in range(3):
-        np.add.at(total, corners[:, k], per_tri)
-        np.add.at(count, corners[:, k], 1.0)
+def vertex_albedo(obj, mesh, corners: np.ndarray | None = None) -> np.ndarray:
+    """Per-vertex albedo ``(V, 3)``: the mean of the corners around each vertex (loose vertices
+    get the first slot's colour). What per-vertex outputs (``api.relight``, colour export)
+    multiply with; the viewport and renders keep each corner's own (:func:`draw_sites`)."""
+    corners = corner_albedo(obj, mesh) if corners is None else corners
+    vertex = np.empty(len(mesh.loops), dtype=np.int64)
+    mesh.loops.foreach_get("vertex_index", vertex)
+    n = len(mesh.vertices)
+    count = np.bincount(vertex, minlength=n).astype(np.float64)
+    total = np.stack([np.bincount(vertex, weights=corners[:, k], minlength=n) for k in range(3)], axis=1)
     loose = count == 0
     total[loose] = palette(obj)[0]
     count[loose] = 1.0
     return total / count[:, None]
+
+
+def draw_sites(obj, mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the viewport draws: a vertex per distinct (vertex, corner albedo) pair.
+
+    Returns ``site_vertex`` ``(S,)`` int32 (the mesh vertex each site reads its transfer from),
+    ``site_albedo`` ``(S, 3)`` float32, ``site_triangles`` ``(T, 3)`` int32 (loop triangles over
+    sites) and ``vertex_albedo`` ``(V, 3)`` float64. Where every corner of a vertex has the same
+    colour, the sites are the vertices themselves (``S = V``); corners on a material border or a
+    UV seam with another colour get a site of their own, so colours are not averaged across.
+    ``mesh.calc_loop_triangles`` must have been called.
+    """
+    corners = corner_albedo(obj, mesh)
+    per_vertex = vertex_albedo(obj, mesh, corners)
+    tri_loops = _triangle_loops(mesh)
+    tri_vertices = np.empty(tri_loops.size, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tri_vertices)
+    corner_colour = corners[tri_loops.ravel()].astype(np.float32)
+    n = len(mesh.vertices)
+    drawn = per_vertex.astype(np.float32)
+    # A vertex whose corners differ keeps the colour of one of them; the others get sites.
+    split = ~np.all(corner_colour == drawn[tri_vertices], axis=1)
+    first = np.flatnonzero(split)[::-1]  # the last write wins: each vertex's first split corner
+    drawn[tri_vertices[first]] = corner_colour[first]
+    own = np.all(corner_colour == drawn[tri_vertices], axis=1)
+    sites = np.where(own, tri_vertices, -1)
+    site_vertex = [np.arange(n, dtype=np.int64)]
+    site_albedo = [drawn]
+    other = np.flatnonzero(~own)
+    if len(other):
+        keys = np.column_stack(
+            [tri_vertices[other].astype(np.float64), corner_colour[other].astype(np.float64)]
+        )
+        unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+        sites[other] = n + inverse.ravel()
+        site_vertex.append(unique[:, 0].astype(np.int64))
+        site_albedo.append(unique[:, 1:].astype(np.float32))
+    return (
+        np.concatenate(site_vertex).astype(np.int32),
+        np.concatenate(site_albedo),
+        sites.reshape(-1, 3).astype(np.int32),
+        per_vertex,
+    )

@@ -13,7 +13,17 @@ import numpy as np
 from ..prt_addon.scene import SceneArrays, digest
 from . import materials
 
-__all__ = ["gather", "mesh_vertices", "world_normals", "mesh_arrays", "preview_meshes", "PreviewMesh"]
+__all__ = [
+    "gather",
+    "mesh_vertices",
+    "world_normals",
+    "mesh_arrays",
+    "split_sites",
+    "site_count",
+    "triangle_loops",
+    "preview_meshes",
+    "PreviewMesh",
+]
 
 
 def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -29,15 +39,73 @@ def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return co.reshape(-1, 3), normals.reshape(-1, 3), tris.reshape(-1, 3)
 
 
-def mesh_arrays(obj_eval, warnings: list | None = None):
+def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False):
     """Local-space vertices, vertex normals, triangles and per-triangle albedo and specular
     inputs of an evaluated object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)``
-    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows)."""
+    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows), and ``plain``: None, or
+    with ``split`` where its corner normals split (:func:`split_sites`) the unsplit ``(co,
+    tris)``, while the arrays are the split sites' (a vertex per corner normal)."""
     mesh = obj_eval.to_mesh()
     try:
         co, normals, tris = mesh_vertices(mesh)
         albedo = materials.triangle_albedo(obj_eval, mesh, warnings)
-        return co, normals, tris, albedo, materials.triangle_specular(obj_eval, mesh, warnings)
+        specular = materials.triangle_specular(obj_eval, mesh, warnings)
+        sites = split_sites(mesh, normals) if split else None
+        if sites is None:
+            return co, normals, tris, albedo, specular, None
+        site_vertex, site_normals, corner_site = sites
+        return co[site_vertex], site_normals, corner_site[triangle_loops(mesh)], albedo, specular, (co, tris)
+    finally:
+        obj_eval.to_mesh_clear()
+
+
+#: Corner normals further than this from their vertex's normal count as split (radians).
+SPLIT_NORMAL_ANGLE = np.radians(1.0)
+#: Corner normals closer than this (per component) are one site.
+SITE_NORMAL_STEP = 1e-4
+
+
+def triangle_loops(mesh) -> np.ndarray:
+    """``(T, 3)`` int64 corners of the loop triangles (``calc_loop_triangles`` done)."""
+    loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    return loops.reshape(-1, 3)
+
+
+def split_sites(mesh, vertex_normals: np.ndarray):
+    """Where flat shading, sharp edges or custom normals give corners of a vertex normals of their
+    own (any corner normal further than :data:`SPLIT_NORMAL_ANGLE` from its vertex's), the sites
+    a bake computes transfer at: one per distinct (vertex, corner normal). Returns None for a
+    smoothly shaded mesh, else ``site_vertex`` ``(S,)`` int64 (the vertex of each site),
+    ``site_normals`` ``(S, 3)`` float64 unit and ``corner_site`` ``(L,)`` int64 (each corner's
+    site). Deterministic: the same mesh gives the same sites in the same order."""
+    if not len(mesh.loops):
+        return None
+    corner = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+    mesh.corner_normals.foreach_get("vector", corner)
+    corner = corner.reshape(-1, 3).astype(np.float64)
+    vertex = np.empty(len(mesh.loops), dtype=np.int64)
+    mesh.loops.foreach_get("vertex_index", vertex)
+    if not np.any(np.einsum("ij,ij->i", corner, vertex_normals[vertex]) < np.cos(SPLIT_NORMAL_ANGLE)):
+        return None
+    keys = np.column_stack([vertex.astype(np.float64), np.round(corner / SITE_NORMAL_STEP)])
+    unique, first, corner_site = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    corner_site = corner_site.reshape(-1)
+    totals = np.zeros((len(unique), 3))
+    np.add.at(totals, corner_site, corner)
+    lengths = np.linalg.norm(totals, axis=1, keepdims=True)
+    site_normals = np.where(lengths > 0, totals / np.where(lengths > 0, lengths, 1.0), corner[first])
+    return unique[:, 0].astype(np.int64), site_normals, corner_site
+
+
+def site_count(obj_eval) -> int:
+    """How many transfer rows a bake of this evaluated object stores (its vertices, or its
+    split sites: :func:`split_sites`)."""
+    mesh = obj_eval.to_mesh()
+    try:
+        co, normals, _ = mesh_vertices(mesh)
+        sites = split_sites(mesh, normals)
+        return len(co) if sites is None else len(sites[0])
     finally:
         obj_eval.to_mesh_clear()
 
@@ -51,7 +119,7 @@ def world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.where(lengths > 0, wn / np.where(lengths > 0, lengths, 1.0), 0.0)
 
 
-def _instances(depsgraph, include: set, warnings: list):
+def _instances(depsgraph, include: set, split: set, warnings: list):
     """Per drawn mesh instance: world points, normals, triangles (local indexing), albedo, the
     original object's name, whether it is an instance and whether it renders."""
     cache: dict = {}
@@ -63,14 +131,21 @@ def _instances(depsgraph, include: set, warnings: list):
         if original.hide_render and original.name not in include:
             continue
         if obj.name not in cache:
-            cache[obj.name] = mesh_arrays(obj, warnings)
-        co, normals, tris, albedo, specular = cache[obj.name]
+            # The objects a bake names are split at their corner normals; the others need none.
+            cache[obj.name] = mesh_arrays(
+                obj, warnings, split=original.name in split and not inst.is_instance
+            )
+        co, normals, tris, albedo, specular, plain = cache[obj.name]
         if len(co) == 0:
             continue
         m = np.array(inst.matrix_world, dtype=np.float64)
         world = co @ m[:3, :3].T + m[:3, 3]
+        plain_world, plain_tris = (
+            (world, tris) if plain is None else (plain[0] @ m[:3, :3].T + m[:3, 3], plain[1])
+        )
         if np.linalg.det(m[:3, :3]) < 0:  # a mirroring transform flips the winding
             tris = tris[:, [0, 2, 1]]
+            plain_tris = plain_tris[:, [0, 2, 1]]
         yield (
             world,
             world_normals(normals, m),
@@ -82,25 +157,29 @@ def _instances(depsgraph, include: set, warnings: list):
             not original.hide_render,
             m,
             (co, normals),
+            (plain_world, plain_tris, albedo),  # what fingerprints hash: the same split or not
         )
 
 
-def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
-    """Every visible, render-enabled mesh (plus the objects in ``include``) in world space."""
+def gather(depsgraph, *, include: set | None = None, split: set | None = None) -> SceneArrays:
+    """Every visible, render-enabled mesh (plus the objects in ``include``) in world space; the
+    objects in ``split`` (``include`` when None: what a bake of them computes) at their split
+    sites where their corner normals split (:func:`split_sites`)."""
     include = include or set()
+    split = include if split is None else split
     warnings: list = []
     parts, ranges, count = [], {}, 0
     frames, local_hashes, per_object = {}, {}, {}
-    for world, normals, tris, albedo, specular, name, is_instance, renders, m, local in _instances(
-        depsgraph, include, warnings
+    for world, normals, tris, albedo, specular, name, is_instance, renders, m, local, hashed in _instances(
+        depsgraph, include, split, warnings
     ):
         if not is_instance:
             ranges[name] = (count, count + len(world))
             frames[name] = m
             local_hashes[name] = digest(*local)
         if renders:
-            per_object.setdefault(name, []).append((world, tris, albedo))
-        parts.append((world, normals, tris + count, albedo, renders, tris, specular))
+            per_object.setdefault(name, []).append(hashed)
+        parts.append((world, normals, tris + count, albedo, renders, tris, specular, hashed))
         count += len(world)
     object_hashes = {
         name: digest(*(a for part in group for a in part)) for name, group in sorted(per_object.items())
@@ -125,7 +204,7 @@ def gather(depsgraph, *, include: set | None = None) -> SceneArrays:
     # render-disabled objects a particular bake or status check includes.
     stable = [p for p in parts if p[4]]
     fingerprint = digest(
-        *(np.concatenate([p[i] for p in stable]) if stable else np.zeros((0, 3)) for i in (0, 5, 3))
+        *(np.concatenate([p[7][i] for p in stable]) if stable else np.zeros((0, 3)) for i in range(3))
     )
     return SceneArrays(
         points=points,
@@ -167,11 +246,11 @@ def _corner_arrays(obj_eval) -> dict | None:
         mesh.vertices.foreach_get("co", co)
         normals = np.empty(len(mesh.loops) * 3, dtype=np.float32)
         mesh.corner_normals.foreach_get("vector", normals)
-        albedo = materials.triangle_albedo(obj_eval, mesh).astype(np.float32)
+        albedo = materials.corner_albedo(obj_eval, mesh).astype(np.float32)
         return {
             "pos": co.reshape(-1, 3)[verts],
             "nor": normals.reshape(-1, 3)[loops],
-            "color": np.repeat(albedo, 3, axis=0),
+            "color": albedo[loops],
         }
     finally:
         obj_eval.to_mesh_clear()

@@ -10,10 +10,12 @@ A bake of an object stores
 
 Which mesh holds the blocks is decided here only (:func:`holder` to read, :func:`_target` to
 write): the object's own mesh when the evaluated mesh has the same vertices (no modifier adds
-or removes any) and no other object uses that mesh; otherwise a companion mesh
-``PRT <object>`` made from the evaluated object (``Object.prt.transfer_mesh``), so the transfer
-stays bound to the vertices the viewport shows, across save and reload, and linked duplicates
-(which see different occluders) each keep their own.
+or removes any), is smoothly shaded, and no other object uses that mesh; otherwise a companion
+mesh ``PRT <object>`` made from the evaluated object (``Object.prt.transfer_mesh``), so the
+transfer stays bound to the vertices the viewport shows, across save and reload, and linked
+duplicates (which see different occluders) each keep their own. Where flat shading, sharp
+edges or custom normals split the corner normals, the companion has a vertex per split site
+(:func:`split_mesh`), as the bake computed them.
 
 Records of schema 1 (the first release: separate ``baked_*`` properties) are read and upgraded
 in memory (:func:`read_record`); they are rewritten as schema 2 by the next bake.
@@ -30,6 +32,7 @@ import numpy as np
 from ..prt_addon import codecs, methods
 from ..prt_addon.codecs import sh_vector
 from ..prt_addon.reasons import Reason, from_dicts
+from . import scene
 
 __all__ = [
     "SCHEMA",
@@ -175,23 +178,92 @@ def holder(obj, record: Record | None = None):
     return obj.prt.transfer_mesh if record.storage == "COMPANION" else obj.data
 
 
-def _needs_companion(obj, depsgraph) -> bool:
+def _split(obj, depsgraph):
+    """The evaluated mesh's split sites (``bridge.scene.split_sites``) or None, and whether its
+    vertices are the object's own mesh's."""
     obj_eval = obj.evaluated_get(depsgraph)
     evaluated = obj_eval.to_mesh()
     try:
-        same = len(evaluated.vertices) == len(obj.data.vertices)
+        co, normals, _ = scene.mesh_vertices(evaluated)
+        return scene.split_sites(evaluated, normals), len(co) == len(obj.data.vertices)
     finally:
         obj_eval.to_mesh_clear()
-    return not same or obj.data.users > 1
+
+
+def split_names(objects, depsgraph) -> set:
+    """Which of ``objects`` a status check gathers at their split sites: those not baked, and
+    those whose bake stored more rows than their evaluated mesh has vertices (baked split).
+    A bake from before splitting (as many rows as vertices) is checked as it was baked."""
+    names = set()
+    for obj in objects:
+        try:
+            record = read_record(obj)
+        except ValueError:
+            record = None
+        if record is None or record.vertices > len(obj.evaluated_get(depsgraph).data.vertices):
+            names.add(obj.name)
+    return names
+
+
+def _needs_companion(obj, depsgraph) -> bool:
+    sites, same = _split(obj, depsgraph)
+    return sites is not None or not same or obj.data.users > 1
+
+
+def split_mesh(obj, depsgraph, name: str):
+    """A new mesh from ``obj``'s evaluated mesh with a vertex per split site (a corner normal
+    of its own: flat faces, sharp edges, custom normals), the same faces, corners, UV maps and
+    materials; shaded smooth, so its vertex normals are those of the sites' fans."""
+    obj_eval = obj.evaluated_get(depsgraph)
+    source = obj_eval.to_mesh()
+    try:
+        co, normals, _ = scene.mesh_vertices(source)
+        site_vertex, _site_normals, corner_site = scene.split_sites(source, normals)
+        faces = len(source.polygons)
+        starts = np.empty(faces, dtype=np.int32)
+        slots = np.empty(faces, dtype=np.int32)
+        source.polygons.foreach_get("loop_start", starts)
+        source.polygons.foreach_get("material_index", slots)
+        uvs = {}
+        for layer in source.uv_layers:
+            values = np.empty(len(source.loops) * 2, dtype=np.float32)
+            layer.uv.foreach_get("vector", values)
+            uvs[layer.name] = (values, layer.active, layer.active_render)
+        mats = list(source.materials)
+    finally:
+        obj_eval.to_mesh_clear()
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(site_vertex))
+    mesh.vertices.foreach_set("co", co[site_vertex].astype(np.float32).ravel())
+    mesh.loops.add(len(corner_site))
+    mesh.loops.foreach_set("vertex_index", corner_site.astype(np.int32))
+    mesh.polygons.add(faces)
+    mesh.polygons.foreach_set("loop_start", starts)
+    mesh.polygons.foreach_set("material_index", slots)
+    mesh.polygons.foreach_set("use_smooth", np.ones(faces, dtype=bool))
+    mesh.update(calc_edges=True)
+    for layer_name, (values, active, active_render) in uvs.items():
+        layer = mesh.uv_layers.new(name=layer_name)
+        layer.uv.foreach_set("vector", values)
+        if active:
+            mesh.uv_layers.active = layer
+        layer.active_render = active_render
+    for material in mats:
+        mesh.materials.append(material)
+    mesh.validate(clean_customdata=False)
+    return mesh
 
 
 def _target(obj, depsgraph) -> tuple[object, str]:
     """The mesh a new bake of ``obj`` writes to, and 'MESH' or 'COMPANION' (see the docstring)."""
     old = obj.prt.transfer_mesh
     if _needs_companion(obj, depsgraph):
-        target = bpy.data.meshes.new_from_object(
-            obj.evaluated_get(depsgraph), preserve_all_data_layers=False, depsgraph=depsgraph
-        )
+        if _split(obj, depsgraph)[0] is not None:
+            target = split_mesh(obj, depsgraph, f"PRT {obj.name}")
+        else:
+            target = bpy.data.meshes.new_from_object(
+                obj.evaluated_get(depsgraph), preserve_all_data_layers=False, depsgraph=depsgraph
+            )
         target.name = f"PRT {obj.name}"
         obj.prt.transfer_mesh = target
         storage = "COMPANION"

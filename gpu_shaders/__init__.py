@@ -1,14 +1,16 @@
 """GPU side of the add-on: create-info shaders (GLSL in ``*.glsl`` beside this file), a GPU
 context for background mode, offscreen drawing and the viewport draw handler.
 
-Registration adds the 3D viewport draw handler and two app handlers: ``load_pre`` removes the
+Registration adds the 3D viewport draw handler and four app handlers: ``load_pre`` removes the
 draw handler and drops cached per-object GPU data before another file loads, ``load_post`` adds
-the draw handler again. Shaders are compiled on first use and freed on unregister. Nothing
+the draw handler again, ``depsgraph_update_post`` and ``frame_change_post`` drop the cached data
+of objects whose deformed geometry or materials changed. Shaders are compiled on first use and freed on unregister. Nothing
 touches the GPU until the first draw.
 """
 
 import bpy
 
+from ..bridge import drawing
 from . import display, shaders, viewport
 
 __all__ = ["register", "unregister"]
@@ -28,19 +30,50 @@ def _restore_draw_handler(*_args):
     viewport.add_handler()
 
 
+@bpy.app.handlers.persistent
+def _data_changed(_scene, depsgraph=None):
+    """Drop cached GPU data whose inputs changed: an object's deformed geometry (shape keys,
+    Armature, modifiers), or any material or image (the colours drawn)."""
+    if depsgraph is None:
+        return
+    names = set()
+    for update in depsgraph.updates:
+        # (not node trees: turning the HDRI writes the World's Mapping node on every step)
+        if isinstance(update.id, (bpy.types.Material, bpy.types.Image)):
+            viewport.forget()
+            return
+        if isinstance(update.id, bpy.types.Object) and update.is_updated_geometry:
+            names.add(update.id.original.name)
+    viewport.forget(names)
+
+
+@bpy.app.handlers.persistent
+def _frame_changed(scene, _depsgraph=None):
+    """A new frame may deform animated objects: drop the cached data of those that deform."""
+    viewport.forget(
+        {o.name for o in scene.objects if o.type == "MESH" and o.prt.is_baked and drawing.deforms(o)}
+    )
+
+
+_APP_HANDLERS = (
+    ("load_pre", "_free_gpu_resources"),
+    ("load_post", "_restore_draw_handler"),
+    ("depsgraph_update_post", "_data_changed"),
+    ("frame_change_post", "_frame_changed"),
+)
+
+
 def register():
-    if _free_gpu_resources not in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.append(_free_gpu_resources)
-    if _restore_draw_handler not in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.append(_restore_draw_handler)
+    for kind, name in _APP_HANDLERS:
+        handlers, fn = getattr(bpy.app.handlers, kind), globals()[name]
+        if fn not in handlers:
+            handlers.append(fn)
     viewport.add_handler()
 
 
 def unregister():
-    for handlers, fn in (
-        (bpy.app.handlers.load_pre, _free_gpu_resources),
-        (bpy.app.handlers.load_post, _restore_draw_handler),
-    ):
+    for kind, name in _APP_HANDLERS:
+        handlers, fn = getattr(bpy.app.handlers, kind), globals()[name]
         while fn in handlers:
             handlers.remove(fn)
     viewport.remove_handler()

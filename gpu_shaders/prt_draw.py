@@ -99,14 +99,26 @@ def build(data) -> PRTMesh:
     payload = data.payload
     shader = shaders.prt(payload)
     n_vertices = len(data.positions)
-    attributes = {
-        "pos": np.asarray(data.positions, dtype=np.float32),
+    positions = np.asarray(data.positions, dtype=np.float32)
+    normals = np.asarray(data.normals, dtype=np.float32)
+    attributes = {  # one per vertex: what the read-back draws (a pixel a vertex)
+        "pos": positions,
         "vidx": np.arange(n_vertices, dtype=np.int32),
         "albedo": np.asarray(data.albedo, dtype=np.float32),
-        "nor": np.asarray(data.normals, dtype=np.float32),
+        "nor": normals,
     }
+    triangles = np.asarray(data.triangles, dtype=np.int32)
+    drawn = attributes
+    if data.sites is not None:  # corners of another colour than their vertex's: sites of their own
+        site_vertex, site_albedo, triangles = data.sites
+        drawn = {
+            "pos": positions[site_vertex],
+            "vidx": np.asarray(site_vertex, dtype=np.int32),
+            "albedo": np.asarray(site_albedo, dtype=np.float32),
+            "nor": normals[site_vertex],
+        }
     batch = batch_for_shader(
-        shader, "TRIS", _used(shader, attributes), indices=np.asarray(data.triangles, dtype=np.int32)
+        shader, "TRIS", _used(shader, drawn), indices=np.asarray(triangles, dtype=np.int32)
     )
     readback = shaders.prt(payload, readback=True)
     points = batch_for_shader(readback, "POINTS", _used(readback, attributes))

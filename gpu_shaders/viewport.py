@@ -20,6 +20,7 @@ __all__ = [
     "remove_handler",
     "draw_scene",
     "overlay_wanted",
+    "forget",
     "free",
     "handler_count",
     "cached_objects",
@@ -176,6 +177,13 @@ def remove_handler() -> None:
     if _handle is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
         _handle = None
+
+
+def forget(names=None) -> None:
+    """Drop the GPU data of the named objects (all when None): their geometry or materials
+    changed, so the next draw rebuilds them."""
+    for name in list(_meshes) if names is None else [n for n in names if n in _meshes]:
+        del _meshes[name]
 
 
 def free() -> None:

@@ -30,8 +30,11 @@ def object_status(context, obj) -> tuple[str, str]:
     if obj.name not in _status_cache:
         arrays = _status_cache.get(None)
         if arrays is None or obj.name not in arrays.ranges:
-            meshes = {o.name for o in context.view_layer.objects if o is not None and o.type == "MESH"}
-            arrays = bridge_scene.gather(context.evaluated_depsgraph_get(), include=meshes)
+            objects = [o for o in context.view_layer.objects if o is not None and o.type == "MESH"]
+            depsgraph = context.evaluated_depsgraph_get()
+            arrays = bridge_scene.gather(
+                depsgraph, include={o.name for o in objects}, split=storage.split_names(objects, depsgraph)
+            )
             _status_cache[None] = arrays
         _status_cache[obj.name] = storage.status(obj, arrays)
     return _status_cache[obj.name]

@@ -410,6 +410,43 @@ class LobeTable:
         return pick(self.albedo), pick(self.dielectric), pick(self.weights)
 
 
+#: Base Color steps a metal's lobe is keyed by (:func:`lobe_rows`) when its exact colours would
+#: give more than :data:`MAX_LOBE_ROWS` distinct lobes (a textured metal), finer first.
+LOBE_COLOUR_STEPS = (1.0 / 64.0, 1.0 / 16.0, 1.0 / 4.0)
+#: The most distinct lobes a set of material rows is reduced to.
+MAX_LOBE_ROWS = 64
+
+
+def _distinct(rows) -> int:
+    return len(np.unique(np.round(rows, 6), axis=0))
+
+
+def lobe_rows(rows) -> np.ndarray:
+    """Material rows ``(N, 10)`` with the Base Color replaced by what their specular lobe depends
+    on, so that a textured Base Color does not make a lobe table per texel colour: 0 for a
+    dielectric (its lobe reads IOR, Specular IOR Level, Tint and Roughness, never the Base
+    Color); for a metal (its F82 Fresnel starts from the Base Color) the exact colour where the
+    rows hold at most :data:`MAX_LOBE_ROWS` distinct lobes, else the colour rounded to the finest
+    of :data:`LOBE_COLOUR_STEPS` that keeps within it, else the mean colour of each metal
+    material. The diffuse part always takes the exact per-vertex albedo, not these rows."""
+    rows = np.array(rows, dtype=np.float64).reshape(-1, 10)
+    metal = rows[:, 3] > 0.0
+    rows[~metal, :3] = 0.0
+    if _distinct(rows) <= MAX_LOBE_ROWS:
+        return rows
+    colour = rows[:, :3].copy()
+    for step in LOBE_COLOUR_STEPS:
+        rows[metal, :3] = np.round(colour[metal] / step) * step
+        if _distinct(rows) <= MAX_LOBE_ROWS:
+            return rows
+    _, group = np.unique(np.round(rows[:, 3:], 6), axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    for g in np.unique(group[metal]):
+        members = metal & (group == g)
+        rows[members, :3] = colour[members].mean(axis=0)
+    return rows
+
+
 def lobe_table(material: Principled, lmax: int) -> LobeTable:
     """The specular lobe of ``material`` for relighting at band limit ``lmax``.
 

@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import auto, bases, glossy, methods, raytrace, refine
+from . import auto, bases, brdf, glossy, methods, raytrace, refine
 from .progress import Progress, report, scaled
 from .reasons import Reason
 
@@ -278,8 +278,15 @@ def object_materials(scene, name: str) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(scene.points, dtype=np.float64)
     t = tris[mine]
     area = 0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
-    unique, inverse = np.unique(np.round(rows, 6), axis=0, return_inverse=True)
-    share = np.bincount(inverse.reshape(-1), weights=area, minlength=len(unique))
+    # One row per lobe (brdf.lobe_rows: a textured Base Color gives every triangle its own
+    # colour), its diffuse albedo the area-weighted mean of the triangles it stands for.
+    keys = brdf.lobe_rows(rows)
+    unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    share = np.bincount(inverse, weights=area, minlength=len(unique))
+    weight = np.where(share > 0, share, 1.0)
+    for k in range(3):
+        unique[:, k] = np.bincount(inverse, weights=area * rows[:, k], minlength=len(unique)) / weight
     return unique, share / max(share.sum(), 1e-30)
 
 

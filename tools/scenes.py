@@ -87,15 +87,25 @@ def environment_world(bpy, hdri_path: str, *, rotation_z: float = 0.0, strength:
     return world
 
 
-def cycles_vertex_bake(bpy, object_name: str, passes: set[str], samples: int, *, bake_type: str = "DIFFUSE"):
+def cycles_vertex_bake(
+    bpy,
+    object_name: str,
+    passes: set[str],
+    samples: int,
+    *,
+    bake_type: str = "DIFFUSE",
+    domain: str = "POINT",
+):
     """Cycles bake (DIFFUSE with ``passes`` by default; COMBINED with every pass when ``passes``
-    is empty) of one object to a FLOAT_COLOR point attribute; (V, 3) float32."""
+    is empty) of one object to a FLOAT_COLOR attribute of ``domain`` ('POINT': each vertex the
+    mean of its corners, as Blender stores it; 'CORNER': each corner shaded at its own UV and
+    material); (V, 3) or (corners, 3) float32."""
     import numpy as np
 
     scene = bpy.context.scene
     obj = bpy.data.objects[object_name]
     mesh = obj.data
-    attribute = mesh.color_attributes.new("cycles_bake", "FLOAT_COLOR", "POINT")
+    attribute = mesh.color_attributes.new("cycles_bake", "FLOAT_COLOR", domain)
     mesh.color_attributes.active_color = attribute
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
@@ -111,7 +121,7 @@ def cycles_vertex_bake(bpy, object_name: str, passes: set[str], samples: int, *,
         result = bpy.ops.object.bake(type=bake_type, target="VERTEX_COLORS")
     if result != {"FINISHED"}:
         raise RuntimeError(f"Cycles bake failed: {result}")
-    colors = np.empty(len(mesh.vertices) * 4, dtype=np.float32)
+    colors = np.empty((len(mesh.vertices) if domain == "POINT" else len(mesh.loops)) * 4, dtype=np.float32)
     mesh.color_attributes["cycles_bake"].data.foreach_get("color", colors)
     mesh.color_attributes.remove(mesh.color_attributes["cycles_bake"])
     return colors.reshape(-1, 4)[:, :3].copy()

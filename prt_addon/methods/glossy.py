@@ -82,7 +82,7 @@ def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
     owner = first[idx]
     fallback = np.concatenate([DEFAULT_ALBEDO, DEFAULT_SPECULAR])  # a vertex of no triangle
     padded = np.concatenate([rows, fallback[None]])
-    picked = padded[owner]
+    picked = brdf.lobe_rows(padded[owner])  # a textured Base Color: one lobe per material
     unique, inverse = np.unique(np.round(picked, 6), axis=0, return_inverse=True)
     return inverse.reshape(-1).astype(np.int32), unique
 
@@ -536,7 +536,10 @@ class Glossy(SHVectorMethod):
         if options.get("glossy_lmax") is not None:
             text += f", {bands(options['glossy_lmax'])} glossy"
         if options.get("clusters"):
-            text += f", {options['clusters']} x {options['vectors']} CPCA"
+            if options.get("vectors"):
+                text += f", reflections compressed to {options['clusters']} clusters of {options['vectors']} vectors"
+            else:
+                text += ", reflections stored whole"  # each vertex its own matrix: exact, smaller here
         return text
 
 

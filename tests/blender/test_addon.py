@@ -79,7 +79,9 @@ def test_register_unregister_twice_leaves_nothing(addon):
         blender_session.enable(module)
         assert our_classes() != []
         assert sorted(our_handlers(module)) == [
+            "depsgraph_update_post:_data_changed",
             "depsgraph_update_post:_forget_status",
+            "frame_change_post:_frame_changed",
             "load_post:_clear_caches",
             "load_post:_forget_status",
             "load_post:_restore_draw_handler",

@@ -281,9 +281,7 @@ def test_hard_meshes_never_get_nan(api, empty_scene):
         for name in ("Hard", cube.name):
             radiance = api.relight(name, environment=bundled_hdris()["courtyard"])
             assert np.isfinite(radiance).all(), (mode, name)
-            values = np.empty(len(bpy.data.objects[name].data.vertices) * 16, dtype=np.float32)
-            bpy.data.objects[name].data.attributes["prt_T0"].data.foreach_get("value", values)  # grey: scalar
-            assert np.isfinite(values).all()
+            assert np.isfinite(api.read_bake(name)["values"]).all()  # what is stored (the cube's split sites)
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
@@ -373,7 +371,10 @@ def test_textured_base_color_is_reported(api, small_scene):
     material.diffuse_color = (0.2, 0.4, 0.6, 1.0)
     bpy.data.objects[plane].data.materials[0] = material
     report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32)
-    assert any("Base Color is textured; using its viewport display colour" in w for w in report["warnings"])
+    assert any(
+        "Base Color comes through node 'Checker Texture'" in w and "viewport display colour" in w
+        for w in report["warnings"]
+    )  # a procedural texture is not evaluated (image textures are: tests/blender/test_textures.py)
     assert record(bpy.data.objects[monkey]).channels == 3  # the plane's display colour is not grey
 
 

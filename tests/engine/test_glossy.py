@@ -246,3 +246,31 @@ def test_band_limit_follows_roughness_and_light():
     assert brdf.band_limit(0.3, constant, 0.05)[0] == 0  # a constant light needs one band
     lmax, err = brdf.band_limit(0.05, flat, 0.05, lmax_cap=8)
     assert lmax == 8 and err > 0.05  # a near-mirror is beyond the cap: reported, not hidden
+
+
+def test_lobe_rows_keep_one_lobe_per_material_under_a_texture():
+    """A textured Base Color must not make a lobe per texel colour: a dielectric's lobe does not
+    read the Base Color at all (checked on the tables), a metal's is keyed by a rounded colour."""
+    rng = np.random.default_rng(11)
+    n = 500
+    colours = rng.uniform(0.0, 1.0, size=(n, 3))
+    spec = np.tile([0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0], (n, 1))
+    dielectric = np.concatenate([colours, spec], axis=1)
+    keyed = brdf.lobe_rows(dielectric)
+    assert len(np.unique(keyed, axis=0)) == 1
+    a, b = (brdf.Principled.from_row(row) for row in dielectric[:2])
+    ta, tb = brdf.lobe_table(a, 2), brdf.lobe_table(b, 2)
+    np.testing.assert_array_equal(ta.weights, tb.weights)
+    np.testing.assert_array_equal(ta.albedo, tb.albedo)
+    metal = dielectric.copy()
+    metal[:, 3] = 1.0
+    keyed = brdf.lobe_rows(metal)
+    assert len(np.unique(np.round(keyed, 6), axis=0)) <= brdf.MAX_LOBE_ROWS
+    np.testing.assert_allclose(keyed[:, :3], np.tile(colours.mean(axis=0), (n, 1)))  # 500 random colours
+    near = metal.copy()
+    near[:, :3] = np.array([0.9, 0.6, 0.2]) + rng.uniform(-0.04, 0.04, size=(n, 3))  # a textured gold
+    keyed = brdf.lobe_rows(near)
+    assert len(np.unique(np.round(keyed, 6), axis=0)) <= brdf.MAX_LOBE_ROWS
+    assert np.abs(keyed[:, :3] - near[:, :3]).max() <= brdf.LOBE_COLOUR_STEPS[1] / 2 + 1e-12
+    few = metal[:3]
+    np.testing.assert_array_equal(brdf.lobe_rows(few), few)  # untextured metals keep their colour

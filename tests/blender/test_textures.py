@@ -1,0 +1,293 @@
+"""Materials and meshes as artists make them, against Cycles: textured Base Color, several
+materials a mesh, flat shading, deformed objects.
+
+The albedo at each corner (``bridge.materials.corner_albedo``: the material's nodes evaluated at
+the corner's UV) against Cycles' Diffuse Color bake of the same corners; a textured Suzanne's
+relit radiance against Cycles' shadowed Diffuse bake; material borders drawn without averaging;
+a flat-shaded cube baked at its corner normals against Cycles per corner; a shape key drawn at
+the deformed positions; the viewport's cache dropped when they change."""
+
+import importlib
+import math
+import warnings
+
+import bpy
+import numpy as np
+import pytest
+import scenes
+from helpers import bundled_hdris
+
+# Named tolerances. Corner albedo: the largest difference from Cycles' Diffuse Color bake of the
+# same corners (Cycles samples the texture in float32 and its colour ramp from a 256-entry
+# table; a byte image's step is 1/255).
+CORNER_ALBEDO_ATOL = 0.01
+# A textured Suzanne, shadowed, 1024 rays, against Cycles' Diffuse Direct x Color bake at 256
+# samples: measured 5.1% (the untextured Suzanne: 3.2%, tests/blender/test_bake_cycles.py; the
+# dark checker squares make Cycles' noise weigh more), about 15% above.
+TEXTURED_SHADOWED_RMSE = 0.06
+
+
+def _image(name="pattern", width=64, height=32):
+    """A byte sRGB image with smooth bands and a hard checker (so interpolation and seams
+    matter), packed so that Cycles reads the same pixels."""
+    image = bpy.data.images.new(name, width, height, alpha=True)
+    y, x = np.mgrid[0:height, 0:width]
+    rgba = np.ones((height, width, 4), dtype=np.float32)
+    rgba[..., 0] = 0.5 + 0.5 * np.sin(2 * np.pi * 3 * x / width)
+    rgba[..., 1] = ((x // 8 + y // 8) % 2) * 0.8 + 0.1
+    rgba[..., 2] = y / (height - 1)
+    image.pixels.foreach_set(rgba.ravel())
+    image.pack()
+    image.colorspace_settings.name = "sRGB"
+    return image
+
+
+def _textured_material(kind: str, image):
+    material = bpy.data.materials.new(f"textured {kind}")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    bsdf = nodes["Principled BSDF"]
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    colour = tex.outputs["Color"]
+    if kind == "hue_mix":
+        hue = nodes.new("ShaderNodeHueSaturation")
+        hue.inputs["Hue"].default_value = 0.62
+        hue.inputs["Saturation"].default_value = 1.3
+        hue.inputs["Value"].default_value = 0.9
+        links.new(colour, hue.inputs["Color"])
+        mix = nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.blend_type = "MULTIPLY"
+        mix.inputs["Factor"].default_value = 0.7
+        links.new(hue.outputs["Color"], mix.inputs[6])  # A (colour)
+        mix.inputs[7].default_value = (0.9, 0.6, 0.3, 1.0)  # B (colour)
+        colour = mix.outputs[2]  # Result (colour)
+    elif kind == "ramp":
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.05, 0.1, 0.6, 1.0)
+        ramp.color_ramp.elements[1].color = (0.9, 0.8, 0.1, 1.0)
+        middle = ramp.color_ramp.elements.new(0.45)
+        middle.color = (0.8, 0.1, 0.1, 1.0)
+        links.new(colour, ramp.inputs["Fac"])  # a colour read as a factor: its luminance
+        colour = ramp.outputs["Color"]
+    elif kind == "mapping":
+        tex.interpolation = "Closest"
+        coords = nodes.new("ShaderNodeTexCoord")
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Scale"].default_value = (2.0, 1.5, 1.0)
+        mapping.inputs["Rotation"].default_value = (0.0, 0.0, math.radians(20.0))
+        mapping.inputs["Location"].default_value = (0.1, 0.2, 0.0)
+        links.new(coords.outputs["UV"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+    links.new(colour, bsdf.inputs["Base Color"])
+    return material
+
+
+@pytest.fixture
+def materials(addon):
+    return importlib.import_module(addon.__name__ + ".bridge.materials")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["image", "hue_mix", "ramp", "mapping"])
+def test_corner_albedo_matches_cycles_diffuse_color(empty_scene, materials, kind):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12)
+    sphere = bpy.context.object
+    material = _textured_material(kind, _image())
+    # No specular layer: Cycles' Diffuse Color is then the Base Color itself (with the layer it
+    # is scaled by the share the layer leaves, about 0.96 at IOR 1.5).
+    material.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    sphere.data.materials.append(material)
+    ours = materials.corner_albedo(sphere, sphere.data)
+    cycles = scenes.cycles_vertex_bake(bpy, sphere.name, {"COLOR"}, 1, domain="CORNER")
+    per_corner = np.abs(ours - cycles).max(axis=1)
+    spread = float(np.ptp(cycles, axis=0).max())
+    off = float((per_corner > CORNER_ALBEDO_ATOL).mean())
+    print(
+        f"{kind}: corner albedo against Cycles' Diffuse Color, largest difference {per_corner.max():.4f},"
+        f" {100 * off:.2f}% of {len(per_corner)} corners beyond {CORNER_ALBEDO_ATOL} (spread {spread:.2f})"
+    )
+    assert spread > 0.3  # the texture does vary over the sphere
+    # Closest interpolation: a corner exactly on a texel edge may round to the neighbour texel in
+    # Cycles' float32 (1 corner of 1,104 here); Linear has no such edge.
+    assert off <= (0.01 if kind == "mapping" else 0.0)
+
+
+def test_unsupported_nodes_fall_back_with_a_warning(empty_scene, materials):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4)
+    sphere = bpy.context.object
+    material = _textured_material("image", _image())
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    noise = nodes.new("ShaderNodeTexNoise")
+    links.new(noise.outputs["Color"], nodes["Principled BSDF"].inputs["Base Color"])
+    material.diffuse_color = (0.2, 0.3, 0.4, 1.0)
+    sphere.data.materials.append(material)
+    found = []
+    albedo = materials.corner_albedo(sphere, sphere.data, found)
+    np.testing.assert_allclose(albedo, np.tile([0.2, 0.3, 0.4], (len(albedo), 1)), atol=1e-6)
+    assert any("Noise Texture" in w and "viewport display colour" in w and material.name in w for w in found)
+
+
+def test_a_mesh_without_uvs_says_so(empty_scene, materials):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4)
+    sphere = bpy.context.object
+    sphere.data.uv_layers.remove(sphere.data.uv_layers[0])
+    sphere.data.materials.append(_textured_material("image", _image()))
+    found = []
+    materials.corner_albedo(sphere, sphere.data, found)
+    assert any("no UV map" in w for w in found)
+
+
+@pytest.mark.slow
+def test_a_textured_suzanne_relights_as_cycles_shades_it(api, empty_scene):
+    monkey = bpy.data.objects[scenes.suzanne_on_plane(bpy, subdivisions=1)[0]]
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    material = _textured_material("hue_mix", _image())
+    monkey.data.materials.clear()
+    monkey.data.materials.append(material)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        report = api.bake([monkey], mode="SHADOWED", lmax=8, samples=1024)
+    assert not any("textured" in w for w in report["warnings"])
+    ours = api.relight(monkey).astype(np.float64)
+    cycles = scenes.cycles_vertex_bake(bpy, monkey.name, {"DIRECT", "COLOR"}, 256).astype(np.float64)
+    # What the fallback (the viewport display colour) gave before: the same light, grey albedo.
+    albedo = api.read_bake(monkey)["albedo"]
+    grey = ours / np.maximum(albedo, 1e-6) * np.array(material.diffuse_color[:3])
+
+    def rmse(a):
+        return float(np.sqrt(((a - cycles) ** 2).sum() / (cycles**2).sum()))
+
+    print(
+        f"textured Suzanne against Cycles: {100 * rmse(ours):.2f}% (display colour: {100 * rmse(grey):.2f}%)"
+    )
+    assert rmse(ours) < TEXTURED_SHADOWED_RMSE
+    assert rmse(grey) > 3 * TEXTURED_SHADOWED_RMSE  # the texture matters in this scene
+
+
+def _two_material_grid():
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=2, y_subdivisions=2, size=2.0)  # 2 x 2 faces
+    grid = bpy.context.object
+    for name, colour in (("red", (0.8, 0.0, 0.0, 1.0)), ("green", (0.0, 0.8, 0.0, 1.0))):
+        material = bpy.data.materials.new(name)
+        if bpy.app.version < (5, 0, 0):
+            material.use_nodes = True
+        material.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = colour
+        grid.data.materials.append(material)
+    centres = np.empty(len(grid.data.polygons) * 3)
+    grid.data.polygons.foreach_get("center", centres)
+    right = (centres.reshape(-1, 3)[:, 0] > 0).astype(np.int64)
+    grid.data.polygons.foreach_set("material_index", right)
+    grid.data.update()
+    return grid
+
+
+def test_material_borders_keep_each_sides_colour(empty_scene, materials):
+    grid = _two_material_grid()
+    grid.data.calc_loop_triangles()
+    site_vertex, site_albedo, site_triangles, per_vertex = materials.draw_sites(grid, grid.data)
+    assert len(site_vertex) == len(grid.data.vertices) + 3  # the three border vertices, twice
+    corners = materials.corner_albedo(grid, grid.data)
+    loops = np.empty(len(grid.data.loop_triangles) * 3, dtype=np.int64)
+    grid.data.loop_triangles.foreach_get("loops", loops)
+    verts = np.empty_like(loops)
+    grid.data.loop_triangles.foreach_get("vertices", verts)
+    np.testing.assert_array_equal(site_vertex[site_triangles.ravel()], verts)
+    np.testing.assert_allclose(site_albedo[site_triangles.ravel()], corners[loops], atol=1e-6)
+    border = np.unique(site_vertex[len(grid.data.vertices) :])
+    np.testing.assert_allclose(per_vertex[border], [[0.4, 0.4, 0.0]] * 3, atol=1e-6)  # the mean, for exports
+
+
+@pytest.mark.gpu
+def test_the_render_draws_material_borders_without_blending(api, empty_scene, gpu_backend):
+    grid = _two_material_grid()
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    bpy.ops.object.camera_add(location=(0.0, 0.0, 4.0), rotation=(0.0, 0.0, 0.0))
+    bpy.context.scene.camera = bpy.context.object
+    api.bake([grid], mode="UNSHADOWED", lmax=2)
+    image = api.render(width=64, height=64, background="NONE")
+    row = image[32]
+    # x = -0.2 and +0.2 (the border is at 0; averaged colours would be a third yellow there)
+    left, right = row[27], row[36]
+    assert left[0] > 0.05 and left[1] < 0.02 * left[0], left
+    assert right[1] > 0.05 and right[0] < 0.02 * right[1], right
+
+
+def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
+    drawing = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.drawing")
+    monkey = bpy.data.objects[scenes.suzanne_on_plane(bpy, subdivisions=0)[0]]
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    monkey.shape_key_add(name="Basis")
+    raised = monkey.shape_key_add(name="Raised")
+    co = np.empty(len(monkey.data.vertices) * 3)
+    monkey.data.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    raised.data.foreach_set("co", (co + [0.0, 0.0, 0.3]).ravel())
+    raised.value = 1.0
+    bpy.context.view_layer.update()
+    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    assert api.bake_status(monkey)[0] == "BAKED"
+    data = drawing.draw_data(monkey)
+    np.testing.assert_allclose(data.positions, co + [0.0, 0.0, 0.3], atol=1e-5)  # deformed, as baked
+    raised.value = 0.0
+    bpy.context.view_layer.update()
+    assert api.bake_status(monkey)[0] == "STALE"  # another shape: its own shadows changed
+    np.testing.assert_allclose(drawing.draw_data(monkey).positions, co, atol=1e-5)
+
+
+def test_the_viewport_forgets_what_deformation_or_materials_change(api, empty_scene):
+    viewport = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".gpu_shaders.viewport")
+    monkey = bpy.data.objects[scenes.suzanne_on_plane(bpy, subdivisions=0)[0]]
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    monkey.shape_key_add(name="Basis")
+    raised = monkey.shape_key_add(name="Raised")
+    bpy.context.view_layer.update()
+    viewport._meshes.update({monkey.name: ("key", None), "Ground": ("key", None)})
+    bpy.context.scene.prt.env_rotation = 0.7  # turning the HDRI rebuilds nothing
+    bpy.context.view_layer.update()
+    assert viewport.cached_objects() == ["Ground", monkey.name]
+    raised.value = 0.5  # the shape key's geometry update: only that object is rebuilt
+    bpy.context.view_layer.update()
+    assert sorted(viewport.cached_objects()) == ["Ground"]
+    viewport._meshes[monkey.name] = ("key", None)
+    monkey.active_material.diffuse_color = (0.1, 0.2, 0.3, 1.0)  # colours drawn: everything rebuilt
+    bpy.context.view_layer.update()
+    assert viewport.cached_objects() == []
+
+
+# A flat-shaded cube (the default cube: every corner its face's normal), shadowed, 1024 rays,
+# per corner against Cycles' Diffuse Direct x Color corner bake at 256 samples: measured 4.6%
+# (the top and the sides about 2%; most of it is the bottom face 5 cm above the ground).
+FLAT_CUBE_RMSE = 0.055
+
+
+@pytest.mark.slow
+def test_a_flat_shaded_cube_is_baked_at_its_corner_normals(api, empty_scene):
+    bpy.ops.mesh.primitive_plane_add(size=6.0)
+    # lifted a little: a face lying exactly in the ground is a contact case of its own
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.55), rotation=(0.0, 0.0, 0.4))
+    cube = bpy.context.object
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        api.bake([cube], mode="SHADOWED", lmax=8, samples=1024)
+    assert api.bake_status(cube)[0] == "BAKED"
+    holder = cube.prt.transfer_mesh
+    assert holder is not None and len(holder.vertices) == 24  # 8 corners x 3 face normals
+    assert len(cube.data.vertices) == 8  # the artist's mesh is not touched
+    site = np.empty(len(holder.loops), dtype=np.int64)
+    holder.loops.foreach_get("vertex_index", site)
+    ours = api.relight(cube).astype(np.float64)[site]
+    cycles = scenes.cycles_vertex_bake(bpy, cube.name, {"DIRECT", "COLOR"}, 256, domain="CORNER")
+    error = float(np.sqrt(((ours - cycles) ** 2).sum() / (cycles**2).sum()))
+    print(f"flat-shaded cube per corner against Cycles: {100 * error:.2f}%")
+    assert error < FLAT_CUBE_RMSE
+    # the export writes each corner its face's colour
+    name = api.export_colors(cube, kind="FLOAT")
+    attribute = cube.data.color_attributes[name]
+    assert attribute.domain == "CORNER"
+    colours = np.empty(len(cube.data.loops) * 4, dtype=np.float32)
+    attribute.data.foreach_get("color", colours)
+    np.testing.assert_allclose(colours.reshape(-1, 4)[:, :3], ours, rtol=1e-5, atol=1e-6)
