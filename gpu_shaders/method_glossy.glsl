@@ -157,10 +157,11 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     }
     /* a block never straddles a row: its row and column once, then consecutive texels */
     int start = (cluster * (GS_NV + 1) + j) * GS_BLOCK;
-    ivec2 at = ivec2(start % width, start / width);
+    int column = start % width;
+    int row = start / width;
     vec3 sum = vec3(0.0);
     for (int i = 0; i < GS_N; i++) {
-      sum += lobe[i] * texelFetch(cluster_tex, at + ivec2(i, 0), 0).rgb;
+      sum += lobe[i] * PRT_TEXEL_AT(cluster_tex, column + i, row).rgb;
     }
     transferred += w * sum;
   }

@@ -64,26 +64,40 @@ def _hashable(value):
     return value
 
 
-#: Rows of a 2D texture every GPU Blender supports takes.
-MAX_ROWS = 16384
+def texture_layout(n_texels: int) -> tuple[int, int, int]:
+    """``(width, rows per layer, layers)`` of the 2D array texture holding ``n_texels`` texels:
+    rows of :data:`shaders.TEXTURE_WIDTH`, at most :data:`shaders.LAYER_ROWS` rows a layer (one
+    layer of just the rows needed when they fit)."""
+    width = shaders.TEXTURE_WIDTH
+    rows = max(1, math.ceil(n_texels / width))
+    if rows <= shaders.LAYER_ROWS:
+        return width, rows, 1
+    return width, shaders.LAYER_ROWS, math.ceil(rows / shaders.LAYER_ROWS)
+
+
+def _max_layers() -> int:
+    try:
+        return int(gpu.capabilities.max_texture_layers_get())
+    except (AttributeError, RuntimeError):  # not exposed: the OpenGL 3.3 minimum
+        return 256
 
 
 def _texture(texels: np.ndarray, name: str):
-    """``(N, 4)`` float32 texels wrapped into rows of :data:`shaders.TEXTURE_WIDTH`; ValueError
-    naming the object when they need more rows than a GPU texture has."""
-    width = shaders.TEXTURE_WIDTH
-    height = max(1, math.ceil(len(texels) / width))
-    if height > MAX_ROWS:
+    """``(N, 4)`` float32 texels as a 2D array texture (:func:`texture_layout`); ValueError
+    naming the object when they need more layers than the GPU has."""
+    width, rows, layers = texture_layout(len(texels))
+    if layers > _max_layers():
         raise ValueError(
-            f"object {name!r}: its transfer needs a {width} x {height} texture, over the GPU limit of"
-            f" {MAX_ROWS} rows; bake it with fewer bands (lower lmax) or split the mesh"
+            f"object {name!r}: its transfer needs {layers} texture layers of {width} x {rows}, over this"
+            f" GPU's {_max_layers()}; bake it with fewer bands (lower lmax) or split the mesh"
         )
-    data = np.zeros((height * width, 4), dtype=np.float32)
+    data = np.zeros((layers * rows * width, 4), dtype=np.float32)
     data[: len(texels)] = texels
     # A view of `data` (copying element by element costs about 90 ns a float); the caller keeps
     # the returned pair alive with the texture, as a backend may upload lazily.
     buffer = gpu.types.Buffer("FLOAT", data.size, data)
-    return gpu.types.GPUTexture((width, height), format="RGBA32F", data=buffer), (buffer, data)
+    texture = gpu.types.GPUTexture((width, rows), layers=layers, format="RGBA32F", data=buffer)
+    return texture, (buffer, data)
 
 
 def _used(shader, attributes: dict) -> dict:

@@ -14,10 +14,15 @@ import os
 
 import gpu
 
-__all__ = ["get", "prt", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS", "TEXTURE_WIDTH"]
+__all__ = ["get", "prt", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS", "TEXTURE_WIDTH", "LAYER_ROWS"]
 
-#: Width in texels of the transfer textures (rows wrap; 16384 rows is the GPU limit).
+#: Width in texels of the transfer textures (rows wrap).
 TEXTURE_WIDTH = 4096
+#: Rows of one layer of a transfer texture: the textures are 2D arrays, a layer holding at most
+#: this many rows (16384, the 2D size every GPU Blender supports takes), further rows in further
+#: layers, so the transfer of a mesh is limited by GPU memory and the layer count, not by one
+#: texture's height (``PRT_TEXEL`` in ``prt_common.glsl``).
+LAYER_ROWS = 16384
 
 _DIR = os.path.dirname(os.path.abspath(__file__))
 _cache: dict[str, gpu.types.GPUShader] = {}
@@ -66,7 +71,10 @@ def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
 
 
 def _prt_name(payload, readback: bool, display: bool) -> str:
-    return f"prt_{payload.variant}" + ("_readback" if readback else "") + ("_display" if display else "")
+    layers = "" if LAYER_ROWS == 16384 else f"_r{LAYER_ROWS}"  # tests try small layers
+    return (
+        f"prt_{payload.variant}{layers}" + ("_readback" if readback else "") + ("_display" if display else "")
+    )
 
 
 def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCreateInfo:
@@ -78,13 +86,14 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
     for key, value in payload.defines.items():
         info.define(key, value)
     info.define("PRT_NLIGHT", str(payload.lighting_vec4))
+    info.define("PRT_LAYER_ROWS", str(LAYER_ROWS))
     if readback:
         info.define("PRT_READBACK", "1")
     info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
     samplers = [*payload.textures, *payload.frame_textures, *payload.object_textures]
     for slot, sampler in enumerate(samplers):
-        info.sampler(slot, "FLOAT_2D", sampler)
+        info.sampler(slot, "FLOAT_2D_ARRAY", sampler)
     if display:
         _display_lut(info, len(samplers))
     info.push_constant("MAT4", "model")

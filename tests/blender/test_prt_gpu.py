@@ -39,6 +39,22 @@ def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation, 
     np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-5 * cpu.max())
 
 
+@pytest.mark.parametrize("method", registered_methods())
+def test_transfer_across_texture_layers_draws_as_in_one(addon, api, baked_scene, method, monkeypatch):
+    """The transfer textures are 2D arrays (a layer of at most LAYER_ROWS rows): with layers of
+    2 rows every method's textures span many layers and the GPU still equals the CPU."""
+    shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
+    prt_draw = importlib.import_module(addon.__name__ + ".gpu_shaders.prt_draw")
+    monkey, plane = baked_scene
+    api.bake([monkey], mode=method, lmax=4, samples=32)
+    cpu = api.relight(monkey, rotation=0.8)
+    monkeypatch.setattr(shaders, "LAYER_ROWS", 2)
+    monkeypatch.setattr(shaders, "TEXTURE_WIDTH", 256)  # a power of two: glossy blocks stay in a row
+    assert prt_draw.texture_layout(len(bpy.data.objects[monkey].data.vertices) * 7)[2] > 1
+    gpu = api.gpu_relight(monkey, rotation=0.8)
+    np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-5 * cpu.max())
+
+
 @pytest.mark.parametrize("relight", ["SPLIT", "HAAR"])
 def test_all_frequency_gpu_relight_equals_the_cpu_in_both_modes_and_under_a_sun(api, baked_scene, relight):
     monkey, plane = baked_scene
