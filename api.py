@@ -271,7 +271,7 @@ def bake_status(obj) -> tuple[str, str]:
     """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` for an object (by name or datablock)."""
     obj = _lookup(bpy.data.objects, obj, "object")
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    split = storage.split_names([obj], depsgraph)
+    split = storage.split_names([obj])
     return storage.status(obj, bridge_scene.gather(depsgraph, include={obj.name}, split=split))
 
 
@@ -397,6 +397,11 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
         and len(holder.loops) == len(mesh.loops)
     )
     if record.storage != "MESH" and not split:
+        if mesh.users > 1:
+            raise ValueError(
+                f"object {obj.name!r} shares its mesh with other objects (linked duplicates), which each"
+                " have their own lighting; make it single user (Object > Relations) and bake again to export"
+            )
         raise ValueError(
             f"object {obj.name!r}: its modifiers change its vertices, so its bake is on its evaluated mesh;"
             " apply the modifiers and bake again to export colours"

@@ -173,9 +173,10 @@ def _mapping(node, vectors: np.ndarray) -> np.ndarray:
     kind = node.vector_type
     if kind == "POINT":
         return (vectors * fields["Scale"]) @ rotation.T + fields["Location"]
-    if kind == "TEXTURE":
-        scale = np.where(fields["Scale"] != 0.0, fields["Scale"], 1.0)
-        return ((vectors - fields["Location"]) @ rotation) / scale
+    if kind == "TEXTURE":  # the inverse transform; a zero scale gives 0 (Blender's safe divide)
+        scale = fields["Scale"]
+        moved = (vectors - fields["Location"]) @ rotation
+        return np.where(scale != 0.0, moved / np.where(scale != 0.0, scale, 1.0), 0.0)
     raise Unsupported(f"node {node.name!r}: Mapping type {kind} on texture coordinates")
 
 
@@ -200,13 +201,17 @@ def _output(node, out, ctx, depth: int) -> np.ndarray:
     if kind == "VALUE":
         return np.full(ctx.n, float(node.outputs[0].default_value))
     if kind == "TEX_IMAGE":
-        if node.image is None:
-            return np.zeros((ctx.n, 3)) if out.name == "Color" else np.zeros(ctx.n)
+        if node.image is None:  # Cycles shades a missing image magenta
+            return np.tile([1.0, 0.0, 1.0], (ctx.n, 1)) if out.name == "Color" else np.zeros(ctx.n)
         if node.image.source not in ("FILE", "GENERATED", "MOVIE"):
             raise Unsupported(f"node {node.name!r}: {node.image.source.lower()} images")
         if node.projection != "FLAT":
             raise Unsupported(f"node {node.name!r}: {node.projection.lower()} projection")
         pixels, decode = ctx.image(node.image)
+        if node.interpolation in ("Cubic", "Smart"):
+            ctx.notes.append(
+                f"image {node.image.name!r}: {node.interpolation} interpolation is read as Linear"
+            )
         uvw = _uv_of(_input(node, "Vector"), ctx, depth)
         sampled = texturing.sample_image(
             pixels, uvw[:, :2], interpolation=node.interpolation, extension=node.extension

@@ -24,6 +24,7 @@ __all__ = [
     "draw_data",
     "current_geometry",
     "deforms",
+    "animated_deformation",
     "object_frame",
     "surface",
     "relight_inputs",
@@ -100,6 +101,48 @@ def deforms(obj) -> bool:
     return bool(len(obj.modifiers) or (keys is not None and len(keys.key_blocks) > 1))
 
 
+#: Modifiers whose result follows other objects or time, so a new frame may move the vertices.
+_ANIMATED_MODIFIERS = {
+    "ARMATURE",
+    "NODES",
+    "LATTICE",
+    "CURVE",
+    "HOOK",
+    "MESH_DEFORM",
+    "SURFACE_DEFORM",
+    "WAVE",
+    "OCEAN",
+    "MESH_CACHE",
+    "MESH_SEQUENCE_CACHE",
+    "CLOTH",
+    "SOFT_BODY",
+}
+
+
+def animated_deformation(obj) -> bool:
+    """Whether a new frame may deform ``obj``: animated shape keys or modifier settings, or a
+    modifier that follows other objects or time (Armature, Geometry Nodes, Wave, ...)."""
+    keys = getattr(obj.data, "shape_keys", None)
+    if keys is not None and keys.animation_data is not None:
+        return True
+    if any(m.type in _ANIMATED_MODIFIERS for m in obj.modifiers):
+        return True
+    animation = obj.animation_data
+    if animation is None:
+        return False
+    if any(d.data_path.startswith("modifiers[") for d in animation.drivers):
+        return True
+    action = animation.action
+    if action is None:
+        return False
+    curves = list(getattr(action, "fcurves", None) or [])
+    for layer in getattr(action, "layers", []):
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                curves += list(bag.fcurves)
+    return any(c.data_path.startswith("modifiers[") for c in curves)
+
+
 def current_geometry(obj, mesh, depsgraph=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Object-space positions and vertex normals ``(V, 3)`` and triangles of the mesh holding
     ``obj``'s transfer, at the object's deformed (evaluated) positions where it deforms
@@ -110,14 +153,18 @@ def current_geometry(obj, mesh, depsgraph=None) -> tuple[np.ndarray, np.ndarray,
         return co, normals, tris
     import bpy
 
+    sites = storage.site_vertices(mesh)  # a split companion: a vertex per corner normal
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     obj_eval = obj.evaluated_get(depsgraph)
     evaluated = obj_eval.to_mesh()
     try:
-        if len(evaluated.vertices) == len(co):
-            co, normals, _ = mesh_vertices(evaluated)
+        moved, moved_normals, _ = mesh_vertices(evaluated)
     finally:
         obj_eval.to_mesh_clear()
+    if sites is not None and len(sites) == len(co) and (not len(sites) or sites.max() < len(moved)):
+        return moved[sites], normals, tris  # the sites' own normals stay (their faces' fans)
+    if sites is None and len(moved) == len(co):
+        return moved, moved_normals, tris
     return co, normals, tris
 
 
@@ -185,7 +232,7 @@ def relight_inputs(obj) -> tuple:
         mesh.name_full if mesh is not None else None,
         len(mesh.vertices) if mesh is not None else 0,
         tuple(v for row in obj.matrix_world for v in row),
-        materials.palette(obj).tobytes(),
+        materials.signature(obj),  # a texture or node edit changes the colours
     )
     if key in _RELIGHT_CACHE:
         _RELIGHT_CACHE.move_to_end(key)

@@ -27,6 +27,7 @@ __all__ = [
     "material_albedo",
     "material_specular",
     "palette",
+    "signature",
     "triangle_albedo",
     "triangle_specular",
     "vertex_albedo",
@@ -159,6 +160,74 @@ def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None) -> n
                 warnings.extend(f"material {material.name!r}: {note}" for note in notes)
             return colours
     return np.tile(np.array(material_albedo(material, warnings), dtype=np.float64), (len(loops), 1))
+
+
+def _value(socket):
+    value = getattr(socket, "default_value", None)
+    if value is None:
+        return None
+    return tuple(float(v) for v in value) if hasattr(value, "__len__") else float(value)
+
+
+def _node_signature(node) -> tuple:
+    parts = [node.name, node.bl_idname, node.mute]
+    parts += [(s.identifier, _value(s)) for s in node.inputs if not s.is_linked]
+    if node.type in ("RGB", "VALUE"):  # their value is their output's
+        parts.append(_value(node.outputs[0]))
+    for name in (
+        "blend_type",
+        "data_type",
+        "interpolation",
+        "extension",
+        "projection",
+        "vector_type",
+        "uv_map",
+    ):
+        parts.append(getattr(node, name, None))
+    image = getattr(node, "image", None)
+    if image is not None:
+        parts.append(
+            (
+                image.name_full,
+                tuple(image.size),
+                image.is_dirty,
+                image.filepath,
+                image.colorspace_settings.name,
+            )
+        )
+    ramp = getattr(node, "color_ramp", None)
+    if ramp is not None:
+        parts.append((ramp.interpolation, tuple((e.position, tuple(e.color)) for e in ramp.elements)))
+    return tuple(parts)
+
+
+def signature(obj) -> tuple:
+    """What the colours drawn for ``obj`` depend on, cheaply (no texture is read): each slot's
+    material, its display colour and its nodes' settings, links and images. A cache key."""
+    out = []
+    for slot in obj.material_slots:
+        material = slot.material
+        if material is None:
+            out.append(None)
+            continue
+        tree = material.node_tree
+        nodes = tuple(_node_signature(n) for n in tree.nodes) if tree is not None else ()
+        links = (
+            tuple(
+                (
+                    k.from_node.name,
+                    k.from_socket.identifier,
+                    k.to_node.name,
+                    k.to_socket.identifier,
+                    k.is_muted,
+                )
+                for k in tree.links
+            )
+            if tree is not None
+            else ()
+        )
+        out.append((material.name_full, tuple(material.diffuse_color), nodes, links))
+    return tuple(out)
 
 
 def palette(obj, warnings: list | None = None) -> np.ndarray:

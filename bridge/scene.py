@@ -39,20 +39,22 @@ def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return co.reshape(-1, 3), normals.reshape(-1, 3), tris.reshape(-1, 3)
 
 
-def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False):
+def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False, probe: bool = False):
     """Local-space vertices, vertex normals, triangles and per-triangle albedo and specular
     inputs of an evaluated object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)``
     and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows), and ``plain``: None, or
     with ``split`` where its corner normals split (:func:`split_sites`) the unsplit ``(co,
-    tris)``, while the arrays are the split sites' (a vertex per corner normal)."""
+    tris)``, while the arrays are the split sites' (a vertex per corner normal); with ``probe``
+    (and not ``split``) ``plain`` is ``'SPLIT'`` where the mesh would split, so that a status
+    check of a bake made smooth sees the change."""
     mesh = obj_eval.to_mesh()
     try:
         co, normals, tris = mesh_vertices(mesh)
         albedo = materials.triangle_albedo(obj_eval, mesh, warnings)
         specular = materials.triangle_specular(obj_eval, mesh, warnings)
-        sites = split_sites(mesh, normals) if split else None
-        if sites is None:
-            return co, normals, tris, albedo, specular, None
+        sites = split_sites(mesh, normals) if split or probe else None
+        if sites is None or not split:  # probed: the caller only learns that it would split
+            return co, normals, tris, albedo, specular, (None if sites is None else "SPLIT")
         site_vertex, site_normals, corner_site = sites
         return co[site_vertex], site_normals, corner_site[triangle_loops(mesh)], albedo, specular, (co, tris)
     finally:
@@ -119,7 +121,7 @@ def world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.where(lengths > 0, wn / np.where(lengths > 0, lengths, 1.0), 0.0)
 
 
-def _instances(depsgraph, include: set, split: set, warnings: list):
+def _instances(depsgraph, include: set, split: set, probe: set, warnings: list):
     """Per drawn mesh instance: world points, normals, triangles (local indexing), albedo, the
     original object's name, whether it is an instance and whether it renders."""
     cache: dict = {}
@@ -130,12 +132,17 @@ def _instances(depsgraph, include: set, split: set, warnings: list):
         original = obj.original
         if original.hide_render and original.name not in include:
             continue
-        if obj.name not in cache:
+        own = original.name in split and not inst.is_instance
+        key = (obj.name, own)
+        if key not in cache:
             # The objects a bake names are split at their corner normals; the others need none.
-            cache[obj.name] = mesh_arrays(
-                obj, warnings, split=original.name in split and not inst.is_instance
+            cache[key] = mesh_arrays(
+                obj, warnings, split=own, probe=original.name in probe and not inst.is_instance
             )
-        co, normals, tris, albedo, specular, plain = cache[obj.name]
+        co, normals, tris, albedo, specular, plain = cache[key]
+        would_split = plain == "SPLIT"
+        if would_split:
+            plain = None
         if len(co) == 0:
             continue
         m = np.array(inst.matrix_world, dtype=np.float64)
@@ -156,22 +163,26 @@ def _instances(depsgraph, include: set, split: set, warnings: list):
             inst.is_instance,
             not original.hide_render,
             m,
-            (co, normals),
+            (co, normals, np.ones(1)) if would_split else (co, normals),
             (plain_world, plain_tris, albedo),  # what fingerprints hash: the same split or not
         )
 
 
-def gather(depsgraph, *, include: set | None = None, split: set | None = None) -> SceneArrays:
+def gather(
+    depsgraph, *, include: set | None = None, split: set | None = None, probe: set | None = None
+) -> SceneArrays:
     """Every visible, render-enabled mesh (plus the objects in ``include``) in world space; the
     objects in ``split`` (``include`` when None: what a bake of them computes) at their split
-    sites where their corner normals split (:func:`split_sites`)."""
+    sites where their corner normals split (:func:`split_sites`); for those in ``probe``
+    (``include`` when None) whether they would split goes into their local fingerprint."""
     include = include or set()
     split = include if split is None else split
+    probe = include if probe is None else probe
     warnings: list = []
     parts, ranges, count = [], {}, 0
     frames, local_hashes, per_object = {}, {}, {}
     for world, normals, tris, albedo, specular, name, is_instance, renders, m, local, hashed in _instances(
-        depsgraph, include, split, warnings
+        depsgraph, include, split, probe, warnings
     ):
         if not is_instance:
             ranges[name] = (count, count + len(world))

@@ -96,6 +96,8 @@ class Record:
     occluder_hashes: dict = dataclasses.field(default_factory=dict)
     #: the other objects the reach test's rays hit at the bake (prt_addon.frames.others_in_reach)
     reached: list = dataclasses.field(default_factory=list)
+    #: baked at split sites (flat shading, sharp edges, custom normals: bridge.scene.split_sites)
+    split: bool = False
     schema: int = SCHEMA
 
     @property
@@ -190,17 +192,17 @@ def _split(obj, depsgraph):
         obj_eval.to_mesh_clear()
 
 
-def split_names(objects, depsgraph) -> set:
-    """Which of ``objects`` a status check gathers at their split sites: those not baked, and
-    those whose bake stored more rows than their evaluated mesh has vertices (baked split).
-    A bake from before splitting (as many rows as vertices) is checked as it was baked."""
+def split_names(objects, depsgraph=None) -> set:
+    """Which of ``objects`` a status check gathers at their split sites: those baked split
+    (:attr:`Record.split`), so that the check sees what the bake computed; a bake from before
+    splitting is checked as it was baked (a split appearing since makes it stale)."""
     names = set()
     for obj in objects:
         try:
             record = read_record(obj)
         except ValueError:
             record = None
-        if record is None or record.vertices > len(obj.evaluated_get(depsgraph).data.vertices):
+        if record is not None and record.split:
             names.add(obj.name)
     return names
 
@@ -251,6 +253,8 @@ def split_mesh(obj, depsgraph, name: str):
     for material in mats:
         mesh.materials.append(material)
     mesh.validate(clean_customdata=False)
+    # which evaluated vertex each site is: drawn where a deformation moves it (bridge.drawing)
+    mesh.attributes.new(SITE_VERTEX, "INT", "POINT").data.foreach_set("value", site_vertex.astype(np.int32))
     return mesh
 
 
@@ -275,8 +279,22 @@ def _target(obj, depsgraph) -> tuple[object, str]:
     return target, storage
 
 
+#: The split companion's point attribute: the evaluated vertex of each site.
+SITE_VERTEX = "prt_site_vertex"
+
+
+def site_vertices(mesh):
+    """``(S,)`` int64 evaluated vertex of each site of a split companion, or None."""
+    attribute = mesh.attributes.get(SITE_VERTEX) if mesh is not None else None
+    if attribute is None:
+        return None
+    values = np.empty(len(mesh.vertices), dtype=np.int32)
+    attribute.data.foreach_get("value", values)
+    return values.astype(np.int64)
+
+
 def _remove_blocks(mesh) -> None:
-    for name in [a.name for a in mesh.attributes if a.name.startswith("prt_")]:
+    for name in [a.name for a in mesh.attributes if a.name.startswith("prt_") and a.name != SITE_VERTEX]:
         mesh.attributes.remove(mesh.attributes[name])
     if TABLES in mesh:
         del mesh[TABLES]
@@ -289,6 +307,7 @@ def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
     samples, bounces, backend, hashes, reasons).
     """
     target, storage = _target(obj, depsgraph)
+    split = SITE_VERTEX in target.attributes
     if len(target.vertices) != encoded.n_vertices:
         raise RuntimeError(
             f"object {obj.name!r}: {encoded.n_vertices} transfer rows for {len(target.vertices)} vertices"
@@ -307,6 +326,7 @@ def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
         blocks=[[b.name, b.kind] for b in encoded.blocks],
         vertices=encoded.n_vertices,
         tables={name: [list(t.shape), np.asarray(t).dtype.str] for name, t in encoded.tables.items()},
+        split=split,
         **record,
     )
     obj.prt.is_baked = True

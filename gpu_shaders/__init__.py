@@ -36,22 +36,41 @@ def _data_changed(_scene, depsgraph=None):
     Armature, modifiers), or any material or image (the colours drawn)."""
     if depsgraph is None:
         return
-    names = set()
+    names, materials = set(), set()
     for update in depsgraph.updates:
         # (not node trees: turning the HDRI writes the World's Mapping node on every step)
-        if isinstance(update.id, (bpy.types.Material, bpy.types.Image)):
-            viewport.forget()
+        if isinstance(update.id, bpy.types.Image):
+            viewport.forget()  # an image may colour any material
+            drawing.clear()
             return
-        if isinstance(update.id, bpy.types.Object) and update.is_updated_geometry:
+        if isinstance(update.id, bpy.types.Material):
+            materials.add(update.id.original.name)
+        elif isinstance(update.id, bpy.types.Object) and update.is_updated_geometry:
             names.add(update.id.original.name)
+    if materials:  # only the objects that use them
+        drawing.clear()
+        for name in viewport.cached_objects():
+            obj = bpy.data.objects.get(name)
+            if obj is not None and any(
+                s.material is not None and s.material.name in materials for s in obj.material_slots
+            ):
+                names.add(name)
     viewport.forget(names)
 
 
 @bpy.app.handlers.persistent
 def _frame_changed(scene, _depsgraph=None):
-    """A new frame may deform animated objects: drop the cached data of those that deform."""
+    """A new frame may deform animated objects: drop the cached data of those whose deformation
+    is animated (a static modifier keeps its data, so a turntable does not rebuild it)."""
     viewport.forget(
-        {o.name for o in scene.objects if o.type == "MESH" and o.prt.is_baked and drawing.deforms(o)}
+        {
+            o.name
+            for o in scene.objects
+            if o.type == "MESH"
+            and o.prt.is_baked
+            and o.name in viewport.cached_objects()
+            and drawing.animated_deformation(o)
+        }
     )
 
 

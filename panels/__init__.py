@@ -33,7 +33,10 @@ def object_status(context, obj) -> tuple[str, str]:
             objects = [o for o in context.view_layer.objects if o is not None and o.type == "MESH"]
             depsgraph = context.evaluated_depsgraph_get()
             arrays = bridge_scene.gather(
-                depsgraph, include={o.name for o in objects}, split=storage.split_names(objects, depsgraph)
+                depsgraph,
+                include={o.name for o in objects},
+                split=storage.split_names(objects),
+                probe={o.name for o in objects if o.prt.is_baked},
             )
             _status_cache[None] = arrays
         _status_cache[obj.name] = storage.status(obj, arrays)

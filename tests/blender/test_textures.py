@@ -291,3 +291,87 @@ def test_a_flat_shaded_cube_is_baked_at_its_corner_normals(api, empty_scene):
     colours = np.empty(len(cube.data.loops) * 4, dtype=np.float32)
     attribute.data.foreach_get("color", colours)
     np.testing.assert_allclose(colours.reshape(-1, 4)[:, :3], ours, rtol=1e-5, atol=1e-6)
+
+
+def _unshadowed(api, objects):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        api.bake(objects, mode="UNSHADOWED", lmax=2)
+
+
+def test_a_node_edit_relights_with_the_new_colour(api, empty_scene):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4)
+    sphere = bpy.context.object
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    material = _textured_material("image", _image())
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    rgb = nodes.new("ShaderNodeRGB")
+    rgb.outputs[0].default_value = (0.8, 0.1, 0.1, 1.0)
+    links.new(rgb.outputs[0], nodes["Principled BSDF"].inputs["Base Color"])
+    sphere.data.materials.append(material)
+    _unshadowed(api, [sphere])
+    red = api.relight(sphere)
+    rgb.outputs[0].default_value = (0.1, 0.1, 0.8, 1.0)  # no depsgraph update in between
+    blue = api.relight(sphere)
+    np.testing.assert_allclose(blue, red * [0.1 / 0.8, 1.0, 0.8 / 0.1], rtol=1e-4)  # the new colour
+
+
+def test_split_bakes_with_loose_vertices_stay_baked_and_a_new_split_is_stale(api, empty_scene):
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    cube = bpy.context.object
+    cube.data.vertices.add(5)  # loose vertices: no corner, so no site
+    cube.data.update()
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6, location=(3.0, 0.0, 0.0))
+    sphere = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    _unshadowed(api, [cube, sphere])
+    assert api.read_bake(cube)["storage"] == "COMPANION" and api.read_bake(sphere)["storage"] == "MESH"
+    assert api.bake_status(cube)[0] == "BAKED"
+    assert api.bake_status(sphere)[0] == "BAKED"
+    bpy.context.view_layer.objects.active = sphere
+    bpy.ops.object.select_all(action="DESELECT")
+    sphere.select_set(True)
+    bpy.ops.object.shade_flat()  # the same vertices and vertex normals, other corner normals
+    assert api.bake_status(sphere)[0] == "STALE"
+
+
+def test_a_flat_shaded_mesh_is_drawn_where_its_shape_key_moves_it(api, empty_scene):
+    drawing = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.drawing")
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    cube = bpy.context.object
+    cube.shape_key_add(name="Basis")
+    key = cube.shape_key_add(name="Up")
+    co = np.empty(len(cube.data.vertices) * 3)
+    cube.data.vertices.foreach_get("co", co)
+    key.data.foreach_set("co", (co.reshape(-1, 3) + [0.0, 0.0, 0.5]).ravel())
+    key.value = 0.0
+    bpy.context.view_layer.update()
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    _unshadowed(api, [cube])
+    before = drawing.draw_data(cube).positions.copy()
+    key.value = 1.0
+    bpy.context.view_layer.update()
+    after = drawing.draw_data(cube).positions
+    assert len(after) == 24  # the split sites
+    np.testing.assert_allclose(after, before + [0.0, 0.0, 0.5], atol=1e-6)
+
+
+def test_a_new_frame_rebuilds_only_what_animation_deforms(api, empty_scene):
+    viewport = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".gpu_shaders.viewport")
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4)
+    static = bpy.context.object
+    static.modifiers.new("Subdivision", "SUBSURF")  # deforms, but the same every frame
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4, location=(3.0, 0.0, 0.0))
+    keyed = bpy.context.object
+    keyed.shape_key_add(name="Basis")
+    block = keyed.shape_key_add(name="Key")
+    block.value = 0.0
+    block.keyframe_insert("value", frame=1)
+    block.value = 1.0
+    block.keyframe_insert("value", frame=10)
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    _unshadowed(api, [static, keyed])
+    viewport._meshes.update({static.name: ("key", None), keyed.name: ("key", None)})
+    bpy.context.scene.frame_set(5)
+    assert viewport.cached_objects() == [static.name]
