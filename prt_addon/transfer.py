@@ -465,8 +465,11 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress):
         key = np.repeat(local, 3) * len(p) + tris[tri].reshape(-1)
         vals = (coef[:, None, None] * bary[:, :, None] * rho_pi[tri][:, None, :]).reshape(-1, 3)
         key, inverse = np.unique(key, return_inverse=True)
-        merged = np.zeros((len(key), 3))
-        np.add.at(merged, inverse.reshape(-1), vals) if len(vals) else None
+        inverse = inverse.reshape(-1)
+        # per channel sums by bincount (ufunc.at took a tenth of an interreflected bake)
+        merged = np.stack(
+            [np.bincount(inverse, weights=vals[:, k], minlength=len(key)) for k in range(3)], axis=1
+        )
         return idx[key // len(p)], key % len(p), merged
 
     records = []
