@@ -350,8 +350,10 @@ EXPORT_KINDS = {"BYTE": "BYTE_COLOR", "FLOAT": "FLOAT_COLOR"}
 
 
 def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotation=0.0, view=None) -> str:
-    """Write an object's relit radiance into a colour attribute of its mesh (point domain; corner
-    domain for a flat-shaded or sharp-edged mesh, whose bake is at its split sites).
+    """Write an object's relit radiance into a colour attribute of its mesh: the point domain, or
+    the corner domain where corners of a vertex differ (a flat-shaded or sharp-edged mesh, whose
+    bake is at its split sites; for diffuse bakes also material borders and textures, each corner
+    with its own colour).
 
     The radiance is :func:`relight`'s at the World's current rotation plus ``rotation`` (toward
     ``view`` for glossy objects); the attribute becomes the active and render colour, so
@@ -408,9 +410,17 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
         )
     radiance = relight(obj, rotation=rotation, view=view)
     domain = "POINT"
-    if split:  # each corner the colour of its site
-        site = np.empty(len(holder.loops), dtype=np.int64)
-        holder.loops.foreach_get("vertex_index", site)
+    site = np.empty(len(holder.loops), dtype=np.int64)
+    holder.loops.foreach_get("vertex_index", site)
+    corners = materials.corner_albedo(obj, holder)
+    mean = materials.vertex_albedo(obj, holder, corners)[site]
+    own = np.all(corners.astype(np.float32) == mean.astype(np.float32))
+    if not methods.get(record.method).view_dependent and not own:
+        # a diffuse relight is linear in the albedo: each corner its own colour (material
+        # borders and UV seams stay sharp, as in the viewport)
+        ratio = np.where(mean > 0.0, corners / np.where(mean > 0.0, mean, 1.0), 0.0)
+        radiance, domain = radiance[site] * ratio, "CORNER"
+    elif split:  # each corner the colour of its site
         radiance, domain = radiance[site], "CORNER"
     rgba = np.ones((len(radiance), 4), dtype=np.float32)
     rgba[:, :3] = radiance

@@ -375,3 +375,31 @@ def test_a_new_frame_rebuilds_only_what_animation_deforms(api, empty_scene):
     viewport._meshes.update({static.name: ("key", None), keyed.name: ("key", None)})
     bpy.context.scene.frame_set(5)
     assert viewport.cached_objects() == [static.name]
+
+
+def test_the_export_keeps_material_borders_sharp(api, empty_scene):
+    grid = _two_material_grid()
+    scenes.environment_world(bpy, bundled_hdris()["forest"])
+    _unshadowed(api, [grid])
+    radiance = api.relight(grid)  # per vertex: a border vertex has the mean albedo (0.4, 0.4, 0)
+    name = api.export_colors(grid, kind="FLOAT")
+    attribute = grid.data.color_attributes[name]
+    assert attribute.domain == "CORNER"
+    colours = np.empty(len(grid.data.loops) * 4, dtype=np.float32)
+    attribute.data.foreach_get("color", colours)
+    colours = colours.reshape(-1, 4)[:, :3]
+    vertex = np.empty(len(grid.data.loops), dtype=np.int64)
+    grid.data.loops.foreach_get("vertex_index", vertex)
+    faces = np.repeat(
+        [p.material_index for p in grid.data.polygons], [p.loop_total for p in grid.data.polygons]
+    )
+    red, green = faces == 0, faces == 1
+    np.testing.assert_array_equal(colours[red, 1], 0.0)
+    np.testing.assert_array_equal(colours[green, 0], 0.0)
+    # the light of the vertex, the colour of the corner's own face (0.8 where the mean is 0.4 or 0.8)
+    albedo = np.where(red[:, None], [0.8, 0.0, 0.0], [0.0, 0.8, 0.0])
+    mean = np.zeros((len(grid.data.vertices), 3))
+    np.add.at(mean, vertex, albedo)
+    mean /= np.bincount(vertex)[:, None]
+    expected = radiance[vertex] / np.where(mean[vertex] > 0, mean[vertex], 1.0) * albedo
+    np.testing.assert_allclose(colours, expected, rtol=1e-5, atol=1e-7)
