@@ -19,6 +19,7 @@ import os
 import bpy
 import numpy as np
 
+from . import properties
 from .bridge import drawing, materials, storage, world
 from .bridge import scene as bridge_scene
 from .bridge.job import BakeJob
@@ -194,7 +195,8 @@ def bake(
         quarter of ``target`` or more; False names them in a warning instead.
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
-        Worker threads for Embree (default: all cores; the BVH runs on one).
+        Worker threads for Embree (default: the add-on's Threads preference, whose 0 is every
+        core; the BVH runs on one).
     basis : {'AUTO', 'SH', 'CUBE'}
         Under Auto: sharp shadows on the all-frequency grid where the lighting has a concentrated
         peak (a sun, a lamp) and spherical harmonics where it is smooth ('AUTO'), or always SH, or
@@ -210,7 +212,7 @@ def bake(
     dict
         ``time_s`` (pilots included), ``pilot_s``, ``rays``, ``rays_per_second``, ``mode``,
         ``lmax``, ``lmax_reason``, ``samples`` ('AUTO' when chosen), ``target``, ``backend``,
-        ``warnings``, ``notes`` (what the bake did, e.g. a refined bounce source) and
+        ``threads`` (the worker threads used), ``warnings``, ``notes`` (what the bake did, e.g. a refined bounce source) and
         ``objects`` (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage,
         rays, bytes, ``lmax_reason``, ``reasons`` (mode, samples, bounces: one line each) and
         ``measures`` (shadow_effect, bounce_share, noise...)).
@@ -226,6 +228,9 @@ def bake(
     """
     if isinstance(objects, (str, bpy.types.Object)):
         objects = [objects]
+    if threads is None:  # the add-on's preference (0: every core), as the Bake button uses it
+        prefs = properties.preferences()
+        threads = (prefs.threads or None) if prefs is not None else None
     job = BakeJob(
         bpy.context,
         list(objects),

@@ -2,9 +2,11 @@
 
 The benchmark scene (Suzanne, two subdivision levels, on a ground plane; forest.exr), lmax 8,
 1024 rays a vertex: the shadowed bake and the interreflected bake with 4 bounces, each timed
-unprofiled (best of 2, the add-on's thread count) and then once under cProfile on one thread
+unprofiled (best of 2, the add-on's thread count), on 1 and on 2 threads, and then once under
+cProfile on one thread
 (cProfile sees only the calling thread, so the profiled runs use ``threads=1``). Writes
-``benchmarks/results/interreflection_profile.md``: the times, their ratio, and the functions
+``benchmarks/results/interreflection_profile.md``: the times, their ratio, the thread scaling,
+and the functions
 that take the most time of the profiled interreflected bake (own time and with callees).
 
 Usage: ./dev bench profile_interreflection
@@ -70,6 +72,15 @@ def main() -> None:
             _bake(monkey, mode)
             best = min(best, time.perf_counter() - start)
         timings[mode] = best
+    scaling = {}
+    for mode in ("SHADOWED", "INTERREFLECTED"):
+        for threads in (1, 2):
+            best = float("inf")
+            for _ in range(2):
+                start = time.perf_counter()
+                _bake(monkey, mode, threads=threads)
+                best = min(best, time.perf_counter() - start)
+            scaling[mode, threads] = best
     profiles = {}
     for mode in ("SHADOWED", "INTERREFLECTED"):
         profiler = cProfile.Profile()
@@ -94,6 +105,18 @@ def main() -> None:
             f"| {label} | {timings[mode]:.2f} | {timings[mode] / timings['SHADOWED']:.1f}x |"
             f" {profiles[mode][1]:.2f} |"
         )
+    lines += [
+        "",
+        "## Threads (best of 2 each)",
+        "",
+        "| bake | 1 thread, s | 2 threads, s | speed-up |",
+        "|---|---:|---:|---:|",
+        *(
+            f"| {mode.lower()} | {scaling[mode, 1]:.2f} | {scaling[mode, 2]:.2f} |"
+            f" {scaling[mode, 1] / scaling[mode, 2]:.2f}x |"
+            for mode in ("SHADOWED", "INTERREFLECTED")
+        ),
+    ]
     profiler, total = profiles["INTERREFLECTED"]
     stats = pstats.Stats(profiler, stream=io.StringIO())
     lines += [

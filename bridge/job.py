@@ -10,6 +10,8 @@ mesh as it was. ``cancel()`` may be called from any thread (Esc in the UI); a re
 
 from __future__ import annotations
 
+import os
+
 import bpy
 
 from ..prt_addon import auto, frames, methods, pipeline, raytrace
@@ -245,6 +247,7 @@ class BakeJob:
             "samples": self.request.samples if self.request.samples is not None else "AUTO",
             "target": self.request.target,
             "backend": self.backend,
+            "threads": self.request.threads or os.cpu_count() or 1,
             "time_s": round(outcome.seconds, 4),
             "pilot_s": round(outcome.pilot_seconds, 4),
             "rays": rays,

@@ -410,6 +410,7 @@ def interreflected_transfer(
         max_bounces=max_bounces,
         bounce_terms=bounce_terms,
         progress=progress,
+        threads=threads,
     )
     if grey:
         total = np.repeat(total, 3, axis=2)
@@ -493,7 +494,16 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress):
 
 
 def _bounce(
-    t0, operator: _GatherOperator, *, channels, bounces, bounce_threshold, max_bounces, bounce_terms, progress
+    t0,
+    operator: _GatherOperator,
+    *,
+    channels,
+    bounces,
+    bounce_threshold,
+    max_bounces,
+    bounce_terms,
+    progress,
+    threads=None,
 ):
     """Apply the gathering operator bounce after bounce: ``(P, n, channels)`` float64 total
     transfer and each bounce's energy relative to bounce 0 (see :func:`interreflected_transfer`)."""
@@ -508,17 +518,25 @@ def _bounce(
     energies = [1.0]
     limit = max_bounces if bounces is None else bounces
     step = 200_000  # entries per batch: (step, n, channels) float32 temporaries stay near 60 MB
+    # Batches end where a receiver's entries start, so that no two batches write one receiver
+    # and they run in parallel (numpy releases the GIL in the products and sums).
+    at = np.searchsorted(row_starts, np.arange(step, len(rows), step))
+    cuts = row_starts[np.minimum(at, len(row_starts) - 1)] if len(row_starts) else np.zeros(0, dtype=np.int64)
+    edges = np.unique(np.concatenate([[0], cuts, [len(rows)]])).astype(np.int64)
+    spans = list(zip(edges[:-1], edges[1:], strict=True))
+
     for _ in range(limit):
         if len(rows) == 0:
             break
         current = np.zeros_like(total)
-        for lo in range(0, len(rows), step):
-            hi = min(lo + step, len(rows))
+
+        def apply(span, current=current, previous=previous):
+            lo, hi = span
             contrib = previous[cols[lo:hi]] * vals32[lo:hi, None, :]  # (h, n, channels)
             seg = row_starts[(row_starts >= lo) & (row_starts < hi)]
-            if len(seg) == 0 or seg[0] != lo:
-                seg = np.concatenate([[lo], seg])
             current[rows[seg]] += np.add.reduceat(contrib, seg - lo, axis=0)
+
+        run_batches(apply, spans, threads, lambda _span, _result: None)
         report(progress, len(t0), len(t0))  # between bounces: a cancel stops here too
         added = float(np.linalg.norm(current))
         energies.append(added / base)

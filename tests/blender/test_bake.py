@@ -2,6 +2,7 @@
 
 import importlib
 import math
+import os
 import re
 
 import bpy
@@ -512,3 +513,18 @@ def test_coarse_bounce_sources_are_reported(api, empty_scene):
     report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, refine=False)
     assert any(w.startswith(f"{plane}: its triangles near {monkey} are") for w in report["warnings"])
     assert not api.bake([monkey], mode="SHADOWED", lmax=2, samples=32)["warnings"]  # no bounces, no warning
+
+
+def test_bake_threads_follow_the_preference(addon, api, small_scene):
+    monkey, _ = small_scene
+    prefs = bpy.context.preferences.addons[addon.__name__].preferences
+    try:
+        prefs.threads = 1
+        assert api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)["threads"] == 1
+        assert (
+            api.bake([monkey], mode="SHADOWED", lmax=2, samples=16, threads=2)["threads"] == 2
+        )  # explicit wins
+        prefs.threads = 0
+        assert api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)["threads"] == (os.cpu_count() or 1)
+    finally:
+        prefs.threads = 0
