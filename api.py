@@ -522,8 +522,7 @@ def gpu_relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray
 
 def _frame_key(mesh, frame) -> tuple:
     """Objects with equal keys share their lighting rows (same method, order, options, turn)."""
-    turn = None if frame.relative is None else frame.relative.round(9).tobytes()
-    return (mesh.lighting_key, turn)
+    return (mesh.lighting_key, frame.turn_key)
 
 
 def _mesh_lighting(scene, mesh, environment, rotation, relative=None):

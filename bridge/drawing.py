@@ -47,6 +47,11 @@ class Frame:
         """``M0 M1^-1``: world points now into the bake's frame."""
         return frames.to_bake_frame(self.baked, self.current)
 
+    @property
+    def turn_key(self):
+        """Hashable: objects turned alike since their bakes share lighting rows (None: unmoved)."""
+        return None if self.relative is None else self.relative.round(9).tobytes()
+
     def eye(self, eye) -> tuple:
         """A lighting block's ``eye`` (a point ``(x, y, z, 1)`` or a direction ``(x, y, z, 0)``)
         in the bake's frame."""

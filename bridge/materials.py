@@ -52,8 +52,8 @@ _UNMODELLED = {
 }
 
 
-def _principled(material):
-    """The Principled BSDF node feeding the active Material Output's Surface, or None."""
+def _surface_node(material):
+    """The node feeding the active Material Output's Surface, or None."""
     if material is None:
         return None
     legacy_off = bpy.app.version < (5, 0, 0) and not material.use_nodes
@@ -64,8 +64,13 @@ def _principled(material):
     surface = output.inputs["Surface"] if output else None
     if surface is None or not surface.is_linked:
         return None
-    node = surface.links[0].from_node
-    return node if node.type == "BSDF_PRINCIPLED" else None
+    return surface.links[0].from_node
+
+
+def _principled(material):
+    """The Principled BSDF node feeding the active Material Output's Surface, or None."""
+    node = _surface_node(material)
+    return node if node is not None and node.type == "BSDF_PRINCIPLED" else None
 
 
 def material_specular(material, warnings: list | None = None) -> tuple:
@@ -118,21 +123,12 @@ def material_albedo(material, warnings: list | None = None) -> tuple[float, floa
             warnings.append(
                 f"material {material.name!r}: Base Color is textured; using its viewport display colour"
             )
-    elif warnings is not None and _surface_linked(material):
+    elif warnings is not None and _surface_node(material) is not None:
         warnings.append(
             f"material {material.name!r}: the surface is not a Principled BSDF; using its viewport display"
             " colour as the albedo"
         )
     return tuple(float(x) for x in material.diffuse_color[:3])
-
-
-def _surface_linked(material) -> bool:
-    legacy_off = bpy.app.version < (5, 0, 0) and not material.use_nodes
-    tree = None if legacy_off else material.node_tree
-    if tree is None:
-        return False
-    output = next((n for n in tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output), None)
-    return output is not None and output.inputs["Surface"].is_linked
 
 
 def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None) -> np.ndarray:

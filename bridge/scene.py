@@ -42,11 +42,11 @@ def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False, probe: bool = False):
     """Local-space vertices, vertex normals, triangles and per-triangle albedo and specular
     inputs of an evaluated object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)``
-    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows), and ``plain``: None, or
-    with ``split`` where its corner normals split (:func:`split_sites`) the unsplit ``(co,
-    tris)``, while the arrays are the split sites' (a vertex per corner normal); with ``probe``
-    (and not ``split``) ``plain`` is ``'SPLIT'`` where the mesh would split, so that a status
-    check of a bake made smooth sees the change."""
+    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows); ``plain``: None, or with
+    ``split`` where its corner normals split (:func:`split_sites`) the unsplit ``(co, tris)``,
+    while the arrays are the split sites' (a vertex per corner normal); ``splits``: whether the
+    corner normals split (known with ``split`` or ``probe``), so that a status check of a bake
+    made smooth sees the change."""
     mesh = obj_eval.to_mesh()
     try:
         co, normals, tris = mesh_vertices(mesh)
@@ -54,9 +54,10 @@ def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False, 
         specular = materials.triangle_specular(obj_eval, mesh, warnings)
         sites = split_sites(mesh, normals) if split or probe else None
         if sites is None or not split:  # probed: the caller only learns that it would split
-            return co, normals, tris, albedo, specular, (None if sites is None else "SPLIT")
+            return co, normals, tris, albedo, specular, None, sites is not None
         site_vertex, site_normals, corner_site = sites
-        return co[site_vertex], site_normals, corner_site[triangle_loops(mesh)], albedo, specular, (co, tris)
+        site_tris = corner_site[triangle_loops(mesh)]
+        return co[site_vertex], site_normals, site_tris, albedo, specular, (co, tris), True
     finally:
         obj_eval.to_mesh_clear()
 
@@ -139,10 +140,8 @@ def _instances(depsgraph, include: set, split: set, probe: set, warnings: list):
             cache[key] = mesh_arrays(
                 obj, warnings, split=own, probe=original.name in probe and not inst.is_instance
             )
-        co, normals, tris, albedo, specular, plain = cache[key]
-        would_split = plain == "SPLIT"
-        if would_split:
-            plain = None
+        co, normals, tris, albedo, specular, plain, splits = cache[key]
+        would_split = splits and plain is None  # probed, not split: marked in its fingerprint
         if len(co) == 0:
             continue
         m = np.array(inst.matrix_world, dtype=np.float64)

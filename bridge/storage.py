@@ -207,11 +207,6 @@ def split_names(objects, depsgraph=None) -> set:
     return names
 
 
-def _needs_companion(obj, depsgraph) -> bool:
-    sites, same = _split(obj, depsgraph)
-    return sites is not None or not same or obj.data.users > 1
-
-
 def split_mesh(obj, depsgraph, name: str):
     """A new mesh from ``obj``'s evaluated mesh with a vertex per split site (a corner normal
     of its own: flat faces, sharp edges, custom normals), the same faces, corners, UV maps and
@@ -261,8 +256,9 @@ def split_mesh(obj, depsgraph, name: str):
 def _target(obj, depsgraph) -> tuple[object, str]:
     """The mesh a new bake of ``obj`` writes to, and 'MESH' or 'COMPANION' (see the docstring)."""
     old = obj.prt.transfer_mesh
-    if _needs_companion(obj, depsgraph):
-        if _split(obj, depsgraph)[0] is not None:
+    sites, same = _split(obj, depsgraph)
+    if sites is not None or not same or obj.data.users > 1:
+        if sites is not None:
             target = split_mesh(obj, depsgraph, f"PRT {obj.name}")
         else:
             target = bpy.data.meshes.new_from_object(

@@ -62,14 +62,12 @@ def _data_changed(_scene, depsgraph=None):
 def _frame_changed(scene, _depsgraph=None):
     """A new frame may deform animated objects: drop the cached data of those whose deformation
     is animated (a static modifier keeps its data, so a turntable does not rebuild it)."""
+    cached = set(viewport.cached_objects())
     viewport.forget(
         {
             o.name
             for o in scene.objects
-            if o.type == "MESH"
-            and o.prt.is_baked
-            and o.name in viewport.cached_objects()
-            and drawing.animated_deformation(o)
+            if o.name in cached and o.type == "MESH" and o.prt.is_baked and drawing.animated_deformation(o)
         }
     )
 

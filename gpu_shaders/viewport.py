@@ -80,8 +80,7 @@ def draw_scene(
         for obj in objects:
             try:
                 mesh, frame = _mesh_for(obj)
-                turn = None if frame.relative is None else frame.relative.round(9).tobytes()
-                key = (mesh.lighting_key, turn)
+                key = (mesh.lighting_key, frame.turn_key)
                 if key not in rows:
                     rows[key] = drawing.lighting_rows(
                         scene,

@@ -215,8 +215,9 @@ def test_the_render_draws_material_borders_without_blending(api, empty_scene, gp
     assert right[1] > 0.05 and right[0] < 0.02 * right[1], right
 
 
-def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
-    drawing = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.drawing")
+def _raised_suzanne():
+    """Suzanne on the ground under forest.exr with a shape key "Raised" (0.3 up, value 0), and her
+    basis positions."""
     monkey = bpy.data.objects[scenes.suzanne_on_plane(bpy, subdivisions=0)[0]]
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     monkey.shape_key_add(name="Basis")
@@ -225,6 +226,13 @@ def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
     monkey.data.vertices.foreach_get("co", co)
     co = co.reshape(-1, 3)
     raised.data.foreach_set("co", (co + [0.0, 0.0, 0.3]).ravel())
+    raised.value = 0.0
+    return monkey, raised, co
+
+
+def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
+    drawing = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.drawing")
+    monkey, raised, co = _raised_suzanne()
     raised.value = 1.0
     bpy.context.view_layer.update()
     api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
@@ -239,10 +247,7 @@ def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
 
 def test_the_viewport_forgets_what_deformation_or_materials_change(api, empty_scene):
     viewport = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".gpu_shaders.viewport")
-    monkey = bpy.data.objects[scenes.suzanne_on_plane(bpy, subdivisions=0)[0]]
-    scenes.environment_world(bpy, bundled_hdris()["forest"])
-    monkey.shape_key_add(name="Basis")
-    raised = monkey.shape_key_add(name="Raised")
+    monkey, raised, _ = _raised_suzanne()
     bpy.context.view_layer.update()
     viewport._meshes.update({monkey.name: ("key", None), "Ground": ("key", None)})
     bpy.context.scene.prt.env_rotation = 0.7  # turning the HDRI rebuilds nothing
