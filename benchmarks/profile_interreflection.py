@@ -1,8 +1,9 @@
 """Where the interreflected bake's time goes, against the shadowed bake of the same rays.
 
-The benchmark scene (Suzanne, two subdivision levels, on a ground plane; forest.exr), lmax 8,
-1024 rays a vertex: the shadowed bake and the interreflected bake with 4 bounces, each timed
-unprofiled (best of 2, the add-on's thread count), on 1 and on 2 threads, and then once under
+The benchmark scene (Suzanne, two subdivision levels, on a ground plane; forest.exr), lmax 8
+and 12, 1024 rays a vertex: the shadowed bake and the interreflected bake with 4 bounces, each
+timed unprofiled (best of 3, alternating, the add-on's thread count), at lmax 8 on 1 and on 2
+threads, and then once under
 cProfile on one thread
 (cProfile sees only the calling thread, so the profiled runs use ``threads=1``). Writes
 ``benchmarks/results/interreflection_profile.md``: the times, their ratio, the thread scaling,
@@ -31,15 +32,16 @@ from bl_ext.prt_source.prt import api  # noqa: E402
 from common import bundled_hdris, machine, write  # noqa: E402
 
 LMAX, SAMPLES, BOUNCES = 8, 1024, 4
+LMAXES = (8, 12)  # the issue's goal: at most 2x the shadowed bake at both
 TOP = 22
 
 
-def _bake(monkey, mode, threads=None):
+def _bake(monkey, mode, threads=None, lmax=LMAX):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         kwargs = {"bounces": BOUNCES} if mode == "INTERREFLECTED" else {}
         return api.bake(
-            [monkey], mode=mode, lmax=LMAX, samples=SAMPLES, refine=False, threads=threads, **kwargs
+            [monkey], mode=mode, lmax=lmax, samples=SAMPLES, refine=False, threads=threads, **kwargs
         )
 
 
@@ -65,13 +67,13 @@ def main() -> None:
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     _bake(monkey, "SHADOWED")  # warm-up: imports, the first Embree scene
     timings = {}
-    for mode in ("SHADOWED", "INTERREFLECTED"):
-        best = float("inf")
-        for _ in range(2):
-            start = time.perf_counter()
-            _bake(monkey, mode)
-            best = min(best, time.perf_counter() - start)
-        timings[mode] = best
+    for lmax in LMAXES:  # the two bakes alternate, so a slow spell of the machine hits both
+        for _ in range(3):
+            for mode in ("SHADOWED", "INTERREFLECTED"):
+                start = time.perf_counter()
+                _bake(monkey, mode, lmax=lmax)
+                seconds = time.perf_counter() - start
+                timings[mode, lmax] = min(timings.get((mode, lmax), float("inf")), seconds)
     scaling = {}
     for mode in ("SHADOWED", "INTERREFLECTED"):
         for threads in (1, 2):
@@ -94,17 +96,26 @@ def main() -> None:
         "# The interreflected bake, profiled",
         "",
         f"Machine: {machine()}. Command: `./dev bench profile_interreflection`. Suzanne ({vertices:,}"
-        f" vertices) on a ground plane, forest.exr, lmax {LMAX}, {SAMPLES} rays a vertex, bounce-source"
-        " refinement off (so both bakes trace the same rays from Suzanne).",
+        f" vertices) on a ground plane, forest.exr, lmax {' and '.join(map(str, LMAXES))}, {SAMPLES} rays"
+        " a vertex, bounce-source refinement off (so both bakes trace the same rays from Suzanne). The"
+        " shadowed bake asks Embree for any hit, the interreflected one for the nearest hit (the"
+        " bounces need the hit point); its bounces are block-dense matrix products.",
         "",
-        "| bake | seconds (best of 2, default threads) | against shadowed | profiled, 1 thread, s |",
+        "| bake | lmax | seconds (best of 3, default threads) | against shadowed |",
         "|---|---:|---:|---:|",
     ]
-    for mode, label in (("SHADOWED", "shadowed"), ("INTERREFLECTED", f"interreflected, {BOUNCES} bounces")):
-        lines.append(
-            f"| {label} | {timings[mode]:.2f} | {timings[mode] / timings['SHADOWED']:.1f}x |"
-            f" {profiles[mode][1]:.2f} |"
-        )
+    for lmax in LMAXES:
+        for mode, label in (
+            ("SHADOWED", "shadowed"),
+            ("INTERREFLECTED", f"interreflected, {BOUNCES} bounces"),
+        ):
+            seconds = timings[mode, lmax]
+            lines.append(f"| {label} | {lmax} | {seconds:.2f} | {seconds / timings['SHADOWED', lmax]:.2f}x |")
+    lines += [
+        "",
+        f"Profiled on one thread at lmax {LMAX}: shadowed {profiles['SHADOWED'][1]:.2f} s,"
+        f" interreflected {profiles['INTERREFLECTED'][1]:.2f} s.",
+    ]
     lines += [
         "",
         "## Threads (best of 2 each)",

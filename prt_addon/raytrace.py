@@ -234,13 +234,13 @@ class EmbreeOccluder:
         -------
         prim : (N,) ndarray of int64
             Index of the triangle hit, or -1.
-        u, v : (N,) ndarray of float64
+        u, v : (N,) ndarray of float32
             Barycentric coordinates of the hit: ``point = (1 - u - v) a + u b + v c`` for the
-            triangle's vertices ``(a, b, c)`` (0 where nothing is hit).
+            triangle's vertices ``(a, b, c)`` (0 where nothing is hit), as Embree gives them.
         """
         origins, directions = _check_rays(origins, directions)
         if len(origins) == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
+            return np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), np.zeros(0, np.float32)
         return _intersect_batch(self._scene, origins, directions)
 
 
@@ -248,8 +248,8 @@ def _intersect_batch(self_scene, origins, directions):
     result = self_scene.run(origins, directions, query="INTERSECT", output=1)
     return (
         np.asarray(result["primID"], dtype=np.int64),
-        np.asarray(result["u"], dtype=np.float64),
-        np.asarray(result["v"], dtype=np.float64),
+        np.asarray(result["u"], dtype=np.float32),
+        np.asarray(result["v"], dtype=np.float32),
     )
 
 

@@ -27,6 +27,7 @@ import contextlib
 import dataclasses
 import math
 import os
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -50,18 +51,23 @@ __all__ = [
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def unshadowed_exact(normals, lmax: int) -> np.ndarray:
-    """Closed-form unshadowed transfer ``A_l Y_lm(n)`` (Funk-Hecke), ``(V, (lmax + 1) ** 2)`` float64.
+def unshadowed_exact(normals, lmax: int, dtype=np.float64, chunk: int = 16384) -> np.ndarray:
+    """Closed-form unshadowed transfer ``A_l Y_lm(n)`` (Funk-Hecke), ``(V, (lmax + 1) ** 2)`` of
+    ``dtype`` (evaluated in float64, ``chunk`` rows at a time, so a float32 result of a million
+    vertices at lmax 20 needs no float64 copy of its size).
 
     Zero or non-finite normals (loose vertices) give a zero transfer vector.
     """
     n = np.asarray(normals, dtype=np.float64)
     norms = np.linalg.norm(n, axis=1) if n.ndim == 2 else np.zeros(0)
     valid = np.isfinite(norms) & (norms > 1e-20)
-    out = np.zeros((len(n), sh.n_coeffs(lmax)))
-    if valid.any():
-        ls, _ = sh.degrees_orders(lmax)
-        out[valid] = sh.evaluate_basis(n[valid], lmax) * sh.clamped_cosine_zonal(lmax)[ls][None, :]
+    out = np.zeros((len(n), sh.n_coeffs(lmax)), dtype=dtype)
+    ls, _ = sh.degrees_orders(lmax)
+    zonal = sh.clamped_cosine_zonal(lmax)[ls][None, :]
+    rows = np.flatnonzero(valid)
+    for start in range(0, len(rows), chunk):
+        part = rows[start : start + chunk]
+        out[part] = sh.evaluate_basis(n[part], lmax) * zonal
     return out
 
 
@@ -105,7 +111,8 @@ class _Sampling:
     sets32: np.ndarray  # (K, S, 3) float32, for Embree
     bases: np.ndarray  # (K, S, n) float64
     weight: float  # 4 pi / S
-    tasks: list  # (set index, vertex indices): every valid vertex once
+    assignment: np.ndarray  # (P,) int64 sample set of each vertex
+    tasks: list  # vertex indices: every valid vertex once, in compact spatial runs
 
 
 def clean_inputs(points, normals, offset):
@@ -126,10 +133,9 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     p, n, valid, offset = clean_inputs(points, normals, offset)
     sets = sample_sets(samples, n_sets, seed)
     assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
-    tasks = []
-    for k in range(n_sets):
-        members = np.nonzero((assignment == k) & valid)[0]
-        tasks += [(k, members[start : start + chunk]) for start in range(0, len(members), chunk)]
+    order = spatial_order(p[valid])
+    members = np.flatnonzero(valid)[order]
+    tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
     return _Sampling(
         points=p,
         normals=n,
@@ -138,6 +144,7 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
         sets32=sets.astype(np.float32),
         bases=np.stack([sh.evaluate_basis(d, lmax) for d in sets]),
         weight=4.0 * math.pi / sets.shape[1],
+        assignment=assignment,
         tasks=tasks,
     )
 
@@ -217,15 +224,26 @@ def frame_rotations(normals: np.ndarray, twist: np.ndarray):
     return (alpha, beta, gamma), r
 
 
-def rotate_rows(c: np.ndarray, angles, lmax: int) -> np.ndarray:
+def _by_band(c: np.ndarray, m: np.ndarray, lmax: int) -> np.ndarray:
+    """``c @ m`` for a block-diagonal SH matrix ``m``: one product per band, ``O(V (lmax+1)^3)``
+    instead of ``O(V (lmax+1)^4)``."""
+    out = np.empty_like(c)
+    for l in range(lmax + 1):
+        band = slice(l * l, (l + 1) ** 2)
+        out[:, band] = c[:, band] @ m[band, band]
+    return out
+
+
+def rotate_rows(c: np.ndarray, angles, lmax: int, mx: np.ndarray | None = None) -> np.ndarray:
     """``rotation_matrix(Rz(a) Ry(b) Rz(g), lmax) @ c[v]`` for every row, in
-    ``O(V (lmax + 1)^3)`` with one shared matrix per band: ``M(Ry(b)) = M(X) M(Rz(b)) M(X)^T``."""
+    ``O(V (lmax + 1)^3)`` with one shared matrix per band: ``M(Ry(b)) = M(X) M(Rz(b)) M(X)^T``
+    (``mx``: ``rotation_matrix(_X, lmax)``, computed here when not given)."""
     alpha, beta, gamma = angles
-    mx = sh.rotation_matrix(_X, lmax)
+    mx = sh.rotation_matrix(_X, lmax) if mx is None else mx
     c = _rotate_z_rows(c, gamma, lmax)
-    c = c @ mx  # row form of M(X)^T c
+    c = _by_band(c, mx, lmax)  # row form of M(X)^T c
     c = _rotate_z_rows(c, beta, lmax)
-    c = c @ mx.T  # row form of M(X) c
+    c = _by_band(c, mx.T, lmax)  # row form of M(X) c
     return _rotate_z_rows(c, alpha, lmax)
 
 
@@ -299,21 +317,24 @@ def transfer_vectors(
     twist = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=len(p))
     angles, frames = frame_rotations(n, twist)
     frames32 = frames.astype(np.float32)
-    local_t = np.zeros((len(p), sh.n_coeffs(lmax)))
+    mx = sh.rotation_matrix(_X, lmax)
+    # The result is written batch by batch in its own dtype: no full-size float64 array.
+    out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=dtype)
     members = np.nonzero(valid)[0]
     tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
     unshadowed = weight * (cosine @ basis)
 
     def run(idx):
         if not visibility:
-            local_t[idx] = unshadowed
-            return len(idx)
-        # (v, H, 3): every local direction carried to the vertex's frame (a batched matmul)
-        directions = np.matmul(local32[None], frames32[idx].transpose(0, 2, 1)).reshape(-1, 3)
-        starts = (p[idx] + offset * n[idx]).astype(np.float32)
-        origins = np.repeat(starts, samples, axis=0)
-        visible = ~np.asarray(occluded(origins, directions), dtype=bool).reshape(len(idx), samples)
-        local_t[idx] = weight * ((visible * cosine[None, :]) @ basis)
+            local = np.broadcast_to(unshadowed, (len(idx), len(unshadowed)))
+        else:
+            # (v, H, 3): every local direction carried to the vertex's frame (a batched matmul)
+            directions = np.matmul(local32[None], frames32[idx].transpose(0, 2, 1)).reshape(-1, 3)
+            starts = (p[idx] + offset * n[idx]).astype(np.float32)
+            origins = np.repeat(starts, samples, axis=0)
+            visible = ~np.asarray(occluded(origins, directions), dtype=bool).reshape(len(idx), samples)
+            local = weight * ((visible * cosine[None, :]) @ basis)
+        out[idx] = rotate_rows(local, tuple(a[idx] for a in angles), lmax, mx)
         return len(idx)
 
     done = [0]
@@ -323,9 +344,7 @@ def transfer_vectors(
         report(progress, done[0], len(p))
 
     run_batches(run, tasks, threads, batch_done)
-    out = np.zeros_like(local_t)
-    out[valid] = rotate_rows(local_t[valid], tuple(a[valid] for a in angles), lmax)
-    return out.astype(dtype)
+    return out
 
 
 #: ``intersect(origins, directions) -> (prim, u, v)``: nearest hit per ray (prim -1 for none).
@@ -387,7 +406,8 @@ def interreflected_transfer(
     Returns
     -------
     transfer : (P, (lmax + 1) ** 2, 3) ndarray of float32
-        Per colour channel (bounces between coloured surfaces make it colour-dependent).
+        Per colour channel (bounces between coloured surfaces make it colour-dependent); where
+        every surface is grey, a read-only view of one channel broadcast to three.
     bounce_energy : list of float
         L2 norm of each bounce's contribution relative to bounce 0, over all channels (entry 0
         is 1.0).
@@ -399,11 +419,11 @@ def interreflected_transfer(
     if bounces is not None and bounces < 0:
         raise ValueError(f"bounces must be non-negative or None, got {bounces}")
     smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
-    t0, operator = _gather(smp, tris, rho, intersect, threads, progress)
     grey = bool(np.all(rho == rho[:, :1]))  # one channel suffices when no surface is coloured
+    t0, blocks = _gather(smp, tris, rho, intersect, threads, progress, 1 if grey else 3)
     total, energies = _bounce(
         t0,
-        operator,
+        blocks,
         channels=1 if grey else 3,
         bounces=bounces,
         bounce_threshold=bounce_threshold,
@@ -412,90 +432,154 @@ def interreflected_transfer(
         progress=progress,
         threads=threads,
     )
-    if grey:
-        total = np.repeat(total, 3, axis=2)
-    return total.astype(np.float32), energies
+    if grey:  # the one channel seen as three, without copies
+        total = np.broadcast_to(total, (*total.shape[:2], 3))
+    return total, energies
 
 
 @dataclasses.dataclass
-class _GatherOperator:
-    """The sparse gathering operator of the bounces: ``current[rows] += vals * previous[cols]``.
+class _Block:
+    """One block of the gathering operator: ``current[receivers] += W @ previous[sources]``.
 
-    Entries are sorted by receiver (``rows``), merged per (receiver, source vertex);
-    ``row_starts`` are the first entry of each receiver's run.
+    ``W`` is ``(len(receivers), len(sources))`` per colour channel, kept sparse (its flat
+    indices and values) and made dense for each bounce, where one matrix product (BLAS) replaces
+    a gather, a multiply and a segmented sum per entry. Receivers are spatial neighbours (a
+    Morton-ordered run), so they see mostly the same sources and ``W`` is 10-20% full.
     """
 
-    rows: np.ndarray  # (E,) int64 receiver vertex
-    cols: np.ndarray  # (E,) int64 source vertex
-    vals: np.ndarray  # (E, 3) float64 weight per colour channel
-    row_starts: np.ndarray  # (R,) int64
+    receivers: np.ndarray  # (B,) int64
+    sources: np.ndarray  # (U,) int64
+    flat: np.ndarray  # (E,) int32 ``row * U + col`` of the nonzero weights
+    vals: np.ndarray  # (C, E) float32 per colour channel
 
 
-def _gather(smp: _Sampling, tris, rho, intersect, threads, progress):
-    """The one ray pass: shadowed transfer ``t0`` ``(P, n)`` and the gathering operator."""
+def spatial_order(points) -> np.ndarray:
+    """Indices of ``points`` along a Morton (Z-order) curve of 2^10 cells a side, ``(P,)`` int64:
+    a run of this order is a compact neighbourhood."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    span = float(np.ptp(p, axis=0).max()) or 1.0
+    q = np.clip(((p - p.min(axis=0)) / span * 1023.0).astype(np.int64), 0, 1023)
+    code = np.zeros(len(p), dtype=np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
+#: Cells of a block's dense gathering matrix built at once (16 MB of float32): larger blocks
+#: are summed by a sort and multiplied in slices of rows.
+DENSE_CELLS = 1 << 22
+
+
+def _compact(values, lut):
+    """The distinct entries of ``values`` (non-negative ints) and each entry's index among them,
+    in ``O(len(values))`` without a sort: ``lut`` is a scratch int array longer than the largest
+    value, whose old contents never matter (every entry read is written first)."""
+    positions = np.arange(len(values))
+    lut[values] = positions  # of repeated values one position survives, whichever it is
+    distinct = values[lut[values] == positions]
+    lut[distinct] = np.arange(len(distinct))
+    return distinct, lut[values]
+
+
+def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
+    """The one ray pass: shadowed transfer ``t0`` ``(P, n)`` float32 and the gathering operator
+    (a list of :class:`_Block`, disjoint receivers)."""
     p, n, offset, sets, sets32 = smp.points, smp.normals, smp.offset, smp.sets, smp.sets32
-    bases, weight = smp.bases, smp.weight
+    bases, weight, assignment = smp.bases, smp.weight, smp.assignment
+    n_dirs = sets.shape[1]
+    flat_sets32 = sets32.reshape(-1, 3)
+    n32 = n.astype(np.float32)
     a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
-    face_normal = np.cross(b - a, c - a)
-    rho_pi = rho / math.pi
-    t0 = np.zeros((len(p), bases.shape[2]))
+    face_normal = np.cross(b - a, c - a).astype(np.float32)
+    rho_pi = (rho[:, :channels] / math.pi).T.copy()  # (C, T)
+    bases32 = bases.astype(np.float32)  # float32 projection: within 1e-6 of float64 (tested)
+    t0 = np.zeros((len(p), bases.shape[2]), dtype=np.float32)
+    scratch = threading.local()  # per-thread lookup tables of _compact
 
-    def run(task):
-        k, idx = task
-        directions = sets[k]
-        cosines = n[idx] @ directions.T
+    def run(idx):
+        if not hasattr(scratch, "tri"):
+            scratch.tri = np.empty(len(tris), dtype=np.int32)
+            scratch.vertex = np.empty(len(p), dtype=np.int32)
+        ks = assignment[idx]
+        groups = [(k, np.flatnonzero(ks == k)) for k in np.unique(ks)]
+        cosines = np.empty((len(idx), n_dirs), dtype=np.float32)
+        for k, group in groups:
+            cosines[group] = n32[idx[group]] @ sets32[k].T
         upper = cosines > 0.0
         flat = np.flatnonzero(upper)
+        ray_row, ray_dir = np.divmod(flat, n_dirs)
         starts = (p[idx] + offset * n[idx]).astype(np.float32)
         origins = np.repeat(starts, upper.sum(axis=1), axis=0)
-        ray_dirs = directions[flat % directions.shape[0]]
-        prim, u, v = intersect(origins, sets32[k][flat % directions.shape[0]])
+        ray_dirs = flat_sets32[ks[ray_row] * n_dirs + ray_dir]
+        prim, u, v = intersect(origins, ray_dirs)
         prim = np.asarray(prim, dtype=np.int64)
         hit = prim >= 0
-        weights = np.where(upper, cosines, 0.0)
+        weights = np.maximum(cosines, 0.0)
         weights.reshape(-1)[flat[hit]] = 0.0
-        t0[idx] = weight * (weights @ bases[k])
-        # Gathering entries for the bounces (receiver, corner vertex, weight per channel), merged
-        # here per batch: each receiver belongs to exactly one batch.
-        front = hit.copy()
-        front[hit] = np.einsum("ij,ij->i", ray_dirs[hit], face_normal[prim[hit]]) < 0.0
-        local = flat[front] // directions.shape[0]
+        for k, group in groups:
+            t0[idx[group]] = weight * (weights[group] @ bases32[k])
+        # The block's gathering weights: each front-facing hit spreads its weight over the hit
+        # triangle's corners (barycentrically), summed per (receiver, source vertex) by bincount.
+        front = np.flatnonzero(hit)
+        front = front[np.einsum("ij,ij->i", ray_dirs[front], face_normal[prim[front]]) < 0.0]
         tri = prim[front]
-        bary = np.stack([1.0 - u[front] - v[front], u[front], v[front]], axis=1)
+        if len(tri) == 0:
+            return idx, None
+        row = ray_row[front]
         coef = weight * cosines.reshape(-1)[flat[front]]
-        key = np.repeat(local, 3) * len(p) + tris[tri].reshape(-1)
-        vals = (coef[:, None, None] * bary[:, :, None] * rho_pi[tri][:, None, :]).reshape(-1, 3)
-        key, inverse = np.unique(key, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        # per channel sums by bincount (ufunc.at took a tenth of an interreflected bake)
-        merged = np.stack(
-            [np.bincount(inverse, weights=vals[:, k], minlength=len(key)) for k in range(3)], axis=1
-        )
-        return idx[key // len(p)], key % len(p), merged
+        bary = np.stack([1.0 - u[front] - v[front], u[front], v[front]], axis=1) * coef[:, None]
+        hit_tris, tri_local = _compact(tri, scratch.tri)
+        sources, corner_local = _compact(tris[hit_tris].reshape(-1), scratch.vertex)
+        col = corner_local.reshape(-1, 3)[tri_local]  # (H, 3) local source index
+        cells = (row[:, None] * len(sources) + col).reshape(-1)
+        size = len(idx) * len(sources)
+        if size <= DENSE_CELLS:  # sum per cell into the dense block, then keep its nonzeros
+            sums = [
+                np.bincount(cells, weights=(bary * rho_pi[ch, tri][:, None]).reshape(-1), minlength=size)
+                for ch in range(channels)
+            ]
+            keep = sums[0] != 0.0 if channels == 1 else np.any(sums, axis=0)
+            cells = np.flatnonzero(keep)
+            vals = np.stack([total[cells] for total in sums])
+        else:  # a block seeing very many sources: sum per distinct cell (a sort) instead
+            cells, inverse = np.unique(cells, return_inverse=True)
+            vals = np.stack(
+                [
+                    np.bincount(inverse.reshape(-1), weights=(bary * rho_pi[ch, tri][:, None]).reshape(-1))
+                    for ch in range(channels)
+                ]
+            )
+        flat = cells.astype(np.int32 if size < 2**31 else np.int64)
+        return idx, _Block(idx, sources, flat, vals.astype(np.float32))
 
-    records = []
+    blocks = []
     done = [0]
 
-    def batch_done(task, record):
-        records.append(record)
-        done[0] += len(task[1])
+    def batch_done(task, result):
+        if result[1] is not None:
+            blocks.append(result[1])
+        done[0] += len(task)
         report(progress, done[0], len(p))
 
     run_batches(run, smp.tasks, threads, batch_done)
-    rows = np.concatenate([r[0] for r in records]) if records else np.zeros(0, dtype=np.int64)
-    cols = np.concatenate([r[1] for r in records]) if records else np.zeros(0, dtype=np.int64)
-    vals = np.concatenate([r[2] for r in records]) if records else np.zeros((0, 3))
-    row_starts = (
-        np.flatnonzero(np.concatenate([[True], rows[1:] != rows[:-1]]))
-        if len(rows)
-        else np.zeros(0, dtype=np.int64)
+    return t0, blocks
+
+
+def _norm(a) -> float:
+    """L2 norm of a float32 array, summed in float64 by rows (no full-size float64 copy)."""
+    rows = a.reshape(len(a), -1) if len(a) else np.zeros((0, 1))
+    step = max(1, (1 << 22) // max(1, rows.shape[1]))
+    return math.sqrt(
+        sum(float(np.sum(np.square(rows[i : i + step], dtype=np.float64))) for i in range(0, len(rows), step))
     )
-    return t0, _GatherOperator(rows, cols, vals, row_starts)
 
 
 def _bounce(
     t0,
-    operator: _GatherOperator,
+    blocks,
     *,
     channels,
     bounces,
@@ -505,46 +589,47 @@ def _bounce(
     progress,
     threads=None,
 ):
-    """Apply the gathering operator bounce after bounce: ``(P, n, channels)`` float64 total
-    transfer and each bounce's energy relative to bounce 0 (see :func:`interreflected_transfer`)."""
-    rows, cols, row_starts = operator.rows, operator.cols, operator.row_starts
-    total = np.repeat(t0[:, :, None], channels, axis=2)
-    previous = total.astype(np.float32)
+    """Apply the gathering operator bounce after bounce: ``(P, n, channels)`` float32 total
+    transfer and each bounce's energy relative to bounce 0 (see :func:`interreflected_transfer`).
+    """
+    # One channel: the total is summed into t0 itself (the caller is done with it), so the
+    # bounces hold three transfer-sized arrays at most: the total, the last bounce and this one.
+    total = t0[:, :, None] if channels == 1 else np.repeat(t0[:, :, None], channels, axis=2)
     if bounce_terms is not None:
-        bounce_terms.append(previous)
-    vals32 = operator.vals[:, :channels].astype(np.float32)
-    base = float(np.linalg.norm(total)) or 1.0  # bounce 0 over the same channels
+        bounce_terms.append(total.copy())
+    # (C, P, n) float32, per channel (read only: one channel is a view of t0)
+    previous = t0[None] if channels == 1 else np.repeat(t0[None], channels, axis=0)
+    base = _norm(total) or 1.0  # bounce 0 over the same channels
     gathered = base
     energies = [1.0]
     limit = max_bounces if bounces is None else bounces
-    step = 200_000  # entries per batch: (step, n, channels) float32 temporaries stay near 60 MB
-    # Batches end where a receiver's entries start, so that no two batches write one receiver
-    # and they run in parallel (numpy releases the GIL in the products and sums).
-    at = np.searchsorted(row_starts, np.arange(step, len(rows), step))
-    cuts = row_starts[np.minimum(at, len(row_starts) - 1)] if len(row_starts) else np.zeros(0, dtype=np.int64)
-    edges = np.unique(np.concatenate([[0], cuts, [len(rows)]])).astype(np.int64)
-    spans = list(zip(edges[:-1], edges[1:], strict=True))
-
     for _ in range(limit):
-        if len(rows) == 0:
+        if not blocks:
             break
-        current = np.zeros_like(total)
+        current = np.zeros_like(previous)
 
-        def apply(span, current=current, previous=previous):
-            lo, hi = span
-            contrib = previous[cols[lo:hi]] * vals32[lo:hi, None, :]  # (h, n, channels)
-            seg = row_starts[(row_starts >= lo) & (row_starts < hi)]
-            current[rows[seg]] += np.add.reduceat(contrib, seg - lo, axis=0)
+        def apply(block, current=current, previous=previous):
+            width = len(block.sources)
+            rows = max(1, DENSE_CELLS // width)  # the dense matrix in slices of rows
+            for ch in range(channels):
+                sources = previous[ch, block.sources]  # (U, n)
+                for lo in range(0, len(block.receivers), rows):
+                    hi = min(lo + rows, len(block.receivers))
+                    a, b = np.searchsorted(block.flat, [lo * width, hi * width])
+                    w = np.zeros((hi - lo) * width, dtype=np.float32)
+                    w[block.flat[a:b] - lo * width] = block.vals[ch, a:b]
+                    current[ch, block.receivers[lo:hi]] = w.reshape(hi - lo, width) @ sources
 
-        run_batches(apply, spans, threads, lambda _span, _result: None)
+        run_batches(apply, blocks, threads, lambda _block, _result: None)
         report(progress, len(t0), len(t0))  # between bounces: a cancel stops here too
-        added = float(np.linalg.norm(current))
+        added = _norm(current)
         energies.append(added / base)
-        total += current
-        previous = current.astype(np.float32)
+        term = np.moveaxis(current, 0, 2)  # (P, n, C)
+        total += term
         if bounce_terms is not None:
-            bounce_terms.append(previous)
+            bounce_terms.append(term.copy())
+        previous = current
         if bounces is None and added < bounce_threshold * gathered:
             break
-        gathered = float(np.linalg.norm(total))
+        gathered = _norm(total)
     return total, energies

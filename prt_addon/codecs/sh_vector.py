@@ -52,7 +52,8 @@ def encode(values) -> Encoded:
     blocks = []
     for c, channel in enumerate(channels):
         padded = np.zeros((len(values), groups * FLOATS), dtype=np.float32)
-        padded[:, :n] = np.nan_to_num(channel.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        padded[:, :n] = channel  # then cleaned in place: no other copy of the transfer's size
+        np.nan_to_num(padded, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         for g in range(groups):
             blocks.append(Block(names[c * groups + g], "FLOAT4X4", padded[:, g * FLOATS : (g + 1) * FLOATS]))
     return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": len(channels)})

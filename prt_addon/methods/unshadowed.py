@@ -29,10 +29,10 @@ class Unshadowed(SHVectorMethod):
         out = {}
         for name in names:
             start = time.perf_counter()
-            values = transfer.unshadowed_exact(scene.normals[self.sites(scene, name)], settings.lmax)
-            out[name] = Transfer(
-                self.name, settings.lmax, values.astype(np.float32), seconds=time.perf_counter() - start
+            values = transfer.unshadowed_exact(
+                scene.normals[self.sites(scene, name)], settings.lmax, dtype=np.float32
             )
+            out[name] = Transfer(self.name, settings.lmax, values, seconds=time.perf_counter() - start)
         return out
 
 

@@ -150,10 +150,9 @@ def test_irradiance_from_transfer_matches_the_lighting_path():
     assert math.isclose(sh.clamped_cosine_zonal(0)[0], math.pi)
 
 
-def interreflection_reference(points, normals, triangles, albedo, t0, sets, assignment, offset, bounces):
-    """Loop-by-loop gathering with brute-force intersection: the slow reference."""
-    total = np.repeat(t0[:, :, None].astype(np.float64), 3, axis=2)
-    previous = total.copy()
+def interreflection_reference(points, normals, triangles, albedo, sets, assignment, offset, bounces, lmax):
+    """Loop-by-loop gathering with brute-force intersection in float64: the slow reference."""
+    shadowed = np.zeros((len(points), sh.n_coeffs(lmax)))
     a, b, c = (points[triangles[:, i]] for i in range(3))
     face_normal = np.cross(b - a, c - a)
     records = []
@@ -166,8 +165,12 @@ def interreflection_reference(points, normals, triangles, albedo, t0, sets, assi
             prim, bu, bv = raytrace.intersect_reference(
                 points, triangles, (points[v] + offset * normals[v])[None], w[None].astype(np.float32)
             )
+            if prim[0] < 0:  # bounce 0, projected in float64
+                shadowed[v] += 4 * np.pi / len(dirs) * cos * sh.evaluate_basis(w[None], lmax)[0]
             if prim[0] >= 0 and w @ face_normal[prim[0]] < 0:
                 records.append((v, prim[0], bu[0], bv[0], 4 * np.pi / len(dirs) * cos))
+    total = np.repeat(shadowed[:, :, None], 3, axis=2)
+    previous = total.copy()
     for _ in range(bounces):
         current = np.zeros_like(total)
         for v, t, bu, bv, coef in records:
@@ -178,10 +181,14 @@ def interreflection_reference(points, normals, triangles, albedo, t0, sets, assi
             current[v] += coef * albedo[t] / np.pi * interp
         total += current
         previous = current
-    return total
+    return shadowed, total
 
 
-def test_interreflection_matches_the_loop_reference():
+@pytest.mark.parametrize("dense_cells", [None, 7])
+def test_interreflection_matches_the_loop_reference(dense_cells, monkeypatch):
+    # 7 cells: every block too large to build dense, so the sorted sums and the row slices run
+    if dense_cells is not None:
+        monkeypatch.setattr(transfer, "DENSE_CELLS", dense_cells)
     vertices, triangles, normals = box_on_floor()
     albedo = np.tile([0.8, 0.5, 0.2], (len(triangles), 1))
     occ = raytrace.EmbreeOccluder(vertices, triangles)
@@ -204,10 +211,12 @@ def test_interreflection_matches_the_loop_reference():
     t0 = bake(0)[0][:, :, 0]  # the shadowed transfer the bounces start from
     sets = transfer.sample_sets(64, 2, 0)
     assignment = np.random.default_rng(1).integers(0, 2, size=len(vertices))
-    reference = interreflection_reference(
-        vertices, normals, triangles, albedo, t0, sets, assignment, transfer.default_offset(vertices), 2
+    shadowed, reference = interreflection_reference(
+        vertices, normals, triangles, albedo, sets, assignment, transfer.default_offset(vertices), 2, 2
     )
-    np.testing.assert_allclose(result, reference, atol=2e-3 * np.abs(reference).max())
+    # the float32 projection and products against float64 loops
+    np.testing.assert_allclose(t0, shadowed, atol=1e-6 * np.abs(shadowed).max())
+    np.testing.assert_allclose(result, reference, atol=2e-5 * np.abs(reference).max())
     assert len(energies) == 3 and energies[1] > energies[2] > 0
     # colour: the red albedo (0.8) bounces more light than the blue one (0.2)
     assert np.abs(result[:, :, 0] - t0).sum() > 3 * np.abs(result[:, :, 2] - t0).sum()
