@@ -22,6 +22,7 @@ import numpy as np
 from . import properties
 from .bridge import drawing, materials, storage, world
 from .bridge import scene as bridge_scene
+from .bridge import sidecar as sidecar_files
 from .bridge.job import BakeJob
 from .gpu_shaders import background as gpu_background
 from .gpu_shaders import context as gpu_context
@@ -33,6 +34,7 @@ __all__ = [
     "info",
     "render_preview",
     "bake",
+    "merge_sidecars",
     "bake_status",
     "read_bake",
     "delete_bake",
@@ -159,6 +161,7 @@ def bake(
     refine="AUTO",
     options=None,
     basis="AUTO",
+    sidecar=None,
 ) -> dict:
     """Bake transfer into the objects' mesh attributes (synchronously).
 
@@ -206,6 +209,10 @@ def bake(
         methods ``relight`` ('SPLIT', the default, or 'HAAR'), ``cube_size`` (32 or 64),
         ``rays_per_texel`` (1 or 4), ``jitter`` (0 to 1), ``lights`` (at most 32),
         ``haar_terms`` (``prt_addon/methods/allfreq.py``).
+    sidecar : str, optional
+        A farm task: write the objects' transfer and records to this file (``.npz``; ``//`` is
+        the .blend's folder) instead of their meshes, which stay as they were; every
+        render-enabled mesh still occludes. :func:`merge_sidecars` stores the files later.
 
     Returns
     -------
@@ -215,7 +222,8 @@ def bake(
         ``threads`` (the worker threads used), ``warnings``, ``notes`` (what the bake did, e.g. a refined bounce source) and
         ``objects`` (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage,
         rays, bytes, ``lmax_reason``, ``reasons`` (mode, samples, bounces: one line each) and
-        ``measures`` (shadow_effect, bounce_share, noise...)).
+        ``measures`` (shadow_effect, bounce_share, noise...)); with ``sidecar``, ``sidecar``
+        (the file's absolute path) and each object's storage is 'SIDECAR'.
 
     Raises
     ------
@@ -228,6 +236,8 @@ def bake(
     """
     if isinstance(objects, (str, bpy.types.Object)):
         objects = [objects]
+    if sidecar is not None:
+        sidecar_files.check_folder(sidecar)  # before the long part, not after it
     if threads is None:  # the add-on's preference (0: every core), as the Bake button uses it
         prefs = properties.preferences()
         threads = (prefs.threads or None) if prefs is not None else None
@@ -247,21 +257,54 @@ def bake(
         basis=basis,
     )
     if bpy.app.background:
-        request = job.request
-        samples_text = "automatic samples" if request.samples is None else f"{request.samples} samples"
-        lmax_text = request.lmax if request.lmax is not None else "automatic"
-        print(
-            f"Baking {len(job.names)} object(s), {request.method.lower()}, lmax {lmax_text}, {samples_text}",
-            flush=True,
-        )
+        _print_start(job.request, len(job.names))
     job.run()
-    report = job.finish(bpy.context)
+    if sidecar is None:
+        report = job.finish(bpy.context)
+    else:
+        report = sidecar_files.finish(job, bpy.context, sidecar)
     if bpy.app.background:
         _print_report(report, job.outcome.plan.choices is not None)
     return report
 
 
+def _print_start(request, count: int) -> None:
+    samples_text = "automatic samples" if request.samples is None else f"{request.samples} samples"
+    lmax_text = request.lmax if request.lmax is not None else "automatic"
+    print(f"Baking {count} object(s), {request.method.lower()}, lmax {lmax_text}, {samples_text}", flush=True)
+
+
+def merge_sidecars(paths, *, save: bool = False) -> dict:
+    """Store farm tasks' sidecar files (``api.bake(..., sidecar=...)``) into the open file.
+
+    Every file is read and checked before anything is written: an object missing here, with
+    other vertices, baked by two of the files, or whose geometry fingerprint no longer matches
+    the one it was baked with raises ``ValueError`` naming the object and the file, and nothing
+    changes. ``save`` saves the .blend afterwards (it must have been saved before).
+
+    Returns
+    -------
+    dict
+        ``objects`` (name: storage), ``files`` (absolute paths) and ``warnings`` (e.g. the
+        occluders differ from a task's: its objects are stored but stale).
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    if save and not bpy.data.filepath:
+        raise ValueError("the file has never been saved; save it once before merging with save=True")
+    result = sidecar_files.merge([os.fspath(p) for p in paths], bpy.context)
+    if save:
+        bpy.ops.wm.save_mainfile()
+    if bpy.app.background:
+        for warning in result["warnings"]:
+            print(f"Warning: {warning}", flush=True)
+        print(f"Merged {len(result['objects'])} object(s) from {len(result['files'])} file(s)", flush=True)
+    return result
+
+
 def _print_report(report: dict, automatic: bool) -> None:
+    if "sidecar" in report:
+        print(f"Wrote {len(report['objects'])} object(s) to {report['sidecar']}", flush=True)
     for note in report["notes"]:
         print(note, flush=True)
     if automatic:

@@ -102,7 +102,9 @@ class BakeJob:
         if environment is not None and environment.image is not None:
             self.request.environment = world.image_array(environment.image)[1]
             self.request.environment_name = environment.image.name
-        self.scene = bridge_scene.gather(context.evaluated_depsgraph_get(), include=set(names))
+        # Every mesh at its split sites: a flat-shaded occluder bounces light from its faces'
+        # normals, and a bake of some objects sees the others as a bake of all of them does.
+        self.scene = bridge_scene.gather(context.evaluated_depsgraph_get(), include=set(names), split=True)
         empty = [name for name in names if name not in self.scene.ranges]
         if empty:
             raise ValueError(f"object {empty[0]!r} has no vertices to bake")
@@ -169,8 +171,12 @@ class BakeJob:
                 dropped[name] = f"{name} changed its vertices during the bake; its transfer was not stored"
         return dropped
 
-    def finish(self, context) -> dict:
+    def finish(self, context, sink=None) -> dict:
         """Store the results (main thread) and return the report.
+
+        ``sink(name, encoded, record) -> storage``, when given, takes each object's encoded
+        transfer and record instead of its mesh (a farm task's sidecar file,
+        :mod:`bridge.sidecar`); the report's ``storage`` is what it returns.
 
         Raises
         ------
@@ -195,9 +201,13 @@ class BakeJob:
             if name in dropped:
                 continue
             reasons = {**groups[name].reasons.get(name, {}), **result.reasons}
-            where = storage.write(
-                bpy.data.objects[name],
-                depsgraph,
+            store = sink or (
+                lambda name, encoded, record: storage.write(
+                    bpy.data.objects[name], depsgraph, encoded, record
+                )
+            )
+            where = store(
+                name,
                 outcome.encoded[name],
                 {
                     "method": result.method,

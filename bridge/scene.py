@@ -133,7 +133,7 @@ def _instances(depsgraph, include: set, split: set, probe: set, warnings: list):
         original = obj.original
         if original.hide_render and original.name not in include:
             continue
-        own = original.name in split and not inst.is_instance
+        own = (split is True or original.name in split) and not inst.is_instance
         key = (obj.name, own)
         if key not in cache:
             # The objects a bake names are split at their corner normals; the others need none.
@@ -171,8 +171,8 @@ def gather(
     depsgraph, *, include: set | None = None, split: set | None = None, probe: set | None = None
 ) -> SceneArrays:
     """Every visible, render-enabled mesh (plus the objects in ``include``) in world space; the
-    objects in ``split`` (``include`` when None: what a bake of them computes) at their split
-    sites where their corner normals split (:func:`split_sites`); for those in ``probe``
+    objects in ``split`` (``include`` when None; True: every mesh, as a bake gathers them) at
+    their split sites where their corner normals split (:func:`split_sites`); for those in ``probe``
     (``include`` when None) whether they would split goes into their local fingerprint."""
     include = include or set()
     split = include if split is None else split

@@ -1,0 +1,201 @@
+"""Farm bakes: one task's transfer in a sidecar file, and the merge that stores sidecars.
+
+A render-farm task opens the big .blend in background Blender and bakes a few named objects;
+every render-enabled mesh still occludes (the whole scene, as in any bake). Instead of writing
+the objects' meshes it writes a *sidecar*: one ``.npz`` file (numpy's zip of arrays, no pickle)
+holding, per object, the encoded blocks and tables of its method's codec, the bake record that
+:func:`bridge.storage.write` would store, and the geometry fingerprint the record carries.
+Written to a temporary name and renamed, so a killed task leaves no half file.
+
+:func:`merge` stores the sidecars into the open file. It first reads and checks all of them:
+an object that is missing, has other vertices, or whose geometry fingerprint no longer matches
+(moved, edited, other modifiers since the task ran) is refused with a ``ValueError`` naming the
+object and the file, as is an object two sidecars both baked; then, and only then, it writes.
+So a refused merge leaves the file as it was.
+
+Layout (format version :data:`VERSION`): ``manifest`` is a uint8 array of UTF-8 JSON
+``{"format": "prt-sidecar", "version", "blend", "scene_hash", "objects": {name: {"record",
+"codec", "codec_version", "meta", "blocks": [[name, kind], ...], "tables": [...],
+"vertices"}}, "report"}``; the arrays are ``o<i>.b<j>`` (object i's block j, in the listed
+order) and ``o<i>.t.<table name>``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import bpy
+import numpy as np
+
+from ..prt_addon import codecs
+from . import scene as bridge_scene
+from . import storage
+
+__all__ = ["VERSION", "Sink", "check_folder", "finish", "write", "read", "merge"]
+
+FORMAT = "prt-sidecar"
+VERSION = 1
+
+
+class Sink:
+    """Collects what :meth:`bridge.job.BakeJob.finish` would store, per object."""
+
+    def __init__(self):
+        self.objects: dict[str, tuple[codecs.Encoded, dict]] = {}
+
+    def __call__(self, name, encoded, record) -> str:
+        self.objects[name] = (encoded, dict(record))
+        return "SIDECAR"
+
+
+def check_folder(path: str) -> str:
+    """The absolute path of a sidecar to write; ``ValueError`` when its folder does not exist."""
+    absolute = os.path.abspath(bpy.path.abspath(path))
+    folder = os.path.dirname(absolute)
+    if not os.path.isdir(folder):
+        raise ValueError(f"sidecar {path!r}: the folder {folder!r} does not exist")
+    return absolute
+
+
+def finish(job, context, path: str) -> dict:
+    """A run :class:`bridge.job.BakeJob`'s results into the sidecar ``path`` instead of the
+    meshes; the job's report with ``sidecar`` (the absolute path)."""
+    sink = Sink()
+    report = job.finish(context, sink)
+    report["sidecar"] = write(path, sink, scene_hash=job.scene.fingerprint, report=report)
+    return report
+
+
+def write(path: str, sink: Sink, *, scene_hash: str, report: dict) -> str:
+    """Write the collected objects to ``path`` (atomically); returns the absolute path."""
+    path = check_folder(path)
+    arrays, objects = {}, {}
+    for i, (name, (encoded, record)) in enumerate(sink.objects.items()):
+        for j, block in enumerate(encoded.blocks):
+            arrays[f"o{i}.b{j}"] = np.ascontiguousarray(block.data)
+        for table, values in encoded.tables.items():
+            arrays[f"o{i}.t.{table}"] = np.asarray(values)
+        objects[name] = {
+            "index": i,
+            "record": record,
+            "codec": encoded.codec,
+            "codec_version": encoded.version,
+            "meta": encoded.meta,
+            "blocks": [[b.name, b.kind] for b in encoded.blocks],
+            "tables": list(encoded.tables),
+            "vertices": encoded.n_vertices,
+        }
+    manifest = {
+        "format": FORMAT,
+        "version": VERSION,
+        "blend": os.path.basename(bpy.data.filepath),
+        "scene_hash": scene_hash,
+        "objects": objects,
+        "report": report,
+    }
+    arrays["manifest"] = np.frombuffer(json.dumps(manifest, default=_plain).encode(), dtype=np.uint8)
+    partial = path + ".partial"
+    with open(partial, "wb") as handle:
+        np.savez(handle, **arrays)
+    os.replace(partial, path)
+    return path
+
+
+def _plain(value):
+    """JSON for numpy scalars and arrays in reports."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def read(path: str) -> tuple[dict, dict[str, tuple[codecs.Encoded, dict]]]:
+    """The manifest and ``{name: (encoded, record)}`` of a sidecar; ``ValueError`` naming the
+    file when it is not one, is damaged, or is of a newer format."""
+    path = os.path.abspath(bpy.path.abspath(path))
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            manifest = json.loads(bytes(data["manifest"]).decode())
+            if manifest.get("format") != FORMAT:
+                raise ValueError("not a PRT sidecar")
+            if int(manifest.get("version", 0)) > VERSION:
+                raise ValueError(f"written by a newer add-on (format {manifest['version']})")
+            objects = {}
+            for name, entry in manifest["objects"].items():
+                i = entry["index"]
+                blocks = [
+                    codecs.Block(block_name, kind, data[f"o{i}.b{j}"])
+                    for j, (block_name, kind) in enumerate(entry["blocks"])
+                ]
+                tables = {table: data[f"o{i}.t.{table}"] for table in entry["tables"]}
+                encoded = codecs.Encoded(
+                    entry["codec"], entry["codec_version"], blocks, entry["meta"], tables
+                )
+                if encoded.n_vertices != entry["vertices"]:
+                    raise ValueError(f"object {name!r}: its blocks have other row counts than listed")
+                objects[name] = (encoded, entry["record"])
+    except FileNotFoundError:
+        raise ValueError(f"sidecar {path!r} does not exist") from None
+    except (OSError, KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"sidecar {path!r} cannot be read: {exc}") from exc
+    return manifest, objects
+
+
+def merge(paths, context) -> dict:
+    """Store every object of the sidecars ``paths`` into the open file (main thread).
+
+    Returns ``{"objects": {name: storage}, "files": [...], "warnings": [...]}``. Raises
+    ``ValueError`` naming the object and the file, with nothing changed, when a sidecar cannot be
+    read, an object is missing or not a mesh, two sidecars hold the same object, or an object's
+    geometry fingerprint differs from the one it was baked with.
+    """
+    paths = [os.path.abspath(bpy.path.abspath(p)) for p in paths]
+    if not paths:
+        raise ValueError("no sidecar files to merge")
+    found, owner, scene_hashes = {}, {}, {}
+    for path in paths:
+        manifest, objects = read(path)
+        scene_hashes[path] = manifest.get("scene_hash", "")
+        for name, item in objects.items():
+            if name in owner:
+                raise ValueError(
+                    f"object {name!r} is in two sidecars, {owner[name]!r} and {path!r}; merge one of them"
+                )
+            owner[name] = path
+            found[name] = item
+    for name, path in owner.items():
+        obj = bpy.data.objects.get(name)
+        if obj is None or obj.type != "MESH":
+            raise ValueError(f"sidecar {path!r}: the file has no mesh object named {name!r}")
+        if obj.mode == "EDIT":
+            raise ValueError(f"sidecar {path!r}: object {name!r} is in Edit Mode; leave it to merge")
+    depsgraph = context.evaluated_depsgraph_get()
+    scene = bridge_scene.gather(depsgraph, include=set(owner), split=True)  # as the tasks gathered it
+    for name, path in owner.items():
+        encoded, record = found[name]
+        if name not in scene.ranges:
+            raise ValueError(f"sidecar {path!r}: object {name!r} has no vertices in this file")
+        lo, hi = scene.ranges[name]
+        if hi - lo != encoded.n_vertices:
+            raise ValueError(
+                f"sidecar {path!r}: object {name!r} has {hi - lo} vertices here, {encoded.n_vertices} in the"
+                " task's bake; bake it again"
+            )
+        if scene.object_fingerprint(name) != record.get("geometry_hash"):
+            raise ValueError(
+                f"sidecar {path!r}: object {name!r} has changed since the task baked it (its geometry"
+                " fingerprint differs: moved, edited or other modifiers); bake it again"
+            )
+    warnings = sorted(
+        {
+            f"the scene's occluders differ from those of {os.path.basename(path)}'s task: its objects are stale"
+            for path, scene_hash in scene_hashes.items()
+            if scene_hash and scene_hash != scene.fingerprint
+        }
+    )
+    stored = {}
+    for name, (encoded, record) in found.items():
+        stored[name] = storage.write(bpy.data.objects[name], depsgraph, encoded, record)
+    return {"objects": stored, "files": paths, "warnings": warnings}
