@@ -26,7 +26,7 @@ from .bridge import sidecar as sidecar_files
 from .bridge.job import BakeJob
 from .gpu_shaders import background as gpu_background
 from .gpu_shaders import context as gpu_context
-from .gpu_shaders import offscreen, prt_draw
+from .gpu_shaders import offscreen, prt_draw, shaders
 from .gpu_shaders import render as gpu_render
 from .prt_addon import auto, frames, methods, raytrace
 
@@ -255,6 +255,7 @@ def bake(
         refine=refine,
         options=options,
         basis=basis,
+        gpu_texels=shaders.texel_budget(),  # refused before the bake, not at the first draw
     )
     if bpy.app.background:
         _print_start(job.request, len(job.names))

@@ -83,6 +83,7 @@ class BakeJob:
         refine="AUTO",
         options=None,
         basis="AUTO",
+        gpu_texels=None,
     ):
         names = _objects(objects)
         self.backend = raytrace.resolve_backend(backend)
@@ -97,6 +98,7 @@ class BakeJob:
             threads=1 if self.backend == "BVH" else threads,
             options=dict(options or {}),
             basis=basis,
+            gpu_texels=gpu_texels,
         )
         environment = world.find(context.scene) if self.request.needs_environment else None
         if environment is not None and environment.image is not None:
@@ -110,6 +112,7 @@ class BakeJob:
             raise ValueError(f"object {empty[0]!r} has no vertices to bake")
         self.progress = Progress(self._printer() if print_progress else None)
         self.outcome = None
+        self.rows = {}
         self.reached = {}
         self.error = None
         self.cancelled = False
@@ -145,6 +148,11 @@ class BakeJob:
                 self.outcome = pipeline.run(
                     self.scene, self.request, make_tracer(self.backend), self.progress
                 )
+                # The encoded blocks are what is stored: let the computed arrays go before the
+                # blocks are written (a million vertices at lmax 20 hold 1.8 GB each way).
+                self.rows = {name: len(r.values) for name, r in self.outcome.results.items()}
+                for result in self.outcome.results.values():
+                    result.values = None
                 # which other objects reach each baked one (a lone object may move unbaked)
                 self.reached = {
                     name: frames.others_in_reach(self.scene, name, make_tracer(self.backend))
@@ -240,7 +248,7 @@ class BakeJob:
                 "samples": result.samples,
                 "bounces": result.bounces,
                 "bounce_energy": [round(e, 6) for e in result.bounce_energy],
-                "vertices": len(result.values),
+                "vertices": self.rows[name],
                 "storage": where,
                 "rays": result.rays,
                 "bytes": outcome.encoded[name].nbytes,

@@ -75,6 +75,13 @@ def triangle_loops(mesh) -> np.ndarray:
     return loops.reshape(-1, 3)
 
 
+def vertex_normals(mesh) -> np.ndarray:
+    """A mesh's vertex normals, ``(V, 3)`` float32 (what :func:`split_sites` compares with)."""
+    normals = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    mesh.vertex_normals.foreach_get("vector", normals)
+    return normals.reshape(-1, 3)
+
+
 def split_sites(mesh, vertex_normals: np.ndarray):
     """Where flat shading, sharp edges or custom normals give corners of a vertex normals of their
     own (any corner normal further than :data:`SPLIT_NORMAL_ANGLE` from its vertex's), the sites
@@ -86,11 +93,21 @@ def split_sites(mesh, vertex_normals: np.ndarray):
         return None
     corner = np.empty(len(mesh.loops) * 3, dtype=np.float32)
     mesh.corner_normals.foreach_get("vector", corner)
-    corner = corner.reshape(-1, 3).astype(np.float64)
-    vertex = np.empty(len(mesh.loops), dtype=np.int64)
+    corner = corner.reshape(-1, 3)
+    vertex = np.empty(len(mesh.loops), dtype=np.int32)
     mesh.loops.foreach_get("vertex_index", vertex)
-    if not np.any(np.einsum("ij,ij->i", corner, vertex_normals[vertex]) < np.cos(SPLIT_NORMAL_ANGLE)):
+    # The smooth test in float32 and in chunks of corners: no float64 copy per corner for the
+    # common case of a smooth mesh (a million-vertex grid has four million corners).
+    normals32 = np.asarray(vertex_normals, dtype=np.float32)
+    limit = np.float32(np.cos(SPLIT_NORMAL_ANGLE))
+    step = 1 << 20
+    if not any(
+        np.any(np.einsum("ij,ij->i", corner[lo : lo + step], normals32[vertex[lo : lo + step]]) < limit)
+        for lo in range(0, len(vertex), step)
+    ):
         return None
+    corner = corner.astype(np.float64)
+    vertex = vertex.astype(np.int64)
     keys = np.column_stack([vertex.astype(np.float64), np.round(corner / SITE_NORMAL_STEP)])
     unique, first, corner_site = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     corner_site = corner_site.reshape(-1)

@@ -186,8 +186,8 @@ def _split(obj, depsgraph):
     obj_eval = obj.evaluated_get(depsgraph)
     evaluated = obj_eval.to_mesh()
     try:
-        co, normals, _ = scene.mesh_vertices(evaluated)
-        return scene.split_sites(evaluated, normals), len(co) == len(obj.data.vertices)
+        normals = scene.vertex_normals(evaluated)
+        return scene.split_sites(evaluated, normals), len(normals) == len(obj.data.vertices)
     finally:
         obj_eval.to_mesh_clear()
 

@@ -42,7 +42,7 @@ class PRTMesh:
     n_vertices: int
     batch: gpu.types.GPUBatch
     points: gpu.types.GPUBatch  # one point per vertex (read-back)
-    textures: dict  # sampler name -> GPUTexture
+    textures: dict  # sampler name -> its GPUTextures (parts: shaders.PART_LAYERS layers each)
     model: np.ndarray  # (4, 4) object to world, row-major
     buffers: list  # kept alive with the textures (a backend may upload them lazily)
     #: (lighting key, sampler -> GPUTexture, buffers) of the method's per-object lighting
@@ -82,22 +82,32 @@ def _max_layers() -> int:
         return 256
 
 
-def _texture(texels: np.ndarray, name: str):
-    """``(N, 4)`` float32 texels as a 2D array texture (:func:`texture_layout`); ValueError
-    naming the object when they need more layers than the GPU has."""
-    width, rows, layers = texture_layout(len(texels))
-    if layers > _max_layers():
-        raise ValueError(
-            f"object {name!r}: its transfer needs {layers} texture layers of {width} x {rows}, over this"
-            f" GPU's {_max_layers()}; bake it with fewer bands (lower lmax) or split the mesh"
-        )
-    data = np.zeros((layers * rows * width, 4), dtype=np.float32)
-    data[: len(texels)] = texels
-    # A view of `data` (copying element by element costs about 90 ns a float); the caller keeps
-    # the returned pair alive with the texture, as a backend may upload lazily.
-    buffer = gpu.types.Buffer("FLOAT", data.size, data)
-    texture = gpu.types.GPUTexture((width, rows), layers=layers, format="RGBA32F", data=buffer)
-    return texture, (buffer, data)
+def _texture(texels: np.ndarray, name: str, *, split: bool = True):
+    """``(N, 4)`` float32 texels as 2D array textures: parts of at most
+    :data:`shaders.PART_LAYERS` layers (:func:`texture_layout` each), as the generated fetch
+    functions read them (:func:`shaders.fetch_source`). ValueError naming the object when a part
+    needs more layers than the GPU has. Returns the textures and what must stay alive with them.
+    ``split=False``: one texture of as many layers as needed (the lighting-sized tables)."""
+    capacity = (
+        shaders.TEXTURE_WIDTH * shaders.LAYER_ROWS * shaders.PART_LAYERS if split else max(1, len(texels))
+    )
+    textures, kept = [], []
+    for k in range(shaders.texture_parts(len(texels)) if split else 1):
+        part = texels[k * capacity : (k + 1) * capacity]
+        width, rows, layers = texture_layout(len(part))
+        if layers > _max_layers():
+            raise ValueError(
+                f"object {name!r}: its transfer needs {layers} texture layers of {width} x {rows}, over"
+                f" this GPU's {_max_layers()}; bake it with fewer bands (lower lmax) or split the mesh"
+            )
+        data = np.zeros((layers * rows * width, 4), dtype=np.float32)
+        data[: len(part)] = part
+        # A view of `data` (copying element by element costs about 90 ns a float); the caller
+        # keeps it alive with the texture, as a backend may upload lazily.
+        buffer = gpu.types.Buffer("FLOAT", data.size, data)
+        textures.append(gpu.types.GPUTexture((width, rows), layers=layers, format="RGBA32F", data=buffer))
+        kept.append((buffer, data))
+    return textures, kept
 
 
 def _used(shader, attributes: dict) -> dict:
@@ -140,7 +150,9 @@ def build(data) -> PRTMesh:
     for sampler, texels in payload.textures.items():
         textures[sampler], buffer = _texture(texels, data.name)
         buffers.append(buffer)
-    light_payload = dataclasses.replace(payload, textures=dict.fromkeys(payload.textures))
+    # the shader variant needs each texture's part count only, not its texels
+    parts = {name: shaders.texture_parts(len(texels)) for name, texels in payload.textures.items()}
+    light_payload = dataclasses.replace(payload, textures=parts)
     return PRTMesh(
         data.name,
         data.method,
@@ -192,7 +204,7 @@ def lighting_block(
         key=getattr(rows_in, "key", None),
     )
     for sampler, texels in frame.items():
-        block.textures[sampler], texture_buffer = _texture(texels, sampler)
+        block.textures[sampler], texture_buffer = _texture(texels, sampler, split=False)
         block.texture_buffers.append(texture_buffer)
     return block
 
@@ -208,7 +220,7 @@ def object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
     if cached is None or block.key is None or cached[0] != block.key:
         textures, buffers = {}, []
         for sampler, texels in block.per_object(mesh.payload).items():
-            textures[sampler], buffer = _texture(texels, mesh.name)
+            textures[sampler], buffer = _texture(texels, mesh.name, split=False)
             buffers.append(buffer)
         mesh.object_frame = cached = (block.key, textures, buffers)
     return cached[1]
@@ -218,8 +230,9 @@ def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> N
     shader.bind()
     shader.uniform_block("light", block.ubo)
     textures = (*mesh.textures.items(), *block.textures.items(), *object_textures(mesh, block).items())
-    for sampler, texture in textures:
-        shader.uniform_sampler(sampler, texture)
+    for sampler, parts in textures:
+        for k, texture in enumerate(parts):
+            shader.uniform_sampler(f"{sampler}_p{k}", texture)
     if display_lut is not None:
         shader.uniform_sampler("display_lut", display_lut)
     normal_matrix = np.linalg.inv(mesh.model.astype(np.float64)).T.astype(np.float32)

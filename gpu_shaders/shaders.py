@@ -14,7 +14,19 @@ import os
 
 import gpu
 
-__all__ = ["get", "prt", "free_all", "glsl_source", "CLAY_PARAMS_FLOATS", "TEXTURE_WIDTH", "LAYER_ROWS"]
+__all__ = [
+    "get",
+    "prt",
+    "free_all",
+    "glsl_source",
+    "texture_parts",
+    "texel_budget",
+    "sampler_parts",
+    "CLAY_PARAMS_FLOATS",
+    "TEXTURE_WIDTH",
+    "LAYER_ROWS",
+    "PART_LAYERS",
+]
 
 #: Width in texels of the transfer textures (rows wrap).
 TEXTURE_WIDTH = 4096
@@ -23,6 +35,67 @@ TEXTURE_WIDTH = 4096
 #: layers, so the transfer of a mesh is limited by GPU memory and the layer count, not by one
 #: texture's height (``PRT_TEXEL`` in ``prt_common.glsl``).
 LAYER_ROWS = 16384
+#: Layers of one texture (a *part*): a texture holds at most this many layers of LAYER_ROWS rows,
+#: 1 GiB of RGBA32F texels at the defaults, and a larger transfer is split across parts, each
+#: its own sampler. Drivers cap one allocation: Mesa's llvmpipe makes a 1 GiB texture but not a
+#: 2 GiB one, lavapipe 2 GiB but not 3 GiB.
+PART_LAYERS = 1
+#: Samplers a PRT shader may declare (OpenGL guarantees 16 to a vertex shader).
+MAX_SAMPLERS = 16
+
+
+def texture_parts(n_texels: int) -> int:
+    """How many textures (parts of :data:`PART_LAYERS` layers) ``n_texels`` texels need."""
+    rows = max(1, -(-int(n_texels) // TEXTURE_WIDTH))
+    return max(1, -(-rows // (LAYER_ROWS * PART_LAYERS)))
+
+
+def texel_budget() -> int:
+    """Texels the viewport reads of one object's largest transfer texture: every sampler but the
+    view transform's table given to its parts."""
+    return (MAX_SAMPLERS - 1) * TEXTURE_WIDTH * LAYER_ROWS * PART_LAYERS
+
+
+def _parts(value) -> int:
+    """The part count of a payload texture entry: its texel array, or the count itself."""
+    if value is None:
+        return 1
+    return value if isinstance(value, int) else texture_parts(len(value))
+
+
+def sampler_parts(payload) -> dict:
+    """``{sampler: parts}`` of a payload: its per-object textures by their size, the per-frame
+    and per-lighting ones (lighting-sized: far below a part) in one texture of as many layers
+    as they need."""
+    parts = {name: _parts(value) for name, value in payload.textures.items()}
+    parts.update(dict.fromkeys([*payload.frame_textures, *payload.object_textures], 1))
+    return parts
+
+
+def fetch_source(parts: dict) -> str:
+    """GLSL ``vec4 NAME(int x, int row)`` per sampler: texel ``x`` of row ``row`` counted across
+    layers and parts (the samplers are ``NAME_p0``, ``NAME_p1``, ...). ``PRT_TEXEL_AT`` calls it."""
+    out = []
+    for name, count in parts.items():
+        out += [f"vec4 {name}(int x, int row)", "{"]
+        if count == 1:  # one texture of as many layers as it needs
+            out.append(
+                f"  return texelFetch({name}_p0, ivec3(x, row % PRT_LAYER_ROWS, row / PRT_LAYER_ROWS), 0);"
+            )
+        else:
+            out += [
+                "  int part = row / PRT_PART_ROWS;",
+                "  int r = row - part * PRT_PART_ROWS;",
+                "  ivec3 at = ivec3(x, r % PRT_LAYER_ROWS, r / PRT_LAYER_ROWS);",
+                *(
+                    f"  if (part == {k}) return texelFetch({name}_p{k}, at, 0);"
+                    for k in range(count - 1, 0, -1)
+                ),
+                f"  return texelFetch({name}_p0, at, 0);",
+            ]
+        out += ["}", ""]
+    return "\n".join(out)
+
 
 _DIR = os.path.dirname(os.path.abspath(__file__))
 _cache: dict[str, gpu.types.GPUShader] = {}
@@ -71,9 +144,12 @@ def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
 
 
 def _prt_name(payload, readback: bool, display: bool) -> str:
-    layers = "" if LAYER_ROWS == 16384 else f"_r{LAYER_ROWS}"  # tests try small layers
+    layers = "" if (LAYER_ROWS, PART_LAYERS) == (16384, 1) else f"_r{LAYER_ROWS}_l{PART_LAYERS}"  # tests
+    split = "".join(f"_{name}{n}" for name, n in sampler_parts(payload).items() if n > 1)
     return (
-        f"prt_{payload.variant}{layers}" + ("_readback" if readback else "") + ("_display" if display else "")
+        f"prt_{payload.variant}{layers}{split}"
+        + ("_readback" if readback else "")
+        + ("_display" if display else "")
     )
 
 
@@ -87,11 +163,17 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
         info.define(key, value)
     info.define("PRT_NLIGHT", str(payload.lighting_vec4))
     info.define("PRT_LAYER_ROWS", str(LAYER_ROWS))
+    info.define("PRT_PART_ROWS", str(LAYER_ROWS * PART_LAYERS))
     if readback:
         info.define("PRT_READBACK", "1")
     info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
-    samplers = [*payload.textures, *payload.frame_textures, *payload.object_textures]
+    parts = sampler_parts(payload)
+    samplers = [f"{name}_p{k}" for name, count in parts.items() for k in range(count)]
+    if len(samplers) + display > MAX_SAMPLERS:
+        raise ValueError(
+            f"the transfer needs {len(samplers)} textures, over the {MAX_SAMPLERS} a shader may use"
+        )
     for slot, sampler in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D_ARRAY", sampler)
     if display:
@@ -105,7 +187,10 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
     info.vertex_source(
-        glsl_source("prt_common") + glsl_source(f"method_{payload.glsl}") + glsl_source("prt_vert")
+        fetch_source(parts)
+        + glsl_source("prt_common")
+        + glsl_source(f"method_{payload.glsl}")
+        + glsl_source("prt_vert")
     )
     info.fragment_source(glsl_source("display_lut") + glsl_source("prt_frag"))
     return info

@@ -9,6 +9,7 @@ import bpy
 from .. import api
 from ..bridge import world
 from ..bridge.job import BakeJob, Cancelled
+from ..gpu_shaders import shaders
 from ..properties import preferences, requested_backend
 
 #: The bake running in this session (one at a time), for the status bar and the polls.
@@ -100,6 +101,7 @@ class PRT_OT_bake(bpy.types.Operator):
             backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
             print_progress=bpy.app.background,
+            gpu_texels=shaders.texel_budget(),  # refused before the bake, not at the first draw
         )
 
     def _finish(self, context, job):

@@ -87,6 +87,9 @@ class Request:
     environment_name: str = ""
     options: dict = dataclasses.field(default_factory=dict)
     basis: str = "AUTO"
+    #: Texels one object's largest GPU texture may have to be drawn (the bridge sets what its
+    #: shaders read: ``gpu_shaders.shaders.texel_budget``); None: no check.
+    gpu_texels: int | None = None
 
     def __post_init__(self):
         known = request_methods()
@@ -490,6 +493,33 @@ def encode(results: dict, progress=None) -> dict:
     return encoded
 
 
+def check_gpu_budget(scene, bake_plan: BakePlan, budget: int | None) -> None:
+    """Refuse, before any transfer is computed, an object whose transfer the viewport could not
+    read: ``ValueError`` naming the object, the limit and the largest lmax that fits."""
+    if budget is None:
+        return
+    coloured = bool(np.any(np.ptp(np.asarray(scene.albedo), axis=1) > 0)) if len(scene.albedo) else False
+    for group in bake_plan.groups:
+        method = methods.get(group.method)
+        channels = 3 if method.interreflects and coloured else 1
+        for name in group.names:
+            count = scene.count([name])
+            lmax = group.settings.lmax
+            if method.largest_texture(count, lmax, channels) <= budget:
+                continue
+            fits = next(
+                (l for l in range(lmax - 1, -1, -1) if method.largest_texture(count, l, channels) <= budget),
+                None,
+            )
+            fit_text = f"the largest that fits is lmax {fits}" if fits is not None else "no lmax fits"
+            raise ValueError(
+                f"object {name!r}: at lmax {lmax} its {count:,} vertices need"
+                f" {method.largest_texture(count, lmax, channels) * 16 / 2**30:.1f} GiB of GPU texture, over"
+                f" the {budget * 16 / 2**30:.0f} GiB the viewport reads for one object; {fit_text}"
+                " (or split the mesh)"
+            )
+
+
 def run(scene, request: Request, make_tracer: TracerFactory, progress: Progress | None = None) -> Outcome:
     """Plan, refine, compute and encode a bake (see the module docstring). No Blender data.
 
@@ -512,6 +542,7 @@ def run(scene, request: Request, make_tracer: TracerFactory, progress: Progress 
     progress.begin("plan")
     plan_start = time.perf_counter()
     bake_plan = plan(scene, request, tracer, progress)
+    check_gpu_budget(scene, bake_plan, request.gpu_texels)
     pilot_seconds = time.perf_counter() - plan_start if bake_plan.choices else 0.0
 
     progress.begin("refine")

@@ -315,8 +315,6 @@ def transfer_vectors(
     cosine = local[:, 2]  # the clamped cosine is the local z
     weight = 2.0 * math.pi / samples
     twist = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=len(p))
-    angles, frames = frame_rotations(n, twist)
-    frames32 = frames.astype(np.float32)
     mx = sh.rotation_matrix(_X, lmax)
     # The result is written batch by batch in its own dtype: no full-size float64 array.
     out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=dtype)
@@ -325,16 +323,18 @@ def transfer_vectors(
     unshadowed = weight * (cosine @ basis)
 
     def run(idx):
+        angles, frames = frame_rotations(n[idx], twist[idx])  # per batch: no (V, 3, 3) arrays
         if not visibility:
             local = np.broadcast_to(unshadowed, (len(idx), len(unshadowed)))
         else:
             # (v, H, 3): every local direction carried to the vertex's frame (a batched matmul)
-            directions = np.matmul(local32[None], frames32[idx].transpose(0, 2, 1)).reshape(-1, 3)
+            frames32 = frames.astype(np.float32)
+            directions = np.matmul(local32[None], frames32.transpose(0, 2, 1)).reshape(-1, 3)
             starts = (p[idx] + offset * n[idx]).astype(np.float32)
             origins = np.repeat(starts, samples, axis=0)
             visible = ~np.asarray(occluded(origins, directions), dtype=bool).reshape(len(idx), samples)
             local = weight * ((visible * cosine[None, :]) @ basis)
-        out[idx] = rotate_rows(local, tuple(a[idx] for a in angles), lmax, mx)
+        out[idx] = rotate_rows(local, angles, lmax, mx)
         return len(idx)
 
     done = [0]
@@ -468,9 +468,15 @@ def spatial_order(points) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
-#: Cells of a block's dense gathering matrix built at once (16 MB of float32): larger blocks
-#: are summed by a sort and multiplied in slices of rows.
-DENSE_CELLS = 1 << 22
+#: Cells of a block's dense gathering matrix built at once (8 MB of float64 sums, 4 MB of
+#: float32 products, per thread): larger blocks are summed by a sort and multiplied in slices
+#: of rows.
+DENSE_CELLS = 1 << 20
+#: A block whose matrix is less full than this multiplies its nonzeros one by one (gather,
+#: multiply, segmented sum) instead of as a dense matrix. Measured on two cores: on a
+#: self-shadowing terrain of 160k vertices (blocks about 1% full) 1% beats both all-dense
+#: (1.4x slower) and all-sparse (1.1x); Suzanne's blocks (10-20% full) stay dense.
+SPARSE_BELOW = 0.01
 
 
 def _compact(values, lut):
@@ -552,6 +558,8 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
                     for ch in range(channels)
                 ]
             )
+        if len(cells) == 0:  # every hit surface is black: nothing to gather
+            return idx, None
         flat = cells.astype(np.int32 if size < 2**31 else np.int64)
         return idx, _Block(idx, sources, flat, vals.astype(np.float32))
 
@@ -568,10 +576,28 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
     return t0, blocks
 
 
+def _apply_sparse(block: _Block, current, previous, channels) -> None:
+    """``current[:, receivers] = W @ previous[:, sources]`` from W's nonzeros: a gather, a multiply
+    and a sum per receiver's run (for blocks too sparse for a dense product to pay)."""
+    width = len(block.sources)
+    rows, cols = np.divmod(block.flat, width)
+    starts = np.flatnonzero(np.concatenate([[True], rows[1:] != rows[:-1]]))
+    step = max(1, DENSE_CELLS // previous.shape[2])  # entries a slice: (step, n) float32 at most
+    for ch in range(channels):
+        for lo in range(0, len(starts), max(1, len(starts) * step // max(1, len(cols)))):
+            hi = lo + max(1, len(starts) * step // max(1, len(cols)))
+            a = starts[lo]
+            b = starts[hi] if hi < len(starts) else len(cols)
+            contrib = previous[ch, block.sources[cols[a:b]]] * block.vals[ch, a:b, None]
+            current[ch, block.receivers[rows[starts[lo:hi]]]] = np.add.reduceat(
+                contrib, starts[lo:hi] - a, axis=0
+            )
+
+
 def _norm(a) -> float:
     """L2 norm of a float32 array, summed in float64 by rows (no full-size float64 copy)."""
     rows = a.reshape(len(a), -1) if len(a) else np.zeros((0, 1))
-    step = max(1, (1 << 22) // max(1, rows.shape[1]))
+    step = max(1, (1 << 20) // max(1, rows.shape[1]))
     return math.sqrt(
         sum(float(np.sum(np.square(rows[i : i + step], dtype=np.float64))) for i in range(0, len(rows), step))
     )
@@ -610,6 +636,9 @@ def _bounce(
 
         def apply(block, current=current, previous=previous):
             width = len(block.sources)
+            if len(block.flat) < SPARSE_BELOW * len(block.receivers) * width:
+                _apply_sparse(block, current, previous, channels)
+                return
             rows = max(1, DENSE_CELLS // width)  # the dense matrix in slices of rows
             for ch in range(channels):
                 sources = previous[ch, block.sources]  # (U, n)

@@ -51,11 +51,14 @@ def encode(values) -> Encoded:
     groups = len(names) // len(channels)
     blocks = []
     for c, channel in enumerate(channels):
-        padded = np.zeros((len(values), groups * FLOATS), dtype=np.float32)
-        padded[:, :n] = channel  # then cleaned in place: no other copy of the transfer's size
-        np.nan_to_num(padded, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         for g in range(groups):
-            blocks.append(Block(names[c * groups + g], "FLOAT4X4", padded[:, g * FLOATS : (g + 1) * FLOATS]))
+            # One contiguous (V, 16) array per attribute, cleaned in place: no other copy of the
+            # transfer's size, and Blender's foreach_set reads it without a copy.
+            lo, hi = g * FLOATS, min(n, (g + 1) * FLOATS)
+            data = np.zeros((len(values), FLOATS), dtype=np.float32)
+            data[:, : hi - lo] = channel[:, lo:hi]
+            np.nan_to_num(data, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            blocks.append(Block(names[c * groups + g], "FLOAT4X4", data))
     return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": len(channels)})
 
 

@@ -23,7 +23,8 @@ import math
 
 import numpy as np
 
-from .. import auto, bases, codecs
+from .. import auto, bases, codecs, sh
+from ..codecs import sh_vector
 
 __all__ = [
     "Settings",
@@ -208,6 +209,12 @@ class TransferMethod:
         (which raises :class:`prt_addon.progress.Cancelled` when the bake is cancelled)."""
         raise NotImplementedError
 
+    def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
+        """Texels of this method's largest per-vertex GPU texture for ``n_vertices`` at
+        ``lmax`` (0: none that grows with the band count), for the bake's up-front check
+        against what the viewport can read (:func:`prt_addon.pipeline.check_gpu_budget`)."""
+        return 0
+
     # -- storage ---------------------------------------------------------------------------
     def encode(self, transfer: Transfer) -> codecs.Encoded:
         raise NotImplementedError
@@ -260,6 +267,11 @@ class SHVectorMethod(TransferMethod):
     codec = "sh_vector"
     glsl = "sh_vector"
     needs = frozenset({"normals", "albedo"})
+
+    def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
+        # the SH vectors' texels (also a glossy bake's diffuse vectors; its other tables are
+        # per material and per cluster, far smaller)
+        return n_vertices * channels * sh_vector.texel_groups(sh.n_coeffs(lmax))
 
     def encode(self, transfer: Transfer) -> codecs.Encoded:
         return codecs.get(self.codec).encode(transfer.values)

@@ -40,17 +40,28 @@ def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation, 
 
 
 @pytest.mark.parametrize("method", registered_methods())
-def test_transfer_across_texture_layers_draws_as_in_one(addon, api, baked_scene, method, monkeypatch):
-    """The transfer textures are 2D arrays (a layer of at most LAYER_ROWS rows): with layers of
-    2 rows every method's textures span many layers and the GPU still equals the CPU."""
+@pytest.mark.parametrize("split", [False, True], ids=["one-texture", "parts"])
+def test_transfer_across_texture_layers_draws_as_in_one(addon, api, baked_scene, method, split, monkeypatch):
+    """The transfer textures are 2D arrays (a layer of at most LAYER_ROWS rows), split into
+    textures of at most PART_LAYERS layers: with layers of 2 rows every method's textures span
+    many layers, with parts of a third of the largest texture's layers several textures, and
+    the GPU still equals the CPU."""
     shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
     prt_draw = importlib.import_module(addon.__name__ + ".gpu_shaders.prt_draw")
+    drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, plane = baked_scene
     api.bake([monkey], mode=method, lmax=4, samples=32)
     cpu = api.relight(monkey, rotation=0.8)
     monkeypatch.setattr(shaders, "LAYER_ROWS", 2)
     monkeypatch.setattr(shaders, "TEXTURE_WIDTH", 256)  # a power of two: glossy blocks stay in a row
-    assert prt_draw.texture_layout(len(bpy.data.objects[monkey].data.vertices) * 7)[2] > 1
+    vertices = len(bpy.data.objects[monkey].data.vertices)
+    assert prt_draw.texture_layout(vertices * 7)[2] > 1
+    payload = drawing.draw_data(bpy.data.objects[monkey]).payload
+    layers = max(prt_draw.texture_layout(len(t))[2] for t in payload.textures.values())
+    monkeypatch.setattr(shaders, "PART_LAYERS", -(-layers // 3) if split else layers)
+    mesh = prt_draw.build(drawing.draw_data(bpy.data.objects[monkey]))
+    biggest = max(len(parts) for parts in mesh.textures.values())
+    assert biggest == (3 if split else 1), (layers, biggest)
     gpu = api.gpu_relight(monkey, rotation=0.8)
     np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-5 * cpu.max())
 

@@ -442,3 +442,45 @@ def test_a_new_method_is_one_class_and_its_registration(half_sky):
     np.testing.assert_allclose(
         half_sky.relight(decoded, light, surface={"albedo": albedo}), 0.5 * full, rtol=1e-5
     )
+
+
+@pytest.mark.parametrize(
+    "method, albedo, channels", [("SHADOWED", 0.6, 1), ("INTERREFLECTED", (0.9, 0.2, 0.1), 3)]
+)
+def test_a_transfer_too_large_for_the_viewport_is_refused_before_any_ray(method, albedo, channels):
+    scene = box_scene(albedo)
+    boxes = scene.count(["Box"])
+    # room for the Box's transfer at lmax 5 (9 texels a channel), not at 6 (13)
+    budget = boxes * channels * sh_vector.texel_groups(sh.n_coeffs(5))
+    traced = []
+
+    def make_tracer(points, triangles):
+        traced.append(len(triangles))
+        return raytrace.EmbreeOccluder(points, triangles)
+
+    request = pipeline.Request(["Box"], method=method, lmax=6, samples=32, gpu_texels=budget)
+    with pytest.raises(
+        ValueError, match=r"'Box': at lmax 6 .* GiB of GPU texture.*the largest that fits is lmax 5"
+    ):
+        pipeline.run(scene, request, _counting(make_tracer, traced))
+    assert -1 not in traced  # a tracer may be built, but no ray was cast
+    request = pipeline.Request(["Box"], method=method, lmax=5, samples=32, gpu_texels=budget)
+    assert pipeline.run(scene, request, raytrace.EmbreeOccluder).results["Box"].lmax == 5
+
+
+def _counting(make_tracer, traced):
+    """A tracer factory whose tracers record every ray query (none may run before the check)."""
+
+    class Counted:
+        def __init__(self, points, triangles):
+            self.inner = make_tracer(points, triangles)
+
+        def occluded(self, origins, directions):
+            traced.append(-1)
+            return self.inner.occluded(origins, directions)
+
+        def intersect(self, origins, directions):
+            traced.append(-1)
+            return self.inner.intersect(origins, directions)
+
+    return Counted
