@@ -447,8 +447,8 @@ class _Block:
     Morton-ordered run), so they see mostly the same sources and ``W`` is 10-20% full.
     """
 
-    receivers: np.ndarray  # (B,) int64
-    sources: np.ndarray  # (U,) int64
+    receivers: np.ndarray  # (B,) int32
+    sources: np.ndarray  # (U,) int32
     flat: np.ndarray  # (E,) int32 ``row * U + col`` of the nonzero weights
     vals: np.ndarray  # (C, E) float32 per colour channel
 
@@ -561,7 +561,7 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
         if len(cells) == 0:  # every hit surface is black: nothing to gather
             return idx, None
         flat = cells.astype(np.int32 if size < 2**31 else np.int64)
-        return idx, _Block(idx, sources, flat, vals.astype(np.float32))
+        return idx, _Block(idx.astype(np.int32), sources.astype(np.int32), flat, vals.astype(np.float32))
 
     blocks = []
     done = [0]

@@ -43,10 +43,11 @@ class Interreflected(SHVectorMethod):
         for name in names:
             idx = self.sites(scene, name)
             share = len(idx) / max(1, len(scene.points))
+            contiguous = len(idx) and idx[-1] - idx[0] + 1 == len(idx)  # a view, not a copy
             out[name] = Transfer(
                 self.name,
                 settings.lmax,
-                full[idx],
+                full[idx[0] : idx[-1] + 1] if contiguous else full[idx],
                 samples=settings.samples,
                 bounces=len(energies) - 1,
                 rays=int(counter.rays * share),
@@ -76,7 +77,10 @@ def scene_transfer(scene, settings, intersect, progress):
         progress=progress,
         threads=settings.threads,
     )
-    if np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2]):
+    grey = full.strides[2] == 0  # one channel broadcast to three (every surface grey)
+    if grey or (
+        np.array_equal(full[:, :, 0], full[:, :, 1]) and np.array_equal(full[:, :, 0], full[:, :, 2])
+    ):
         full = full[:, :, 0]  # grey surfaces only: the transfer is the same for every channel
     return full, energies
 
