@@ -123,9 +123,9 @@ def site_count(obj_eval) -> int:
     split sites: :func:`split_sites`)."""
     mesh = obj_eval.to_mesh()
     try:
-        co, normals, _ = mesh_vertices(mesh)
+        normals = vertex_normals(mesh)  # no positions or triangles: only the count is needed
         sites = split_sites(mesh, normals)
-        return len(co) if sites is None else len(sites[0])
+        return len(normals) if sites is None else len(sites[0])
     finally:
         obj_eval.to_mesh_clear()
 

@@ -73,7 +73,7 @@ def write(path: str, sink: Sink, *, scene_hash: str, report: dict) -> str:
     arrays, objects = {}, {}
     for i, (name, (encoded, record)) in enumerate(sink.objects.items()):
         for j, block in enumerate(encoded.blocks):
-            arrays[f"o{i}.b{j}"] = np.ascontiguousarray(block.data)
+            arrays[f"o{i}.b{j}"] = block.data  # a view is written as it is (np.save copies by chunks)
         for table, values in encoded.tables.items():
             arrays[f"o{i}.t.{table}"] = np.asarray(values)
         objects[name] = {

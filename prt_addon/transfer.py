@@ -51,23 +51,30 @@ __all__ = [
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def unshadowed_exact(normals, lmax: int, dtype=np.float64, chunk: int = 16384) -> np.ndarray:
+def unshadowed_exact(normals, lmax: int, dtype=np.float64, chunk: int = 16384, out=None) -> np.ndarray:
     """Closed-form unshadowed transfer ``A_l Y_lm(n)`` (Funk-Hecke), ``(V, (lmax + 1) ** 2)`` of
     ``dtype`` (evaluated in float64, ``chunk`` rows at a time, so a float32 result of a million
-    vertices at lmax 20 needs no float64 copy of its size).
+    vertices at lmax 20 needs no float64 copy of its size), or written into ``out`` (zeroed,
+    of that shape, e.g. :func:`prt_addon.codecs.sh_vector.allocate`).
 
     Zero or non-finite normals (loose vertices) give a zero transfer vector.
     """
     n = np.asarray(normals, dtype=np.float64)
     norms = np.linalg.norm(n, axis=1) if n.ndim == 2 else np.zeros(0)
     valid = np.isfinite(norms) & (norms > 1e-20)
-    out = np.zeros((len(n), sh.n_coeffs(lmax)), dtype=dtype)
+    out = np.zeros((len(n), sh.n_coeffs(lmax)), dtype=dtype) if out is None else _check_out(out, len(n), lmax)
     ls, _ = sh.degrees_orders(lmax)
     zonal = sh.clamped_cosine_zonal(lmax)[ls][None, :]
     rows = np.flatnonzero(valid)
     for start in range(0, len(rows), chunk):
         part = rows[start : start + chunk]
         out[part] = sh.evaluate_basis(n[part], lmax) * zonal
+    return out
+
+
+def _check_out(out, n_vertices: int, lmax: int) -> np.ndarray:
+    if not isinstance(out, np.ndarray) or out.shape != (n_vertices, sh.n_coeffs(lmax)):
+        raise ValueError(f"out must be an array of shape {(n_vertices, sh.n_coeffs(lmax))}")
     return out
 
 
@@ -261,6 +268,7 @@ def transfer_vectors(
     chunk: int = 256,
     threads: int | None = None,
     dtype=np.float32,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Monte Carlo transfer vectors for every vertex.
 
@@ -299,6 +307,9 @@ def transfer_vectors(
         parallel; ``occluded`` must be thread-safe (Embree's is) or ``threads=1`` used.
     dtype : numpy dtype
         Of the result (float32, as stored in the mesh attributes; the sums are float64).
+    out : (V, (lmax + 1) ** 2) ndarray, optional
+        Zeroed array to write the result into (e.g. :func:`prt_addon.codecs.sh_vector.allocate`,
+        which the encoder then stores without a copy); ``dtype`` is then its own.
 
     Returns
     -------
@@ -317,7 +328,7 @@ def transfer_vectors(
     twist = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=len(p))
     mx = sh.rotation_matrix(_X, lmax)
     # The result is written batch by batch in its own dtype: no full-size float64 array.
-    out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=dtype)
+    out = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=dtype) if out is None else _check_out(out, len(p), lmax)
     members = np.nonzero(valid)[0]
     tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
     unshadowed = weight * (cosine @ basis)

@@ -38,7 +38,10 @@ class Block:
 
     def __post_init__(self):
         width, dtype = BLOCK_KINDS[self.kind]
-        self.data = np.ascontiguousarray(self.data, dtype=dtype).reshape(len(self.data), width)
+        data = np.asarray(self.data)
+        if data.dtype != dtype or data.ndim != 2 or data.shape[1] != width:
+            data = np.ascontiguousarray(data, dtype=dtype).reshape(len(data), width)
+        self.data = data  # may be a view (columns of a padded transfer): never copied here
         if not self.name.startswith("prt_"):
             raise ValueError(f"block names start with 'prt_', got {self.name!r}")
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import Block, Encoded, check_blocks, register
 
-__all__ = ["NAME", "VERSION", "encode", "decode", "block_names", "texels", "texel_groups"]
+__all__ = ["NAME", "VERSION", "allocate", "encode", "decode", "block_names", "texels", "texel_groups"]
 
 NAME = "sh_vector"
 VERSION = 1
@@ -42,13 +42,53 @@ def _channels(values: np.ndarray) -> list[np.ndarray]:
     raise ValueError(f"SH transfer must have shape (V, n) or (V, n, 3), got {values.shape}")
 
 
+def allocate(n_vertices: int, n_coeffs: int) -> np.ndarray:
+    """A zeroed ``(V, n)`` float32 array for a scalar transfer to be computed into: a view of the
+    ``(V, 16 * groups)`` array the blocks are columns of, so :func:`encode` stores it without a
+    copy of its size."""
+    groups = math.ceil(n_coeffs / FLOATS)
+    return np.zeros((n_vertices, groups * FLOATS), dtype=np.float32)[:, :n_coeffs]
+
+
+def _padded(values: np.ndarray):
+    """The ``(V, 16 * groups)`` array a scalar transfer from :func:`allocate` is a view of, else None."""
+    base = values.base
+    if values.ndim != 2 or values.dtype != np.float32 or not isinstance(base, np.ndarray):
+        return None
+    width = math.ceil(values.shape[1] / FLOATS) * FLOATS
+    same_start = base.__array_interface__["data"][0] == values.__array_interface__["data"][0]
+    if (
+        base.shape == (len(values), width)
+        and base.flags.c_contiguous
+        and same_start
+        and base.strides == values.strides
+    ):
+        return base
+    return None
+
+
+def _clean(array: np.ndarray, step: int = 1 << 16) -> None:
+    """Non-finite values to 0, in place, a slice of rows at a time (small temporaries)."""
+    for lo in range(0, len(array), step):
+        part = array[lo : lo + step]
+        part[~np.isfinite(part)] = 0.0
+
+
 def encode(values) -> Encoded:
-    """``(V, n)`` or ``(V, n, 3)`` transfer vectors as blocks (see the module docstring)."""
+    """``(V, n)`` or ``(V, n, 3)`` transfer vectors as blocks (see the module docstring). A
+    scalar transfer made by :func:`allocate` is encoded in place (its blocks are views)."""
     values = np.asarray(values)
     channels = _channels(values)
     n = values.shape[1]
     names = block_names(n, len(channels))
     groups = len(names) // len(channels)
+    padded = _padded(values)
+    if padded is not None:
+        _clean(padded)
+        blocks = [
+            Block(names[g], "FLOAT4X4", padded[:, g * FLOATS : (g + 1) * FLOATS]) for g in range(groups)
+        ]
+        return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": 1})
     blocks = []
     for c, channel in enumerate(channels):
         for g in range(groups):
@@ -57,7 +97,7 @@ def encode(values) -> Encoded:
             lo, hi = g * FLOATS, min(n, (g + 1) * FLOATS)
             data = np.zeros((len(values), FLOATS), dtype=np.float32)
             data[:, : hi - lo] = channel[:, lo:hi]
-            np.nan_to_num(data, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            _clean(data)
             blocks.append(Block(names[c * groups + g], "FLOAT4X4", data))
     return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": len(channels)})
 

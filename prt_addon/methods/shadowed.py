@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import time
 
-from .. import raytrace, transfer
+from .. import raytrace, sh, transfer
+from ..codecs import sh_vector
 from . import SHVectorMethod, Transfer, register
 
 __all__ = ["Shadowed"]
@@ -45,6 +46,7 @@ class Shadowed(SHVectorMethod):
                 offset=offset,
                 progress=report,
                 threads=settings.threads,
+                out=sh_vector.allocate(len(idx), sh.n_coeffs(settings.lmax)),  # encoded in place
             )
             done += len(idx)
             out[name] = Transfer(

@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
-from .. import transfer
+from .. import sh, transfer
+from ..codecs import sh_vector
 from . import SHVectorMethod, Transfer, register
 
 __all__ = ["Unshadowed"]
@@ -29,8 +28,11 @@ class Unshadowed(SHVectorMethod):
         out = {}
         for name in names:
             start = time.perf_counter()
+            idx = self.sites(scene, name)
             values = transfer.unshadowed_exact(
-                scene.normals[self.sites(scene, name)], settings.lmax, dtype=np.float32
+                scene.normals[idx],
+                settings.lmax,
+                out=sh_vector.allocate(len(idx), sh.n_coeffs(settings.lmax)),  # encoded in place
             )
             out[name] = Transfer(self.name, settings.lmax, values, seconds=time.perf_counter() - start)
         return out

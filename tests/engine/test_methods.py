@@ -99,12 +99,22 @@ def test_uniform_sky_has_radiance_one_everywhere():
 # -- vector codec ----------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("in_place", [False, True], ids=["copied", "in-place"])
 @pytest.mark.parametrize("shape", [(7, 9), (7, 25, 3), (5, 441)])
-def test_vector_codec_round_trips_and_zeroes_non_finite_values(shape):
+def test_vector_codec_round_trips_and_zeroes_non_finite_values(shape, in_place):
     values = np.random.default_rng(1).normal(size=shape).astype(np.float32)
     values[0, 0] = np.nan
     values[1, -1] = np.inf
+    if in_place and len(shape) == 2:  # computed into the encoder's layout: its blocks are views
+        target = sh_vector.allocate(*shape)
+        target[:] = values
+        values = target
     encoded = sh_vector.encode(values)
+    if in_place and len(shape) == 2:
+        assert all(np.shares_memory(b.data, values) for b in encoded.blocks)
+        assert values[0, 0] == 0.0 and values[1, -1] == 0.0  # cleaned where it lies
+    else:
+        assert not any(np.shares_memory(b.data, values) for b in encoded.blocks)
     n = shape[1]
     channels = 3 if len(shape) == 3 else 1
     assert [b.name for b in encoded.blocks] == sh_vector.block_names(n, channels)
