@@ -50,11 +50,16 @@ class Sink:
 
 
 def check_folder(path: str) -> str:
-    """The absolute path of a sidecar to write; ``ValueError`` when its folder does not exist."""
+    """The absolute path of a sidecar to write, its folder made if needed (farm tasks write into
+    a fresh ``//prt/``); ``ValueError`` when the folder cannot be made."""
     absolute = os.path.abspath(bpy.path.abspath(path))
     folder = os.path.dirname(absolute)
-    if not os.path.isdir(folder):
-        raise ValueError(f"sidecar {path!r}: the folder {folder!r} does not exist")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(
+            f"sidecar {path!r}: cannot make the folder {folder!r}: {exc.strerror or exc}"
+        ) from None
     return absolute
 
 
@@ -171,6 +176,10 @@ def merge(paths, context) -> dict:
             raise ValueError(f"sidecar {path!r}: the file has no mesh object named {name!r}")
         if obj.mode == "EDIT":
             raise ValueError(f"sidecar {path!r}: object {name!r} is in Edit Mode; leave it to merge")
+        if obj.library is not None or obj.data.library is not None:
+            raise ValueError(
+                f"sidecar {path!r}: object {name!r} is linked from another file; make it local to store its bake"
+            )
     depsgraph = context.evaluated_depsgraph_get()
     scene = bridge_scene.gather(depsgraph, include=set(owner), split=True)  # as the tasks gathered it
     for name, path in owner.items():

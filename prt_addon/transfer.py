@@ -606,8 +606,9 @@ def _apply_sparse(block: _Block, current, previous, channels) -> None:
 
 
 def _norm(a) -> float:
-    """L2 norm of a float32 array, summed in float64 by rows (no full-size float64 copy)."""
-    rows = a.reshape(len(a), -1) if len(a) else np.zeros((0, 1))
+    """L2 norm of a float32 array, summed in float64 by rows of its last axis (slices of about
+    a million values: no full-size float64 copy whatever its shape)."""
+    rows = a.reshape(-1, a.shape[-1]) if a.size else np.zeros((0, 1))
     step = max(1, (1 << 20) // max(1, rows.shape[1]))
     return math.sqrt(
         sum(float(np.sum(np.square(rows[i : i + step], dtype=np.float64))) for i in range(0, len(rows), step))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import sys
+import weakref
 
 import numpy as np
 
@@ -47,13 +48,19 @@ def allocate(n_vertices: int, n_coeffs: int) -> np.ndarray:
     ``(V, 16 * groups)`` array the blocks are columns of, so :func:`encode` stores it without a
     copy of its size."""
     groups = math.ceil(n_coeffs / FLOATS)
-    return np.zeros((n_vertices, groups * FLOATS), dtype=np.float32)[:, :n_coeffs]
+    base = np.zeros((n_vertices, groups * FLOATS), dtype=np.float32)
+    _ALLOCATED[id(base)] = base  # only these are encoded in place (and cleaned where they lie)
+    return base[:, :n_coeffs]
+
+
+#: The arrays :func:`allocate` made and that are still alive (id -> array).
+_ALLOCATED: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
 
 def _padded(values: np.ndarray):
     """The ``(V, 16 * groups)`` array a scalar transfer from :func:`allocate` is a view of, else None."""
     base = values.base
-    if values.ndim != 2 or values.dtype != np.float32 or not isinstance(base, np.ndarray):
+    if base is None or values.ndim != 2 or values.dtype != np.float32 or _ALLOCATED.get(id(base)) is not base:
         return None
     width = math.ceil(values.shape[1] / FLOATS) * FLOATS
     same_start = base.__array_interface__["data"][0] == values.__array_interface__["data"][0]

@@ -530,6 +530,11 @@ class Glossy(SHVectorMethod):
 
         return GPULighting(rows, per_object=per_object, key=light32.tobytes())
 
+    def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
+        # four textures share the samplers, and the weights' size is Auto's choice: not checked
+        # before the bake (a glossy object reaches the limit only at about 10 million vertices)
+        return 0
+
     def summary(self, record: dict) -> str:
         options = record.get("options") or {}
         text = super().summary(record)

@@ -69,7 +69,7 @@ def baked_values(api, names):
 )
 def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings):
     blend, (monkey, ground, cube) = farm_file
-    first, second = tmp_path / "first.npz", tmp_path / "second.npz"
+    first, second = tmp_path / "prt" / "first.npz", tmp_path / "prt" / "second.npz"  # a folder the tasks make
     tasks = [
         start_task(tmp_path, blend, ["bake", "--objects", monkey, "--out", str(first), *settings], "a"),
         start_task(
@@ -84,7 +84,9 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     assert not any(bpy.data.objects[n].prt.is_baked for n in (monkey, ground, cube))
     # the merge as the farm runs it: a pattern, and the .blend saved
-    code, out, err = finished(start_task(tmp_path, blend, ["merge", str(tmp_path / "*.npz"), "--save"], "m"))
+    code, out, err = finished(
+        start_task(tmp_path, blend, ["merge", str(tmp_path / "prt" / "*.npz"), "--save"], "m")
+    )
     assert code == 0 and "Merged 3 object(s) from 2 file(s)" in out, out + err
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     assert bpy.data.objects[cube].prt.transfer_mesh is not None  # flat: stored at split sites
@@ -127,8 +129,8 @@ def test_a_changed_object_a_twice_baked_one_and_a_failed_task_are_refused(api, f
     with pytest.raises(ValueError, match="cannot be read"):
         (tmp_path / "junk.npz").write_bytes(b"not a zip")
         api.merge_sidecars([str(tmp_path / "junk.npz")])
-    with pytest.raises(ValueError, match="does not exist"):
-        api.bake([monkey], mode="SHADOWED", sidecar=str(tmp_path / "no" / "such" / "x.npz"))
+    with pytest.raises(ValueError, match="cannot make the folder"):  # under a file: no folder there
+        api.bake([monkey], mode="SHADOWED", sidecar=str(tmp_path / "junk.npz" / "x.npz"))
     bpy.data.objects[monkey].location.x -= 0.25  # back where the task baked it: the merge stores it
     bpy.context.view_layer.update()
     assert api.merge_sidecars([str(sidecar)])["objects"] == {monkey: "MESH"}

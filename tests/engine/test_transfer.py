@@ -274,3 +274,18 @@ def test_hemisphere_fibonacci_is_uniform_on_the_upper_hemisphere():
     assert d[:, 2].min() > 0
     assert abs(d[:, 2].mean() - 0.5) < 1e-3  # uniform in solid angle: mean z is 1/2
     assert np.abs(d[:, :2].mean(axis=0)).max() < 1e-3
+
+
+def test_bounce_norms_are_exact_and_need_no_float64_copy_of_a_channel():
+    import tracemalloc
+
+    rng = np.random.default_rng(4)
+    per_channel = rng.normal(size=(3, 100_000, 49)).astype(np.float32)  # as a bounce holds it
+    expected = float(np.sqrt(np.sum(per_channel.astype(np.float64) ** 2)))
+    tracemalloc.start()
+    got = transfer._norm(per_channel)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert got == pytest.approx(expected, rel=1e-12)
+    assert peak < 20e6  # one channel in float64 would be 39 MB; slices of about a million values
+    assert transfer._norm(np.zeros((0, 9, 1), dtype=np.float32)) == 0.0
