@@ -181,13 +181,24 @@ def main() -> None:
     # Cycles at equal error, and a new rotation: PRT relight against a Cycles re-bake.
     scenes.environment_world(bpy, maps["forest"])
     cycles_rows = []
+    # Best of 2 for each Cycles bake and for the PRT Auto bake it is set against, alternating.
+    auto_best = float("inf")
     for cycles_samples in (8, 16, 32, 64, 128, 256) if not QUICK else (4,):
-        start = time.perf_counter()
-        colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT", "INDIRECT"}, cycles_samples)
-        took = time.perf_counter() - start
+        took = float("inf")
+        for _ in range(2 if not QUICK else 1):
+            start = time.perf_counter()
+            colors = scenes.cycles_vertex_bake(bpy, monkey, {"COLOR", "DIRECT", "INDIRECT"}, cycles_samples)
+            took = min(took, time.perf_counter() - start)
+            if cycles_samples >= 128 or QUICK:  # the Cycles bakes that bracket Auto's error
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", envmap.EnvmapWarning)
+                    start = time.perf_counter()
+                    api.bake([monkey])
+                    auto_best = min(auto_best, time.perf_counter() - start)
         cycles_rows.append(
             (cycles_samples, took, metrics(colors.astype(np.float64), refs["forest", 0.0]["full"]))
         )
+    autos["forest_timed"] = auto_best
     api.bake([monkey], mode="INTERREFLECTED", lmax=autos["forest"][1], samples=max(autos["forest"][2], 1))
     start = time.perf_counter()
     for _ in range(20):
@@ -325,14 +336,16 @@ def write_report(rows, autos, duels, cycles_rows, relight_s, turn_s, backend_row
         lines.append(
             f"| Cycles vertex bake (DIRECT+INDIRECT) | {cycles_samples} | {took:.2f} | {100 * rmse:.1f}% |"
         )
-    mode, lmax, samples, seconds, (rmse, _), _ = autos["forest"]
+    mode, lmax, samples, _, (rmse, _), _ = autos["forest"]
+    seconds = autos["forest_timed"]
     lines.append(
         f"| PRT Auto bake ({mode.lower()}, lmax {lmax}) | {samples} | {seconds:.2f} | {100 * rmse:.1f}% |"
     )
     cycles_time, how = equal_error_time(cycles_rows, rmse)
     lines += [
         "",
-        f"Cycles at Auto's error: {cycles_time:.2f} s ({how}), against {seconds:.2f} s for the PRT bake.",
+        f"Cycles at Auto's error: {cycles_time:.2f} s ({how}), against {seconds:.2f} s for the PRT bake:"
+        f" PRT reaches it {cycles_time / seconds:.1f} times faster (the goal: at least 4 times).",
         "",
         f"A new HDRI rotation: PRT `api.relight` (CPU, 7,958 vertices, lmax {lmax}, colour transfer) takes"
         f" {1e3 * relight_s:.1f} ms; Cycles must re-bake, {cycles_time:.2f} s at the same error: "

@@ -1,10 +1,12 @@
 """How a bake and its draw grow with the vertex count.
 
 A bumpy terrain (a grid with sine hills, so it shadows itself) of about 10k, 100k and 1M
-vertices, lmax 6, 128 rays a vertex: unshadowed and shadowed at every size, interreflected (2
-bounces) at 10k and 100k. Per case: bake time, peak memory the bake allocated (tracemalloc,
-which numpy reports to; Embree's own BVH is not counted), the stored transfer, the saved
-.blend's size, the GPU upload (building the draw data and textures) and one draw at 512 x 512.
+vertices, lmax 6, 128 rays a vertex: unshadowed, shadowed and interreflected (2 bounces) at
+every size; shadowed at lmax 20 at 1M; and 2M vertices at lmax 20 (unshadowed: the case is the
+draw). Per case: bake time; memory as tracemalloc sees it (numpy reports to it; Embree's own BVH
+is not counted): what the gathered scene holds, the gather's peak, and the peak of the rest of
+the bake above the scene; the stored transfer, the saved .blend's size, the GPU upload
+(building the draw data and textures) and one draw at 512 x 512.
 
 Writes ``benchmarks/results/scaling.md`` and ``scaling.png`` (log-log). Usage: ./dev bench scaling
 """
@@ -24,17 +26,27 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import scenes  # noqa: E402  (tools/, on sys.path through common)
-from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.bridge import drawing, storage  # noqa: E402
+from bl_ext.prt_source.prt.bridge.job import BakeJob  # noqa: E402
 from bl_ext.prt_source.prt.gpu_shaders import context as gpu_context  # noqa: E402
 from bl_ext.prt_source.prt.gpu_shaders import prt_draw  # noqa: E402
 from common import RESULTS, bundled_hdris, machine, write  # noqa: E402
 from gpu_bench import timed_draws  # noqa: E402
 
-LMAX, SAMPLES = 6, 128
-# vertices per side: 10k, 100k, 1M (PRT_SCALING_SIDES=30,60 for a quick look)
+LMAX, HIGH_LMAX, SAMPLES = 6, 20, 128
+# vertices per side: 10k, 100k, 1M, and 2M for the lmax-20 draw
+# (PRT_SCALING_SIDES=30,60 PRT_SCALING_DRAW_SIDE=80 for a quick look)
 SIDES = tuple(int(x) for x in os.environ.get("PRT_SCALING_SIDES", "100,316,1000").split(","))
-INTERREFLECTED_UP_TO = 100_000
+DRAW_SIDE = int(os.environ.get("PRT_SCALING_DRAW_SIDE", "1415"))
+MODES = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
+
+
+def cases():
+    """``(mode, side, lmax, save)``: what each row of the table bakes (``save``: write a .blend)."""
+    out = [(mode, side, LMAX, True) for side in SIDES for mode in MODES]
+    out.append(("SHADOWED", SIDES[-1], HIGH_LMAX, True))
+    out.append(("UNSHADOWED", DRAW_SIDE, HIGH_LMAX, False))  # 3.6 GB of .blend tell nothing new
+    return out
 
 
 def terrain(side: int):
@@ -52,18 +64,40 @@ def terrain(side: int):
     return obj
 
 
-def measure(obj, mode):
+def measure_bake(obj, mode, lmax):
+    """Bake as ``api.bake`` does (``BakeJob``: gather, run, finish), with tracemalloc measuring
+    the gather and the rest apart: the bytes the gathered scene holds, the gather's own peak,
+    and the peak of everything after it above what the scene holds."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         tracemalloc.start()
-        kwargs = {"bounces": 2} if mode == "INTERREFLECTED" else {}
-        report = api.bake([obj], mode=mode, lmax=LMAX, samples=SAMPLES, refine=False, **kwargs)
+        job = BakeJob(
+            bpy.context,
+            [obj],
+            mode=mode,
+            lmax=lmax,
+            samples=SAMPLES,
+            bounces=2 if mode == "INTERREFLECTED" else 0,
+            backend="AUTO",
+            refine=False,
+        )
+        held, gather_peak = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        job.run()
+        report = job.finish(bpy.context)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-    with tempfile.TemporaryDirectory() as folder:
-        path = os.path.join(folder, "scaling.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=path, copy=True, compress=False)
-        blend_mb = os.path.getsize(path) / 1e6
+    return report, held, gather_peak, peak - held
+
+
+def measure(obj, mode, lmax, save):
+    report, held, gather_peak, bake_peak = measure_bake(obj, mode, lmax)
+    blend_mb = float("nan")
+    if save:
+        with tempfile.TemporaryDirectory() as folder:
+            path = os.path.join(folder, "scaling.blend")
+            bpy.ops.wm.save_as_mainfile(filepath=path, copy=True, compress=False)
+            blend_mb = os.path.getsize(path) / 1e6
     gpu_context.ensure_gpu_context()
     start = time.perf_counter()
     mesh = prt_draw.build(drawing.draw_data(obj))
@@ -73,7 +107,9 @@ def measure(obj, mode):
     draw = timed_draws(lambda: prt_draw.draw(mesh, block), size=512, repeat=2)
     return {
         "bake": report["time_s"],
-        "peak_mb": peak / 1e6,
+        "scene_mb": held / 1e6,
+        "gather_peak_mb": gather_peak / 1e6,
+        "bake_peak_mb": bake_peak / 1e6,
         "stored_mb": storage.transfer_bytes(obj) / 1e6,
         "blend_mb": blend_mb,
         "upload": upload,
@@ -83,29 +119,32 @@ def measure(obj, mode):
 
 def main() -> None:
     results = {}
-    for side in SIDES:
-        for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
-            if mode == "INTERREFLECTED" and side * side > INTERREFLECTED_UP_TO:
-                continue
-            obj = terrain(side)
-            results[mode, side * side] = measure(obj, mode)
-            print(mode, side * side, results[mode, side * side], flush=True)
+    for mode, side, lmax, save in cases():
+        obj = terrain(side)
+        results[mode, side * side, lmax] = measure(obj, mode, lmax, save)
+        print(mode, side * side, lmax, results[mode, side * side, lmax], flush=True)
     lines = [
         "# Scaling with the vertex count",
         "",
         f"Machine: {machine()}. Command: `./dev bench scaling`. A bumpy terrain (sine hills, it shadows"
-        f" itself), lmax {LMAX}, {SAMPLES} rays a vertex, bounce-source refinement off; interreflected"
-        " with 2 bounces. Peak memory: what the bake allocated in Python and numpy (tracemalloc; Embree's"
-        " BVH is not counted). Draw: one 512 x 512 offscreen draw of the object on Mesa's llvmpipe.",
+        f" itself), {SAMPLES} rays a vertex, bounce-source refinement off; interreflected with 2"
+        " bounces. Memory as tracemalloc sees it (Python and numpy; Embree's BVH is not counted):"
+        " scene, what the gathered scene's arrays hold; gather peak, the peak while gathering them"
+        " (the evaluated meshes read through foreach_get); bake peak, the peak of everything after"
+        " the gather (rays, transfer, encoding, writing the attributes) above what the scene holds."
+        " The goal: a bake peak of at most twice the stored transfer."
+        " Draw: one 512 x 512 offscreen draw of the object on Mesa's llvmpipe.",
         "",
-        "| bake | vertices | bake, s | µs a vertex | peak, MB | stored, MB | peak / stored | .blend, MB |"
-        " GPU upload, s | draw, s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| bake | lmax | vertices | bake, s | µs a vertex | scene, MB | gather peak, MB | bake peak, MB |"
+        " stored, MB | bake peak / stored | .blend, MB | GPU upload, s | draw, s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for (mode, n), r in results.items():
+    for (mode, n, lmax), r in results.items():
+        blend = "-" if r["blend_mb"] != r["blend_mb"] else f"{r['blend_mb']:.1f}"
         lines.append(
-            f"| {mode.lower()} | {n:,} | {r['bake']:.2f} | {1e6 * r['bake'] / n:.1f} | {r['peak_mb']:.0f} |"
-            f" {r['stored_mb']:.1f} | {r['peak_mb'] / max(r['stored_mb'], 1e-9):.1f} | {r['blend_mb']:.1f} |"
+            f"| {mode.lower()} | {lmax} | {n:,} | {r['bake']:.2f} | {1e6 * r['bake'] / n:.1f} |"
+            f" {r['scene_mb']:.0f} | {r['gather_peak_mb']:.0f} | {r['bake_peak_mb']:.0f} | {r['stored_mb']:.1f} |"
+            f" {r['bake_peak_mb'] / max(r['stored_mb'], 1e-9):.2f} | {blend} |"
             f" {r['upload']:.2f} | {r['draw']:.3f} |"
         )
     lines += ["", "![bake and draw time against vertices, log-log](scaling.png)", ""]
@@ -120,23 +159,25 @@ def plot(results, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
-        ns = sorted(n for m, n in results if m == mode)
+    for mode in MODES:
+        ns = sorted(n for m, n, lmax in results if m == mode and lmax == LMAX)
         if ns:
-            ax.loglog(ns, [results[mode, n]["bake"] for n in ns], "o-", label=f"{mode.lower()} bake")
-    ns = sorted(n for m, n in results if m == "SHADOWED")
-    ax.loglog(ns, [results["SHADOWED", n]["draw"] for n in ns], "s--", label="draw (shadowed)")
+            ax.loglog(ns, [results[mode, n, LMAX]["bake"] for n in ns], "o-", label=f"{mode.lower()} bake")
+    ns = sorted(n for m, n, lmax in results if m == "SHADOWED" and lmax == LMAX)
+    ax.loglog(ns, [results["SHADOWED", n, LMAX]["draw"] for n in ns], "s--", label="draw (shadowed)")
+    high = sorted((n, r["draw"]) for (m, n, lmax), r in results.items() if lmax == HIGH_LMAX)
+    ax.loglog([n for n, _ in high], [d for _, d in high], "^", label=f"draw at lmax {HIGH_LMAX}")
     lo, hi = min(ns), max(ns)
     ax.loglog(
         [lo, hi],
-        [results["SHADOWED", lo]["bake"], results["SHADOWED", lo]["bake"] * hi / lo],
+        [results["SHADOWED", lo, LMAX]["bake"], results["SHADOWED", lo, LMAX]["bake"] * hi / lo],
         ":",
         color="grey",
         label="linear",
     )
     ax.set_xlabel("vertices")
     ax.set_ylabel("seconds")
-    ax.set_title(f"lmax {LMAX}, {SAMPLES} rays a vertex, 2 cores, llvmpipe")
+    ax.set_title(f"lmax {LMAX} (draws also {HIGH_LMAX}), {SAMPLES} rays a vertex, 2 cores, llvmpipe")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
