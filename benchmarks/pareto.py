@@ -198,7 +198,6 @@ def main() -> None:
         cycles_rows.append(
             (cycles_samples, took, metrics(colors.astype(np.float64), refs["forest", 0.0]["full"]))
         )
-    autos["forest_timed"] = auto_best
     api.bake([monkey], mode="INTERREFLECTED", lmax=autos["forest"][1], samples=max(autos["forest"][2], 1))
     start = time.perf_counter()
     for _ in range(20):
@@ -220,7 +219,7 @@ def main() -> None:
         )
         backend_rows.append((backend, threads, time.perf_counter() - start))
 
-    write_report(rows, autos, duels, cycles_rows, relight_s, turn_s, backend_rows)
+    write_report(rows, autos, duels, cycles_rows, auto_best, relight_s, turn_s, backend_rows)
 
 
 def equal_error_time(cycles_rows, rmse):
@@ -260,7 +259,8 @@ def viewport_turn_seconds(name: str) -> float:
     return (time.perf_counter() - start) / 200
 
 
-def write_report(rows, autos, duels, cycles_rows, relight_s, turn_s, backend_rows):
+def write_report(rows, autos, duels, cycles_rows, auto_seconds, relight_s, turn_s, backend_rows):
+    """``auto_seconds``: the forest Auto bake timed beside the Cycles bakes (best of 2)."""
     lines = [
         "# Speed against error: PRT bake settings against Cycles",
         "",
@@ -337,7 +337,7 @@ def write_report(rows, autos, duels, cycles_rows, relight_s, turn_s, backend_row
             f"| Cycles vertex bake (DIRECT+INDIRECT) | {cycles_samples} | {took:.2f} | {100 * rmse:.1f}% |"
         )
     mode, lmax, samples, _, (rmse, _), _ = autos["forest"]
-    seconds = autos["forest_timed"]
+    seconds = auto_seconds
     lines.append(
         f"| PRT Auto bake ({mode.lower()}, lmax {lmax}) | {samples} | {seconds:.2f} | {100 * rmse:.1f}% |"
     )

@@ -205,15 +205,15 @@ class BakeJob:
         objects = {}
         depsgraph = context.evaluated_depsgraph_get()  # the scene may have changed during the bake
         dropped = self._unstorable(outcome, depsgraph)
+
+        def store(name, encoded, record):
+            return storage.write(bpy.data.objects[name], depsgraph, encoded, record)
+
+        store = sink or store
         for name, result in outcome.results.items():
             if name in dropped:
                 continue
             reasons = {**groups[name].reasons.get(name, {}), **result.reasons}
-            store = sink or (
-                lambda name, encoded, record: storage.write(
-                    bpy.data.objects[name], depsgraph, encoded, record
-                )
-            )
             where = store(
                 name,
                 outcome.encoded[name],

@@ -82,7 +82,7 @@ def vertex_normals(mesh) -> np.ndarray:
     return normals.reshape(-1, 3)
 
 
-def split_sites(mesh, vertex_normals: np.ndarray):
+def split_sites(mesh, normals: np.ndarray):
     """Where flat shading, sharp edges or custom normals give corners of a vertex normals of their
     own (any corner normal further than :data:`SPLIT_NORMAL_ANGLE` from its vertex's), the sites
     a bake computes transfer at: one per distinct (vertex, corner normal). Returns None for a
@@ -98,7 +98,7 @@ def split_sites(mesh, vertex_normals: np.ndarray):
     mesh.loops.foreach_get("vertex_index", vertex)
     # The smooth test in float32 and in chunks of corners: no float64 copy per corner for the
     # common case of a smooth mesh (a million-vertex grid has four million corners).
-    normals32 = np.asarray(vertex_normals, dtype=np.float32)
+    normals32 = np.asarray(normals, dtype=np.float32)
     limit = np.float32(np.cos(SPLIT_NORMAL_ANGLE))
     step = 1 << 20
     if not any(
@@ -107,7 +107,6 @@ def split_sites(mesh, vertex_normals: np.ndarray):
     ):
         return None
     corner = corner.astype(np.float64)
-    vertex = vertex.astype(np.int64)
     keys = np.column_stack([vertex.astype(np.float64), np.round(corner / SITE_NORMAL_STEP)])
     unique, first, corner_site = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     corner_site = corner_site.reshape(-1)

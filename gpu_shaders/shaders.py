@@ -58,8 +58,6 @@ def texel_budget() -> int:
 
 def _parts(value) -> int:
     """The part count of a payload texture entry: its texel array, or the count itself."""
-    if value is None:
-        return 1
     return value if isinstance(value, int) else texture_parts(len(value))
 
 

@@ -498,14 +498,16 @@ def check_gpu_budget(scene, bake_plan: BakePlan, budget: int | None) -> None:
     read: ``ValueError`` naming the object, the limit and the largest lmax that fits."""
     if budget is None:
         return
-    coloured = bool(np.any(np.ptp(np.asarray(scene.albedo), axis=1) > 0)) if len(scene.albedo) else False
+    albedo = np.asarray(scene.albedo)
+    coloured = not np.all(albedo == albedo[:, :1])  # as interreflected_transfer tells grey scenes
     for group in bake_plan.groups:
         method = methods.get(group.method)
         channels = 3 if method.interreflects and coloured else 1
         for name in group.names:
             count = scene.count([name])
             lmax = group.settings.lmax
-            if method.largest_texture(count, lmax, channels) <= budget:
+            need = method.largest_texture(count, lmax, channels)
+            if need <= budget:
                 continue
             fits = next(
                 (l for l in range(lmax - 1, -1, -1) if method.largest_texture(count, l, channels) <= budget),
@@ -514,7 +516,7 @@ def check_gpu_budget(scene, bake_plan: BakePlan, budget: int | None) -> None:
             fit_text = f"the largest that fits is lmax {fits}" if fits is not None else "no lmax fits"
             raise ValueError(
                 f"object {name!r}: at lmax {lmax} its {count:,} vertices need"
-                f" {method.largest_texture(count, lmax, channels) * 16 / 2**30:.1f} GiB of GPU texture, over"
+                f" {need * 16 / 2**30:.1f} GiB of GPU texture, over"
                 f" the {budget * 16 / 2**30:.0f} GiB the viewport reads for one object; {fit_text}"
                 " (or split the mesh)"
             )

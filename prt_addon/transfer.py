@@ -544,7 +544,7 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
         front = front[np.einsum("ij,ij->i", ray_dirs[front], face_normal[prim[front]]) < 0.0]
         tri = prim[front]
         if len(tri) == 0:
-            return idx, None
+            return None
         row = ray_row[front]
         coef = weight * cosines.reshape(-1)[flat[front]]
         bary = np.stack([1.0 - u[front] - v[front], u[front], v[front]], axis=1) * coef[:, None]
@@ -553,38 +553,46 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
         col = corner_local.reshape(-1, 3)[tri_local]  # (H, 3) local source index
         cells = (row[:, None] * len(sources) + col).reshape(-1)
         size = len(idx) * len(sources)
+        per_corner = [(bary * rho_pi[ch, tri][:, None]).reshape(-1) for ch in range(channels)]
         if size <= DENSE_CELLS:  # sum per cell into the dense block, then keep its nonzeros
-            sums = [
-                np.bincount(cells, weights=(bary * rho_pi[ch, tri][:, None]).reshape(-1), minlength=size)
-                for ch in range(channels)
-            ]
+            sums = [np.bincount(cells, weights=w, minlength=size) for w in per_corner]
             keep = sums[0] != 0.0 if channels == 1 else np.any(sums, axis=0)
             cells = np.flatnonzero(keep)
             vals = np.stack([total[cells] for total in sums])
         else:  # a block seeing very many sources: sum per distinct cell (a sort) instead
             cells, inverse = np.unique(cells, return_inverse=True)
-            vals = np.stack(
-                [
-                    np.bincount(inverse.reshape(-1), weights=(bary * rho_pi[ch, tri][:, None]).reshape(-1))
-                    for ch in range(channels)
-                ]
-            )
+            vals = np.stack([np.bincount(inverse.reshape(-1), weights=w) for w in per_corner])
         if len(cells) == 0:  # every hit surface is black: nothing to gather
-            return idx, None
+            return None
         flat = cells.astype(np.int32 if size < 2**31 else np.int64)
-        return idx, _Block(idx.astype(np.int32), sources.astype(np.int32), flat, vals.astype(np.float32))
+        return _Block(idx.astype(np.int32), sources.astype(np.int32), flat, vals.astype(np.float32))
 
     blocks = []
     done = [0]
 
-    def batch_done(task, result):
-        if result[1] is not None:
-            blocks.append(result[1])
+    def batch_done(task, block):
+        if block is not None:
+            blocks.append(block)
         done[0] += len(task)
         report(progress, done[0], len(p))
 
     run_batches(run, smp.tasks, threads, batch_done)
     return t0, blocks
+
+
+def _apply_dense(block: _Block, current, previous, channels) -> None:
+    """``current[:, receivers] = W @ previous[:, sources]`` as dense products, W made from its
+    nonzeros in slices of at most :data:`DENSE_CELLS` cells."""
+    width = len(block.sources)
+    rows = max(1, DENSE_CELLS // width)
+    for ch in range(channels):
+        sources = previous[ch, block.sources]  # (U, n)
+        for lo in range(0, len(block.receivers), rows):
+            hi = min(lo + rows, len(block.receivers))
+            a, b = np.searchsorted(block.flat, [lo * width, hi * width])
+            w = np.zeros((hi - lo) * width, dtype=np.float32)
+            w[block.flat[a:b] - lo * width] = block.vals[ch, a:b]
+            current[ch, block.receivers[lo:hi]] = w.reshape(hi - lo, width) @ sources
 
 
 def _apply_sparse(block: _Block, current, previous, channels) -> None:
@@ -593,10 +601,11 @@ def _apply_sparse(block: _Block, current, previous, channels) -> None:
     width = len(block.sources)
     rows, cols = np.divmod(block.flat, width)
     starts = np.flatnonzero(np.concatenate([[True], rows[1:] != rows[:-1]]))
-    step = max(1, DENSE_CELLS // previous.shape[2])  # entries a slice: (step, n) float32 at most
+    entries = max(1, DENSE_CELLS // previous.shape[2])  # a slice's (entries, n) float32 at most
+    receivers = max(1, len(starts) * entries // len(cols))  # receivers a slice, on average
     for ch in range(channels):
-        for lo in range(0, len(starts), max(1, len(starts) * step // max(1, len(cols)))):
-            hi = lo + max(1, len(starts) * step // max(1, len(cols)))
+        for lo in range(0, len(starts), receivers):
+            hi = lo + receivers
             a = starts[lo]
             b = starts[hi] if hi < len(starts) else len(cols)
             contrib = previous[ch, block.sources[cols[a:b]]] * block.vals[ch, a:b, None]
@@ -647,19 +656,8 @@ def _bounce(
         current = np.zeros_like(previous)
 
         def apply(block, current=current, previous=previous):
-            width = len(block.sources)
-            if len(block.flat) < SPARSE_BELOW * len(block.receivers) * width:
-                _apply_sparse(block, current, previous, channels)
-                return
-            rows = max(1, DENSE_CELLS // width)  # the dense matrix in slices of rows
-            for ch in range(channels):
-                sources = previous[ch, block.sources]  # (U, n)
-                for lo in range(0, len(block.receivers), rows):
-                    hi = min(lo + rows, len(block.receivers))
-                    a, b = np.searchsorted(block.flat, [lo * width, hi * width])
-                    w = np.zeros((hi - lo) * width, dtype=np.float32)
-                    w[block.flat[a:b] - lo * width] = block.vals[ch, a:b]
-                    current[ch, block.receivers[lo:hi]] = w.reshape(hi - lo, width) @ sources
+            sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
+            (_apply_sparse if sparse else _apply_dense)(block, current, previous, channels)
 
         run_batches(apply, blocks, threads, lambda _block, _result: None)
         report(progress, len(t0), len(t0))  # between bounces: a cancel stops here too

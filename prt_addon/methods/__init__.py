@@ -269,8 +269,7 @@ class SHVectorMethod(TransferMethod):
     needs = frozenset({"normals", "albedo"})
 
     def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
-        # the SH vectors' texels (also a glossy bake's diffuse vectors; its other tables are
-        # per material and per cluster, far smaller)
+        # the SH vectors' texels, the one texture of these methods
         return n_vertices * channels * sh_vector.texel_groups(sh.n_coeffs(lmax))
 
     def encode(self, transfer: Transfer) -> codecs.Encoded:
