@@ -148,6 +148,15 @@ def _output_path(path: str) -> str:
     return path
 
 
+def _preferred(threads, memory):
+    """``threads`` and ``memory`` where given, else the add-on's preferences (Threads, whose 0 is
+    every core, and Bounce Memory), as the Bake button uses them."""
+    prefs = properties.preferences()
+    if threads is None:
+        threads = (prefs.threads or None) if prefs is not None else None
+    return threads, properties.bounce_memory(prefs) if memory is None else memory
+
+
 def bake(
     objects,
     *,
@@ -162,6 +171,7 @@ def bake(
     options=None,
     basis="AUTO",
     sidecar=None,
+    memory=None,
 ) -> dict:
     """Bake transfer into the objects' mesh attributes (synchronously).
 
@@ -209,6 +219,10 @@ def bake(
         methods ``relight`` ('SPLIT', the default, or 'HAAR'), ``cube_size`` (32 or 64),
         ``rays_per_texel`` (1 or 4), ``jitter`` (0 to 1), ``lights`` (at most 32),
         ``haar_terms`` (``prt_addon/methods/allfreq.py``).
+    memory : int, optional
+        Bytes an interreflected bake may hold beyond the transfer it stores (default: the Bounce
+        Memory preference; 0: within about twice the stored transfer). More is faster above about
+        100k vertices: every ray's hit is kept, not traced again for each bounce.
     sidecar : str, optional
         A farm task: write the objects' transfer and records to this file (``.npz``; ``//`` is
         the .blend's folder) instead of their meshes, which stay as they were; every
@@ -238,32 +252,17 @@ def bake(
         objects = [objects]
     if sidecar is not None:
         sidecar_files.check_folder(sidecar)  # before the long part, not after it
-    if threads is None:  # the add-on's preference (0: every core), as the Bake button uses it
-        prefs = properties.preferences()
-        threads = (prefs.threads or None) if prefs is not None else None
+    threads, memory = _preferred(threads, memory)
     job = BakeJob(
-        bpy.context,
-        list(objects),
-        mode=mode,
-        lmax=lmax,
-        samples=samples,
-        bounces=bounces,
-        backend=backend,
-        threads=threads,
-        print_progress=bpy.app.background,
-        target=target,
-        refine=refine,
-        options=options,
-        basis=basis,
-        gpu_texels=shaders.texel_budget(),  # refused before the bake, not at the first draw
-    )
+        bpy.context, list(objects), mode=mode, lmax=lmax, samples=samples, bounces=bounces,
+        backend=backend, threads=threads, print_progress=bpy.app.background, target=target,
+        refine=refine, options=options, basis=basis, memory=int(memory) or None,  # 0: automatic
+        gpu_limits=shaders.gpu_limits(),  # refused before the bake, not at the first draw
+    )  # fmt: skip
     if bpy.app.background:
         _print_start(job.request, len(job.names))
     job.run()
-    if sidecar is None:
-        report = job.finish(bpy.context)
-    else:
-        report = sidecar_files.finish(job, bpy.context, sidecar)
+    report = job.finish(bpy.context) if sidecar is None else sidecar_files.finish(job, bpy.context, sidecar)
     if bpy.app.background:
         _print_report(report, job.outcome.plan.choices is not None)
     return report

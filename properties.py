@@ -204,10 +204,22 @@ class PRT_AP_preferences(bpy.types.AddonPreferences):
         max=256,
     )
 
+    bounce_memory: bpy.props.IntProperty(
+        name="Bounce Memory (MB)",
+        description=(
+            "Memory an interreflected bake may use beyond the transfer it stores; 0 keeps the bake"
+            " within about twice the stored transfer. More makes bakes of large meshes faster"
+        ),
+        default=0,
+        min=0,
+        soft_max=65536,
+    )
+
     def draw(self, context):
         layout = self.layout
         layout.prop(self, "default_backend")
         layout.prop(self, "threads")
+        layout.prop(self, "bounce_memory")
         layout.label(text=raytrace.describe_backend("AUTO"), icon="INFO")
         if context.scene is not None and hasattr(context.scene, "prt"):
             layout.prop(context.scene.prt, "ray_backend", text="This Scene's Ray Backend")
@@ -220,6 +232,11 @@ def preferences():
     """The add-on's preferences, or None when it is not enabled through Blender's add-on system."""
     addon = bpy.context.preferences.addons.get(__package__)
     return addon.preferences if addon is not None else None
+
+
+def bounce_memory(prefs) -> int:
+    """The Bounce Memory preference in bytes (0: automatic, also without preferences)."""
+    return int(prefs.bounce_memory) * 2**20 if prefs is not None else 0
 
 
 _classes = (PRT_AP_preferences, PRT_PG_scene, PRT_PG_object)

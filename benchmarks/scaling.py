@@ -2,7 +2,8 @@
 
 A bumpy terrain (a grid with sine hills, so it shadows itself) of about 10k, 100k and 1M
 vertices, lmax 6, 128 rays a vertex: unshadowed, shadowed and interreflected (2 bounces) at
-every size; shadowed at lmax 20 at 1M; and 2M vertices at lmax 20 (unshadowed: the case is the
+every size, and at 1M interreflected once more keeping every hit (a Bounce Memory of 8 GB, what
+the default bound of memory costs in time); shadowed at lmax 20 at 1M; and 2M vertices at lmax 20 (unshadowed: the case is the
 draw). Per case: bake time; memory as tracemalloc sees it (numpy reports to it; Embree's own BVH
 is not counted): what the gathered scene holds, the gather's peak, and the peak of the rest of
 the bake above the scene; the stored transfer, the saved .blend's size, the GPU upload
@@ -41,11 +42,18 @@ DRAW_SIDE = int(os.environ.get("PRT_SCALING_DRAW_SIDE", "1415"))
 MODES = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 
 
+#: Bounce Memory of the row that keeps every hit of the largest interreflected bake (what the
+#: default's bound costs in time).
+UNBOUNDED = 8 << 30
+
+
 def cases():
-    """``(mode, side, lmax, save)``: what each row of the table bakes (``save``: write a .blend)."""
-    out = [(mode, side, LMAX, True) for side in SIDES for mode in MODES]
-    out.append(("SHADOWED", SIDES[-1], HIGH_LMAX, True))
-    out.append(("UNSHADOWED", DRAW_SIDE, HIGH_LMAX, False))  # 3.6 GB of .blend tell nothing new
+    """``(mode, side, lmax, save, memory)``: what each row of the table bakes (``save``: write a
+    .blend; ``memory``: the interreflected bake's Bounce Memory, None the default)."""
+    out = [(mode, side, LMAX, True, None) for side in SIDES for mode in MODES]
+    out.append(("INTERREFLECTED", SIDES[-1], LMAX, False, UNBOUNDED))
+    out.append(("SHADOWED", SIDES[-1], HIGH_LMAX, True, None))
+    out.append(("UNSHADOWED", DRAW_SIDE, HIGH_LMAX, False, None))  # 3.6 GB of .blend tell nothing new
     return out
 
 
@@ -64,7 +72,7 @@ def terrain(side: int):
     return obj
 
 
-def measure_bake(obj, mode, lmax):
+def measure_bake(obj, mode, lmax, memory=None):
     """Bake as ``api.bake`` does (``BakeJob``: gather, run, finish), with tracemalloc measuring
     the gather and the rest apart: the bytes the gathered scene holds, the gather's own peak,
     and the peak of everything after it above what the scene holds."""
@@ -80,6 +88,7 @@ def measure_bake(obj, mode, lmax):
             bounces=2 if mode == "INTERREFLECTED" else 0,
             backend="AUTO",
             refine=False,
+            memory=memory,
         )
         held, gather_peak = tracemalloc.get_traced_memory()
         tracemalloc.reset_peak()
@@ -90,8 +99,8 @@ def measure_bake(obj, mode, lmax):
     return report, held, gather_peak, peak - held
 
 
-def measure(obj, mode, lmax, save):
-    report, held, gather_peak, bake_peak = measure_bake(obj, mode, lmax)
+def measure(obj, mode, lmax, save, memory=None):
+    report, held, gather_peak, bake_peak = measure_bake(obj, mode, lmax, memory)
     blend_mb = float("nan")
     if save:
         with tempfile.TemporaryDirectory() as folder:
@@ -119,10 +128,12 @@ def measure(obj, mode, lmax, save):
 
 def main() -> None:
     results = {}
-    for mode, side, lmax, save in cases():
+    for mode, side, lmax, save, memory in cases():
         obj = terrain(side)
-        results[mode, side * side, lmax] = measure(obj, mode, lmax, save)
-        print(mode, side * side, lmax, results[mode, side * side, lmax], flush=True)
+        label = mode.lower() + ("" if memory is None else f", Bounce Memory {memory >> 30} GB")
+        key = (label, side * side, lmax)
+        results[key] = measure(obj, mode, lmax, save, memory)
+        print(*key, results[key], flush=True)
     lines = [
         "# Scaling with the vertex count",
         "",
@@ -132,7 +143,9 @@ def main() -> None:
         " scene, what the gathered scene's arrays hold; gather peak, the peak while gathering them"
         " (the evaluated meshes read through foreach_get); bake peak, the peak of everything after"
         " the gather (rays, transfer, encoding, writing the attributes) above what the scene holds."
-        " The goal: a bake peak of at most twice the stored transfer."
+        " The goal: a bake peak of at most twice the stored transfer; the interreflected bake keeps"
+        " its rays' hits while that holds and traces the rest again for each bounce, and the row"
+        f" with a Bounce Memory of {UNBOUNDED >> 30} GB keeps them all (faster, more memory)."
         " Draw: one 512 x 512 offscreen draw of the object on Mesa's llvmpipe.",
         "",
         "| bake | lmax | vertices | bake, s | µs a vertex | scene, MB | gather peak, MB | bake peak, MB |"
@@ -142,7 +155,7 @@ def main() -> None:
     for (mode, n, lmax), r in results.items():
         blend = "-" if r["blend_mb"] != r["blend_mb"] else f"{r['blend_mb']:.1f}"
         lines.append(
-            f"| {mode.lower()} | {lmax} | {n:,} | {r['bake']:.2f} | {1e6 * r['bake'] / n:.1f} |"
+            f"| {mode} | {lmax} | {n:,} | {r['bake']:.2f} | {1e6 * r['bake'] / n:.1f} |"
             f" {r['scene_mb']:.0f} | {r['gather_peak_mb']:.0f} | {r['bake_peak_mb']:.0f} | {r['stored_mb']:.1f} |"
             f" {r['bake_peak_mb'] / max(r['stored_mb'], 1e-9):.2f} | {blend} |"
             f" {r['upload']:.2f} | {r['draw']:.3f} |"
@@ -160,17 +173,17 @@ def plot(results, path):
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for mode in MODES:
-        ns = sorted(n for m, n, lmax in results if m == mode and lmax == LMAX)
+        ns = sorted(n for m, n, lmax in results if m == mode.lower() and lmax == LMAX)
         if ns:
-            ax.loglog(ns, [results[mode, n, LMAX]["bake"] for n in ns], "o-", label=f"{mode.lower()} bake")
-    ns = sorted(n for m, n, lmax in results if m == "SHADOWED" and lmax == LMAX)
-    ax.loglog(ns, [results["SHADOWED", n, LMAX]["draw"] for n in ns], "s--", label="draw (shadowed)")
+            ax.loglog(ns, [results[mode.lower(), n, LMAX]["bake"] for n in ns], "o-", label=f"{mode.lower()} bake")
+    ns = sorted(n for m, n, lmax in results if m == "shadowed" and lmax == LMAX)
+    ax.loglog(ns, [results["shadowed", n, LMAX]["draw"] for n in ns], "s--", label="draw (shadowed)")
     high = sorted((n, r["draw"]) for (m, n, lmax), r in results.items() if lmax == HIGH_LMAX)
     ax.loglog([n for n, _ in high], [d for _, d in high], "^", label=f"draw at lmax {HIGH_LMAX}")
     lo, hi = min(ns), max(ns)
     ax.loglog(
         [lo, hi],
-        [results["SHADOWED", lo, LMAX]["bake"], results["SHADOWED", lo, LMAX]["bake"] * hi / lo],
+        [results["shadowed", lo, LMAX]["bake"], results["shadowed", lo, LMAX]["bake"] * hi / lo],
         ":",
         color="grey",
         label="linear",

@@ -83,7 +83,8 @@ class BakeJob:
         refine="AUTO",
         options=None,
         basis="AUTO",
-        gpu_texels=None,
+        gpu_limits=None,
+        memory=None,
     ):
         names = _objects(objects)
         self.backend = raytrace.resolve_backend(backend)
@@ -98,7 +99,8 @@ class BakeJob:
             threads=1 if self.backend == "BVH" else threads,
             options=dict(options or {}),
             basis=basis,
-            gpu_texels=gpu_texels,
+            gpu_limits=gpu_limits,
+            memory=memory,
         )
         environment = world.find(context.scene) if self.request.needs_environment else None
         if environment is not None and environment.image is not None:

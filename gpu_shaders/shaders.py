@@ -20,7 +20,7 @@ __all__ = [
     "free_all",
     "glsl_source",
     "texture_parts",
-    "texel_budget",
+    "gpu_limits",
     "sampler_parts",
     "CLAY_PARAMS_FLOATS",
     "TEXTURE_WIDTH",
@@ -50,10 +50,11 @@ def texture_parts(n_texels: int) -> int:
     return max(1, -(-rows // (LAYER_ROWS * PART_LAYERS)))
 
 
-def texel_budget() -> int:
-    """Texels the viewport reads of one object's largest transfer texture: every sampler but the
-    view transform's table given to its parts."""
-    return (MAX_SAMPLERS - 1) * TEXTURE_WIDTH * LAYER_ROWS * PART_LAYERS
+def gpu_limits() -> tuple[int, int]:
+    """``(part_texels, samplers)`` for the bake's up-front check: the texels of one texture part
+    and the samplers a PRT shader may give to an object's textures (every one but the view
+    transform's table)."""
+    return TEXTURE_WIDTH * LAYER_ROWS * PART_LAYERS, MAX_SAMPLERS - 1
 
 
 def _parts(value) -> int:

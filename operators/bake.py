@@ -10,7 +10,7 @@ from .. import api
 from ..bridge import world
 from ..bridge.job import BakeJob, Cancelled
 from ..gpu_shaders import shaders
-from ..properties import preferences, requested_backend
+from ..properties import bounce_memory, preferences, requested_backend
 
 #: The bake running in this session (one at a time), for the status bar and the polls.
 _running: dict = {}
@@ -100,8 +100,9 @@ class PRT_OT_bake(bpy.types.Operator):
             basis=settings.bake_basis,
             backend=requested_backend(context.scene),
             threads=(prefs.threads or None) if prefs is not None else None,
+            memory=bounce_memory(prefs) or None,  # 0: automatic
             print_progress=bpy.app.background,
-            gpu_texels=shaders.texel_budget(),  # refused before the bake, not at the first draw
+            gpu_limits=shaders.gpu_limits(),  # refused before the bake, not at the first draw
         )
 
     def _finish(self, context, job):

@@ -87,9 +87,13 @@ class Request:
     environment_name: str = ""
     options: dict = dataclasses.field(default_factory=dict)
     basis: str = "AUTO"
-    #: Texels one object's largest GPU texture may have to be drawn (the bridge sets what its
-    #: shaders read: ``gpu_shaders.shaders.texel_budget``); None: no check.
-    gpu_texels: int | None = None
+    #: ``(part_texels, samplers)``: the texels of one GPU texture and how many of them a draw
+    #: may read (the bridge sets what its shaders read: ``gpu_shaders.shaders.gpu_limits``);
+    #: None: no check.
+    gpu_limits: tuple[int, int] | None = None
+    #: Bytes an interreflected bake may hold beyond its result; None: about twice the stored
+    #: transfer in all (:func:`prt_addon.transfer.interreflected_transfer`).
+    memory: int | None = None
 
     def __post_init__(self):
         known = request_methods()
@@ -103,6 +107,8 @@ class Request:
             )
         if self.bounces is not None and int(self.bounces) < 0:
             raise ValueError(f"bounces must be 0 or more, got {self.bounces!r}")
+        if self.memory is not None and int(self.memory) < 0:
+            raise ValueError(f"memory must be 0 or more bytes, or None (automatic), got {self.memory!r}")
         if self.lmax is not None and not 0 <= int(self.lmax) <= 30:
             raise ValueError(f"lmax must be between 0 and 30, got {self.lmax!r}")
         if self.refine not in (True, False, "AUTO"):
@@ -234,6 +240,7 @@ def plan(scene, request: Request, tracer, progress=None) -> BakePlan:
             options,
             request.environment,
             request.target,
+            request.memory,
         )
         if method.scope == "SCENE":
             groups = [Group(method.name, list(request.names), settings, {})]
@@ -354,6 +361,7 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
             options,
             request.environment,
             request.target,
+            request.memory,
         )
         groups.append(Group(choice.mode, [name], settings, {name: choice.reasons}))
     for mode, names in scene_wide.items():
@@ -373,6 +381,7 @@ def _groups_from_choices(choices: dict, request: Request, lmax: int, threshold: 
             options,
             request.environment,
             request.target,
+            request.memory,
         )
         groups.append(Group(mode, names, settings, {name: choices[name].reasons for name in names}))
     return groups
@@ -493,31 +502,42 @@ def encode(results: dict, progress=None) -> dict:
     return encoded
 
 
-def check_gpu_budget(scene, bake_plan: BakePlan, budget: int | None) -> None:
+def check_gpu_budget(scene, bake_plan: BakePlan, limits: tuple[int, int] | None) -> None:
     """Refuse, before any transfer is computed, an object whose transfer the viewport could not
-    read: ``ValueError`` naming the object, the limit and the largest lmax that fits."""
-    if budget is None:
+    read: ``ValueError`` naming the object, the limit and the largest lmax that fits.
+
+    ``limits``: ``(part_texels, samplers)``, the texels of one GPU texture and how many a draw
+    may read (a larger texture is split into parts, each one of them); None: no check.
+    """
+    if limits is None:
         return
+    part, samplers = limits
     albedo = np.asarray(scene.albedo)
     coloured = not np.all(albedo == albedo[:, :1])  # as interreflected_transfer tells grey scenes
     for group in bake_plan.groups:
         method = methods.get(group.method)
         channels = 3 if method.interreflects and coloured else 1
+
+        def parts(lmax, count, method=method, settings=group.settings, channels=channels):
+            textures = method.gpu_textures(count, dataclasses.replace(settings, lmax=lmax), channels)
+            return sum(-(-t // part) for t in textures), sum(textures)
+
         for name in group.names:
-            count = scene.count([name])
-            lmax = group.settings.lmax
-            need = method.largest_texture(count, lmax, channels)
-            if need <= budget:
+            count, lmax = scene.count([name]), group.settings.lmax
+            need, texels = parts(lmax, count)
+            if need <= samplers:
                 continue
-            fits = next(
-                (l for l in range(lmax - 1, -1, -1) if method.largest_texture(count, l, channels) <= budget),
-                None,
-            )
-            fit_text = f"the largest that fits is lmax {fits}" if fits is not None else "no lmax fits"
+            fits = next((l for l in range(lmax - 1, -1, -1) if parts(l, count)[0] <= samplers), None)
+            if fits is not None:
+                fit_text = f"the largest that fits is lmax {fits}"
+            else:
+                fit_text = "no lmax fits" + (
+                    f"; {method.gpu_resolution} may" if method.gpu_resolution else ""
+                )
             raise ValueError(
-                f"object {name!r}: at lmax {lmax} its {count:,} vertices need"
-                f" {need * 16 / 2**30:.1f} GiB of GPU texture, over"
-                f" the {budget * 16 / 2**30:.0f} GiB the viewport reads for one object; {fit_text}"
+                f"object {name!r}: at lmax {lmax} its {count:,} vertices need {texels * 16 / 2**30:.1f}"
+                f" GiB of GPU texture in {need} textures, over the {samplers} of"
+                f" {part * 16 / 2**30:.3g} GiB the viewport reads for one object; {fit_text}"
                 " (or split the mesh)"
             )
 
@@ -544,7 +564,7 @@ def run(scene, request: Request, make_tracer: TracerFactory, progress: Progress 
     progress.begin("plan")
     plan_start = time.perf_counter()
     bake_plan = plan(scene, request, tracer, progress)
-    check_gpu_budget(scene, bake_plan, request.gpu_texels)
+    check_gpu_budget(scene, bake_plan, request.gpu_limits)
     pilot_seconds = time.perf_counter() - plan_start if bake_plan.choices else 0.0
 
     progress.begin("refine")

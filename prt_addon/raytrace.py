@@ -23,6 +23,7 @@ __all__ = [
     "BACKENDS",
     "EmbreeStatus",
     "EmbreeOccluder",
+    "Hits",
     "embree_status",
     "resolve_backend",
     "describe_backend",
@@ -232,11 +233,14 @@ class EmbreeOccluder:
 
         Returns
         -------
+        :class:`Hits`, which unpacks as
         prim : (N,) ndarray of int64
             Index of the triangle hit, or -1.
         u, v : (N,) ndarray of float32
             Barycentric coordinates of the hit: ``point = (1 - u - v) a + u b + v c`` for the
             triangle's vertices ``(a, b, c)`` (0 where nothing is hit), as Embree gives them.
+
+        and holds the hits' geometric normals as ``ng`` (Embree computes them anyway).
         """
         origins, directions = _check_rays(origins, directions)
         if len(origins) == 0:
@@ -244,12 +248,25 @@ class EmbreeOccluder:
         return _intersect_batch(self._scene, origins, directions)
 
 
+class Hits(tuple):
+    """Nearest hits ``(prim, u, v)`` (it unpacks as those three), with ``ng``: the geometric
+    normal of each ray's hit, ``(N, 3)`` float32 ``cross(b - a, c - a)`` of the triangle hit
+    (Embree's ``Ng``; not normalized, meaningless where nothing is hit), or None where a tracer
+    does not give it."""
+
+    def __new__(cls, prim, u, v, ng=None):
+        hits = super().__new__(cls, (prim, u, v))
+        hits.ng = ng
+        return hits
+
+
 def _intersect_batch(self_scene, origins, directions):
     result = self_scene.run(origins, directions, query="INTERSECT", output=1)
-    return (
+    return Hits(
         np.asarray(result["primID"], dtype=np.int64),
         np.asarray(result["u"], dtype=np.float32),
         np.asarray(result["v"], dtype=np.float32),
+        np.asarray(result["Ng"], dtype=np.float32),
     )
 
 

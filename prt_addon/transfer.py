@@ -34,6 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from . import blas, sh, windowing
+from .codecs import sh_vector
 from .progress import report
 
 __all__ = [
@@ -119,7 +120,7 @@ class _Sampling:
     bases: np.ndarray  # (K, S, n) float64
     weight: float  # 4 pi / S
     assignment: np.ndarray  # (P,) int64 sample set of each vertex
-    tasks: list  # vertex indices: every valid vertex once, in compact spatial runs
+    tasks: list  # vertex indices: every valid vertex once, in compact spatial runs (by set in each)
 
 
 def clean_inputs(points, normals, offset):
@@ -142,7 +143,9 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     assignment = np.random.default_rng(seed + 1).integers(0, n_sets, size=len(p))
     order = spatial_order(p[valid])
     members = np.flatnonzero(valid)[order]
+    # a task's receivers by sample set: each set's rays are made, and projected, together
     tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
+    tasks = [task[np.argsort(assignment[task], kind="stable")] for task in tasks]
     return _Sampling(
         points=p,
         normals=n,
@@ -381,6 +384,7 @@ def interreflected_transfer(
     chunk: int = 256,
     threads: int | None = None,
     bounce_terms: list | None = None,
+    memory: int | None = None,
 ) -> tuple[np.ndarray, list[float]]:
     """Shadowed transfer plus diffuse interreflections for every vertex of a scene (Sloan 2002, 5).
 
@@ -388,8 +392,15 @@ def interreflected_transfer(
     directions, the light reflected by the surface each occluded ray hits:
     ``dT_b(v) = sum_s (4 pi / S) max(0, n . w_s) (albedo_hit / pi) dT_{b-1}(hit)``, with
     ``dT_{b-1}(hit)`` interpolated barycentrically from the hit triangle's vertices. A ray that
-    reaches the back of a triangle (``w . face normal > 0``) gathers nothing. The hit records are
-    computed once, so bounces after the first cost no rays.
+    reaches the back of a triangle (``w . face normal > 0``) gathers nothing.
+
+    The sum is evaluated as ``T_b = T0 + W T_{b-1}`` (``T_b`` the transfer with ``b`` bounces,
+    ``W`` the gathering operator of the hit records), which needs the result and one snapshot of
+    the last bounce's. ``W`` is kept, block by block, while it fits in ``memory``; the blocks
+    beyond are traced again each bounce (the same rays: the same result), so the bake's memory
+    stays within about twice the stored transfer at any vertex count. The snapshot is float32
+    when the whole operator is kept beside it, else float16 (relative error about 5e-4 of the
+    light a bounce gathers).
 
     Parameters
     ----------
@@ -408,49 +419,79 @@ def interreflected_transfer(
         ``bounce_threshold`` of the light gathered so far (L2 norm of the transfer, i.e. of the
         irradiance over all lightings), at most ``max_bounces``.
     offset, n_sets, seed, progress, chunk, threads
-        As in :func:`transfer_vectors` (progress counts vertices of the gathering pass).
+        As in :func:`transfer_vectors` (progress counts vertices of the ray pass, and of the
+        passes that trace again).
     bounce_terms : list, optional
         If given, each bounce's own contribution is appended to it, bounce 0 (the shadowed
         transfer) first, as ``(P, (lmax + 1) ** 2, C)`` float32 arrays with C = 1 for grey
         scenes, else 3 (used by :mod:`prt_addon.auto` to judge what a bounce adds per object).
+    memory : int, optional
+        Bytes the bake may hold beyond its result: the kept operator and the snapshot. Default:
+        what keeps the bake within twice the stored transfer (the result, less the gatherer's
+        tables, a task's temporaries per thread and a 1/8 margin), but at least
+        :data:`OPERATOR_FLOOR`; 0 traces every bounce again.
 
     Returns
     -------
     transfer : (P, (lmax + 1) ** 2, 3) ndarray of float32
-        Per colour channel (bounces between coloured surfaces make it colour-dependent); where
-        every surface is grey, a read-only view of one channel broadcast to three.
+        Per colour channel (bounces between coloured surfaces make it colour-dependent), in the
+        layout of :func:`prt_addon.codecs.sh_vector.allocate` (stored without a copy); where every
+        surface is grey, a read-only view of one channel broadcast to three.
     bounce_energy : list of float
         L2 norm of each bounce's contribution relative to bounce 0, over all channels (entry 0
         is 1.0).
     """
     tris = np.asarray(triangles, dtype=np.int64)
-    rho = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
+    rho = np.asarray(albedo, dtype=np.float64)  # clipped to [0, 1] where it is used
     if tris.ndim != 2 or tris.shape[1] != 3 or rho.shape != (len(tris), 3):
         raise ValueError(f"need (T, 3) triangles and (T, 3) albedo, got {tris.shape} and {rho.shape}")
     if bounces is not None and bounces < 0:
         raise ValueError(f"bounces must be non-negative or None, got {bounces}")
+    if memory is not None and memory < 0:
+        raise ValueError(f"memory must be non-negative bytes or None, got {memory}")
     smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
-    grey = bool(np.all(rho == rho[:, :1]))  # one channel suffices when no surface is coloured
-    t0, blocks = _gather(smp, tris, rho, intersect, threads, progress, 1 if grey else 3)
-    total, energies = _bounce(
-        t0,
-        blocks,
-        channels=1 if grey else 3,
+    clipped = np.clip(rho, 0.0, 1.0)
+    grey = bool(np.all(clipped == clipped[:, :1]))  # one channel suffices when no surface is coloured
+    del clipped
+    channels = 1 if grey else 3
+    gatherer = _Gatherer(smp, tris, rho, intersect, channels)  # its temporaries gone before the result
+    out = sh_vector.allocate(len(smp.points), sh.n_coeffs(lmax), channels)
+    current = out[None] if grey else np.moveaxis(out, 2, 0)  # (C, P, n) view of the result
+    if memory is None:  # twice the stored transfer, less the result and what the bake's tables hold
+        held = gatherer.nbytes + _task_bytes(chunk, samples) * max(1, threads or os.cpu_count() or 1)
+        memory = max(OPERATOR_FLOOR, out.base.nbytes - held - out.base.nbytes // 8)
+    extra = memory
+    limit = max(0, extra - current.size * 2)  # the operator's share: room for a float16 snapshot
+    sweeps = max_bounces if bounces is None else bounces
+    work = _Work(progress, len(smp.points), min(sweeps, 3) if bounces is None else sweeps, limit)
+    operator = _gather(gatherer, current, limit if sweeps else 0, threads, work)
+    energies = _bounce(
+        gatherer,
+        operator,
+        current,
         bounces=bounces,
         bounce_threshold=bounce_threshold,
         max_bounces=max_bounces,
         bounce_terms=bounce_terms,
-        progress=progress,
         threads=threads,
+        work=work,
+        exact=not operator.retrace and operator.nbytes + current.size * 4 <= extra,
     )
+    work.finish()
     if grey:  # the one channel seen as three, without copies
-        total = np.broadcast_to(total, (*total.shape[:2], 3))
-    return total, energies
+        return np.broadcast_to(out[:, :, None], (*out.shape, 3)), energies
+    return out, energies
+
+
+#: Bytes an interreflected bake may hold beyond its result (kept operator and snapshot) whatever
+#: the scene's size: small scenes keep their whole operator (the fastest bake) even where that
+#: is more than the stored transfer.
+OPERATOR_FLOOR = 64 << 20
 
 
 @dataclasses.dataclass
 class _Block:
-    """One block of the gathering operator: ``current[receivers] += W @ previous[sources]``.
+    """One block of the gathering operator: ``current[receivers] = t0 + W @ previous[sources]``.
 
     ``W`` is ``(len(receivers), len(sources))`` per colour channel, kept sparse (its flat
     indices and values) and made dense for each bounce, where one matrix product (BLAS) replaces
@@ -462,6 +503,55 @@ class _Block:
     sources: np.ndarray  # (U,) int32
     flat: np.ndarray  # (E,) int32 ``row * U + col`` of the nonzero weights
     vals: np.ndarray  # (C, E) float32 per colour channel
+
+    @property
+    def nbytes(self) -> int:
+        return self.receivers.nbytes + self.sources.nbytes + self.flat.nbytes + self.vals.nbytes
+
+
+@dataclasses.dataclass
+class _Operator:
+    """The gathering operator as far as it is kept: blocks beside their receivers' shadowed
+    transfer ``(B, n)`` float32, and the receiver runs traced again each bounce."""
+
+    kept: list = dataclasses.field(default_factory=list)  # (block, t0) pairs
+    retrace: list = dataclasses.field(default_factory=list)  # (B,) int64 vertex indices each
+    nbytes: int = 0
+    kept_vertices: int = 0
+    retrace_vertices: int = 0
+
+
+class _Work:
+    """Progress over the ray pass and the passes that trace again, as vertices of the scene
+    (never moving back: the retraced share is first a projection of the operator's size)."""
+
+    def __init__(self, progress, vertices: int, sweeps: int, limit: int):
+        self.progress, self.vertices, self.sweeps, self.limit = progress, vertices, sweeps, limit
+        self.shown = 0
+        self.passed = 0  # vertices of the ray pass done
+        self.swept = 0  # of the passes that trace again (all of them)
+
+    def _show(self, done: float, total: float) -> None:
+        self.shown = max(self.shown, min(self.vertices, int(self.vertices * done / max(total, 1.0))))
+        report(self.progress, self.shown, self.vertices)
+
+    def gathered(self, count: int, operator: _Operator) -> None:
+        self.passed += count
+        if operator.retrace:
+            retraced = operator.retrace_vertices + self.vertices - self.passed  # the rest: all of it
+        else:  # the operator's size so far, projected to the whole scene
+            projected = operator.nbytes * self.vertices / max(1, self.passed)
+            retraced = self.vertices * max(0.0, 1.0 - self.limit / projected) if projected else 0.0
+        self._show(self.passed, self.vertices + self.sweeps * retraced)
+
+    def traced(self, count: int, operator: _Operator, sweep: int) -> None:
+        self.swept += count
+        self.sweeps = max(self.sweeps, sweep + 1)
+        self._show(self.vertices + self.swept, self.vertices + self.sweeps * operator.retrace_vertices)
+
+    def finish(self) -> None:
+        self.shown = self.vertices
+        report(self.progress, self.vertices, self.vertices)
 
 
 def spatial_order(points) -> np.ndarray:
@@ -501,62 +591,108 @@ def _compact(values, lut):
     return distinct, lut[values]
 
 
-def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
-    """The one ray pass: shadowed transfer ``t0`` ``(P, n)`` float32 and the gathering operator
-    (a list of :class:`_Block`, disjoint receivers)."""
-    p, n, offset, sets, sets32 = smp.points, smp.normals, smp.offset, smp.sets, smp.sets32
-    bases, weight, assignment = smp.bases, smp.weight, smp.assignment
-    n_dirs = sets.shape[1]
-    flat_sets32 = sets32.reshape(-1, 3)
-    n32 = n.astype(np.float32)
-    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
-    face_normal = np.cross(b - a, c - a).astype(np.float32)
-    rho_pi = (rho[:, :channels] / math.pi).T.copy()  # (C, T)
-    bases32 = bases.astype(np.float32)  # float32 projection: within 1e-6 of float64 (tested)
-    t0 = np.zeros((len(p), bases.shape[2]), dtype=np.float32)
-    scratch = threading.local()  # per-thread lookup tables of _compact
+class _Gatherer:
+    """Traces a run of receivers: their shadowed transfer and their block of the gathering
+    operator (thread-safe: its lookup tables are per thread)."""
 
-    def run(idx):
-        if not hasattr(scratch, "tri"):
-            scratch.tri = np.empty(len(tris), dtype=np.int32)
-            scratch.vertex = np.empty(len(p), dtype=np.int32)
-        ks = assignment[idx]
-        groups = [(k, np.flatnonzero(ks == k)) for k in np.unique(ks)]
-        cosines = np.empty((len(idx), n_dirs), dtype=np.float32)
-        for k, group in groups:
-            cosines[group] = n32[idx[group]] @ sets32[k].T
+    def __init__(self, smp: _Sampling, tris, rho, intersect, channels: int):
+        self.smp, self.tris, self.intersect, self.channels = smp, tris, intersect, channels
+        self.n32 = smp.normals.astype(np.float32)
+        smp.normals = None  # its float32 copy is what the rays need
+        self.face_normal = None  # made on first need: Embree gives each hit's normal
+        self.lock = threading.Lock()
+        self.rho_pi = (np.clip(rho[:, :channels], 0.0, 1.0) / math.pi).T.astype(np.float32)  # (C, T)
+        self.bases32 = smp.bases.astype(np.float32)  # float32 projection: within 1e-6 of float64 (tested)
+        self.scratch = threading.local()  # per-thread lookup tables of _compact
+
+    @property
+    def nbytes(self) -> int:
+        """What the gatherer and its sampling hold while the bake runs (the scene's own arrays
+        aside)."""
+        smp = self.smp
+        tables = (self.n32, self.rho_pi, self.bases32, smp.assignment, smp.bases, smp.sets, smp.sets32)
+        held = 0 if self.face_normal is None else self.face_normal.nbytes
+        return held + sum(a.nbytes for a in tables) + sum(t.nbytes for t in smp.tasks)
+
+    def _face_normals(self) -> np.ndarray:
+        """``cross(b - a, c - a)`` of every triangle, ``(T, 3)`` float32 (for tracers whose hits
+        carry no normal), made once, in slices: no float64 copies of the triangles."""
+        with self.lock:
+            if self.face_normal is None:
+                p, tris = self.smp.points, self.tris
+                normals = np.empty((len(tris), 3), dtype=np.float32)
+                for lo in range(0, len(tris), 1 << 16):
+                    a, b, c = (p[tris[lo : lo + (1 << 16), k]] for k in range(3))
+                    normals[lo : lo + len(a)] = np.cross(b - a, c - a)
+                self.face_normal = normals
+        return self.face_normal
+
+    def trace(self, idx, build: bool = True):
+        """``(t0, block)``: the shadowed transfer of receivers ``idx`` (a task: its receivers of
+        one sample set together), ``(B, n)`` float32, and their :class:`_Block` (None where they
+        gather nothing, ``False`` unless ``build``)."""
+        smp = self.smp
+        ks = smp.assignment[idx]
+        cut = np.flatnonzero(ks[1:] != ks[:-1]) + 1
+        groups = [(int(ks[lo]), lo, hi) for lo, hi in zip(np.r_[0, cut], np.r_[cut, len(idx)], strict=True)]
+        cosines = np.empty((len(idx), smp.sets.shape[1]), dtype=np.float32)
+        for k, lo, hi in groups:
+            np.matmul(self.n32[idx[lo:hi]], smp.sets32[k].T, out=cosines[lo:hi])
         upper = cosines > 0.0
-        flat = np.flatnonzero(upper)
-        ray_row, ray_dir = np.divmod(flat, n_dirs)
-        starts = (p[idx] + offset * n[idx]).astype(np.float32)
-        origins = np.repeat(starts, upper.sum(axis=1), axis=0)
-        ray_dirs = flat_sets32[ks[ray_row] * n_dirs + ray_dir]
-        prim, u, v = intersect(origins, ray_dirs)
-        prim = np.asarray(prim, dtype=np.int64)
-        hit = prim >= 0
+        counts = upper.sum(axis=1)
+        ends = np.cumsum(counts)
+        flat = np.flatnonzero(upper)  # (R,) ray = receiver row * directions + direction
+        ray_row = np.repeat(np.arange(len(idx)), counts)
+        ray_dir = flat - ray_row * cosines.shape[1]
+        ray_dirs = np.empty((len(flat), 3), dtype=np.float32)
+        for k, lo, hi in groups:  # each set's directions, its receivers' rays being one run
+            a, b = ends[lo] - counts[lo], ends[hi - 1]
+            np.take(smp.sets32[k], ray_dir[a:b], axis=0, out=ray_dirs[a:b], mode="clip")  # all valid
+        starts = (smp.points[idx] + smp.offset * self.n32[idx]).astype(np.float32)
+        hits = self.intersect(np.repeat(starts, counts, axis=0), ray_dirs)
+        prim = np.asarray(hits[0], dtype=np.int64)
         weights = np.maximum(cosines, 0.0)
+        hit = prim >= 0
         weights.reshape(-1)[flat[hit]] = 0.0
-        for k, group in groups:
-            t0[idx[group]] = weight * (weights[group] @ bases32[k])
-        # The block's gathering weights: each front-facing hit spreads its weight over the hit
-        # triangle's corners (barycentrically), summed per (receiver, source vertex) by bincount.
-        front = np.flatnonzero(hit)
-        front = front[np.einsum("ij,ij->i", ray_dirs[front], face_normal[prim[front]]) < 0.0]
-        tri = prim[front]
+        t0 = np.empty((len(idx), self.bases32.shape[2]), dtype=np.float32)
+        for k, lo, hi in groups:
+            np.matmul(weights[lo:hi], self.bases32[k], out=t0[lo:hi])
+        t0 *= smp.weight
+        if not build:
+            return t0, False
+        ng = getattr(hits, "ng", None)
+        if ng is None:  # the front test from the triangle table
+            front = np.flatnonzero(hit)
+            facing = np.einsum("ij,ij->i", ray_dirs[front], self._face_normals()[prim[front]]) < 0.0
+            front = front[facing]
+        else:  # from the hits' own normals: no gathers (by columns: 3x einsum's speed)
+            d, g = ray_dirs.T, np.asarray(ng).T
+            front = np.flatnonzero(hit & (d[0] * g[0] + d[1] * g[1] + d[2] * g[2] < 0.0))
+        row = ray_row[front]
+        weight = smp.weight * cosines.reshape(-1)[flat[front]]
+        return t0, self._block(idx, row, weight, prim[front], hits[1][front], hits[2][front])
+
+    def _block(self, idx, row, weight, tri, u, v):
+        """The receivers' gathering weights from their front-facing hits (receiver row, ray
+        weight, triangle, barycentrics): each spreads its weight over the triangle's corners,
+        summed per (receiver, source vertex) by bincount."""
         if len(tri) == 0:
             return None
-        row = ray_row[front]
-        coef = weight * cosines.reshape(-1)[flat[front]]
-        bary = np.stack([1.0 - u[front] - v[front], u[front], v[front]], axis=1) * coef[:, None]
-        hit_tris, tri_local = _compact(tri, scratch.tri)
-        sources, corner_local = _compact(tris[hit_tris].reshape(-1), scratch.vertex)
+        if not hasattr(self.scratch, "tri"):
+            self.scratch.tri = np.empty(len(self.tris), dtype=np.int32)
+            self.scratch.vertex = np.empty(len(self.smp.points), dtype=np.int32)
+        bary = np.stack([1.0 - u - v, u, v], axis=1)
+        hit_tris, tri_local = _compact(tri, self.scratch.tri)
+        sources, corner_local = _compact(self.tris[hit_tris].reshape(-1), self.scratch.vertex)
         col = corner_local.reshape(-1, 3)[tri_local]  # (H, 3) local source index
-        cells = (row[:, None] * len(sources) + col).reshape(-1)
+        cells = ((row * len(sources))[:, None] + col).reshape(-1)
         size = len(idx) * len(sources)
-        per_corner = [(bary * rho_pi[ch, tri][:, None]).reshape(-1) for ch in range(channels)]
+        per_corner = [
+            (bary * (weight * self.rho_pi[ch, tri])[:, None]).reshape(-1) for ch in range(self.channels)
+        ]
         if size <= DENSE_CELLS:  # sum per cell into the dense block, then keep its nonzeros
             sums = [np.bincount(cells, weights=w, minlength=size) for w in per_corner]
-            keep = sums[0] != 0.0 if channels == 1 else np.any(sums, axis=0)
+            keep = sums[0] != 0.0 if self.channels == 1 else np.any(sums, axis=0)
             cells = np.flatnonzero(keep)
             vals = np.stack([total[cells] for total in sums])
         else:  # a block seeing very many sources: sum per distinct cell (a sort) instead
@@ -567,108 +703,147 @@ def _gather(smp: _Sampling, tris, rho, intersect, threads, progress, channels):
         flat = cells.astype(np.int32 if size < 2**31 else np.int64)
         return _Block(idx.astype(np.int32), sources.astype(np.int32), flat, vals.astype(np.float32))
 
-    blocks = []
-    done = [0]
 
-    def batch_done(task, block):
-        if block is not None:
-            blocks.append(block)
-        done[0] += len(task)
-        report(progress, done[0], len(p))
-
-    run_batches(run, smp.tasks, threads, batch_done)
-    return t0, blocks
+def _task_bytes(chunk: int, samples: int) -> int:
+    """About what tracing one task holds at once: the dense block's float64 sums (at most
+    :data:`DENSE_CELLS`) and about 48 bytes a ray (origins, directions, hits, weights)."""
+    return DENSE_CELLS * 8 + chunk * 2 * samples * 48
 
 
-def _apply_dense(block: _Block, current, previous, channels) -> None:
-    """``current[:, receivers] = W @ previous[:, sources]`` as dense products, W made from its
+def _gather(gatherer: _Gatherer, current, limit: int, threads, work: _Work) -> _Operator:
+    """The ray pass: every receiver's shadowed transfer into ``current`` ``(C, P, n)`` (each
+    channel), and the operator's blocks kept, in task order, while they fit in ``limit`` bytes;
+    the receivers after the first that does not fit are traced again each bounce."""
+    operator = _Operator()
+    full = [limit <= 0]
+
+    def run(idx):
+        t0, block = gatherer.trace(idx, build=not full[0])
+        current[:, idx] = t0  # disjoint rows per task: safe across threads
+        return t0, block
+
+    def batch_done(idx, result):
+        t0, block = result
+        if block is not None and not full[0] and block is not False:
+            size = block.nbytes + t0.nbytes
+            if operator.nbytes + size <= limit:
+                operator.kept.append((block, t0))
+                operator.nbytes += size
+                operator.kept_vertices += len(idx)
+            else:
+                full[0] = True
+        if block is False or (block is not None and full[0]):
+            operator.retrace.append(idx)
+            operator.retrace_vertices += len(idx)
+        work.gathered(len(idx), operator)
+
+    run_batches(run, gatherer.smp.tasks, threads, batch_done)
+    return operator
+
+
+def _apply_dense(block: _Block, previous, ch: int) -> np.ndarray:
+    """``W @ previous[ch, sources]``, ``(B, n)`` float32, as dense products, W made from its
     nonzeros in slices of at most :data:`DENSE_CELLS` cells."""
     width = len(block.sources)
     rows = max(1, DENSE_CELLS // width)
-    for ch in range(channels):
-        sources = previous[ch, block.sources]  # (U, n)
-        for lo in range(0, len(block.receivers), rows):
-            hi = min(lo + rows, len(block.receivers))
-            a, b = np.searchsorted(block.flat, [lo * width, hi * width])
-            w = np.zeros((hi - lo) * width, dtype=np.float32)
-            w[block.flat[a:b] - lo * width] = block.vals[ch, a:b]
-            current[ch, block.receivers[lo:hi]] = w.reshape(hi - lo, width) @ sources
+    sources = previous[ch, block.sources].astype(np.float32, copy=False)  # (U, n)
+    out = np.empty((len(block.receivers), previous.shape[2]), dtype=np.float32)
+    for lo in range(0, len(block.receivers), rows):
+        hi = min(lo + rows, len(block.receivers))
+        a, b = np.searchsorted(block.flat, [lo * width, hi * width])
+        w = np.zeros((hi - lo) * width, dtype=np.float32)
+        w[block.flat[a:b] - lo * width] = block.vals[ch, a:b]
+        np.matmul(w.reshape(hi - lo, width), sources, out=out[lo:hi])
+    return out
 
 
-def _apply_sparse(block: _Block, current, previous, channels) -> None:
-    """``current[:, receivers] = W @ previous[:, sources]`` from W's nonzeros: a gather, a multiply
-    and a sum per receiver's run (for blocks too sparse for a dense product to pay)."""
+def _apply_sparse(block: _Block, previous, ch: int) -> np.ndarray:
+    """``W @ previous[ch, sources]``, ``(B, n)`` float32, from W's nonzeros: a gather, a
+    multiply and a sum per receiver's run (for blocks too sparse for a dense product to pay)."""
     width = len(block.sources)
     rows, cols = np.divmod(block.flat, width)
     starts = np.flatnonzero(np.concatenate([[True], rows[1:] != rows[:-1]]))
     entries = max(1, DENSE_CELLS // previous.shape[2])  # a slice's (entries, n) float32 at most
     receivers = max(1, len(starts) * entries // len(cols))  # receivers a slice, on average
-    for ch in range(channels):
-        for lo in range(0, len(starts), receivers):
-            hi = lo + receivers
-            a = starts[lo]
-            b = starts[hi] if hi < len(starts) else len(cols)
-            contrib = previous[ch, block.sources[cols[a:b]]] * block.vals[ch, a:b, None]
-            current[ch, block.receivers[rows[starts[lo:hi]]]] = np.add.reduceat(
-                contrib, starts[lo:hi] - a, axis=0
-            )
+    out = np.zeros((len(block.receivers), previous.shape[2]), dtype=np.float32)
+    for lo in range(0, len(starts), receivers):
+        hi = lo + receivers
+        a = starts[lo]
+        b = starts[hi] if hi < len(starts) else len(cols)
+        contrib = previous[ch, block.sources[cols[a:b]]] * block.vals[ch, a:b, None]
+        out[rows[starts[lo:hi]]] = np.add.reduceat(contrib, starts[lo:hi] - a, axis=0)
+    return out
+
+
+def _sweep(gatherer: _Gatherer, operator: _Operator, current, previous, term, threads, work, sweep):
+    """One bounce more: ``current[:, r] = t0[r] + W @ previous`` for every receiver that gathers
+    (``previous``: the snapshot of ``current``); each new bounce's part into ``term`` ``(P, n,
+    C)`` when given. Returns the sum of squares of what the bounce added (float64)."""
+
+    def update(block, t0):
+        sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
+        added = 0.0
+        for ch in range(current.shape[0]):
+            new = (_apply_sparse if sparse else _apply_dense)(block, previous, ch)
+            new += t0
+            part = new - current[ch, block.receivers]
+            added += float(np.sum(np.square(part, dtype=np.float64)))
+            current[ch, block.receivers] = new
+            if term is not None:
+                term[block.receivers, :, ch] = part
+        return added
+
+    def run(item):
+        if isinstance(item, tuple):  # a kept block
+            return update(*item), 0
+        t0, block = gatherer.trace(item)
+        return (0.0 if block is None else update(block, t0)), len(item)
+
+    total = [0.0]
+
+    def batch_done(_item, result):
+        total[0] += result[0]
+        work.traced(result[1], operator, sweep)
+
+    run_batches(run, operator.kept + operator.retrace, threads, batch_done)
+    return total[0]
 
 
 def _norm(a) -> float:
-    """L2 norm of a float32 array, summed in float64 by rows of its last axis (slices of about
-    a million values: no full-size float64 copy whatever its shape)."""
-    rows = a.reshape(-1, a.shape[-1]) if a.size else np.zeros((0, 1))
-    step = max(1, (1 << 20) // max(1, rows.shape[1]))
-    return math.sqrt(
-        sum(float(np.sum(np.square(rows[i : i + step], dtype=np.float64))) for i in range(0, len(rows), step))
-    )
+    """L2 norm of a float32 array of 2 or 3 axes (a view of any strides), summed in float64 by
+    slices of 65,536 values: no full-size float64 copy whatever its shape."""
+    planes = [a] if a.ndim == 2 else list(a)
+    total = 0.0
+    for plane in planes:
+        step = max(1, (1 << 16) // max(1, plane.shape[1]))
+        for i in range(0, len(plane), step):
+            total += float(np.sum(np.square(plane[i : i + step], dtype=np.float64)))
+    return math.sqrt(total)
 
 
 def _bounce(
-    t0,
-    blocks,
-    *,
-    channels,
-    bounces,
-    bounce_threshold,
-    max_bounces,
-    bounce_terms,
-    progress,
-    threads=None,
+    gatherer, operator, current, *, bounces, bounce_threshold, max_bounces, bounce_terms, threads, work, exact
 ):
-    """Apply the gathering operator bounce after bounce: ``(P, n, channels)`` float32 total
-    transfer and each bounce's energy relative to bounce 0 (see :func:`interreflected_transfer`).
-    """
-    # One channel: the total is summed into t0 itself (the caller is done with it), so the
-    # bounces hold three transfer-sized arrays at most: the total, the last bounce and this one.
-    total = t0[:, :, None] if channels == 1 else np.repeat(t0[:, :, None], channels, axis=2)
+    """Bounce after bounce, ``current`` ``(C, P, n)`` from the shadowed transfer to the total
+    (``T_b = T0 + W T_{b-1}``); returns each bounce's energy relative to bounce 0 (see
+    :func:`interreflected_transfer`). ``exact``: a float32 snapshot, else float16."""
     if bounce_terms is not None:
-        bounce_terms.append(total.copy())
-    # (C, P, n) float32, per channel (read only: one channel is a view of t0)
-    previous = t0[None] if channels == 1 else np.repeat(t0[None], channels, axis=0)
-    base = _norm(total) or 1.0  # bounce 0 over the same channels
+        bounce_terms.append(np.moveaxis(current, 0, 2).copy())  # bounce 0, (P, n, C)
+    base = _norm(current) or 1.0  # bounce 0 over the same channels
     gathered = base
     energies = [1.0]
     limit = max_bounces if bounces is None else bounces
-    for _ in range(limit):
-        if not blocks:
-            break
-        current = np.zeros_like(previous)
-
-        def apply(block, current=current, previous=previous):
-            sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
-            (_apply_sparse if sparse else _apply_dense)(block, current, previous, channels)
-
-        run_batches(apply, blocks, threads, lambda _block, _result: None)
-        report(progress, len(t0), len(t0))  # between bounces: a cancel stops here too
-        added = _norm(current)
+    if limit == 0 or not (operator.kept or operator.retrace):
+        return energies
+    previous = np.empty(current.shape, dtype=np.float32 if exact else np.float16)
+    for sweep in range(limit):
+        previous[...] = current
+        term = None if bounce_terms is None else np.zeros(np.moveaxis(current, 0, 2).shape, np.float32)
+        added = math.sqrt(_sweep(gatherer, operator, current, previous, term, threads, work, sweep))
         energies.append(added / base)
-        term = np.moveaxis(current, 0, 2)  # (P, n, C)
-        total += term
-        if bounce_terms is not None:
-            bounce_terms.append(term.copy())
-        previous = current
+        if term is not None:
+            bounce_terms.append(term)
         if bounces is None and added < bounce_threshold * gathered:
             break
-        gathered = _norm(total)
-    return total, energies
+        gathered = _norm(current)
+    return energies

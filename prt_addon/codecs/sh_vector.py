@@ -43,35 +43,53 @@ def _channels(values: np.ndarray) -> list[np.ndarray]:
     raise ValueError(f"SH transfer must have shape (V, n) or (V, n, 3), got {values.shape}")
 
 
-def allocate(n_vertices: int, n_coeffs: int) -> np.ndarray:
-    """A zeroed ``(V, n)`` float32 array for a scalar transfer to be computed into: a view of the
-    ``(V, 16 * groups)`` array the blocks are columns of, so :func:`encode` stores it without a
-    copy of its size."""
+def allocate(n_vertices: int, n_coeffs: int, channels: int = 1) -> np.ndarray:
+    """A zeroed float32 transfer to be computed into, ``(V, n)`` (``channels`` 1) or ``(V, n, 3)``
+    (3): a view of the ``(V, 16 * groups)`` array per channel that the blocks are columns of, so
+    :func:`encode` stores it, or any run of its rows (one object's of a scene-wide transfer),
+    without a copy of its size."""
+    if channels not in PREFIXES:
+        raise ValueError(f"channels must be 1 or 3, got {channels}")
     groups = math.ceil(n_coeffs / FLOATS)
-    base = np.zeros((n_vertices, groups * FLOATS), dtype=np.float32)
+    base = np.zeros((channels, n_vertices, groups * FLOATS), dtype=np.float32)
     _ALLOCATED[id(base)] = base  # only these are encoded in place (and cleaned where they lie)
-    return base[:, :n_coeffs]
+    _COEFFS[id(base)] = n_coeffs
+    weakref.finalize(base, _COEFFS.pop, id(base), None)
+    view = base[:, :, :n_coeffs]
+    return view[0] if channels == 1 else np.moveaxis(view, 0, 2)
 
 
 #: The arrays :func:`allocate` made and that are still alive (id -> array).
 _ALLOCATED: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+#: Their coefficient counts (id -> n).
+_COEFFS: dict[int, int] = {}
 
 
-def _padded(values: np.ndarray):
-    """The ``(V, 16 * groups)`` array a scalar transfer from :func:`allocate` is a view of, else None."""
+def _address(array: np.ndarray) -> int:
+    return array.__array_interface__["data"][0]
+
+
+def _padded(values: np.ndarray) -> list[np.ndarray] | None:
+    """Per channel, the ``(V, 16 * groups)`` rows of an :func:`allocate` array that ``values`` (a
+    run of its rows, every coefficient of every channel) is a view of; else None."""
     base = values.base
-    if base is None or values.ndim != 2 or values.dtype != np.float32 or _ALLOCATED.get(id(base)) is not base:
+    if base is None or values.dtype != np.float32 or _ALLOCATED.get(id(base)) is not base:
         return None
-    width = math.ceil(values.shape[1] / FLOATS) * FLOATS
-    same_start = base.__array_interface__["data"][0] == values.__array_interface__["data"][0]
+    channels, rows, width = base.shape
+    expected = (base.strides[1], base.strides[2]) + ((base.strides[0],) if channels == 3 else ())
     if (
-        base.shape == (len(values), width)
-        and base.flags.c_contiguous
-        and same_start
-        and base.strides == values.strides
+        values.ndim != (2 if channels == 1 else 3)
+        or (channels == 3 and values.shape[2] != 3)
+        or values.shape[1] != _COEFFS.get(id(base))
+        or values.strides != expected
+        or not base.flags.c_contiguous
     ):
-        return base
-    return None
+        return None
+    offset = _address(values) - _address(base)
+    first, rest = divmod(offset, base.strides[1])
+    if rest or first < 0 or first + len(values) > rows:
+        return None
+    return [base[c, first : first + len(values)] for c in range(channels)]
 
 
 def _clean(array: np.ndarray, step: int = 1 << 16) -> None:
@@ -83,7 +101,8 @@ def _clean(array: np.ndarray, step: int = 1 << 16) -> None:
 
 def encode(values) -> Encoded:
     """``(V, n)`` or ``(V, n, 3)`` transfer vectors as blocks (see the module docstring). A
-    scalar transfer made by :func:`allocate` is encoded in place (its blocks are views)."""
+    transfer made by :func:`allocate`, or a run of its rows, is encoded in place (its blocks are
+    views)."""
     values = np.asarray(values)
     channels = _channels(values)
     n = values.shape[1]
@@ -91,11 +110,14 @@ def encode(values) -> Encoded:
     groups = len(names) // len(channels)
     padded = _padded(values)
     if padded is not None:
-        _clean(padded)
+        for rows in padded:
+            _clean(rows)
         blocks = [
-            Block(names[g], "FLOAT4X4", padded[:, g * FLOATS : (g + 1) * FLOATS]) for g in range(groups)
+            Block(names[c * groups + g], "FLOAT4X4", rows[:, g * FLOATS : (g + 1) * FLOATS])
+            for c, rows in enumerate(padded)
+            for g in range(groups)
         ]
-        return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": 1})
+        return Encoded(NAME, VERSION, blocks, {"n_coeffs": int(n), "channels": len(padded)})
     blocks = []
     for c, channel in enumerate(channels):
         for g in range(groups):

@@ -65,6 +65,9 @@ class Settings:
         (None: not known, e.g. a uniform sky).
     target : float
         The bake's relative error target (what a method's own automatic choices aim at).
+    memory : int or None
+        Bytes an interreflected bake may hold beyond its result (None: within about twice the
+        stored transfer; see :func:`prt_addon.transfer.interreflected_transfer`).
     """
 
     lmax: int
@@ -75,6 +78,7 @@ class Settings:
     options: dict = dataclasses.field(default_factory=dict)
     environment: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
     target: float = auto.DEFAULT_TARGET
+    memory: int | None = None
 
 
 @dataclasses.dataclass
@@ -209,11 +213,17 @@ class TransferMethod:
         (which raises :class:`prt_addon.progress.Cancelled` when the bake is cancelled)."""
         raise NotImplementedError
 
-    def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
-        """Texels of this method's largest per-vertex GPU texture for ``n_vertices`` at
-        ``lmax`` (0: none that grows with the band count), for the bake's up-front check
-        against what the viewport can read (:func:`prt_addon.pipeline.check_gpu_budget`)."""
-        return 0
+    #: What besides lmax sets the size of the method's GPU textures (named when no lmax fits).
+    gpu_resolution = ""
+
+    def gpu_textures(self, n_vertices: int, settings: Settings, channels: int) -> list[int]:
+        """Texels of each texture a draw of one object of ``n_vertices`` reads, at most what
+        :meth:`compute` with ``settings`` will make (``channels``: 3 where bounces colour the
+        transfer); a table that does not grow with the vertices (materials, lighting) counts as
+        1 (one texture part). For the bake's up-front
+        check against what the viewport reads (:func:`prt_addon.pipeline.check_gpu_budget`);
+        empty: not checked."""
+        return []
 
     # -- storage ---------------------------------------------------------------------------
     def encode(self, transfer: Transfer) -> codecs.Encoded:
@@ -268,9 +278,9 @@ class SHVectorMethod(TransferMethod):
     glsl = "sh_vector"
     needs = frozenset({"normals", "albedo"})
 
-    def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
+    def gpu_textures(self, n_vertices: int, settings: Settings, channels: int) -> list[int]:
         # the SH vectors' texels, the one texture of these methods
-        return n_vertices * channels * sh_vector.texel_groups(sh.n_coeffs(lmax))
+        return [n_vertices * channels * sh_vector.texel_groups(sh.n_coeffs(settings.lmax))]
 
     def encode(self, transfer: Transfer) -> codecs.Encoded:
         return codecs.get(self.codec).encode(transfer.values)

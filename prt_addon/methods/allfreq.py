@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 
 import numpy as np
@@ -292,8 +293,25 @@ class AllFrequency(TransferMethod):
     #: The residual SH transfer's highest order (:data:`MAX_LMAX`).
     max_lmax = MAX_LMAX
 
+    gpu_resolution = "a smaller cube_size option"
+
     def check_options(self, options: dict | None) -> dict:
         return check_options(options)
+
+    def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
+        # gpu_payload's: the grid's bits (as the bake's grid plan will store them), the SH
+        # residual (and bounce) coefficients, and under HAAR the per-frame light table
+        options = check_options(settings.options)
+        plan = grid_plan(options, settings.environment)
+        coarse = int(options["coarse_size"])
+        bits = 6 * plan.size**2 if plan.fine is None else int(plan.fine.sum()) + 6 * coarse * coarse
+        lmax = min(int(settings.lmax), MAX_LMAX)
+        width = sh.n_coeffs(lmax) + (sh.n_coeffs(BOUNCE_LMAX) if self.interreflects else 0)  # as compute's
+        textures = [
+            n_vertices * cube_bits.bit_texels(math.ceil(bits / 32)),
+            n_vertices * (channels if self.interreflects else 1) * ((width + 3) // 4),
+        ]
+        return textures + ([1] if options["relight"] == "HAAR" else [])
 
     # -- baking ----------------------------------------------------------------------------
     def work(self, scene, names, settings) -> int:
@@ -547,6 +565,7 @@ class AllFrequencyInterreflected(AllFrequency):
             progress=bounce_part,
             threads=settings.threads,
             bounce_terms=terms,
+            memory=settings.memory,
         )
         bounced = np.sum(terms[1:], axis=0) if len(terms) > 1 else np.zeros_like(terms[0])  # (P, n, C)
         if (

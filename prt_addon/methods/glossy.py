@@ -530,10 +530,12 @@ class Glossy(SHVectorMethod):
 
         return GPULighting(rows, per_object=per_object, key=light32.tobytes())
 
-    def largest_texture(self, n_vertices: int, lmax: int, channels: int) -> int:
-        # four textures share the samplers, and the weights' size is Auto's choice: not checked
-        # before the bake (a glossy object reaches the limit only at about 10 million vertices)
-        return 0
+    def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
+        # gpu_payload's: the diffuse vectors, each vertex's cluster and weights (at most the
+        # largest compression CPCA may choose), and the material and cluster tables (small)
+        vectors = max(nv for _, nv in cpca.CANDIDATES)
+        diffuse = n_vertices * channels * codecs.get("sh_vector").texel_groups(sh.n_coeffs(settings.lmax))
+        return [diffuse, n_vertices * (1 + math.ceil(vectors / 4)), 1, 1]
 
     def summary(self, record: dict) -> str:
         options = record.get("options") or {}

@@ -76,6 +76,7 @@ def scene_transfer(scene, settings, intersect, progress):
         bounce_threshold=settings.bounce_threshold,
         progress=progress,
         threads=settings.threads,
+        memory=settings.memory,
     )
     grey = full.strides[2] == 0  # one channel broadcast to three (every surface grey)
     if grey or (

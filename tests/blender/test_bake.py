@@ -351,6 +351,21 @@ def test_grey_interreflection_is_stored_as_scalar(api, small_scene):
     assert report["objects"][monkey]["bounces"] >= 1 and report["objects"][monkey]["bounce_energy"][1] > 0.01
 
 
+def test_bounce_memory_bounds_the_interreflected_bake_and_keeps_its_result(api, small_scene):
+    monkey, _ = small_scene
+    kept = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=64, bounces=2)
+    lit = api.relight(monkey)
+    traced = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=64, bounces=2, memory=1)
+    # one byte keeps no hit: the rays are traced again for each bounce, to the same light
+    assert abs(traced["rays"] - 3 * kept["rays"]) <= 3  # (each object's share of them, rounded)
+    np.testing.assert_allclose(api.relight(monkey), lit, rtol=0, atol=2e-3 * lit.max())
+    prefs = bpy.context.preferences.addons[api.__package__].preferences
+    prefs.bounce_memory = 0  # the preference's automatic default: the small scene keeps its hits
+    assert api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=64, bounces=2)["rays"] == kept["rays"]
+    with pytest.raises(ValueError, match="memory must be 0 or more"):
+        api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=64, memory=-1)
+
+
 def test_render_disabled_objects_do_not_occlude(api, small_scene):
     monkey, plane = small_scene
     api.bake([monkey], mode="SHADOWED", lmax=2, samples=128)

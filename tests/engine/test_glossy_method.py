@@ -249,6 +249,29 @@ def test_a_mirror_is_clamped_to_the_sharpest_lobe_the_band_limit_holds_with_a_wa
     assert not outcome.results["Patch"].warnings and values.materials[0, 4] == pytest.approx(0.5)
 
 
+def test_the_up_front_texture_sizes_bound_what_the_bake_draws(registered):
+    scene = patch_scene()
+    image = sky_with_sun()
+    _, values, options = bake(scene, image, glossy_lmax=3)
+    payload = registered.gpu_payload(values)
+    drawn = [len(t) for t in payload.textures.values()] + [1] * len(payload.object_textures)
+    settings = methods.Settings(
+        4, 64, 1, options=registered.check_options({"glossy_lmax": 3}), environment=image
+    )
+    estimate = registered.gpu_textures(len(values), settings, 3)  # gold: coloured bounces
+    assert len(estimate) == len(drawn)
+    assert estimate[0] == drawn[0]  # the diffuse vectors: known before the bake
+    assert estimate[1] >= drawn[1] and estimate[1] == 7 * len(values)  # the weights: CPCA's largest
+    assert estimate[2:] == [1, 1] and max(drawn[2:]) < 4096 * 16384  # tables: one texture part each
+    limits = (drawn[0], 3)  # a part the size of the diffuse vectors, three samplers: four textures
+    request = pipeline.Request(
+        ["Patch"], method="GLOSSY", lmax=4, samples=64, options={"glossy_lmax": 3}, environment=image,
+        gpu_limits=limits,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"'Patch': at lmax 4 .* in 4 textures, over the 3 .*; no lmax fits"):
+        pipeline.run(scene, request, raytrace.EmbreeOccluder)
+
+
 def test_gpu_payload_holds_the_relight_inputs(registered):
     """The textures the shader reads are the CPU relight's inputs: per-vertex cluster, material
     and weights, the material tables on the view-cosine grid, and the stacked cluster tables

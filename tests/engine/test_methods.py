@@ -99,24 +99,28 @@ def test_uniform_sky_has_radiance_one_everywhere():
 # -- vector codec ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("in_place", [False, True], ids=["copied", "in-place"])
+@pytest.mark.parametrize("in_place", [False, True, "rows"], ids=["copied", "in-place", "rows-of-a-scene"])
 @pytest.mark.parametrize("shape", [(7, 9), (7, 25, 3), (5, 441)])
 def test_vector_codec_round_trips_and_zeroes_non_finite_values(shape, in_place):
     values = np.random.default_rng(1).normal(size=shape).astype(np.float32)
     values[0, 0] = np.nan
     values[1, -1] = np.inf
-    if in_place and len(shape) == 2:  # computed into the encoder's layout: its blocks are views
-        target = sh_vector.allocate(*shape)
+    channels = 3 if len(shape) == 3 else 1
+    if in_place:  # computed into the encoder's layout: its blocks are views
+        if in_place == "rows":  # one object's rows of a scene-wide transfer
+            scene = sh_vector.allocate(shape[0] + 6, shape[1], channels)
+            target = scene[4 : 4 + shape[0]]
+        else:
+            target = sh_vector.allocate(shape[0], shape[1], channels)
         target[:] = values
         values = target
     encoded = sh_vector.encode(values)
-    if in_place and len(shape) == 2:
+    if in_place:
         assert all(np.shares_memory(b.data, values) for b in encoded.blocks)
-        assert values[0, 0] == 0.0 and values[1, -1] == 0.0  # cleaned where it lies
+        assert np.all(values[0, 0] == 0.0) and np.all(values[1, -1] == 0.0)  # cleaned where it lies
     else:
         assert not any(np.shares_memory(b.data, values) for b in encoded.blocks)
     n = shape[1]
-    channels = 3 if len(shape) == 3 else 1
     assert [b.name for b in encoded.blocks] == sh_vector.block_names(n, channels)
     assert len(encoded.blocks) == channels * math.ceil(n / 16)
     assert all(b.kind == "FLOAT4X4" and b.data.shape == (shape[0], 16) for b in encoded.blocks)
@@ -124,6 +128,17 @@ def test_vector_codec_round_trips_and_zeroes_non_finite_values(shape, in_place):
     expected = np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
     np.testing.assert_array_equal(decoded, expected)
     assert encoded.nbytes == channels * math.ceil(n / 16) * 16 * 4 * shape[0]
+
+
+def test_vector_codec_copies_views_that_are_not_whole_rows_of_its_layout():
+    scene = sh_vector.allocate(6, 25, 3)
+    scene[:] = 1.0
+    for view in (scene[:, :, 0], scene[:, :20], scene[::2]):
+        encoded = sh_vector.encode(view)
+        assert not any(np.shares_memory(b.data, scene) for b in encoded.blocks)
+        np.testing.assert_array_equal(sh_vector.decode(encoded), view)
+    with pytest.raises(ValueError, match="channels must be 1 or 3"):
+        sh_vector.allocate(2, 9, 2)
 
 
 def test_vector_codec_texels_follow_the_shader_layout():
@@ -460,22 +475,71 @@ def test_a_new_method_is_one_class_and_its_registration(half_sky):
 def test_a_transfer_too_large_for_the_viewport_is_refused_before_any_ray(method, albedo, channels):
     scene = box_scene(albedo)
     boxes = scene.count(["Box"])
-    # room for the Box's transfer at lmax 5 (9 texels a channel), not at 6 (13)
-    budget = boxes * channels * sh_vector.texel_groups(sh.n_coeffs(5))
+    # one texture part holding the Box's transfer at lmax 5 (9 texels a channel), not at 6 (13)
+    budget = (boxes * channels * sh_vector.texel_groups(sh.n_coeffs(5)), 1)
     traced = []
 
     def make_tracer(points, triangles):
         traced.append(len(triangles))
         return raytrace.EmbreeOccluder(points, triangles)
 
-    request = pipeline.Request(["Box"], method=method, lmax=6, samples=32, gpu_texels=budget)
+    request = pipeline.Request(["Box"], method=method, lmax=6, samples=32, gpu_limits=budget)
     with pytest.raises(
-        ValueError, match=r"'Box': at lmax 6 .* GiB of GPU texture.*the largest that fits is lmax 5"
+        ValueError,
+        match=r"'Box': at lmax 6 .* GiB of GPU texture in 2 textures, over the 1 .*the largest that fits is lmax 5",
     ):
         pipeline.run(scene, request, _counting(make_tracer, traced))
     assert -1 not in traced  # a tracer may be built, but no ray was cast
-    request = pipeline.Request(["Box"], method=method, lmax=5, samples=32, gpu_texels=budget)
+    request = pipeline.Request(["Box"], method=method, lmax=5, samples=32, gpu_limits=budget)
     assert pipeline.run(scene, request, raytrace.EmbreeOccluder).results["Box"].lmax == 5
+
+
+def drawn_texels(method, values) -> list[int]:
+    """Texels of each texture a draw reads, from the method's own payload (lighting-sized ones
+    as 1), in the order of :meth:`TransferMethod.gpu_textures`."""
+    payload = method.gpu_payload(values)
+    lighting_sized = len(payload.object_textures) + len(payload.frame_textures)
+    return [len(texels) for texels in payload.textures.values()] + [1] * lighting_sized
+
+
+def sunny_sky(h=32, w=64):
+    image = np.full((h, w, 3), 0.4)
+    image[6:8, 20:23] = 3e3  # a sun: the all-frequency bake's compact grid follows it
+    return image
+
+
+@pytest.mark.parametrize(
+    "method, coloured, options",
+    [
+        ("SHADOWED", False, {}),
+        ("INTERREFLECTED", True, {}),
+        ("ALL_FREQUENCY", False, {}),
+        ("ALL_FREQUENCY", False, {"relight": "HAAR", "cube_size": 32}),
+        ("ALL_FREQUENCY_INTERREFLECTED", True, {}),
+    ],
+)
+def test_the_up_front_texture_sizes_are_what_the_bake_draws(method, coloured, options):
+    scene = box_scene((0.9, 0.3, 0.1) if coloured else 0.6)
+    image = sunny_sky()
+    m = methods.get(method)
+    request = pipeline.Request(
+        ["Box"], method=method, lmax=4, samples=32, bounces=1, options=options, environment=image
+    )
+    values = m.decode(pipeline.run(scene, request, raytrace.EmbreeOccluder).encoded["Box"])
+    settings = methods.Settings(4, 32, 1, options=m.check_options(options), environment=image)
+    channels = 3 if coloured and m.interreflects else 1
+    estimate = m.gpu_textures(scene.count(["Box"]), settings, channels)
+    assert estimate == drawn_texels(m, values)  # these methods know their sizes before the bake
+    # one texture part of the largest: the all-frequency bits and SH need two whatever the lmax
+    limits = (max(estimate), 1)
+    request = pipeline.Request(
+        ["Box"], method=method, lmax=4, samples=32, options=options, environment=image, gpu_limits=limits
+    )
+    if len(estimate) == 1:
+        pipeline.run(scene, request, raytrace.EmbreeOccluder)  # fits
+    else:
+        with pytest.raises(ValueError, match="no lmax fits; a smaller cube_size option may"):
+            pipeline.run(scene, request, raytrace.EmbreeOccluder)
 
 
 def _counting(make_tracer, traced):

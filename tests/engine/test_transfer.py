@@ -289,3 +289,104 @@ def test_bounce_norms_are_exact_and_need_no_float64_copy_of_a_channel():
     assert got == pytest.approx(expected, rel=1e-12)
     assert peak < 20e6  # one channel in float64 would be 39 MB; slices of about a million values
     assert transfer._norm(np.zeros((0, 9, 1), dtype=np.float32)) == 0.0
+
+
+def bumpy_terrain(n):
+    """An ``n`` x ``n`` grid of sine hills on [-1, 1]^2 that shadows and lights itself:
+    (vertices, triangles, area-weighted vertex normals)."""
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    vertices = np.stack([x.ravel(), y.ravel(), (0.25 * np.sin(4 * x) * np.cos(3 * y)).ravel()], axis=1)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    quads = np.stack([i, i + 1, i + n + 1, i + n], axis=-1).reshape(-1, 4)
+    triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    a, b, c = (vertices[triangles[:, k]] for k in range(3))
+    face = np.cross(b - a, c - a)
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, triangles[:, k], face)
+    return vertices, triangles, normals / np.linalg.norm(normals, axis=1)[:, None]
+
+
+class _CountingIntersect:
+    def __init__(self, intersect):
+        self.intersect, self.rays = intersect, 0
+
+    def __call__(self, origins, directions):
+        self.rays += len(origins)  # threads: += on an int is not atomic, so run these on one thread
+        return self.intersect(origins, directions)
+
+
+@pytest.mark.parametrize("coloured", [False, True], ids=["grey", "coloured"])
+def test_interreflection_traced_again_each_bounce_equals_the_kept_operator(coloured):
+    vertices, triangles, normals = bumpy_terrain(24)
+    albedo = np.tile([0.9, 0.6, 0.3] if coloured else [0.8] * 3, (len(triangles), 1))
+    occ = raytrace.EmbreeOccluder(vertices, triangles)
+
+    def bake(memory):
+        counter = _CountingIntersect(occ.intersect)
+        result, energies = transfer.interreflected_transfer(
+            vertices, normals, triangles, albedo, 4, intersect=counter, samples=64, bounces=3,
+            n_sets=4, chunk=32, threads=1, memory=memory,
+        )  # fmt: skip
+        return np.array(result), energies, counter.rays
+
+    kept, kept_energies, first_pass = bake(None)  # the whole operator kept, float32 snapshot
+    snapshot = kept.shape[0] * kept.shape[1] * (3 if coloured else 1) * 2  # float16 bytes
+    rays = {}
+    for memory in (0, snapshot + 60_000):  # nothing kept; some blocks kept, the rest traced again
+        got, energies, rays[memory] = bake(memory)
+        # three bounces, each gathering from a float16 snapshot: 3 roundings of 2^-11 at most
+        np.testing.assert_allclose(got, kept, rtol=0, atol=3 * 2.0**-11 * np.abs(kept).max())
+        np.testing.assert_allclose(energies, kept_energies, rtol=1e-2)
+    assert rays[0] == 4 * first_pass  # the ray pass, then every ray once more per bounce
+    assert first_pass < rays[snapshot + 60_000] < rays[0]
+
+
+def test_interreflection_memory_stays_within_its_budget():
+    import tracemalloc
+
+    vertices, triangles, normals = bumpy_terrain(110)  # 12,100 vertices
+    occ = raytrace.EmbreeOccluder(vertices, triangles)
+    albedo = np.full((len(triangles), 3), 0.8)
+    peaks = {}
+    snapshot = len(vertices) * 49 * 2  # float16
+    some = snapshot + 1_000_000  # a part of the operator kept
+    for memory in (None, 0, some):
+        tracemalloc.start()
+        result, _ = transfer.interreflected_transfer(
+            vertices, normals, triangles, albedo, 6, intersect=occ.intersect, samples=32, bounces=2,
+            chunk=64, threads=1, memory=memory,
+        )  # fmt: skip
+        _, peaks[memory] = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        stored = result.base.nbytes  # the result, padded as stored (grey: one channel)
+        assert stored == len(vertices) * 64 * 4
+    # beside the result and the budget: the bake's own tables (float32 normals, face normals,
+    # albedo, the tasks) and one task's temporaries, about the scene's size
+    scene = vertices.nbytes + triangles.nbytes + albedo.nbytes
+    fixed = 2 * scene + transfer._task_bytes(64, 32)
+    assert peaks[0] < stored + snapshot + fixed
+    assert peaks[0] + 800_000 < peaks[some] < stored + some + fixed
+    assert peaks[None] > peaks[some] + 1_000_000  # the whole operator: what the budget bounds
+
+
+def test_interreflection_progress_never_moves_back_and_a_cancel_stops_a_bounce():
+    vertices, triangles, normals = bumpy_terrain(20)
+    occ = raytrace.EmbreeOccluder(vertices, triangles)
+    albedo = np.full((len(triangles), 3), 0.8)
+    calls = []
+
+    def bake(progress):
+        return transfer.interreflected_transfer(
+            vertices, normals, triangles, albedo, 2, intersect=occ.intersect, samples=32, bounces=3,
+            chunk=16, threads=1, memory=0, progress=progress,
+        )  # fmt: skip
+
+    bake(lambda done, total: calls.append((done, total)))
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and calls[-1] == (len(vertices), len(vertices))
+    assert done[len(done) // 4] < len(vertices) // 2  # the bounces traced again are counted too
+    seen = []
+    with pytest.raises(Cancelled):  # cancelled in the second bounce traced again
+        bake(lambda done, total: seen.append(done) or len(seen) > len(calls) // 2)
+    assert len(seen) == len(calls) // 2 + 1
