@@ -175,7 +175,9 @@ def plot(results, path):
     for mode in MODES:
         ns = sorted(n for m, n, lmax in results if m == mode.lower() and lmax == LMAX)
         if ns:
-            ax.loglog(ns, [results[mode.lower(), n, LMAX]["bake"] for n in ns], "o-", label=f"{mode.lower()} bake")
+            ax.loglog(
+                ns, [results[mode.lower(), n, LMAX]["bake"] for n in ns], "o-", label=f"{mode.lower()} bake"
+            )
     ns = sorted(n for m, n, lmax in results if m == "shadowed" and lmax == LMAX)
     ax.loglog(ns, [results["shadowed", n, LMAX]["draw"] for n in ns], "s--", label="draw (shadowed)")
     high = sorted((n, r["draw"]) for (m, n, lmax), r in results.items() if lmax == HIGH_LMAX)

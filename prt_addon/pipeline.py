@@ -512,7 +512,7 @@ def check_gpu_budget(scene, bake_plan: BakePlan, limits: tuple[int, int] | None)
     if limits is None:
         return
     part, samplers = limits
-    albedo = np.asarray(scene.albedo)
+    albedo = np.clip(scene.albedo, 0.0, 1.0)
     coloured = not np.all(albedo == albedo[:, :1])  # as interreflected_transfer tells grey scenes
     for group in bake_plan.groups:
         method = methods.get(group.method)

@@ -244,7 +244,8 @@ class EmbreeOccluder:
         """
         origins, directions = _check_rays(origins, directions)
         if len(origins) == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), np.zeros(0, np.float32)
+            empty = np.zeros(0, np.float32)
+            return Hits(np.zeros(0, dtype=np.int64), empty, empty, np.zeros((0, 3), np.float32))
         return _intersect_batch(self._scene, origins, directions)
 
 

@@ -23,8 +23,10 @@ Embree), so it scales with the scene (tested at 1e-3 and 1e3 units).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
+import itertools
 import math
 import os
 import threading
@@ -162,17 +164,27 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
 def run_batches(run, tasks, threads, on_result) -> None:
     """``run(task)`` for every task on a thread pool; ``on_result(task, result)`` in task order.
 
-    OpenBLAS's own threads would compete with ours for the cores, so it is held to one thread
-    while the pool runs. When ``on_result`` raises (a cancel, or Ctrl-C arriving in the main
-    thread), the tasks not yet started are dropped before the exception propagates.
+    At most two tasks a worker are started ahead of the result being handed on, so the results
+    waiting for ``on_result`` stay few whatever their size. OpenBLAS's own threads would compete
+    with ours for the cores, so it is held to one thread while the pool runs. When ``on_result``
+    raises (a cancel, or Ctrl-C arriving in the main thread), the tasks not yet started are
+    dropped before the exception propagates.
     """
     workers = max(1, threads or os.cpu_count() or 1)
+    queue = iter(tasks)
     with (
         blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
         ThreadPoolExecutor(max_workers=workers) as pool,
     ):
         try:
-            for task, result in zip(tasks, pool.map(run, tasks), strict=True):
+            started = collections.deque(
+                (task, pool.submit(run, task)) for task in itertools.islice(queue, 2 * workers)
+            )
+            while started:
+                task, future = started.popleft()
+                result = future.result()
+                for more in itertools.islice(queue, 1):
+                    started.append((more, pool.submit(run, more)))
                 on_result(task, result)
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -398,9 +410,11 @@ def interreflected_transfer(
     ``W`` the gathering operator of the hit records), which needs the result and one snapshot of
     the last bounce's. ``W`` is kept, block by block, while it fits in ``memory``; the blocks
     beyond are traced again each bounce (the same rays: the same result), so the bake's memory
-    stays within about twice the stored transfer at any vertex count. The snapshot is float32
-    when the whole operator is kept beside it, else float16 (relative error about 5e-4 of the
-    light a bounce gathers).
+    stays within about twice the stored transfer at any vertex count. The snapshot is always
+    held: float32 when the whole operator is kept beside it, else float16 (each bounce gathers
+    from the total rounded to 2^-11 of itself: within 3 x 2^-11 of the largest coefficient after
+    three bounces, tested; a late bounce's own ``bounce_terms`` entry is less accurate, their
+    sum is not).
 
     Parameters
     ----------
@@ -458,7 +472,9 @@ def interreflected_transfer(
     out = sh_vector.allocate(len(smp.points), sh.n_coeffs(lmax), channels)
     current = out[None] if grey else np.moveaxis(out, 2, 0)  # (C, P, n) view of the result
     if memory is None:  # twice the stored transfer, less the result and what the bake's tables hold
-        held = gatherer.nbytes + _task_bytes(chunk, samples) * max(1, threads or os.cpu_count() or 1)
+        held = gatherer.nbytes + _task_bytes(chunk, samples, channels) * max(
+            1, threads or os.cpu_count() or 1
+        )
         memory = max(OPERATOR_FLOOR, out.base.nbytes - held - out.base.nbytes // 8)
     extra = memory
     limit = max(0, extra - current.size * 2)  # the operator's share: room for a float16 snapshot
@@ -692,7 +708,9 @@ class _Gatherer:
         ]
         if size <= DENSE_CELLS:  # sum per cell into the dense block, then keep its nonzeros
             sums = [np.bincount(cells, weights=w, minlength=size) for w in per_corner]
-            keep = sums[0] != 0.0 if self.channels == 1 else np.any(sums, axis=0)
+            keep = sums[0] != 0.0
+            for other in sums[1:]:  # no (C, cells) stack of the sums
+                keep |= other != 0.0
             cells = np.flatnonzero(keep)
             vals = np.stack([total[cells] for total in sums])
         else:  # a block seeing very many sources: sum per distinct cell (a sort) instead
@@ -704,10 +722,11 @@ class _Gatherer:
         return _Block(idx.astype(np.int32), sources.astype(np.int32), flat, vals.astype(np.float32))
 
 
-def _task_bytes(chunk: int, samples: int) -> int:
-    """About what tracing one task holds at once: the dense block's float64 sums (at most
-    :data:`DENSE_CELLS`) and about 48 bytes a ray (origins, directions, hits, weights)."""
-    return DENSE_CELLS * 8 + chunk * 2 * samples * 48
+def _task_bytes(chunk: int, samples: int, channels: int) -> int:
+    """About what tracing one task holds at once: the dense block's float64 sums per channel
+    and their mask (at most :data:`DENSE_CELLS` cells) and about 64 bytes a ray (origins,
+    directions, hits, normals, weights)."""
+    return DENSE_CELLS * (8 * channels + 1) + chunk * 2 * samples * 64
 
 
 def _gather(gatherer: _Gatherer, current, limit: int, threads, work: _Work) -> _Operator:

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 import time
 
@@ -240,6 +241,26 @@ def grid_plan(options: dict, environment) -> GridPlan:
     raise AssertionError("unreachable")
 
 
+_last_plan: list = []  # [(options and the environment's digest, GridPlan)]
+
+
+def remembered_grid_plan(options: dict, environment) -> GridPlan:
+    """:func:`grid_plan`, remembered for the last environment and options: the up-front GPU
+    check asks for it per object and lmax tried, and the bake once more (finding the lights is
+    about 25 times the cost of the digest on a 2048 x 1024 map)."""
+    if environment is None:
+        return grid_plan(options, environment)
+    image = np.ascontiguousarray(environment)
+    digest = hashlib.blake2b(image.data, digest_size=16).hexdigest()
+    key = (tuple(sorted((k, repr(v)) for k, v in options.items())), image.shape, str(image.dtype), digest)
+    for known, plan in _last_plan:
+        if known == key:
+            return plan
+    plan = grid_plan(options, environment)
+    _last_plan[:] = [(key, plan)]
+    return plan
+
+
 @functools.lru_cache(maxsize=16)
 def _slots_cached(n: int, coarse: int, heights: tuple) -> np.ndarray:
     slots = visibility.slot_layout(n, lit_texels(heights, n), coarse)[2]
@@ -302,7 +323,7 @@ class AllFrequency(TransferMethod):
         # gpu_payload's: the grid's bits (as the bake's grid plan will store them), the SH
         # residual (and bounce) coefficients, and under HAAR the per-frame light table
         options = check_options(settings.options)
-        plan = grid_plan(options, settings.environment)
+        plan = remembered_grid_plan(options, settings.environment)
         coarse = int(options["coarse_size"])
         bits = 6 * plan.size**2 if plan.fine is None else int(plan.fine.sum()) + 6 * coarse * coarse
         lmax = min(int(settings.lmax), MAX_LMAX)
@@ -320,7 +341,7 @@ class AllFrequency(TransferMethod):
     def _visibility(self, scene, names, settings, tracer, progress, options):
         """Bits and residual SH transfer of each object, and the rays cast."""
         out = {}
-        plan = grid_plan(options, settings.environment)
+        plan = remembered_grid_plan(options, settings.environment)
         options["cube_size"] = plan.size
         options["layout"] = "COMPACT" if plan.fine is not None else "GRID"
         if plan.fine is not None:

@@ -533,7 +533,7 @@ class Glossy(SHVectorMethod):
     def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
         # gpu_payload's: the diffuse vectors, each vertex's cluster and weights (at most the
         # largest compression CPCA may choose), and the material and cluster tables (small)
-        vectors = max(nv for _, nv in cpca.CANDIDATES)
+        vectors = max(nv for _, nv in CPCA_CANDIDATES)
         diffuse = n_vertices * channels * codecs.get("sh_vector").texel_groups(sh.n_coeffs(settings.lmax))
         return [diffuse, n_vertices * (1 + math.ceil(vectors / 4)), 1, 1]
 

@@ -7,7 +7,7 @@ import pytest
 from helpers import box_on_floor
 
 from prt_addon import raytrace, sh, transfer, windowing
-from prt_addon.progress import Cancelled
+from prt_addon.progress import Cancelled, report
 
 
 def relative_l2(a, b):
@@ -342,31 +342,34 @@ def test_interreflection_traced_again_each_bounce_equals_the_kept_operator(colou
     assert first_pass < rays[snapshot + 60_000] < rays[0]
 
 
-def test_interreflection_memory_stays_within_its_budget():
+@pytest.mark.parametrize("coloured", [False, True], ids=["grey", "coloured"])
+def test_interreflection_memory_stays_within_its_budget(coloured):
     import tracemalloc
 
     vertices, triangles, normals = bumpy_terrain(110)  # 12,100 vertices
     occ = raytrace.EmbreeOccluder(vertices, triangles)
-    albedo = np.full((len(triangles), 3), 0.8)
-    peaks = {}
-    snapshot = len(vertices) * 49 * 2  # float16
+    albedo = np.tile([0.9, 0.6, 0.3] if coloured else [0.8] * 3, (len(triangles), 1))
+    channels = 3 if coloured else 1
+    snapshot = channels * len(vertices) * 49 * 2  # float16
     some = snapshot + 1_000_000  # a part of the operator kept
+    peaks = {}
     for memory in (None, 0, some):
         tracemalloc.start()
         result, _ = transfer.interreflected_transfer(
             vertices, normals, triangles, albedo, 6, intersect=occ.intersect, samples=32, bounces=2,
-            chunk=64, threads=1, memory=memory,
+            chunk=64, threads=2, memory=memory,
         )  # fmt: skip
         _, peaks[memory] = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        stored = result.base.nbytes  # the result, padded as stored (grey: one channel)
-        assert stored == len(vertices) * 64 * 4
-    # beside the result and the budget: the bake's own tables (float32 normals, face normals,
-    # albedo, the tasks) and one task's temporaries, about the scene's size
+        stored = result.base.nbytes  # the result, padded as stored
+        assert stored == channels * len(vertices) * 64 * 4
+    # beside the result and the budget: the bake's own tables (float32 normals, albedo, the
+    # tasks), about the scene's size, and two threads' tasks (their blocks' sums per channel,
+    # about 1.3 MB a channel measured); a copy of the result would not fit in it
     scene = vertices.nbytes + triangles.nbytes + albedo.nbytes
-    fixed = 2 * scene + transfer._task_bytes(64, 32)
+    fixed = 2 * scene + 2_000_000 * channels
     assert peaks[0] < stored + snapshot + fixed
-    assert peaks[0] + 800_000 < peaks[some] < stored + some + fixed
+    assert peaks[0] + 400_000 < peaks[some] < stored + some + fixed  # some of the operator kept
     assert peaks[None] > peaks[some] + 1_000_000  # the whole operator: what the budget bounds
 
 
@@ -390,3 +393,29 @@ def test_interreflection_progress_never_moves_back_and_a_cancel_stops_a_bounce()
     with pytest.raises(Cancelled):  # cancelled in the second bounce traced again
         bake(lambda done, total: seen.append(done) or len(seen) > len(calls) // 2)
     assert len(seen) == len(calls) // 2 + 1
+
+
+def test_batches_start_at_most_two_tasks_a_worker_ahead_of_their_results():
+    import threading
+    import time
+
+    lock, started, handed, ahead = threading.Lock(), [0], [0], []
+
+    def run(task):
+        with lock:
+            started[0] += 1
+            ahead.append(started[0] - handed[0])
+        return task * task
+
+    def on_result(task, result):
+        time.sleep(0.002)  # a slow consumer: the workers would run ahead without the window
+        handed[0] += 1
+        assert result == task * task
+
+    transfer.run_batches(run, list(range(60)), 3, on_result)
+    assert handed[0] == 60 and max(ahead) <= 2 * 3 + 1
+    with pytest.raises(Cancelled):  # a cancel in on_result drops the tasks not yet started
+        transfer.run_batches(
+            run, list(range(60)), 2, lambda task, result: report(lambda d, t: task == 5, 0, 1)
+        )
+    assert started[0] < 60 + 5 + 1 + 2 * 2 + 1
