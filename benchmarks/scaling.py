@@ -143,9 +143,11 @@ def main() -> None:
         " scene, what the gathered scene's arrays hold; gather peak, the peak while gathering them"
         " (the evaluated meshes read through foreach_get); bake peak, the peak of everything after"
         " the gather (rays, transfer, encoding, writing the attributes) above what the scene holds."
-        " The goal: a bake peak of at most twice the stored transfer; the interreflected bake keeps"
-        " its rays' hits while that holds and traces the rest again for each bounce, and the row"
-        f" with a Bounce Memory of {UNBOUNDED >> 30} GB keeps them all (faster, more memory)."
+        " The goal: a bake peak of at most twice the stored transfer. The interreflected bake keeps"
+        " its rays' hits while it stays within that, or within 64 MiB beside its result where that"
+        " is more (so the 10k and 100k bakes keep them all, as a fixed cost), and traces the rest"
+        " again for each bounce; the row with a Bounce Memory of"
+        f" {UNBOUNDED >> 30} GB keeps them all at 1M (faster, more memory)."
         " Draw: one 512 x 512 offscreen draw of the object on Mesa's llvmpipe.",
         "",
         "| bake | lmax | vertices | bake, s | µs a vertex | scene, MB | gather peak, MB | bake peak, MB |"

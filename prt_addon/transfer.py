@@ -602,9 +602,9 @@ def _compact(values, lut):
     value, whose old contents never matter (every entry read is written first)."""
     positions = np.arange(len(values))
     lut[values] = positions  # of repeated values one position survives, whichever it is
-    distinct = values[lut[values] == positions]
+    distinct = values[np.take(lut, values, mode="clip") == positions]
     lut[distinct] = np.arange(len(distinct))
-    return distinct, lut[values]
+    return distinct, np.take(lut, values, mode="clip")
 
 
 class _Gatherer:
@@ -700,7 +700,9 @@ class _Gatherer:
         bary = np.stack([1.0 - u - v, u, v], axis=1)
         hit_tris, tri_local = _compact(tri, self.scratch.tri)
         sources, corner_local = _compact(self.tris[hit_tris].reshape(-1), self.scratch.vertex)
-        col = corner_local.reshape(-1, 3)[tri_local]  # (H, 3) local source index
+        col = np.take(
+            corner_local.reshape(-1, 3), tri_local, axis=0, mode="clip"
+        )  # (H, 3) local source index
         cells = ((row * len(sources))[:, None] + col).reshape(-1)
         size = len(idx) * len(sources)
         per_corner = [
@@ -765,8 +767,14 @@ def _apply_dense(block: _Block, previous, ch: int) -> np.ndarray:
     nonzeros in slices of at most :data:`DENSE_CELLS` cells."""
     width = len(block.sources)
     rows = max(1, DENSE_CELLS // width)
-    sources = previous[ch, block.sources].astype(np.float32, copy=False)  # (U, n)
+    sources = np.take(previous[ch], block.sources, axis=0, mode="clip").astype(
+        np.float32, copy=False
+    )  # (U, n)
     out = np.empty((len(block.receivers), previous.shape[2]), dtype=np.float32)
+    if rows >= len(block.receivers):  # the whole block at once (the usual case)
+        w = np.zeros(len(block.receivers) * width, dtype=np.float32)
+        w[block.flat] = block.vals[ch]
+        return np.matmul(w.reshape(-1, width), sources, out=out)
     for lo in range(0, len(block.receivers), rows):
         hi = min(lo + rows, len(block.receivers))
         a, b = np.searchsorted(block.flat, [lo * width, hi * width])
@@ -789,7 +797,9 @@ def _apply_sparse(block: _Block, previous, ch: int) -> np.ndarray:
         hi = lo + receivers
         a = starts[lo]
         b = starts[hi] if hi < len(starts) else len(cols)
-        contrib = previous[ch, block.sources[cols[a:b]]] * block.vals[ch, a:b, None]
+        contrib = (
+            np.take(previous[ch], block.sources[cols[a:b]], axis=0, mode="clip") * block.vals[ch, a:b, None]
+        )
         out[rows[starts[lo:hi]]] = np.add.reduceat(contrib, starts[lo:hi] - a, axis=0)
     return out
 
@@ -806,7 +816,8 @@ def _sweep(gatherer: _Gatherer, operator: _Operator, current, previous, term, th
             new = (_apply_sparse if sparse else _apply_dense)(block, previous, ch)
             new += t0
             part = new - current[ch, block.receivers]
-            added += float(np.sum(np.square(part, dtype=np.float64)))
+            flat = part.reshape(-1)
+            added += float(np.dot(flat, flat))  # float32 BLAS: a bounce's energy to about 1e-5
             current[ch, block.receivers] = new
             if term is not None:
                 term[block.receivers, :, ch] = part
