@@ -310,6 +310,18 @@ def test_embree_and_bvh_bakes_agree(api, small_scene):
     assert np.abs(bvh - embree).mean() < 1e-3 * embree.mean()
 
 
+def test_embree_and_bvh_interreflect_alike(api, small_scene):
+    # the BVH's hits carry no geometric normal: its front test reads the triangles' own
+    monkey, _ = small_scene
+    api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, bounces=1, backend="EMBREE")
+    embree = api.relight(monkey)
+    report = api.bake([monkey], mode="INTERREFLECTED", lmax=2, samples=32, bounces=1, backend="BVH")
+    bvh = api.relight(monkey)
+    assert report["backend"] == "BVH" and report["objects"][monkey]["bounces"] == 1
+    assert np.abs(bvh - embree).max() < 0.02 * embree.max()
+    assert np.abs(bvh - embree).mean() < 1e-3 * embree.mean()
+
+
 def test_interreflection_bleeds_colour(api, small_scene):
     monkey, plane = small_scene
     red = scenes.principled(bpy, "Red", (0.9, 0.05, 0.05))

@@ -419,3 +419,33 @@ def test_batches_start_at_most_two_tasks_a_worker_ahead_of_their_results():
             run, list(range(60)), 2, lambda task, result: report(lambda d, t: task == 5, 0, 1)
         )
     assert started[0] < 60 + 5 + 1 + 2 * 2 + 1
+
+
+def test_tracers_without_hit_normals_gather_the_same_light():
+    """The front test from Embree's geometric normals equals the one from the triangle table
+    (what a tracer giving plain (prim, u, v), the BVH fallback, uses)."""
+    vertices, triangles, normals = box_on_floor()
+    occ = raytrace.EmbreeOccluder(vertices, triangles)
+    albedo = np.tile([0.8, 0.5, 0.2], (len(triangles), 1))
+
+    def plain(origins, directions):
+        prim, u, v = occ.intersect(origins, directions)
+        return prim, u, v
+
+    results = [
+        transfer.interreflected_transfer(
+            vertices,
+            normals,
+            triangles,
+            albedo,
+            2,
+            intersect=tracer,
+            samples=64,
+            bounces=2,
+            n_sets=2,
+            threads=1,
+        )[0]
+        for tracer in (occ.intersect, plain)
+    ]
+    assert getattr(occ.intersect(vertices[:1], normals[:1]), "ng", None) is not None
+    np.testing.assert_array_equal(results[0], results[1])
