@@ -37,7 +37,10 @@ def _parser() -> argparse.ArgumentParser:
     bake.add_argument("--threads", type=int, default=None, help="0: every core (default: the preference)")
     bake.add_argument("--target", type=float, default=None, help="Auto's error target (default 0.02)")
     bake.add_argument(
-        "--memory", type=int, default=None, help="bounce memory in MB (default: the preference; 0: automatic)"
+        "--memory",
+        type=float,
+        default=None,
+        help="bounce memory in MB (default: the preference; 0: automatic)",
     )
     bake.add_argument(
         "--refine",
@@ -105,7 +108,7 @@ def main(argv=None) -> int:
         if args.command == "bake":
             kwargs = {"target": args.target} if args.target is not None else {}
             if args.memory is not None:  # 0: automatic, within about twice the stored transfer
-                kwargs["memory"] = args.memory * 2**20
+                kwargs["memory"] = int(args.memory * 2**20)
             api.bake(
                 args.objects,
                 mode=args.mode,

@@ -63,7 +63,22 @@ def baked_values(api, names):
     "settings",
     [
         ["--mode", "SHADOWED", "--lmax", "4", "--samples", "64"],
-        ["--mode", "INTERREFLECTED", "--lmax", "3", "--samples", "64", "--bounces", "2", "--refine", "off"],
+        # 20 kB of Bounce Memory: rays traced again for each bounce, in the tasks and in the one
+        # bake alike
+        [
+            "--mode",
+            "INTERREFLECTED",
+            "--lmax",
+            "3",
+            "--samples",
+            "64",
+            "--bounces",
+            "2",
+            "--refine",
+            "off",
+            "--memory",
+            "0.02",
+        ],
     ],
     ids=["shadowed", "interreflected"],
 )
@@ -97,7 +112,13 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     mode, lmax, samples = settings[1], int(settings[3]), int(settings[5])
     bounces = int(settings[7]) if len(settings) > 6 else 0
-    api.bake([monkey, ground, cube], mode=mode, lmax=lmax, samples=samples, bounces=bounces, refine=False)
+    memory = int(float(settings[settings.index("--memory") + 1]) * 2**20) if "--memory" in settings else None
+    kwargs = {"mode": mode, "lmax": lmax, "samples": samples, "bounces": bounces, "refine": False}
+    if memory is not None:  # the budget is small enough that rays are traced again
+        traced = api.bake([monkey, ground, cube], **kwargs, memory=memory)["rays"]
+        assert traced > api.bake([monkey, ground, cube], **kwargs)["rays"]
+        bpy.ops.wm.open_mainfile(filepath=str(blend))
+    api.bake([monkey, ground, cube], **kwargs, memory=memory)
     once = baked_values(api, [monkey, ground, cube])
     for name in (monkey, ground, cube):
         assert merged[name].shape == once[name].shape
