@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import auto, bases, brdf, glossy, methods, raytrace, refine
+from . import auto, bases, brdf, glossy, methods, raytrace, refine, transfer
 from .progress import Progress, report, scaled
 from .reasons import Reason
 
@@ -512,8 +512,7 @@ def check_gpu_budget(scene, bake_plan: BakePlan, limits: tuple[int, int] | None)
     if limits is None:
         return
     part, samplers = limits
-    albedo = np.clip(scene.albedo, 0.0, 1.0)
-    coloured = not np.all(albedo == albedo[:, :1])  # as interreflected_transfer tells grey scenes
+    coloured = transfer.coloured(scene.albedo)  # as the interreflected bake tells them
     for group in bake_plan.groups:
         method = methods.get(group.method)
         channels = 3 if method.interreflects and coloured else 1

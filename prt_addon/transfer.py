@@ -47,6 +47,7 @@ __all__ = [
     "frame_rotations",
     "rotate_rows",
     "interreflected_transfer",
+    "coloured",
     "default_offset",
 ]
 
@@ -161,6 +162,18 @@ def _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk) -> _S
     )
 
 
+def _workers(threads: int | None) -> int:
+    """The worker threads of a bake: ``threads``, or every core."""
+    return max(1, threads or os.cpu_count() or 1)
+
+
+def coloured(albedo) -> bool:
+    """Whether any of ``(T, 3)`` albedos, clipped to [0, 1] as bakes use them, has channels that
+    differ: the interreflected transfer is then per colour channel."""
+    clipped = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
+    return not bool(np.all(clipped == clipped[:, :1]))
+
+
 def run_batches(run, tasks, threads, on_result) -> None:
     """``run(task)`` for every task on a thread pool; ``on_result(task, result)`` in task order.
 
@@ -170,7 +183,7 @@ def run_batches(run, tasks, threads, on_result) -> None:
     raises (a cancel, or Ctrl-C arriving in the main thread), the tasks not yet started are
     dropped before the exception propagates.
     """
-    workers = max(1, threads or os.cpu_count() or 1)
+    workers = _workers(threads)
     queue = iter(tasks)
     with (
         blas.single_threaded() if workers > 1 else contextlib.nullcontext(),
@@ -464,20 +477,15 @@ def interreflected_transfer(
     if memory is not None and memory < 0:
         raise ValueError(f"memory must be non-negative bytes or None, got {memory}")
     smp = _sampling(points, normals, lmax, samples, offset, n_sets, seed, chunk)
-    clipped = np.clip(rho, 0.0, 1.0)
-    grey = bool(np.all(clipped == clipped[:, :1]))  # one channel suffices when no surface is coloured
-    del clipped
+    grey = not coloured(rho)  # one channel suffices when no surface is coloured
     channels = 1 if grey else 3
     gatherer = _Gatherer(smp, tris, rho, intersect, channels)  # its temporaries gone before the result
     out = sh_vector.allocate(len(smp.points), sh.n_coeffs(lmax), channels)
     current = out[None] if grey else np.moveaxis(out, 2, 0)  # (C, P, n) view of the result
     if memory is None:  # twice the stored transfer, less the result and what the bake's tables hold
-        held = gatherer.nbytes + _task_bytes(chunk, samples, channels) * max(
-            1, threads or os.cpu_count() or 1
-        )
+        held = gatherer.nbytes + _task_bytes(chunk, samples, channels) * _workers(threads)
         memory = max(OPERATOR_FLOOR, out.base.nbytes - held - out.base.nbytes // 8)
-    extra = memory
-    limit = max(0, extra - current.size * 2)  # the operator's share: room for a float16 snapshot
+    limit = max(0, memory - current.size * 2)  # the operator's share: room for a float16 snapshot
     sweeps = max_bounces if bounces is None else bounces
     work = _Work(progress, len(smp.points), min(sweeps, 3) if bounces is None else sweeps, limit)
     operator = _gather(gatherer, current, limit if sweeps else 0, threads, work)
@@ -485,13 +493,12 @@ def interreflected_transfer(
         gatherer,
         operator,
         current,
-        bounces=bounces,
-        bounce_threshold=bounce_threshold,
-        max_bounces=max_bounces,
+        sweeps=sweeps,
+        stop_below=bounce_threshold if bounces is None else None,
         bounce_terms=bounce_terms,
         threads=threads,
         work=work,
-        exact=not operator.retrace and operator.nbytes + current.size * 4 <= extra,
+        exact=not operator.retrace and operator.nbytes + current.size * 4 <= memory,
     )
     work.finish()
     if grey:  # the one channel seen as three, without copies
@@ -744,16 +751,15 @@ def _gather(gatherer: _Gatherer, current, limit: int, threads, work: _Work) -> _
         return t0, block
 
     def batch_done(idx, result):
-        t0, block = result
-        if block is not None and not full[0] and block is not False:
-            size = block.nbytes + t0.nbytes
-            if operator.nbytes + size <= limit:
-                operator.kept.append((block, t0))
-                operator.nbytes += size
-                operator.kept_vertices += len(idx)
-            else:
-                full[0] = True
-        if block is False or (block is not None and full[0]):
+        t0, block = result  # block False: not built, the budget being full already
+        if block is None:  # these receivers gather nothing: their transfer stays t0
+            pass
+        elif block is not False and not full[0] and operator.nbytes + block.nbytes + t0.nbytes <= limit:
+            operator.kept.append((block, t0))
+            operator.nbytes += block.nbytes + t0.nbytes
+            operator.kept_vertices += len(idx)
+        else:  # from the first block that does not fit, every block is traced again
+            full[0] = True
             operator.retrace.append(idx)
             operator.retrace_vertices += len(idx)
         work.gathered(len(idx), operator)
@@ -851,29 +857,27 @@ def _norm(a) -> float:
     return math.sqrt(total)
 
 
-def _bounce(
-    gatherer, operator, current, *, bounces, bounce_threshold, max_bounces, bounce_terms, threads, work, exact
-):
-    """Bounce after bounce, ``current`` ``(C, P, n)`` from the shadowed transfer to the total
-    (``T_b = T0 + W T_{b-1}``); returns each bounce's energy relative to bounce 0 (see
-    :func:`interreflected_transfer`). ``exact``: a float32 snapshot, else float16."""
+def _bounce(gatherer, operator, current, *, sweeps, stop_below, bounce_terms, threads, work, exact):
+    """Up to ``sweeps`` bounces, ``current`` ``(C, P, n)`` from the shadowed transfer to the
+    total (``T_b = T0 + W T_{b-1}``), stopping early once a bounce adds less than
+    ``stop_below`` of the light (None: never); returns each bounce's energy relative to bounce 0
+    (see :func:`interreflected_transfer`). ``exact``: a float32 snapshot, else float16."""
     if bounce_terms is not None:
         bounce_terms.append(np.moveaxis(current, 0, 2).copy())  # bounce 0, (P, n, C)
     base = _norm(current) or 1.0  # bounce 0 over the same channels
     gathered = base
     energies = [1.0]
-    limit = max_bounces if bounces is None else bounces
-    if limit == 0 or not (operator.kept or operator.retrace):
+    if sweeps == 0 or not (operator.kept or operator.retrace):
         return energies
     previous = np.empty(current.shape, dtype=np.float32 if exact else np.float16)
-    for sweep in range(limit):
+    for sweep in range(sweeps):
         previous[...] = current
         term = None if bounce_terms is None else np.zeros(np.moveaxis(current, 0, 2).shape, np.float32)
         added = math.sqrt(_sweep(gatherer, operator, current, previous, term, threads, work, sweep))
         energies.append(added / base)
         if term is not None:
             bounce_terms.append(term)
-        if bounces is None and added < bounce_threshold * gathered:
+        if stop_below is not None and added < stop_below * gathered:
             break
         gathered = _norm(current)
     return energies

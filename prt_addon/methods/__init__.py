@@ -220,9 +220,8 @@ class TransferMethod:
         """Texels of each texture a draw of one object of ``n_vertices`` reads, at most what
         :meth:`compute` with ``settings`` will make (``channels``: 3 where bounces colour the
         transfer); a table that does not grow with the vertices (materials, lighting) counts as
-        1 (one texture part). For the bake's up-front
-        check against what the viewport reads (:func:`prt_addon.pipeline.check_gpu_budget`);
-        empty: not checked."""
+        1 (one texture part). For the bake's up-front check against what the viewport reads
+        (:func:`prt_addon.pipeline.check_gpu_budget`); empty: not checked."""
         return []
 
     # -- storage ---------------------------------------------------------------------------

@@ -215,6 +215,11 @@ class GridPlan:
     fine: np.ndarray | None = None
     heights: tuple = ()
 
+    def bits(self, coarse: int) -> int:
+        """Visibility bits a vertex stores: the whole grid, or the fine texels and the coarse
+        grid of ``coarse`` texels a side."""
+        return 6 * self.size**2 if self.fine is None else int(self.fine.sum()) + 6 * coarse * coarse
+
 
 def grid_plan(options: dict, environment) -> GridPlan:
     """The grid of a bake with these (checked) options under ``environment``: compact (the bright
@@ -236,8 +241,9 @@ def grid_plan(options: dict, environment) -> GridPlan:
         lights, _ = cube.bright_lights(environment, int(options["lights"]), n=n)
         heights = tuple(round(float(z), 6) for z in lights.directions[:, 2])
         fine = lit_texels(heights, n)
-        if int(fine.sum()) + 6 * coarse * coarse <= BIT_BUDGET or n == sizes[-1]:
-            return GridPlan(n, fine, heights)
+        plan = GridPlan(n, fine, heights)
+        if plan.bits(coarse) <= BIT_BUDGET or n == sizes[-1]:
+            return plan
     raise AssertionError("unreachable")
 
 
@@ -324,8 +330,7 @@ class AllFrequency(TransferMethod):
         # residual (and bounce) coefficients, and under HAAR the per-frame light table
         options = check_options(settings.options)
         plan = remembered_grid_plan(options, settings.environment)
-        coarse = int(options["coarse_size"])
-        bits = 6 * plan.size**2 if plan.fine is None else int(plan.fine.sum()) + 6 * coarse * coarse
+        bits = plan.bits(int(options["coarse_size"]))
         lmax = min(int(settings.lmax), MAX_LMAX)
         width = sh.n_coeffs(lmax) + (sh.n_coeffs(BOUNCE_LMAX) if self.interreflects else 0)  # as compute's
         textures = [

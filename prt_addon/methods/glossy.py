@@ -534,8 +534,8 @@ class Glossy(SHVectorMethod):
         # gpu_payload's: the diffuse vectors, each vertex's cluster and weights (at most the
         # largest compression CPCA may choose), and the material and cluster tables (small)
         vectors = max(nv for _, nv in CPCA_CANDIDATES)
-        diffuse = n_vertices * channels * codecs.get("sh_vector").texel_groups(sh.n_coeffs(settings.lmax))
-        return [diffuse, n_vertices * (1 + math.ceil(vectors / 4)), 1, 1]
+        diffuse = super().gpu_textures(n_vertices, settings, channels)  # the SH vectors'
+        return [*diffuse, n_vertices * (1 + math.ceil(vectors / 4)), 1, 1]
 
     def summary(self, record: dict) -> str:
         options = record.get("options") or {}
