@@ -14,6 +14,7 @@ Blender data between calls.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import bpy
@@ -23,17 +24,24 @@ from . import properties
 from .bridge import drawing, materials, storage, world
 from .bridge import scene as bridge_scene
 from .bridge import sidecar as sidecar_files
-from .bridge.job import BakeJob
-from .gpu_shaders import background as gpu_background
+from .bridge.job import BakeJob, object_names
 from .gpu_shaders import context as gpu_context
 from .gpu_shaders import offscreen, prt_draw, shaders
 from .gpu_shaders import render as gpu_render
-from .prt_addon import auto, frames, methods, raytrace
+from .prt_addon import frames, methods, raytrace
+from .prt_addon.progress import Cancelled
+from .prt_addon.request import Request
 
 __all__ = [
+    "Cancelled",
+    "Request",
     "info",
+    "can_bake",
     "render_preview",
+    "bake_request",
     "bake",
+    "start_bake",
+    "finish_bake",
     "merge_sidecars",
     "bake_status",
     "read_bake",
@@ -47,13 +55,18 @@ __all__ = [
 ]
 
 
-def info() -> dict:
+def info(backend: str = "AUTO") -> dict:
     """What this installation can do.
+
+    Parameters
+    ----------
+    backend : {'AUTO', 'EMBREE', 'BVH'}
+        The ray backend a bake asks for (a scene's Ray Backend setting).
 
     Returns
     -------
     dict
-        ``ray_backend``: 'EMBREE' or 'BVH' (what an 'AUTO' bake uses);
+        ``ray_backend``: 'EMBREE' or 'BVH' (what such a bake uses);
         ``ray_backend_description``: one line naming it and, for the BVH, why Embree is not used;
         ``embree_version``: str or ``""``; ``gpu_backend``: e.g. 'OPENGL: llvmpipe ...' (creates
         a GPU context in background mode).
@@ -61,8 +74,8 @@ def info() -> dict:
     status = raytrace.embree_status()
     gpu_context.ensure_gpu_context()
     return {
-        "ray_backend": raytrace.resolve_backend("AUTO"),
-        "ray_backend_description": status.describe(),
+        "ray_backend": raytrace.resolve_backend(backend),
+        "ray_backend_description": raytrace.describe_backend(backend),
         "embree_version": status.version,
         "gpu_backend": gpu_context.backend_description(),
     }
@@ -148,47 +161,61 @@ def _output_path(path: str) -> str:
     return path
 
 
-def _preferred(threads, memory):
-    """``threads`` and ``memory`` where given, else the add-on's preferences (Threads, whose 0 is
-    every core, and Bounce Memory), as the Bake button uses them."""
+def can_bake(scene=None) -> str | None:
+    """Why the scene cannot be baked now, in words for the status bar, or None when it can."""
+    scene = _lookup(bpy.data.scenes, scene, "scene") or bpy.context.scene
+    found = world.find(scene)
+    if found is None or found.image is None:
+        return "The World has no HDRI: load one with Load HDRI (PRT > Environment)"
+    return None
+
+
+def bake_request(objects, **settings) -> Request:
+    """The bake of ``objects`` with ``settings`` as one checked request
+    (:class:`prt_addon.request.Request`): what :func:`bake` and :func:`start_bake` run, and what
+    the Bake button and farm tasks make. Settings left out take the defaults and the add-on's
+    preferences (Threads, Bounce Memory).
+
+    Raises
+    ------
+    ValueError
+        Naming the object or the setting that is wrong; nothing is read or changed.
+    """
+    known = {f.name for f in dataclasses.fields(Request)} - {
+        "names",
+        "environment",
+        "environment_name",
+        "gpu_limits",
+    }
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        raise ValueError(f"unknown bake setting {unknown[0]!r}; the settings are {', '.join(sorted(known))}")
+    if settings.get("bounces") == 0:
+        settings["bounces"] = None  # the UI's and the API's 0: automatic
     prefs = properties.preferences()
-    if threads is None:
-        threads = (prefs.threads or None) if prefs is not None else None
-    return threads, properties.bounce_memory(prefs) if memory is None else memory
+    if settings.get("threads") is None and prefs is not None:
+        settings["threads"] = prefs.threads or None  # 0 in the preferences: every core
+    if settings.get("memory") is None:
+        settings["memory"] = properties.bounce_memory(prefs) or None  # 0: automatic
+    # refused before the bake, not at the first draw: what the viewport's shaders can read
+    return Request(object_names(objects), gpu_limits=shaders.gpu_limits(), **settings)
 
 
-def bake(
-    objects,
-    *,
-    mode="AUTO",
-    lmax=None,
-    samples=None,
-    bounces=0,
-    backend="AUTO",
-    threads=None,
-    target=auto.DEFAULT_TARGET,
-    refine="AUTO",
-    options=None,
-    basis="AUTO",
-    sidecar=None,
-    memory=None,
-) -> dict:
+def bake(objects, *, sidecar=None, **settings) -> dict:
     """Bake transfer into the objects' mesh attributes (synchronously).
 
     Parameters
     ----------
     objects : iterable of str or bpy.types.Object
         Mesh objects to bake. Every visible, render-enabled mesh in the view layer occludes.
-    mode : str
-        'AUTO' (the default, as in the UI) or a transfer method: 'UNSHADOWED' (the closed-form
-        clamped cosine, no rays), 'SHADOWED', 'INTERREFLECTED' (diffuse bounces, per colour
-        channel when albedos are coloured); ``prt_addon.methods.names()`` lists them all.
-        'AUTO' chooses per object with a short pilot (``prt_addon/auto.py``): unshadowed when
-        shadowing changes the lighting by less than a quarter of ``target``, interreflected when
-        the first bounce adds more than half of ``target``, shadowed otherwise, and shadows on the
-        all-frequency grid ('ALL_FREQUENCY', 'ALL_FREQUENCY_INTERREFLECTED') when the lighting has
-        a concentrated peak (see ``basis``); lmax (if None) and samples (if None) share
-        ``target`` in quadrature between truncation and noise.
+    method : str
+        'AUTO' (the default, as in the UI) or a transfer method (``prt_addon.methods.names()``
+        lists them: 'UNSHADOWED', 'SHADOWED', 'INTERREFLECTED', 'ALL_FREQUENCY',
+        'ALL_FREQUENCY_INTERREFLECTED', 'GLOSSY'). 'AUTO' measures per object with a short pilot
+        what it needs (shadows, bounces, sharp light, specular reflection: the reasons say how
+        much each changes its lighting against ``target``) and bakes it with the cheapest method
+        that models that; lmax (if None) and samples (if None) share ``target`` in quadrature
+        between truncation and noise (``prt_addon/auto.py``).
     lmax : int, optional
         Highest SH band; None chooses it (Auto's pilot, or the World's environment at
         ``target``; at least 2, at most 10; 4 without an Environment Texture).
@@ -196,8 +223,9 @@ def bake(
         Rays per vertex; None chooses them per object: what the noise budget needs, a multiple
         of 32 from 64 to 4096.
     bounces : int
-        Interreflection bounces; 0 with 'INTERREFLECTED' or 'AUTO' adds bounces while each adds
-        more than half of ``target`` of the light (1% at the default 2%).
+        Interreflection bounces; 0 (the default) adds bounces while each adds more than half of
+        ``target`` of the light (1% at the default 2%). More than 0 needs a method that
+        interreflects, or 'AUTO'.
     target : float
         Relative error target of the automatic choices (0.02 = 2%).
     refine : {'AUTO', True, False}
@@ -206,19 +234,19 @@ def bake(
         from the vertices a ray hits; ``prt_addon/refine.py``). The split is for the bake only:
         no mesh changes. 'AUTO' splits when a small pilot says it changes the lighting by a
         quarter of ``target`` or more; False names them in a warning instead.
+    basis : {'AUTO', 'SH', 'CUBE'}
+        Under Auto: sharp shadows where the lighting has a concentrated peak (a sun, a lamp) and
+        smooth shadows in spherical harmonics where it is soft ('AUTO'), or always smooth, or
+        always sharp (the all-frequency grid).
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: the add-on's Threads preference, whose 0 is every
         core; the BVH runs on one).
-    basis : {'AUTO', 'SH', 'CUBE'}
-        Under Auto: sharp shadows on the all-frequency grid where the lighting has a concentrated
-        peak (a sun, a lamp) and spherical harmonics where it is smooth ('AUTO'), or always SH, or
-        always the grid.
     options : dict, optional
         Methods' own options, each method taking the keys it knows: for the all-frequency
         methods ``relight`` ('SPLIT', the default, or 'HAAR'), ``cube_size`` (32 or 64),
         ``rays_per_texel`` (1 or 4), ``jitter`` (0 to 1), ``lights`` (at most 32),
-        ``haar_terms`` (``prt_addon/methods/allfreq.py``).
+        ``haar_terms``; for glossy ``glossy_lmax`` and ``cpca_target``.
     memory : int, optional
         Bytes an interreflected bake may hold beyond the transfer it stores (default: the Bounce
         Memory preference; 0: within about twice the stored transfer). More is faster above about
@@ -231,13 +259,14 @@ def bake(
     Returns
     -------
     dict
-        ``time_s`` (pilots included), ``pilot_s``, ``rays``, ``rays_per_second``, ``mode``,
+        ``time_s`` (pilots included), ``pilot_s``, ``rays``, ``rays_per_second``, ``method``,
         ``lmax``, ``lmax_reason``, ``samples`` ('AUTO' when chosen), ``target``, ``backend``,
-        ``threads`` (the worker threads used), ``warnings``, ``notes`` (what the bake did, e.g. a refined bounce source) and
-        ``objects`` (per object: mode, lmax, samples, bounces, bounce_energy, vertices, storage,
-        rays, bytes, ``lmax_reason``, ``reasons`` (mode, samples, bounces: one line each) and
-        ``measures`` (shadow_effect, bounce_share, noise...)); with ``sidecar``, ``sidecar``
-        (the file's absolute path) and each object's storage is 'SIDECAR'.
+        ``threads`` (the worker threads used), ``warnings``, ``notes`` (what the bake did, e.g. a
+        refined bounce source) and ``objects`` (per object: method, lmax, samples, bounces,
+        bounce_energy, vertices, storage, rays, bytes, ``lmax_reason``, ``reasons`` (method,
+        samples, bounces and what Auto measured: one line each) and ``measures``
+        (shadow_effect, bounce_share, noise...)); with ``sidecar``, ``sidecar`` (the file's
+        absolute path) and each object's storage is 'SIDECAR'.
 
     Raises
     ------
@@ -245,22 +274,15 @@ def bake(
         For bad settings or objects (names the object); nothing is changed.
     RuntimeError
         When the bake fails (chained to the cause); nothing is changed.
-    prt_addon.progress.Cancelled
+    Cancelled
         When the bake was cancelled; nothing is changed.
     """
-    if isinstance(objects, (str, bpy.types.Object)):
-        objects = [objects]
     if sidecar is not None:
         sidecar_files.check_folder(sidecar)  # before the long part, not after it
-    threads, memory = _preferred(threads, memory)
-    job = BakeJob(
-        bpy.context, list(objects), mode=mode, lmax=lmax, samples=samples, bounces=bounces,
-        backend=backend, threads=threads, print_progress=bpy.app.background, target=target,
-        refine=refine, options=options, basis=basis, memory=int(memory) or None,  # 0: automatic
-        gpu_limits=shaders.gpu_limits(),  # refused before the bake, not at the first draw
-    )  # fmt: skip
+    request = bake_request(objects, **settings)
+    job = BakeJob(bpy.context, request, print_progress=bpy.app.background)
     if bpy.app.background:
-        _print_start(job.request, len(job.names))
+        _print_start(job.request)
     job.run()
     report = job.finish(bpy.context) if sidecar is None else sidecar_files.finish(job, bpy.context, sidecar)
     if bpy.app.background:
@@ -268,10 +290,31 @@ def bake(
     return report
 
 
-def _print_start(request, count: int) -> None:
+def start_bake(objects, **settings) -> BakeJob:
+    """Start a bake (the settings of :func:`bake`) in a worker thread and return it at once, for
+    a UI that stays responsive: ``job.progress`` (``overall``, ``status_line()``),
+    ``job.cancel()`` (Esc), ``job.done``; then :func:`finish_bake` on the main thread. The
+    scene is read now; a change made meanwhile leaves the stored result stale."""
+    job = BakeJob(bpy.context, bake_request(objects, **settings), print_progress=bpy.app.background)
+    job.start()
+    return job
+
+
+def finish_bake(job: BakeJob) -> dict:
+    """Store a bake :func:`start_bake` ran (main thread, once ``job.done``) and return its report
+    (as :func:`bake`'s). Raises ``Cancelled`` when it was cancelled and ``RuntimeError`` when it
+    failed, with nothing changed."""
+    job.wait()
+    return job.finish(bpy.context)
+
+
+def _print_start(request) -> None:
     samples_text = "automatic samples" if request.samples is None else f"{request.samples} samples"
     lmax_text = request.lmax if request.lmax is not None else "automatic"
-    print(f"Baking {count} object(s), {request.method.lower()}, lmax {lmax_text}, {samples_text}", flush=True)
+    print(
+        f"Baking {len(request.names)} object(s), {request.method.lower()}, lmax {lmax_text}, {samples_text}",
+        flush=True,
+    )
 
 
 def merge_sidecars(paths, *, save: bool = False) -> dict:
@@ -310,7 +353,7 @@ def _print_report(report: dict, automatic: bool) -> None:
     if automatic:
         print(report["lmax_reason"], flush=True)
         for name, entry in report["objects"].items():
-            print(f"{name}: {entry['mode'].lower()}, {entry['samples']} samples", flush=True)
+            print(f"{name}: {entry['method'].lower()}, {entry['samples']} samples", flush=True)
             for key, text in entry["reasons"].items():
                 print(f"  {key}: {text}", flush=True)
 
@@ -527,7 +570,7 @@ def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     src = world.source(bpy.context.scene, environment)
     lighting = src.lighting(method, record.lmax, record.options)
     turn = frames.effective_rotation(
-        src.mapping_z + float(rotation), frame.relative, z_only=method.basis != "SH"
+        src.mapping_z + float(rotation), frame.relative, z_only=method.rotation == "Z"
     )
     return method.relight(values, lighting, rotation=turn, view=point, surface=surface)
 
@@ -561,11 +604,6 @@ def gpu_relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray
     eye = (0.0, 0.0, 1.0, 0.0) if point is None else frame.eye((*point, 1.0))
     rows = _mesh_lighting(bpy.context.scene, mesh, environment, rotation, frame.relative)
     return prt_draw.read_back_vertices(mesh, rows, eye=eye)
-
-
-def _frame_key(mesh, frame) -> tuple:
-    """Objects with equal keys share their lighting rows (same method, order, options, turn)."""
-    return (mesh.lighting_key, frame.turn_key)
 
 
 def _mesh_lighting(scene, mesh, environment, rotation, relative=None):
@@ -663,40 +701,15 @@ def render_frame(
 ) -> np.ndarray:
     """:func:`render`'s image for resolved objects and camera, in a GPU context that exists (the
     render engine calls this from F12 with the render's depsgraph)."""
-    width, height = offscreen.check_size(width, height)
-    exposure = 0.0 if exposure is None else float(exposure)
-    background = scene.prt.display_background if background is None else background
-    if background not in gpu_background.MODES:
-        raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
-    view_projection = gpu_render.camera_view_projection(depsgraph, camera, width, height)
-    eye = gpu_render.camera_eye(depsgraph, camera)
-    meshes = [prt_draw.build(drawing.draw_data(obj, depsgraph)) for obj in chosen]
-    placed = [drawing.object_frame(obj) for obj in chosen]
-    rows = {}
-    for mesh, frame in zip(meshes, placed, strict=True):
-        key = _frame_key(mesh, frame)
-        if key not in rows:
-            rows[key] = _mesh_lighting(scene, mesh, environment, rotation, frame.relative)
-    source = world.source(scene, environment) if background != "NONE" else None
-
-    def draw_all():
-        for mesh, frame in zip(meshes, placed, strict=True):
-            block = prt_draw.lighting_block(
-                frame.clip(view_projection),
-                rows[_frame_key(mesh, frame)],
-                exposure=exposure,
-                eye=frame.eye(eye),
-            )
-            prt_draw.draw(mesh, block)
-        if source is not None:
-            lmax = max([m.lmax for m in meshes] or [4])
-            gpu_background.draw_source(
-                source,
-                background,
-                lmax,
-                rotation=rotation,
-                exposure=exposure,
-                view_projection=view_projection,
-            )
-
-    return offscreen.render(width, height, draw_all)[::-1].copy()
+    return gpu_render.render_baked(
+        scene,
+        depsgraph,
+        chosen,
+        camera,
+        width,
+        height,
+        rotation=rotation,
+        environment=environment,
+        exposure=exposure,
+        background=background,
+    )

@@ -3,7 +3,7 @@
 Each task a farm manager (Flamenco, Deadline, a shell loop) runs is one background Blender::
 
     blender -b scene.blend --python-expr "from bl_ext.user_default.prt import farm; farm.main()" \\
-        -- bake --objects Rock Tree --out //prt/task_01.npz [--mode SHADOWED --lmax 8 --samples 512]
+        -- bake --objects Rock Tree --out //prt/task_01.npz [--method SHADOWED --lmax 8 --samples 512]
 
 and once all tasks are done, one merge stores their sidecar files into the .blend and saves it::
 
@@ -30,7 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     bake = commands.add_parser("bake", help="bake named objects into a sidecar file")
     bake.add_argument("--objects", nargs="+", required=True, help="mesh objects to bake")
     bake.add_argument("--out", required=True, help="the sidecar file to write (// is the .blend's folder)")
-    bake.add_argument("--mode", default="AUTO", help="AUTO or a transfer method (e.g. SHADOWED)")
+    bake.add_argument("--method", default="AUTO", help="AUTO or a transfer method (e.g. SHADOWED)")
     bake.add_argument("--lmax", type=int, default=None)
     bake.add_argument("--samples", type=int, default=None)
     bake.add_argument("--bounces", type=int, default=0)
@@ -98,7 +98,6 @@ def main(argv=None) -> int:
     """Run one command; ``argv`` defaults to what follows ``--`` on Blender's command line.
     Exits Blender with status 1 on an error when run from the command line (``argv`` None)."""
     from . import api
-    from .prt_addon.progress import Cancelled
 
     from_command_line = argv is None
     if argv is None:
@@ -111,7 +110,7 @@ def main(argv=None) -> int:
                 kwargs["memory"] = int(args.memory * 2**20)
             api.bake(
                 args.objects,
-                mode=args.mode,
+                method=args.method,
                 lmax=args.lmax,
                 samples=args.samples,
                 bounces=args.bounces,
@@ -125,7 +124,7 @@ def main(argv=None) -> int:
         else:
             for names in plan(args.tasks):
                 print(" ".join(names), flush=True)
-    except (ValueError, RuntimeError, Cancelled) as exc:
+    except (ValueError, RuntimeError, api.Cancelled) as exc:
         print(f"PRT farm: error: {exc}", file=sys.stderr, flush=True)
         if from_command_line:
             sys.exit(1)

@@ -13,14 +13,25 @@ BACKEND_ITEMS = [
 ]
 
 
-def _mode_items() -> list:
-    """Auto, then every registered transfer method (the engine's registry decides the list).
+#: The items the callback returned last, and every list it returned before: Blender keeps
+#: pointers to their strings, so none may be freed while the add-on runs.
+_METHOD_ITEMS: list = []
+_RETURNED: list = []
+
+
+def _method_items(_self=None, _context=None) -> list:
+    """Auto, then every registered transfer method (the engine's registry decides the list, also
+    for methods another add-on registers later).
 
     Each item carries its method's ``enum_number``, which .blend files store: numbers never
     change, so adding or reordering methods keeps every saved choice.
     """
     items = [("AUTO", "Auto", "Per object, only what the scene needs, chosen by a short pilot", 0)]
-    return items + [(m.name, m.label, m.description, m.enum_number) for m in methods.items()]
+    items += [(m.name, m.label, m.description, m.enum_number) for m in methods.items()]
+    if items != _METHOD_ITEMS:  # a method registered or removed since
+        _RETURNED.append(list(_METHOD_ITEMS))
+        _METHOD_ITEMS[:] = items
+    return _METHOD_ITEMS
 
 
 class PRT_PG_scene(bpy.types.PropertyGroup):
@@ -32,11 +43,11 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         items=BACKEND_ITEMS,
         default="AUTO",
     )
-    bake_mode: bpy.props.EnumProperty(
+    bake_method: bpy.props.EnumProperty(
         name="Bake Type",
         description="What the bake captures: Auto chooses per object, or one transfer method for all",
-        items=_mode_items(),
-        default="AUTO",
+        items=_method_items,
+        default=0,  # Auto (a callback's items take the default as a number)
     )
     bake_target: bpy.props.FloatProperty(
         name="Error Target",
@@ -267,3 +278,25 @@ def requested_backend(scene) -> str:
     if scene.prt.ray_backend == "AUTO" and prefs is not None:
         return prefs.default_backend
     return scene.prt.ray_backend
+
+
+#: The Refine Bounce Sources setting as a bake request's ``refine``.
+_REFINE = {"AUTO": "AUTO", "ON": True, "OFF": False}
+
+
+def bake_settings(scene) -> dict:
+    """The scene's bake settings (the Bake panel) as ``api.bake``'s keyword arguments; Threads
+    and Bounce Memory come from the preferences there."""
+    settings = scene.prt
+    method = settings.bake_method or "AUTO"  # '' where a stored method's add-on is gone
+    bounces = method == "AUTO" or methods.get(method).interreflects  # else the setting is hidden
+    return {
+        "method": method,
+        "lmax": None if settings.bake_auto_lmax else settings.bake_lmax,
+        "samples": None if settings.bake_auto_samples else settings.bake_samples,
+        "bounces": settings.bake_bounces if bounces else 0,
+        "target": settings.bake_target,
+        "refine": _REFINE[settings.bake_refine_sources],
+        "basis": settings.bake_basis,
+        "backend": requested_backend(scene),
+    }

@@ -59,7 +59,7 @@ def main(samples: int = 1024) -> None:
     baked = {}
     for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
         start = time.perf_counter()
-        report = api.bake([monkey], mode=mode, lmax=8, samples=samples)
+        report = api.bake([monkey], method=mode, lmax=8, samples=samples)
         baked[mode] = (api.read_bake(obj)["values"], time.perf_counter() - start, report)
     albedo = api.read_bake(obj)["albedo"]
     lines = [

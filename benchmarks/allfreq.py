@@ -54,7 +54,7 @@ BAKE_RATIO_GOAL = 1.5
 def bake_times(monkey) -> list[str]:
     """Interleaved, best of 3; the error of each against Cycles (512 samples) at rotation 0."""
     pairs = (
-        ("shadowed", {"mode": "SHADOWED", "basis": "SH"}, {"mode": "ALL_FREQUENCY"}, "direct"),
+        ("shadowed", {"method": "SHADOWED", "basis": "SH"}, {"method": "ALL_FREQUENCY"}, "direct"),
         ("Auto (interreflected here)", {"basis": "SH"}, {}, "full"),
     )
     lines = [
@@ -112,7 +112,7 @@ def relight_costs(monkey) -> list[str]:
             api.relight(monkey, rotation=0.05 * (k + 1))
         per = (time.perf_counter() - start) / count
         lines.append(
-            f"| {label} ({entry['mode'].lower()}) | {entry['vertices']:,} | {1e3 * per:.1f} |"
+            f"| {label} ({entry['method'].lower()}) | {entry['vertices']:,} | {1e3 * per:.1f} |"
             f" {1e7 * per / entry['vertices']:.1f} | {entry['bytes'] / entry['vertices']:.0f} |"
         )
     return lines
@@ -130,45 +130,45 @@ def sampling_choices(monkey) -> list[str]:
         "|---|---:|---:|---:|---:|",
     ]
     variants = (
-        ("SH, lmax 10, 1024 rays", {"mode": "SHADOWED", "lmax": 10, "samples": 1024}),
+        ("SH, lmax 10, 1024 rays", {"method": "SHADOWED", "lmax": 10, "samples": 1024}),
         (
             "all-frequency, fine rays where the lights turn, the rest from 6 x 8 x 8 (default)",
-            {"mode": "ALL_FREQUENCY", "lmax": 6},
+            {"method": "ALL_FREQUENCY", "lmax": 6},
         ),
         (
             "all-frequency, every texel traced",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"grid_rays": "ALL"}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"grid_rays": "ALL"}},
         ),
         (
             "all-frequency, the rest from 6 x 4 x 4",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_size": 4}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_size": 4}},
         ),
         (
             "all-frequency, the rest from 6 x 16 x 16",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_size": 16}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_size": 16}},
         ),
-        ("all-frequency, jittered rays", {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"jitter": 1.0}}),
+        ("all-frequency, jittered rays", {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"jitter": 1.0}}),
         (
             "all-frequency, 4 rays per texel",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"rays_per_texel": 4}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"rays_per_texel": 4}},
         ),
         (
             "all-frequency, 6 x 64 x 64 grid",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"cube_size": 64}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"cube_size": 64}},
         ),
-        ("all-frequency, residual lmax 4", {"mode": "ALL_FREQUENCY", "lmax": 4}),
-        ("all-frequency, lmax automatic", {"mode": "ALL_FREQUENCY"}),
+        ("all-frequency, residual lmax 4", {"method": "ALL_FREQUENCY", "lmax": 4}),
+        ("all-frequency, lmax automatic", {"method": "ALL_FREQUENCY"}),
         (
             "all-frequency, HAAR 200 terms",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR"}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR"}},
         ),
         (
             "all-frequency, HAAR 1000 terms",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR", "haar_terms": 1000}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR", "haar_terms": 1000}},
         ),
         (
             "all-frequency, HAAR terms for the 2% target",
-            {"mode": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR", "haar_terms": "AUTO"}},
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"relight": "HAAR", "haar_terms": "AUTO"}},
         ),
     )
     for label, kwargs in variants:
@@ -200,7 +200,7 @@ def smoothness(monkey) -> list[str]:
         "|---|---:|---:|",
     ]
     for filter_ in ("BILINEAR", "NEAREST"):
-        api.bake([monkey], mode="ALL_FREQUENCY", lmax=6, options={"filter": filter_})
+        api.bake([monkey], method="ALL_FREQUENCY", lmax=6, options={"filter": filter_})
         frames = np.array([api.relight(monkey, rotation=a)[:, 0] for a in steps])
         span = frames.max(axis=0) - frames.min(axis=0)
         jumps = np.abs(np.diff(np.concatenate([frames, frames[:1]]), axis=0)).max(axis=0)
@@ -215,7 +215,7 @@ def main() -> None:
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     monkey, _ = scenes.suzanne_on_plane(bpy)
     scenes.environment_world(bpy, bundled_hdris()["city"])
-    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)  # warm-up
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)  # warm-up
     lines = [
         "# All-frequency transfer: costs and choices",
         "",

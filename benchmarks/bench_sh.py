@@ -11,7 +11,8 @@ import time
 import numpy as np
 from common import best_time, bundled_hdris, load_hdri, machine, write
 
-from prt_addon import bandlimit, sh, windowing
+from prt_addon import sh, windowing
+from prt_addon.bases import bandlimit
 
 
 def main() -> None:

@@ -27,7 +27,7 @@ context = importlib.import_module(module + ".gpu_shaders.context")
 drawing = importlib.import_module(module + ".bridge.drawing")
 engine = importlib.import_module(module + ".prt_addon")
 sh, methods = engine.sh, engine.methods
-cube_bits = importlib.import_module(module + ".prt_addon.codecs.cube_bits")
+cube_bits = importlib.import_module(module + ".prt_addon.methods.allfreq.cube_bits")
 cube = importlib.import_module(module + ".prt_addon.bases.cube")
 
 

@@ -17,7 +17,8 @@ import numpy as np
 from bench_transfer import scene
 from common import bundled_hdris, load_hdri, machine, write
 
-from prt_addon import cpca, raytrace, sh, transfer
+from prt_addon import raytrace, sh, transfer
+from prt_addon.methods.glossy import cpca
 
 LMAX = 8
 CONFIGS = ((1, 24), (64, 24), (256, 16), (256, 8))

@@ -86,7 +86,7 @@ def main() -> None:
         obj = scene_for(material, roughness, hdri)
         refs = [np.load(os.path.join(REFS, f"{material}_r{roughness:.1f}_{hdri}_cam{k}.npz")) for k in (0, 1)]
         start = time.perf_counter()
-        report = api.bake([obj.name], mode="GLOSSY", lmax=6, samples=512, bounces=2)
+        report = api.bake([obj.name], method="GLOSSY", lmax=6, samples=512, bounces=2)
         bake = time.perf_counter() - start
         stored = report["objects"][obj.name]["bytes"] / len(obj.data.vertices)
         errors, times = [], []
@@ -99,13 +99,13 @@ def main() -> None:
             errors.append(rmse(out[keep], ref["radiance"][keep]))
         options = json.loads(obj.prt.bake_record)["options"]
         before = options["matrices_mb"] * 1e6 / len(obj.data.vertices)
-        api.bake([obj.name], mode="INTERREFLECTED", lmax=6, samples=512, bounces=2)
+        api.bake([obj.name], method="INTERREFLECTED", lmax=6, samples=512, bounces=2)
         diffuse = api.relight(obj.name)
         flat = [
             rmse(diffuse[facing(obj, r["camera"])], r["radiance"][facing(obj, r["camera"])]) for r in refs
         ]
         start = time.perf_counter()
-        api.bake([obj.name], mode="SHADOWED", lmax=6, samples=512)
+        api.bake([obj.name], method="SHADOWED", lmax=6, samples=512)
         shadowed = time.perf_counter() - start
         met = max(errors) <= GOAL
         by_roughness.setdefault((material, roughness), []).append(max(errors))

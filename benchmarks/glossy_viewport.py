@@ -21,8 +21,8 @@ from gpu_bench import draw_data, grid, module, timed_draws
 prt_draw = importlib.import_module(module + ".gpu_shaders.prt_draw")
 context = importlib.import_module(module + ".gpu_shaders.context")
 methods = importlib.import_module(module + ".prt_addon.methods")
-cpca = importlib.import_module(module + ".prt_addon.cpca")
-glossy_cpca = importlib.import_module(module + ".prt_addon.codecs.glossy_cpca")
+cpca = importlib.import_module(module + ".prt_addon.methods.glossy.cpca")
+glossy_cpca = importlib.import_module(module + ".prt_addon.methods.glossy.glossy_cpca")
 
 GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + the specular inputs
 

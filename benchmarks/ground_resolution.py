@@ -79,7 +79,7 @@ def main() -> None:
             runs.append(("INTERREFLECTED", "full", True))  # the same coarse ground, split for the bounces
         for mode, key, refine in runs:
             start = time.perf_counter()
-            report = api.bake([monkey], mode=mode, lmax=10, samples=1024, refine=refine)
+            report = api.bake([monkey], method=mode, lmax=10, samples=1024, refine=refine)
             seconds = time.perf_counter() - start
             bake = api.read_bake(obj)
             values, albedo = bake["values"], bake["albedo"]

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 from common import bundled_hdris, load_hdri, machine, write
 
-from prt_addon import bandlimit, sh, windowing
+from prt_addon import sh, windowing
+from prt_addon.bases import bandlimit
 
 LMAXES = (1, 2, 4, 6, 8)
 

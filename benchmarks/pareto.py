@@ -8,7 +8,7 @@ the pass it models (unshadowed and shadowed: DIRECT).
 
 Each fixed setting (mode, lmax, samples) is one `api.bake` of Suzanne (the plane occludes and
 reflects), timed whole, then relit under each HDRI and rotation (the transfer does not depend on
-the light). Auto is `api.bake(mode='AUTO', lmax=None, samples=None)` with the HDRI in the World,
+the light). Auto is `api.bake(method='AUTO', lmax=None, samples=None)` with the HDRI in the World,
 timed whole (pilot included), and compared with the fastest fixed setting that reaches its error.
 
 Metrics (as benchmarks/accuracy_cycles.py): relative RMSE over vertices and the 99th percentile
@@ -105,14 +105,14 @@ def main() -> None:
                 else data["full"].astype(np.float64),
             }
     warnings.simplefilter("ignore", envmap.EnvmapWarning)
-    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)  # warm-up: imports, first Embree scene
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)  # warm-up: imports, first Embree scene
 
     rows = []  # (mode, lmax, samples, seconds, {hdri: (full rmse, full p99, own rmse, own p99)})
     for mode, grid in GRID.items():
         for lmax in grid["lmax"]:
             for samples in grid["samples"]:
                 start = time.perf_counter()
-                api.bake([monkey], mode=mode, lmax=lmax, samples=max(samples, 1))
+                api.bake([monkey], method=mode, lmax=lmax, samples=max(samples, 1))
                 seconds = time.perf_counter() - start
                 scores = {}
                 for name in HDRIS:
@@ -136,7 +136,7 @@ def main() -> None:
         full = [metrics(relight(obj, maps[name], r), refs[name, r]["full"]) for r in ROTATIONS]
         entry = report["objects"][monkey]
         autos[name] = (
-            entry["mode"],
+            entry["method"],
             entry["lmax"],
             entry["samples"],
             seconds,
@@ -148,7 +148,7 @@ def main() -> None:
             ),
         )
         print(
-            f"pareto: auto under {name}: {entry['mode'].lower()} lmax {entry['lmax']} {entry['samples']} samples, {seconds:.2f} s",
+            f"pareto: auto under {name}: {entry['method'].lower()} lmax {entry['lmax']} {entry['samples']} samples, {seconds:.2f} s",
             flush=True,
         )
 
@@ -170,7 +170,7 @@ def main() -> None:
                 api.bake([monkey])
                 auto_times.append(time.perf_counter() - start)
                 start = time.perf_counter()
-                api.bake([monkey], mode=best[0], lmax=best[1], samples=max(best[2], 1))
+                api.bake([monkey], method=best[0], lmax=best[1], samples=max(best[2], 1))
                 fixed_times.append(time.perf_counter() - start)
         duels[name] = (min(auto_times), min(fixed_times), best)
         print(
@@ -198,7 +198,7 @@ def main() -> None:
         cycles_rows.append(
             (cycles_samples, took, metrics(colors.astype(np.float64), refs["forest", 0.0]["full"]))
         )
-    api.bake([monkey], mode="INTERREFLECTED", lmax=autos["forest"][1], samples=max(autos["forest"][2], 1))
+    api.bake([monkey], method="INTERREFLECTED", lmax=autos["forest"][1], samples=max(autos["forest"][2], 1))
     start = time.perf_counter()
     for _ in range(20):
         api.relight(monkey, rotation=0.3)
@@ -211,7 +211,7 @@ def main() -> None:
         start = time.perf_counter()
         api.bake(
             [monkey],
-            mode="SHADOWED",
+            method="SHADOWED",
             lmax=6,
             samples=256 if not QUICK else 16,
             backend=backend,

@@ -41,7 +41,7 @@ def _bake(monkey, mode, threads=None, lmax=LMAX):
         warnings.simplefilter("ignore", UserWarning)
         kwargs = {"bounces": BOUNCES} if mode == "INTERREFLECTED" else {}
         return api.bake(
-            [monkey], mode=mode, lmax=lmax, samples=SAMPLES, refine=False, threads=threads, **kwargs
+            [monkey], method=mode, lmax=lmax, samples=SAMPLES, refine=False, threads=threads, **kwargs
         )
 
 

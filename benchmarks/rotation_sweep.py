@@ -92,7 +92,7 @@ def sweep(name: str, monkey: str) -> dict:
             api.relight(monkey, rotation=angle + 0.01)
         relight_s = (time.perf_counter() - start) / min(8, len(refs))
         results[label] = {
-            "mode": entry["mode"],
+            "method": entry["method"],
             "lmax": entry["lmax"],
             "bake_s": seconds,
             "relight_s": relight_s,
@@ -102,7 +102,7 @@ def sweep(name: str, monkey: str) -> dict:
             "reason": entry["reasons"].get("lighting", ""),
         }
         print(
-            f"sweep: {name} {label}: {entry['mode'].lower()} lmax {entry['lmax']}, bake {seconds:.1f} s,"
+            f"sweep: {name} {label}: {entry['method'].lower()} lmax {entry['lmax']}, bake {seconds:.1f} s,"
             f" worst {100 * max(errors):.1f}%, median {100 * float(np.median(errors)):.1f}%",
             flush=True,
         )
@@ -155,7 +155,7 @@ def write_report(all_results: dict, path: str) -> None:
         for label, row in results.items():
             errors = np.array(row["errors"])
             lines.append(
-                f"| {name} ({reference_samples(name)}) | {label} | {row['mode'].lower()} | {row['lmax']} |"
+                f"| {name} ({reference_samples(name)}) | {label} | {row['method'].lower()} | {row['lmax']} |"
                 f" {row['bake_s']:.2f} | {1000 * row['relight_s']:.1f} | {row['bytes_per_vertex']:.0f} |"
                 f" {100 * errors.max():.2f}% | {100 * float(np.median(errors)):.2f}% |"
             )

@@ -82,7 +82,7 @@ def measure_bake(obj, mode, lmax, memory=None):
         job = BakeJob(
             bpy.context,
             [obj],
-            mode=mode,
+            method=mode,
             lmax=lmax,
             samples=SAMPLES,
             bounces=2 if mode == "INTERREFLECTED" else 0,

@@ -12,11 +12,11 @@ world
     The one walker of the World's nodes (Environment Texture, Mapping, Background), the
     environment image as an array, and the bounded image and projection caches.
 storage
-    Where a bake lives: the bake record (with its schema version), the attribute blocks, and
-    the one function that decides which mesh holds them.
+    Where a bake lives: the engine's bake record (:mod:`prt_addon.records`) as JSON, the
+    attribute blocks, and the one function that decides which mesh holds them.
 job
-    A bake job: prepare (main thread), run (a worker thread over ``prt_addon.pipeline``),
-    finish (main thread: store and report).
+    A bake job of a :class:`prt_addon.request.Request`: prepare (main thread), run (a worker
+    thread over ``prt_addon.pipeline``), finish (main thread: store and report).
 bvh
     ``mathutils.bvhtree`` as the fallback ray backend.
 drawing

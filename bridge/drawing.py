@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from ..prt_addon import frames, methods
+from ..prt_addon import frames, methods, records
 from . import materials, storage, world
 from .scene import mesh_vertices, world_normals
 
@@ -77,7 +77,7 @@ def object_frame(obj, record=None) -> Frame:
     current = np.array(obj.matrix_world, dtype=np.float64)
     record = record or storage.read_record(obj)
     baked = record.bake_matrix if record is not None else None
-    if baked is None or not storage.moved(record, current):
+    if baked is None or not records.moved(record, current):
         return Frame(current if baked is None else baked, current, None)
     return Frame(baked, current, frames.relative_rotation(baked, current))
 
@@ -275,5 +275,5 @@ def lighting_rows(
     method = methods.get(method)
     src = world.source(scene, environment, recheck_after=recheck_after)
     lighting = src.lighting(method, lmax, options)
-    turn = frames.effective_rotation(src.mapping_z + float(rotation), relative, z_only=method.basis != "SH")
+    turn = frames.effective_rotation(src.mapping_z + float(rotation), relative, z_only=method.rotation == "Z")
     return method.gpu_lighting(lighting, turn, lmax, options)

@@ -54,11 +54,11 @@ def _world_output(tree):
 def _background(tree, output, notes: list):
     """The Background the World Output shows; one is made (and linked) when it shows none."""
     surface = output.inputs["Surface"]
-    linked = world._linked_node(surface)
+    linked = world.linked_node(surface)
     if linked is not None and linked.type == "BACKGROUND":
         return linked
     if linked is not None:
-        found = world._backgrounds(linked, [])
+        found = world.backgrounds(linked, [])
         if found:
             notes.append(f"{linked.name}: a mix of backgrounds; the HDRI goes into {found[0].name}")
             return found[0]
@@ -95,7 +95,7 @@ def load_hdri(scene, path: str) -> dict:
     before = {n.name for n in tree.nodes}
     output = _world_output(tree)
     background = _background(tree, output, notes)
-    texture = world._linked_node(background.inputs["Color"])
+    texture = world.linked_node(background.inputs["Color"])
     if texture is None or texture.type != "TEX_ENVIRONMENT":
         if texture is not None:
             notes.append(f"{texture.name}: a {texture.bl_label} node, replaced by an Environment Texture")
@@ -103,7 +103,7 @@ def load_hdri(scene, path: str) -> dict:
         texture = _node(tree, "ShaderNodeTexEnvironment", (x - 320, y))
         tree.links.new(texture.outputs["Color"], background.inputs["Color"])
     texture.image = image
-    mapping = world._linked_node(texture.inputs["Vector"])
+    mapping = world.linked_node(texture.inputs["Vector"])
     if mapping is not None and mapping.type != "MAPPING":
         notes.append(f"{mapping.name}: a {mapping.bl_label} node in front of the texture (kept; no rotation)")
     elif mapping is None:

@@ -1,27 +1,28 @@
 """A bake job: prepare (main thread), run (any thread, no Blender data), finish (main thread).
 
-:class:`BakeJob` reads the scene and the World into arrays when it is made, runs
-:func:`prt_addon.pipeline.run` in :meth:`~BakeJob.run` (the modal operator calls it from a worker
-thread; scripts call it directly), and stores the results in :meth:`~BakeJob.finish`. Nothing is
-written before every object's transfer is computed, so a cancelled or failed bake leaves every
-mesh as it was. ``cancel()`` may be called from any thread (Esc in the UI); a real Ctrl-C in
-``blender -b`` is not a cancel: it propagates from :meth:`~BakeJob.run` and stops the script.
+:class:`BakeJob` takes a :class:`prt_addon.request.Request`, reads the scene and the World into
+arrays when it is made, runs :func:`prt_addon.pipeline.run` in :meth:`~BakeJob.run` (the modal
+operator's worker thread, or the caller's), and stores the engine's encoded blocks and records
+in :meth:`~BakeJob.finish`. Nothing is written before every object's transfer is computed, so a
+cancelled or failed bake leaves every mesh as it was. ``cancel()`` may be called from any
+thread (Esc in the UI); a real Ctrl-C in ``blender -b`` is not a cancel: it propagates from
+:meth:`~BakeJob.run` and stops the script.
 """
 
 from __future__ import annotations
 
-import os
+import dataclasses
+import threading
 
 import bpy
 
-from ..prt_addon import auto, frames, methods, pipeline, raytrace
+from ..prt_addon import pipeline, raytrace, records
 from ..prt_addon.progress import Cancelled, Progress
-from ..prt_addon.reasons import texts, to_dicts
 from . import scene as bridge_scene
 from . import storage, world
 from .interrupt import ctrl_c_raises
 
-__all__ = ["BakeJob", "Cancelled", "make_tracer"]
+__all__ = ["BakeJob", "Cancelled", "make_tracer", "object_names"]
 
 
 def make_tracer(backend: str):
@@ -33,7 +34,11 @@ def make_tracer(backend: str):
     return BVHOccluder
 
 
-def _objects(objects) -> list[str]:
+def object_names(objects) -> list[str]:
+    """The names of the mesh objects to bake (by name or datablock, duplicates dropped);
+    ValueError naming an object that is missing, no mesh, hidden or in Edit Mode."""
+    if isinstance(objects, (str, bpy.types.Object)):
+        objects = [objects]
     names = []
     for item in objects:
         obj = bpy.data.objects.get(item) if isinstance(item, str) else item
@@ -54,70 +59,33 @@ def _objects(objects) -> list[str]:
     return names
 
 
-def _bounces(mode: str, bounces) -> int | None:
-    """The request's bounce count: 0 with an interreflecting or automatic mode is automatic."""
-    if bounces is None or int(bounces) < 0:
-        raise ValueError(f"bounces must be 0 (automatic for interreflection) or more, got {bounces!r}")
-    interreflects = mode == pipeline.AUTO or (mode in methods.names() and methods.get(mode).interreflects)
-    if int(bounces) > 0 and not interreflects:
-        raise ValueError("bounces > 0 needs mode='INTERREFLECTED' (or 'AUTO')")
-    return None if interreflects and int(bounces) == 0 else int(bounces)
-
-
 class BakeJob:
     """One bake of several objects (see the module docstring)."""
 
-    def __init__(
-        self,
-        context,
-        objects,
-        *,
-        mode,
-        lmax,
-        samples,
-        bounces,
-        backend,
-        threads=None,
-        print_progress=False,
-        target=auto.DEFAULT_TARGET,
-        refine="AUTO",
-        options=None,
-        basis="AUTO",
-        gpu_limits=None,
-        memory=None,
-    ):
-        names = _objects(objects)
-        self.backend = raytrace.resolve_backend(backend)
-        self.request = pipeline.Request(
-            names,
-            method=mode,
-            lmax=None if lmax is None else int(lmax),
-            samples=None if samples is None else int(samples),
-            bounces=_bounces(mode, bounces),
-            target=float(target),
-            refine=refine,
-            threads=1 if self.backend == "BVH" else threads,
-            options=dict(options or {}),
-            basis=basis,
-            gpu_limits=gpu_limits,
-            memory=memory,
-        )
-        environment = world.find(context.scene) if self.request.needs_environment else None
+    def __init__(self, context, request: pipeline.Request, *, print_progress: bool = False):
+        self.backend = raytrace.resolve_backend(request.backend)
+        if self.backend == "BVH":
+            request = dataclasses.replace(request, threads=1)  # Blender's BVH runs on one
+        environment = world.find(context.scene) if request.needs_environment else None
         if environment is not None and environment.image is not None:
-            self.request.environment = world.image_array(environment.image)[1]
-            self.request.environment_name = environment.image.name
+            request = dataclasses.replace(
+                request,
+                environment=world.image_array(environment.image)[1],
+                environment_name=environment.image.name,
+            )
+        self.request = request
         # Every mesh at its split sites: a flat-shaded occluder bounces light from its faces'
         # normals, and a bake of some objects sees the others as a bake of all of them does.
+        names = request.names
         self.scene = bridge_scene.gather(context.evaluated_depsgraph_get(), include=set(names), split=True)
         empty = [name for name in names if name not in self.scene.ranges]
         if empty:
             raise ValueError(f"object {empty[0]!r} has no vertices to bake")
         self.progress = Progress(self._printer() if print_progress else None)
         self.outcome = None
-        self.rows = {}
-        self.reached = {}
         self.error = None
         self.cancelled = False
+        self._thread = None
 
     # -- what the operator and the API show --------------------------------------------------
     @property
@@ -141,6 +109,20 @@ class BakeJob:
 
         return show
 
+    @property
+    def done(self) -> bool:
+        """Whether :meth:`run` has finished (or was never started in a thread)."""
+        return self._thread is None or not self._thread.is_alive()
+
+    def start(self) -> None:
+        """:meth:`run` in a worker thread (the UI's bake, which stays responsive)."""
+        self._thread = threading.Thread(target=self.run, name="PRT bake", daemon=True)
+        self._thread.start()
+
+    def wait(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+
     # -- the three steps ---------------------------------------------------------------------
     def run(self) -> None:
         """The expensive part (engine only; safe in a worker thread). Sets ``outcome``, or
@@ -148,18 +130,12 @@ class BakeJob:
         try:
             with ctrl_c_raises():  # on the main thread of `blender -b`, Ctrl-C stops the bake
                 self.outcome = pipeline.run(
-                    self.scene, self.request, make_tracer(self.backend), self.progress
+                    self.scene, self.request, make_tracer(self.backend), self.progress, backend=self.backend
                 )
-                # The encoded blocks are what is stored: let the computed arrays go before the
-                # blocks are written (a million vertices at lmax 20 hold 1.8 GB each way).
-                self.rows = {name: len(r.values) for name, r in self.outcome.results.items()}
-                for result in self.outcome.results.values():
-                    result.values = None
-                # which other objects reach each baked one (a lone object may move unbaked)
-                self.reached = {
-                    name: frames.others_in_reach(self.scene, name, make_tracer(self.backend))
-                    for name in self.outcome.results
-                }
+            # The encoded blocks are what is stored: let the computed arrays go before the
+            # blocks are written (a million vertices at lmax 20 hold 1.8 GB each way).
+            for result in self.outcome.results.values():
+                result.values = None
         except Cancelled:
             self.cancelled = True
         except Exception as exc:  # reported to the user by finish(), which re-raises from it
@@ -182,7 +158,8 @@ class BakeJob:
         return dropped
 
     def finish(self, context, sink=None) -> dict:
-        """Store the results (main thread) and return the report.
+        """Store the results (main thread) and return the report
+        (:func:`prt_addon.records.report`).
 
         ``sink(name, encoded, record) -> storage``, when given, takes each object's encoded
         transfer and record instead of its mesh (a farm task's sidecar file,
@@ -202,9 +179,6 @@ class BakeJob:
                 f"bake failed, nothing was changed: {type(self.error).__name__}: {self.error}"
             ) from (self.error)
         outcome = self.outcome
-        lmax_reason = texts(outcome.plan.lmax_reason)
-        groups = {name: group for group in outcome.plan.groups for name in group.names}
-        objects = {}
         depsgraph = context.evaluated_depsgraph_get()  # the scene may have changed during the bake
         dropped = self._unstorable(outcome, depsgraph)
 
@@ -212,69 +186,15 @@ class BakeJob:
             return storage.write(bpy.data.objects[name], depsgraph, encoded, record)
 
         store = sink or store
-        for name, result in outcome.results.items():
-            if name in dropped:
-                continue
-            reasons = {**groups[name].reasons.get(name, {}), **result.reasons}
-            where = store(
-                name,
-                outcome.encoded[name],
-                {
-                    "method": result.method,
-                    "basis": methods.get(result.method).basis,
-                    "lmax": result.lmax,
-                    "samples": result.samples,
-                    "bounces": result.bounces,
-                    "backend": self.backend,
-                    "geometry_hash": self.scene.object_fingerprint(name),
-                    "scene_hash": self.scene.fingerprint,
-                    "frame": [float(x) for x in self.scene.frames[name].ravel()],
-                    "local_hash": self.scene.local_hashes[name],
-                    "lone": not self.reached.get(name, ["unknown"]),
-                    "reached": list(self.reached.get(name, [])),
-                    "occluder_hashes": dict(self.scene.object_hashes),
-                    "surface_hash": self.scene.object_surface_fingerprint(name)
-                    if "specular" in methods.get(result.method).needs
-                    else "",
-                    "lmax_reason": [r.to_dict() for r in outcome.plan.lmax_reason],
-                    "reasons": to_dicts(reasons),
-                    "options": dict(
-                        result.options if result.options is not None else groups[name].settings.options
-                    ),
-                },
-            )
-            choice = outcome.plan.choices.get(name) if outcome.plan.choices else None
-            objects[name] = {
-                "mode": result.method,
-                "lmax": result.lmax,
-                "samples": result.samples,
-                "bounces": result.bounces,
-                "bounce_energy": [round(e, 6) for e in result.bounce_energy],
-                "vertices": self.rows[name],
-                "storage": where,
-                "rays": result.rays,
-                "bytes": outcome.encoded[name].nbytes,
-                "lmax_reason": lmax_reason,
-                "reasons": {topic: texts(items) for topic, items in reasons.items()},
-                "measures": dict(choice.measures) if choice else {},
-            }
-        rays = sum(r.rays for r in outcome.results.values())
-        return {
-            "objects": objects,
-            "mode": self.request.method,
-            "lmax": outcome.plan.lmax,
-            "lmax_reason": lmax_reason,
-            "samples": self.request.samples if self.request.samples is not None else "AUTO",
-            "target": self.request.target,
-            "backend": self.backend,
-            "threads": self.request.threads or os.cpu_count() or 1,
-            "time_s": round(outcome.seconds, 4),
-            "pilot_s": round(outcome.pilot_seconds, 4),
-            "rays": rays,
-            "rays_per_second": rays / outcome.seconds if outcome.seconds > 0 and rays else 0.0,
-            "warnings": list(self.scene.warnings)
-            + list(dropped.values())
-            + [w.text() for w in outcome.warnings]
-            + [w.text() for r in outcome.results.values() for w in r.warnings],
-            "notes": [n.text() for n in outcome.notes],
+        stored = {
+            name: store(name, outcome.encoded[name], record)
+            for name, record in outcome.records.items()
+            if name not in dropped
         }
+        return records.report(
+            outcome,
+            self.request,
+            backend=self.backend,
+            stored=stored,
+            warnings=list(self.scene.warnings) + list(dropped.values()),
+        )

@@ -22,13 +22,15 @@ order) and ``o<i>.t.<table name>``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
 import bpy
 import numpy as np
 
-from ..prt_addon import codecs
+from ..prt_addon import codecs, records
+from ..prt_addon.records import Record
 from . import scene as bridge_scene
 from . import storage
 
@@ -42,10 +44,10 @@ class Sink:
     """Collects what :meth:`bridge.job.BakeJob.finish` would store, per object."""
 
     def __init__(self):
-        self.objects: dict[str, tuple[codecs.Encoded, dict]] = {}
+        self.objects: dict[str, tuple[codecs.Encoded, Record]] = {}
 
     def __call__(self, name, encoded, record) -> str:
-        self.objects[name] = (encoded, dict(record))
+        self.objects[name] = (encoded, record)
         return "SIDECAR"
 
 
@@ -83,7 +85,7 @@ def write(path: str, sink: Sink, *, scene_hash: str, report: dict) -> str:
             arrays[f"o{i}.t.{table}"] = np.asarray(values)
         objects[name] = {
             "index": i,
-            "record": record,
+            "record": dataclasses.asdict(record),
             "codec": encoded.codec,
             "codec_version": encoded.version,
             "meta": encoded.meta,
@@ -116,7 +118,15 @@ def _plain(value):
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
-def read(path: str) -> tuple[dict, dict[str, tuple[codecs.Encoded, dict]]]:
+def _record(fields: dict, encoded: codecs.Encoded) -> Record:
+    """A sidecar's record; those of format 1's first files held no storage fields: they are
+    the encoded blocks' own."""
+    known = {f.name for f in dataclasses.fields(Record)}
+    derived = {"storage": "", **records.stored_fields(encoded)}
+    return Record(**{**derived, **{k: v for k, v in fields.items() if k in known}})
+
+
+def read(path: str) -> tuple[dict, dict[str, tuple[codecs.Encoded, Record]]]:
     """The manifest and ``{name: (encoded, record)}`` of a sidecar; ``ValueError`` naming the
     file when it is not one, is damaged, or is of a newer format."""
     path = os.path.abspath(bpy.path.abspath(path))
@@ -140,7 +150,7 @@ def read(path: str) -> tuple[dict, dict[str, tuple[codecs.Encoded, dict]]]:
                 )
                 if encoded.n_vertices != entry["vertices"]:
                     raise ValueError(f"object {name!r}: its blocks have other row counts than listed")
-                objects[name] = (encoded, entry["record"])
+                objects[name] = (encoded, _record(entry["record"], encoded))
     except FileNotFoundError:
         raise ValueError(f"sidecar {path!r} does not exist") from None
     except (OSError, KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
@@ -192,7 +202,7 @@ def merge(paths, context) -> dict:
                 f"sidecar {path!r}: object {name!r} has {hi - lo} vertices here, {encoded.n_vertices} in the"
                 " task's bake; bake it again"
             )
-        if scene.object_fingerprint(name) != record.get("geometry_hash"):
+        if scene.object_fingerprint(name) != record.geometry_hash:
             raise ValueError(
                 f"sidecar {path!r}: object {name!r} has changed since the task baked it (its geometry"
                 " fingerprint differs: moved, edited or other modifiers); bake it again"

@@ -4,9 +4,9 @@ A bake of an object stores
 
 - the blocks of its method's codec (:mod:`prt_addon.codecs`) as point-domain mesh attributes
   named ``prt_*`` (saved in the .blend, listed under Data > Attributes), and
-- a :class:`Record` in ``Object.prt.bake_record`` (JSON): the method, its settings and reasons,
-  the codec and its version, the block names, the fingerprints that make a bake stale, and the
-  record's own schema version (:data:`SCHEMA`).
+- its :class:`prt_addon.records.Record` in ``Object.prt.bake_record`` (JSON): what was baked,
+  with what and why, and the fingerprints its staleness rules compare
+  (:func:`prt_addon.records.status`).
 
 Which mesh holds the blocks is decided here only (:func:`holder` to read, :func:`_target` to
 write): the object's own mesh when the evaluated mesh has the same vertices (no modifier adds
@@ -18,25 +18,22 @@ edges or custom normals split the corner normals, the companion has a vertex per
 (:func:`split_mesh`), as the bake computed them.
 
 Records of schema 1 (the first release: separate ``baked_*`` properties) are read and upgraded
-in memory (:func:`read_record`); they are rewritten as schema 2 by the next bake.
+in memory (:func:`read_record`, :func:`prt_addon.records.legacy`); they are rewritten as schema
+2 by the next bake.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import bpy
 import numpy as np
 
-from ..prt_addon import codecs, methods
-from ..prt_addon.codecs import sh_vector
-from ..prt_addon.reasons import Reason, from_dicts
+from ..prt_addon import codecs, methods, records
+from ..prt_addon.records import Record
 from . import scene
 
 __all__ = [
-    "SCHEMA",
-    "Record",
     "holder",
     "read_record",
     "write",
@@ -46,9 +43,6 @@ __all__ = [
     "transfer_bytes",
     "status",
 ]
-
-#: Version of the bake record layout. 1: the first release's ``baked_*`` properties; 2: JSON.
-SCHEMA = 2
 
 #: The ID property of the holder mesh that keeps a codec's per-object tables (name -> flat array).
 TABLES = "prt_tables"
@@ -62,104 +56,20 @@ _VALUE = {
 }
 
 
-@dataclasses.dataclass
-class Record:
-    """What the last bake of an object did (see the module docstring)."""
-
-    method: str
-    lmax: int
-    samples: int
-    bounces: int
-    backend: str
-    storage: str  # 'MESH' or 'COMPANION'
-    codec: str
-    codec_version: int
-    codec_meta: dict
-    blocks: list  # [name, kind] per attribute
-    vertices: int
-    tables: dict = dataclasses.field(default_factory=dict)  # name -> [shape, dtype] (see TABLES)
-    geometry_hash: str = ""
-    scene_hash: str = ""
-    #: the baked object's specular inputs, for methods that read them ('' otherwise)
-    surface_hash: str = ""
-    lmax_reason: list = dataclasses.field(default_factory=list)  # of Reason dicts
-    reasons: dict = dataclasses.field(default_factory=dict)  # topic -> list of Reason dicts
-    options: dict = dataclasses.field(default_factory=dict)  # the method's own options
-    basis: str = "SH"
-    #: the object's world matrix at the bake (16 floats, row-major; [] in older records)
-    frame: list = dataclasses.field(default_factory=list)
-    #: its geometry in its own frame (a rigid move keeps it)
-    local_hash: str = ""
-    #: no other object's geometry reached it at the bake: it may move without a re-bake
-    lone: bool = False
-    #: every render-enabled object's world-space fingerprint at the bake (name -> hash)
-    occluder_hashes: dict = dataclasses.field(default_factory=dict)
-    #: the other objects the reach test's rays hit at the bake (prt_addon.frames.others_in_reach)
-    reached: list = dataclasses.field(default_factory=list)
-    #: baked at split sites (flat shading, sharp edges, custom normals: bridge.scene.split_sites)
-    split: bool = False
-    schema: int = SCHEMA
-
-    @property
-    def bake_matrix(self):
-        """The world matrix at the bake as a (4, 4) array, or None for an older record."""
-        return np.asarray(self.frame, dtype=np.float64).reshape(4, 4) if len(self.frame) == 16 else None
-
-    @property
-    def channels(self) -> int:
-        return int(self.codec_meta.get("channels", 1))
-
-    def reason_text(self, topic: str | None = None) -> list[str]:
-        """Each reason as its own line (``topic`` None: the lmax reason)."""
-        items = self.lmax_reason if topic is None else self.reasons.get(topic, [])
-        return [reason.text() for reason in from_dicts({"x": items})["x"]]
-
-    def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text: str, where: str) -> Record:
-        data = json.loads(text)
-        schema = int(data.get("schema", 0))
-        if schema > SCHEMA:
-            raise ValueError(
-                f"{where}: its bake was made by a newer add-on (record schema {schema}); bake again"
-            )
-        fields = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in fields})
-
-
-def _legacy_record(obj) -> Record | None:
-    """A schema-1 record (separate ``baked_*`` ID properties) upgraded in memory."""
-    props = obj.prt
-    mode = props.get("baked_mode")
-    if not props.is_baked or not mode:
-        return None
-    lmax = int(props.get("baked_lmax", 0))
-    channels = 3 if props.get("baked_colored") else 1
-    n = (lmax + 1) ** 2
-    text = props.get("bake_reasons", "")
-    legacy = {
-        "lmax_reason": [Reason("legacy", {"text": props.get("lmax_reason", "")}).to_dict()],
-        "reasons": {"record": [Reason("legacy", {"text": text}).to_dict()]} if text else {},
-    }
-    return Record(
-        method=str(mode),
-        lmax=lmax,
-        samples=int(props.get("baked_samples", 0)),
-        bounces=int(props.get("baked_bounces", 0)),
-        backend=str(props.get("baked_backend", "")),
-        storage=str(props.get("baked_storage", "MESH")),
-        codec=sh_vector.NAME,
-        codec_version=1,
-        codec_meta={"n_coeffs": n, "channels": channels},
-        blocks=[[name, "FLOAT4X4"] for name in sh_vector.block_names(n, channels)],
-        vertices=-1,
-        geometry_hash=str(props.get("geometry_hash", "")),
-        scene_hash=str(props.get("scene_hash", "")),
-        schema=1,
-        **legacy,
-    )
+#: The first release's ID properties of a bake (read into a schema-1 record).
+_LEGACY_PROPS = (
+    "baked_mode",
+    "baked_lmax",
+    "baked_colored",
+    "baked_samples",
+    "baked_bounces",
+    "baked_backend",
+    "baked_storage",
+    "bake_reasons",
+    "lmax_reason",
+    "geometry_hash",
+    "scene_hash",
+)
 
 
 def read_record(obj) -> Record | None:
@@ -169,7 +79,7 @@ def read_record(obj) -> Record | None:
         return None
     if props.bake_record:
         return Record.from_json(props.bake_record, f"object {obj.name!r}")
-    return _legacy_record(obj)
+    return records.legacy({key: props.get(key) for key in _LEGACY_PROPS if props.get(key) is not None})
 
 
 def holder(obj, record: Record | None = None):
@@ -296,12 +206,10 @@ def _remove_blocks(mesh) -> None:
         del mesh[TABLES]
 
 
-def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
-    """Store one object's encoded transfer and its record (main thread); returns the storage.
-
-    ``record`` holds the :class:`Record` fields that are not about storage (method, lmax,
-    samples, bounces, backend, hashes, reasons).
-    """
+def write(obj, depsgraph, encoded: codecs.Encoded, record: Record) -> str:
+    """Store one object's encoded transfer and its record (main thread); returns the storage
+    ('MESH' or 'COMPANION'). The stored record says where, whether it was baked split, and the
+    blocks and tables as written (:func:`prt_addon.records.stored_fields`)."""
     target, storage = _target(obj, depsgraph)
     split = SITE_VERTEX in target.attributes
     if len(target.vertices) != encoded.n_vertices:
@@ -314,17 +222,7 @@ def write(obj, depsgraph, encoded: codecs.Encoded, record: dict) -> str:
         attribute.data.foreach_set(_VALUE[block.kind], block.data.ravel())
     if encoded.tables:  # ID property arrays: saved with the mesh, restored by undo
         target[TABLES] = {name: np.asarray(table).ravel().tolist() for name, table in encoded.tables.items()}
-    full = Record(
-        storage=storage,
-        codec=encoded.codec,
-        codec_version=encoded.version,
-        codec_meta=dict(encoded.meta),
-        blocks=[[b.name, b.kind] for b in encoded.blocks],
-        vertices=encoded.n_vertices,
-        tables={name: [list(t.shape), np.asarray(t).dtype.str] for name, t in encoded.tables.items()},
-        split=split,
-        **record,
-    )
+    full = dataclasses.replace(record, storage=storage, split=split, **records.stored_fields(encoded))
     obj.prt.is_baked = True
     obj.prt.bake_record = full.to_json()
     obj.prt.bake_serial += 1
@@ -413,108 +311,11 @@ def transfer_bytes(obj) -> int:
     return blocks + tables
 
 
-def summary(record: Record) -> str:
-    """A few words on a bake, from its method (``'shadowed, lmax 8, 1024 samples'``)."""
-    try:
-        method = methods.get(record.method)
-    except KeyError:
-        return f"{record.method.lower()} (unknown method)"
-    return method.summary(dataclasses.asdict(record))
-
-
-def moved(record: Record, matrix) -> bool:
-    """Whether an object's world matrix differs from the one it was baked at."""
-    baked = record.bake_matrix
-    if baked is None:
-        return False
-    m = np.asarray(matrix, dtype=np.float64)
-    return not np.allclose(m, baked, rtol=0.0, atol=1e-7 * max(1.0, float(np.abs(baked).max())))
-
-
-def _reach_box(scene_arrays, name):
-    lo, hi = scene_arrays.ranges[name]
-    points = scene_arrays.points[lo:hi]
-    low, high = points.min(axis=0), points.max(axis=0)
-    pad = float(np.linalg.norm(high - low))
-    return low - pad, high + pad
-
-
-def _near(scene_arrays, name) -> list[str]:
-    """Other objects whose bounds come within one object diagonal of ``name``'s."""
-    low, high = _reach_box(scene_arrays, name)
-    near = []
-    for other, (lo, hi) in scene_arrays.ranges.items():
-        if other == name or hi <= lo:
-            continue
-        points = scene_arrays.points[lo:hi]
-        if (points.min(axis=0) <= high).all() and (points.max(axis=0) >= low).all():
-            near.append(other)
-    return near
-
-
-def _occluder_change(record: Record, scene_arrays, name: str, candidates=None) -> str | None:
-    """The first other object added, removed or changed since the bake, in words (or None)."""
-    before, now = record.occluder_hashes, scene_arrays.object_hashes
-    names = sorted((set(before) | set(now)) - {name}) if candidates is None else sorted(candidates)
-    for other in names:
-        if other not in before and other in now:
-            return f"{other} was added near it"
-        if other in before and other not in now:
-            return f"{other} was removed or hidden"
-        if before.get(other) != now.get(other):
-            return f"{other} changed (moved, edited or its material)"
-    return None
-
-
 def status(obj, scene_arrays) -> tuple[str, str]:
-    """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` of ``obj`` against the gathered scene."""
+    """``('NOT_BAKED' | 'BAKED' | 'STALE', reason)`` of ``obj`` against the gathered scene
+    (:func:`prt_addon.records.status`)."""
     try:
         record = read_record(obj)
     except ValueError as exc:
         return "STALE", str(exc)
-    if record is None:
-        return "NOT_BAKED", "not baked"
-    if obj.name not in scene_arrays.ranges:
-        return "STALE", "the object is hidden or has no geometry"
-    method = methods.get(record.method) if record.method in methods.names() else None
-    if record.local_hash and record.occluder_hashes:  # a record that knows its frame
-        stale = _frame_status(obj, record, method, scene_arrays)
-        if stale is not None:
-            return "STALE", stale
-    else:
-        if scene_arrays.object_fingerprint(obj.name) != record.geometry_hash:
-            return "STALE", "the object's geometry or transform changed"
-        if (method is None or method.rays is not None) and scene_arrays.fingerprint != record.scene_hash:
-            return "STALE", "the occluders (other objects, their materials or transforms) changed"
-    if record.surface_hash and scene_arrays.object_surface_fingerprint(obj.name) != record.surface_hash:
-        return "STALE", "its materials' specular inputs (Metallic, Roughness, IOR, Specular) changed"
-    return "BAKED", summary(record) + (
-        ", moved with its bake" if moved(record, scene_arrays.frames[obj.name]) else ""
-    )
-
-
-def _frame_status(obj, record: Record, method, scene_arrays) -> str | None:
-    """Why a record with its frame is stale, or None: its own mesh changed; it moved although
-    other objects shadow or light it; an all-frequency bake was tilted; an occluder changed."""
-    name = obj.name
-    if scene_arrays.local_hashes.get(name) != record.local_hash:
-        return "its mesh changed since the bake (edited, modifiers or deformation)"
-    lone = record.lone or (method is not None and method.rays is None)
-    has_moved = moved(record, scene_arrays.frames[name])
-    if has_moved and not lone:
-        which = ", ".join(record.reached[:3]) + (" and others" if len(record.reached) > 3 else "")
-        return f"it moved relative to the objects that shadow or light it ({which})"
-    if has_moved and method is not None and method.basis != "SH":
-        from ..prt_addon import frames
-
-        if frames.z_angle(frames.relative_rotation(record.bake_matrix, scene_arrays.frames[name])) is None:
-            return "it was tilted: all-frequency shadows turn with it about Z only; bake it again"
-    if method is not None and method.rays is None:
-        return None  # no rays: nothing else reaches its transfer
-    near = _near(scene_arrays, name)
-    if lone and has_moved and near:
-        return f"it moved near {near[0]}, which may shadow it now"
-    # what can change its light: the objects that reached it, and any object near it now
-    return _occluder_change(
-        record, scene_arrays, name, candidates=set(near) | set(record.reached) - {"instances"}
-    )
+    return records.status(record, scene_arrays, obj.name)

@@ -29,6 +29,8 @@ from ..prt_addon import bases, envmap
 __all__ = [
     "Environment",
     "find",
+    "linked_node",
+    "backgrounds",
     "mapping_rotation",
     "set_mapping_rotation",
     "image_to_array",
@@ -85,7 +87,7 @@ def _tree(scene):
     return world.node_tree
 
 
-def _linked_node(socket, depth: int = 0):
+def linked_node(socket, depth: int = 0):
     """The node feeding an input socket, through Reroute nodes; None when unlinked or the link is
     muted (as the render sees it)."""
     if socket is None or not socket.is_linked or depth > 32:
@@ -95,11 +97,11 @@ def _linked_node(socket, depth: int = 0):
         return None
     node = link.from_node
     if node.type == "REROUTE":
-        return _linked_node(node.inputs[0], depth + 1)
+        return linked_node(node.inputs[0], depth + 1)
     return node
 
 
-def _backgrounds(node, ignored: list, depth: int = 0) -> list:
+def backgrounds(node, ignored: list, depth: int = 0) -> list:
     """Background nodes a shader output reaches, through Mix and Add Shader nodes."""
     if node is None or depth > 16:
         return []
@@ -109,7 +111,7 @@ def _backgrounds(node, ignored: list, depth: int = 0) -> list:
         found = []
         for socket in node.inputs:
             if socket.type == "SHADER":
-                found += _backgrounds(_linked_node(socket), ignored, depth + 1)
+                found += backgrounds(linked_node(socket), ignored, depth + 1)
         ignored.append(f"{node.name}: the mix of backgrounds (one Background is used)")
         return found
     ignored.append(f"{node.name}: a {node.bl_label} node in front of the World Output")
@@ -144,15 +146,15 @@ def find(scene) -> Environment | None:
     if output is None:
         return None
     ignored: list = []
-    for background in _backgrounds(_linked_node(output.inputs.get("Surface")), ignored):
-        texture = _linked_node(background.inputs.get("Color"))
+    for background in backgrounds(linked_node(output.inputs.get("Surface")), ignored):
+        texture = linked_node(background.inputs.get("Color"))
         if texture is None or texture.type != "TEX_ENVIRONMENT":
             if texture is not None:
                 ignored.append(f"{texture.name}: a {texture.bl_label} node (not an Environment Texture)")
             continue
         strength_socket = background.inputs["Strength"]
         strength = 1.0 if strength_socket.is_linked else float(strength_socket.default_value)
-        mapping = _linked_node(texture.inputs.get("Vector"))
+        mapping = linked_node(texture.inputs.get("Vector"))
         mapping_z = 0.0
         if mapping is not None and mapping.type != "MAPPING":
             ignored.append(f"{mapping.name}: a {mapping.bl_label} node in front of the texture")

@@ -1,5 +1,5 @@
-/* PRT shader, vertex stage shared by every transfer method. The method's GLSL file (included
- * before this one, gpu_shaders/method_<name>.glsl) defines
+/* PRT shader, vertex stage shared by every transfer method. The method's GLSL (included
+ * before this one, from the method's package: GPUPayload.source) defines
  *   vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)
  * the outgoing linear radiance of a vertex under the lighting block, given its world-space
  * position and unit normal and the unit direction towards the viewer. This stage applies the

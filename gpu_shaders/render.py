@@ -1,9 +1,10 @@
 """Offscreen drawing through the add-on's shaders, read back as numpy arrays.
 
-The clay preview (``api.render_preview``): preview meshes from the bridge become GPU batches
-(:func:`mesh_draws`), per-frame parameters go into one uniform buffer, and
-:func:`render_offscreen` draws into a float framebuffer and reads it back
-(:mod:`.offscreen`). Also the camera matrix and the writers of PNG files.
+Renders of baked objects (:func:`render_baked`: ``api.render`` and F12) draw through the same
+loop as the viewport (:func:`.frame.draw`). The clay preview (``api.render_preview``): preview
+meshes from the bridge become GPU batches (:func:`mesh_draws`), per-frame parameters go into
+one uniform buffer, and :func:`render_offscreen` draws into a float framebuffer and reads it
+back (:mod:`.offscreen`). Also the camera matrix and the writers of PNG files.
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from . import display, offscreen, shaders
+from ..bridge import drawing
+from . import background as gpu_background
+from . import display, frame, offscreen, prt_draw, shaders
 
 __all__ = [
+    "render_baked",
     "MeshDraw",
     "mesh_draws",
     "clay_params",
@@ -157,6 +161,49 @@ def render_offscreen(
             draw.batch.draw(shader)
 
     return offscreen.render(width, height, draw_all, clear=background)[::-1].copy()
+
+
+def render_baked(
+    scene,
+    depsgraph,
+    objects,
+    camera,
+    width,
+    height,
+    *,
+    rotation=0.0,
+    environment=None,
+    exposure=None,
+    background=None,
+) -> np.ndarray:
+    """Baked objects relit and drawn from ``camera``, offscreen, as the viewport draws them:
+    ``(height, width, 4)`` float32 linear radiance and coverage alpha, row 0 at the top (see
+    ``api.render``). Needs a GPU context."""
+    width, height = offscreen.check_size(width, height)
+    exposure = 0.0 if exposure is None else float(exposure)
+    background = scene.prt.display_background if background is None else background
+    if background not in gpu_background.MODES:
+        raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
+    view_projection = camera_view_projection(depsgraph, camera, width, height)
+    eye = camera_eye(depsgraph, camera)
+
+    def mesh_for(obj):
+        return prt_draw.build(drawing.draw_data(obj, depsgraph)), drawing.object_frame(obj)
+
+    def draw_all():
+        frame.draw(
+            scene,
+            objects,
+            view_projection,
+            mesh_for=mesh_for,
+            eye=eye,
+            rotation=rotation,
+            exposure=exposure,
+            background=background,
+            environment=environment,
+        )
+
+    return offscreen.render(width, height, draw_all)[::-1].copy()
 
 
 def linear_to_srgb(linear: np.ndarray) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 Shaders are only ever created through ``gpu.types.GPUShaderCreateInfo`` and
 ``gpu.shader.create_from_info`` (the ``GPUShader(vert, frag)`` constructor is gone in Blender
-5.x). GLSL bodies live in the ``*.glsl`` files beside this module. Nothing here touches the GPU
+5.x). The shared GLSL lives in the ``*.glsl`` files beside this module; a transfer method's own
+(``prt_radiance``) comes with its payload, from its package. Nothing here touches the GPU
 at import or registration time: :func:`get` compiles a shader the first time something draws
 with it, and :func:`free_all` drops the cache (on unregister and on file load).
 """
@@ -186,10 +187,7 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
     info.vertex_source(
-        fetch_source(parts)
-        + glsl_source("prt_common")
-        + glsl_source(f"method_{payload.glsl}")
-        + glsl_source("prt_vert")
+        fetch_source(parts) + glsl_source("prt_common") + payload.source + glsl_source("prt_vert")
     )
     info.fragment_source(glsl_source("display_lut") + glsl_source("prt_frag"))
     return info

@@ -13,7 +13,7 @@ import gpu
 import numpy as np
 
 from ..bridge import drawing, world
-from . import background, display, prt_draw
+from . import display, frame, prt_draw
 
 __all__ = [
     "add_handler",
@@ -40,9 +40,9 @@ def _mesh_for(obj) -> tuple[prt_draw.PRTMesh, drawing.Frame]:
     if cached is None or cached[0] != key:
         _meshes[obj.name] = (key, prt_draw.build(drawing.draw_data(obj)))
     entry = _meshes[obj.name][1]
-    frame = drawing.object_frame(obj)  # drawn with the bake's matrix, placed where it is now
-    entry.model = frame.baked.astype(np.float32)
-    return entry, frame
+    placed = drawing.object_frame(obj)  # drawn with the bake's matrix, placed where it is now
+    entry.model = placed.baked.astype(np.float32)
+    return entry, placed
 
 
 def draw_scene(
@@ -70,56 +70,27 @@ def draw_scene(
     # applied here to the linear radiance when there is not.
     exposure = 0.0 if display_lut is not None else float(scene.view_settings.exposure)
     saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
-    drawn = 0
     try:
         gpu.state.depth_test_set("LESS_EQUAL")
         gpu.state.depth_mask_set(True)
         gpu.state.blend_set("NONE")
-        rows: dict[tuple, object] = {}  # lighting key -> the lighting block's contents, shared
-        lmaxes = []
-        for obj in objects:
-            try:
-                mesh, frame = _mesh_for(obj)
-                key = (mesh.lighting_key, frame.turn_key)
-                if key not in rows:
-                    rows[key] = drawing.lighting_rows(
-                        scene,
-                        mesh.method,
-                        mesh.lmax,
-                        options=mesh.options,
-                        rotation=rotation,
-                        recheck_after=IMAGE_RECHECK_S,
-                        relative=frame.relative,
-                    )
-            except (ValueError, OSError, RuntimeError):
-                continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
-            block = prt_draw.lighting_block(
-                frame.clip(view_projection), rows[key], exposure=exposure, eye=frame.eye(eye)
-            )
-            prt_draw.draw(mesh, block, display_lut=display_lut)
-            lmaxes.append(mesh.lmax)
-            drawn += 1
-        if scene.prt.display_background != "NONE":
-            try:
-                source = world.source(scene, recheck_after=IMAGE_RECHECK_S)
-            except (ValueError, OSError):
-                source = None  # no environment to show
-            if source is not None:
-                lmax = max(lmaxes or [4])
-                background.draw_source(
-                    source,
-                    scene.prt.display_background,
-                    lmax,
-                    rotation=rotation,
-                    exposure=exposure,
-                    view_projection=view_projection,
-                    display_lut=display_lut,
-                )
+        return frame.draw(
+            scene,
+            objects,
+            view_projection,
+            mesh_for=_mesh_for,
+            eye=eye,
+            rotation=rotation,
+            exposure=exposure,
+            background=scene.prt.display_background,
+            display_lut=display_lut,
+            recheck_after=IMAGE_RECHECK_S,
+            skip_broken=True,
+        )
     finally:
         gpu.state.depth_test_set(saved[0])
         gpu.state.depth_mask_set(saved[1])
         gpu.state.blend_set(saved[2])
-    return drawn
 
 
 def scene_rotation(scene) -> float:

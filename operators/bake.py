@@ -2,15 +2,10 @@
 scene is read when it starts, events pass through, the status bar shows a progress bar with
 the time left, and Esc stops it in any phase (nothing is changed then)."""
 
-import threading
-
 import bpy
 
 from .. import api
-from ..bridge import world
-from ..bridge.job import BakeJob, Cancelled
-from ..gpu_shaders import shaders
-from ..properties import bounce_memory, preferences, requested_backend
+from ..properties import bake_settings
 
 #: The bake running in this session (one at a time), for the status bar and the polls.
 _running: dict = {}
@@ -62,7 +57,6 @@ class PRT_OT_bake(bpy.types.Operator):
     )
 
     _job = None
-    _thread = None
     _timer = None
 
     @classmethod
@@ -72,9 +66,9 @@ class PRT_OT_bake(bpy.types.Operator):
             return False
         if _refuse_edit_mode(cls, context):
             return False
-        found = world.find(context.scene)
-        if found is None or found.image is None:
-            cls.poll_message_set("The World has no HDRI: load one with Load HDRI (PRT > Environment)")
+        why = api.can_bake(context.scene)
+        if why is not None:
+            cls.poll_message_set(why)
             return False
         return True
 
@@ -85,41 +79,28 @@ class PRT_OT_bake(bpy.types.Operator):
                 self.report({"WARNING"}, f"Skipped {', '.join(skipped)} (not meshes)")
         return [o.name for o in _mesh_objects(context, self.target)]
 
-    def _make_job(self, context):
-        settings = context.scene.prt
-        prefs = preferences()
-        return BakeJob(
-            context,
-            self._objects(context),
-            mode=settings.bake_mode,
-            lmax=None if settings.bake_auto_lmax else settings.bake_lmax,
-            samples=None if settings.bake_auto_samples else settings.bake_samples,
-            bounces=settings.bake_bounces,
-            target=settings.bake_target,
-            refine={"AUTO": "AUTO", "ON": True, "OFF": False}[settings.bake_refine_sources],
-            basis=settings.bake_basis,
-            backend=requested_backend(context.scene),
-            threads=(prefs.threads or None) if prefs is not None else None,
-            memory=bounce_memory(prefs) or None,  # 0: automatic
-            print_progress=bpy.app.background,
-            gpu_limits=shaders.gpu_limits(),  # refused before the bake, not at the first draw
-        )
-
-    def _finish(self, context, job):
+    def _finish(self, bake):
+        """Run ``bake()`` (the bake, or storing a finished one) and report what it did."""
         try:
-            report = job.finish(context)
-        except Cancelled:
+            report = bake()
+        except api.Cancelled:
             self.report({"WARNING"}, "Bake stopped; nothing was changed")
             return {"CANCELLED"}
         except (RuntimeError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        except KeyboardInterrupt:
+            # Ctrl-C in `blender -b` is not Esc: it is an error, so bpy.ops raises in the calling
+            # script and stops it (bpy.ops turns any exception of an operator into a RuntimeError,
+            # so a clear error report is what reaches the script). Nothing was changed.
+            self.report({"ERROR"}, "Bake interrupted by Ctrl-C; nothing was changed")
             return {"CANCELLED"}
         for warning in report["warnings"]:
             self.report({"WARNING"}, warning)
         for note in report["notes"]:
             self.report({"INFO"}, note)
         chosen = ", ".join(
-            f"{name} {entry['mode'].replace('_', ' ').title()} ({entry['samples']} rays)"
+            f"{name} {entry['method'].replace('_', ' ').title()} ({entry['samples']} rays)"
             for name, entry in report["objects"].items()
         )
         self.report(
@@ -131,32 +112,18 @@ class PRT_OT_bake(bpy.types.Operator):
 
     def execute(self, context):
         """Synchronous bake (scripts, background mode)."""
-        try:
-            job = self._make_job(context)
-        except (RuntimeError, ValueError) as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        try:
-            job.run()
-        except KeyboardInterrupt:
-            # Ctrl-C in `blender -b` is not Esc: it is an error, so bpy.ops raises in the calling
-            # script and stops it (bpy.ops turns any exception of an operator into a RuntimeError,
-            # so a clear error report is what reaches the script). Nothing was changed.
-            self.report({"ERROR"}, "Bake interrupted by Ctrl-C; nothing was changed")
-            return {"CANCELLED"}
-        return self._finish(context, job)
+        objects = self._objects(context)
+        return self._finish(lambda: api.bake(objects, **bake_settings(context.scene)))
 
     def invoke(self, context, event):
         if bpy.app.background:
             return self.execute(context)
         try:
-            self._job = self._make_job(context)
+            self._job = api.start_bake(self._objects(context), **bake_settings(context.scene))
         except (RuntimeError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         _running["job"] = self._job
-        self._thread = threading.Thread(target=self._job.run, name="PRT bake", daemon=True)
-        self._thread.start()
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.2, window=context.window)
         wm.modal_handler_add(self)
@@ -171,12 +138,12 @@ class PRT_OT_bake(bpy.types.Operator):
         if event.type == "TIMER" and event.timer is self._timer:
             if context.workspace is not None:
                 context.workspace.status_text_set(_draw_status)  # redraws the progress bar
-            if not self._thread.is_alive():
+            if job.done:
                 context.window_manager.event_timer_remove(self._timer)
                 _running.clear()
                 if context.workspace is not None:
                     context.workspace.status_text_set(None)
-                return self._finish(context, job)
+                return self._finish(lambda: api.finish_bake(job))
         # Everything else goes on to Blender: the scene was read when the bake started, and a
         # change made meanwhile leaves the stored result stale (its status says why).
         return {"PASS_THROUGH"}

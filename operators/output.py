@@ -6,7 +6,6 @@ from bpy_extras.io_utils import ExportHelper
 
 from .. import api
 from ..properties import requested_backend
-from ..prt_addon import raytrace
 
 
 class PRT_OT_export_colors(bpy.types.Operator):
@@ -86,12 +85,14 @@ class PRT_OT_system_info(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            details = api.info()
-            baking = raytrace.describe_backend(requested_backend(context.scene))
+            details = api.info(requested_backend(context.scene))
         except (RuntimeError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Baking uses {baking}; drawing uses {details['gpu_backend']}")
+        self.report(
+            {"INFO"},
+            f"Baking uses {details['ray_backend_description']}; drawing uses {details['gpu_backend']}",
+        )
         return {"FINISHED"}
 
 

@@ -7,7 +7,7 @@ import bpy
 
 from ..bridge import scene as bridge_scene
 from ..bridge import storage, world
-from ..prt_addon import methods
+from ..prt_addon import methods, records
 
 _status_cache: dict = {}
 
@@ -74,10 +74,11 @@ class PRT_PT_bake(bpy.types.Panel):
         layout.use_property_split = True
         layout.use_property_decorate = False
         settings = context.scene.prt
-        layout.prop(settings, "bake_mode")
-        if settings.bake_mode == "AUTO":
+        layout.prop(settings, "bake_method")
+        automatic = settings.bake_method in ("AUTO", "")
+        if automatic:
             layout.prop(settings, "bake_basis")
-        if settings.bake_mode == "AUTO" or settings.bake_auto_lmax or settings.bake_auto_samples:
+        if automatic or settings.bake_auto_lmax or settings.bake_auto_samples:
             layout.prop(settings, "bake_target_percent")
         col = layout.column(heading="Lighting Detail")
         row = col.row(align=True)
@@ -91,7 +92,7 @@ class PRT_PT_bake(bpy.types.Panel):
         sub = row.row(align=True)
         sub.enabled = not settings.bake_auto_samples
         sub.prop(settings, "bake_samples", text="")
-        if settings.bake_mode == "AUTO" or methods.get(settings.bake_mode).interreflects:
+        if automatic or methods.get(settings.bake_method).interreflects:
             layout.prop(settings, "bake_bounces")
             layout.prop(settings, "bake_refine_sources")
         col = layout.column(align=True)
@@ -194,7 +195,7 @@ class PRT_PT_display(bpy.types.Panel):
                 state, reason = object_status(context, obj)
                 record = _record(obj)
                 if record is not None:
-                    wrapped(layout, context, storage.summary(record))
+                    wrapped(layout, context, records.summary(record))
                 wrapped(layout, context, reason)
 
 
@@ -235,7 +236,7 @@ class PRT_PT_object(bpy.types.Panel):
         record = _record(obj)
         if record is not None:
             col = layout.column(align=True)
-            col.label(text=storage.summary(record))
+            col.label(text=records.summary(record))
             col.label(
                 text=f"Storage: {record.storage.lower()} ({_megabytes(obj, record)}), backend {record.backend}"
             )

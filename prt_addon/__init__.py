@@ -19,24 +19,34 @@ envmap
     Reading EXR and HDR environment maps, Blender pixel buffers, sanitizing.
 windowing
     Windows against ringing and the non-negative deringing window.
-bandlimit
-    Choosing the band count a lighting environment needs.
+bases
+    Lighting bases (spherical harmonics and their band-limit choice; the cube grid with Haar
+    wavelets): projection, rotation.
 transfer
     Diffuse transfer vectors (unshadowed, shadowed, interreflected) by Monte Carlo ray casting.
+effects
+    What a bake may model (shadows, bounces, sharp light, ...) and how Auto measures it.
 methods
-    The transfer-method registry: one module a method (compute, encode, relight, GPU payload).
-bases
-    Lighting bases (spherical harmonics): projection, rotation, choice of bands.
+    The transfer-method registry and its protocol: one package a method (its compute, codec,
+    relight, GLSL, reasons and Auto rules).
 codecs
-    How a method's arrays become attribute blocks, with a schema version.
-pipeline
-    A bake on arrays: plan, refine, compute, encode, with one progress and cancel object.
+    How a method's arrays become attribute blocks, with a schema version (the shared SH vector
+    layout; methods bring their own).
+request
+    The one bake request type, checked when it is made.
+planning, pipeline
+    A bake on arrays: plan, refine, compute, encode, records, with one progress and cancel
+    object.
 auto
     Automatic settings from short pilots, with structured reasons (reasons).
+records
+    What a bake of an object was (the bake record) and the rules that make it stale.
 progress
     Progress reports and the engine's ``Cancelled``.
 scene
     The scene as arrays and its fingerprints.
+frames
+    Rigid objects: the lighting turned into the frame they were baked in.
 refine
     Splitting coarse bounce sources for interreflection.
 raytrace
@@ -44,42 +54,54 @@ raytrace
     with brute-force numpy references used by the tests.
 blas
     Keeping numpy's OpenBLAS to one thread while the baker's threads run.
+texturing
+    Image sampling and the colour nodes' numerics, as Blender computes them.
 """
 
 __all__ = [
     "auto",
-    "bandlimit",
     "bases",
     "blas",
     "codecs",
+    "effects",
     "envmap",
+    "frames",
     "methods",
     "pipeline",
+    "planning",
     "progress",
     "raytrace",
     "reasons",
+    "records",
     "refine",
+    "request",
     "scene",
     "sh",
+    "texturing",
     "transfer",
     "windowing",
 ]
 
 from . import (
     auto,
-    bandlimit,
     bases,
     blas,
     codecs,
+    effects,
     envmap,
+    frames,
     methods,
     pipeline,
+    planning,
     progress,
     raytrace,
     reasons,
+    records,
     refine,
+    request,
     scene,
     sh,
+    texturing,
     transfer,
     windowing,
 )

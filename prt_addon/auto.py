@@ -1,17 +1,24 @@
-"""Automatic bake settings: per object, the transfer a scene needs and why.
+"""Automatic bake settings: per object, what the scene needs a bake to model and why.
 
 A short pilot on a subset of each object's vertices (two independent shadowed pilots of 64 and
 128 rays at the highest order considered) measures, under the scene's lighting turned through
-several rotations (the artist will turn it), how much each modelling step changes the lit
-result, and keeps only what changes it measurably at the user's error target:
+several rotations (the artist will turn it), how much each part of light transport changes the
+lit result, and keeps only what changes it measurably at the user's error target. What an
+object needs is a set of effects (:mod:`prt_addon.effects`); the pipeline bakes it with the
+cheapest method that models them (:func:`prt_addon.methods.cheapest`) and :func:`settle` gives
+that method's rays and bounces:
 
-- shadowing: relative RMS change of the irradiance between the unshadowed closed form and the
-  shadowed transfer; below ``target / 4`` the object is baked UNSHADOWED (a convex object with
-  nothing near it);
-- bounces: the share of the irradiance the first interreflection bounce adds (one low-sample
-  interreflected pilot of the whole scene); above ``bounce_threshold`` the object is baked
-  INTERREFLECTED, and the bake adds bounces while each adds more than that share;
-- lmax and samples share the error budget in quadrature (see :func:`choose`): the smallest
+- shadows: relative RMS change of the irradiance between the unshadowed closed form and the
+  shadowed transfer; needed from ``target / 4`` (below it the object is convex with nothing near
+  it);
+- bounces (where shadows matter): the share of the irradiance the first interreflection bounce
+  adds (one low-sample interreflected pilot of the whole scene); needed above
+  ``bounce_threshold``, and the bake adds bounces while each adds more than that share;
+- sharp light (where shadows matter): the share of the lighting's energy in its brightest
+  texels (:func:`peak_share`);
+- every other registered effect by its own measure (a method package's, such as the glossy
+  method's specular reflection);
+- lmax and samples share the error budget in quadrature (see :func:`measure`): the smallest
   order whose truncation changes the lit pilot by at most ``target / sqrt(2)``, and the ray
   count whose noise (measured from the two pilots, extrapolated as ``n^-1/2``) fits in the rest
   (a multiple of 32 rays).
@@ -23,38 +30,40 @@ ours. Conventions as in :mod:`prt_addon.transfer` (Z up, linear radiance, ``l(l+
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import numpy as np
 
-from . import sh, transfer
+from . import effects, sh, transfer
 from .progress import scaled
 from .reasons import Reason, texts
 
 __all__ = [
     "Choice",
-    "Plan",
-    "choose",
-    "decide_mode",
-    "decide_lighting",
-    "decide_surface",
-    "specular_change",
+    "Needs",
+    "Measurement",
+    "measure",
+    "settle",
+    "shadow_needs",
     "decide_samples",
     "peak_share",
+    "pilot_lighting",
     "coarse_bounce_sources",
     "refinement_effect",
     "relative_rms",
     "ROTATIONS",
+    "SHADOWS",
+    "BOUNCES",
+    "SHARP_LIGHT",
 ]
 
 # Thresholds of the automatic choices: each has one name and one value, used by every caller.
 
-#: Default relative error target of the automatic choices (lmax, samples, mode).
+#: Default relative error target of the automatic choices (lmax, samples, method).
 DEFAULT_TARGET = 0.02
-#: Shadowing that changes the lit result by less than this share of the target: UNSHADOWED.
+#: Shadowing that changes the lit result by less than this share of the target is not needed.
 UNSHADOWED_SHARE = 0.25
-#: A first bounce that adds more than this share of the target: INTERREFLECTED; bounces are then
+#: A first bounce that adds more than this share of the target is needed; bounces are then
 #: added while each adds more than this share of the target (1% of the light at 2%).
 BOUNCE_SHARE = 0.5
 #: Split coarse bounce sources when splitting changes the lit result by this share of the target.
@@ -78,27 +87,78 @@ PILOT_BOUNCE_SAMPLES = 64
 #: Order of the interreflection pilot (at most the bake's).
 BOUNCE_PILOT_LMAX = 4
 #: Lighting whose PEAK_LIGHTS brightest cube texels (above the sky level) hold at least
-#: PEAK_SHARE of its energy has a concentrated peak (a sun, a lamp): Auto bakes its shadows on
-#: the all-frequency grid instead of in SH.
+#: PEAK_SHARE of its energy has a concentrated peak (a sun, a lamp): its shadows are sharp.
 PEAK_LIGHTS = 8
 PEAK_SHARE = 0.15
-#: What Auto maps each diffuse SH method to under peaked lighting.
-#: A specular part that changes an object's radiance by more than this share of the target:
-#: GLOSSY (:func:`decide_surface`).
-GLOSSY_SHARE = 1.0
-#: A material with Metallic at least this is a metal: always GLOSSY.
-METAL = 0.5
-ALL_FREQUENCY_OF = {"SHADOWED": "ALL_FREQUENCY", "INTERREFLECTED": "ALL_FREQUENCY_INTERREFLECTED"}
 #: Rotations of the lighting about Z the pilot judges under (the artist will turn the HDRI).
 ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
 
 
+def peak_share(image) -> float:
+    """Share of an environment's energy in its :data:`PEAK_LIGHTS` brightest cube texels, above
+    the sky level (:func:`prt_addon.bases.cube.bright_lights`); 0 without an environment."""
+    if image is None:
+        return 0.0
+    from .bases import cube
+
+    return cube.bright_lights(image, PEAK_LIGHTS)[0].share
+
+
+def _sharp_light(probe: effects.Probe, name: str) -> effects.Measured:
+    """Whether the lighting's shadows are sharp: the same for every object of a bake."""
+    if "peak_share" not in probe.cache:
+        probe.cache["peak_share"] = peak_share(probe.environment)
+    share = probe.cache["peak_share"]
+    values = {"share": share, "limit": PEAK_SHARE, "lights": PEAK_LIGHTS}
+    peaked = share >= PEAK_SHARE
+    reason = Reason("lighting_peaked" if peaked else "lighting_smooth", values)
+    return effects.Measured(peaked, [reason], {"peak_share": share})
+
+
+#: The effects Auto's pilots measure, and sharp light (measured from the lighting itself).
+SHADOWS = effects.register(effects.Effect("shadows", "shadows", weight=4.0, topic="method"))
+BOUNCES = effects.register(
+    effects.Effect("bounces", "bounced light", weight=2.0, topic="method", after=frozenset({"shadows"}))
+)
+SHARP_LIGHT = effects.register(
+    effects.Effect(
+        "sharp_light",
+        "sharp shadows",
+        weight=1.0,
+        topic="lighting",
+        after=frozenset({"shadows"}),
+        measure=_sharp_light,
+    )
+)
+
+
+@dataclasses.dataclass
+class Needs:
+    """What one object needs, measured: the effects, the reasons per topic and the numbers
+    (``measures``), and what :func:`settle` sizes the rays by."""
+
+    effects: set
+    reasons: dict  # topic -> [Reason]
+    measures: dict
+    noise: float | None = None  # relative noise of the pilot at PILOT_SAMPLES rays
+    truncation: float = 0.0  # the lit pilot's truncation error at the bake's lmax
+
+
+@dataclasses.dataclass
+class Measurement:
+    """The pilots' result for a whole bake: one SH order for all objects, and their needs."""
+
+    lmax: int
+    lmax_reason: list  # of Reason
+    needs: dict  # name -> Needs
+
+
 @dataclasses.dataclass
 class Choice:
-    """What one object gets, and why: ``reasons`` maps a topic ('mode', 'samples',
-    'bounces') to its :class:`~prt_addon.reasons.Reason` list."""
+    """What one object gets, and why: ``reasons`` maps a topic ('method', 'samples',
+    'bounces', and the effects' topics) to its :class:`~prt_addon.reasons.Reason` list."""
 
-    mode: str
+    method: str
     samples: int
     bounces: int | None  # None: automatic (while a bounce adds more than the threshold)
     reasons: dict[str, list[Reason]]
@@ -107,15 +167,6 @@ class Choice:
     def text(self, topic: str) -> str:
         """The reasons of one topic in words."""
         return texts(self.reasons.get(topic, []))
-
-
-@dataclasses.dataclass
-class Plan:
-    """The choices for a whole bake: one SH order for all objects, and one :class:`Choice` each."""
-
-    lmax: int
-    lmax_reason: list  # of Reason
-    choices: dict  # name -> Choice
 
 
 def relative_rms(difference: np.ndarray, reference: np.ndarray) -> float:
@@ -152,21 +203,18 @@ def _subset(lo: int, hi: int, count: int) -> np.ndarray:
 @dataclasses.dataclass
 class _Pilot:
     idx: np.ndarray  # the object's pilot vertices
-    lit_a: np.ndarray | None  # lit result of the first shadowed pilot (None: unshadowed)
-    lit_b: np.ndarray | None  # of the second, with twice the rays
+    lit_a: np.ndarray  # lit result of the first shadowed pilot
+    lit_b: np.ndarray  # of the second, with twice the rays
     best: np.ndarray  # best transfer estimate (all pilot rays together)
 
 
-def _pilots(p, nrm, ranges, names, mode, top, lightings, *, occluded, threads, progress) -> dict:
+def _pilots(p, nrm, ranges, names, top, lightings, *, occluded, threads, progress) -> dict:
     """Two independent shadowed pilots (``PILOT_SAMPLES`` and twice that) per object."""
     offset = transfer.default_offset(p)
     pilots = {}
     for k, name in enumerate(names):
         lo, hi = ranges[name]
         idx = _subset(lo, hi, PILOT_VERTICES)
-        if mode == "UNSHADOWED":
-            pilots[name] = _Pilot(idx, None, None, transfer.unshadowed_exact(nrm[idx], top))
-            continue
         runs = []
         for j, (count, seed) in enumerate(((PILOT_SAMPLES, 11), (2 * PILOT_SAMPLES, 12))):
             part = (2 * k + j) / (2 * len(names)), (2 * k + j + 1) / (2 * len(names))
@@ -229,13 +277,11 @@ def _choose_lmax(truncation: dict, lmax_range, share: float) -> tuple[int, list]
 
 
 def _shadow_and_noise(pilots: dict, truncated: dict, nrm, lightings, lmax: int) -> tuple[dict, dict]:
-    """Per shadowed pilot: how much shadowing changes the lit result at ``lmax``, and the noise
-    of the first pilot (two independent estimates with variance ~ 1/n differ by sqrt(1.5) x)."""
+    """Per pilot: how much shadowing changes the lit result at ``lmax``, and the noise of the
+    first pilot (two independent estimates with variance ~ 1/n differ by sqrt(1.5) x)."""
     lit_k = lightings[:, : sh.n_coeffs(lmax)]
     shadow_effect, noise = {}, {}
     for name, pilot in pilots.items():
-        if pilot.lit_a is None:
-            continue
         unshadowed = _lit(transfer.unshadowed_exact(nrm[pilot.idx], lmax), lit_k)
         shadow_effect[name] = relative_rms(truncated[name][lmax] - unshadowed, unshadowed)
         noise[name] = relative_rms(pilot.lit_b - pilot.lit_a, pilot.lit_b) / math.sqrt(1.5)
@@ -274,86 +320,18 @@ def _bounce_shares(
     return shares
 
 
-def decide_mode(effect: float, bounce: float | None, target: float) -> tuple[str, Reason]:
-    """The transfer method an object needs, from the measured shadow effect and bounce share."""
+def shadow_needs(effect: float, bounce: float | None, target: float) -> tuple[frozenset, Reason]:
+    """Whether an object needs shadows and bounces, from the measured shadow effect and bounce
+    share: the effects and the reason (topic 'method')."""
     limit = UNSHADOWED_SHARE * target
     if effect < limit:
-        return "UNSHADOWED", Reason(
-            "mode_unshadowed", {"effect": effect, "limit": limit, "share": UNSHADOWED_SHARE}
-        )
+        values = {"effect": effect, "limit": limit, "share": UNSHADOWED_SHARE}
+        return frozenset(), Reason("shadows_negligible", values)
     threshold = BOUNCE_SHARE * target
     values = {"effect": effect, "bounce": bounce, "threshold": threshold}
     if bounce > threshold:
-        return "INTERREFLECTED", Reason("mode_interreflected", values)
-    return "SHADOWED", Reason("mode_shadowed", values)
-
-
-def peak_share(image) -> float:
-    """Share of an environment's energy in its :data:`PEAK_LIGHTS` brightest cube texels, above
-    the sky level (:func:`prt_addon.bases.cube.bright_lights`); 0 without an environment."""
-    if image is None:
-        return 0.0
-    from .bases import cube
-
-    return cube.bright_lights(image, PEAK_LIGHTS)[0].share
-
-
-def decide_lighting(mode: str, share: float, basis: str = "AUTO") -> tuple[str, Reason | None]:
-    """SH or the all-frequency grid for an object Auto bakes with ``mode``: all-frequency when the
-    lighting has a concentrated peak (``share`` at least :data:`PEAK_SHARE`) or ``basis`` is
-    'CUBE', SH when it is smooth or ``basis`` is 'SH'. Unshadowed objects cast no shadows: SH."""
-    if mode not in ALL_FREQUENCY_OF:
-        return mode, None
-    values = {"share": share, "limit": PEAK_SHARE, "lights": PEAK_LIGHTS}
-    if basis == "SH":
-        return mode, Reason("user")
-    if basis == "CUBE":
-        return ALL_FREQUENCY_OF[mode], Reason("user")
-    if share >= PEAK_SHARE:
-        return ALL_FREQUENCY_OF[mode], Reason("lighting_peaked", values)
-    return mode, Reason("lighting_smooth", values)
-
-
-def specular_change(rows, weights, coeffs) -> float:
-    """Relative RMS change the specular part makes to the radiance of a surface with these
-    materials (:func:`prt_addon.glossy.specular_effect`, unshadowed, at :data:`ROTATIONS`).
-
-    ``rows``: ``(M, 10)`` material rows (:meth:`prt_addon.brdf.Principled.from_row`);
-    ``weights``: ``(M,)`` their shares of the surface; ``coeffs``: the lighting in SH.
-    """
-    from . import glossy
-
-    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
-    tables = [_lobe_table(tuple(float(x) for x in row)) for row in rows]
-    sums = glossy.specular_effect(tables, rows[:, :3], rows[:, 3], coeffs, rotations=ROTATIONS)
-    w = np.asarray(weights, dtype=np.float64).reshape(-1)
-    w = w / max(w.sum(), 1e-30)
-    num, den = float(w @ sums[:, 0]), float(w @ sums[:, 1])
-    return math.sqrt(num / den) if den > 0.0 else 0.0
-
-
-@functools.lru_cache(maxsize=64)
-def _lobe_table(row: tuple):
-    from . import brdf, glossy
-
-    return brdf.lobe_table(brdf.Principled.from_row(row), glossy.EFFECT_LMAX)
-
-
-def decide_surface(mode: str, rows, weights, coeffs, target: float) -> tuple[str, Reason, dict]:
-    """Diffuse transfer or GLOSSY for an object Auto bakes with ``mode``: a metal (any material
-    with Metallic at least :data:`METAL`) is always glossy; otherwise glossy when the specular
-    part changes the radiance by more than :data:`GLOSSY_SHARE` of the target
-    (:func:`specular_change`). Returns the mode, its reason and measures."""
-    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
-    metallic = float(rows[:, 3].max(initial=0.0))
-    if metallic >= METAL:
-        return "GLOSSY", Reason("surface_metal", {"metallic": metallic}), {"metallic": metallic}
-    effect = specular_change(rows, weights, coeffs)
-    limit = GLOSSY_SHARE * target
-    values = {"effect": effect, "limit": limit}
-    if effect > limit:
-        return "GLOSSY", Reason("surface_glossy", values), {"specular_change": effect}
-    return mode, Reason("surface_diffuse", values), {"specular_change": effect}
+        return frozenset({"shadows", "bounces"}), Reason("shadows_and_bounces", values)
+    return frozenset({"shadows"}), Reason("shadows_no_bounces", values)
 
 
 def decide_samples(noise: float, truncation: float, target: float) -> tuple[int, list, dict]:
@@ -377,74 +355,71 @@ def decide_samples(noise: float, truncation: float, target: float) -> tuple[int,
     return n, reasons, {"noise_at_pilot": noise, "expected_noise": expected}
 
 
-def choose(
-    points,
-    normals,
-    triangles,
-    albedo,
-    ranges: dict,
+def pilot_lighting(environment, top: int) -> np.ndarray:
+    """``((top+1)^2, 3)`` SH lighting the pilots judge under: the environment's, or a white sky
+    without one."""
+    if environment is None:
+        coeffs = np.zeros((sh.n_coeffs(top), 3))
+        coeffs[0] = 2.0 * math.sqrt(math.pi)  # radiance 1: Y_00 = 1 / (2 sqrt(pi))
+        return coeffs
+    return sh.project_equirect(environment, top)
+
+
+def measure(
+    scene,
     names,
     coeffs,
     *,
     occluded,
     intersect,
+    automatic: bool = True,
     lmax: int | None = None,
     target: float = DEFAULT_TARGET,
-    mode: str = "AUTO",
-    samples: int | None = None,
     lmax_range: tuple[int, int] = LMAX_RANGE,
+    environment=None,
+    forced: dict | None = None,
     threads: int | None = None,
     progress=None,
-) -> Plan:
-    """Choose lmax, and per object mode, samples and bounces (see the module docstring).
+) -> Measurement:
+    """Choose lmax and measure per object what it needs (see the module docstring).
 
     Parameters
     ----------
-    points, normals : (P, 3) array_like
-        Every vertex of the scene (world space), as traced.
-    triangles : (T, 3) array_like of int
-    albedo : (T, 3) array_like
-        Per-triangle diffuse albedo (for the bounce pilot).
-    ranges : dict
-        ``name -> (lo, hi)`` vertex range of each object in ``points``.
+    scene : prt_addon.scene.SceneArrays
+        Every vertex of the scene (world space), as traced; its ``ranges`` name the objects.
     names : iterable of str
-        The objects to decide for.
+        The objects to measure.
     coeffs : (n, 3) array_like
         The scene's lighting in SH (linear radiance), at least to the highest order considered
-        (truncated or zero-padded otherwise).
+        (truncated or zero-padded otherwise): :func:`pilot_lighting`.
     occluded, intersect : callable
         The scene's occlusion and nearest-hit queries (see :mod:`prt_addon.transfer`).
+    automatic : bool
+        Measure every effect (Auto chooses the method); False: only lmax and the noise (the
+        method is fixed).
     lmax : int, optional
         A fixed order (None chooses it in ``lmax_range``).
     target : float
         Relative error target (RMS of the lit result), e.g. 0.02.
-    mode : str
-        'AUTO' chooses the transfer method too; a registered method's name fixes it, and only
-        what is left (lmax, samples) is chosen.
-    samples : int, optional
-        Fixed rays per vertex; None chooses them.
-    threads : int, optional
+    environment : (H, W, 3) ndarray, optional
+        The lighting as an image, for the effects that measure it.
+    forced : dict, optional
+        ``effect -> bool``: effects the user fixed (modelled or not), not measured.
     progress : callable, optional
         ``progress(done, total)`` over all pilots (raises ``Cancelled`` when cancelled).
-
-    Returns
-    -------
-    Plan
     """
     if not 0.0 < target < 1.0:
         raise ValueError(f"the error target must be between 0 and 1, got {target!r}")
     names = list(names)
-    p = np.asarray(points, dtype=np.float64)
-    nrm = np.asarray(normals, dtype=np.float64)
+    p = np.asarray(scene.points, dtype=np.float64)
+    nrm = np.asarray(scene.normals, dtype=np.float64)
     top = int(lmax) if lmax is not None else int(lmax_range[1])
     lightings = _lightings(coeffs, top)
-    share = target / math.sqrt(2.0)
     pilots = _pilots(
         p,
         nrm,
-        ranges,
+        scene.ranges,
         names,
-        mode,
         top,
         lightings,
         occluded=occluded,
@@ -455,72 +430,94 @@ def choose(
     if lmax is not None:
         chosen_lmax, lmax_reason = int(lmax), [Reason("user")]
     else:
-        chosen_lmax, lmax_reason = _choose_lmax(truncation, lmax_range, share)
+        chosen_lmax, lmax_reason = _choose_lmax(truncation, lmax_range, target / math.sqrt(2.0))
     shadow_effect, noise = _shadow_and_noise(pilots, truncated, nrm, lightings, chosen_lmax)
-
-    candidates = [
-        n for n in names if mode == "AUTO" and shadow_effect.get(n, 0.0) >= UNSHADOWED_SHARE * target
-    ]
-    bounce_share = {}
-    if candidates:
-        bounce_share = _bounce_shares(
-            p,
-            nrm,
-            triangles,
-            albedo,
-            pilots,
-            candidates,
-            lightings,
-            chosen_lmax,
-            intersect=intersect,
-            threads=threads,
-            progress=scaled(progress, 0.7, 1.0),
-        )
-    choices = {
-        name: _choice(
-            mode,
-            samples,
-            target,
-            truncation=truncation[name][chosen_lmax],
-            effect=shadow_effect.get(name),
-            bounce=bounce_share.get(name),
-            noise=noise.get(name),
+    needs = {
+        name: Needs(
+            set(),
+            {},
+            {"truncation_error": truncation[name][chosen_lmax], "shadow_effect": shadow_effect[name]},
+            noise[name],
+            truncation[name][chosen_lmax],
         )
         for name in names
     }
-    return Plan(chosen_lmax, lmax_reason, choices)
+    if automatic:
+        candidates = [n for n in names if shadow_effect[n] >= UNSHADOWED_SHARE * target]
+        bounce_share = {}
+        if candidates:
+            bounce_share = _bounce_shares(
+                p,
+                nrm,
+                scene.triangles,
+                scene.albedo,
+                pilots,
+                candidates,
+                lightings,
+                chosen_lmax,
+                intersect=intersect,
+                threads=threads,
+                progress=scaled(progress, 0.7, 1.0),
+            )
+        probe = effects.Probe(scene, environment, coeffs, target)
+        for name in names:
+            _needs_of(
+                needs[name], shadow_effect[name], bounce_share.get(name), target, probe, name, forced or {}
+            )
+    return Measurement(chosen_lmax, lmax_reason, needs)
 
 
-def _choice(mode, samples, target, *, truncation, effect, bounce, noise) -> Choice:
-    """One object's :class:`Choice` from its measurements."""
-    reasons: dict[str, list[Reason]] = {}
-    measures: dict[str, float] = {"truncation_error": truncation}
-    if effect is not None:
-        measures["shadow_effect"] = effect
-    chosen = mode
-    if mode == "AUTO":
-        chosen, reason = decide_mode(effect, bounce, target)
-        reasons["mode"] = [reason]
-        if chosen != "UNSHADOWED":
-            measures["bounce_share"] = bounce
+def _needs_of(need: Needs, effect, bounce, target, probe, name, forced) -> None:
+    """Fill one object's needs: shadows and bounces from the pilots, then every other effect by
+    its measure (where the effects it comes after are needed), or as the user fixed it."""
+    found, reason = shadow_needs(effect, bounce, target)
+    need.effects |= found
+    need.reasons[SHADOWS.topic] = [reason]
+    if found:
+        need.measures["bounce_share"] = bounce
+    for item in effects.items():
+        if item.measure is None or not item.after <= need.effects:
+            continue
+        result = item.forced(forced[item.name]) if item.name in forced else item.measure(probe, name)
+        if result is None:
+            continue
+        if result.needed:
+            need.effects.add(item.name)
+        need.reasons[item.topic] = list(result.reasons)
+        need.measures.update(result.measures)
+
+
+def settle(need: Needs, method, *, automatic: bool, samples, bounces, target: float) -> Choice:
+    """One object's :class:`Choice` for the ``method`` it is baked with (a
+    :class:`prt_addon.methods.TransferMethod`): its rays (none where the method casts a fixed
+    count; the user's; sized by the measured noise where shadows matter or the method is fixed;
+    else the fewest) and bounces (automatic where it interreflects), with the reasons."""
+    reasons = dict(need.reasons)
+    measures = dict(need.measures)
+    if automatic:
+        for missing in sorted(need.effects - set(method.provides)):
+            topic = effects.get(missing).topic
+            values = {"method": method.label, "effect": effects.get(missing).label}
+            reasons.setdefault(topic, []).append(Reason("need_unmet", values))
     else:
-        reasons["mode"] = [Reason("user")]
-    if chosen == "UNSHADOWED":
-        n = 0
-        reasons["samples"] = [Reason("samples_closed_form")]
+        reasons[SHADOWS.topic] = [Reason("user")]
+    if not method.uses_samples:
+        n, reasons["samples"] = 0, [Reason(method.fixed_rays_reason)]
     elif samples is not None:
-        n = int(samples)
-        reasons["samples"] = [Reason("user")]
-    else:
-        n, reasons["samples"], extra = decide_samples(noise, truncation, target)
+        n, reasons["samples"] = int(samples), [Reason("user")]
+    elif "shadows" in need.effects or not automatic:
+        n, reasons["samples"], extra = decide_samples(need.noise, need.truncation, target)
         measures.update(extra)
-    if chosen == "INTERREFLECTED":
-        reasons["bounces"] = [Reason("bounces_auto", {"threshold": BOUNCE_SHARE * target})]
-        bounces = None
+    else:  # rays where shadows do not matter: no noise worth measuring
+        n, reasons["samples"] = MIN_SAMPLES, [Reason("samples_at_least", {"samples": MIN_SAMPLES})]
+    if not method.interreflects:
+        chosen_bounces, reasons["bounces"] = 0, [Reason("bounces_none")]
+    elif bounces is not None:
+        chosen_bounces, reasons["bounces"] = int(bounces), [Reason("user_bounces", {"bounces": bounces})]
     else:
-        reasons["bounces"] = [Reason("bounces_none")]
-        bounces = 0
-    return Choice(chosen, n, bounces, reasons, measures)
+        chosen_bounces = None
+        reasons["bounces"] = [Reason("bounces_auto", {"threshold": BOUNCE_SHARE * target})]
+    return Choice(method.name, n, chosen_bounces, reasons, measures)
 
 
 def coarse_bounce_sources(

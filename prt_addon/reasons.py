@@ -1,10 +1,12 @@
-"""Why a bake did what it did: structured reasons, worded in one place.
+"""Why a bake did what it did: structured reasons, each code worded once.
 
-Automatic choices (:mod:`prt_addon.auto`), the bounce-source check (:mod:`prt_addon.pipeline`)
-and user settings produce :class:`Reason` values, a code and the numbers behind it. The bake
-report, the object panel, the status bar and the stored bake record all show
-:meth:`Reason.text`, so a reason is worded exactly once (:data:`WORDING`), and a UI can lay out
-each reason as its own wrapped paragraph instead of splitting prose.
+Automatic choices (:mod:`prt_addon.auto`, the effects' measures), the bounce-source check
+(:mod:`prt_addon.planning`), the methods and user settings produce :class:`Reason` values, a
+code and the numbers behind it. The bake report, the object panel, the status bar and the
+stored bake record all show :meth:`Reason.text`, so a reason is worded exactly once
+(:data:`WORDING`: the engine's codes here, each method package's added by it with
+:func:`add_wording`), and a UI can lay out each reason as its own wrapped paragraph instead of
+splitting prose.
 
 Fractions are stored as fractions (0.02, not 2) and formatted as percentages by the wording.
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-__all__ = ["Reason", "WORDING", "texts", "from_dicts", "to_dicts"]
+__all__ = ["Reason", "WORDING", "add_wording", "remove_wording", "texts", "from_dicts", "to_dicts"]
 
 #: The wording of every reason code; ``{name}`` fields are filled from :attr:`Reason.values`.
 #: Percentages use the ``%`` format (``{share:.2%}`` of 0.0141 is ``1.41%``).
@@ -35,7 +37,20 @@ WORDING: dict[str, str] = {
     ),
     "lmax_environment_missed": "target {target_percent:.3g}% not reached by lmax {lmax}",
     "lmax_no_environment": "no Environment Texture in the World: default lmax {lmax}",
-    # transfer method
+    "lmax_method_top": "lmax {lmax}, the highest {method} stores",
+    # what an object needs (Auto's pilots: shadows and bounces)
+    "shadows_negligible": (
+        "shadowing changes its lighting by {effect:.2%} (under {limit:.2%}, {share:.0%} of the target):"
+        " convex with nothing near it, so the closed form suffices"
+    ),
+    "shadows_and_bounces": (
+        "shadowing changes its lighting by {effect:.1%} and the first bounce adds {bounce:.1%} (over {threshold:.1%})"
+    ),
+    "shadows_no_bounces": (
+        "shadowing changes its lighting by {effect:.1%}; the first bounce adds only {bounce:.2%} (under {threshold:.1%})"
+    ),
+    "need_unmet": "{method} does not model {effect}: no method models it together with the rest",
+    # records made before effects had names (their codes, so that they still read)
     "mode_unshadowed": (
         "shadowing changes its lighting by {effect:.2%} (under {limit:.2%}, {share:.0%} of the target):"
         " convex with nothing near it, so the closed form suffices"
@@ -46,50 +61,15 @@ WORDING: dict[str, str] = {
     "mode_shadowed": (
         "shadowing changes its lighting by {effect:.1%}; the first bounce adds only {bounce:.2%} (under {threshold:.1%})"
     ),
-    # surface (diffuse or glossy)
-    "surface_metal": "a metal (Metallic {metallic:.2f}): glossy transfer, its look is all specular",
-    "surface_glossy": (
-        "its specular reflection changes its radiance by {effect:.1%} (over {limit:.1%}): glossy transfer"
-    ),
-    "surface_diffuse": (
-        "its specular reflection changes its radiance by only {effect:.2%} (under {limit:.1%}): diffuse"
-        " transfer suffices"
-    ),
-    "glossy_lmax_auto": (
-        "glossy band limit {lmax}: the roughest-to-sharpest lobe (roughness {roughness:.2f}) keeps its"
-        " response within {error:.1%} of the target {target:.1%}"
-    ),
-    "glossy_lmax_capped": (
-        "glossy band limit {lmax} (the most Auto takes; roughness {roughness:.2f} would need more: lobe"
-        " error {error:.1%}); all-frequency glossy is not available yet"
-    ),
-    "glossy_lmax_floor": (
-        "glossy band limit {lmax}, the fewest Auto takes: the lobe alone needs {needed}, but the matrices"
-        " carry the shadows in the reflections too"
-    ),
-    "glossy_lmax_diffuse_order": "glossy band limit {lmax}: the bake's lmax (bounced light is known to it)",
-    "cpca_chosen": (
-        "{clusters} clusters x {vectors} vectors: the smallest storage whose shading error ({error:.2%})"
-        " is within {target:.1%}; {before_mb:.1f} MB of matrices stored in {after_mb:.2f} MB"
-    ),
-    "cpca_missed": (
-        "{clusters} clusters x {vectors} vectors, the largest tried, still add {error:.2%} (target"
-        " {target:.1%}); {before_mb:.1f} MB of matrices stored in {after_mb:.2f} MB"
-    ),
-    "roughness_clamped": (
-        "object {object!r}: roughness {roughness:.2f} is sharper than glossy lmax {lmax} holds; it is"
-        " drawn as roughness {clamped:.2f} (all-frequency glossy is not available yet)"
-    ),
     # lighting basis
     "lighting_peaked": (
         "the {lights} brightest texels of the lighting hold {share:.0%} of its light (at least {limit:.0%}):"
-        " sharp shadows on the all-frequency grid"
+        " sharp shadows matter"
     ),
     "lighting_smooth": (
         "the {lights} brightest texels of the lighting hold {share:.0%} of its light (under {limit:.0%}):"
         " smooth lighting, spherical harmonics"
     ),
-    "lmax_residual": "lmax {lmax} for the light besides the bright texels (the grid's highest)",
     # rays
     "samples_closed_form": "none: the closed form casts no rays",
     "samples_noise": (
@@ -97,7 +77,7 @@ WORDING: dict[str, str] = {
     ),
     "samples_within_budget": "within the {budget:.2%} left of the target",
     "samples_at_most": "the most allowed",
-    "samples_at_least": "{samples}, the fewest glossy transfer casts (a convex object: no noise was measured)",
+    "samples_at_least": "{samples}, the fewest a bake casts (shadowing does not matter here, so no noise was measured)",
     "samples_shared": "baked with {samples}, the count another interreflected object needs",
     # bounces
     "bounces_none": "none",
@@ -122,6 +102,20 @@ WORDING: dict[str, str] = {
         " vertices, so subdivide it for accurate bounces"
     ),
 }
+
+
+def add_wording(codes: dict) -> None:
+    """Add reason codes and their wordings (a method's package adds its own when it is
+    imported); a code worded otherwise already is a ValueError."""
+    for code, text in codes.items():
+        if WORDING.get(code, text) != text:
+            raise ValueError(f"reason code {code!r} is worded already")
+    WORDING.update(codes)
+
+
+def remove_wording(code: str) -> None:
+    """Take a code out again (a method package unloaded)."""
+    WORDING.pop(code, None)
 
 
 @dataclasses.dataclass(frozen=True)

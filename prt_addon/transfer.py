@@ -411,23 +411,10 @@ def interreflected_transfer(
     bounce_terms: list | None = None,
     memory: int | None = None,
 ) -> tuple[np.ndarray, list[float]]:
-    """Shadowed transfer plus diffuse interreflections for every vertex of a scene (Sloan 2002, 5).
-
-    Bounce 0 is the shadowed transfer ``T0``. Each later bounce gathers, over the same sample
-    directions, the light reflected by the surface each occluded ray hits:
-    ``dT_b(v) = sum_s (4 pi / S) max(0, n . w_s) (albedo_hit / pi) dT_{b-1}(hit)``, with
-    ``dT_{b-1}(hit)`` interpolated barycentrically from the hit triangle's vertices. A ray that
-    reaches the back of a triangle (``w . face normal > 0``) gathers nothing.
-
-    The sum is evaluated as ``T_b = T0 + W T_{b-1}`` (``T_b`` the transfer with ``b`` bounces,
-    ``W`` the gathering operator of the hit records), which needs the result and one snapshot of
-    the last bounce's. ``W`` is kept, block by block, while it fits in ``memory``; the blocks
-    beyond are traced again each bounce (the same rays: the same result), so the bake's memory
-    stays within about twice the stored transfer at any vertex count. The snapshot is always
-    held: float32 when the whole operator is kept beside it, else float16 (each bounce gathers
-    from the total rounded to 2^-11 of itself: within 3 x 2^-11 of the largest coefficient after
-    three bounces, tested; a late bounce's own ``bounce_terms`` entry is less accurate, their
-    sum is not).
+    """Shadowed transfer plus diffuse interreflections for every vertex of a scene (Sloan 2002,
+    section 5): each bounce gathers, over the same sample directions, the light reflected by the
+    surface each occluded ray hits, in bounded memory (``docs/engine.md``, interreflection, has
+    the sum, how the operator is kept or traced again, and the snapshot's precision).
 
     Parameters
     ----------

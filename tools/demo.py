@@ -266,7 +266,7 @@ def run_hdri(bpy, addon, names, hdri, settings, out, quality) -> dict:
         say(f"bake: {note}")
     for name, entry in report["objects"].items():
         say(
-            f"{name}: {entry['mode'].lower()}"
+            f"{name}: {entry['method'].lower()}"
             + (f" ({entry['reasons']['lighting']})" if "lighting" in entry["reasons"] else "")
         )
     vertices = sum(entry["vertices"] for entry in report["objects"].values())
@@ -337,7 +337,7 @@ def write_report(out, runs, names, quality, settings, bpy) -> None:
             f"Bake: {report['time_s']:.2f} s, {sum(e['vertices'] for e in report['objects'].values()):,} vertices"
             f" ({report['rays'] / 1e6:.1f} M rays, {report['backend']}); per object: "
             + "; ".join(
-                f"{n} {e['mode'].lower()}, lmax {e['lmax']}, {e['bounces']} bounces"
+                f"{n} {e['method'].lower()}, lmax {e['lmax']}, {e['bounces']} bounces"
                 for n, e in report["objects"].items()
             )
             + ".",

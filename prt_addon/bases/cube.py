@@ -41,6 +41,7 @@ from . import register
 
 __all__ = [
     "DEFAULT_SIZE",
+    "AXES",
     "face_directions",
     "texel_solid_angles",
     "direction_to_texel",
@@ -58,7 +59,8 @@ __all__ = [
 
 #: Texels per face side by default (6 x 32 x 32 = 6144 texels).
 DEFAULT_SIZE = 32
-_AXES = {0: (1, 2), 1: (0, 2), 2: (0, 1)}  # face axis -> (u axis, v axis)
+#: Face axis -> (u axis, v axis) of its texel coordinates.
+AXES = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
 
 
 def _check_size(n: int) -> int:
@@ -81,7 +83,7 @@ def face_directions(n: int = DEFAULT_SIZE) -> np.ndarray:
     out = np.zeros((6, n, n, 3))
     for f in range(6):
         a, sign = f // 2, 1.0 if f % 2 == 0 else -1.0
-        b, c = _AXES[a]
+        b, c = AXES[a]
         out[f, :, :, a] = sign
         out[f, :, :, b] = u
         out[f, :, :, c] = v

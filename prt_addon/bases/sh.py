@@ -2,7 +2,7 @@
 2001 for the band-limit of irradiance).
 
 The maths lives in :mod:`prt_addon.sh` (evaluation, projection, rotation) and
-:mod:`prt_addon.bandlimit` (choosing bands); this module is the basis object the transfer methods
+:mod:`.bandlimit` (choosing bands); this module is the basis object the transfer methods
 and the bridge use. Conventions: real orthonormal SH without the Condon-Shortley phase, index
 ``l(l+1)+m``, Z up; rotations in the sense of Blender's Mapping node in front of an Environment
 Texture (checked against Cycles in the tests).
@@ -15,9 +15,8 @@ import math
 
 import numpy as np
 
-from .. import bandlimit
 from .. import sh as shmath
-from . import register
+from . import bandlimit, register
 
 __all__ = ["SHLighting", "SHBasis", "BASIS"]
 

@@ -6,8 +6,9 @@ per-object tables (cluster bases, for example). Every encoding carries the codec
 version, so that a stored bake can be decoded by the codec that wrote it, or refused with a clear
 message when the add-on no longer knows that version.
 
-Codecs register here by name (:func:`register`); :mod:`.sh_vector` is the one the diffuse SH
-methods use.
+Codecs register here by name (:func:`register`): :mod:`.sh_vector`, the SH vector layout the
+diffuse methods, the glossy method's diffuse part and the interreflection gather share, is
+here; a method's own codec lives in its package and registers itself when it is imported.
 """
 
 from __future__ import annotations
@@ -110,6 +111,6 @@ def names() -> list[str]:
     return list(_REGISTRY)
 
 
-from . import cube_bits, glossy_cpca, sh_vector  # noqa: E402  (each registers itself)
+from . import sh_vector  # noqa: E402  (registers itself)
 
-__all__ += ["cube_bits", "glossy_cpca", "sh_vector"]
+__all__ += ["sh_vector"]

@@ -8,7 +8,7 @@ Layout (schema version 1, unchanged since the first release, so older files stil
 
 Non-finite values are stored as 0. For the GPU the coefficients are repacked as RGBA texels:
 texel ``(vertex * channels + channel) * groups + group`` holds 4 coefficients (``groups =
-ceil(n / 4)``), the layout ``gpu_shaders/method_sh_vector.glsl`` reads.
+ceil(n / 4)``), the layout ``prt_addon/methods/diffuse/sh_irradiance.glsl`` reads.
 """
 
 from __future__ import annotations

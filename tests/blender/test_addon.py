@@ -172,7 +172,7 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
     texts = []
     for baked in (False, True):
         if baked:
-            api.bake([monkey], mode="SHADOWED", lmax=2, samples=8)
+            api.bake([monkey], method="SHADOWED", lmax=2, samples=8)
             bpy.context.view_layer.update()
         for name in panels:
             panel = getattr(bpy.types, name)
@@ -209,7 +209,7 @@ def test_long_reasons_are_wrapped_to_the_panel(addon, empty_scene):
 
     bpy.types.PRT_PT_object.draw(fake, NarrowContext())
     lines = [kw.get("text", "") for kind, _, kw in fake.layout.calls if kind == "label"]
-    mode = "Mode: " + report["objects"][monkey]["reasons"]["mode"]
+    mode = "Method: " + report["objects"][monkey]["reasons"]["method"]
     assert len(mode) > 60  # long enough to need wrapping in a 300-pixel panel
     start = next(k for k, line in enumerate(lines) if mode.startswith(line))
     wrapped = []

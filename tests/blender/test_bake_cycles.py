@@ -33,7 +33,7 @@ def baked(_addon_module):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         for mode in ("SHADOWED", "INTERREFLECTED"):
-            api.bake([monkey], mode=mode, lmax=8, samples=1024)
+            api.bake([monkey], method=mode, lmax=8, samples=1024)
             out[mode] = {
                 (name, rotation): api.relight(monkey, environment=bundled_hdris()[name], rotation=rotation)
                 for name in SHADOWED
@@ -91,7 +91,7 @@ def city(_addon_module):
             report = api.bake([monkey], basis=basis)
             refs = [np.load(os.path.join(SWEEP, f"city_{k:02d}of16.npz")) for k in (3, 11)]
             out[basis] = (
-                report["objects"][monkey]["mode"],
+                report["objects"][monkey]["method"],
                 [
                     rmse(api.relight(monkey, rotation=float(r["rotation"])), r["full"].astype(np.float64))
                     for r in refs

@@ -143,7 +143,7 @@ def test_caches_are_bounded_and_cleared_on_load_and_unregister(empty_scene, worl
 def test_a_repainted_or_reloaded_image_is_read_again(empty_scene, api):
     monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["courtyard"])
-    api.bake([monkey], mode="UNSHADOWED", lmax=2)
+    api.bake([monkey], method="UNSHADOWED", lmax=2)
     before = api.relight(monkey)
     image = next(n for n in tree().nodes if n.type == "TEX_ENVIRONMENT").image
     pixels = np.empty(len(image.pixels), dtype=np.float32)
@@ -172,17 +172,17 @@ def test_a_file_baked_by_the_first_release_still_relights(addon, api, storage):
     # the file's World pointed at the bundled courtyard.exr, turned 0.4 by its Mapping node
     relit = api.relight("Ball", environment=bundled_hdris()["courtyard"], rotation=0.7)
     np.testing.assert_allclose(relit, expected, rtol=1e-5, atol=1e-6)
-    api.bake(["Ball"], mode="SHADOWED", lmax=2, samples=16)  # a new bake writes schema 2
-    assert storage.read_record(ball).schema == storage.SCHEMA == 2
+    api.bake(["Ball"], method="SHADOWED", lmax=2, samples=16)  # a new bake writes schema 2
+    assert storage.read_record(ball).schema == storage.records.SCHEMA == 2
 
 
 def test_a_record_from_a_newer_add_on_is_refused_clearly(empty_scene, api, storage):
     monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
-    api.bake([monkey], mode="UNSHADOWED", lmax=2)
+    api.bake([monkey], method="UNSHADOWED", lmax=2)
     obj = bpy.data.objects[monkey]
     data = json.loads(obj.prt.bake_record)
-    data["schema"] = storage.SCHEMA + 1
+    data["schema"] = storage.records.SCHEMA + 1
     obj.prt.bake_record = json.dumps(data)
     with pytest.raises(ValueError, match=f"object '{monkey}': its bake was made by a newer add-on"):
         api.relight(monkey)
@@ -197,14 +197,13 @@ def test_codec_tables_are_stored_with_the_mesh_and_survive_save_and_reload(
     codecs = importlib.import_module(storage.__name__.rsplit(".", 2)[0] + ".prt_addon.codecs")
     monkey, _ = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
-    api.bake([monkey], mode="UNSHADOWED", lmax=2)
+    api.bake([monkey], method="UNSHADOWED", lmax=2)
     obj = bpy.data.objects[monkey]
     record, encoded = storage.read_encoded(obj)
     rng = np.random.default_rng(3)
     tables = {"basis": rng.normal(size=(4, 9, 3)).astype(np.float32), "ids": np.arange(7, dtype=np.int32)}
     with_tables = codecs.Encoded(encoded.codec, encoded.version, encoded.blocks, encoded.meta, tables)
-    fields = {k: getattr(record, k) for k in ("method", "lmax", "samples", "bounces", "backend")}
-    storage.write(obj, bpy.context.evaluated_depsgraph_get(), with_tables, fields)
+    storage.write(obj, bpy.context.evaluated_depsgraph_get(), with_tables, record)
     before = storage.transfer_bytes(obj)
     path = str(tmp_path / "tables.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
@@ -226,7 +225,7 @@ def test_delete_bake_removes_attributes_companion_and_record(empty_scene, api):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     bpy.data.objects[monkey].modifiers.new("Subdivision", "SUBSURF").levels = 1
-    api.bake([monkey, plane], mode="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=16)
     meshes = len(bpy.data.meshes)
     assert api.delete_bake(monkey) is True and api.delete_bake(plane) is True
     assert len(bpy.data.meshes) == meshes - 1  # the companion mesh is gone
@@ -259,7 +258,7 @@ bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
 scenes.environment_world(bpy, bundled_hdris()["forest"])
 scenes.suzanne_on_plane(bpy, subdivisions=3)
 settings = bpy.context.scene.prt
-settings.bake_mode, settings.bake_auto_lmax, settings.bake_lmax = "SHADOWED", False, 6
+settings.bake_method, settings.bake_auto_lmax, settings.bake_lmax = "SHADOWED", False, 6
 settings.bake_auto_samples, settings.bake_samples = False, 4096
 try:
     bpy.ops.prt.bake(target="ALL")

@@ -62,11 +62,11 @@ def baked_values(api, names):
 @pytest.mark.parametrize(
     "settings",
     [
-        ["--mode", "SHADOWED", "--lmax", "4", "--samples", "64"],
+        ["--method", "SHADOWED", "--lmax", "4", "--samples", "64"],
         # 20 kB of Bounce Memory: rays traced again for each bounce, in the tasks and in the one
         # bake alike
         [
-            "--mode",
+            "--method",
             "INTERREFLECTED",
             "--lmax",
             "3",
@@ -113,7 +113,7 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
     mode, lmax, samples = settings[1], int(settings[3]), int(settings[5])
     bounces = int(settings[7]) if len(settings) > 6 else 0
     memory = int(float(settings[settings.index("--memory") + 1]) * 2**20) if "--memory" in settings else None
-    kwargs = {"mode": mode, "lmax": lmax, "samples": samples, "bounces": bounces, "refine": False}
+    kwargs = {"method": mode, "lmax": lmax, "samples": samples, "bounces": bounces, "refine": False}
     if memory is not None:  # the budget is small enough that rays are traced again
         traced = api.bake([monkey, ground, cube], **kwargs, memory=memory)["rays"]
         assert traced > api.bake([monkey, ground, cube], **kwargs)["rays"]
@@ -130,7 +130,7 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
 def test_a_changed_object_a_twice_baked_one_and_a_failed_task_are_refused(api, farm_file, tmp_path):
     blend, (monkey, ground, cube) = farm_file
     sidecar, other = tmp_path / "task.npz", tmp_path / "again.npz"
-    settings = ["--mode", "SHADOWED", "--lmax", "2", "--samples", "32"]
+    settings = ["--method", "SHADOWED", "--lmax", "2", "--samples", "32"]
     ok = start_task(tmp_path, blend, ["bake", "--objects", monkey, "--out", str(sidecar), *settings], "ok")
     bad = start_task(tmp_path, blend, ["bake", "--objects", "Nothing", "--out", str(other), *settings], "bad")
     code, out, err = finished(ok)
@@ -151,7 +151,7 @@ def test_a_changed_object_a_twice_baked_one_and_a_failed_task_are_refused(api, f
         (tmp_path / "junk.npz").write_bytes(b"not a zip")
         api.merge_sidecars([str(tmp_path / "junk.npz")])
     with pytest.raises(ValueError, match="cannot make the folder"):  # under a file: no folder there
-        api.bake([monkey], mode="SHADOWED", sidecar=str(tmp_path / "junk.npz" / "x.npz"))
+        api.bake([monkey], method="SHADOWED", sidecar=str(tmp_path / "junk.npz" / "x.npz"))
     bpy.data.objects[monkey].location.x -= 0.25  # back where the task baked it: the merge stores it
     bpy.context.view_layer.update()
     assert api.merge_sidecars([str(sidecar)])["objects"] == {monkey: "MESH"}

@@ -31,12 +31,12 @@ def test_auto_bakes_the_metal_glossy_and_relights_it_toward_the_camera(api, gold
     monkey, plane = gold_scene
     report = api.bake([monkey, plane], lmax=4, samples=64, bounces=1)
     entry = report["objects"][monkey]
-    assert entry["mode"] == "GLOSSY", entry["reasons"]
+    assert entry["method"] == "GLOSSY", entry["reasons"]
     assert "a metal" in entry["reasons"]["surface"]
     assert "glossy band limit" in entry["reasons"]["glossy_lmax"]
     assert "clusters x" in entry["reasons"]["compression"] and "MB" in entry["reasons"]["compression"]
     # the ground is a rough dielectric: diffuse transfer, with its reason
-    assert report["objects"][plane]["mode"] != "GLOSSY"
+    assert report["objects"][plane]["method"] != "GLOSSY"
     assert "diffuse transfer suffices" in report["objects"][plane]["reasons"]["surface"]
 
     camera = bpy.context.scene.camera
@@ -70,7 +70,7 @@ def test_auto_bakes_the_metal_glossy_and_relights_it_toward_the_camera(api, gold
 def test_a_mirror_is_clamped_with_a_warning_and_the_panels_show_its_sizes(addon, api, gold_scene):
     monkey, _ = gold_scene
     bpy.data.materials["Gold"].node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.0
-    report = api.bake([monkey], mode="GLOSSY", lmax=4, samples=32, bounces=0)
+    report = api.bake([monkey], method="GLOSSY", lmax=4, samples=32, bounces=0)
     warnings = [w for w in report["warnings"] if "sharper than glossy lmax" in w]
     assert len(warnings) == 1 and f"'{monkey}'" in warnings[0]
     options = api.read_bake(monkey)["options"]

@@ -1,6 +1,7 @@
 """The PRT shader: per-vertex radiance on the GPU against the CPU relight, and offscreen renders."""
 
 import importlib
+import pathlib
 
 import bpy
 import numpy as np
@@ -31,8 +32,8 @@ def registered_methods():
 @pytest.mark.parametrize("rotation", [0.0, 1.3])
 def test_gpu_vertex_radiance_equals_the_cpu_relight(api, baked_scene, rotation, method):
     monkey, _ = baked_scene
-    report = api.bake([monkey], mode=method, lmax=4, samples=64)
-    assert report["objects"][monkey]["mode"] == method
+    report = api.bake([monkey], method=method, lmax=4, samples=64)
+    assert report["objects"][monkey]["method"] == method
     cpu = api.relight(monkey, rotation=rotation)
     gpu = api.gpu_relight(monkey, rotation=rotation)
     assert gpu.shape == cpu.shape
@@ -50,7 +51,7 @@ def test_transfer_across_texture_layers_draws_as_in_one(addon, api, baked_scene,
     prt_draw = importlib.import_module(addon.__name__ + ".gpu_shaders.prt_draw")
     drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, plane = baked_scene
-    api.bake([monkey], mode=method, lmax=4, samples=32)
+    api.bake([monkey], method=method, lmax=4, samples=32)
     cpu = api.relight(monkey, rotation=0.8)
     monkeypatch.setattr(shaders, "LAYER_ROWS", 2)
     monkeypatch.setattr(shaders, "TEXTURE_WIDTH", 256)  # a power of two: glossy blocks stay in a row
@@ -71,7 +72,11 @@ def test_all_frequency_gpu_relight_equals_the_cpu_in_both_modes_and_under_a_sun(
     monkey, plane = baked_scene
     scenes.environment_world(bpy, bundled_hdris()["city"], rotation_z=0.4)
     report = api.bake(
-        [monkey, plane], mode="ALL_FREQUENCY_INTERREFLECTED", lmax=4, samples=32, options={"relight": relight}
+        [monkey, plane],
+        method="ALL_FREQUENCY_INTERREFLECTED",
+        lmax=4,
+        samples=32,
+        options={"relight": relight},
     )
     assert report["objects"][monkey]["bytes"] <= 1024 * len(bpy.data.objects[monkey].data.vertices)
     for rotation in (0.0, 2.1):
@@ -86,7 +91,7 @@ def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
     monkey, plane = baked_scene
     red = scenes.principled(bpy, "Red", (0.9, 0.1, 0.05))
     bpy.data.objects[plane].data.materials[0] = red
-    api.bake([monkey, plane], mode="INTERREFLECTED", lmax=3, samples=64)
+    api.bake([monkey, plane], method="INTERREFLECTED", lmax=3, samples=64)
     assert api.read_bake(monkey)["values"].ndim == 3  # per colour channel
     for name in (monkey, plane):
         cpu = api.relight(name, rotation=0.4)
@@ -102,7 +107,7 @@ def test_glossy_highlights_follow_the_view_on_the_gpu_as_on_the_cpu(api, baked_s
     gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
     gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.3
     bpy.data.objects[monkey].data.materials[0] = gold
-    api.bake([monkey, plane], mode="GLOSSY", lmax=4, samples=64, bounces=1)
+    api.bake([monkey, plane], method="GLOSSY", lmax=4, samples=64, bounces=1)
     first = bpy.context.scene.camera
     bpy.ops.object.camera_add(location=(4.5, 2.0, 2.5), rotation=(np.radians(65), 0, np.radians(115)))
     second = bpy.context.object
@@ -136,7 +141,7 @@ def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
     gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
     gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.35
     bpy.data.objects[monkey].data.materials[0] = gold
-    api.bake([monkey], mode="GLOSSY", lmax=8, samples=64, bounces=0, options={"glossy_lmax": 8})
+    api.bake([monkey], method="GLOSSY", lmax=8, samples=64, bounces=0, options={"glossy_lmax": 8})
     assert api.read_bake(monkey)["options"]["glossy_lmax"] == 8
     cpu = api.relight(monkey, rotation=0.7)
     assert np.isfinite(cpu).all() and (cpu >= 0).all()
@@ -145,7 +150,7 @@ def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
 
 def test_render_draws_baked_objects_and_turns_with_the_light(api, baked_scene, tmp_path):
     monkey, plane = baked_scene
-    api.bake([monkey, plane], mode="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey, plane], method="SHADOWED", lmax=4, samples=64)
     bpy.context.scene.prt.display_background = "NONE"  # coverage: the objects only
     path = tmp_path / "prt.png"
     image = api.render(width=80, height=60, path=str(path))
@@ -165,7 +170,7 @@ def test_render_draws_baked_objects_and_turns_with_the_light(api, baked_scene, t
 
 def test_render_in_orthographic_view(api, baked_scene):
     monkey, _ = baked_scene
-    api.bake([monkey], mode="UNSHADOWED", lmax=2, samples=1)
+    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1)
     bpy.context.scene.camera.data.type = "ORTHO"
     bpy.context.scene.camera.data.ortho_scale = 4.0
     image = api.render(width=40, height=30)
@@ -183,11 +188,15 @@ def test_render_errors(api, baked_scene):
 
 def test_prt_shaders_are_built_on_first_draw(addon, api, baked_scene):
     shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
+    drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=5, samples=16)  # a variant no other test draws
-    assert "prt_sh_vector_l5_c1" not in shaders.cached_names()  # baking compiles nothing
+    api.bake([monkey], method="SHADOWED", lmax=5, samples=16)  # a variant no other test draws
+    variant = "prt_" + drawing.draw_data(bpy.data.objects[monkey]).payload.variant
+    assert (
+        variant.startswith("prt_sh_vector_") and variant not in shaders.cached_names()
+    )  # baking compiles nothing
     api.render(width=16, height=16)
-    assert "prt_sh_vector_l5_c1" in shaders.cached_names()
+    assert variant in shaders.cached_names()
 
 
 def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene):
@@ -196,8 +205,10 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
     viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
     shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
     render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
+    drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, plane = baked_scene
-    api.bake([monkey, plane], mode="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=16)
+    variant = "prt_" + drawing.draw_data(bpy.data.objects[monkey]).payload.variant
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = render.camera_view_projection(depsgraph, bpy.context.scene.camera, 32, 32)
     offscreen = gpu.types.GPUOffScreen(32, 32, format="RGBA32F")
@@ -209,8 +220,8 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
             for _ in range(1000):  # a thousand redraws: nothing is rebuilt, nothing accumulates
                 viewport.draw_scene(bpy.context, view_projection, rotation=0.01)
             assert {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()} == first
-            assert shaders.cached_names() == compiled and "prt_sh_vector_l2_c1" in compiled
-            api.bake([monkey], mode="SHADOWED", lmax=3, samples=16)  # a re-bake rebuilds that object only
+            assert shaders.cached_names() == compiled and variant in compiled
+            api.bake([monkey], method="SHADOWED", lmax=3, samples=16)  # a re-bake rebuilds that object only
             viewport.draw_scene(bpy.context, view_projection)
             assert (
                 id(viewport._meshes[monkey][1]) != first[monkey]
@@ -226,7 +237,7 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
 def test_draw_handler_survives_loading_another_file(addon, api, baked_scene, tmp_path):
     viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
     path = str(tmp_path / "scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     assert viewport.handler_count() == 1
@@ -241,7 +252,7 @@ def test_draw_handler_survives_loading_another_file(addon, api, baked_scene, tmp
 
 def test_environment_rotation_lives_in_the_mapping_node(api, baked_scene):
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
     settings = bpy.context.scene.prt
     mapping = next(n for n in bpy.context.scene.world.node_tree.nodes if n.type == "MAPPING")
     settings.env_rotation = 0.8
@@ -294,7 +305,7 @@ def test_viewport_draws_the_background_behind_baked_objects(addon, api, baked_sc
     viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
     render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
     monkey, plane = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
     bpy.context.scene.prt.display_background = "SH"
     view_projection = render.camera_view_projection(
         bpy.context.evaluated_depsgraph_get(), bpy.context.scene.camera, 24, 24
@@ -339,7 +350,7 @@ def test_prt_render_looks_like_cycles_through_the_view_transform(
     bpy.ops.object.camera_add(location=(0.6, -5.5, 2.2), rotation=(np.radians(78), 0, np.radians(6)))
     scene.camera = bpy.context.object
     scene.view_settings.view_transform = view_transform
-    api.bake([monkey, plane], mode="INTERREFLECTED", lmax=6, samples=256)
+    api.bake([monkey, plane], method="INTERREFLECTED", lmax=6, samples=256)
     prt_path = str(tmp_path / "prt.png")
     api.render(width=48, height=36, background="MAP", path=prt_path)
     scene.render.engine = "CYCLES"
@@ -375,11 +386,11 @@ def test_display_follows_undo_of_a_bake(addon, api, baked_scene):
     offscreen = gpu.types.GPUOffScreen(16, 16, format="RGBA32F")
     try:
         with bpy.context.temp_override(window=window, screen=window.screen), offscreen.bind():
-            api.bake([monkey], mode="SHADOWED", lmax=2, samples=16)
+            api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
             bpy.ops.ed.undo_push(message="lmax 2")
             assert viewport.draw_scene(bpy.context, view_projection) == 1
             assert viewport._meshes[monkey][1].lmax == 2
-            api.bake([monkey], mode="SHADOWED", lmax=4, samples=16)
+            api.bake([monkey], method="SHADOWED", lmax=4, samples=16)
             bpy.ops.ed.undo_push(message="lmax 4")
             viewport.draw_scene(bpy.context, view_projection)
             assert viewport._meshes[monkey][1].lmax == 4
@@ -407,7 +418,7 @@ def test_viewport_shows_objects_through_the_scene_view_transform(
     except TypeError:
         pytest.skip(f"no {view_transform} view transform in this Blender")
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
     scene.prt.display_background = "MAP"
     scene.view_settings.exposure = 0.7  # the view's exposure is part of the transform too
     width, height = 40, 30
@@ -460,7 +471,7 @@ def test_lmax_20_bakes_stores_and_draws(api, baked_scene):
     """The hard case of a high order end to end: 441 coefficients in 28 attributes, a 441-entry
     uniform buffer, and the GPU equal to the CPU relight."""
     monkey, _ = baked_scene
-    api.bake([monkey], mode="SHADOWED", lmax=20, samples=128)
+    api.bake([monkey], method="SHADOWED", lmax=20, samples=128)
     names = [a.name for a in bpy.data.objects[monkey].data.attributes if a.name.startswith("prt_")]
     assert len(names) == 28  # ceil(441 / 16) FLOAT4X4 attributes
     cpu, gpu_values = api.relight(monkey), api.gpu_relight(monkey)
@@ -469,52 +480,54 @@ def test_lmax_20_bakes_stores_and_draws(api, baked_scene):
     assert api.render([monkey], width=16, height=16)[..., 3].max() == 1.0
 
 
-def test_a_method_registered_at_run_time_bakes_relights_draws_and_shows(addon, api, baked_scene):
-    """docs/architecture.md's promise: a new method is one class and its registration; the bake
-    job, the API, storage, the viewport and the panels take it without edits."""
-    engine = importlib.import_module(addon.__name__ + ".prt_addon")
-    methods, transfer = engine.methods, engine.transfer
+#: A toy method as a package of its own (docs/architecture.md walks through it).
+TOY = pathlib.Path(__file__).parents[1] / "toy_method"
 
-    class HalfSky(methods.SHVectorMethod):
-        name = "TEST_HALF_SKY"
-        label = "Half Sky"
-        description = "Half the clamped cosine (a test method)"
-        enum_number = 9001
 
-        def compute(self, scene, names, settings, *, tracer, progress):
-            return {
-                name: methods.Transfer(
-                    self.name,
-                    settings.lmax,
-                    (
-                        0.5 * transfer.unshadowed_exact(scene.normals[self.sites(scene, name)], settings.lmax)
-                    ).astype(np.float32),
-                )
-                for name in names
-            }
-
-    monkey, _ = baked_scene
-    methods.register(HalfSky())
+def test_a_method_package_bakes_under_auto_draws_saves_reloads_and_shows(addon, api, baked_scene, tmp_path):
+    """docs/architecture.md's walk-through: a method is one package and the line that loads it.
+    Auto bakes with it the object that needs its effect, the GPU draws it as its CPU relight, its
+    rotation rule holds, it is saved, reloaded and shown, and the Bake button offers it."""
+    methods = importlib.import_module(addon.__name__ + ".prt_addon.methods")
+    loaded = methods.load(TOY)  # the one registration line
     try:
-        report = api.bake([monkey], mode="TEST_HALF_SKY", lmax=3)
-        assert report["objects"][monkey]["mode"] == "TEST_HALF_SKY"
-        assert api.bake_status(monkey) == ("BAKED", "half sky, 4 SH bands")
-        half = api.relight(monkey, rotation=0.3)
-        np.testing.assert_allclose(
-            api.gpu_relight(monkey, rotation=0.3), half, rtol=0, atol=1e-5 * half.max()
-        )
-        api.bake([monkey], mode="UNSHADOWED", lmax=3)
-        np.testing.assert_allclose(half, 0.5 * api.relight(monkey, rotation=0.3), rtol=1e-5, atol=1e-7)
-        api.bake([monkey], mode="TEST_HALF_SKY", lmax=3)
-        image = api.render(width=24, height=18)
-        assert (image[..., 3] > 0).any()
-        bpy.context.view_layer.objects.active = bpy.data.objects[monkey]
+        monkey, _ = baked_scene
+        bpy.ops.mesh.primitive_uv_sphere_add(location=(0.0, 300.0, 5.0))  # nothing near it
+        bpy.context.object.data.materials.append(scenes.principled(bpy, "Red", (0.9, 0.05, 0.05)))
+        ball = bpy.context.object.name
+        report = api.bake([monkey, ball], target=0.05)
+        assert report["objects"][ball]["method"] == "TEST_POSTER", report["objects"][ball]["reasons"]
+        assert report["objects"][ball]["reasons"]["poster"].startswith("one flat colour of saturation 94%")
+        assert report["objects"][monkey]["method"] != "TEST_POSTER"
+        cpu = api.relight(ball, rotation=0.3)
+        np.testing.assert_allclose(api.gpu_relight(ball, rotation=0.3), cpu, rtol=0, atol=1e-5 * cpu.max())
+        obj = bpy.data.objects[ball]
+        obj.rotation_euler[2] += 0.7  # turned about Z: a lone object keeps its bake
+        assert api.bake_status(ball)[0] == "BAKED"
+        obj.rotation_euler[0] += 0.3  # tilted: the method turns about Z only
+        state, why = api.bake_status(ball)
+        assert state == "STALE" and "its Poster bake turns with it about Z only" in why
+        obj.rotation_euler[0] -= 0.3
+        obj.rotation_euler[2] -= 0.7
+        path = tmp_path / "toy.blend"
+        bpy.ops.wm.save_as_mainfile(filepath=str(path))
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+        summary = f"poster, {report['lmax'] + 1} SH bands"
+        assert api.bake_status(ball) == ("BAKED", summary)
+        np.testing.assert_allclose(api.relight(ball, rotation=0.3), cpu, rtol=1e-6, atol=1e-7)
+        bpy.context.view_layer.objects.active = bpy.data.objects[ball]
         layout = _Layout()
         for panel in ("PRT_PT_bake", "PRT_PT_display", "PRT_PT_object"):
             getattr(bpy.types, panel).draw(type("Panel", (), {"layout": layout})(), bpy.context)
-        assert any("half sky, 4 SH bands" in text for text in layout.texts)
+        assert any(summary in text for text in layout.texts)
+        assert any("Poster: one flat colour" in text for text in layout.texts)
+        bpy.context.scene.prt.bake_method = "TEST_POSTER"  # the Bake panel's list has it
+        bpy.ops.object.select_all(action="DESELECT")
+        bpy.data.objects[monkey].select_set(True)
+        assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
+        assert api.read_bake(monkey)["method"] == "TEST_POSTER"
     finally:
-        methods.unregister("TEST_HALF_SKY")
+        methods.unload(loaded)
 
 
 class _Layout:

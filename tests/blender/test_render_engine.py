@@ -20,7 +20,7 @@ def baked_scene(empty_scene, gpu_backend, api):
     bpy.ops.object.camera_add(location=(0.6, -5.5, 2.2), rotation=(np.radians(72), 0, np.radians(6)))
     scene = bpy.context.scene
     scene.camera = bpy.context.object
-    api.bake([monkey, plane], mode="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey, plane], method="SHADOWED", lmax=4, samples=64)
     scene.render.engine = "PRT"
     scene.render.resolution_x, scene.render.resolution_y = 2 * WIDTH, 2 * HEIGHT
     scene.render.resolution_percentage = 50  # the output size is the resolution times this

@@ -149,7 +149,7 @@ def test_a_textured_suzanne_relights_as_cycles_shades_it(api, empty_scene):
     monkey.data.materials.append(material)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        report = api.bake([monkey], mode="SHADOWED", lmax=8, samples=1024)
+        report = api.bake([monkey], method="SHADOWED", lmax=8, samples=1024)
     assert not any("textured" in w for w in report["warnings"])
     ours = api.relight(monkey).astype(np.float64)
     cycles = scenes.cycles_vertex_bake(bpy, monkey.name, {"DIRECT", "COLOR"}, 256).astype(np.float64)
@@ -206,7 +206,7 @@ def test_the_render_draws_material_borders_without_blending(api, empty_scene, gp
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     bpy.ops.object.camera_add(location=(0.0, 0.0, 4.0), rotation=(0.0, 0.0, 0.0))
     bpy.context.scene.camera = bpy.context.object
-    api.bake([grid], mode="UNSHADOWED", lmax=2)
+    api.bake([grid], method="UNSHADOWED", lmax=2)
     image = api.render(width=64, height=64, background="NONE")
     row = image[32]
     # x = -0.2 and +0.2 (the border is at 0; averaged colours would be a third yellow there)
@@ -235,7 +235,7 @@ def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
     monkey, raised, co = _raised_suzanne()
     raised.value = 1.0
     bpy.context.view_layer.update()
-    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
     assert api.bake_status(monkey)[0] == "BAKED"
     data = drawing.draw_data(monkey)
     np.testing.assert_allclose(data.positions, co + [0.0, 0.0, 0.3], atol=1e-5)  # deformed, as baked
@@ -277,7 +277,7 @@ def test_a_flat_shaded_cube_is_baked_at_its_corner_normals(api, empty_scene):
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        api.bake([cube], mode="SHADOWED", lmax=8, samples=1024)
+        api.bake([cube], method="SHADOWED", lmax=8, samples=1024)
     assert api.bake_status(cube)[0] == "BAKED"
     holder = cube.prt.transfer_mesh
     assert holder is not None and len(holder.vertices) == 24  # 8 corners x 3 face normals
@@ -301,7 +301,7 @@ def test_a_flat_shaded_cube_is_baked_at_its_corner_normals(api, empty_scene):
 def _unshadowed(api, objects):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        api.bake(objects, mode="UNSHADOWED", lmax=2)
+        api.bake(objects, method="UNSHADOWED", lmax=2)
 
 
 def test_a_node_edit_relights_with_the_new_colour(api, empty_scene):

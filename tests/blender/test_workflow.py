@@ -40,7 +40,7 @@ def test_a_mesh_in_edit_mode_is_refused_and_left_as_it_was(api, small_scene):
     bpy.ops.object.mode_set(mode="EDIT")
     try:
         with pytest.raises(ValueError, match=f"object '{monkey}' is in Edit Mode"):
-            api.bake([monkey], mode="SHADOWED", lmax=2, samples=8)
+            api.bake([monkey], method="SHADOWED", lmax=2, samples=8)
         assert not bpy.ops.prt.bake.poll()
         with pytest.raises(RuntimeError, match="Leave Edit Mode"):
             bpy.ops.prt.bake(target="SELECTED")
@@ -63,7 +63,7 @@ def test_the_bake_operator_refuses_without_an_hdri(empty_scene):
 
 def test_delete_bake_removes_the_selected_or_every_bake(api, small_scene):
     monkey, plane = small_scene
-    api.bake([monkey, plane], mode="SHADOWED", lmax=2, samples=8)
+    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=8)
     bpy.ops.object.select_all(action="DESELECT")
     bpy.data.objects[monkey].select_set(True)
     assert bpy.ops.prt.delete_bake(target="SELECTED") == {"FINISHED"}
@@ -128,14 +128,14 @@ def test_a_bad_hdri_is_a_clear_error_and_changes_nothing(api, empty_scene, tmp_p
 # -- the UI bake ------------------------------------------------------------------------------
 
 
-def test_the_ui_bake_passes_events_on_and_esc_stops_it(addon, small_scene):
+def test_the_ui_bake_passes_events_on_and_esc_stops_it(addon, api, small_scene):
     """The modal bake: every event but Esc goes on to Blender; Esc cancels the job; the status
     bar draws a progress bar with the phase and the time left."""
     bake = importlib.import_module(addon.__name__ + ".operators.bake")
+    job_module = importlib.import_module(addon.__name__ + ".bridge.job")
     monkey, _ = small_scene
-    job = bake.BakeJob(bpy.context, [monkey], mode="SHADOWED", lmax=2, samples=8, bounces=0, backend="AUTO")
-    alive = types.SimpleNamespace(is_alive=lambda: True)
-    operator = types.SimpleNamespace(_job=job, _thread=alive, _timer=object())
+    job = job_module.BakeJob(bpy.context, api.bake_request([monkey], method="SHADOWED", lmax=2, samples=8))
+    operator = types.SimpleNamespace(_job=job, _timer=object())
     for kind in ("MOUSEMOVE", "LEFTMOUSE", "G", "WHEELUPMOUSE"):
         event = types.SimpleNamespace(type=kind, value="PRESS", timer=None)
         assert bpy.types.PRT_OT_bake.modal(operator, bpy.context, event) == {"PASS_THROUGH"}, kind
@@ -163,7 +163,7 @@ def test_a_scene_changed_during_the_bake_keeps_what_can_be_stored(addon, api, sm
     bpy.ops.mesh.primitive_cube_add(location=(3.0, 0.0, 1.0))
     cube = bpy.context.object.name
     job = job_module.BakeJob(
-        bpy.context, [monkey, plane, cube], mode="SHADOWED", lmax=2, samples=8, bounces=0, backend="AUTO"
+        bpy.context, api.bake_request([monkey, plane, cube], method="SHADOWED", lmax=2, samples=8)
     )
     job.run()
     bpy.data.objects[plane].location.x += 0.5  # moved: stored, stale
@@ -185,7 +185,7 @@ def test_a_scene_changed_during_the_bake_keeps_what_can_be_stored(addon, api, sm
 @pytest.mark.parametrize("kind", ["BYTE", "FLOAT"])
 def test_lighting_exported_to_a_colour_attribute_is_the_relit_radiance(api, small_scene, kind):
     monkey, _ = small_scene
-    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
     radiance = api.relight(monkey, rotation=0.4)
     name = api.export_colors(monkey, kind=kind, rotation=0.4)
     mesh = bpy.data.objects[monkey].data
@@ -207,7 +207,7 @@ def test_export_refuses_what_it_cannot_write(api, small_scene):
     with pytest.raises(ValueError, match="has no PRT bake"):
         api.export_colors(monkey)
     bpy.data.objects[monkey].modifiers.new("Subdivision", "SUBSURF").levels = 1
-    api.bake([monkey], mode="SHADOWED", lmax=2, samples=8)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=8)
     with pytest.raises(ValueError, match="apply the modifiers"):
         api.export_colors(monkey)
     with pytest.raises(ValueError, match="kind must be"):
@@ -248,7 +248,7 @@ def test_exported_lighting_reaches_gltf(api, small_scene, tmp_path):
 
     addon_utils.enable("io_scene_gltf2", default_set=True)
     monkey, _ = small_scene
-    api.bake([monkey], mode="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
     radiance = np.clip(api.relight(monkey), 0.0, 1.0)
     api.export_colors(monkey, kind="FLOAT")
     obj = bpy.data.objects[monkey]

@@ -1,5 +1,5 @@
 """All-frequency transfer (prt_addon/visibility.py, prt_addon/codecs/cube_bits.py,
-prt_addon/methods/allfreq.py) against brute force: a vertex's light summed over every pixel of
+prt_addon/methods/allfreq/) against brute force: a vertex's light summed over every pixel of
 the map with exact visibility, on the hard cases of the issue (a one-pixel sun of 3e4 next to a
 0.3 sky at the zenith, on the horizon, on a cube edge and a corner; the night map; 1 and 4 rays
 per texel; a hemisphere fully blocked), and the bounce split without double counting."""
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from helpers import box_on_floor, bundled_hdris
 
-from prt_addon import envmap, methods, pipeline, raytrace, sh, transfer, visibility
-from prt_addon.codecs import cube_bits
+from prt_addon import envmap, methods, pipeline, raytrace, sh, transfer
 from prt_addon.methods import allfreq
+from prt_addon.methods.allfreq import cube_bits, visibility
 from prt_addon.scene import SceneArrays
 
 ALBEDO = 0.5
@@ -55,8 +55,9 @@ def brute_force(scene, points, normals, tracer, image):
 
 def bake_and_relight(scene, normals, image, *, method="ALL_FREQUENCY", lmax=4, rotation=0.0, **options):
     request = pipeline.Request(
-        ["Receivers"], method=method, lmax=lmax, samples=64, bounces=1, options=options, environment=image
-    )
+        ["Receivers"], method=method, lmax=lmax, samples=64, bounces=1 if methods.get(method).interreflects else 0,
+        options=options, environment=image,
+    )  # fmt: skip
     outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
     af = methods.get(method)
     values = af.decode(outcome.encoded["Receivers"])
@@ -432,18 +433,18 @@ def test_auto_bakes_sharp_shadows_under_a_sun_and_sh_under_a_smooth_sky(floor):
         )
         outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
         choices[label] = outcome.plan.choices["Receivers"]
-    assert choices["sun"].mode.startswith("ALL_FREQUENCY") and "sharp shadows" in choices["sun"].text(
+    assert choices["sun"].method.startswith("ALL_FREQUENCY") and "sharp shadows" in choices["sun"].text(
         "lighting"
     )
     assert choices["sun"].measures["peak_share"] > 0.9
-    assert not choices["sky"].mode.startswith("ALL_FREQUENCY") and "spherical harmonics" in choices[
+    assert not choices["sky"].method.startswith("ALL_FREQUENCY") and "spherical harmonics" in choices[
         "sky"
     ].text("lighting")
     assert (
-        choices["forced"].mode.startswith("ALL_FREQUENCY")
+        choices["forced"].method.startswith("ALL_FREQUENCY")
         and choices["forced"].text("lighting") == "set by the user"
     )
-    assert not choices["sh"].mode.startswith("ALL_FREQUENCY")
+    assert not choices["sh"].method.startswith("ALL_FREQUENCY")
     with pytest.raises(ValueError, match="basis must be"):
         pipeline.Request(["Receivers"], basis="HAAR")
 
@@ -505,3 +506,19 @@ def test_bad_options_are_clear_errors():
         pipeline.Request(["Receivers"], options={"coarse_size": 16, "cube_size": 16})
     with pytest.raises(ValueError, match="lights must be at most 32"):
         pipeline.Request(["Receivers"], options={"lights": 64})
+
+
+def test_a_fixed_interreflected_grid_bake_with_automatic_bounces_says_so(floor):
+    """The method fixed, its rays and bounces automatic: the pilots size the rays, the bake adds
+    bounces and its reasons say so (they once said 'none' while the bake added bounces)."""
+    scene, _, _, _ = floor
+    image = one_pixel_sun((0.4, -0.3, 0.8), h=64, w=128, sky=1.0)
+    request = pipeline.Request(
+        ["Receivers"], method="ALL_FREQUENCY_INTERREFLECTED", environment=image, target=0.05
+    )
+    outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    choice, result = outcome.plan.choices["Receivers"], outcome.results["Receivers"]
+    assert result.bounces >= 1 and choice.bounces is None
+    assert [r.code for r in choice.reasons["bounces"]] == ["bounces_auto"]
+    assert choice.reasons["method"][0].code == "user" and choice.samples == result.samples >= 64
+    assert [r.code for r in choice.reasons["lmax"]] == ["lmax_residual"]  # the pilots' lmax is above 6

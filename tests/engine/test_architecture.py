@@ -77,52 +77,92 @@ def test_data_flows_down(package):
     assert offenders == []
 
 
-def test_gpu_shaders_use_no_private_names_of_other_modules():
-    """Neither ``from x import _name`` nor ``module._name`` on an imported module."""
-    offenders = []
-    for path in (ROOT / "gpu_shaders").glob("*.py"):
-        tree = ast.parse(path.read_text())
-        modules = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom):
-                offenders += [
-                    f"{path.name}: from {node.module} import {a.name}"
-                    for a in node.names
-                    if a.name.startswith("_")
-                ]
-                modules |= {a.asname or a.name for a in node.names}
-            elif isinstance(node, ast.Import):
-                modules |= {(a.asname or a.name).split(".")[0] for a in node.names}
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
-                if node.value.id in modules and node.attr.startswith("_") and not node.attr.startswith("__"):
-                    offenders.append(f"{path.name}:{node.lineno}: {node.value.id}.{node.attr}")
+def _private_uses(path):
+    """``from x import _name`` and ``module._name`` on an imported module, in one file."""
+    tree = ast.parse(path.read_text())
+    modules, found = set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            found += [
+                f"{node.lineno}: from {'.' * node.level}{node.module or ''} import {a.name}"
+                for a in node.names
+                if a.name.startswith("_") and a.name != "__version__"
+            ]
+            modules |= {a.asname or a.name for a in node.names}
+        elif isinstance(node, ast.Import):
+            modules |= {(a.asname or a.name).split(".")[0] for a in node.names}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+            if node.value.id in modules and node.attr.startswith("_") and not node.attr.startswith("__"):
+                found.append(f"{node.lineno}: {node.value.id}.{node.attr}")
+    return found
+
+
+def test_no_module_uses_private_names_of_another():
+    """Across every shipped module: neither ``from x import _name`` nor ``module._name`` on an
+    imported module (what one module needs of another is public)."""
+    offenders = [f"{path.relative_to(ROOT)}:{use}" for path in SHIPPED for use in _private_uses(path)]
     assert offenders == []
 
 
-#: Modules that may name transfer methods: the registry's own, and Auto, whose decisions choose
-#: among the methods it knows how to measure.
-MAY_NAME_METHODS = ("prt_addon/methods/", "prt_addon/auto.py")
+def _string_constants(path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            yield node.lineno, node.value
 
 
-def test_methods_are_named_only_in_the_registry_and_auto():
-    """No other shipped module spells a method's name: the rest works from the registry."""
+def test_methods_are_named_only_in_their_packages():
+    """No shipped module outside ``prt_addon/methods/`` spells a method's name: Auto, the
+    pipeline, the API, the bridge and the GPU side work from the registry and the declarations."""
     from prt_addon import methods
 
     names = set(methods.names())
-    offenders = []
-    for path in SHIPPED:
-        rel = str(path.relative_to(ROOT))
-        if rel.startswith(MAY_NAME_METHODS):
-            continue
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Constant) and node.value in names:
-                offenders.append(f"{rel}:{node.lineno}: {node.value!r}")
+    offenders = [
+        f"{path.relative_to(ROOT)}:{line}: {value!r}"
+        for path in SHIPPED
+        if not str(path.relative_to(ROOT)).startswith("prt_addon/methods/")
+        for line, value in _string_constants(path)
+        if value in names
+    ]
     assert offenders == []
 
 
-def test_every_method_has_its_glsl_file():
+def test_no_module_outside_the_methods_asks_a_method_for_its_basis():
+    """How a method's lighting turns is its declared ``rotation``; its basis is its own business
+    (``method.basis`` or ``methods.get(...).basis`` only inside ``prt_addon/methods/``)."""
+    offenders = []
+    for path in SHIPPED:
+        rel = str(path.relative_to(ROOT))
+        if rel.startswith("prt_addon/methods/"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not (isinstance(node, ast.Attribute) and node.attr == "basis"):
+                continue
+            owner = node.value
+            asks_registry = isinstance(owner, ast.Call) and getattr(owner.func, "attr", "") == "get"
+            if asks_registry or (isinstance(owner, ast.Name) and owner.id in ("method", "chosen", "m")):
+                offenders.append(f"{rel}:{node.lineno}")
+    assert offenders == []
+
+
+def test_operators_go_through_the_api():
+    """An operator reads its settings, calls the API and reports: beyond its own package it
+    imports the API and the properties only (and Blender)."""
+    offenders = []
+    for path in (ROOT / "operators").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or node.level < 2:
+                continue  # Blender's modules, or the operators' own
+            used = [node.module.split(".")[0]] if node.module else [a.name for a in node.names]
+            if set(used) - {"api", "properties"}:
+                offenders.append(f"{path.name}:{node.lineno}: from {'.' * node.level}{node.module or ''}")
+    assert offenders == []
+
+
+def test_every_method_names_glsl_that_defines_its_radiance():
+    """Each method's GLSL files exist in its package and together define ``prt_radiance``."""
     from prt_addon import methods
 
     for method in methods.items():
-        assert (ROOT / "gpu_shaders" / f"method_{method.glsl}.glsl").is_file(), method.name
+        assert method.glsl, method.name
+        assert "vec3 prt_radiance(" in method.glsl_source(), method.name

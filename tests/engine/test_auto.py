@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from helpers import box_on_floor
 
-from prt_addon import auto, raytrace, transfer
+from prt_addon import auto, planning, raytrace, transfer
+from prt_addon.scene import SceneArrays
 
 
 def sphere(n=400, centre=(0.0, 0.0, 0.0), radius=0.5):
@@ -48,30 +49,21 @@ class Scene:
         self.tracer = raytrace.EmbreeOccluder(vertices, triangles)
 
     def choose(self, coeffs=None, **kwargs):
-        return auto.choose(
-            self.points,
-            self.normals,
-            self.triangles,
-            self.albedo,
-            self.ranges,
-            ["object"],
-            sky_coeffs() if coeffs is None else coeffs,
-            occluded=self.tracer.occluded,
-            intersect=self.tracer.intersect,
-            **kwargs,
-        )
+        scene = SceneArrays(self.points, self.normals, self.triangles, {"albedo": self.albedo}, self.ranges)
+        coeffs = sky_coeffs() if coeffs is None else coeffs
+        return planning.choose(scene, ["object"], coeffs, tracer=self.tracer, **kwargs)
 
 
 def test_an_isolated_convex_object_is_baked_unshadowed():
     choice = Scene(sphere(centre=(0, 0, 5)), floor=False).choose().choices["object"]
-    assert choice.mode == "UNSHADOWED" and choice.samples == 0
-    assert choice.measures["shadow_effect"] < 0.005 and "convex" in choice.text("mode")
+    assert choice.method == "UNSHADOWED" and choice.samples == 0
+    assert choice.measures["shadow_effect"] < 0.005 and "convex" in choice.text("method")
 
 
 @pytest.mark.parametrize("albedo, expected", [(0.9, "INTERREFLECTED"), (0.0, "SHADOWED")])
 def test_floor_points_beside_a_box_are_shadowed_and_bounce_when_surfaces_are_bright(albedo, expected):
     choice = Scene(floor_beside_box(), albedo=albedo).choose().choices["object"]
-    assert choice.mode == expected, choice.reasons
+    assert choice.method == expected, choice.reasons
     assert choice.measures["shadow_effect"] > 0.005
     if expected == "SHADOWED":
         assert choice.measures["bounce_share"] == 0.0  # black surfaces reflect nothing
@@ -84,7 +76,7 @@ def test_samples_grow_with_a_tighter_target_and_the_noise_estimate_is_right():
     coeffs = sky_coeffs()
     counts = {}
     for target in (0.08, 0.02, 0.005):
-        choice = scene.choose(coeffs, target=target, mode="SHADOWED", lmax=4).choices["object"]
+        choice = scene.choose(coeffs, target=target, method="SHADOWED", lmax=4).choices["object"]
         counts[target] = choice.samples
         noise = choice.measures["noise_at_pilot"]
     assert counts[0.08] <= counts[0.02] <= counts[0.005] and counts[0.08] < counts[0.005]
@@ -110,8 +102,8 @@ def test_samples_grow_with_a_tighter_target_and_the_noise_estimate_is_right():
 
 def test_lmax_follows_the_lighting():
     scene = Scene(floor_beside_box(200, seed=3), albedo=0.0)
-    smooth = scene.choose(mode="SHADOWED", samples=256)
-    sunny = scene.choose(sky_coeffs(sun=2000.0), mode="SHADOWED", samples=256)
+    smooth = scene.choose(method="SHADOWED", samples=256)
+    sunny = scene.choose(sky_coeffs(sun=2000.0), method="SHADOWED", samples=256)
     assert smooth.lmax < sunny.lmax
     assert smooth.choices["object"].measures["truncation_error"] <= 0.02 / np.sqrt(2)
     assert smooth.lmax_reason[0].text().startswith(f"lmax {smooth.lmax}:")

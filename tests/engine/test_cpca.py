@@ -1,4 +1,4 @@
-"""CPCA (prt_addon.cpca): exact where the data allow it, the relighting path equal to the
+"""CPCA (prt_addon.methods.glossy.cpca): exact where the data allow it, the relighting path equal to the
 reconstruction, the error target met by the first candidate that meets it."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from prt_addon import cpca
+from prt_addon.methods.glossy import cpca
 
 
 def _subspace_data(rng, clusters=5, dim=3, d=25, per=200):

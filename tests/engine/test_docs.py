@@ -32,7 +32,7 @@ def test_architecture_doc_describes_the_registry():
     assert "## How to add a transfer method" in text
     from prt_addon import methods
 
-    for name in ("prt_addon/methods/", "gpu_shaders/method_", "register("):
+    for name in ("prt_addon/methods/", "tests/toy_method/", "methods.load(", "register("):
         assert name in text
     for method in methods.items():
         assert f"`{method.name}`" in (ROOT / "docs" / "engine.md").read_text()

@@ -183,7 +183,7 @@ def test_bad_pixels_are_sanitized_with_a_count(tmp_path, rgb):
 
 
 def test_all_zero_map_projects_to_zero_and_says_why_no_lmax():
-    from prt_addon import bandlimit
+    from prt_addon.bases import bandlimit
 
     black = np.zeros((8, 16, 3), dtype=np.float32)
     assert np.all(sh.project_equirect(black, 4) == 0)

@@ -1,5 +1,5 @@
-"""Glossy transfer: the Principled specular lobe (prt_addon.brdf) and transfer matrices
-(prt_addon.glossy), each against an independent reference (closed forms, brute-force
+"""Glossy transfer: the Principled specular lobe (prt_addon.methods.glossy.brdf) and transfer matrices
+(prt_addon.methods.glossy.matrices), each against an independent reference (closed forms, brute-force
 quadrature of the microfacet BRDF, a second quadrature of the matrices)."""
 
 from __future__ import annotations
@@ -9,7 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from prt_addon import brdf, glossy, sh
+from prt_addon import sh
+from prt_addon.methods.glossy import brdf
+from prt_addon.methods.glossy import matrices as glossy
 
 
 def _snell_fresnel(cos_i, eta):

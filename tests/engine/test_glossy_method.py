@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from helpers import box_on_floor
 
-from prt_addon import glossy as gt
 from prt_addon import methods, pipeline, raytrace, sh
 from prt_addon.methods import glossy
+from prt_addon.methods.glossy import matrices as gt
 from prt_addon.scene import SceneArrays
 
 GOLD = (1.0, 0.766, 0.336, 1.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + SPECULAR
@@ -155,7 +155,7 @@ def test_matrix_probes_are_the_product_with_each_light():
     np.testing.assert_allclose(got, want, atol=1e-12)
     assert math.isclose(float(np.abs(got).max()), float(np.abs(want).max()))
     # the compression error through the matrices' structure equals the codec's through the probes
-    from prt_addon import cpca
+    from prt_addon.methods.glossy import cpca
 
     packed = rng.normal(size=(40, n * n)).astype(np.float32)
     model = cpca.fit(packed, 4, 3)
@@ -194,7 +194,7 @@ def test_auto_bakes_a_metal_glossy_and_a_rough_dielectric_diffuse(registered):
     image = sky_with_sun()
     metal = auto_bake(patch_scene(), image)
     choice = metal.plan.choices["Patch"]
-    assert choice.mode == "GLOSSY" and choice.reasons["surface"][0].code == "surface_metal"
+    assert choice.method == "GLOSSY" and choice.reasons["surface"][0].code == "surface_metal"
     result = metal.results["Patch"]
     assert result.method == "GLOSSY"
     assert {"glossy_lmax", "compression"} <= set(result.reasons)
@@ -204,15 +204,15 @@ def test_auto_bakes_a_metal_glossy_and_a_rough_dielectric_diffuse(registered):
     rough = (0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.5, 1.0, 1.0, 1.0)
     diffuse = auto_bake(patch_scene(rough), image)
     choice = diffuse.plan.choices["Patch"]
-    assert choice.mode != "GLOSSY" and choice.reasons["surface"][0].code == "surface_diffuse"
+    assert choice.method != "GLOSSY" and choice.reasons["surface"][0].code == "surface_diffuse"
     assert choice.measures["specular_change"] < 0.02
     # the same surface at a tighter target is glossy: what is modelled follows the target
     tight = auto_bake(patch_scene(rough), image, target=0.004)
-    assert tight.plan.choices["Patch"].mode == "GLOSSY"
+    assert tight.plan.choices["Patch"].method == "GLOSSY"
 
 
 def test_specular_change_is_zero_without_a_specular_layer_and_grows_as_roughness_falls():
-    from prt_addon import auto
+    from prt_addon.methods.glossy import specular as auto
 
     light = np.zeros((sh.n_coeffs(4), 3))
     light[0] = 3.0
@@ -239,7 +239,7 @@ def test_a_mirror_is_clamped_to_the_sharpest_lobe_the_band_limit_holds_with_a_wa
     np.testing.assert_allclose(values.materials[:, 4], floor)
     # the floor is the sharpest lobe that keeps half its response to a point light at that band
     # limit, and it falls as the band limit grows
-    from prt_addon import brdf
+    from prt_addon.methods.glossy import brdf
 
     flat = 2.0 * np.arange(33) + 1.0
     assert brdf.band_limit(floor, flat, 0.5, lmax_cap=3)[1] <= 0.5
@@ -276,7 +276,7 @@ def test_gpu_payload_holds_the_relight_inputs(registered):
     """The textures the shader reads are the CPU relight's inputs: per-vertex cluster, material
     and weights, the material tables on the view-cosine grid, and the stacked cluster tables
     whose product with a light is the per-cluster T L."""
-    from prt_addon import brdf
+    from prt_addon.methods.glossy import brdf
 
     scene = patch_scene()
     _, values, options = bake(scene, sky_with_sun(), glossy_lmax=3)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from helpers import bundled_hdris
 
-from prt_addon import bandlimit, envmap, sh, windowing
+from prt_addon import envmap, sh, windowing
+from prt_addon.bases import bandlimit
 
 pytestmark = pytest.mark.slow
 MAPS = bundled_hdris()

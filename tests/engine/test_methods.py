@@ -2,6 +2,7 @@
 against an independent computation (direct engine calls, brute-force sums)."""
 
 import math
+import pathlib
 import threading
 import time
 
@@ -9,9 +10,10 @@ import numpy as np
 import pytest
 from helpers import box_on_floor
 
-from prt_addon import auto, bases, codecs, methods, pipeline, raytrace, reasons, sh, transfer
+from prt_addon import auto, bases, codecs, effects, methods, pipeline, raytrace, reasons, sh, transfer
 from prt_addon.bases.sh import SHLighting
 from prt_addon.codecs import sh_vector
+from prt_addon.methods.diffuse import SHVectorMethod
 from prt_addon.progress import Cancelled, Progress
 from prt_addon.scene import SceneArrays, digest
 
@@ -33,11 +35,21 @@ def lighting(lmax=4, seed=3):
 
 
 def test_the_registry_lists_the_methods_cheapest_first():
-    diffuse = ["UNSHADOWED", "SHADOWED", "INTERREFLECTED"]
-    assert methods.names() == [*diffuse, "ALL_FREQUENCY", "ALL_FREQUENCY_INTERREFLECTED", "GLOSSY"]
+    shipped = [
+        "UNSHADOWED",
+        "SHADOWED",
+        "INTERREFLECTED",
+        "ALL_FREQUENCY",
+        "ALL_FREQUENCY_INTERREFLECTED",
+        "GLOSSY",
+    ]
+    assert [name for name in methods.names() if name in shipped] == shipped  # cheapest first
+    assert [m.order for m in methods.items()] == sorted(m.order for m in methods.items())
     assert pipeline.request_methods() == ["AUTO", *methods.names()]
-    numbers = [m.enum_number for m in methods.items()]
-    assert numbers == [1, 2, 3, 4, 5, 6]  # 1 to 3: the numbers .blend files of the first release stored
+    numbers = {m.name: m.enum_number for m in methods.items()}
+    assert len(set(numbers.values())) == len(numbers) and 0 not in numbers.values()  # 0 is Auto
+    # what .blend files of the first releases stored: never changed
+    assert [numbers[name] for name in shipped] == [1, 2, 3, 4, 5, 6]
     assert methods.get("SHADOWED").rays == "occluded" and methods.get("UNSHADOWED").rays is None
     assert methods.get("INTERREFLECTED").scope == "SCENE" and methods.get("INTERREFLECTED").interreflects
     for method in methods.items():
@@ -53,14 +65,14 @@ def test_registering_a_clash_or_an_unknown_name_is_a_clear_error():
     with pytest.raises(KeyError, match="unknown transfer codec"):
         codecs.get("cpca")
 
-    class Copy(methods.SHVectorMethod):
+    class Copy(SHVectorMethod):
         name = "SHADOWED"
         enum_number = 99
 
     with pytest.raises(ValueError, match="already registered"):
         methods.register(Copy())
 
-    class Reused(methods.SHVectorMethod):
+    class Reused(SHVectorMethod):
         name = "TEST_REUSED"
         enum_number = 2  # SHADOWED's
 
@@ -187,7 +199,10 @@ def test_sh_vector_relight_is_albedo_over_pi_times_the_dot_product_clamped(chann
 def test_gpu_payload_and_lighting_rows_of_a_vector_method():
     values = np.zeros((5, 25), dtype=np.float32)
     payload = methods.get("INTERREFLECTED").gpu_payload(values)
-    assert payload.glsl == "sh_vector" and payload.variant == "sh_vector_l4_c1"
+    assert payload.variant.startswith("sh_vector_") and "vec3 prt_radiance(" in payload.source
+    # the three diffuse methods draw with one shader; other defines, another variant
+    assert methods.get("UNSHADOWED").gpu_payload(values).variant == payload.variant
+    assert methods.get("SHADOWED").gpu_payload(np.zeros((5, 16), np.float32)).variant != payload.variant
     assert payload.defines == {"PRT_NCOEFF": "25", "PRT_GROUPS": "7", "PRT_CHANNELS": "1"}
     assert payload.textures["transfer_tex"].shape == (5 * 7, 4) and payload.lighting_vec4 == 25
     light = lighting(lmax=6)
@@ -251,13 +266,13 @@ def test_auto_plan_groups_and_reasons():
     assert outcome.plan.choices is not None and set(outcome.results) == {"Floor", "Box"}
     for group in outcome.plan.groups:
         for name in group.names:
-            assert {"mode", "samples", "bounces"} <= set(group.reasons[name])
+            assert {"method", "samples", "bounces"} <= set(group.reasons[name])
             assert all(isinstance(r, reasons.Reason) for items in group.reasons[name].values() for r in items)
     assert outcome.pilot_seconds > 0 and outcome.seconds >= outcome.pilot_seconds
 
 
 def test_bad_requests_are_clear_errors():
-    with pytest.raises(ValueError, match="mode must be one of AUTO, UNSHADOWED"):
+    with pytest.raises(ValueError, match="method must be one of AUTO, UNSHADOWED"):
         pipeline.Request(["Box"], method="SPECULAR")
     with pytest.raises(ValueError, match="error target"):
         pipeline.Request(["Box"], target=1.5)
@@ -378,6 +393,7 @@ def test_every_reason_code_is_worded_from_its_values():
         "vectors": 16,
         "before_mb": 412.0,
         "after_mb": 9.1,
+        "method": "Glossy",
     }
     for code in reasons.WORDING:
         text = reasons.Reason(code, samples).text()
@@ -392,24 +408,32 @@ def test_every_reason_code_is_worded_from_its_values():
         "roughness_clamped", {"object": "Suzanne", "roughness": 0.0, "lmax": 6, "clamped": 0.35}
     )
     assert clamp.text().startswith("object 'Suzanne': roughness 0.00 is sharper than glossy lmax 6 holds")
-    assert reasons.from_dicts({"mode": [{"code": "from_a_newer_addon", "values": {}}]}) == {"mode": []}
+    assert reasons.from_dicts({"method": [{"code": "from_a_newer_addon", "values": {}}]}) == {"method": []}
     with pytest.raises(ValueError, match="unknown reason code"):
         reasons.Reason("nonsense")
 
 
 @pytest.mark.parametrize("target", [0.02, 0.08])
-def test_mode_decisions_follow_the_named_thresholds(target, monkeypatch):
-    """decide_mode switches exactly at UNSHADOWED_SHARE and BOUNCE_SHARE of the target, and its
-    reasons quote the thresholds it used (so changing a constant changes both)."""
+def test_shadow_and_bounce_needs_follow_the_named_thresholds(target, monkeypatch):
+    """shadow_needs switches exactly at UNSHADOWED_SHARE and BOUNCE_SHARE of the target, its
+    reasons quote the thresholds it used (so changing a constant changes both), and the
+    registry bakes each set of needs with the cheapest method that models it."""
     eps = 1e-9
     limit, threshold = auto.UNSHADOWED_SHARE * target, auto.BOUNCE_SHARE * target
-    assert auto.decide_mode(limit - eps, 0.0, target)[0] == "UNSHADOWED"
-    assert auto.decide_mode(limit + eps, threshold - eps, target)[0] == "SHADOWED"
-    mode, reason = auto.decide_mode(limit + eps, threshold + eps, target)
-    assert mode == "INTERREFLECTED" and f"(over {threshold:.1%})" in reason.text()
+    weights = {effect.name: effect.weight for effect in effects.items()}
+
+    def method(effect, bounce):
+        return methods.cheapest(auto.shadow_needs(effect, bounce, target)[0], weights).name
+
+    assert auto.shadow_needs(limit - eps, 0.0, target)[0] == frozenset()
+    assert method(limit - eps, 0.0) == "UNSHADOWED"
+    assert method(limit + eps, threshold - eps) == "SHADOWED"
+    needs, reason = auto.shadow_needs(limit + eps, threshold + eps, target)
+    assert needs == {"shadows", "bounces"} and f"(over {threshold:.1%})" in reason.text()
+    assert method(limit + eps, threshold + eps) == "INTERREFLECTED"
     monkeypatch.setattr(auto, "UNSHADOWED_SHARE", 0.5)
-    mode, reason = auto.decide_mode(0.4 * target, 0.0, target)
-    assert mode == "UNSHADOWED" and "50% of the target" in reason.text()
+    needs, reason = auto.shadow_needs(0.4 * target, 0.0, target)
+    assert needs == frozenset() and "50% of the target" in reason.text()
 
 
 def test_fixed_settings_stop_bounces_at_the_share_auto_uses():
@@ -425,48 +449,52 @@ def test_fingerprints_ignore_round_off_and_see_real_changes():
     assert digest(a) != digest(a + np.array([0.0, 0.0, 1e-3]))
 
 
-class HalfSky(methods.SHVectorMethod):
-    """A toy method: half the unshadowed transfer (a stand-in for a new method in the tests)."""
-
-    name = "TEST_HALF_SKY"
-    label = "Half Sky"
-    description = "Half the clamped cosine (a test method)"
-    enum_number = 9001
-    order = 99
-
-    def compute(self, scene, names, settings, *, tracer, progress):
-        out = {}
-        for name in names:
-            values = 0.5 * transfer.unshadowed_exact(scene.normals[self.sites(scene, name)], settings.lmax)
-            out[name] = methods.Transfer(self.name, settings.lmax, values.astype(np.float32))
-            progress(1, 1)
-        return out
+#: A toy method as a package of its own (docs/architecture.md walks through it).
+TOY = pathlib.Path(__file__).parents[1] / "toy_method"
 
 
 @pytest.fixture
-def half_sky():
-    method = methods.register(HalfSky())
-    yield method
-    methods.unregister(method.name)
-    assert method.name not in methods.names()
+def toy():
+    loaded = methods.load(TOY)
+    yield loaded
+    methods.unload(loaded)
+    assert "TEST_POSTER" not in methods.names() and "poster" not in effects.names()
+    assert not set(loaded.wordings) & set(reasons.WORDING)
 
 
-def test_a_new_method_is_one_class_and_its_registration(half_sky):
-    """The pipeline, the codec and the relight take a registered method without other edits."""
-    assert "TEST_HALF_SKY" in pipeline.request_methods()
-    scene = box_scene()
-    outcome = run(pipeline.Request(["Box"], method="TEST_HALF_SKY", lmax=2), scene)
-    expected = 0.5 * transfer.unshadowed_exact(scene.normals[4:12], 2)
-    np.testing.assert_allclose(outcome.results["Box"].values, expected, rtol=1e-6)
-    decoded = half_sky.decode(outcome.encoded["Box"])
-    light = lighting(lmax=2)
-    albedo = np.full((8, 3), 0.5)
-    full = methods.get("UNSHADOWED").relight(
-        transfer.unshadowed_exact(scene.normals[4:12], 2), light, surface={"albedo": albedo}
+def test_a_method_package_is_loaded_with_one_line_and_auto_bakes_what_it_models(toy):
+    """The toy package registers its method, its effect and its wordings; Auto bakes an object
+    that needs its effect with it (and one that does not without), the pipeline, the codec and
+    the relight take it without other edits."""
+    assert toy.methods == ["TEST_POSTER"] and toy.effects == ["poster"]
+    assert set(toy.wordings) == {"poster_flat", "poster_not_flat"}
+    assert "TEST_POSTER" in pipeline.request_methods()
+    with pytest.raises(ValueError, match="loaded already"):
+        methods.load(TOY)
+    scene = box_scene(albedo=(0.9, 0.05, 0.05))  # one flat, saturated colour
+    outcome = run(pipeline.Request(["Box"], target=0.05, lmax=2), scene)
+    choice = outcome.plan.choices["Box"]
+    assert choice.method == "TEST_POSTER" and choice.reasons["poster"][0].code == "poster_flat"
+    assert choice.text("poster").startswith("one flat colour of saturation 94%")
+    assert choice.reasons["method"][-1].code == "need_unmet"  # its shadows: the poster look won
+    grey = run(pipeline.Request(["Box"], target=0.05, lmax=2), box_scene(0.6)).plan.choices["Box"]
+    assert grey.method != "TEST_POSTER" and grey.reasons["poster"][0].code == "poster_not_flat"
+    method = methods.get("TEST_POSTER")
+    decoded = method.decode(outcome.encoded["Box"])
+    np.testing.assert_array_equal(
+        decoded, transfer.unshadowed_exact(scene.normals[4:12], 2).astype(np.float32)
     )
+    light, albedo = lighting(lmax=2), np.full((8, 3), 0.5)
+    irradiance = transfer.unshadowed_exact(scene.normals[4:12], 2) @ light.rotated(0.4)
+    expected = albedo / math.pi * np.maximum(irradiance, 0) ** 2 / (np.maximum(irradiance, 0) + 1)
     np.testing.assert_allclose(
-        half_sky.relight(decoded, light, surface={"albedo": albedo}), 0.5 * full, rtol=1e-5
+        method.relight(decoded, light, rotation=0.4, surface={"albedo": albedo}),
+        expected,
+        rtol=1e-5,
+        atol=1e-7,
     )
+    payload = method.gpu_payload(decoded)
+    assert "E^2 / (E + 1)" in payload.source and "vec3 prt_sh_irradiance(" in payload.source
 
 
 @pytest.mark.parametrize(
@@ -523,8 +551,9 @@ def test_the_up_front_texture_sizes_are_what_the_bake_draws(method, coloured, op
     image = sunny_sky()
     m = methods.get(method)
     request = pipeline.Request(
-        ["Box"], method=method, lmax=4, samples=32, bounces=1, options=options, environment=image
-    )
+        ["Box"], method=method, lmax=4, samples=32, bounces=1 if m.interreflects else 0, options=options,
+        environment=image,
+    )  # fmt: skip
     values = m.decode(pipeline.run(scene, request, raytrace.EmbreeOccluder).encoded["Box"])
     settings = methods.Settings(4, 32, 1, options=m.check_options(options), environment=image)
     channels = 3 if coloured and m.interreflects else 1

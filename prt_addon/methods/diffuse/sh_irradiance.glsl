@@ -1,11 +1,10 @@
-/* Diffuse SH transfer vectors (prt_addon.methods.SHVectorMethod; unshadowed, shadowed and
- * interreflected transfer): radiance = albedo / pi * (transfer . lighting).
+/* Irradiance from diffuse SH transfer vectors (prt_addon/codecs/sh_vector.py): the transfer of
+ * a vertex dotted with the lighting rows, per channel where the transfer is coloured.
  * transfer_tex: texel (vertex * PRT_CHANNELS + channel) * PRT_GROUPS + group holds 4
- * coefficients (prt_addon/codecs/sh_vector.py); light.coeffs[k].rgb: rotated lighting
- * coefficient k. Defines: PRT_NCOEFF (lmax+1)^2, PRT_GROUPS ceil(PRT_NCOEFF / 4), PRT_CHANNELS
- * 1 (scalar transfer) or 3 (per colour channel). Diffuse: position, normal and view are baked
- * into the transfer or unused. */
-vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)
+ * coefficients; light.coeffs[k].rgb: rotated lighting coefficient k. Defines: PRT_NCOEFF
+ * (lmax+1)^2, PRT_GROUPS ceil(PRT_NCOEFF / 4), PRT_CHANNELS 1 (scalar transfer) or 3 (per
+ * colour channel). Shared by the diffuse methods and the glossy method's diffuse part. */
+vec3 prt_sh_irradiance(int vertex)
 {
   vec3 irradiance = vec3(0.0);
   for (int c = 0; c < PRT_CHANNELS; c++) {
@@ -25,5 +24,5 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
       }
     }
   }
-  return albedo * irradiance / 3.14159265358979;
+  return irradiance;
 }

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from . import blas
+from ... import blas
 
 __all__ = ["CPCA", "fit", "shading_error", "choose", "CANDIDATES"]
 

@@ -1,6 +1,6 @@
 """Interreflected diffuse transfer: shadowed transfer plus diffuse bounces between every surface
 of the scene (Sloan, Kautz and Snyder 2002, section 5; the gathering operator in
-:func:`prt_addon.transfer.interreflected_transfer`).
+``docs/engine.md``, interreflection).
 
 Computed once for the whole scene (``scope = 'SCENE'``): a bounce gathers light from every
 vertex, so the objects baked together share one pass, at the largest ray count any of them
@@ -13,8 +13,10 @@ import time
 
 import numpy as np
 
-from .. import raytrace, transfer
-from . import SHVectorMethod, Transfer, register
+from ... import raytrace, transfer
+from .. import register
+from ..protocol import Transfer
+from . import SHVectorMethod
 
 __all__ = ["Interreflected", "scene_transfer"]
 
@@ -23,7 +25,8 @@ class Interreflected(SHVectorMethod):
     name = "INTERREFLECTED"
     label = "Interreflected"
     description = "Shadowed plus diffuse bounces between surfaces (per colour channel)"
-    needs = frozenset({"normals", "albedo", "occluders"})
+    provides = frozenset({"shadows", "bounces"})
+    inputs = frozenset({"normals", "albedo", "occluders"})
     rays = "intersect"
     uses_samples = True
     scope = "SCENE"
@@ -55,10 +58,6 @@ class Interreflected(SHVectorMethod):
                 bounce_energy=energies,
             )
         return out
-
-    def summary(self, record: dict) -> str:
-        bounces = int(record.get("bounces", 0))
-        return super().summary(record) + f", {bounces} bounce" + ("" if bounces == 1 else "s")
 
 
 def scene_transfer(scene, settings, intersect, progress):

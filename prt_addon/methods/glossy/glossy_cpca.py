@@ -1,5 +1,5 @@
 """Glossy transfer as attribute blocks: the diffuse SH vectors, and the transfer matrices by
-clustered PCA (:mod:`prt_addon.cpca`).
+clustered PCA (:mod:`.cpca`).
 
 Layout (schema version 1):
 
@@ -18,8 +18,8 @@ import sys
 
 import numpy as np
 
-from .. import cpca
-from . import Block, Encoded, check_blocks, register, sh_vector
+from ...codecs import Block, Encoded, check_blocks, register, sh_vector
+from . import cpca
 
 __all__ = ["NAME", "VERSION", "GlossyValues", "encode", "decode"]
 
@@ -35,7 +35,7 @@ class GlossyValues:
     ----------
     diffuse : (V, n_d) or (V, n_d, 3) float32
         Diffuse SH transfer (shadowed or interreflected).
-    model : :class:`prt_addon.cpca.CPCA`
+    model : :class:`.cpca.CPCA`
         The transfer matrices (rows of ``n n``, row-major), compressed.
     material : (V,) int32
         Each vertex's row of ``materials``.

@@ -24,10 +24,10 @@ import math
 
 import numpy as np
 
-from . import sh
-from .bases import cube
-from .progress import report
-from .transfer import clean_inputs, run_batches
+from ... import sh
+from ...bases import cube
+from ...progress import report
+from ...transfer import clean_inputs, run_batches
 
 __all__ = ["words_per_vertex", "cube_visibility", "pack_bits", "unpack_bits", "bits_at"]
 
@@ -82,7 +82,7 @@ def _ray_directions(n: int, offsets, jitter: float, rng, count: int) -> np.ndarr
         v = -1.0 + 2.0 * (edges[None, None, :, None] + jv) / n
         for f in range(6):
             a, sign = f // 2, 1.0 if f % 2 == 0 else -1.0
-            b, c = cube._AXES[a]
+            b, c = cube.AXES[a]
             out[:, s, f, :, :, a] = sign
             out[:, s, f, :, :, b] = u[:, f]
             out[:, s, f, :, :, c] = v[:, f]

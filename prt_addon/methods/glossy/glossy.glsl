@@ -1,16 +1,15 @@
-/* Glossy transfer (prt_addon/methods/glossy.py): the diffuse SH vectors as method_sh_vector.glsl,
- * weighted by (1 - metallic)(1 - max_rgb dielectric albedo), plus the specular lobe toward the
- * eye in world SH per channel dotted with the transferred radiance T L, which the CPU makes per
- * cluster and rotation.
+/* Glossy transfer (prt_addon/methods/glossy/): the diffuse SH vectors' irradiance
+ * (the diffuse package's sh_irradiance.glsl, included before this file: transfer_tex and its PRT_NCOEFF,
+ * PRT_GROUPS, PRT_CHANNELS defines) weighted by (1 - metallic)(1 - max_rgb dielectric albedo),
+ * plus the specular lobe toward the eye in world SH per channel dotted with the transferred
+ * radiance T L, which the CPU makes per cluster and rotation.
  *
- * diffuse_tex: the diffuse vectors (prt_addon/codecs/sh_vector.py), GS_DCHANNELS channels of
- *   GS_DGROUPS texels per vertex; light.coeffs[k].rgb: rotated lighting coefficient k.
  * vertex_tex: per vertex GS_VTEXELS texels: (cluster, material, 0, 0), then the CPCA weights.
  * material_tex: GS_MU_TEXELS texels holding the GS_NMU view cosines of the tables
- *   (prt_addon.brdf.MU_GRID) and GS_K texels of the lobe's local directions d_k
- *   (prt_addon.brdf.lobe_directions), then per material and cosine GS_MTEXELS texels:
+ *   (brdf.py, MU_GRID) and GS_K texels of the lobe's local directions d_k
+ *   (brdf.py, lobe_directions), then per material and cosine GS_MTEXELS texels:
  *   (specular albedo rgb, metallic), (dielectric albedo rgb, 0), and per direction k and band l
- *   the zonal weight rgb at 2 + k (GS_LMAX + 1) + l (prt_addon.brdf.LobeTable).
+ *   the zonal weight rgb at 2 + k (GS_LMAX + 1) + l (brdf.py, LobeTable).
  * cluster_tex (per object, remade when the light turns): texel (cluster * (GS_NV + 1) + j) *
  *   GS_BLOCK + i holds coefficient i < GS_N of the cluster's mean (j = 0) or basis vector j
  *   applied to the rotated light, rgb (GS_BLOCK: GS_N rounded up to a power of two).
@@ -74,24 +73,7 @@ void gs_sh(vec3 d, out float y[GS_N])
 
 vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)
 {
-  vec3 irradiance = vec3(0.0);
-  for (int c = 0; c < GS_DCHANNELS; c++) {
-    int base = (vertex * GS_DCHANNELS + c) * GS_DGROUPS;
-    for (int g = 0; g < GS_DGROUPS; g++) {
-      vec4 t = PRT_TEXEL(diffuse_tex, base + g);
-      for (int j = 0; j < 4; j++) {
-        int k = 4 * g + j;
-        if (k < GS_ND) {
-          if (GS_DCHANNELS == 1) {
-            irradiance += t[j] * light.coeffs[k].rgb;
-          }
-          else {
-            irradiance[c] += t[j] * light.coeffs[k][c];
-          }
-        }
-      }
-    }
-  }
+  vec3 irradiance = prt_sh_irradiance(vertex); /* the diffuse vectors (sh_irradiance.glsl) */
   vec4 info = PRT_TEXEL(vertex_tex, vertex * GS_VTEXELS);
   int cluster = int(info.x + 0.5);
   int material = int(info.y + 0.5);

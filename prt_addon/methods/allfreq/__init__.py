@@ -1,7 +1,7 @@
 """All-frequency transfer: sharp shadows from concentrated light (suns, lamps) that turn with
 the HDRI (Ng, Ramamoorthi and Hanrahan 2003, on the cube grid of :mod:`prt_addon.bases.cube`).
 
-Transfer per vertex: visibility bits on the cube grid (:mod:`prt_addon.visibility`; cosine and
+Transfer per vertex: visibility bits on the cube grid (:mod:`.visibility`; cosine and
 solid angle are applied when relighting), the shadowed SH transfer of the same rays for the rest
 of the lighting, and for interreflection the SH transfer of the bounces (the existing diffuse
 gathering: direct light through the grid, bounced light through SH, never both).
@@ -43,10 +43,12 @@ import time
 
 import numpy as np
 
-from .. import bases, raytrace, sh, transfer, visibility
-from ..bases import cube
-from ..codecs import cube_bits
-from . import GPULighting, GPUPayload, Transfer, TransferMethod, bands, register
+from ... import bases, raytrace, reasons, sh, transfer
+from ...bases import cube
+from ...reasons import Reason
+from .. import register
+from ..protocol import GPULighting, GPUPayload, Transfer, TransferMethod, bands, bounce_words
+from . import cube_bits, visibility
 
 __all__ = ["AllFrequency", "AllFrequencyInterreflected", "AFLighting", "OPTIONS", "MAX_LMAX"]
 
@@ -305,25 +307,42 @@ def _sh_dot(values: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     return (values @ coeffs).astype(np.float64)
 
 
+reasons.add_wording(
+    {
+        "lmax_residual": "lmax {lmax} for the light besides the bright texels (the grid's highest)",
+        "samples_grid": "one ray per texel of the grid where its lights turn, none to choose",
+    }
+)
+
+
 class AllFrequency(TransferMethod):
     name = "ALL_FREQUENCY"
     label = "All-Frequency"
     description = "Sharp shadows from suns and lamps that turn with the HDRI (cube-map visibility)"
+    provides = frozenset({"shadows", "sharp_light"})
     basis = "CUBE"
-    codec = "cube_bits"
-    glsl = "allfreq"
-    needs = frozenset({"normals", "albedo", "occluders", "environment"})
+    #: The grid's stored band is where the lights turn about Z: other turns need a new bake.
+    rotation = "Z"
+    codec = cube_bits.NAME
+    glsl = ("allfreq.glsl",)
+    inputs = frozenset({"normals", "albedo", "occluders", "environment"})
     rays = "occluded"
+    fixed_rays_reason = "samples_grid"
     order = 40
     enum_number = 4
     OPTIONS = OPTIONS
     #: The residual SH transfer's highest order (:data:`MAX_LMAX`).
     max_lmax = MAX_LMAX
+    max_lmax_reason = "lmax_residual"
 
     gpu_resolution = "a smaller cube_size option"
 
     def check_options(self, options: dict | None) -> dict:
         return check_options(options)
+
+    def default_lmax(self, environment, environment_name: str, target: float) -> tuple[int, list]:
+        # the grid's residual: its highest order (measured best; the storage is fixed)
+        return MAX_LMAX, [Reason("lmax_residual", {"lmax": MAX_LMAX, "top": MAX_LMAX})]
 
     def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
         # gpu_payload's: the grid's bits (as the bake's grid plan will store them), the SH
@@ -394,13 +413,6 @@ class AllFrequency(TransferMethod):
                 self.name, lmax, values, samples=0, rays=rays, seconds=seconds * share, options=options
             )
         return out
-
-    # -- storage ---------------------------------------------------------------------------
-    def encode(self, transfer_: Transfer):
-        return cube_bits.encode(transfer_.values)
-
-    def decode(self, encoded):
-        return cube_bits.decode(encoded)
 
     # -- relighting ------------------------------------------------------------------------
     def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
@@ -480,15 +492,8 @@ class AllFrequency(TransferMethod):
         }
         if haar:
             defines["AF_HAAR"] = "1"
-        bounce = f"_b{values.bounce_lmax}" if values.bounce_lmax >= 0 else ""  # a GLSL identifier
-        bit_texels = cube_bits.bit_texels(values.words.shape[1])  # the compact layout's varies by bake
-        variant = f"allfreq_n{values.size}_w{bit_texels}_l{values.lmax}{bounce}_c{values.channels}" + (
-            "_haar" if haar else ""
-        )
         rows = 1 + n_bounce + (0 if haar else 4 * MAX_LIGHTS + n_res)
-        return GPUPayload(
-            glsl=self.glsl,
-            variant=variant,
+        return self.payload(
             defines=defines,
             textures={"bits_tex": bit_data, "sh_tex": sh_data},
             lighting_vec4=rows,
@@ -544,13 +549,14 @@ class AllFrequency(TransferMethod):
         heights = options.get("light_heights")
         if options.get("layout") == "COMPACT" and heights is not None:
             text += f" where its {len(heights)} light" + (" turns" if len(heights) == 1 else "s turn")
-        return text
+        return text + (", " + bounce_words(record) if self.interreflects else "")
 
 
 class AllFrequencyInterreflected(AllFrequency):
     name = "ALL_FREQUENCY_INTERREFLECTED"
     label = "All-Frequency Interreflected"
     description = "All-frequency shadows plus diffuse bounces between surfaces (bounced light in SH)"
+    provides = frozenset({"shadows", "bounces", "sharp_light"})
     rays = "intersect"
     uses_samples = True  # the rays of the bounce pass (the grid's are one per texel)
     scope = "SCENE"
@@ -633,10 +639,6 @@ class AllFrequencyInterreflected(AllFrequency):
                 options=options,
             )
         return out
-
-    def summary(self, record: dict) -> str:
-        bounces = int(record.get("bounces", 0))
-        return super().summary(record) + f", {bounces} bounce" + ("" if bounces == 1 else "s")
 
 
 AF = register(AllFrequency())

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import time
 
-from .. import raytrace, sh, transfer
-from ..codecs import sh_vector
-from . import SHVectorMethod, Transfer, register
+from ... import raytrace, sh, transfer
+from ...codecs import sh_vector
+from .. import register
+from ..protocol import Transfer
+from . import SHVectorMethod
 
 __all__ = ["Shadowed"]
 
@@ -18,7 +20,8 @@ class Shadowed(SHVectorMethod):
     name = "SHADOWED"
     label = "Shadowed"
     description = "Visibility times cosine: shadows from every visible mesh"
-    needs = frozenset({"normals", "albedo", "occluders"})
+    provides = frozenset({"shadows"})
+    inputs = frozenset({"normals", "albedo", "occluders"})
     rays = "occluded"
     uses_samples = True
     order = 20

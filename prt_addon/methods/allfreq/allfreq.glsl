@@ -1,11 +1,11 @@
-/* All-frequency transfer (prt_addon/methods/allfreq.py): visibility bits on the cube grid,
+/* All-frequency transfer (prt_addon/methods/allfreq/): visibility bits on the cube grid,
  * relit by bright point lights through bilinearly filtered bits plus the residual lighting in SH
  * (SPLIT), or by the Haar-approximated map through every bit (HAAR, AF_HAAR defined).
  *
  * bits_tex: per vertex AF_BIT_TEXELS texels of four floats, each an exact 24-bit integer: bit t
  *   of the grid is bit (t % 24) of float (t / 24). sh_tex: per vertex and channel AF_SH_GROUPS
- *   texels: AF_NRES residual coefficients then AF_NBOUNCE bounce coefficients (prt_addon/codecs/
- *   cube_bits.py). light.coeffs: [0].x the light count, then per light 4 rows (direction,
+ *   texels: AF_NRES residual coefficients then AF_NBOUNCE bounce coefficients
+ *   (cube_bits.py beside this file). light.coeffs: [0].x the light count, then per light 4 rows (direction,
  *   energy, the 4 filter taps' texel indices, their weights), then AF_NRES residual lighting
  *   rows and AF_NBOUNCE rows of the lights' SH (SPLIT); [0].x the texel count of haar_tex, then
  *   AF_NBOUNCE rows of the whole map's SH (HAAR). */

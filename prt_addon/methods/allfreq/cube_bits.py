@@ -5,7 +5,7 @@ Layout (schema version 2):
 - ``prt_V0``, ``prt_V1``, ...: ``FLOAT4X4`` attributes holding the visibility words as raw 32-bit
   patterns (16 words each). The whole grid (``6 * 32 * 32`` bits are 192 words, 12 attributes),
   or in the compact layout (``options['layout']`` 'COMPACT') the bits of the texels the bright
-  lights reach followed by the coarse grid's (:func:`prt_addon.visibility.slot_layout`; about 120
+  lights reach followed by the coarse grid's (:func:`.visibility.slot_layout`; about 120
   bytes under a single sun at 6 x 64 x 64), whatever the words' count in the meta. The bits are
   stored bit for bit (Blender keeps attribute memory as written, through undo, save and load:
   tested), never as float values;
@@ -29,14 +29,14 @@ import sys
 
 import numpy as np
 
-from .. import sh
-from . import Block, Encoded, check_blocks, register
+from ... import sh
+from ...codecs import Block, Encoded, check_blocks, register
 
 __all__ = ["NAME", "VERSION", "AFValues", "encode", "decode", "bit_texels", "texels"]
 
 NAME = "cube_bits"
 #: 2: the compact layout (``options['layout']`` 'COMPACT': only the bits of the texels the bright
-#: lights reach, then the coarse grid's; :func:`prt_addon.visibility.slot_layout`); 1 stored the
+#: lights reach, then the coarse grid's; :func:`.visibility.slot_layout`); 1 stored the
 #: whole grid, which version 2 reads as before.
 VERSION = 2
 FLOATS = 16
@@ -49,7 +49,7 @@ class AFValues:
     Attributes
     ----------
     words : (V, W) ndarray of uint32
-        Visibility bits on the ``6 x size x size`` grid (:mod:`prt_addon.visibility`).
+        Visibility bits on the ``6 x size x size`` grid (:mod:`.visibility`).
     residual : (V, (lmax + 1)^2) or (V, (lmax + 1)^2, 3) ndarray of float32
         SH transfer of the residual lighting (direct, plus bounces when interreflected).
     bounce : ndarray or None

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import time
 
-from .. import sh, transfer
-from ..codecs import sh_vector
-from . import SHVectorMethod, Transfer, register
+from ... import sh, transfer
+from ...codecs import sh_vector
+from .. import register
+from ..protocol import Transfer
+from . import SHVectorMethod
 
 __all__ = ["Unshadowed"]
 

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from . import sh
+from .. import sh
 
 __all__ = ["BandChoice", "band_energies", "choose_lmax"]
 

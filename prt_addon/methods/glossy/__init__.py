@@ -8,12 +8,16 @@ PCA (Sloan et al. 2003).
 - Specular: ``T`` (incident light through self-shadowing, and what the occluders' diffuse
   surfaces reflect into the blocked directions) at the glossy band limit (``options['glossy_lmax']``; 'AUTO' takes the lowest
   at which the roughest-to-sharpest material's lobe keeps its response to the World's light
-  within the bake's target, :func:`prt_addon.brdf.band_limit`, capped at :data:`AUTO_LMAX_CAP`),
+  within the bake's target, :func:`.brdf.band_limit`, capped at :data:`AUTO_LMAX_CAP`),
   packed and compressed by CPCA to the smallest storage whose error on ``T L`` over the World's
   light at 8 rotations is within half the target.
 - Relighting: per cluster the CPU applies the mean and basis matrices to the rotated light, a
-  vertex sums its weights, and the lobe of :func:`prt_addon.brdf.lobe_table` is evaluated about
-  the view's reflection (:mod:`prt_addon.glossy`).
+  vertex sums its weights, and the lobe of :func:`.brdf.lobe_table` is evaluated about
+  the view's reflection (:mod:`.matrices`).
+
+The package: :mod:`.brdf` (the Principled BSDF's lobes), :mod:`.matrices` (transfer matrices,
+view terms), :mod:`.cpca` (clustered PCA), :mod:`.glossy_cpca` (the codec), :mod:`.specular`
+(the 'specular' effect Auto measures), ``glossy.glsl``.
 """
 
 from __future__ import annotations
@@ -24,15 +28,18 @@ import time
 
 import numpy as np
 
-from .. import brdf, codecs, cpca, raytrace, sh, transfer
-from .. import glossy as gt
-from ..codecs.glossy_cpca import GlossyValues
-from ..progress import report as progress_report
-from ..reasons import Reason
-from . import GPULighting, GPUPayload, SHVectorMethod, Transfer, bands, register
-from .interreflected import scene_transfer
+from ... import raytrace, reasons, sh, transfer
+from ...progress import report as progress_report
+from ...reasons import Reason
+from .. import register
+from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
+from ..diffuse.interreflected import scene_transfer
+from ..protocol import GPULighting, GPUPayload, Transfer, bands
+from . import brdf, cpca, glossy_cpca, specular
+from . import matrices as gt
+from .glossy_cpca import GlossyValues
 
-__all__ = ["Glossy", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
+__all__ = ["Glossy", "specular", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
 
 #: The specular inputs per row (after Base Color), as ``bridge.materials.DEFAULT_SPECULAR``.
 SPECULAR = ("metallic", "roughness", "ior", "specular_ior_level", "tint_r", "tint_g", "tint_b")
@@ -58,8 +65,39 @@ OPTIONS = {
 }
 
 
+reasons.add_wording(
+    {
+        "glossy_lmax_auto": (
+            "glossy band limit {lmax}: the roughest-to-sharpest lobe (roughness {roughness:.2f}) keeps its"
+            " response within {error:.1%} of the target {target:.1%}"
+        ),
+        "glossy_lmax_capped": (
+            "glossy band limit {lmax} (the most Auto takes; roughness {roughness:.2f} would need more: lobe"
+            " error {error:.1%}); all-frequency glossy is not available yet"
+        ),
+        "glossy_lmax_floor": (
+            "glossy band limit {lmax}, the fewest Auto takes: the lobe alone needs {needed}, but the matrices"
+            " carry the shadows in the reflections too"
+        ),
+        "glossy_lmax_diffuse_order": "glossy band limit {lmax}: the bake's lmax (bounced light is known to it)",
+        "cpca_chosen": (
+            "{clusters} clusters x {vectors} vectors: the smallest storage whose shading error ({error:.2%})"
+            " is within {target:.1%}; {before_mb:.1f} MB of matrices stored in {after_mb:.2f} MB"
+        ),
+        "cpca_missed": (
+            "{clusters} clusters x {vectors} vectors, the largest tried, still add {error:.2%} (target"
+            " {target:.1%}); {before_mb:.1f} MB of matrices stored in {after_mb:.2f} MB"
+        ),
+        "roughness_clamped": (
+            "object {object!r}: roughness {roughness:.2f} is sharper than glossy lmax {lmax} holds; it is"
+            " drawn as roughness {clamped:.2f} (all-frequency glossy is not available yet)"
+        ),
+    }
+)
+
+
 def principled(row) -> brdf.Principled:
-    """A material row (Base Color, then :data:`SPECULAR`) as :class:`prt_addon.brdf.Principled`."""
+    """A material row (Base Color, then :data:`SPECULAR`) as :class:`.brdf.Principled`."""
     return brdf.Principled.from_row(row)
 
 
@@ -72,10 +110,10 @@ def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
     """Each vertex's material row (that of the first triangle using it) as indices into the
     unique rows: ``(V,) int32``, ``(M, 10)`` float64."""
     albedo = np.asarray(scene.surface["albedo"], dtype=np.float64)
-    specular = scene.surface.get("specular")
-    if specular is None:  # a scene gathered without specular inputs: a new Principled BSDF's
-        specular = np.tile(DEFAULT_SPECULAR, (len(albedo), 1))
-    rows = np.concatenate([albedo, np.asarray(specular, dtype=np.float64)], axis=1)
+    inputs = scene.surface.get("specular")
+    if inputs is None:  # a scene gathered without specular inputs: a new Principled BSDF's
+        inputs = np.tile(DEFAULT_SPECULAR, (len(albedo), 1))
+    rows = np.concatenate([albedo, np.asarray(inputs, dtype=np.float64)], axis=1)
     tris = scene.triangles
     first = np.full(len(scene.points), len(tris), dtype=np.int64)
     np.minimum.at(first, tris.ravel(), np.repeat(np.arange(len(tris)), 3))
@@ -111,7 +149,7 @@ def _matrix_probes(lights: np.ndarray, n: int) -> np.ndarray:
 
 
 def bounce_rows(points, triangles, albedo, diffuse):
-    """``bounced(prim, u, v, directions)`` for :func:`prt_addon.glossy.transfer_matrices`: the
+    """``bounced(prim, u, v, directions)`` for :func:`.matrices.transfer_matrices`: the
     SH transfer of the radiance a diffuse hit sends back, ``rho / pi`` times the diffuse
     transfer interpolated at the hit (grey: the channels' mean, so the matrices stay scalar);
     0 on the back of a triangle, as the diffuse bounces."""
@@ -143,7 +181,7 @@ ERROR_ROWS = 4096
 def matrix_error(packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray) -> float:
     """Relative RMSE of ``T L`` over the lights ``(n, P)`` between the matrices ``packed``
     ``(V, n n)`` and their CPCA reconstruction, on the vertices ``rows``: the same as
-    :func:`prt_addon.cpca.shading_error` with :func:`_matrix_probes`, without multiplying by
+    :func:`.cpca.shading_error` with :func:`_matrix_probes`, without multiplying by
     its zeros."""
     n = len(lights)
     light = np.asarray(lights, dtype=np.float64)
@@ -235,7 +273,7 @@ def block_texels(n: int) -> int:
 
 
 def material_texels(materials, lmax: int) -> tuple[np.ndarray, int, int, int]:
-    """The shader's ``material_tex`` (``gpu_shaders/method_glossy.glsl`` has the layout): the
+    """The shader's ``material_tex`` (``glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
     Metallic, dielectric albedo and zonal weights. Returns the texels and the texel counts per
     material and cosine, of the grid, and of the directions."""
@@ -268,7 +306,7 @@ def auto_glossy_lmax(materials: np.ndarray, power, target: float, asked) -> tupl
 
 
 def band_powers(environment) -> np.ndarray:
-    """The lighting's band powers to band 24 (:func:`prt_addon.brdf.band_power`), or those
+    """The lighting's band powers to band 24 (:func:`.brdf.band_power`), or those
     of a white-noise light without an environment."""
     if environment is None:
         return np.ones(25) * (2 * np.arange(25) + 1)
@@ -317,9 +355,10 @@ class Glossy(SHVectorMethod):
     description = (
         "Interreflected diffuse plus glossy reflections of the Principled BSDF (Metallic, Roughness)"
     )
-    codec = "glossy_cpca"
-    glsl = "glossy"
-    needs = frozenset({"normals", "albedo", "specular", "occluders", "environment"})
+    provides = frozenset({"shadows", "bounces", "specular"})
+    codec = glossy_cpca.NAME
+    glsl = (IRRADIANCE_GLSL, "glossy.glsl")
+    inputs = frozenset({"normals", "albedo", "specular", "occluders", "environment"})
     rays = "intersect"
     uses_samples = True
     scope = "SCENE"
@@ -425,13 +464,6 @@ class Glossy(SHVectorMethod):
             )
         return out
 
-    # -- storage ---------------------------------------------------------------------------
-    def encode(self, transfer_: Transfer):
-        return codecs.get(self.codec).encode(transfer_.values)
-
-    def decode(self, encoded):
-        return codecs.get(self.codec).decode(encoded)
-
     # -- relighting ------------------------------------------------------------------------
     def _order(self, lmax: int, options: dict | None) -> int:
         glossy_lmax = (options or {}).get("glossy_lmax", 0)
@@ -463,14 +495,12 @@ class Glossy(SHVectorMethod):
 
     # -- GPU ------------------------------------------------------------------------------
     def gpu_payload(self, values) -> GPUPayload:
-        """Textures of ``gpu_shaders/method_glossy.glsl`` (its header has the layouts); ``state``
-        holds the cluster tables stacked and transposed, ``(n, K (n' + 1) n)`` float32 (row ``i``
-        of each mean or vector matrix is a column), which :meth:`gpu_lighting`'s ``per_object``
-        applies to each rotation's light."""
-        vec_codec = codecs.get("sh_vector")
-        diffuse = np.asarray(values.diffuse, dtype=np.float32)
-        nd = diffuse.shape[1]
-        channels = 3 if diffuse.ndim == 3 else 1
+        """Textures of ``glossy.glsl`` (its header has the layouts): the diffuse vectors as
+        :meth:`~..diffuse.SHVectorMethod.vector_layout` lays them out, the vertices' clusters
+        and weights, the materials' tables; ``state`` holds the cluster tables stacked and
+        transposed, ``(n, K (n' + 1) n)`` float32 (row ``i`` of each mean or vector matrix is a
+        column), which :meth:`gpu_lighting`'s ``per_object`` applies to each rotation's light."""
+        defines, textures, rows = self.vector_layout(np.asarray(values.diffuse, dtype=np.float32))
         model, lmax = values.model, int(values.lmax)
         n = sh.n_coeffs(lmax)
         k, nv = model.n_clusters, model.n_vectors
@@ -483,13 +513,8 @@ class Glossy(SHVectorMethod):
         stacked = np.concatenate(
             [model.means.reshape(k, 1, n * n), model.bases.reshape(k, nv, n * n)], axis=1
         ).reshape(k * (nv + 1) * n, n)
-        return GPUPayload(
-            glsl=self.glsl,
-            variant=f"{self.glsl}_d{nd}_c{channels}_l{lmax}_v{nv}",
-            defines={
-                "GS_ND": str(nd),
-                "GS_DGROUPS": str(vec_codec.texel_groups(nd)),
-                "GS_DCHANNELS": str(channels),
+        defines.update(
+            {
                 "GS_N": str(n),
                 "GS_LMAX": str(lmax),
                 "GS_NV": str(nv),
@@ -499,13 +524,13 @@ class Glossy(SHVectorMethod):
                 "GS_MU_TEXELS": str(mu_texels),
                 "GS_K": str(n_dirs),
                 "GS_BLOCK": str(block_texels(n)),
-            },
-            textures={
-                "diffuse_tex": vec_codec.texels(diffuse),
-                "vertex_tex": vertex.reshape(-1, 4),
-                "material_tex": material_tex,
-            },
-            lighting_vec4=nd,
+            }
+        )
+        textures.update({"vertex_tex": vertex.reshape(-1, 4), "material_tex": material_tex})
+        return self.payload(
+            defines=defines,
+            textures=textures,
+            lighting_vec4=rows,
             object_textures=("cluster_tex",),
             state=np.ascontiguousarray(stacked.T, dtype=np.float32),
         )
@@ -539,7 +564,7 @@ class Glossy(SHVectorMethod):
 
     def summary(self, record: dict) -> str:
         options = record.get("options") or {}
-        text = super().summary(record)
+        text = super().summary(record)  # with its bounces
         if options.get("glossy_lmax") is not None:
             text += f", {bands(options['glossy_lmax'])} glossy"
         if options.get("clusters"):

@@ -1,0 +1,83 @@
+"""One frame of baked objects: the draw loop the viewport, Rendered mode and ``api.render`` share.
+
+Per object its GPU data (from the caller: cached by the viewport, built for a render), the
+lighting rows of its method (one block per method, order, options and turn: objects that share
+them share the rows), then the environment behind them. GPU state is the caller's
+(:mod:`.offscreen` for renders, the viewport's draw handler for a 3D view).
+"""
+
+from __future__ import annotations
+
+from ..bridge import drawing, world
+from . import background as gpu_background
+from . import prt_draw
+
+__all__ = ["draw"]
+
+
+def draw(
+    scene,
+    objects,
+    view_projection,
+    *,
+    mesh_for,
+    eye,
+    rotation: float = 0.0,
+    exposure: float = 0.0,
+    background: str = "NONE",
+    display_lut=None,
+    environment=None,
+    recheck_after: float = 0.0,
+    skip_broken: bool = False,
+) -> int:
+    """Draw ``objects`` relit, then the environment behind them (``background``: 'NONE', 'MAP'
+    or 'SH'); returns how many objects were drawn.
+
+    ``mesh_for(obj) -> (PRTMesh, drawing.Frame)`` gives an object's GPU data and where it is
+    against its bake. ``skip_broken``: an object without lighting or whose bake cannot be drawn
+    is left to Blender (the viewport) instead of raising (a render).
+    """
+    rows: dict[tuple, object] = {}  # lighting key -> the lighting block's contents, shared
+    lmaxes = []
+    for obj in objects:
+        try:
+            mesh, frame = mesh_for(obj)
+            key = (mesh.lighting_key, frame.turn_key)
+            if key not in rows:
+                rows[key] = drawing.lighting_rows(
+                    scene,
+                    mesh.method,
+                    mesh.lmax,
+                    options=mesh.options,
+                    environment=environment,
+                    rotation=rotation,
+                    recheck_after=recheck_after,
+                    relative=frame.relative,
+                )
+        except (ValueError, OSError, RuntimeError):
+            if not skip_broken:
+                raise
+            continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
+        block = prt_draw.lighting_block(
+            frame.clip(view_projection), rows[key], exposure=exposure, eye=frame.eye(eye)
+        )
+        prt_draw.draw(mesh, block, display_lut=display_lut)
+        lmaxes.append(mesh.lmax)
+    if background != "NONE":
+        try:
+            source = world.source(scene, environment, recheck_after=recheck_after)
+        except (ValueError, OSError):
+            if not skip_broken:
+                raise
+            source = None  # no environment to show
+        if source is not None:
+            gpu_background.draw_source(
+                source,
+                background,
+                max(lmaxes or [4]),
+                rotation=rotation,
+                exposure=exposure,
+                view_projection=view_projection,
+                display_lut=display_lut,
+            )
+    return len(lmaxes)

@@ -1,0 +1,121 @@
+"""The glossy method's part of Auto: the 'specular' effect and how it is measured.
+
+An object needs its specular reflection modelled when any of its materials is a metal
+(Metallic at least :data:`METAL`: its look is all specular), or when the Principled BSDF's
+specular layer changes its radiance by more than :data:`GLOSSY_SHARE` of the error target
+under the World's light turned as the artist will turn it (:func:`specular_change`: the
+unshadowed specular part against the whole, at Auto's rotations).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from ... import auto, effects, reasons, sh
+from ...reasons import Reason
+from . import brdf
+from . import matrices as gt
+
+__all__ = ["EFFECT", "GLOSSY_SHARE", "METAL", "object_materials", "specular_change", "measure"]
+
+#: A specular part that changes an object's radiance by more than this share of the target:
+#: the object needs it modelled.
+GLOSSY_SHARE = 1.0
+#: A material with Metallic at least this is a metal: its specular part is always modelled.
+METAL = 0.5
+
+reasons.add_wording(
+    {
+        "surface_metal": "a metal (Metallic {metallic:.2f}): its look is all specular",
+        "surface_glossy": "its specular reflection changes its radiance by {effect:.1%} (over {limit:.1%})",
+        "surface_diffuse": (
+            "its specular reflection changes its radiance by only {effect:.2%} (under {limit:.1%}): diffuse"
+            " transfer suffices"
+        ),
+    }
+)
+
+
+def object_materials(scene, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The material rows an object's triangles use (Base Color then the specular inputs, as
+    :meth:`.brdf.Principled.from_row` reads them) and each row's share of its area:
+    ``(M, 10)``, ``(M,)`` float64 (none when the scene carries no specular inputs)."""
+    lo, hi = scene.ranges[name]
+    tris = np.asarray(scene.triangles)
+    mine = (tris[:, 0] >= lo) & (tris[:, 0] < hi)
+    specular = scene.surface.get("specular")
+    if specular is None or not mine.any():
+        return np.zeros((0, 10)), np.zeros(0)
+    rows = np.concatenate([scene.surface["albedo"][mine], np.asarray(specular)[mine]], axis=1)
+    p = np.asarray(scene.points, dtype=np.float64)
+    t = tris[mine]
+    area = 0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
+    # One row per lobe (brdf.lobe_rows: a textured Base Color gives every triangle its own
+    # colour), its diffuse albedo the area-weighted mean of the triangles it stands for.
+    keys = brdf.lobe_rows(rows)
+    unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    share = np.bincount(inverse, weights=area, minlength=len(unique))
+    weight = np.where(share > 0, share, 1.0)
+    for k in range(3):
+        unique[:, k] = np.bincount(inverse, weights=area * rows[:, k], minlength=len(unique)) / weight
+    return unique, share / max(share.sum(), 1e-30)
+
+
+@functools.lru_cache(maxsize=64)
+def _lobe_table(row: tuple):
+    return brdf.lobe_table(brdf.Principled.from_row(row), gt.EFFECT_LMAX)
+
+
+def specular_change(rows, weights, coeffs) -> float:
+    """Relative RMS change the specular part makes to the radiance of a surface with these
+    materials (:func:`.matrices.specular_effect`, unshadowed, at Auto's rotations).
+
+    ``rows``: ``(M, 10)`` material rows (:meth:`.brdf.Principled.from_row`); ``weights``:
+    ``(M,)`` their shares of the surface; ``coeffs``: the lighting in SH.
+    """
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    tables = [_lobe_table(tuple(float(x) for x in row)) for row in rows]
+    sums = gt.specular_effect(tables, rows[:, :3], rows[:, 3], coeffs, rotations=auto.ROTATIONS)
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    w = w / max(w.sum(), 1e-30)
+    num, den = float(w @ sums[:, 0]), float(w @ sums[:, 1])
+    return math.sqrt(num / den) if den > 0.0 else 0.0
+
+
+def measure(probe: effects.Probe, name: str) -> effects.Measured | None:
+    """Whether object ``name`` needs its specular reflection modelled (see the module
+    docstring); None without material inputs."""
+    rows, weights = object_materials(probe.scene, name)
+    if not len(rows):
+        return None
+    metallic = float(rows[:, 3].max(initial=0.0))
+    if metallic >= METAL:
+        return effects.Measured(
+            True, [Reason("surface_metal", {"metallic": metallic})], {"metallic": metallic}
+        )
+    if "specular_lighting" not in probe.cache:  # the lobes need a few bands where the bake needs fewer
+        probe.cache["specular_lighting"] = (
+            sh.project_equirect(probe.environment, gt.EFFECT_LMAX)
+            if probe.environment is not None
+            else probe.lighting
+        )
+    effect = specular_change(rows, weights, probe.cache["specular_lighting"])
+    limit = GLOSSY_SHARE * probe.target
+    values = {"effect": effect, "limit": limit}
+    code = "surface_glossy" if effect > limit else "surface_diffuse"
+    return effects.Measured(effect > limit, [Reason(code, values)], {"specular_change": effect})
+
+
+EFFECT = effects.register(
+    effects.Effect(
+        "specular",
+        "specular reflection",
+        weight=8.0,
+        topic="surface",
+        measure=measure,
+    )
+)
