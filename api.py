@@ -26,6 +26,7 @@ from .bridge import scene as bridge_scene
 from .bridge import sidecar as sidecar_files
 from .bridge.job import BakeJob, object_names
 from .gpu_shaders import context as gpu_context
+from .gpu_shaders import frame as gpu_frame
 from .gpu_shaders import offscreen, prt_draw, shaders
 from .gpu_shaders import render as gpu_render
 from .prt_addon import frames, methods, raytrace
@@ -234,10 +235,9 @@ def bake(objects, *, sidecar=None, **settings) -> dict:
         from the vertices a ray hits; ``prt_addon/refine.py``). The split is for the bake only:
         no mesh changes. 'AUTO' splits when a small pilot says it changes the lighting by a
         quarter of ``target`` or more; False names them in a warning instead.
-    basis : {'AUTO', 'SH', 'CUBE'}
+    shadows : {'AUTO', 'SMOOTH', 'SHARP'}
         Under Auto: sharp shadows where the lighting has a concentrated peak (a sun, a lamp) and
-        smooth shadows in spherical harmonics where it is soft ('AUTO'), or always smooth, or
-        always sharp (the all-frequency grid).
+        smooth ones where it is soft ('AUTO'), or always smooth, or always sharp.
     backend : {'AUTO', 'EMBREE', 'BVH'}
     threads : int, optional
         Worker threads for Embree (default: the add-on's Threads preference, whose 0 is every
@@ -602,21 +602,8 @@ def gpu_relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray
     point = _eye_point(obj, methods.get(mesh.method), view)
     frame = drawing.object_frame(obj)
     eye = (0.0, 0.0, 1.0, 0.0) if point is None else frame.eye((*point, 1.0))
-    rows = _mesh_lighting(bpy.context.scene, mesh, environment, rotation, frame.relative)
+    rows = gpu_frame.lighting(bpy.context.scene, mesh, frame, rotation=rotation, environment=environment)
     return prt_draw.read_back_vertices(mesh, rows, eye=eye)
-
-
-def _mesh_lighting(scene, mesh, environment, rotation, relative=None):
-    """A drawn object's lighting block contents (its method's, at its order and options)."""
-    return drawing.lighting_rows(
-        scene,
-        mesh.method,
-        mesh.lmax,
-        options=mesh.options,
-        environment=environment,
-        rotation=rotation,
-        relative=relative,
-    )
 
 
 def render(
@@ -686,30 +673,8 @@ def render(
     return pixels
 
 
-def render_frame(
-    scene,
-    depsgraph,
-    chosen,
-    camera,
-    width,
-    height,
-    *,
-    rotation=0.0,
-    environment=None,
-    exposure=None,
-    background=None,
-) -> np.ndarray:
-    """:func:`render`'s image for resolved objects and camera, in a GPU context that exists (the
-    render engine calls this from F12 with the render's depsgraph)."""
-    return gpu_render.render_baked(
-        scene,
-        depsgraph,
-        chosen,
-        camera,
-        width,
-        height,
-        rotation=rotation,
-        environment=environment,
-        exposure=exposure,
-        background=background,
-    )
+#: :func:`render`'s image for resolved objects and camera, in a GPU context that exists (the
+#: render engine calls it from F12 with the render's depsgraph):
+#: ``render_frame(scene, depsgraph, objects, camera, width, height, *, rotation=0.0,
+#: environment=None, exposure=None, background=None)``.
+render_frame = gpu_render.render_baked

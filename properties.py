@@ -74,17 +74,13 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         description="The row the Display panel's list shows the status of",
         options={"HIDDEN"},
     )
-    bake_basis: bpy.props.EnumProperty(
+    bake_shadows: bpy.props.EnumProperty(
         name="Shadows",
         description="How Auto bakes shadows: as the lighting needs, always smooth, or always sharp",
         items=[
             ("AUTO", "Auto", "Sharp where the lighting has a sun or a lamp, smooth where it is soft"),
-            ("SH", "Smooth", "Spherical harmonics: soft shadows, the least storage"),
-            (
-                "CUBE",
-                "Sharp",
-                "All-frequency visibility on a cube grid: sharp shadows that turn with the HDRI",
-            ),
+            ("SMOOTH", "Smooth", "Soft shadows (spherical harmonics), the least storage"),
+            ("SHARP", "Sharp", "Sharp shadows that turn with the HDRI (visibility on a cube grid)"),
         ],
         default="AUTO",
     )
@@ -253,11 +249,31 @@ def bounce_memory(prefs) -> int:
 _classes = (PRT_AP_preferences, PRT_PG_scene, PRT_PG_object)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_classes)
 
+#: Scene settings renamed since files were saved with them: old name -> new (the numbers they
+#: store are the same, so the choice carries over).
+RENAMED = {"bake_mode": "bake_method", "bake_basis": "bake_shadows"}
+
+
+@bpy.app.handlers.persistent
+def upgrade_settings(*_args) -> None:
+    """Carry settings stored under their old names (:data:`RENAMED`) to the new ones."""
+    for scene in bpy.data.scenes:
+        if scene.library is not None:
+            continue
+        settings = scene.prt
+        for old, new in RENAMED.items():
+            if old in settings.keys():
+                if new not in settings.keys():
+                    settings[new] = settings[old]
+                del settings[old]
+
 
 def register():
     _register_classes()
     bpy.types.Scene.prt = bpy.props.PointerProperty(type=PRT_PG_scene)
     bpy.types.Object.prt = bpy.props.PointerProperty(type=PRT_PG_object)
+    if upgrade_settings not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(upgrade_settings)
     bpy.types.View3DShading.prt_relight = bpy.props.BoolProperty(
         name="PRT Relighting",
         description="Draw baked objects relit under the HDRI in this 3D view (Solid and Material Preview)",
@@ -266,6 +282,8 @@ def register():
 
 
 def unregister():
+    while upgrade_settings in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(upgrade_settings)
     del bpy.types.View3DShading.prt_relight
     del bpy.types.Object.prt
     del bpy.types.Scene.prt
@@ -297,6 +315,6 @@ def bake_settings(scene) -> dict:
         "bounces": settings.bake_bounces if bounces else 0,
         "target": settings.bake_target,
         "refine": _REFINE[settings.bake_refine_sources],
-        "basis": settings.bake_basis,
+        "shadows": settings.bake_shadows,
         "backend": requested_backend(scene),
     }

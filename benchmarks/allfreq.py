@@ -54,8 +54,8 @@ BAKE_RATIO_GOAL = 1.5
 def bake_times(monkey) -> list[str]:
     """Interleaved, best of 3; the error of each against Cycles (512 samples) at rotation 0."""
     pairs = (
-        ("shadowed", {"method": "SHADOWED", "basis": "SH"}, {"method": "ALL_FREQUENCY"}, "direct"),
-        ("Auto (interreflected here)", {"basis": "SH"}, {}, "full"),
+        ("shadowed", {"method": "SHADOWED", "shadows": "SMOOTH"}, {"method": "ALL_FREQUENCY"}, "direct"),
+        ("Auto (interreflected here)", {"shadows": "SMOOTH"}, {}, "full"),
     )
     lines = [
         "## Bake time at the same error target (Auto's 2%), best of 3, interleaved",
@@ -99,9 +99,9 @@ def relight_costs(monkey) -> list[str]:
         "|---|---:|---:|---:|---:|",
     ]
     for label, kwargs in (
-        ("SH Auto", {"basis": "SH"}),
+        ("SH Auto", {"shadows": "SMOOTH"}),
         ("all-frequency Auto", {}),
-        ("all-frequency, HAAR", {"basis": "CUBE", "options": {"relight": "HAAR"}}),
+        ("all-frequency, HAAR", {"shadows": "SHARP", "options": {"relight": "HAAR"}}),
     ):
         report = api.bake([monkey], **kwargs)
         entry = report["objects"][monkey]

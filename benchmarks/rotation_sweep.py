@@ -9,9 +9,9 @@ studio) at 256; each file records its sample count.
 For each map, Suzanne is baked once per setting with the World at rotation 0 and relit at every
 reference rotation (``api.relight(rotation=)``, the Mapping node's sense):
 
-- SH Auto: ``api.bake(basis='SH')`` (Auto as before the all-frequency method);
+- SH Auto: ``api.bake(shadows='SMOOTH')`` (Auto as before the all-frequency method);
 - Auto: ``api.bake()`` (the default: all-frequency where the lighting has a peak);
-- all-frequency forced (``basis='CUBE'``), relit SPLIT and HAAR (``options={'relight': ...}``,
+- all-frequency forced (``shadows='SHARP'``), relit SPLIT and HAAR (``options={'relight': ...}``,
   200 terms and 'AUTO' terms for the error target).
 
 Error: relative RMSE per vertex against Cycles (Cycles' own noise: 256 samples differ from 1024
@@ -45,12 +45,12 @@ SMOOTH_MAPS = ("forest", "courtyard", "studio")
 QUICK = os.environ.get("PRT_BENCH_QUICK") == "1"
 
 SETTINGS = {
-    "SH Auto": {"basis": "SH"},
+    "SH Auto": {"shadows": "SMOOTH"},
     "Auto": {},
-    "all-frequency (SPLIT)": {"basis": "CUBE"},
-    "all-frequency (HAAR)": {"basis": "CUBE", "options": {"relight": "HAAR"}},
+    "all-frequency (SPLIT)": {"shadows": "SHARP"},
+    "all-frequency (HAAR)": {"shadows": "SHARP", "options": {"relight": "HAAR"}},
     "all-frequency (HAAR, terms for the target)": {
-        "basis": "CUBE",
+        "shadows": "SHARP",
         "options": {"relight": "HAAR", "haar_terms": "AUTO"},
     },
 }

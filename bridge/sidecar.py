@@ -37,7 +37,9 @@ from . import storage
 __all__ = ["VERSION", "Sink", "check_folder", "finish", "write", "read", "merge"]
 
 FORMAT = "prt-sidecar"
-VERSION = 1
+#: 2: each object's record is the whole bake record (storage fields included); 1 held only the
+#: fields that are not about storage, which are filled from the blocks when it is read.
+VERSION = 2
 
 
 class Sink:
@@ -119,8 +121,7 @@ def _plain(value):
 
 
 def _record(fields: dict, encoded: codecs.Encoded) -> Record:
-    """A sidecar's record; those of format 1's first files held no storage fields: they are
-    the encoded blocks' own."""
+    """A sidecar's record (format 1's held no storage fields: they are the encoded blocks')."""
     known = {f.name for f in dataclasses.fields(Record)}
     derived = {"storage": "", **records.stored_fields(encoded)}
     return Record(**{**derived, **{k: v for k, v in fields.items() if k in known}})

@@ -12,7 +12,23 @@ from ..bridge import drawing, world
 from . import background as gpu_background
 from . import prt_draw
 
-__all__ = ["draw"]
+__all__ = ["draw", "lighting"]
+
+
+def lighting(scene, mesh, placed, *, rotation: float = 0.0, environment=None, recheck_after: float = 0.0):
+    """The lighting block's contents of one drawn object (a ``PRTMesh``, placed as
+    ``placed``, a ``drawing.Frame``): its method's rows at its order and options, the World's
+    environment (or the file ``environment``) turned by ``rotation`` and into its bake's frame."""
+    return drawing.lighting_rows(
+        scene,
+        mesh.method,
+        mesh.lmax,
+        options=mesh.options,
+        environment=environment,
+        rotation=rotation,
+        recheck_after=recheck_after,
+        relative=placed.relative,
+    )
 
 
 def draw(
@@ -41,25 +57,23 @@ def draw(
     lmaxes = []
     for obj in objects:
         try:
-            mesh, frame = mesh_for(obj)
-            key = (mesh.lighting_key, frame.turn_key)
+            mesh, placed = mesh_for(obj)
+            key = (mesh.lighting_key, placed.turn_key)
             if key not in rows:
-                rows[key] = drawing.lighting_rows(
+                rows[key] = lighting(
                     scene,
-                    mesh.method,
-                    mesh.lmax,
-                    options=mesh.options,
-                    environment=environment,
+                    mesh,
+                    placed,
                     rotation=rotation,
+                    environment=environment,
                     recheck_after=recheck_after,
-                    relative=frame.relative,
                 )
         except (ValueError, OSError, RuntimeError):
             if not skip_broken:
                 raise
             continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
         block = prt_draw.lighting_block(
-            frame.clip(view_projection), rows[key], exposure=exposure, eye=frame.eye(eye)
+            placed.clip(view_projection), rows[key], exposure=exposure, eye=placed.eye(eye)
         )
         prt_draw.draw(mesh, block, display_lut=display_lut)
         lmaxes.append(mesh.lmax)

@@ -77,7 +77,7 @@ class PRT_PT_bake(bpy.types.Panel):
         layout.prop(settings, "bake_method")
         automatic = settings.bake_method in ("AUTO", "")
         if automatic:
-            layout.prop(settings, "bake_basis")
+            layout.prop(settings, "bake_shadows")
         if automatic or settings.bake_auto_lmax or settings.bake_auto_samples:
             layout.prop(settings, "bake_target_percent")
         col = layout.column(heading="Lighting Detail")

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from . import effects, sh, transfer
+from . import bases, effects, sh, transfer
 from .progress import scaled
 from .reasons import Reason, texts
 
@@ -139,9 +139,8 @@ class Needs:
 
     effects: set
     reasons: dict  # topic -> [Reason]
-    measures: dict
+    measures: dict  # 'truncation_error' (at the bake's lmax), 'shadow_effect', ...
     noise: float | None = None  # relative noise of the pilot at PILOT_SAMPLES rays
-    truncation: float = 0.0  # the lit pilot's truncation error at the bake's lmax
 
 
 @dataclasses.dataclass
@@ -358,11 +357,9 @@ def decide_samples(noise: float, truncation: float, target: float) -> tuple[int,
 def pilot_lighting(environment, top: int) -> np.ndarray:
     """``((top+1)^2, 3)`` SH lighting the pilots judge under: the environment's, or a white sky
     without one."""
-    if environment is None:
-        coeffs = np.zeros((sh.n_coeffs(top), 3))
-        coeffs[0] = 2.0 * math.sqrt(math.pi)  # radiance 1: Y_00 = 1 / (2 sqrt(pi))
-        return coeffs
-    return sh.project_equirect(environment, top)
+    basis = bases.get("SH")  # the pilots measure in SH, whatever a method bakes in
+    lighting = basis.uniform(top) if environment is None else basis.project(environment, top)
+    return lighting.coeffs
 
 
 def measure(
@@ -438,7 +435,6 @@ def measure(
             {},
             {"truncation_error": truncation[name][chosen_lmax], "shadow_effect": shadow_effect[name]},
             noise[name],
-            truncation[name][chosen_lmax],
         )
         for name in names
     }
@@ -469,20 +465,23 @@ def measure(
 
 def _needs_of(need: Needs, effect, bounce, target, probe, name, forced) -> None:
     """Fill one object's needs: shadows and bounces from the pilots, then every other effect by
-    its measure (where the effects it comes after are needed), or as the user fixed it."""
+    its measure (where the effects it comes after are needed); an effect the user fixed
+    (``forced``) is taken as fixed instead, a pilot's too."""
     found, reason = shadow_needs(effect, bounce, target)
     need.effects |= found
     need.reasons[SHADOWS.topic] = [reason]
     if found:
         need.measures["bounce_share"] = bounce
     for item in effects.items():
-        if item.measure is None or not item.after <= need.effects:
+        if not item.after <= need.effects or (item.measure is None and item.name not in forced):
             continue
         result = item.forced(forced[item.name]) if item.name in forced else item.measure(probe, name)
         if result is None:
             continue
         if result.needed:
             need.effects.add(item.name)
+        else:
+            need.effects.discard(item.name)
         need.reasons[item.topic] = list(result.reasons)
         need.measures.update(result.measures)
 
@@ -506,7 +505,7 @@ def settle(need: Needs, method, *, automatic: bool, samples, bounces, target: fl
     elif samples is not None:
         n, reasons["samples"] = int(samples), [Reason("user")]
     elif "shadows" in need.effects or not automatic:
-        n, reasons["samples"], extra = decide_samples(need.noise, need.truncation, target)
+        n, reasons["samples"], extra = decide_samples(need.noise, need.measures["truncation_error"], target)
         measures.update(extra)
     else:  # rays where shadows do not matter: no noise worth measuring
         n, reasons["samples"] = MIN_SAMPLES, [Reason("samples_at_least", {"samples": MIN_SAMPLES})]

@@ -15,13 +15,13 @@ import numpy as np
 from . import auto, methods
 from .raytrace import BACKENDS
 
-__all__ = ["AUTO", "BASES", "Request", "request_methods"]
+__all__ = ["AUTO", "SHADOWS", "Request", "request_methods"]
 
 #: Methods a request may ask for: AUTO chooses one per object.
 AUTO = "AUTO"
 #: Under Auto, how shadows are baked: as the lighting needs, always smooth, always sharp (the
 #: 'sharp_light' effect measured, or fixed off or on).
-BASES = {"AUTO": {}, "SH": {"sharp_light": False}, "CUBE": {"sharp_light": True}}
+SHADOWS = {"AUTO": {}, "SMOOTH": {"sharp_light": False}, "SHARP": {"sharp_light": True}}
 
 
 def request_methods() -> list[str]:
@@ -49,9 +49,9 @@ class Request:
         Relative error target of every automatic choice.
     refine : {'AUTO', True, False}
         Split coarse bounce sources: when a pilot says it matters, always, or never (warn).
-    basis : {'AUTO', 'SH', 'CUBE'}
-        Under Auto: sharp shadows where the lighting has a concentrated peak, or always smooth
-        (spherical harmonics), or always sharp (the all-frequency grid): :data:`BASES`.
+    shadows : {'AUTO', 'SMOOTH', 'SHARP'}
+        Under Auto: sharp shadows where the lighting has a concentrated peak, or always smooth,
+        or always sharp (:data:`SHADOWS`: the 'sharp_light' effect measured, or fixed).
     backend : {'AUTO', 'EMBREE', 'BVH'}
         The ray backend asked for (the bridge resolves 'AUTO').
     threads : int or None
@@ -79,7 +79,7 @@ class Request:
     bounces: int | None = None
     target: float = auto.DEFAULT_TARGET
     refine: object = "AUTO"
-    basis: str = "AUTO"
+    shadows: str = "AUTO"
     backend: str = "AUTO"
     threads: int | None = None
     memory: int | None = None
@@ -106,8 +106,8 @@ class Request:
             )
         if self.refine not in (True, False, "AUTO"):
             raise ValueError(f"refine must be True, False or 'AUTO', got {self.refine!r}")
-        if self.basis not in BASES:
-            raise ValueError(f"basis must be {', '.join(map(repr, BASES))}, got {self.basis!r}")
+        if self.shadows not in SHADOWS:
+            raise ValueError(f"shadows must be {', '.join(map(repr, SHADOWS))}, got {self.shadows!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.threads is not None and int(self.threads) < 0:
@@ -139,7 +139,7 @@ class Request:
     @property
     def forced_effects(self) -> dict:
         """Effects the user fixed (modelled or not) instead of Auto measuring them."""
-        return dict(BASES[self.basis])
+        return dict(SHADOWS[self.shadows])
 
     @property
     def needs_environment(self) -> bool:

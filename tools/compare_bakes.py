@@ -181,6 +181,8 @@ def _engine_request(pipeline, args, hdris, envmap):
     fields = inspect.signature(pipeline.Request).parameters
     if "method" not in fields and "mode" in fields:
         args["mode"] = args.pop("method", "AUTO")
+    if "shadows" in fields and "basis" in args:  # the user's word for it since the plugin round
+        args["shadows"] = {"SH": "SMOOTH", "CUBE": "SHARP"}[args.pop("basis")]
     return pipeline.Request(**args)
 
 

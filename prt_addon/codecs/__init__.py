@@ -17,7 +17,7 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["Block", "Encoded", "BLOCK_KINDS", "register", "get", "names", "check_blocks"]
+__all__ = ["Block", "Encoded", "BLOCK_KINDS", "register", "unregister", "get", "names", "check_blocks"]
 
 #: Attribute kinds a block may have: Blender attribute type -> (values per vertex, dtype).
 BLOCK_KINDS = {
@@ -98,6 +98,11 @@ def register(codec):
         raise ValueError(f"a codec named {codec.NAME!r} is already registered")
     _REGISTRY[codec.NAME] = codec
     return codec
+
+
+def unregister(name: str) -> None:
+    """Remove a codec (a method package unloaded)."""
+    _REGISTRY.pop(name, None)
 
 
 def get(name: str):

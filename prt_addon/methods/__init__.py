@@ -61,7 +61,7 @@ _REGISTRY: dict[str, TransferMethod] = {}
 def register(method: TransferMethod) -> TransferMethod:
     """Add a method instance to the registry (by its ``name``); returns it. Its declarations
     are checked here, so a mistake fails at import, not at the first bake."""
-    from .. import bases, codecs, effects
+    from .. import bases, codecs, effects, reasons
 
     if not method.name or not method.codec:
         raise ValueError(f"a transfer method needs a name and a codec, got {method!r}")
@@ -75,6 +75,16 @@ def register(method: TransferMethod) -> TransferMethod:
         )
     if method.rotation not in ROTATIONS:
         raise ValueError(f"transfer method {method.name!r}: rotation must be one of {ROTATIONS}")
+    if method.scope not in ("OBJECT", "SCENE") or method.rays not in (None, "occluded", "intersect"):
+        raise ValueError(
+            f"transfer method {method.name!r}: scope must be 'OBJECT' or 'SCENE' and rays None,"
+            f" 'occluded' or 'intersect', got {method.scope!r} and {method.rays!r}"
+        )
+    unworded = [
+        code for code in (method.max_lmax_reason, method.fixed_rays_reason) if code not in reasons.WORDING
+    ]
+    if unworded:
+        raise ValueError(f"transfer method {method.name!r} names reason codes without a wording: {unworded}")
     unknown = sorted(set(method.provides) - set(effects.names()))
     if unknown:
         raise ValueError(
@@ -131,21 +141,27 @@ def cheapest(needs, weights: dict) -> TransferMethod:
 
 @dataclasses.dataclass
 class Loaded:
-    """What :func:`load` added: the package's module name and the names of the methods, effects
-    and reason codes it registered (:func:`unload` takes them out again)."""
+    """What :func:`load` added: the package's module name and the names of the methods, codecs,
+    effects and reason codes it registered (:func:`unload` takes them out again)."""
 
     module: str
     methods: list
+    codecs: list
     effects: list
     wordings: list
+
+
+def _registered() -> tuple:
+    from .. import codecs, effects, reasons
+
+    return set(_REGISTRY), set(codecs.names()), set(effects.names()), set(reasons.WORDING)
 
 
 def load(path: str) -> Loaded:
     """Import the method package at ``path`` (a folder with an ``__init__.py``) as a subpackage
     of this one, so its relative imports (``from .. import register``, ``from ..diffuse import
-    SHVectorMethod``) reach this registry. ValueError when it is no package or already loaded."""
-    from .. import effects, reasons
-
+    SHVectorMethod``) reach this registry. ValueError when it is no package or loaded already;
+    a package that fails to import leaves nothing registered (the error is raised)."""
     folder = os.path.abspath(path).rstrip(os.sep)
     name = f"{__name__}.{os.path.basename(folder)}"
     init = os.path.join(folder, "__init__.py")
@@ -154,29 +170,33 @@ def load(path: str) -> Loaded:
     if name in sys.modules:
         raise ValueError(f"a method package named {name!r} is loaded already; unload it first")
     spec = importlib.util.spec_from_file_location(name, init, submodule_search_locations=[folder])
-    before = (set(_REGISTRY), set(effects.names()), set(reasons.WORDING))
+    before = _registered()
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
-    loaded = Loaded(name, [], [], [])
+
+    def added() -> Loaded:
+        return Loaded(name, *(sorted(now - was) for now, was in zip(_registered(), before, strict=True)))
+
     try:
         spec.loader.exec_module(module)
-    finally:
-        loaded.methods = [n for n in _REGISTRY if n not in before[0]]
-        loaded.effects = [n for n in effects.names() if n not in before[1]]
-        loaded.wordings = [n for n in reasons.WORDING if n not in before[2]]
-    return loaded
+    except BaseException:
+        unload(added())  # what it registered before it failed, and its modules
+        raise
+    return added()
 
 
 def unload(loaded: Loaded) -> None:
-    """Take out what :func:`load` added (methods, effects, reason codes, modules)."""
-    from .. import effects, reasons
+    """Take out what :func:`load` added (methods, codecs, effects, reason codes, modules)."""
+    from .. import codecs, effects, reasons
 
     for name in loaded.methods:
         unregister(name)
+    for name in loaded.codecs:
+        codecs.unregister(name)
     for name in loaded.effects:
         effects.unregister(name)
     for code in loaded.wordings:
-        reasons.WORDING.pop(code, None)
+        reasons.remove_wording(code)
     for module in [m for m in sys.modules if m == loaded.module or m.startswith(loaded.module + ".")]:
         del sys.modules[module]
 

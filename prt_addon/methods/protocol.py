@@ -296,8 +296,10 @@ class TransferMethod:
         return bases.get(self.basis).project(image, lmax)
 
     def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
-        """What :meth:`project`'s result depends on besides the image (a cache key)."""
-        return (self.basis, int(lmax))
+        """What :meth:`project`'s result depends on besides the image (a cache key): which
+        ``project`` it is (methods that inherit one share its result), the basis and the order."""
+        project = type(self).project
+        return (project.__module__, project.__qualname__, self.basis, int(lmax))
 
     def relight(self, values, lighting, *, rotation: float = 0.0, view=None, surface: dict) -> np.ndarray:
         """Outgoing radiance per vertex, ``(V, 3)`` float32 linear RGB, clamped at 0.

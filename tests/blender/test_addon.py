@@ -85,6 +85,7 @@ def test_register_unregister_twice_leaves_nothing(addon):
             "load_post:_clear_caches",
             "load_post:_forget_status",
             "load_post:_restore_draw_handler",
+            "load_post:upgrade_settings",
             "load_pre:_free_gpu_resources",
         ]
         viewport = importlib.import_module(module + ".gpu_shaders.viewport")

@@ -87,10 +87,10 @@ def city(_addon_module):
     out = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        for basis in ("SH", "AUTO"):
-            report = api.bake([monkey], basis=basis)
+        for shadows in ("SMOOTH", "AUTO"):
+            report = api.bake([monkey], shadows=shadows)
             refs = [np.load(os.path.join(SWEEP, f"city_{k:02d}of16.npz")) for k in (3, 11)]
-            out[basis] = (
+            out[shadows] = (
                 report["objects"][monkey]["method"],
                 [
                     rmse(api.relight(monkey, rotation=float(r["rotation"])), r["full"].astype(np.float64))
@@ -101,7 +101,7 @@ def city(_addon_module):
 
 
 def test_auto_bakes_sharp_shadows_under_city_and_beats_sh_against_cycles(city):
-    sh_mode, sh_errors = city["SH"]
+    sh_mode, sh_errors = city["SMOOTH"]
     af_mode, af_errors = city["AUTO"]
     print(f"city sweep subset: SH Auto ({sh_mode}) {sh_errors}, Auto ({af_mode}) {af_errors}")
     assert af_mode == "ALL_FREQUENCY_INTERREFLECTED" and sh_mode == "INTERREFLECTED"

@@ -190,6 +190,20 @@ def test_a_record_from_a_newer_add_on_is_refused_clearly(empty_scene, api, stora
     assert state == "STALE" and "newer add-on" in reason
 
 
+def test_bake_settings_saved_under_their_old_names_carry_over(empty_scene, tmp_path):
+    """A file saved when Bake Type was ``bake_mode`` and Shadows ``bake_basis`` opens with the
+    same choices under the new names (the stored numbers are the same)."""
+    settings = bpy.context.scene.prt
+    settings["bake_mode"] = 2  # SHADOWED's number
+    settings["bake_basis"] = 2  # the third item: always sharp
+    path = str(tmp_path / "old_settings.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    settings = bpy.context.scene.prt
+    assert settings.bake_method == "SHADOWED" and settings.bake_shadows == "SHARP"
+    assert "bake_mode" not in settings.keys() and "bake_basis" not in settings.keys()
+
+
 def test_codec_tables_are_stored_with_the_mesh_and_survive_save_and_reload(
     empty_scene, api, storage, tmp_path
 ):

@@ -3,6 +3,7 @@ into a sidecar file (the command `farm.py` documents), and the merge stores them
 equals one bake of all the objects in one process. A sidecar whose object changed since is
 refused, naming the object and the file, with nothing changed."""
 
+import json
 import os
 import subprocess
 import sys
@@ -168,3 +169,37 @@ def test_plan_balances_tasks_by_vertices(addon, farm_file):
     assert farm.plan(5) == [[monkey], [ground], [cube]]  # no empty tasks
     with pytest.raises(ValueError, match="at least 1"):
         farm.plan(0)
+
+
+def _rewrite_manifest(path, change):
+    """The sidecar at ``path`` with its manifest changed by ``change(manifest)``."""
+    with np.load(path) as data:
+        arrays = {key: data[key] for key in data.files}
+    manifest = json.loads(bytes(arrays["manifest"]).decode())
+    change(manifest)
+    arrays["manifest"] = np.frombuffer(json.dumps(manifest).encode(), dtype=np.uint8)
+    with open(path, "wb") as handle:
+        np.savez(handle, **arrays)
+
+
+def test_a_sidecar_of_the_first_format_merges_and_a_newer_one_is_refused(api, farm_file, tmp_path):
+    """Format 1 wrote each record without its storage fields (they come from the blocks)."""
+    blend, (monkey, _, _) = farm_file
+    path = tmp_path / "first.npz"
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, sidecar=str(path))
+    stored = ("storage", "codec", "codec_version", "codec_meta", "blocks", "vertices", "tables", "split")
+
+    def first_format(manifest):
+        manifest["version"] = 1
+        for entry in manifest["objects"].values():
+            entry["record"] = {k: v for k, v in entry["record"].items() if k not in stored}
+
+    _rewrite_manifest(path, first_format)
+    assert api.merge_sidecars([str(path)])["objects"] == {monkey: "MESH"}
+    baked = api.read_bake(monkey)
+    assert baked["method"] == "SHADOWED" and baked["lmax"] == 2 and api.bake_status(monkey)[0] == "BAKED"
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    np.testing.assert_array_equal(np.asarray(baked["values"]), np.asarray(api.read_bake(monkey)["values"]))
+    _rewrite_manifest(path, lambda manifest: manifest.update(version=3))
+    with pytest.raises(ValueError, match=r"written by a newer add-on \(format 3\)"):
+        api.merge_sidecars([str(path)])

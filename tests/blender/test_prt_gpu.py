@@ -526,6 +526,12 @@ def test_a_method_package_bakes_under_auto_draws_saves_reloads_and_shows(addon, 
         bpy.data.objects[monkey].select_set(True)
         assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
         assert api.read_bake(monkey)["method"] == "TEST_POSTER"
+        # against an independent value: the unshadowed bake's irradiance through E^2 / (E + 1)
+        api.bake([ball], method="UNSHADOWED", lmax=report["lmax"])
+        albedo = api.read_bake(ball)["albedo"]
+        irradiance = api.relight(ball, rotation=0.3) * np.pi / albedo
+        expected = albedo / np.pi * irradiance**2 / (irradiance + 1.0)
+        np.testing.assert_allclose(cpu, expected, rtol=1e-5, atol=1e-6 * expected.max())
     finally:
         methods.unload(loaded)
 

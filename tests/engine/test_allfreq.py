@@ -425,11 +425,11 @@ def test_auto_bakes_sharp_shadows_under_a_sun_and_sh_under_a_smooth_sky(floor):
     for label, image, basis in (
         ("sun", sunny, "AUTO"),
         ("sky", smooth, "AUTO"),
-        ("forced", smooth, "CUBE"),
-        ("sh", sunny, "SH"),
+        ("forced", smooth, "SHARP"),
+        ("sh", sunny, "SMOOTH"),
     ):
         request = pipeline.Request(
-            ["Receivers"], target=0.05, environment=image, environment_name="map", basis=basis
+            ["Receivers"], target=0.05, environment=image, environment_name="map", shadows=basis
         )
         outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
         choices[label] = outcome.plan.choices["Receivers"]
@@ -445,8 +445,8 @@ def test_auto_bakes_sharp_shadows_under_a_sun_and_sh_under_a_smooth_sky(floor):
         and choices["forced"].text("lighting") == "set by the user"
     )
     assert not choices["sh"].method.startswith("ALL_FREQUENCY")
-    with pytest.raises(ValueError, match="basis must be"):
-        pipeline.Request(["Receivers"], basis="HAAR")
+    with pytest.raises(ValueError, match="shadows must be"):
+        pipeline.Request(["Receivers"], shadows="HAAR")
 
 
 def test_every_gpu_variant_is_a_glsl_identifier():

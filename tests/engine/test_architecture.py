@@ -92,9 +92,12 @@ def _private_uses(path):
         elif isinstance(node, ast.Import):
             modules |= {(a.asname or a.name).split(".")[0] for a in node.names}
     for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
-            if node.value.id in modules and node.attr.startswith("_") and not node.attr.startswith("__"):
-                found.append(f"{node.lineno}: {node.value.id}.{node.attr}")
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            root = node.value
+            while isinstance(root, ast.Attribute):  # pkg.module._name too
+                root = root.value
+            if isinstance(root, ast.Name) and root.id in modules:
+                found.append(f"{node.lineno}: {ast.unparse(node)}")
     return found
 
 
@@ -127,21 +130,36 @@ def test_methods_are_named_only_in_their_packages():
     assert offenders == []
 
 
-def test_no_module_outside_the_methods_asks_a_method_for_its_basis():
-    """How a method's lighting turns is its declared ``rotation``; its basis is its own business
-    (``method.basis`` or ``methods.get(...).basis`` only inside ``prt_addon/methods/``)."""
+def test_no_module_outside_the_methods_imports_a_method_package():
+    """What a method's package holds is its own: no shipped module outside
+    ``prt_addon/methods/`` imports one (``prt_addon.methods`` itself, the registry, is public)."""
+    from prt_addon import methods
+
     offenders = []
     for path in SHIPPED:
         rel = str(path.relative_to(ROOT))
         if rel.startswith("prt_addon/methods/"):
             continue
-        for node in ast.walk(ast.parse(path.read_text())):
-            if not (isinstance(node, ast.Attribute) and node.attr == "basis"):
+        for module, names in imports(path):
+            parts = module.lstrip(".").split(".")
+            if "methods" not in parts:
                 continue
-            owner = node.value
-            asks_registry = isinstance(owner, ast.Call) and getattr(owner.func, "attr", "") == "get"
-            if asks_registry or (isinstance(owner, ast.Name) and owner.id in ("method", "chosen", "m")):
-                offenders.append(f"{rel}:{node.lineno}")
+            after = parts[parts.index("methods") + 1 :]
+            if (after and after[0] in methods.PACKAGES) or (not after and set(names) & set(methods.PACKAGES)):
+                offenders.append(f"{rel}: from {module} import {', '.join(names)}")
+    assert offenders == []
+
+
+def test_no_module_outside_the_methods_and_bases_reads_a_basis():
+    """How a method's lighting turns is its declared ``rotation``; its basis is its own business
+    (no ``.basis`` outside ``prt_addon/methods/`` and ``prt_addon/bases/``)."""
+    offenders = [
+        f"{path.relative_to(ROOT)}:{node.lineno}"
+        for path in SHIPPED
+        if not str(path.relative_to(ROOT)).startswith(("prt_addon/methods/", "prt_addon/bases/"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Attribute) and node.attr == "basis"
+    ]
     assert offenders == []
 
 

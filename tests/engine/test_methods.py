@@ -1,8 +1,10 @@
 """The method registry, the SH basis, the vector codec and the bake pipeline on arrays, each
 against an independent computation (direct engine calls, brute-force sums)."""
 
+import itertools
 import math
 import pathlib
+import textwrap
 import threading
 import time
 
@@ -436,6 +438,29 @@ def test_shadow_and_bounce_needs_follow_the_named_thresholds(target, monkeypatch
     assert needs == frozenset() and "50% of the target" in reason.text()
 
 
+@pytest.mark.parametrize(
+    "shadows, bounces, sharp, specular", list(itertools.product([False, True], repeat=4))
+)
+def test_the_registry_bakes_every_set_of_needs_as_auto_always_did(shadows, bounces, sharp, specular):
+    """Auto's rule as it was written before methods declared what they model: glossy for
+    specular reflection, else unshadowed without shadows, else shadowed or interreflected, on
+    the all-frequency grid under sharp light (bounces and sharp light matter only with shadows)."""
+    needs = {name for name, on in (("shadows", shadows), ("specular", specular)) if on}
+    needs |= {name for name, on in (("bounces", bounces), ("sharp_light", sharp)) if on and shadows}
+    if specular:
+        expected = "GLOSSY"
+    elif not shadows:
+        expected = "UNSHADOWED"
+    else:
+        expected = "INTERREFLECTED" if bounces else "SHADOWED"
+        if sharp:
+            expected = {"SHADOWED": "ALL_FREQUENCY", "INTERREFLECTED": "ALL_FREQUENCY_INTERREFLECTED"}[
+                expected
+            ]
+    weights = {effect.name: effect.weight for effect in effects.items()}
+    assert methods.cheapest(needs, weights).name == expected, needs
+
+
 def test_fixed_settings_stop_bounces_at_the_share_auto_uses():
     outcome = run(
         pipeline.Request(["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=32, target=0.04)
@@ -460,6 +485,72 @@ def toy():
     methods.unload(loaded)
     assert "TEST_POSTER" not in methods.names() and "poster" not in effects.names()
     assert not set(loaded.wordings) & set(reasons.WORDING)
+
+
+def _package(tmp_path, name, body):
+    """A method package written for a test: ``__init__.py`` of ``body``, and a GLSL file."""
+    folder = tmp_path / name
+    folder.mkdir()
+    (folder / "__init__.py").write_text(textwrap.dedent(body))
+    (folder / "own.glsl").write_text(
+        "vec3 prt_radiance(int v, vec3 a, vec3 p, vec3 n, vec3 e) { return a; }\n"
+    )
+    return folder
+
+
+#: A package with everything of its own: a codec, an effect, a wording and a method.
+OWN_CODEC = """
+    import sys
+    from ... import effects, reasons
+    from ...codecs import register as register_codec, sh_vector
+    from .. import register
+    from ..diffuse.unshadowed import Unshadowed
+
+    NAME, VERSION = "test_own_codec", 1
+
+    def encode(values):
+        encoded = sh_vector.encode(values)
+        encoded.codec = NAME
+        return encoded
+
+    def decode(encoded):
+        return sh_vector.decode(encoded)
+
+    register_codec(sys.modules[__name__])
+    reasons.add_wording({"test_own": "a test's own reason"})
+    effects.register(effects.Effect("test_own", "a test's own effect", weight=0.5, topic="test"))
+
+    class Own(Unshadowed):
+        name, label, description = "TEST_OWN", "Own", "a test method"
+        codec, glsl, provides, enum_number = NAME, ("own.glsl",), frozenset({"test_own"}), 9002
+
+    register(Own())
+    FAIL
+"""
+
+
+def test_a_package_loads_unloads_and_loads_again_and_a_failed_one_leaves_nothing(tmp_path):
+    good = _package(tmp_path, "own_codec", OWN_CODEC.replace("    FAIL\n", ""))
+    for _ in range(2):  # unloaded without a trace, so it loads again
+        loaded = methods.load(good)
+        assert (loaded.methods, loaded.codecs, loaded.effects, loaded.wordings) == (
+            ["TEST_OWN"],
+            ["test_own_codec"],
+            ["test_own"],
+            ["test_own"],
+        )
+        assert methods.get("TEST_OWN").codec == "test_own_codec"
+        methods.unload(loaded)
+        assert "TEST_OWN" not in methods.names() and "test_own_codec" not in codecs.names()
+        assert "test_own" not in effects.names() and "test_own" not in reasons.WORDING
+    bad = _package(tmp_path, "broken", OWN_CODEC.replace("FAIL", "raise RuntimeError('broken on import')"))
+    with pytest.raises(RuntimeError, match="broken on import"):
+        methods.load(bad)
+    assert "TEST_OWN" not in methods.names() and "test_own_codec" not in codecs.names()
+    assert "test_own" not in effects.names() and "test_own" not in reasons.WORDING
+    methods.unload(methods.load(good))  # nothing of the failed one is left in the way
+    with pytest.raises(ValueError, match="no method package at"):
+        methods.load(tmp_path / "nothing here")
 
 
 def test_a_method_package_is_loaded_with_one_line_and_auto_bakes_what_it_models(toy):
@@ -493,8 +584,9 @@ def test_a_method_package_is_loaded_with_one_line_and_auto_bakes_what_it_models(
         rtol=1e-5,
         atol=1e-7,
     )
-    payload = method.gpu_payload(decoded)
-    assert "E^2 / (E + 1)" in payload.source and "vec3 prt_sh_irradiance(" in payload.source
+    payload = method.gpu_payload(decoded)  # its GLSL after the diffuse irradiance it calls
+    assert payload.source.index("vec3 prt_sh_irradiance(") < payload.source.index("vec3 prt_radiance(")
+    assert payload.variant != methods.get("UNSHADOWED").gpu_payload(decoded).variant
 
 
 @pytest.mark.parametrize(

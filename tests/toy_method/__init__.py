@@ -1,7 +1,7 @@
 """A toy transfer method as a package of its own: what ``docs/architecture.md`` walks through.
 
-``TEST_POSTER`` bakes the unshadowed diffuse transfer (the clamped cosine, no rays) and relights
-it through a contrast curve, ``albedo / pi * E^2 / (E + 1)`` of the irradiance ``E``: a poster
+``TEST_POSTER`` bakes the unshadowed diffuse transfer (the clamped cosine, no rays: it extends
+``UNSHADOWED``) and relights it through a contrast curve, ``albedo / pi * E^2 / (E + 1)`` of the irradiance ``E``: a poster
 look. It brings everything a method owns: its Auto rule (the 'poster' effect: an object of one
 flat, saturated colour wants it), its reason wordings, its GLSL (``poster.glsl``) and a declared
 rotation rule (about Z only: the toy's choice, so that the tests see such a rule at work). It is
@@ -11,16 +11,14 @@ loaded with one line, ``prt_addon.methods.load(path)``, and nothing else names i
 from __future__ import annotations
 
 import colorsys
-import time
 
 import numpy as np
 
-from ... import effects, reasons, sh, transfer
-from ...codecs import sh_vector
+from ... import effects, reasons
 from ...reasons import Reason
 from .. import register
-from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
-from ..protocol import Transfer
+from ..diffuse import IRRADIANCE_GLSL
+from ..diffuse.unshadowed import Unshadowed
 
 #: One colour over the whole object at least this saturated wants the poster look.
 SATURATION = 0.9
@@ -57,7 +55,7 @@ def contrast(irradiance: np.ndarray) -> np.ndarray:
     return e * e / (e + 1.0)
 
 
-class Poster(SHVectorMethod):
+class Poster(Unshadowed):  # its transfer is the unshadowed one: only the relight is its own
     name = "TEST_POSTER"
     label = "Poster"
     description = "Unshadowed diffuse light through a contrast curve (a test method)"
@@ -66,19 +64,6 @@ class Poster(SHVectorMethod):
     glsl = (IRRADIANCE_GLSL, "poster.glsl")
     order = 15
     enum_number = 9001
-
-    def work(self, scene, names, settings) -> int:
-        return 0
-
-    def compute(self, scene, names, settings, *, tracer, progress) -> dict:
-        out = {}
-        for name in names:
-            start = time.perf_counter()
-            idx = self.sites(scene, name)
-            out_array = sh_vector.allocate(len(idx), sh.n_coeffs(settings.lmax))
-            values = transfer.unshadowed_exact(scene.normals[idx], settings.lmax, out=out_array)
-            out[name] = Transfer(self.name, settings.lmax, values, seconds=time.perf_counter() - start)
-        return out
 
     def relight(self, values, lighting, *, rotation=0.0, view=None, surface: dict) -> np.ndarray:
         lmax = int(np.sqrt(values.shape[1])) - 1

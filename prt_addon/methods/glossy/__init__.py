@@ -473,7 +473,7 @@ class Glossy(SHVectorMethod):
         return super().project(image, self._order(lmax, options), options)
 
     def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
-        return (self.basis, self._order(lmax, options))
+        return super().lighting_key(self._order(lmax, options), options)
 
     def relight(self, values, lighting, *, rotation: float = 0.0, view=None, surface: dict) -> np.ndarray:
         if view is None:
