@@ -56,6 +56,10 @@ class SceneArrays:
     object_hashes : dict
         ``name -> str``: each render-enabled object's world-space geometry and albedo (its
         instances included), to name the occluder that changed.
+    triangle_loops : (T, 3) ndarray of int32, optional
+        Each triangle's corners as the mesh corners (loops) of its object's evaluated mesh, in
+        the triangle's corner order (-1 for instances): where a refined object's corner
+        attributes (UVs, materials) come from (:mod:`prt_addon.adaptive`).
     """
 
     points: np.ndarray
@@ -68,6 +72,7 @@ class SceneArrays:
     frames: dict = dataclasses.field(default_factory=dict)
     local_hashes: dict = dataclasses.field(default_factory=dict)
     object_hashes: dict = dataclasses.field(default_factory=dict)
+    triangle_loops: np.ndarray | None = None
 
     @property
     def albedo(self) -> np.ndarray:

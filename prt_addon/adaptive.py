@@ -1,0 +1,599 @@
+"""Adaptive transfer: each receiver subdivided where its light varies across its triangles.
+
+Transfer is stored at vertices and interpolated across triangles, so a coarse mesh shows what
+its vertices see and nothing between them (a 4-vertex ground holds no shadow). As Direct3D's
+``ComputeDirectLightingSHAdaptive`` does, the bake subdivides each receiver until the transfer
+interpolated across every triangle is within the error target, or the object's vertex budget or
+its smallest edge is reached. It is a geometry stage: it measures light with a probe of its own,
+the methods then bake the refined vertices as they bake any others, and the artist's mesh is not
+touched (the bridge stores the refined mesh as the object's companion).
+
+The probe (:class:`Probe`), at a point with normal ``n``:
+
+- SH: the shadowed transfer ``T = A_l Y_lm(n) - (4 pi / K) sum_j (1 - V_j) max(0, n . w_j) Y(w_j)``
+  over one fixed spherical-Fibonacci set ``w_j`` of ``K`` directions for every point: the
+  unshadowed part in closed form and only the blocked rays sampled, so neighbouring points
+  differ only where their visibility or their normal does, never by sampling noise.
+- Sharp light (for methods that model it): the lights' irradiance ``s_r = sum_m E_m V(d_mr)
+  max(0, n . d_mr)`` along their paths as the HDRI turns about Z (``d_mr``: light ``m`` turned
+  by the ``r``-th of :data:`PROBE_TURNS` azimuths).
+
+The error of interpolating across a triangle is measured at its edge midpoints and inside it (its
+centroid, and points spread over the object by area, so that a large triangle is tested where a
+small shadow falls), for every rotation of the lighting at once: a random rotation keeps each SH band's power, so the
+RMS over rotations of ``dT . L`` is ``sqrt(sum_l |dT_l|^2 P_l / (2 l + 1))`` (``P_l``: the
+lighting's power in band ``l``); the sharp part is the RMS over the turns. Relative to the
+object's RMS irradiance, an edge whose midpoint is off by more than :data:`ADAPT_SHARE` of the
+target is split. Splitting is conforming (no T-junctions): an edge splits in every triangle
+that has it (also across flat-shaded corners, by position), a triangle with a split edge splits
+its longest edge too (Rivara's rule, so triangles keep their shape), and each triangle splits
+into 2, 3 or 4 by the pattern of its split edges.
+
+Every refined vertex and corner is recorded by its barycentric coordinates in the object's
+original triangles (:class:`Refinement`), so the bridge rebuilds positions, UVs and every
+corner attribute from the artist's mesh, and a deformation moves refined vertices with it.
+
+Conventions as in :mod:`prt_addon.transfer` (world space, Z up, ``l(l+1)+m``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from . import sh, transfer, windowing
+from .progress import report
+
+__all__ = [
+    "ADAPT_SHARE",
+    "PROBE_RAYS",
+    "PROBE_LIGHTS",
+    "PROBE_TURNS",
+    "DEFAULT_BUDGET",
+    "EDGE_SHARE",
+    "Limits",
+    "Probe",
+    "Refinement",
+    "refine",
+    "apply",
+]
+
+#: Refine where interpolating across a triangle changes the lit result by more than this share
+#: of the error target (relative to the object's RMS irradiance).
+ADAPT_SHARE = 0.5
+#: Directions of the probe's fixed spherical-Fibonacci set (about half fall in a hemisphere).
+PROBE_RAYS = 512
+#: The brightest lights the sharp-light probe follows, and the azimuths of their paths.
+PROBE_LIGHTS = 8
+PROBE_TURNS = 32
+#: Vertices an object may gain, and its smallest edge as a share of its bounding diagonal, by
+#: default (both are settings of each object).
+DEFAULT_BUDGET = 16384
+EDGE_SHARE = 1.0 / 512.0
+#: Rounds of splitting at most (each may halve the longest edges).
+MAX_ROUNDS = 24
+#: Points inside the triangles the probe tests, spread over an object by area (at least one, the
+#: centroid, a triangle): a shadow inside a large triangle that none of its edges' midpoints see.
+AREA_SAMPLES = 256
+#: Points the probe casts rays from at a time.
+CHUNK = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """How far an object may be refined: ``budget`` vertices it may gain (0: none), and its
+    ``min_edge`` (scene units; 0: :data:`EDGE_SHARE` of its bounding diagonal)."""
+
+    budget: int = DEFAULT_BUDGET
+    min_edge: float = 0.0
+
+
+@dataclasses.dataclass
+class Refinement:
+    """One object's refined mesh, in terms of its original one.
+
+    Attributes
+    ----------
+    sources, weights : (V, 3) int64, (V, 3) float64
+        Each refined vertex as barycentric weights of three of the object's original vertices
+        (its sites, object-local indices; the first ``original`` refined vertices are those
+        sites themselves, in order).
+    triangles : (T, 3) int64
+        Refined triangles (refined vertex indices), wound as their source triangles.
+    triangle_source : (T,) int64
+        The object's original triangle each lies in (object-local, in the scene's order).
+    corner_weights : (T, 3, 3) float64
+        Each refined corner's barycentric coordinates in its source triangle.
+    original : int
+        The object's vertex count before refining.
+    added, rounds : int
+        Vertices added, rounds of splitting.
+    error : float
+        The largest relative interpolation error the last round measured (0 when converged).
+    stopped : str
+        'converged', 'budget', 'smallest edge' or 'rounds'.
+    limits : Limits
+        The limits it was refined with (``min_edge`` resolved to scene units).
+    """
+
+    sources: np.ndarray
+    weights: np.ndarray
+    triangles: np.ndarray
+    triangle_source: np.ndarray
+    corner_weights: np.ndarray
+    original: int
+    added: int
+    rounds: int
+    error: float
+    stopped: str
+    limits: Limits
+
+
+class Probe:
+    """The light a point receives, as the refinement compares it (see the module docstring).
+
+    Parameters
+    ----------
+    lighting : ((L+1)^2, 3) array_like
+        The lighting in SH (linear radiance) whose band powers weigh the SH part (for methods
+        that bake sharp light: the lighting without its bright lights).
+    lmax : int
+        Order of the SH part.
+    occluded : callable
+        The scene's occlusion query.
+    offset : float
+        Ray-origin offset along the normal.
+    lights : tuple of (M, 3) arrays, optional
+        ``(directions, energies)`` of the bright lights whose paths the sharp part follows.
+    threads : int, optional
+    """
+
+    def __init__(self, lighting, lmax: int, occluded, offset: float, *, lights=None, threads=None):
+        self.lmax = int(lmax)
+        coeffs = np.zeros((sh.n_coeffs(self.lmax), 3))
+        given = np.asarray(lighting, dtype=np.float64).reshape(-1, 3)
+        m = min(len(given), len(coeffs))
+        coeffs[:m] = given[:m]
+        ls, _ = sh.degrees_orders(self.lmax)
+        power = np.bincount(ls, weights=(coeffs**2).sum(axis=1), minlength=self.lmax + 1)
+        self.band_weight = power / (2 * np.arange(self.lmax + 1) + 1)  # E_R[(dT . R L)^2] per band
+        self.weight_per_coeff = self.band_weight[ls]
+        self.occluded = occluded
+        self.offset = float(offset)
+        self.threads = threads
+        self.directions = windowing.fibonacci_sphere(PROBE_RAYS)
+        self.directions32 = self.directions.astype(np.float32)
+        self.basis = sh.evaluate_basis(self.directions, self.lmax)  # (K, n)
+        self.solid = 4.0 * math.pi / PROBE_RAYS
+        self.lights = None
+        if lights is not None and len(lights[0]):
+            directions, energy = (np.asarray(a, dtype=np.float64) for a in lights)
+            order = np.argsort(-(energy @ _LUMINANCE), kind="stable")[:PROBE_LIGHTS]
+            turns = np.linspace(0.0, 2.0 * math.pi, PROBE_TURNS, endpoint=False)
+            c, s = np.cos(turns), np.sin(turns)
+            d = directions[order]
+            turned = np.stack(  # (R, M, 3): each light at each azimuth
+                [c[:, None] * d[None, :, 0] - s[:, None] * d[None, :, 1],
+                 s[:, None] * d[None, :, 0] + c[:, None] * d[None, :, 1],
+                 np.broadcast_to(d[None, :, 2], (PROBE_TURNS, len(d)))],
+                axis=-1,
+            )  # fmt: skip
+            self.lights = (turned.reshape(-1, 3), np.tile(energy[order] @ _LUMINANCE, PROBE_TURNS))
+
+    def values(self, points, normals, progress=None) -> np.ndarray:
+        """``(N, n + R)`` float64: each point's SH transfer and, with lights, its sharp irradiance
+        at each turn (``R`` = :data:`PROBE_TURNS`), weighted so that a row's squared norm is
+        the RMS over rotations of the irradiance it stands for (:meth:`scaled`)."""
+        p, n, valid, offset = transfer.clean_inputs(points, normals, self.offset)
+        width = len(self.weight_per_coeff) + (PROBE_TURNS if self.lights is not None else 0)
+        out = np.zeros((len(p), width))
+        out[:, : len(self.weight_per_coeff)] = transfer.unshadowed_exact(n, self.lmax)
+        members = np.flatnonzero(valid)
+        tasks = [members[lo : lo + CHUNK] for lo in range(0, len(members), CHUNK)]
+
+        def run(idx):
+            starts = (p[idx] + offset * n[idx]).astype(np.float32)
+            cosine = n[idx] @ self.directions.T  # (v, K)
+            which, k = np.nonzero(cosine > 0.0)
+            blocked = np.zeros(cosine.shape)
+            if len(which):
+                hit = np.asarray(self.occluded(starts[which], self.directions32[k]), dtype=bool)
+                blocked[which[hit], k[hit]] = cosine[which[hit], k[hit]]
+            rows = [-self.solid * (blocked @ self.basis)]
+            if self.lights is not None:
+                dirs, energy = self.lights
+                cos_l = n[idx] @ dirs.T  # (v, R M)
+                which, k = np.nonzero(cos_l > 0.0)
+                lit = np.zeros(cos_l.shape)
+                if len(which):
+                    seen = ~np.asarray(self.occluded(starts[which], dirs[k].astype(np.float32)), dtype=bool)
+                    lit[which[seen], k[seen]] = cos_l[which[seen], k[seen]] * energy[k[seen]]
+                rows.append(lit.reshape(len(idx), PROBE_TURNS, -1).sum(axis=2))
+            return np.concatenate(rows, axis=1)
+
+        done = [0]
+
+        def batch_done(idx, result):
+            out[idx, : result.shape[1]] += result
+            done[0] += len(idx)
+            report(progress, done[0], len(p))
+
+        transfer.run_batches(run, tasks, self.threads, batch_done)
+        return out
+
+    def scaled(self, values: np.ndarray) -> np.ndarray:
+        """``values`` (or differences of them) weighted so that the squared norm of a row is the
+        mean square over rotations of the irradiance it stands for."""
+        n = len(self.weight_per_coeff)
+        out = np.asarray(values, dtype=np.float64).copy()
+        out[:, :n] *= np.sqrt(self.weight_per_coeff)[None, :]
+        out[:, n:] /= math.sqrt(PROBE_TURNS)
+        return out
+
+
+_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+class _Mesh:
+    """The refining mesh of one object: vertices as barycentric points of its original
+    triangles, triangles with their source and corner coordinates, and the probe's values."""
+
+    def __init__(self, points, normals, triangles):
+        self.base_points = np.asarray(points, dtype=np.float64)
+        self.base_normals = np.asarray(normals, dtype=np.float64)
+        self.base_triangles = np.asarray(triangles, dtype=np.int64)
+        s = len(self.base_points)
+        self.sources = np.repeat(np.arange(s)[:, None], 3, axis=1)
+        self.weights = np.zeros((s, 3))
+        self.weights[:, 0] = 1.0
+        self.points = self.base_points.copy()
+        self.normals = self.base_normals.copy()
+        self.triangles = self.base_triangles.copy()
+        self.triangle_source = np.arange(len(self.triangles))
+        self.corner_weights = np.repeat(np.eye(3)[None], len(self.triangles), axis=0)
+        # vertices at one position (flat-shaded corners) share a place: edges split by place
+        self.place = _places(self.points)
+
+    def at(self, source_triangle: np.ndarray, bary: np.ndarray):
+        """Points of barycentric coordinates ``bary`` (N, 3) in original triangles: positions,
+        unit normals, and their sources and weights."""
+        corners = self.base_triangles[source_triangle]  # (N, 3)
+        points = np.einsum("nk,nkd->nd", bary, self.base_points[corners])
+        normals = np.einsum("nk,nkd->nd", bary, self.base_normals[corners])
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = np.where(length > 1e-12, normals / np.where(length > 1e-12, length, 1.0), 0.0)
+        return points, normals, corners, bary
+
+
+def _places(points: np.ndarray) -> np.ndarray:
+    """An id per distinct position (quantized to about 1e-9 of the extent)."""
+    if not len(points):
+        return np.zeros(0, dtype=np.int64)
+    extent = float(np.abs(points).max()) or 1.0
+    keys = np.round(points / (extent * 1e-9)).astype(np.int64)
+    _, place = np.unique(keys, axis=0, return_inverse=True)
+    return place.reshape(-1)
+
+
+def _edges(triangles: np.ndarray):
+    """The triangles' edges: ``(E, 2)`` vertex pairs (sorted), and each triangle's 3 edge ids
+    (edge ``k`` of a triangle joins its corners ``k`` and ``k + 1``)."""
+    pairs = np.stack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]], axis=1)
+    keys = np.sort(pairs.reshape(-1, 2), axis=1)
+    edges, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return edges, inverse.reshape(-1, 3)
+
+
+def _closure(mesh: _Mesh, edges, tri_edges, marked: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Marked edges made conforming: an edge marked in one place is marked wherever it is
+    (flat-shaded corners share positions, not vertices), and a triangle with a marked edge has
+    its longest edge marked too (ties to the lower edge id), until nothing changes."""
+    place_pairs = np.sort(mesh.place[edges], axis=1)
+    _, place_edge = np.unique(place_pairs, axis=0, return_inverse=True)
+    place_edge = place_edge.reshape(-1)
+    key = lengths[tri_edges] - 1e-12 * tri_edges  # longest, the lower id first on ties
+    longest = tri_edges[np.arange(len(tri_edges)), np.argmax(key, axis=1)]
+    while True:
+        same_place = np.zeros(place_edge.max() + 1 if len(place_edge) else 0, dtype=bool)
+        same_place[place_edge[marked]] = True
+        grown = marked | same_place[place_edge]
+        touched = grown[tri_edges].any(axis=1)
+        grown[longest[touched]] = True
+        if (grown == marked).all():
+            return marked
+        marked = grown
+
+
+def _split(mesh: _Mesh, edges, tri_edges, marked, lengths, values, midpoints) -> np.ndarray:
+    """Split the marked edges: a new vertex at each one's midpoint (``midpoints``: its point,
+    normal, sources and weights, probe values), each touched triangle into 2, 3 or 4 around its
+    longest edge. Returns which triangles were kept (they come first, in order)."""
+    new_of_edge = np.full(len(edges), -1, dtype=np.int64)
+    chosen = np.flatnonzero(marked)
+    first = len(mesh.points)
+    new_of_edge[chosen] = first + np.arange(len(chosen))
+    points, normals, sources, weights, mid_values = midpoints(chosen)
+    mesh.points = np.concatenate([mesh.points, points])
+    mesh.normals = np.concatenate([mesh.normals, normals])
+    mesh.sources = np.concatenate([mesh.sources, sources])
+    mesh.weights = np.concatenate([mesh.weights, weights])
+    values.append(mid_values)
+    # a new vertex's place: one per place of its edge (flat-shaded twins share it)
+    place_pairs = np.sort(mesh.place[edges[chosen]], axis=1)
+    _, twin = np.unique(place_pairs, axis=0, return_inverse=True)
+    mesh.place = np.concatenate([mesh.place, mesh.place.max() + 1 + twin.reshape(-1)])
+    touched = np.flatnonzero(marked[tri_edges].any(axis=1))
+    keep = np.ones(len(mesh.triangles), dtype=bool)
+    keep[touched] = False
+    out_tris, out_src, out_bary = (
+        [mesh.triangles[keep]],
+        [mesh.triangle_source[keep]],
+        [mesh.corner_weights[keep]],
+    )
+    key = lengths[tri_edges] - 1e-12 * tri_edges
+    longest = np.argmax(key, axis=1)
+    for t in touched:
+        r = int(longest[t])  # rotate: the longest edge joins corners 0 and 1
+        order = [r, (r + 1) % 3, (r + 2) % 3]
+        v = mesh.triangles[t][order]
+        b = mesh.corner_weights[t][order]
+        e = tri_edges[t][order]  # e[0]: v0-v1 (longest), e[1]: v1-v2, e[2]: v2-v0
+        m = new_of_edge[e[0]]
+        mb = 0.5 * (b[0] + b[1])
+        children = []
+        if new_of_edge[e[1]] >= 0:
+            q, qb = new_of_edge[e[1]], 0.5 * (b[1] + b[2])
+            children += [((m, v[1], q), (mb, b[1], qb)), ((m, q, v[2]), (mb, qb, b[2]))]
+        else:
+            children.append(((m, v[1], v[2]), (mb, b[1], b[2])))
+        if new_of_edge[e[2]] >= 0:
+            s, sb = new_of_edge[e[2]], 0.5 * (b[2] + b[0])
+            children += [((v[0], m, s), (b[0], mb, sb)), ((s, m, v[2]), (sb, mb, b[2]))]
+        else:
+            children.append(((v[0], m, v[2]), (b[0], mb, b[2])))
+        out_tris.append(np.array([c[0] for c in children], dtype=np.int64))
+        out_src.append(np.full(len(children), mesh.triangle_source[t], dtype=np.int64))
+        out_bary.append(np.array([np.stack(c[1]) for c in children]))
+    mesh.triangles = np.concatenate(out_tris)
+    mesh.triangle_source = np.concatenate(out_src)
+    mesh.corner_weights = np.concatenate(out_bary)
+    return keep
+
+
+def _relative(probe: Probe, difference: np.ndarray, scale: float) -> np.ndarray:
+    return (
+        np.linalg.norm(probe.scaled(difference), axis=1) / scale if scale > 0 else np.zeros(len(difference))
+    )
+
+
+class _Tested:
+    """What earlier rounds measured and still holds: each edge's midpoint (by its vertex pair,
+    which never changes meaning) and each triangle's centroid error (carried with the triangles
+    a round keeps)."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, dtype=np.int64)  # sorted vertex-pair keys
+        self.error = np.zeros(0)
+        self.values: np.ndarray | None = None
+        self.points = np.zeros((0, 3))
+        self.normals = np.zeros((0, 3))
+        self.sources = np.zeros((0, 3), dtype=np.int64)
+        self.bary = np.zeros((0, 3))
+
+    def find(self, keys: np.ndarray) -> np.ndarray:
+        """Rows of ``keys`` in what was measured (-1: not measured)."""
+        at = np.searchsorted(self.keys, keys)
+        at = np.minimum(at, max(0, len(self.keys) - 1))
+        found = (
+            (len(self.keys) > 0) & (self.keys[at] == keys) if len(self.keys) else np.zeros(len(keys), bool)
+        )
+        return np.where(found, at, -1)
+
+    def add(self, keys, error, values, points, normals, sources, bary) -> None:
+        order = np.argsort(np.concatenate([self.keys, keys]), kind="stable")
+        self.keys = np.concatenate([self.keys, keys])[order]
+        self.error = np.concatenate([self.error, error])[order]
+        self.values = values if self.values is None else np.concatenate([self.values, values])[order]
+        self.points = np.concatenate([self.points, points])[order]
+        self.normals = np.concatenate([self.normals, normals])[order]
+        self.sources = np.concatenate([self.sources, sources])[order]
+        self.bary = np.concatenate([self.bary, bary])[order]
+
+
+def _measure_edges(mesh, probe, values, tested: _Tested, edges, tri_edges, splittable, scale):
+    """Each splittable edge's midpoint error (measured once per edge) and its row in ``tested``."""
+    keys = edges[:, 0] * (1 << 32) + edges[:, 1]
+    rows = tested.find(keys)
+    fresh = np.flatnonzero(splittable & (rows < 0))
+    if len(fresh):
+        owner = np.zeros(len(edges), dtype=np.int64)
+        corner = np.zeros(len(edges), dtype=np.int64)
+        owner[tri_edges.ravel()] = np.repeat(np.arange(len(mesh.triangles)), 3)
+        corner[tri_edges.ravel()] = np.tile(np.arange(3), len(mesh.triangles))
+        o, c = owner[fresh], corner[fresh]
+        bary = 0.5 * (mesh.corner_weights[o, c] + mesh.corner_weights[o, (c + 1) % 3])
+        points, normals, sources, bary = mesh.at(mesh.triangle_source[o], bary)
+        mid = probe.values(points, normals)
+        expected = 0.5 * (values[edges[fresh, 0]] + values[edges[fresh, 1]])
+        tested.add(keys[fresh], _relative(probe, mid - expected, scale), mid, points, normals, sources, bary)
+        rows = tested.find(keys)
+    error = np.where(rows >= 0, tested.error[np.maximum(rows, 0)], 0.0)
+    return np.where(splittable, error, 0.0), rows
+
+
+def _areas(points, triangles) -> np.ndarray:
+    p = points[triangles]
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def _inside_error(mesh: _Mesh, probe: Probe, values, fresh, scale: float, total_area: float, seed: int):
+    """The largest relative error of interpolating inside each of the ``fresh`` triangles, at its
+    centroid and at points spread by area (:data:`AREA_SAMPLES` over the whole object)."""
+    areas = _areas(mesh.points, mesh.triangles[fresh])
+    counts = np.maximum(1, np.round(AREA_SAMPLES * areas / max(total_area, 1e-300)).astype(np.int64))
+    owner = np.repeat(np.arange(len(fresh)), counts)
+    u = np.random.default_rng(seed).dirichlet([1.0, 1.0, 1.0], size=len(owner))
+    u[np.cumsum(counts) - counts] = 1.0 / 3.0  # each triangle's first point is its centroid
+    triangle = fresh[owner]
+    bary = np.einsum("nc,nck->nk", u, mesh.corner_weights[triangle])
+    at, nrm, _, _ = mesh.at(mesh.triangle_source[triangle], bary)
+    interpolated = np.einsum("nc,ncd->nd", u, values[mesh.triangles[triangle]])
+    error = _relative(probe, probe.values(at, nrm) - interpolated, scale)
+    worst = np.zeros(len(fresh))
+    np.maximum.at(worst, owner, error)
+    return worst
+
+
+def refine(points, normals, triangles, probe: Probe, *, target: float, limits: Limits, progress=None):
+    """Refine one object (its vertices ``(S, 3)`` and triangles ``(T, 3)`` in their indices) until
+    interpolating the probe across every triangle is within :data:`ADAPT_SHARE` of ``target``
+    (see the module docstring), or its limits are reached. Returns a :class:`Refinement`."""
+    mesh = _Mesh(points, normals, triangles)
+    diagonal = float(np.linalg.norm(np.ptp(mesh.base_points, axis=0))) if len(mesh.base_points) else 0.0
+    min_edge = float(limits.min_edge) if limits.min_edge > 0 else EDGE_SHARE * diagonal
+    limits = Limits(int(limits.budget), min_edge)
+    values = probe.values(mesh.points, mesh.normals)
+    threshold = ADAPT_SHARE * float(target)
+    scale = math.sqrt(float(np.mean(np.sum(probe.scaled(values) ** 2, axis=1)))) if len(values) else 0.0
+    tested = _Tested()
+    centre_error = np.full(len(mesh.triangles), np.nan)
+    area = float(_areas(mesh.points, mesh.triangles).sum())
+    stopped, worst, rounds = "converged", 0.0, 0
+    while len(mesh.triangles) and scale > 0.0:
+        report(progress, min(rounds, MAX_ROUNDS), MAX_ROUNDS)
+        edges, tri_edges = _edges(mesh.triangles)
+        lengths = np.linalg.norm(mesh.points[edges[:, 0]] - mesh.points[edges[:, 1]], axis=1)
+        splittable = lengths > 2.0 * limits.min_edge  # halves stay at least the smallest edge
+        error, rows = _measure_edges(mesh, probe, values, tested, edges, tri_edges, splittable, scale)
+        fresh = np.flatnonzero(np.isnan(centre_error))  # a shadow inside a triangle no midpoint sees
+        if len(fresh):
+            centre_error[fresh] = _inside_error(mesh, probe, values, fresh, scale, area, rounds)
+        worst = float(max(error.max(initial=0.0), centre_error.max(initial=0.0)))
+        marked = error > threshold
+        inside = np.flatnonzero(centre_error > threshold)
+        marked[tri_edges[inside].ravel()] |= splittable[tri_edges[inside].ravel()]
+        if not marked.any():
+            stopped = "converged" if worst <= threshold else "smallest edge"
+            break
+        if rounds >= MAX_ROUNDS:
+            stopped = "rounds"
+            break
+        marked = _closure(mesh, edges, tri_edges, marked, lengths) & splittable
+        remaining = limits.budget - (len(mesh.points) - len(mesh.base_points))
+        if marked.sum() > remaining:
+            marked = _within(mesh, edges, tri_edges, marked, lengths, splittable, error, remaining)
+            stopped = "budget"
+            if not marked.any():
+                break
+
+        def midpoints(chosen, rows=rows):
+            r = rows[chosen]
+            return tested.points[r], tested.normals[r], tested.sources[r], tested.bary[r], tested.values[r]
+
+        new_values = []
+        kept = _split(mesh, edges, tri_edges, marked, lengths, new_values, midpoints)
+        values = np.concatenate([values, *new_values])
+        centre_error = np.concatenate(
+            [centre_error[kept], np.full(len(mesh.triangles) - int(kept.sum()), np.nan)]
+        )
+        rounds += 1
+        if stopped == "budget":
+            break
+    report(progress, MAX_ROUNDS, MAX_ROUNDS)
+    return Refinement(
+        sources=mesh.sources,
+        weights=mesh.weights,
+        triangles=mesh.triangles,
+        triangle_source=mesh.triangle_source,
+        corner_weights=mesh.corner_weights,
+        original=len(mesh.base_points),
+        added=len(mesh.points) - len(mesh.base_points),
+        rounds=rounds,
+        error=worst if stopped != "converged" else 0.0,
+        stopped=stopped,
+        limits=limits,
+    )
+
+
+def _within(mesh, edges, tri_edges, marked, lengths, splittable, error, remaining) -> np.ndarray:
+    """The worst edges whose conforming closure fits ``remaining`` new vertices (bisection on
+    how many of the worst are taken)."""
+    order = np.argsort(-error, kind="stable")
+    order = order[marked[order] & (error[order] > 0)]
+    lo, hi, best = 0, len(order), np.zeros_like(marked)
+    while lo < hi:
+        k = (lo + hi + 1) // 2
+        trial = np.zeros_like(marked)
+        trial[order[:k]] = True
+        trial = _closure(mesh, edges, tri_edges, trial, lengths) & splittable
+        if trial.sum() <= remaining:
+            lo, best = k, trial
+        else:
+            hi = k - 1
+    return best
+
+
+def apply(scene, refinements: dict):
+    """The scene with each refined object's vertices and triangles replaced by its refinement's
+    (``refinements``: name -> :class:`Refinement`); other objects and instances keep theirs,
+    renumbered. Per-triangle surface inputs follow each refined triangle's source; fingerprints
+    and frames stay the original geometry's (what staleness compares)."""
+    if not refinements:
+        return scene
+    p_old = len(scene.points)
+    first = scene.triangles[:, 0] if len(scene.triangles) else np.zeros(0, dtype=np.int64)
+    spans = sorted((scene.ranges[name], name) for name in refinements)
+    new_index = np.arange(p_old)
+    points, normals, ranges = [], [], {}
+    cursor, shift = 0, 0
+    keep_tris = np.ones(len(scene.triangles), dtype=bool)
+    object_tris, object_rows = [], []
+    for (lo, hi), name in spans:
+        r = refinements[name]
+        points.append(scene.points[cursor:lo])
+        normals.append(scene.normals[cursor:lo])
+        new_index[cursor:lo] += shift
+        start = lo + shift
+        corners = r.sources  # (V, 3) object-local
+        w = r.weights
+        base_p = scene.points[lo:hi]
+        base_n = scene.normals[lo:hi]
+        refined_p = np.einsum("vk,vkd->vd", w, base_p[corners])
+        refined_n = np.einsum("vk,vkd->vd", w, base_n[corners])
+        length = np.linalg.norm(refined_n, axis=1, keepdims=True)
+        refined_n = np.where(length > 1e-12, refined_n / np.where(length > 1e-12, length, 1.0), 0.0)
+        points.append(refined_p)
+        normals.append(refined_n)
+        new_index[lo:hi] = start + np.arange(hi - lo)  # the sites come first, in order
+        ranges[name] = (start, start + len(refined_p))
+        mine = np.flatnonzero((first >= lo) & (first < hi))
+        keep_tris[mine] = False
+        object_tris.append(start + r.triangles)
+        object_rows.append(mine[r.triangle_source])
+        shift += len(refined_p) - (hi - lo)
+        cursor = hi
+    points.append(scene.points[cursor:])
+    normals.append(scene.normals[cursor:])
+    new_index[cursor:] += shift
+    growth = np.array([len(refinements[name].sources) - (hi - lo) for (lo, hi), name in spans])
+    ends = np.array([hi for (lo, hi), _ in spans])
+    for name, (lo, hi) in scene.ranges.items():
+        if name not in ranges:
+            delta = int(growth[ends <= lo].sum())  # what the refined objects before it grew by
+            ranges[name] = (lo + delta, hi + delta)
+    rows = np.concatenate([np.flatnonzero(keep_tris), *object_rows])
+    triangles = np.concatenate([new_index[scene.triangles[keep_tris]], *object_tris])
+    surface = {key: np.asarray(value)[rows] for key, value in scene.surface.items()}
+    extra = {}
+    if scene.triangle_loops is not None:
+        extra["triangle_loops"] = np.asarray(scene.triangle_loops)[rows]
+    return scene.replaced(
+        points=np.concatenate(points),
+        normals=np.concatenate(normals),
+        triangles=triangles,
+        surface=surface,
+        ranges=ranges,
+        **extra,
+    )

@@ -1,0 +1,261 @@
+"""Adaptive transfer (prt_addon/adaptive.py): refined where the light varies, conforming, within
+its limits, and its error measure what it says for every rotation of the lighting."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from helpers import box_on_floor
+
+from prt_addon import adaptive, raytrace, sh, transfer
+from prt_addon.scene import SceneArrays
+
+
+def sky(lmax=6, seed=2):
+    """An SH sky brighter above (a sun-ish lobe and some structure)."""
+    rng = np.random.default_rng(seed)
+    coeffs = rng.normal(scale=0.2, size=(sh.n_coeffs(lmax), 3))
+    coeffs[0] += 3.0
+    coeffs[2] += 2.0  # brighter towards +Z
+    return coeffs
+
+
+def ground_under_box(lift=0.0):
+    """box_on_floor: a 4-vertex floor (2 triangles) under a unit box (standing on it, or
+    ``lift`` above it: then its shadow is soft everywhere, with no contact line)."""
+    vertices, triangles, normals = box_on_floor()
+    vertices = vertices.copy()
+    vertices[4:, 2] += lift
+    return vertices, triangles, normals
+
+
+def probe_for(vertices, triangles, lmax=4, lights=None):
+    tracer = raytrace.EmbreeOccluder(vertices, triangles)
+    return adaptive.Probe(
+        sky(lmax), lmax, tracer.occluded, transfer.default_offset(vertices), lights=lights, threads=2
+    )
+
+
+def refine_floor(limits=None, target=0.05, lights=None, lmax=4, lift=0.0):
+    limits = adaptive.Limits() if limits is None else limits
+    vertices, triangles, normals = ground_under_box(lift)
+    probe = probe_for(vertices, triangles, lmax, lights)
+    floor = triangles[:2]
+    result = adaptive.refine(vertices[:4], normals[:4], floor, probe, target=target, limits=limits)
+    return result, probe, vertices[:4], normals[:4], floor
+
+
+def refined_positions(result, points):
+    return np.einsum("vk,vkd->vd", result.weights, np.asarray(points)[result.sources])
+
+
+def assert_conforming(points, triangles):
+    """Every edge is in at most two triangles, and no vertex lies inside another's edge."""
+    edges = np.sort(
+        np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1
+    )
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert counts.max() <= 2
+    unique = np.unique(edges, axis=0)
+    a, b = points[unique[:, 0]], points[unique[:, 1]]
+    for k, (p, q) in enumerate(zip(a, b, strict=True)):
+        d = q - p
+        t = (points - p) @ d / max(d @ d, 1e-30)
+        on = np.linalg.norm(points - (p + t[:, None] * d), axis=1) < 1e-9 * max(1.0, np.linalg.norm(d))
+        inside = on & (t > 1e-9) & (t < 1 - 1e-9)
+        assert not inside.any(), f"T-junction on edge {unique[k]}"
+
+
+def test_a_ground_of_two_triangles_is_refined_where_the_box_shadows_it_and_stays_conforming():
+    result, probe, points, normals, floor = refine_floor()
+    assert result.added > 20 and result.stopped in ("converged", "smallest edge")
+    refined = refined_positions(result, points)
+    np.testing.assert_allclose(refined[: result.original], points)  # the sites come first
+    assert_conforming(refined, result.triangles)
+    # corners' barycentric coordinates reproduce their vertices, in their source triangles
+    corners = np.einsum("tck,tkd->tcd", result.corner_weights, points[floor[result.triangle_source]])
+    np.testing.assert_allclose(corners, refined[result.triangles], atol=1e-12)
+    # winding kept: every refined triangle faces up as the floor does
+    p = refined[result.triangles]
+    assert (np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] > 0).all()
+    # vertices gather under and around the box, not in the open corners of the floor
+    new = refined[result.original :]
+    near = np.linalg.norm(new[:, :2] - [1.0, 0.0], axis=1) < 1.6
+    assert near.mean() > 0.7
+
+
+def test_refining_brings_the_interpolation_error_under_the_target_between_the_vertices():
+    """Against the probe itself at random points of the refined triangles (not the points the
+    refinement tested): the relative RMS of interpolating is under the target, and was not. The
+    box floats (a contact line is a jump no finite mesh interpolates: refined down to the
+    smallest edge, it stays a band that narrow)."""
+    target = 0.05
+    result, probe, points, normals, floor = refine_floor(target=target, lift=0.3)
+    assert result.stopped == "converged"
+    rng = np.random.default_rng(7)
+
+    def interpolation_error(vertices, vertex_normals, triangles, source, corner_weights):
+        values = probe.values(vertices, vertex_normals)
+        scale = math.sqrt(np.mean(np.sum(probe.scaled(probe.values(points, normals)) ** 2, axis=1)))
+        t = rng.integers(0, len(triangles), size=1500)
+        u = rng.dirichlet([1.0, 1.0, 1.0], size=len(t))
+        bary = np.einsum("nc,nck->nk", u, corner_weights[t])
+        corners = floor[source[t]]
+        at = np.einsum("nk,nkd->nd", bary, points[corners])
+        up = np.tile([0.0, 0.0, 1.0], (len(t), 1))
+        exact = probe.values(at, up)
+        interpolated = np.einsum("nc,ncd->nd", u, values[triangles[t]])
+        return float(np.sqrt(np.mean(np.sum(probe.scaled(exact - interpolated) ** 2, axis=1)))) / scale
+
+    eye = np.repeat(np.eye(3)[None], 2, axis=0)
+    before = interpolation_error(points, normals, floor, np.arange(2), eye)
+    refined = refined_positions(result, points)
+    after = interpolation_error(
+        refined, np.tile([0.0, 0.0, 1.0], (len(refined), 1)), result.triangles, result.triangle_source,
+        result.corner_weights,
+    )  # fmt: skip
+    print(f"interpolation error before {before:.1%}, after {after:.2%} ({result.added} vertices)")
+    assert before > 3 * target and after < target
+
+
+def test_the_error_measure_is_the_rms_over_every_rotation_of_the_lighting():
+    """``sqrt(sum_l |dT_l|^2 P_l / (2l + 1))`` against the RMS of ``dT . R L`` over random
+    rotations R (Monte Carlo, 4000 rotations: within 4%)."""
+    lmax = 4
+    vertices, triangles, _ = ground_under_box()
+    probe = probe_for(vertices, triangles, lmax)
+    rng = np.random.default_rng(3)
+    delta = rng.normal(size=(1, sh.n_coeffs(lmax)))
+    light = sky(lmax)
+    samples = []
+    for _ in range(4000):
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        q = q * np.sign(np.diag(r))
+        q = q if np.linalg.det(q) > 0 else -q
+        turned = sh.rotation_matrix(q, lmax) @ light
+        samples.append(np.sum((delta @ turned) ** 2))  # summed over the three channels
+    measured = math.sqrt(float(np.mean(samples)))
+    predicted = float(np.linalg.norm(probe.scaled(delta)))
+    assert measured == pytest.approx(predicted, rel=0.04)
+
+
+def test_the_probe_is_the_closed_form_where_nothing_occludes_and_brute_force_where_it_does():
+    vertices, triangles, normals = ground_under_box()
+    lmax = 3
+    probe = probe_for(vertices, triangles, lmax)
+    open_sky = probe_for(np.full((3, 3), 1e6) + np.eye(3), np.array([[0, 1, 2]]), lmax)
+    rng = np.random.default_rng(4)
+    points = np.column_stack([rng.uniform(-1.9, 1.9, 40), rng.uniform(-1.9, 1.9, 40), np.zeros(40)])
+    up = np.tile([0.0, 0.0, 1.0], (40, 1))
+    np.testing.assert_allclose(open_sky.values(points, up), transfer.unshadowed_exact(up, lmax), atol=1e-12)
+    # brute force: the same directions, every ray tested one by one
+    tracer = raytrace.EmbreeOccluder(vertices, triangles)
+    offset = transfer.default_offset(vertices)
+    d = probe.directions
+    basis = sh.evaluate_basis(d, lmax)
+    expected = transfer.unshadowed_exact(up, lmax)
+    for i, p in enumerate(points):
+        cos = d @ up[i]
+        for j in np.flatnonzero(cos > 0):
+            origin = (p + offset * up[i]).astype(np.float32)[None]
+            if tracer.occluded(origin, d[j : j + 1].astype(np.float32))[0]:
+                expected[i] -= 4 * math.pi / len(d) * cos[j] * basis[j]
+    np.testing.assert_allclose(probe.values(points, up), expected, atol=1e-9)
+
+
+def test_limits_stop_the_refinement_and_say_which():
+    budget = adaptive.refine  # noqa: F841  (the module's entry point, named for the reader)
+    small, *_ = refine_floor(adaptive.Limits(budget=10))
+    assert small.added <= 10 and small.stopped == "budget" and small.error > 0
+    coarse, *_ = refine_floor(adaptive.Limits(min_edge=1.5))
+    refined = refined_positions(coarse, refine_floor()[2])
+    edges = np.concatenate(
+        [coarse.triangles[:, [0, 1]], coarse.triangles[:, [1, 2]], coarse.triangles[:, [2, 0]]]
+    )
+    assert np.linalg.norm(refined[edges[:, 0]] - refined[edges[:, 1]], axis=1).min() >= 1.5 - 1e-9
+    assert coarse.stopped == "smallest edge" and coarse.error > 0
+    none, *_ = refine_floor(adaptive.Limits(budget=0))
+    assert none.added == 0 and none.stopped == "budget"
+
+
+def test_a_long_thin_triangle_keeps_its_shape_as_it_is_refined():
+    """Longest-edge splitting: no refined angle below half the original's smallest."""
+    points = np.array([[-2.0, -0.05, 0.0], [2.0, -0.05, 0.0], [0.3, 0.05, 0.0]])
+    normals = np.tile([0.0, 0.0, 1.0], (3, 1))
+    blocker = np.array([[0.0, -1, 0.3], [0.2, -1, 0.3], [0.2, 1, 0.3], [0.0, 1, 0.3]])
+    scene_points = np.concatenate([points, blocker])
+    scene_tris = np.array([[0, 1, 2], [3, 4, 5], [3, 5, 6]])
+    probe = probe_for(scene_points, scene_tris, 3)
+    result = adaptive.refine(points, normals, scene_tris[:1], probe, target=0.05, limits=adaptive.Limits())
+    assert result.added > 0
+
+    def min_angle(p, tris):
+        a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+        angles = []
+        for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
+            u, v = y - x, z - x
+            cos = np.einsum("ij,ij->i", u, v) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+            angles.append(np.arccos(np.clip(cos, -1, 1)))
+        return float(np.min(angles))
+
+    refined = refined_positions(result, points)
+    assert min_angle(refined, result.triangles) >= 0.5 * min_angle(points, np.array([[0, 1, 2]])) - 1e-9
+    assert_conforming(refined, result.triangles)
+
+
+def test_flat_shaded_corners_split_by_position_so_no_crack_opens_between_faces():
+    """Two faces that share an edge by position but not by vertices (flat shading) split it
+    together: the refined surface has no T-junction across them."""
+    vertices, triangles, normals = ground_under_box()
+    floor = vertices[:4]
+    points = np.concatenate([floor[[0, 1, 2]], floor[[0, 2, 3]]])  # six vertices: no sharing
+    tris = np.array([[0, 1, 2], [3, 4, 5]])
+    up = np.tile([0.0, 0.0, 1.0], (6, 1))
+    probe = probe_for(vertices, triangles, 4)
+    result = adaptive.refine(points, up, tris, probe, target=0.05, limits=adaptive.Limits())
+    assert result.added > 0
+    assert_conforming(refined_positions(result, points), result.triangles)
+
+
+def test_a_shadow_edge_along_a_mesh_edge_and_a_3e4_sun_refine_finitely():
+    """The box's shadow boundary exactly along the floor's diagonal, under a 3e4 sun among the
+    lights: the refinement stops within its rounds, finite, conforming."""
+    vertices, triangles, normals = ground_under_box()
+    sun = (np.array([[0.0, 0.0, 1.0]]), np.array([[3e4, 3e4, 3e4]]))
+    probe = probe_for(vertices, triangles, 4, lights=sun)
+    result = adaptive.refine(
+        vertices[:4], normals[:4], triangles[:2], probe, target=0.02, limits=adaptive.Limits()
+    )
+    assert result.rounds <= adaptive.MAX_ROUNDS and np.isfinite(result.weights).all()
+    assert result.added > 0 and result.added <= adaptive.DEFAULT_BUDGET
+    assert_conforming(refined_positions(result, vertices[:4]), result.triangles)
+
+
+def test_apply_replaces_the_refined_objects_and_renumbers_the_others():
+    vertices, triangles, normals = ground_under_box()
+    albedo = np.zeros((len(triangles), 3))
+    albedo[:2] = 0.2
+    albedo[2:] = 0.7
+    loops = np.arange(len(triangles) * 3).reshape(-1, 3)
+    scene = SceneArrays(
+        vertices,
+        normals,
+        triangles,
+        {"albedo": albedo},
+        {"Floor": (0, 4), "Box": (4, 12)},
+        triangle_loops=loops,
+    )
+    result, *_ = refine_floor()
+    refined = adaptive.apply(scene, {"Floor": result})
+    lo, hi = refined.ranges["Floor"]
+    assert (lo, hi) == (0, 4 + result.added) and refined.ranges["Box"] == (hi, hi + 8)
+    np.testing.assert_allclose(refined.points[hi:], vertices[4:])  # the box, moved along
+    box = refined.triangles[(refined.triangles[:, 0] >= hi)]
+    np.testing.assert_allclose(refined.points[box], vertices[triangles[2:]])  # same box triangles
+    floor = refined.triangles[:, 0] < hi
+    assert floor.sum() == len(result.triangles)
+    assert (refined.albedo[floor] == 0.2).all() and (refined.albedo[~floor] == 0.7).all()
+    np.testing.assert_array_equal(refined.triangle_loops[floor], loops[:2][result.triangle_source])
+    assert adaptive.apply(scene, {}) is scene
