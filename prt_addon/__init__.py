@@ -35,8 +35,11 @@ codecs
 request
     The one bake request type, checked when it is made.
 planning, pipeline
-    A bake on arrays: plan, refine, compute, encode, records, with one progress and cancel
-    object.
+    A bake on arrays: plan, adapt, refine, compute, encode, records, with one progress and
+    cancel object.
+adaptive
+    Detail where the light varies: each baked object refined until its transfer interpolates
+    within the target.
 auto
     Automatic settings from short pilots, with structured reasons (reasons).
 records
@@ -59,6 +62,7 @@ texturing
 """
 
 __all__ = [
+    "adaptive",
     "auto",
     "bases",
     "blas",
@@ -83,6 +87,7 @@ __all__ = [
 ]
 
 from . import (
+    adaptive,
     auto,
     bases,
     blas,

@@ -43,8 +43,9 @@ import math
 
 import numpy as np
 
-from . import sh, transfer, windowing
-from .progress import report
+from . import methods, sh, transfer, windowing
+from .progress import report, scaled
+from .reasons import Reason, add_wording
 
 __all__ = [
     "ADAPT_SHARE",
@@ -58,6 +59,8 @@ __all__ = [
     "Refinement",
     "refine",
     "apply",
+    "detail_error",
+    "adapt",
 ]
 
 #: Refine where interpolating across a triangle changes the lit result by more than this share
@@ -79,6 +82,34 @@ MAX_ROUNDS = 24
 AREA_SAMPLES = 256
 #: Points the probe casts rays from at a time.
 CHUNK = 256
+#: Points spread over an object by area where the detail pilot compares its light with what its
+#: vertices interpolate (whether the object needs refining at all).
+DETAIL_SAMPLES = 128
+#: The order of the probe's SH part at most (the refinement follows shadows, not fine ringing).
+PROBE_LMAX = 8
+
+add_wording(
+    {
+        "detail_enough": (
+            "interpolating between its vertices changes its light by only {error:.2%} (under {limit:.2%}):"
+            " no detail added"
+        ),
+        "detail_refined": (
+            "interpolating between its vertices changed its light by {error:.1%} (over {limit:.1%}):"
+            " {added} vertices added in {rounds} rounds, within {left:.1%} where it stopped"
+        ),
+        "detail_budget": (
+            "object {object!r}: its detail budget of {budget} vertices was reached with its light still varying"
+            " by {left:.1%} across triangles (raise its Detail Budget for sharper shadows)"
+        ),
+        "detail_smallest_edge": (
+            "refined down to the smallest edge ({edge:.3g}): what is left varies along lines no mesh"
+            " interpolates (contact shadows)"
+        ),
+        "detail_off": "no detail added: the object's detail budget is 0",
+        "detail_not_asked": "no detail added: adaptive detail is off for this bake",
+    }
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,7 +196,7 @@ class Probe:
         self.threads = threads
         self.directions = windowing.fibonacci_sphere(PROBE_RAYS)
         self.directions32 = self.directions.astype(np.float32)
-        self.basis = sh.evaluate_basis(self.directions, self.lmax)  # (K, n)
+        self.harmonics = sh.evaluate_basis(self.directions, self.lmax)  # (K, n)
         self.solid = 4.0 * math.pi / PROBE_RAYS
         self.lights = None
         if lights is not None and len(lights[0]):
@@ -201,7 +232,7 @@ class Probe:
             if len(which):
                 hit = np.asarray(self.occluded(starts[which], self.directions32[k]), dtype=bool)
                 blocked[which[hit], k[hit]] = cosine[which[hit], k[hit]]
-            rows = [-self.solid * (blocked @ self.basis)]
+            rows = [-self.solid * (blocked @ self.harmonics)]
             if self.lights is not None:
                 dirs, energy = self.lights
                 cos_l = n[idx] @ dirs.T  # (v, R M)
@@ -597,3 +628,114 @@ def apply(scene, refinements: dict):
         ranges=ranges,
         **extra,
     )
+
+
+def detail_error(points, normals, triangles, probe: Probe, *, seed: int = 0) -> float:
+    """How much interpolating between an object's vertices misses of its light: the relative
+    RMS, at :data:`DETAIL_SAMPLES` points spread over its triangles by area, of the probe against
+    what the triangle's corners interpolate (the detail pilot: cheap, so that objects whose
+    vertices see their light are never refined)."""
+    p = np.asarray(points, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64)
+    if not len(tris):
+        return 0.0
+    areas = _areas(p, tris)
+    if areas.sum() <= 0:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    which = rng.choice(len(tris), size=DETAIL_SAMPLES, p=areas / areas.sum())
+    u = rng.dirichlet([1.0, 1.0, 1.0], size=DETAIL_SAMPLES)
+    corners = tris[which]
+    used, inverse = np.unique(corners.ravel(), return_inverse=True)
+    n = np.asarray(normals, dtype=np.float64)
+    at = np.einsum("nk,nkd->nd", u, p[corners])
+    nrm = np.einsum("nk,nkd->nd", u, n[corners])
+    both = probe.values(np.concatenate([p[used], at]), np.concatenate([n[used], nrm]))
+    at_vertices, exact = both[: len(used)], both[len(used) :]
+    interpolated = np.einsum("nk,nkd->nd", u, at_vertices[inverse.reshape(-1, 3)])
+    scale = math.sqrt(float(np.mean(np.sum(probe.scaled(exact) ** 2, axis=1))))
+    if scale <= 0:
+        return 0.0
+    return math.sqrt(float(np.mean(np.sum(probe.scaled(exact - interpolated) ** 2, axis=1)))) / scale
+
+
+def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float) -> Probe:
+    """The probe of a bake's lighting: the environment in SH (without its bright lights, whose
+    paths the probe follows instead, for a method that models sharp light), through
+    ``occluded`` (None: nothing occludes, for a method that models no shadows)."""
+    occluded = occluded or _nothing_occludes
+    from .bases import cube
+
+    lmax = min(int(lmax), PROBE_LMAX)
+    image = request.environment
+    if image is None:
+        coeffs = np.zeros((1, 3))
+        coeffs[0] = 2.0 * math.sqrt(math.pi)  # a white sky of radiance 1
+        return Probe(coeffs, lmax, occluded, offset, threads=request.threads)
+    lights = None
+    if sharp:
+        found, image = cube.bright_lights(image, PROBE_LIGHTS)
+        lights = (found.directions, found.energy)
+    return Probe(
+        sh.project_equirect(image, lmax), lmax, occluded, offset, lights=lights, threads=request.threads
+    )
+
+
+def _nothing_occludes(origins, directions):
+    return np.zeros(len(origins), dtype=bool)
+
+
+def adapt(scene, bake_plan, request, tracer, progress=None) -> tuple[dict, dict, list]:
+    """The adaptive stage of a bake: per baked object, the detail pilot (:func:`detail_error`)
+    and, where it misses more than :data:`ADAPT_SHARE` of the target, :func:`refine` within the
+    object's limits (``request.limits``). Returns ``{name: Refinement}``, the reasons per object
+    (topic 'detail') and the warnings (a budget reached)."""
+    names = [(group.method, name) for group in bake_plan.groups for name in group.names]
+    reasons, refinements, warnings = {}, {}, []
+    if request.adaptive is False:
+        return refinements, {name: [Reason("detail_not_asked")] for _, name in names}, warnings
+    offset = transfer.default_offset(scene.points)
+    probes: dict = {}
+    limit = ADAPT_SHARE * float(request.target)
+    first = scene.triangles[:, 0] if len(scene.triangles) else np.zeros(0, dtype=np.int64)
+    for k, (method_name, name) in enumerate(names):
+        share = scaled(progress, k / len(names), (k + 1) / len(names))
+        limits = request.limits.get(name, Limits())
+        if limits.budget <= 0:
+            reasons[name] = [Reason("detail_off")]
+            continue
+        lo, hi = scene.ranges[name]
+        mine = (first >= lo) & (first < hi)
+        if not mine.any():
+            continue
+        provides = methods.get(method_name).provides
+        kind = ("shadows" in provides, "sharp_light" in provides)  # the probe sees what it models
+        if kind not in probes:
+            occluded = tracer.occluded if kind[0] else None
+            probes[kind] = _probe_for(request, bake_plan.lmax, kind[1], occluded, offset)
+        probe = probes[kind]
+        points, normals, triangles = scene.points[lo:hi], scene.normals[lo:hi], scene.triangles[mine] - lo
+        error = detail_error(points, normals, triangles, probe) if request.adaptive == "AUTO" else math.inf
+        if error <= limit:
+            reasons[name] = [Reason("detail_enough", {"error": error, "limit": limit})]
+            report(share, 1, 1)
+            continue
+        result = refine(
+            points, normals, triangles, probe, target=request.target, limits=limits, progress=share
+        )
+        refinements[name] = result
+        values = {
+            "error": error,
+            "limit": limit,
+            "added": result.added,
+            "rounds": result.rounds,
+            "left": result.error,
+        }
+        reasons[name] = [Reason("detail_refined", values)]
+        if result.stopped == "budget":
+            budget = {"object": name, "budget": result.limits.budget, "left": result.error}
+            reasons[name].append(Reason("detail_budget", budget))
+            warnings.append(Reason("detail_budget", budget))
+        elif result.stopped == "smallest edge":
+            reasons[name].append(Reason("detail_smallest_edge", {"edge": result.limits.min_edge}))
+    return refinements, reasons, warnings

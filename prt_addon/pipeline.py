@@ -9,6 +9,9 @@ plan
     Settings per object: what the user fixed, and what Auto's pilots choose for the rest
     (:mod:`prt_addon.planning`, :mod:`prt_addon.auto`): the transfer method, lmax, rays,
     bounces, each with its reasons.
+adapt
+    Each baked object refined where its light varies across its triangles (on a copy: the
+    artist's mesh stays), within its vertex budget and smallest edge (:mod:`prt_addon.adaptive`).
 refine
     For methods that gather bounced light from the vertices their rays hit
     (``TransferMethod.interreflects``), coarse occluders near the object are split for the bake
@@ -28,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from . import frames, methods, raytrace, records
+from . import adaptive, frames, methods, raytrace, records
 from .planning import BakePlan, Group, TracerFactory, bounce_sources, check_gpu_budget, plan
 from .progress import Progress, report, scaled
 from .request import AUTO, Request, request_methods
@@ -65,6 +68,8 @@ class Outcome:
     reached: dict = dataclasses.field(default_factory=dict)
     #: name -> its bake record (storage left for the bridge)
     records: dict = dataclasses.field(default_factory=dict)
+    #: name -> its :class:`prt_addon.adaptive.Refinement` (the objects given detail)
+    refinements: dict = dataclasses.field(default_factory=dict)
 
 
 def compute(scene, bounce_scene, bake_plan: BakePlan, tracer, bounce_tracer, progress=None) -> dict:
@@ -140,6 +145,19 @@ def run(
     check_gpu_budget(scene, bake_plan, request.gpu_limits)
     pilot_seconds = time.perf_counter() - plan_start if bake_plan.choices else 0.0
 
+    progress.begin("adapt")
+    if request.adaptive is not False and tracer is None:  # the probe casts rays of its own
+        tracer = make_tracer(scene.points, scene.triangles) if len(scene.triangles) else raytrace.NoHits()
+    refinements, detail, detail_warnings = adaptive.adapt(scene, bake_plan, request, tracer, progress)
+    for group in bake_plan.groups:
+        for name in group.names:
+            if name in detail:
+                group.reasons.setdefault(name, {})["detail"] = detail[name]
+    if refinements:  # the refined surfaces are the same surfaces: traced anew for their triangles
+        scene = adaptive.apply(scene, refinements)
+        tracer = make_tracer(scene.points, scene.triangles)
+        check_gpu_budget(scene, bake_plan, request.gpu_limits)
+
     progress.begin("refine")
     receivers = [n for g in bake_plan.groups if methods.get(g.method).interreflects for n in g.names]
     bounce_scene, bounce_tracer, notes, warnings = scene, tracer, [], []
@@ -156,6 +174,9 @@ def run(
     seconds = time.perf_counter() - started
     # which other objects reach each baked one (a lone object may move unbaked)
     reached = {name: frames.others_in_reach(scene, name, make_tracer) for name in results}
-    outcome = Outcome(bake_plan, results, encoded, notes, warnings, seconds, pilot_seconds, reached)
+    outcome = Outcome(
+        bake_plan, results, encoded, notes, warnings + detail_warnings, seconds, pilot_seconds, reached,
+        refinements=refinements,
+    )  # fmt: skip
     outcome.records = {name: records.make(outcome, scene, name, backend=backend) for name in results}
     return outcome

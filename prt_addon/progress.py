@@ -22,12 +22,13 @@ __all__ = ["Cancelled", "Progress", "report", "scaled", "PHASES"]
 #: The phases of a bake, in order, and the words the status line uses for them.
 PHASES = {
     "plan": "choosing settings",
+    "adapt": "adding detail",
     "refine": "checking bounce sources",
     "compute": "baking",
     "encode": "encoding",
 }
 #: Each phase's share of a progress bar over the whole bake (typical shares of the time).
-WEIGHTS = {"plan": 0.15, "refine": 0.05, "compute": 0.75, "encode": 0.05}
+WEIGHTS = {"plan": 0.12, "adapt": 0.08, "refine": 0.05, "compute": 0.7, "encode": 0.05}
 
 
 class Cancelled(Exception):

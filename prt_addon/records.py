@@ -65,6 +65,8 @@ class Record:
     reached: list = dataclasses.field(default_factory=list)
     #: baked at split sites (flat shading, sharp edges, custom normals)
     split: bool = False
+    #: the adaptive detail it was given (vertices added, rounds, why it stopped, limits), or {}
+    detail: dict = dataclasses.field(default_factory=dict)
     schema: int = SCHEMA
 
     @property
@@ -178,7 +180,22 @@ def make(outcome, scene, name: str, *, backend: str) -> Record:
         lone=reached is not None and not reached,
         occluder_hashes=dict(scene.object_hashes),
         reached=list(reached or []),
+        detail=_detail(outcome.refinements.get(name)),
     )
+
+
+def _detail(refinement) -> dict:
+    if refinement is None:
+        return {}
+    return {
+        "original": int(refinement.original),
+        "added": int(refinement.added),
+        "rounds": int(refinement.rounds),
+        "stopped": refinement.stopped,
+        "error": float(refinement.error),
+        "budget": int(refinement.limits.budget),
+        "min_edge": float(refinement.limits.min_edge),
+    }
 
 
 def report(outcome, request, *, backend: str, stored: dict, warnings: list) -> dict:

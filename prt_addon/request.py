@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from . import auto, methods
+from . import adaptive, auto, methods
 from .raytrace import BACKENDS
 
 __all__ = ["AUTO", "SHADOWS", "Request", "request_methods"]
@@ -27,6 +27,18 @@ SHADOWS = {"AUTO": {}, "SMOOTH": {"sharp_light": False}, "SHARP": {"sharp_light"
 def request_methods() -> list[str]:
     """``'AUTO'`` and every registered method, in the UI's order."""
     return [AUTO] + methods.names()
+
+
+def _limits(name: str, value) -> adaptive.Limits:
+    """An object's refinement limits from a :class:`~prt_addon.adaptive.Limits` or a
+    ``(budget, min_edge)`` pair; ValueError naming the object for a bad one."""
+    budget, min_edge = (value.budget, value.min_edge) if isinstance(value, adaptive.Limits) else value
+    if int(budget) < 0 or not float(min_edge) >= 0.0:
+        raise ValueError(
+            f"object {name!r}: the detail budget must be 0 or more vertices and the smallest edge 0 or"
+            f" more, got {budget!r} and {min_edge!r}"
+        )
+    return adaptive.Limits(int(budget), float(min_edge))
 
 
 @dataclasses.dataclass
@@ -49,6 +61,13 @@ class Request:
         Relative error target of every automatic choice.
     refine : {'AUTO', True, False}
         Split coarse bounce sources: when a pilot says it matters, always, or never (warn).
+    adaptive : {'AUTO', True, False}
+        Adaptive detail (:mod:`prt_addon.adaptive`): refine each baked object where its light
+        varies across its triangles, when the detail pilot says it misses the target ('AUTO'),
+        always letting the refinement decide where (True), or never (False).
+    limits : dict
+        ``name -> adaptive.Limits`` (or ``(budget, min_edge)``): how far each object may be
+        refined (default :class:`prt_addon.adaptive.Limits`).
     shadows : {'AUTO', 'SMOOTH', 'SHARP'}
         Under Auto: sharp shadows where the lighting has a concentrated peak, or always smooth,
         or always sharp (:data:`SHADOWS`: the 'sharp_light' effect measured, or fixed).
@@ -79,6 +98,8 @@ class Request:
     bounces: int | None = None
     target: float = auto.DEFAULT_TARGET
     refine: object = "AUTO"
+    adaptive: object = "AUTO"
+    limits: dict = dataclasses.field(default_factory=dict)
     shadows: str = "AUTO"
     backend: str = "AUTO"
     threads: int | None = None
@@ -106,6 +127,9 @@ class Request:
             )
         if self.refine not in (True, False, "AUTO"):
             raise ValueError(f"refine must be True, False or 'AUTO', got {self.refine!r}")
+        if self.adaptive not in (True, False, "AUTO"):
+            raise ValueError(f"adaptive must be True, False or 'AUTO', got {self.adaptive!r}")
+        self.limits = {name: _limits(name, value) for name, value in dict(self.limits or {}).items()}
         if self.shadows not in SHADOWS:
             raise ValueError(f"shadows must be {', '.join(map(repr, SHADOWS))}, got {self.shadows!r}")
         if self.backend not in BACKENDS:

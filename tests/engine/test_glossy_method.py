@@ -59,7 +59,7 @@ def sky_with_sun():
 def bake(scene, image, **options):
     request = pipeline.Request(
         ["Patch"], method="GLOSSY", lmax=4, samples=64, bounces=options.pop("bounces", 1), options=options,
-        environment=image,
+        environment=image, adaptive=False,
     )  # fmt: skip
     outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
     method = methods.get("GLOSSY")
@@ -186,7 +186,9 @@ def test_a_cancel_stops_the_compression_between_two_fits():
 
 
 def auto_bake(scene, image, target=0.02):
-    request = pipeline.Request(["Patch"], method="AUTO", environment=image, target=target, lmax=4)
+    request = pipeline.Request(
+        ["Patch"], method="AUTO", environment=image, target=target, lmax=4, adaptive=False
+    )
     return pipeline.run(scene, request, raytrace.EmbreeOccluder)
 
 

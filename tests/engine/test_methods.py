@@ -225,7 +225,9 @@ def test_fixed_settings_give_exactly_the_direct_engine_results():
     scene = box_scene()
     tracer = raytrace.EmbreeOccluder(scene.points, scene.triangles)
     offset = transfer.default_offset(scene.points)
-    shadowed = run(pipeline.Request(["Floor", "Box"], method="SHADOWED", lmax=3, samples=128), scene)
+    shadowed = run(
+        pipeline.Request(["Floor", "Box"], method="SHADOWED", lmax=3, samples=128, adaptive=False), scene
+    )
     for name in ("Floor", "Box"):
         lo, hi = scene.ranges[name]
         direct = transfer.transfer_vectors(
@@ -234,13 +236,16 @@ def test_fixed_settings_give_exactly_the_direct_engine_results():
         np.testing.assert_array_equal(shadowed.results[name].values, direct)
         assert shadowed.results[name].rays > 0
         np.testing.assert_array_equal(sh_vector.decode(shadowed.encoded[name]), direct)
-    unshadowed = run(pipeline.Request(["Box"], method="UNSHADOWED", lmax=2), scene)
+    unshadowed = run(pipeline.Request(["Box"], method="UNSHADOWED", lmax=2, adaptive=False), scene)
     np.testing.assert_array_equal(
         unshadowed.results["Box"].values, transfer.unshadowed_exact(scene.normals[4:12], 2).astype(np.float32)
     )
     assert unshadowed.results["Box"].rays == 0 and unshadowed.plan.lmax_reason[0].code == "user"
     inter = run(
-        pipeline.Request(["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=64, bounces=2), scene
+        pipeline.Request(
+            ["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=64, bounces=2, adaptive=False
+        ),
+        scene,
     )
     full, energies = transfer.interreflected_transfer(
         scene.points,
@@ -258,17 +263,18 @@ def test_fixed_settings_give_exactly_the_direct_engine_results():
 
 
 def test_fixed_lmax_without_environment_is_the_default_with_its_reason():
-    outcome = run(pipeline.Request(["Box"], method="SHADOWED", samples=32))
+    outcome = run(pipeline.Request(["Box"], method="SHADOWED", samples=32, adaptive=False))
     assert outcome.plan.lmax == 4 and outcome.plan.lmax_reason[0].code == "lmax_no_environment"
     assert outcome.plan.lmax_reason[0].text() == "no Environment Texture in the World: default lmax 4"
 
 
 def test_auto_plan_groups_and_reasons():
-    outcome = run(pipeline.Request(["Floor", "Box"], target=0.05))
+    small = {"Floor": (64, 0.0), "Box": (64, 0.0)}  # some detail, quickly
+    outcome = run(pipeline.Request(["Floor", "Box"], target=0.05, limits=small))
     assert outcome.plan.choices is not None and set(outcome.results) == {"Floor", "Box"}
     for group in outcome.plan.groups:
         for name in group.names:
-            assert {"method", "samples", "bounces"} <= set(group.reasons[name])
+            assert {"method", "samples", "bounces", "detail"} <= set(group.reasons[name])
             assert all(isinstance(r, reasons.Reason) for items in group.reasons[name].values() for r in items)
     assert outcome.pilot_seconds > 0 and outcome.seconds >= outcome.pilot_seconds
 
@@ -296,17 +302,20 @@ def test_bad_requests_are_clear_errors():
 def test_progress_goes_through_every_phase_and_ends_complete():
     seen, overall = [], []
     progress = Progress(lambda p: (seen.append((p.phase, p.fraction)), overall.append(p.overall)))
-    run(pipeline.Request(["Floor", "Box"], target=0.05), progress=progress)
+    small = {"Floor": (64, 0.0), "Box": (64, 0.0)}  # some detail, quickly
+    run(pipeline.Request(["Floor", "Box"], target=0.05, limits=small), progress=progress)
     phases = [phase for phase, _ in seen]
     assert [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p] == [
         "plan",
+        "adapt",
         "refine",
         "compute",
         "encode",
     ]
     assert any(phase == "plan" and 0 < f < 1 for phase, f in seen)  # the pilots report progress too
+    assert any(phase == "adapt" and 0 < f < 1 for phase, f in seen)  # and the refinement
     assert seen[-1] == ("encode", 1.0) and progress.overall == 1.0
-    for phase in ("plan", "compute"):
+    for phase in ("plan", "adapt", "compute"):
         fractions = [f for p, f in seen if p == phase]
         assert fractions == sorted(fractions), phase  # never goes back within a phase
     assert overall == sorted(overall)  # the progress bar over the whole bake never goes back
@@ -325,7 +334,7 @@ def test_a_cancel_stops_each_phase_at_its_next_report(phase):
 
     progress._on_update = watch
     with pytest.raises(Cancelled):
-        run(pipeline.Request(["Floor", "Box"], target=0.05, samples=None), progress=progress)
+        run(pipeline.Request(["Floor", "Box"], target=0.05, samples=None, adaptive=False), progress=progress)
     assert progress.phase == phase and calls["after"] == 0  # the report after the cancel raised
 
 
@@ -396,6 +405,10 @@ def test_every_reason_code_is_worded_from_its_values():
         "before_mb": 412.0,
         "after_mb": 9.1,
         "method": "Glossy",
+        "added": 420,
+        "rounds": 6,
+        "left": 0.004,
+        "edge": 0.015,
     }
     for code in reasons.WORDING:
         text = reasons.Reason(code, samples).text()
@@ -463,7 +476,9 @@ def test_the_registry_bakes_every_set_of_needs_as_auto_always_did(shadows, bounc
 
 def test_fixed_settings_stop_bounces_at_the_share_auto_uses():
     outcome = run(
-        pipeline.Request(["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=32, target=0.04)
+        pipeline.Request(
+            ["Floor", "Box"], method="INTERREFLECTED", lmax=2, samples=32, target=0.04, adaptive=False
+        )
     )
     assert outcome.plan.groups[0].settings.bounce_threshold == auto.BOUNCE_SHARE * 0.04
 
@@ -563,12 +578,13 @@ def test_a_method_package_is_loaded_with_one_line_and_auto_bakes_what_it_models(
     with pytest.raises(ValueError, match="loaded already"):
         methods.load(TOY)
     scene = box_scene(albedo=(0.9, 0.05, 0.05))  # one flat, saturated colour
-    outcome = run(pipeline.Request(["Box"], target=0.05, lmax=2), scene)
+    outcome = run(pipeline.Request(["Box"], target=0.05, lmax=2, adaptive=False), scene)
     choice = outcome.plan.choices["Box"]
     assert choice.method == "TEST_POSTER" and choice.reasons["poster"][0].code == "poster_flat"
     assert choice.text("poster").startswith("one flat colour of saturation 94%")
     assert choice.reasons["method"][-1].code == "need_unmet"  # its shadows: the poster look won
-    grey = run(pipeline.Request(["Box"], target=0.05, lmax=2), box_scene(0.6)).plan.choices["Box"]
+    grey_request = pipeline.Request(["Box"], target=0.05, lmax=2, adaptive=False)
+    grey = run(grey_request, box_scene(0.6)).plan.choices["Box"]
     assert grey.method != "TEST_POSTER" and grey.reasons["poster"][0].code == "poster_not_flat"
     method = methods.get("TEST_POSTER")
     decoded = method.decode(outcome.encoded["Box"])
@@ -603,14 +619,14 @@ def test_a_transfer_too_large_for_the_viewport_is_refused_before_any_ray(method,
         traced.append(len(triangles))
         return raytrace.EmbreeOccluder(points, triangles)
 
-    request = pipeline.Request(["Box"], method=method, lmax=6, samples=32, gpu_limits=budget)
+    request = pipeline.Request(["Box"], method=method, lmax=6, samples=32, gpu_limits=budget, adaptive=False)
     with pytest.raises(
         ValueError,
         match=r"'Box': at lmax 6 .* GiB of GPU texture in 2 textures, over the 1 .*the largest that fits is lmax 5",
     ):
         pipeline.run(scene, request, _counting(make_tracer, traced))
     assert -1 not in traced  # a tracer may be built, but no ray was cast
-    request = pipeline.Request(["Box"], method=method, lmax=5, samples=32, gpu_limits=budget)
+    request = pipeline.Request(["Box"], method=method, lmax=5, samples=32, gpu_limits=budget, adaptive=False)
     assert pipeline.run(scene, request, raytrace.EmbreeOccluder).results["Box"].lmax == 5
 
 
@@ -644,7 +660,7 @@ def test_the_up_front_texture_sizes_are_what_the_bake_draws(method, coloured, op
     m = methods.get(method)
     request = pipeline.Request(
         ["Box"], method=method, lmax=4, samples=32, bounces=1 if m.interreflects else 0, options=options,
-        environment=image,
+        environment=image, adaptive=False,
     )  # fmt: skip
     values = m.decode(pipeline.run(scene, request, raytrace.EmbreeOccluder).encoded["Box"])
     settings = methods.Settings(4, 32, 1, options=m.check_options(options), environment=image)
@@ -654,8 +670,9 @@ def test_the_up_front_texture_sizes_are_what_the_bake_draws(method, coloured, op
     # one texture part of the largest: the all-frequency bits and SH need two whatever the lmax
     limits = (max(estimate), 1)
     request = pipeline.Request(
-        ["Box"], method=method, lmax=4, samples=32, options=options, environment=image, gpu_limits=limits
-    )
+        ["Box"], method=method, lmax=4, samples=32, options=options, environment=image, gpu_limits=limits,
+        adaptive=False,
+    )  # fmt: skip
     if len(estimate) == 1:
         pipeline.run(scene, request, raytrace.EmbreeOccluder)  # fits
     else:
