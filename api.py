@@ -198,8 +198,19 @@ def bake_request(objects, **settings) -> Request:
         settings["threads"] = prefs.threads or None  # 0 in the preferences: every core
     if settings.get("memory") is None:
         settings["memory"] = properties.bounce_memory(prefs) or None  # 0: automatic
+    names = object_names(objects)
+    # each object's own Detail Budget and Smallest Edge, where the settings do not name them
+    given = dict(settings.get("limits") or {})
+    settings["limits"] = {
+        name: given.get(name, properties.object_limits(bpy.data.objects[name])) for name in names
+    }
+    unknown = sorted(set(given) - set(names))
+    if unknown:
+        raise ValueError(
+            f"limits name {unknown[0]!r}, which is not baked; the objects are {', '.join(names)}"
+        )
     # refused before the bake, not at the first draw: what the viewport's shaders can read
-    return Request(object_names(objects), gpu_limits=shaders.gpu_limits(), **settings)
+    return Request(names, gpu_limits=shaders.gpu_limits(), **settings)
 
 
 def bake(objects, *, sidecar=None, **settings) -> dict:
@@ -247,6 +258,19 @@ def bake(objects, *, sidecar=None, **settings) -> dict:
         methods ``relight`` ('SPLIT', the default, or 'HAAR'), ``cube_size`` (32 or 64),
         ``rays_per_texel`` (1 or 4), ``jitter`` (0 to 1), ``lights`` (at most 32),
         ``haar_terms``; for glossy ``glossy_lmax`` and ``cpca_target``.
+    adaptive : {'AUTO', True, False}
+        Adaptive detail: add vertices where an object's light changes across its faces (a sun's
+        shadow on a 4-vertex ground), until interpolating between them is within half of
+        ``target`` for every rotation of the HDRI, or the object's Detail Budget or Smallest
+        Edge is reached (``prt_addon/adaptive.py``). The transfer is stored on a companion mesh
+        (the object's own is untouched). 'AUTO' (the default) refines the objects a short pilot
+        finds need it; True refines every baked object; False bakes at the vertices only.
+    limits : dict, optional
+        ``name -> (budget, smallest_edge)``: vertices an object may gain (None: a share of the
+        bake's pool, a third of the baked objects' vertices, at least 4096, given
+        where interpolation misses most; 0: none) and the shortest edge (scene units; 0: 1/512 of
+        its size). Default: each object's Adaptive Detail, Detail Budget and Smallest Edge
+        (Object Properties > PRT).
     memory : int, optional
         Bytes an interreflected bake may hold beyond the transfer it stores (default: the Bounce
         Memory preference; 0: within about twice the stored transfer). More is faster above about
@@ -378,8 +402,11 @@ def read_bake(obj) -> dict:
         CPCA model and the material rows), ``albedo`` ``(V, 3)`` (the per-vertex albedo
         relighting multiplies with), ``options`` (the method's options as baked, with what it
         resolved, e.g. GLOSSY's ``glossy_lmax``, ``clusters``, ``vectors``, ``cpca_error``,
-        ``matrices_mb`` and ``compressed_mb``), ``reasons`` (topic -> lines) and
-        ``lmax_reason`` (lines).
+        ``matrices_mb`` and ``compressed_mb``), ``reasons`` (topic -> lines),
+        ``lmax_reason`` (lines), ``positions`` ``(V, 3)`` (object space: where each row is, the
+        vertices of the mesh holding the bake, e.g. a refined object's: its own first) and
+        ``detail`` (what adaptive detail added: ``original`` vertices, ``added``, ``rounds``,
+        ``stopped``, ``error``, ``worst``, ``budget``, ``min_edge``; empty when none).
 
     Raises
     ------
@@ -388,6 +415,7 @@ def read_bake(obj) -> dict:
     """
     obj = _lookup(bpy.data.objects, obj, "object")
     record, values = storage.read_transfer(obj)
+    positions = drawing.current_geometry(obj, storage.holder(obj, record))[0]
     return {
         "method": record.method,
         "lmax": record.lmax,
@@ -400,6 +428,8 @@ def read_bake(obj) -> dict:
         "options": dict(record.options),
         "reasons": {topic: record.reason_text(topic) for topic in record.reasons},
         "lmax_reason": record.reason_text(),
+        "positions": positions,
+        "detail": dict(record.detail),
     }
 
 
@@ -482,12 +512,13 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
         raise ValueError(f"object {obj.name!r} has no PRT bake")
     mesh = obj.data
     holder = storage.holder(obj, record)
+    refined = storage.refined_geometry(holder) is not None
+    own_vertices = not len(obj.modifiers) and mesh.users == 1  # the evaluated mesh is the object's
     split = (  # a flat-shaded or sharp-edged mesh baked at its split sites: its corners are ours
         record.storage == "COMPANION"
         and holder is not None
-        and not len(obj.modifiers)
-        and mesh.users == 1
-        and len(holder.loops) == len(mesh.loops)
+        and own_vertices
+        and (refined or len(holder.loops) == len(mesh.loops))
     )
     if record.storage != "MESH" and not split:
         if mesh.users > 1:
@@ -501,10 +532,23 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
         )
     radiance = relight(obj, rotation=rotation, view=view)
     domain = "POINT"
-    site = np.empty(len(holder.loops), dtype=np.int64)
-    holder.loops.foreach_get("vertex_index", site)
-    corners = materials.corner_albedo(obj, holder)
-    mean = materials.vertex_albedo(obj, holder, corners)[site]
+    if refined:
+        # the refined vertices' first rows are the mesh's own sites: its corners read those
+        original = int(record.detail.get("original", len(mesh.vertices)))
+        site = np.empty(len(mesh.loops), dtype=np.int64)
+        mesh.loops.foreach_get("vertex_index", site)
+        if record.split:
+            sites = bridge_scene.split_sites(mesh, bridge_scene.vertex_normals(mesh))
+            site = site if sites is None else sites[2]
+        split = record.split
+        corners = materials.corner_albedo(obj, mesh)
+        mean = materials.vertex_albedo(obj, holder)[:original][site]
+        radiance = radiance[:original]
+    else:
+        site = np.empty(len(holder.loops), dtype=np.int64)
+        holder.loops.foreach_get("vertex_index", site)
+        corners = materials.corner_albedo(obj, holder)
+        mean = materials.vertex_albedo(obj, holder, corners)[site]
     own = np.all(corners.astype(np.float32) == mean.astype(np.float32))
     if not methods.get(record.method).view_dependent and not own:
         # a diffuse relight is linear in the albedo: each corner its own colour (material
@@ -543,8 +587,9 @@ def _view_point(view):
 def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     """Per-vertex outgoing radiance of a baked object, ``(n_vertices, 3)`` float32.
 
-    Linear RGB with albedo applied, for the vertices of the evaluated mesh in their order,
-    clamped at 0 (SH ringing can dip below); computed on the CPU by the object's transfer method
+    Linear RGB with albedo applied, for the vertices of the evaluated mesh in their order (where
+    the bake split them at corner normals or added detail: the rows of the mesh holding it, the
+    object's own first; :func:`read_bake` gives their ``positions``), clamped at 0 (SH ringing can dip below); computed on the CPU by the object's transfer method
     (for diffuse methods ``albedo / pi * T . L``).
 
     Parameters
@@ -572,7 +617,8 @@ def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
     turn = frames.effective_rotation(
         src.mapping_z + float(rotation), frame.relative, z_only=method.rotation == "Z"
     )
-    return method.relight(values, lighting, rotation=turn, view=point, surface=surface)
+    radiance = method.relight(values, lighting, rotation=turn, view=point, surface=surface)
+    return (radiance + drawing.added_light(surface)).astype(np.float32)
 
 
 def _eye_point(obj, method, view):

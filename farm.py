@@ -48,6 +48,15 @@ def _parser() -> argparse.ArgumentParser:
         default="auto",
         help="split coarse bounce sources near this task's objects (off: as one bake of every object)",
     )
+    bake.add_argument(
+        "--detail",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help=(
+            "adaptive detail: add vertices where an object's light changes across its faces (each object's"
+            " Detail Budget); a task refines its own objects, the others bounce light from their own meshes"
+        ),
+    )
     merge = commands.add_parser("merge", help="store sidecar files into the .blend")
     merge.add_argument("files", nargs="+")
     merge.add_argument("--save", action="store_true", help="save the .blend after merging")
@@ -116,6 +125,7 @@ def main(argv=None) -> int:
                 bounces=args.bounces,
                 threads=args.threads,
                 refine={"auto": "AUTO", "on": True, "off": False}[args.refine],
+                adaptive={"auto": "AUTO", "on": True, "off": False}[args.detail],
                 sidecar=args.out,
                 **kwargs,
             )

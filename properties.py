@@ -3,7 +3,7 @@
 import bpy
 
 from .bridge import world
-from .prt_addon import auto, methods, raytrace
+from .prt_addon import adaptive, auto, methods, raytrace
 
 #: Ray backend choices, shared by the scene setting and the preferences.
 BACKEND_ITEMS = [
@@ -97,6 +97,19 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         ],
         default="AUTO",
     )
+    bake_adaptive: bpy.props.EnumProperty(
+        name="Adaptive Detail",
+        description=(
+            "Add vertices where shadows and light change across an object's faces (a companion mesh for"
+            " the bake; the object's mesh is untouched), within each object's Detail Budget"
+        ),
+        items=[
+            ("AUTO", "Auto", "Where a short pilot finds that the faces' corners miss the light between them"),
+            ("ON", "On", "Refine every baked object to the error target, no pilot"),
+            ("OFF", "Off", "Transfer at the object's own vertices only"),
+        ],
+        default="AUTO",
+    )
     bake_auto_lmax: bpy.props.BoolProperty(
         name="Auto Detail",
         description="Choose the lighting detail (spherical-harmonic bands) from the World's HDRI at the error target",
@@ -186,6 +199,33 @@ class PRT_PG_object(bpy.types.PropertyGroup):
         name="Transfer Mesh",
         type=bpy.types.Mesh,
         description="Companion mesh holding the transfer when it cannot live on the object's own mesh",
+    )
+    use_detail: bpy.props.BoolProperty(
+        name="Adaptive Detail",
+        description=(
+            "Let bakes add vertices to this object where its shadows and light change across its faces"
+            " (on a companion mesh; this mesh is untouched)"
+        ),
+        default=True,
+    )
+    detail_budget: bpy.props.IntProperty(
+        name="Detail Budget",
+        description=(
+            "Vertices a bake may add to this object (Adaptive Detail); 0 shares the bake's pool:"
+            f" 1/{adaptive.POOL_SHARE} of the baked objects' vertices (at least {adaptive.DEFAULT_BUDGET}),"
+            " given where their light varies most"
+        ),
+        default=0,
+        min=0,
+        soft_max=1 << 20,
+    )
+    smallest_edge: bpy.props.FloatProperty(
+        name="Smallest Edge",
+        description="Adaptive Detail splits edges down to this length; 0 chooses 1/512 of the object's size",
+        default=0.0,
+        min=0.0,
+        subtype="DISTANCE",
+        precision=4,
     )
     bake_serial: bpy.props.IntProperty(
         name="Bake Serial", description="Counts bakes (the viewport rebuilds on change)", options={"HIDDEN"}
@@ -300,6 +340,16 @@ def requested_backend(scene) -> str:
 
 #: The Refine Bounce Sources setting as a bake request's ``refine``.
 _REFINE = {"AUTO": "AUTO", "ON": True, "OFF": False}
+#: The Adaptive Detail setting as a bake request's ``adaptive``.
+_ADAPTIVE = {"AUTO": "AUTO", "ON": True, "OFF": False}
+
+
+def object_limits(obj) -> adaptive.Limits:
+    """An object's Adaptive Detail, Detail Budget and Smallest Edge as the bake's refinement
+    limits (a budget of 0 is automatic; no detail is a budget of none)."""
+    settings = obj.prt
+    budget = 0 if not settings.use_detail else (int(settings.detail_budget) or None)
+    return adaptive.Limits(budget, float(settings.smallest_edge))
 
 
 def bake_settings(scene) -> dict:
@@ -316,5 +366,6 @@ def bake_settings(scene) -> dict:
         "target": settings.bake_target,
         "refine": _REFINE[settings.bake_refine_sources],
         "shadows": settings.bake_shadows,
+        "adaptive": _ADAPTIVE[settings.bake_adaptive],
         "backend": requested_backend(scene),
     }

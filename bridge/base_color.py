@@ -35,9 +35,12 @@ class Unsupported(Exception):
 
 
 class _Context:
-    def __init__(self, mesh, loops: np.ndarray):
+    def __init__(self, mesh, loops: np.ndarray, bary: np.ndarray | None = None):
         self.mesh = mesh
-        self.loops = loops  # the corners being evaluated (indices into mesh.loops)
+        # the corners being evaluated (indices into mesh.loops), or with ``bary`` (N, 3) points
+        # inside triangles: each one's three corners (N, 3) and its barycentric coordinates
+        self.loops = loops
+        self.bary = bary
         self.n = len(loops)
         self.uvs: dict = {}
         self.images: dict = {}
@@ -56,7 +59,10 @@ class _Context:
         if layer.name not in self.uvs:
             values = np.empty(len(self.mesh.loops) * 2, dtype=np.float32)
             layer.uv.foreach_get("vector", values)
-            self.uvs[layer.name] = values.reshape(-1, 2)[self.loops].astype(np.float64)
+            corners = values.reshape(-1, 2)[self.loops].astype(np.float64)
+            if self.bary is not None:  # a point inside a triangle: its corners' UVs interpolated
+                corners = np.einsum("nk,nkd->nd", self.bary, corners)
+            self.uvs[layer.name] = corners
         return self.uvs[layer.name]
 
     def image(self, image):
@@ -287,10 +293,13 @@ def _output(node, out, ctx, depth: int) -> np.ndarray:
     raise Unsupported(f"node {node.name!r} ({node.bl_label})")
 
 
-def evaluate(socket, mesh, loops: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """A colour input (e.g. a Principled BSDF's Base Color) at corners ``loops`` of ``mesh``:
-    ``(len(loops), 3)`` float64 linear RGB and notes on approximations; :class:`Unsupported`
-    naming the node it cannot follow."""
-    ctx = _Context(mesh, np.asarray(loops, dtype=np.int64))
+def evaluate(socket, mesh, loops: np.ndarray, bary: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+    """A colour input (e.g. a Principled BSDF's Base Color) at corners ``loops`` of ``mesh``
+    (``(N,)``; or with ``bary``, at points inside triangles: their corners ``(N, 3)`` and
+    barycentric coordinates ``(N, 3)``, e.g. texel centres, :mod:`bridge.albedo_map`):
+    ``(N, 3)`` float64 linear RGB and notes on approximations; :class:`Unsupported` naming the
+    node it cannot follow."""
+    bary = None if bary is None else np.asarray(bary, dtype=np.float64)
+    ctx = _Context(mesh, np.asarray(loops, dtype=np.int64), bary)
     colours = value(socket, ctx, "COLOR")
     return np.where(np.isfinite(colours), colours, 0.0), ctx.notes

@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from ..prt_addon import frames, methods, records
-from . import materials, storage, world
+from . import albedo_map, materials, storage, world
 from .scene import mesh_vertices, world_normals
 
 __all__ = [
@@ -27,9 +27,12 @@ __all__ = [
     "animated_deformation",
     "object_frame",
     "surface",
+    "added_light",
     "relight_inputs",
     "lighting_rows",
     "bake_key",
+    "colour_key",
+    "uv_sites",
     "clear",
 ]
 
@@ -98,6 +101,16 @@ class DrawData:
     #: ``(site_vertex (S,) int32, site_albedo (S, 3) float32, site_triangles (T, 3) int32)``;
     #: None draws the vertices with ``albedo`` and ``triangles``.
     sites: tuple | None = None
+    #: The Base Color as an image in UV space (:class:`bridge.albedo_map.AlbedoMap`), multiplied
+    #: per pixel, and each site's UV ``(S, 2)`` float32; None: the albedo per site.
+    albedo_map: object = None
+    site_uv: np.ndarray | None = None
+    #: The object's own emitted radiance ``(V, 3)`` float32 per vertex (the mean of its corners)
+    #: and per site ``(S, 3)`` (None where it emits nothing), and the light of the scene's
+    #: emitters its bake gathered ``(V, 3)`` (None: none; relit as ``albedo / pi``).
+    emission: np.ndarray | None = None
+    site_emission: np.ndarray | None = None
+    emitted: np.ndarray | None = None
 
 
 def deforms(obj) -> bool:
@@ -152,8 +165,12 @@ def current_geometry(obj, mesh, depsgraph=None) -> tuple[np.ndarray, np.ndarray,
     """Object-space positions and vertex normals ``(V, 3)`` and triangles of the mesh holding
     ``obj``'s transfer, at the object's deformed (evaluated) positions where it deforms
     (Armature, shape keys, Displace) and the evaluated mesh has the same vertices; the holder's
-    own otherwise."""
+    own otherwise. A refined companion's vertices follow the evaluated vertices they blend, with
+    their interpolated normals."""
     co, normals, tris = mesh_vertices(mesh)
+    refined = storage.refined_geometry(mesh)  # a refined companion: its normals are the bake's
+    if refined is not None:
+        normals = refined[2]
     if not deforms(obj):
         return co, normals, tris
     import bpy
@@ -166,6 +183,20 @@ def current_geometry(obj, mesh, depsgraph=None) -> tuple[np.ndarray, np.ndarray,
         moved, moved_normals, _ = mesh_vertices(evaluated)
     finally:
         obj_eval.to_mesh_clear()
+    if refined is not None:
+        sources, weights, _ = refined
+        if len(sources) == len(co) and (not len(sources) or sources.max() < len(moved)):
+            positions = np.einsum("vk,vkd->vd", weights, moved[sources])
+            if sites is not None:  # split sites keep their own normals (their faces' fans)
+                return positions, normals, tris
+            blended = np.einsum("vk,vkd->vd", weights, moved_normals[sources])
+            length = np.linalg.norm(blended, axis=1, keepdims=True)
+            return (
+                positions,
+                np.where(length > 1e-12, blended / np.where(length > 1e-12, length, 1.0), 0.0),
+                tris,
+            )
+        return co, normals, tris
     if sites is not None and len(sites) == len(co) and (not len(sites) or sites.max() < len(moved)):
         return moved[sites], normals, tris  # the sites' own normals stay (their faces' fans)
     if sites is None and len(moved) == len(co):
@@ -178,6 +209,11 @@ def bake_key(obj) -> tuple:
     return (obj.prt.is_baked, obj.prt.bake_serial, obj.prt.bake_record)
 
 
+def colour_key(obj) -> tuple:
+    """Changes whenever the colours drawn for ``obj`` may (its materials' signature)."""
+    return materials.signature(obj)
+
+
 def draw_data(obj, depsgraph=None) -> DrawData:
     """Arrays and the GPU payload of a baked object, at its deformed positions
     (:func:`current_geometry`), each corner with its own colour (:func:`materials.draw_sites`);
@@ -185,8 +221,24 @@ def draw_data(obj, depsgraph=None) -> DrawData:
     record, values = storage.read_transfer(obj)
     mesh = storage.holder(obj, record)
     co, normals, tris = current_geometry(obj, mesh, depsgraph)
-    site_vertex, site_albedo, site_triangles, per_vertex = materials.draw_sites(obj, mesh)
-    split = len(site_vertex) > len(co)
+    image = albedo_map.albedo_map(obj, mesh)
+    glow = materials.corner_emission(obj, mesh) if materials.emits(obj) else None
+    emission = None if glow is None else _vertex_mean(mesh, glow).astype(np.float32)
+    if image is not None:  # a site per (vertex, UV): the image is read at each corner's UV
+        site_vertex, site_uv, site_triangles, site_loop = uv_sites(mesh, image.uv_layer)
+        per_vertex = materials.vertex_albedo(obj, mesh)
+        site_albedo = per_vertex[site_vertex].astype(np.float32)  # per vertex: the read-back's
+        site_emission = None
+        if glow is not None and image.emission is None:
+            site_emission = glow[site_loop].astype(np.float32)
+        split = True
+    else:
+        site_vertex, site_albedo, site_triangles, per_vertex, site_emission = materials.draw_sites(
+            obj, mesh, glow
+        )
+        site_uv = None
+        split = len(site_vertex) > len(co)
+    emitted = storage.emitted_light(mesh, record)
     return DrawData(
         obj.name,
         record.method,
@@ -198,7 +250,49 @@ def draw_data(obj, depsgraph=None) -> DrawData:
         per_vertex.astype(np.float32),
         object_frame(obj, record).baked.astype(np.float32),
         methods.get(record.method).gpu_payload(values),
-        (site_vertex, site_albedo, site_triangles) if split else None,
+        (site_vertex.astype(np.int32), site_albedo, site_triangles.astype(np.int32)) if split else None,
+        image,
+        site_uv,
+        emission,
+        site_emission if split else None,
+        None if emitted is None else emitted.astype(np.float32),
+    )
+
+
+def _vertex_mean(mesh, corners: np.ndarray) -> np.ndarray:
+    """The mean of each vertex's corners' values, ``(V, k)``."""
+    vertex = np.empty(len(mesh.loops), dtype=np.int64)
+    mesh.loops.foreach_get("vertex_index", vertex)
+    count = np.maximum(np.bincount(vertex, minlength=len(mesh.vertices)), 1).astype(np.float64)
+    total = np.stack(
+        [
+            np.bincount(vertex, weights=corners[:, k], minlength=len(mesh.vertices))
+            for k in range(corners.shape[1])
+        ],
+        axis=1,
+    )
+    return total / count[:, None]
+
+
+def uv_sites(mesh, uv_layer: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A site per distinct (vertex, UV) of ``mesh``'s loop triangles in UV map ``uv_layer``:
+    ``site_vertex`` ``(S,)`` int64, ``site_uv`` ``(S, 2)`` float32, the triangles over sites
+    ``(T, 3)`` int64 and each site's first corner ``(S,)`` int64 (``calc_loop_triangles``
+    done), so that UV seams keep their own UVs."""
+    loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    vertex = np.empty(len(mesh.loops), dtype=np.int64)
+    mesh.loops.foreach_get("vertex_index", vertex)
+    uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+    mesh.uv_layers[uv_layer].uv.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2)
+    keys = np.column_stack([vertex[loops].astype(np.float64), uv[loops].astype(np.float64)])
+    unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return (
+        unique[:, 0].astype(np.int64),
+        uv[loops][first].astype(np.float32),
+        inverse.reshape(-1, 3).astype(np.int64),
+        loops[first],
     )
 
 
@@ -212,11 +306,28 @@ def surface(obj, record=None) -> dict:
     mesh = storage.holder(obj, record)
     co, normals, _ = current_geometry(obj, mesh)
     m = object_frame(obj, record).baked
+    emitted = storage.emitted_light(mesh, record)
     return {
         "albedo": materials.vertex_albedo(obj, mesh),
         "positions": co @ m[:3, :3].T + m[:3, 3],
         "normals": world_normals(normals, m),
+        # added to the relit radiance: its own emission, and the emitters' light it reflects
+        "emission": _vertex_mean(mesh, materials.corner_emission(obj, mesh))
+        if materials.emits(obj)
+        else None,
+        "emitted": emitted,
     }
+
+
+def added_light(surface: dict):
+    """What the relight adds to a method's radiance, ``(V, 3)`` (or 0): the object's own
+    emission, and the light of the scene's emitters it reflects (``albedo / pi * E``)."""
+    extra = 0.0
+    if surface.get("emission") is not None:
+        extra = extra + surface["emission"]
+    if surface.get("emitted") is not None:
+        extra = extra + surface["albedo"] / np.pi * surface["emitted"]
+    return extra
 
 
 #: Decoded transfer and surface inputs of recently relit objects (a turn costs only the relight).
@@ -253,8 +364,9 @@ def relight_inputs(obj) -> tuple:
 
 
 def clear() -> None:
-    """Forget the cached relight inputs (file load, unregister)."""
+    """Forget the cached relight inputs and albedo images (file load, unregister)."""
     _RELIGHT_CACHE.clear()
+    albedo_map.clear()
 
 
 def lighting_rows(

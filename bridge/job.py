@@ -15,6 +15,7 @@ import dataclasses
 import threading
 
 import bpy
+import numpy as np
 
 from ..prt_addon import pipeline, raytrace, records
 from ..prt_addon.progress import Cancelled, Progress
@@ -57,6 +58,22 @@ def object_names(objects) -> list[str]:
     if not names:
         raise ValueError("no objects to bake")
     return names
+
+
+def detail_of(gathered, name: str, refinement) -> storage.Detail:
+    """A refined object's :class:`bridge.storage.Detail`, from the scene the bake gathered."""
+    lo, hi = gathered.ranges[name]
+    first = gathered.triangles[:, 0] if len(gathered.triangles) else np.zeros(0, dtype=np.int64)
+    mine = (first >= lo) & (first < hi)
+    loops = np.asarray(gathered.triangle_loops)[mine]
+    mirrored = bool(np.linalg.det(np.asarray(gathered.frames[name])[:3, :3]) < 0)
+    return storage.Detail(refinement, loops, mirrored)
+
+
+def _sites(outcome, name: str, encoded) -> int:
+    """How many vertices (or split sites) the object had when the bake gathered it."""
+    refinement = (outcome.refinements or {}).get(name)
+    return encoded.n_vertices if refinement is None else int(refinement.original)
 
 
 class BakeJob:
@@ -141,6 +158,11 @@ class BakeJob:
         except Exception as exc:  # reported to the user by finish(), which re-raises from it
             self.error = exc
 
+    def detail(self, name: str):
+        """The :class:`bridge.storage.Detail` of a refined object of this bake, or None."""
+        refinement = (self.outcome.refinements or {}).get(name) if self.outcome is not None else None
+        return None if refinement is None else detail_of(self.scene, name, refinement)
+
     @staticmethod
     def _unstorable(outcome, depsgraph) -> dict[str, str]:
         """Objects whose result cannot be stored any more (deleted, in Edit Mode or with other
@@ -153,7 +175,7 @@ class BakeJob:
                 dropped[name] = f"{name} was deleted during the bake; its transfer was not stored"
             elif obj.mode == "EDIT":
                 dropped[name] = f"{name} is in Edit Mode; its transfer was not stored (bake it again)"
-            elif bridge_scene.site_count(obj.evaluated_get(depsgraph)) != encoded.n_vertices:
+            elif bridge_scene.site_count(obj.evaluated_get(depsgraph)) != _sites(outcome, name, encoded):
                 dropped[name] = f"{name} changed its vertices during the bake; its transfer was not stored"
         return dropped
 
@@ -161,9 +183,10 @@ class BakeJob:
         """Store the results (main thread) and return the report
         (:func:`prt_addon.records.report`).
 
-        ``sink(name, encoded, record) -> storage``, when given, takes each object's encoded
-        transfer and record instead of its mesh (a farm task's sidecar file,
-        :mod:`bridge.sidecar`); the report's ``storage`` is what it returns.
+        ``sink(name, encoded, record, detail, emitted) -> storage``, when given, takes each
+        object's encoded transfer, record, refinement (:class:`bridge.storage.Detail` or None)
+        and emitted light (``(V, 3)`` or None) instead of its mesh (a farm task's sidecar file, :mod:`bridge.sidecar`); the report's
+        ``storage`` is what it returns.
 
         Raises
         ------
@@ -182,12 +205,12 @@ class BakeJob:
         depsgraph = context.evaluated_depsgraph_get()  # the scene may have changed during the bake
         dropped = self._unstorable(outcome, depsgraph)
 
-        def store(name, encoded, record):
-            return storage.write(bpy.data.objects[name], depsgraph, encoded, record)
+        def store(name, encoded, record, detail, emitted):
+            return storage.write(bpy.data.objects[name], depsgraph, encoded, record, detail, emitted)
 
         store = sink or store
         stored = {
-            name: store(name, outcome.encoded[name], record)
+            name: store(name, outcome.encoded[name], record, self.detail(name), outcome.emitted.get(name))
             for name, record in outcome.records.items()
             if name not in dropped
         }

@@ -7,8 +7,9 @@ material's nodes evaluated at each corner's UV (:mod:`bridge.base_color`: Image 
 Mix, Hue/Saturation, Color Ramp and other colour nodes). Where the chain holds a node that is
 not evaluated, or the surface is not a Principled BSDF, the material's viewport display colour
 is used, and a warning naming the material says so. A slot without a material is
-:data:`DEFAULT_ALBEDO`. Glossy transfer also reads Metallic, Roughness, IOR, Specular IOR Level
-and Specular Tint (:func:`material_specular`).
+:data:`DEFAULT_ALBEDO`. Emission is Emission Color (walked as Base Color) times Emission
+Strength, per corner (:func:`corner_emission`). Glossy transfer also reads Metallic, Roughness,
+IOR, Specular IOR Level and Specular Tint (:func:`material_specular`).
 """
 
 from __future__ import annotations
@@ -23,11 +24,18 @@ __all__ = [
     "DEFAULT_SPECULAR",
     "NO_MATERIAL_SPECULAR",
     "corner_albedo",
+    "corner_emission",
     "draw_sites",
+    "emits",
     "material_albedo",
     "material_specular",
     "palette",
+    "point_albedo",
+    "point_emission",
     "signature",
+    "textured",
+    "textured_emission",
+    "triangle_emission",
     "triangle_albedo",
     "triangle_specular",
     "vertex_albedo",
@@ -48,7 +56,6 @@ _UNMODELLED = {
     "Sheen Weight": "sheen",
     "Transmission Weight": "transmission",
     "Subsurface Weight": "subsurface scattering",
-    "Emission Strength": "emission",
 }
 
 
@@ -131,8 +138,9 @@ def material_albedo(material, warnings: list | None = None) -> tuple[float, floa
     return tuple(float(x) for x in material.diffuse_color[:3])
 
 
-def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None) -> np.ndarray:
-    """``(len(loops), 3)`` albedo of one material at the given corners."""
+def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None, bary=None) -> np.ndarray:
+    """``(len(loops), 3)`` albedo of one material at the given corners (with ``bary``: at points
+    inside triangles, ``loops`` their corners, :func:`bridge.base_color.evaluate`)."""
     node = _principled(material)
     if node is not None:
         normal = node.inputs.get("Normal")
@@ -144,7 +152,7 @@ def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None) -> n
         base = node.inputs["Base Color"]
         if base.is_linked:
             try:
-                colours, notes = base_color.evaluate(base, mesh, loops)
+                colours, notes = base_color.evaluate(base, mesh, loops, bary)
             except base_color.Unsupported as exc:
                 if warnings is not None:
                     warnings.append(
@@ -269,10 +277,141 @@ def corner_albedo(obj, mesh, warnings: list | None = None) -> np.ndarray:
     return out
 
 
+def point_albedo(
+    obj, mesh, corners: np.ndarray, bary: np.ndarray, warnings: list | None = None
+) -> np.ndarray:
+    """``(N, 3)`` float64 linear albedo at points inside triangles of ``mesh``: each one's three
+    corners ``(N, 3)`` (loops of one face) and barycentric coordinates ``(N, 3)``; the material
+    of the face, its textured Base Color at the point's UV (what :func:`corner_albedo` is at
+    corners)."""
+    corners = np.asarray(corners, dtype=np.int64).reshape(-1, 3)
+    out = np.empty((len(corners), 3), dtype=np.float64)
+    if not obj.material_slots:
+        out[:] = DEFAULT_ALBEDO
+        return out
+    slot_of = _loop_materials(obj, mesh)[corners[:, 0]] if len(corners) else np.zeros(0, dtype=np.int64)
+    for index, slot in enumerate(obj.material_slots):
+        rows = np.flatnonzero(slot_of == index)
+        if not len(rows):
+            continue
+        material = slot.material
+        out[rows] = (
+            DEFAULT_ALBEDO
+            if material is None
+            else _slot_corners(material, mesh, corners[rows], warnings, np.asarray(bary)[rows])
+        )
+    return out
+
+
+def textured(obj) -> bool:
+    """Whether a material of ``obj`` has a linked Base Color (its colour varies inside faces)."""
+    for slot in obj.material_slots:
+        node = _principled(slot.material) if slot.material is not None else None
+        if node is not None and node.inputs["Base Color"].is_linked:
+            return True
+    return False
+
+
 def _triangle_loops(mesh) -> np.ndarray:
     loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
     mesh.loop_triangles.foreach_get("loops", loops)
     return loops.reshape(-1, 3)
+
+
+def _emission_parts(material, warnings: list | None):
+    """A material's Principled emission: ``(colour socket, strength)`` or None where it emits
+    nothing (no Principled BSDF, or an unlinked strength of 0)."""
+    node = _principled(material) if material is not None else None
+    if node is None:
+        return None
+    strength_socket = node.inputs.get("Emission Strength")
+    colour = node.inputs.get("Emission Color")
+    if strength_socket is None or colour is None:
+        return None
+    if strength_socket.is_linked and warnings is not None:
+        warnings.append(
+            f"material {material.name!r}: Emission Strength is textured; using its unlinked value"
+        )
+    strength = float(strength_socket.default_value)
+    if strength <= 0.0:
+        return None
+    return colour, strength
+
+
+def _slot_emission(material, mesh, loops, warnings, bary=None) -> np.ndarray:
+    parts = _emission_parts(material, warnings)
+    if parts is None:
+        return np.zeros((len(loops), 3))
+    colour, strength = parts
+    if colour.is_linked:
+        try:
+            values, notes = base_color.evaluate(colour, mesh, loops, bary)
+        except base_color.Unsupported as exc:
+            if warnings is not None:
+                warnings.append(
+                    f"material {material.name!r}: Emission Color comes through {exc}, which the bake does not"
+                    " evaluate; using its unlinked value"
+                )
+            values = np.tile(np.array(colour.default_value[:3], dtype=np.float64), (len(loops), 1))
+        else:
+            if warnings is not None:
+                warnings.extend(f"material {material.name!r}: {note}" for note in notes)
+    else:
+        values = np.tile(np.array(colour.default_value[:3], dtype=np.float64), (len(loops), 1))
+    return np.maximum(values, 0.0) * strength
+
+
+def emits(obj) -> bool:
+    """Whether a material of ``obj`` emits light (a Principled Emission Strength above 0)."""
+    return any(_emission_parts(slot.material, None) is not None for slot in obj.material_slots)
+
+
+def textured_emission(obj) -> bool:
+    """Whether a material of ``obj`` emits with a linked (textured) Emission Color."""
+    for slot in obj.material_slots:
+        parts = _emission_parts(slot.material, None)
+        if parts is not None and parts[0].is_linked:
+            return True
+    return False
+
+
+def corner_emission(obj, mesh, warnings: list | None = None) -> np.ndarray:
+    """``(L, 3)`` float64 emitted radiance at each corner of ``mesh``: Emission Color (its nodes
+    walked at the corner's UV, as Base Color) times Emission Strength, as Cycles emits it; zero
+    for slots that do not emit."""
+    out = np.zeros((len(mesh.loops), 3))
+    if not obj.material_slots:
+        return out
+    per_loop = _loop_materials(obj, mesh)
+    for index, slot in enumerate(obj.material_slots):
+        loops = np.flatnonzero(per_loop == index)
+        if len(loops) and slot.material is not None:
+            out[loops] = _slot_emission(slot.material, mesh, loops, warnings)
+    return out
+
+
+def point_emission(
+    obj, mesh, corners: np.ndarray, bary: np.ndarray, warnings: list | None = None
+) -> np.ndarray:
+    """:func:`corner_emission` at points inside triangles (as :func:`point_albedo`)."""
+    corners = np.asarray(corners, dtype=np.int64).reshape(-1, 3)
+    out = np.zeros((len(corners), 3))
+    if not obj.material_slots or not len(corners):
+        return out
+    slot_of = _loop_materials(obj, mesh)[corners[:, 0]]
+    for index, slot in enumerate(obj.material_slots):
+        rows = np.flatnonzero(slot_of == index)
+        if len(rows) and slot.material is not None:
+            out[rows] = _slot_emission(slot.material, mesh, corners[rows], warnings, np.asarray(bary)[rows])
+    return out
+
+
+def triangle_emission(obj, mesh, warnings: list | None = None) -> np.ndarray:
+    """``(T, 3)`` emitted radiance of each loop triangle (the mean of its corners'), zeros for an
+    object that does not emit (``calc_loop_triangles`` done)."""
+    if not emits(obj):
+        return np.zeros((len(mesh.loop_triangles), 3))
+    return corner_emission(obj, mesh, warnings)[_triangle_loops(mesh)].mean(axis=1)
 
 
 def triangle_albedo(obj, mesh, warnings: list | None = None, corners: np.ndarray | None = None) -> np.ndarray:
@@ -309,24 +448,39 @@ def vertex_albedo(obj, mesh, corners: np.ndarray | None = None) -> np.ndarray:
     return total / count[:, None]
 
 
-def draw_sites(obj, mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """What the viewport draws: a vertex per distinct (vertex, corner albedo) pair.
+def draw_sites(obj, mesh, emission: np.ndarray | None = None):
+    """What the viewport draws: a vertex per distinct (vertex, corner albedo) pair (and corner
+    emission, ``emission`` ``(L, 3)``: :func:`corner_emission`, when the object emits).
 
     Returns ``site_vertex`` ``(S,)`` int32 (the mesh vertex each site reads its transfer from),
     ``site_albedo`` ``(S, 3)`` float32, ``site_triangles`` ``(T, 3)`` int32 (loop triangles over
-    sites) and ``vertex_albedo`` ``(V, 3)`` float64. Where every corner of a vertex has the same
-    colour, the sites are the vertices themselves (``S = V``); corners on a material border or a
-    UV seam with another colour get a site of their own, so colours are not averaged across.
+    sites), ``vertex_albedo`` ``(V, 3)`` float64 and ``site_emission`` ``(S, 3)`` float32 (None
+    without ``emission``). Where every corner of a vertex has the same colours, the sites are the
+    vertices themselves (``S = V``); corners on a material border or a UV seam with other colours
+    get a site of their own, so colours are not averaged across.
     ``mesh.calc_loop_triangles`` must have been called.
     """
     corners = corner_albedo(obj, mesh)
     per_vertex = vertex_albedo(obj, mesh, corners)
+    values, start = corners, per_vertex
+    if emission is not None:  # split where either colour differs
+        vertex = np.empty(len(mesh.loops), dtype=np.int64)
+        mesh.loops.foreach_get("vertex_index", vertex)
+        count = np.maximum(np.bincount(vertex, minlength=len(mesh.vertices)), 1).astype(np.float64)
+        mean = (
+            np.stack(
+                [np.bincount(vertex, weights=emission[:, k], minlength=len(mesh.vertices)) for k in range(3)],
+                axis=1,
+            )
+            / count[:, None]
+        )
+        values, start = np.hstack([corners, emission]), np.hstack([per_vertex, mean])
     tri_loops = _triangle_loops(mesh)
     tri_vertices = np.empty(tri_loops.size, dtype=np.int64)
     mesh.loop_triangles.foreach_get("vertices", tri_vertices)
-    corner_colour = corners[tri_loops.ravel()].astype(np.float32)
+    corner_colour = values[tri_loops.ravel()].astype(np.float32)
     n = len(mesh.vertices)
-    drawn = per_vertex.astype(np.float32)
+    drawn = start.astype(np.float32)
     # A vertex whose corners differ keeps the colour of one of them; the others get sites.
     split = ~np.all(corner_colour == drawn[tri_vertices], axis=1)
     first = np.flatnonzero(split)[::-1]  # the last write wins: each vertex's first split corner
@@ -334,7 +488,7 @@ def draw_sites(obj, mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     own = np.all(corner_colour == drawn[tri_vertices], axis=1)
     sites = np.where(own, tri_vertices, -1)
     site_vertex = [np.arange(n, dtype=np.int64)]
-    site_albedo = [drawn]
+    site_values = [drawn]
     other = np.flatnonzero(~own)
     if len(other):
         keys = np.column_stack(
@@ -343,10 +497,12 @@ def draw_sites(obj, mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
         unique, inverse = np.unique(keys, axis=0, return_inverse=True)
         sites[other] = n + inverse.ravel()
         site_vertex.append(unique[:, 0].astype(np.int64))
-        site_albedo.append(unique[:, 1:].astype(np.float32))
+        site_values.append(unique[:, 1:].astype(np.float32))
+    site_values = np.concatenate(site_values)
     return (
         np.concatenate(site_vertex).astype(np.int32),
-        np.concatenate(site_albedo),
+        site_values[:, :3],
         sites.reshape(-1, 3).astype(np.int32),
         per_vertex,
+        site_values[:, 3:6] if emission is not None else None,
     )

@@ -42,7 +42,8 @@ def mesh_vertices(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False, probe: bool = False):
     """Local-space vertices, vertex normals, triangles and per-triangle albedo and specular
     inputs of an evaluated object: ``(V, 3)``, ``(V, 3)`` float64, ``(T, 3)`` int64, ``(T, 3)``
-    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows); ``plain``: None, or with
+    and ``(T, 7)`` float64 (:data:`materials.DEFAULT_SPECULAR` rows); ``loops``: each triangle's
+    corners (``(T, 3)`` int64 mesh loops, in the triangles' corner order); ``plain``: None, or with
     ``split`` where its corner normals split (:func:`split_sites`) the unsplit ``(co, tris)``,
     while the arrays are the split sites' (a vertex per corner normal); ``splits``: whether the
     corner normals split (known with ``split`` or ``probe``), so that a status check of a bake
@@ -52,12 +53,14 @@ def mesh_arrays(obj_eval, warnings: list | None = None, *, split: bool = False, 
         co, normals, tris = mesh_vertices(mesh)
         albedo = materials.triangle_albedo(obj_eval, mesh, warnings)
         specular = materials.triangle_specular(obj_eval, mesh, warnings)
+        emission = materials.triangle_emission(obj_eval, mesh, warnings)
+        loops = triangle_loops(mesh)
         sites = split_sites(mesh, normals) if split or probe else None
         if sites is None or not split:  # probed: the caller only learns that it would split
-            return co, normals, tris, albedo, specular, None, sites is not None
+            return co, normals, tris, albedo, specular, emission, loops, None, sites is not None
         site_vertex, site_normals, corner_site = sites
-        site_tris = corner_site[triangle_loops(mesh)]
-        return co[site_vertex], site_normals, site_tris, albedo, specular, (co, tris), True
+        site_tris = corner_site[loops]
+        return co[site_vertex], site_normals, site_tris, albedo, specular, emission, loops, (co, tris), True
     finally:
         obj_eval.to_mesh_clear()
 
@@ -156,7 +159,7 @@ def _instances(depsgraph, include: set, split: set, probe: set, warnings: list):
             cache[key] = mesh_arrays(
                 obj, warnings, split=own, probe=original.name in probe and not inst.is_instance
             )
-        co, normals, tris, albedo, specular, plain, splits = cache[key]
+        co, normals, tris, albedo, specular, emission, loops, plain, splits = cache[key]
         would_split = splits and plain is None  # probed, not split: marked in its fingerprint
         if len(co) == 0:
             continue
@@ -167,7 +170,10 @@ def _instances(depsgraph, include: set, split: set, probe: set, warnings: list):
         )
         if np.linalg.det(m[:3, :3]) < 0:  # a mirroring transform flips the winding
             tris = tris[:, [0, 2, 1]]
+            loops = loops[:, [0, 2, 1]]
             plain_tris = plain_tris[:, [0, 2, 1]]
+        if inst.is_instance:
+            loops = np.full_like(loops, -1)
         yield (
             world,
             world_normals(normals, m),
@@ -179,7 +185,10 @@ def _instances(depsgraph, include: set, split: set, probe: set, warnings: list):
             not original.hide_render,
             m,
             (co, normals, np.ones(1)) if would_split else (co, normals),
-            (plain_world, plain_tris, albedo),  # what fingerprints hash: the same split or not
+            # what fingerprints hash: the same split or not (an emitter's emission too)
+            (plain_world, plain_tris, albedo, *((emission,) if emission.any() else ())),
+            loops,
+            emission,
         )
 
 
@@ -196,16 +205,28 @@ def gather(
     warnings: list = []
     parts, ranges, count = [], {}, 0
     frames, local_hashes, per_object = {}, {}, {}
-    for world, normals, tris, albedo, specular, name, is_instance, renders, m, local, hashed in _instances(
-        depsgraph, include, split, probe, warnings
-    ):
+    for (
+        world,
+        normals,
+        tris,
+        albedo,
+        specular,
+        name,
+        is_instance,
+        renders,
+        m,
+        local,
+        hashed,
+        loops,
+        emission,
+    ) in _instances(depsgraph, include, split, probe, warnings):
         if not is_instance:
             ranges[name] = (count, count + len(world))
             frames[name] = m
             local_hashes[name] = digest(*local)
         if renders:
             per_object.setdefault(name, []).append(hashed)
-        parts.append((world, normals, tris + count, albedo, renders, tris, specular, hashed))
+        parts.append((world, normals, tris + count, albedo, renders, tris, specular, hashed, loops, emission))
         count += len(world)
     object_hashes = {
         name: digest(*(a for part in group for a in part)) for name, group in sorted(per_object.items())
@@ -213,10 +234,14 @@ def gather(
     if parts:
         points, normals, triangles, albedo = (np.concatenate([p[i] for p in parts]) for i in range(4))
         specular = np.concatenate([p[6] for p in parts])
+        loops = np.concatenate([p[8] for p in parts])
+        emission = np.concatenate([p[9] for p in parts])
     else:
         points, normals = np.zeros((0, 3)), np.zeros((0, 3))
         triangles, albedo = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3))
         specular = np.zeros((0, len(materials.DEFAULT_SPECULAR)))
+        loops = np.zeros((0, 3), dtype=np.int64)
+        emission = np.zeros((0, 3))
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         warnings.append(f"{int(bad.sum())} vertices with NaN or infinite coordinates are ignored")
@@ -225,7 +250,8 @@ def gather(
     if len(triangles):
         a, b, c = (points[triangles[:, i]] for i in range(3))
         keep = (np.linalg.norm(np.cross(b - a, c - a), axis=1) > 0) & ~bad[triangles].any(axis=1)
-        triangles, albedo, specular = triangles[keep], albedo[keep], specular[keep]
+        triangles, albedo, specular, loops = triangles[keep], albedo[keep], specular[keep], loops[keep]
+        emission = emission[keep]
     # The fingerprint covers the render-enabled occluders only, so it does not depend on which
     # render-disabled objects a particular bake or status check includes.
     stable = [p for p in parts if p[4]]
@@ -236,13 +262,18 @@ def gather(
         points=points,
         normals=normals,
         triangles=triangles,
-        surface={"albedo": albedo, "specular": specular},
+        surface={
+            "albedo": albedo,
+            "specular": specular,
+            **({"emission": emission} if emission.any() else {}),
+        },
         ranges=ranges,
         warnings=sorted(set(warnings)),
         fingerprint=fingerprint,
         frames=frames,
         local_hashes=local_hashes,
         object_hashes=object_hashes,
+        triangle_loops=loops,
     )
 
 

@@ -16,8 +16,11 @@ So a refused merge leaves the file as it was.
 Layout (format version :data:`VERSION`): ``manifest`` is a uint8 array of UTF-8 JSON
 ``{"format": "prt-sidecar", "version", "blend", "scene_hash", "objects": {name: {"record",
 "codec", "codec_version", "meta", "blocks": [[name, kind], ...], "tables": [...],
-"vertices"}}, "report"}``; the arrays are ``o<i>.b<j>`` (object i's block j, in the listed
-order) and ``o<i>.t.<table name>``.
+"vertices", "refined", "emitted"}}, "report"}``; the arrays are ``o<i>.b<j>`` (object i's
+block j, in the listed order), ``o<i>.t.<table name>``, for an object the bake refined
+(``"refined"``: its vertex count before, else null) ``o<i>.r.<field>`` (the
+:class:`prt_addon.adaptive.Refinement`'s arrays, from which the merge builds its companion),
+and where ``"emitted"`` ``o<i>.e`` (the light of the scene's emitters at its vertices).
 """
 
 from __future__ import annotations
@@ -29,27 +32,32 @@ import os
 import bpy
 import numpy as np
 
-from ..prt_addon import codecs, records
+from ..prt_addon import adaptive, codecs, records
 from ..prt_addon.records import Record
 from . import scene as bridge_scene
 from . import storage
+from .job import detail_of
 
 __all__ = ["VERSION", "Sink", "check_folder", "finish", "write", "read", "merge"]
 
 FORMAT = "prt-sidecar"
-#: 2: each object's record is the whole bake record (storage fields included); 1 held only the
-#: fields that are not about storage, which are filled from the blocks when it is read.
-VERSION = 2
+#: 3: objects the bake refined carry their refinement, and objects the scene's emitters light
+#: their emitted light; 2: each object's record is the whole bake
+#: record (storage fields included); 1 held only the fields that are not about storage, which are
+#: filled from the blocks when it is read.
+VERSION = 3
+#: The arrays of a refinement a sidecar keeps.
+REFINEMENT_ARRAYS = ("sources", "weights", "triangles", "triangle_source", "corner_weights")
 
 
 class Sink:
     """Collects what :meth:`bridge.job.BakeJob.finish` would store, per object."""
 
     def __init__(self):
-        self.objects: dict[str, tuple[codecs.Encoded, Record]] = {}
+        self.objects: dict[str, tuple] = {}  # name -> (Encoded, Record, Refinement, emitted light)
 
-    def __call__(self, name, encoded, record) -> str:
-        self.objects[name] = (encoded, record)
+    def __call__(self, name, encoded, record, detail=None, emitted=None) -> str:
+        self.objects[name] = (encoded, record, None if detail is None else detail.refinement, emitted)
         return "SIDECAR"
 
 
@@ -80,11 +88,16 @@ def write(path: str, sink: Sink, *, scene_hash: str, report: dict) -> str:
     """Write the collected objects to ``path`` (atomically); returns the absolute path."""
     path = check_folder(path)
     arrays, objects = {}, {}
-    for i, (name, (encoded, record)) in enumerate(sink.objects.items()):
+    for i, (name, (encoded, record, refinement, emitted)) in enumerate(sink.objects.items()):
         for j, block in enumerate(encoded.blocks):
             arrays[f"o{i}.b{j}"] = block.data  # a view is written as it is (np.save copies by chunks)
         for table, values in encoded.tables.items():
             arrays[f"o{i}.t.{table}"] = np.asarray(values)
+        if refinement is not None:
+            for field in REFINEMENT_ARRAYS:
+                arrays[f"o{i}.r.{field}"] = np.asarray(getattr(refinement, field))
+        if emitted is not None:
+            arrays[f"o{i}.e"] = np.asarray(emitted, dtype=np.float32)
         objects[name] = {
             "index": i,
             "record": dataclasses.asdict(record),
@@ -94,6 +107,8 @@ def write(path: str, sink: Sink, *, scene_hash: str, report: dict) -> str:
             "blocks": [[b.name, b.kind] for b in encoded.blocks],
             "tables": list(encoded.tables),
             "vertices": encoded.n_vertices,
+            "refined": None if refinement is None else int(refinement.original),
+            "emitted": emitted is not None,
         }
     manifest = {
         "format": FORMAT,
@@ -127,9 +142,26 @@ def _record(fields: dict, encoded: codecs.Encoded) -> Record:
     return Record(**{**derived, **{k: v for k, v in fields.items() if k in known}})
 
 
-def read(path: str) -> tuple[dict, dict[str, tuple[codecs.Encoded, Record]]]:
-    """The manifest and ``{name: (encoded, record)}`` of a sidecar; ``ValueError`` naming the
-    file when it is not one, is damaged, or is of a newer format."""
+def _refinement(data, i: int, original: int, record: Record):
+    """A sidecar object's :class:`prt_addon.adaptive.Refinement` (its limits and stop from the
+    record's ``detail``)."""
+    detail = record.detail
+    arrays = {field: data[f"o{i}.r.{field}"] for field in REFINEMENT_ARRAYS}
+    return adaptive.Refinement(
+        **arrays,
+        original=int(original),
+        added=len(arrays["sources"]) - int(original),
+        rounds=int(detail.get("rounds", 0)),
+        error=float(detail.get("error", 0.0)),
+        worst=float(detail.get("worst", 0.0)),
+        stopped=str(detail.get("stopped", "")),
+        limits=adaptive.Limits(int(detail.get("budget", 0)), float(detail.get("min_edge", 0.0))),
+    )
+
+
+def read(path: str) -> tuple[dict, dict[str, tuple]]:
+    """The manifest and ``{name: (encoded, record, refinement or None, emitted or None)}`` of a sidecar;
+    ``ValueError`` naming the file when it is not one, is damaged, or is of a newer format."""
     path = os.path.abspath(bpy.path.abspath(path))
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -151,7 +183,15 @@ def read(path: str) -> tuple[dict, dict[str, tuple[codecs.Encoded, Record]]]:
                 )
                 if encoded.n_vertices != entry["vertices"]:
                     raise ValueError(f"object {name!r}: its blocks have other row counts than listed")
-                objects[name] = (encoded, _record(entry["record"], encoded))
+                record = _record(entry["record"], encoded)
+                original = entry.get("refined")
+                refinement = None if original is None else _refinement(data, i, original, record)
+                if refinement is not None and len(refinement.sources) != encoded.n_vertices:
+                    raise ValueError(f"object {name!r}: its refinement has other vertices than its blocks")
+                emitted = data[f"o{i}.e"] if entry.get("emitted") else None
+                if emitted is not None and len(emitted) != encoded.n_vertices:
+                    raise ValueError(f"object {name!r}: its emitted light has other vertices than its blocks")
+                objects[name] = (encoded, record, refinement, emitted)
     except FileNotFoundError:
         raise ValueError(f"sidecar {path!r} does not exist") from None
     except (OSError, KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
@@ -194,13 +234,14 @@ def merge(paths, context) -> dict:
     depsgraph = context.evaluated_depsgraph_get()
     scene = bridge_scene.gather(depsgraph, include=set(owner), split=True)  # as the tasks gathered it
     for name, path in owner.items():
-        encoded, record = found[name]
+        encoded, record, refinement, _emitted = found[name]
         if name not in scene.ranges:
             raise ValueError(f"sidecar {path!r}: object {name!r} has no vertices in this file")
         lo, hi = scene.ranges[name]
-        if hi - lo != encoded.n_vertices:
+        baked = encoded.n_vertices if refinement is None else refinement.original
+        if hi - lo != baked:
             raise ValueError(
-                f"sidecar {path!r}: object {name!r} has {hi - lo} vertices here, {encoded.n_vertices} in the"
+                f"sidecar {path!r}: object {name!r} has {hi - lo} vertices here, {baked} in the"
                 " task's bake; bake it again"
             )
         if scene.object_fingerprint(name) != record.geometry_hash:
@@ -216,6 +257,7 @@ def merge(paths, context) -> dict:
         }
     )
     stored = {}
-    for name, (encoded, record) in found.items():
-        stored[name] = storage.write(bpy.data.objects[name], depsgraph, encoded, record)
+    for name, (encoded, record, refinement, emitted) in found.items():
+        detail = None if refinement is None else detail_of(scene, name, refinement)
+        stored[name] = storage.write(bpy.data.objects[name], depsgraph, encoded, record, detail, emitted)
     return {"objects": stored, "files": paths, "warnings": warnings}

@@ -48,6 +48,10 @@ class PRTMesh:
     #: (lighting key, sampler -> GPUTexture, buffers) of the method's per-object lighting
     #: textures (``GPUPayload.object_textures``), remade when the lighting changes
     object_frame: tuple | None = None
+    #: the albedo image multiplied per pixel (bridge/albedo_map.py), or None; and the emission
+    #: image added per pixel (a textured Emission Color), or None
+    albedo_texture: object = None
+    emission_texture: object = None
 
     @property
     def lighting_key(self) -> tuple:
@@ -121,15 +125,23 @@ def build(data) -> PRTMesh:
     """GPU resources for one baked object (``data``: positions in object space, albedo per
     vertex, triangles, model matrix and the method's payload)."""
     payload = data.payload
-    shader = shaders.prt(payload)
+    image = getattr(data, "albedo_map", None)
+    glow_map = image is not None and image.emission is not None
+    shader = shaders.prt(payload, albedo_map=image is not None, emission_map=glow_map)
     n_vertices = len(data.positions)
     positions = np.asarray(data.positions, dtype=np.float32)
     normals = np.asarray(data.normals, dtype=np.float32)
+    zeros = np.zeros((n_vertices, 3), dtype=np.float32)
+    emission = getattr(data, "emission", None)
+    emitted = getattr(data, "emitted", None)
+    emitted = zeros if emitted is None else np.asarray(emitted, dtype=np.float32)
     attributes = {  # one per vertex: what the read-back draws (a pixel a vertex)
         "pos": positions,
         "vidx": np.arange(n_vertices, dtype=np.int32),
         "albedo": np.asarray(data.albedo, dtype=np.float32),
         "nor": normals,
+        "emission": zeros if emission is None else np.asarray(emission, dtype=np.float32),
+        "emitted": emitted,
     }
     triangles = np.asarray(data.triangles, dtype=np.int32)
     drawn = attributes
@@ -140,7 +152,16 @@ def build(data) -> PRTMesh:
             "vidx": np.asarray(site_vertex, dtype=np.int32),
             "albedo": np.asarray(site_albedo, dtype=np.float32),
             "nor": normals[site_vertex],
+            "emitted": emitted[site_vertex],
         }
+        site_emission = getattr(data, "site_emission", None)
+        drawn["emission"] = (
+            np.zeros((len(site_vertex), 3), dtype=np.float32)
+            if site_emission is None
+            else np.asarray(site_emission, dtype=np.float32)
+        )
+        if image is not None:
+            drawn["uv"] = np.asarray(data.site_uv, dtype=np.float32)
     batch = batch_for_shader(
         shader, "TRIS", _used(shader, drawn), indices=np.asarray(triangles, dtype=np.int32)
     )
@@ -150,6 +171,13 @@ def build(data) -> PRTMesh:
     for sampler, texels in payload.textures.items():
         textures[sampler], buffer = _texture(texels, data.name)
         buffers.append(buffer)
+    albedo_texture = emission_texture = None
+    if image is not None:
+        albedo_texture, buffer = _albedo_texture(image.image)
+        buffers.append(buffer)
+        if glow_map:
+            emission_texture, buffer = _albedo_texture(image.emission)
+            buffers.append(buffer)
     # the shader variant needs each texture's part count only, not its texels
     parts = {name: shaders.texture_parts(len(texels)) for name, texels in payload.textures.items()}
     light_payload = dataclasses.replace(payload, textures=parts)
@@ -165,7 +193,20 @@ def build(data) -> PRTMesh:
         textures,
         np.asarray(data.model, dtype=np.float32),
         buffers,
+        albedo_texture=albedo_texture,
+        emission_texture=emission_texture,
     )
+
+
+def _albedo_texture(image: np.ndarray):
+    """An ``(H, W, 4)`` float32 albedo image as a filtered, repeating 2D texture (row 0 at
+    ``v = 0``, as OpenGL samples it)."""
+    data = np.ascontiguousarray(image, dtype=np.float32)
+    buffer = gpu.types.Buffer("FLOAT", data.size, data)
+    texture = gpu.types.GPUTexture((data.shape[1], data.shape[0]), format="RGBA16F", data=buffer)
+    texture.filter_mode(True)
+    texture.extend_mode("REPEAT")
+    return texture, (buffer, data)
 
 
 @dataclasses.dataclass
@@ -226,7 +267,7 @@ def object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
     return cached[1]
 
 
-def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
+def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None, readback: bool = False) -> None:
     shader.bind()
     shader.uniform_block("light", block.ubo)
     textures = (*mesh.textures.items(), *block.textures.items(), *object_textures(mesh, block).items())
@@ -235,6 +276,10 @@ def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> N
             shader.uniform_sampler(f"{sampler}_p{k}", texture)
     if display_lut is not None:
         shader.uniform_sampler("display_lut", display_lut)
+    if mesh.albedo_texture is not None and not readback:
+        shader.uniform_sampler("albedo_tex", mesh.albedo_texture)
+        if mesh.emission_texture is not None:
+            shader.uniform_sampler("emission_tex", mesh.emission_texture)
     normal_matrix = np.linalg.inv(mesh.model.astype(np.float64)).T.astype(np.float32)
     for name, matrix in (("model", mesh.model), ("normal_matrix", normal_matrix)):
         try:
@@ -251,7 +296,12 @@ def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
     ``display_lut``: the scene's view-transform table (gpu_shaders/display.py) when drawing into
     a 3D view; None writes scene-linear radiance.
     """
-    shader = shaders.prt(mesh.payload, display=display_lut is not None)
+    shader = shaders.prt(
+        mesh.payload,
+        display=display_lut is not None,
+        albedo_map=mesh.albedo_texture is not None,
+        emission_map=mesh.emission_texture is not None,
+    )
     _bind(shader, mesh, block, display_lut=display_lut)
     mesh.batch.draw(shader)
 
@@ -264,7 +314,7 @@ def read_back_vertices(mesh: PRTMesh, rows, *, exposure: float = 0.0, eye=(0.0, 
 
     def draw_points():  # one point per pixel: no depth test, nothing may be rejected
         shader = shaders.prt(mesh.payload, readback=True)
-        _bind(shader, mesh, block)
+        _bind(shader, mesh, block, readback=True)
         mesh.points.draw(shader)
 
     pixels = offscreen.render(width, height, draw_points, depth=False)

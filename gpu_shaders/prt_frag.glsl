@@ -1,6 +1,16 @@
-/* PRT shader, fragment stage: the interpolated per-vertex radiance, opaque; through the scene's
- * view transform when drawn into a 3D view (PRT_DISPLAY_LUT, display_lut.glsl). */
+/* PRT shader, fragment stage: the interpolated per-vertex radiance (or the interpolated light
+ * times the albedo image, PRT_ALBEDO_MAP), opaque; through the scene's view transform when drawn
+ * into a 3D view (PRT_DISPLAY_LUT, display_lut.glsl). */
 void main()
 {
-  frag_color = vec4(prt_display(v_color), 1.0);
+#ifdef PRT_ALBEDO_MAP
+  /* the receiver's own albedo per pixel (bridge/albedo_map.py), the rest per vertex */
+  vec3 radiance = max(v_color + v_light * texture(albedo_tex, v_uv).rgb, vec3(0.0));
+#  ifdef PRT_EMISSION_MAP
+  radiance += texture(emission_tex, v_uv).rgb * light.params.x;
+#  endif
+#else
+  vec3 radiance = v_color;
+#endif
+  frag_color = vec4(prt_display(radiance), 1.0);
 }

@@ -3,14 +3,33 @@
  *   vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)
  * the outgoing linear radiance of a vertex under the lighting block, given its world-space
  * position and unit normal and the unit direction towards the viewer. This stage applies the
- * exposure multiplier and clamps at 0 (SH ringing can dip below). */
+ * exposure multiplier and clamps at 0 (SH ringing can dip below); with an albedo image
+ * (PRT_ALBEDO_MAP) it passes the light and the UV on, and the fragment stage multiplies and
+ * clamps per pixel. */
 void main()
 {
   vec3 world = (model * vec4(pos, 1.0)).xyz;
   vec3 normal = normalize(mat3(normal_matrix) * nor);
   /* light.eye: w = 1 a perspective eye point, w = 0 the direction towards an orthographic viewer */
   vec3 to_eye = light.eye.w > 0.5 ? normalize(light.eye.xyz - world) : normalize(light.eye.xyz);
-  v_color = max(prt_radiance(vidx, albedo, world, normal, to_eye) * light.params.x, vec3(0.0));
+#ifdef PRT_ALBEDO_MAP
+  /* the albedo is multiplied per pixel (prt_frag.glsl): the radiance for an albedo of 1, less
+   * what an albedo of 0 leaves (a specular part) where the method is affine in it */
+  vec3 lit = prt_radiance(vidx, vec3(1.0), world, normal, to_eye);
+#  ifdef PRT_ALBEDO_AFFINE
+  vec3 base = prt_radiance(vidx, vec3(0.0), world, normal, to_eye);
+#  else
+  vec3 base = vec3(0.0);
+#  endif
+  v_color = (base + emission) * light.params.x;
+  v_light = (lit - base + emitted / 3.14159265358979) * light.params.x;
+  v_uv = uv;
+#else
+  /* the method's radiance, clamped (SH ringing), and what is added to it: the object's own
+   * emission and the light of the scene's emitters it reflects (diffuse) */
+  v_color = max(prt_radiance(vidx, albedo, world, normal, to_eye) * light.params.x, vec3(0.0)) +
+            (emission + albedo * emitted / 3.14159265358979) * light.params.x;
+#endif
 #ifdef PRT_READBACK
   /* one pixel per vertex, row-major in a framebuffer params.z pixels wide (tests, read-back) */
   int w = int(light.params.z);

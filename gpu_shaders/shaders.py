@@ -143,21 +143,34 @@ def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
     info.sampler(slot, "FLOAT_3D", "display_lut")
 
 
-def _prt_name(payload, readback: bool, display: bool) -> str:
+def _prt_name(
+    payload, readback: bool, display: bool, albedo_map: bool = False, emission_map: bool = False
+) -> str:
     layers = "" if (LAYER_ROWS, PART_LAYERS) == (16384, 1) else f"_r{LAYER_ROWS}_l{PART_LAYERS}"  # tests
     split = "".join(f"_{name}{n}" for name, n in sampler_parts(payload).items() if n > 1)
     return (
         f"prt_{payload.variant}{layers}{split}"
         + ("_readback" if readback else "")
         + ("_display" if display else "")
+        + ("_albedo_map" if albedo_map and not readback else "")
+        + ("_emission_map" if albedo_map and emission_map and not readback else "")
     )
 
 
-def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCreateInfo:
-    """The create-info of a method's PRT shader (``payload``: a ``GPUPayload`` of the engine)."""
-    name = _prt_name(payload, readback, display)
+def _prt_info(
+    payload, readback: bool, display: bool, albedo_map: bool = False, emission_map: bool = False
+) -> gpu.types.GPUShaderCreateInfo:
+    """The create-info of a method's PRT shader (``payload``: a ``GPUPayload`` of the engine).
+    ``albedo_map``: the albedo is an image in UV space (``uv``, ``albedo_tex``), multiplied per
+    pixel (bridge/albedo_map.py); ``emission_map``: and the emission one (``emission_tex``)."""
+    albedo_map = albedo_map and not readback
+    emission_map = emission_map and albedo_map
+    name = _prt_name(payload, readback, display, albedo_map, emission_map)
     iface = gpu.types.GPUStageInterfaceInfo(f"{name}_iface")
     iface.smooth("VEC3", "v_color")
+    if albedo_map:
+        iface.smooth("VEC3", "v_light")
+        iface.smooth("VEC2", "v_uv")
     info = gpu.types.GPUShaderCreateInfo()
     for key, value in payload.defines.items():
         info.define(key, value)
@@ -178,12 +191,25 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
         info.sampler(slot, "FLOAT_2D_ARRAY", sampler)
     if display:
         _display_lut(info, len(samplers))
+    if albedo_map:
+        info.define("PRT_ALBEDO_MAP", "1")
+        if not getattr(payload, "albedo_linear", True):
+            info.define("PRT_ALBEDO_AFFINE", "1")
+        info.sampler(len(samplers) + display, "FLOAT_2D", "albedo_tex")
+        if emission_map:
+            info.define("PRT_EMISSION_MAP", "1")
+            info.sampler(len(samplers) + display + 1, "FLOAT_2D", "emission_tex")
     info.push_constant("MAT4", "model")
     info.push_constant("MAT4", "normal_matrix")
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "INT", "vidx")
     info.vertex_in(2, "VEC3", "albedo")
     info.vertex_in(3, "VEC3", "nor")
+    # what the relight adds: the object's own emission, and the emitters' light it reflects
+    info.vertex_in(4, "VEC3", "emission")
+    info.vertex_in(5, "VEC3", "emitted")
+    if albedo_map:
+        info.vertex_in(6, "VEC2", "uv")
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
     info.vertex_source(
@@ -193,17 +219,28 @@ def _prt_info(payload, readback: bool, display: bool) -> gpu.types.GPUShaderCrea
     return info
 
 
-def prt(payload, *, readback: bool = False, display: bool = False) -> gpu.types.GPUShader:
+def prt(
+    payload,
+    *,
+    readback: bool = False,
+    display: bool = False,
+    albedo_map: bool = False,
+    emission_map: bool = False,
+) -> gpu.types.GPUShader:
     """The PRT shader of a method's payload variant (built on first use).
 
     ``display=True``: the variant for a 3D view, whose output goes through the scene's view
-    transform table (``display_lut`` sampler, see gpu_shaders/display.py).
+    transform table (``display_lut`` sampler, see gpu_shaders/display.py). ``albedo_map=True``:
+    the variant that multiplies an albedo image per pixel (not for the read-back, which is per
+    vertex); with it ``emission_map=True``: an emission image added per pixel too.
     """
-    name = _prt_name(payload, readback, display)
+    name = _prt_name(payload, readback, display, albedo_map, emission_map)
     shader = _cache.get(name)
     if shader is None:
         try:
-            shader = gpu.shader.create_from_info(_prt_info(payload, readback, display))
+            shader = gpu.shader.create_from_info(
+                _prt_info(payload, readback, display, albedo_map, emission_map)
+            )
         except Exception as exc:
             raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
         _cache[name] = shader

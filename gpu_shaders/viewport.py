@@ -35,7 +35,7 @@ _meshes: dict[str, tuple[tuple, prt_draw.PRTMesh]] = {}
 
 
 def _mesh_for(obj) -> tuple[prt_draw.PRTMesh, drawing.Frame]:
-    key = drawing.bake_key(obj)
+    key = (drawing.bake_key(obj), drawing.colour_key(obj))  # a bake, or an edit of its colours
     cached = _meshes.get(obj.name)
     if cached is None or cached[0] != key:
         _meshes[obj.name] = (key, prt_draw.build(drawing.draw_data(obj)))

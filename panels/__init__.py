@@ -95,6 +95,7 @@ class PRT_PT_bake(bpy.types.Panel):
         if automatic or methods.get(settings.bake_method).interreflects:
             layout.prop(settings, "bake_bounces")
             layout.prop(settings, "bake_refine_sources")
+        layout.prop(settings, "bake_adaptive")
         col = layout.column(align=True)
         row = col.row(align=True)
         row.scale_y = 1.4
@@ -230,6 +231,14 @@ class PRT_PT_object(bpy.types.Panel):
         layout = self.layout
         obj = context.object
         layout.prop(obj.prt, "use_prt")
+        col = layout.column(align=True)
+        col.use_property_split = True
+        col.enabled = context.scene.prt.bake_adaptive != "OFF"
+        col.prop(obj.prt, "use_detail")
+        sub = col.column(align=True)
+        sub.enabled = obj.prt.use_detail
+        sub.prop(obj.prt, "detail_budget")
+        sub.prop(obj.prt, "smallest_edge")
         state, reason = object_status(context, obj)
         layout.label(text=f"Status: {STATUS_TEXT[state]}", icon=STATUS_ICONS[state])
         wrapped(layout, context, reason)

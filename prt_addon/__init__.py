@@ -40,6 +40,10 @@ planning, pipeline
 adaptive
     Detail where the light varies: each baked object refined until its transfer interpolates
     within the target.
+emission
+    The light emissive faces shed on the baked objects (a constant the relight adds).
+uvmaps
+    Images in a mesh's UV space: the triangle under each texel, and padding across charts.
 auto
     Automatic settings from short pilots, with structured reasons (reasons).
 records

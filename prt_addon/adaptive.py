@@ -49,6 +49,7 @@ from .reasons import Reason, add_wording
 
 __all__ = [
     "ADAPT_SHARE",
+    "DETAIL_SHARE",
     "PROBE_RAYS",
     "PROBE_LIGHTS",
     "PROBE_TURNS",
@@ -60,21 +61,44 @@ __all__ = [
     "refine",
     "apply",
     "detail_error",
+    "shares",
     "adapt",
 ]
 
 #: Refine where interpolating across a triangle changes the lit result by more than this share
-#: of the error target (relative to the object's RMS irradiance).
-ADAPT_SHARE = 0.5
+#: of the error target (relative to the object's RMS irradiance): more than the bake's own noise
+#: may be at the target, so what is left is under what Auto lets noise and truncation cost.
+ADAPT_SHARE = 1.0
+#: Refine an object at all where interpolating between its vertices misses more than this share
+#: of the target of its light, in RMS over its area (the detail pilot, :func:`detail_error`).
+DETAIL_SHARE = 0.5
 #: Directions of the probe's fixed spherical-Fibonacci set (about half fall in a hemisphere).
 PROBE_RAYS = 512
-#: The brightest lights the sharp-light probe follows, and the azimuths of their paths.
+#: The brightest lights the sharp-light probe follows, and the azimuths of their paths (a
+#: shadow's positions 22.5 degrees apart: refining for each, the mesh holds those between).
 PROBE_LIGHTS = 8
-PROBE_TURNS = 32
-#: Vertices an object may gain, and its smallest edge as a share of its bounding diagonal, by
-#: default (both are settings of each object).
-DEFAULT_BUDGET = 16384
+PROBE_TURNS = 16
+#: Vertices an object may gain at least when its budget is automatic (:func:`auto_budget`), and
+#: its smallest edge as a share of its bounding diagonal by default (both are settings of each
+#: object).
+DEFAULT_BUDGET = 4096
+#: The automatic budgets share one pool: the baked objects' vertices over this (a bake's added
+#: vertices and the probe that places them cost about what the unrefined bake does), at least
+#: DEFAULT_BUDGET.
+POOL_SHARE = 3
 EDGE_SHARE = 1.0 / 512.0
+#: An edge is measured (its midpoint probed) where the light at one of its ends differs from the
+#: mean of its neighbours' (the umbrella Laplacian: the field bends there) by this share of the
+#: split threshold, or where it is longer than SCREEN_LENGTH_SHARE of the object's bounding
+#: diagonal; a triangle inside likewise, by its edges. Elsewhere interpolation is taken as good:
+#: a dense mesh's smoothly lit regions cost no probe (a shadow smaller than that length falling
+#: entirely between smoothly lit vertices is missed).
+SCREEN_SHARE = 1.0
+SCREEN_LENGTH_SHARE = 1.0 / 64.0
+#: An object is refined from the pool only when its share is at least this many vertices and
+#: this share of its own (the first round probes all of it: not worth it for a few).
+MIN_SHARE_VERTICES = 64
+MIN_SHARE = 1.0 / 16.0
 #: Rounds of splitting at most (each may halve the longest edges).
 MAX_ROUNDS = 24
 #: Points inside the triangles the probe tests, spread over an object by area (at least one, the
@@ -96,17 +120,28 @@ add_wording(
         ),
         "detail_refined": (
             "interpolating between its vertices changed its light by {error:.1%} (over {limit:.1%}):"
-            " {added} vertices added in {rounds} rounds, within {left:.1%} where it stopped"
+            " {added} vertices added in {rounds} rounds, {left:.2%} left (RMS over its area; the worst"
+            " point {worst:.0%})"
         ),
         "detail_budget": (
-            "object {object!r}: its detail budget of {budget} vertices was reached with its light still varying"
-            " by {left:.1%} across triangles (raise its Detail Budget for sharper shadows)"
+            "object {object!r}: its detail budget of {budget} vertices was reached with interpolation still"
+            " missing {left:.1%} of its light (RMS; raise its Detail Budget for sharper shadows)"
+        ),
+        "detail_pool": (
+            "object {object!r}: its share of the bake's detail ({budget} of the {pool} vertices the bake may"
+            " add) was reached with interpolation still missing {left:.1%} of its light"
+            " (RMS; give it a Detail Budget of its own for sharper shadows)"
+        ),
+        "detail_pool_spent": (
+            "interpolating between its vertices changes its light by {error:.1%} (over {limit:.1%}), but the"
+            " bake's detail ({pool} vertices) went where it misses more: {budget} were left for it (give it a"
+            " Detail Budget of its own)"
         ),
         "detail_smallest_edge": (
             "refined down to the smallest edge ({edge:.3g}): what is left varies along lines no mesh"
             " interpolates (contact shadows)"
         ),
-        "detail_off": "no detail added: the object's detail budget is 0",
+        "detail_off": "no detail added: Adaptive Detail is off for this object (its budget is 0)",
         "detail_not_asked": "no detail added: adaptive detail is off for this bake",
     }
 )
@@ -114,11 +149,19 @@ add_wording(
 
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """How far an object may be refined: ``budget`` vertices it may gain (0: none), and its
-    ``min_edge`` (scene units; 0: :data:`EDGE_SHARE` of its bounding diagonal)."""
+    """How far an object may be refined: ``budget`` vertices it may gain (None: automatic,
+    :func:`auto_budget`; 0: none), and its ``min_edge`` (scene units; 0: :data:`EDGE_SHARE` of
+    its bounding diagonal)."""
 
-    budget: int = DEFAULT_BUDGET
+    budget: int | None = None
     min_edge: float = 0.0
+
+
+def auto_budget(vertices: int) -> int:
+    """The vertices an object may gain when its budget is automatic: as many as it has (so its
+    bake costs at most about twice the unrefined one), at least :data:`DEFAULT_BUDGET` (a
+    4-vertex ground under a sun needs some thousands for its shadows)."""
+    return max(DEFAULT_BUDGET, int(vertices))
 
 
 @dataclasses.dataclass
@@ -142,7 +185,10 @@ class Refinement:
     added, rounds : int
         Vertices added, rounds of splitting.
     error : float
-        The largest relative interpolation error the last round measured (0 when converged).
+        The relative interpolation error the last round measured, in RMS over the object's area
+        (each triangle the RMS of its tested points: its edges' midpoints and inside).
+    worst : float
+        The largest relative interpolation error of a tested point in the last round.
     stopped : str
         'converged', 'budget', 'smallest edge' or 'rounds'.
     limits : Limits
@@ -158,6 +204,7 @@ class Refinement:
     added: int
     rounds: int
     error: float
+    worst: float
     stopped: str
     limits: Limits
 
@@ -217,9 +264,16 @@ class Probe:
         """``(N, n + R)`` float64: each point's SH transfer and, with lights, its sharp irradiance
         at each turn (``R`` = :data:`PROBE_TURNS`), weighted so that a row's squared norm is
         the RMS over rotations of the irradiance it stands for (:meth:`scaled`)."""
+        return self.measure(points, normals, progress)[0]
+
+    def measure(self, points, normals, progress=None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`values` and ``(N,)`` bool: which points are enclosed (every ray of their
+        hemisphere blocked: inside closed geometry, such as the ground under a box standing on it
+        or an eye inside a head), where no one sees an interpolation error."""
         p, n, valid, offset = transfer.clean_inputs(points, normals, self.offset)
         width = len(self.weight_per_coeff) + (PROBE_TURNS if self.lights is not None else 0)
         out = np.zeros((len(p), width))
+        enclosed = np.zeros(len(p), dtype=bool)
         out[:, : len(self.weight_per_coeff)] = transfer.unshadowed_exact(n, self.lmax)
         members = np.flatnonzero(valid)
         tasks = [members[lo : lo + CHUNK] for lo in range(0, len(members), CHUNK)]
@@ -229,9 +283,12 @@ class Probe:
             cosine = n[idx] @ self.directions.T  # (v, K)
             which, k = np.nonzero(cosine > 0.0)
             blocked = np.zeros(cosine.shape)
+            open_rays = np.zeros(len(idx), dtype=np.int64)
             if len(which):
                 hit = np.asarray(self.occluded(starts[which], self.directions32[k]), dtype=bool)
                 blocked[which[hit], k[hit]] = cosine[which[hit], k[hit]]
+                open_rays = np.bincount(which[~hit], minlength=len(idx))
+            up = (cosine > 0.0).any(axis=1)
             rows = [-self.solid * (blocked @ self.harmonics)]
             if self.lights is not None:
                 dirs, energy = self.lights
@@ -242,17 +299,19 @@ class Probe:
                     seen = ~np.asarray(self.occluded(starts[which], dirs[k].astype(np.float32)), dtype=bool)
                     lit[which[seen], k[seen]] = cos_l[which[seen], k[seen]] * energy[k[seen]]
                 rows.append(lit.reshape(len(idx), PROBE_TURNS, -1).sum(axis=2))
+            rows.append((up & (open_rays == 0))[:, None].astype(np.float64))  # enclosed
             return np.concatenate(rows, axis=1)
 
         done = [0]
 
         def batch_done(idx, result):
-            out[idx, : result.shape[1]] += result
+            out[idx, : result.shape[1] - 1] += result[:, :-1]
+            enclosed[idx] = result[:, -1] > 0.5
             done[0] += len(idx)
             report(progress, done[0], len(p))
 
         transfer.run_batches(run, tasks, self.threads, batch_done)
-        return out
+        return out, enclosed
 
     def scaled(self, values: np.ndarray) -> np.ndarray:
         """``values`` (or differences of them) weighted so that the squared norm of a row is the
@@ -340,7 +399,8 @@ def _closure(mesh: _Mesh, edges, tri_edges, marked: np.ndarray, lengths: np.ndar
 def _split(mesh: _Mesh, edges, tri_edges, marked, lengths, values, midpoints) -> np.ndarray:
     """Split the marked edges: a new vertex at each one's midpoint (``midpoints``: its point,
     normal, sources and weights, probe values), each touched triangle into 2, 3 or 4 around its
-    longest edge. Returns which triangles were kept (they come first, in order)."""
+    longest edge. Returns which triangles were kept (they come first, in order) and the triangle
+    each new one was split from."""
     new_of_edge = np.full(len(edges), -1, dtype=np.int64)
     chosen = np.flatnonzero(marked)
     first = len(mesh.points)
@@ -365,6 +425,7 @@ def _split(mesh: _Mesh, edges, tri_edges, marked, lengths, values, midpoints) ->
     )
     key = lengths[tri_edges] - 1e-12 * tri_edges
     longest = np.argmax(key, axis=1)
+    parents = [np.zeros(0, dtype=np.int64)]
     for t in touched:
         r = int(longest[t])  # rotate: the longest edge joins corners 0 and 1
         order = [r, (r + 1) % 3, (r + 2) % 3]
@@ -384,13 +445,24 @@ def _split(mesh: _Mesh, edges, tri_edges, marked, lengths, values, midpoints) ->
             children += [((v[0], m, s), (b[0], mb, sb)), ((s, m, v[2]), (sb, mb, b[2]))]
         else:
             children.append(((v[0], m, v[2]), (b[0], mb, b[2])))
+        parents.append(np.full(len(children), t, dtype=np.int64))
         out_tris.append(np.array([c[0] for c in children], dtype=np.int64))
         out_src.append(np.full(len(children), mesh.triangle_source[t], dtype=np.int64))
         out_bary.append(np.array([np.stack(c[1]) for c in children]))
     mesh.triangles = np.concatenate(out_tris)
     mesh.triangle_source = np.concatenate(out_src)
     mesh.corner_weights = np.concatenate(out_bary)
-    return keep
+    return keep, np.concatenate(parents)
+
+
+def _umbrella(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Each vertex's neighbours' mean value less its own, ``(V, width)`` (0 for a lone vertex)."""
+    total = np.zeros_like(values)
+    count = np.zeros(len(values))
+    np.add.at(total, edges[:, 0], values[edges[:, 1]])
+    np.add.at(total, edges[:, 1], values[edges[:, 0]])
+    np.add.at(count, edges.ravel(), 1.0)
+    return np.where(count[:, None] > 0, total / np.maximum(count, 1.0)[:, None] - values, 0.0)
 
 
 def _relative(probe: Probe, difference: np.ndarray, scale: float) -> np.ndarray:
@@ -446,9 +518,10 @@ def _measure_edges(mesh, probe, values, tested: _Tested, edges, tri_edges, split
         o, c = owner[fresh], corner[fresh]
         bary = 0.5 * (mesh.corner_weights[o, c] + mesh.corner_weights[o, (c + 1) % 3])
         points, normals, sources, bary = mesh.at(mesh.triangle_source[o], bary)
-        mid = probe.values(points, normals)
+        mid, enclosed = probe.measure(points, normals)
         expected = 0.5 * (values[edges[fresh, 0]] + values[edges[fresh, 1]])
-        tested.add(keys[fresh], _relative(probe, mid - expected, scale), mid, points, normals, sources, bary)
+        error = np.where(enclosed, 0.0, _relative(probe, mid - expected, scale))  # unseen: no error
+        tested.add(keys[fresh], error, mid, points, normals, sources, bary)
         rows = tested.find(keys)
     error = np.where(rows >= 0, tested.error[np.maximum(rows, 0)], 0.0)
     return np.where(splittable, error, 0.0), rows
@@ -471,37 +544,61 @@ def _inside_error(mesh: _Mesh, probe: Probe, values, fresh, scale: float, total_
     bary = np.einsum("nc,nck->nk", u, mesh.corner_weights[triangle])
     at, nrm, _, _ = mesh.at(mesh.triangle_source[triangle], bary)
     interpolated = np.einsum("nc,ncd->nd", u, values[mesh.triangles[triangle]])
-    error = _relative(probe, probe.values(at, nrm) - interpolated, scale)
+    exact, enclosed = probe.measure(at, nrm)
+    error = np.where(enclosed, 0.0, _relative(probe, exact - interpolated, scale))
     worst = np.zeros(len(fresh))
     np.maximum.at(worst, owner, error)
     return worst
 
 
 def refine(points, normals, triangles, probe: Probe, *, target: float, limits: Limits, progress=None):
-    """Refine one object (its vertices ``(S, 3)`` and triangles ``(T, 3)`` in their indices) until
-    interpolating the probe across every triangle is within :data:`ADAPT_SHARE` of ``target``
-    (see the module docstring), or its limits are reached. Returns a :class:`Refinement`."""
+    """Refine one object (its vertices ``(S, 3)`` and triangles ``(T, 3)`` in their indices): each
+    round splits the edges and triangles where interpolating the probe misses more than
+    :data:`ADAPT_SHARE` of ``target`` (see the module docstring), until what is left is within
+    :data:`DETAIL_SHARE` of ``target`` in RMS over the object's area, or nothing is over
+    :data:`ADAPT_SHARE`, or its limits are reached. Returns a :class:`Refinement`."""
     mesh = _Mesh(points, normals, triangles)
     diagonal = float(np.linalg.norm(np.ptp(mesh.base_points, axis=0))) if len(mesh.base_points) else 0.0
     min_edge = float(limits.min_edge) if limits.min_edge > 0 else EDGE_SHARE * diagonal
-    limits = Limits(int(limits.budget), min_edge)
+    screen = SCREEN_LENGTH_SHARE * diagonal
+    budget = auto_budget(len(mesh.base_points)) if limits.budget is None else int(limits.budget)
+    limits = Limits(budget, min_edge)
     values = probe.values(mesh.points, mesh.normals)
     threshold = ADAPT_SHARE * float(target)
+    enough = DETAIL_SHARE * float(target)
     scale = math.sqrt(float(np.mean(np.sum(probe.scaled(values) ** 2, axis=1)))) if len(values) else 0.0
     tested = _Tested()
     centre_error = np.full(len(mesh.triangles), np.nan)
     area = float(_areas(mesh.points, mesh.triangles).sum())
-    stopped, worst, rounds = "converged", 0.0, 0
+    stopped, worst, left, rounds = "converged", 0.0, 0.0, 0
     while len(mesh.triangles) and scale > 0.0:
         report(progress, min(rounds, MAX_ROUNDS), MAX_ROUNDS)
         edges, tri_edges = _edges(mesh.triangles)
         lengths = np.linalg.norm(mesh.points[edges[:, 0]] - mesh.points[edges[:, 1]], axis=1)
         splittable = lengths > 2.0 * limits.min_edge  # halves stay at least the smallest edge
-        error, rows = _measure_edges(mesh, probe, values, tested, edges, tri_edges, splittable, scale)
+        # measured where the light may bend between its ends (their umbrella Laplacian, which a
+        # midpoint misses about half of), or the edge is long
+        bend = _relative(probe, _umbrella(values, edges), scale) > SCREEN_SHARE * threshold
+        suspect = bend[edges].any(axis=1) | (lengths > screen)
+        error, rows = _measure_edges(
+            mesh, probe, values, tested, edges, tri_edges, splittable & suspect, scale
+        )
         fresh = np.flatnonzero(np.isnan(centre_error))  # a shadow inside a triangle no midpoint sees
         if len(fresh):
-            centre_error[fresh] = _inside_error(mesh, probe, values, fresh, scale, area, rounds)
+            inside = suspect[tri_edges[fresh]].any(axis=1)
+            centre_error[fresh[~inside]] = 0.0
+            if inside.any():
+                centre_error[fresh[inside]] = _inside_error(
+                    mesh, probe, values, fresh[inside], scale, area, rounds
+                )
         worst = float(max(error.max(initial=0.0), centre_error.max(initial=0.0)))
+        # what is left, in RMS over the area (each triangle the RMS of its tested points)
+        per_triangle = np.sqrt((centre_error**2 + (error[tri_edges] ** 2).sum(axis=1)) / 4.0)
+        areas = _areas(mesh.points, mesh.triangles)
+        left = math.sqrt(float(areas @ per_triangle**2) / max(float(areas.sum()), 1e-300))
+        if left <= enough:
+            stopped = "converged"
+            break
         marked = error > threshold
         inside = np.flatnonzero(centre_error > threshold)
         marked[tri_edges[inside].ravel()] |= splittable[tri_edges[inside].ravel()]
@@ -524,11 +621,14 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
             return tested.points[r], tested.normals[r], tested.sources[r], tested.bary[r], tested.values[r]
 
         new_values = []
-        kept = _split(mesh, edges, tri_edges, marked, lengths, new_values, midpoints)
+        kept, parent = _split(mesh, edges, tri_edges, marked, lengths, new_values, midpoints)
         values = np.concatenate([values, *new_values])
-        centre_error = np.concatenate(
-            [centre_error[kept], np.full(len(mesh.triangles) - int(kept.sum()), np.nan)]
-        )
+        # tested inside again only where its parent missed inside and it is long (elsewhere its
+        # edges' midpoints tell)
+        corners = mesh.points[mesh.triangles[int(kept.sum()) :]]
+        longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+        again = np.where((centre_error[parent] > threshold) & (longest > screen), np.nan, 0.0)
+        centre_error = np.concatenate([centre_error[kept], again])
         rounds += 1
         if stopped == "budget":
             break
@@ -542,7 +642,8 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
         original=len(mesh.base_points),
         added=len(mesh.points) - len(mesh.base_points),
         rounds=rounds,
-        error=worst if stopped != "converged" else 0.0,
+        error=left,
+        worst=worst,
         stopped=stopped,
         limits=limits,
     )
@@ -551,7 +652,7 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
 def _within(mesh, edges, tri_edges, marked, lengths, splittable, error, remaining) -> np.ndarray:
     """The worst edges whose conforming closure fits ``remaining`` new vertices (bisection on
     how many of the worst are taken)."""
-    order = np.argsort(-error, kind="stable")
+    order = np.argsort(-error * lengths, kind="stable")  # the largest share of the area's error first
     order = order[marked[order] & (error[order] > 0)]
     lo, hi, best = 0, len(order), np.zeros_like(marked)
     while lo < hi:
@@ -650,13 +751,15 @@ def detail_error(points, normals, triangles, probe: Probe, *, seed: int = 0) -> 
     n = np.asarray(normals, dtype=np.float64)
     at = np.einsum("nk,nkd->nd", u, p[corners])
     nrm = np.einsum("nk,nkd->nd", u, n[corners])
-    both = probe.values(np.concatenate([p[used], at]), np.concatenate([n[used], nrm]))
+    both, enclosed = probe.measure(np.concatenate([p[used], at]), np.concatenate([n[used], nrm]))
     at_vertices, exact = both[: len(used)], both[len(used) :]
     interpolated = np.einsum("nk,nkd->nd", u, at_vertices[inverse.reshape(-1, 3)])
     scale = math.sqrt(float(np.mean(np.sum(probe.scaled(exact) ** 2, axis=1))))
     if scale <= 0:
         return 0.0
-    return math.sqrt(float(np.mean(np.sum(probe.scaled(exact - interpolated) ** 2, axis=1)))) / scale
+    seen = ~enclosed[len(used) :]  # a point inside closed geometry shows no error
+    miss = np.sum(probe.scaled(exact - interpolated) ** 2, axis=1) * seen
+    return math.sqrt(float(np.mean(miss))) / scale
 
 
 def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float) -> Probe:
@@ -685,23 +788,47 @@ def _nothing_occludes(origins, directions):
     return np.zeros(len(origins), dtype=bool)
 
 
+def _area(points, triangles) -> float:
+    return float(_areas(np.asarray(points, dtype=np.float64), np.asarray(triangles, dtype=np.int64)).sum())
+
+
+def shares(needs: dict, pool: int) -> dict:
+    """The automatic budgets: ``pool`` vertices shared by the objects ``needs`` (name ->
+    ``(error, area)``: the detail pilot's error and the object's area) in proportion to
+    ``error^2 x area`` (what each adds to the scene's squared interpolation error). Returns
+    name -> budget, largest need first (the order to refine them in; what one leaves unused goes
+    to those after it, :func:`adapt`)."""
+    weight = {name: float(error) ** 2 * float(area) for name, (error, area) in needs.items()}
+    order = sorted(weight, key=lambda name: -weight[name])
+    total = sum(weight.values())
+    return {
+        name: int(pool * weight[name] / total) if total > 0 else pool // max(len(order), 1) for name in order
+    }
+
+
 def adapt(scene, bake_plan, request, tracer, progress=None) -> tuple[dict, dict, list]:
     """The adaptive stage of a bake: per baked object, the detail pilot (:func:`detail_error`)
-    and, where it misses more than :data:`ADAPT_SHARE` of the target, :func:`refine` within the
-    object's limits (``request.limits``). Returns ``{name: Refinement}``, the reasons per object
-    (topic 'detail') and the warnings (a budget reached)."""
+    and, where it misses more than :data:`DETAIL_SHARE` of the target (every object when
+    ``request.adaptive`` is True), :func:`refine` within the object's limits
+    (``request.limits``). Objects whose budget is automatic share one pool, the bake's objects'
+    vertices over :data:`POOL_SHARE` (at least :data:`DEFAULT_BUDGET`),
+    so that a bake costs at most about twice the unrefined one, given where interpolation
+    misses most (:func:`shares`). Returns
+    ``{name: Refinement}``, the reasons per object (topic 'detail') and the warnings (a budget
+    reached)."""
     names = [(group.method, name) for group in bake_plan.groups for name in group.names]
     reasons, refinements, warnings = {}, {}, []
     if request.adaptive is False:
         return refinements, {name: [Reason("detail_not_asked")] for _, name in names}, warnings
     offset = transfer.default_offset(scene.points)
     probes: dict = {}
-    limit = ADAPT_SHARE * float(request.target)
+    limit = DETAIL_SHARE * float(request.target)
     first = scene.triangles[:, 0] if len(scene.triangles) else np.zeros(0, dtype=np.int64)
+    pilot = scaled(progress, 0.0, 0.1)
+    wanted = {}  # name -> (probe, points, normals, triangles, error)
     for k, (method_name, name) in enumerate(names):
-        share = scaled(progress, k / len(names), (k + 1) / len(names))
         limits = request.limits.get(name, Limits())
-        if limits.budget <= 0:
+        if limits.budget is not None and limits.budget <= 0:
             reasons[name] = [Reason("detail_off")]
             continue
         lo, hi = scene.ranges[name]
@@ -715,14 +842,35 @@ def adapt(scene, bake_plan, request, tracer, progress=None) -> tuple[dict, dict,
             probes[kind] = _probe_for(request, bake_plan.lmax, kind[1], occluded, offset)
         probe = probes[kind]
         points, normals, triangles = scene.points[lo:hi], scene.normals[lo:hi], scene.triangles[mine] - lo
-        error = detail_error(points, normals, triangles, probe) if request.adaptive == "AUTO" else math.inf
-        if error <= limit:
+        error = detail_error(points, normals, triangles, probe)
+        report(pilot, k + 1, len(names))
+        if error <= limit and request.adaptive == "AUTO":
             reasons[name] = [Reason("detail_enough", {"error": error, "limit": limit})]
-            report(share, 1, 1)
             continue
+        wanted[name] = (probe, points, normals, triangles, error, limits)
+    automatic = {name: (w[4], _area(w[1], w[3])) for name, w in wanted.items() if w[5].budget is None}
+    pool = max(DEFAULT_BUDGET, scene.count([name for _, name in names]) // POOL_SHARE)
+    budgets = shares(automatic, pool)
+    order = list(budgets) + [name for name in wanted if name not in budgets]
+    left = pool
+    for k, name in enumerate(order):
+        share = scaled(progress, 0.1 + 0.9 * k / len(order), 0.1 + 0.9 * (k + 1) / len(order))
+        probe, points, normals, triangles, error, limits = wanted[name]
+        pooled = name in budgets
+        if pooled:  # its share of what is left (what those before it left unused comes to it)
+            rest = sum(budgets[n] for n in order[k:] if n in budgets)
+            given = int(left * budgets[name] / rest) if rest > 0 else left
+            limits = Limits(given, limits.min_edge)
+            if given < max(MIN_SHARE_VERTICES, len(points) * MIN_SHARE):  # not worth probing it all
+                values = {"error": error, "limit": limit, "budget": given, "pool": pool}
+                reasons[name] = [Reason("detail_pool_spent", values)]
+                report(share, 1, 1)
+                continue
         result = refine(
             points, normals, triangles, probe, target=request.target, limits=limits, progress=share
         )
+        if pooled:
+            left -= result.added
         refinements[name] = result
         values = {
             "error": error,
@@ -730,12 +878,14 @@ def adapt(scene, bake_plan, request, tracer, progress=None) -> tuple[dict, dict,
             "added": result.added,
             "rounds": result.rounds,
             "left": result.error,
+            "worst": result.worst,
         }
         reasons[name] = [Reason("detail_refined", values)]
         if result.stopped == "budget":
-            budget = {"object": name, "budget": result.limits.budget, "left": result.error}
-            reasons[name].append(Reason("detail_budget", budget))
-            warnings.append(Reason("detail_budget", budget))
+            budget = {"object": name, "budget": result.limits.budget, "left": result.error, "pool": pool}
+            code = "detail_pool" if pooled else "detail_budget"
+            reasons[name].append(Reason(code, budget))
+            warnings.append(Reason(code, budget))
         elif result.stopped == "smallest edge":
             reasons[name].append(Reason("detail_smallest_edge", {"edge": result.limits.min_edge}))
     return refinements, reasons, warnings

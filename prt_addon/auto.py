@@ -1,7 +1,9 @@
 """Automatic bake settings: per object, what the scene needs a bake to model and why.
 
-A short pilot on a subset of each object's vertices (two independent shadowed pilots of 64 and
-128 rays at the highest order considered) measures, under the scene's lighting turned through
+A short pilot on a subset of each object's vertices, and on an object with fewer vertices than
+:data:`PILOT_VERTICES` on points spread over its faces by area as well (a 4-vertex ground's
+shadow falls between its corners), with two independent shadowed pilots of 64 and 128 rays at
+the highest order considered, measures, under the scene's lighting turned through
 several rotations (the artist will turn it), how much each part of light transport changes the
 lit result, and keeps only what changes it measurably at the user's error target. What an
 object needs is a set of effects (:mod:`prt_addon.effects`); the pipeline bakes it with the
@@ -12,8 +14,11 @@ that method's rays and bounces:
   shadowed transfer; needed from ``target / 4`` (below it the object is convex with nothing near
   it);
 - bounces (where shadows matter): the share of the irradiance the first interreflection bounce
-  adds (one low-sample interreflected pilot of the whole scene); needed above
-  ``bounce_threshold``, and the bake adds bounces while each adds more than that share;
+  adds (one low-sample interreflected pilot of the whole scene), over the object and over its
+  shaded part (the pilot points that shadowing darkens by :data:`SHADED_SHARE` or more: a large
+  ground is mostly lit, and the light bounced off an object onto it shows in its shade), the
+  larger; needed above ``bounce_threshold``, and the bake adds bounces while each adds more
+  than that share;
 - sharp light (where shadows matter): the share of the lighting's energy in its brightest
   texels (:func:`peak_share`);
 - every other registered effect by its own measure (a method package's, such as the glossy
@@ -84,6 +89,12 @@ MIN_SAMPLES, MAX_SAMPLES = 64, 4096
 PILOT_VERTICES = 768
 PILOT_SAMPLES = 64
 PILOT_BOUNCE_SAMPLES = 64
+#: The seed of the points a pilot spreads by area over an object with fewer vertices.
+AREA_SEED = 23
+#: A pilot point is in the shade where shadowing darkens it by this share or more, and an
+#: object's shade is judged on its own where it has at least SHADED_POINTS such points.
+SHADED_SHARE = 0.1
+SHADED_POINTS = 16
 #: Order of the interreflection pilot (at most the bake's).
 BOUNCE_PILOT_LMAX = 4
 #: Lighting whose PEAK_LIGHTS brightest cube texels (above the sky level) hold at least
@@ -199,28 +210,58 @@ def _subset(lo: int, hi: int, count: int) -> np.ndarray:
     return np.unique(np.linspace(lo, hi - 1, count).round().astype(np.int64))
 
 
+def _pilot_points(p, nrm, triangles, lo: int, hi: int, count: int):
+    """Where an object's pilot looks: ``count`` of its vertices, and where it has fewer, points
+    spread over its triangles by area to make up ``count`` (a 4-vertex ground's shadow falls
+    between its corners). Returns the vertex indices and the points' positions and unit normals
+    (the vertices first)."""
+    idx = _subset(lo, hi, count)
+    missing = count - len(idx)
+    first = triangles[:, 0] if len(triangles) else np.zeros(0, dtype=np.int64)
+    mine = triangles[(first >= lo) & (first < hi)]
+    if missing <= 0 or not len(mine):
+        return idx, p[idx], nrm[idx]
+    corners = p[mine]
+    areas = 0.5 * np.linalg.norm(
+        np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
+    )
+    if not areas.sum() > 0:
+        return idx, p[idx], nrm[idx]
+    rng = np.random.default_rng(AREA_SEED)
+    which = rng.choice(len(mine), size=missing, p=areas / areas.sum())
+    u = rng.dirichlet([1.0, 1.0, 1.0], size=missing)
+    at = np.einsum("nk,nkd->nd", u, p[mine[which]])
+    normal = np.einsum("nk,nkd->nd", u, nrm[mine[which]])
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.where(length > 1e-12, normal / np.where(length > 1e-12, length, 1.0), 0.0)
+    return idx, np.concatenate([p[idx], at]), np.concatenate([nrm[idx], normal])
+
+
 @dataclasses.dataclass
 class _Pilot:
-    idx: np.ndarray  # the object's pilot vertices
+    idx: np.ndarray  # the object's pilot vertices (the first of its points)
+    points: np.ndarray  # (P, 3) the pilot points: the vertices, then points spread by area
+    normals: np.ndarray  # (P, 3) their normals
     lit_a: np.ndarray  # lit result of the first shadowed pilot
     lit_b: np.ndarray  # of the second, with twice the rays
     best: np.ndarray  # best transfer estimate (all pilot rays together)
 
 
-def _pilots(p, nrm, ranges, names, top, lightings, *, occluded, threads, progress) -> dict:
-    """Two independent shadowed pilots (``PILOT_SAMPLES`` and twice that) per object."""
+def _pilots(p, nrm, triangles, ranges, names, top, lightings, *, occluded, threads, progress) -> dict:
+    """Two independent shadowed pilots (``PILOT_SAMPLES`` and twice that) per object, at its
+    :func:`_pilot_points`."""
     offset = transfer.default_offset(p)
     pilots = {}
     for k, name in enumerate(names):
         lo, hi = ranges[name]
-        idx = _subset(lo, hi, PILOT_VERTICES)
+        idx, points, normals = _pilot_points(p, nrm, triangles, lo, hi, PILOT_VERTICES)
         runs = []
         for j, (count, seed) in enumerate(((PILOT_SAMPLES, 11), (2 * PILOT_SAMPLES, 12))):
             part = (2 * k + j) / (2 * len(names)), (2 * k + j + 1) / (2 * len(names))
             runs.append(
                 transfer.transfer_vectors(
-                    p[idx],
-                    nrm[idx],
+                    points,
+                    normals,
                     top,
                     samples=count,
                     occluded=occluded,
@@ -232,7 +273,7 @@ def _pilots(p, nrm, ranges, names, top, lightings, *, occluded, threads, progres
             )
         ta, tb = runs
         best = (ta.astype(np.float64) + 2.0 * tb) / 3.0  # the 3n rays together
-        pilots[name] = _Pilot(idx, _lit(ta, lightings), _lit(tb, lightings), best)
+        pilots[name] = _Pilot(idx, points, normals, _lit(ta, lightings), _lit(tb, lightings), best)
     return pilots
 
 
@@ -281,7 +322,7 @@ def _shadow_and_noise(pilots: dict, truncated: dict, nrm, lightings, lmax: int) 
     lit_k = lightings[:, : sh.n_coeffs(lmax)]
     shadow_effect, noise = {}, {}
     for name, pilot in pilots.items():
-        unshadowed = _lit(transfer.unshadowed_exact(nrm[pilot.idx], lmax), lit_k)
+        unshadowed = _lit(transfer.unshadowed_exact(pilot.normals, lmax), lit_k)
         shadow_effect[name] = relative_rms(truncated[name][lmax] - unshadowed, unshadowed)
         noise[name] = relative_rms(pilot.lit_b - pilot.lit_a, pilot.lit_b) / math.sqrt(1.5)
     return shadow_effect, noise
@@ -291,13 +332,24 @@ def _bounce_shares(
     p, nrm, triangles, albedo, pilots, candidates, lightings, lmax, *, intersect, threads, progress
 ):
     """Share of each candidate's irradiance the first bounce adds (one interreflection pilot
-    of the whole scene, at a low order: diffuse bounce light is smooth)."""
+    of the whole scene, at a low order: diffuse bounce light is smooth), at its pilot points:
+    its vertices and the points spread by area (receivers only: the bounce is gathered from the
+    scene's vertices)."""
     terms: list = []
     bounce_lmax = min(lmax, BOUNCE_PILOT_LMAX)
     kb = sh.n_coeffs(bounce_lmax)
+    extra, rows, start = [], {}, len(p)
+    for name in candidates:
+        pilot = pilots[name]
+        spread = len(pilot.points) - len(pilot.idx)
+        rows[name] = np.concatenate([pilot.idx, start + np.arange(spread)])
+        extra.append((pilot.points[len(pilot.idx) :], pilot.normals[len(pilot.idx) :]))
+        start += spread
+    receivers = np.concatenate([p, *(e[0] for e in extra)])
+    receiver_normals = np.concatenate([nrm, *(e[1] for e in extra)])
     transfer.interreflected_transfer(
-        p,
-        nrm,
+        receivers,
+        receiver_normals,
         triangles,
         albedo,
         bounce_lmax,
@@ -312,10 +364,16 @@ def _bounce_shares(
     )
     shares = {}
     for name in candidates:
-        idx = pilots[name].idx
+        idx = rows[name]
         direct = _lit(terms[0][idx], lightings[:, :kb])
         first = _lit(terms[1][idx], lightings[:, :kb]) if len(terms) > 1 else np.zeros_like(direct)
-        shares[name] = relative_rms(first, direct)
+        unshadowed = _lit(transfer.unshadowed_exact(receiver_normals[idx], bounce_lmax), lightings[:, :kb])
+        darkened = 1.0 - direct.sum(axis=-1) / np.maximum(unshadowed.sum(axis=-1), 1e-30)  # (rotations, P)
+        shaded = darkened >= SHADED_SHARE
+        share = relative_rms(first, direct)
+        if shaded.sum() >= SHADED_POINTS:  # where it is shaded, bounced light shows most
+            share = max(share, relative_rms(first[shaded], direct[shaded]))
+        shares[name] = share
     return shares
 
 
@@ -415,6 +473,7 @@ def measure(
     pilots = _pilots(
         p,
         nrm,
+        np.asarray(scene.triangles, dtype=np.int64),
         scene.ranges,
         names,
         top,

@@ -15,7 +15,9 @@ adapt
 refine
     For methods that gather bounced light from the vertices their rays hit
     (``TransferMethod.interreflects``), coarse occluders near the object are split for the bake
-    only (:mod:`prt_addon.refine`), when a pilot says it matters (``refine='AUTO'``).
+    only (:mod:`prt_addon.refine`), when a pilot says it matters (``refine='AUTO'``); and where
+    the scene has emissive faces, the light they shed on each baked object, kept where it is
+    more than the bounce threshold (:mod:`prt_addon.emission`).
 compute
     Each group of objects through its method (:mod:`prt_addon.methods`).
 encode
@@ -31,7 +33,10 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from . import adaptive, frames, methods, raytrace, records
+import numpy as np
+
+from . import adaptive, emission, frames, methods, raytrace, records
+from .auto import BOUNCE_SHARE
 from .planning import BakePlan, Group, TracerFactory, bounce_sources, check_gpu_budget, plan
 from .progress import Progress, report, scaled
 from .request import AUTO, Request, request_methods
@@ -70,6 +75,16 @@ class Outcome:
     records: dict = dataclasses.field(default_factory=dict)
     #: name -> its :class:`prt_addon.adaptive.Refinement` (the objects given detail)
     refinements: dict = dataclasses.field(default_factory=dict)
+    #: name -> ``(V, 3)`` float32 irradiance the scene's emitters shed on its vertices (the
+    #: objects they light by more than the bounce threshold; :mod:`prt_addon.emission`)
+    emitted: dict = dataclasses.field(default_factory=dict)
+
+
+def _owners(scene, mask) -> str:
+    """The objects whose triangles ``mask`` holds (their names, or 'instances')."""
+    first = scene.triangles[np.asarray(mask, dtype=bool), 0] if len(scene.triangles) else np.zeros(0)
+    names = {name for name, (lo, hi) in scene.ranges.items() if np.any((first >= lo) & (first < hi))}
+    return ", ".join(sorted(names)) or "instances"
 
 
 def compute(scene, bounce_scene, bake_plan: BakePlan, tracer, bounce_tracer, progress=None) -> dict:
@@ -153,6 +168,7 @@ def run(
         for name in group.names:
             if name in detail:
                 group.reasons.setdefault(name, {})["detail"] = detail[name]
+    gathered = scene  # what the records' fingerprints are of: staleness compares the artist's mesh
     if refinements:  # the refined surfaces are the same surfaces: traced anew for their triangles
         scene = adaptive.apply(scene, refinements)
         tracer = make_tracer(scene.points, scene.triangles)
@@ -161,11 +177,30 @@ def run(
     progress.begin("refine")
     receivers = [n for g in bake_plan.groups if methods.get(g.method).interreflects for n in g.names]
     bounce_scene, bounce_tracer, notes, warnings = scene, tracer, [], []
+    emitters = emission.emitters(scene)
     if receivers:
         bounce_scene, bounce_tracer, notes, warnings, refine_seconds = bounce_sources(
-            scene, receivers, request, tracer, make_tracer, bake_plan.lighting, progress
-        )
+            scene, receivers, request, tracer, make_tracer, bake_plan.lighting,
+            scaled(progress, 0.0, 0.5) if emitters else progress,
+        )  # fmt: skip
         pilot_seconds += refine_seconds
+    emitted = {}
+    if emitters:  # the light the scene's emitters shed on the baked objects (it does not turn)
+        if tracer is None or isinstance(tracer, raytrace.NoHits):
+            tracer = make_tracer(scene.points, scene.triangles) if len(scene.triangles) else raytrace.NoHits()
+        emitted, shed_reasons = emission.shed(
+            scene,
+            [name for group in bake_plan.groups for name in group.names],
+            tracer.intersect,
+            threshold=BOUNCE_SHARE * float(request.target),
+            environment=request.environment,
+            names_of=lambda mask: _owners(scene, mask),
+            threads=request.threads,
+            progress=scaled(progress, 0.5 if receivers else 0.0, 1.0),
+        )
+        for group in bake_plan.groups:
+            for name in group.names:
+                group.reasons.setdefault(name, {})["emission"] = shed_reasons[name]
 
     progress.begin("compute")
     results = compute(scene, bounce_scene, bake_plan, tracer, bounce_tracer, progress)
@@ -173,10 +208,10 @@ def run(
     encoded = encode(results, progress)
     seconds = time.perf_counter() - started
     # which other objects reach each baked one (a lone object may move unbaked)
-    reached = {name: frames.others_in_reach(scene, name, make_tracer) for name in results}
+    reached = {name: frames.others_in_reach(gathered, name, make_tracer) for name in results}
     outcome = Outcome(
         bake_plan, results, encoded, notes, warnings + detail_warnings, seconds, pilot_seconds, reached,
-        refinements=refinements,
+        refinements=refinements, emitted=emitted,
     )  # fmt: skip
-    outcome.records = {name: records.make(outcome, scene, name, backend=backend) for name in results}
+    outcome.records = {name: records.make(outcome, gathered, name, backend=backend) for name in results}
     return outcome

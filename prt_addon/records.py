@@ -67,6 +67,8 @@ class Record:
     split: bool = False
     #: the adaptive detail it was given (vertices added, rounds, why it stopped, limits), or {}
     detail: dict = dataclasses.field(default_factory=dict)
+    #: the light of the scene's emitters at its vertices is stored with it (``prt_emitted``)
+    emitted: bool = False
     schema: int = SCHEMA
 
     @property
@@ -181,6 +183,7 @@ def make(outcome, scene, name: str, *, backend: str) -> Record:
         occluder_hashes=dict(scene.object_hashes),
         reached=list(reached or []),
         detail=_detail(outcome.refinements.get(name)),
+        emitted=name in outcome.emitted,
     )
 
 
@@ -193,6 +196,7 @@ def _detail(refinement) -> dict:
         "rounds": int(refinement.rounds),
         "stopped": refinement.stopped,
         "error": float(refinement.error),
+        "worst": float(refinement.worst),
         "budget": int(refinement.limits.budget),
         "min_edge": float(refinement.limits.min_edge),
     }
@@ -222,6 +226,8 @@ def report(outcome, request, *, backend: str, stored: dict, warnings: list) -> d
             "lmax_reason": lmax_reason,
             "reasons": {topic: texts(items) for topic, items in _reasons(outcome, name).items()},
             "measures": dict(choice.measures) if choice else {},
+            "detail": _detail(outcome.refinements.get(name)),
+            "emitted": name in outcome.emitted,
         }
     rays = sum(r.rays for r in outcome.results.values())
     return {

@@ -33,12 +33,12 @@ def _limits(name: str, value) -> adaptive.Limits:
     """An object's refinement limits from a :class:`~prt_addon.adaptive.Limits` or a
     ``(budget, min_edge)`` pair; ValueError naming the object for a bad one."""
     budget, min_edge = (value.budget, value.min_edge) if isinstance(value, adaptive.Limits) else value
-    if int(budget) < 0 or not float(min_edge) >= 0.0:
+    if (budget is not None and int(budget) < 0) or not float(min_edge) >= 0.0:
         raise ValueError(
-            f"object {name!r}: the detail budget must be 0 or more vertices and the smallest edge 0 or"
-            f" more, got {budget!r} and {min_edge!r}"
+            f"object {name!r}: the detail budget must be None (automatic) or 0 or more vertices and the"
+            f" smallest edge 0 or more, got {budget!r} and {min_edge!r}"
         )
-    return adaptive.Limits(int(budget), float(min_edge))
+    return adaptive.Limits(None if budget is None else int(budget), float(min_edge))
 
 
 @dataclasses.dataclass

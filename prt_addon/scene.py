@@ -56,7 +56,7 @@ class SceneArrays:
     object_hashes : dict
         ``name -> str``: each render-enabled object's world-space geometry and albedo (its
         instances included), to name the occluder that changed.
-    triangle_loops : (T, 3) ndarray of int32, optional
+    triangle_loops : (T, 3) ndarray of int64, optional
         Each triangle's corners as the mesh corners (loops) of its object's evaluated mesh, in
         the triangle's corner order (-1 for instances): where a refined object's corner
         attributes (UVs, materials) come from (:mod:`prt_addon.adaptive`).

@@ -125,3 +125,51 @@ def cycles_vertex_bake(
     mesh.color_attributes["cycles_bake"].data.foreach_get("color", colors)
     mesh.color_attributes.remove(mesh.color_attributes["cycles_bake"])
     return colors.reshape(-1, 4)[:, :3].copy()
+
+
+def sun_world(
+    bpy,
+    *,
+    elevation: float = 50.0,
+    azimuth: float = 30.0,
+    sun: float = 3e4,
+    sky: float = 0.3,
+    width: int = 256,
+    name: str = "PRT sun",
+):
+    """A World lit by an equirectangular image made here: a sky of radiance ``sky`` and a sun of
+    ``sun`` (a disc of about 2 degrees at ``elevation`` and ``azimuth`` degrees), through a Mapping
+    node as :func:`environment_world` (the image packed, so a saved file keeps it)."""
+    import numpy as np
+
+    height = width // 2
+    v = (np.arange(height) + 0.5) / height  # Blender's rows, bottom-up
+    u = (np.arange(width) + 0.5) / width
+    theta = (v - 0.5) * math.pi  # elevation of each row
+    phi = (0.5 - u) * 2.0 * math.pi  # u = 0.5 - atan2(y, x) / 2 pi
+    el, az = math.radians(elevation), math.radians(azimuth)
+    d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    x = np.cos(theta)[:, None] * np.cos(phi)[None, :]
+    y = np.cos(theta)[:, None] * np.sin(phi)[None, :]
+    z = np.broadcast_to(np.sin(theta)[:, None], x.shape)
+    cosine = x * d[0] + y * d[1] + z * d[2]
+    radiance = np.where(cosine > math.cos(math.radians(1.0 + 180.0 / width)), sun, sky)
+    pixels = np.ones((height, width, 4), dtype=np.float32)
+    pixels[..., :3] = radiance[..., None]
+    image = bpy.data.images.new(name, width, height, float_buffer=True)
+    image.pixels.foreach_set(pixels.ravel())
+    image.file_format = "OPEN_EXR"  # packed as float: a saved file keeps the sun
+    image.pack()
+    world = bpy.data.worlds.new(name)
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    texcoord = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")
+    texture = nodes.new("ShaderNodeTexEnvironment")
+    texture.image = image
+    links.new(texcoord.outputs["Generated"], mapping.inputs["Vector"])
+    links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+    links.new(texture.outputs["Color"], nodes["Background"].inputs["Color"])
+    bpy.context.scene.world = world
+    return world

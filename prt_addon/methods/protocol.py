@@ -130,6 +130,10 @@ class GPUPayload:
         :attr:`GPULighting.per_object` from ``state`` each time the lighting changes.
     state : object
         What ``per_object`` needs of this object (kept after the textures are uploaded).
+    albedo_linear : bool
+        Whether ``prt_radiance`` is ``albedo`` times what it returns for an albedo of 1 (diffuse
+        transfer); False where it is affine in it (a specular part that the albedo does not
+        scale): a per-pixel albedo then evaluates it at 0 and 1.
     """
 
     source: str
@@ -140,6 +144,7 @@ class GPUPayload:
     frame_textures: tuple = ()
     object_textures: tuple = ()
     state: object = dataclasses.field(default=None, repr=False, compare=False)
+    albedo_linear: bool = True
 
 
 @dataclasses.dataclass

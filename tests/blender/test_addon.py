@@ -188,7 +188,9 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
     assert any("The World has no HDRI" in t for t in texts)
     assert "Not Baked" in texts  # the list's row before the bake
     assert any(t.startswith("Baked, ") and t.endswith("MB") for t in texts)  # and after it
-    assert any(t.startswith("Storage: mesh (") for t in texts)
+    # Suzanne without subdivision is coarse for her shadows: the bake added detail on a companion
+    assert any(t.startswith("Storage: companion (") for t in texts)
+    assert any(t.startswith("Detail: interpolating between its vertices") for t in texts)
     assert not any("lmax" in t for t in texts if not t.startswith(("Storage", "Lmax")))
 
 

@@ -37,7 +37,7 @@ def attributes(obj_or_mesh):
 
 def test_shadowed_bake_writes_attributes_and_relights(api, small_scene):
     monkey, plane = small_scene
-    report = api.bake([monkey], method="SHADOWED", lmax=4, samples=128)
+    report = api.bake([monkey], method="SHADOWED", lmax=4, samples=128, adaptive=False)
     obj = bpy.data.objects[monkey]
     assert report["objects"][monkey]["storage"] == "MESH"
     assert report["rays"] > 0.4 * 128 * len(obj.data.vertices) and report["rays_per_second"] > 0
@@ -57,17 +57,17 @@ def test_shadowed_bake_writes_attributes_and_relights(api, small_scene):
 
 def test_automatic_lmax_follows_the_world(api, small_scene):
     monkey, _ = small_scene
-    report = api.bake([monkey], method="UNSHADOWED", samples=16)
+    report = api.bake([monkey], method="UNSHADOWED", samples=16, adaptive=False)
     assert report["lmax_reason"].startswith("chosen for forest.exr")
     assert 2 <= report["lmax"] <= 10 and report["rays"] == 0
 
 
 def test_contact_shadow_on_the_plane(api, small_scene):
     monkey, plane = small_scene
-    api.bake([plane], method="SHADOWED", lmax=2, samples=256)
-    obj = bpy.data.objects[plane]
+    report = api.bake([plane], method="SHADOWED", lmax=2, samples=256)  # the default: with detail
     radiance = api.relight(plane).mean(axis=1)
-    co = np.array([v.co[:] for v in obj.data.vertices])
+    co = api.read_bake(plane)["positions"]  # the refined plane's vertices, its own first
+    assert report["objects"][plane]["detail"]["added"] > 0 and len(co) == len(radiance)
     near = np.linalg.norm(co[:, :2], axis=1) < 0.4
     far = np.linalg.norm(co[:, :2], axis=1) > 3.0
     assert radiance[near].mean() < 0.6 * radiance[far].mean()
@@ -75,7 +75,7 @@ def test_contact_shadow_on_the_plane(api, small_scene):
 
 def test_stale_after_moving_the_object_or_an_occluder(api, small_scene):
     monkey, plane = small_scene
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=64, adaptive=False)
     bpy.data.objects[plane].location.z -= 0.3
     state, reason = api.bake_status(monkey)
     assert (state, reason) == ("STALE", f"{plane} changed (moved, edited or its material)")  # names it
@@ -95,7 +95,7 @@ def test_stale_after_moving_the_object_or_an_occluder(api, small_scene):
     assert state == "STALE" and "its mesh changed" in reason
     bpy.data.objects[monkey].data.vertices[0].co.z -= 0.1
     bpy.data.objects[monkey].data.update()
-    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1)
+    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1, adaptive=False)
     bpy.data.objects[plane].location.z -= 0.3
     assert api.bake_status(monkey)[0] == "BAKED"  # unshadowed transfer ignores occluders
 
@@ -104,7 +104,7 @@ def test_modifier_objects_use_a_companion_mesh_that_survives_save_and_reload(api
     monkey, _ = small_scene
     obj = bpy.data.objects[monkey]
     obj.modifiers.new("Subdivision", "SUBSURF").levels = 1
-    report = api.bake([monkey], method="SHADOWED", lmax=2, samples=64)
+    report = api.bake([monkey], method="SHADOWED", lmax=2, samples=64, adaptive=False)
     assert report["objects"][monkey]["storage"] == "COMPANION"
     evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
     n_eval = len(evaluated.vertices)
@@ -130,7 +130,7 @@ def test_linked_duplicates_keep_their_own_transfer(api, small_scene):
     bpy.context.scene.collection.objects.link(twin)
     # a roof over the twin only
     bpy.ops.mesh.primitive_plane_add(size=4.0, location=(2.5, 2.5, 1.6))
-    report = api.bake([monkey, "Twin"], method="SHADOWED", lmax=2, samples=128)
+    report = api.bake([monkey, "Twin"], method="SHADOWED", lmax=2, samples=128, adaptive=False)
     assert report["objects"][monkey]["storage"] == report["objects"]["Twin"]["storage"] == "COMPANION"
     a, b = api.relight(monkey), api.relight("Twin")
     assert a.shape == b.shape and a.mean() > 1.5 * b.mean()  # the roof darkens the twin
@@ -139,7 +139,7 @@ def test_linked_duplicates_keep_their_own_transfer(api, small_scene):
 
 def test_cancel_and_failure_leave_every_mesh_as_it_was(addon, api, small_scene, job_module, monkeypatch):
     monkey, plane = small_scene
-    api.bake([plane], method="SHADOWED", lmax=2, samples=32)
+    api.bake([plane], method="SHADOWED", lmax=2, samples=32, adaptive=False)
     plane_before = np.empty(len(bpy.data.objects[plane].data.vertices) * 16, dtype=np.float32)
     bpy.data.objects[plane].data.attributes["prt_T0"].data.foreach_get("value", plane_before)
     job = job_module.BakeJob(
@@ -163,7 +163,7 @@ def test_cancel_and_failure_leave_every_mesh_as_it_was(addon, api, small_scene, 
     with pytest.raises(
         RuntimeError, match="bake failed, nothing was changed: MemoryError: simulated"
     ) as failed:
-        api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
+        api.bake([monkey], method="SHADOWED", lmax=4, samples=64, adaptive=False)
     assert isinstance(failed.value.__cause__, MemoryError)  # the traceback of the cause is kept
     assert attributes(bpy.data.objects[monkey]) == []
 
@@ -172,6 +172,9 @@ def test_undo_after_a_bake_restores_the_old_state(small_scene, api):
     monkey, plane = small_scene
     settings = bpy.context.scene.prt
     settings.bake_auto_lmax, settings.bake_lmax, settings.bake_samples = False, 2, 32
+    settings.bake_adaptive = (
+        "OFF"  # the plane's transfer on its own mesh (tests/blender/test_detail.py: with detail)
+    )
     bpy.data.objects[monkey].modifiers.new("Subdivision", "SUBSURF").levels = 1  # a companion mesh too
     bpy.ops.object.select_all(action="DESELECT")
     bpy.data.objects[monkey].select_set(True)
@@ -200,6 +203,7 @@ def test_operator_bakes_selected_and_all(small_scene):
     settings.bake_auto_lmax = False
     settings.bake_lmax = 2
     settings.bake_samples = 32
+    settings.bake_adaptive = "OFF"  # the transfer on the object's own mesh (no detail companion)
     bpy.ops.object.select_all(action="DESELECT")
     bpy.data.objects[monkey].select_set(True)
     assert set(bpy.types.PRT_OT_bake.bl_options) == {"UNDO"}  # undoable; F9 cannot re-run it (no REGISTER)
@@ -241,7 +245,7 @@ def test_bad_objects_are_clear_errors(api, small_scene):
     assert attributes(bpy.data.objects[monkey]) == []
     with pytest.raises(ValueError, match="has no PRT bake"):
         api.relight(monkey)
-    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1)
+    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1, adaptive=False)
     bpy.context.scene.world = None
     with pytest.raises(ValueError, match="no Environment Texture"):
         api.relight(monkey)
@@ -280,7 +284,7 @@ def test_hard_meshes_never_get_nan(api, empty_scene):
     outward = [p.normal.dot(p.center) for p in cube.data.polygons]  # the cube is centred on its origin
     assert max(outward) < 0  # really inside out
     for mode in ("UNSHADOWED", "SHADOWED", "INTERREFLECTED"):
-        api.bake(["Hard", cube.name], method=mode, lmax=2, samples=32)
+        api.bake(["Hard", cube.name], method=mode, lmax=2, samples=32, adaptive=False)
         for name in ("Hard", cube.name):
             radiance = api.relight(name, environment=bundled_hdris()["courtyard"])
             assert np.isfinite(radiance).all(), (mode, name)
@@ -290,22 +294,22 @@ def test_hard_meshes_never_get_nan(api, empty_scene):
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
 def test_tiny_and_huge_scenes_bake_the_same(api, empty_scene, scale):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=128)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=128, adaptive=False)
     reference = api.relight(monkey, environment=bundled_hdris()["forest"])
     for name in (monkey, plane):
         obj = bpy.data.objects[name]
         obj.location = tuple(c * scale for c in obj.location)
         obj.scale = (scale,) * 3
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=128)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=128, adaptive=False)
     scaled = api.relight(monkey, environment=bundled_hdris()["forest"])
     assert np.abs(scaled - reference).mean() < 0.01 * reference.mean()
 
 
 def test_embree_and_bvh_bakes_agree(api, small_scene):
     monkey, _ = small_scene
-    report = api.bake([monkey], method="SHADOWED", lmax=2, samples=32, backend="EMBREE")
+    report = api.bake([monkey], method="SHADOWED", lmax=2, samples=32, backend="EMBREE", adaptive=False)
     embree = api.relight(monkey)
-    report_bvh = api.bake([monkey], method="SHADOWED", lmax=2, samples=32, backend="BVH")
+    report_bvh = api.bake([monkey], method="SHADOWED", lmax=2, samples=32, backend="BVH", adaptive=False)
     bvh = api.relight(monkey)
     assert report["backend"] == "EMBREE" and report_bvh["backend"] == "BVH"
     assert np.abs(bvh - embree).max() < 0.02 * embree.max()
@@ -315,9 +319,13 @@ def test_embree_and_bvh_bakes_agree(api, small_scene):
 def test_embree_and_bvh_interreflect_alike(api, small_scene):
     # the BVH's hits carry no geometric normal: its front test reads the triangles' own
     monkey, _ = small_scene
-    api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, bounces=1, backend="EMBREE")
+    api.bake(
+        [monkey], method="INTERREFLECTED", lmax=2, samples=32, bounces=1, backend="EMBREE", adaptive=False
+    )
     embree = api.relight(monkey)
-    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, bounces=1, backend="BVH")
+    report = api.bake(
+        [monkey], method="INTERREFLECTED", lmax=2, samples=32, bounces=1, backend="BVH", adaptive=False
+    )
     bvh = api.relight(monkey)
     assert report["backend"] == "BVH" and report["objects"][monkey]["bounces"] == 1
     assert np.abs(bvh - embree).max() < 0.02 * embree.max()
@@ -329,12 +337,14 @@ def test_interreflection_bleeds_colour(api, small_scene):
     red = scenes.principled(bpy, "Red", (0.9, 0.05, 0.05))
     bpy.data.objects[plane].data.materials.clear()
     bpy.data.objects[plane].data.materials.append(red)
-    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=128)
+    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=128, adaptive=False)
     obj = bpy.data.objects[monkey]
     assert record(obj).channels == 3 and attributes(obj) == ["prt_B0", "prt_G0", "prt_R0"]
     assert report["objects"][monkey]["bounces"] >= 1
-    shadowed = api.bake([monkey], method="SHADOWED", lmax=2, samples=128) and api.relight(monkey)
-    api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=128)
+    shadowed = api.bake([monkey], method="SHADOWED", lmax=2, samples=128, adaptive=False) and api.relight(
+        monkey
+    )
+    api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=128, adaptive=False)
     bounced = api.relight(monkey)
     low = np.array([v.co.z for v in obj.data.vertices]) < np.percentile(
         [v.co.z for v in obj.data.vertices], 20
@@ -345,7 +355,7 @@ def test_interreflection_bleeds_colour(api, small_scene):
 
 def test_relight_rotation_follows_the_mapping_node(api, small_scene):
     monkey, _ = small_scene
-    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64, adaptive=False)
     turned = api.relight(monkey, rotation=0.7)
     world = bpy.context.scene.world
     mapping = next(n for n in world.node_tree.nodes if n.type == "MAPPING")
@@ -359,7 +369,7 @@ def test_relight_rotation_follows_the_mapping_node(api, small_scene):
 
 def test_grey_interreflection_is_stored_as_scalar(api, small_scene):
     monkey, _ = small_scene
-    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64)
+    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, adaptive=False)
     obj = bpy.data.objects[monkey]
     assert record(obj).channels == 1 and attributes(obj) == ["prt_T0"]
     assert report["objects"][monkey]["bounces"] >= 1 and report["objects"][monkey]["bounce_energy"][1] > 0.01
@@ -367,26 +377,31 @@ def test_grey_interreflection_is_stored_as_scalar(api, small_scene):
 
 def test_bounce_memory_bounds_the_interreflected_bake_and_keeps_its_result(api, small_scene):
     monkey, _ = small_scene
-    kept = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, bounces=2)
+    kept = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, bounces=2, adaptive=False)
     lit = api.relight(monkey)
-    traced = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, bounces=2, memory=1)
+    traced = api.bake(
+        [monkey], method="INTERREFLECTED", lmax=2, samples=64, bounces=2, memory=1, adaptive=False
+    )
     # one byte keeps no hit: the rays are traced again for each bounce, to the same light
     assert abs(traced["rays"] - 3 * kept["rays"]) <= 3  # (each object's share of them, rounded)
     np.testing.assert_allclose(api.relight(monkey), lit, rtol=0, atol=2e-3 * lit.max())
     prefs = bpy.context.preferences.addons[api.__package__].preferences
     prefs.bounce_memory = 0  # the preference's automatic default: the small scene keeps its hits
-    assert api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, bounces=2)["rays"] == kept["rays"]
+    assert (
+        api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, bounces=2, adaptive=False)["rays"]
+        == kept["rays"]
+    )
     with pytest.raises(ValueError, match="memory must be 0 or more"):
-        api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, memory=-1)
+        api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=64, memory=-1, adaptive=False)
 
 
 def test_render_disabled_objects_do_not_occlude(api, small_scene):
     monkey, plane = small_scene
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=128)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=128, adaptive=False)
     with_plane = api.relight(monkey)
     bpy.data.objects[plane].hide_render = True
     assert api.bake_status(monkey)[0] == "STALE"
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=128)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=128, adaptive=False)
     without = api.relight(monkey)
     low = np.array([v.co.z for v in bpy.data.objects[monkey].data.vertices]) < -0.3
     assert without[low].mean() > 1.08 * with_plane[low].mean()  # no floor: the chin sees the lower sky
@@ -400,7 +415,7 @@ def test_textured_base_color_is_reported(api, small_scene):
     tree.links.new(texture.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
     material.diffuse_color = (0.2, 0.4, 0.6, 1.0)
     bpy.data.objects[plane].data.materials[0] = material
-    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32)
+    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, adaptive=False)
     assert any(
         "Base Color comes through node 'Checker Texture'" in w and "viewport display colour" in w
         for w in report["warnings"]
@@ -410,7 +425,7 @@ def test_textured_base_color_is_reported(api, small_scene):
 
 def test_background_bake_prints_progress(api, small_scene, capfd):
     monkey, _ = small_scene
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=32)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=32, adaptive=False)
     out = capfd.readouterr().out
     assert "Baking 1 object(s), shadowed, lmax 2, 32 samples" in out
     assert "Bake: baking 100%" in out
@@ -449,7 +464,7 @@ def test_panel_status_is_cached_until_the_depsgraph_changes(addon, small_scene, 
     monkey, plane = small_scene
     obj = bpy.data.objects[monkey]
     assert panels.object_status(bpy.context, obj)[0] == "NOT_BAKED"
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     bpy.context.view_layer.update()  # runs depsgraph_update_post, which clears the cache
     assert panels.object_status(bpy.context, obj)[0] == "BAKED"
     bpy.data.objects[plane].location.x += 1.0
@@ -462,7 +477,7 @@ def test_status_ignores_render_disabled_objects_it_includes(addon, api, small_sc
     monkey, _ = small_scene
     bpy.ops.mesh.primitive_cube_add(location=(3, 3, 0.5))
     bpy.context.object.hide_render = True  # not an occluder; the panel's status check includes it
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     bpy.context.view_layer.update()
     assert panels.object_status(bpy.context, bpy.data.objects[monkey]) == api.bake_status(monkey)
     assert api.bake_status(monkey)[0] == "BAKED"
@@ -498,7 +513,7 @@ def test_auto_bake_chooses_per_object_and_says_why(api, small_scene):
     assert "changes its radiance by only 0.00%" in entries[ball]["reasons"]["surface"]  # no material
     assert entries[monkey]["method"] in ("SHADOWED", "INTERREFLECTED") and entries[monkey]["samples"] >= 64
     for name, entry in entries.items():
-        topics = {"method", "samples", "bounces", "surface"} | (
+        topics = {"method", "samples", "bounces", "surface", "detail"} | (
             {"lighting"} if entry["method"] != "UNSHADOWED" else set()
         )
         assert set(entry["reasons"]) == topics, name
@@ -527,7 +542,7 @@ def test_operator_default_is_auto(small_scene):
 def test_coarse_bounce_sources_are_reported(api, empty_scene):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=2)  # a fine Suzanne on a coarse plane
     vertices = len(bpy.data.objects[plane].data.vertices)
-    refined = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32)
+    refined = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, adaptive=False)
     assert len(refined["notes"]) == 1
     pattern = (
         rf"{plane}: split (\d) x \1 for the bounces \(its triangles near {monkey} are 16 times larger than"
@@ -538,13 +553,17 @@ def test_coarse_bounce_sources_are_reported(api, empty_scene):
     assert match and float(match.group(2)) > 0.5, refined["notes"]  # a quarter of the 2% target
     assert not refined["warnings"]
     assert len(bpy.data.objects[plane].data.vertices) == vertices  # the split is for the bake only
-    loose = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, target=0.4)
+    loose = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, target=0.4, adaptive=False)
     assert loose["notes"][0].startswith(f"bounce sources not split: splitting {plane} changes the lighting")
-    forced = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, target=0.4, refine=True)
+    forced = api.bake(
+        [monkey], method="INTERREFLECTED", lmax=2, samples=32, target=0.4, refine=True, adaptive=False
+    )
     assert forced["notes"][0].startswith(f"{plane}: split")
-    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, refine=False)
+    report = api.bake([monkey], method="INTERREFLECTED", lmax=2, samples=32, refine=False, adaptive=False)
     assert any(w.startswith(f"{plane}: its triangles near {monkey} are") for w in report["warnings"])
-    assert not api.bake([monkey], method="SHADOWED", lmax=2, samples=32)["warnings"]  # no bounces, no warning
+    assert not api.bake([monkey], method="SHADOWED", lmax=2, samples=32, adaptive=False)[
+        "warnings"
+    ]  # no bounces, no warning
 
 
 def test_bake_threads_follow_the_preference(addon, api, small_scene):
@@ -552,11 +571,14 @@ def test_bake_threads_follow_the_preference(addon, api, small_scene):
     prefs = bpy.context.preferences.addons[addon.__name__].preferences
     try:
         prefs.threads = 1
-        assert api.bake([monkey], method="SHADOWED", lmax=2, samples=16)["threads"] == 1
+        assert api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)["threads"] == 1
         assert (
-            api.bake([monkey], method="SHADOWED", lmax=2, samples=16, threads=2)["threads"] == 2
+            api.bake([monkey], method="SHADOWED", lmax=2, samples=16, threads=2, adaptive=False)["threads"]
+            == 2
         )  # explicit wins
         prefs.threads = 0
-        assert api.bake([monkey], method="SHADOWED", lmax=2, samples=16)["threads"] == (os.cpu_count() or 1)
+        assert api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)["threads"] == (
+            os.cpu_count() or 1
+        )
     finally:
         prefs.threads = 0

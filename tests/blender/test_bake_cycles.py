@@ -33,7 +33,7 @@ def baked(_addon_module):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         for mode in ("SHADOWED", "INTERREFLECTED"):
-            api.bake([monkey], method=mode, lmax=8, samples=1024)
+            api.bake([monkey], method=mode, lmax=8, samples=1024, adaptive=False)
             out[mode] = {
                 (name, rotation): api.relight(monkey, environment=bundled_hdris()[name], rotation=rotation)
                 for name in SHADOWED
@@ -88,7 +88,7 @@ def city(_addon_module):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         for shadows in ("SMOOTH", "AUTO"):
-            report = api.bake([monkey], shadows=shadows)
+            report = api.bake([monkey], shadows=shadows, adaptive=False)
             refs = [np.load(os.path.join(SWEEP, f"city_{k:02d}of16.npz")) for k in (3, 11)]
             out[shadows] = (
                 report["objects"][monkey]["method"],

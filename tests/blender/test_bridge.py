@@ -239,10 +239,12 @@ def test_delete_bake_removes_attributes_companion_and_record(empty_scene, api):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     bpy.data.objects[monkey].modifiers.new("Subdivision", "SUBSURF").levels = 1
-    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=16)  # the plane refined: a companion too
     meshes = len(bpy.data.meshes)
+    companions = [bpy.data.objects[name].prt.transfer_mesh for name in (monkey, plane)]
+    assert all(companions)
     assert api.delete_bake(monkey) is True and api.delete_bake(plane) is True
-    assert len(bpy.data.meshes) == meshes - 1  # the companion mesh is gone
+    assert len(bpy.data.meshes) == meshes - 2  # the companion meshes are gone
     for name in (monkey, plane):
         obj = bpy.data.objects[name]
         assert not obj.prt.is_baked and obj.prt.bake_record == "" and obj.prt.transfer_mesh is None

@@ -77,6 +77,8 @@ def baked_values(api, names):
             "2",
             "--refine",
             "off",
+            "--detail",
+            "off",  # a task refines its own objects only: the others' bounce light would differ
             "--memory",
             "0.02",
         ],
@@ -115,6 +117,8 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
     bounces = int(settings[7]) if len(settings) > 6 else 0
     memory = int(float(settings[settings.index("--memory") + 1]) * 2**20) if "--memory" in settings else None
     kwargs = {"method": mode, "lmax": lmax, "samples": samples, "bounces": bounces, "refine": False}
+    if "--detail" in settings:
+        kwargs["adaptive"] = {"auto": "AUTO", "off": False}[settings[settings.index("--detail") + 1]]
     if memory is not None:  # the budget is small enough that rays are traced again
         traced = api.bake([monkey, ground, cube], **kwargs, memory=memory)["rays"]
         assert traced > api.bake([monkey, ground, cube], **kwargs)["rays"]
@@ -131,7 +135,7 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
 def test_a_changed_object_a_twice_baked_one_and_a_failed_task_are_refused(api, farm_file, tmp_path):
     blend, (monkey, ground, cube) = farm_file
     sidecar, other = tmp_path / "task.npz", tmp_path / "again.npz"
-    settings = ["--method", "SHADOWED", "--lmax", "2", "--samples", "32"]
+    settings = ["--method", "SHADOWED", "--lmax", "2", "--samples", "32", "--detail", "off"]
     ok = start_task(tmp_path, blend, ["bake", "--objects", monkey, "--out", str(sidecar), *settings], "ok")
     bad = start_task(tmp_path, blend, ["bake", "--objects", "Nothing", "--out", str(other), *settings], "bad")
     code, out, err = finished(ok)
@@ -186,7 +190,7 @@ def test_a_sidecar_of_the_first_format_merges_and_a_newer_one_is_refused(api, fa
     """Format 1 wrote each record without its storage fields (they come from the blocks)."""
     blend, (monkey, _, _) = farm_file
     path = tmp_path / "first.npz"
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, sidecar=str(path))
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, sidecar=str(path), adaptive=False)
     stored = ("storage", "codec", "codec_version", "codec_meta", "blocks", "vertices", "tables", "split")
 
     def first_format(manifest):
@@ -198,8 +202,8 @@ def test_a_sidecar_of_the_first_format_merges_and_a_newer_one_is_refused(api, fa
     assert api.merge_sidecars([str(path)])["objects"] == {monkey: "MESH"}
     baked = api.read_bake(monkey)
     assert baked["method"] == "SHADOWED" and baked["lmax"] == 2 and api.bake_status(monkey)[0] == "BAKED"
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     np.testing.assert_array_equal(np.asarray(baked["values"]), np.asarray(api.read_bake(monkey)["values"]))
-    _rewrite_manifest(path, lambda manifest: manifest.update(version=3))
-    with pytest.raises(ValueError, match=r"written by a newer add-on \(format 3\)"):
+    _rewrite_manifest(path, lambda manifest: manifest.update(version=4))
+    with pytest.raises(ValueError, match=r"written by a newer add-on \(format 4\)"):
         api.merge_sidecars([str(path)])

@@ -51,7 +51,7 @@ def test_transfer_across_texture_layers_draws_as_in_one(addon, api, baked_scene,
     prt_draw = importlib.import_module(addon.__name__ + ".gpu_shaders.prt_draw")
     drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, plane = baked_scene
-    api.bake([monkey], method=method, lmax=4, samples=32)
+    api.bake([monkey], method=method, lmax=4, samples=32, adaptive=False)
     cpu = api.relight(monkey, rotation=0.8)
     monkeypatch.setattr(shaders, "LAYER_ROWS", 2)
     monkeypatch.setattr(shaders, "TEXTURE_WIDTH", 256)  # a power of two: glossy blocks stay in a row
@@ -77,6 +77,7 @@ def test_all_frequency_gpu_relight_equals_the_cpu_in_both_modes_and_under_a_sun(
         lmax=4,
         samples=32,
         options={"relight": relight},
+        adaptive=False,
     )
     assert report["objects"][monkey]["bytes"] <= 1024 * len(bpy.data.objects[monkey].data.vertices)
     for rotation in (0.0, 2.1):
@@ -91,7 +92,7 @@ def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
     monkey, plane = baked_scene
     red = scenes.principled(bpy, "Red", (0.9, 0.1, 0.05))
     bpy.data.objects[plane].data.materials[0] = red
-    api.bake([monkey, plane], method="INTERREFLECTED", lmax=3, samples=64)
+    api.bake([monkey, plane], method="INTERREFLECTED", lmax=3, samples=64, adaptive=False)
     assert api.read_bake(monkey)["values"].ndim == 3  # per colour channel
     for name in (monkey, plane):
         cpu = api.relight(name, rotation=0.4)
@@ -107,7 +108,7 @@ def test_glossy_highlights_follow_the_view_on_the_gpu_as_on_the_cpu(api, baked_s
     gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
     gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.3
     bpy.data.objects[monkey].data.materials[0] = gold
-    api.bake([monkey, plane], method="GLOSSY", lmax=4, samples=64, bounces=1)
+    api.bake([monkey, plane], method="GLOSSY", lmax=4, samples=64, bounces=1, adaptive=False)
     first = bpy.context.scene.camera
     bpy.ops.object.camera_add(location=(4.5, 2.0, 2.5), rotation=(np.radians(65), 0, np.radians(115)))
     second = bpy.context.object
@@ -141,7 +142,9 @@ def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
     gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
     gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.35
     bpy.data.objects[monkey].data.materials[0] = gold
-    api.bake([monkey], method="GLOSSY", lmax=8, samples=64, bounces=0, options={"glossy_lmax": 8})
+    api.bake(
+        [monkey], method="GLOSSY", lmax=8, samples=64, bounces=0, options={"glossy_lmax": 8}, adaptive=False
+    )
     assert api.read_bake(monkey)["options"]["glossy_lmax"] == 8
     cpu = api.relight(monkey, rotation=0.7)
     assert np.isfinite(cpu).all() and (cpu >= 0).all()
@@ -170,7 +173,7 @@ def test_render_draws_baked_objects_and_turns_with_the_light(api, baked_scene, t
 
 def test_render_in_orthographic_view(api, baked_scene):
     monkey, _ = baked_scene
-    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1)
+    api.bake([monkey], method="UNSHADOWED", lmax=2, samples=1, adaptive=False)
     bpy.context.scene.camera.data.type = "ORTHO"
     bpy.context.scene.camera.data.ortho_scale = 4.0
     image = api.render(width=40, height=30)
@@ -190,7 +193,7 @@ def test_prt_shaders_are_built_on_first_draw(addon, api, baked_scene):
     shaders = importlib.import_module(addon.__name__ + ".gpu_shaders.shaders")
     drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, _ = baked_scene
-    api.bake([monkey], method="SHADOWED", lmax=5, samples=16)  # a variant no other test draws
+    api.bake([monkey], method="SHADOWED", lmax=5, samples=16, adaptive=False)  # a variant no other test draws
     variant = "prt_" + drawing.draw_data(bpy.data.objects[monkey]).payload.variant
     assert (
         variant.startswith("prt_sh_vector_") and variant not in shaders.cached_names()
@@ -207,7 +210,7 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
     render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
     drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, plane = baked_scene
-    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     variant = "prt_" + drawing.draw_data(bpy.data.objects[monkey]).payload.variant
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view_projection = render.camera_view_projection(depsgraph, bpy.context.scene.camera, 32, 32)
@@ -221,7 +224,9 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
                 viewport.draw_scene(bpy.context, view_projection, rotation=0.01)
             assert {name: id(viewport._meshes[name][1]) for name in viewport.cached_objects()} == first
             assert shaders.cached_names() == compiled and variant in compiled
-            api.bake([monkey], method="SHADOWED", lmax=3, samples=16)  # a re-bake rebuilds that object only
+            api.bake(
+                [monkey], method="SHADOWED", lmax=3, samples=16, adaptive=False
+            )  # a re-bake rebuilds that object only
             viewport.draw_scene(bpy.context, view_projection)
             assert (
                 id(viewport._meshes[monkey][1]) != first[monkey]
@@ -237,7 +242,7 @@ def test_viewport_draw_reuses_gpu_data_and_follows_bakes(addon, api, baked_scene
 def test_draw_handler_survives_loading_another_file(addon, api, baked_scene, tmp_path):
     viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
     monkey, _ = baked_scene
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     path = str(tmp_path / "scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     assert viewport.handler_count() == 1
@@ -252,7 +257,7 @@ def test_draw_handler_survives_loading_another_file(addon, api, baked_scene, tmp
 
 def test_environment_rotation_lives_in_the_mapping_node(api, baked_scene):
     monkey, _ = baked_scene
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     settings = bpy.context.scene.prt
     mapping = next(n for n in bpy.context.scene.world.node_tree.nodes if n.type == "MAPPING")
     settings.env_rotation = 0.8
@@ -305,7 +310,7 @@ def test_viewport_draws_the_background_behind_baked_objects(addon, api, baked_sc
     viewport = importlib.import_module(addon.__name__ + ".gpu_shaders.viewport")
     render = importlib.import_module(addon.__name__ + ".gpu_shaders.render")
     monkey, plane = baked_scene
-    api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+    api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
     bpy.context.scene.prt.display_background = "SH"
     view_projection = render.camera_view_projection(
         bpy.context.evaluated_depsgraph_get(), bpy.context.scene.camera, 24, 24
@@ -350,7 +355,7 @@ def test_prt_render_looks_like_cycles_through_the_view_transform(
     bpy.ops.object.camera_add(location=(0.6, -5.5, 2.2), rotation=(np.radians(78), 0, np.radians(6)))
     scene.camera = bpy.context.object
     scene.view_settings.view_transform = view_transform
-    api.bake([monkey, plane], method="INTERREFLECTED", lmax=6, samples=256)
+    api.bake([monkey, plane], method="INTERREFLECTED", lmax=6, samples=256, adaptive=False)
     prt_path = str(tmp_path / "prt.png")
     api.render(width=48, height=36, background="MAP", path=prt_path)
     scene.render.engine = "CYCLES"
@@ -386,11 +391,11 @@ def test_display_follows_undo_of_a_bake(addon, api, baked_scene):
     offscreen = gpu.types.GPUOffScreen(16, 16, format="RGBA32F")
     try:
         with bpy.context.temp_override(window=window, screen=window.screen), offscreen.bind():
-            api.bake([monkey], method="SHADOWED", lmax=2, samples=16)
+            api.bake([monkey], method="SHADOWED", lmax=2, samples=16, adaptive=False)
             bpy.ops.ed.undo_push(message="lmax 2")
             assert viewport.draw_scene(bpy.context, view_projection) == 1
             assert viewport._meshes[monkey][1].lmax == 2
-            api.bake([monkey], method="SHADOWED", lmax=4, samples=16)
+            api.bake([monkey], method="SHADOWED", lmax=4, samples=16, adaptive=False)
             bpy.ops.ed.undo_push(message="lmax 4")
             viewport.draw_scene(bpy.context, view_projection)
             assert viewport._meshes[monkey][1].lmax == 4
@@ -418,7 +423,7 @@ def test_viewport_shows_objects_through_the_scene_view_transform(
     except TypeError:
         pytest.skip(f"no {view_transform} view transform in this Blender")
     monkey, _ = baked_scene
-    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64, adaptive=False)
     scene.prt.display_background = "MAP"
     scene.view_settings.exposure = 0.7  # the view's exposure is part of the transform too
     width, height = 40, 30
@@ -471,7 +476,7 @@ def test_lmax_20_bakes_stores_and_draws(api, baked_scene):
     """The hard case of a high order end to end: 441 coefficients in 28 attributes, a 441-entry
     uniform buffer, and the GPU equal to the CPU relight."""
     monkey, _ = baked_scene
-    api.bake([monkey], method="SHADOWED", lmax=20, samples=128)
+    api.bake([monkey], method="SHADOWED", lmax=20, samples=128, adaptive=False)
     names = [a.name for a in bpy.data.objects[monkey].data.attributes if a.name.startswith("prt_")]
     assert len(names) == 28  # ceil(441 / 16) FLOAT4X4 attributes
     cpu, gpu_values = api.relight(monkey), api.gpu_relight(monkey)
@@ -495,7 +500,7 @@ def test_a_method_package_bakes_under_auto_draws_saves_reloads_and_shows(addon, 
         bpy.ops.mesh.primitive_uv_sphere_add(location=(0.0, 300.0, 5.0))  # nothing near it
         bpy.context.object.data.materials.append(scenes.principled(bpy, "Red", (0.9, 0.05, 0.05)))
         ball = bpy.context.object.name
-        report = api.bake([monkey, ball], target=0.05)
+        report = api.bake([monkey, ball], target=0.05, adaptive=False)
         assert report["objects"][ball]["method"] == "TEST_POSTER", report["objects"][ball]["reasons"]
         assert report["objects"][ball]["reasons"]["poster"].startswith("one flat colour of saturation 94%")
         assert report["objects"][monkey]["method"] != "TEST_POSTER"
@@ -527,7 +532,7 @@ def test_a_method_package_bakes_under_auto_draws_saves_reloads_and_shows(addon, 
         assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
         assert api.read_bake(monkey)["method"] == "TEST_POSTER"
         # against an independent value: the unshadowed bake's irradiance through E^2 / (E + 1)
-        api.bake([ball], method="UNSHADOWED", lmax=report["lmax"])
+        api.bake([ball], method="UNSHADOWED", lmax=report["lmax"], adaptive=False)
         albedo = api.read_bake(ball)["albedo"]
         irradiance = api.relight(ball, rotation=0.3) * np.pi / albedo
         expected = albedo / np.pi * irradiance**2 / (irradiance + 1.0)

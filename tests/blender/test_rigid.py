@@ -30,13 +30,13 @@ def turned_and_rebaked(api, name, *, method, move, **bake):
     now: the two relights, the status in between, and what relighting without turning the light
     into the bake's frame would give."""
     obj = bpy.data.objects[name]
-    api.bake([name], method=method, **bake)
+    api.bake([name], method=method, **bake, adaptive=False)
     before = api.relight(name)
     move(obj)
     bpy.context.view_layer.update()
     status = api.bake_status(name)
     kept = api.relight(name)
-    api.bake([name], method=method, **bake)
+    api.bake([name], method=method, **bake, adaptive=False)
     fresh = api.relight(name)
     assert relative_rmse(kept, before) > 0.1  # the turn changed its light: the test can fail
     return kept, fresh, status
@@ -68,7 +68,7 @@ def test_a_lone_object_tilted_relights_as_a_new_bake_in_sh(api, lone_suzanne):
         obj.rotation_euler = (0.9, -0.4, 2.0)
 
     obj = bpy.data.objects[lone_suzanne]
-    api.bake([lone_suzanne], method="SHADOWED", lmax=6, samples=256)
+    api.bake([lone_suzanne], method="SHADOWED", lmax=6, samples=256, adaptive=False)
     record = api.read_bake(lone_suzanne)
     move(obj)
     bpy.context.view_layer.update()
@@ -87,7 +87,7 @@ def test_a_lone_object_tilted_relights_as_a_new_bake_in_sh(api, lone_suzanne):
         rotation=src.mapping_z,
         surface={"albedo": record["albedo"]},
     )
-    api.bake([lone_suzanne], method="SHADOWED", lmax=6, samples=256)
+    api.bake([lone_suzanne], method="SHADOWED", lmax=6, samples=256, adaptive=False)
     fresh = api.relight(lone_suzanne)
     error, before = relative_rmse(kept, fresh), relative_rmse(unturned, fresh)
     print(f"tilted: kept bake {error:.2%} against a new bake; without turning the light {before:.2%}")
@@ -95,7 +95,7 @@ def test_a_lone_object_tilted_relights_as_a_new_bake_in_sh(api, lone_suzanne):
 
 
 def test_an_all_frequency_bake_tilted_is_stale(api, lone_suzanne):
-    api.bake([lone_suzanne], method="ALL_FREQUENCY", lmax=4, samples=64)
+    api.bake([lone_suzanne], method="ALL_FREQUENCY", lmax=4, samples=64, adaptive=False)
     bpy.data.objects[lone_suzanne].rotation_euler.x = 0.5
     state, reason = api.bake_status(lone_suzanne)
     assert state == "STALE" and "tilted" in reason
@@ -104,7 +104,7 @@ def test_an_all_frequency_bake_tilted_is_stale(api, lone_suzanne):
 def test_an_object_others_shadow_goes_stale_when_it_moves_naming_them(api, empty_scene):
     monkey, plane = scenes.suzanne_on_plane(bpy, subdivisions=0)
     scenes.environment_world(bpy, bundled_hdris()["forest"])
-    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=64)
+    api.bake([monkey, plane], method="SHADOWED", lmax=2, samples=64, adaptive=False)
     record = api.read_bake(monkey)
     assert api.bake_status(monkey)[0] == "BAKED"
     bpy.data.objects[monkey].rotation_euler.z += 1.0
@@ -118,7 +118,7 @@ def test_an_object_others_shadow_goes_stale_when_it_moves_naming_them(api, empty
 
 
 def test_a_lone_object_goes_stale_when_it_moves_next_to_another(api, lone_suzanne):
-    api.bake([lone_suzanne], method="SHADOWED", lmax=2, samples=64)
+    api.bake([lone_suzanne], method="SHADOWED", lmax=2, samples=64, adaptive=False)
     bpy.ops.mesh.primitive_cube_add(location=(30.0, 0.0, 0.0))  # far away: no change
     assert api.bake_status(lone_suzanne)[0] == "BAKED"
     bpy.data.objects[lone_suzanne].location.x = 29.0  # now beside the cube
@@ -136,7 +136,12 @@ def test_the_gpu_draws_a_moved_bake_as_the_cpu_relights_it(api, lone_suzanne, gp
     scenes.assign(bpy.data.objects[lone_suzanne], gold)
     for mode in ("SHADOWED", "GLOSSY"):
         api.bake(
-            [lone_suzanne], method=mode, lmax=4, samples=64, **({"bounces": 0} if mode == "GLOSSY" else {})
+            [lone_suzanne],
+            method=mode,
+            lmax=4,
+            samples=64,
+            adaptive=False,
+            **({"bounces": 0} if mode == "GLOSSY" else {}),
         )
         obj = bpy.data.objects[lone_suzanne]
         obj.rotation_euler = (0.3, 0.2, 1.1)

@@ -149,7 +149,7 @@ def test_a_textured_suzanne_relights_as_cycles_shades_it(api, empty_scene):
     monkey.data.materials.append(material)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        report = api.bake([monkey], method="SHADOWED", lmax=8, samples=1024)
+        report = api.bake([monkey], method="SHADOWED", lmax=8, samples=1024, adaptive=False)
     assert not any("textured" in w for w in report["warnings"])
     ours = api.relight(monkey).astype(np.float64)
     cycles = scenes.cycles_vertex_bake(bpy, monkey.name, {"DIRECT", "COLOR"}, 256).astype(np.float64)
@@ -187,7 +187,7 @@ def _two_material_grid():
 def test_material_borders_keep_each_sides_colour(empty_scene, materials):
     grid = _two_material_grid()
     grid.data.calc_loop_triangles()
-    site_vertex, site_albedo, site_triangles, per_vertex = materials.draw_sites(grid, grid.data)
+    site_vertex, site_albedo, site_triangles, per_vertex, _ = materials.draw_sites(grid, grid.data)
     assert len(site_vertex) == len(grid.data.vertices) + 3  # the three border vertices, twice
     corners = materials.corner_albedo(grid, grid.data)
     loops = np.empty(len(grid.data.loop_triangles) * 3, dtype=np.int64)
@@ -235,7 +235,7 @@ def test_a_shape_key_is_drawn_where_it_deforms_the_mesh(api, empty_scene):
     monkey, raised, co = _raised_suzanne()
     raised.value = 1.0
     bpy.context.view_layer.update()
-    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
+    api.bake([monkey], method="SHADOWED", lmax=4, samples=64, adaptive=False)
     assert api.bake_status(monkey)[0] == "BAKED"
     data = drawing.draw_data(monkey)
     np.testing.assert_allclose(data.positions, co + [0.0, 0.0, 0.3], atol=1e-5)  # deformed, as baked
@@ -277,7 +277,7 @@ def test_a_flat_shaded_cube_is_baked_at_its_corner_normals(api, empty_scene):
     scenes.environment_world(bpy, bundled_hdris()["forest"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        api.bake([cube], method="SHADOWED", lmax=8, samples=1024)
+        api.bake([cube], method="SHADOWED", lmax=8, samples=1024, adaptive=False)
     assert api.bake_status(cube)[0] == "BAKED"
     holder = cube.prt.transfer_mesh
     assert holder is not None and len(holder.vertices) == 24  # 8 corners x 3 face normals
@@ -408,3 +408,46 @@ def test_the_export_keeps_material_borders_sharp(api, empty_scene):
     mean /= np.bincount(vertex)[:, None]
     expected = radiance[vertex] / np.where(mean[vertex] > 0, mean[vertex], 1.0) * albedo
     np.testing.assert_allclose(colours, expected, rtol=1e-5, atol=1e-7)
+
+
+# A checker on a 4-vertex plane under a uniform sky of 1, drawn top-down pixel for texel: the
+# radiance is the albedo (an unshadowed plane's irradiance is pi), so each pixel away from the
+# squares' edges must be its texel's albedo within half a percent (the albedo image is half floats).
+PER_PIXEL_ALBEDO_RTOL = 0.005
+
+
+@pytest.mark.gpu
+def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_backend):
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    plane = bpy.context.object
+    size, square = 64, 8
+    image = bpy.data.images.new("checker", size, size, float_buffer=True)
+    y, x = np.mgrid[0:size, 0:size]
+    albedo = np.where((x // square + y // square) % 2 == 0, 0.8, 0.1)
+    rgba = np.ones((size, size, 4), dtype=np.float32)
+    rgba[..., :3] = albedo[..., None] * np.array([1.0, 0.7, 0.4])
+    image.pixels.foreach_set(rgba.ravel())
+    material = bpy.data.materials.new("checker")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tex = material.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    tex.interpolation = "Closest"
+    bsdf = material.node_tree.nodes["Principled BSDF"]
+    material.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    scenes.assign(plane, material)
+    scenes.sun_world(bpy, sun=1.0, sky=1.0)  # uniform
+    api.bake([plane.name], method="UNSHADOWED", lmax=2)
+    bpy.ops.object.camera_add(location=(0.0, 0.0, 5.0), rotation=(0.0, 0.0, 0.0))
+    camera = bpy.context.object
+    camera.data.type = "ORTHO"
+    camera.data.ortho_scale = 2.0
+    bpy.context.scene.camera = camera
+    pixels = api.render([plane.name], width=size, height=size, background="NONE")
+    drawn = pixels[::-1, :, :3]  # row 0 at the bottom, as the image's
+    expected = rgba[..., :3]
+    inner = (
+        ((x % square) > 0) & ((x % square) < square - 1) & ((y % square) > 0) & ((y % square) < square - 1)
+    )
+    np.testing.assert_allclose(drawn[inner], expected[inner], rtol=PER_PIXEL_ALBEDO_RTOL)
+    assert pixels[..., 3].min() == 1.0  # the plane fills the frame

@@ -185,10 +185,11 @@ def test_a_scene_changed_during_the_bake_keeps_what_can_be_stored(addon, api, sm
 @pytest.mark.parametrize("kind", ["BYTE", "FLOAT"])
 def test_lighting_exported_to_a_colour_attribute_is_the_relit_radiance(api, small_scene, kind):
     monkey, _ = small_scene
-    api.bake([monkey], method="SHADOWED", lmax=4, samples=64)
-    radiance = api.relight(monkey, rotation=0.4)
-    name = api.export_colors(monkey, kind=kind, rotation=0.4)
+    report = api.bake([monkey], method="SHADOWED", lmax=4, samples=64)  # the default: with detail
+    assert report["objects"][monkey]["detail"]["added"] > 0
     mesh = bpy.data.objects[monkey].data
+    radiance = api.relight(monkey, rotation=0.4)[: len(mesh.vertices)]  # the refined rows: its own first
+    name = api.export_colors(monkey, kind=kind, rotation=0.4)
     attribute = mesh.color_attributes[name]
     assert attribute.data_type == ("BYTE_COLOR" if kind == "BYTE" else "FLOAT_COLOR")
     assert attribute.domain == "POINT" and mesh.color_attributes.active_color.name == name

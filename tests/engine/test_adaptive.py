@@ -220,17 +220,31 @@ def test_flat_shaded_corners_split_by_position_so_no_crack_opens_between_faces()
 
 
 def test_a_shadow_edge_along_a_mesh_edge_and_a_3e4_sun_refine_finitely():
-    """The box's shadow boundary exactly along the floor's diagonal, under a 3e4 sun among the
-    lights: the refinement stops within its rounds, finite, conforming."""
+    """A roof over half the ground, under a 3e4 sun at the zenith (among the lights, on a sky
+    of about 1): its shadow's edge lies exactly along the ground's diagonal, a mesh edge. The
+    refinement stays finite and conforming, and what it leaves interpolates the light far
+    better (the ambiguous vertices on the edge are the hard part)."""
     vertices, triangles, normals = ground_under_box()
+    floor = vertices[:4]
+    roof = np.array([[-3.0, -3.0, 1.0], [9.0, 9.0, 1.0], [9.0, -9.0, 1.0]])  # over y < x
+    points = np.concatenate([floor, roof])
+    tris = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5]])
     sun = (np.array([[0.0, 0.0, 1.0]]), np.array([[3e4, 3e4, 3e4]]))
-    probe = probe_for(vertices, triangles, 4, lights=sun)
-    result = adaptive.refine(
-        vertices[:4], normals[:4], triangles[:2], probe, target=0.02, limits=adaptive.Limits()
-    )
+    tracer = raytrace.EmbreeOccluder(points, tris)
+    probe = adaptive.Probe(sky(4), 4, tracer.occluded, transfer.default_offset(points), lights=sun, threads=2)
+    before = adaptive.detail_error(floor, normals[:4], tris[:2], probe)
+    result = adaptive.refine(floor, normals[:4], tris[:2], probe, target=0.02, limits=adaptive.Limits())
     assert result.rounds <= adaptive.MAX_ROUNDS and np.isfinite(result.weights).all()
-    assert result.added > 0 and result.added <= adaptive.DEFAULT_BUDGET
-    assert_conforming(refined_positions(result, vertices[:4]), result.triangles)
+    assert 0 < result.added <= adaptive.DEFAULT_BUDGET
+    positions = refined_positions(result, floor)
+    assert_conforming(positions, result.triangles)
+    up = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
+    after = adaptive.detail_error(positions, up, result.triangles, probe, seed=5)
+    # the vertices on the edge are in the shadow (their sun ray grazes the roof's edge): the strip
+    # of triangles along it that stays half wrong is narrowed until what is left is within the
+    # target in RMS (or down to the smallest edge, which it says)
+    assert result.stopped in ("converged", "smallest edge") and before > 0.5, (before, result.stopped)
+    assert after < 1.5 * 0.02, after
 
 
 def test_apply_replaces_the_refined_objects_and_renumbers_the_others():
@@ -259,3 +273,64 @@ def test_apply_replaces_the_refined_objects_and_renumbers_the_others():
     assert (refined.albedo[floor] == 0.2).all() and (refined.albedo[~floor] == 0.7).all()
     np.testing.assert_array_equal(refined.triangle_loops[floor], loops[:2][result.triangle_source])
     assert adaptive.apply(scene, {}) is scene
+
+
+def test_a_bake_with_detail_stores_the_refined_vertices_and_fingerprints_the_artists_mesh():
+    from prt_addon import pipeline
+
+    vertices, triangles, normals = ground_under_box()
+    scene = SceneArrays(
+        vertices,
+        normals,
+        triangles,
+        {"albedo": np.full((len(triangles), 3), 0.5)},
+        {"Floor": (0, 4), "Box": (4, 12)},
+    )
+    request = pipeline.Request(
+        ["Floor"], method="SHADOWED", lmax=3, samples=64, limits={"Floor": (200, 0.0)}, target=0.05
+    )
+    outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    refinement = outcome.refinements["Floor"]
+    assert 0 < refinement.added <= 200
+    assert outcome.encoded["Floor"].n_vertices == 4 + refinement.added  # the refined vertices
+    record = outcome.records["Floor"]
+    assert record.detail["original"] == 4 and record.detail["added"] == refinement.added
+    # staleness compares the mesh the artist has: the fingerprint is the unrefined object's
+    assert record.geometry_hash == scene.object_fingerprint("Floor")
+    assert record.local_hash == scene.local_hashes.get("Floor", "")
+    reasons = outcome.plan.groups[0].reasons["Floor"]["detail"]
+    assert reasons[0].code == "detail_refined" and reasons[0].values["added"] == refinement.added
+
+
+def sun_sky(h=64, w=128):
+    """A sky of 0.3 and a sun of 3e4 at about 50 degrees (rows are elevation from the top)."""
+    image = np.full((h, w, 3), 0.3)
+    image[14:16, 40:42] = 3e4
+    return image
+
+
+def test_auto_finds_a_4_vertex_ground_shadowed_by_sampling_it_by_area():
+    """The ground's 4 corners are all lit; its pilot's points spread by area see the shadow."""
+    from prt_addon import auto, pipeline
+
+    vertices, triangles, normals = ground_under_box(lift=0.3)
+    scene = SceneArrays(
+        vertices,
+        normals,
+        triangles,
+        {"albedo": np.full((len(triangles), 3), 0.5)},
+        {"Floor": (0, 4), "Box": (4, 12)},
+    )
+    tracer = raytrace.EmbreeOccluder(vertices, triangles)
+    corners = adaptive.Probe(sh.project_equirect(sun_sky(), 6), 6, tracer.occluded, 1e-4)
+    lit = np.linalg.norm(corners.scaled(corners.values(vertices[:4], normals[:4])), axis=1)
+    unshadowed = np.linalg.norm(corners.scaled(transfer.unshadowed_exact(normals[:4], 6)), axis=1)
+    np.testing.assert_allclose(lit, unshadowed, rtol=0.02)  # every corner sees the sun, nearly all the sky
+    idx, points, _ = auto._pilot_points(vertices, normals, triangles, 0, 4, auto.PILOT_VERTICES)
+    assert list(idx) == [0, 1, 2, 3] and len(points) == auto.PILOT_VERTICES
+    request = pipeline.Request(["Floor"], environment=sun_sky(), adaptive=False, target=0.05)
+    outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    choice = outcome.plan.choices["Floor"]
+    assert choice.method != "UNSHADOWED", choice.text("method")
+    # the shadow on the ground changes its light by about a third (its corners alone: 2.5%)
+    assert choice.measures["shadow_effect"] > 0.15

@@ -409,6 +409,8 @@ def test_every_reason_code_is_worded_from_its_values():
         "rounds": 6,
         "left": 0.004,
         "edge": 0.015,
+        "worst": 0.35,
+        "pool": 8192,
     }
     for code in reasons.WORDING:
         text = reasons.Reason(code, samples).text()

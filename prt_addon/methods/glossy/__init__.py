@@ -533,6 +533,7 @@ class Glossy(SHVectorMethod):
             lighting_vec4=rows,
             object_textures=("cluster_tex",),
             state=np.ascontiguousarray(stacked.T, dtype=np.float32),
+            albedo_linear=False,  # the specular lobe is not scaled by the base colour
         )
 
     def gpu_lighting(self, lighting, rotation: float, lmax: int, options: dict | None = None) -> GPULighting:

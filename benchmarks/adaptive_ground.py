@@ -1,0 +1,305 @@
+"""Adaptive detail on the meshes artists make: a 4-vertex ground under Suzanne, two sun HDRIs,
+a full turn, PRT frames against Cycles per 4x4-pixel box.
+
+Scene: Add > Mesh > Plane (8 m, 4 vertices) and Suzanne (two subdivision levels, 7,958
+vertices, smooth: the project's benchmark Suzanne) just above it, both grey (0.8); lit by the bundled ``sunrise`` and ``city`` HDRIs (suns of
+3.5e4). Each HDRI is baked twice with the defaults a user gets (Auto, every object): with
+Adaptive Detail (the default) and without it (as before it existed); each of the 4 rotations of
+a full turn is rendered by PRT (``api.render``, which F12 equals) and by Cycles (CPU, no
+denoising, no pixel filter), and the ground once more by Cycles without Suzanne (to know where
+she shades it).
+
+Errors are the relative RMSE over 4x4-pixel boxes (their mean colour; Cycles' per-pixel noise
+averages out) against Cycles: "shaded ground" over the boxes entirely on the ground where
+Suzanne darkens it by 10% or more (her shadow and contact), "object" over the boxes entirely on
+Suzanne. Then the ground uniformly subdivided (no adaptive detail) until its shaded-ground error
+at rotation 0 is as low as the adaptive bake's: the vertices each needs. And the draw time of the
+refined scene against the unrefined one (``api.render`` of the frame, median of 5). Bake
+times are the best of three, the two bakes interleaved.
+
+Writes benchmarks/results/adaptive_ground.md and adaptive_ground.png (PRT, Cycles and the error
+per box at rotation 0 for each HDRI, with and without adaptive detail).
+Run: ./dev run benchmarks/adaptive_ground.py [--samples N] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+import time
+import warnings
+
+import bpy
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import scenes  # noqa: E402
+from bl_ext.prt_source.prt import api  # noqa: E402
+from bl_ext.prt_source.prt.gpu_shaders import render as prt_render  # noqa: E402
+from bl_ext.prt_source.prt.prt_addon import envmap  # noqa: E402
+from common import bundled_hdris, machine, write  # noqa: E402
+from demo import cycles_frame  # noqa: E402
+
+HDRIS = ("sunrise", "city")
+ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
+WIDTH, HEIGHT = 240, 180
+BOX = 4
+#: Where Suzanne darkens the ground by at least this share, the ground is "shaded".
+SHADED = 0.10
+UNIFORM_CUTS = (3, 7, 15, 31, 63)
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def build_scene():
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    bpy.ops.mesh.primitive_plane_add(size=8.0)
+    ground = bpy.context.object
+    ground.name = "Ground"
+    bpy.ops.mesh.primitive_monkey_add(
+        location=(0.0, 0.0, 0.9), rotation=(math.radians(-20), 0.0, math.radians(25))
+    )
+    monkey = bpy.context.object
+    monkey.name = "Suzanne"
+    modifier = monkey.modifiers.new("Subdivision", "SUBSURF")
+    modifier.levels = 2
+    bpy.ops.object.modifier_apply(modifier=modifier.name)
+    bpy.ops.object.shade_smooth()
+    grey = scenes.principled(bpy, "Grey", (0.8, 0.8, 0.8))
+    for obj in (ground, monkey):
+        scenes.assign(obj, grey)
+    bpy.ops.object.camera_add(location=(0.0, -6.0, 4.2))
+    camera = bpy.context.object
+    direction = -np.array(camera.location) + np.array([0.0, 0.0, 0.5])
+    camera.rotation_euler = _look(direction)
+    camera.data.lens = 35
+    bpy.context.scene.camera = camera
+    return ground.name, monkey.name
+
+
+def _look(direction):
+    from mathutils import Vector
+
+    return Vector(direction).to_track_quat("-Z", "Y").to_euler()
+
+
+def boxes(image):
+    """Mean colour of each 4x4 box, ``(H/4, W/4, 3)``."""
+    h, w = image.shape[0] // BOX * BOX, image.shape[1] // BOX * BOX
+    return image[:h, :w, :3].reshape(h // BOX, BOX, w // BOX, BOX, 3).mean(axis=(1, 3))
+
+
+def full_boxes(mask):
+    """Boxes all of whose pixels are in ``mask`` (one pixel in from its outline)."""
+    inside = mask.copy()
+    inside[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    h, w = inside.shape[0] // BOX * BOX, inside.shape[1] // BOX * BOX
+    return inside[:h, :w].reshape(h // BOX, BOX, w // BOX, BOX).all(axis=(1, 3))
+
+
+def box_rmse(prt, cycles, where) -> float:
+    p, c = boxes(prt)[where], boxes(cycles)[where]
+    return math.sqrt(((p - c) ** 2).sum() / max((c**2).sum(), 1e-30)) if len(c) else float("nan")
+
+
+def masks(ground, monkey):
+    """Per pixel: Suzanne, and the ground where Suzanne does not hide it."""
+    alone = api.render([monkey], width=WIDTH, height=HEIGHT, background="NONE")[..., 3] > 0.99
+    floor = api.render([ground], width=WIDTH, height=HEIGHT, background="NONE")[..., 3] > 0.99
+    return alone, floor & ~alone
+
+
+def heat(relative):
+    t = np.clip(relative / 0.3, 0.0, 1.0)
+    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], axis=-1)
+    return np.repeat(np.repeat(rgb**2.2, BOX, axis=0), BOX, axis=1)
+
+
+def bake(names, **settings):
+    t0 = time.perf_counter()
+    report = api.bake(names, **settings)
+    return report, time.perf_counter() - t0
+
+
+def draw_ms(names) -> float:
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        api.render(names, width=WIDTH, height=HEIGHT, background="NONE")
+        times.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--samples", type=int, default=256, help="Cycles samples per pixel")
+    parser.add_argument("--quick", action="store_true", help="rotation 0 only, no uniform sweep")
+    args = parser.parse_args(sys.argv[1:])
+    rotations = ROTATIONS[:1] if args.quick else ROTATIONS
+    maps = bundled_hdris()
+    scratch = tempfile.mkdtemp(prefix="prt-adaptive-")
+    ground, monkey = build_scene()
+    names = [ground, monkey]
+    scene = bpy.context.scene
+    rows, strips, sweep, details = [], [], [], {}
+    for hdri in HDRIS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            scenes.environment_world(bpy, maps[hdri])
+        runs = {}
+        configurations = (("adaptive", {}), ("vertices only", {"adaptive": False}))
+        timings = {label: [] for label, _ in configurations}
+        for _ in range(2):  # interleaved, the best of each: the machine is shared
+            for label, settings in configurations:
+                timings[label].append(bake(names, **settings)[1])
+        for label, settings in configurations:
+            report, seconds = bake(names, **settings)
+            seconds = min([seconds, *timings[label]])
+            runs[label] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names), "frames": []}
+            for rotation in rotations:
+                scene.prt.env_rotation = rotation
+                runs[label]["frames"].append(api.render(names, width=WIDTH, height=HEIGHT, background="NONE"))
+            scene.prt.env_rotation = 0.0
+        details[hdri] = runs
+        object_mask, ground_mask = masks(ground, monkey)
+        for k, rotation in enumerate(rotations):
+            scene.prt.env_rotation = rotation
+            cycles = cycles_frame(bpy, envmap, scene, args.samples, WIDTH, HEIGHT, scratch, 2 * k)
+            bpy.data.objects[monkey].hide_render = True
+            alone = cycles_frame(
+                bpy, envmap, scene, max(64, args.samples // 8), WIDTH, HEIGHT, scratch, 2 * k + 1
+            )
+            bpy.data.objects[monkey].hide_render = False
+            shading = 1.0 - boxes(cycles).sum(-1) / np.maximum(boxes(alone).sum(-1), 1e-30)
+            shaded = full_boxes(ground_mask) & (shading >= SHADED)
+            on_object = full_boxes(object_mask)
+            entry = {"hdri": hdri, "rotation": rotation, "shaded_boxes": int(shaded.sum())}
+            for label, run in runs.items():
+                frame = run["frames"][k]
+                entry[label] = (box_rmse(frame, cycles, shaded), box_rmse(frame, cycles, on_object))
+            rows.append(entry)
+            if k == 0:
+                strip = [cycles[..., :3]]
+                for run in runs.values():
+                    frame = run["frames"][0][..., :3]
+                    relative = np.abs(boxes(frame) - boxes(cycles)).sum(-1) / np.maximum(
+                        boxes(cycles).sum(-1), 0.05 * boxes(cycles).sum(-1).mean()
+                    )
+                    hot = heat(relative)[: frame.shape[0], : frame.shape[1]]
+                    strip += [frame, hot]
+                strips.append(np.concatenate(strip, axis=1))
+            if k == 0 and hdri == HDRIS[0] and not args.quick:
+                sweep = uniform_sweep(names, ground, cycles, shaded)
+        scene.prt.env_rotation = 0.0
+    report_text = write_results(args, rows, details, sweep)
+    if strips:
+        image = np.concatenate(strips, axis=0)
+        prt_render.write_png(
+            np.clip(image, 0, None) / (1.0 + np.clip(image, 0, None)),
+            os.path.join(HERE, "results", "adaptive_ground.png"),
+        )
+    print(report_text)
+
+
+def uniform_sweep(names, ground, cycles, shaded):
+    """The ground subdivided uniformly, no adaptive detail: its shaded-ground error at rotation 0."""
+    obj = bpy.data.objects[ground]
+    original = obj.data.copy()
+    out = []
+    try:
+        for cuts in UNIFORM_CUTS:
+            obj.data = original.copy()
+            bpy.context.view_layer.objects.active = obj
+            bpy.ops.object.mode_set(mode="EDIT")
+            bpy.ops.mesh.select_all(action="SELECT")
+            bpy.ops.mesh.subdivide(number_cuts=cuts)
+            bpy.ops.object.mode_set(mode="OBJECT")
+            report, seconds = bake(names, adaptive=False)
+            frame = api.render(names, width=WIDTH, height=HEIGHT, background="NONE")
+            out.append((len(obj.data.vertices), seconds, box_rmse(frame, cycles, shaded)))
+    finally:
+        obj.data = original
+    return out
+
+
+def write_results(args, rows, details, sweep) -> str:
+    lines = [
+        "# Adaptive detail: a 4-vertex ground under two suns, a full turn, against Cycles",
+        "",
+        f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/adaptive_ground.py`."
+        f" Frames {WIDTH} x {HEIGHT}, Cycles {args.samples} samples (CPU, no denoising, no pixel filter);"
+        " errors are relative RMSE over 4x4-pixel boxes against Cycles. Bakes: the defaults (Auto), with and"
+        " without Adaptive Detail.",
+        "",
+        "## Bakes",
+        "",
+        "| HDRI | bake | ground vertices | Suzanne vertices | bake, s | frame draw, ms | ground: method, detail |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for hdri, runs in details.items():
+        for label, run in runs.items():
+            objects = run["report"]["objects"]
+            g, m = objects["Ground"], objects["Suzanne"]
+            lines.append(
+                f"| {hdri} | {label} | {g['vertices']:,} | {m['vertices']:,} | {run['seconds']:.1f} |"
+                f" {run['draw_ms']:.1f} | {g['method'].lower()}: {g['reasons'].get('detail', '')} |"
+            )
+        ratio = runs["adaptive"]["seconds"] / runs["vertices only"]["seconds"]
+        lines.append(f"| {hdri} | ratio | | | {ratio:.2f}x | | |")
+    lines += [
+        "",
+        "## Against Cycles (relative RMSE per 4x4 box)",
+        "",
+        "| HDRI | rotation | shaded ground boxes | shaded ground, adaptive | shaded ground, vertices only |"
+        " Suzanne, adaptive | Suzanne, vertices only |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for row in rows:
+        a, v = row["adaptive"], row["vertices only"]
+        lines.append(
+            f"| {row['hdri']} | {math.degrees(row['rotation']):.0f} deg | {row['shaded_boxes']} |"
+            f" {100 * a[0]:.1f}% | {100 * v[0]:.1f}% | {100 * a[1]:.1f}% | {100 * v[1]:.1f}% |"
+        )
+    worst = {label: max(r[label][k] for r in rows) for label in ("adaptive", "vertices only") for k in (0,)}
+    worst_obj = {label: max(r[label][1] for r in rows) for label in ("adaptive", "vertices only")}
+    lines += [
+        "",
+        f"Worst over the turn: shaded ground {100 * worst['adaptive']:.1f}% with adaptive detail"
+        f" ({100 * worst['vertices only']:.1f}% without); Suzanne {100 * worst_obj['adaptive']:.1f}%"
+        f" ({100 * worst_obj['vertices only']:.1f}% without).",
+    ]
+    if sweep:
+        adaptive_error = rows[0]["adaptive"][0]
+        added = details[HDRIS[0]]["adaptive"]["report"]["objects"]["Ground"]["vertices"]
+        lines += [
+            "",
+            f"## Uniform subdivision against adaptive detail ({HDRIS[0]}, rotation 0, shaded ground)",
+            "",
+            "| ground vertices | bake, s | shaded ground error |",
+            "|---:|---:|---:|",
+            f"| {added:,} (adaptive) | {details[HDRIS[0]]['adaptive']['seconds']:.1f} | {100 * adaptive_error:.1f}% |",
+        ]
+        lines += [f"| {v:,} (uniform) | {s:.1f} | {100 * e:.1f}% |" for v, s, e in sweep]
+        reaching = [v for v, _s, e in sweep if e <= adaptive_error]
+        if reaching:
+            lines.append(
+                f"\nThe first uniform ground as good has {reaching[0]:,} vertices: adaptive detail needs"
+                f" {added / reaching[0]:.2f} of them."
+            )
+        else:
+            lines.append(
+                f"\nNo uniform ground up to {sweep[-1][0]:,} vertices reaches the adaptive bake's error."
+            )
+    lines.append("")
+    lines.append(
+        "![PRT and Cycles at rotation 0: Cycles, then adaptive (frame, error per box), then vertices only](adaptive_ground.png)"
+    )
+    text = "\n".join(lines) + "\n"
+    write("adaptive_ground.md", text)
+    return text
+
+
+if __name__ == "__main__":
+    main()
