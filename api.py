@@ -531,6 +531,9 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
             " apply the modifiers and bake again to export colours"
         )
     radiance = relight(obj, rotation=rotation, view=view)
+    glow = drawing.relight_inputs(obj)[2].get("emission")  # per vertex: what is not reflected
+    emitting = glow is not None
+    radiance = radiance - glow if emitting else radiance
     domain = "POINT"
     if refined:
         # the refined vertices' first rows are the mesh's own sites: its corners read those
@@ -544,19 +547,28 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
         corners = materials.corner_albedo(obj, mesh)
         mean = materials.vertex_albedo(obj, holder)[:original][site]
         radiance = radiance[:original]
+        glow = glow[:original] if emitting else None
+        corner_glow = materials.corner_emission(obj, mesh) if emitting else None
     else:
         site = np.empty(len(holder.loops), dtype=np.int64)
         holder.loops.foreach_get("vertex_index", site)
         corners = materials.corner_albedo(obj, holder)
         mean = materials.vertex_albedo(obj, holder, corners)[site]
+        corner_glow = materials.corner_emission(obj, holder) if emitting else None
     own = np.all(corners.astype(np.float32) == mean.astype(np.float32))
+    if emitting:  # the emission at each corner, where it differs from its vertex's
+        own &= np.all(corner_glow.astype(np.float32) == glow[site].astype(np.float32))
     if not methods.get(record.method).view_dependent and not own:
         # a diffuse relight is linear in the albedo: each corner its own colour (material
-        # borders and UV seams stay sharp, as in the viewport)
+        # borders and UV seams stay sharp, as in the viewport), and its own emission
         ratio = np.where(mean > 0.0, corners / np.where(mean > 0.0, mean, 1.0), 0.0)
         radiance, domain = radiance[site] * ratio, "CORNER"
-    elif split:  # each corner the colour of its site
-        radiance, domain = radiance[site], "CORNER"
+        if emitting:
+            radiance = radiance + corner_glow
+    elif split or (emitting and not own):  # each corner the colour of its site
+        radiance, domain = radiance[site] + (corner_glow if emitting else 0.0), "CORNER"
+    elif emitting:
+        radiance = radiance + glow
     rgba = np.ones((len(radiance), 4), dtype=np.float32)
     rgba[:, :3] = radiance
     if name in mesh.attributes:
@@ -567,6 +579,119 @@ def export_colors(obj, *, name: str = "PRT Radiance", kind: str = "BYTE", rotati
     mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
     mesh.update()
     return attribute.name
+
+
+#: Sizes Lighting to Image makes (texels a side).
+IMAGE_SIZES = (256, 512, 1024, 2048, 4096)
+
+
+def export_image(
+    obj,
+    *,
+    name: str | None = None,
+    size: int = 1024,
+    uv_map: str | None = None,
+    rotation=0.0,
+    view=None,
+    path: str | None = None,
+) -> dict:
+    """Bake an object's relit radiance into an image in a UV map (a lightmap for game engines).
+
+    The radiance is :func:`relight`'s at the World's current rotation plus ``rotation`` (toward
+    ``view`` for glossy objects), per texel: the per-vertex light of the mesh that holds the bake
+    (a refined object's detail included) interpolated at the texel's point of the surface, times
+    the albedo there (a texture finer than the mesh stays sharp), plus its emission. Each chart
+    is padded (:func:`bridge.lightmap.padding_for`) so mipmaps and bilinear filtering do not
+    bleed.
+
+    Parameters
+    ----------
+    name : str, optional
+        The image datablock (replaced when it exists); default ``'PRT Lighting <object>'``.
+    size : {256, 512, 1024, 2048, 4096}
+    uv_map : str, optional
+        The UV map to bake into; default the object's second UV map, else one made by Lightmap
+        Pack (named 'PRT Lightmap', added to the object's mesh; its active UV map is kept).
+    path : str, optional
+        Also write the image there (``.exr``: linear float; ``.png``: 8-bit sRGB).
+
+    Returns
+    -------
+    dict
+        ``image`` (its name), ``uv_map``, ``made_uv_map`` (bool), ``size``, ``padding``
+        (texels), ``coverage`` (the share of texels the charts cover), ``path``.
+
+    Raises
+    ------
+    ValueError
+        Naming the object when it has no bake, is in Edit Mode or lacks the UV map; or for a bad
+        size. Nothing is changed then.
+    """
+    from .bridge import lightmap
+
+    obj = _lookup(bpy.data.objects, obj, "object")
+    if int(size) not in IMAGE_SIZES:
+        raise ValueError(f"size must be one of {', '.join(map(str, IMAGE_SIZES))}, got {size!r}")
+    if obj.mode == "EDIT":
+        raise ValueError(f"object {obj.name!r} is in Edit Mode; leave it (Tab) to export its lighting")
+    record = storage.read_record(obj)
+    if record is None:
+        raise ValueError(f"object {obj.name!r} has no PRT bake")
+    if path is not None and os.path.splitext(path)[1].lower() not in (".exr", ".png"):
+        raise ValueError(f"{path!r}: Lighting to Image writes .exr or .png files")
+    size = int(size)
+    uv_name, made = lightmap.lightmap_uv(obj, uv_map)
+    holder = storage.holder(obj, record)
+    base, per_albedo = _light_parts(obj, rotation=rotation, view=view)
+    padding = lightmap.padding_for(size)
+    pixels, coverage = lightmap.bake_image(
+        obj, holder, uv_name, size, padding, base, per_albedo, bpy.context.evaluated_depsgraph_get()
+    )
+    name = name or f"PRT Lighting {obj.name}"
+    old = bpy.data.images.get(name)
+    if old is not None:
+        bpy.data.images.remove(old)
+    image = bpy.data.images.new(name, size, size, alpha=True, float_buffer=True)
+    image.pixels.foreach_set(pixels.ravel())  # row 0 at v = 0: Blender's order
+    if path is not None:
+        absolute = os.path.abspath(bpy.path.abspath(path))
+        os.makedirs(os.path.dirname(absolute), exist_ok=True)
+        image.filepath_raw = absolute
+        image.file_format = "OPEN_EXR" if absolute.lower().endswith(".exr") else "PNG"
+        image.save()
+    return {
+        "image": image.name,
+        "uv_map": uv_name,
+        "made_uv_map": made,
+        "size": size,
+        "padding": padding,
+        "coverage": coverage,
+        "path": None if path is None else os.path.abspath(bpy.path.abspath(path)),
+    }
+
+
+def _light_parts(obj, *, rotation=0.0, view=None) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex of the mesh holding the bake, ``(base, per_albedo)`` ``(V, 3)``: the relit
+    radiance is ``base + per_albedo * albedo`` (a diffuse method's base is 0; glossy's its
+    specular part), the emitters' light included; the object's own emission is not."""
+    record, values, surface = drawing.relight_inputs(obj)
+    method = methods.get(record.method)
+    point = _eye_point(obj, method, view)
+    frame = drawing.object_frame(obj, record)
+    if point is not None:
+        point = np.asarray(frame.eye((*point, 1.0))[:3])
+    src = world.source(bpy.context.scene, None)
+    lighting = src.lighting(method, record.lmax, record.options)
+    turn = frames.effective_rotation(
+        src.mapping_z + float(rotation), frame.relative, z_only=method.rotation == "Z"
+    )
+    ones, zeros = np.ones_like(surface["albedo"]), np.zeros_like(surface["albedo"])
+    lit = method.relight(values, lighting, rotation=turn, view=point, surface={**surface, "albedo": ones})
+    base = method.relight(values, lighting, rotation=turn, view=point, surface={**surface, "albedo": zeros})
+    per_albedo = np.asarray(lit, dtype=np.float64) - base
+    if surface.get("emitted") is not None:
+        per_albedo = per_albedo + surface["emitted"] / np.pi
+    return np.asarray(base, dtype=np.float64), per_albedo
 
 
 def _view_point(view):

@@ -24,6 +24,7 @@ class PRT_MT_object(bpy.types.Menu):
         layout.operator("prt.delete_bake", text="Delete Bake").target = "SELECTED"
         layout.separator()
         layout.operator("prt.export_colors")
+        layout.operator("prt.export_image")
         layout.operator("prt.load_hdri")
 
 

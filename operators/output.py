@@ -1,5 +1,7 @@
-"""What leaves the add-on: baked lighting as a colour attribute (for glTF and game engines),
-the clay preview, and the system report."""
+"""What leaves the add-on: baked lighting as a colour attribute or an image in a UV map (for
+glTF and game engines), the clay preview, and the system report."""
+
+import os
 
 import bpy
 from bpy_extras.io_utils import ExportHelper
@@ -54,6 +56,55 @@ class PRT_OT_export_colors(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class PRT_OT_export_image(bpy.types.Operator):
+    """Bake the relit lighting of the selected baked objects at the current HDRI rotation into an image in a UV map (their second UV map, or one Lightmap Pack makes), for game engines"""
+
+    bl_idname = "prt.export_image"
+    bl_label = "Lighting to Image"
+    bl_options = {"REGISTER", "UNDO"}
+
+    size: bpy.props.EnumProperty(
+        name="Size",
+        items=[(str(n), f"{n} x {n}", f"An image of {n} x {n} texels") for n in api.IMAGE_SIZES],
+        default="1024",
+    )
+    uv_map: bpy.props.StringProperty(
+        name="UV Map",
+        description="The UV map to bake into; empty: the second UV map, else one made by Lightmap Pack",
+    )
+    filepath: bpy.props.StringProperty(
+        name="File",
+        description="Also save the image there (.exr linear, .png 8-bit); empty: only the image in the file",
+        subtype="FILE_PATH",
+    )
+
+    @classmethod
+    def poll(cls, context):
+        return PRT_OT_export_colors.poll(context)
+
+    def execute(self, context):
+        done = []
+        for obj in context.selected_objects:
+            if obj.type != "MESH" or not obj.prt.is_baked:
+                continue
+            path = None
+            if self.filepath:
+                stem, ext = os.path.splitext(bpy.path.abspath(self.filepath))
+                path = (
+                    f"{stem}_{bpy.path.clean_name(obj.name)}{ext or '.exr'}"
+                    if len(context.selected_objects) > 1
+                    else (stem + (ext or ".exr"))
+                )
+            try:
+                result = api.export_image(obj, size=int(self.size), uv_map=self.uv_map or None, path=path)
+            except (ValueError, RuntimeError, OSError) as exc:
+                self.report({"ERROR"}, str(exc))
+                return {"CANCELLED"}
+            done.append(f"{result['image']!r} ({result['uv_map']})")
+        self.report({"INFO"}, f"Lighting baked into {', '.join(done)}")
+        return {"FINISHED"}
+
+
 class PRT_OT_render_preview(bpy.types.Operator, ExportHelper):
     """Render the scene camera's view through the add-on's clay shader to a PNG file (a check of the GPU path)"""
 
@@ -96,4 +147,4 @@ class PRT_OT_system_info(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (PRT_OT_export_colors, PRT_OT_render_preview, PRT_OT_system_info)
+classes = (PRT_OT_export_colors, PRT_OT_export_image, PRT_OT_render_preview, PRT_OT_system_info)
