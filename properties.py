@@ -227,6 +227,13 @@ class PRT_PG_object(bpy.types.PropertyGroup):
         subtype="DISTANCE",
         precision=4,
     )
+    base_color_image: bpy.props.PointerProperty(
+        name="Baked Base Color",
+        type=bpy.types.Image,
+        description="Its Base Color baked by Cycles where the materials use procedural textures or groups",
+    )
+    base_color_signature: bpy.props.StringProperty(options={"HIDDEN"})
+    base_color_uv: bpy.props.StringProperty(options={"HIDDEN"})
     bake_serial: bpy.props.IntProperty(
         name="Bake Serial", description="Counts bakes (the viewport rebuilds on change)", options={"HIDDEN"}
     )

@@ -1,7 +1,7 @@
 """Adaptive detail on the meshes artists make: a 4-vertex ground under Suzanne, two sun HDRIs,
 a full turn, PRT frames against Cycles per 4x4-pixel box.
 
-Scene: Add > Mesh > Plane (8 m, 4 vertices) and Suzanne (two subdivision levels, 7,958
+Scene: Add > Mesh > Plane scaled to a floor that fills the view (20 m, 4 vertices) and Suzanne (two subdivision levels, 7,958
 vertices, smooth: the project's benchmark Suzanne) just above it, both grey (0.8); lit by the bundled ``sunrise`` and ``city`` HDRIs (suns of
 3.5e4). Each HDRI is baked twice with the defaults a user gets (Auto, every object): with
 Adaptive Detail (the default) and without it (as before it existed); each of the 4 rotations of
@@ -49,13 +49,15 @@ WIDTH, HEIGHT = 240, 180
 BOX = 4
 #: Where Suzanne darkens the ground by at least this share, the ground is "shaded".
 SHADED = 0.10
-UNIFORM_CUTS = (3, 7, 15, 31, 63)
+UNIFORM_CUTS = (7, 15, 31, 63, 127)
+#: The ground's side (m): a floor as an artist scales Add > Mesh > Plane to fill the view.
+GROUND_SIZE = 20.0
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def build_scene():
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-    bpy.ops.mesh.primitive_plane_add(size=8.0)
+    bpy.ops.mesh.primitive_plane_add(size=GROUND_SIZE)
     ground = bpy.context.object
     ground.name = "Ground"
     bpy.ops.mesh.primitive_monkey_add(

@@ -86,6 +86,8 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
         len(mesh.loops),
         layer.name,
         materials.signature(obj),
+        obj.prt.base_color_signature,  # a Cycles bake of a procedural Base Color, made again
+        obj.prt.base_color_image.name_full if obj.prt.base_color_image is not None else None,
     )
     if key in _CACHE:
         _CACHE.move_to_end(key)

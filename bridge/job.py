@@ -19,8 +19,8 @@ import numpy as np
 
 from ..prt_addon import pipeline, raytrace, records
 from ..prt_addon.progress import Cancelled, Progress
+from . import base_color_bake, storage, world
 from . import scene as bridge_scene
-from . import storage, world
 from .interrupt import ctrl_c_raises
 
 __all__ = ["BakeJob", "Cancelled", "make_tracer", "object_names"]
@@ -70,6 +70,11 @@ def detail_of(gathered, name: str, refinement) -> storage.Detail:
     return storage.Detail(refinement, loops, mirrored)
 
 
+def _base_color_state(obj) -> tuple:
+    settings = obj.prt
+    return settings.base_color_image, settings.base_color_signature, settings.base_color_uv
+
+
 def _sites(outcome, name: str, encoded) -> int:
     """How many vertices (or split sites) the object had when the bake gathered it."""
     refinement = (outcome.refinements or {}).get(name)
@@ -91,13 +96,25 @@ class BakeJob:
                 environment_name=environment.image.name,
             )
         self.request = request
+        names = request.names
+        # Base Color through procedural nodes: Cycles bakes it first, so the bake's albedo (and
+        # every later draw) reads it instead of the viewport colour (bridge/base_color_bake.py)
+        self._base_colors = {name: _base_color_state(bpy.data.objects[name]) for name in names}
+        self._made_images: list = []
+        notes = [base_color_bake.ensure(bpy.data.objects[name], self._made_images) for name in names]
+        self.base_color_notes = [note for note in notes if note]
         # Every mesh at its split sites: a flat-shaded occluder bounces light from its faces'
         # normals, and a bake of some objects sees the others as a bake of all of them does.
-        names = request.names
-        self.scene = bridge_scene.gather(context.evaluated_depsgraph_get(), include=set(names), split=True)
-        empty = [name for name in names if name not in self.scene.ranges]
-        if empty:
-            raise ValueError(f"object {empty[0]!r} has no vertices to bake")
+        try:
+            self.scene = bridge_scene.gather(
+                context.evaluated_depsgraph_get(), include=set(names), split=True
+            )
+            empty = [name for name in names if name not in self.scene.ranges]
+            if empty:
+                raise ValueError(f"object {empty[0]!r} has no vertices to bake")
+        except BaseException:
+            self._undo_base_colors()
+            raise
         self.progress = Progress(self._printer() if print_progress else None)
         self.outcome = None
         self.error = None
@@ -195,6 +212,8 @@ class BakeJob:
         RuntimeError
             When it failed (nothing was changed), chained to the original exception.
         """
+        if self.cancelled or self.error is not None:
+            self._undo_base_colors()
         if self.cancelled:
             raise Cancelled("bake cancelled; nothing was changed")
         if self.error is not None:
@@ -214,10 +233,23 @@ class BakeJob:
             for name, record in outcome.records.items()
             if name not in dropped
         }
-        return records.report(
+        report = records.report(
             outcome,
             self.request,
             backend=self.backend,
             stored=stored,
             warnings=list(self.scene.warnings) + list(dropped.values()),
         )
+        report["notes"] += self.base_color_notes
+        return report
+
+    def _undo_base_colors(self) -> None:
+        """A bake that stored nothing leaves no Cycles bake of a Base Color either."""
+        for name, state in self._base_colors.items():
+            obj = bpy.data.objects.get(name)
+            if obj is not None:
+                obj.prt.base_color_image, obj.prt.base_color_signature, obj.prt.base_color_uv = state
+        for image in self._made_images:
+            if image.name in bpy.data.images and image.users == 0:
+                bpy.data.images.remove(image)
+        self._made_images = []

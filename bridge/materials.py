@@ -138,9 +138,13 @@ def material_albedo(material, warnings: list | None = None) -> tuple[float, floa
     return tuple(float(x) for x in material.diffuse_color[:3])
 
 
-def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None, bary=None) -> np.ndarray:
+def _slot_corners(
+    material, mesh, loops: np.ndarray, warnings: list | None, bary=None, baked=None
+) -> np.ndarray:
     """``(len(loops), 3)`` albedo of one material at the given corners (with ``bary``: at points
-    inside triangles, ``loops`` their corners, :func:`bridge.base_color.evaluate`)."""
+    inside triangles, ``loops`` their corners, :func:`bridge.base_color.evaluate`); where the
+    walk stops, ``baked`` (the object's Cycles bake of its Base Color,
+    :func:`bridge.base_color_bake.current`, read by calling it) when there is one."""
     node = _principled(material)
     if node is not None:
         normal = node.inputs.get("Normal")
@@ -154,6 +158,11 @@ def _slot_corners(material, mesh, loops: np.ndarray, warnings: list | None, bary
             try:
                 colours, notes = base_color.evaluate(base, mesh, loops, bary)
             except base_color.Unsupported as exc:
+                image = baked() if baked is not None else None
+                if image is not None:
+                    from . import base_color_bake
+
+                    return base_color_bake.sample(image, mesh, loops, bary)
                 if warnings is not None:
                     warnings.append(
                         f"material {material.name!r}: Base Color comes through {exc}, which the bake does"
@@ -257,6 +266,22 @@ def _loop_materials(obj, mesh) -> np.ndarray:
     return np.clip(per_loop, 0, max(len(obj.material_slots), 1) - 1)
 
 
+class _Baked:
+    """The object's Cycles bake of its Base Color (:func:`bridge.base_color_bake.current`),
+    read on first need (most materials never need it)."""
+
+    def __init__(self, obj):
+        self.obj = obj.original if getattr(obj, "original", None) is not None else obj
+        self.value, self.read = None, False
+
+    def __call__(self):
+        if not self.read:
+            from . import base_color_bake
+
+            self.value, self.read = base_color_bake.current(self.obj), True
+        return self.value
+
+
 def corner_albedo(obj, mesh, warnings: list | None = None) -> np.ndarray:
     """``(L, 3)`` float64 linear albedo at each corner (loop) of ``mesh``: a material's constant
     Base Color, or its textured Base Color evaluated at the corner's UV (see the module
@@ -267,12 +292,15 @@ def corner_albedo(obj, mesh, warnings: list | None = None) -> np.ndarray:
         out[:] = DEFAULT_ALBEDO
         return out
     per_loop = _loop_materials(obj, mesh)
+    baked = _Baked(obj)
     for index, slot in enumerate(obj.material_slots):
         loops = np.flatnonzero(per_loop == index)
         if not len(loops):
             continue
         out[loops] = (
-            DEFAULT_ALBEDO if slot.material is None else _slot_corners(slot.material, mesh, loops, warnings)
+            DEFAULT_ALBEDO
+            if slot.material is None
+            else _slot_corners(slot.material, mesh, loops, warnings, baked=baked)
         )
     return out
 
@@ -290,6 +318,7 @@ def point_albedo(
         out[:] = DEFAULT_ALBEDO
         return out
     slot_of = _loop_materials(obj, mesh)[corners[:, 0]] if len(corners) else np.zeros(0, dtype=np.int64)
+    baked = _Baked(obj)
     for index, slot in enumerate(obj.material_slots):
         rows = np.flatnonzero(slot_of == index)
         if not len(rows):
@@ -298,7 +327,7 @@ def point_albedo(
         out[rows] = (
             DEFAULT_ALBEDO
             if material is None
-            else _slot_corners(material, mesh, corners[rows], warnings, np.asarray(bary)[rows])
+            else _slot_corners(material, mesh, corners[rows], warnings, np.asarray(bary)[rows], baked)
         )
     return out
 

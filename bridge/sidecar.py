@@ -34,8 +34,8 @@ import numpy as np
 
 from ..prt_addon import adaptive, codecs, records
 from ..prt_addon.records import Record
+from . import base_color_bake, storage
 from . import scene as bridge_scene
-from . import storage
 from .job import detail_of
 
 __all__ = ["VERSION", "Sink", "check_folder", "finish", "write", "read", "merge"]
@@ -260,4 +260,7 @@ def merge(paths, context) -> dict:
     for name, (encoded, record, refinement, emitted) in found.items():
         detail = None if refinement is None else detail_of(scene, name, refinement)
         stored[name] = storage.write(bpy.data.objects[name], depsgraph, encoded, record, detail, emitted)
+        note = base_color_bake.ensure(bpy.data.objects[name], [])  # the task's file kept no Cycles bake
+        if note:
+            warnings.append(note)
     return {"objects": stored, "files": paths, "warnings": warnings}

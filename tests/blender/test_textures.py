@@ -451,3 +451,53 @@ def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_
     )
     np.testing.assert_allclose(drawn[inner], expected[inner], rtol=PER_PIXEL_ALBEDO_RTOL)
     assert pixels[..., 3].min() == 1.0  # the plane fills the frame
+
+
+# A Noise Texture's Base Color baked by Cycles into a 1024-texel image and drawn per pixel,
+# against Cycles' own render of the same plane under a uniform sky (radiance = albedo; no
+# specular layer): relative RMSE within 2% (measured 0.9% at 256 samples: the bake's bilinear
+# texels against the texture at each pixel's centre, and Cycles' noise).
+PROCEDURAL_RMSE = 0.02
+
+
+@pytest.mark.gpu
+def test_a_procedural_base_color_is_baked_by_cycles_and_drawn_per_pixel(
+    api, empty_scene, gpu_backend, tmp_path
+):
+    import demo
+
+    envmap = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".prt_addon.envmap")
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    plane = bpy.context.object
+    material = scenes.principled(bpy, "Noisy", (0.5, 0.5, 0.5))
+    material.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0  # diffuse
+    noise = material.node_tree.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = 4.0
+    material.node_tree.links.new(
+        noise.outputs["Color"], material.node_tree.nodes["Principled BSDF"].inputs["Base Color"]
+    )
+    scenes.assign(plane, material)
+    scenes.sun_world(bpy, sun=1.0, sky=1.0, width=64)
+    images = set(bpy.data.images.keys())
+    report = api.bake([plane.name], method="UNSHADOWED", lmax=2)
+    assert any("baked by Cycles" in note for note in report["notes"]), report["notes"]
+    baked = plane.prt.base_color_image
+    assert baked is not None and baked.packed_file is not None and baked.name not in images
+    bpy.ops.object.camera_add(location=(0.0, 0.0, 5.0))
+    camera = bpy.context.object
+    camera.data.type = "ORTHO"
+    camera.data.ortho_scale = 2.0
+    scene = bpy.context.scene
+    scene.camera = camera
+    prt = api.render([plane.name], width=48, height=48, background="NONE")[..., :3]
+    cycles = demo.cycles_frame(bpy, envmap, scene, 64, 48, 48, str(tmp_path), 0)
+    inner = (slice(2, -2), slice(2, -2))  # the frame's edge is the plane's: Cycles' edge pixels see past it
+    rmse = float(np.sqrt(((prt[inner] - cycles[inner]) ** 2).sum() / (cycles[inner] ** 2).sum()))
+    assert rmse < PROCEDURAL_RMSE, rmse
+    assert np.ptp(prt.mean(axis=-1)) > 0.1  # the noise shows: not one viewport colour
+    # the materials changed: the Cycles bake is stale and read no more (the next bake makes it)
+    noise.inputs["Scale"].default_value = 9.0
+    assert (
+        importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.base_color_bake").current(plane)
+        is None
+    )
