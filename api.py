@@ -640,25 +640,34 @@ def export_image(
     if path is not None and os.path.splitext(path)[1].lower() not in (".exr", ".png"):
         raise ValueError(f"{path!r}: Lighting to Image writes .exr or .png files")
     size = int(size)
+    base, per_albedo = _light_parts(obj, rotation=rotation, view=view)  # may refuse: nothing made yet
     uv_name, made = lightmap.lightmap_uv(obj, uv_map)
-    holder = storage.holder(obj, record)
-    base, per_albedo = _light_parts(obj, rotation=rotation, view=view)
-    padding = lightmap.padding_for(size)
-    pixels, coverage = lightmap.bake_image(
-        obj, holder, uv_name, size, padding, base, per_albedo, bpy.context.evaluated_depsgraph_get()
-    )
     name = name or f"PRT Lighting {obj.name}"
+    image = None
+    try:
+        holder = storage.holder(obj, record)
+        padding = lightmap.padding_for(size)
+        pixels, coverage = lightmap.bake_image(
+            obj, holder, uv_name, size, padding, base, per_albedo, bpy.context.evaluated_depsgraph_get()
+        )
+        image = bpy.data.images.new(name + " (exporting)", size, size, alpha=True, float_buffer=True)
+        image.pixels.foreach_set(pixels.ravel())  # row 0 at v = 0: Blender's order
+        if path is not None:
+            absolute = os.path.abspath(bpy.path.abspath(path))
+            os.makedirs(os.path.dirname(absolute), exist_ok=True)
+            image.filepath_raw = absolute
+            image.file_format = "OPEN_EXR" if absolute.lower().endswith(".exr") else "PNG"
+            image.save()
+    except BaseException:  # a failed export leaves the object as it was: no image, no UV map made
+        if image is not None:
+            bpy.data.images.remove(image)
+        if made and uv_name in obj.data.uv_layers:
+            obj.data.uv_layers.remove(obj.data.uv_layers[uv_name])
+        raise
     old = bpy.data.images.get(name)
     if old is not None:
         bpy.data.images.remove(old)
-    image = bpy.data.images.new(name, size, size, alpha=True, float_buffer=True)
-    image.pixels.foreach_set(pixels.ravel())  # row 0 at v = 0: Blender's order
-    if path is not None:
-        absolute = os.path.abspath(bpy.path.abspath(path))
-        os.makedirs(os.path.dirname(absolute), exist_ok=True)
-        image.filepath_raw = absolute
-        image.file_format = "OPEN_EXR" if absolute.lower().endswith(".exr") else "PNG"
-        image.save()
+    image.name = name
     return {
         "image": image.name,
         "uv_map": uv_name,

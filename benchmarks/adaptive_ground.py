@@ -4,8 +4,8 @@ a full turn, PRT frames against Cycles per 4x4-pixel box.
 Scene: Add > Mesh > Plane scaled to a floor that fills the view (20 m, 4 vertices) and Suzanne (two subdivision levels, 7,958
 vertices, smooth: the project's benchmark Suzanne) just above it, both grey (0.8); lit by the bundled ``sunrise`` and ``city`` HDRIs (suns of
 3.5e4). Each HDRI is baked twice with the defaults a user gets (Auto, every object): with
-Adaptive Detail (the default) and without it (as before it existed); each of the 4 rotations of
-a full turn is rendered by PRT (``api.render``, which F12 equals) and by Cycles (CPU, no
+Adaptive Detail (the default) and without it (as before it existed); each of 4 rotations through
+a full turn (0, 100, 190, 280 degrees) is rendered by PRT (``api.render``, which F12 equals) and by Cycles (CPU, no
 denoising, no pixel filter), and the ground once more by Cycles without Suzanne (to know where
 she shades it).
 
@@ -40,13 +40,14 @@ import scenes  # noqa: E402
 from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.gpu_shaders import render as prt_render  # noqa: E402
 from bl_ext.prt_source.prt.prt_addon import envmap  # noqa: E402
-from common import bundled_hdris, machine, write  # noqa: E402
+from common import box_rmse, boxes, bundled_hdris, full_boxes, heat, machine, write  # noqa: E402
 from demo import cycles_frame  # noqa: E402
 
 HDRIS = ("sunrise", "city")
-ROTATIONS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
+#: Through a full turn; all but the first between the 16 turns the refinement's probe follows
+#: the lights at (multiples of 22.5 degrees), so the frames test turns it did not look at.
+ROTATIONS = tuple(math.radians(d) for d in (0.0, 100.0, 190.0, 280.0))
 WIDTH, HEIGHT = 240, 180
-BOX = 4
 #: Where Suzanne darkens the ground by at least this share, the ground is "shaded".
 SHADED = 0.10
 UNIFORM_CUTS = (7, 15, 31, 63, 127)
@@ -87,36 +88,11 @@ def _look(direction):
     return Vector(direction).to_track_quat("-Z", "Y").to_euler()
 
 
-def boxes(image):
-    """Mean colour of each 4x4 box, ``(H/4, W/4, 3)``."""
-    h, w = image.shape[0] // BOX * BOX, image.shape[1] // BOX * BOX
-    return image[:h, :w, :3].reshape(h // BOX, BOX, w // BOX, BOX, 3).mean(axis=(1, 3))
-
-
-def full_boxes(mask):
-    """Boxes all of whose pixels are in ``mask`` (one pixel in from its outline)."""
-    inside = mask.copy()
-    inside[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
-    h, w = inside.shape[0] // BOX * BOX, inside.shape[1] // BOX * BOX
-    return inside[:h, :w].reshape(h // BOX, BOX, w // BOX, BOX).all(axis=(1, 3))
-
-
-def box_rmse(prt, cycles, where) -> float:
-    p, c = boxes(prt)[where], boxes(cycles)[where]
-    return math.sqrt(((p - c) ** 2).sum() / max((c**2).sum(), 1e-30)) if len(c) else float("nan")
-
-
 def masks(ground, monkey):
     """Per pixel: Suzanne, and the ground where Suzanne does not hide it."""
     alone = api.render([monkey], width=WIDTH, height=HEIGHT, background="NONE")[..., 3] > 0.99
     floor = api.render([ground], width=WIDTH, height=HEIGHT, background="NONE")[..., 3] > 0.99
     return alone, floor & ~alone
-
-
-def heat(relative):
-    t = np.clip(relative / 0.3, 0.0, 1.0)
-    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], axis=-1)
-    return np.repeat(np.repeat(rgb**2.2, BOX, axis=0), BOX, axis=1)
 
 
 def bake(names, **settings):
@@ -181,6 +157,9 @@ def main() -> None:
             for label, run in runs.items():
                 frame = run["frames"][k]
                 entry[label] = (box_rmse(frame, cycles, shaded), box_rmse(frame, cycles, on_object))
+            if k == 0:  # Cycles' own noise at these samples: another seed against it, same boxes
+                again = cycles_frame(bpy, envmap, scene, args.samples, WIDTH, HEIGHT, scratch, 101)
+                entry["cycles noise"] = (box_rmse(again, cycles, shaded), box_rmse(again, cycles, on_object))
             rows.append(entry)
             if k == 0:
                 strip = [cycles[..., :3]]
@@ -264,6 +243,17 @@ def write_results(args, rows, details, sweep) -> str:
             f"| {row['hdri']} | {math.degrees(row['rotation']):.0f} deg | {row['shaded_boxes']} |"
             f" {100 * a[0]:.1f}% | {100 * v[0]:.1f}% | {100 * a[1]:.1f}% | {100 * v[1]:.1f}% |"
         )
+    noise = [r for r in rows if "cycles noise" in r]
+    lines += [
+        "",
+        "Cycles' own noise in these figures (its frame at rotation 0 against one of another seed,"
+        " same samples and boxes): "
+        + "; ".join(
+            f"{r['hdri']}: shaded ground {100 * r['cycles noise'][0]:.1f}%, Suzanne {100 * r['cycles noise'][1]:.1f}%"
+            for r in noise
+        )
+        + " (a difference of two noisy frames: one frame against the converged image is about this over sqrt 2).",
+    ]
     worst = {label: max(r[label][k] for r in rows) for label in ("adaptive", "vertices only") for k in (0,)}
     worst_obj = {label: max(r[label][1] for r in rows) for label in ("adaptive", "vertices only")}
     lines += [
@@ -291,8 +281,11 @@ def write_results(args, rows, details, sweep) -> str:
                 f" {added / reaching[0]:.2f} of them."
             )
         else:
+            best = min(sweep, key=lambda row: row[2])
             lines.append(
-                f"\nNo uniform ground up to {sweep[-1][0]:,} vertices reaches the adaptive bake's error."
+                f"\nNo uniform ground up to {sweep[-1][0]:,} vertices reaches the adaptive bake's error;"
+                f" the closest has {best[0]:,} vertices ({100 * best[2]:.1f}%): adaptive detail needs"
+                f" {added / best[0]:.2f} of them."
             )
     lines.append("")
     lines.append(

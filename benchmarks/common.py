@@ -60,3 +60,43 @@ def write(name: str, text: str) -> str:
     with open(path, "w", encoding="utf-8") as handle:
         handle.write(text)
     return path
+
+
+# -- frames against Cycles, per 4x4-pixel box (Cycles' per-pixel noise averages out) -----------
+
+#: Pixels a side of the boxes frames are compared over.
+BOX = 4
+
+
+def boxes(image):
+    """Mean colour of each BOX x BOX box of an ``(H, W, >=3)`` image, ``(H/BOX, W/BOX, 3)``."""
+    import numpy as np
+
+    h, w = image.shape[0] // BOX * BOX, image.shape[1] // BOX * BOX
+    return np.asarray(image)[:h, :w, :3].reshape(h // BOX, BOX, w // BOX, BOX, 3).mean(axis=(1, 3))
+
+
+def full_boxes(mask):
+    """Boxes all of whose pixels are in ``mask`` (one pixel in from its outline)."""
+    inside = mask.copy()
+    inside[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    h, w = inside.shape[0] // BOX * BOX, inside.shape[1] // BOX * BOX
+    return inside[:h, :w].reshape(h // BOX, BOX, w // BOX, BOX).all(axis=(1, 3))
+
+
+def box_rmse(prt, cycles, where) -> float:
+    """Relative RMSE of the boxes ``where`` (a box mask) of ``prt`` against ``cycles``."""
+    import math
+
+    p, c = boxes(prt)[where], boxes(cycles)[where]
+    return math.sqrt(((p - c) ** 2).sum() / max((c**2).sum(), 1e-30)) if len(c) else float("nan")
+
+
+def heat(relative):
+    """Per-box relative error as colours (black 0, red 0.1, yellow 0.2, white 0.3), one box a
+    BOX x BOX block of pixels (linear RGB, for a PNG writer that encodes sRGB)."""
+    import numpy as np
+
+    t = np.clip(relative / 0.3, 0.0, 1.0)
+    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], axis=-1)
+    return np.repeat(np.repeat(rgb**2.2, BOX, axis=0), BOX, axis=1)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import hashlib
 
 import numpy as np
 
@@ -79,12 +80,15 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
     layer = _uv_layer(mesh)
     if layer is None:
         return None
+    uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+    layer.uv.foreach_get("vector", uv)
     key = (
         obj.name_full,
         mesh.name_full,
         len(mesh.vertices),
         len(mesh.loops),
         layer.name,
+        hashlib.blake2b(uv.tobytes(), digest_size=12).digest(),  # a UV edit makes it again
         materials.signature(obj),
         obj.prt.base_color_signature,  # a Cycles bake of a procedural Base Color, made again
         obj.prt.base_color_image.name_full if obj.prt.base_color_image is not None else None,
@@ -97,8 +101,6 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
     loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
     mesh.loop_triangles.foreach_get("loops", loops)
     loops = loops.reshape(-1, 3)
-    uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
-    layer.uv.foreach_get("vector", uv)
     coverage = uvmaps.rasterize(uv.reshape(-1, 2)[loops], size, size)
     colours = materials.point_albedo(obj, mesh, loops[coverage.triangle], coverage.bary, warnings)
     result = AlbedoMap(_rgba(coverage, colours), layer.name)

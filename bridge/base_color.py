@@ -31,7 +31,13 @@ _MAX_DEPTH = 64
 
 
 class Unsupported(Exception):
-    """A node the walker does not evaluate (the message names it)."""
+    """A node the walker does not evaluate (the message names it). ``bakeable``: whether Cycles
+    would evaluate it (a procedural texture, a group); not a missing image or UV map, which
+    Cycles cannot bake either (:mod:`bridge.base_color_bake`)."""
+
+    def __init__(self, message: str, *, bakeable: bool = True):
+        super().__init__(message)
+        self.bakeable = bakeable
 
 
 class _Context:
@@ -51,11 +57,13 @@ class _Context:
         if name:
             layer = layers.get(name)
             if layer is None:
-                raise Unsupported(f"the UV map {name!r} is not on mesh {self.mesh.name!r}")
+                raise Unsupported(f"the UV map {name!r} is not on mesh {self.mesh.name!r}", bakeable=False)
         else:
             layer = next((u for u in layers if u.active_render), None) or layers.active
             if layer is None:
-                raise Unsupported(f"mesh {self.mesh.name!r} has no UV map for its image texture")
+                raise Unsupported(
+                    f"mesh {self.mesh.name!r} has no UV map for its image texture", bakeable=False
+                )
         if layer.name not in self.uvs:
             values = np.empty(len(self.mesh.loops) * 2, dtype=np.float32)
             layer.uv.foreach_get("vector", values)
@@ -70,7 +78,9 @@ class _Context:
         if key not in self.images:
             width, height = image.size
             if width == 0 or height == 0:
-                raise Unsupported(f"image {image.name!r} has no pixels (file missing or not loaded)")
+                raise Unsupported(
+                    f"image {image.name!r} has no pixels (file missing or not loaded)", bakeable=False
+                )
             channels = image.channels
             pixels = np.empty(width * height * channels, dtype=np.float32)
             image.pixels.foreach_get(pixels)
@@ -291,6 +301,13 @@ def _output(node, out, ctx, depth: int) -> np.ndarray:
         colours = np.array([e.color[:3] for e in elements], dtype=np.float64)
         return texturing.color_ramp(factor, [e.position for e in elements], colours, ramp.interpolation)
     raise Unsupported(f"node {node.name!r} ({node.bl_label})")
+
+
+def uv_at(mesh, uv_name: str, loops, bary=None) -> np.ndarray:
+    """UV map ``uv_name`` of ``mesh`` at corners ``loops`` (or, with ``bary``, at points inside
+    triangles, as :func:`evaluate` takes them): ``(N, 2)`` float64."""
+    ctx = _Context(mesh, np.asarray(loops, dtype=np.int64), None if bary is None else np.asarray(bary))
+    return ctx.uv(uv_name)
 
 
 def evaluate(socket, mesh, loops: np.ndarray, bary: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:

@@ -12,7 +12,9 @@ bake makes it again.
 
 Cycles needs an Image Texture node selected in each material to bake into: one is added for the
 bake and removed after it, and every setting the bake changes (render engine, samples, bake
-settings, selection) is put back. Main thread only.
+settings, selection) is put back. The Diffuse Color pass is the Base Color times (1 - Metallic)
+times (1 - Transmission): both are set to 0 for the bake (their links lifted and put back), so a
+metal's Base Color, its reflectance, is baked as it is. Main thread only.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from ..prt_addon import texturing
 from . import base_color
 
-__all__ = ["SIZE", "MARGIN", "unsupported", "current", "ensure", "sample"]
+__all__ = ["SIZE", "MARGIN", "unsupported", "current", "ensure", "sample", "snapshot", "restore"]
 
 SIZE = 1024
 MARGIN = 4
@@ -43,22 +45,24 @@ def _uv_layer(mesh):
 
 
 def unsupported(obj) -> list:
-    """The materials of ``obj`` whose linked Base Color the node walk cannot follow."""
+    """The materials of ``obj`` whose linked Base Color the node walk cannot follow and Cycles
+    can (procedural textures, groups, attributes)."""
     from . import materials
 
     found = []
     mesh = obj.data
     for slot in obj.material_slots:
         material = slot.material
-        node = materials._principled(material) if material is not None else None
+        node = materials.principled(material) if material is not None else None
         if node is None or not node.inputs["Base Color"].is_linked or material in found:
             continue
         try:
             base_color.evaluate(
                 node.inputs["Base Color"], mesh, np.zeros(min(1, len(mesh.loops)), dtype=np.int64)
             )
-        except base_color.Unsupported:
-            found.append(material)
+        except base_color.Unsupported as exc:
+            if exc.bakeable:  # a missing image or UV map keeps the viewport colour and its warning
+                found.append(material)
     return found
 
 
@@ -78,13 +82,31 @@ def sample(baked, mesh, loops, bary=None) -> np.ndarray:
     """The baked Base Color at corners ``loops`` of ``mesh`` (or, with ``bary``, at points inside
     triangles), ``(N, 3)`` float64, bilinear in its UV map."""
     pixels, uv_name = baked
-    ctx = base_color._Context(
-        mesh, np.asarray(loops, dtype=np.int64), None if bary is None else np.asarray(bary)
-    )
-    uv = ctx.uv(uv_name)
+    uv = base_color.uv_at(mesh, uv_name, loops, bary)
     return texturing.sample_image(pixels, uv, interpolation="Linear", extension="EXTEND")[:, :3].astype(
         np.float64
     )
+
+
+def snapshot(names) -> dict:
+    """Each named object's baked-Base-Color settings, for :func:`restore`."""
+    return {
+        name: (obj.prt.base_color_image, obj.prt.base_color_signature, obj.prt.base_color_uv)
+        for name in names
+        if (obj := bpy.data.objects.get(name)) is not None
+    }
+
+
+def restore(states: dict, made: list) -> None:
+    """Put the settings of :func:`snapshot` back and remove the images :func:`ensure` made."""
+    for name, state in states.items():
+        obj = bpy.data.objects.get(name)
+        if obj is not None:
+            obj.prt.base_color_image, obj.prt.base_color_signature, obj.prt.base_color_uv = state
+    for image in made:
+        if image.name in bpy.data.images and image.users == 0:
+            bpy.data.images.remove(image)
+    made.clear()
 
 
 def ensure(obj, made: list) -> str | None:
@@ -111,6 +133,29 @@ def ensure(obj, made: list) -> str | None:
     return f"object {obj.name!r}: Base Color of {names} baked by Cycles into {image.name!r} (the walk stops at a procedural node)"
 
 
+#: The Principled inputs that scale the Diffuse Color pass, zeroed for the bake.
+_WEIGHTS = ("Metallic", "Transmission Weight", "Transmission")
+
+
+def _lift_weights(material) -> list:
+    """Set each Principled BSDF's Metallic and Transmission to 0 (unlinking them), returning
+    ``(material, node name, (input, value), linked source socket or None)`` to put back."""
+    lifted = []
+    for node in material.node_tree.nodes:
+        if node.bl_idname != "ShaderNodeBsdfPrincipled":
+            continue
+        for name in _WEIGHTS:
+            socket = node.inputs.get(name)
+            if socket is None:
+                continue
+            source = socket.links[0].from_socket if socket.is_linked else None
+            lifted.append((material, node.name, (name, socket.default_value), source))
+            for link in list(socket.links):
+                material.node_tree.links.remove(link)
+            socket.default_value = 0.0
+    return lifted
+
+
 def _cycles_bake(obj, image) -> None:
     scene = bpy.context.scene
     view_layer = bpy.context.view_layer
@@ -125,7 +170,7 @@ def _cycles_bake(obj, image) -> None:
         "selection": [o for o in view_layer.objects if o.select_get()],
         "active": view_layer.objects.active,
     }
-    added = []
+    added, lifted = [], []
     try:
         for slot in obj.material_slots:
             material = slot.material
@@ -136,6 +181,7 @@ def _cycles_bake(obj, image) -> None:
             node.image = image
             added.append((material, node, nodes.active))
             nodes.active = node
+            lifted += _lift_weights(material)
         render.engine = "CYCLES"
         scene.cycles.samples = 1
         bake.target = "IMAGE_TEXTURES"
@@ -146,10 +192,25 @@ def _cycles_bake(obj, image) -> None:
             other.select_set(False)
         obj.select_set(True)
         view_layer.objects.active = obj
-        result = bpy.ops.object.bake(type="DIFFUSE", pass_filter={"COLOR"}, target="IMAGE_TEXTURES")
+        layer = _uv_layer(obj.data)
+        try:
+            result = bpy.ops.object.bake(
+                type="DIFFUSE", pass_filter={"COLOR"}, target="IMAGE_TEXTURES", uv_layer=layer.name
+            )
+        except RuntimeError as exc:
+            raise ValueError(
+                f"object {obj.name!r}: Cycles could not bake its procedural Base Color: {exc}"
+            ) from None
         if result != {"FINISHED"}:
-            raise RuntimeError(f"object {obj.name!r}: Cycles could not bake its Base Color ({result})")
+            raise ValueError(
+                f"object {obj.name!r}: Cycles could not bake its procedural Base Color ({result})"
+            )
     finally:
+        for material, name, value, source in reversed(lifted):
+            socket = material.node_tree.nodes[name].inputs[value[0]]
+            socket.default_value = value[1]
+            if source is not None:
+                material.node_tree.links.new(source, socket)
         for material, node, active in added:
             material.node_tree.nodes.remove(node)
             if active is not None:

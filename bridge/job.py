@@ -70,11 +70,6 @@ def detail_of(gathered, name: str, refinement) -> storage.Detail:
     return storage.Detail(refinement, loops, mirrored)
 
 
-def _base_color_state(obj) -> tuple:
-    settings = obj.prt
-    return settings.base_color_image, settings.base_color_signature, settings.base_color_uv
-
-
 def _sites(outcome, name: str, encoded) -> int:
     """How many vertices (or split sites) the object had when the bake gathered it."""
     refinement = (outcome.refinements or {}).get(name)
@@ -99,13 +94,13 @@ class BakeJob:
         names = request.names
         # Base Color through procedural nodes: Cycles bakes it first, so the bake's albedo (and
         # every later draw) reads it instead of the viewport colour (bridge/base_color_bake.py)
-        self._base_colors = {name: _base_color_state(bpy.data.objects[name]) for name in names}
+        self._base_colors = base_color_bake.snapshot(names)
         self._made_images: list = []
-        notes = [base_color_bake.ensure(bpy.data.objects[name], self._made_images) for name in names]
-        self.base_color_notes = [note for note in notes if note]
         # Every mesh at its split sites: a flat-shaded occluder bounces light from its faces'
         # normals, and a bake of some objects sees the others as a bake of all of them does.
         try:
+            notes = [base_color_bake.ensure(bpy.data.objects[name], self._made_images) for name in names]
+            self.base_color_notes = [note for note in notes if note]
             self.scene = bridge_scene.gather(
                 context.evaluated_depsgraph_get(), include=set(names), split=True
             )
@@ -245,11 +240,4 @@ class BakeJob:
 
     def _undo_base_colors(self) -> None:
         """A bake that stored nothing leaves no Cycles bake of a Base Color either."""
-        for name, state in self._base_colors.items():
-            obj = bpy.data.objects.get(name)
-            if obj is not None:
-                obj.prt.base_color_image, obj.prt.base_color_signature, obj.prt.base_color_uv = state
-        for image in self._made_images:
-            if image.name in bpy.data.images and image.users == 0:
-                bpy.data.images.remove(image)
-        self._made_images = []
+        base_color_bake.restore(self._base_colors, self._made_images)

@@ -29,7 +29,9 @@ LIGHTMAP_MARGIN = 0.3
 
 
 def padding_for(size: int) -> int:
-    """Texels each chart is padded by at ``size``: enough for the mipmaps down to 1/8."""
+    """Texels each chart is padded by at ``size``: ``size / 128``, at least 2 (from 1024 texels
+    up the mipmaps down to 1/8 stay inside the padding; a 256 or 512 image's down to 1/2 and
+    1/4)."""
     return max(2, int(size) // 128)
 
 

@@ -74,7 +74,7 @@ def _surface_node(material):
     return surface.links[0].from_node
 
 
-def _principled(material):
+def principled(material):
     """The Principled BSDF node feeding the active Material Output's Surface, or None."""
     node = _surface_node(material)
     return node if node is not None and node.type == "BSDF_PRINCIPLED" else None
@@ -87,7 +87,7 @@ def material_specular(material, warnings: list | None = None) -> tuple:
     the viewport display's Metallic and Roughness)."""
     if material is None:
         return NO_MATERIAL_SPECULAR
-    node = _principled(material)
+    node = principled(material)
     if node is None:
         if warnings is not None:
             warnings.append(
@@ -121,7 +121,7 @@ def material_albedo(material, warnings: list | None = None) -> tuple[float, floa
     if material is None:
         return DEFAULT_ALBEDO
     # Before 5.0 a material may have a node tree that is switched off; from 5.0 nodes are always on.
-    node = _principled(material)
+    node = principled(material)
     if node is not None:
         base = node.inputs["Base Color"]
         if not base.is_linked:
@@ -145,7 +145,7 @@ def _slot_corners(
     inside triangles, ``loops`` their corners, :func:`bridge.base_color.evaluate`); where the
     walk stops, ``baked`` (the object's Cycles bake of its Base Color,
     :func:`bridge.base_color_bake.current`, read by calling it) when there is one."""
-    node = _principled(material)
+    node = principled(material)
     if node is not None:
         normal = node.inputs.get("Normal")
         if normal is not None and normal.is_linked and warnings is not None:
@@ -335,7 +335,7 @@ def point_albedo(
 def textured(obj) -> bool:
     """Whether a material of ``obj`` has a linked Base Color (its colour varies inside faces)."""
     for slot in obj.material_slots:
-        node = _principled(slot.material) if slot.material is not None else None
+        node = principled(slot.material) if slot.material is not None else None
         if node is not None and node.inputs["Base Color"].is_linked:
             return True
     return False
@@ -350,7 +350,7 @@ def _triangle_loops(mesh) -> np.ndarray:
 def _emission_parts(material, warnings: list | None):
     """A material's Principled emission: ``(colour socket, strength)`` or None where it emits
     nothing (no Principled BSDF, or an unlinked strength of 0)."""
-    node = _principled(material) if material is not None else None
+    node = principled(material) if material is not None else None
     if node is None:
         return None
     strength_socket = node.inputs.get("Emission Strength")

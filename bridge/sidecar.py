@@ -256,11 +256,20 @@ def merge(paths, context) -> dict:
             if scene_hash and scene_hash != scene.fingerprint
         }
     )
+    # the task's file kept no Cycles bake of procedural Base Colors: made here first, before
+    # anything is stored, and taken back if it fails
+    made: list = []
+    states = base_color_bake.snapshot(found)
+    try:
+        for name in found:
+            note = base_color_bake.ensure(bpy.data.objects[name], made)
+            if note:
+                warnings.append(note)
+    except BaseException:
+        base_color_bake.restore(states, made)
+        raise
     stored = {}
     for name, (encoded, record, refinement, emitted) in found.items():
         detail = None if refinement is None else detail_of(scene, name, refinement)
         stored[name] = storage.write(bpy.data.objects[name], depsgraph, encoded, record, detail, emitted)
-        note = base_color_bake.ensure(bpy.data.objects[name], [])  # the task's file kept no Cycles bake
-        if note:
-            warnings.append(note)
     return {"objects": stored, "files": paths, "warnings": warnings}

@@ -199,13 +199,11 @@ def build(data) -> PRTMesh:
 
 
 def _albedo_texture(image: np.ndarray):
-    """An ``(H, W, 4)`` float32 albedo image as a filtered, repeating 2D texture (row 0 at
-    ``v = 0``, as OpenGL samples it)."""
+    """An ``(H, W, 4)`` float32 albedo image as a 2D texture (row 0 at ``v = 0``, as OpenGL
+    samples it); the shader filters and repeats it itself (uv_image.glsl)."""
     data = np.ascontiguousarray(image, dtype=np.float32)
     buffer = gpu.types.Buffer("FLOAT", data.size, data)
     texture = gpu.types.GPUTexture((data.shape[1], data.shape[0]), format="RGBA16F", data=buffer)
-    texture.filter_mode(True)
-    texture.extend_mode("REPEAT")
     return texture, (buffer, data)
 
 

@@ -5,9 +5,9 @@ void main()
 {
 #ifdef PRT_ALBEDO_MAP
   /* the receiver's own albedo per pixel (bridge/albedo_map.py), the rest per vertex */
-  vec3 radiance = max(v_color + v_light * texture(albedo_tex, v_uv).rgb, vec3(0.0));
+  vec3 radiance = max(v_color + v_light * prt_uv_image(albedo_tex, v_uv), vec3(0.0));
 #  ifdef PRT_EMISSION_MAP
-  radiance += texture(emission_tex, v_uv).rgb * light.params.x;
+  radiance += prt_uv_image(emission_tex, v_uv) * light.params.x;
 #  endif
 #else
   vec3 radiance = v_color;

@@ -215,7 +215,8 @@ def _prt_info(
     info.vertex_source(
         fetch_source(parts) + glsl_source("prt_common") + payload.source + glsl_source("prt_vert")
     )
-    info.fragment_source(glsl_source("display_lut") + glsl_source("prt_frag"))
+    image = glsl_source("uv_image") if albedo_map else ""
+    info.fragment_source(glsl_source("display_lut") + image + glsl_source("prt_frag"))
     return info
 
 

@@ -83,7 +83,7 @@ class PRT_OT_export_image(bpy.types.Operator):
         return PRT_OT_export_colors.poll(context)
 
     def execute(self, context):
-        done = []
+        done, failed = [], []
         for obj in context.selected_objects:
             if obj.type != "MESH" or not obj.prt.is_baked:
                 continue
@@ -97,11 +97,19 @@ class PRT_OT_export_image(bpy.types.Operator):
                 )
             try:
                 result = api.export_image(obj, size=int(self.size), uv_map=self.uv_map or None, path=path)
-            except (ValueError, RuntimeError, OSError) as exc:
-                self.report({"ERROR"}, str(exc))
-                return {"CANCELLED"}
+            except (ValueError, RuntimeError, OSError) as exc:  # that object is left as it was
+                failed.append(str(exc))
+                continue
             done.append(f"{result['image']!r} ({result['uv_map']})")
-        self.report({"INFO"}, f"Lighting baked into {', '.join(done)}")
+        if not done:
+            self.report({"ERROR"}, "; ".join(failed) or "no baked object is selected")
+            return {"CANCELLED"}
+        if failed:  # the others' images stay, in one undo step
+            self.report(
+                {"WARNING"}, f"Lighting baked into {', '.join(done)}; not exported: {'; '.join(failed)}"
+            )
+        else:
+            self.report({"INFO"}, f"Lighting baked into {', '.join(done)}")
         return {"FINISHED"}
 
 

@@ -235,7 +235,8 @@ class Probe:
         m = min(len(given), len(coeffs))
         coeffs[:m] = given[:m]
         ls, _ = sh.degrees_orders(self.lmax)
-        power = np.bincount(ls, weights=(coeffs**2).sum(axis=1), minlength=self.lmax + 1)
+        # the luminance's power, as the sharp part's lights are weighed: one unit for both parts
+        power = np.bincount(ls, weights=(coeffs @ _LUMINANCE) ** 2, minlength=self.lmax + 1)
         self.band_weight = power / (2 * np.arange(self.lmax + 1) + 1)  # E_R[(dT . R L)^2] per band
         self.weight_per_coeff = self.band_weight[ls]
         self.occluded = occluded

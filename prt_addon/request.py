@@ -32,13 +32,20 @@ def request_methods() -> list[str]:
 def _limits(name: str, value) -> adaptive.Limits:
     """An object's refinement limits from a :class:`~prt_addon.adaptive.Limits` or a
     ``(budget, min_edge)`` pair; ValueError naming the object for a bad one."""
-    budget, min_edge = (value.budget, value.min_edge) if isinstance(value, adaptive.Limits) else value
-    if (budget is not None and int(budget) < 0) or not float(min_edge) >= 0.0:
+    try:
+        budget, min_edge = (value.budget, value.min_edge) if isinstance(value, adaptive.Limits) else value
+        budget = None if budget is None else int(budget)
+        min_edge = float(min_edge)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"object {name!r}: limits must be (detail budget, smallest edge), e.g. (None, 0.0), got {value!r}"
+        ) from None
+    if (budget is not None and budget < 0) or not min_edge >= 0.0:
         raise ValueError(
             f"object {name!r}: the detail budget must be None (automatic) or 0 or more vertices and the"
             f" smallest edge 0 or more, got {budget!r} and {min_edge!r}"
         )
-    return adaptive.Limits(None if budget is None else int(budget), float(min_edge))
+    return adaptive.Limits(budget, min_edge)
 
 
 @dataclasses.dataclass

@@ -190,7 +190,8 @@ def test_every_panel_draws_without_errors(addon, empty_scene):
     assert any(t.startswith("Baked, ") and t.endswith("MB") for t in texts)  # and after it
     # Suzanne without subdivision is coarse for her shadows: the bake added detail on a companion
     assert any(t.startswith("Storage: companion (") for t in texts)
-    assert any(t.startswith("Detail: interpolating between its vertices") for t in texts)
+    details = [t for t in texts if t.startswith("Detail")]
+    assert any(t.startswith("Detail: interpolating between its") for t in details), details  # wrapped
     assert not any("lmax" in t for t in texts if not t.startswith(("Storage", "Lmax")))
 
 

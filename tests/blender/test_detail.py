@@ -129,6 +129,9 @@ def test_a_refined_lone_object_moves_and_deforms_with_its_bake(addon, api, stora
     added = report["objects"][monkey.name]["detail"]["added"]
     assert 0 < added <= 300
     before = api.relight(monkey.name)
+    # turned by pi/3 about Z, it sees what the HDRI turned by pi/3 shows it (rotation is the
+    # Mapping node's, which turns the lookup direction): its bake's SH turns with it
+    expected = api.relight(monkey.name, rotation=math.pi / 3)
     rest = drawing.draw_data(monkey).positions
     raised.value = 1.0  # the refined vertices follow the vertices they blend
     bpy.context.view_layer.update()
@@ -142,7 +145,8 @@ def test_a_refined_lone_object_moves_and_deforms_with_its_bake(addon, api, stora
     assert status[0] == "BAKED" and status[1].endswith("moved with its bake"), status
     turned = api.relight(monkey.name)
     assert turned.shape == before.shape == (len(storage.holder(monkey).vertices), 3)
-    assert np.isfinite(turned).all()
+    np.testing.assert_allclose(turned, expected, rtol=1e-4, atol=1e-6 * float(expected.max()))
+    assert np.abs(turned - before).max() > 0.05 * float(before.max())  # the turn matters
 
 
 def test_a_mirrored_flat_shaded_object_is_refined_with_its_faces_outwards(api, storage, empty_scene):

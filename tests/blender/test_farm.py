@@ -63,7 +63,10 @@ def baked_values(api, names):
 @pytest.mark.parametrize(
     "settings",
     [
-        ["--method", "SHADOWED", "--lmax", "4", "--samples", "64"],
+        # without detail: a task refines its own objects only, and the others' refined triangles
+        # would trace (to float rounding) as a bake of all of them does (test_detail.py: a
+        # refined object through a sidecar)
+        ["--method", "SHADOWED", "--lmax", "4", "--samples", "64", "--detail", "off"],
         # 20 kB of Bounce Memory: rays traced again for each bounce, in the tasks and in the one
         # bake alike
         [
@@ -114,7 +117,7 @@ def test_two_tasks_and_a_merge_equal_one_bake(api, farm_file, tmp_path, settings
     # one bake of all three in this process, from the same file
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     mode, lmax, samples = settings[1], int(settings[3]), int(settings[5])
-    bounces = int(settings[7]) if len(settings) > 6 else 0
+    bounces = int(settings[settings.index("--bounces") + 1]) if "--bounces" in settings else 0
     memory = int(float(settings[settings.index("--memory") + 1]) * 2**20) if "--memory" in settings else None
     kwargs = {"method": mode, "lmax": lmax, "samples": samples, "bounces": bounces, "refine": False}
     if "--detail" in settings:

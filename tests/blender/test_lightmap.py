@@ -77,11 +77,18 @@ def test_a_refined_ground_keeps_its_shadow_in_a_lightmap_pack_uv_map(api, empty_
     assert not again["made_uv_map"] and len(ground.data.uv_layers) == 2
 
 
-def test_padding_grows_each_chart_and_bad_requests_are_refused(api, empty_scene):
+def test_padding_grows_each_chart_and_bad_requests_are_refused(api, empty_scene, tmp_path):
     bpy.ops.mesh.primitive_cube_add()  # six charts in a lightmap pack
     cube = bpy.context.object
     scenes.sun_world(bpy, sun=1.0, sky=1.0, width=64)
     api.bake([cube.name], method="UNSHADOWED", lmax=2)
+    # a file that cannot be written: refused after the UV map was made, which goes again
+    (tmp_path / "taken").write_text("a file, not a folder")
+    images = set(bpy.data.images.keys())
+    with pytest.raises(OSError):
+        api.export_image(cube.name, size=256, path=str(tmp_path / "taken" / "lighting.exr"))
+    assert [layer.name for layer in cube.data.uv_layers] == ["UVMap"]
+    assert set(bpy.data.images.keys()) == images
     result = api.export_image(cube.name, size=512)
     image = pixels(result["image"])
     assert result["padding"] == 4 and 0.3 < result["coverage"] < 1.0

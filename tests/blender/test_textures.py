@@ -417,7 +417,8 @@ PER_PIXEL_ALBEDO_RTOL = 0.005
 
 
 @pytest.mark.gpu
-def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_backend):
+@pytest.mark.parametrize("method", ["UNSHADOWED", "GLOSSY"])
+def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_backend, method):
     bpy.ops.mesh.primitive_plane_add(size=2.0)
     plane = bpy.context.object
     size, square = 64, 8
@@ -437,7 +438,8 @@ def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_
     material.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
     scenes.assign(plane, material)
     scenes.sun_world(bpy, sun=1.0, sky=1.0)  # uniform
-    api.bake([plane.name], method="UNSHADOWED", lmax=2)
+    settings = {"samples": 16, "bounces": 0} if method == "GLOSSY" else {}
+    api.bake([plane.name], method=method, lmax=2, **settings)
     bpy.ops.object.camera_add(location=(0.0, 0.0, 5.0), rotation=(0.0, 0.0, 0.0))
     camera = bpy.context.object
     camera.data.type = "ORTHO"
@@ -449,8 +451,12 @@ def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_
     inner = (
         ((x % square) > 0) & ((x % square) < square - 1) & ((y % square) > 0) & ((y % square) < square - 1)
     )
-    np.testing.assert_allclose(drawn[inner], expected[inner], rtol=PER_PIXEL_ALBEDO_RTOL)
     assert pixels[..., 3].min() == 1.0  # the plane fills the frame
+    if method == "GLOSSY":  # its specular part is not the albedo's: the squares still show, per pixel
+        bright, dark = inner & (albedo > 0.5), inner & (albedo < 0.5)
+        assert np.isfinite(drawn).all() and drawn[bright].mean() > 3.0 * drawn[dark].mean()
+        return
+    np.testing.assert_allclose(drawn[inner], expected[inner], rtol=PER_PIXEL_ALBEDO_RTOL)
 
 
 # A Noise Texture's Base Color baked by Cycles into a 1024-texel image and drawn per pixel,
@@ -501,3 +507,65 @@ def test_a_procedural_base_color_is_baked_by_cycles_and_drawn_per_pixel(
         importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.base_color_bake").current(plane)
         is None
     )
+
+
+def _noisy_metal(name: str, metallic: float):
+    material = scenes.principled(bpy, name, (0.5, 0.5, 0.5))
+    bsdf = material.node_tree.nodes["Principled BSDF"]
+    noise = material.node_tree.nodes.new("ShaderNodeTexNoise")
+    material.node_tree.links.new(noise.outputs["Color"], bsdf.inputs["Base Color"])
+    value = material.node_tree.nodes.new("ShaderNodeValue")
+    value.outputs[0].default_value = metallic
+    material.node_tree.links.new(value.outputs[0], bsdf.inputs["Metallic"])
+    return material
+
+
+def test_a_procedural_metal_bakes_its_reflectance_in_the_render_uv_map(api, empty_scene):
+    """Cycles' Diffuse Color pass is Base Color x (1 - Metallic): the bake lifts Metallic (and
+    puts its link back), and bakes into the render UV map, which the albedo reads."""
+    bake_module = importlib.import_module(api.__name__.rsplit(".", 1)[0] + ".bridge.base_color_bake")
+    images = {}
+    for metallic in (0.0, 1.0):
+        bpy.ops.mesh.primitive_plane_add(size=2.0, location=(3.0 * metallic, 0.0, 0.0))
+        plane = bpy.context.object
+        plane.name = f"Metal {metallic:g}"
+        mesh = plane.data
+        mesh.uv_layers.new(name="Flipped")  # a second map, the render one: u mirrored
+        flipped = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+        mesh.uv_layers["Flipped"].uv.foreach_get("vector", flipped)
+        flipped[0::2] = 1.0 - flipped[0::2]
+        mesh.uv_layers["Flipped"].uv.foreach_set("vector", flipped)
+        mesh.uv_layers["Flipped"].active_render = True
+        mesh.uv_layers.active = mesh.uv_layers[0]  # the edited one is not the render one
+        material = _noisy_metal(plane.name, metallic)
+        scenes.assign(plane, material)
+        assert bake_module.ensure(plane, []) is not None
+        pixels, uv_name = bake_module.current(plane)
+        assert uv_name == "Flipped"
+        images[metallic] = pixels[..., :3]
+        bsdf = material.node_tree.nodes["Principled BSDF"]
+        assert bsdf.inputs["Metallic"].is_linked  # put back as it was
+        assert len(material.node_tree.nodes) == 4  # output, BSDF, noise, value: the bake's node removed
+    # the metal's reflectance is the noise, as the dielectric's albedo is (one sample each: equal)
+    inner = (slice(16, -16), slice(16, -16))
+    assert np.abs(images[1.0][inner] - images[0.0][inner]).max() < 0.02
+    assert images[1.0][inner].mean() > 0.2
+
+
+def test_a_failed_cycles_bake_names_the_object_and_changes_nothing(api, empty_scene):
+    """Two procedural objects, the second one hidden (Cycles bakes only visible objects): the
+    bake refuses, naming it, and the first one keeps no image either."""
+    names = []
+    for k in range(2):
+        bpy.ops.mesh.primitive_plane_add(size=2.0, location=(3.0 * k, 0.0, 0.0))
+        plane = bpy.context.object
+        plane.name = f"Noisy {k}"
+        scenes.assign(plane, _noisy_metal(plane.name, 0.0))
+        names.append(plane.name)
+    bpy.data.objects[names[1]].hide_set(True)
+    images = set(bpy.data.images.keys())
+    with pytest.raises(ValueError, match="Noisy 1"):
+        api.bake(names, method="UNSHADOWED", lmax=2)
+    assert set(bpy.data.images.keys()) == images
+    assert all(bpy.data.objects[name].prt.base_color_image is None for name in names)
+    assert api.bake_status(bpy.data.objects[names[0]])[0] == "NOT_BAKED"

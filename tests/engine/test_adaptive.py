@@ -120,9 +120,13 @@ def test_refining_brings_the_interpolation_error_under_the_target_between_the_ve
     assert before > 3 * target and after < target
 
 
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709, as the probe weighs light
+
+
 def test_the_error_measure_is_the_rms_over_every_rotation_of_the_lighting():
-    """``sqrt(sum_l |dT_l|^2 P_l / (2l + 1))`` against the RMS of ``dT . R L`` over random
-    rotations R (Monte Carlo, 4000 rotations: within 4%)."""
+    """``sqrt(sum_l |dT_l|^2 P_l / (2l + 1))`` (``P_l``: the band power of the lighting's
+    luminance, the unit the sharp lights are weighed in) against the RMS of the luminance of
+    ``dT . R L`` over random rotations R (Monte Carlo, 4000 rotations: within 4%)."""
     lmax = 4
     vertices, triangles, _ = ground_under_box()
     probe = probe_for(vertices, triangles, lmax)
@@ -135,7 +139,7 @@ def test_the_error_measure_is_the_rms_over_every_rotation_of_the_lighting():
         q = q * np.sign(np.diag(r))
         q = q if np.linalg.det(q) > 0 else -q
         turned = sh.rotation_matrix(q, lmax) @ light
-        samples.append(np.sum((delta @ turned) ** 2))  # summed over the three channels
+        samples.append(float(np.sum((delta @ turned @ LUMINANCE) ** 2)))
     measured = math.sqrt(float(np.mean(samples)))
     predicted = float(np.linalg.norm(probe.scaled(delta)))
     assert measured == pytest.approx(predicted, rel=0.04)
@@ -334,3 +338,11 @@ def test_auto_finds_a_4_vertex_ground_shadowed_by_sampling_it_by_area():
     assert choice.method != "UNSHADOWED", choice.text("method")
     # the shadow on the ground changes its light by about a third (its corners alone: 2.5%)
     assert choice.measures["shadow_effect"] > 0.15
+
+
+@pytest.mark.parametrize("bad", [(-1, 0.0), (10, -0.5), (10, float("nan")), 5, ("many", 0.0), (1, 2, 3)])
+def test_bad_limits_are_refused_naming_the_object(bad):
+    from prt_addon import pipeline
+
+    with pytest.raises(ValueError, match="object 'Floor'"):
+        pipeline.Request(["Floor"], limits={"Floor": bad})

@@ -184,3 +184,13 @@ def test_every_method_names_glsl_that_defines_its_radiance():
     for method in methods.items():
         assert method.glsl, method.name
         assert "vec3 prt_radiance(" in method.glsl_source(), method.name
+
+
+def test_test_modules_have_unique_names():
+    """pytest imports test files by basename (no packages under tests/): two files of one name
+    in different folders stop the whole run at collection."""
+    root = pathlib.Path(__file__).parents[1]
+    seen = {}
+    for path in sorted(root.rglob("test_*.py")):
+        seen.setdefault(path.name, []).append(str(path.relative_to(root)))
+    assert {name: paths for name, paths in seen.items() if len(paths) > 1} == {}
