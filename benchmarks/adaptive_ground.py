@@ -50,7 +50,7 @@ ROTATIONS = tuple(math.radians(d) for d in (0.0, 100.0, 190.0, 280.0))
 WIDTH, HEIGHT = 240, 180
 #: Where Suzanne darkens the ground by at least this share, the ground is "shaded".
 SHADED = 0.10
-UNIFORM_CUTS = (7, 15, 31, 63, 127)
+UNIFORM_CUTS = (7, 15, 31, 63, 100)  # 100: the most cuts Subdivide makes
 #: The ground's side (m): a floor as an artist scales Add > Mesh > Plane to fill the view.
 GROUND_SIZE = 20.0
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -158,7 +158,9 @@ def main() -> None:
                 frame = run["frames"][k]
                 entry[label] = (box_rmse(frame, cycles, shaded), box_rmse(frame, cycles, on_object))
             if k == 0:  # Cycles' own noise at these samples: another seed against it, same boxes
+                scene.cycles.seed = 1  # another noise pattern (the frames above all use seed 0)
                 again = cycles_frame(bpy, envmap, scene, args.samples, WIDTH, HEIGHT, scratch, 101)
+                scene.cycles.seed = 0
                 entry["cycles noise"] = (box_rmse(again, cycles, shaded), box_rmse(again, cycles, on_object))
             rows.append(entry)
             if k == 0:
