@@ -99,6 +99,12 @@ SCREEN_LENGTH_SHARE = 1.0 / 64.0
 #: this share of its own (the first round probes all of it: not worth it for a few).
 MIN_SHARE_VERTICES = 64
 MIN_SHARE = 1.0 / 16.0
+#: A round probes at most this many edges per vertex it may still add (the most promising
+#: first: the larger end's umbrella Laplacian times the edge's length), and the insides of
+#: their triangles: a fine mesh near its budget (a head whose self-shadows bend everywhere)
+#: does not pay for probing all of it to place a few vertices. The others wait for a later
+#: round, and the object is not taken as converged while some wait.
+PROBE_SURPLUS = 4
 #: Rounds of splitting at most (each may halve the longest edges).
 MAX_ROUNDS = 24
 #: Points inside the triangles the probe tests, spread over an object by area (at least one, the
@@ -524,6 +530,8 @@ def _measure_edges(mesh, probe, values, tested: _Tested, edges, tri_edges, split
         error = np.where(enclosed, 0.0, _relative(probe, mid - expected, scale))  # unseen: no error
         tested.add(keys[fresh], error, mid, points, normals, sources, bary)
         rows = tested.find(keys)
+    if not len(tested.keys):  # nothing measured (a budget of 0 probes nothing)
+        return np.zeros(len(edges)), rows
     error = np.where(rows >= 0, tested.error[np.maximum(rows, 0)], 0.0)
     return np.where(splittable, error, 0.0), rows
 
@@ -550,6 +558,20 @@ def _inside_error(mesh: _Mesh, probe: Probe, values, fresh, scale: float, total_
     worst = np.zeros(len(fresh))
     np.maximum.at(worst, owner, error)
     return worst
+
+
+def _promising(candidates, score, tested: _Tested, edges, cap: int) -> tuple[np.ndarray, bool]:
+    """The candidate edges a round probes: all of them, or where more of them are unmeasured than
+    ``cap``, the ``cap`` unmeasured ones of the highest ``score`` (and those measured before);
+    and whether some wait for a later round."""
+    keys = edges[:, 0] * (1 << 32) + edges[:, 1]
+    unmeasured = np.flatnonzero(candidates & (tested.find(keys) < 0))
+    if len(unmeasured) <= cap:
+        return candidates, False
+    order = unmeasured[np.argsort(-score[unmeasured], kind="stable")]
+    chosen = candidates.copy()
+    chosen[order[cap:]] = False
+    return chosen, True
 
 
 def refine(points, normals, triangles, probe: Probe, *, target: float, limits: Limits, progress=None):
@@ -579,22 +601,33 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
         splittable = lengths > 2.0 * limits.min_edge  # halves stay at least the smallest edge
         # measured where the light may bend between its ends (their umbrella Laplacian, which a
         # midpoint misses about half of), or the edge is long
-        bend = _relative(probe, _umbrella(values, edges), scale) > SCREEN_SHARE * threshold
-        suspect = bend[edges].any(axis=1) | (lengths > screen)
-        error, rows = _measure_edges(
-            mesh, probe, values, tested, edges, tri_edges, splittable & suspect, scale
+        laplacian = _relative(probe, _umbrella(values, edges), scale)
+        suspect = (laplacian > SCREEN_SHARE * threshold)[edges].any(axis=1) | (lengths > screen)
+        room = limits.budget - (len(mesh.points) - len(mesh.base_points))
+        cap = PROBE_SURPLUS * room if room > 0 else len(edges)  # none left: all, to say why it stops
+        chosen, waiting = _promising(
+            suspect & splittable, laplacian[edges].max(axis=1) * lengths, tested, edges, cap
         )
+        error, rows = _measure_edges(mesh, probe, values, tested, edges, tri_edges, chosen, scale)
         fresh = np.flatnonzero(np.isnan(centre_error))  # a shadow inside a triangle no midpoint sees
         if len(fresh):
             inside = suspect[tri_edges[fresh]].any(axis=1)
             centre_error[fresh[~inside]] = 0.0
+            if waiting:  # only the triangles of the edges probed now; the others stay untested
+                inside &= chosen[tri_edges[fresh]].any(axis=1)
             if inside.any():
                 centre_error[fresh[inside]] = _inside_error(
                     mesh, probe, values, fresh[inside], scale, area, rounds
                 )
-        worst = float(max(error.max(initial=0.0), centre_error.max(initial=0.0)))
-        # what is left, in RMS over the area (each triangle the RMS of its tested points)
-        per_triangle = np.sqrt((centre_error**2 + (error[tri_edges] ** 2).sum(axis=1)) / 4.0)
+        known = np.nan_to_num(centre_error, nan=0.0)
+        worst = float(max(error.max(initial=0.0), known.max(initial=0.0)))
+        # what is left, in RMS over the area (each triangle the RMS of its tested points; an
+        # edge left for a later round counted at what its ends' Laplacian predicts, about half)
+        counted = error
+        if waiting:
+            later = suspect & splittable & ~chosen
+            counted = np.where(later, 0.5 * laplacian[edges].max(axis=1), error)
+        per_triangle = np.sqrt((known**2 + (counted[tri_edges] ** 2).sum(axis=1)) / 4.0)
         areas = _areas(mesh.points, mesh.triangles)
         left = math.sqrt(float(areas @ per_triangle**2) / max(float(areas.sum()), 1e-300))
         if left <= enough:
@@ -604,7 +637,9 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
         inside = np.flatnonzero(centre_error > threshold)
         marked[tri_edges[inside].ravel()] |= splittable[tri_edges[inside].ravel()]
         if not marked.any():
-            stopped = "converged" if worst <= threshold else "smallest edge"
+            if waiting and cap > 0:  # nothing to split among those probed: probe the next ones
+                continue
+            stopped = "budget" if waiting else ("converged" if worst <= threshold else "smallest edge")
             break
         if rounds >= MAX_ROUNDS:
             stopped = "rounds"

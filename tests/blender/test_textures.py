@@ -461,8 +461,9 @@ def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_
 
 # A Noise Texture's Base Color baked by Cycles into a 1024-texel image and drawn per pixel,
 # against Cycles' own render of the same plane under a uniform sky (radiance = albedo; no
-# specular layer): relative RMSE within 2% (measured 0.9% at 256 samples: the bake's bilinear
-# texels against the texture at each pixel's centre, and Cycles' noise).
+# specular layer): relative RMSE within 2% (0.9% was measured with Cycles at 256 samples; the
+# test renders 64, whose noise is part of what it allows, with the bake's bilinear texels
+# against the texture at each pixel's centre).
 PROCEDURAL_RMSE = 0.02
 
 

@@ -346,3 +346,53 @@ def test_bad_limits_are_refused_naming_the_object(bad):
 
     with pytest.raises(ValueError, match="object 'Floor'"):
         pipeline.Request(["Floor"], limits={"Floor": bad})
+
+
+def _grid_floor(n=41, half=2.0):
+    """An n x n vertex floor (z = 0) of side 2 * half, its triangles and up normals."""
+    x = np.linspace(-half, half, n)
+    gx, gy = np.meshgrid(x, x, indexing="ij")
+    points = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(n * n)])
+    k = np.arange(n * n).reshape(n, n)
+    a, b, c, d = k[:-1, :-1].ravel(), k[1:, :-1].ravel(), k[1:, 1:].ravel(), k[:-1, 1:].ravel()
+    triangles = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    return points, triangles, np.tile([0.0, 0.0, 1.0], (n * n, 1))
+
+
+class _Counting(adaptive.Probe):
+    probed = 0
+
+    def measure(self, points, normals, progress=None):
+        type(self).probed += len(points)
+        return super().measure(points, normals, progress)
+
+
+TARGET = 0.01  # fine enough that neither run stops before its budget
+
+
+def test_a_fine_mesh_near_its_budget_probes_the_most_promising_edges_only(monkeypatch):
+    """A 41 x 41 floor under a box with a budget of 40: a round probes at most PROBE_SURPLUS
+    edges per vertex it may add, so far fewer points than probing every suspect edge, and the
+    40 vertices still go where the light bends (what is left about as much as without the cap)."""
+    floor, floor_tris, up = _grid_floor()
+    box, box_tris, _ = box_on_floor()
+    box = box[4:] + [0.0, 0.0, 0.05]
+    box_tris = box_tris[2:] - 4 + len(floor)
+    scene_points = np.concatenate([floor, box])
+    scene_tris = np.concatenate([floor_tris, box_tris])
+    tracer = raytrace.EmbreeOccluder(scene_points, scene_tris)
+    offset = transfer.default_offset(scene_points)
+    results = {}
+    for surplus in (adaptive.PROBE_SURPLUS, 10**9):
+        monkeypatch.setattr(adaptive, "PROBE_SURPLUS", surplus)
+        _Counting.probed = 0
+        probe = _Counting(sky(4), 4, tracer.occluded, offset, threads=2)
+        result = adaptive.refine(
+            floor, up, floor_tris, probe, target=TARGET, limits=adaptive.Limits(budget=40)
+        )
+        results[surplus] = (result, _Counting.probed)
+    (capped, capped_probed), (whole, whole_probed) = results.values()
+    assert 0 < capped.added <= 40 and 0 < whole.added <= 40
+    assert capped.stopped == whole.stopped == "budget"
+    assert capped_probed < 0.5 * whole_probed, (capped_probed, whole_probed)
+    assert capped.error <= 1.25 * whole.error, (capped.error, whole.error)
