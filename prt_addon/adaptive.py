@@ -149,6 +149,10 @@ add_wording(
         ),
         "detail_off": "no detail added: Adaptive Detail is off for this object (its budget is 0)",
         "detail_not_asked": "no detail added: adaptive detail is off for this bake",
+        "detail_slow_backend": (
+            "no detail added: Blender's BVH (the ray backend without Embree) casts the detail probe's"
+            " rays too slowly for Auto; set Adaptive Detail to On to refine anyway"
+        ),
     }
 )
 
@@ -842,10 +846,11 @@ def shares(needs: dict, pool: int) -> dict:
     }
 
 
-def adapt(scene, bake_plan, request, tracer, progress=None) -> tuple[dict, dict, list]:
+def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = False) -> tuple[dict, dict, list]:
     """The adaptive stage of a bake: per baked object, the detail pilot (:func:`detail_error`)
     and, where it misses more than :data:`DETAIL_SHARE` of the target (every object when
-    ``request.adaptive`` is True), :func:`refine` within the object's limits
+    ``request.adaptive`` is True), :func:`refine` within the object's limits (``slow``: the
+    tracer casts rays one by one, Blender's BVH; Auto then adds no detail, and says why)
     (``request.limits``). Objects whose budget is automatic share one pool, the bake's objects'
     vertices over :data:`POOL_SHARE` (at least :data:`DEFAULT_BUDGET`),
     so that a bake costs at most about twice the unrefined one, given where interpolation
@@ -856,6 +861,8 @@ def adapt(scene, bake_plan, request, tracer, progress=None) -> tuple[dict, dict,
     reasons, refinements, warnings = {}, {}, []
     if request.adaptive is False:
         return refinements, {name: [Reason("detail_not_asked")] for _, name in names}, warnings
+    if request.adaptive == "AUTO" and slow:
+        return refinements, {name: [Reason("detail_slow_backend")] for _, name in names}, warnings
     offset = transfer.default_offset(scene.points)
     probes: dict = {}
     limit = DETAIL_SHARE * float(request.target)

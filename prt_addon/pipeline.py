@@ -163,7 +163,9 @@ def run(
     progress.begin("adapt")
     if request.adaptive is not False and tracer is None:  # the probe casts rays of its own
         tracer = make_tracer(scene.points, scene.triangles) if len(scene.triangles) else raytrace.NoHits()
-    refinements, detail, detail_warnings = adaptive.adapt(scene, bake_plan, request, tracer, progress)
+    refinements, detail, detail_warnings = adaptive.adapt(
+        scene, bake_plan, request, tracer, progress, slow=backend == "BVH"
+    )
     for group in bake_plan.groups:
         for name in group.names:
             if name in detail:

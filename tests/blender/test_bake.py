@@ -494,6 +494,8 @@ def test_auto_backend_follows_the_preferences(addon, small_scene):
         prefs.default_backend = "BVH"
         assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
         assert record(bpy.data.objects[monkey]).backend == "BVH"
+        # Blender's BVH casts rays one by one: Auto adds no detail there, and says why
+        assert any("BVH" in line for line in record(bpy.data.objects[monkey]).reason_text("detail"))
         settings.ray_backend = "EMBREE"  # an explicit scene choice wins
         assert bpy.ops.prt.bake(target="SELECTED") == {"FINISHED"}
         assert record(bpy.data.objects[monkey]).backend == "EMBREE"
