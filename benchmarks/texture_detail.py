@@ -22,7 +22,6 @@ import time
 import warnings
 
 import bpy
-import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402
@@ -37,13 +36,7 @@ SAMPLES = 256
 
 
 def checker(size=256, squares=16):
-    image = bpy.data.images.new("checker", size, size, float_buffer=True)
-    y, x = np.mgrid[0:size, 0:size]
-    cell = size // squares
-    albedo = np.where((x // cell + y // cell) % 2 == 0, 0.8, 0.1)
-    rgba = np.ones((size, size, 4), dtype=np.float32)
-    rgba[..., :3] = albedo[..., None] * np.array([1.0, 0.75, 0.5])
-    image.pixels.foreach_set(rgba.ravel())
+    image, _ = scenes.checker(bpy, "checker", size, size // squares, tint=(1.0, 0.75, 0.5))
     image.file_format = "OPEN_EXR"
     image.pack()
     return image
@@ -56,15 +49,10 @@ def build(emission: bool):
     material = scenes.principled(bpy, "Checker", (0.5, 0.5, 0.5))
     bsdf = material.node_tree.nodes["Principled BSDF"]
     bsdf.inputs["Specular IOR Level"].default_value = 0.0
-    tex = material.node_tree.nodes.new("ShaderNodeTexImage")
-    tex.image = checker()
-    tex.interpolation = "Closest"
+    scenes.link_image(material, checker(), "Emission Color" if emission else "Base Color")
     if emission:
         bsdf.inputs["Base Color"].default_value = (0.0, 0.0, 0.0, 1.0)
         bsdf.inputs["Emission Strength"].default_value = 2.0
-        material.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Emission Color"])
-    else:
-        material.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
     scenes.assign(plane, material)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -33,6 +33,31 @@ def principled_with(bpy, name: str, inputs: dict) -> object:
     return material
 
 
+def checker(bpy, name: str, size: int, square: int, values=(0.8, 0.1), tint=(1.0, 1.0, 1.0)):
+    """A float image of ``size`` texels a side in squares of ``square`` texels, alternating
+    ``values`` (times ``tint``); returns it and its ``(size, size, 4)`` float32 texels (row 0
+    at ``v = 0``, as Blender stores them)."""
+    import numpy as np
+
+    image = bpy.data.images.new(name, size, size, float_buffer=True)
+    y, x = np.mgrid[0:size, 0:size]
+    pattern = np.where((x // square + y // square) % 2 == 0, *values)
+    rgba = np.ones((size, size, 4), dtype=np.float32)
+    rgba[..., :3] = pattern[..., None] * np.asarray(tint)
+    image.pixels.foreach_set(rgba.ravel())
+    return image, rgba
+
+
+def link_image(material, image, socket: str, interpolation: str = "Closest"):
+    """An Image Texture of ``image`` feeding the Principled BSDF's input ``socket``."""
+    tree = material.node_tree
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    tex.interpolation = interpolation
+    tree.links.new(tex.outputs["Color"], tree.nodes["Principled BSDF"].inputs[socket])
+    return tex
+
+
 def assign(obj, material) -> None:
     """Make ``material`` the object's only material."""
     obj.data.materials.clear()

@@ -72,19 +72,10 @@ def test_own_emission_is_drawn_per_corner_and_textured_per_pixel(api, empty_scen
     size, square = 32, 8
     bpy.ops.mesh.primitive_plane_add(size=2.0)
     plane = bpy.context.object
-    image = bpy.data.images.new("glow checker", size, size, float_buffer=True)
+    image, rgba = scenes.checker(bpy, "glow checker", size, square, values=(1.0, 0.25))
     y, x = np.mgrid[0:size, 0:size]
-    pattern = np.where((x // square + y // square) % 2 == 0, 1.0, 0.25)
-    rgba = np.ones((size, size, 4), dtype=np.float32)
-    rgba[..., :3] = pattern[..., None]
-    image.pixels.foreach_set(rgba.ravel())
     material = emitter("Textured glow", (1.0, 1.0, 1.0), 3.0)
-    tex = material.node_tree.nodes.new("ShaderNodeTexImage")
-    tex.image = image
-    tex.interpolation = "Closest"
-    material.node_tree.links.new(
-        tex.outputs["Color"], material.node_tree.nodes["Principled BSDF"].inputs["Emission Color"]
-    )
+    scenes.link_image(material, image, "Emission Color")
     scenes.assign(plane, material)
     scenes.sun_world(bpy, sun=1e-4, sky=1e-4, width=64)
     api.bake([plane.name], method="UNSHADOWED", lmax=2)

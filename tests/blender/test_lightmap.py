@@ -16,21 +16,11 @@ CHECKER_RTOL = 1e-4
 def checker_plane(size=64, square=8):
     bpy.ops.mesh.primitive_plane_add(size=2.0)
     plane = bpy.context.object
-    image = bpy.data.images.new("checker", size, size, float_buffer=True)
-    y, x = np.mgrid[0:size, 0:size]
-    albedo = np.where((x // square + y // square) % 2 == 0, 0.8, 0.1)
-    rgba = np.ones((size, size, 4), dtype=np.float32)
-    rgba[..., :3] = albedo[..., None] * np.array([1.0, 0.7, 0.4])
-    image.pixels.foreach_set(rgba.ravel())
+    image, rgba = scenes.checker(bpy, "checker", size, square, tint=(1.0, 0.7, 0.4))
     material = bpy.data.materials.new("checker")
     if bpy.app.version < (5, 0, 0):
         material.use_nodes = True
-    tex = material.node_tree.nodes.new("ShaderNodeTexImage")
-    tex.image = image
-    tex.interpolation = "Closest"
-    material.node_tree.links.new(
-        tex.outputs["Color"], material.node_tree.nodes["Principled BSDF"].inputs["Base Color"]
-    )
+    scenes.link_image(material, image, "Base Color")
     scenes.assign(plane, material)
     return plane, rgba
 

@@ -422,20 +422,13 @@ def test_a_checker_on_a_4_vertex_plane_is_drawn_per_pixel(api, empty_scene, gpu_
     bpy.ops.mesh.primitive_plane_add(size=2.0)
     plane = bpy.context.object
     size, square = 64, 8
-    image = bpy.data.images.new("checker", size, size, float_buffer=True)
+    image, rgba = scenes.checker(bpy, "checker", size, square, tint=(1.0, 0.7, 0.4))
     y, x = np.mgrid[0:size, 0:size]
-    albedo = np.where((x // square + y // square) % 2 == 0, 0.8, 0.1)
-    rgba = np.ones((size, size, 4), dtype=np.float32)
-    rgba[..., :3] = albedo[..., None] * np.array([1.0, 0.7, 0.4])
-    image.pixels.foreach_set(rgba.ravel())
+    albedo = rgba[..., 0]  # 0.8 and 0.1 (the tint's red is 1)
     material = bpy.data.materials.new("checker")
     if bpy.app.version < (5, 0, 0):
         material.use_nodes = True
-    tex = material.node_tree.nodes.new("ShaderNodeTexImage")
-    tex.image = image
-    tex.interpolation = "Closest"
-    bsdf = material.node_tree.nodes["Principled BSDF"]
-    material.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    scenes.link_image(material, image, "Base Color")
     scenes.assign(plane, material)
     scenes.sun_world(bpy, sun=1.0, sky=1.0)  # uniform
     settings = {"samples": 16, "bounces": 0} if method == "GLOSSY" else {}
