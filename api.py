@@ -679,21 +679,29 @@ def export_image(
     }
 
 
-def _light_parts(obj, *, rotation=0.0, view=None) -> tuple[np.ndarray, np.ndarray]:
-    """Per vertex of the mesh holding the bake, ``(base, per_albedo)`` ``(V, 3)``: the relit
-    radiance is ``base + per_albedo * albedo`` (a diffuse method's base is 0; glossy's its
-    specular part), the emitters' light included; the object's own emission is not."""
+def _relight_setup(obj, environment, rotation, view):
+    """What relighting ``obj`` takes: its transfer and surface (cached while the bake is
+    unchanged), method, lighting, the rotation in the frame it was baked in, and the eye point
+    there (None for a diffuse method)."""
     record, values, surface = drawing.relight_inputs(obj)
     method = methods.get(record.method)
     point = _eye_point(obj, method, view)
-    frame = drawing.object_frame(obj, record)
+    frame = drawing.object_frame(obj, record)  # relit where it was baked: light and eye turned there
     if point is not None:
         point = np.asarray(frame.eye((*point, 1.0))[:3])
-    src = world.source(bpy.context.scene, None)
+    src = world.source(bpy.context.scene, environment)
     lighting = src.lighting(method, record.lmax, record.options)
     turn = frames.effective_rotation(
         src.mapping_z + float(rotation), frame.relative, z_only=method.rotation == "Z"
     )
+    return values, surface, method, lighting, turn, point
+
+
+def _light_parts(obj, *, rotation=0.0, view=None) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex of the mesh holding the bake, ``(base, per_albedo)`` ``(V, 3)``: the relit
+    radiance is ``base + per_albedo * albedo`` (a diffuse method's base is 0; glossy's its
+    specular part), the emitters' light included; the object's own emission is not."""
+    values, surface, method, lighting, turn, point = _relight_setup(obj, None, rotation, view)
     ones, zeros = np.ones_like(surface["albedo"]), np.zeros_like(surface["albedo"])
     lit = method.relight(values, lighting, rotation=turn, view=point, surface={**surface, "albedo": ones})
     base = method.relight(values, lighting, rotation=turn, view=point, surface={**surface, "albedo": zeros})
@@ -740,17 +748,7 @@ def relight(obj, *, environment=None, rotation=0.0, view=None) -> np.ndarray:
         camera (a ``ValueError`` naming the object when the scene has none).
     """
     obj = _lookup(bpy.data.objects, obj, "object")
-    record, values, surface = drawing.relight_inputs(obj)  # cached while the bake is unchanged
-    method = methods.get(record.method)
-    point = _eye_point(obj, method, view)
-    frame = drawing.object_frame(obj, record)  # relit where it was baked: light and eye turned there
-    if point is not None:
-        point = np.asarray(frame.eye((*point, 1.0))[:3])
-    src = world.source(bpy.context.scene, environment)
-    lighting = src.lighting(method, record.lmax, record.options)
-    turn = frames.effective_rotation(
-        src.mapping_z + float(rotation), frame.relative, z_only=method.rotation == "Z"
-    )
+    values, surface, method, lighting, turn, point = _relight_setup(obj, environment, rotation, view)
     radiance = method.relight(values, lighting, rotation=turn, view=point, surface=surface)
     return (radiance + drawing.added_light(surface)).astype(np.float32)
 
