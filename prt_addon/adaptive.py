@@ -378,26 +378,44 @@ def _places(points: np.ndarray) -> np.ndarray:
     return place.reshape(-1)
 
 
+def _pair_ids(pairs: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct unordered pairs of ids below ``count``: ``(E, 2)`` sorted pairs in lexicographic
+    order, and each input pair's row in them (one int64 key per pair: a 1-D sort, several times
+    faster than ``np.unique(axis=0)``, which sorts rows as opaque records)."""
+    lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    keys, inverse = np.unique(lo.astype(np.int64) * max(int(count), 1) + hi, return_inverse=True)
+    return np.stack([keys // max(int(count), 1), keys % max(int(count), 1)], axis=1), inverse.reshape(-1)
+
+
 def _edges(triangles: np.ndarray):
     """The triangles' edges: ``(E, 2)`` vertex pairs (sorted), and each triangle's 3 edge ids
     (edge ``k`` of a triangle joins its corners ``k`` and ``k + 1``)."""
     pairs = np.stack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]], axis=1)
-    keys = np.sort(pairs.reshape(-1, 2), axis=1)
-    edges, inverse = np.unique(keys, axis=0, return_inverse=True)
+    count = int(triangles.max()) + 1 if len(triangles) else 1
+    edges, inverse = _pair_ids(pairs.reshape(-1, 2), count)
     return edges, inverse.reshape(-1, 3)
 
 
-def _closure(mesh: _Mesh, edges, tri_edges, marked: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+def _place_edges(mesh: _Mesh, edges: np.ndarray) -> np.ndarray:
+    """``(E,)`` an id per edge's pair of places: edges between the same positions share it."""
+    count = int(mesh.place.max()) + 1 if len(mesh.place) else 1
+    return _pair_ids(mesh.place[edges], count)[1]
+
+
+def _closure(
+    mesh: _Mesh, edges, tri_edges, marked: np.ndarray, lengths: np.ndarray, place_edge=None
+) -> np.ndarray:
     """Marked edges made conforming: an edge marked in one place is marked wherever it is
     (flat-shaded corners share positions, not vertices), and a triangle with a marked edge has
-    its longest edge marked too (ties to the lower edge id), until nothing changes."""
-    place_pairs = np.sort(mesh.place[edges], axis=1)
-    _, place_edge = np.unique(place_pairs, axis=0, return_inverse=True)
-    place_edge = place_edge.reshape(-1)
+    its longest edge marked too (ties to the lower edge id), until nothing changes
+    (``place_edge``: :func:`_place_edges`, when the caller has it)."""
+    if place_edge is None:
+        place_edge = _place_edges(mesh, edges)
     key = lengths[tri_edges] - 1e-12 * tri_edges  # longest, the lower id first on ties
     longest = tri_edges[np.arange(len(tri_edges)), np.argmax(key, axis=1)]
+    places = place_edge.max() + 1 if len(place_edge) else 0
     while True:
-        same_place = np.zeros(place_edge.max() + 1 if len(place_edge) else 0, dtype=bool)
+        same_place = np.zeros(places, dtype=bool)
         same_place[place_edge[marked]] = True
         grown = marked | same_place[place_edge]
         touched = grown[tri_edges].any(axis=1)
@@ -423,56 +441,62 @@ def _split(mesh: _Mesh, edges, tri_edges, marked, lengths, values, midpoints) ->
     mesh.weights = np.concatenate([mesh.weights, weights])
     values.append(mid_values)
     # a new vertex's place: one per place of its edge (flat-shaded twins share it)
-    place_pairs = np.sort(mesh.place[edges[chosen]], axis=1)
-    _, twin = np.unique(place_pairs, axis=0, return_inverse=True)
-    mesh.place = np.concatenate([mesh.place, mesh.place.max() + 1 + twin.reshape(-1)])
+    twin = _pair_ids(mesh.place[edges[chosen]], int(mesh.place.max()) + 1)[1]
+    mesh.place = np.concatenate([mesh.place, mesh.place.max() + 1 + twin])
     touched = np.flatnonzero(marked[tri_edges].any(axis=1))
     keep = np.ones(len(mesh.triangles), dtype=bool)
     keep[touched] = False
-    out_tris, out_src, out_bary = (
-        [mesh.triangles[keep]],
-        [mesh.triangle_source[keep]],
-        [mesh.corner_weights[keep]],
-    )
-    key = lengths[tri_edges] - 1e-12 * tri_edges
-    longest = np.argmax(key, axis=1)
-    parents = [np.zeros(0, dtype=np.int64)]
-    for t in touched:
-        r = int(longest[t])  # rotate: the longest edge joins corners 0 and 1
-        order = [r, (r + 1) % 3, (r + 2) % 3]
-        v = mesh.triangles[t][order]
-        b = mesh.corner_weights[t][order]
-        e = tri_edges[t][order]  # e[0]: v0-v1 (longest), e[1]: v1-v2, e[2]: v2-v0
-        m = new_of_edge[e[0]]
-        mb = 0.5 * (b[0] + b[1])
-        children = []
-        if new_of_edge[e[1]] >= 0:
-            q, qb = new_of_edge[e[1]], 0.5 * (b[1] + b[2])
-            children += [((m, v[1], q), (mb, b[1], qb)), ((m, q, v[2]), (mb, qb, b[2]))]
-        else:
-            children.append(((m, v[1], v[2]), (mb, b[1], b[2])))
-        if new_of_edge[e[2]] >= 0:
-            s, sb = new_of_edge[e[2]], 0.5 * (b[2] + b[0])
-            children += [((v[0], m, s), (b[0], mb, sb)), ((s, m, v[2]), (sb, mb, b[2]))]
-        else:
-            children.append(((v[0], m, v[2]), (b[0], mb, b[2])))
-        parents.append(np.full(len(children), t, dtype=np.int64))
-        out_tris.append(np.array([c[0] for c in children], dtype=np.int64))
-        out_src.append(np.full(len(children), mesh.triangle_source[t], dtype=np.int64))
-        out_bary.append(np.array([np.stack(c[1]) for c in children]))
-    mesh.triangles = np.concatenate(out_tris)
-    mesh.triangle_source = np.concatenate(out_src)
-    mesh.corner_weights = np.concatenate(out_bary)
-    return keep, np.concatenate(parents)
+    # each touched triangle rotated so that its longest edge joins corners 0 and 1
+    key = lengths[tri_edges[touched]] - 1e-12 * tri_edges[touched]
+    turn = (np.argmax(key, axis=1)[:, None] + np.arange(3)[None, :]) % 3  # (n, 3)
+    rows = touched[:, None]
+    v = mesh.triangles[rows, turn]  # (n, 3)
+    b = mesh.corner_weights[rows, turn]  # (n, 3, 3)
+    e = tri_edges[rows, turn]  # e[:, 0]: v0-v1 (longest), e[:, 1]: v1-v2, e[:, 2]: v2-v0
+    m, q, s = new_of_edge[e[:, 0]], new_of_edge[e[:, 1]], new_of_edge[e[:, 2]]
+    mb, qb, sb = 0.5 * (b[:, 0] + b[:, 1]), 0.5 * (b[:, 1] + b[:, 2]), 0.5 * (b[:, 2] + b[:, 0])
+    has_q, has_s = (q >= 0)[:, None], (s >= 0)[:, None]
+    v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    # four child slots per triangle, in this order: (m, v1, q|v2), (m, q, v2) where q is split,
+    # (v0, m, s|v2), (s, m, v2) where s is split: a bisection, or 3 or 4 children around m
+    slot_v = np.stack(
+        [
+            np.stack([m, v1, np.where(q >= 0, q, v2)], axis=1),
+            np.stack([m, q, v2], axis=1),
+            np.stack([v0, m, np.where(s >= 0, s, v2)], axis=1),
+            np.stack([s, m, v2], axis=1),
+        ],
+        axis=1,
+    )  # (n, 4, 3)
+    slot_b = np.stack(
+        [
+            np.stack([mb, b1, np.where(has_q, qb, b2)], axis=1),
+            np.stack([mb, qb, b2], axis=1),
+            np.stack([b0, mb, np.where(has_s, sb, b2)], axis=1),
+            np.stack([sb, mb, b2], axis=1),
+        ],
+        axis=1,
+    )  # (n, 4, 3, 3)
+    used = np.stack([np.ones(len(touched), bool), q >= 0, np.ones(len(touched), bool), s >= 0], axis=1)
+    parents = np.repeat(touched, used.sum(axis=1))
+    mesh.triangles = np.concatenate([mesh.triangles[keep], slot_v[used]])
+    mesh.triangle_source = np.concatenate([mesh.triangle_source[keep], mesh.triangle_source[parents]])
+    mesh.corner_weights = np.concatenate([mesh.corner_weights[keep], slot_b[used]])
+    return keep, parents
 
 
 def _umbrella(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Each vertex's neighbours' mean value less its own, ``(V, width)`` (0 for a lone vertex)."""
+    target = np.concatenate([edges[:, 0], edges[:, 1]])
+    order = np.argsort(target, kind="stable")
+    target = target[order]
+    neighbour = np.concatenate([edges[:, 1], edges[:, 0]])[order]
     total = np.zeros_like(values)
-    count = np.zeros(len(values))
-    np.add.at(total, edges[:, 0], values[edges[:, 1]])
-    np.add.at(total, edges[:, 1], values[edges[:, 0]])
-    np.add.at(count, edges.ravel(), 1.0)
+    count = np.bincount(target, minlength=len(values)).astype(np.float64)
+    if len(target):  # sums over each vertex's run of neighbours (a sort, not a scatter)
+        starts = np.flatnonzero(np.r_[True, target[1:] != target[:-1]])
+        total[target[starts]] = np.add.reduceat(values[neighbour], starts, axis=0)
     return np.where(count[:, None] > 0, total / np.maximum(count, 1.0)[:, None] - values, 0.0)
 
 
@@ -648,10 +672,13 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
         if rounds >= MAX_ROUNDS:
             stopped = "rounds"
             break
-        marked = _closure(mesh, edges, tri_edges, marked, lengths) & splittable
+        place_edge = _place_edges(mesh, edges)
+        marked = _closure(mesh, edges, tri_edges, marked, lengths, place_edge) & splittable
         remaining = limits.budget - (len(mesh.points) - len(mesh.base_points))
         if marked.sum() > remaining:
-            marked = _within(mesh, edges, tri_edges, marked, lengths, splittable, error, remaining)
+            marked = _within(
+                mesh, edges, tri_edges, marked, lengths, splittable, error, remaining, place_edge
+            )
             stopped = "budget"
             if not marked.any():
                 break
@@ -689,7 +716,9 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
     )
 
 
-def _within(mesh, edges, tri_edges, marked, lengths, splittable, error, remaining) -> np.ndarray:
+def _within(
+    mesh, edges, tri_edges, marked, lengths, splittable, error, remaining, place_edge=None
+) -> np.ndarray:
     """The worst edges whose conforming closure fits ``remaining`` new vertices (bisection on
     how many of the worst are taken)."""
     order = np.argsort(-error * lengths, kind="stable")  # the largest share of the area's error first
@@ -699,7 +728,7 @@ def _within(mesh, edges, tri_edges, marked, lengths, splittable, error, remainin
         k = (lo + hi + 1) // 2
         trial = np.zeros_like(marked)
         trial[order[:k]] = True
-        trial = _closure(mesh, edges, tri_edges, trial, lengths) & splittable
+        trial = _closure(mesh, edges, tri_edges, trial, lengths, place_edge) & splittable
         if trial.sum() <= remaining:
             lo, best = k, trial
         else:

@@ -396,3 +396,71 @@ def test_a_fine_mesh_near_its_budget_probes_the_most_promising_edges_only(monkey
     assert capped.stopped == whole.stopped == "budget"
     assert capped_probed < 0.5 * whole_probed, (capped_probed, whole_probed)
     assert capped.error <= 1.25 * whole.error, (capped.error, whole.error)
+
+
+def _split_one_by_one(mesh, edges, tri_edges, marked, lengths):
+    """The reference for adaptive._split's triangles: each touched triangle split in a loop,
+    its longest edge's midpoint joined to the opposite corner and to the other split edges'."""
+    new_of_edge = np.full(len(edges), -1, dtype=np.int64)
+    chosen = np.flatnonzero(marked)
+    new_of_edge[chosen] = len(mesh.points) + np.arange(len(chosen))
+    triangles, weights, parents = [], [], []
+    for t, (tri, bary, ids) in enumerate(zip(mesh.triangles, mesh.corner_weights, tri_edges, strict=True)):
+        if not marked[ids].any():
+            continue
+        r = int(np.argmax(lengths[ids] - 1e-12 * ids))
+        v = [tri[(r + k) % 3] for k in range(3)]
+        b = [bary[(r + k) % 3] for k in range(3)]
+        e = [ids[(r + k) % 3] for k in range(3)]
+        m, mb = new_of_edge[e[0]], 0.5 * (b[0] + b[1])
+        children = []
+        q, s = new_of_edge[e[1]], new_of_edge[e[2]]
+        if q >= 0:
+            qb = 0.5 * (b[1] + b[2])
+            children += [((m, v[1], q), (mb, b[1], qb)), ((m, q, v[2]), (mb, qb, b[2]))]
+        else:
+            children.append(((m, v[1], v[2]), (mb, b[1], b[2])))
+        if s >= 0:
+            sb = 0.5 * (b[2] + b[0])
+            children += [((v[0], m, s), (b[0], mb, sb)), ((s, m, v[2]), (sb, mb, b[2]))]
+        else:
+            children.append(((v[0], m, v[2]), (b[0], mb, b[2])))
+        for corners, corner_weights in children:
+            triangles.append(corners)
+            weights.append(np.stack(corner_weights))
+            parents.append(t)
+    return np.array(triangles), np.array(weights), np.array(parents)
+
+
+def test_the_vectorised_split_makes_the_triangles_a_loop_over_them_makes():
+    """adaptive._split (every touched triangle at once) against splitting them one by one, on a
+    grid floor with random marks made conforming: the same children, corners and parents."""
+    floor, floor_tris, up = _grid_floor()
+    rng = np.random.default_rng(5)
+    for round_ in range(3):
+        mesh = adaptive._Mesh(floor, up, floor_tris)
+        for _ in range(round_ + 1):  # later rounds split an already split mesh
+            edges, tri_edges = adaptive._edges(mesh.triangles)
+            lengths = np.linalg.norm(mesh.points[edges[:, 0]] - mesh.points[edges[:, 1]], axis=1)
+            marked = adaptive._closure(mesh, edges, tri_edges, rng.random(len(edges)) < 0.05, lengths)
+            expected = _split_one_by_one(mesh, edges, tri_edges, marked, lengths)
+            before = len(mesh.triangles)
+
+            def midpoints(chosen, mesh=mesh, edges=edges):
+                ends = edges[chosen]
+                points = 0.5 * (mesh.points[ends[:, 0]] + mesh.points[ends[:, 1]])
+                return (
+                    points,
+                    mesh.normals[ends[:, 0]],
+                    mesh.sources[ends[:, 0]],
+                    mesh.weights[ends[:, 0]],
+                    points,
+                )
+
+            kept, parents = adaptive._split(mesh, edges, tri_edges, marked, lengths, [], midpoints)
+            new = mesh.triangles[int(kept.sum()) :]
+            assert np.array_equal(new, expected[0])
+            assert np.array_equal(mesh.corner_weights[int(kept.sum()) :], expected[1])
+            assert np.array_equal(parents, expected[2])
+            assert len(mesh.triangles) == before - int((~kept).sum()) + len(new)
+        assert_conforming(mesh.points, mesh.triangles)
