@@ -813,7 +813,8 @@ def render(
         Extra stops on the linear radiance (default 0; the scene's Color Management exposure
         applies when the image is written or shown, as for any render).
     background : {'NONE', 'MAP', 'SH'}, optional
-        The environment behind the objects (default ``Scene.prt.display_background``): the map,
+        The environment behind the objects (default ``Scene.prt.display_background``, or
+        'NONE' where Render Properties > Film > Transparent is on, as F12 draws it): the map,
         or its SH reconstruction at the highest baked lmax (shows the band limit and ringing).
     path : str, optional
         Also write an 8-bit PNG through the scene's colour management.

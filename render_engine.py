@@ -8,6 +8,8 @@ Blender, so colour management, the compositor and file output apply as for any e
 code. The HDRI's rotation of the frame being rendered is read from the evaluated scene: a
 keyframed ``Scene.prt.env_rotation`` (whose setter writes the World's Mapping node, also on the
 evaluated copy of each frame) or a keyframed Mapping node turns the light frame by frame.
+Film > Transparent draws nothing behind the objects (alpha 0 there), in both, as Cycles and
+EEVEE do.
 """
 
 from __future__ import annotations
@@ -108,6 +110,7 @@ class PRT_RenderEngine(bpy.types.RenderEngine):
             rotation=viewport.scene_rotation(scene),
             display_lut=lut,
             eye=viewport.view_eye(region),
+            background="NONE" if scene.render.film_transparent else None,
         )
 
 

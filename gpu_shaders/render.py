@@ -181,7 +181,8 @@ def render_baked(
     ``api.render``). Needs a GPU context."""
     width, height = offscreen.check_size(width, height)
     exposure = 0.0 if exposure is None else float(exposure)
-    background = scene.prt.display_background if background is None else background
+    if background is None:  # Film > Transparent: nothing behind the objects, alpha 0 (as Cycles)
+        background = "NONE" if scene.render.film_transparent else scene.prt.display_background
     if background not in gpu_background.MODES:
         raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
     view_projection = camera_view_projection(depsgraph, camera, width, height)

@@ -46,16 +46,24 @@ def _mesh_for(obj) -> tuple[prt_draw.PRTMesh, drawing.Frame]:
 
 
 def draw_scene(
-    context, view_projection, *, rotation: float = 0.0, display_lut=None, eye=(0.0, 0.0, 1.0, 0.0)
+    context,
+    view_projection,
+    *,
+    rotation: float = 0.0,
+    display_lut=None,
+    eye=(0.0, 0.0, 1.0, 0.0),
+    background: str | None = None,
 ) -> int:
     """Draw every visible baked object of the view layer into the bound framebuffer.
 
     ``display_lut``: the scene's view-transform table (:func:`display.texture_for`) for a 3D
     view's overlay; None draws scene-linear radiance (as ``api.render``). ``eye``: the viewer,
-    as :func:`prt_draw.lighting_block` takes it.
+    as :func:`prt_draw.lighting_block` takes it. ``background``: what is drawn behind the
+    objects (default ``Scene.prt.display_background``).
     Returns the number of objects drawn. GPU state is restored afterwards.
     """
     scene = context.scene
+    background = scene.prt.display_background if background is None else background
     objects = [
         o
         for o in context.view_layer.objects
@@ -64,7 +72,7 @@ def draw_scene(
     names = {o.name for o in objects}
     for stale in [name for name in _meshes if name not in names]:
         del _meshes[stale]  # deleted, hidden or un-baked: free its GPU resources
-    if not objects and scene.prt.display_background == "NONE":
+    if not objects and background == "NONE":
         return 0
     # One exposure control, Color Management's: in the view transform's table when there is one,
     # applied here to the linear radiance when there is not.
@@ -82,7 +90,7 @@ def draw_scene(
             eye=eye,
             rotation=rotation,
             exposure=exposure,
-            background=scene.prt.display_background,
+            background=background,
             display_lut=display_lut,
             recheck_after=IMAGE_RECHECK_S,
             skip_broken=True,

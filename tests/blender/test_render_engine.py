@@ -69,6 +69,32 @@ def test_f12_draws_the_display_background_and_names_a_missing_camera(api, baked_
         bpy.ops.render.render(write_still=True)
 
 
+def test_f12_with_film_transparent_draws_no_background_and_alpha_0_around_the_objects(
+    api, baked_scene, tmp_path
+):
+    """Render Properties > Film > Transparent: alpha 0 where no object is (compositing needs it),
+    the objects unchanged, whatever Scene.prt.display_background asks for."""
+    scene = baked_scene
+    scene.prt.display_background = "MAP"
+    scene.render.filepath = str(tmp_path / "opaque.exr")
+    bpy.ops.render.render(write_still=True)
+    opaque = read_exr(str(tmp_path / "opaque.exr"))
+    scene.render.film_transparent = True
+    scene.render.filepath = str(tmp_path / "transparent.exr")
+    bpy.ops.render.render(write_still=True)
+    frame = read_exr(str(tmp_path / "transparent.exr"))
+    objects = api.render(width=WIDTH, height=HEIGHT, background="NONE")
+    covered = objects[..., 3] > 0
+    assert 0.3 < covered.mean() < 0.95  # objects and empty pixels both in the frame
+    assert (opaque[..., 3] == 1).all()  # without Transparent the map is behind them
+    assert (frame[~covered] == 0).all()  # nothing behind: RGB and alpha 0 (premultiplied)
+    np.testing.assert_allclose(frame, objects, rtol=0, atol=1e-3 * objects[..., :3].max())
+    np.testing.assert_allclose(
+        frame[covered], opaque[covered], rtol=0, atol=1e-3 * objects[..., :3].max()
+    )  # the objects as before
+    np.testing.assert_array_equal(api.render(width=WIDTH, height=HEIGHT)[..., 3], frame[..., 3])
+
+
 @pytest.mark.parametrize("keyed", ["SCENE", "MAPPING"])
 def test_render_animation_turns_the_keyframed_hdri_frame_by_frame(api, baked_scene, tmp_path, keyed):
     scene = baked_scene
@@ -81,6 +107,7 @@ def test_render_animation_turns_the_keyframed_hdri_frame_by_frame(api, baked_sce
             mapping.inputs["Rotation"].default_value[2] = angle
             mapping.inputs["Rotation"].keyframe_insert("default_value", index=2, frame=frame)
     scene.frame_start, scene.frame_end = 1, 3
+    scene.render.film_transparent = keyed == "MAPPING"  # Render Animation honours it too
     scene.render.filepath = str(tmp_path / "turn_")
     bpy.ops.render.render(animation=True)
     frames = []
@@ -94,6 +121,7 @@ def test_render_animation_turns_the_keyframed_hdri_frame_by_frame(api, baked_sce
         expected = api.render(width=WIDTH, height=HEIGHT, rotation=angle)
         scene.frame_set(frame)  # the keyframes again
         np.testing.assert_allclose(image, expected, rtol=0, atol=1e-3 * expected[..., :3].max())
+        assert (image[..., 3] == 0).any() == scene.render.film_transparent
         frames.append(image)
     assert np.abs(frames[0] - frames[2]).max() > 0.05 * frames[0].max()  # the light did turn
     assert scene.prt.env_rotation == pytest.approx(2.0)
