@@ -12,8 +12,10 @@ she shades it).
 Errors are the relative RMSE over 4x4-pixel boxes (their mean colour; Cycles' per-pixel noise
 averages out) against Cycles: "shaded ground" over the boxes entirely on the ground where
 Suzanne darkens it by 10% or more (her shadow and contact), "object" over the boxes entirely on
-Suzanne. Then the ground uniformly subdivided (no adaptive detail) until its shaded-ground error
-at rotation 0 is as low as the adaptive bake's: the vertices each needs. And the draw time of the
+Suzanne. Then, under each HDRI, the ground uniformly subdivided (no adaptive detail, 81 to
+10,404 vertices), each held to the same Cycles frames and boxes at every rotation: the first
+whose worst over the turn is as low as the adaptive bake's tells the vertices each needs (one
+bake serves the whole turn, so the whole turn is what they are compared over). And the draw time of the
 refined scene against the unrefined one (``api.render`` of the frame, median of 5). Bake
 times are the best of three, the two bakes interleaved.
 
@@ -121,7 +123,7 @@ def main() -> None:
     ground, monkey = build_scene()
     names = [ground, monkey]
     scene = bpy.context.scene
-    rows, strips, sweep, details = [], [], [], {}
+    rows, strips, sweep, details = [], [], {}, {}
     for hdri in HDRIS:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -142,6 +144,7 @@ def main() -> None:
             scene.prt.env_rotation = 0.0
         details[hdri] = runs
         object_mask, ground_mask = masks(ground, monkey)
+        references = []  # (rotation, Cycles frame, shaded boxes): what the uniform sweep is held to
         for k, rotation in enumerate(rotations):
             scene.prt.env_rotation = rotation
             cycles = cycles_frame(bpy, envmap, scene, args.samples, WIDTH, HEIGHT, scratch, 2 * k)
@@ -173,8 +176,9 @@ def main() -> None:
                     hot = heat(relative)[: frame.shape[0], : frame.shape[1]]
                     strip += [frame, hot]
                 strips.append(np.concatenate(strip, axis=1))
-            if k == 0 and hdri == HDRIS[0] and not args.quick:
-                sweep = uniform_sweep(names, ground, cycles, shaded)
+            references.append((rotation, cycles, shaded))
+        if not args.quick:
+            sweep[hdri] = uniform_sweep(names, ground, references)
         scene.prt.env_rotation = 0.0
     report_text = write_results(args, rows, details, sweep)
     if strips:
@@ -186,10 +190,12 @@ def main() -> None:
     print(report_text)
 
 
-def uniform_sweep(names, ground, cycles, shaded):
-    """The ground subdivided uniformly, no adaptive detail: its shaded-ground error at rotation 0."""
+def uniform_sweep(names, ground, references):
+    """The ground subdivided uniformly, no adaptive detail: its shaded-ground error at each of
+    ``references``' rotations (the same Cycles frames and boxes as the adaptive bake's)."""
     obj = bpy.data.objects[ground]
     original = obj.data.copy()
+    scene = bpy.context.scene
     out = []
     try:
         for cuts in UNIFORM_CUTS:
@@ -200,8 +206,13 @@ def uniform_sweep(names, ground, cycles, shaded):
             bpy.ops.mesh.subdivide(number_cuts=cuts)
             bpy.ops.object.mode_set(mode="OBJECT")
             report, seconds = bake(names, adaptive=False)
-            frame = api.render(names, width=WIDTH, height=HEIGHT, background="NONE")
-            out.append((len(obj.data.vertices), seconds, box_rmse(frame, cycles, shaded)))
+            errors = []
+            for rotation, cycles, shaded in references:
+                scene.prt.env_rotation = rotation
+                frame = api.render(names, width=WIDTH, height=HEIGHT, background="NONE")
+                errors.append(box_rmse(frame, cycles, shaded))
+            scene.prt.env_rotation = 0.0
+            out.append((len(obj.data.vertices), seconds, errors))
     finally:
         obj.data = original
     return out
@@ -264,30 +275,37 @@ def write_results(args, rows, details, sweep) -> str:
         f" ({100 * worst['vertices only']:.1f}% without); Suzanne {100 * worst_obj['adaptive']:.1f}%"
         f" ({100 * worst_obj['vertices only']:.1f}% without).",
     ]
-    if sweep:
-        adaptive_error = rows[0]["adaptive"][0]
-        added = details[HDRIS[0]]["adaptive"]["report"]["objects"]["Ground"]["vertices"]
+    for hdri, runs in sweep.items():
+        adaptive_errors = [r["adaptive"][0] for r in rows if r["hdri"] == hdri]
+        adaptive_worst = max(adaptive_errors)
+        added = details[hdri]["adaptive"]["report"]["objects"]["Ground"]["vertices"]
+        turns = ", ".join(f"{math.degrees(r):.0f}" for r in ROTATIONS[: len(adaptive_errors)])
         lines += [
             "",
-            f"## Uniform subdivision against adaptive detail ({HDRIS[0]}, rotation 0, shaded ground)",
+            f"## Uniform subdivision against adaptive detail ({hdri}, shaded ground at {turns} deg)",
             "",
-            "| ground vertices | bake, s | shaded ground error |",
-            "|---:|---:|---:|",
-            f"| {added:,} (adaptive) | {details[HDRIS[0]]['adaptive']['seconds']:.1f} | {100 * adaptive_error:.1f}% |",
+            "| ground vertices | bake, s | shaded ground error, each rotation | worst over the turn |",
+            "|---:|---:|---:|---:|",
+            f"| {added:,} (adaptive) | {details[hdri]['adaptive']['seconds']:.1f} |"
+            f" {' / '.join(f'{100 * e:.1f}%' for e in adaptive_errors)} | {100 * adaptive_worst:.1f}% |",
         ]
-        lines += [f"| {v:,} (uniform) | {s:.1f} | {100 * e:.1f}% |" for v, s, e in sweep]
-        reaching = [v for v, _s, e in sweep if e <= adaptive_error]
+        lines += [
+            f"| {v:,} (uniform) | {sec:.1f} | {' / '.join(f'{100 * e:.1f}%' for e in errors)} |"
+            f" {100 * max(errors):.1f}% |"
+            for v, sec, errors in runs
+        ]
+        reaching = [v for v, _s, errors in runs if max(errors) <= adaptive_worst]
         if reaching:
             lines.append(
-                f"\nThe first uniform ground as good has {reaching[0]:,} vertices: adaptive detail needs"
-                f" {added / reaching[0]:.2f} of them."
+                f"\nThe first uniform ground as good over the whole turn has {reaching[0]:,} vertices:"
+                f" adaptive detail needs {added / reaching[0]:.2f} of them."
             )
         else:
-            best = min(sweep, key=lambda row: row[2])
+            best = min(runs, key=lambda row: max(row[2]))
             lines.append(
-                f"\nNo uniform ground up to {sweep[-1][0]:,} vertices reaches the adaptive bake's error;"
-                f" the closest has {best[0]:,} vertices ({100 * best[2]:.1f}%): adaptive detail needs"
-                f" {added / best[0]:.2f} of them."
+                f"\nNo uniform ground up to {runs[-1][0]:,} vertices reaches the adaptive bake's worst"
+                f" over the turn; the closest has {best[0]:,} vertices ({100 * max(best[2]):.1f}%):"
+                f" adaptive detail needs {added / best[0]:.2f} of them."
             )
     lines.append("")
     lines.append(
