@@ -104,7 +104,7 @@ MIN_SHARE = 1.0 / 16.0
 #: their triangles: a fine mesh near its budget (a head whose self-shadows bend everywhere)
 #: does not pay for probing all of it to place a few vertices. The others wait for a later
 #: round, and the object is not taken as converged while some wait.
-PROBE_SURPLUS = 2
+PROBE_SURPLUS = 4
 #: Rounds of splitting at most (each may halve the longest edges).
 MAX_ROUNDS = 24
 #: Points inside the triangles the probe tests, spread over an object by area (at least one, the
