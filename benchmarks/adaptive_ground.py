@@ -16,7 +16,8 @@ Suzanne. Then, under each HDRI, the ground uniformly subdivided (no adaptive det
 10,404 vertices), each held to the same Cycles frames and boxes at every rotation: the first
 whose worst over the turn is as low as the adaptive bake's tells the vertices each needs (one
 bake serves the whole turn, so the whole turn is what they are compared over). And the draw time of the
-refined scene against the unrefined one (``api.render`` of the frame, median of 5). Bake
+refined scene against the unrefined one (``api.render`` of the frame, median of 5). A third
+bake gives the ground a Detail Budget of its own (12,000, what the pool's warning advises). Bake
 times are the best of three, the two bakes interleaved.
 
 Writes benchmarks/results/adaptive_ground.md and adaptive_ground.png (PRT, Cycles and the error
@@ -53,6 +54,9 @@ WIDTH, HEIGHT = 240, 180
 #: Where Suzanne darkens the ground by at least this share, the ground is "shaded".
 SHADED = 0.10
 UNIFORM_CUTS = (7, 15, 31, 63, 100)  # 100: the most cuts Subdivide makes
+#: The ground's own Detail Budget in the third bake (what the pool's warning advises: 3x the pool).
+OWN_BUDGET = 12000
+OWN = "ground budget 12,000"
 #: The ground's side (m): a floor as an artist scales Add > Mesh > Plane to fill the view.
 GROUND_SIZE = 20.0
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -142,6 +146,13 @@ def main() -> None:
                 scene.prt.env_rotation = rotation
                 runs[label]["frames"].append(api.render(names, width=WIDTH, height=HEIGHT, background="NONE"))
             scene.prt.env_rotation = 0.0
+        # what the warning's advice gives: the ground's own Detail Budget, 3 times the pool (one bake)
+        report, seconds = bake(names, limits={ground: (OWN_BUDGET, 0.0)})
+        runs[OWN] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names), "frames": []}
+        for rotation in rotations:
+            scene.prt.env_rotation = rotation
+            runs[OWN]["frames"].append(api.render(names, width=WIDTH, height=HEIGHT, background="NONE"))
+        scene.prt.env_rotation = 0.0
         details[hdri] = runs
         object_mask, ground_mask = masks(ground, monkey)
         references = []  # (rotation, Cycles frame, shaded boxes): what the uniform sweep is held to
@@ -168,7 +179,7 @@ def main() -> None:
             rows.append(entry)
             if k == 0:
                 strip = [cycles[..., :3]]
-                for run in runs.values():
+                for run in (runs["adaptive"], runs["vertices only"]):
                     frame = run["frames"][0][..., :3]
                     relative = np.abs(boxes(frame) - boxes(cycles)).sum(-1) / np.maximum(
                         boxes(cycles).sum(-1), 0.05 * boxes(cycles).sum(-1).mean()
@@ -225,7 +236,8 @@ def write_results(args, rows, details, sweep) -> str:
         f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/adaptive_ground.py`."
         f" Frames {WIDTH} x {HEIGHT}, Cycles {args.samples} samples (CPU, no denoising, no pixel filter);"
         " errors are relative RMSE over 4x4-pixel boxes against Cycles. Bakes: the defaults (Auto), with and"
-        " without Adaptive Detail.",
+        f" without Adaptive Detail, and with the ground's own Detail Budget of {OWN_BUDGET:,} (the pool's warning"
+        " advises one; one bake, its time not best of three).",
         "",
         "## Bakes",
         "",
@@ -247,14 +259,15 @@ def write_results(args, rows, details, sweep) -> str:
         "## Against Cycles (relative RMSE per 4x4 box)",
         "",
         "| HDRI | rotation | shaded ground boxes | shaded ground, adaptive | shaded ground, vertices only |"
-        " Suzanne, adaptive | Suzanne, vertices only |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        f" shaded ground, {OWN} | Suzanne, adaptive | Suzanne, vertices only | Suzanne, {OWN} |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in rows:
-        a, v = row["adaptive"], row["vertices only"]
+        a, v, o = row["adaptive"], row["vertices only"], row[OWN]
         lines.append(
             f"| {row['hdri']} | {math.degrees(row['rotation']):.0f} deg | {row['shaded_boxes']} |"
-            f" {100 * a[0]:.1f}% | {100 * v[0]:.1f}% | {100 * a[1]:.1f}% | {100 * v[1]:.1f}% |"
+            f" {100 * a[0]:.1f}% | {100 * v[0]:.1f}% | {100 * o[0]:.1f}% | {100 * a[1]:.1f}% |"
+            f" {100 * v[1]:.1f}% | {100 * o[1]:.1f}% |"
         )
     noise = [r for r in rows if "cycles noise" in r]
     lines += [
