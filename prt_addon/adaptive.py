@@ -533,7 +533,7 @@ class _Tested:
         order = np.argsort(np.concatenate([self.keys, keys]), kind="stable")
         self.keys = np.concatenate([self.keys, keys])[order]
         self.error = np.concatenate([self.error, error])[order]
-        self.values = values if self.values is None else np.concatenate([self.values, values])[order]
+        self.values = (values if self.values is None else np.concatenate([self.values, values]))[order]
         self.points = np.concatenate([self.points, points])[order]
         self.normals = np.concatenate([self.normals, normals])[order]
         self.sources = np.concatenate([self.sources, sources])[order]
@@ -682,6 +682,11 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
             stopped = "budget"
             if not marked.any():
                 break
+        # an edge marked without a probed midpoint (by the closure, or as an edge of a triangle
+        # whose inside misses) is probed now: its new vertex needs its point and its values
+        missing = marked & (rows < 0)
+        if missing.any():
+            rows = _measure_edges(mesh, probe, values, tested, edges, tri_edges, missing, scale)[1]
 
         def midpoints(chosen, rows=rows):
             r = rows[chosen]

@@ -464,3 +464,27 @@ def test_the_vectorised_split_makes_the_triangles_a_loop_over_them_makes():
             assert np.array_equal(parents, expected[2])
             assert len(mesh.triangles) == before - int((~kept).sum()) + len(new)
         assert_conforming(mesh.points, mesh.triangles)
+
+
+def test_every_new_vertex_is_the_midpoint_of_the_edge_it_splits():
+    """A 41 x 41 floor under a box, refined with budgets small and large: edges the closure or a
+    missing inside marks, never probed before, get their own midpoint (they once took the last
+    probed point's, a vertex metres away that drew bridges across the mesh), so every triangle's
+    corners are the vertices it names and every vertex lies on the floor."""
+    floor, floor_tris, up = _grid_floor()
+    box, box_tris, _ = box_on_floor()
+    box = box[4:] + [0.0, 0.0, 0.05]
+    tracer = raytrace.EmbreeOccluder(
+        np.concatenate([floor, box]), np.concatenate([floor_tris, box_tris[2:] - 4 + len(floor)])
+    )
+    for budget in (40, 400):
+        probe = adaptive.Probe(sky(4), 4, tracer.occluded, transfer.default_offset(floor), threads=2)
+        result = adaptive.refine(
+            floor, up, floor_tris, probe, target=TARGET, limits=adaptive.Limits(budget=budget)
+        )
+        assert 0 < result.added <= budget
+        refined = refined_positions(result, floor)
+        corners = np.einsum("tck,tkd->tcd", result.corner_weights, floor[floor_tris[result.triangle_source]])
+        np.testing.assert_allclose(corners, refined[result.triangles], atol=1e-12)
+        assert np.abs(refined[:, 2]).max() < 1e-12 and np.abs(refined[:, :2]).max() <= 2.0 + 1e-12
+        assert_conforming(refined, result.triangles)
