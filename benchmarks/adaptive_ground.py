@@ -107,6 +107,17 @@ def bake(names, **settings):
     return report, time.perf_counter() - t0
 
 
+def frames_at(names, rotations) -> list:
+    """PRT frames (``api.render``, as F12) at each rotation of the HDRI; the rotation reset after."""
+    scene = bpy.context.scene
+    frames = []
+    for rotation in rotations:
+        scene.prt.env_rotation = rotation
+        frames.append(api.render(names, width=WIDTH, height=HEIGHT, background="NONE"))
+    scene.prt.env_rotation = 0.0
+    return frames
+
+
 def draw_ms(names) -> float:
     times = []
     for _ in range(5):
@@ -141,18 +152,12 @@ def main() -> None:
         for label, settings in configurations:
             report, seconds = bake(names, **settings)
             seconds = min([seconds, *timings[label]])
-            runs[label] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names), "frames": []}
-            for rotation in rotations:
-                scene.prt.env_rotation = rotation
-                runs[label]["frames"].append(api.render(names, width=WIDTH, height=HEIGHT, background="NONE"))
-            scene.prt.env_rotation = 0.0
+            runs[label] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names)}
+            runs[label]["frames"] = frames_at(names, rotations)
         # what the warning's advice gives: the ground's own Detail Budget, 3 times the pool (one bake)
         report, seconds = bake(names, limits={ground: (OWN_BUDGET, 0.0)})
-        runs[OWN] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names), "frames": []}
-        for rotation in rotations:
-            scene.prt.env_rotation = rotation
-            runs[OWN]["frames"].append(api.render(names, width=WIDTH, height=HEIGHT, background="NONE"))
-        scene.prt.env_rotation = 0.0
+        runs[OWN] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names)}
+        runs[OWN]["frames"] = frames_at(names, rotations)
         details[hdri] = runs
         object_mask, ground_mask = masks(ground, monkey)
         references = []  # (rotation, Cycles frame, shaded boxes): what the uniform sweep is held to
@@ -206,7 +211,6 @@ def uniform_sweep(names, ground, references):
     ``references``' rotations (the same Cycles frames and boxes as the adaptive bake's)."""
     obj = bpy.data.objects[ground]
     original = obj.data.copy()
-    scene = bpy.context.scene
     out = []
     try:
         for cuts in UNIFORM_CUTS:
@@ -217,12 +221,10 @@ def uniform_sweep(names, ground, references):
             bpy.ops.mesh.subdivide(number_cuts=cuts)
             bpy.ops.object.mode_set(mode="OBJECT")
             report, seconds = bake(names, adaptive=False)
-            errors = []
-            for rotation, cycles, shaded in references:
-                scene.prt.env_rotation = rotation
-                frame = api.render(names, width=WIDTH, height=HEIGHT, background="NONE")
-                errors.append(box_rmse(frame, cycles, shaded))
-            scene.prt.env_rotation = 0.0
+            frames = frames_at(names, [rotation for rotation, _, _ in references])
+            errors = [
+                box_rmse(f, cycles, shaded) for f, (_, cycles, shaded) in zip(frames, references, strict=True)
+            ]
             out.append((len(obj.data.vertices), seconds, errors))
     finally:
         obj.data = original

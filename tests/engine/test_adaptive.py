@@ -359,6 +359,18 @@ def _grid_floor(n=41, half=2.0):
     return points, triangles, np.tile([0.0, 0.0, 1.0], (n * n, 1))
 
 
+def _grid_under_box():
+    """_grid_floor under a unit box floating 0.05 above it: the floor, its triangles and normals,
+    and an occluder of both with their ray offset."""
+    floor, floor_tris, up = _grid_floor()
+    box, box_tris, _ = box_on_floor()
+    box = box[4:] + [0.0, 0.0, 0.05]
+    scene_points = np.concatenate([floor, box])
+    scene_tris = np.concatenate([floor_tris, box_tris[2:] - 4 + len(floor)])
+    tracer = raytrace.EmbreeOccluder(scene_points, scene_tris)
+    return floor, floor_tris, up, tracer, transfer.default_offset(scene_points)
+
+
 class _Counting(adaptive.Probe):
     probed = 0
 
@@ -374,14 +386,7 @@ def test_a_fine_mesh_near_its_budget_probes_the_most_promising_edges_only(monkey
     """A 41 x 41 floor under a box with a budget of 40: a round probes at most PROBE_SURPLUS
     edges per vertex it may add, so far fewer points than probing every suspect edge, and the
     40 vertices still go where the light bends (what is left about as much as without the cap)."""
-    floor, floor_tris, up = _grid_floor()
-    box, box_tris, _ = box_on_floor()
-    box = box[4:] + [0.0, 0.0, 0.05]
-    box_tris = box_tris[2:] - 4 + len(floor)
-    scene_points = np.concatenate([floor, box])
-    scene_tris = np.concatenate([floor_tris, box_tris])
-    tracer = raytrace.EmbreeOccluder(scene_points, scene_tris)
-    offset = transfer.default_offset(scene_points)
+    floor, floor_tris, up, tracer, offset = _grid_under_box()
     results = {}
     for surplus in (adaptive.PROBE_SURPLUS, 10**9):
         monkeypatch.setattr(adaptive, "PROBE_SURPLUS", surplus)
@@ -471,14 +476,9 @@ def test_every_new_vertex_is_the_midpoint_of_the_edge_it_splits():
     missing inside marks, never probed before, get their own midpoint (they once took the last
     probed point's, a vertex metres away that drew bridges across the mesh), so every triangle's
     corners are the vertices it names and every vertex lies on the floor."""
-    floor, floor_tris, up = _grid_floor()
-    box, box_tris, _ = box_on_floor()
-    box = box[4:] + [0.0, 0.0, 0.05]
-    tracer = raytrace.EmbreeOccluder(
-        np.concatenate([floor, box]), np.concatenate([floor_tris, box_tris[2:] - 4 + len(floor)])
-    )
+    floor, floor_tris, up, tracer, offset = _grid_under_box()
     for budget in (40, 400):
-        probe = adaptive.Probe(sky(4), 4, tracer.occluded, transfer.default_offset(floor), threads=2)
+        probe = adaptive.Probe(sky(4), 4, tracer.occluded, offset, threads=2)
         result = adaptive.refine(
             floor, up, floor_tris, probe, target=TARGET, limits=adaptive.Limits(budget=budget)
         )
