@@ -17,8 +17,9 @@ Suzanne. Then, under each HDRI, the ground uniformly subdivided (no adaptive det
 whose worst over the turn is as low as the adaptive bake's tells the vertices each needs (one
 bake serves the whole turn, so the whole turn is what they are compared over). And the draw time of the
 refined scene against the unrefined one (``api.render`` of the frame, median of 5). A third
-bake gives the ground a Detail Budget of its own (12,000, what the pool's warning advises). Bake
-times are the best of three, the two bakes interleaved.
+bake keeps the suns per vertex (the all-frequency option ``shadow_maps`` 0: no per-pixel sun
+shadows, so adaptive detail refines for the sun's shadow as it turns). Bake times are the best
+of three, the two bakes interleaved.
 
 Writes benchmarks/results/adaptive_ground.md and adaptive_ground.png (PRT, Cycles and the error
 per box at rotation 0 for each HDRI, with and without adaptive detail).
@@ -55,8 +56,7 @@ WIDTH, HEIGHT = 240, 180
 SHADED = 0.10
 UNIFORM_CUTS = (7, 15, 31, 63, 100)  # 100: the most cuts Subdivide makes
 #: The ground's own Detail Budget in the third bake (what the pool's warning advises: 3x the pool).
-OWN_BUDGET = 12000
-OWN = "ground budget 12,000"
+OWN = "suns per vertex"
 #: The ground's side (m): a floor as an artist scales Add > Mesh > Plane to fill the view.
 GROUND_SIZE = 20.0
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -154,8 +154,8 @@ def main() -> None:
             seconds = min([seconds, *timings[label]])
             runs[label] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names)}
             runs[label]["frames"] = frames_at(names, rotations)
-        # what the warning's advice gives: the ground's own Detail Budget, 3 times the pool (one bake)
-        report, seconds = bake(names, limits={ground: (OWN_BUDGET, 0.0)})
+        # the suns' shadows per vertex (no shadow maps): detail refines for them (one bake)
+        report, seconds = bake(names, options={"shadow_maps": 0})
         runs[OWN] = {"report": report, "seconds": seconds, "draw_ms": draw_ms(names)}
         runs[OWN]["frames"] = frames_at(names, rotations)
         details[hdri] = runs
@@ -238,8 +238,8 @@ def write_results(args, rows, details, sweep) -> str:
         f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/adaptive_ground.py`."
         f" Frames {WIDTH} x {HEIGHT}, Cycles {args.samples} samples (CPU, no denoising, no pixel filter);"
         " errors are relative RMSE over 4x4-pixel boxes against Cycles. Bakes: the defaults (Auto), with and"
-        f" without Adaptive Detail, and with the ground's own Detail Budget of {OWN_BUDGET:,} (the pool's warning"
-        " advises one; one bake, its time not best of three).",
+        " without Adaptive Detail, and with the suns' shadows per vertex (`shadow_maps` 0: adaptive detail"
+        " refines for them; one bake, its time not best of three).",
         "",
         "## Bakes",
         "",

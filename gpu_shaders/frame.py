@@ -8,9 +8,11 @@ them share the rows), then the environment behind them. GPU state is the caller'
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..bridge import drawing, world
 from . import background as gpu_background
-from . import prt_draw
+from . import prt_draw, shaders, shadows
 
 __all__ = ["draw", "lighting"]
 
@@ -29,6 +31,37 @@ def lighting(scene, mesh, placed, *, rotation: float = 0.0, environment=None, re
         recheck_after=recheck_after,
         relative=placed.relative,
     )
+
+
+def _lights_key(lights) -> bytes:
+    return b"".join(np.asarray(a, dtype=np.float64).tobytes() for a in lights)
+
+
+def _shadow_maps(drawn, skip_broken: bool) -> dict:
+    """The shadow maps of the per-pixel lights of the drawn objects' lighting (one set per
+    distinct set of lights, usually one), every drawn object a caster where it is now:
+    ``{lights key: ShadowSet}``. When they cannot be drawn and ``skip_broken``: none (the lights
+    stay per vertex)."""
+    wanted = {}
+    for _mesh, placed, contents in drawn:
+        lights = getattr(contents, "pixel_lights", None)
+        if lights is not None and placed.relative is None:
+            wanted.setdefault(_lights_key(lights), lights)
+    if not wanted:
+        return {}
+    casters = [
+        shadows.Caster(mesh.batch, mesh.model, np.linalg.inv(placed.to_bake), mesh.corners)
+        for mesh, placed, _contents in drawn
+        if mesh.corners is not None
+    ]
+    try:
+        return {
+            key: shadows.render(*lights, casters, slot=k) for k, (key, lights) in enumerate(wanted.items())
+        }
+    except (ValueError, RuntimeError):
+        if not skip_broken:
+            raise
+        return {}
 
 
 def draw(
@@ -55,6 +88,7 @@ def draw(
     """
     rows: dict[tuple, object] = {}  # lighting key -> the lighting block's contents, shared
     lmaxes = []
+    drawn = []
     for obj in objects:
         try:
             mesh, placed = mesh_for(obj)
@@ -72,10 +106,20 @@ def draw(
             if not skip_broken:
                 raise
             continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
+        drawn.append((mesh, placed, rows[key]))
+    maps = _shadow_maps(drawn, skip_broken)
+    for mesh, placed, contents in drawn:
         block = prt_draw.lighting_block(
-            placed.clip(view_projection), rows[key], exposure=exposure, eye=placed.eye(eye)
+            placed.clip(view_projection), contents, exposure=exposure, eye=placed.eye(eye)
         )
-        prt_draw.draw(mesh, block, display_lut=display_lut)
+        # per-pixel lights for an object where it was baked (a moved one keeps them per vertex)
+        lights = block.pixel_lights if placed.relative is None else None
+        shadows = maps.get(_lights_key(lights)) if lights is not None else None
+        if shadows is not None and not shaders.fits_pixel_lights(
+            mesh.payload, display=display_lut is not None, albedo_map=mesh.albedo_texture is not None
+        ):
+            shadows = None  # no samplers left for the maps: its lights stay per vertex
+        prt_draw.draw(mesh, block, display_lut=display_lut, shadows=shadows)
         lmaxes.append(mesh.lmax)
     if background != "NONE":
         try:

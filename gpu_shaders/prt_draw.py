@@ -52,6 +52,8 @@ class PRTMesh:
     #: image added per pixel (a textured Emission Color), or None
     albedo_texture: object = None
     emission_texture: object = None
+    #: ``(8, 3)`` float64 corners of its object-space bounding box (a shadow caster's bounds)
+    corners: np.ndarray | None = None
 
     @property
     def lighting_key(self) -> tuple:
@@ -195,7 +197,19 @@ def build(data) -> PRTMesh:
         buffers,
         albedo_texture=albedo_texture,
         emission_texture=emission_texture,
+        corners=_box_corners(positions),
     )
+
+
+def _box_corners(positions: np.ndarray) -> np.ndarray:
+    """The ``(8, 3)`` corners of the bounding box of finite ``positions`` (a point at the origin
+    when there are none)."""
+    finite = positions[np.isfinite(positions).all(axis=1)] if len(positions) else positions
+    if len(finite) == 0:
+        return np.zeros((8, 3))
+    lo, hi = finite.min(axis=0).astype(np.float64), finite.max(axis=0).astype(np.float64)
+    pick = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)], dtype=bool)
+    return np.where(pick, hi, lo)
 
 
 def _albedo_texture(image: np.ndarray):
@@ -218,6 +232,7 @@ class LightingBlock:
     texture_buffers: list = dataclasses.field(default_factory=list)
     per_object: object = None  # GPULighting.per_object
     key: object = None  # GPULighting.key
+    pixel_lights: tuple | None = None  # GPULighting.pixel_lights
 
 
 def lighting_block(
@@ -241,6 +256,7 @@ def lighting_block(
         buffer,
         per_object=getattr(rows_in, "per_object", None),
         key=getattr(rows_in, "key", None),
+        pixel_lights=getattr(rows_in, "pixel_lights", None),
     )
     for sampler, texels in frame.items():
         block.textures[sampler], texture_buffer = _texture(texels, sampler, split=False)
@@ -288,19 +304,24 @@ def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None, read
             pass
 
 
-def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None) -> None:
+def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None, shadows=None) -> None:
     """Draw one baked object into the bound framebuffer (depth state is the caller's).
 
     ``display_lut``: the scene's view-transform table (gpu_shaders/display.py) when drawing into
-    a 3D view; None writes scene-linear radiance.
+    a 3D view; None writes scene-linear radiance. ``shadows``: the frame's shadow maps
+    (:class:`.shadows.ShadowSet`) of the lights ``block`` marks per pixel; None draws every
+    light per vertex.
     """
     shader = shaders.prt(
         mesh.payload,
         display=display_lut is not None,
         albedo_map=mesh.albedo_texture is not None,
         emission_map=mesh.emission_texture is not None,
+        pixel_lights=shadows is not None,
     )
     _bind(shader, mesh, block, display_lut=display_lut)
+    if shadows is not None:
+        shadows.bind(shader)
     mesh.batch.draw(shader)
 
 

@@ -5,7 +5,8 @@
  * position and unit normal and the unit direction towards the viewer. This stage applies the
  * exposure multiplier and clamps at 0 (SH ringing can dip below); with an albedo image
  * (PRT_ALBEDO_MAP) it passes the light and the UV on, and the fragment stage multiplies and
- * clamps per pixel. */
+ * clamps per pixel. With per-pixel lights (PRT_PIXEL_LIGHTS) it passes the world position,
+ * normal and albedo on for the fragment stage to add their direct light. */
 void main()
 {
   vec3 world = (model * vec4(pos, 1.0)).xyz;
@@ -29,6 +30,12 @@ void main()
    * emission and the light of the scene's emitters it reflects (diffuse) */
   v_color = max(prt_radiance(vidx, albedo, world, normal, to_eye) * light.params.x, vec3(0.0)) +
             (emission + albedo * emitted / 3.14159265358979) * light.params.x;
+#endif
+#ifdef PRT_PIXEL_LIGHTS
+  /* the per-pixel lights (prt_shadow.glsl) need the surface where the fragment is */
+  v_world = world;
+  v_normal = normal;
+  v_albedo = albedo;
 #endif
 #ifdef PRT_READBACK
   /* one pixel per vertex, row-major in a framebuffer params.z pixels wide (tests, read-back) */

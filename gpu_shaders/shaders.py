@@ -15,6 +15,8 @@ import os
 
 import gpu
 
+from ..prt_addon import shadowmap
+
 __all__ = [
     "get",
     "prt",
@@ -23,6 +25,7 @@ __all__ = [
     "texture_parts",
     "gpu_limits",
     "sampler_parts",
+    "fits_pixel_lights",
     "CLAY_PARAMS_FLOATS",
     "TEXTURE_WIDTH",
     "LAYER_ROWS",
@@ -144,7 +147,12 @@ def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
 
 
 def _prt_name(
-    payload, readback: bool, display: bool, albedo_map: bool = False, emission_map: bool = False
+    payload,
+    readback: bool,
+    display: bool,
+    albedo_map: bool = False,
+    emission_map: bool = False,
+    pixel_lights: bool = False,
 ) -> str:
     layers = "" if (LAYER_ROWS, PART_LAYERS) == (16384, 1) else f"_r{LAYER_ROWS}_l{PART_LAYERS}"  # tests
     split = "".join(f"_{name}{n}" for name, n in sampler_parts(payload).items() if n > 1)
@@ -154,23 +162,35 @@ def _prt_name(
         + ("_display" if display else "")
         + ("_albedo_map" if albedo_map and not readback else "")
         + ("_emission_map" if albedo_map and emission_map and not readback else "")
+        + ("_pixel_lights" if pixel_lights and not readback else "")
     )
 
 
 def _prt_info(
-    payload, readback: bool, display: bool, albedo_map: bool = False, emission_map: bool = False
+    payload,
+    readback: bool,
+    display: bool,
+    albedo_map: bool = False,
+    emission_map: bool = False,
+    pixel_lights: bool = False,
 ) -> gpu.types.GPUShaderCreateInfo:
     """The create-info of a method's PRT shader (``payload``: a ``GPUPayload`` of the engine).
     ``albedo_map``: the albedo is an image in UV space (``uv``, ``albedo_tex``), multiplied per
-    pixel (bridge/albedo_map.py); ``emission_map``: and the emission one (``emission_tex``)."""
+    pixel (bridge/albedo_map.py); ``emission_map``: and the emission one (``emission_tex``);
+    ``pixel_lights``: the brightest lights' direct light per pixel through their shadow maps
+    (``shadow`` block, ``shadow_0`` ...; gpu_shaders/shadows.py)."""
     albedo_map = albedo_map and not readback
     emission_map = emission_map and albedo_map
-    name = _prt_name(payload, readback, display, albedo_map, emission_map)
+    pixel_lights = pixel_lights and not readback
+    name = _prt_name(payload, readback, display, albedo_map, emission_map, pixel_lights)
     iface = gpu.types.GPUStageInterfaceInfo(f"{name}_iface")
     iface.smooth("VEC3", "v_color")
     if albedo_map:
         iface.smooth("VEC3", "v_light")
         iface.smooth("VEC2", "v_uv")
+    if pixel_lights:
+        for varying in ("v_world", "v_normal", "v_albedo"):
+            iface.smooth("VEC3", varying)
     info = gpu.types.GPUShaderCreateInfo()
     for key, value in payload.defines.items():
         info.define(key, value)
@@ -179,11 +199,18 @@ def _prt_info(
     info.define("PRT_PART_ROWS", str(LAYER_ROWS * PART_LAYERS))
     if readback:
         info.define("PRT_READBACK", "1")
-    info.typedef_source(glsl_source("prt_info"))
+    if pixel_lights:
+        info.define("PRT_PIXEL_LIGHTS", "1")
+        info.define("PRT_MAX_MAPS", str(shadowmap.MAX_MAPS))
+        info.typedef_source(glsl_source("prt_info") + glsl_source("prt_shadow_info"))
+        info.uniform_buf(1, "PRTShadows", "shadow")
+    else:
+        info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
     parts = sampler_parts(payload)
     samplers = [f"{name}_p{k}" for name, count in parts.items() for k in range(count)]
-    if len(samplers) + display > MAX_SAMPLERS:
+    images = (2 if albedo_map else 0) + (shadowmap.MAX_MAPS if pixel_lights else 0)
+    if len(samplers) + display + images > MAX_SAMPLERS:
         raise ValueError(
             f"the transfer needs {len(samplers)} textures, over the {MAX_SAMPLERS} a shader may use"
         )
@@ -199,6 +226,10 @@ def _prt_info(
         if emission_map:
             info.define("PRT_EMISSION_MAP", "1")
             info.sampler(len(samplers) + display + 1, "FLOAT_2D", "emission_tex")
+    if pixel_lights:
+        first = len(samplers) + display + (2 if albedo_map else 0)
+        for k in range(shadowmap.MAX_MAPS):
+            info.sampler(first + k, "FLOAT_2D", f"shadow_{k}")
     info.push_constant("MAT4", "model")
     info.push_constant("MAT4", "normal_matrix")
     info.vertex_in(0, "VEC3", "pos")
@@ -216,8 +247,16 @@ def _prt_info(
         fetch_source(parts) + glsl_source("prt_common") + payload.source + glsl_source("prt_vert")
     )
     image = glsl_source("uv_image") if albedo_map else ""
+    image += glsl_source("prt_shadow") if pixel_lights else ""
     info.fragment_source(glsl_source("display_lut") + image + glsl_source("prt_frag"))
     return info
+
+
+def fits_pixel_lights(payload, *, display: bool = False, albedo_map: bool = False) -> bool:
+    """Whether the per-pixel lights' maps fit beside a payload's textures in one shader's
+    samplers (else its lights stay per vertex)."""
+    used = sum(sampler_parts(payload).values()) + display + (2 if albedo_map else 0)
+    return used + shadowmap.MAX_MAPS <= MAX_SAMPLERS
 
 
 def prt(
@@ -227,6 +266,7 @@ def prt(
     display: bool = False,
     albedo_map: bool = False,
     emission_map: bool = False,
+    pixel_lights: bool = False,
 ) -> gpu.types.GPUShader:
     """The PRT shader of a method's payload variant (built on first use).
 
@@ -234,13 +274,15 @@ def prt(
     transform table (``display_lut`` sampler, see gpu_shaders/display.py). ``albedo_map=True``:
     the variant that multiplies an albedo image per pixel (not for the read-back, which is per
     vertex); with it ``emission_map=True``: an emission image added per pixel too.
+    ``pixel_lights=True``: the variant that draws the lights its lighting marks per pixel, through
+    shadow maps (not for the read-back, which keeps every light per vertex).
     """
-    name = _prt_name(payload, readback, display, albedo_map, emission_map)
+    name = _prt_name(payload, readback, display, albedo_map, emission_map, pixel_lights)
     shader = _cache.get(name)
     if shader is None:
         try:
             shader = gpu.shader.create_from_info(
-                _prt_info(payload, readback, display, albedo_map, emission_map)
+                _prt_info(payload, readback, display, albedo_map, emission_map, pixel_lights)
             )
         except Exception as exc:
             raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
@@ -265,8 +307,23 @@ def _background_info(display: bool = False) -> gpu.types.GPUShaderCreateInfo:
     return info
 
 
+def _shadow_caster_info() -> gpu.types.GPUShaderCreateInfo:
+    iface = gpu.types.GPUStageInterfaceInfo("prt_shadow_caster_iface")
+    iface.smooth("FLOAT", "v_depth")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("MAT4", "caster_clip")
+    info.push_constant("MAT4", "model")
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_out(iface)
+    info.fragment_out(0, "VEC4", "frag_color")
+    info.vertex_source(glsl_source("shadow_caster_vert"))
+    info.fragment_source(glsl_source("shadow_caster_frag"))
+    return info
+
+
 _BUILDERS = {
     "clay": _clay_info,
+    "shadow_caster": _shadow_caster_info,
     "background": _background_info,
     "background_display": lambda: _background_info(display=True),
 }

@@ -166,11 +166,12 @@ def forget(names=None) -> None:
 
 def free() -> None:
     """Drop every cached batch and texture (they are freed with their last reference)."""
-    from . import background
+    from . import background, shadows
 
     _meshes.clear()
     background.free()
     display.free()
+    shadows.free()
 
 
 def handler_count() -> int:

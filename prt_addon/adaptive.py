@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from . import methods, sh, transfer, windowing
+from . import methods, sh, shadowmap, transfer, windowing
 from .progress import report, scaled
 from .reasons import Reason, add_wording
 
@@ -235,10 +235,16 @@ class Probe:
         Ray-origin offset along the normal.
     lights : tuple of (M, 3) arrays, optional
         ``(directions, energies)`` of the bright lights whose paths the sharp part follows.
+    pixel_lights : tuple of (P, 3) arrays, optional
+        ``(directions, energies)`` of the lights the draw adds per pixel through shadow maps
+        (:mod:`prt_addon.shadowmap`): interpolation misses nothing of their direct light, which
+        only counts in the light errors are relative to (:meth:`scale`).
     threads : int, optional
     """
 
-    def __init__(self, lighting, lmax: int, occluded, offset: float, *, lights=None, threads=None):
+    def __init__(
+        self, lighting, lmax: int, occluded, offset: float, *, lights=None, pixel_lights=None, threads=None
+    ):
         self.lmax = int(lmax)
         coeffs = np.zeros((sh.n_coeffs(self.lmax), 3))
         given = np.asarray(lighting, dtype=np.float64).reshape(-1, 3)
@@ -256,20 +262,8 @@ class Probe:
         self.directions32 = self.directions.astype(np.float32)
         self.harmonics = sh.evaluate_basis(self.directions, self.lmax)  # (K, n)
         self.solid = 4.0 * math.pi / PROBE_RAYS
-        self.lights = None
-        if lights is not None and len(lights[0]):
-            directions, energy = (np.asarray(a, dtype=np.float64) for a in lights)
-            order = np.argsort(-(energy @ _LUMINANCE), kind="stable")[:PROBE_LIGHTS]
-            turns = np.linspace(0.0, 2.0 * math.pi, PROBE_TURNS, endpoint=False)
-            c, s = np.cos(turns), np.sin(turns)
-            d = directions[order]
-            turned = np.stack(  # (R, M, 3): each light at each azimuth
-                [c[:, None] * d[None, :, 0] - s[:, None] * d[None, :, 1],
-                 s[:, None] * d[None, :, 0] + c[:, None] * d[None, :, 1],
-                 np.broadcast_to(d[None, :, 2], (PROBE_TURNS, len(d)))],
-                axis=-1,
-            )  # fmt: skip
-            self.lights = (turned.reshape(-1, 3), np.tile(energy[order] @ _LUMINANCE, PROBE_TURNS))
+        self.lights = _turned(lights, PROBE_LIGHTS)
+        self.pixel = _turned(pixel_lights, None)
 
     def values(self, points, normals, progress=None) -> np.ndarray:
         """``(N, n + R)`` float64: each point's SH transfer and, with lights, its sharp irradiance
@@ -282,7 +276,9 @@ class Probe:
         hemisphere blocked: inside closed geometry, such as the ground under a box standing on it
         or an eye inside a head), where no one sees an interpolation error."""
         p, n, valid, offset = transfer.clean_inputs(points, normals, self.offset)
-        width = len(self.weight_per_coeff) + (PROBE_TURNS if self.lights is not None else 0)
+        width = len(self.weight_per_coeff) + PROBE_TURNS * (
+            (self.lights is not None) + (self.pixel is not None)
+        )
         out = np.zeros((len(p), width))
         enclosed = np.zeros(len(p), dtype=bool)
         out[:, : len(self.weight_per_coeff)] = transfer.unshadowed_exact(n, self.lmax)
@@ -310,6 +306,10 @@ class Probe:
                     seen = ~np.asarray(self.occluded(starts[which], dirs[k].astype(np.float32)), dtype=bool)
                     lit[which[seen], k[seen]] = cos_l[which[seen], k[seen]] * energy[k[seen]]
                 rows.append(lit.reshape(len(idx), PROBE_TURNS, -1).sum(axis=2))
+            if self.pixel is not None:  # their unshadowed irradiance: a scale only (no rays)
+                dirs, energy = self.pixel
+                lit = np.maximum(n[idx] @ dirs.T, 0.0) * energy
+                rows.append(lit.reshape(len(idx), PROBE_TURNS, -1).sum(axis=2))
             rows.append((up & (open_rays == 0))[:, None].astype(np.float64))  # enclosed
             return np.concatenate(rows, axis=1)
 
@@ -331,7 +331,38 @@ class Probe:
         out = np.asarray(values, dtype=np.float64).copy()
         out[:, :n] *= np.sqrt(self.weight_per_coeff)[None, :]
         out[:, n:] /= math.sqrt(PROBE_TURNS)
+        if self.pixel is not None:  # drawn per pixel: no interpolation error
+            out[:, -PROBE_TURNS:] = 0.0
         return out
+
+    def scale(self, values: np.ndarray) -> float:
+        """The RMS over points (rows of ``values``) and rotations of the light they receive,
+        the per-pixel lights' included: what errors are relative to."""
+        if not len(values):
+            return 0.0
+        square = np.sum(self.scaled(values) ** 2, axis=1)
+        if self.pixel is not None:
+            square = square + np.sum(np.asarray(values)[:, -PROBE_TURNS:] ** 2, axis=1) / PROBE_TURNS
+        return math.sqrt(float(np.mean(square)))
+
+
+def _turned(lights, count: int | None):
+    """``(directions (R M, 3), luminance energies (R M,))`` of the ``count`` brightest of
+    ``lights`` (all: None) at each of the :data:`PROBE_TURNS` azimuths; None without lights."""
+    if lights is None or not len(lights[0]):
+        return None
+    directions, energy = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in lights)
+    order = np.argsort(-(energy @ _LUMINANCE), kind="stable")[:count]
+    turns = np.linspace(0.0, 2.0 * math.pi, PROBE_TURNS, endpoint=False)
+    c, s = np.cos(turns), np.sin(turns)
+    d = directions[order]
+    turned = np.stack(  # (R, M, 3): each light at each azimuth
+        [c[:, None] * d[None, :, 0] - s[:, None] * d[None, :, 1],
+         s[:, None] * d[None, :, 0] + c[:, None] * d[None, :, 1],
+         np.broadcast_to(d[None, :, 2], (PROBE_TURNS, len(d)))],
+        axis=-1,
+    )  # fmt: skip
+    return turned.reshape(-1, 3), np.tile(energy[order] @ _LUMINANCE, PROBE_TURNS)
 
 
 _LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -617,7 +648,7 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
     values = probe.values(mesh.points, mesh.normals)
     threshold = ADAPT_SHARE * float(target)
     enough = DETAIL_SHARE * float(target)
-    scale = math.sqrt(float(np.mean(np.sum(probe.scaled(values) ** 2, axis=1)))) if len(values) else 0.0
+    scale = probe.scale(values)
     tested = _Tested()
     centre_error = np.full(len(mesh.triangles), np.nan)
     area = float(_areas(mesh.points, mesh.triangles).sum())
@@ -828,7 +859,7 @@ def detail_error(points, normals, triangles, probe: Probe, *, seed: int = 0) -> 
     both, enclosed = probe.measure(np.concatenate([p[used], at]), np.concatenate([n[used], nrm]))
     at_vertices, exact = both[: len(used)], both[len(used) :]
     interpolated = np.einsum("nk,nkd->nd", u, at_vertices[inverse.reshape(-1, 3)])
-    scale = math.sqrt(float(np.mean(np.sum(probe.scaled(exact) ** 2, axis=1))))
+    scale = probe.scale(exact)
     if scale <= 0:
         return 0.0
     seen = ~enclosed[len(used) :]  # a point inside closed geometry shows no error
@@ -836,10 +867,11 @@ def detail_error(points, normals, triangles, probe: Probe, *, seed: int = 0) -> 
     return math.sqrt(float(np.mean(miss))) / scale
 
 
-def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float) -> Probe:
+def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float, *, maps: int = 0) -> Probe:
     """The probe of a bake's lighting: the environment in SH (without its bright lights, whose
-    paths the probe follows instead, for a method that models sharp light), through
-    ``occluded`` (None: nothing occludes, for a method that models no shadows)."""
+    paths the probe follows instead, for a method that models sharp light, less the ``maps``
+    its draw adds per pixel), through ``occluded`` (None: nothing occludes, for a method that
+    models no shadows)."""
     occluded = occluded or _nothing_occludes
     from .bases import cube
 
@@ -852,9 +884,20 @@ def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float) -> Prob
     lights = None
     if sharp:
         found, image = cube.bright_lights(image, PROBE_LIGHTS)
-        lights = (found.directions, found.energy)
+        drawn = np.zeros(len(found.energy), dtype=bool)
+        drawn[shadowmap.pixel_lights(found.energy, found.share, limit=maps)] = True
+        lights = (found.directions[~drawn], found.energy[~drawn])
+        pixel = (found.directions[drawn], found.energy[drawn]) if drawn.any() else None
+    else:
+        pixel = None
     return Probe(
-        sh.project_equirect(image, lmax), lmax, occluded, offset, lights=lights, threads=request.threads
+        sh.project_equirect(image, lmax),
+        lmax,
+        occluded,
+        offset,
+        lights=lights,
+        pixel_lights=pixel,
+        threads=request.threads,
     )
 
 
@@ -892,6 +935,10 @@ def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = Fals
     ``{name: Refinement}``, the reasons per object (topic 'detail') and the warnings (a budget
     reached)."""
     names = [(group.method, name) for group in bake_plan.groups for name in group.names]
+    maps = {  # the per-pixel lights of each method (the options are one per method)
+        group.method: methods.get(group.method).pixel_light_count(group.settings.options)
+        for group in bake_plan.groups
+    }
     reasons, refinements, warnings = {}, {}, []
     if request.adaptive is False:
         return refinements, {name: [Reason("detail_not_asked")] for _, name in names}, warnings
@@ -913,10 +960,11 @@ def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = Fals
         if not mine.any():
             continue
         provides = methods.get(method_name).provides
-        kind = ("shadows" in provides, "sharp_light" in provides)  # the probe sees what it models
+        # the probe sees what it models, and not what its draw adds per pixel
+        kind = ("shadows" in provides, "sharp_light" in provides, maps[method_name])
         if kind not in probes:
             occluded = tracer.occluded if kind[0] else None
-            probes[kind] = _probe_for(request, bake_plan.lmax, kind[1], occluded, offset)
+            probes[kind] = _probe_for(request, bake_plan.lmax, kind[1], occluded, offset, maps=kind[2])
         probe = probes[kind]
         points, normals, triangles = scene.points[lo:hi], scene.normals[lo:hi], scene.triangles[mine] - lo
         error = detail_error(points, normals, triangles, probe)

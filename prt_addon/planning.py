@@ -11,7 +11,6 @@ Objects of one method and settings are computed together (:class:`Group`); a met
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 
@@ -201,16 +200,35 @@ def _groups(choices: dict, request: Request, lmax: int) -> list:
 
 
 def _split_counts(scene, pairs) -> tuple[dict, np.ndarray]:
-    """Splits per edge for each coarse source, and per triangle."""
+    """Splits per edge for each coarse source (the most any of its triangles takes), and per
+    triangle: a source's triangles near its receiver (their boxes within the receiver's extent
+    of its box, as :func:`auto.coarse_bounce_sources` looks) each until its longest edge is at
+    most :data:`auto.REFINE_RATIO` times the receiver's, the others not at all (a refined
+    ground's fine triangles under an object, or its far ones, need no split)."""
+    p = np.asarray(scene.points, dtype=np.float64)
+    tris = np.asarray(scene.triangles, dtype=np.int64)
+    splits = np.ones(len(tris), dtype=np.int64)
     by_source: dict = {}
+    if not len(tris):
+        return by_source, splits
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    longest = np.max(
+        [np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0
+    )
+    tri_lo = np.minimum(np.minimum(a, b), c)
+    tri_hi = np.maximum(np.maximum(a, b), c)
+    first = tris[:, 0]
     for pair in pairs:
-        n = math.ceil(pair["source_edge"] / (auto.REFINE_RATIO * pair["receiver_edge"]))
-        by_source[pair["source"]] = max(by_source.get(pair["source"], 1), min(auto.MAX_SPLITS, n))
-    splits = np.ones(len(scene.triangles), dtype=np.int64)
-    first = scene.triangles[:, 0]
-    for source, n in by_source.items():
-        lo, hi = scene.ranges[source]
-        splits[(first >= lo) & (first < hi)] = n
+        lo, hi = scene.ranges[pair["source"]]
+        r_lo, r_hi = scene.ranges[pair["receiver"]]
+        box_lo, box_hi = p[r_lo:r_hi].min(axis=0), p[r_lo:r_hi].max(axis=0)
+        reach = float(np.linalg.norm(box_hi - box_lo))
+        near = np.all((tri_hi >= box_lo - reach) & (tri_lo <= box_hi + reach), axis=1)
+        mine = near & (first >= lo) & (first < hi)
+        wanted = np.ceil(longest[mine] / (auto.REFINE_RATIO * pair["receiver_edge"])).astype(np.int64)
+        splits[mine] = np.maximum(splits[mine], np.clip(wanted, 1, auto.MAX_SPLITS))
+        most = int(splits[mine].max()) if mine.any() else 1
+        by_source[pair["source"]] = max(by_source.get(pair["source"], 1), most)
     return by_source, splits
 
 

@@ -496,7 +496,7 @@ def interreflected_transfer(
 #: Bytes an interreflected bake may hold beyond its result (kept operator and snapshot) whatever
 #: the scene's size: small scenes keep their whole operator (the fastest bake) even where that
 #: is more than the stored transfer.
-OPERATOR_FLOOR = 64 << 20
+OPERATOR_FLOOR = 256 << 20
 
 
 @dataclasses.dataclass

@@ -335,11 +335,16 @@ class BrightLights:
         Radiance x solid angle of each light (linear RGB).
     share : float
         The lights' share of the map's total energy (luminance).
+    spread : (M,) ndarray of float64
+        Each light's angular size: the energy-weighted RMS angle (radians) of its pixels from its
+        direction, each pixel's own extent included (a disc of angular radius ``r`` has
+        ``r / sqrt 2``); the soft edge of its per-pixel shadows (:mod:`prt_addon.shadowmap`).
     """
 
     directions: np.ndarray
     energy: np.ndarray
     share: float
+    spread: np.ndarray | None = None
 
     def rotated(self, angle: float) -> np.ndarray:
         """Directions turned about Z in the Mapping node's sense (the map turns by ``angle``)."""
@@ -399,18 +404,24 @@ def bright_lights(
         per_texel[chosen] > max(0.0, float(light_floor)) * (per_texel[chosen[0]] if len(chosen) else 0.0)
     ]
     residual = flat.copy()
-    light_dirs, light_energy = [], []
+    light_dirs, light_energy, spread = [], [], []
     for t in chosen:
         members = np.flatnonzero(texel == t)  # into `above`
         pixels = above[members]
         mean = (directions[pixels] * weight[members, None]).sum(axis=0)
-        light_dirs.append(mean / np.linalg.norm(mean))
+        mean /= np.linalg.norm(mean)
+        light_dirs.append(mean)
         light_energy.append((excess[members] * solid[pixels, None]).sum(axis=0))
         residual[pixels] -= excess[members]
+        # RMS angle from the mean; a pixel of solid angle w adds w / 6 (a square of side sqrt w)
+        angle = np.arccos(np.clip(directions[pixels] @ mean, -1.0, 1.0))
+        share = weight[members] / weight[members].sum()
+        spread.append(math.sqrt(float(share @ (angle**2 + solid[pixels] / 6.0))))
     lights = BrightLights(
         np.array(light_dirs).reshape(-1, 3),
         np.array(light_energy).reshape(-1, 3),
         float(sum(e @ LUMINANCE for e in light_energy) / total) if total > 0 else 0.0,
+        np.array(spread, dtype=np.float64),
     )
     return lights, np.maximum(residual, 0.0).reshape(img.shape)
 

@@ -155,12 +155,19 @@ class GPULighting:
     For methods with ``object_textures``: ``per_object(payload)`` gives an object's texels under
     this lighting (sampler name -> ``(N, 4)`` float32), and ``key`` identifies the lighting (equal
     keys: equal texels, so a GPU cache may keep them while the light stands still).
+
+    ``pixel_lights``: None, or ``(directions, energies, spreads)``, ``(P, 3)``, ``(P, 3)`` and
+    ``(P,)`` float64, of the lights whose direct light the draw adds per pixel through shadow maps
+    (:mod:`prt_addon.shadowmap`), in the bake's frame and scaled, with their angular sizes
+    (``BrightLights.spread``); the rows then mark them for the vertex stage to leave out in
+    the shader variant that draws them (every other variant keeps them per vertex).
     """
 
     rows: np.ndarray
     textures: dict = dataclasses.field(default_factory=dict)
     per_object: object = dataclasses.field(default=None, repr=False, compare=False)
     key: object = None
+    pixel_lights: tuple | None = None
 
 
 @functools.cache
@@ -239,6 +246,12 @@ class TransferMethod:
         """This method's options from ``options`` (keys of other methods are left out), with
         defaults filled in; ValueError for a bad value."""
         return {key: (options or {}).get(key, default) for key, default in self.OPTIONS.items()}
+
+    def pixel_light_count(self, options: dict | None) -> int:
+        """How many of the environment's brightest lights its draw adds per pixel, through shadow
+        maps, instead of from its transfer (:mod:`prt_addon.shadowmap`; 0: none). Adaptive
+        detail leaves their direct light out of what it refines."""
+        return 0
 
     # -- planning ---------------------------------------------------------------------------
     def default_lmax(self, environment, environment_name: str, target: float) -> tuple[int, list]:

@@ -43,7 +43,7 @@ import time
 
 import numpy as np
 
-from ... import bases, raytrace, reasons, sh, transfer
+from ... import bases, raytrace, reasons, sh, shadowmap, transfer
 from ...bases import cube
 from ...reasons import Reason
 from .. import register
@@ -71,6 +71,7 @@ OPTIONS = {
     "haar_terms": 200,  # HAAR: wavelet terms kept, or 'AUTO': the fewest for the bake's error target
     "grid_rays": "LIGHTS",  # SPLIT: 'LIGHTS' traces finely only where the bright lights turn; 'ALL'
     "coarse_size": 8,  # SPLIT with 'LIGHTS': the grid the other texels take their bits from
+    "shadow_maps": shadowmap.MAX_MAPS,  # SPLIT: lights drawn with per-pixel shadows at most (0: none)
 }
 GRID_RAYS = ("LIGHTS", "ALL")
 #: What a bake adds to the options it stores: the heights of the lights traced finely, the
@@ -113,6 +114,9 @@ def check_options(options: dict | None) -> dict:
     terms = merged["haar_terms"]
     if terms != "AUTO" and (isinstance(terms, str) or int(terms) < 0):
         raise ValueError(f"haar_terms must be 'AUTO' or 0 or more, got {terms!r}")
+    maps = merged["shadow_maps"]
+    if isinstance(maps, (bool, str)) or not 0 <= int(maps) <= shadowmap.MAX_MAPS:
+        raise ValueError(f"shadow_maps must be 0 to {shadowmap.MAX_MAPS}, got {maps!r}")
     if int(merged["lights"]) > MAX_LIGHTS:
         raise ValueError(f"lights must be at most {MAX_LIGHTS}, got {merged['lights']!r}")
     return merged
@@ -344,6 +348,10 @@ class AllFrequency(TransferMethod):
         # the grid's residual: its highest order (measured best; the storage is fixed)
         return MAX_LMAX, [Reason("lmax_residual", {"lmax": MAX_LMAX, "top": MAX_LMAX})]
 
+    def pixel_light_count(self, options: dict | None) -> int:
+        options = check_options(options)
+        return int(options["shadow_maps"]) if options["relight"] == "SPLIT" else 0
+
     def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
         # gpu_payload's: the grid's bits (as the bake's grid plan will store them), the SH
         # residual (and bounce) coefficients, and under HAAR the per-frame light table
@@ -526,11 +534,12 @@ class AllFrequency(TransferMethod):
             index = index if slots is None else slots[index]
         else:
             index, weight = np.zeros((0, 4)), np.zeros((0, 4))
+        per_pixel = shadowmap.pixel_lights(energy, lighting.lights.share, limit=int(options["shadow_maps"]))
         for m in range(MAX_LIGHTS):
             if m < len(dirs):
                 rows += [
                     [*dirs[m], 0.0],
-                    [*energy[m], 0.0],
+                    [*energy[m], 1.0 if m in per_pixel else 0.0],  # w: drawn per pixel
                     list(index[m].astype(np.float64)),
                     list(weight[m]),
                 ]
@@ -540,7 +549,12 @@ class AllFrequency(TransferMethod):
         rows += _rgb_rows(residual)
         if bounce_lmax >= 0:
             rows += _rgb_rows(lights)
-        return np.asarray(rows, dtype=np.float32)
+        rows = np.asarray(rows, dtype=np.float32)
+        if not len(per_pixel):
+            return rows
+        spread = lighting.lights.spread
+        spread = np.zeros(len(energy)) if spread is None else np.asarray(spread)[:MAX_LIGHTS]
+        return GPULighting(rows, pixel_lights=(dirs[per_pixel], energy[per_pixel], spread[per_pixel]))
 
     def summary(self, record: dict) -> str:
         options = record.get("codec_meta", {}).get("options", {})

@@ -6,7 +6,7 @@
  *   of the grid is bit (t % 24) of float (t / 24). sh_tex: per vertex and channel AF_SH_GROUPS
  *   texels: AF_NRES residual coefficients then AF_NBOUNCE bounce coefficients
  *   (cube_bits.py beside this file). light.coeffs: [0].x the light count, then per light 4 rows (direction,
- *   energy, the 4 filter taps' texel indices, their weights), then AF_NRES residual lighting
+ *   energy (w = 1: drawn per pixel), the 4 filter taps' texel indices, their weights), then AF_NRES residual lighting
  *   rows and AF_NBOUNCE rows of the lights' SH (SPLIT); [0].x the texel count of haar_tex, then
  *   AF_NBOUNCE rows of the whole map's SH (HAAR). */
 float af_bit(int vertex, int index)
@@ -79,6 +79,11 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     vec4 energy = light.coeffs[2 + 4 * m];
     vec4 taps = light.coeffs[3 + 4 * m];
     vec4 weights = light.coeffs[4 + 4 * m];
+#  ifdef PRT_PIXEL_LIGHTS
+    if (energy.w > 0.5) {
+      continue; /* its direct light is drawn per pixel, through its shadow map (prt_shadow.glsl) */
+    }
+#  endif
     float seen = weights.x * af_bit(vertex, int(taps.x)) + weights.y * af_bit(vertex, int(taps.y)) +
                  weights.z * af_bit(vertex, int(taps.z)) + weights.w * af_bit(vertex, int(taps.w));
     light_sum += seen * max(dot(normal, dir.xyz), 0.0) * energy.rgb;

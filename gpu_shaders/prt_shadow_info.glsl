@@ -1,0 +1,9 @@
+/* The per-pixel lights of a PRT shader variant that draws them (PRT_PIXEL_LIGHTS): each with
+ * its shadow map (gpu_shaders/shadows.py; prt_addon/shadowmap.py for the frame). std140. */
+struct PRTShadows {
+  mat4 lookup[PRT_MAX_MAPS];    /* world to (s, t, depth): the map's coordinates */
+  vec4 direction[PRT_MAX_MAPS]; /* xyz: towards the light (world); w: a texel's world size */
+  vec4 energy[PRT_MAX_MAPS];    /* rgb: radiance x solid angle; w: depth units per world unit */
+  vec4 shape[PRT_MAX_MAPS];     /* x: tan of the light's angular radius */
+  vec4 params;                  /* x: the lights' count, y: the maps' side in texels */
+};

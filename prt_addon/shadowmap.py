@@ -1,0 +1,151 @@
+"""Per-pixel shadows of the brightest lights: which lights get them, and the light-space frame
+of their shadow maps.
+
+Transfer lives at vertices; a sun's shadow on a coarse mesh lives at pixels. The lights that
+carry a large share of an environment's energy (a sun) are drawn per pixel: their direct light,
+``albedo / pi * E_m * max(0, n . d_m) * V(x, d_m)``, with ``V`` looked up in a shadow map
+rendered from ``d_m`` each frame (Williams 1978, "Casting curved shadows on curved surfaces"),
+compared against the plane of the receiver's triangle at each texel (receiver-plane depth bias:
+no acne under a grazing sun, no light leaking at contacts), four texels filtered bilinearly per
+tap (percentage-closer filtering, Reeves, Salesin and Cook 1987), and the light's soft edge from
+its angular size (``BrightLights.spread``) as the filter over the disc the light subtends behind
+the blockers found around the receiver (Fernando 2005, percentage-closer soft shadows).
+Everything else (the other lights, the residual sky,
+every bounce, the lights' bounced light included) stays in the baked transfer. The per-vertex
+paths (``api.relight``, the read-back, Lighting to Image) keep every light in the transfer.
+
+Conventions: world space, Z up; a light's direction points from the surface towards the light;
+energies are linear RGB radiance times solid angle; matrices are ``(4, 4)`` float64 row-major
+(``mathutils`` order), acting on column vectors ``(x, y, z, 1)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "MAX_MAPS",
+    "MIN_SHARE",
+    "SIZE",
+    "pixel_lights",
+    "light_basis",
+    "light_matrices",
+    "lookup",
+    "disc_tangent",
+]
+
+#: Lights drawn with a shadow map at most (each a map and a sampler).
+MAX_MAPS = 4
+#: A light gets a shadow map when its luminance is at least this share of the whole
+#: environment's (the sunrise HDRI's sun: two texels of 22% and 33%; city's: 22%).
+MIN_SHARE = 0.05
+#: Shadow map side in texels.
+SIZE = 2048
+
+_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def pixel_lights(energy, share: float, *, limit: int = MAX_MAPS, min_share: float = MIN_SHARE) -> np.ndarray:
+    """Indices of the lights drawn per pixel: at most ``limit`` of the brightest, each with at
+    least ``min_share`` of the environment's luminance.
+
+    Parameters
+    ----------
+    energy : (M, 3) array_like
+        The lights' energies (:class:`prt_addon.bases.cube.BrightLights`).
+    share : float
+        The lights' share of the environment's luminance (``BrightLights.share``), which gives
+        the environment's total.
+    limit : int
+        Lights at most (0: none).
+
+    Returns
+    -------
+    (P,) ndarray of int64
+        Into ``energy``, brightest first.
+    """
+    lum = np.asarray(energy, dtype=np.float64).reshape(-1, 3) @ _LUMINANCE
+    total_lights = float(lum.sum())
+    if len(lum) == 0 or not (share > 0.0) or not np.isfinite(total_lights) or total_lights <= 0.0:
+        return np.zeros(0, dtype=np.int64)
+    total = total_lights / float(share)
+    order = np.argsort(-lum, kind="stable")[: max(0, int(limit))]
+    return order[lum[order] >= float(min_share) * total].astype(np.int64)
+
+
+def light_basis(direction) -> np.ndarray:
+    """``(3, 3)`` rows ``u, v, d``: a right-handed orthonormal frame whose third axis is the
+    (normalised) light direction ``d``; ValueError for a zero or non-finite direction."""
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    norm = float(np.linalg.norm(d))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"a light direction must be a finite non-zero vector, got {direction!r}")
+    d = d / norm
+    helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = np.cross(helper, d)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(d, u), d])
+
+
+def light_matrices(direction, corners, *, size: int = SIZE) -> tuple[np.ndarray, np.ndarray, float]:
+    """The orthographic shadow map of a light over the casters' bounds.
+
+    Parameters
+    ----------
+    direction : (3,) array_like
+        Towards the light.
+    corners : (K, 3) array_like
+        Points the map must cover (the world-space corners of the casters' bounding boxes).
+    size : int
+        The map's side in texels (for the texel size returned).
+
+    Returns
+    -------
+    clip : (4, 4) ndarray
+        World to clip space for drawing the map: x, y over the bounds' extent across the light,
+        z = 2 depth - 1 with depth 0 nearest the light.
+    lookup : (4, 4) ndarray
+        World to ``(s, t, depth, 1)``: the map's texture coordinates in [0, 1] and the depth the
+        map stores.
+    texel : float
+        The world size of a texel (the larger of its two sides).
+    """
+    basis = light_basis(direction)
+    pts = np.asarray(corners, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0 or not np.isfinite(pts).all():
+        raise ValueError("a shadow map needs finite caster bounds")
+    local = pts @ basis.T  # (K, 3): u, v, d
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    span = np.maximum(hi - lo, 1e-6 * max(1.0, float(np.abs(local).max())))
+    pad = 0.5 * span[:2] / max(1, int(size) - 2)  # half a texel beyond the bounds each side
+    lo[:2] -= pad
+    hi[:2] += pad
+    span = np.maximum(hi - lo, span)
+    lo[2] -= 0.01 * span[2] + 1e-6  # depths strictly inside (0, 1)
+    span[2] *= 1.02
+    span[2] += 2e-6
+    lookup = np.eye(4)
+    lookup[0, :3], lookup[0, 3] = basis[0] / span[0], -lo[0] / span[0]
+    lookup[1, :3], lookup[1, 3] = basis[1] / span[1], -lo[1] / span[1]
+    far = lo[2] + span[2]  # depth 0 at the side nearest the light (largest d)
+    lookup[2, :3], lookup[2, 3] = -basis[2] / span[2], far / span[2]
+    to_clip = np.array([[2.0, 0, 0, -1.0], [0, 2.0, 0, -1.0], [0, 0, 2.0, -1.0], [0, 0, 0, 1.0]])
+    return to_clip @ lookup, lookup, float(max(span[0], span[1]) / int(size))
+
+
+def lookup(matrix, points) -> np.ndarray:
+    """``(N, 3)`` map coordinates ``(s, t, depth)`` of world points under a ``lookup`` matrix
+    (:func:`light_matrices`); the reference the shader's lookup is tested against."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    m = np.asarray(matrix, dtype=np.float64)
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def disc_tangent(spread: float) -> float:
+    """``tan r`` of the disc of uniform radiance whose RMS angle from its centre is ``spread``
+    (radians; ``r = sqrt 2 spread``): how far a light's soft shadow edge reaches per unit of
+    distance between blocker and receiver. NaN or negative: 0 (a point light)."""
+    r = math.sqrt(2.0) * float(spread) if np.isfinite(spread) and spread > 0 else 0.0
+    return math.tan(min(r, 0.5))
