@@ -144,7 +144,7 @@ def main() -> None:
         " (the evaluated meshes read through foreach_get); bake peak, the peak of everything after"
         " the gather (rays, transfer, encoding, writing the attributes) above what the scene holds."
         " The goal: a bake peak of at most twice the stored transfer. The interreflected bake keeps"
-        " its rays' hits while it stays within that, or within 64 MiB beside its result where that"
+        " its rays' hits while it stays within that, or within 256 MiB beside its result where that"
         " is more (so the 10k and 100k bakes keep them all, as a fixed cost), and traces the rest"
         " again for each bounce; the row with a Bounce Memory of"
         f" {UNBOUNDED >> 30} GB keeps them all at 1M (faster, more memory)."

@@ -55,9 +55,11 @@ def _shadow_maps(drawn, skip_broken: bool) -> dict:
         if mesh.corners is not None
     ]
     try:
-        return {
+        maps = {
             key: shadows.render(*lights, casters, slot=k) for k, (key, lights) in enumerate(wanted.items())
         }
+        shadows.forget(keep=len(maps))  # sets no longer drawn
+        return maps
     except (ValueError, RuntimeError):
         if not skip_broken:
             raise
@@ -114,12 +116,12 @@ def draw(
         )
         # per-pixel lights for an object where it was baked (a moved one keeps them per vertex)
         lights = block.pixel_lights if placed.relative is None else None
-        shadows = maps.get(_lights_key(lights)) if lights is not None else None
-        if shadows is not None and not shaders.fits_pixel_lights(
+        shadow_set = maps.get(_lights_key(lights)) if lights is not None else None
+        if shadow_set is not None and not shaders.fits_pixel_lights(
             mesh.payload, display=display_lut is not None, albedo_map=mesh.albedo_texture is not None
         ):
-            shadows = None  # no samplers left for the maps: its lights stay per vertex
-        prt_draw.draw(mesh, block, display_lut=display_lut, shadows=shadows)
+            shadow_set = None  # no samplers left for the maps: its lights stay per vertex
+        prt_draw.draw(mesh, block, display_lut=display_lut, shadows=shadow_set)
         lmaxes.append(mesh.lmax)
     if background != "NONE":
         try:

@@ -1,7 +1,7 @@
 /* Per-pixel direct light of the brightest lights through their shadow maps (PRT_PIXEL_LIGHTS;
  * prt_addon/shadowmap.py). A map stores per texel the depth of the caster nearest the light.
  * The receiver's depth is compared at each texel against the plane of its triangle there
- * (receiver-plane depth bias: no acne at grazing light, no light leaking under contact), four
+ * (receiver-plane depth bias: no acne at grazing light, about a texel of gap at contacts), four
  * texels filtered bilinearly per tap (percentage-closer filtering); the soft edge of a light of
  * angular radius r is the filter over the disc of radius (receiver - blocker distance) tan r,
  * the blocker's distance the mean depth of the blockers found around the receiver (Fernando
@@ -82,14 +82,16 @@ float prt_light_seen(int k, vec3 world, vec3 geometric)
   if (radius < 0.5) {
     return prt_shadow_tap(k, f, q.z, g, eps);
   }
-  /* 16 taps over the square of the disc's area */
+  /* n x n bilinear taps over the square of the disc's area, at most about 2 texels apart (up
+   * to 8 x 8: a wider edge is sampled more sparsely) */
   float half_side = 0.886 * radius;
+  int n = int(clamp(ceil(half_side), 2.0, 8.0));
   float lit = 0.0;
-  for (int j = 0; j < 16; j++) {
-    vec2 o = (vec2(float(j % 4), float(j / 4)) - 1.5) * (0.5 * half_side);
+  for (int j = 0; j < n * n; j++) {
+    vec2 o = ((vec2(float(j % n), float(j / n)) + 0.5) / float(n) - 0.5) * (2.0 * half_side);
     lit += prt_shadow_tap(k, f + o, q.z + dot(g, o), g, eps);
   }
-  return lit / 16.0;
+  return lit / float(n * n);
 }
 
 vec3 prt_pixel_lights(vec3 world, vec3 normal, vec3 geometric)

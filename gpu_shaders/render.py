@@ -18,7 +18,7 @@ from gpu_extras.batch import batch_for_shader
 
 from ..bridge import drawing
 from . import background as gpu_background
-from . import display, frame, offscreen, prt_draw, shaders
+from . import display, frame, offscreen, prt_draw, shaders, shadows
 
 __all__ = [
     "render_baked",
@@ -204,7 +204,10 @@ def render_baked(
             environment=environment,
         )
 
-    return offscreen.render(width, height, draw_all)[::-1].copy()
+    try:
+        return offscreen.render(width, height, draw_all)[::-1].copy()
+    finally:
+        shadows.forget()  # the render's batches go with it
 
 
 def linear_to_srgb(linear: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 from ..prt_addon import shadowmap
 from . import shaders
 
-__all__ = ["Caster", "ShadowSet", "render", "free"]
+__all__ = ["Caster", "ShadowSet", "render", "forget", "free"]
 
 #: The maps, kept between frames: ``{(set, light): (map, depth buffer)}``.
 _targets: dict = {}
@@ -124,10 +124,10 @@ def render(
             framebuffer, colour = _target((slot, k), size)
             with framebuffer.bind():
                 gpu.state.viewport_set(0, 0, size, size)  # the bound framebuffer's
-                framebuffer.clear(color=(1.0, 1.0, 1.0, 1.0), depth=1.0)
                 gpu.state.depth_test_set("LESS_EQUAL")
-                gpu.state.depth_mask_set(True)
+                gpu.state.depth_mask_set(True)  # before the clear, which writes depth only so
                 gpu.state.blend_set("NONE")
+                framebuffer.clear(color=(1.0, 1.0, 1.0, 1.0), depth=1.0)
                 shader.bind()
                 for caster in casters:
                     placed = clip @ np.asarray(caster.placement, dtype=np.float64)
@@ -156,6 +156,16 @@ def render(
     result = ShadowSet(gpu.types.GPUUniformBuf(buffer), buffer, textures, count)
     _drawn[slot] = (key, result, list(casters))  # the casters kept: their batches' ids stay theirs
     return result
+
+
+def forget(keep: int = 0) -> None:
+    """Drop the kept maps' casters of every set from ``keep`` on (their batches are freed with
+    them; the next frame draws its maps again): a render's at its end, the viewport's when
+    objects are forgotten or fewer sets are drawn."""
+    for slot in [slot for slot in _drawn if slot >= keep]:
+        del _drawn[slot]
+    for slot in [slot for slot in _targets if slot[0] >= max(keep, 1)]:
+        del _targets[slot]
 
 
 def free() -> None:

@@ -162,6 +162,9 @@ def forget(names=None) -> None:
     changed, so the next draw rebuilds them."""
     for name in list(_meshes) if names is None else [n for n in names if n in _meshes]:
         del _meshes[name]
+    from . import shadows
+
+    shadows.forget()  # the maps' casters may be among them
 
 
 def free() -> None:

@@ -266,9 +266,10 @@ class Probe:
         self.pixel = _turned(pixel_lights, None)
 
     def values(self, points, normals, progress=None) -> np.ndarray:
-        """``(N, n + R)`` float64: each point's SH transfer and, with lights, its sharp irradiance
-        at each turn (``R`` = :data:`PROBE_TURNS`), weighted so that a row's squared norm is
-        the RMS over rotations of the irradiance it stands for (:meth:`scaled`)."""
+        """``(N, n + R + R)`` float64: each point's SH transfer and, with lights, its sharp
+        irradiance at each turn (``R`` = :data:`PROBE_TURNS`), then with per-pixel lights their
+        unshadowed irradiance at each turn (a scale only); :meth:`scaled` weighs a row so that its
+        squared norm is the RMS over rotations of the irradiance it stands for."""
         return self.measure(points, normals, progress)[0]
 
     def measure(self, points, normals, progress=None) -> tuple[np.ndarray, np.ndarray]:

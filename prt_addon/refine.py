@@ -52,9 +52,10 @@ def subdivide(
         Per-triangle rows (the albedo, or every surface input stacked), copied to the
         sub-triangles.
     splits : (T,) array_like of int
-        Splits per edge of each triangle. Neighbours should agree on their shared edge (give
-        every triangle of an object the same count); where they do not, the finer side has
-        T-junctions, which tracing tolerates.
+        Splits per edge of each triangle. Where neighbours do not agree on their shared edge
+        (the bounce-source split gives each triangle near a receiver its own count), the finer
+        side has T-junctions: its points lie on the coarser side's edge, so rays see no gap (at
+        most a float's hairline), and light interpolated across the edge may step there.
 
     Returns
     -------

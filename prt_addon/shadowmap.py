@@ -6,13 +6,15 @@ carry a large share of an environment's energy (a sun) are drawn per pixel: thei
 ``albedo / pi * E_m * max(0, n . d_m) * V(x, d_m)``, with ``V`` looked up in a shadow map
 rendered from ``d_m`` each frame (Williams 1978, "Casting curved shadows on curved surfaces"),
 compared against the plane of the receiver's triangle at each texel (receiver-plane depth bias:
-no acne under a grazing sun, no light leaking at contacts), four texels filtered bilinearly per
+no acne under a grazing sun; about a texel of light at contacts), four texels filtered bilinearly per
 tap (percentage-closer filtering, Reeves, Salesin and Cook 1987), and the light's soft edge from
 its angular size (``BrightLights.spread``) as the filter over the disc the light subtends behind
 the blockers found around the receiver (Fernando 2005, percentage-closer soft shadows).
-Everything else (the other lights, the residual sky,
-every bounce, the lights' bounced light included) stays in the baked transfer. The per-vertex
-paths (``api.relight``, the read-back, Lighting to Image) keep every light in the transfer.
+Everything else (the other lights, the residual sky, every bounce, the
+lights' bounced light included) stays in the baked transfer. The per-vertex paths
+(``api.relight``, the read-back, the exports) keep every light in the transfer, where a coarse
+mesh holds its shadow only as finely as its vertices. One map covers every caster's bounds, so
+its texel grows with the scene (a 100 m ground: about 5 cm).
 
 Conventions: world space, Z up; a light's direction points from the surface towards the light;
 energies are linear RGB radiance times solid angle; matrices are ``(4, 4)`` float64 row-major
