@@ -600,7 +600,9 @@ def export_image(
     The radiance is :func:`relight`'s at the World's current rotation plus ``rotation`` (toward
     ``view`` for glossy objects), per texel: the per-vertex light of the mesh that holds the bake
     (a refined object's detail included) interpolated at the texel's point of the surface, times
-    the albedo there (a texture finer than the mesh stays sharp), plus its emission. Each chart
+    the albedo there (a texture finer than the mesh stays sharp), plus its emission. The lights
+    the viewport draws per pixel (a sun's shadow, ``shadow_maps``) are traced at each texel
+    instead, against every visible render-enabled mesh, over their discs (soft edges). Each chart
     is padded (:func:`bridge.lightmap.padding_for`) so mipmaps and bilinear filtering do not
     bleed.
 
@@ -640,7 +642,8 @@ def export_image(
     if path is not None and os.path.splitext(path)[1].lower() not in (".exr", ".png"):
         raise ValueError(f"{path!r}: Lighting to Image writes .exr or .png files")
     size = int(size)
-    base, per_albedo = _light_parts(obj, rotation=rotation, view=view)  # may refuse: nothing made yet
+    # may refuse: nothing made yet; a per-pixel sun is traced per texel instead
+    base, per_albedo, sun = _light_parts(obj, rotation=rotation, view=view, pixel_lights=True)
     uv_name, made = lightmap.lightmap_uv(obj, uv_map)
     name = name or f"PRT Lighting {obj.name}"
     image = None
@@ -648,7 +651,15 @@ def export_image(
         holder = storage.holder(obj, record)
         padding = lightmap.padding_for(size)
         pixels, coverage = lightmap.bake_image(
-            obj, holder, uv_name, size, padding, base, per_albedo, bpy.context.evaluated_depsgraph_get()
+            obj,
+            holder,
+            uv_name,
+            size,
+            padding,
+            base,
+            per_albedo,
+            bpy.context.evaluated_depsgraph_get(),
+            sun=sun,
         )
         image = bpy.data.images.new(name + " (exporting)", size, size, alpha=True, float_buffer=True)
         image.pixels.foreach_set(pixels.ravel())  # row 0 at v = 0: Blender's order
@@ -697,17 +708,25 @@ def _relight_setup(obj, environment, rotation, view):
     return values, surface, method, lighting, turn, point
 
 
-def _light_parts(obj, *, rotation=0.0, view=None) -> tuple[np.ndarray, np.ndarray]:
+def _light_parts(obj, *, rotation=0.0, view=None, pixel_lights: bool = False) -> tuple:
     """Per vertex of the mesh holding the bake, ``(base, per_albedo)`` ``(V, 3)``: the relit
     radiance is ``base + per_albedo * albedo`` (a diffuse method's base is 0; glossy's its
-    specular part), the emitters' light included; the object's own emission is not."""
+    specular part), the emitters' light included; the object's own emission is not. With
+    ``pixel_lights`` also the lights the draw adds per pixel (``GPULighting.pixel_lights``, in
+    world space; None: none, or the object moved since its bake), left out of the parts."""
     values, surface, method, lighting, turn, point = _relight_setup(obj, None, rotation, view)
+    lights = None
+    if pixel_lights and drawing.object_frame(obj).relative is None:
+        record = storage.read_record(obj)
+        lighting, lights = method.split_pixel_lights(lighting, turn, record.options)
     ones, zeros = np.ones_like(surface["albedo"]), np.zeros_like(surface["albedo"])
     lit = method.relight(values, lighting, rotation=turn, view=point, surface={**surface, "albedo": ones})
     base = method.relight(values, lighting, rotation=turn, view=point, surface={**surface, "albedo": zeros})
     per_albedo = np.asarray(lit, dtype=np.float64) - base
     if surface.get("emitted") is not None:
         per_albedo = per_albedo + surface["emitted"] / np.pi
+    if pixel_lights:
+        return np.asarray(base, dtype=np.float64), per_albedo, lights
     return np.asarray(base, dtype=np.float64), per_albedo
 
 

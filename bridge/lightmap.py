@@ -102,10 +102,35 @@ def _corner_uvs(obj, holder, uv_name: str, depsgraph) -> np.ndarray:
     return uv
 
 
-def bake_image(obj, holder, uv_name: str, size: int, padding: int, base, per_albedo, depsgraph) -> tuple:
+def _traced_sun(obj, holder, vertex, bary, sun, depsgraph) -> np.ndarray:
+    """The per-pixel lights' direct irradiance ``(K, 3)`` at the texels' points (their vertices'
+    positions and normals interpolated, in world space), traced against the scene's occluders
+    as a bake sees them."""
+    from ..prt_addon import raytrace, shadowmap, transfer
+    from . import drawing, job
+    from . import scene as bridge_scene
+
+    co, normals, _tris = drawing.current_geometry(obj, holder, depsgraph)
+    m = np.array(obj.matrix_world, dtype=np.float64)
+    points = np.einsum("kc,kcd->kd", bary, co[vertex]) @ m[:3, :3].T + m[:3, 3]
+    normal = np.einsum("kc,kcd->kd", bary, normals[vertex]) @ np.linalg.inv(m[:3, :3])
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.where(length > 1e-12, normal / np.where(length > 1e-12, length, 1.0), 0.0)
+    occluders = bridge_scene.gather(depsgraph, include={obj.name})
+    tracer = job.make_tracer(raytrace.resolve_backend())(occluders.points, occluders.triangles)
+    offset = transfer.default_offset(occluders.points)
+    return shadowmap.traced_irradiance(points, normal, sun, tracer.occluded, offset=offset)
+
+
+def bake_image(
+    obj, holder, uv_name: str, size: int, padding: int, base, per_albedo, depsgraph, *, sun=None
+) -> tuple:
     """The lightmap ``(size, size, 4)`` float32 (row 0 at ``v = 0``) and the share of texels
     charts cover: per texel ``base + per_albedo * albedo + emission`` (``base``, ``per_albedo``:
-    ``(V, 3)`` per holder vertex; albedo and emission at the texel's point of the surface)."""
+    ``(V, 3)`` per holder vertex; albedo and emission at the texel's point of the surface).
+    ``sun``: the per-pixel lights (``GPULighting.pixel_lights``, world space) whose direct light
+    is traced at each texel's point (:func:`prt_addon.shadowmap.traced_irradiance`) and added
+    to ``per_albedo`` there."""
     holder.calc_loop_triangles()
     loops = np.empty(len(holder.loop_triangles) * 3, dtype=np.int64)
     holder.loop_triangles.foreach_get("loops", loops)
@@ -117,9 +142,10 @@ def bake_image(obj, holder, uv_name: str, size: int, padding: int, base, per_alb
     corners = loops[coverage.triangle]
     vertex = corner_vertex[corners]  # (K, 3)
     lit = np.einsum("kc,kcd->kd", coverage.bary, np.asarray(base)[vertex])
-    lit += np.einsum("kc,kcd->kd", coverage.bary, np.asarray(per_albedo)[vertex]) * materials.point_albedo(
-        obj, holder, corners, coverage.bary
-    )
+    light = np.einsum("kc,kcd->kd", coverage.bary, np.asarray(per_albedo)[vertex])
+    if sun is not None:
+        light += _traced_sun(obj, holder, vertex, coverage.bary, sun, depsgraph) / np.pi
+    lit += light * materials.point_albedo(obj, holder, corners, coverage.bary)
     if materials.emits(obj):
         lit += materials.point_emission(obj, holder, corners, coverage.bary)
     image, _covered = uvmaps.pad(coverage.image(np.maximum(lit, 0.0)), coverage.mask, padding)

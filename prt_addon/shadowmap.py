@@ -36,6 +36,9 @@ __all__ = [
     "light_matrices",
     "lookup",
     "disc_tangent",
+    "disc_directions",
+    "traced_irradiance",
+    "TRACED_RAYS",
 ]
 
 #: Lights drawn with a shadow map at most (each a map and a sampler).
@@ -45,6 +48,9 @@ MAX_MAPS = 4
 MIN_SHARE = 0.05
 #: Shadow map side in texels.
 SIZE = 2048
+#: Rays a point traces over each light's disc where its direct light is traced instead of drawn
+#: (Lighting to Image): the soft edge in 17 levels.
+TRACED_RAYS = 16
 
 _LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -151,3 +157,61 @@ def disc_tangent(spread: float) -> float:
     distance between blocker and receiver. NaN or negative: 0 (a point light)."""
     r = math.sqrt(2.0) * float(spread) if np.isfinite(spread) and spread > 0 else 0.0
     return math.tan(min(r, 0.5))
+
+
+def disc_directions(direction, spread: float, count: int = TRACED_RAYS) -> np.ndarray:
+    """``(count, 3)`` unit directions spread evenly over the disc of angular radius ``sqrt 2
+    spread`` about ``direction`` (a Vogel spiral, equal areas; one direction, the centre, for a
+    point light or ``count`` 1)."""
+    basis = light_basis(direction)
+    r = math.sqrt(2.0) * float(spread) if np.isfinite(spread) and spread > 0 else 0.0
+    if r == 0.0 or int(count) <= 1:
+        return basis[2][None, :].copy()
+    k = np.arange(int(count))
+    radius = math.tan(min(r, 0.5)) * np.sqrt((k + 0.5) / int(count))
+    angle = k * math.pi * (3.0 - math.sqrt(5.0))
+    d = basis[2][None, :] + radius[:, None] * (
+        np.cos(angle)[:, None] * basis[0][None, :] + np.sin(angle)[:, None] * basis[1][None, :]
+    )
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def traced_irradiance(points, normals, lights, occluded, *, offset: float, rays: int = TRACED_RAYS):
+    """The per-pixel lights' direct irradiance at points, by ray tracing instead of a map:
+    ``sum_m E_m max(0, n . d_m) V_m`` with ``V_m`` the unblocked share of ``rays`` directions
+    over light ``m``'s disc (:func:`disc_directions`).
+
+    Parameters
+    ----------
+    points, normals : (N, 3) array_like
+        World space; normals unit (a zero normal receives nothing).
+    lights : tuple
+        ``(directions (P, 3), energies (P, 3), spreads (P,))`` as ``GPULighting.pixel_lights``.
+    occluded : callable
+        ``occluded(origins, directions) -> (M,) bool`` (float32 arrays), e.g. Embree's.
+    offset : float
+        How far along its normal a ray starts (self-intersection).
+
+    Returns
+    -------
+    (N, 3) ndarray of float64
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    directions, energies, spreads = (np.asarray(a, dtype=np.float64) for a in lights)
+    out = np.zeros((len(p), 3))
+    for d, energy, spread in zip(
+        directions.reshape(-1, 3), energies.reshape(-1, 3), spreads.ravel(), strict=True
+    ):
+        d = d / np.linalg.norm(d)
+        cosine = n @ d
+        lit = np.flatnonzero(np.isfinite(cosine) & (cosine > 0.0) & np.isfinite(p).all(axis=1))
+        if not len(lit):
+            continue
+        disc = disc_directions(d, spread, rays)
+        starts = np.repeat(p[lit] + float(offset) * n[lit], len(disc), axis=0).astype(np.float32)
+        towards = np.tile(disc, (len(lit), 1)).astype(np.float32)
+        blocked = np.asarray(occluded(starts, towards), dtype=bool).reshape(len(lit), len(disc))
+        seen = 1.0 - blocked.mean(axis=1)
+        out[lit] += (seen * cosine[lit])[:, None] * energy[None, :]
+    return out

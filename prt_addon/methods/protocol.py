@@ -247,6 +247,13 @@ class TransferMethod:
         defaults filled in; ValueError for a bad value."""
         return {key: (options or {}).get(key, default) for key, default in self.OPTIONS.items()}
 
+    def split_pixel_lights(self, lighting, rotation: float, options: dict | None):
+        """``(lighting without its per-pixel lights' direct light, pixel_lights)``: what a path
+        that adds those lights itself (by tracing them, Lighting to Image) relights with, and
+        the lights as ``GPULighting.pixel_lights`` at ``rotation`` (None: there are none, and
+        the lighting is returned as it is)."""
+        return lighting, None
+
     def pixel_light_count(self, options: dict | None) -> int:
         """How many of the environment's brightest lights its draw adds per pixel, through shadow
         maps, instead of from its transfer (:mod:`prt_addon.shadowmap`; 0: none). Adaptive

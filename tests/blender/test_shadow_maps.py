@@ -162,3 +162,35 @@ def test_the_viewport_draws_the_shadow_as_a_render_and_redraws_the_maps_when_the
         np.testing.assert_allclose(frame, expected, atol=1e-4)
     # the turned sun's shadow is elsewhere
     assert np.abs(frames[2] - frames[0]).max() > 0.5 * float(np.median(frames[0][..., 1]))
+
+
+def test_lighting_to_image_traces_the_per_pixel_sun_at_each_texel(api, ground_under_box):
+    """The export has no shadow map: it traces the per-pixel sun at each texel of the 4-vertex
+    ground (the plane's own UV map: texel (i, j) is the point x, y = 6 (j, i) / size - 3), so
+    the shadow is where the ray-box reference puts it; with shadow_maps 0 the 4 vertices hold
+    none."""
+    scenes.sun_world(bpy, elevation=55.0, azimuth=30.0)
+    values = {}
+    for maps in (4, 0):
+        api.bake(
+            ["Ground", "Box"],
+            method="ALL_FREQUENCY",
+            adaptive=False,
+            options={"cube_size": 32, "shadow_maps": maps},
+        )
+        result = api.export_image("Ground", size=256, uv_map="UVMap")
+        image = bpy.data.images[result["image"]]
+        data = np.empty(256 * 256 * 4, dtype=np.float32)
+        image.pixels.foreach_get(data)
+        rgba = data.reshape(256, 256, 4)[::-1]  # row 0 at the top: +y, as the classes' grid
+        # the top view's pixels of SIZE: texels averaged in blocks (256 / SIZE is not whole:
+        # nearest texel of each pixel centre)
+        centres = ((np.arange(SIZE) + 0.5) * 256 / SIZE).astype(int)
+        values[maps] = rgba[np.ix_(centres, centres)][..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+    lit, shadowed = _classes(55.0, 30.0)
+    traced = values[4]
+    level = float(np.median(traced[lit]))
+    assert float(np.percentile(traced[shadowed], 99)) < 0.1 * level
+    assert float(np.percentile(traced[lit], 1)) > 0.97 * level
+    np.testing.assert_allclose(float(np.median(values[0][lit])), level, rtol=0.02)  # the same light
+    assert float(np.median(values[0][shadowed])) > 0.7 * level  # per vertex: no shadow

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import box_on_floor, bundled_hdris
 
-from prt_addon import envmap, methods, pipeline, raytrace, sh, transfer
+from prt_addon import envmap, methods, pipeline, raytrace, sh, shadowmap, transfer
 from prt_addon.methods import allfreq
 from prt_addon.methods.allfreq import cube_bits, visibility
 from prt_addon.scene import SceneArrays
@@ -522,3 +522,31 @@ def test_a_fixed_interreflected_grid_bake_with_automatic_bounces_says_so(floor):
     assert [r.code for r in choice.reasons["bounces"]] == ["bounces_auto"]
     assert choice.reasons["method"][0].code == "user" and choice.samples == result.samples >= 64
     assert [r.code for r in choice.reasons["lmax"]] == ["lmax_residual"]  # the pilots' lmax is above 6
+
+
+def test_a_traced_sun_added_to_the_lighting_without_it_is_the_brute_force(floor):
+    """The floor around a box under a one-pixel 3e4 sun: the relight without the per-pixel sun
+    plus its direct light traced at the receivers (Lighting to Image's split) against a ray per
+    map pixel, closer than the per-vertex relight with the sun through the grid's bits (both
+    within 6%: a receiver near the shadow's edge is off by its penumbra)."""
+    scene, points, normals, tracer = floor
+    image = one_pixel_sun((0.4, -0.3, 0.8))
+    reference = brute_force(scene, points, normals, tracer, image)
+    per_vertex, values = bake_and_relight(scene, normals, image)
+    af = methods.get("ALL_FREQUENCY")
+    lighting = af.project(image, 4, values.options)
+    without, sun = af.split_pixel_lights(lighting, 0.0, values.options)
+    assert sun is not None and len(sun[0]) == 1
+    surface = {"albedo": np.full((len(normals), 3), ALBEDO), "normals": normals}
+    rest = af.relight(values, without, rotation=0.0, surface=surface)
+    offset = transfer.default_offset(scene.points)
+    traced = rest + ALBEDO / math.pi * shadowmap.traced_irradiance(
+        points, normals, sun, tracer.occluded, offset=offset
+    )
+    error_traced, error_vertex = relative(traced, reference), relative(per_vertex, reference)
+    assert error_traced < 0.06 and error_traced < error_vertex, (error_traced, error_vertex)
+    # nothing in the way: the split is exact (the sun's direct light is E n . d at every point)
+    open_sky = shadowmap.traced_irradiance(
+        points, normals, sun, lambda o, d: np.zeros(len(o), bool), offset=offset
+    )
+    np.testing.assert_allclose(open_sky, np.outer(normals @ sun[0][0], sun[1][0]), rtol=1e-9)

@@ -111,3 +111,17 @@ def test_detail_leaves_the_per_pixel_suns_direct_light_out_but_keeps_it_in_the_s
     assert adaptive.detail_error(floor, up, triangles[:2], pixel) < adaptive.detail_error(
         floor, up, triangles[:2], plain
     )
+
+
+def test_disc_directions_cover_the_lights_disc_evenly():
+    d = np.array([0.3, -0.4, 0.866])
+    d /= np.linalg.norm(d)
+    spread = math.radians(2.0) / math.sqrt(2.0)  # a disc of 2 degrees' radius
+    disc = shadowmap.disc_directions(d, spread, 64)
+    angle = np.degrees(np.arccos(np.clip(disc @ d, -1.0, 1.0)))
+    assert disc.shape == (64, 3) and angle.max() <= 2.0 + 1e-9 and angle.min() < 0.3
+    np.testing.assert_allclose(np.linalg.norm(disc, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(disc.mean(axis=0) / np.linalg.norm(disc.mean(axis=0)), d, atol=2e-3)
+    # equal areas: the share within half the radius is a quarter
+    assert abs(np.mean(angle <= 1.0) - 0.25) <= 2 / 64
+    np.testing.assert_allclose(shadowmap.disc_directions(d, 0.0), d[None, :], atol=1e-12)

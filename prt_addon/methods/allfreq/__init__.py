@@ -348,6 +348,22 @@ class AllFrequency(TransferMethod):
         # the grid's residual: its highest order (measured best; the storage is fixed)
         return MAX_LMAX, [Reason("lmax_residual", {"lmax": MAX_LMAX, "top": MAX_LMAX})]
 
+    def split_pixel_lights(self, lighting: AFLighting, rotation: float, options: dict | None):
+        options = check_options(options)
+        found = lighting.lights
+        chosen = shadowmap.pixel_lights(found.energy, found.share, limit=self.pixel_light_count(options))
+        if not len(chosen):
+            return lighting, None
+        kept = found.energy.copy()
+        kept[chosen] = 0.0  # their direct light only: their bounced light is in lights_sh
+        without = dataclasses.replace(lighting, lights=dataclasses.replace(found, energy=kept))
+        spread = np.zeros(len(found.energy)) if found.spread is None else np.asarray(found.spread)
+        return without, (
+            found.rotated(rotation)[chosen],
+            found.energy[chosen] * lighting.scale,
+            spread[chosen],
+        )
+
     def pixel_light_count(self, options: dict | None) -> int:
         options = check_options(options)
         return int(options["shadow_maps"]) if options["relight"] == "SPLIT" else 0
