@@ -185,6 +185,35 @@ def _bilinear_taps(directions: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarr
     return index, weight
 
 
+def _haar_lighting(lighting: AFLighting, rotation: float, options: dict, bounce_lmax: int) -> GPULighting:
+    """The GPU lighting of the HAAR relight: the approximated map times each texel's solid
+    angle as a per-frame texture, and the whole map's SH for the bounces."""
+    n = int(options["cube_size"])
+    grid = _haar_grid(lighting.image, n, rotation, options)
+    texels = np.zeros((6 * n * n, 4), dtype=np.float32)
+    texels[:, :3] = grid.texels.reshape(-1, 3) * cube.texel_solid_angles(n).reshape(-1, 1) * lighting.scale
+    rows = [[6 * n * n, 0.0, 0.0, 0.0]]
+    if bounce_lmax >= 0:
+        full = bases.sh.SHLighting(sh.project_equirect(lighting.image, bounce_lmax))
+        rows += _rgb_rows(full.rotated(rotation) * lighting.scale)
+    return GPULighting(np.asarray(rows, dtype=np.float32), {"haar_tex": texels})
+
+
+def _split_lights(lighting: AFLighting, rotation: float, limit: int):
+    """:meth:`AllFrequency.split_pixel_lights`: the lighting with the per-pixel lights' energy
+    taken out of its point lights (their bounced light stays in ``lights_sh``), and the lights
+    at ``rotation``."""
+    found = lighting.lights
+    chosen = shadowmap.pixel_lights(found.energy, found.share, limit=limit)
+    if not len(chosen):
+        return lighting, None
+    kept = found.energy.copy()
+    kept[chosen] = 0.0
+    without = dataclasses.replace(lighting, lights=dataclasses.replace(found, energy=kept))
+    spread = np.zeros(len(found.energy)) if found.spread is None else np.asarray(found.spread)
+    return without, (found.rotated(rotation)[chosen], found.energy[chosen] * lighting.scale, spread[chosen])
+
+
 def lit_texels(heights, n: int, steps: int | None = None) -> np.ndarray:
     """The texels a light's visibility lookup can read while the lighting turns a full turn about
     Z: ``(6 n^2,)`` bool, the union of the bilinear taps (:func:`_bilinear_taps`) along the circle
@@ -349,20 +378,7 @@ class AllFrequency(TransferMethod):
         return MAX_LMAX, [Reason("lmax_residual", {"lmax": MAX_LMAX, "top": MAX_LMAX})]
 
     def split_pixel_lights(self, lighting: AFLighting, rotation: float, options: dict | None):
-        options = check_options(options)
-        found = lighting.lights
-        chosen = shadowmap.pixel_lights(found.energy, found.share, limit=self.pixel_light_count(options))
-        if not len(chosen):
-            return lighting, None
-        kept = found.energy.copy()
-        kept[chosen] = 0.0  # their direct light only: their bounced light is in lights_sh
-        without = dataclasses.replace(lighting, lights=dataclasses.replace(found, energy=kept))
-        spread = np.zeros(len(found.energy)) if found.spread is None else np.asarray(found.spread)
-        return without, (
-            found.rotated(rotation)[chosen],
-            found.energy[chosen] * lighting.scale,
-            spread[chosen],
-        )
+        return _split_lights(lighting, rotation, self.pixel_light_count(options))
 
     def pixel_light_count(self, options: dict | None) -> int:
         options = check_options(options)
@@ -528,19 +544,9 @@ class AllFrequency(TransferMethod):
         options = check_options(options)
         lmax = min(int(lmax), MAX_LMAX)
         bounce_lmax = int(options.get("bounce_lmax", min(BOUNCE_LMAX, lmax))) if self.interreflects else -1
-        rows = []
         if options["relight"] == "HAAR":
-            n = int(options["cube_size"])
-            grid = _haar_grid(lighting.image, n, rotation, options)
-            texels = np.zeros((6 * n * n, 4), dtype=np.float32)
-            texels[:, :3] = (
-                grid.texels.reshape(-1, 3) * cube.texel_solid_angles(n).reshape(-1, 1) * lighting.scale
-            )
-            rows.append([6 * n * n, 0.0, 0.0, 0.0])
-            if bounce_lmax >= 0:
-                full = bases.sh.SHLighting(sh.project_equirect(lighting.image, bounce_lmax))
-                rows += _rgb_rows(full.rotated(rotation) * lighting.scale)
-            return GPULighting(np.asarray(rows, dtype=np.float32), {"haar_tex": texels})
+            return _haar_lighting(lighting, rotation, options, bounce_lmax)
+        rows = []
         dirs = lighting.lights.rotated(rotation)[:MAX_LIGHTS]
         energy = lighting.lights.energy[:MAX_LIGHTS] * lighting.scale
         rows.append([len(dirs), 0.0, 0.0, 0.0])
