@@ -29,6 +29,8 @@ engine = importlib.import_module(module + ".prt_addon")
 sh, methods = engine.sh, engine.methods
 cube_bits = importlib.import_module(module + ".prt_addon.methods.allfreq.cube_bits")
 cube = importlib.import_module(module + ".prt_addon.bases.cube")
+shadows = importlib.import_module(module + ".gpu_shaders.shadows")
+shadowmap = importlib.import_module(module + ".prt_addon.shadowmap")
 
 
 def all_frequency_values(n_vertices, rng):
@@ -55,13 +57,14 @@ def all_frequency_draws(rng) -> list[str]:
     (what Auto bakes under a sun in SH) on the same grids, and the per-turn CPU cost."""
     lighting = sun_lighting(rng)
     af = methods.get("ALL_FREQUENCY_INTERREFLECTED")
+    shadow_size = shadowmap.SIZE
     out = [
         "",
         "## All-frequency against SH (the same grids; all-frequency interreflected, lmax 6, the lights of a",
         "sun map; SH scalar transfer at lmax 8 and 10)",
         "",
-        "| vertices | all-frequency draw, ms | SH lmax 8 draw, ms | SH lmax 10 draw, ms | ratio to lmax 8 | ratio to lmax 10 | all-frequency upload, s |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| vertices | all-frequency draw, ms | SH lmax 8 draw, ms | SH lmax 10 draw, ms | ratio to lmax 8 | ratio to lmax 10 | all-frequency upload, s | with the sun per pixel: maps drawn, ms | with the sun per pixel: maps kept, ms |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in (317, 1000):
         pos, tris = grid(n)
@@ -71,6 +74,18 @@ def all_frequency_draws(rng) -> list[str]:
         upload = time.perf_counter() - start
         af_block = prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.3, 6, af_mesh.options))
         times = {"af": timed_draws(lambda m=af_mesh, b=af_block: prt_draw.draw(m, b))}
+        # the sun per pixel (gpu_shaders/shadows.py): its map drawn each frame (the HDRI turning),
+        # or kept (the view orbiting); the grid is its own caster
+        caster = [shadows.Caster(af_mesh.batch, af_mesh.model, np.eye(4), af_mesh.corners)]
+
+        def with_maps(m=af_mesh, b=af_block, casters=caster):
+            shadows.forget()
+            prt_draw.draw(m, b, shadows=shadows.render(*b.pixel_lights, casters))
+
+        times["maps"] = timed_draws(with_maps)
+        kept = shadows.render(*af_block.pixel_lights, caster)
+        times["kept"] = timed_draws(lambda m=af_mesh, b=af_block, k=kept: prt_draw.draw(m, b, shadows=k))
+        shadows.forget()
         for lmax in (8, 10):
             k = sh.n_coeffs(lmax)
             mesh = prt_draw.build(
@@ -83,6 +98,7 @@ def all_frequency_draws(rng) -> list[str]:
         out.append(
             f"| {len(pos):,} | {1e3 * times['af']:.1f} | {1e3 * times[8]:.1f} | {1e3 * times[10]:.1f} |"
             f" {times['af'] / times[8]:.2f} | {times['af'] / times[10]:.2f} | {upload:.2f} |"
+            f" {1e3 * times['maps']:.1f} | {1e3 * times['kept']:.1f} |"
         )
     count = 200
     start = time.perf_counter()
@@ -91,7 +107,9 @@ def all_frequency_draws(rng) -> list[str]:
     out += [
         "",
         f"A turn of the HDRI for the all-frequency shader (rotated lights, their filter taps and SH, a new uniform"
-        f" buffer): {1e3 * (time.perf_counter() - start) / count:.2f} ms of CPU.",
+        f" buffer): {1e3 * (time.perf_counter() - start) / count:.2f} ms of CPU. With the sun per pixel"
+        f" (`shadow_maps`, the default) a frame also draws its {shadow_size} x {shadow_size} map from every"
+        " caster when the HDRI turns or a caster moves, and reads it per pixel in every frame.",
     ]
     return out
 

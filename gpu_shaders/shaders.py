@@ -10,6 +10,7 @@ with it, and :func:`free_all` drops the cache (on unregister and on file load).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 
@@ -127,10 +128,16 @@ def _clay_info() -> gpu.types.GPUShaderCreateInfo:
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "VEC3", "nor")
     info.vertex_in(2, "VEC3", "color")
+    return _stages(info, iface, "clay")
+
+
+def _stages(info, iface, name: str) -> gpu.types.GPUShaderCreateInfo:
+    """A create-info's interface, one colour output and its stages' GLSL (``<name>_vert.glsl``,
+    ``<name>_frag.glsl``)."""
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "frag_color")
-    info.vertex_source(glsl_source("clay_vert"))
-    info.fragment_source(glsl_source("clay_frag"))
+    info.vertex_source(glsl_source(f"{name}_vert"))
+    info.fragment_source(glsl_source(f"{name}_frag"))
     return info
 
 
@@ -146,43 +153,46 @@ def _display_lut(info: gpu.types.GPUShaderCreateInfo, slot: int) -> None:
     info.sampler(slot, "FLOAT_3D", "display_lut")
 
 
-def _prt_name(
-    payload,
-    readback: bool,
-    display: bool,
-    albedo_map: bool = False,
-    emission_map: bool = False,
-    pixel_lights: bool = False,
-) -> str:
+@dataclasses.dataclass(frozen=True)
+class _Variant:
+    """What a PRT shader variant adds to its method's radiance (:func:`prt`), as it is built:
+    the read-back is per vertex, so it has no albedo, emission or per-pixel lights."""
+
+    readback: bool = False
+    display: bool = False
+    albedo_map: bool = False
+    emission_map: bool = False
+    pixel_lights: bool = False
+
+    def __post_init__(self):
+        per_pixel = not self.readback
+        object.__setattr__(self, "albedo_map", self.albedo_map and per_pixel)
+        object.__setattr__(self, "emission_map", self.emission_map and self.albedo_map)
+        object.__setattr__(self, "pixel_lights", self.pixel_lights and per_pixel)
+
+
+def _prt_name(payload, variant: _Variant) -> str:
     layers = "" if (LAYER_ROWS, PART_LAYERS) == (16384, 1) else f"_r{LAYER_ROWS}_l{PART_LAYERS}"  # tests
     split = "".join(f"_{name}{n}" for name, n in sampler_parts(payload).items() if n > 1)
     return (
         f"prt_{payload.variant}{layers}{split}"
-        + ("_readback" if readback else "")
-        + ("_display" if display else "")
-        + ("_albedo_map" if albedo_map and not readback else "")
-        + ("_emission_map" if albedo_map and emission_map and not readback else "")
-        + ("_pixel_lights" if pixel_lights and not readback else "")
+        + ("_readback" if variant.readback else "")
+        + ("_display" if variant.display else "")
+        + ("_albedo_map" if variant.albedo_map else "")
+        + ("_emission_map" if variant.emission_map else "")
+        + ("_pixel_lights" if variant.pixel_lights else "")
     )
 
 
-def _prt_info(
-    payload,
-    readback: bool,
-    display: bool,
-    albedo_map: bool = False,
-    emission_map: bool = False,
-    pixel_lights: bool = False,
-) -> gpu.types.GPUShaderCreateInfo:
+def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     """The create-info of a method's PRT shader (``payload``: a ``GPUPayload`` of the engine).
     ``albedo_map``: the albedo is an image in UV space (``uv``, ``albedo_tex``), multiplied per
     pixel (bridge/albedo_map.py); ``emission_map``: and the emission one (``emission_tex``);
     ``pixel_lights``: the brightest lights' direct light per pixel through their shadow maps
     (``shadow`` block, ``shadow_0`` ...; gpu_shaders/shadows.py)."""
-    albedo_map = albedo_map and not readback
-    emission_map = emission_map and albedo_map
-    pixel_lights = pixel_lights and not readback
-    name = _prt_name(payload, readback, display, albedo_map, emission_map, pixel_lights)
+    readback, display = variant.readback, variant.display
+    albedo_map, emission_map, pixel_lights = variant.albedo_map, variant.emission_map, variant.pixel_lights
+    name = _prt_name(payload, variant)
     iface = gpu.types.GPUStageInterfaceInfo(f"{name}_iface")
     iface.smooth("VEC3", "v_color")
     if albedo_map:
@@ -277,13 +287,12 @@ def prt(
     ``pixel_lights=True``: the variant that draws the lights its lighting marks per pixel, through
     shadow maps (not for the read-back, which keeps every light per vertex).
     """
-    name = _prt_name(payload, readback, display, albedo_map, emission_map, pixel_lights)
+    variant = _Variant(readback, display, albedo_map, emission_map, pixel_lights)
+    name = _prt_name(payload, variant)
     shader = _cache.get(name)
     if shader is None:
         try:
-            shader = gpu.shader.create_from_info(
-                _prt_info(payload, readback, display, albedo_map, emission_map, pixel_lights)
-            )
+            shader = gpu.shader.create_from_info(_prt_info(payload, variant))
         except Exception as exc:
             raise RuntimeError(f"PRT shader {name!r} failed to compile: {exc}") from exc
         _cache[name] = shader
@@ -314,11 +323,7 @@ def _shadow_caster_info() -> gpu.types.GPUShaderCreateInfo:
     info.push_constant("MAT4", "caster_clip")
     info.push_constant("MAT4", "model")
     info.vertex_in(0, "VEC3", "pos")
-    info.vertex_out(iface)
-    info.fragment_out(0, "VEC4", "frag_color")
-    info.vertex_source(glsl_source("shadow_caster_vert"))
-    info.fragment_source(glsl_source("shadow_caster_frag"))
-    return info
+    return _stages(info, iface, "shadow_caster")
 
 
 _BUILDERS = {

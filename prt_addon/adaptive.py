@@ -885,8 +885,9 @@ def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float, *, maps
     lights = None
     if sharp:
         found, image = cube.bright_lights(image, PROBE_LIGHTS)
-        drawn = np.zeros(len(found.energy), dtype=bool)
-        drawn[shadowmap.pixel_lights(found.energy, found.share, limit=maps)] = True
+        drawn = shadowmap.pixel_lights(found.directions, found.energy, found.spread, found.share, limit=maps)[
+            0
+        ]
         lights = (found.directions[~drawn], found.energy[~drawn])
         pixel = (found.directions[drawn], found.energy[drawn]) if drawn.any() else None
     else:

@@ -30,6 +30,7 @@ import numpy as np
 __all__ = [
     "MAX_MAPS",
     "MIN_SHARE",
+    "MERGE_ANGLE",
     "SIZE",
     "pixel_lights",
     "light_basis",
@@ -44,8 +45,11 @@ __all__ = [
 #: Lights drawn with a shadow map at most (each a map and a sampler).
 MAX_MAPS = 4
 #: A light gets a shadow map when its luminance is at least this share of the whole
-#: environment's (the sunrise HDRI's sun: two texels of 22% and 33%; city's: 22%).
+#: environment's (the sunrise HDRI's sun: two texels of 25% and 31%; city's: two of 14% and 8%).
 MIN_SHARE = 0.05
+#: Lights this close (radians) to a brighter one are drawn with its map, as one light: a sun
+#: whose disc falls across two or more cube texels (1.4 degrees at 6 x 64 x 64) is one sun.
+MERGE_ANGLE = math.radians(4.0)
 #: Shadow map side in texels.
 SIZE = 2048
 #: Rays a point traces over each light's disc where its direct light is traced instead of drawn
@@ -55,32 +59,76 @@ TRACED_RAYS = 16
 _LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
-def pixel_lights(energy, share: float, *, limit: int = MAX_MAPS, min_share: float = MIN_SHARE) -> np.ndarray:
-    """Indices of the lights drawn per pixel: at most ``limit`` of the brightest, each with at
-    least ``min_share`` of the environment's luminance.
+def pixel_lights(
+    directions,
+    energy,
+    spread,
+    share: float,
+    *,
+    limit: int = MAX_MAPS,
+    min_share: float = MIN_SHARE,
+    merge: float = MERGE_ANGLE,
+):
+    """The lights drawn per pixel, as groups: lights within ``merge`` radians of a brighter
+    one's direction join its group (a sun split across cube texels is one sun: one map), and at
+    most ``limit`` groups, the brightest first, each with at least ``min_share`` of the
+    environment's luminance, are drawn.
 
     Parameters
     ----------
-    energy : (M, 3) array_like
-        The lights' energies (:class:`prt_addon.bases.cube.BrightLights`).
+    directions, energy : (M, 3) array_like
+        The lights (:class:`prt_addon.bases.cube.BrightLights`), towards them; radiance times
+        solid angle.
+    spread : (M,) array_like or None
+        Their angular sizes (RMS radians; None: points).
     share : float
         The lights' share of the environment's luminance (``BrightLights.share``), which gives
         the environment's total.
-    limit : int
-        Lights at most (0: none).
 
     Returns
     -------
-    (P,) ndarray of int64
-        Into ``energy``, brightest first.
+    members : (M,) ndarray of bool
+        The lights drawn per pixel (the vertex stage leaves them out).
+    groups : tuple of ndarrays
+        ``(directions (G, 3), energies (G, 3), spreads (G,))``: each group as one light, its
+        luminance-weighted mean direction, summed energy and RMS angle about that direction
+        (its members' own spreads and their offsets), brightest first.
     """
-    lum = np.asarray(energy, dtype=np.float64).reshape(-1, 3) @ _LUMINANCE
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    e = np.asarray(energy, dtype=np.float64).reshape(-1, 3)
+    rms = np.zeros(len(e)) if spread is None else np.asarray(spread, dtype=np.float64).reshape(-1)
+    lum = e @ _LUMINANCE
+    members = np.zeros(len(e), dtype=bool)
+    none = (members, (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)))
     total_lights = float(lum.sum())
     if len(lum) == 0 or not (share > 0.0) or not np.isfinite(total_lights) or total_lights <= 0.0:
-        return np.zeros(0, dtype=np.int64)
+        return none
     total = total_lights / float(share)
-    order = np.argsort(-lum, kind="stable")[: max(0, int(limit))]
-    return order[lum[order] >= float(min_share) * total].astype(np.int64)
+    group = np.full(len(e), -1)
+    seeds = []
+    for i in np.argsort(-lum, kind="stable"):
+        if group[i] < 0:
+            group[(group < 0) & (d @ d[i] >= math.cos(merge))] = len(seeds)
+            seeds.append(i)
+    found = []
+    for g in range(len(seeds)):
+        inside = np.flatnonzero(group == g)
+        weight = lum[inside] / max(float(lum[inside].sum()), 1e-300)
+        mean = (weight[:, None] * d[inside]).sum(axis=0)
+        mean /= np.linalg.norm(mean)
+        angle = np.arccos(np.clip(d[inside] @ mean, -1.0, 1.0))
+        found.append((float(lum[inside].sum()), inside, mean, e[inside].sum(axis=0),
+                      math.sqrt(float(weight @ (rms[inside] ** 2 + angle**2)))))  # fmt: skip
+    kept = [f for f in found if f[0] >= float(min_share) * total][: max(0, int(limit))]
+    if not kept:
+        return none
+    for f in kept:
+        members[f[1]] = True
+    return members, (
+        np.array([f[2] for f in kept]),
+        np.array([f[3] for f in kept]),
+        np.array([f[4] for f in kept]),
+    )
 
 
 def light_basis(direction) -> np.ndarray:

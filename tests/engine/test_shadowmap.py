@@ -14,18 +14,51 @@ from prt_addon import adaptive, raytrace, shadowmap, transfer
 from prt_addon.bases import cube
 
 
+def _drawn(energy, share, **kw):
+    """The per-pixel lights of lights far apart (each its own group), as indices."""
+    directions = (
+        np.eye(3)[np.arange(len(energy)) % 3] * np.where(np.arange(len(energy)) >= 3, -1.0, 1.0)[:, None]
+    )
+    members, groups = shadowmap.pixel_lights(directions, energy, None, share, **kw)
+    order = [int(np.flatnonzero((directions == g).all(axis=1))[0]) for g in groups[0]]
+    assert sorted(order) == np.flatnonzero(members).tolist()
+    return order
+
+
 def test_the_lights_with_a_large_share_of_the_map_are_drawn_per_pixel_the_brightest_first():
     energy = np.array([[1.0, 1.0, 1.0], [30.0, 30.0, 30.0], [6.0, 6.0, 6.0], [20.0, 20.0, 20.0]])
     # the lights hold 57 of a map of 100: 30, 20 and 6 are at least 5% of it, 1 is not
-    assert shadowmap.pixel_lights(energy, 0.57).tolist() == [1, 3, 2]
-    assert shadowmap.pixel_lights(energy, 0.57, limit=2).tolist() == [1, 3]
-    assert shadowmap.pixel_lights(energy, 0.57, limit=0).tolist() == []
+    assert _drawn(energy, 0.57) == [1, 3, 2]
+    assert _drawn(energy, 0.57, limit=2) == [1, 3]
+    assert _drawn(energy, 0.57, limit=0) == []
     # a map of 390: only 30 and 20 reach 5%
-    assert shadowmap.pixel_lights(energy, 57.0 / 390.0).tolist() == [1, 3]
+    assert _drawn(energy, 57.0 / 390.0) == [1, 3]
     for share in (0.0, float("nan")):
-        assert shadowmap.pixel_lights(energy, share).tolist() == []
-    assert shadowmap.pixel_lights(np.zeros((0, 3)), 0.5).tolist() == []
-    assert shadowmap.pixel_lights(np.zeros((2, 3)), 0.5).tolist() == []
+        assert _drawn(energy, share) == []
+    assert shadowmap.pixel_lights(np.zeros((0, 3)), np.zeros((0, 3)), None, 0.5)[0].tolist() == []
+    assert _drawn(np.zeros((2, 3)), 0.5) == []
+
+
+def test_a_sun_across_two_texels_is_one_light_of_their_energy_direction_and_size():
+    """Two lights 1.4 degrees apart (a sun across two cube texels) are one group: their summed
+    energy, the luminance-weighted mean direction, and the RMS angle about it of both their own
+    sizes and their offsets (closed form); a light 10 degrees away keeps its own map."""
+    a, b = math.radians(0.0), math.radians(1.4)
+    far = math.radians(10.0)
+    directions = np.array([[math.cos(t), math.sin(t), 0.0] for t in (a, b, far)])
+    energy = np.array([[30.0] * 3, [10.0] * 3, [20.0] * 3])
+    spread = np.array([0.004, 0.002, 0.003])
+    members, (dirs, energies, spreads) = shadowmap.pixel_lights(directions, energy, spread, 0.6)
+    assert members.tolist() == [True, True, True] and len(dirs) == 2
+    np.testing.assert_allclose(energies, [[40.0] * 3, [20.0] * 3])
+    mean = 0.75 * directions[0] + 0.25 * directions[1]
+    np.testing.assert_allclose(dirs[0], mean / np.linalg.norm(mean), atol=1e-12)
+    offsets = np.arccos(np.clip(directions[:2] @ dirs[0], -1.0, 1.0))
+    np.testing.assert_allclose(
+        spreads[0], math.sqrt(0.75 * (0.004**2 + offsets[0] ** 2) + 0.25 * (0.002**2 + offsets[1] ** 2))
+    )
+    np.testing.assert_allclose(dirs[1], directions[2])
+    np.testing.assert_allclose(spreads[1], 0.003)
 
 
 @pytest.mark.parametrize(

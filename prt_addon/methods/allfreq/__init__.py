@@ -202,16 +202,20 @@ def _haar_lighting(lighting: AFLighting, rotation: float, options: dict, bounce_
 def _split_lights(lighting: AFLighting, rotation: float, limit: int):
     """:meth:`AllFrequency.split_pixel_lights`: the lighting with the per-pixel lights' energy
     taken out of its point lights (their bounced light stays in ``lights_sh``), and the lights
-    at ``rotation``."""
+    (their groups, :func:`shadowmap.pixel_lights`) at ``rotation``."""
     found = lighting.lights
-    chosen = shadowmap.pixel_lights(found.energy, found.share, limit=limit)
-    if not len(chosen):
+    members, (dirs, energy, spread) = _pixel_groups(found, found.rotated(rotation), limit)
+    if not members.any():
         return lighting, None
     kept = found.energy.copy()
-    kept[chosen] = 0.0
+    kept[members] = 0.0
     without = dataclasses.replace(lighting, lights=dataclasses.replace(found, energy=kept))
-    spread = np.zeros(len(found.energy)) if found.spread is None else np.asarray(found.spread)
-    return without, (found.rotated(rotation)[chosen], found.energy[chosen] * lighting.scale, spread[chosen])
+    return without, (dirs, energy * lighting.scale, spread)
+
+
+def _pixel_groups(lights: cube.BrightLights, turned: np.ndarray, limit: int):
+    """:func:`shadowmap.pixel_lights` of ``lights`` at their ``turned`` directions."""
+    return shadowmap.pixel_lights(turned, lights.energy, lights.spread, lights.share, limit=limit)
 
 
 def lit_texels(heights, n: int, steps: int | None = None) -> np.ndarray:
@@ -556,12 +560,15 @@ class AllFrequency(TransferMethod):
             index = index if slots is None else slots[index]
         else:
             index, weight = np.zeros((0, 4)), np.zeros((0, 4))
-        per_pixel = shadowmap.pixel_lights(energy, lighting.lights.share, limit=int(options["shadow_maps"]))
+        members, groups = _pixel_groups(
+            lighting.lights, lighting.lights.rotated(rotation), int(options["shadow_maps"])
+        )
+        members = members[:MAX_LIGHTS]
         for m in range(MAX_LIGHTS):
             if m < len(dirs):
                 rows += [
                     [*dirs[m], 0.0],
-                    [*energy[m], 1.0 if m in per_pixel else 0.0],  # w: drawn per pixel
+                    [*energy[m], 1.0 if members[m] else 0.0],  # w: drawn per pixel
                     list(index[m].astype(np.float64)),
                     list(weight[m]),
                 ]
@@ -572,11 +579,9 @@ class AllFrequency(TransferMethod):
         if bounce_lmax >= 0:
             rows += _rgb_rows(lights)
         rows = np.asarray(rows, dtype=np.float32)
-        if not len(per_pixel):
+        if not members.any():
             return rows
-        spread = lighting.lights.spread
-        spread = np.zeros(len(energy)) if spread is None else np.asarray(spread)[:MAX_LIGHTS]
-        return GPULighting(rows, pixel_lights=(dirs[per_pixel], energy[per_pixel], spread[per_pixel]))
+        return GPULighting(rows, pixel_lights=(groups[0], groups[1] * lighting.scale, groups[2]))
 
     def summary(self, record: dict) -> str:
         options = record.get("codec_meta", {}).get("options", {})
