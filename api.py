@@ -643,7 +643,7 @@ def export_image(
         raise ValueError(f"{path!r}: Lighting to Image writes .exr or .png files")
     size = int(size)
     # may refuse: nothing made yet; a per-pixel sun is traced per texel instead
-    base, per_albedo, sun = _light_parts(obj, rotation=rotation, view=view, pixel_lights=True)
+    base, per_albedo, sun = _light_parts(obj, rotation=rotation, view=view)
     uv_name, made = lightmap.lightmap_uv(obj, uv_map)
     name = name or f"PRT Lighting {obj.name}"
     image = None
@@ -708,15 +708,16 @@ def _relight_setup(obj, environment, rotation, view):
     return values, surface, method, lighting, turn, point
 
 
-def _light_parts(obj, *, rotation=0.0, view=None, pixel_lights: bool = False) -> tuple:
-    """Per vertex of the mesh holding the bake, ``(base, per_albedo)`` ``(V, 3)``: the relit
-    radiance is ``base + per_albedo * albedo`` (a diffuse method's base is 0; glossy's its
-    specular part), the emitters' light included; the object's own emission is not. With
-    ``pixel_lights`` also the lights the draw adds per pixel (``GPULighting.pixel_lights``, in
-    world space; None: none, or the object moved since its bake), left out of the parts."""
+def _light_parts(obj, *, rotation=0.0, view=None) -> tuple:
+    """Per vertex of the mesh holding the bake, ``(base, per_albedo, pixel_lights)``: the relit
+    radiance is ``base + per_albedo * albedo`` (``(V, 3)``; a diffuse method's base is 0;
+    glossy's its specular part), the emitters' light included, the object's own emission not,
+    and the lights the draw adds per pixel left out: ``pixel_lights`` as
+    ``GPULighting.pixel_lights`` in world space (None: none, or the object moved since its
+    bake, which keeps them in the parts)."""
     values, surface, method, lighting, turn, point = _relight_setup(obj, None, rotation, view)
     lights = None
-    if pixel_lights and drawing.object_frame(obj).relative is None:
+    if drawing.object_frame(obj).relative is None:
         record = storage.read_record(obj)
         lighting, lights = method.split_pixel_lights(lighting, turn, record.options)
     ones, zeros = np.ones_like(surface["albedo"]), np.zeros_like(surface["albedo"])
@@ -725,9 +726,7 @@ def _light_parts(obj, *, rotation=0.0, view=None, pixel_lights: bool = False) ->
     per_albedo = np.asarray(lit, dtype=np.float64) - base
     if surface.get("emitted") is not None:
         per_albedo = per_albedo + surface["emitted"] / np.pi
-    if pixel_lights:
-        return np.asarray(base, dtype=np.float64), per_albedo, lights
-    return np.asarray(base, dtype=np.float64), per_albedo
+    return np.asarray(base, dtype=np.float64), per_albedo, lights
 
 
 def _view_point(view):

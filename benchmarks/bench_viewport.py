@@ -72,18 +72,19 @@ def all_frequency_draws(rng) -> list[str]:
         values = all_frequency_values(len(pos), rng)
         af_mesh = prt_draw.build(draw_data("af", pos, tris, af.name, values, 6, values.options))
         upload = time.perf_counter() - start
-        af_block = prt_draw.lighting_block(np.eye(4), af.gpu_lighting(lighting, 0.3, 6, af_mesh.options))
+        af_lighting = af.gpu_lighting(lighting, 0.3, 6, af_mesh.options)
+        af_block = prt_draw.lighting_block(np.eye(4), af_lighting)
         times = {"af": timed_draws(lambda m=af_mesh, b=af_block: prt_draw.draw(m, b))}
         # the sun per pixel (gpu_shaders/shadows.py): its map drawn each frame (the HDRI turning),
         # or kept (the view orbiting); the grid is its own caster
         caster = [shadows.Caster(af_mesh.batch, af_mesh.model, np.eye(4), af_mesh.corners)]
 
-        def with_maps(m=af_mesh, b=af_block, casters=caster):
+        def with_maps(m=af_mesh, b=af_block, lights=af_lighting.pixel_lights, casters=caster):
             shadows.forget()
-            prt_draw.draw(m, b, shadows=shadows.render(*b.pixel_lights, casters))
+            prt_draw.draw(m, b, shadows=shadows.render(*lights, casters))
 
         times["maps"] = timed_draws(with_maps)
-        kept = shadows.render(*af_block.pixel_lights, caster)
+        kept = shadows.render(*af_lighting.pixel_lights, caster)
         times["kept"] = timed_draws(lambda m=af_mesh, b=af_block, k=kept: prt_draw.draw(m, b, shadows=k))
         shadows.forget()
         for lmax in (8, 10):

@@ -33,37 +33,39 @@ def lighting(scene, mesh, placed, *, rotation: float = 0.0, environment=None, re
     )
 
 
-def _lights_key(lights) -> bytes:
-    return b"".join(np.asarray(a, dtype=np.float64).tobytes() for a in lights)
-
-
-def _shadow_maps(drawn, skip_broken: bool) -> dict:
-    """The shadow maps of the per-pixel lights of the drawn objects' lighting (one set per
-    distinct set of lights, usually one), every drawn object a caster where it is now:
-    ``{lights key: ShadowSet}``. When they cannot be drawn and ``skip_broken``: none (the lights
-    stay per vertex)."""
-    wanted = {}
-    for _mesh, placed, contents in drawn:
+def _shadow_maps(drawn, *, display: bool, skip_broken: bool) -> list:
+    """Per drawn ``(mesh, placed, contents)``, the shadow maps (a ``ShadowSet``) its per-pixel
+    lights are drawn with, or None: it has none, it moved since its bake (its lights stay per
+    vertex), or its shader has no samplers left for them. One set of maps per distinct set of
+    lights (usually one), every drawn object a caster where it is now. When they cannot be
+    drawn and ``skip_broken``: None for all (the lights stay per vertex)."""
+    wanted = [None] * len(drawn)
+    sets: dict = {}  # the lights' bytes -> (slot, lights)
+    for k, (mesh, placed, contents) in enumerate(drawn):
         lights = getattr(contents, "pixel_lights", None)
-        if lights is not None and placed.relative is None:
-            wanted.setdefault(_lights_key(lights), lights)
-    if not wanted:
-        return {}
+        if lights is None or placed.relative is not None:
+            continue
+        if not shaders.fits_pixel_lights(
+            mesh.payload, display=display, albedo_map=mesh.albedo_texture is not None
+        ):
+            continue
+        key = b"".join(np.asarray(a, dtype=np.float64).tobytes() for a in lights)
+        wanted[k] = sets.setdefault(key, (len(sets), lights))
+    if not sets:
+        return wanted
     casters = [
         shadows.Caster(mesh.batch, mesh.model, np.linalg.inv(placed.to_bake), mesh.corners)
         for mesh, placed, _contents in drawn
         if mesh.corners is not None
     ]
     try:
-        maps = {
-            key: shadows.render(*lights, casters, slot=k) for k, (key, lights) in enumerate(wanted.items())
-        }
-        shadows.forget(keep=len(maps))  # sets no longer drawn
-        return maps
+        maps = [shadows.render(*lights, casters, slot=slot) for slot, lights in sets.values()]
     except (ValueError, RuntimeError):
         if not skip_broken:
             raise
-        return {}
+        return [None] * len(drawn)
+    shadows.forget(keep=len(maps))  # sets no longer drawn
+    return [None if entry is None else maps[entry[0]] for entry in wanted]
 
 
 def draw(
@@ -109,18 +111,11 @@ def draw(
                 raise
             continue  # no environment, a broken bake, or too big for the GPU: Blender draws it
         drawn.append((mesh, placed, rows[key]))
-    maps = _shadow_maps(drawn, skip_broken)
-    for mesh, placed, contents in drawn:
+    maps = _shadow_maps(drawn, display=display_lut is not None, skip_broken=skip_broken)
+    for (mesh, placed, contents), shadow_set in zip(drawn, maps, strict=True):
         block = prt_draw.lighting_block(
             placed.clip(view_projection), contents, exposure=exposure, eye=placed.eye(eye)
         )
-        # per-pixel lights for an object where it was baked (a moved one keeps them per vertex)
-        lights = block.pixel_lights if placed.relative is None else None
-        shadow_set = maps.get(_lights_key(lights)) if lights is not None else None
-        if shadow_set is not None and not shaders.fits_pixel_lights(
-            mesh.payload, display=display_lut is not None, albedo_map=mesh.albedo_texture is not None
-        ):
-            shadow_set = None  # no samplers left for the maps: its lights stay per vertex
         prt_draw.draw(mesh, block, display_lut=display_lut, shadows=shadow_set)
         lmaxes.append(mesh.lmax)
     if background != "NONE":

@@ -232,7 +232,6 @@ class LightingBlock:
     texture_buffers: list = dataclasses.field(default_factory=list)
     per_object: object = None  # GPULighting.per_object
     key: object = None  # GPULighting.key
-    pixel_lights: tuple | None = None  # GPULighting.pixel_lights
 
 
 def lighting_block(
@@ -256,7 +255,6 @@ def lighting_block(
         buffer,
         per_object=getattr(rows_in, "per_object", None),
         key=getattr(rows_in, "key", None),
-        pixel_lights=getattr(rows_in, "pixel_lights", None),
     )
     for sampler, texels in frame.items():
         block.textures[sampler], texture_buffer = _texture(texels, sampler, split=False)

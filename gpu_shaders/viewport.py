@@ -13,7 +13,7 @@ import gpu
 import numpy as np
 
 from ..bridge import drawing, world
-from . import display, frame, prt_draw
+from . import display, frame, prt_draw, shadows
 
 __all__ = [
     "add_handler",
@@ -162,14 +162,12 @@ def forget(names=None) -> None:
     changed, so the next draw rebuilds them."""
     for name in list(_meshes) if names is None else [n for n in names if n in _meshes]:
         del _meshes[name]
-    from . import shadows
-
     shadows.forget()  # the maps' casters may be among them
 
 
 def free() -> None:
     """Drop every cached batch and texture (they are freed with their last reference)."""
-    from . import background, shadows
+    from . import background
 
     _meshes.clear()
     background.free()

@@ -882,16 +882,14 @@ def _probe_for(request, lmax: int, sharp: bool, occluded, offset: float, *, maps
         coeffs = np.zeros((1, 3))
         coeffs[0] = 2.0 * math.sqrt(math.pi)  # a white sky of radiance 1
         return Probe(coeffs, lmax, occluded, offset, threads=request.threads)
-    lights = None
+    lights = pixel = None
     if sharp:
         found, image = cube.bright_lights(image, PROBE_LIGHTS)
-        drawn = shadowmap.pixel_lights(found.directions, found.energy, found.spread, found.share, limit=maps)[
-            0
-        ]
+        drawn, _ = shadowmap.pixel_lights(
+            found.directions, found.energy, found.spread, found.share, limit=maps
+        )
         lights = (found.directions[~drawn], found.energy[~drawn])
-        pixel = (found.directions[drawn], found.energy[drawn]) if drawn.any() else None
-    else:
-        pixel = None
+        pixel = (found.directions[drawn], found.energy[drawn])  # none drawn: no pixel part
     return Probe(
         sh.project_equirect(image, lmax),
         lmax,
@@ -937,15 +935,15 @@ def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = Fals
     ``{name: Refinement}``, the reasons per object (topic 'detail') and the warnings (a budget
     reached)."""
     names = [(group.method, name) for group in bake_plan.groups for name in group.names]
-    maps = {  # the per-pixel lights of each method (the options are one per method)
-        group.method: methods.get(group.method).pixel_light_count(group.settings.options)
-        for group in bake_plan.groups
-    }
     reasons, refinements, warnings = {}, {}, []
     if request.adaptive is False:
         return refinements, {name: [Reason("detail_not_asked")] for _, name in names}, warnings
     if request.adaptive == "AUTO" and slow:
         return refinements, {name: [Reason("detail_slow_backend")] for _, name in names}, warnings
+    maps = {  # the per-pixel lights of each method (the options are one per method)
+        group.method: methods.get(group.method).pixel_light_count(group.settings.options)
+        for group in bake_plan.groups
+    }
     offset = transfer.default_offset(scene.points)
     probes: dict = {}
     limit = DETAIL_SHARE * float(request.target)

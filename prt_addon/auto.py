@@ -54,6 +54,8 @@ __all__ = [
     "peak_share",
     "pilot_lighting",
     "coarse_bounce_sources",
+    "triangle_extents",
+    "near_receiver",
     "refinement_effect",
     "relative_rms",
     "ROTATIONS",
@@ -578,6 +580,27 @@ def settle(need: Needs, method, *, automatic: bool, samples, bounces, target: fl
     return Choice(method.name, n, chosen_bounces, reasons, measures)
 
 
+def triangle_extents(points, triangles) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Each triangle's longest edge ``(T,)`` and bounding box ``((T, 3), (T, 3))``."""
+    p = np.asarray(points, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64)
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    longest = np.max(
+        [np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0
+    )
+    return longest, (np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c))
+
+
+def near_receiver(bounds, receiver_points) -> np.ndarray:
+    """``(T,)`` bool: the triangles whose boxes (:func:`triangle_extents`) overlap the
+    receiver's box grown by its own diagonal (the triangles near enough to bounce light onto
+    it that their size matters)."""
+    box_lo, box_hi = receiver_points.min(axis=0), receiver_points.max(axis=0)
+    reach = float(np.linalg.norm(box_hi - box_lo))
+    tri_lo, tri_hi = bounds
+    return np.all((tri_hi >= box_lo - reach) & (tri_lo <= box_hi + reach), axis=1)
+
+
 def coarse_bounce_sources(
     points, triangles, ranges: dict, receivers, *, ratio: float = COARSE_SOURCE_RATIO
 ) -> list[dict]:
@@ -608,12 +631,7 @@ def coarse_bounce_sources(
     tris = np.asarray(triangles, dtype=np.int64)
     if len(tris) == 0:
         return []
-    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
-    longest = np.max(
-        [np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0
-    )
-    tri_lo = np.minimum(np.minimum(a, b), c)
-    tri_hi = np.maximum(np.maximum(a, b), c)
+    longest, bounds = triangle_extents(p, tris)
     owner = np.full(len(tris), -1)
     names = list(ranges)
     for k, name in enumerate(names):
@@ -627,10 +645,8 @@ def coarse_bounce_sources(
         if not mine.any():
             continue
         lo, hi = ranges[receiver]
-        box_lo, box_hi = p[lo:hi].min(axis=0), p[lo:hi].max(axis=0)
-        reach = float(np.linalg.norm(box_hi - box_lo))
         own_edge = float(np.median(longest[mine]))
-        near = np.all((tri_hi >= box_lo - reach) & (tri_lo <= box_hi + reach), axis=1)  # boxes overlap
+        near = near_receiver(bounds, p[lo:hi])
         for k, source in enumerate(names):
             nearby = near & (owner == k) & ~mine
             if not nearby.any():

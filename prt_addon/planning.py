@@ -211,20 +211,12 @@ def _split_counts(scene, pairs) -> tuple[dict, np.ndarray]:
     by_source: dict = {}
     if not len(tris):
         return by_source, splits
-    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
-    longest = np.max(
-        [np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0
-    )
-    tri_lo = np.minimum(np.minimum(a, b), c)
-    tri_hi = np.maximum(np.maximum(a, b), c)
+    longest, bounds = auto.triangle_extents(p, tris)
     first = tris[:, 0]
     for pair in pairs:
         lo, hi = scene.ranges[pair["source"]]
         r_lo, r_hi = scene.ranges[pair["receiver"]]
-        box_lo, box_hi = p[r_lo:r_hi].min(axis=0), p[r_lo:r_hi].max(axis=0)
-        reach = float(np.linalg.norm(box_hi - box_lo))
-        near = np.all((tri_hi >= box_lo - reach) & (tri_lo <= box_hi + reach), axis=1)
-        mine = near & (first >= lo) & (first < hi)
+        mine = auto.near_receiver(bounds, p[r_lo:r_hi]) & (first >= lo) & (first < hi)
         wanted = np.ceil(longest[mine] / (auto.REFINE_RATIO * pair["receiver_edge"])).astype(np.int64)
         splits[mine] = np.maximum(splits[mine], np.clip(wanted, 1, auto.MAX_SPLITS))
         most = int(splits[mine].max()) if mine.any() else 1

@@ -551,7 +551,8 @@ class AllFrequency(TransferMethod):
         if options["relight"] == "HAAR":
             return _haar_lighting(lighting, rotation, options, bounce_lmax)
         rows = []
-        dirs = lighting.lights.rotated(rotation)[:MAX_LIGHTS]
+        turned = lighting.lights.rotated(rotation)
+        dirs = turned[:MAX_LIGHTS]
         energy = lighting.lights.energy[:MAX_LIGHTS] * lighting.scale
         rows.append([len(dirs), 0.0, 0.0, 0.0])
         if len(dirs):
@@ -560,9 +561,7 @@ class AllFrequency(TransferMethod):
             index = index if slots is None else slots[index]
         else:
             index, weight = np.zeros((0, 4)), np.zeros((0, 4))
-        members, groups = _pixel_groups(
-            lighting.lights, lighting.lights.rotated(rotation), int(options["shadow_maps"])
-        )
+        members, groups = _pixel_groups(lighting.lights, turned, int(options["shadow_maps"]))
         members = members[:MAX_LIGHTS]
         for m in range(MAX_LIGHTS):
             if m < len(dirs):
