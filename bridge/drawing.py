@@ -111,6 +111,9 @@ class DrawData:
     emission: np.ndarray | None = None
     site_emission: np.ndarray | None = None
     emitted: np.ndarray | None = None
+    #: The specular inputs of its main material (:func:`materials.dominant_specular`): the
+    #: specular layer drawn with per-pixel lights.
+    specular: tuple | None = None
 
 
 def deforms(obj) -> bool:
@@ -256,6 +259,7 @@ def draw_data(obj, depsgraph=None) -> DrawData:
         emission,
         site_emission if split else None,
         None if emitted is None else emitted.astype(np.float32),
+        specular=materials.dominant_specular(obj, mesh),
     )
 
 

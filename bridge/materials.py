@@ -38,6 +38,7 @@ __all__ = [
     "triangle_emission",
     "triangle_albedo",
     "triangle_specular",
+    "dominant_specular",
     "vertex_albedo",
 ]
 
@@ -459,6 +460,21 @@ def triangle_specular(obj, mesh, warnings: list | None = None) -> np.ndarray:
         dtype=np.float64,
     )
     return rows[np.clip(mats, 0, len(rows) - 1)]
+
+
+def dominant_specular(obj, mesh) -> tuple:
+    """The specular inputs (a :data:`DEFAULT_SPECULAR` row) of the material that covers most of
+    ``mesh``'s area: what the per-pixel lights' specular layer is drawn with over diffuse
+    transfer (one layer an object)."""
+    rows = [material_specular(slot.material) for slot in obj.material_slots] or [NO_MATERIAL_SPECULAR]
+    if len(rows) == 1 or not len(mesh.polygons):
+        return tuple(rows[0])
+    index = np.empty(len(mesh.polygons), dtype=np.int64)
+    mesh.polygons.foreach_get("material_index", index)
+    area = np.empty(len(mesh.polygons), dtype=np.float64)
+    mesh.polygons.foreach_get("area", area)
+    share = np.bincount(np.clip(index, 0, len(rows) - 1), weights=area, minlength=len(rows))
+    return tuple(rows[int(np.argmax(share))])
 
 
 def vertex_albedo(obj, mesh, corners: np.ndarray | None = None) -> np.ndarray:

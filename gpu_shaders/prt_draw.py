@@ -19,6 +19,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
+from ..prt_addon import principled as brdf
 from . import offscreen, shaders
 
 __all__ = [
@@ -54,6 +55,21 @@ class PRTMesh:
     emission_texture: object = None
     #: ``(8, 3)`` float64 corners of its object-space bounding box (a shadow caster's bounds)
     corners: np.ndarray | None = None
+    #: The specular inputs of its main material (a row of bridge.materials.DEFAULT_SPECULAR),
+    #: or None; and the ``PRTSurface`` block made from them on the first draw that needs it
+    specular: tuple | None = None
+    surface: tuple | None = None
+
+    def surface_block(self) -> gpu.types.GPUUniformBuf:
+        """The ``PRTSurface`` uniform buffer of its specular layer (made on first use)."""
+        if self.surface is None:
+            material = None
+            if self.specular is not None:
+                material = brdf.Principled.from_row((0.0, 0.0, 0.0, *self.specular))
+            data = brdf.layer_block(material).ravel()
+            buffer = gpu.types.Buffer("FLOAT", len(data), data)
+            self.surface = (gpu.types.GPUUniformBuf(buffer), buffer, data)
+        return self.surface[0]
 
     @property
     def lighting_key(self) -> tuple:
@@ -198,6 +214,7 @@ def build(data) -> PRTMesh:
         albedo_texture=albedo_texture,
         emission_texture=emission_texture,
         corners=_box_corners(positions),
+        specular=getattr(data, "specular", None),
     )
 
 
@@ -320,6 +337,7 @@ def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None, shadows=None)
     _bind(shader, mesh, block, display_lut=display_lut)
     if shadows is not None:
         shadows.bind(shader)
+        shader.uniform_block("surface", mesh.surface_block())
     mesh.batch.draw(shader)
 
 

@@ -1,6 +1,7 @@
 /* PRT shader, fragment stage: the interpolated per-vertex radiance (or the interpolated light
  * times the albedo image, PRT_ALBEDO_MAP) plus the direct light of the per-pixel lights
- * (PRT_PIXEL_LIGHTS, prt_shadow.glsl), opaque; through the scene's view transform when drawn
+ * (PRT_PIXEL_LIGHTS, prt_shadow.glsl) with the specular layer of the object's material over it
+ * (prt_layer.glsl), opaque; through the scene's view transform when drawn
  * into a 3D view (PRT_DISPLAY_LUT, display_lut.glsl). */
 void main()
 {
@@ -12,18 +13,30 @@ void main()
   float length_g = length(geometric);
   geometric = length_g > 0.0 ? geometric / length_g : normal;
   geometric = dot(geometric, normal) < 0.0 ? -geometric : geometric;
-  vec3 direct = prt_pixel_lights(v_world, normal, geometric) * (light.params.x / 3.14159265358979);
-#else
-  vec3 direct = vec3(0.0);
-#endif
-#ifdef PRT_ALBEDO_MAP
-  /* the receiver's own albedo per pixel (bridge/albedo_map.py), the rest per vertex */
-  vec3 radiance = max(v_color + (v_light + direct) * prt_uv_image(albedo_tex, v_uv), vec3(0.0));
+  vec3 to_eye = light.eye.w > 0.5 ? normalize(light.eye.xyz - v_world) : normalize(light.eye.xyz);
+  vec3 highlight;
+  vec3 direct = prt_pixel_lights(v_world, normal, geometric, to_eye, highlight);
+#  ifdef PRT_ALBEDO_MAP
+  vec3 albedo = prt_uv_image(albedo_tex, v_uv);
+#  else
+  vec3 albedo = v_albedo;
+#  endif
+  /* the specular layer over the diffuse base (prt_layer.glsl): v_light is the transfer's light
+   * for an albedo of 1, v_color what is added as it is (emission) */
+  vec3 e = prt_layer_at(dot(normal, to_eye)).rgb;
+  float base = 1.0 - max(e.r, max(e.g, e.b));
+  vec3 lit = v_light + direct * (light.params.x / PRT_PI);
+  vec3 radiance = v_color + lit * albedo * base + surface.layer.w * e * v_light + highlight * light.params.x;
 #  ifdef PRT_EMISSION_MAP
   radiance += prt_uv_image(emission_tex, v_uv) * light.params.x;
 #  endif
-#elif defined(PRT_PIXEL_LIGHTS)
-  vec3 radiance = v_color + direct * v_albedo;
+  radiance = max(radiance, vec3(0.0));
+#elif defined(PRT_ALBEDO_MAP)
+  /* the receiver's own albedo per pixel (bridge/albedo_map.py), the rest per vertex */
+  vec3 radiance = max(v_color + v_light * prt_uv_image(albedo_tex, v_uv), vec3(0.0));
+#  ifdef PRT_EMISSION_MAP
+  radiance += prt_uv_image(emission_tex, v_uv) * light.params.x;
+#  endif
 #else
   vec3 radiance = v_color;
 #endif

@@ -94,10 +94,14 @@ float prt_light_seen(int k, vec3 world, vec3 geometric)
   return lit / float(n * n);
 }
 
-vec3 prt_pixel_lights(vec3 world, vec3 normal, vec3 geometric)
+vec3 prt_pixel_lights(vec3 world, vec3 normal, vec3 geometric, vec3 to_eye, out vec3 highlight)
 {
-  /* sum over the per-pixel lights of E max(0, n . d) V: irradiance, before albedo / pi */
+  /* sum over the per-pixel lights of E max(0, n . d) V: irradiance, before albedo / pi; and in
+   * highlight, of E V f(d, v) max(0, n . d): the specular layer's (prt_layer.glsl) */
   vec3 sum = vec3(0.0);
+  highlight = vec3(0.0);
+  float mu_o = dot(normal, to_eye);
+  float comp = prt_layer_at(mu_o).a;
   int count = int(shadow.params.x);
   for (int k = 0; k < PRT_MAX_MAPS; k++) {
     if (k >= count) {
@@ -106,7 +110,9 @@ vec3 prt_pixel_lights(vec3 world, vec3 normal, vec3 geometric)
     vec3 d = shadow.direction[k].xyz;
     float cosine = dot(normal, d);
     if (cosine > 0.0) {
-      sum += prt_light_seen(k, world, geometric) * cosine * shadow.energy[k].rgb;
+      vec3 seen = prt_light_seen(k, world, geometric) * shadow.energy[k].rgb;
+      sum += seen * cosine;
+      highlight += seen * prt_point_specular(normal, to_eye, d, mu_o, comp);
     }
   }
   return sum;

@@ -7,3 +7,10 @@ struct PRTShadows {
   vec4 shape[PRT_MAX_MAPS];     /* x: tan of the light's angular radius */
   vec4 params;                  /* x: the lights' count, y: the maps' side in texels */
 };
+/* The object's dielectric specular layer (prt_layer.glsl; brdf.layer_block). std140. */
+struct PRTSurface {
+  vec4 layer;     /* x: GGX alpha, y: the IOR of its Fresnel, z: F0, w: 1 - Metallic (0: none) */
+  vec4 tint;      /* rgb: Specular Tint */
+  vec4 ms;        /* rgb: the multiply scattered light's Fresnel colour F_ms */
+  vec4 table[24]; /* per view cosine (brdf.MU_GRID): rgb E(mu), a (1 - E_ss) / E_ss */
+};

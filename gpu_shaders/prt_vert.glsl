@@ -5,15 +5,16 @@
  * position and unit normal and the unit direction towards the viewer. This stage applies the
  * exposure multiplier and clamps at 0 (SH ringing can dip below); with an albedo image
  * (PRT_ALBEDO_MAP) it passes the light and the UV on, and the fragment stage multiplies and
- * clamps per pixel. With per-pixel lights (PRT_PIXEL_LIGHTS) it passes the world position,
- * normal and albedo on for the fragment stage to add their direct light. */
+ * clamps per pixel. With per-pixel lights (PRT_PIXEL_LIGHTS) it passes the light so too, and the
+ * world position, normal and albedo, for the fragment stage to add their direct light and the
+ * material's specular layer. */
 void main()
 {
   vec3 world = (model * vec4(pos, 1.0)).xyz;
   vec3 normal = normalize(mat3(normal_matrix) * nor);
   /* light.eye: w = 1 a perspective eye point, w = 0 the direction towards an orthographic viewer */
   vec3 to_eye = light.eye.w > 0.5 ? normalize(light.eye.xyz - world) : normalize(light.eye.xyz);
-#ifdef PRT_ALBEDO_MAP
+#if defined(PRT_ALBEDO_MAP) || defined(PRT_PIXEL_LIGHTS)
   /* the albedo is multiplied per pixel (prt_frag.glsl): the radiance for an albedo of 1, less
    * what an albedo of 0 leaves (a specular part) where the method is affine in it */
   vec3 lit = prt_radiance(vidx, vec3(1.0), world, normal, to_eye);
@@ -24,7 +25,9 @@ void main()
 #  endif
   v_color = (base + emission) * light.params.x;
   v_light = (lit - base + emitted / 3.14159265358979) * light.params.x;
+#  ifdef PRT_ALBEDO_MAP
   v_uv = uv;
+#  endif
 #else
   /* the method's radiance, clamped (SH ringing), and what is added to it: the object's own
    * emission and the light of the scene's emitters it reflects (diffuse) */

@@ -189,14 +189,16 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     ``albedo_map``: the albedo is an image in UV space (``uv``, ``albedo_tex``), multiplied per
     pixel (bridge/albedo_map.py); ``emission_map``: and the emission one (``emission_tex``);
     ``pixel_lights``: the brightest lights' direct light per pixel through their shadow maps
-    (``shadow`` block, ``shadow_0`` ...; gpu_shaders/shadows.py)."""
+    (``shadow`` block, ``shadow_0`` ...; gpu_shaders/shadows.py), and the material's specular
+    layer over the diffuse light (``surface`` block: prt_layer.glsl)."""
     readback, display = variant.readback, variant.display
     albedo_map, emission_map, pixel_lights = variant.albedo_map, variant.emission_map, variant.pixel_lights
     name = _prt_name(payload, variant)
     iface = gpu.types.GPUStageInterfaceInfo(f"{name}_iface")
     iface.smooth("VEC3", "v_color")
-    if albedo_map:
+    if albedo_map or pixel_lights:
         iface.smooth("VEC3", "v_light")
+    if albedo_map:
         iface.smooth("VEC2", "v_uv")
     if pixel_lights:
         for varying in ("v_world", "v_normal", "v_albedo"):
@@ -214,6 +216,7 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
         info.define("PRT_MAX_MAPS", str(shadowmap.MAX_MAPS))
         info.typedef_source(glsl_source("prt_info") + glsl_source("prt_shadow_info"))
         info.uniform_buf(1, "PRTShadows", "shadow")
+        info.uniform_buf(2, "PRTSurface", "surface")
     else:
         info.typedef_source(glsl_source("prt_info"))
     info.uniform_buf(0, "PRTLighting", "light")
@@ -257,7 +260,7 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
         fetch_source(parts) + glsl_source("prt_common") + payload.source + glsl_source("prt_vert")
     )
     image = glsl_source("uv_image") if albedo_map else ""
-    image += glsl_source("prt_shadow") if pixel_lights else ""
+    image += glsl_source("prt_layer") + glsl_source("prt_shadow") if pixel_lights else ""
     info.fragment_source(glsl_source("display_lut") + image + glsl_source("prt_frag"))
     return info
 

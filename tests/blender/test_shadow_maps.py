@@ -194,3 +194,54 @@ def test_lighting_to_image_traces_the_per_pixel_sun_at_each_texel(api, ground_un
     assert float(np.percentile(traced[lit], 1)) > 0.97 * level
     np.testing.assert_allclose(float(np.median(values[0][lit])), level, rtol=0.02)  # the same light
     assert float(np.median(values[0][shadowed])) > 0.7 * level  # per vertex: no shadow
+
+
+@pytest.mark.parametrize(("roughness", "turn"), [(0.5, 0.0), (0.3, 25.0)])
+def test_a_per_pixel_sun_draws_the_materials_specular_highlight_as_the_brdf_gives_it(
+    api, empty_scene, roughness, turn
+):
+    """The specular layer over diffuse transfer (gpu_shaders/prt_layer.glsl) against its numpy
+    reference (brdf.point_specular, brdf.layer_table): an open ground seen by a tilted
+    orthographic camera (one view direction for every pixel), the sun at the mirror direction
+    (and 25 degrees off it), rendered with Specular IOR Level 0.5 and 0. The frame without the
+    layer gives the sun's irradiance; with it, the base weighted by 1 - max E(mu_o), the sky
+    reflected by E and the sun's GGX highlight: within 2% (the median over the frame)."""
+    from bl_ext.prt_source.prt.prt_addon import principled as brdf
+    from mathutils import Vector
+
+    bpy.ops.mesh.primitive_plane_add(size=200.0)
+    ground = bpy.context.object
+    material = scenes.principled(bpy, "Layer", (0.5, 0.5, 0.5))
+    bsdf = material.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Roughness"].default_value = roughness
+    scenes.assign(ground, material)
+    elevation = 35.0
+    scenes.sun_world(bpy, elevation=elevation, azimuth=90.0, sky=0.3)
+    towards_viewer = _sun(elevation, -90.0 + turn)
+    camera = bpy.data.objects.new("Tilted", bpy.data.cameras.new("Tilted"))
+    camera.data.type = "ORTHO"
+    camera.data.ortho_scale = 2.0
+    camera.location = Vector(tuple(10.0 * towards_viewer))
+    camera.rotation_euler = Vector(tuple(-towards_viewer)).to_track_quat("-Z", "Y").to_euler()
+    bpy.context.scene.collection.objects.link(camera)
+    bpy.context.scene.camera = camera
+    api.bake([ground.name], method="ALL_FREQUENCY", adaptive=False, options={"cube_size": 32})
+
+    def median(level):
+        bsdf.inputs["Specular IOR Level"].default_value = level
+        frame = api.render([ground.name], width=24, height=24, background="NONE")
+        return np.median(frame[..., :3].reshape(-1, 3), axis=0)
+
+    plain, layered = median(0.0), median(0.5)
+    sky = 0.3  # the open ground's light from the sky, per unit albedo
+    sun = _sun(elevation, 90.0)
+    normal = np.array([0.0, 0.0, 1.0])
+    irradiance = (plain / 0.5 - sky) * math.pi / float(sun @ normal)  # the sun's E, normal incidence
+    row = brdf.Principled(roughness=roughness)
+    albedo, _ = brdf.layer_table(row)
+    mu = float(towards_viewer @ normal)
+    e = np.array([np.interp(mu, brdf.MU_GRID, albedo[:, k]) for k in range(3)])
+    highlight = brdf.point_specular(row, towards_viewer, normal, sun)[0]
+    want = plain * (1.0 - e.max()) + e * sky + highlight * irradiance
+    assert highlight[0] * irradiance[0] > 0.05 * want[0]  # the highlight is a visible part
+    np.testing.assert_allclose(layered, want, rtol=0.02)

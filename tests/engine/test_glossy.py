@@ -1,4 +1,4 @@
-"""Glossy transfer: the Principled specular lobe (prt_addon.methods.glossy.brdf) and transfer matrices
+"""Glossy transfer: the Principled specular lobe (prt_addon.principled) and transfer matrices
 (prt_addon.methods.glossy.matrices), each against an independent reference (closed forms, brute-force
 quadrature of the microfacet BRDF, a second quadrature of the matrices)."""
 
@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
+from prt_addon import principled as brdf
 from prt_addon import sh
-from prt_addon.methods.glossy import brdf
 from prt_addon.methods.glossy import matrices as glossy
 
 
@@ -276,3 +276,88 @@ def test_lobe_rows_keep_one_lobe_per_material_under_a_texture():
     assert np.abs(keyed[:, :3] - near[:, :3]).max() <= brdf.LOBE_COLOUR_STEPS[1] / 2 + 1e-12
     few = metal[:3]
     np.testing.assert_array_equal(brdf.lobe_rows(few), few)  # untextured metals keep their colour
+
+
+def _hemisphere(n):
+    """Midpoint nodes over the upper hemisphere, uniform in cos(theta) and phi: ``(N, 3)`` and
+    the solid angle of each node."""
+    ct = (np.arange(n) + 0.5) / n
+    ph = (np.arange(2 * n) + 0.5) / (2 * n) * 2.0 * np.pi
+    c, p = np.meshgrid(ct, ph, indexing="ij")
+    s = np.sqrt(1.0 - c * c)
+    d = np.stack([s * np.cos(p), s * np.sin(p), c], axis=-1).reshape(-1, 3)
+    return d, (1.0 / n) * (np.pi / n)
+
+
+@pytest.mark.parametrize(
+    "material",
+    [
+        brdf.Principled(roughness=0.5),
+        brdf.Principled(roughness=0.25, ior=1.45, specular_ior_level=0.8, specular_tint=(1.0, 0.6, 0.3)),
+        brdf.Principled(roughness=0.9, metallic=0.3),
+    ],
+)
+def test_the_layers_point_light_response_integrates_to_its_albedo(material):
+    """The per-pixel highlight's lobe (point_specular) summed over every direction of the
+    hemisphere is the layer's directional albedo (layer_table), which the base is weighted
+    by; 1.5% (quadrature of a peaked lobe), grazing to normal view."""
+    directions, solid = _hemisphere(400)
+    albedo, _ = brdf.layer_table(material)
+    normal = np.array([0.0, 0.0, 1.0])
+    for mu in (0.15, 0.5, 0.9, 1.0):
+        view = np.array([math.sqrt(1.0 - mu * mu), 0.0, mu])
+        f = brdf.point_specular(
+            material,
+            np.broadcast_to(view, directions.shape),
+            np.broadcast_to(normal, directions.shape),
+            directions,
+        )
+        got = f.sum(axis=0) * solid
+        want = (1.0 - material.metallic) * np.array(
+            [np.interp(mu, brdf.MU_GRID, albedo[:, k]) for k in range(3)]
+        )
+        np.testing.assert_allclose(got, want, rtol=0.015)
+
+
+def test_the_layers_point_light_response_is_the_brute_force_lobe_under_a_small_disc():
+    """Against specular_reference (half-vector quadrature of the same BRDF) lit by a disc of 2
+    degrees whose radiance times its solid angle is 1, the point response averaged over the
+    disc's directions: 2% (the reference samples the small disc with few half vectors)."""
+    material = brdf.Principled(roughness=0.4)
+    normal = np.array([0.0, 0.0, 1.0])
+    radius = math.radians(2.0)
+    solid = 2.0 * math.pi * (1.0 - math.cos(radius))
+    for view, light in (((0.6, 0.0, 0.8), (-0.6, 0.0, 0.8)), ((0.9, 0.0, 0.436), (-0.3, 0.5, 0.81))):
+        v = np.array(view) / np.linalg.norm(view)
+        d = np.array(light) / np.linalg.norm(light)
+
+        def radiance(w, d=d):
+            return np.repeat((((w @ d) >= math.cos(radius)) / solid)[:, None], 3, axis=1)
+
+        want = brdf.specular_reference(material, v, normal, radiance, n_u=2048, n_phi=1024)
+        # the disc's directions: a polar grid about d, equal solid angle per node
+        helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        t = np.cross(d, helper)
+        t /= np.linalg.norm(t)
+        b = np.cross(d, t)
+        ring = (np.arange(24) + 0.5) / 24
+        cos_r = 1.0 - ring * (1.0 - math.cos(radius))
+        phi = (np.arange(48) + 0.5) / 48 * 2.0 * math.pi
+        cr, ph = np.meshgrid(cos_r, phi, indexing="ij")
+        sr = np.sqrt(1.0 - cr * cr)
+        w = (
+            cr.reshape(-1, 1) * d
+            + (sr * np.cos(ph)).reshape(-1, 1) * t
+            + (sr * np.sin(ph)).reshape(-1, 1) * b
+        )
+        got = brdf.point_specular(material, np.broadcast_to(v, w.shape), np.broadcast_to(normal, w.shape), w)
+        np.testing.assert_allclose(got.mean(axis=0), want, rtol=0.02)
+
+
+def test_a_layer_without_specular_is_no_layer():
+    """Specular IOR Level 0 (or no material): a block whose albedo and Fresnel are 0, so the
+    shader draws the diffuse transfer as it is."""
+    block = brdf.layer_block(brdf.Principled(specular_ior_level=0.0))
+    assert block[0, 2] == 0.0 and np.all(block[3:, :3] == 0.0)
+    assert np.all(brdf.layer_block(None) == 0.0)
+    assert brdf.layer_block(brdf.Principled()).shape == (3 + len(brdf.MU_GRID), 4)

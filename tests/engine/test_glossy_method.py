@@ -241,7 +241,7 @@ def test_a_mirror_is_clamped_to_the_sharpest_lobe_the_band_limit_holds_with_a_wa
     np.testing.assert_allclose(values.materials[:, 4], floor)
     # the floor is the sharpest lobe that keeps half its response to a point light at that band
     # limit, and it falls as the band limit grows
-    from prt_addon.methods.glossy import brdf
+    from prt_addon import principled as brdf
 
     flat = 2.0 * np.arange(33) + 1.0
     assert brdf.band_limit(floor, flat, 0.5, lmax_cap=3)[1] <= 0.5
@@ -278,7 +278,7 @@ def test_gpu_payload_holds_the_relight_inputs(registered):
     """The textures the shader reads are the CPU relight's inputs: per-vertex cluster, material
     and weights, the material tables on the view-cosine grid, and the stacked cluster tables
     whose product with a light is the per-cluster T L."""
-    from prt_addon.methods.glossy import brdf
+    from prt_addon import principled as brdf
 
     scene = patch_scene()
     _, values, options = bake(scene, sky_with_sun(), glossy_lmax=3)

@@ -15,7 +15,7 @@ PCA (Sloan et al. 2003).
   vertex sums its weights, and the lobe of :func:`.brdf.lobe_table` is evaluated about
   the view's reflection (:mod:`.matrices`).
 
-The package: :mod:`.brdf` (the Principled BSDF's lobes), :mod:`.matrices` (transfer matrices,
+The package (the Principled BSDF's lobes are :mod:`prt_addon.principled`): :mod:`.matrices` (transfer matrices,
 view terms), :mod:`.cpca` (clustered PCA), :mod:`.glossy_cpca` (the codec), :mod:`.specular`
 (the 'specular' effect Auto measures), ``glossy.glsl``.
 """
@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 
+from ... import principled as brdf
 from ... import raytrace, reasons, sh, transfer
 from ...progress import report as progress_report
 from ...reasons import Reason
@@ -35,7 +36,7 @@ from .. import register
 from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
 from ..diffuse.interreflected import scene_transfer
 from ..protocol import GPULighting, GPUPayload, Transfer, bands
-from . import brdf, cpca, glossy_cpca, specular
+from . import cpca, glossy_cpca, specular
 from . import matrices as gt
 from .glossy_cpca import GlossyValues
 

@@ -11,7 +11,7 @@ References
   frame and rotated to the vertex, dotted with the incident radiance.
 - Sloan, Luna and Snyder, "Local, Deformable Precomputed Radiance Transfer", SIGGRAPH 2005: a
   function written as zonal harmonics about fixed directions rotates by rotating the directions
-  (how :func:`view_terms` turns the local lobe of :mod:`.brdf` to the vertex).
+  (how :func:`view_terms` turns the local lobe of :mod:`prt_addon.principled` to the vertex).
 
 Conventions
 -----------
@@ -23,7 +23,7 @@ Conventions
 - Radiance toward the eye ``= albedo_d / pi * (t . L) + sum_lm b_lm,c (T L)_lm,c`` with ``t``
   the diffuse transfer vector (shadowed or interreflected), ``albedo_d = base (1 - metallic)(1 -
   max_rgb E_dielectric(mu_o))`` and ``b`` the specular lobe toward the view in world SH per
-  channel (:class:`.brdf.LobeTable`, rotated to the vertex by zonal harmonics).
+  channel (:class:`prt_addon.principled.LobeTable`, rotated to the vertex by zonal harmonics).
 """
 
 from __future__ import annotations
@@ -202,7 +202,7 @@ def local_frames(normals, to_eye) -> tuple[np.ndarray, np.ndarray]:
 
 def view_terms(normals, positions, eye, tables, material_index, *, chunk: int = 8192) -> dict:
     """Per-vertex view quantities: ``mu_o`` (clamped at 0), the reflection vector ``R``, and from
-    each vertex's material table (:class:`.brdf.LobeTable`) the specular albedo, the
+    each vertex's material table (:class:`prt_addon.principled.LobeTable`) the specular albedo, the
     dielectric albedo and the lobe's world SH vector per channel ``lobe`` ``(V, n, 3)``:
     ``sum_k weights[k, l] y_lm(F d_k)`` with ``F`` the vertex's frame (:func:`local_frames`).
 
@@ -309,7 +309,7 @@ def specular_effect(tables, base_color, metallic, lighting, *, rotations=(0.0,),
 
     Parameters
     ----------
-    tables : list of :class:`.brdf.LobeTable`
+    tables : list of :class:`prt_addon.principled.LobeTable`
         One per material, at one band limit ``lmax``.
     base_color : (M, 3) array_like
     metallic : (M,) array_like

@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from ... import auto, effects, reasons, sh
+from ... import principled as brdf
 from ...reasons import Reason
-from . import brdf
 from . import matrices as gt
 
 __all__ = ["EFFECT", "GLOSSY_SHARE", "METAL", "object_materials", "specular_change", "measure"]

@@ -1,4 +1,4 @@
-"""The Principled BSDF's specular layer for glossy transfer: Fresnel, GGX albedo, zonal lobes.
+"""The Principled BSDF's specular layer: Fresnel, GGX albedo, lobes; drawn over diffuse too.
 
 Glossy PRT (Sloan, Kautz and Snyder 2002, section 6) relights a glossy vertex from its
 *transferred incident radiance* ``L_T`` (SH, what reaches the vertex after self-shadowing) by
@@ -22,7 +22,10 @@ lobe for Blender's Principled BSDF:
 - for choosing the band limit, the lobe's zonal band weights about ``R`` at normal view,
   ``Lambda_l = integral f cos P_l(w . R) dw / integral f cos dw`` (:func:`band_limit`);
 - the layering of the dielectric specular over the diffuse base: the base is weighted by
-  ``1 - max_rgb E_dielectric(mu_o)``.
+  ``1 - max_rgb E_dielectric(mu_o)``;
+- for diffuse transfer drawn with per-pixel lights, that layer per view cosine
+  (:func:`layer_table`) and its response to a distant point light (:func:`point_specular`), which
+  the PRT shader evaluates per pixel (``gpu_shaders/prt_layer.glsl``).
 
 Every integral is a deterministic quadrature over the half vector (``u`` in GGX's CDF, ``phi``
 uniform); :func:`specular_reference` is the slow brute force the tests compare the lobe with.
@@ -60,6 +63,9 @@ __all__ = [
     "min_roughness",
     "CLAMP_LOSS",
     "band_power",
+    "layer_table",
+    "layer_block",
+    "point_specular",
 ]
 
 #: Roughness below which the lobe is clamped (GGX with alpha = 0 is a mirror).
@@ -587,3 +593,86 @@ def specular_reference(material: Principled, view, normal, radiance, *, n_u: int
     fresnel = (1.0 - m) * fd * (1.0 + avg_d * comp) + m * fm * (1.0 + avg_m * comp)
     incident = np.asarray(radiance(wi @ frame.T), dtype=np.float64)
     return (w[:, None] * fresnel * incident).sum(axis=0)
+
+
+@functools.lru_cache(maxsize=64)
+def _layer_table(row: tuple) -> tuple[np.ndarray, np.ndarray]:
+    material = Principled.from_row(row)
+    a = float(alpha(material.roughness))
+    avg_d, _ = _fresnel_averages(material)
+    ms_d = _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+    albedo = np.empty((len(MU_GRID), 3))
+    comp = np.empty(len(MU_GRID))
+    for k, mu in enumerate(MU_GRID):
+        _, vh, w = _lobe_samples(float(mu), a)
+        e_ss = float(w.sum())
+        comp[k] = (1.0 - e_ss) / max(e_ss, 1e-12)
+        fd, _ = _fresnel(material, vh)
+        albedo[k] = w @ (fd * (1.0 + ms_d * comp[k]))
+    return albedo, comp
+
+
+def layer_table(material: Principled) -> tuple[np.ndarray, np.ndarray]:
+    """The dielectric layer of ``material`` per view cosine (:data:`MU_GRID`): its directional
+    albedo ``E_d(mu_o)`` (RGB, Fresnel, Specular Tint and the multiple-scattering compensation
+    included, unweighted by Metallic: :attr:`LobeTable.dielectric`) and the compensation's
+    ``(1 - E_ss) / E_ss`` of the single-scatter lobe, ``((M, 3), (M,))`` float64 (cached).
+
+    What the shader reads to draw the layer over diffuse transfer: the base weighted by
+    ``1 - max_rgb E_d``, the point lights' highlight by :func:`point_specular`.
+    """
+    row = (0.0, 0.0, 0.0, material.metallic, material.roughness, material.ior, material.specular_ior_level)
+    albedo, comp = _layer_table(row + tuple(material.specular_tint))
+    return albedo.copy(), comp.copy()
+
+
+def point_specular(material: Principled, view, normal, direction) -> np.ndarray:
+    """The dielectric layer's reflection of a distant point light of unit irradiance at normal
+    incidence from ``direction``, toward ``view``: ``f(l, v) max(0, n . l)`` with ``f`` the
+    single-scatter GGX lobe (``D G2 F / (4 mu_i mu_o)``) times the compensation of
+    :func:`lobe_table`, weighted by ``1 - Metallic`` (the metal part is not drawn over diffuse
+    transfer). ``view``, ``normal``, ``direction``: world unit vectors ``(N, 3)`` (or ``(3,)``);
+    returns ``(N, 3)`` (per steradian: radiance per unit irradiance).
+
+    The reference for the per-pixel highlight of ``prt_layer.glsl``; its integral over the
+    hemisphere of directions is :func:`layer_table`'s albedo.
+    """
+    v = np.atleast_2d(np.asarray(view, dtype=np.float64))
+    n = np.atleast_2d(np.asarray(normal, dtype=np.float64))
+    d = np.atleast_2d(np.asarray(direction, dtype=np.float64))
+    mu_o = np.sum(v * n, axis=1)
+    mu_i = np.sum(d * n, axis=1)
+    h = v + d
+    h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-300)
+    a = float(alpha(material.roughness))
+    g2 = 1.0 / (1.0 + smith_lambda(mu_i, a) + smith_lambda(mu_o, a))
+    dist = ggx_d(np.sum(h * n, axis=1), a)
+    fd, _ = _fresnel(material, np.clip(np.sum(v * h, axis=1), 0.0, 1.0))
+    albedo, comp = layer_table(material)
+    c = np.interp(np.clip(mu_o, MU_GRID[0], 1.0), MU_GRID, comp)
+    avg_d, _ = _fresnel_averages(material)
+    ms_d = _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+    lobe = (dist * g2 / (4.0 * np.maximum(mu_o, 1e-9)))[:, None] * fd * (1.0 + ms_d * c[:, None])
+    lit = (mu_o > 0.0) & (mu_i > 0.0)
+    return np.where(lit[:, None], (1.0 - material.metallic) * lobe, 0.0)
+
+
+def layer_block(material: Principled | None) -> np.ndarray:
+    """The ``PRTSurface`` uniform block of ``gpu_shaders/prt_shadow_info.glsl`` for ``material``
+    (None: no layer), ``(3 + len(MU_GRID), 4)`` float32 (std140 rows): GGX alpha, the IOR of the
+    layer's Fresnel, its ``F0`` and ``1 - Metallic``; the Specular Tint; ``F_ms``; then per view
+    cosine ``E_d(mu)`` and ``(1 - E_ss) / E_ss`` (:func:`layer_table`)."""
+    block = np.zeros((3 + len(MU_GRID), 4), dtype=np.float32)
+    if material is None:
+        return block
+    f0 = material.dielectric_f0
+    eta = float(ior_from_f0(f0)) if f0 > 0.0 else 1.0
+    avg_d, _ = _fresnel_averages(material)
+    ms_d = _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+    albedo, comp = layer_table(material)
+    block[0] = (float(alpha(material.roughness)), eta, f0, 1.0 - material.metallic)
+    block[1, :3] = material.specular_tint
+    block[2, :3] = ms_d
+    block[3:, :3] = albedo
+    block[3:, 3] = comp
+    return block
