@@ -212,6 +212,55 @@ def test_fine_texels_have_rays_of_their_own_and_the_others_the_coarse_grids_bits
         visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=6, **kw)
 
 
+def test_finer_coarse_rays_store_their_majority_and_sharpen_the_residuals_quadrature(floor):
+    """``coarse_rays``: the borrowed texels' visibility comes from a grid twice as fine as the
+    stored coarse one. A stored coarse bit is the majority of the finer grid's bits in its texel
+    (ties visible: against a full bake at the ray grid's size); the SH quadrature reads the
+    finer bits, so it is the quadrature of what a lookup through the ray grid reads; and it is
+    closer to the full-resolution transfer than with rays at the stored grid."""
+    from prt_addon.bases import cube
+
+    scene, points, normals, tracer = floor
+    n, coarse, rays_grid = 32, 4, 8
+    tilted = normals + np.array([0.31, -0.17, 0.0])
+    tilted /= np.linalg.norm(tilted, axis=1, keepdims=True)
+    fine = np.zeros(6 * n * n, dtype=bool)
+    fine[np.random.default_rng(5).choice(6 * n * n, 600, replace=False)] = True
+    kw = {"lmax": 2, "occluded": tracer.occluded}
+    words, transfer_sh, rays = visibility.cube_visibility(
+        points, tilted, n=n, fine=fine, coarse=coarse, coarse_rays=rays_grid, **kw
+    )
+    _, plain_sh, plain_rays = visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=coarse, **kw)
+    full, full_sh, _ = visibility.cube_visibility(points, tilted, n=n, **kw)
+    mid, _, _ = visibility.cube_visibility(points, tilted, n=rays_grid, **kw)
+    mid_bits = visibility.unpack_bits(mid, 6 * rays_grid * rays_grid).astype(np.int64)
+    fine_ids, count, slot_of = visibility.slot_layout(n, fine, coarse)
+    stored = visibility.unpack_bits(words, count)
+    # the stored coarse bits: the majority of the ray grid's bits in each coarse texel
+    f, i, j = np.unravel_index(np.arange(6 * rays_grid * rays_grid), (6, rays_grid, rays_grid))
+    k = rays_grid // coarse
+    owner = (f * coarse + i // k) * coarse + j // k
+    votes = np.stack([mid_bits[:, owner == c].sum(axis=1) for c in range(6 * coarse * coarse)], axis=1)
+    borrowed = np.unique(slot_of[~fine]) - len(fine_ids)
+    majority = 2 * votes >= k * k
+    np.testing.assert_array_equal(stored[:, len(fine_ids) + borrowed], majority[:, borrowed])
+    np.testing.assert_array_equal(
+        stored[:, : len(fine_ids)], visibility.unpack_bits(full, 6 * n * n)[:, fine_ids]
+    )
+    # the quadrature: fine texels' own bits, the others their ray-grid texel's (at 32 texels a face)
+    fn, fi, fj = np.unravel_index(np.arange(6 * n * n), (6, n, n))
+    ray_parent = (fn * rays_grid + fi // (n // rays_grid)) * rays_grid + fj // (n // rays_grid)
+    read = np.where(fine, visibility.unpack_bits(full, 6 * n * n), mid_bits[:, ray_parent])
+    centres = cube.face_directions(n).reshape(-1, 3)
+    solid = cube.texel_solid_angles(n).ravel()
+    expected = (read * np.maximum(tilted @ centres.T, 0) * solid) @ sh.evaluate_basis(centres, 2)
+    np.testing.assert_allclose(transfer_sh, expected, rtol=1e-5, atol=1e-6)
+    assert np.linalg.norm(transfer_sh - full_sh) < np.linalg.norm(plain_sh - full_sh)
+    assert plain_rays < rays
+    with pytest.raises(ValueError, match="coarse_rays must be"):
+        visibility.cube_visibility(points, tilted, n=n, fine=fine, coarse=coarse, coarse_rays=6, **kw)
+
+
 @pytest.mark.parametrize("height", [0.0, 0.74, -0.3, 0.999, 1.0, 1 / math.sqrt(3)])
 def test_the_lit_texels_hold_every_lookup_of_a_turning_light(height):
     """Every bilinear tap of a light at this height, at any azimuth, is a lit texel; a single
@@ -254,7 +303,7 @@ def test_a_bake_traces_finely_only_where_its_lights_turn(floor):
             af._direct_split(values["ALL"], lighting, rotation, normals),
         )
     rays = {grid: o.results["Receivers"].rays for grid, o in outcomes.items()}
-    assert rays["LIGHTS"] < 0.2 * rays["ALL"]
+    assert rays["LIGHTS"] < 0.35 * rays["ALL"]  # the band and the coarse grid's rays, at 16 a face
     no_sky = pipeline.Request(  # no environment: every texel
         ["Receivers"], method="ALL_FREQUENCY", lmax=4, options={"cube_size": 32}
     )

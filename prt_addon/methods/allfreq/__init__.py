@@ -71,6 +71,7 @@ OPTIONS = {
     "haar_terms": 200,  # HAAR: wavelet terms kept, or 'AUTO': the fewest for the bake's error target
     "grid_rays": "LIGHTS",  # SPLIT: 'LIGHTS' traces finely only where the bright lights turn; 'ALL'
     "coarse_size": 8,  # SPLIT with 'LIGHTS': the grid the other texels take their bits from
+    "coarse_rays": "AUTO",  # and the grid of its rays: 'AUTO' twice coarse_size (within the grid)
     "shadow_maps": shadowmap.MAX_MAPS,  # SPLIT: lights drawn with per-pixel shadows at most (0: none)
 }
 GRID_RAYS = ("LIGHTS", "ALL")
@@ -107,6 +108,9 @@ def check_options(options: dict | None) -> dict:
         raise ValueError(
             f"coarse_size must be 4, 8 or 16 and below cube_size {smallest}, got {merged['coarse_size']!r}"
         )
+    rays = merged["coarse_rays"]
+    if rays != "AUTO" and (isinstance(rays, (bool, str)) or int(rays) not in (4, 8, 16, 32)):
+        raise ValueError(f"coarse_rays must be 'AUTO', 4, 8, 16 or 32, got {rays!r}")
     if merged["rays_per_texel"] not in (1, 4):
         raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
     if int(merged["lights"]) < 0:
@@ -286,6 +290,18 @@ def grid_plan(options: dict, environment) -> GridPlan:
     raise AssertionError("unreachable")
 
 
+def coarse_rays(options: dict, size: int) -> int:
+    """The face size of the rays through the coarse grid's texels in a bake of grid ``size``:
+    'AUTO' twice ``coarse_size`` where the grid and the residual's quadrature allow it (measured
+    on Suzanne over a ground under sunrise, the residual sky's light on her underside: 6% dark
+    with rays at 8, within 1% at 16, for about a fifth more rays and no more stored bits)."""
+    coarse, asked = int(options["coarse_size"]), options["coarse_rays"]
+    top = min(size // 2, visibility.QUADRATURE_SIZE)
+    if asked == "AUTO":
+        return max(coarse, min(2 * coarse, top))
+    return int(asked)
+
+
 _last_plan: list = []  # [(options and the environment's digest, GridPlan)]
 
 
@@ -435,6 +451,7 @@ class AllFrequency(TransferMethod):
                 jitter=float(options["jitter"]),
                 fine=plan.fine,
                 coarse=int(options["coarse_size"]),
+                coarse_rays=coarse_rays(options, plan.size),
                 offset=offset,
                 progress=report,
                 threads=settings.threads,

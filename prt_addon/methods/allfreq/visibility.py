@@ -170,6 +170,7 @@ def cube_visibility(
     jitter: float = 0.0,
     fine=None,
     coarse: int | None = None,
+    coarse_rays: int | None = None,
     offset: float | None = None,
     seed: int = 0,
     progress=None,
@@ -200,6 +201,13 @@ def cube_visibility(
         Needs ``jitter`` 0.
     coarse : int, optional
         Face size of the coarse grid (a power of two below ``n``; default ``n // 4``).
+    coarse_rays : int, optional
+        Face size of the grid whose texel-centre rays give the borrowed texels their visibility
+        (a multiple of ``coarse``, at most ``n // 2`` and the quadrature's size; default
+        ``coarse``): the SH quadrature sees each of these rays, and a stored coarse bit is the
+        majority of the rays in its texel (ties visible). Finer rays sharpen the residual's
+        transfer where its edges cross a coarse texel (the horizon seen from a surface tilted
+        towards the ground) without storing more bits.
     offset, seed, progress, chunk, threads
         As :func:`prt_addon.transfer.transfer_vectors` (progress counts vertices).
 
@@ -217,7 +225,15 @@ def cube_visibility(
     p, nrm, valid, offset = clean_inputs(points, normals, offset)
     n = int(n)
     coarse = _check_grid(n, rays_per_texel, jitter, fine, coarse)
-    grid = _Grid(n, lmax, _STRATA[rays_per_texel], jitter, fine, coarse)
+    coarse_rays = coarse if coarse_rays is None else int(coarse_rays)
+    if fine is not None and (
+        coarse_rays % coarse or coarse_rays >= n or coarse_rays > min(n, QUADRATURE_SIZE) or n % coarse_rays
+    ):
+        raise ValueError(
+            f"coarse_rays must be a multiple of coarse {coarse} dividing the face size {n}, below it and at"
+            f" most {min(n, QUADRATURE_SIZE)}, got {coarse_rays!r}"
+        )
+    grid = _Grid(n, lmax, _STRATA[rays_per_texel], jitter, fine, coarse, coarse_rays)
     words = np.zeros((len(p), grid.width), dtype=np.uint32)
     transfer = np.zeros((len(p), sh.n_coeffs(lmax)), dtype=np.float64)
     members = np.nonzero(valid)[0]
@@ -247,7 +263,8 @@ class _Grid:
     votes and the coarse grid's, and the quadrature grid's coverage is the mean of its children's
     votes, each child voting with its own rays or its coarse texel's."""
 
-    def __init__(self, n, lmax, offsets, jitter, fine, coarse):
+    def __init__(self, n, lmax, offsets, jitter, fine, coarse, coarse_rays=None):
+        coarse_rays = coarse if coarse_rays is None else coarse_rays
         self.n, self.offsets, self.jitter, self.coarse = n, offsets, float(jitter), coarse
         self.texels = 6 * n * n
         self.q = q = min(n, QUADRATURE_SIZE)
@@ -257,7 +274,7 @@ class _Grid:
         self.quad32 = quad_centres.astype(np.float32)
         self.layout = slot_layout(n, fine, coarse) if fine is not None else None
         self.width = math.ceil(self.layout[1] / 32) if self.layout is not None else words_per_vertex(n)
-        self.shared, self.source = _ray_plan(n, offsets, fine, coarse) if not jitter else (None, None)
+        self.shared, self.source = _ray_plan(n, offsets, fine, coarse_rays) if not jitter else (None, None)
         r = n // q  # the children of quadrature texel (f, i, j): (f, r i + a, r j + b)
         f, i, j = np.unravel_index(np.arange(6 * q * q), (6, q, q))
         a, b = np.meshgrid(np.arange(r), np.arange(r), indexing="ij")
@@ -267,8 +284,15 @@ class _Grid:
         if self.layout is not None:  # the coarse texels some texel borrows from, in the plan's order
             borrowed = ~np.asarray(fine, dtype=bool).reshape(self.texels)
             fb, ib, jb = np.unravel_index(np.flatnonzero(borrowed), (6, n, n))
-            step = n // coarse
+            step, ray_step = n // coarse, n // coarse_rays
             self.parents = np.unique((fb * coarse + ib // step) * coarse + jb // step)
+            # the ray texels (as _ray_plan orders them) and the stored coarse texel of each
+            rays = np.unique((fb * coarse_rays + ib // ray_step) * coarse_rays + jb // ray_step)
+            fr, ir, jr = np.unravel_index(rays, (6, coarse_rays, coarse_rays))
+            k = coarse_rays // coarse
+            owner = (fr * coarse + ir // k) * coarse + jr // k
+            self.ray_owner = np.zeros((len(rays), len(self.parents)), dtype=np.float32)  # one-hot
+            self.ray_owner[np.arange(len(rays)), np.searchsorted(self.parents, owner)] = 1.0
 
     def trace(self, starts, normals, occluded, rng) -> tuple[np.ndarray, int]:
         """``(V, R)`` int8: 1 where ray ``r`` of the vertex reaches the sky; and the rays cast."""
@@ -337,9 +361,11 @@ class _Grid:
             fine_ids, count, _ = self.layout
             stored = np.zeros((v, count), dtype=bool)
             stored[:, : len(fine_ids)] = self._votes(seen, fine_ids)  # the fine texels' own rays
-            if len(self.parents):  # each coarse texel's rays' majority
-                rays_of = seen[:, strata * len(fine_ids) :].reshape(v, strata, len(self.parents))
-                stored[:, len(fine_ids) + self.parents] = 2 * rays_of.sum(axis=1) >= strata
+            if len(self.parents):  # each coarse texel's rays' majority (ties visible)
+                rays_of = seen[:, strata * len(fine_ids) :].reshape(v, strata, len(self.ray_owner))
+                votes = rays_of.sum(axis=1, dtype=np.float32) @ self.ray_owner
+                total = self.ray_owner.sum(axis=0) * strata
+                stored[:, len(fine_ids) + self.parents] = 2.0 * votes >= total
             cover = self._cover(seen)
             words = pack_bits(stored)
         cosine = np.maximum(normals.astype(np.float32) @ self.quad32.T, 0.0)
