@@ -813,6 +813,7 @@ def render(
     exposure: float | None = None,
     background: str | None = None,
     path: str | None = None,
+    samples: int | None = None,
 ) -> np.ndarray:
     """Render baked objects through their PRT shaders offscreen, as the viewport draws them.
 
@@ -836,6 +837,9 @@ def render(
         or its SH reconstruction at the highest baked lmax (shows the band limit and ringing).
     path : str, optional
         Also write an 8-bit PNG through the scene's colour management.
+    samples : int, optional
+        Anti-aliasing: each pixel the mean of ``samples`` x ``samples`` draws over it (default
+        ``Scene.prt.render_samples``, 2; 1 draws one sample a pixel, at its centre).
 
     Returns
     -------
@@ -864,6 +868,7 @@ def render(
         environment=environment,
         exposure=exposure,
         background=background,
+        samples=samples,
     )
     if path:
         gpu_render.write_view_transformed(pixels, _output_path(path), scene)
@@ -873,5 +878,5 @@ def render(
 #: :func:`render`'s image for resolved objects and camera, in a GPU context that exists (the
 #: render engine calls it from F12 with the render's depsgraph):
 #: ``render_frame(scene, depsgraph, objects, camera, width, height, *, rotation=0.0,
-#: environment=None, exposure=None, background=None)``.
+#: environment=None, exposure=None, background=None, samples=None)``.
 render_frame = gpu_render.render_baked

@@ -161,6 +161,17 @@ class PRT_PG_scene(bpy.types.PropertyGroup):
         ],
         default="MAP",
     )
+    render_samples: bpy.props.IntProperty(
+        name="Anti-Aliasing",
+        description=(
+            "Samples a pixel side in PRT renders (F12, Render Animation, api.render): each pixel is the"
+            " mean of an n x n grid over it, as Cycles averages its samples over the pixel (n x n times the"
+            " drawing); 1 draws one sample a pixel"
+        ),
+        default=2,
+        min=1,
+        max=4,
+    )
     env_rotation: bpy.props.FloatProperty(
         name="Rotation",
         description="Environment rotation about Z; kept in the World's Mapping node, so renders agree",

@@ -175,17 +175,24 @@ def render_baked(
     environment=None,
     exposure=None,
     background=None,
+    samples=None,
 ) -> np.ndarray:
     """Baked objects relit and drawn from ``camera``, offscreen, as the viewport draws them:
     ``(height, width, 4)`` float32 linear radiance and coverage alpha, row 0 at the top (see
-    ``api.render``). Needs a GPU context."""
+    ``api.render``). Each pixel is the mean of ``samples`` x ``samples`` draws over it (default
+    ``Scene.prt.render_samples``; fewer where the drawn size would pass the GPU's limit). Needs
+    a GPU context."""
     width, height = offscreen.check_size(width, height)
+    k = int(getattr(scene.prt, "render_samples", 1) if samples is None else samples)
+    if k < 1:
+        raise ValueError(f"samples must be 1 or more, got {samples!r}")
+    k = max(1, min(k, offscreen.MAX_SIZE // max(width, height)))
     exposure = 0.0 if exposure is None else float(exposure)
     if background is None:  # Film > Transparent: nothing behind the objects, alpha 0 (as Cycles)
         background = "NONE" if scene.render.film_transparent else scene.prt.display_background
     if background not in gpu_background.MODES:
         raise ValueError(f"background must be one of {', '.join(gpu_background.MODES)}, got {background!r}")
-    view_projection = camera_view_projection(depsgraph, camera, width, height)
+    view_projection = camera_view_projection(depsgraph, camera, width, height)  # the aspect: k cancels
     eye = camera_eye(depsgraph, camera)
 
     def mesh_for(obj):
@@ -205,9 +212,13 @@ def render_baked(
         )
 
     try:
-        return offscreen.render(width, height, draw_all)[::-1].copy()
+        pixels = offscreen.render(k * width, k * height, draw_all)[::-1]
     finally:
         shadows.forget()  # the render's batches go with it
+    if k == 1:
+        return pixels.copy()
+    # the box filter over each pixel (alpha is coverage; radiance where nothing is drawn is 0)
+    return pixels.reshape(height, k, width, k, 4).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
 
 
 def linear_to_srgb(linear: np.ndarray) -> np.ndarray:

@@ -188,6 +188,7 @@ class PRT_PT_display(bpy.types.Panel):
             layout.prop(space.shading, "prt_relight", text="Relight in This View")
         layout.prop(scene.prt, "display_view_transform")
         layout.prop(scene.prt, "display_background")
+        layout.prop(scene.prt, "render_samples")
         layout.template_list("PRT_UL_meshes", "", scene, "objects", scene.prt, "active_mesh_index", rows=4)
         objects = scene.objects
         if 0 <= scene.prt.active_mesh_index < len(objects):

@@ -327,7 +327,7 @@ def test_viewport_draws_the_background_behind_baked_objects(addon, api, baked_sc
     finally:
         offscreen.free()
     assert (pixels[..., 3] == 1.0).all()  # the object, and the environment everywhere else
-    expected = api.render([monkey], width=24, height=24, background="SH")[::-1]
+    expected = api.render([monkey], width=24, height=24, background="SH", samples=1)[::-1]  # as the view
     np.testing.assert_allclose(pixels, expected, atol=1e-4)
 
 
@@ -446,7 +446,7 @@ def test_viewport_shows_objects_through_the_scene_view_transform(
 
     lut = display.texture_for(scene, build=True)
     shown = draw(lut)
-    linear = api.render([monkey], width=width, height=height, background="MAP")
+    linear = api.render([monkey], width=width, height=height, background="MAP", samples=1)  # as the view
     path = str(tmp_path / "expected.png")
     render.write_view_transformed(linear, path, scene, depth="16")
     expected = load_png(path, encoded=True)

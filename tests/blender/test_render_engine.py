@@ -84,10 +84,11 @@ def test_f12_with_film_transparent_draws_no_background_and_alpha_0_around_the_ob
     bpy.ops.render.render(write_still=True)
     frame = read_exr(str(tmp_path / "transparent.exr"))
     objects = api.render(width=WIDTH, height=HEIGHT, background="NONE")
-    covered = objects[..., 3] > 0
-    assert 0.3 < covered.mean() < 0.95  # objects and empty pixels both in the frame
+    covered = objects[..., 3] >= 1.0 - 1e-6  # wholly covered (anti-aliased edges are partly)
+    empty = objects[..., 3] == 0.0
+    assert 0.3 < covered.mean() < 0.95 and empty.mean() > 0.05  # objects and empty pixels both
     assert (opaque[..., 3] == 1).all()  # without Transparent the map is behind them
-    assert (frame[~covered] == 0).all()  # nothing behind: RGB and alpha 0 (premultiplied)
+    assert (frame[empty] == 0).all()  # nothing behind: RGB and alpha 0 (premultiplied)
     np.testing.assert_allclose(frame, objects, rtol=0, atol=1e-3 * objects[..., :3].max())
     np.testing.assert_allclose(
         frame[covered], opaque[covered], rtol=0, atol=1e-3 * objects[..., :3].max()
@@ -126,3 +127,51 @@ def test_render_animation_turns_the_keyframed_hdri_frame_by_frame(api, baked_sce
     assert np.abs(frames[0] - frames[2]).max() > 0.05 * frames[0].max()  # the light did turn
     assert scene.prt.env_rotation == pytest.approx(2.0)
     assert os.path.exists(tmp_path / "turn_0002.exr")
+
+
+def test_renders_are_anti_aliased_each_pixel_the_mean_over_its_area(api, empty_scene, gpu_backend, tmp_path):
+    """Scene.prt.render_samples (Anti-Aliasing): a pixel is the mean of an n x n grid over it,
+    so an edge's pixels hold the share of their area the object covers (alpha is coverage): a
+    square seen by an orthographic camera, its edges at known fractions of a pixel, against
+    the covered area in closed form, within 1 / (2 n) of a pixel's area per axis; one sample a
+    pixel (n = 1) is all or nothing; F12 draws with the scene's setting."""
+    bpy.ops.mesh.primitive_plane_add(size=1.0)
+    square = bpy.context.object
+    camera = bpy.data.objects.new("Top", bpy.data.cameras.new("Top"))
+    camera.data.type = "ORTHO"
+    camera.data.ortho_scale = 2.0  # 16 pixels over 2 m: a pixel is 0.125 m
+    camera.location = (0.03, -0.055, 5.0)  # the square's edges cut pixels at known fractions
+    bpy.context.scene.collection.objects.link(camera)
+    bpy.context.scene.camera = camera
+    scenes.sun_world(bpy, elevation=60.0, azimuth=10.0)
+    api.bake([square.name], method="UNSHADOWED", lmax=2)
+    size = 16
+    centres = -1.0 + (np.arange(size) + 0.5) * 2.0 / size  # pixel centres in metres from the camera
+    x = centres + 0.03
+    y = -centres - 0.055  # row 0 at the top
+    half = 1.0 / size  # half a pixel in metres
+
+    def share(c):  # how much of each pixel [c - half, c + half] lies within the square [-0.5, 0.5]
+        return np.clip((np.minimum(c + half, 0.5) - np.maximum(c - half, -0.5)) / (2 * half), 0.0, 1.0)
+
+    want = share(y)[:, None] * share(x)[None, :]
+    for n in (2, 4):
+        alpha = api.render([square.name], width=size, height=size, background="NONE", samples=n)[..., 3]
+        assert np.abs(alpha - want).max() <= 1.0 / n + 1e-6
+        edges = (want > 0.0) & (want < 1.0)
+        assert np.abs(alpha - want)[edges].mean() < 0.5 / n
+    single = api.render([square.name], width=size, height=size, background="NONE", samples=1)[..., 3]
+    assert set(np.unique(single)) <= {0.0, 1.0}
+    scene = bpy.context.scene
+    scene.prt.render_samples = 4
+    scene.render.engine = "PRT"
+    scene.render.resolution_x = scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = True
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.filepath = str(tmp_path / "aa.exr")
+    bpy.ops.render.render(write_still=True)
+    frame = read_exr(str(tmp_path / "aa.exr"))
+    expected = api.render([square.name], width=size, height=size, background="NONE", samples=4)
+    np.testing.assert_allclose(frame[..., 3], expected[..., 3], atol=1e-3)

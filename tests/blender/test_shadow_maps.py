@@ -77,7 +77,7 @@ def _bake_and_render(api, **options):
         ["Ground", "Box"], method="ALL_FREQUENCY", adaptive=False, options={"cube_size": 32, **options}
     )
     assert report["objects"]["Ground"]["vertices"] == 4
-    frame = api.render(["Ground", "Box"], width=SIZE, height=SIZE, background="NONE")
+    frame = api.render(["Ground", "Box"], width=SIZE, height=SIZE, background="NONE", samples=1)
     return frame[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
 
 
@@ -115,7 +115,7 @@ def test_the_shadow_follows_a_caster_moved_after_the_bake(api, ground_under_box)
     _bake_and_render(api)
     bpy.data.objects["Box"].location.x += 1.0
     bpy.context.view_layer.update()
-    frame = api.render(["Ground", "Box"], width=SIZE, height=SIZE, background="NONE")
+    frame = api.render(["Ground", "Box"], width=SIZE, height=SIZE, background="NONE", samples=1)
     value = frame[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
     lit, shadowed = _classes(55.0, 30.0, offset=(1.0, 0.0, 0.0))
     level = float(np.median(value[lit]))
@@ -156,8 +156,8 @@ def test_the_viewport_draws_the_shadow_as_a_render_and_redraws_the_maps_when_the
         offscreen.free()
     np.testing.assert_array_equal(frames[0], frames[1])
     for frame, rotation in ((frames[0], 0.0), (frames[2], 1.0)):
-        expected = api.render(
-            ["Ground", "Box"], width=SIZE, height=SIZE, rotation=rotation, background="NONE"
+        expected = api.render(  # one sample a pixel, as the viewport draws
+            ["Ground", "Box"], width=SIZE, height=SIZE, rotation=rotation, background="NONE", samples=1
         )
         np.testing.assert_allclose(frame, expected, atol=1e-4)
     # the turned sun's shadow is elsewhere
