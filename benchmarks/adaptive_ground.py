@@ -236,7 +236,9 @@ def write_results(args, rows, details, sweep) -> str:
         "# Adaptive detail: a 4-vertex ground under two suns, a full turn, against Cycles",
         "",
         f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/adaptive_ground.py`."
-        f" Frames {WIDTH} x {HEIGHT}, Cycles {args.samples} samples (CPU, no denoising, no pixel filter);"
+        f" Frames {WIDTH} x {HEIGHT}, Cycles {args.samples} samples (CPU, no denoising, no pixel filter), PRT"
+        f" anti-aliased {bpy.context.scene.prt.render_samples} x {bpy.context.scene.prt.render_samples}"
+        " (the default);"
         " errors are relative RMSE over 4x4-pixel boxes against Cycles. Bakes: the defaults (Auto), with and"
         " without Adaptive Detail, and with the suns' shadows per vertex (`shadow_maps` 0: adaptive detail"
         " refines for them; one bake, its time not best of three).",

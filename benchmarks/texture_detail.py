@@ -97,7 +97,9 @@ def main() -> None:
         "# Texture detail finer than the mesh: a checker on a 4-vertex plane against Cycles",
         "",
         f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/texture_detail.py`."
-        f" Frames {WIDTH} x {HEIGHT}, Cycles {SAMPLES} samples (CPU, no denoising, no pixel filter); errors are"
+        f" Frames {WIDTH} x {HEIGHT}, Cycles {SAMPLES} samples (CPU, no denoising, no pixel filter), PRT"
+        f" anti-aliased {bpy.context.scene.prt.render_samples} x {bpy.context.scene.prt.render_samples}"
+        " (the default); errors are"
         " relative RMSE over the 4x4-pixel boxes entirely on the plane, against Cycles. Bake: the default (Auto).",
         "",
         "| checker as | method | boxes | albedo per pixel (default) | per corner (before) | bake, s | Cycles frame, s |",
