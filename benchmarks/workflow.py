@@ -31,6 +31,7 @@ sys.path.insert(0, HERE)
 import scenes  # noqa: E402  (tools/, on sys.path through common)
 from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.bridge import storage  # noqa: E402
+from bl_ext.prt_source.prt.prt_addon import records  # noqa: E402
 from common import RESULTS, bundled_hdris  # noqa: E402
 
 OUT = os.path.join(RESULTS, "workflow")
@@ -105,7 +106,7 @@ def main() -> None:
     assert bpy.ops.prt.bake(target="ALL") == {"FINISHED"}
     times["Bake All (Auto, both objects)"] = time.perf_counter() - start
     summaries = {
-        name: storage.summary(storage.read_record(bpy.data.objects[name])) for name in (monkey, plane)
+        name: records.summary(storage.read_record(bpy.data.objects[name])) for name in (monkey, plane)
     }
 
     scene.render.engine = "PRT"
