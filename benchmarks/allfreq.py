@@ -73,7 +73,7 @@ def bake_times(monkey) -> list[str]:
         for _ in range(3):
             for key, kwargs in (("sh", sh_kwargs), ("af", af_kwargs)):
                 start = time.perf_counter()
-                report = api.bake([monkey], **kwargs)
+                report = api.bake([monkey], adaptive=False, **kwargs)
                 times[key].append(time.perf_counter() - start)
                 rays[key] = report["rays"]
                 errors[key] = rmse(api.relight(monkey).astype(np.float64), reference)
@@ -103,7 +103,7 @@ def relight_costs(monkey) -> list[str]:
         ("all-frequency Auto", {}),
         ("all-frequency, HAAR", {"shadows": "SHARP", "options": {"relight": "HAAR"}}),
     ):
-        report = api.bake([monkey], **kwargs)
+        report = api.bake([monkey], adaptive=False, **kwargs)
         entry = report["objects"][monkey]
         api.relight(monkey, rotation=0.0)  # reads the transfer once
         count = 20
@@ -134,6 +134,10 @@ def sampling_choices(monkey) -> list[str]:
         (
             "all-frequency, fine rays where the lights turn, the rest from 6 x 8 x 8 (default)",
             {"method": "ALL_FREQUENCY", "lmax": 6},
+        ),
+        (
+            "all-frequency, the rest from 6 x 8 x 8 traced at 16 (`coarse_rays` 16)",
+            {"method": "ALL_FREQUENCY", "lmax": 6, "options": {"coarse_rays": 16}},
         ),
         (
             "all-frequency, every texel traced",
@@ -173,7 +177,7 @@ def sampling_choices(monkey) -> list[str]:
     )
     for label, kwargs in variants:
         start = time.perf_counter()
-        rays = api.bake([monkey], **kwargs)["rays"]
+        rays = api.bake([monkey], adaptive=False, **kwargs)["rays"]
         seconds = time.perf_counter() - start
         errors = [rmse(api.relight(monkey, rotation=r).astype(np.float64), ref) for r, ref in refs.items()]
         lines.append(
@@ -200,7 +204,7 @@ def smoothness(monkey) -> list[str]:
         "|---|---:|---:|",
     ]
     for filter_ in ("BILINEAR", "NEAREST"):
-        api.bake([monkey], method="ALL_FREQUENCY", lmax=6, options={"filter": filter_})
+        api.bake([monkey], adaptive=False, method="ALL_FREQUENCY", lmax=6, options={"filter": filter_})
         frames = np.array([api.relight(monkey, rotation=a)[:, 0] for a in steps])
         span = frames.max(axis=0) - frames.min(axis=0)
         jumps = np.abs(np.diff(np.concatenate([frames, frames[:1]]), axis=0)).max(axis=0)
@@ -220,7 +224,8 @@ def main() -> None:
         "# All-frequency transfer: costs and choices",
         "",
         f"Machine: {machine()}. Command: `./dev bench allfreq`. Scene: Suzanne (7,958 vertices) on the ground",
-        "plane under city.exr (a sun of 3.5e4).",
+        "plane under city.exr (a sun of 3.5e4). Every bake with Adaptive Detail off: the errors are per vertex,"
+        " against Cycles' bake of the same vertices.",
         "",
     ]
     lines += bake_times(monkey)

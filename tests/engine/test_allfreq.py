@@ -303,7 +303,7 @@ def test_a_bake_traces_finely_only_where_its_lights_turn(floor):
             af._direct_split(values["ALL"], lighting, rotation, normals),
         )
     rays = {grid: o.results["Receivers"].rays for grid, o in outcomes.items()}
-    assert rays["LIGHTS"] < 0.35 * rays["ALL"]  # the band and the coarse grid's rays, at 16 a face
+    assert rays["LIGHTS"] < 0.2 * rays["ALL"]
     no_sky = pipeline.Request(  # no environment: every texel
         ["Receivers"], method="ALL_FREQUENCY", lmax=4, options={"cube_size": 32}
     )

@@ -71,7 +71,7 @@ OPTIONS = {
     "haar_terms": 200,  # HAAR: wavelet terms kept, or 'AUTO': the fewest for the bake's error target
     "grid_rays": "LIGHTS",  # SPLIT: 'LIGHTS' traces finely only where the bright lights turn; 'ALL'
     "coarse_size": 8,  # SPLIT with 'LIGHTS': the grid the other texels take their bits from
-    "coarse_rays": "AUTO",  # and the grid of its rays: 'AUTO' twice coarse_size (within the grid)
+    "coarse_rays": "AUTO",  # and the grid of its rays: 'AUTO' coarse_size itself; or 4 to 32
     "shadow_maps": shadowmap.MAX_MAPS,  # SPLIT: lights drawn with per-pixel shadows at most (0: none)
 }
 GRID_RAYS = ("LIGHTS", "ALL")
@@ -292,14 +292,16 @@ def grid_plan(options: dict, environment) -> GridPlan:
 
 def coarse_rays(options: dict, size: int) -> int:
     """The face size of the rays through the coarse grid's texels in a bake of grid ``size``:
-    'AUTO' twice ``coarse_size`` where the grid and the residual's quadrature allow it (measured
-    on Suzanne over a ground under sunrise, the residual sky's light on her underside: 6% dark
-    with rays at 8, within 1% at 16, for about a fifth more rays and no more stored bits)."""
+    'AUTO' ``coarse_size`` itself (one ray a stored texel), else the size asked for, within the
+    grid and the residual's quadrature. Twice as fine pays under a sky bright near the horizon
+    (benchmarks/results/allfreq.md measures the cost: over twice the rays of a shadowed bake of
+    Suzanne alone, for 0.03 points under city; under sunrise her underside's direct light went
+    from 0.94 to 0.98 of Cycles'), so it is not Auto's choice yet."""
     coarse, asked = int(options["coarse_size"]), options["coarse_rays"]
-    top = min(size // 2, visibility.QUADRATURE_SIZE)
     if asked == "AUTO":
-        return max(coarse, min(2 * coarse, top))
-    return int(asked)
+        return coarse
+    top = min(size // 2, visibility.QUADRATURE_SIZE)
+    return max(coarse, min(int(asked), top))
 
 
 _last_plan: list = []  # [(options and the environment's digest, GridPlan)]
