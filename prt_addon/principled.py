@@ -595,12 +595,17 @@ def specular_reference(material: Principled, view, normal, radiance, *, n_u: int
     return (w[:, None] * fresnel * incident).sum(axis=0)
 
 
+def _layer_multiple_fresnel(material: Principled) -> np.ndarray:
+    """``F_ms`` of the dielectric layer (RGB): its compensation's Fresnel colour."""
+    avg_d, _ = _fresnel_averages(material)
+    return _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+
+
 @functools.lru_cache(maxsize=64)
 def _layer_table(row: tuple) -> tuple[np.ndarray, np.ndarray]:
     material = Principled.from_row(row)
     a = float(alpha(material.roughness))
-    avg_d, _ = _fresnel_averages(material)
-    ms_d = _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+    ms_d = _layer_multiple_fresnel(material)
     albedo = np.empty((len(MU_GRID), 3))
     comp = np.empty(len(MU_GRID))
     for k, mu in enumerate(MU_GRID):
@@ -650,8 +655,7 @@ def point_specular(material: Principled, view, normal, direction) -> np.ndarray:
     fd, _ = _fresnel(material, np.clip(np.sum(v * h, axis=1), 0.0, 1.0))
     albedo, comp = layer_table(material)
     c = np.interp(np.clip(mu_o, MU_GRID[0], 1.0), MU_GRID, comp)
-    avg_d, _ = _fresnel_averages(material)
-    ms_d = _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+    ms_d = _layer_multiple_fresnel(material)
     lobe = (dist * g2 / (4.0 * np.maximum(mu_o, 1e-9)))[:, None] * fd * (1.0 + ms_d * c[:, None])
     lit = (mu_o > 0.0) & (mu_i > 0.0)
     return np.where(lit[:, None], (1.0 - material.metallic) * lobe, 0.0)
@@ -667,8 +671,7 @@ def layer_block(material: Principled | None) -> np.ndarray:
         return block
     f0 = material.dielectric_f0
     eta = float(ior_from_f0(f0)) if f0 > 0.0 else 1.0
-    avg_d, _ = _fresnel_averages(material)
-    ms_d = _multiple_fresnel(avg_d, albedo_average(round(float(material.roughness), 6)))
+    ms_d = _layer_multiple_fresnel(material)
     albedo, comp = layer_table(material)
     block[0] = (float(alpha(material.roughness)), eta, f0, 1.0 - material.metallic)
     block[1, :3] = material.specular_tint

@@ -286,13 +286,14 @@ class _Grid:
             fb, ib, jb = np.unravel_index(np.flatnonzero(borrowed), (6, n, n))
             step, ray_step = n // coarse, n // coarse_rays
             self.parents = np.unique((fb * coarse + ib // step) * coarse + jb // step)
-            # the ray texels (as _ray_plan orders them) and the stored coarse texel of each
-            rays = np.unique((fb * coarse_rays + ib // ray_step) * coarse_rays + jb // ray_step)
-            fr, ir, jr = np.unravel_index(rays, (6, coarse_rays, coarse_rays))
-            k = coarse_rays // coarse
-            owner = (fr * coarse + ir // k) * coarse + jr // k
-            self.ray_owner = np.zeros((len(rays), len(self.parents)), dtype=np.float32)  # one-hot
-            self.ray_owner[np.arange(len(rays)), np.searchsorted(self.parents, owner)] = 1.0
+            self.ray_owner = None  # rays at the stored grid: one ray a stored texel
+            if coarse_rays != coarse:  # the ray texels (as _ray_plan orders them), each one-hot
+                rays = np.unique((fb * coarse_rays + ib // ray_step) * coarse_rays + jb // ray_step)
+                fr, ir, jr = np.unravel_index(rays, (6, coarse_rays, coarse_rays))
+                k = coarse_rays // coarse
+                owner = (fr * coarse + ir // k) * coarse + jr // k
+                self.ray_owner = np.zeros((len(rays), len(self.parents)), dtype=np.float32)
+                self.ray_owner[np.arange(len(rays)), np.searchsorted(self.parents, owner)] = 1.0
 
     def trace(self, starts, normals, occluded, rng) -> tuple[np.ndarray, int]:
         """``(V, R)`` int8: 1 where ray ``r`` of the vertex reaches the sky; and the rays cast."""
@@ -362,10 +363,13 @@ class _Grid:
             stored = np.zeros((v, count), dtype=bool)
             stored[:, : len(fine_ids)] = self._votes(seen, fine_ids)  # the fine texels' own rays
             if len(self.parents):  # each coarse texel's rays' majority (ties visible)
-                rays_of = seen[:, strata * len(fine_ids) :].reshape(v, strata, len(self.ray_owner))
-                votes = rays_of.sum(axis=1, dtype=np.float32) @ self.ray_owner
-                total = self.ray_owner.sum(axis=0) * strata
-                stored[:, len(fine_ids) + self.parents] = 2.0 * votes >= total
+                ray_count = len(self.parents) if self.ray_owner is None else len(self.ray_owner)
+                votes = seen[:, strata * len(fine_ids) :].reshape(v, strata, ray_count).sum(axis=1)
+                total = strata
+                if self.ray_owner is not None:
+                    votes = votes.astype(np.float32) @ self.ray_owner
+                    total = self.ray_owner.sum(axis=0) * strata
+                stored[:, len(fine_ids) + self.parents] = 2 * votes >= total
             cover = self._cover(seen)
             words = pack_bits(stored)
         cosine = np.maximum(normals.astype(np.float32) @ self.quad32.T, 0.0)
