@@ -410,6 +410,7 @@ def interreflected_transfer(
     threads: int | None = None,
     bounce_terms: list | None = None,
     memory: int | None = None,
+    source_gather: tuple | None = None,
 ) -> tuple[np.ndarray, list[float]]:
     """Shadowed transfer plus diffuse interreflections for every vertex of a scene (Sloan 2002,
     section 5): each bounce gathers, over the same sample directions, the light reflected by the
@@ -444,6 +445,14 @@ def interreflected_transfer(
         what keeps the bake within twice the stored transfer (the result, less the gatherer's
         tables, a task's temporaries per thread and a 1/8 margin), but at least
         :data:`OPERATOR_FLOOR`; 0 traces every bounce again.
+    source_gather : (callable, list), optional
+        One more gather through the first bounce's operator, of values of the caller's own:
+        ``make(t0)`` receives the shadowed transfer of every vertex, ``(P, n)`` float32 (the
+        sources' direct light in SH), and returns ``(P, J)`` values per source vertex in the
+        units of a transfer (light arriving over the cosine, of a unit light); the list gets
+        ``(P, J, C)`` float32, ``W @ values`` per colour channel: what each vertex gathers of
+        those values in one bounce (the all-frequency method's exact bounce of its bright
+        lights). Nothing is appended without bounces.
 
     Returns
     -------
@@ -476,6 +485,12 @@ def interreflected_transfer(
     sweeps = max_bounces if bounces is None else bounces
     work = _Work(progress, len(smp.points), min(sweeps, 3) if bounces is None else sweeps, limit)
     operator = _gather(gatherer, current, limit if sweeps else 0, threads, work)
+    if source_gather is not None and sweeps:
+        make, gathered = source_gather
+        values = np.asarray(make(current[0]), dtype=np.float32)
+        if values.ndim != 2 or len(values) != current.shape[1]:
+            raise ValueError(f"source_gather values must be ({current.shape[1]}, J), got {values.shape}")
+        gathered.append(_gather_values(gatherer, operator, values, threads))
     energies = _bounce(
         gatherer,
         operator,
@@ -830,6 +845,32 @@ def _sweep(gatherer: _Gatherer, operator: _Operator, current, previous, term, th
 
     run_batches(run, operator.kept + operator.retrace, threads, batch_done)
     return total[0]
+
+
+def _gather_values(gatherer: _Gatherer, operator: _Operator, values, threads) -> np.ndarray:
+    """``W @ values`` for every receiver: ``(P, J, C)`` float32 of ``values`` ``(P, J)`` float32
+    per source vertex (the same for every channel; the operator's weights carry the colour).
+    Kept blocks are applied as they are, the others traced again (their rays' seeds are fixed,
+    so they are the same blocks)."""
+    channels = gatherer.channels
+    out = np.zeros((len(values), values.shape[1], channels), dtype=np.float32)
+    previous = np.broadcast_to(values[None], (channels, *values.shape))
+
+    def apply(block):
+        sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
+        for ch in range(channels):
+            out[block.receivers, :, ch] = (_apply_sparse if sparse else _apply_dense)(block, previous, ch)
+
+    def run(item):
+        if isinstance(item, tuple):  # a kept block
+            apply(item[0])
+            return
+        block = gatherer.trace(item)[1]
+        if block is not None:
+            apply(block)
+
+    run_batches(run, operator.kept + operator.retrace, threads, lambda _item, _result: None)
+    return out
 
 
 def _norm(a) -> float:

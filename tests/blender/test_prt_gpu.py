@@ -80,6 +80,8 @@ def test_all_frequency_gpu_relight_equals_the_cpu_in_both_modes_and_under_a_sun(
         adaptive=False,
     )
     assert report["objects"][monkey]["bytes"] <= 1024 * len(bpy.data.objects[monkey].data.vertices)
+    # SPLIT tabulates the bright lights' first bounce (light_bounce.py): the shader reads it too
+    assert (api.read_bake(monkey)["values"].light_bounce is not None) == (relight == "SPLIT")
     for rotation in (0.0, 2.1):
         cpu = api.relight(monkey, rotation=rotation)
         gpu = api.gpu_relight(monkey, rotation=rotation)
@@ -97,6 +99,22 @@ def test_gpu_colour_transfer_equals_the_cpu_relight(api, baked_scene):
     for name in (monkey, plane):
         cpu = api.relight(name, rotation=0.4)
         np.testing.assert_allclose(api.gpu_relight(name, rotation=0.4), cpu, rtol=0, atol=1e-5 * cpu.max())
+
+
+def test_gpu_coloured_light_bounce_table_equals_the_cpu_relight(api, baked_scene):
+    """Bounces off a red ground make the bright lights' first-bounce table per colour channel
+    (light_bounce.py): the shader reads it as the numpy relight does, at two turns."""
+    monkey, plane = baked_scene
+    bpy.data.objects[plane].data.materials[0] = scenes.principled(bpy, "Red", (0.9, 0.1, 0.05))
+    scenes.environment_world(bpy, bundled_hdris()["sunrise"])
+    api.bake([monkey, plane], method="ALL_FREQUENCY_INTERREFLECTED", lmax=4, samples=32, adaptive=False)
+    table = api.read_bake(monkey)["values"].light_bounce
+    assert table is not None and table.ndim == 4 and np.abs(table[..., 0] - table[..., 2]).max() > 0
+    for rotation in (0.3, 4.0):
+        cpu = api.relight(monkey, rotation=rotation)
+        np.testing.assert_allclose(
+            api.gpu_relight(monkey, rotation=rotation), cpu, rtol=0, atol=1e-4 * cpu.max()
+        )
 
 
 def test_glossy_highlights_follow_the_view_on_the_gpu_as_on_the_cpu(api, baked_scene):

@@ -599,3 +599,25 @@ def test_a_traced_sun_added_to_the_lighting_without_it_is_the_brute_force(floor)
         points, normals, sun, lambda o, d: np.zeros(len(o), bool), offset=offset
     )
     np.testing.assert_allclose(open_sky, np.outer(normals @ sun[0][0], sun[1][0]), rtol=1e-9)
+
+
+def test_auto_traces_the_coarse_grid_twice_as_fine_under_a_sky_bright_near_the_horizon():
+    """horizon_share against the closed form (a uniform map: the band's share of the sphere's
+    area, 0.2; a map lit only in the band: 1; black: 0), and the grid plan's 'AUTO' coarse rays:
+    twice the coarse grid under sunrise (its residual 0.37 in the band), the grid itself under
+    city (0.07) and wherever the size is fixed by hand."""
+    h, w = 256, 512
+    z = sh.equirect_directions(h, w)[..., 2]
+    assert allfreq.horizon_share(np.ones((h, w, 3))) == pytest.approx(0.2, abs=0.01)
+    band = np.where((np.abs(z) < 0.19)[..., None], 1.0, 0.0) * np.ones(3)
+    assert allfreq.horizon_share(band) == pytest.approx(1.0)
+    assert allfreq.horizon_share(np.zeros((h, w, 3))) == 0.0
+    options = allfreq.check_options({})
+    maps = bundled_hdris()
+    chosen = {}
+    for name in ("sunrise", "city"):
+        plan = allfreq.grid_plan(options, envmap.load(maps[name]))
+        chosen[name] = allfreq.coarse_rays(options, plan)
+    assert chosen == {"sunrise": 16, "city": 8}
+    fixed = allfreq.check_options({"coarse_rays": 8})
+    assert allfreq.coarse_rays(fixed, allfreq.grid_plan(fixed, envmap.load(maps["sunrise"]))) == 8

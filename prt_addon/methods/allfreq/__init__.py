@@ -48,7 +48,7 @@ from ...bases import cube
 from ...reasons import Reason
 from .. import register
 from ..protocol import GPULighting, GPUPayload, Transfer, TransferMethod, bands, bounce_words
-from . import cube_bits, visibility
+from . import cube_bits, light_bounce, visibility
 
 __all__ = ["AllFrequency", "AllFrequencyInterreflected", "AFLighting", "OPTIONS", "MAX_LMAX"]
 
@@ -71,13 +71,16 @@ OPTIONS = {
     "haar_terms": 200,  # HAAR: wavelet terms kept, or 'AUTO': the fewest for the bake's error target
     "grid_rays": "LIGHTS",  # SPLIT: 'LIGHTS' traces finely only where the bright lights turn; 'ALL'
     "coarse_size": 8,  # SPLIT with 'LIGHTS': the grid the other texels take their bits from
-    "coarse_rays": "AUTO",  # and the grid of its rays: 'AUTO' coarse_size itself; or 4 to 32
+    "coarse_rays": "AUTO",  # its rays' grid: 'AUTO' coarse_size (x2 under a bright horizon); or 4 to 32
     "shadow_maps": shadowmap.MAX_MAPS,  # SPLIT: lights drawn with per-pixel shadows at most (0: none)
+    # SPLIT with bounces: the bright lights' first bounce tabulated exactly at this many azimuths
+    # per light height (0: through the SH bounce transfer alone; light_bounce.py)
+    "bounce_azimuths": light_bounce.AZIMUTHS,
 }
 GRID_RAYS = ("LIGHTS", "ALL")
 #: What a bake adds to the options it stores: the heights of the lights traced finely, the
 #: error target 'AUTO' Haar terms are chosen for.
-BAKED = ("light_heights", "haar_target", "bounce_lmax", "layout")
+BAKED = ("light_heights", "haar_target", "bounce_lmax", "layout", "bounce_heights")
 #: Bits a vertex the compact layout may take: 768 bytes, so that with the SH part (lmax 6 and
 #: bounces, 256 bytes) a vertex stays within 1 KB. 'AUTO' takes the finest grid that fits.
 BIT_BUDGET = 6144
@@ -111,6 +114,9 @@ def check_options(options: dict | None) -> dict:
     rays = merged["coarse_rays"]
     if rays != "AUTO" and (isinstance(rays, (bool, str)) or int(rays) not in (4, 8, 16, 32)):
         raise ValueError(f"coarse_rays must be 'AUTO', 4, 8, 16 or 32, got {rays!r}")
+    azimuths = merged["bounce_azimuths"]
+    if isinstance(azimuths, (bool, str)) or int(azimuths) % 4 or not 0 <= int(azimuths) <= 256:
+        raise ValueError(f"bounce_azimuths must be 0 or a multiple of 4 up to 256, got {azimuths!r}")
     if merged["rays_per_texel"] not in (1, 4):
         raise ValueError(f"rays_per_texel must be 1 or 4, got {merged['rays_per_texel']!r}")
     if int(merged["lights"]) < 0:
@@ -140,6 +146,9 @@ class AFLighting:
     scale: float = 1.0
     #: The lights in SH at ``LIGHTS_SH_LMAX``, unturned (their bounced light; turned with the rest).
     lights_sh: bases.sh.SHLighting | None = None
+    #: The lights' energies as found, ``(M, 3)``: their bounced light, which stays per vertex when
+    #: :func:`_split_lights` takes per-pixel lights' direct light out of ``lights``.
+    bounce_energy: np.ndarray | None = None
 
     def sh_pair(self, rotation: float, lmax: int, bounce_lmax: int) -> tuple[np.ndarray, np.ndarray]:
         """The residual to ``lmax`` and the lights to ``bounce_lmax``, turned by ``rotation`` with
@@ -257,6 +266,8 @@ class GridPlan:
     size: int
     fine: np.ndarray | None = None
     heights: tuple = ()
+    #: The residual's share of luminance near the horizon (:func:`horizon_share`; 0 unknown).
+    horizon: float = 0.0
 
     def bits(self, coarse: int) -> int:
         """Visibility bits a vertex stores: the whole grid, or the fine texels and the coarse
@@ -281,26 +292,48 @@ def grid_plan(options: dict, environment) -> GridPlan:
     coarse = int(options["coarse_size"])
     sizes = [n for n in COMPACT_SIZES if n > coarse] if asked == "AUTO" else [int(asked)]
     for n in sizes:
-        lights, _ = cube.bright_lights(environment, int(options["lights"]), n=n)
+        lights, residual = cube.bright_lights(environment, int(options["lights"]), n=n)
         heights = tuple(round(float(z), 6) for z in lights.directions[:, 2])
         fine = lit_texels(heights, n)
-        plan = GridPlan(n, fine, heights)
+        plan = GridPlan(n, fine, heights, horizon_share(residual))
         if plan.bits(coarse) <= BIT_BUDGET or n == sizes[-1]:
             return plan
     raise AssertionError("unreachable")
 
 
-def coarse_rays(options: dict, size: int) -> int:
-    """The face size of the rays through the coarse grid's texels in a bake of grid ``size``:
-    'AUTO' ``coarse_size`` itself (one ray a stored texel), else the size asked for, within the
-    grid and the residual's quadrature. Twice as fine pays under a sky bright near the horizon
-    (benchmarks/results/allfreq.md measures the cost: over twice the rays of a shadowed bake of
-    Suzanne alone, for 0.03 points under city; under sunrise her underside's direct light went
-    from 0.94 to 0.98 of Cycles'), so it is not Auto's choice yet."""
+#: The band about the horizon :func:`horizon_share` weighs (``|z|`` below this: 23 degrees,
+#: a fifth of the sphere's area).
+HORIZON_BAND = 0.2
+#: Above this share of the residual's luminance in the band, 'AUTO' coarse rays are twice as
+#: fine. The bundled maps (their residual once the bright lights are out): city 0.07, forest
+#: 0.08, sunset 0.23, night 0.27, interior 0.28, sunrise 0.37, studio 0.38, courtyard 0.39.
+HORIZON_SHARE = 0.3
+
+
+def horizon_share(residual) -> float:
+    """The share of an equirect map's luminance (times solid angle) within :data:`HORIZON_BAND`
+    of the horizon (0 for a black map)."""
+    image = np.asarray(residual, dtype=np.float64)
+    h, w = image.shape[:2]
+    z = sh.equirect_directions(h, 1)[:, 0, 2]
+    rows = (image.reshape(h, w, -1)[..., :3] @ cube.LUMINANCE).sum(axis=1) * sh.equirect_solid_angles(h, w)
+    total = float(np.maximum(rows, 0.0).sum())
+    return float(np.maximum(rows, 0.0)[np.abs(z) < HORIZON_BAND].sum() / total) if total > 0 else 0.0
+
+
+def coarse_rays(options: dict, plan: GridPlan) -> int:
+    """The face size of the rays through the coarse grid's texels in a bake of this grid plan:
+    the size asked for, or under 'AUTO' ``coarse_size`` itself (one ray a stored texel) but twice
+    as fine where the residual is bright near the horizon (over :data:`HORIZON_SHARE` of it within
+    :data:`HORIZON_BAND`: the sky an object's underside sees between itself and the ground, cut
+    by the ground's horizon within a coarse texel), within the grid and the residual's
+    quadrature. Measured on the adaptive-ground benchmark scene under sunrise: Suzanne's
+    underside 0.95 of Cycles' at 8, 0.98 at 16, for 9% more bake; under city twice as fine
+    changed 0.03 points for over twice the grid's rays (benchmarks/results/allfreq.md)."""
     coarse, asked = int(options["coarse_size"]), options["coarse_rays"]
+    top = min(plan.size // 2, visibility.QUADRATURE_SIZE)
     if asked == "AUTO":
-        return coarse
-    top = min(size // 2, visibility.QUADRATURE_SIZE)
+        return min(2 * coarse, top) if plan.horizon > HORIZON_SHARE and plan.fine is not None else coarse
     return max(coarse, min(int(asked), top))
 
 
@@ -362,6 +395,25 @@ def _sh_dot(values: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     return (values @ coeffs).astype(np.float64)
 
 
+def _table_light(values, lighting: AFLighting, rotation: float) -> np.ndarray:
+    """The bright lights' light from the bake's light-bounce table (:mod:`.light_bounce`),
+    every light's energy as found (per-pixel lights' too: only their direct light is drawn per
+    pixel), ``(V, 3)`` float64."""
+    found = lighting.lights
+    energy = found.energy if lighting.bounce_energy is None else lighting.bounce_energy
+    heights = values.options.get("bounce_heights", ())
+    return light_bounce.lookup(values.light_bounce, heights, found.rotated(rotation), energy * lighting.scale)
+
+
+def _table_payload(table, defines: dict, textures: dict) -> None:
+    """The light-bounce table's defines (``AF_LB_H`` heights, 0: none; ``AF_LB_N`` azimuths)
+    and its texture ``lb_tex``, added to a payload's."""
+    defines["AF_LB_H"] = "0" if table is None else str(table.shape[1])
+    defines["AF_LB_N"] = "4" if table is None else str(table.shape[2])
+    if table is not None:
+        textures["lb_tex"] = light_bounce.texels(table)
+
+
 reasons.add_wording(
     {
         "lmax_residual": "lmax {lmax} for the light besides the bright texels (the grid's highest)",
@@ -418,6 +470,10 @@ class AllFrequency(TransferMethod):
             n_vertices * cube_bits.bit_texels(math.ceil(bits / 32)),
             n_vertices * (channels if self.interreflects else 1) * ((width + 3) // 4),
         ]
+        if self.interreflects and options["relight"] == "SPLIT" and options["bounce_azimuths"]:
+            textures.append(
+                n_vertices * channels * light_bounce.MAX_HEIGHTS * int(options["bounce_azimuths"]) // 4
+            )
         return textures + ([1] if options["relight"] == "HAAR" else [])
 
     # -- baking ----------------------------------------------------------------------------
@@ -453,7 +509,7 @@ class AllFrequency(TransferMethod):
                 jitter=float(options["jitter"]),
                 fine=plan.fine,
                 coarse=int(options["coarse_size"]),
-                coarse_rays=coarse_rays(options, plan.size),
+                coarse_rays=coarse_rays(options, plan),
                 offset=offset,
                 progress=report,
                 threads=settings.threads,
@@ -492,6 +548,7 @@ class AllFrequency(TransferMethod):
             bases.sh.SHLighting(sh.project_equirect(residual, min(int(lmax), MAX_LMAX))),
             image,
             lights_sh=bases.sh.SHLighting(_lights_sh(lights.directions, lights.energy, LIGHTS_SH_LMAX)),
+            bounce_energy=np.array(lights.energy, dtype=np.float64),
         )
 
     def _direct_split(self, values, lighting: AFLighting, rotation: float, normals) -> np.ndarray:
@@ -535,6 +592,8 @@ class AllFrequency(TransferMethod):
             # with bounces, the lights' bounced light too (the residual's is in its transfer)
             coeffs = np.concatenate([residual, lights]) if values.bounce is not None else residual
             light += _sh_dot(values.sh_joined, coeffs)
+            if values.light_bounce is not None:  # their first bounce, exact (light_bounce.py)
+                light += _table_light(values, lighting, rotation)
         return np.maximum(surface["albedo"] / np.pi * light, 0.0).astype(np.float32)
 
     # -- the GPU ----------------------------------------------------------------------------
@@ -555,10 +614,12 @@ class AllFrequency(TransferMethod):
         }
         if haar:
             defines["AF_HAAR"] = "1"
+        textures = {"bits_tex": bit_data, "sh_tex": sh_data}
+        _table_payload(None if haar else values.light_bounce, defines, textures)
         rows = 1 + n_bounce + (0 if haar else 4 * MAX_LIGHTS + n_res)
         return self.payload(
             defines=defines,
-            textures={"bits_tex": bit_data, "sh_tex": sh_data},
+            textures=textures,
             lighting_vec4=rows,
             frame_textures=("haar_tex",) if haar else (),
         )
@@ -582,10 +643,11 @@ class AllFrequency(TransferMethod):
             index, weight = np.zeros((0, 4)), np.zeros((0, 4))
         members, groups = _pixel_groups(lighting.lights, turned, int(options["shadow_maps"]))
         members = members[:MAX_LIGHTS]
+        table = light_bounce.slots(options.get("bounce_heights", ()), dirs) + 1  # 0: in no table
         for m in range(MAX_LIGHTS):
             if m < len(dirs):
                 rows += [
-                    [*dirs[m], 0.0],
+                    [*dirs[m], float(table[m])],  # w: 1 + its light-bounce table height
                     [*energy[m], 1.0 if members[m] else 0.0],  # w: drawn per pixel
                     list(index[m].astype(np.float64)),
                     list(weight[m]),
@@ -643,6 +705,7 @@ class AllFrequencyInterreflected(AllFrequency):
         options["bounce_lmax"] = bounce_lmax
         counter = raytrace.RayCounter(tracer.intersect)
         terms: list = []
+        gathered, source_gather, table_rays = self._light_table(scene, settings, options, tracer, bounce_lmax)
         transfer.interreflected_transfer(
             scene.points,
             scene.normals,
@@ -657,14 +720,15 @@ class AllFrequencyInterreflected(AllFrequency):
             threads=settings.threads,
             bounce_terms=terms,
             memory=settings.memory,
+            source_gather=source_gather,
         )
+        table = gathered[0] if gathered else None  # (P, H N, C)
+        if table is None:
+            options["bounce_heights"] = []
         bounced = np.sum(terms[1:], axis=0) if len(terms) > 1 else np.zeros_like(terms[0])  # (P, n, C)
-        if (
-            bounced.shape[2] == 3
-            and np.array_equal(bounced[..., 0], bounced[..., 1])
-            and np.array_equal(bounced[..., 0], bounced[..., 2])
-        ):
+        if _one_channel(bounced) and (table is None or _one_channel(table)):
             bounced = bounced[..., :1]
+            table = None if table is None else table[..., :1]  # the shader reads both alike
         seconds = time.perf_counter() - start
         out = {}
         for name in names:
@@ -685,6 +749,7 @@ class AllFrequencyInterreflected(AllFrequency):
                 lmax,
                 bounce_lmax,
                 options,
+                light_bounce=_own_table(table, idx, len(options["bounce_heights"])),
             )
             share = len(idx) / max(1, len(scene.points))
             out[name] = Transfer(
@@ -693,11 +758,53 @@ class AllFrequencyInterreflected(AllFrequency):
                 values,
                 samples=int(settings.samples),
                 bounces=len(terms) - 1,
-                rays=rays + int(counter.rays * share),
+                rays=rays + int((counter.rays + table_rays[0]) * share),
                 seconds=seconds * len(idx) / max(1, first),
                 options=options,
             )
         return out
+
+    def _light_table(self, scene, settings, options, tracer, bounce_lmax):
+        """What the bounce pass needs for the bright lights' exact first bounce
+        (:mod:`.light_bounce`): the list its table arrives in, the ``source_gather`` argument
+        (None: no table) and the shadow rays it cast (a one-item list, filled when it runs)."""
+        gathered, rays = [], [0]
+        azimuths = int(options["bounce_azimuths"])
+        if options["relight"] != "SPLIT" or not azimuths or settings.environment is None:
+            return gathered, None, rays
+        lights, _ = cube.bright_lights(
+            settings.environment, int(options["lights"]), n=int(options["cube_size"])
+        )
+        heights = light_bounce.table_heights(lights)
+        if not heights:
+            return gathered, None, rays
+        options["bounce_heights"] = list(heights)
+        dirs = light_bounce.directions(heights, azimuths)
+        offset = transfer.default_offset(scene.points)
+
+        def make(t0):
+            values, rays[0] = light_bounce.source_values(
+                scene.points, scene.normals, t0, dirs, sh.n_coeffs(bounce_lmax), tracer.occluded, offset
+            )
+            return values
+
+        return gathered, (make, gathered), rays
+
+
+def _one_channel(values) -> bool:
+    """Whether ``(..., C)`` values hold one channel, or three equal ones."""
+    return values.shape[-1] == 1 or (
+        np.array_equal(values[..., 0], values[..., 1]) and np.array_equal(values[..., 0], values[..., 2])
+    )
+
+
+def _own_table(table, idx, heights: int):
+    """An object's rows of the scene's light-bounce table, ``(V, H, N)`` (grey) or ``(V, H, N,
+    3)`` float32; None without a table."""
+    if table is None or not heights:
+        return None
+    own = table[idx].reshape(len(idx), heights, -1, table.shape[2])
+    return np.ascontiguousarray(own[..., 0] if own.shape[3] == 1 else own, dtype=np.float32)
 
 
 AF = register(AllFrequency())

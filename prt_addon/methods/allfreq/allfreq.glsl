@@ -5,8 +5,8 @@
  * bits_tex: per vertex AF_BIT_TEXELS texels of four floats, each an exact 24-bit integer: bit t
  *   of the grid is bit (t % 24) of float (t / 24). sh_tex: per vertex and channel AF_SH_GROUPS
  *   texels: AF_NRES residual coefficients then AF_NBOUNCE bounce coefficients
- *   (cube_bits.py beside this file). light.coeffs: [0].x the light count, then per light 4 rows (direction,
- *   energy (w = 1: drawn per pixel), the 4 filter taps' texel indices, their weights), then AF_NRES residual lighting
+ *   (cube_bits.py beside this file). light.coeffs: [0].x the light count, then per light 4 rows (direction
+ *   (w: 1 + its light-bounce table height, 0 none), energy (w = 1: drawn per pixel), the 4 filter taps' texel indices, their weights), then AF_NRES residual lighting
  *   rows and AF_NBOUNCE rows of the lights' SH (SPLIT); [0].x the texel count of haar_tex, then
  *   AF_NBOUNCE rows of the whole map's SH (HAAR). */
 float af_bit(int vertex, int index)
@@ -41,6 +41,35 @@ vec3 af_sh(int vertex, int first, int count, int row)
   }
   return sum;
 }
+
+#if AF_LB_H > 0
+vec3 af_light_bounce(int vertex, int slot, vec3 d)
+{
+  /* lb_tex: per vertex, channel and table height AF_LB_N values (AF_LB_N / 4 texels), the
+   * bright lights' first bounce missed by the SH bounce at AF_LB_N azimuths (light_bounce.py
+   * beside this file); linear between azimuths */
+  float u = atan(d.y, d.x) * (float(AF_LB_N) / 6.28318530718);
+  u -= floor(u / float(AF_LB_N)) * float(AF_LB_N);
+  float cell = floor(u);
+  float t = u - cell;
+  int j0 = int(cell) % AF_LB_N;
+  int j1 = (j0 + 1) % AF_LB_N;
+  vec3 out_value = vec3(0.0);
+  for (int c = 0; c < AF_CHANNELS; c++) {
+    int base = ((vertex * AF_CHANNELS + c) * AF_LB_H + slot) * AF_LB_N;
+    float a = PRT_TEXEL(lb_tex, (base + j0) / 4)[j0 % 4];
+    float b = PRT_TEXEL(lb_tex, (base + j1) / 4)[j1 % 4];
+    float value = mix(a, b, t);
+    if (AF_CHANNELS == 1) {
+      out_value = vec3(value);
+    }
+    else {
+      out_value[c] = value;
+    }
+  }
+  return out_value;
+}
+#endif
 
 #ifdef AF_HAAR
 vec3 af_texel_direction(int t)
@@ -79,6 +108,11 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     vec4 energy = light.coeffs[2 + 4 * m];
     vec4 taps = light.coeffs[3 + 4 * m];
     vec4 weights = light.coeffs[4 + 4 * m];
+#  if AF_LB_H > 0
+    if (dir.w > 0.5) { /* its first bounce, exact, beside the SH bounce (per-pixel lights too) */
+      light_sum += af_light_bounce(vertex, int(dir.w + 0.5) - 1, dir.xyz) * energy.rgb;
+    }
+#  endif
 #  ifdef PRT_PIXEL_LIGHTS
     if (energy.w > 0.5) {
       continue; /* its direct light is drawn per pixel, through its shadow map (prt_shadow.glsl) */

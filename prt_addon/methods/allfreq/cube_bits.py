@@ -14,7 +14,11 @@ Layout (schema version 2):
   for interreflection, the bounce transfer (``(bounce_lmax + 1)^2``), zero-padded; one channel,
   or R, then G, then B when bounces between coloured surfaces make the transfer
   colour-dependent. Half floats keep 11 bits (a relative 5e-4, far below the transfer's sampling
-  error) so that bits and SH at lmax 6 with bounces fit in 1 KB a vertex (16 attributes).
+  error) so that bits and SH at lmax 6 with bounces fit in 1 KB a vertex (16 attributes);
+- ``prt_L0``, ...: with the bright lights' first-bounce table (:mod:`.light_bounce`; meta
+  ``light_bounce`` its ``[H, N]`` or ``[H, N, 3]`` shape), its values as half floats in the
+  same packing, height, then azimuth, then channel (64 bytes a height and channel at 32
+  azimuths). Older bakes have none and relight through the SH bounce alone.
 
 For the GPU the words become floats holding 24-bit integers (exact in float32): texel
 ``vertex * bit_texels + k`` holds words of 24 bits ``4k .. 4k + 3``; the SH part follows the
@@ -59,7 +63,11 @@ class AFValues:
     lmax, bounce_lmax : int
         ``bounce_lmax`` is -1 without bounces.
     options : dict
-        The relighting options baked with it (``relight``, ``lights``, ``haar_terms``).
+        The relighting options baked with it (``relight``, ``lights``, ``haar_terms``;
+        ``bounce_heights``: the heights of ``light_bounce``).
+    light_bounce : (V, H, N) or (V, H, N, 3) ndarray of float32, optional
+        The bright lights' first bounce missed by the SH bounce, per light height and azimuth
+        (:mod:`.light_bounce`).
     """
 
     words: np.ndarray
@@ -69,6 +77,7 @@ class AFValues:
     lmax: int
     bounce_lmax: int = -1
     options: dict = dataclasses.field(default_factory=dict)
+    light_bounce: np.ndarray | None = None
 
     @property
     def channels(self) -> int:
@@ -128,6 +137,16 @@ def encode(values: AFValues) -> Encoded:
     sh_raw = packed.view(np.float32)  # two halves to a 32-bit word, raw patterns
     for g in range(sh_groups):
         blocks.append(Block(f"prt_S{g}", "FLOAT4X4", sh_raw[:, g * FLOATS : (g + 1) * FLOATS]))
+    if values.light_bounce is not None:  # half floats too, 32 to an attribute
+        table = values.light_bounce
+        flat = (table if table.ndim == 4 else table[..., None]).reshape(len(words), -1)
+        flat = np.nan_to_num(flat, nan=0.0, posinf=0.0, neginf=0.0).astype("<f2")
+        lb_groups = math.ceil(flat.shape[1] / (2 * FLOATS))
+        packed = np.zeros((len(words), lb_groups * 2 * FLOATS), dtype="<f2")
+        packed[:, : flat.shape[1]] = flat
+        lb_raw = packed.view(np.float32)
+        for g in range(lb_groups):
+            blocks.append(Block(f"prt_L{g}", "FLOAT4X4", lb_raw[:, g * FLOATS : (g + 1) * FLOATS]))
     meta = {
         "size": int(values.size),
         "words": int(words.shape[1]),
@@ -136,6 +155,8 @@ def encode(values: AFValues) -> Encoded:
         "channels": values.channels,
         "options": dict(values.options),
     }
+    if values.light_bounce is not None:
+        meta["light_bounce"] = list(values.light_bounce.shape[1:])  # H, N (and 3 per channel)
     return Encoded(NAME, VERSION, blocks, meta)
 
 
@@ -167,6 +188,18 @@ def decode(encoded: Encoded) -> AFValues:
     values = AFValues(
         words, residual, bounce, int(meta["size"]), lmax, bounce_lmax, dict(meta.get("options", {}))
     )
+    if meta.get("light_bounce"):
+        shape = [int(k) for k in meta["light_bounce"]]
+        count = math.prod(shape)
+        lb_groups = math.ceil(count / (2 * FLOATS))
+        lb_names = [f"prt_L{g}" for g in range(lb_groups)]
+        missing = [name for name in lb_names if name not in by_name]
+        if missing:
+            raise ValueError(f"transfer attributes {', '.join(missing)} are missing; bake again")
+        check_blocks([by_name[name] for name in lb_names], len(words), "all-frequency transfer")
+        lb_raw = np.concatenate([by_name[name].data for name in lb_names], axis=1)
+        table = np.ascontiguousarray(lb_raw).view("<f2")[:, :count].astype(np.float32)
+        values.light_bounce = table.reshape(len(words), *shape)
     values.__dict__["_sh_joined"] = joined  # the views' own memory: no second copy
     return values
 
