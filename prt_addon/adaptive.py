@@ -18,9 +18,10 @@ The probe (:class:`Probe`), at a point with normal ``n``:
   max(0, n . d_mr)`` along their paths as the HDRI turns about Z (``d_mr``: light ``m`` turned
   by the ``r``-th of :data:`PROBE_TURNS` azimuths).
 
-The error of interpolating across a triangle is measured at its edge midpoints and inside it (its
-centroid, and points spread over the object by area, so that a large triangle is tested where a
-small shadow falls), for every rotation of the lighting at once: a random rotation keeps each SH band's power, so the
+The error of interpolating across a triangle is measured at its edge midpoints and, where it is
+long (over :data:`SCREEN_LENGTH_SHARE` of the object's size), inside it (its centroid, and points
+spread over the object by area, so that a large triangle is tested where a small shadow falls),
+for every rotation of the lighting at once: a random rotation keeps each SH band's power, so the
 RMS over rotations of ``dT . L`` is ``sqrt(sum_l |dT_l|^2 P_l / (2 l + 1))`` (``P_l``: the
 lighting's power in band ``l``); the sharp part is the RMS over the turns. Relative to the
 object's RMS irradiance, an edge whose midpoint is off by more than :data:`ADAPT_SHARE` of the
@@ -670,8 +671,8 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
         )
         error, rows = _measure_edges(mesh, probe, values, tested, edges, tri_edges, chosen, scale)
         fresh = np.flatnonzero(np.isnan(centre_error))  # a shadow inside a triangle no midpoint sees
-        if len(fresh):
-            inside = suspect[tri_edges[fresh]].any(axis=1)
+        if len(fresh):  # long triangles only: in a short one its edges' midpoints tell
+            inside = suspect[tri_edges[fresh]].any(axis=1) & (lengths[tri_edges[fresh]].max(axis=1) > screen)
             centre_error[fresh[~inside]] = 0.0
             if waiting:  # only the triangles of the edges probed now; the others stay untested
                 inside &= chosen[tri_edges[fresh]].any(axis=1)

@@ -183,7 +183,7 @@ def run(
     if receivers:
         bounce_scene, bounce_tracer, notes, warnings, refine_seconds = bounce_sources(
             scene, receivers, request, tracer, make_tracer, bake_plan.lighting,
-            scaled(progress, 0.0, 0.5) if emitters else progress,
+            scaled(progress, 0.0, 0.5) if emitters else progress, refined=refinements,
         )  # fmt: skip
         pilot_seconds += refine_seconds
     emitted = {}

@@ -238,16 +238,29 @@ def _refined(scene, splits):
 
 
 def bounce_sources(
-    scene, receivers, request: Request, tracer, make_tracer: TracerFactory, lighting, progress=None
+    scene,
+    receivers,
+    request: Request,
+    tracer,
+    make_tracer: TracerFactory,
+    lighting,
+    progress=None,
+    *,
+    refined=(),
 ):
     """The scene (and its tracer) that bounced light is gathered from, with notes, warnings and
     the seconds the refinement pilot took.
 
     Occluders whose triangles near a receiver are over :data:`auto.COARSE_SOURCE_RATIO` times
     the receiver's are split until at most :data:`auto.REFINE_RATIO` times (for the bake only),
-    when ``request.refine`` says so; with ``refine=False`` they are named in a warning.
+    when ``request.refine`` says so; with ``refine=False`` they are named in a warning. The
+    objects in ``refined`` were given adaptive detail where their light varies: that detail is
+    their bounce source, in place of the uniform split (measured on the adaptive-ground benchmark
+    scene: a third of the bake under sunrise, Suzanne within 0.3 points of the split's error
+    against Cycles).
     """
     pairs = auto.coarse_bounce_sources(scene.points, scene.triangles, scene.ranges, receivers)
+    pairs = [pair for pair in pairs if pair["source"] not in set(refined)]
     if not pairs:
         return scene, tracer, [], [], 0.0
     pair_values = [{**pair, "ratio": pair["source_edge"] / pair["receiver_edge"]} for pair in pairs]

@@ -488,3 +488,34 @@ def test_every_new_vertex_is_the_midpoint_of_the_edge_it_splits():
         np.testing.assert_allclose(corners, refined[result.triangles], atol=1e-12)
         assert np.abs(refined[:, 2]).max() < 1e-12 and np.abs(refined[:, :2]).max() <= 2.0 + 1e-12
         assert_conforming(refined, result.triangles)
+
+
+def test_only_long_triangles_are_probed_inside_and_a_fine_floor_still_converges(monkeypatch):
+    """An 81 x 81 floor (edges 1/113 of its size) under a box: no triangle is longer than
+    SCREEN_LENGTH_SHARE of the floor, so its edges' midpoints tell and none is probed inside;
+    the refinement still brings what is left under the target's DETAIL_SHARE. A 2-triangle
+    ground's long triangles are probed inside (a shadow no midpoint sees)."""
+    seen = []
+    original = adaptive._inside_error
+
+    def recording(mesh, probe, values, fresh, *args):
+        corners = mesh.points[mesh.triangles[fresh]]
+        seen.append(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1))
+        return original(mesh, probe, values, fresh, *args)
+
+    monkeypatch.setattr(adaptive, "_inside_error", recording)
+    floor, floor_tris, up = _grid_floor(n=81)
+    box, box_tris, _ = box_on_floor()
+    box = box[4:] + [0.0, 0.0, 0.05]
+    tracer = raytrace.EmbreeOccluder(
+        np.concatenate([floor, box]), np.concatenate([floor_tris, box_tris[2:] - 4 + len(floor)])
+    )
+    probe = adaptive.Probe(sky(4), 4, tracer.occluded, transfer.default_offset(floor), threads=2)
+    result = adaptive.refine(floor, up, floor_tris, probe, target=0.003, limits=adaptive.Limits(budget=20000))
+    screen = adaptive.SCREEN_LENGTH_SHARE * float(np.linalg.norm(np.ptp(floor, axis=0)))
+    assert result.added > 0 and result.error <= adaptive.DETAIL_SHARE * 0.003
+    assert float(np.ptp(floor, axis=0).max()) / 80 * math.sqrt(2) < screen  # every triangle short
+    assert sum(len(lengths) for lengths in seen) == 0  # so none was probed inside
+    coarse = refine_floor(target=0.05)[0]
+    assert coarse.added > 0 and len(np.concatenate(seen)) > 0
+    assert all((lengths > adaptive.SCREEN_LENGTH_SHARE * 4 * math.sqrt(2)).all() for lengths in seen)

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from prt_addon import refine
+from prt_addon import planning, raytrace, refine
+from prt_addon.request import Request
+from prt_addon.scene import SceneArrays
 
 
 def areas(points, triangles):
@@ -45,3 +47,40 @@ def test_unsplit_triangles_are_kept_and_bad_counts_are_errors():
     assert len(p) == 3
     with pytest.raises(ValueError, match="split count"):
         refine.subdivide(points, np.eye(3), np.array([[0, 1, 2]]), np.ones((1, 3)), [0])
+
+
+def test_an_object_given_adaptive_detail_is_its_own_bounce_source_not_split_again():
+    """A 2-triangle ground under a finely tessellated sheet is split for the bounces (refine
+    on); once the bake gave the ground adaptive detail, that detail is its bounce source and the
+    uniform split is not added on top. An object without detail is split as before."""
+    n, half = 41, 0.5
+    x = np.linspace(-half, half, n)
+    gx, gy = np.meshgrid(x, x, indexing="ij")
+    sheet = np.column_stack([gx.ravel(), gy.ravel(), np.full(n * n, 0.3)])
+    k = np.arange(n * n).reshape(n, n)
+    a, b, c, d = k[:-1, :-1].ravel(), k[1:, :-1].ravel(), k[1:, 1:].ravel(), k[:-1, 1:].ravel()
+    sheet_tris = np.concatenate([np.column_stack([a, c, b]), np.column_stack([a, d, c])]) + 4  # facing down
+    ground = np.array([[-4.0, -4.0, 0.0], [4.0, -4.0, 0.0], [4.0, 4.0, 0.0], [-4.0, 4.0, 0.0]])
+    points = np.concatenate([ground, sheet])
+    normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (4, 1)), np.tile([0.0, 0.0, -1.0], (n * n, 1))])
+    triangles = np.concatenate([[[0, 1, 2], [0, 2, 3]], sheet_tris])
+    scene = SceneArrays(
+        points, normals, triangles, {"albedo": np.full((len(triangles), 3), 0.5)},
+        {"Ground": (0, 4), "Sheet": (4, 4 + n * n)},
+    )  # fmt: skip
+    request = Request(["Ground", "Sheet"], method="INTERREFLECTED", refine=True)
+    tracer = raytrace.EmbreeOccluder(points, triangles)
+    split, _, notes, _, _ = planning.bounce_sources(
+        scene, ["Ground", "Sheet"], request, tracer, raytrace.EmbreeOccluder, None
+    )
+    assert len(split.points) > len(points) and [r.code for r in notes] == ["refine_split"]
+    kept, kept_tracer, notes, warnings, _ = planning.bounce_sources(
+        scene,
+        ["Ground", "Sheet"],
+        request,
+        tracer,
+        raytrace.EmbreeOccluder,
+        None,
+        refined={"Ground": object()},
+    )
+    assert kept is scene and kept_tracer is tracer and not notes and not warnings
