@@ -5,8 +5,10 @@
  * texels filtered bilinearly per tap (percentage-closer filtering); the soft edge of a light of
  * angular radius r is the filter over the disc of radius (receiver - blocker distance) tan r,
  * the blocker's distance the mean depth of the blockers found around the receiver (Fernando
- * 2005, percentage-closer soft shadows). Maps shadow_0 .. shadow_{PRT_MAX_MAPS - 1}. */
-#define PRT_MAX_FILTER 24.0 /* texels: the widest soft edge */
+ * 2005, percentage-closer soft shadows), the disc in world units along each of the map's axes
+ * (their texels differ where the casters' bounds are long one way across the light). Maps
+ * shadow_0 .. shadow_{PRT_MAX_MAPS - 1}. */
+#define PRT_MAX_FILTER 24.0 /* texels: the widest soft edge (along each axis) */
 
 float prt_map_depth(int k, ivec2 at)
 {
@@ -45,7 +47,7 @@ float prt_light_seen(int k, vec3 world, vec3 geometric)
   float per_world = shadow.energy[k].w; /* depth units per world unit */
   float size = shadow.params.y;
   mat4 m = shadow.lookup[k];
-  vec3 q = (m * vec4(world + geometric * (0.5 * texel), 1.0)).xyz;
+  vec3 q = (m * vec4(world + geometric * (0.5 * min(shadow.shape[k].y, shadow.shape[k].z)), 1.0)).xyz;
   vec2 f = q.xy * size;
   /* the receiver's plane: the depth change per texel step along s and t */
   vec3 row_s = vec3(m[0][0], m[1][0], m[2][0]) * size;
@@ -61,13 +63,16 @@ float prt_light_seen(int k, vec3 world, vec3 geometric)
   g = clamp(g, vec2(-steep), vec2(steep));
   float eps = texel * per_world;
   float spread = shadow.shape[k].x; /* tan of the light's angular radius */
-  float reach = min(q.z / per_world * spread / texel, PRT_MAX_FILTER);
-  float radius = 0.0;
-  if (reach > 0.5) {
+  /* texels per world unit along s and t: the map's texels are not square where the casters'
+   * bounds are long one way across the light, and the light's disc is round in the world */
+  vec2 per_texel = 1.0 / max(shadow.shape[k].yz, vec2(1e-30));
+  vec2 reach = min(q.z / per_world * spread * per_texel, vec2(PRT_MAX_FILTER));
+  vec2 radius = vec2(0.0);
+  if (max(reach.x, reach.y) > 0.5) {
     float found = 0.0;
     float sum = 0.0;
-    for (int j = 0; j < 16; j++) {
-      vec2 o = (vec2(float(j % 4), float(j / 4)) - 1.5) / 1.5 * reach;
+    for (int j = 0; j < 25; j++) { /* 5 x 5 over the reach, the receiver's own texel among them */
+      vec2 o = (vec2(float(j % 5), float(j / 5)) - 2.0) / 2.0 * reach;
       ivec2 at = ivec2(floor(f + o));
       float stored = prt_map_depth(k, clamp(at, ivec2(0), ivec2(int(size) - 1)));
       if (stored < q.z + dot(g, vec2(at) + 0.5 - f) - eps) {
@@ -76,16 +81,16 @@ float prt_light_seen(int k, vec3 world, vec3 geometric)
       }
     }
     if (found > 0.0) {
-      radius = clamp((q.z - sum / found) / per_world * spread / texel, 0.0, PRT_MAX_FILTER);
+      radius = clamp(max(q.z - sum / found, 0.0) / per_world * spread * per_texel, vec2(0.0), vec2(PRT_MAX_FILTER));
     }
   }
-  if (radius < 0.5) {
+  if (max(radius.x, radius.y) < 0.5) {
     return prt_shadow_tap(k, f, q.z, g, eps);
   }
-  /* n x n bilinear taps over the square of the disc's area, at most about 2 texels apart (up
-   * to 8 x 8: a wider edge is sampled more sparsely) */
-  float half_side = 0.886 * radius;
-  int n = int(clamp(ceil(half_side), 2.0, 8.0));
+  /* n x n bilinear taps over the rectangle of the disc's area in texels, at most about 2 texels
+   * apart (up to 8 x 8: a wider edge is sampled more sparsely) */
+  vec2 half_side = 0.886 * radius;
+  int n = int(clamp(ceil(max(half_side.x, half_side.y)), 2.0, 8.0));
   float lit = 0.0;
   for (int j = 0; j < n * n; j++) {
     vec2 o = ((vec2(float(j % n), float(j / n)) + 0.5) / float(n) - 0.5) * (2.0 * half_side);

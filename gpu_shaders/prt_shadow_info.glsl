@@ -4,7 +4,7 @@ struct PRTShadows {
   mat4 lookup[PRT_MAX_MAPS];    /* world to (s, t, depth): the map's coordinates */
   vec4 direction[PRT_MAX_MAPS]; /* xyz: towards the light (world); w: a texel's world size */
   vec4 energy[PRT_MAX_MAPS];    /* rgb: radiance x solid angle; w: depth units per world unit */
-  vec4 shape[PRT_MAX_MAPS];     /* x: tan of the light's angular radius */
+  vec4 shape[PRT_MAX_MAPS];     /* x: tan of the light's angular radius, yz: a texel's world size along s, t */
   vec4 params;                  /* x: the lights' count, y: the maps' side in texels */
 };
 /* The object's dielectric specular layer (prt_layer.glsl; brdf.layer_block). std140. */

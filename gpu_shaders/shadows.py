@@ -144,7 +144,10 @@ def render(
             depth_per_world = float(np.linalg.norm(lookup[2, :3]))
             data[row + 4 * k : row + 4 * k + 4] = (*energies[k], depth_per_world)
             row += 4 * shadowmap.MAX_MAPS
-            data[row + 4 * k] = shadowmap.disc_tangent(spreads[k])
+            data[row + 4 * k : row + 4 * k + 3] = (
+                shadowmap.disc_tangent(spreads[k]),
+                *shadowmap.texel_sizes(lookup, size),
+            )
     finally:
         gpu.state.depth_test_set(saved[0])
         gpu.state.depth_mask_set(saved[1])

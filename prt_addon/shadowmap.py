@@ -36,6 +36,7 @@ __all__ = [
     "light_basis",
     "light_matrices",
     "lookup",
+    "texel_sizes",
     "disc_tangent",
     "disc_directions",
     "traced_irradiance",
@@ -189,6 +190,16 @@ def light_matrices(direction, corners, *, size: int = SIZE) -> tuple[np.ndarray,
     lookup[2, :3], lookup[2, 3] = -basis[2] / span[2], far / span[2]
     to_clip = np.array([[2.0, 0, 0, -1.0], [0, 2.0, 0, -1.0], [0, 0, 2.0, -1.0], [0, 0, 0, 1.0]])
     return to_clip @ lookup, lookup, float(max(span[0], span[1]) / int(size))
+
+
+def texel_sizes(matrix, size: int = SIZE) -> tuple[float, float]:
+    """The world size of a texel along the map's two axes under a ``lookup`` matrix
+    (:func:`light_matrices`): the bounds' two spans over ``size``. They differ where the casters'
+    bounds are long one way across the light (a ground under a low sun: 20 m one way, 3 m the
+    other), and the soft edge's filter is a disc in the world, so it spans a different number of
+    texels along each."""
+    m = np.asarray(matrix, dtype=np.float64)
+    return tuple(float(1.0 / np.linalg.norm(m[axis, :3]) / int(size)) for axis in (0, 1))
 
 
 def lookup(matrix, points) -> np.ndarray:

@@ -99,6 +99,52 @@ def test_a_suns_shadow_on_a_4_vertex_ground_is_drawn_per_pixel_where_the_sun_is_
     assert float(value[shadowed].max()) < 0.1 * level, value[shadowed].max() / level
 
 
+def _disc_blocked(points, direction, radius_deg, low, high, count=400):
+    """The share of a uniform disc of ``radius_deg`` about ``direction`` each point's rays to it
+    find blocked by the box (a Vogel spiral of ``count`` directions, equal areas)."""
+    d = direction / np.linalg.norm(direction)
+    u = np.cross([0.0, 0.0, 1.0], d)
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    k = np.arange(count) + 0.5
+    r = math.tan(math.radians(radius_deg)) * np.sqrt(k / count)
+    a = k * math.pi * (3.0 - math.sqrt(5.0))
+    rays = d[None] + (r * np.cos(a))[:, None] * u + (r * np.sin(a))[:, None] * v
+    return np.mean([_blocked(points, ray / np.linalg.norm(ray), low, high) for ray in rays], axis=0)
+
+
+#: The soft edge under a grazing sun against the traced disc: RMS over the penumbra's pixels of
+#: the drawn visibility less the disc's share lit, at the shadow's end and along its sides
+#: (measured 0.050 and 0.061; the end 0.134 when the filter took one texel size for the map's
+#: two axes, which differ 3 times here, and offset the receiver by the larger).
+SOFT_EDGE = 0.09
+
+
+def test_a_grazing_suns_soft_edge_is_as_wide_along_the_shadow_as_the_disc_makes_it(api, ground_under_box):
+    """The sun of ``scenes.sun_world`` is a disc of about 1.7 degrees; 8 degrees above the
+    ground, the edge across the shadow's end (the shadow of the box's bottom, 0.1 m up) is
+    smeared along the ground by 1 / sin 8 degrees. The per-pixel drawn visibility (``(value -
+    shadowed) / (lit - shadowed)``) against the share of the disc each pixel sees past the box."""
+    elevation, azimuth = 8.0, 30.0
+    scenes.sun_world(bpy, elevation=elevation, azimuth=azimuth)
+    value = _bake_and_render(api)
+    lit, shadowed = _classes(elevation, azimuth)
+    centres = -3.0 + (np.arange(SIZE) + 0.5) * 6.0 / SIZE
+    x, y = np.meshgrid(centres, -centres)
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    seen = 1.0 - _disc_blocked(points, _sun(elevation, azimuth), 1.0 + 180.0 / 256, *BOX).reshape(SIZE, SIZE)
+    under_box = (np.abs(x) <= 0.55) & (np.abs(y) <= 0.55)
+    edge = (seen > 0.05) & (seen < 0.95) & ~under_box
+    low, high = float(np.median(value[shadowed])), float(np.median(value[lit]))
+    drawn = (value - low) / (high - low)
+    away = -np.array([math.cos(math.radians(azimuth)), math.sin(math.radians(azimuth))])
+    along = x * away[0] + y * away[1]  # from the box's centre away from the sun, on the ground
+    for part in (edge & (along < 1.4), edge & (along >= 1.4)):  # the shadow's end, its sides
+        assert part.sum() > 40
+        rms = float(np.sqrt(np.mean((drawn[part] - seen[part]) ** 2)))
+        assert rms < SOFT_EDGE, rms
+
+
 def test_with_shadow_maps_off_the_4_vertex_ground_shows_no_shadow(api, ground_under_box):
     """The control: the sun per vertex, whose 4 vertices are lit, leaves the ground unshadowed."""
     scenes.sun_world(bpy, elevation=55.0, azimuth=30.0)

@@ -80,11 +80,28 @@ def test_the_maps_frame_covers_the_casters_and_orders_depth_from_the_light(direc
     # clip space is the lookup's [0, 1] as [-1, 1]; a texel is the extent over the size
     homogeneous = np.concatenate([corners, np.ones((len(corners), 1))], axis=1)
     np.testing.assert_allclose((homogeneous @ clip.T)[:, :3], 2.0 * q - 1.0, atol=1e-9)
-    across = np.ptp(corners @ shadowmap.light_basis(d)[:2].T, axis=0).max()
+    spans = np.ptp(corners @ shadowmap.light_basis(d)[:2].T, axis=0)
+    across = spans.max()
     assert across / 512 <= texel <= 1.01 * across / 510
+    # each axis's own texel: its span over the size (the larger one is ``texel``)
+    sizes = shadowmap.texel_sizes(lookup, 512)
+    for size, span in zip(sizes, spans, strict=True):
+        assert span / 512 <= size <= 1.01 * span / 510
+    assert max(sizes) == pytest.approx(texel, rel=1e-12)
     basis = shadowmap.light_basis(d)
     np.testing.assert_allclose(basis @ basis.T, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(basis), 1.0, atol=1e-12)
+
+
+def test_a_low_suns_map_over_a_ground_has_texels_7_times_finer_across_than_along():
+    """A 20 m ground under a sun 8 degrees up: across the light the map spans the ground's
+    width, up the light its depth times sin 8 degrees, so the texels differ by 1 / sin 8."""
+    e = math.radians(8.0)
+    corners = np.array([[x, y, 0.0] for x in (-10.0, 10.0) for y in (-10.0, 10.0)])
+    _, lookup, texel = shadowmap.light_matrices((math.cos(e), 0.0, math.sin(e)), corners, size=2048)
+    small, large = sorted(shadowmap.texel_sizes(lookup, 2048))
+    assert large == pytest.approx(texel) and large == pytest.approx(20.0 / 2046, rel=2e-3)
+    assert large / small == pytest.approx(1.0 / math.sin(e), rel=2e-3)
 
 
 def test_a_map_of_one_point_is_finite_and_a_bad_direction_is_refused():
