@@ -183,7 +183,8 @@ def run(
     if receivers:
         bounce_scene, bounce_tracer, notes, warnings, refine_seconds = bounce_sources(
             scene, receivers, request, tracer, make_tracer, bake_plan.lighting,
-            scaled(progress, 0.0, 0.5) if emitters else progress, refined=refinements,
+            scaled(progress, 0.0, 0.5) if emitters else progress,
+            refined=[name for name, r in refinements.items() if r.added > 0],
         )  # fmt: skip
         pilot_seconds += refine_seconds
     emitted = {}

@@ -490,7 +490,7 @@ def interreflected_transfer(
         values = np.asarray(make(current[0]), dtype=np.float32)
         if values.ndim != 2 or len(values) != current.shape[1]:
             raise ValueError(f"source_gather values must be ({current.shape[1]}, J), got {values.shape}")
-        gathered.append(_gather_values(gatherer, operator, values, threads))
+        gathered.append(_gather_values(gatherer, operator, values, threads, work))
     energies = _bounce(
         gatherer,
         operator,
@@ -847,11 +847,12 @@ def _sweep(gatherer: _Gatherer, operator: _Operator, current, previous, term, th
     return total[0]
 
 
-def _gather_values(gatherer: _Gatherer, operator: _Operator, values, threads) -> np.ndarray:
+def _gather_values(gatherer: _Gatherer, operator: _Operator, values, threads, work=None) -> np.ndarray:
     """``W @ values`` for every receiver: ``(P, J, C)`` float32 of ``values`` ``(P, J)`` float32
     per source vertex (the same for every channel; the operator's weights carry the colour).
     Kept blocks are applied as they are, the others traced again (their rays' seeds are fixed,
-    so they are the same blocks)."""
+    so they are the same blocks). Each block done asks ``work``'s progress whether to go on (a
+    cancel raises there)."""
     channels = gatherer.channels
     out = np.zeros((len(values), values.shape[1], channels), dtype=np.float32)
     previous = np.broadcast_to(values[None], (channels, *values.shape))
@@ -869,7 +870,11 @@ def _gather_values(gatherer: _Gatherer, operator: _Operator, values, threads) ->
         if block is not None:
             apply(block)
 
-    run_batches(run, operator.kept + operator.retrace, threads, lambda _item, _result: None)
+    def batch_done(_item, _result):
+        if work is not None:  # the bar stays where it is; Esc is heard
+            report(work.progress, work.shown, work.vertices)
+
+    run_batches(run, operator.kept + operator.retrace, threads, batch_done)
     return out
 
 

@@ -12,6 +12,7 @@ import pytest
 from prt_addon import methods, pipeline, raytrace, sh
 from prt_addon.bases import cube
 from prt_addon.methods.allfreq import cube_bits, light_bounce
+from prt_addon.progress import Cancelled, Progress
 from prt_addon.scene import SceneArrays
 
 GROUND_ALBEDO = 0.8
@@ -185,3 +186,127 @@ def test_the_table_survives_storage_as_half_floats():
     np.testing.assert_allclose(back.light_bounce, table, atol=1e-4, rtol=1e-3)
     grey = cube_bits.AFValues(values.words, values.residual[..., 0], values.bounce[..., 0], 64, 6, 6, {})
     assert cube_bits.decode(cube_bits.encode(grey)).light_bounce is None  # older bakes: none
+
+
+def test_esc_while_the_tables_shadow_rays_are_cast_stops_the_bake(monkeypatch):
+    """The table's pass hears a cancel: the bake raises Cancelled from its shadow rays (nothing
+    returned), not only from a later pass."""
+    scene = _ground_and_patch()
+    image = _sun_map(8.0)
+    progress = Progress()
+    original = light_bounce.source_values
+    heard = []
+
+    def cancelling(*args, **kwargs):
+        progress.cancel()  # Esc, as the shadow rays begin
+        try:
+            return original(*args, **kwargs)
+        except Cancelled:
+            heard.append(True)  # by the table's own pass, not a later one
+            raise
+
+    monkeypatch.setattr(light_bounce, "source_values", cancelling)
+    request = pipeline.Request(
+        ["Patch"], method="ALL_FREQUENCY_INTERREFLECTED", lmax=6, samples=256, bounces=1,
+        environment=image, adaptive=False, refine=False,
+    )  # fmt: skip
+    with pytest.raises(Cancelled):
+        pipeline.run(scene, request, raytrace.EmbreeOccluder, progress)
+    assert heard
+
+
+def _wall_on_fine_ground(n=49):
+    """_wall_scene with its ground split into an n x n vertex grid: bounce sources fine enough
+    that interpolating their light between vertices misses little of the box's shadow."""
+    coarse = _wall_scene()
+    x = np.linspace(-6.0, 6.0, n)
+    gx, gy = np.meshgrid(x, x, indexing="ij")
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(n * n)])
+    k = np.arange(n * n).reshape(n, n)
+    a, b, c, d = k[:-1, :-1].ravel(), k[1:, :-1].ravel(), k[1:, 1:].ravel(), k[:-1, 1:].ravel()
+    ground_tris = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    # the box flat-shaded (a vertex per face corner with the face's normal), the wall as before
+    box_points, box_normals, box_tris = [], [], []
+    centre = coarse.points[4:12].mean(axis=0)
+    for tri in coarse.triangles[2:14] - 4:
+        a, b, c = coarse.points[4 + tri]
+        normal = np.cross(b - a, c - a)
+        if normal @ ((a + b + c) / 3 - centre) < 0:  # wound outwards: the side a ray sees
+            b, c, normal = c, b, -normal
+        box_tris.append(np.arange(3) + len(box_points))
+        box_points += [a, b, c]
+        box_normals += [normal / np.linalg.norm(normal)] * 3
+    wall_lo = coarse.ranges["Wall"][0]
+    vertices = np.concatenate([ground, box_points, coarse.points[wall_lo:]])
+    box_end = len(ground) + len(box_points)
+    triangles = np.concatenate(
+        [ground_tris, np.array(box_tris) + len(ground), coarse.triangles[14:] - wall_lo + box_end]
+    )
+    normals = np.concatenate(
+        [np.tile([0.0, 0.0, 1.0], (len(ground), 1)), box_normals, coarse.normals[wall_lo:]]
+    )
+    ranges = {"Ground": (0, len(ground)), "Box": (len(ground), box_end), "Wall": (box_end, len(vertices))}
+    albedo = np.full((len(triangles), 3), 0.7)
+    return SceneArrays(vertices, normals, triangles, {"albedo": albedo}, ranges)
+
+
+def _brute_first_bounce(scene, receivers, normals, sun, rays=4096, seed=5):
+    """Per receiver the first bounce of a unit sun from ``sun``: ``rho E_cos[V(y) max(0, n_y .
+    sun)]`` over cosine-distributed directions, ``y`` each ray's nearest hit, its visibility of
+    the sun traced from the hit point itself (no interpolation between vertices)."""
+    tracer = raytrace.EmbreeOccluder(scene.points, scene.triangles)
+    rng = np.random.default_rng(seed)
+    out = np.zeros(len(receivers))
+    tris = np.asarray(scene.triangles)
+    for i, (p, n) in enumerate(zip(receivers, normals, strict=True)):
+        u1, u2 = rng.random(rays), rng.random(rays)
+        r, phi = np.sqrt(u1), 2 * np.pi * u2
+        t = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+        t /= np.linalg.norm(t)
+        b = np.cross(n, t)
+        dirs = (r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * b + np.sqrt(1 - u1)[:, None] * n
+        origin = np.repeat((p + 1e-4 * n)[None], rays, axis=0).astype(np.float32)
+        prim, u, v = tracer.intersect(origin, dirs.astype(np.float32))
+        hit = prim >= 0
+        corners = scene.points[tris[prim[hit]]]
+        w = np.stack([1 - u[hit] - v[hit], u[hit], v[hit]], axis=1)
+        y = np.einsum("hk,hkd->hd", w, corners)
+        ny = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        ny /= np.linalg.norm(ny, axis=1, keepdims=True)
+        ny *= np.where(np.einsum("hd,hd->h", ny, dirs[hit]) > 0, -1.0, 1.0)[:, None]  # its side seen
+        cos_sun = np.maximum(ny @ sun, 0.0)
+        lit = ~tracer.occluded(
+            (y + 1e-4 * ny).astype(np.float32), np.repeat(sun[None], len(y), 0).astype(np.float32)
+        )
+        out[i] = 0.7 * np.sum(cos_sun * lit) / rays
+    return out
+
+
+#: The first bounce of a sun 12 degrees up, table plus SH, against brute force where the box's
+#: shadow on the ground moves with the sun's azimuth: RMS over the wall's vertices relative to the
+#: RMS of the reference (measured 2.9% and 3.8% at the two azimuths, SH alone 8.7% and 9.4%; what
+#: is left is the bake's, not the table's: the sources' light interpolated between the ground's
+#: vertices 0.25 m apart, where the brute force traces each hit point, 2.8% and 3.4% at 0.125 m).
+AGAINST_BRUTE_FORCE = 0.05
+
+
+def test_the_first_bounce_with_the_table_against_brute_force_as_the_sun_turns():
+    scene = _wall_on_fine_ground()
+    image = _sun_map(12.0, azimuth_deg=-90.0)
+    af, outcome, lighting = _bake(scene, image, names=("Wall",))
+    values = af.decode(outcome.encoded["Wall"])
+    lo, hi = scene.ranges["Wall"]
+    z = values.options["bounce_heights"][0]
+    r = math.sqrt(1.0 - z * z)
+    for azimuth in (-100.0, -75.0):  # the box's shadow on the ground between the wall and off it
+        a = math.radians(azimuth)
+        sun = np.array([r * math.cos(a), r * math.sin(a), z])
+        reference = _brute_first_bounce(scene, scene.points[lo:hi], scene.normals[lo:hi], sun, rays=8192)
+        through_sh = values.bounce @ sh.evaluate_basis(sun[None], 6)[0]
+        with_table = (
+            through_sh + light_bounce.lookup(values.light_bounce, [z], sun[None], np.ones((1, 3)))[:, 0]
+        )
+        scale = math.sqrt(np.mean(reference**2))
+        error = math.sqrt(np.mean((with_table - reference) ** 2)) / scale
+        sh_error = math.sqrt(np.mean((through_sh - reference) ** 2)) / scale
+        assert error < AGAINST_BRUTE_FORCE and error < 0.5 * sh_error, (azimuth, error, sh_error)

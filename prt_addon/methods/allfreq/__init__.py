@@ -301,8 +301,8 @@ def grid_plan(options: dict, environment) -> GridPlan:
     raise AssertionError("unreachable")
 
 
-#: The band about the horizon :func:`horizon_share` weighs (``|z|`` below this: 23 degrees,
-#: a fifth of the sphere's area).
+#: The band about the horizon :func:`horizon_share` weighs (``|z|`` below this: within 11.5
+#: degrees above or below it, a fifth of the sphere's area).
 HORIZON_BAND = 0.2
 #: Above this share of the residual's luminance in the band, 'AUTO' coarse rays are twice as
 #: fine. The bundled maps (their residual once the bright lights are out): city 0.07, forest
@@ -327,8 +327,8 @@ def coarse_rays(options: dict, plan: GridPlan) -> int:
     as fine where the residual is bright near the horizon (over :data:`HORIZON_SHARE` of it within
     :data:`HORIZON_BAND`: the sky an object's underside sees between itself and the ground, cut
     by the ground's horizon within a coarse texel), within the grid and the residual's
-    quadrature. Measured on the adaptive-ground benchmark scene under sunrise: Suzanne's
-    underside 0.95 of Cycles' at 8, 0.98 at 16, for 9% more bake; under city twice as fine
+    quadrature. Measured on the adaptive-ground benchmark scene under sunrise: the lower third of
+    Suzanne's boxes 0.95 of Cycles' at 8, 0.98 at 16, for 9% more bake; under city twice as fine
     changed 0.03 points for over twice the grid's rays (benchmarks/results/allfreq.md)."""
     coarse, asked = int(options["coarse_size"]), options["coarse_rays"]
     top = min(plan.size // 2, visibility.QUADRATURE_SIZE)
@@ -705,7 +705,9 @@ class AllFrequencyInterreflected(AllFrequency):
         options["bounce_lmax"] = bounce_lmax
         counter = raytrace.RayCounter(tracer.intersect)
         terms: list = []
-        gathered, source_gather, table_rays = self._light_table(scene, settings, options, tracer, bounce_lmax)
+        gathered, source_gather, table_rays = self._light_table(
+            scene, settings, options, tracer, bounce_lmax, tick=lambda _done, _total: bounce_part(0, 1)
+        )
         transfer.interreflected_transfer(
             scene.points,
             scene.normals,
@@ -764,10 +766,11 @@ class AllFrequencyInterreflected(AllFrequency):
             )
         return out
 
-    def _light_table(self, scene, settings, options, tracer, bounce_lmax):
+    def _light_table(self, scene, settings, options, tracer, bounce_lmax, tick=None):
         """What the bounce pass needs for the bright lights' exact first bounce
         (:mod:`.light_bounce`): the list its table arrives in, the ``source_gather`` argument
-        (None: no table) and the shadow rays it cast (a one-item list, filled when it runs)."""
+        (None: no table) and the shadow rays it cast (a one-item list, filled when it runs).
+        ``tick(done, total)``: progress while its shadow rays are cast (its cancel stops them)."""
         gathered, rays = [], [0]
         azimuths = int(options["bounce_azimuths"])
         if options["relight"] != "SPLIT" or not azimuths or settings.environment is None:
@@ -784,8 +787,9 @@ class AllFrequencyInterreflected(AllFrequency):
 
         def make(t0):
             values, rays[0] = light_bounce.source_values(
-                scene.points, scene.normals, t0, dirs, sh.n_coeffs(bounce_lmax), tracer.occluded, offset
-            )
+                scene.points, scene.normals, t0, dirs, sh.n_coeffs(bounce_lmax), tracer.occluded, offset,
+                progress=tick,
+            )  # fmt: skip
             return values
 
         return gathered, (make, gathered), rays

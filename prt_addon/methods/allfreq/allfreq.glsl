@@ -48,7 +48,7 @@ vec3 af_light_bounce(int vertex, int slot, vec3 d)
   /* lb_tex: per vertex, channel and table height AF_LB_N values (AF_LB_N / 4 texels), the
    * bright lights' first bounce missed by the SH bounce at AF_LB_N azimuths (light_bounce.py
    * beside this file); linear between azimuths */
-  float u = atan(d.y, d.x) * (float(AF_LB_N) / 6.28318530718);
+  float u = (abs(d.x) + abs(d.y) > 0.0) ? atan(d.y, d.x) * (float(AF_LB_N) / 6.28318530718) : 0.0;
   u -= floor(u / float(AF_LB_N)) * float(AF_LB_N);
   float cell = floor(u);
   float t = u - cell;
@@ -56,9 +56,9 @@ vec3 af_light_bounce(int vertex, int slot, vec3 d)
   int j1 = (j0 + 1) % AF_LB_N;
   vec3 out_value = vec3(0.0);
   for (int c = 0; c < AF_CHANNELS; c++) {
-    int base = ((vertex * AF_CHANNELS + c) * AF_LB_H + slot) * AF_LB_N;
-    float a = PRT_TEXEL(lb_tex, (base + j0) / 4)[j0 % 4];
-    float b = PRT_TEXEL(lb_tex, (base + j1) / 4)[j1 % 4];
+    int base = ((vertex * AF_CHANNELS + c) * AF_LB_H + slot) * (AF_LB_N / 4); /* in texels */
+    float a = PRT_TEXEL(lb_tex, base + j0 / 4)[j0 % 4];
+    float b = PRT_TEXEL(lb_tex, base + j1 / 4)[j1 % 4];
     float value = mix(a, b, t);
     if (AF_CHANNELS == 1) {
       out_value = vec3(value);

@@ -5,8 +5,8 @@ SH at order 6 rounds off what a bright light does to the surfaces that bounce it
 cosine of a sun 8 degrees above a ground is 0.964 of itself at order 6 (it converges slowly,
 as ``l^-5/2``), and the sharp shadow an object casts on the ground is blurred over tens of
 degrees. Both are in the light a ground sends up to the object's underside (measured under
-``sunrise`` on the adaptive-ground benchmark scene: Suzanne's underside 0.95 of Cycles' with one
-bounce).
+``sunrise`` on the adaptive-ground benchmark scene with the defaults: the lower third of
+Suzanne's boxes 0.93 of Cycles', 0.95 with the table).
 
 A bright light keeps its height as the HDRI turns about Z, so its first bounce is a function of
 its azimuth alone. The bake tabulates, per vertex, at each of the few heights that hold most of
@@ -36,6 +36,7 @@ import numpy as np
 
 from ... import sh
 from ...bases import cube
+from ...progress import report
 
 __all__ = [
     "AZIMUTHS",
@@ -94,25 +95,35 @@ def directions(heights, azimuths: int) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def source_values(points, normals, t0, dirs, n_bounce: int, occluded, offset: float, chunk: int = 1 << 18):
+def source_values(
+    points, normals, t0, dirs, n_bounce: int, occluded, offset: float, progress=None, chunk: int = 4096
+):
     """``D - S`` per source vertex and column, ``(P, J)`` float32 (module docstring): one shadow
     ray per vertex and column where the light is above its surface, and the SH of its shadowed
-    transfer ``t0`` ``(P, n)`` at ``dirs`` to ``n_bounce`` coefficients. Returns the values and
-    the rays cast."""
+    transfer ``t0`` ``(P, n)`` at ``dirs`` to ``n_bounce`` coefficients, ``chunk`` vertices at a
+    time (no ``(P, J)`` temporaries beyond the result). ``progress(done, total)`` after each
+    chunk (its cancel stops the pass). Returns the values and the rays cast."""
     points = np.asarray(points, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
     dirs = np.asarray(dirs, dtype=np.float64)
     basis = sh.evaluate_basis(dirs, math.isqrt(n_bounce) - 1).astype(np.float32)[:, :n_bounce]  # (J, n)
-    values = -(np.asarray(t0, dtype=np.float32)[:, :n_bounce] @ basis.T)  # -S, (P, J)
-    cosines = normals @ dirs.T  # (P, J)
-    rows, cols = np.nonzero(cosines > 0.0)
-    origins = points + offset * normals
-    for lo in range(0, len(rows), chunk):
-        r, c = rows[lo : lo + chunk], cols[lo : lo + chunk]
-        blocked = np.asarray(occluded(origins[r].astype(np.float32), dirs[c].astype(np.float32)), dtype=bool)
-        seen = ~blocked
-        values[r[seen], c[seen]] += cosines[r[seen], c[seen]].astype(np.float32)
-    return values, len(rows)
+    t0 = np.asarray(t0, dtype=np.float32)
+    values = np.empty((len(points), len(dirs)), dtype=np.float32)
+    dirs32 = dirs.astype(np.float32)
+    rays = 0
+    for lo in range(0, len(points), chunk):
+        hi = min(lo + chunk, len(points))
+        block = -(t0[lo:hi, :n_bounce] @ basis.T)  # -S
+        cosines = normals[lo:hi] @ dirs.T
+        r, c = np.nonzero(cosines > 0.0)
+        if len(r):
+            origins = (points[lo:hi] + offset * normals[lo:hi]).astype(np.float32)
+            seen = ~np.asarray(occluded(origins[r], dirs32[c]), dtype=bool)
+            block[r[seen], c[seen]] += cosines[r[seen], c[seen]].astype(np.float32)
+        values[lo:hi] = block
+        rays += len(r)
+        report(progress, hi, len(points))
+    return values, rays
 
 
 def slots(heights, turned: np.ndarray) -> np.ndarray:
