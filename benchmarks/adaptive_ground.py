@@ -13,9 +13,11 @@ Errors are the relative RMSE over 4x4-pixel boxes (their mean colour; Cycles' pe
 averages out) against Cycles: "shaded ground" over the boxes entirely on the ground where
 Suzanne darkens it by 10% or more (her shadow and contact), "object" over the boxes entirely on
 Suzanne. Then, under each HDRI, the ground uniformly subdivided (no adaptive detail, 81 to
-10,404 vertices), each held to the same Cycles frames and boxes at every rotation: the first
-whose worst over the turn is as low as the adaptive bake's tells the vertices each needs (one
-bake serves the whole turn, so the whole turn is what they are compared over). And the draw time of the
+10,404 vertices), each held at every rotation to the same boxes of the finest uniform ground's
+frames (the converged bake of the same model: what interpolation misses) and of Cycles' (that
+and the model's own error): the first whose worst over the turn against the converged bake is as
+low as the adaptive bake's tells the vertices each needs (one bake serves the whole turn, so the
+whole turn is what they are compared over). And the draw time of the
 refined scene against the unrefined one (``api.render`` of the frame, median of 5). A third
 bake keeps the suns per vertex (the all-frequency option ``shadow_maps`` 0: no per-pixel sun
 shadows, so adaptive detail refines for the sun's shadow as it turns). Bake times are the best
@@ -172,7 +174,7 @@ def main() -> None:
             shading = 1.0 - boxes(cycles).sum(-1) / np.maximum(boxes(alone).sum(-1), 1e-30)
             shaded = full_boxes(ground_mask) & (shading >= SHADED)
             on_object = full_boxes(object_mask)
-            entry = {"hdri": hdri, "rotation": rotation, "shaded_boxes": int(shaded.sum())}
+            entry = {"hdri": hdri, "rotation": rotation, "shaded_boxes": int(shaded.sum()), "shaded": shaded}
             for label, run in runs.items():
                 frame = run["frames"][k]
                 entry[label] = (box_rmse(frame, cycles, shaded), box_rmse(frame, cycles, on_object))
@@ -225,7 +227,7 @@ def uniform_sweep(names, ground, references):
             errors = [
                 box_rmse(f, cycles, shaded) for f, (_, cycles, shaded) in zip(frames, references, strict=True)
             ]
-            out.append((len(obj.data.vertices), seconds, errors))
+            out.append((len(obj.data.vertices), seconds, errors, frames))
     finally:
         obj.data = original
     return out
@@ -293,37 +295,7 @@ def write_results(args, rows, details, sweep) -> str:
         f" ({100 * worst_obj['vertices only']:.1f}% without).",
     ]
     for hdri, runs in sweep.items():
-        adaptive_errors = [r["adaptive"][0] for r in rows if r["hdri"] == hdri]
-        adaptive_worst = max(adaptive_errors)
-        added = details[hdri]["adaptive"]["report"]["objects"]["Ground"]["vertices"]
-        turns = ", ".join(f"{math.degrees(r):.0f}" for r in ROTATIONS[: len(adaptive_errors)])
-        lines += [
-            "",
-            f"## Uniform subdivision against adaptive detail ({hdri}, shaded ground at {turns} deg)",
-            "",
-            "| ground vertices | bake, s | shaded ground error, each rotation | worst over the turn |",
-            "|---:|---:|---:|---:|",
-            f"| {added:,} (adaptive) | {details[hdri]['adaptive']['seconds']:.1f} |"
-            f" {' / '.join(f'{100 * e:.1f}%' for e in adaptive_errors)} | {100 * adaptive_worst:.1f}% |",
-        ]
-        lines += [
-            f"| {v:,} (uniform) | {sec:.1f} | {' / '.join(f'{100 * e:.1f}%' for e in errors)} |"
-            f" {100 * max(errors):.1f}% |"
-            for v, sec, errors in runs
-        ]
-        reaching = [v for v, _s, errors in runs if max(errors) <= adaptive_worst]
-        if reaching:
-            lines.append(
-                f"\nThe first uniform ground as good over the whole turn has {reaching[0]:,} vertices:"
-                f" adaptive detail needs {added / reaching[0]:.2f} of them."
-            )
-        else:
-            best = min(runs, key=lambda row: max(row[2]))
-            lines.append(
-                f"\nNo uniform ground up to {runs[-1][0]:,} vertices reaches the adaptive bake's worst"
-                f" over the turn; the closest has {best[0]:,} vertices ({100 * max(best[2]):.1f}%):"
-                f" adaptive detail needs {added / best[0]:.2f} of them."
-            )
+        lines += _sweep_section(hdri, runs, rows, details)
     lines.append("")
     lines.append(
         "![PRT and Cycles at rotation 0: Cycles, then adaptive (frame, error per box), then vertices only](adaptive_ground.png)"
@@ -331,6 +303,59 @@ def write_results(args, rows, details, sweep) -> str:
     text = "\n".join(lines) + "\n"
     write("adaptive_ground.md", text)
     return text
+
+
+def _sweep_section(hdri, runs, rows, details) -> list:
+    """The uniform sweep's table under one HDRI and the vertices adaptive detail needs, judged
+    against the converged bake of the same model (the finest uniform ground's frames: what
+    interpolation misses, which Cycles' figures mix with the model's own error)."""
+    adaptive_cycles = [r["adaptive"][0] for r in rows if r["hdri"] == hdri]
+    references = [r["shaded"] for r in rows if r["hdri"] == hdri]
+    converged = runs[-1][3]
+    to_converged = lambda frames: [  # noqa: E731
+        box_rmse(f, c, shaded) for f, c, shaded in zip(frames, converged, references, strict=True)
+    ]
+    adaptive = to_converged(details[hdri]["adaptive"]["frames"])
+    added = details[hdri]["adaptive"]["report"]["objects"]["Ground"]["vertices"]
+    turns = ", ".join(f"{math.degrees(r):.0f}" for r in ROTATIONS[: len(adaptive_cycles)])
+    join = lambda errors: " / ".join(f"{100 * e:.1f}%" for e in errors)  # noqa: E731
+    lines = [
+        "",
+        f"## Uniform subdivision against adaptive detail ({hdri}, shaded ground at {turns} deg)",
+        "",
+        f"Against the converged bake (the {runs[-1][0]:,}-vertex uniform ground's frames, the same model:"
+        " what interpolation misses) and against Cycles (that and the model's own error).",
+        "",
+        "| ground vertices | bake, s | against the converged bake, each rotation | worst | against Cycles,"
+        " each rotation | worst |",
+        "|---:|---:|---:|---:|---:|---:|",
+        f"| {added:,} (adaptive) | {details[hdri]['adaptive']['seconds']:.1f} | {join(adaptive)} |"
+        f" {100 * max(adaptive):.1f}% | {join(adaptive_cycles)} | {100 * max(adaptive_cycles):.1f}% |",
+    ]
+    for v, sec, errors, frames in runs:
+        mine = to_converged(frames)
+        lines.append(
+            f"| {v:,} (uniform) | {sec:.1f} | {join(mine)} | {100 * max(mine):.1f}% | {join(errors)} |"
+            f" {100 * max(errors):.1f}% |"
+        )
+    reaching = [v for v, _s, _e, frames in runs[:-1] if max(to_converged(frames)) <= max(adaptive)]
+    if reaching:
+        lines.append(
+            f"\nAgainst the converged bake, the first uniform ground as good over the whole turn has"
+            f" {reaching[0]:,} vertices: adaptive detail needs {added / reaching[0]:.2f} of them."
+        )
+    else:
+        lines.append(
+            f"\nAgainst the converged bake, no uniform ground below {runs[-1][0]:,} vertices is as good"
+            f" over the whole turn: adaptive detail needs under {added / runs[-1][0]:.2f} of them."
+        )
+    cycles_reaching = [v for v, _s, errors, _f in runs if max(errors) <= max(adaptive_cycles)]
+    if cycles_reaching:
+        lines.append(
+            f"Against Cycles the first as good has {cycles_reaching[0]:,} vertices ({added / cycles_reaching[0]:.2f});"
+            " where a coarser ground beats finer ones there, its interpolation offsets the model's own error."
+        )
+    return lines
 
 
 if __name__ == "__main__":
