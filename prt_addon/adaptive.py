@@ -671,8 +671,8 @@ def refine(points, normals, triangles, probe: Probe, *, target: float, limits: L
         )
         error, rows = _measure_edges(mesh, probe, values, tested, edges, tri_edges, chosen, scale)
         fresh = np.flatnonzero(np.isnan(centre_error))  # a shadow inside a triangle no midpoint sees
-        if len(fresh):  # long triangles only: in a short one its edges' midpoints tell
-            inside = suspect[tri_edges[fresh]].any(axis=1) & (lengths[tri_edges[fresh]].max(axis=1) > screen)
+        if len(fresh):  # long triangles only (their long edges are suspect): in a short one its
+            inside = lengths[tri_edges[fresh]].max(axis=1) > screen  # edges' midpoints tell
             centre_error[fresh[~inside]] = 0.0
             if waiting:  # only the triangles of the edges probed now; the others stay untested
                 inside &= chosen[tri_edges[fresh]].any(axis=1)

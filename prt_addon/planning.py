@@ -260,7 +260,8 @@ def bounce_sources(
     against Cycles).
     """
     pairs = auto.coarse_bounce_sources(scene.points, scene.triangles, scene.ranges, receivers)
-    pairs = [pair for pair in pairs if pair["source"] not in set(refined)]
+    detailed = set(refined)
+    pairs = [pair for pair in pairs if pair["source"] not in detailed]
     if not pairs:
         return scene, tracer, [], [], 0.0
     pair_values = [{**pair, "ratio": pair["source_edge"] / pair["receiver_edge"]} for pair in pairs]

@@ -812,16 +812,21 @@ def _apply_sparse(block: _Block, previous, ch: int) -> np.ndarray:
     return out
 
 
+def _apply(block: _Block, previous, ch: int) -> np.ndarray:
+    """``W @ previous[ch, sources]`` by whichever of the two products suits the block's fill."""
+    sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
+    return (_apply_sparse if sparse else _apply_dense)(block, previous, ch)
+
+
 def _sweep(gatherer: _Gatherer, operator: _Operator, current, previous, term, threads, work, sweep):
     """One bounce more: ``current[:, r] = t0[r] + W @ previous`` for every receiver that gathers
     (``previous``: the snapshot of ``current``); each new bounce's part into ``term`` ``(P, n,
     C)`` when given. Returns the sum of squares of what the bounce added (float64)."""
 
     def update(block, t0):
-        sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
         added = 0.0
         for ch in range(current.shape[0]):
-            new = (_apply_sparse if sparse else _apply_dense)(block, previous, ch)
+            new = _apply(block, previous, ch)
             new += t0
             part = new - current[ch, block.receivers]
             flat = part.reshape(-1)
@@ -858,9 +863,8 @@ def _gather_values(gatherer: _Gatherer, operator: _Operator, values, threads, wo
     previous = np.broadcast_to(values[None], (channels, *values.shape))
 
     def apply(block):
-        sparse = len(block.flat) < SPARSE_BELOW * len(block.receivers) * len(block.sources)
         for ch in range(channels):
-            out[block.receivers, :, ch] = (_apply_sparse if sparse else _apply_dense)(block, previous, ch)
+            out[block.receivers, :, ch] = _apply(block, previous, ch)
 
     def run(item):
         if isinstance(item, tuple):  # a kept block
