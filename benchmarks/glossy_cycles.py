@@ -4,8 +4,9 @@ Writes benchmarks/results/glossy_cycles.md. For a subset of the committed refere
 (``tests/data/cycles/glossy/``, Cycles COMBINED toward the camera, 256 samples; made by
 ``tools/cycles_references.py --glossy``), bakes Suzanne with the glossy method and, for comparison, with the
 diffuse interreflected method, at lmax 6, 512 rays, 2 bounces, and relights toward each
-reference's camera. Error: relative RMSE over the vertices that face the camera (cosine above
-0.2), against Cycles. Goal (issue 12): at most 5% at roughness 0.4 and above.
+reference's camera, all without adaptive detail (the references are per vertex of the artist's
+mesh). Error: relative RMSE over the vertices that face the camera (cosine above 0.2), against
+Cycles. Goal (issue 12): at most 5% at roughness 0.4 and above.
 Command: ./dev bench glossy_cycles.
 """
 
@@ -86,7 +87,7 @@ def main() -> None:
         obj = scene_for(material, roughness, hdri)
         refs = [np.load(os.path.join(REFS, f"{material}_r{roughness:.1f}_{hdri}_cam{k}.npz")) for k in (0, 1)]
         start = time.perf_counter()
-        report = api.bake([obj.name], method="GLOSSY", lmax=6, samples=512, bounces=2)
+        report = api.bake([obj.name], method="GLOSSY", lmax=6, samples=512, bounces=2, adaptive=False)
         bake = time.perf_counter() - start
         stored = report["objects"][obj.name]["bytes"] / len(obj.data.vertices)
         errors, times = [], []
@@ -99,13 +100,13 @@ def main() -> None:
             errors.append(rmse(out[keep], ref["radiance"][keep]))
         options = json.loads(obj.prt.bake_record)["options"]
         before = options["matrices_mb"] * 1e6 / len(obj.data.vertices)
-        api.bake([obj.name], method="INTERREFLECTED", lmax=6, samples=512, bounces=2)
+        api.bake([obj.name], method="INTERREFLECTED", lmax=6, samples=512, bounces=2, adaptive=False)
         diffuse = api.relight(obj.name)
         flat = [
             rmse(diffuse[facing(obj, r["camera"])], r["radiance"][facing(obj, r["camera"])]) for r in refs
         ]
         start = time.perf_counter()
-        api.bake([obj.name], method="SHADOWED", lmax=6, samples=512)
+        api.bake([obj.name], method="SHADOWED", lmax=6, samples=512, adaptive=False)
         shadowed = time.perf_counter() - start
         met = max(errors) <= GOAL
         by_roughness.setdefault((material, roughness), []).append(max(errors))
@@ -128,4 +129,5 @@ def main() -> None:
     print(write("glossy_cycles.md", "\n".join(lines) + "\n"))
 
 
-main()
+if __name__ == "__main__":
+    main()
