@@ -7,8 +7,9 @@ radiance toward the camera is computed four ways and each held to Cycles (relati
 subset, and the mean of each colour channel over Cycles'):
 
 - **PRT**: the glossy bake (lmax 6, 512 rays, 2 bounces, no adaptive detail: the references are
-  per vertex of the artist's mesh), and the same without bounces (blocked directions black, as
-  the next one, but visibility and the BRDF band-limited);
+  per vertex of the artist's mesh), and the same with its transfer matrices built without the
+  light blocked directions bring (blocked directions black, as the next one, but visibility and
+  the BRDF band-limited);
 - **exact visibility**: the same BRDF (``principled.specular_reference``: the Principled GGX lobe,
   its Fresnel and multiple-scattering compensation, over a half-vector quadrature) against the
   environment with every direction's visibility traced, blocked directions black;
@@ -17,15 +18,19 @@ subset, and the mean of each colour channel over Cycles'):
 - **+ metal on metal**: blocked directions that hit Suzanne carry her own reflection toward the
   ray (the same BRDF at the hit's vertex, with exact visibility, one level deep).
 
-The difference between PRT without bounces and "exact visibility" is what band-limiting
-visibility and the BRDF costs; the step to "+ metal on metal" is the light gold reflects onto itself, which PRT's glossy
-transfer carries only as diffuse bounces. Writes benchmarks/results/metal_split.md.
+The difference between PRT with blocked directions black and "exact visibility" is what
+band-limiting visibility and the BRDF costs; the steps from there to PRT and to "+ metal on
+metal" are the light blocked directions bring, in the bake (its occluders' diffuse transfer times
+Base Color, greyed: the matrices are scalar) and by brute force. Writes
+benchmarks/results/metal_split.md.
 Command: ./dev run benchmarks/metal_split.py [--vertices N].
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import os
 import sys
 import time
@@ -142,6 +147,25 @@ class Scene:
         return out
 
 
+@contextlib.contextmanager
+def blocked_black():
+    """The glossy bake's transfer matrices without the light blocked directions bring (their
+    ``bounced`` rows left out: ``api.bake``'s bounces=0 means automatic, and no setting turns
+    them off alone); for a metal, whose diffuse part is zero, that is the glossy bake with
+    blocked directions black."""
+    engine = importlib.import_module("bl_ext.prt_source.prt.prt_addon.methods.glossy")
+    original = engine.gt.transfer_matrices
+
+    def without(*args, **kwargs):
+        return original(*args, **{**kwargs, "bounced": None})
+
+    engine.gt.transfer_matrices = without
+    try:
+        yield
+    finally:
+        engine.gt.transfer_matrices = original
+
+
 def facing(obj, eye):
     """The vertices whose normal faces ``eye`` (cosine above 0.2), as the glossy benchmark keeps."""
     points, normals, _ = world_mesh(obj)
@@ -212,7 +236,8 @@ def main() -> None:
         subset = np.sort(
             np.random.default_rng(3).choice(keep, size=min(args.vertices, len(keep)), replace=False)
         )
-        api.bake([monkey], method="GLOSSY", lmax=6, samples=512, bounces=0, adaptive=False)
+        with blocked_black():
+            api.bake([monkey], method="GLOSSY", lmax=6, samples=512, bounces=2, adaptive=False)
         prt_direct = api.relight(monkey, view=camera)[subset]
         api.bake([monkey], method="GLOSSY", lmax=6, samples=512, bounces=2, adaptive=False)
         prt = api.relight(monkey, view=camera)[subset]
@@ -230,19 +255,20 @@ def main() -> None:
         row["quadrature"] = quadrature_error(
             scene, material, camera, subset[:CHECKED], ways["exact visibility"]
         )
-        prts = (("PRT, no bounces", prt_direct), ("PRT", prt))
+        prts = (("PRT, blocked black", prt_direct), ("PRT", prt))
         for name, values in (*prts, *((k, np.array(v)) for k, v in ways.items())):
             row[name] = (rmse(values, cycles), values.mean(axis=0) / cycles.mean(axis=0))
         rows.append(row)
         print(row, flush=True)
-    names = ("PRT, no bounces", "exact visibility", "PRT", "+ the ground", "+ metal on metal")
+    names = ("PRT, blocked black", "exact visibility", "PRT", "+ the ground", "+ metal on metal")
     lines = [
         "# Gold Suzanne: band-limited visibility against metal on metal",
         "",
         f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/metal_split.py`.",
         "Radiance toward camera 0 on a seeded subset of the vertices facing it, against Cycles COMBINED"
         " (256 samples, `tests/data/cycles/glossy/`). PRT: the glossy bake (lmax 6, 512 rays, 2 bounces; and"
-        " without bounces, the band-limited counterpart of exact visibility, blocked directions black)."
+        " with its matrices built without the blocked directions' light, the band-limited counterpart"
+        " of exact visibility, blocked directions black)."
         " The others: the same Principled GGX BRDF by brute force over the half vector"
         f" ({QUADRATURE[0]} x {QUADRATURE[1]}) with every direction's visibility traced; then blocked"
         " directions carrying the ground's light, then Suzanne's own reflection (one level,"
