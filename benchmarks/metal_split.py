@@ -43,6 +43,7 @@ import scenes  # noqa: E402
 from bl_ext.prt_source.prt import api  # noqa: E402
 from bl_ext.prt_source.prt.prt_addon import envmap, principled, raytrace  # noqa: E402
 from common import ROOT, bundled_hdris, machine, write  # noqa: E402
+from glossy_cycles import facing  # noqa: E402  (the vertices its errors are over)
 
 REFS = os.path.join(ROOT, "tests", "data", "cycles", "glossy")
 CASES = ((0.2, "forest"), (0.4, "forest"), (0.6, "forest"), (0.4, "city"))
@@ -164,14 +165,6 @@ def blocked_black():
         yield
     finally:
         engine.gt.transfer_matrices = original
-
-
-def facing(obj, eye):
-    """The vertices whose normal faces ``eye`` (cosine above 0.2), as the glossy benchmark keeps."""
-    points, normals, _ = world_mesh(obj)
-    to_eye = eye - points
-    to_eye /= np.linalg.norm(to_eye, axis=1, keepdims=True)
-    return (normals * to_eye).sum(axis=1) > 0.2
 
 
 def brute_force(scene, material, camera, k) -> dict:
