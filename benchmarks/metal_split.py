@@ -1,5 +1,5 @@
 """Gold Suzanne against Cycles: how much of PRT's error is band-limited visibility and how much
-is the light metal reflects onto itself (issue 24's measurement, before any fix).
+is the light metal reflects onto itself (issue 24's measurement).
 
 For a seeded subset of the vertices facing the camera (the committed references
 ``tests/data/cycles/glossy/gold_r*_cam0.npz``: Cycles COMBINED toward the camera, 256 samples), the
@@ -21,7 +21,7 @@ subset, and the mean of each colour channel over Cycles'):
 The difference between PRT with blocked directions black and "exact visibility" is what
 band-limiting visibility and the BRDF costs; the steps from there to PRT and to "+ metal on
 metal" are the light blocked directions bring, in the bake (its occluders' diffuse transfer times
-Base Color, greyed: the matrices are scalar) and by brute force. Writes
+what each occluder's whole BSDF reflects, per colour channel) and by brute force. Writes
 benchmarks/results/metal_split.md.
 Command: ./dev run benchmarks/metal_split.py [--vertices N].
 """

@@ -1,9 +1,11 @@
-"""A linked Base Color evaluated at each mesh corner by walking the material's nodes.
+"""A linked Base Color (or another input: Metallic, Roughness, Specular Tint) evaluated at each
+mesh corner by walking the material's nodes.
 
 The nodes evaluated (their numerics in :mod:`prt_addon.texturing`): Image Texture (its UV map
 from the Vector input: unlinked, UV Map, Texture Coordinate's UV, through a Mapping node),
 RGB, Value, Mix (colour and float), legacy MixRGB, Hue/Saturation/Value, Invert Color, Gamma,
-Brightness/Contrast, Color Ramp, RGB to BW, and Reroutes. Anything else on the way (procedural
+Brightness/Contrast, Color Ramp, RGB to BW, Separate Color (RGB, HSV) and legacy Separate RGB,
+Math (add, subtract, multiply, divide, power, minimum, maximum), and Reroutes. Anything else on the way (procedural
 textures, groups, attributes, a muted node) raises :class:`Unsupported` with the node's name, and
 the caller falls back to the viewport display colour with a warning.
 
@@ -283,6 +285,21 @@ def _output(node, out, ctx, depth: int) -> np.ndarray:
             value(node.inputs["Bright"], ctx, "FLOAT", depth),
             value(node.inputs["Contrast"], ctx, "FLOAT", depth),
         )
+    if kind in ("SEPARATE_COLOR", "SEPRGB"):  # e.g. glTF's metallic-roughness image
+        mode = getattr(node, "mode", "RGB")
+        if mode not in ("RGB", "HSV"):
+            raise Unsupported(f"node {node.name!r}: Separate Color mode {mode}")
+        index = [o.identifier for o in node.outputs].index(out.identifier)
+        return texturing.separate_color(value(node.inputs[0], ctx, "COLOR", depth), mode)[:, index]
+    if kind == "MATH":
+        if node.operation not in texturing.MATH_OPERATIONS:
+            raise Unsupported(f"node {node.name!r}: Math operation {node.operation}")
+        return texturing.math(
+            node.operation,
+            value(node.inputs[0], ctx, "FLOAT", depth),
+            value(node.inputs[1], ctx, "FLOAT", depth),
+            clamp=node.use_clamp,
+        )
     if kind == "RGBTOBW":
         return texturing.luminance(value(node.inputs["Color"], ctx, "COLOR", depth))
     if kind == "VALTORGB":
@@ -310,13 +327,15 @@ def uv_at(mesh, uv_name: str, loops, bary=None) -> np.ndarray:
     return ctx.uv(uv_name)
 
 
-def evaluate(socket, mesh, loops: np.ndarray, bary: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+def evaluate(
+    socket, mesh, loops: np.ndarray, bary: np.ndarray | None = None, kind: str = "COLOR"
+) -> tuple[np.ndarray, list[str]]:
     """A colour input (e.g. a Principled BSDF's Base Color) at corners ``loops`` of ``mesh``
     (``(N,)``; or with ``bary``, at points inside triangles: their corners ``(N, 3)`` and
     barycentric coordinates ``(N, 3)``, e.g. texel centres, :mod:`bridge.albedo_map`):
-    ``(N, 3)`` float64 linear RGB and notes on approximations; :class:`Unsupported` naming the
-    node it cannot follow."""
+    ``(N, 3)`` float64 linear RGB (``kind='FLOAT'``: a factor input such as Metallic, ``(N,)``)
+    and notes on approximations; :class:`Unsupported` naming the node it cannot follow."""
     bary = None if bary is None else np.asarray(bary, dtype=np.float64)
     ctx = _Context(mesh, np.asarray(loops, dtype=np.int64), bary)
-    colours = value(socket, ctx, "COLOR")
+    colours = value(socket, ctx, kind)
     return np.where(np.isfinite(colours), colours, 0.0), ctx.notes

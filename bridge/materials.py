@@ -9,7 +9,8 @@ not evaluated, or the surface is not a Principled BSDF, the material's viewport 
 is used, and a warning naming the material says so. A slot without a material is
 :data:`DEFAULT_ALBEDO`. Emission is Emission Color (walked as Base Color) times Emission
 Strength, per corner (:func:`corner_emission`). Glossy transfer also reads Metallic, Roughness,
-IOR, Specular IOR Level and Specular Tint (:func:`material_specular`).
+IOR, Specular IOR Level and Specular Tint, per corner where they are textured (through the same
+walk, Separate Color and Math included: :func:`corner_specular`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ __all__ = [
     "triangle_emission",
     "triangle_albedo",
     "triangle_specular",
+    "corner_specular",
     "dominant_specular",
     "vertex_albedo",
 ]
@@ -82,10 +84,10 @@ def principled(material):
 
 
 def material_specular(material, warnings: list | None = None) -> tuple:
-    """The specular inputs of a material as a :data:`DEFAULT_SPECULAR` row; appends to ``warnings``
-    what is not modelled (textured inputs, which keep their unlinked values; coat, sheen,
-    transmission, subsurface and emission; a surface that is not a Principled BSDF, which keeps
-    the viewport display's Metallic and Roughness)."""
+    """The specular inputs of a material as a :data:`DEFAULT_SPECULAR` row, their unlinked values
+    (:func:`corner_specular` evaluates textured ones); appends to ``warnings`` what is not
+    modelled (coat, sheen, transmission, subsurface and emission; a surface that is not a
+    Principled BSDF, which keeps the viewport display's Metallic and Roughness)."""
     if material is None:
         return NO_MATERIAL_SPECULAR
     node = principled(material)
@@ -96,16 +98,8 @@ def material_specular(material, warnings: list | None = None) -> tuple:
                 " viewport display Metallic and Roughness"
             )
         return (float(material.metallic), float(material.roughness), *DEFAULT_SPECULAR[2:])
-    values = []
-    for name in _SPECULAR_INPUTS:
-        socket = node.inputs[name]
-        if socket.is_linked and warnings is not None:
-            warnings.append(f"material {material.name!r}: {name} is textured; using its unlinked value")
-        values.append(float(socket.default_value))
-    tint = node.inputs["Specular Tint"]
-    if tint.is_linked and warnings is not None:
-        warnings.append(f"material {material.name!r}: Specular Tint is textured; using its unlinked value")
-    values += [float(c) for c in tint.default_value[:3]]
+    values = [float(node.inputs[name].default_value) for name in _SPECULAR_INPUTS]
+    values += [float(c) for c in node.inputs["Specular Tint"].default_value[:3]]
     if warnings is not None:
         for name, what in _UNMODELLED.items():
             socket = node.inputs.get(name)
@@ -451,15 +445,74 @@ def triangle_albedo(obj, mesh, warnings: list | None = None, corners: np.ndarray
     return corners[_triangle_loops(mesh)].mean(axis=1)
 
 
+def _slot_specular(material, mesh, loops: np.ndarray, warnings: list | None) -> np.ndarray:
+    """``(len(loops), 7)`` specular inputs of one material at the given corners: each textured
+    input (Metallic, Roughness, IOR, Specular IOR Level, Specular Tint) evaluated at the corner
+    by the node walk (:func:`bridge.base_color.evaluate`: e.g. glTF's Separate Color of one
+    metallic-roughness image), the others their unlinked values; where the walk stops, the
+    unlinked value with a warning naming the node."""
+    out = np.tile(np.array(material_specular(material, warnings), dtype=np.float64), (len(loops), 1))
+    node = principled(material)
+    if node is None:
+        return out
+    inputs = [(name, "FLOAT", column) for column, name in enumerate(_SPECULAR_INPUTS)]
+    for name, kind, column in [*inputs, ("Specular Tint", "COLOR", slice(4, 7))]:
+        socket = node.inputs[name]
+        if not socket.is_linked:
+            continue
+        try:
+            values, notes = base_color.evaluate(socket, mesh, loops, kind=kind)
+        except base_color.Unsupported as exc:
+            if warnings is not None:
+                warnings.append(
+                    f"material {material.name!r}: {name} comes through {exc}, which the bake does not"
+                    " evaluate; using its unlinked value"
+                )
+            continue
+        out[:, column] = values
+        if warnings is not None:
+            warnings.extend(f"material {material.name!r}: {note}" for note in notes)
+    return out
+
+
+def corner_specular(obj, mesh, warnings: list | None = None) -> np.ndarray:
+    """``(L, 7)`` float64 specular inputs (:data:`DEFAULT_SPECULAR` rows) at each corner of
+    ``mesh``: constant per material, or textured inputs evaluated at the corner's UV."""
+    out = np.empty((len(mesh.loops), 7), dtype=np.float64)
+    if not obj.material_slots:
+        out[:] = NO_MATERIAL_SPECULAR
+        return out
+    per_loop = _loop_materials(obj, mesh)
+    for index, slot in enumerate(obj.material_slots):
+        loops = np.flatnonzero(per_loop == index)
+        if not len(loops):
+            continue
+        if slot.material is None:
+            out[loops] = NO_MATERIAL_SPECULAR
+        else:
+            out[loops] = _slot_specular(slot.material, mesh, loops, warnings)
+    return out
+
+
 def triangle_specular(obj, mesh, warnings: list | None = None) -> np.ndarray:
-    """``(T, 7)`` specular inputs (:data:`DEFAULT_SPECULAR` rows) of each loop triangle."""
+    """``(T, 7)`` specular inputs (:data:`DEFAULT_SPECULAR` rows) of each loop triangle: the mean
+    of its corners' (:func:`corner_specular`; Metallic mixes metal and dielectric linearly, as
+    the Principled BSDF does)."""
     mats = np.empty(len(mesh.loop_triangles), dtype=np.int64)
     mesh.loop_triangles.foreach_get("material_index", mats)
-    rows = np.array(
-        [material_specular(slot.material, warnings) for slot in obj.material_slots] or [NO_MATERIAL_SPECULAR],
-        dtype=np.float64,
-    )
-    return rows[np.clip(mats, 0, len(rows) - 1)]
+    slots = [slot.material for slot in obj.material_slots]
+    if not any(_specular_textured(m) for m in slots):  # per slot: no corner walk
+        rows = np.array(
+            [material_specular(m, warnings) for m in slots] or [NO_MATERIAL_SPECULAR], dtype=np.float64
+        )
+        return rows[np.clip(mats, 0, len(rows) - 1)]
+    return corner_specular(obj, mesh, warnings)[_triangle_loops(mesh)].mean(axis=1)
+
+
+def _specular_textured(material) -> bool:
+    node = principled(material)
+    names = (*_SPECULAR_INPUTS, "Specular Tint")
+    return node is not None and any(node.inputs[name].is_linked for name in names)
 
 
 def dominant_specular(obj, mesh) -> tuple:

@@ -66,6 +66,7 @@ __all__ = [
     "layer_table",
     "layer_block",
     "point_specular",
+    "bounce_albedo",
 ]
 
 #: Roughness below which the lobe is clamped (GGX with alpha = 0 is a mirror).
@@ -427,6 +428,11 @@ def _distinct(rows) -> int:
     return len(np.unique(np.round(rows, 6), axis=0))
 
 
+#: Steps the specular inputs (Metallic, Roughness, Specular IOR Level, Specular Tint) are keyed
+#: by when textured inputs give more than :data:`MAX_LOBE_ROWS` distinct lobes, finer first.
+LOBE_INPUT_STEPS = (1.0 / 64.0, 1.0 / 32.0, 1.0 / 16.0, 1.0 / 8.0)
+
+
 def lobe_rows(rows) -> np.ndarray:
     """Material rows ``(N, 10)`` with the Base Color replaced by what their specular lobe depends
     on, so that a textured Base Color does not make a lobe table per texel colour: 0 for a
@@ -434,7 +440,10 @@ def lobe_rows(rows) -> np.ndarray:
     Color); for a metal (its F82 Fresnel starts from the Base Color) the exact colour where the
     rows hold at most :data:`MAX_LOBE_ROWS` distinct lobes, else the colour rounded to the finest
     of :data:`LOBE_COLOUR_STEPS` that keeps within it, else the mean colour of each metal
-    material. The diffuse part always takes the exact per-vertex albedo, not these rows."""
+    material. Textured specular inputs (continuous Metallic, Roughness, Specular IOR Level, Tint)
+    are then rounded to the finest of :data:`LOBE_INPUT_STEPS` that keeps within it, and at the
+    last the most common rows are kept, each other row taking its nearest. The diffuse part
+    always takes the exact per-vertex albedo, not these rows."""
     rows = np.array(rows, dtype=np.float64).reshape(-1, 10)
     metal = rows[:, 3] > 0.0
     rows[~metal, :3] = 0.0
@@ -450,7 +459,17 @@ def lobe_rows(rows) -> np.ndarray:
     for g in np.unique(group[metal]):
         members = metal & (group == g)
         rows[members, :3] = colour[members].mean(axis=0)
-    return rows
+    if _distinct(rows) <= MAX_LOBE_ROWS:
+        return rows
+    inputs = rows[:, [3, 4, 6, 7, 8, 9]].copy()  # Metallic, Roughness, Specular IOR Level, Tint
+    for step in LOBE_INPUT_STEPS:
+        rows[:, [3, 4, 6, 7, 8, 9]] = np.round(inputs / step) * step
+        if _distinct(rows) <= MAX_LOBE_ROWS:
+            return rows
+    unique, inverse, counts = np.unique(np.round(rows, 6), axis=0, return_inverse=True, return_counts=True)
+    kept = unique[np.argsort(-counts, kind="stable")[:MAX_LOBE_ROWS]]
+    nearest = np.argmin(((unique[:, None, :] - kept[None, :, :]) ** 2).sum(axis=2), axis=1)
+    return kept[nearest][inverse.reshape(-1)]
 
 
 def lobe_table(material: Principled, lmax: int) -> LobeTable:
@@ -679,3 +698,49 @@ def layer_block(material: Principled | None) -> np.ndarray:
     block[3:, :3] = albedo
     block[3:, 3] = comp
     return block
+
+
+@functools.lru_cache(maxsize=256)
+def _bounce_terms(row: tuple) -> tuple:
+    """``(reflected (3,), base_weight)`` of :func:`bounce_albedo` for one lobe row: what the
+    specular part reflects, and the factor of the Base Color under the dielectric layer."""
+    material = Principled.from_row(row)
+    a = float(alpha(material.roughness))
+    m = material.metallic
+    avg_d, avg_m = _fresnel_averages(material)
+    e_avg = albedo_average(round(float(material.roughness), 6))
+    ms_d, ms_m = _multiple_fresnel(avg_d, e_avg), _multiple_fresnel(avg_m, e_avg)
+    x, wq = np.polynomial.legendre.leggauss(16)
+    reflected, base_weight = np.zeros(3), 0.0
+    for mu, w in zip(0.5 * (x + 1.0), 0.5 * wq, strict=True):
+        _, vh, ws = _lobe_samples(float(mu), a, 96, 48)
+        comp = (1.0 - ws.sum()) / max(float(ws.sum()), 1e-12)
+        fd, fm = _fresnel(material, vh)
+        e_d = ws @ (fd * (1.0 + ms_d * comp))
+        e_m = ws @ (fm * (1.0 + ms_m * comp))
+        reflected += 2.0 * w * mu * ((1.0 - m) * e_d + m * e_m)
+        base_weight += 2.0 * w * mu * (1.0 - m) * (1.0 - float(e_d.max()))
+    return tuple(float(c) for c in reflected), float(base_weight)
+
+
+def bounce_albedo(rows) -> np.ndarray:
+    """The share of uniform incident light the whole BSDF reflects, as a diffuse surface of
+    that albedo would, per material row ``(N, 10)`` (Base Color, then the specular inputs of
+    :meth:`Principled.from_row`): ``2 integral [E(mu) + base (1 - metallic)(1 - max_rgb
+    E_d(mu))] mu dmu`` with ``E`` the specular part's directional albedo
+    (:attr:`LobeTable.albedo`, Fresnel and compensation included) and ``E_d`` the dielectric
+    layer's: ``(N, 3)`` float64 in [0, 1].
+
+    What a surface sends into interreflection when its outgoing light is taken as diffuse: a
+    metal bounces its specular colour (about its Base Color, its ``F0``), not nothing; a
+    dielectric its Base Color under the layer plus the layer's white reflection. The Base
+    Color under the layer enters exactly; a metal's ``F0`` as :func:`lobe_rows` keys it."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    keys = lobe_rows(rows)
+    unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
+    terms = [_bounce_terms(tuple(float(x) for x in row)) for row in unique]
+    reflected = np.array([t[0] for t in terms]).reshape(-1, 3)
+    weight = np.array([t[1] for t in terms])
+    inverse = inverse.reshape(-1)
+    base = np.clip(rows[:, :3], 0.0, 1.0)
+    return np.clip(reflected[inverse] + base * weight[inverse, None], 0.0, 1.0)

@@ -18,8 +18,12 @@ Conventions (Blender's image and node definitions):
   colour read as a factor is its luminance with Rec. 709 weights (Blender's default scene
   luma coefficients).
 
+- Separate Color gives the three components of its mode (RGB, or HSV as Hue/Saturation/Value
+  defines them); Math follows Blender's safe operations (a division by 0 and a power of a
+  negative base to a non-integer exponent give 0), its Clamp to [0, 1] last.
+
 References: IEC 61966-2-1 (sRGB); Blender manual, Shader Nodes (Image Texture, Mix, Hue/
-Saturation/Value, Color Ramp, RGB to BW).
+Saturation/Value, Color Ramp, RGB to BW, Separate Color, Math).
 """
 
 from __future__ import annotations
@@ -39,6 +43,9 @@ __all__ = [
     "gamma",
     "bright_contrast",
     "color_ramp",
+    "separate_color",
+    "MATH_OPERATIONS",
+    "math",
 ]
 
 #: Rec. 709 luminance weights: a colour read where a factor is expected.
@@ -308,3 +315,47 @@ def color_ramp(factor, positions, colors, interpolation: str = "LINEAR") -> np.n
     out[f <= positions[0]] = colors[0]
     out[f >= positions[-1]] = colors[-1]
     return out
+
+
+def separate_color(color, mode: str = "RGB") -> np.ndarray:
+    """Separate Color's three outputs ``(N, 3)`` (columns Red, Green, Blue; or Hue, Saturation,
+    Value in HSV mode) of ``color`` ``(N, 3)``. Other modes (HSL) raise ValueError."""
+    rgb = np.asarray(color, dtype=np.float64).reshape(-1, 3)
+    if mode == "RGB":
+        return rgb.copy()
+    if mode == "HSV":
+        return _rgb_to_hsv(rgb)
+    raise ValueError(f"Separate Color mode {mode!r} is not evaluated (RGB, HSV)")
+
+
+#: Math node operations :func:`math` evaluates.
+MATH_OPERATIONS = ("ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "POWER", "MINIMUM", "MAXIMUM")
+
+
+def math(operation: str, a, b, *, clamp: bool = False) -> np.ndarray:
+    """Blender's Math node on factors ``(N,)`` (:data:`MATH_OPERATIONS`; others raise
+    ValueError): a division by 0 gives 0, a negative base to a non-integer power 0; ``clamp``
+    limits the result to [0, 1]."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if operation == "ADD":
+        out = a + b
+    elif operation == "SUBTRACT":
+        out = a - b
+    elif operation == "MULTIPLY":
+        out = a * b
+    elif operation == "DIVIDE":
+        out = np.divide(a, b, out=np.zeros(np.broadcast(a, b).shape), where=b != 0.0)
+    elif operation == "POWER":
+        integral = np.floor(b) == b
+        ok = (a >= 0.0) | integral
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            out = np.where(ok, np.power(np.where(ok, a, 1.0), b), 0.0)
+        out = np.where(np.isfinite(out), out, 0.0)
+    elif operation == "MINIMUM":
+        out = np.minimum(a, b)
+    elif operation == "MAXIMUM":
+        out = np.maximum(a, b)
+    else:
+        raise ValueError(f"Math operation {operation!r} is not evaluated ({', '.join(MATH_OPERATIONS)})")
+    return np.clip(out, 0.0, 1.0) if clamp else out

@@ -86,3 +86,29 @@ def test_a_mirror_is_clamped_with_a_warning_and_the_panels_show_its_sizes(addon,
         texts += [kw.get("text", "") for kind, _, kw in fake.layout.calls if kind == "label"]
     assert any("of transfer matrices before compression" in t for t in texts), texts
     assert any(t.startswith("Glossy lmax:") or "glossy band limit" in t for t in texts), texts
+
+
+def test_a_textured_metallic_roughness_map_reaches_the_glossy_bake(api, gold_scene):
+    """glTF's metallic-roughness image (Separate Color, a Math factor) on Suzanne: the bake
+    reads it per corner (no warning that it is textured), keeps at most MAX_LOBE_ROWS lobes
+    and relights differently from the material's unlinked values; editing the image's chain
+    makes the bake stale."""
+    from test_textures import _metal_rough_image, _metal_rough_material
+
+    monkey, _ = gold_scene
+    obj = bpy.data.objects[monkey]
+    flat = api.bake([monkey], method="GLOSSY", lmax=4, samples=32, bounces=0)
+    assert not [w for w in flat["warnings"] if "textured" in w]
+    plain = api.relight(monkey)
+    material = _metal_rough_material(_metal_rough_image())
+    bsdf = material.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (1.0, 0.766, 0.336, 1.0)
+    obj.data.materials[0] = material
+    report = api.bake([monkey], method="GLOSSY", lmax=4, samples=32, bounces=0)
+    assert not [w for w in report["warnings"] if "Metallic" in w or "Roughness" in w], report["warnings"]
+    textured = api.relight(monkey)
+    assert np.isfinite(textured).all() and (textured >= 0).all()
+    assert np.abs(textured - plain).mean() > 0.05 * plain.mean()
+    assert api.bake_status(monkey)[0] == "BAKED"
+    material.node_tree.nodes["Math"].inputs[1].default_value = 0.3
+    assert api.bake_status(monkey)[0] == "STALE"

@@ -563,3 +563,92 @@ def test_a_failed_cycles_bake_names_the_object_and_changes_nothing(api, empty_sc
     assert set(bpy.data.images.keys()) == images
     assert all(bpy.data.objects[name].prt.base_color_image is None for name in names)
     assert api.bake_status(bpy.data.objects[names[0]])[0] == "NOT_BAKED"
+
+
+def _metal_rough_image():
+    """A Non-Color byte image as glTF's metallic-roughness texture: roughness in green (smooth
+    bands), metallic in blue (0/1 checker edges)."""
+    width, height = 32, 16
+    image = bpy.data.images.new("metal_rough", width, height, alpha=False)
+    y, x = np.mgrid[0:height, 0:width]
+    rgba = np.ones((height, width, 4), dtype=np.float32)
+    rgba[..., 1] = 0.15 + 0.8 * (0.5 + 0.5 * np.sin(2 * np.pi * 2 * x / width))
+    rgba[..., 2] = ((x // 4 + y // 4) % 2).astype(np.float32)
+    image.pixels.foreach_set(rgba.ravel())
+    image.pack()
+    image.colorspace_settings.name = "Non-Color"
+    return image
+
+
+def _metal_rough_material(image, into=None):
+    """What Blender's glTF importer builds for pbrMetallicRoughness: the image through Separate
+    Color, green times the roughness factor (a Math node) into Roughness, blue into Metallic.
+    ``into``: also link the metallic chain to this input (a reference bake reads it there)."""
+    material = bpy.data.materials.new("gltf metal rough")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    bsdf = nodes["Principled BSDF"]
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    separate = nodes.new("ShaderNodeSeparateColor")
+    links.new(tex.outputs["Color"], separate.inputs["Color"])
+    factor = nodes.new("ShaderNodeMath")
+    factor.operation = "MULTIPLY"
+    factor.inputs[1].default_value = 0.8
+    links.new(separate.outputs["Green"], factor.inputs[0])
+    links.new(factor.outputs[0], bsdf.inputs["Roughness"])
+    links.new(separate.outputs["Blue"], bsdf.inputs["Metallic"])
+    if into is not None:
+        links.new(separate.outputs["Blue"], bsdf.inputs[into])
+        bsdf.inputs["Emission Strength"].default_value = 1.0
+    return material
+
+
+@pytest.mark.slow
+def test_a_gltf_metallic_roughness_texture_is_read_per_corner_as_cycles_reads_it(empty_scene, materials):
+    """Roughness against Cycles' Roughness bake of the same corners and Metallic against an
+    Emission bake of the same chain (the blue channel linked to Emission Color too), within
+    CORNER_ALBEDO_ATOL; the unlinked values are not what is read."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12)
+    sphere = bpy.context.object
+    image = _metal_rough_image()
+    sphere.data.materials.append(_metal_rough_material(image))
+    found = []
+    ours = materials.corner_specular(sphere, sphere.data, found)
+    assert not [w for w in found if "Roughness" in w or "Metallic" in w]
+    roughness = scenes.cycles_vertex_bake(bpy, sphere.name, set(), 1, bake_type="ROUGHNESS", domain="CORNER")
+    np.testing.assert_allclose(ours[:, 1], roughness[:, 0], atol=CORNER_ALBEDO_ATOL)
+    sphere.data.materials[0] = _metal_rough_material(image, into="Emission Color")
+    metallic = scenes.cycles_vertex_bake(bpy, sphere.name, set(), 1, bake_type="EMIT", domain="CORNER")
+    np.testing.assert_allclose(ours[:, 0], metallic[:, 0], atol=CORNER_ALBEDO_ATOL)
+    assert np.ptp(ours[:, 0]) > 0.9 and np.ptp(ours[:, 1]) > 0.5  # the maps do vary
+
+
+def test_specular_textures_on_some_slots_and_not_others(empty_scene, materials):
+    """A textured Roughness on one slot, constants on the other: each triangle its slot's; a
+    node the walk does not follow (Noise) keeps the unlinked value with a warning naming it."""
+    grid = _two_material_grid()
+    textured = _metal_rough_material(_metal_rough_image())
+    grid.data.materials[0] = textured
+    plain = grid.data.materials[1].node_tree.nodes["Principled BSDF"]
+    plain.inputs["Roughness"].default_value = 0.3
+    plain.inputs["Metallic"].default_value = 0.0
+    grid.data.calc_loop_triangles()
+    rows = materials.triangle_specular(grid, grid.data)
+    slot = np.empty(len(grid.data.loop_triangles), dtype=np.int64)
+    grid.data.loop_triangles.foreach_get("material_index", slot)
+    np.testing.assert_allclose(rows[slot == 1, :2], [[0.0, 0.3]] * int((slot == 1).sum()))
+    corners = materials.corner_specular(grid, grid.data)
+    loops = np.empty(len(grid.data.loop_triangles) * 3, dtype=np.int64)
+    grid.data.loop_triangles.foreach_get("loops", loops)
+    want = corners[loops.reshape(-1, 3)].mean(axis=1)
+    np.testing.assert_allclose(rows, want, atol=1e-12)
+    nodes = textured.node_tree.nodes
+    noise = nodes.new("ShaderNodeTexNoise")
+    textured.node_tree.links.new(noise.outputs["Fac"], nodes["Principled BSDF"].inputs["Roughness"])
+    nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.45
+    found = []
+    rows = materials.triangle_specular(grid, grid.data, found)
+    np.testing.assert_allclose(rows[slot == 0, 1], 0.45)
+    assert any("Roughness" in w and "Noise Texture" in w and textured.name in w for w in found)

@@ -361,3 +361,114 @@ def test_a_layer_without_specular_is_no_layer():
     assert block[0, 2] == 0.0 and np.all(block[3:, :3] == 0.0)
     assert np.all(brdf.layer_block(None) == 0.0)
     assert brdf.layer_block(brdf.Principled()).shape == (3 + len(brdf.MU_GRID), 4)
+
+
+def test_coloured_bounced_light_gives_a_matrix_per_channel():
+    """A half-space blocker (directions with x > 0) whose hits send back a constant radiance of
+    colour ``e`` times the light's ``L_00``: ``T^c = T_vis + e_c b 1_0^T`` with ``b_i`` the
+    integral of ``y_i`` over the blocked part of the hemisphere. Against a stratified grid
+    (the visible part: transfer_matrices_reference; ``b``: midpoint quadrature), 3% relative
+    Frobenius error per channel at 2048 rays; grey rows give the scalar matrix of channel 0."""
+    rng = np.random.default_rng(3)
+    normals = rng.normal(size=(4, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    points = rng.normal(size=(4, 3))
+    colour = np.array([1.0, 0.5, 0.1], dtype=np.float32)
+    n = sh.n_coeffs(4)
+
+    def intersect(origins, directions):
+        hit = directions[:, 0] > 0
+        zeros = np.zeros(len(directions), dtype=np.float32)
+        return np.where(hit, 0, -1), zeros, zeros
+
+    def coloured(prim, u, v, directions):
+        rows = np.zeros((len(prim), n, 3), dtype=np.float32)
+        rows[:, 0] = colour
+        return rows
+
+    coloured.channels = 3
+
+    def grey(prim, u, v, directions):
+        rows = np.zeros((len(prim), n), dtype=np.float32)
+        rows[:, 0] = colour[0]
+        return rows
+
+    got, _ = glossy.transfer_matrices(points, normals, 4, samples=2048, intersect=intersect, bounced=coloured)
+    scalar, _ = glossy.transfer_matrices(points, normals, 4, samples=2048, intersect=intersect, bounced=grey)
+    assert got.shape == (4, 3, n, n) and scalar.shape == (4, n, n)
+    np.testing.assert_allclose(got[:, 0], scalar, atol=1e-6)
+    visible = glossy.transfer_matrices_reference(normals, lambda v, d: d[:, 0] <= 0, 4, samples=16384)
+    dirs, solid = _hemisphere(256)
+    for v, nv in enumerate(normals):
+        helper = np.array([1.0, 0.0, 0.0]) if abs(nv[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        t = np.cross(nv, helper)
+        t /= np.linalg.norm(t)
+        world = dirs @ np.stack([t, np.cross(nv, t), nv])
+        blocked = world[:, 0] > 0
+        b = sh.evaluate_basis(world[blocked], 4).sum(axis=0) * solid
+        for c in range(3):
+            want = visible[v].copy()
+            want[:, 0] += colour[c] * b
+            assert np.linalg.norm(got[v, c] - want) / np.linalg.norm(want) < 0.03
+
+
+def test_bounce_albedo_is_what_the_bsdf_reflects_of_uniform_light():
+    """``bounce_albedo``: a white metal reflects all (the compensation's furnace, 1%); a
+    dielectric its layer's reflection plus its Base Color under the layer, against the point
+    response (point_specular) summed over a direction grid at 8 view cosines (1.5%); without
+    a layer exactly its Base Color; half metallic the mean of the two exactly; a gold metal the
+    cosine-weighted mean of its lobe's directional albedo (1%)."""
+    white = (1.0, 1.0, 1.0, 1.0, 0.3, 1.5, 0.5, 1.0, 1.0, 1.0)
+    np.testing.assert_allclose(brdf.bounce_albedo([white])[0], 1.0, rtol=0.01)
+    base = (0.8, 0.2, 0.1)
+    dielectric = brdf.Principled(base_color=base, roughness=0.5, ior=1.5)
+    row = (*base, 0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)
+    directions, solid = _hemisphere(200)
+    x, w = np.polynomial.legendre.leggauss(8)
+    want = np.zeros(3)
+    for mu, wk in zip(0.5 * (x + 1.0), 0.5 * w, strict=True):
+        view = np.array([math.sqrt(1.0 - mu * mu), 0.0, mu])
+        e_d = (
+            brdf.point_specular(
+                dielectric,
+                np.broadcast_to(view, directions.shape),
+                np.broadcast_to([0.0, 0.0, 1.0], directions.shape),
+                directions,
+            ).sum(axis=0)
+            * solid
+        )
+        want += 2.0 * wk * mu * (e_d + np.array(base) * (1.0 - e_d.max()))
+    np.testing.assert_allclose(brdf.bounce_albedo([row])[0], want, rtol=0.015)
+    no_layer = (*base, 0.0, 0.5, 1.5, 0.0, 1.0, 1.0, 1.0)
+    np.testing.assert_allclose(brdf.bounce_albedo([no_layer])[0], base, atol=1e-9)
+    gold = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)
+    half = (1.0, 0.766, 0.336, 0.5, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)
+    dielectric_gold = (1.0, 0.766, 0.336, 0.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)
+    got = brdf.bounce_albedo([gold, half, dielectric_gold])
+    np.testing.assert_allclose(got[1], 0.5 * (got[0] + got[2]), atol=1e-9)
+    table = brdf.lobe_table(brdf.Principled.from_row(gold), 2)
+    mu = np.linspace(0.0, 1.0, 401)
+    e = np.stack([np.interp(mu, brdf.MU_GRID, table.albedo[:, k]) for k in range(3)], axis=1)
+    np.testing.assert_allclose(got[0], 2.0 * np.trapezoid(e * mu[:, None], mu, axis=0), rtol=0.01)
+    assert got[0][0] > got[0][1] > got[0][2]  # gold bounces gold
+
+
+def test_lobe_rows_key_textured_roughness_and_metallic_by_rounded_steps():
+    """Textured Metallic and Roughness (continuous, and 0/1 edges averaged per triangle): at
+    most MAX_LOBE_ROWS lobes, each row within half the step that fits of its exact inputs; a
+    few distinct rows are kept exactly."""
+    rng = np.random.default_rng(5)
+    n = 2000
+    rows = np.tile([0.9, 0.6, 0.2, 0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0], (n, 1))
+    rows[:, 4] = rng.uniform(0.05, 0.9, size=n)  # a roughness map
+    rows[:, 3] = rng.choice([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0], size=n)  # 0/1 metallic, averaged
+    keyed = brdf.lobe_rows(rows)
+    assert len(np.unique(np.round(keyed, 6), axis=0)) <= brdf.MAX_LOBE_ROWS
+    error = np.abs(keyed[:, 3:5] - rows[:, 3:5]).max()
+    assert 0 < error <= brdf.LOBE_INPUT_STEPS[-1] / 2 + 1e-12
+    assert np.abs(keyed[:, 4] - rows[:, 4]).mean() < brdf.LOBE_INPUT_STEPS[-1] / 4
+    wild = rng.uniform(0.0, 1.0, size=(n, 10))  # every input textured at random: the fallback
+    wild[:, 5] = 1.5
+    keyed = brdf.lobe_rows(wild)
+    assert len(np.unique(np.round(keyed, 6), axis=0)) <= brdf.MAX_LOBE_ROWS
+    assert np.isfinite(keyed).all()

@@ -81,7 +81,7 @@ def test_bake_stores_materials_and_compresses_within_its_target(registered):
     record = outcome.results["Patch"].options
     assert record["glossy_lmax"] == 3 and record["cpca_error"] <= record["cpca_target"]
     np.testing.assert_allclose(values.materials[values.material], np.tile(GOLD, (144, 1)), atol=1e-6)
-    assert values.model.means.shape[1] == sh.n_coeffs(3) ** 2
+    assert values.model.means.shape[1] == 3 * sh.n_coeffs(3) ** 2  # gold bounces gold: per channel
     again = registered.decode(registered.encode(outcome.results["Patch"]))
     np.testing.assert_array_equal(again.model.weights, values.model.weights)
     np.testing.assert_array_equal(again.model.cluster, values.model.cluster)
@@ -99,7 +99,7 @@ def test_relight_through_cluster_products_equals_the_reconstructed_matrices(regi
     # the same radiance from the matrices rebuilt per vertex (no cluster products)
     light = lighting.rotated(0.4, 4)
     n = sh.n_coeffs(values.lmax)
-    matrices = values.model.reconstruct().reshape(-1, n, n)
+    matrices = values.model.reconstruct().reshape(-1, 3, n, n)  # gold: a matrix per channel
     table = glossy._lobe_table(tuple(float(x) for x in values.materials[0]), values.lmax)
     terms = gt.view_terms(
         surf["normals"], surf["positions"], eye, [table] * len(values.materials), values.material
@@ -274,15 +274,31 @@ def test_the_up_front_texture_sizes_bound_what_the_bake_draws(registered):
         pipeline.run(scene, request, raytrace.EmbreeOccluder)
 
 
-def test_gpu_payload_holds_the_relight_inputs(registered):
+def _state_products(state, light):
+    """``(rows, 3)``: the stacked cluster tables applied to each channel's light (one table for
+    the three, or one per channel)."""
+    if state.ndim == 2:
+        return (light.T @ state).T
+    return np.stack([light[:, c] @ state[c] for c in range(3)], axis=1)
+
+
+@pytest.mark.parametrize(
+    "base, channels",
+    [(GOLD, 3), ((0.6, 0.6, 0.6, 0.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0), 1)],
+    ids=["gold: a matrix per channel", "grey: one matrix"],
+)
+def test_gpu_payload_holds_the_relight_inputs(registered, base, channels):
     """The textures the shader reads are the CPU relight's inputs: per-vertex cluster, material
     and weights, the material tables on the view-cosine grid, and the stacked cluster tables
-    whose product with a light is the per-cluster T L."""
+    whose product with a light is the per-cluster T L (per colour channel where the bounced
+    light is coloured: the gold patch lights the floor gold)."""
     from prt_addon import principled as brdf
 
-    scene = patch_scene()
+    scene = patch_scene(base)
     _, values, options = bake(scene, sky_with_sun(), glossy_lmax=3)
     payload = registered.gpu_payload(values)
+    assert payload.state.ndim == (2 if channels == 1 else 3)
+    assert values.model.means.shape[1] == channels * 16**2
     d = payload.defines
     n, nv = int(d["GS_N"]), int(d["GS_NV"])
     vt = payload.textures["vertex_tex"].reshape(len(values), -1)
@@ -293,7 +309,7 @@ def test_gpu_payload_holds_the_relight_inputs(registered):
     np.testing.assert_allclose(mt[: len(brdf.MU_GRID)], brdf.MU_GRID, rtol=1e-7)
     rng = np.random.default_rng(1)
     light = rng.normal(size=(n, 3)).astype(np.float32)
-    products = (light.T @ payload.state).T.reshape(values.model.n_clusters, nv + 1, n, 3)
+    products = _state_products(payload.state, light).reshape(values.model.n_clusters, nv + 1, n, 3)
     cluster_light = glossy.transferred(values.model, light, n)
     want = products[values.model.cluster, 0] + np.einsum(
         "vj,vjic->vic", values.model.weights, products[values.model.cluster, 1:]
@@ -308,7 +324,7 @@ def test_gpu_payload_holds_the_relight_inputs(registered):
     assert texels.shape == (values.model.n_clusters * (nv + 1) * block, 4)
     laid = texels.reshape(values.model.n_clusters, nv + 1, block, 4)
     turned = np.asarray(lighting.rotated(0.3, 4), dtype=np.float32)[:n]
-    want_products = (turned.T @ payload.state).T.reshape(values.model.n_clusters, nv + 1, n, 3)
+    want_products = _state_products(payload.state, turned).reshape(values.model.n_clusters, nv + 1, n, 3)
     np.testing.assert_allclose(laid[:, :, :n, :3], want_products, rtol=1e-5, atol=1e-6)
     assert not laid[:, :, n:].any()  # the padding stays 0
     assert frame.key == registered.gpu_lighting(lighting, 0.3, 4, options).key

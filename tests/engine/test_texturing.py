@@ -2,6 +2,8 @@
 sRGB's closed form, HSV conversions, Mix blend modes and the Color Ramp at known points; the hard
 cases (texel edges, wrap-around, outside CLIP, NaN coordinates, 1x1 images, float32)."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -137,3 +139,27 @@ def test_invert_gamma_bright_contrast():
     np.testing.assert_allclose(texturing.gamma(c, 2.0), c**2)
     np.testing.assert_allclose(texturing.bright_contrast(c, 0.1, 0.0), c + 0.1)
     np.testing.assert_allclose(texturing.bright_contrast(c, 0.0, 1.0), np.maximum(2 * c - 0.5, 0.0))
+
+
+def test_separate_color_and_math_follow_blenders_definitions():
+    """Separate Color: RGB gives the channels, HSV the Hue/Saturation/Value of known colours,
+    HSL is refused; Math: the operations glTF's importer writes (multiply by a factor) and
+    Blender's safe division and power, Clamp last."""
+    rgb = np.array([[1.0, 0.0, 0.0], [0.0, 0.5, 1.0], [0.2, 0.2, 0.2]])
+    np.testing.assert_array_equal(texturing.separate_color(rgb, "RGB"), rgb)
+    hsv = texturing.separate_color(rgb, "HSV")
+    np.testing.assert_allclose(hsv[0], [0.0, 1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(hsv[1], [7.0 / 12.0, 1.0, 1.0], atol=1e-12)  # 210 degrees
+    np.testing.assert_allclose(hsv[2], [0.0, 0.0, 0.2], atol=1e-12)
+    with pytest.raises(ValueError, match="HSL"):
+        texturing.separate_color(rgb, "HSL")
+    a = np.array([0.5, -2.0, 3.0, 0.0])
+    b = np.array([0.5, 0.5, 0.0, 2.0])
+    np.testing.assert_allclose(texturing.math("MULTIPLY", a, b), [0.25, -1.0, 0.0, 0.0])
+    np.testing.assert_allclose(texturing.math("DIVIDE", a, b), [1.0, -4.0, 0.0, 0.0])
+    np.testing.assert_allclose(texturing.math("POWER", a, b), [math.sqrt(0.5), 0.0, 1.0, 0.0])
+    np.testing.assert_allclose(texturing.math("POWER", np.array([-2.0]), np.array([3.0])), [-8.0])
+    np.testing.assert_allclose(texturing.math("ADD", a, b, clamp=True), [1.0, 0.0, 1.0, 1.0])
+    np.testing.assert_allclose(texturing.math("MINIMUM", a, b), np.minimum(a, b))
+    with pytest.raises(ValueError, match="SINE"):
+        texturing.math("SINE", a, b)

@@ -60,14 +60,15 @@ class Interreflected(SHVectorMethod):
         return out
 
 
-def scene_transfer(scene, settings, intersect, progress):
+def scene_transfer(scene, settings, intersect, progress, albedo=None):
     """Interreflected transfer of every vertex of the scene and the bounce energies: ``(P, n)``
-    float32 where every surface is grey, else ``(P, n, 3)`` (also the glossy method's)."""
+    float32 where every surface is grey, else ``(P, n, 3)`` (also the glossy method's, which
+    passes what each triangle reflects as ``albedo`` ``(T, 3)``; default the scene's albedo)."""
     full, energies = transfer.interreflected_transfer(
         scene.points,
         scene.normals,
         scene.triangles,
-        scene.albedo,
+        scene.albedo if albedo is None else albedo,
         settings.lmax,
         intersect=intersect,
         samples=settings.samples,

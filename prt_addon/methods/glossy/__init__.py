@@ -107,14 +107,19 @@ def _lobe_table(row: tuple, lmax: int) -> brdf.LobeTable:
     return brdf.lobe_table(principled(row), lmax)
 
 
-def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
-    """Each vertex's material row (that of the first triangle using it) as indices into the
-    unique rows: ``(V,) int32``, ``(M, 10)`` float64."""
+def _triangle_rows(scene) -> np.ndarray:
+    """Each triangle's material row: Base Color, then :data:`SPECULAR` ``(T, 10)`` float64."""
     albedo = np.asarray(scene.surface["albedo"], dtype=np.float64)
     inputs = scene.surface.get("specular")
     if inputs is None:  # a scene gathered without specular inputs: a new Principled BSDF's
         inputs = np.tile(DEFAULT_SPECULAR, (len(albedo), 1))
-    rows = np.concatenate([albedo, np.asarray(inputs, dtype=np.float64)], axis=1)
+    return np.concatenate([albedo, np.asarray(inputs, dtype=np.float64)], axis=1)
+
+
+def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's material row (that of the first triangle using it) as indices into the
+    unique rows: ``(V,) int32``, ``(M, 10)`` float64."""
+    rows = _triangle_rows(scene)
     tris = scene.triangles
     first = np.full(len(scene.points), len(tris), dtype=np.int64)
     np.minimum.at(first, tris.ravel(), np.repeat(np.arange(len(tris)), 3))
@@ -127,17 +132,17 @@ def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _probe_lights(environment, lmax: int) -> np.ndarray:
-    """``(n, P)`` SH lights CPCA's error is measured under: the World's at 8 rotations (3
-    channels each), or a sky and 8 suns without one."""
+    """``(n, 3 R)`` SH lights CPCA's error is measured under, rotation by rotation with its 3
+    colour channels side by side: the World's at 8 rotations, or a sky and 8 suns without one
+    (white)."""
     if environment is not None:
         coeffs = sh.project_equirect(environment, lmax)
         cols = [sh.rotation_matrix_z(k * np.pi / 4, lmax) @ coeffs for k in range(8)]
         return np.concatenate(cols, axis=1)
-    n = sh.n_coeffs(lmax)
     dirs = transfer.hemisphere_fibonacci(8)
     out = sh.evaluate_basis(dirs, lmax).T * 10.0
     out[0] += 2.0 * math.sqrt(math.pi)
-    return out.reshape(n, -1)
+    return np.repeat(out, 3, axis=1)
 
 
 def _matrix_probes(lights: np.ndarray, n: int) -> np.ndarray:
@@ -151,27 +156,33 @@ def _matrix_probes(lights: np.ndarray, n: int) -> np.ndarray:
 
 def bounce_rows(points, triangles, albedo, diffuse):
     """``bounced(prim, u, v, directions)`` for :func:`.matrices.transfer_matrices`: the
-    SH transfer of the radiance a diffuse hit sends back, ``rho / pi`` times the diffuse
-    transfer interpolated at the hit (grey: the channels' mean, so the matrices stay scalar);
-    0 on the back of a triangle, as the diffuse bounces."""
+    SH transfer of the radiance a hit sends back, ``albedo / pi`` times the diffuse transfer
+    interpolated at the hit, ``(N, n)`` where every albedo is grey and the transfer scalar, else
+    per channel ``(N, n, 3)`` (the matrices are then per channel too); 0 on the back of a
+    triangle, as the diffuse bounces. ``albedo`` ``(T, 3)``: what each triangle reflects
+    (:func:`prt_addon.principled.bounce_albedo`: a metal its specular colour). The returned
+    callable's ``channels`` says which (1 or 3)."""
     tris = np.asarray(triangles, dtype=np.int64)
     p = np.asarray(points, dtype=np.float64)
     face = np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]])
-    rho = np.asarray(albedo, dtype=np.float64) / math.pi  # (T, 3)
+    rho = np.asarray(albedo, dtype=np.float64).reshape(-1, 3) / math.pi  # (T, 3)
     t = np.asarray(diffuse, dtype=np.float64)
-    per_channel = t.ndim == 3
+    grey = t.ndim == 2 and (len(rho) == 0 or float(np.ptp(rho, axis=1).max()) <= 1e-9)
 
     def bounced(prim, u, v, directions):
         corners = tris[prim]
         bary = np.stack([1.0 - u - v, u, v], axis=1).astype(np.float64)
-        if per_channel:  # (N, n, 3): rho per channel times its transfer, then the mean
-            at = np.einsum("nk,nkic->nic", bary, t[corners])
-            rows = np.einsum("nic,nc->ni", at, rho[prim]) / 3.0
+        if t.ndim == 3:  # (N, n, 3): rho per channel times its transfer
+            rows = np.einsum("nk,nkic->nic", bary, t[corners]) * rho[prim][:, None, :]
+        elif grey:
+            rows = np.einsum("nk,nki->ni", bary, t[corners]) * rho[prim, :1]
         else:
-            rows = np.einsum("nk,nki->ni", bary, t[corners]) * rho[prim].mean(axis=1)[:, None]
+            rows = np.einsum("nk,nki->ni", bary, t[corners])[:, :, None] * rho[prim][:, None, :]
         front = np.einsum("ij,ij->i", np.asarray(directions, dtype=np.float64), face[prim]) < 0.0
-        return np.where(front[:, None], rows, 0.0).astype(np.float32)
+        front = front.reshape((-1,) + (1,) * (rows.ndim - 1))
+        return np.where(front, rows, 0.0).astype(np.float32)
 
+    bounced.channels = 1 if grey else 3
     return bounced
 
 
@@ -179,15 +190,28 @@ def bounce_rows(points, triangles, albedo, diffuse):
 ERROR_ROWS = 4096
 
 
-def matrix_error(packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray) -> float:
-    """Relative RMSE of ``T L`` over the lights ``(n, P)`` between the matrices ``packed``
-    ``(V, n n)`` and their CPCA reconstruction, on the vertices ``rows``: the same as
-    :func:`.cpca.shading_error` with :func:`_matrix_probes`, without multiplying by
-    its zeros."""
-    n = len(lights)
+def apply_packed(packed: np.ndarray, lights: np.ndarray) -> np.ndarray:
+    """``T L`` of packed matrices ``(V, C n n)`` (``C`` 1: one matrix; 3: one per colour
+    channel, channel-major) under the lights ``(n, 3 R)`` (:func:`_probe_lights`' layout; a
+    scalar matrix applies to every column): ``(V, n, 3 R)`` float64."""
     light = np.asarray(lights, dtype=np.float64)
-    exact = packed[rows].reshape(-1, n, n).astype(np.float64) @ light
-    approx = model.reconstruct(rows).reshape(-1, n, n).astype(np.float64) @ light
+    n = len(light)
+    channels = packed.shape[1] // (n * n)
+    mats = np.asarray(packed, dtype=np.float64).reshape(-1, channels, n, n)
+    if channels == 1:
+        return mats[:, 0] @ light
+    per = light.reshape(n, -1, 3)
+    out = np.stack([mats[:, c] @ per[:, :, c] for c in range(3)], axis=-1)
+    return out.reshape(len(mats), n, 3 * per.shape[1])
+
+
+def matrix_error(packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray) -> float:
+    """Relative RMSE of ``T L`` over the lights ``(n, 3 R)`` between the matrices ``packed``
+    ``(V, C n n)`` and their CPCA reconstruction, on the vertices ``rows``: for scalar
+    matrices the same as :func:`.cpca.shading_error` with :func:`_matrix_probes`, without
+    multiplying by its zeros."""
+    exact = apply_packed(packed[rows], lights)
+    approx = apply_packed(model.reconstruct(rows), lights)
     return float(np.linalg.norm(approx - exact) / max(np.linalg.norm(exact), 1e-300))
 
 
@@ -247,12 +271,13 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
 
 
 def transferred(model: cpca.CPCA, light: np.ndarray, n: int) -> np.ndarray:
-    """``T L`` per vertex ``(V, n, 3)`` float64 from the compressed matrices: each cluster's mean
-    and basis matrices applied to ``light`` ``(n, 3)`` once, then each vertex's weights."""
+    """``T L`` per vertex ``(V, n, 3)`` float64 from the compressed matrices (one per vertex, or
+    one per vertex and colour channel): each cluster's mean and basis matrices applied to
+    ``light`` ``(n, 3)`` once, then each vertex's weights."""
     k, nv, _ = model.bases.shape
     light = np.asarray(light, dtype=np.float64)[:n]
-    means = model.means.reshape(k, n, n).astype(np.float64) @ light  # (K, n, 3)
-    bases = (model.bases.reshape(k * nv, n, n).astype(np.float64) @ light).reshape(k, nv, n, 3)
+    means = apply_packed(model.means, light)  # (K, n, 3)
+    bases = apply_packed(model.bases.reshape(k * nv, model.means.shape[1]), light).reshape(k, nv, n, 3)
     out = means[model.cluster]
     if nv:
         order = np.argsort(model.cluster, kind="stable")
@@ -392,8 +417,10 @@ class Glossy(SHVectorMethod):
             return progress(done, total) if progress is not None else False
 
         counter = raytrace.RayCounter(tracer.intersect)
-        full, energies = scene_transfer(scene, settings, counter, diffuse_progress)
-        bounced = bounce_rows(scene.points, scene.triangles, scene.albedo, full)
+        # every surface bounces what its whole BSDF reflects (a metal its specular colour)
+        reflects = brdf.bounce_albedo(_triangle_rows(scene))
+        full, energies = scene_transfer(scene, settings, counter, diffuse_progress, albedo=reflects)
+        bounced = bounce_rows(scene.points, scene.triangles, reflects, full)
         diffuse_rays, diffuse_seconds = counter.rays, time.perf_counter() - start
         offset = transfer.default_offset(scene.points)
         target = 0.5 * settings.target if options["cpca_target"] == "AUTO" else float(options["cpca_target"])
@@ -421,17 +448,16 @@ class Glossy(SHVectorMethod):
                 bounced=bounced if settings.bounces != 0 else None,
             )
             done += len(idx)
-            n = sh.n_coeffs(lmax)
             lights = _probe_lights(settings.environment, lmax)
             model, error, tried = compress(
-                matrices.reshape(len(idx), n * n),
+                matrices.reshape(len(idx), -1),  # (V, n n), or (V, 3 n n) per colour channel
                 lights,
                 target,
                 checkpoint=functools.partial(progress_report, report, len(idx), total),
             )
             share = len(idx) / max(1, len(scene.points))
             sizes = {
-                "before_mb": 4.0 * len(idx) * n * n / 1e6,
+                "before_mb": 4.0 * matrices.size / 1e6,  # (V, n, n), or per colour channel
                 "after_mb": (len(idx) * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
                 "clusters": int(model.n_clusters),
                 "vectors": int(model.n_vectors),
@@ -500,7 +526,8 @@ class Glossy(SHVectorMethod):
         :meth:`~..diffuse.SHVectorMethod.vector_layout` lays them out, the vertices' clusters
         and weights, the materials' tables; ``state`` holds the cluster tables stacked and
         transposed, ``(n, K (n' + 1) n)`` float32 (row ``i`` of each mean or vector matrix is a
-        column), which :meth:`gpu_lighting`'s ``per_object`` applies to each rotation's light."""
+        column), or ``(3, n, K (n' + 1) n)`` for matrices per colour channel, which
+        :meth:`gpu_lighting`'s ``per_object`` applies to each rotation's light."""
         defines, textures, rows = self.vector_layout(np.asarray(values.diffuse, dtype=np.float32))
         model, lmax = values.model, int(values.lmax)
         n = sh.n_coeffs(lmax)
@@ -511,9 +538,12 @@ class Glossy(SHVectorMethod):
         vertex[:, 1] = values.material
         vertex[:, 4 : 4 + nv] = model.weights
         material_tex, m_texels, mu_texels, n_dirs = material_texels(values.materials, lmax)
+        channels = model.means.shape[1] // (n * n)
         stacked = np.concatenate(
-            [model.means.reshape(k, 1, n * n), model.bases.reshape(k, nv, n * n)], axis=1
-        ).reshape(k * (nv + 1) * n, n)
+            [model.means.reshape(k, 1, -1), model.bases.reshape(k, nv, model.means.shape[1])], axis=1
+        ).reshape(k * (nv + 1), channels, n, n)
+        # per channel, the blocks' rows stacked and transposed: (C, n, K (n' + 1) n)
+        stacked = stacked.transpose(1, 0, 2, 3).reshape(channels, -1, n).transpose(0, 2, 1)
         defines.update(
             {
                 "GS_N": str(n),
@@ -533,7 +563,7 @@ class Glossy(SHVectorMethod):
             textures=textures,
             lighting_vec4=rows,
             object_textures=("cluster_tex",),
-            state=np.ascontiguousarray(stacked.T, dtype=np.float32),
+            state=np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32),
             albedo_linear=False,  # the specular lobe is not scaled by the base colour
         )
 
@@ -547,9 +577,12 @@ class Glossy(SHVectorMethod):
         light32 = np.ascontiguousarray(light, dtype=np.float32)
 
         def per_object(payload) -> dict:
-            stacked_t = payload.state  # (n, rows): the light's rows times it is one GEMM
-            n = len(stacked_t)
-            products = light32[:n].T @ stacked_t  # (3, blocks * n)
+            stacked_t = payload.state  # (n, rows) or (3, n, rows): the light's rows times it
+            n = stacked_t.shape[-2]
+            if stacked_t.ndim == 2:  # one GEMM for the three channels
+                products = light32[:n].T @ stacked_t  # (3, blocks * n)
+            else:  # a matrix per channel: each channel's light times its tables
+                products = np.stack([light32[:n, c] @ stacked_t[c] for c in range(3)])
             block = block_texels(n)
             texels = np.zeros((products.shape[1] // n, block, 4), dtype=np.float32)
             texels[:, :n, :3] = products.T.reshape(-1, n, 3)

@@ -1,13 +1,14 @@
 """Glossy transfer as attribute blocks: the diffuse SH vectors, and the transfer matrices by
 clustered PCA (:mod:`.cpca`).
 
-Layout (schema version 1):
+Layout (schema versions 1 and 2):
 
 - the diffuse transfer exactly as :mod:`.sh_vector` stores it (``prt_T*`` or ``prt_R*G*B*``);
 - ``prt_W0``, ``prt_W1``, ...: the CPCA weights of the packed matrices (16 a ``FLOAT4X4``);
 - ``prt_cluster`` (INT): each vertex's cluster; ``prt_material`` (INT): its row of ``materials``;
 - tables: ``cpca_means`` ``(K, D)``, ``cpca_bases`` ``(K, n', D)`` float32 with ``D = n n``
-  (row-major matrices: with interreflection they are not symmetric), and ``materials``
+  (row-major matrices: with interreflection they are not symmetric), or ``D = 3 n n`` for a
+  matrix per colour channel, channel-major (schema version 2: coloured bounced light), and ``materials``
   ``(M, 10)`` float32 (Base Color, then :data:`prt_addon.methods.glossy.SPECULAR`'s 7 inputs).
 """
 
@@ -24,7 +25,7 @@ from . import cpca
 __all__ = ["NAME", "VERSION", "GlossyValues", "encode", "decode"]
 
 NAME = "glossy_cpca"
-VERSION = 1
+VERSION = 2
 FLOATS = 16
 
 
@@ -36,7 +37,8 @@ class GlossyValues:
     diffuse : (V, n_d) or (V, n_d, 3) float32
         Diffuse SH transfer (shadowed or interreflected).
     model : :class:`.cpca.CPCA`
-        The transfer matrices (rows of ``n n``, row-major), compressed.
+        The transfer matrices (rows of ``n n``, row-major; ``3 n n`` for a matrix per colour
+        channel), compressed.
     material : (V,) int32
         Each vertex's row of ``materials``.
     materials : (M, 10) float32
@@ -80,7 +82,9 @@ def encode(values: GlossyValues) -> Encoded:
         "n_clusters": int(model.n_clusters),
     }
     tables = {"cpca_means": model.means, "cpca_bases": model.bases, "materials": values.materials}
-    return Encoded(NAME, VERSION, blocks, meta, tables)
+    # a bake with scalar matrices stays readable by add-ons of schema version 1
+    channels = model.means.shape[1] // max(1, (values.lmax + 1) ** 4)
+    return Encoded(NAME, VERSION if channels == 3 else 1, blocks, meta, tables)
 
 
 def decode(encoded: Encoded) -> GlossyValues:
@@ -106,6 +110,9 @@ def decode(encoded: Encoded) -> GlossyValues:
         cluster=by_name["prt_cluster"].data[:, 0].astype(np.int32),
         weights=np.ascontiguousarray(weights, dtype=np.float32),
     )
+    n2 = (int(meta["lmax"]) + 1) ** 4
+    if model.means.ndim != 2 or model.means.shape[1] not in (n2, 3 * n2):
+        raise ValueError("glossy transfer: the matrix tables do not match the band limit; bake again")
     if len(model.means) and int(model.cluster.max(initial=0)) >= len(model.means):
         raise ValueError("glossy transfer: a vertex names a cluster the tables do not have; bake again")
     return GlossyValues(

@@ -93,12 +93,14 @@ def transfer_matrices(
         -1 for none) replaces ``occluded``, and ``bounced(prim, u, v, directions) -> (N, n)``
         gives the SH transfer of the radiance leaving each hit toward the vertex (0 for the back
         of a triangle), so a blocked direction brings the light its occluder reflects:
-        ``T = sum_r w y(w_r) (V_r y(w_r) + (1 - V_r) g_r)^T``, no longer symmetric.
+        ``T = sum_r w y(w_r) (V_r y(w_r) + (1 - V_r) g_r)^T``, no longer symmetric. Where
+        ``bounced.channels`` is 3, it gives ``(N, n, 3)``, a transfer per colour channel (a
+        coloured occluder), and the matrices are per channel.
 
     Returns
     -------
-    matrices : (V, n, n) ndarray of float32
-        ``n = (lmax + 1) ** 2``.
+    matrices : (V, n, n) or (V, 3, n, n) ndarray of float32
+        ``n = (lmax + 1) ** 2``; per channel where ``bounced`` is.
     vectors : (V, (diffuse_lmax + 1) ** 2) ndarray of float32, or None
     """
     if samples < 1:
@@ -112,7 +114,11 @@ def transfer_matrices(
     twist = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=len(p))
     _, frames = transfer.frame_rotations(nrm, twist)
     frames32 = frames.astype(np.float32)
-    matrices = np.zeros((len(p), n, n), dtype=np.float32)
+    channels = int(getattr(bounced, "channels", 1)) if intersect is not None and bounced is not None else 1
+    if channels not in (1, 3):
+        raise ValueError(f"bounced light has 1 or 3 channels, got {channels}")
+    shape = (len(p), n, n) if channels == 1 else (len(p), 3, n, n)
+    matrices = np.zeros(shape, dtype=np.float32)
     vectors = (
         None if diffuse_lmax is None else np.zeros((len(p), sh.n_coeffs(diffuse_lmax)), dtype=np.float32)
     )
@@ -129,10 +135,11 @@ def transfer_matrices(
             prim = np.asarray(prim, dtype=np.int64)
             visible = (prim < 0).reshape(len(idx), samples).astype(np.float32)
             hits = np.flatnonzero(prim >= 0)
-            gathered = np.zeros((len(flat), n), dtype=np.float32)
+            gathered = np.zeros((len(flat), n, channels), dtype=np.float32)
             if len(hits) and bounced is not None:
-                gathered[hits] = bounced(prim[hits], u[hits], v[hits], flat[hits])[:, :n]
-            gathered = gathered.reshape(len(idx), samples, n)
+                rows = bounced(prim[hits], u[hits], v[hits], flat[hits])[:, :n]
+                gathered[hits] = rows.reshape(len(hits), n, channels)
+            gathered = gathered.reshape(len(idx), samples, n, channels)
         elif occluded is None:
             visible = np.ones((len(idx), samples), dtype=np.float32)
         else:
@@ -142,9 +149,13 @@ def transfer_matrices(
         basis = sh.evaluate_basis(flat, top, dtype=np.float32).reshape(len(idx), samples, -1)
         yb = basis[:, :, :n]
         right = yb * visible[:, :, None]
-        if gathered is not None:
-            right += gathered * (1.0 - visible)[:, :, None]
-        matrices[idx] = weight * np.matmul(yb.transpose(0, 2, 1), right)
+        if gathered is None:
+            matrices[idx] = weight * np.matmul(yb.transpose(0, 2, 1), right)
+        else:  # (v, H, n, C): each channel's row, the channels side by side in one product
+            right = right[:, :, :, None] + gathered * (1.0 - visible)[:, :, None, None]
+            product = np.matmul(yb.transpose(0, 2, 1), right.reshape(len(idx), samples, n * channels))
+            product = product.reshape(len(idx), n, n, channels)
+            matrices[idx] = weight * (product[..., 0] if channels == 1 else product.transpose(0, 3, 1, 2))
         if vectors is not None:
             nd = vectors.shape[1]
             vectors[idx] = np.einsum("vh,vhk->vk", visible * (cosine * weight)[None, :], basis[:, :, :nd])
@@ -250,15 +261,19 @@ def view_terms(normals, positions, eye, tables, material_index, *, chunk: int = 
 def specular(matrices, lighting, terms) -> np.ndarray:
     """Specular radiance ``sum_lm lobe_lm,c (T L)_lm,c``: ``(V, 3)`` float64.
 
-    ``matrices``: ``(V, n, n)``; ``lighting``: ``(n_L, 3)`` SH radiance (``n_L >= n``; its first
-    ``n`` coefficients are used); ``terms``: :func:`view_terms`'s dict.
+    ``matrices``: ``(V, n, n)``, or ``(V, 3, n, n)`` one per colour channel; ``lighting``:
+    ``(n_L, 3)`` SH radiance (``n_L >= n``; its first ``n`` coefficients are used); ``terms``:
+    :func:`view_terms`'s dict.
     """
     t = np.asarray(matrices)
-    n = t.shape[1]
+    n = t.shape[-1]
     lobe = terms["lobe"][:, :n]
     light = np.asarray(lighting, dtype=np.float64)[:n]
-    # (lobe_c^T T) L_c: one matrix-vector product per vertex and channel, then a dot
-    u = np.einsum("vic,vij->vjc", lobe.astype(t.dtype), t).astype(np.float64)
+    # (lobe_c^T T_c) L_c: one matrix-vector product per vertex and channel, then a dot
+    if t.ndim == 4:
+        u = np.einsum("vic,vcij->vjc", lobe.astype(t.dtype), t).astype(np.float64)
+    else:
+        u = np.einsum("vic,vij->vjc", lobe.astype(t.dtype), t).astype(np.float64)
     return np.einsum("vjc,jc->vc", u, light)
 
 
