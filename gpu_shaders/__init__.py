@@ -11,7 +11,7 @@ touches the GPU until the first draw.
 import bpy
 
 from ..bridge import drawing
-from . import display, shaders, viewport
+from . import display, prt_draw, shaders, viewport
 
 __all__ = ["register", "unregister"]
 
@@ -23,6 +23,7 @@ def _free_gpu_resources(*_args):
     # Blender 5.3's OpenGL backend, sometimes left the next draw empty).
     viewport.remove_handler()
     viewport.free()
+    prt_draw.free_frame_textures()
 
 
 @bpy.app.handlers.persistent
@@ -96,4 +97,5 @@ def unregister():
     viewport.remove_handler()
     viewport.free()
     display.unregister()
+    prt_draw.free_frame_textures()
     shaders.free_all()

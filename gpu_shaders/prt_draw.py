@@ -273,10 +273,28 @@ def lighting_block(
         per_object=getattr(rows_in, "per_object", None),
         key=getattr(rows_in, "key", None),
     )
+    frame_key = getattr(rows_in, "frame_key", None)
     for sampler, texels in frame.items():
-        block.textures[sampler], texture_buffer = _texture(texels, sampler, split=False)
+        cached = _frame_textures.get((frame_key, sampler)) if frame_key is not None else None
+        if cached is None:
+            cached = _texture(texels, sampler, split=False)
+            if frame_key is not None:  # kept while only the rotation changes
+                while len(_frame_textures) >= FRAME_TEXTURES_KEPT:
+                    _frame_textures.pop(next(iter(_frame_textures)))
+                _frame_textures[(frame_key, sampler)] = cached
+        block.textures[sampler], texture_buffer = cached
         block.texture_buffers.append(texture_buffer)
     return block
+
+
+#: Frame textures with a ``GPULighting.frame_key`` kept uploaded (the oldest goes first).
+FRAME_TEXTURES_KEPT = 4
+_frame_textures: dict = {}
+
+
+def free_frame_textures() -> None:
+    """Forget the kept frame textures (on file load and unregister, with the shaders)."""
+    _frame_textures.clear()
 
 
 def object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:

@@ -156,6 +156,9 @@ class GPULighting:
     this lighting (sampler name -> ``(N, 4)`` float32), and ``key`` identifies the lighting (equal
     keys: equal texels, so a GPU cache may keep them while the light stands still).
 
+    ``frame_key``: None, or what identifies ``textures`` (equal keys: equal texels, so the GPU
+    side keeps them uploaded while only the rotation changes, e.g. a prefiltered environment).
+
     ``pixel_lights``: None, or ``(directions, energies, spreads)``, ``(P, 3)``, ``(P, 3)`` and
     ``(P,)`` float64, of the lights whose direct light the draw adds per pixel through shadow maps
     (:mod:`prt_addon.shadowmap`), in the bake's frame and scaled, with their angular sizes
@@ -168,6 +171,7 @@ class GPULighting:
     per_object: object = dataclasses.field(default=None, repr=False, compare=False)
     key: object = None
     pixel_lights: tuple | None = None
+    frame_key: object = None
 
 
 @functools.cache

@@ -67,10 +67,17 @@ def test_auto_bakes_the_metal_glossy_and_relights_it_toward_the_camera(api, gold
     api.relight(plane)  # a diffuse object needs no camera
 
 
-def test_a_mirror_is_clamped_with_a_warning_and_the_panels_show_its_sizes(addon, api, gold_scene):
+def test_a_mirror_reflects_sharply_or_is_clamped_with_a_warning_and_the_panels_show_its_sizes(
+    addon, api, gold_scene
+):
     monkey, _ = gold_scene
     bpy.data.materials["Gold"].node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.0
     report = api.bake([monkey], method="GLOSSY", lmax=4, samples=32, bounces=0)
+    assert not [w for w in report["warnings"] if "sharper than glossy lmax" in w]
+    assert "prefiltered lookup" in report["objects"][monkey]["reasons"]["glossy_lmax"]
+    assert api.read_bake(monkey)["options"]["sharp"] is True
+    options = {"sharp_reflections": False}
+    report = api.bake([monkey], method="GLOSSY", lmax=4, samples=32, bounces=0, options=options)
     warnings = [w for w in report["warnings"] if "sharper than glossy lmax" in w]
     assert len(warnings) == 1 and f"'{monkey}'" in warnings[0]
     options = api.read_bake(monkey)["options"]

@@ -152,6 +152,36 @@ def test_glossy_highlights_follow_the_view_on_the_gpu_as_on_the_cpu(api, baked_s
     assert all((image[..., 3] > 0).any() for image in images)
 
 
+def test_sharp_reflections_draw_on_the_gpu_as_the_cpu_relights_them(api, baked_scene):
+    """Gold Suzanne at roughness 0.1, sharper than glossy lmax 4 holds: the World's reflection is
+    the prefiltered lookup shadowed by the visibility bits, on the GPU as on the CPU per vertex
+    (1e-4 of the brightest; the shader takes a direction's polar angle by atan, as acos loses
+    float32's precision near the poles), turned with the HDRI; sharper than the clamped lobe of
+    the bake without sharp reflections."""
+    monkey, _ = baked_scene
+    gold = scenes.principled(bpy, "Gold", (1.0, 0.766, 0.336))
+    gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.1
+    bpy.data.objects[monkey].data.materials[0] = gold
+    report = api.bake([monkey], method="GLOSSY", lmax=4, samples=64, bounces=1, adaptive=False)
+    assert "prefiltered lookup" in report["objects"][monkey]["reasons"]["glossy_lmax"]
+    assert not [w for w in report["warnings"] if "sharper than glossy lmax" in w]
+    relit = {}
+    for rotation in (0.0, 1.3):
+        cpu = api.relight(monkey, rotation=rotation)
+        gpu = api.gpu_relight(monkey, rotation=rotation)
+        np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-4 * cpu.max())
+        relit[rotation] = cpu
+    assert np.abs(relit[0.0] - relit[1.3]).mean() > 0.05 * relit[0.0].mean()  # it turns with the light
+    api.bake(
+        [monkey], method="GLOSSY", lmax=4, samples=64, bounces=1, adaptive=False,
+        options={"sharp_reflections": False},
+    )  # fmt: skip
+    clamped = api.relight(monkey)
+    # the sharp lookup keeps the HDRI's contrast that the clamped lobe blurs away
+    assert np.std(relit[0.0].sum(axis=1)) > 1.1 * np.std(clamped.sum(axis=1))
+
+
 def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
     """The highest band limit glossy transfer allows by hand (81 x 81 matrices): the shader's
     arrays and loops at their largest still give the CPU relight."""

@@ -230,10 +230,19 @@ def test_specular_change_is_zero_without_a_specular_layer_and_grows_as_roughness
     assert auto.specular_change([black], [1.0], light) == pytest.approx(1.0, abs=1e-9)
 
 
-def test_a_mirror_is_clamped_to_the_sharpest_lobe_the_band_limit_holds_with_a_warning(registered):
+def test_a_mirror_reflects_through_sharp_lookups_or_is_clamped_with_a_warning(registered):
     mirror = GOLD[:4] + (0.0,) + GOLD[5:]
     outcome, values, _ = bake(patch_scene(mirror), sky_with_sun(), glossy_lmax=3)
     result = outcome.results["Patch"]
+    assert not result.warnings and result.reasons["glossy_lmax"][-1].code == "sharp_reflections"
+    np.testing.assert_array_equal(values.sharp, [0.0])  # its own roughness, kept for the lookups
+    assert values.words is not None and values.words.shape == (144, 192)
+    again = registered.decode(registered.encode(result))
+    np.testing.assert_array_equal(again.words, values.words)
+    np.testing.assert_array_equal(again.sharp, values.sharp)
+    outcome, values, _ = bake(patch_scene(mirror), sky_with_sun(), glossy_lmax=3, sharp_reflections=False)
+    result = outcome.results["Patch"]
+    assert values.words is None and (values.sharp < 0).all()
     assert [w.code for w in result.warnings] == ["roughness_clamped"]
     assert "'Patch'" in result.warnings[0].text()
     floor = result.warnings[0].values["clamped"]
@@ -329,3 +338,54 @@ def test_gpu_payload_holds_the_relight_inputs(registered, base, channels):
     assert not laid[:, :, n:].any()  # the padding stays 0
     assert frame.key == registered.gpu_lighting(lighting, 0.3, 4, options).key
     assert frame.key != registered.gpu_lighting(lighting, 0.31, 4, options).key
+
+
+# Sharp reflections against the brute force (principled.specular_reference: the GGX lobe by
+# half-vector quadrature against the image with every direction's visibility traced), gold at
+# roughness 0.15 beside the box, no bounces: measured 3.0% relative RMSE over the patch (the split
+# sum's lobe about R against the true lobe, the prefiltered levels' texels, the visibility taps).
+SHARP_RMSE = 0.05
+
+
+def _fine_sky():
+    h, w = 64, 128
+    from prt_addon import sh as shmath
+
+    dirs = shmath.equirect_directions(h, w)
+    image = np.empty((h, w, 3), dtype=np.float32)
+    image[...] = 0.4 + 0.6 * np.clip(dirs[..., 2:3], 0.0, 1.0) * np.array([0.6, 0.8, 1.0])
+    sun = np.array([-0.5, 0.3, 0.6]) / np.linalg.norm([-0.5, 0.3, 0.6])
+    image[dirs @ sun > math.cos(math.radians(4.0))] = (40.0, 36.0, 30.0)
+    return image
+
+
+def test_sharp_reflections_match_the_brute_force_lobe_with_traced_visibility(registered):
+    from prt_addon import prefilter
+    from prt_addon import principled as brdf
+
+    row = GOLD[:4] + (0.15,) + GOLD[5:]
+    scene = patch_scene(row)
+    image = _fine_sky()
+    _, values, options = bake(scene, image, glossy_lmax=3, bounces=0)
+    assert (values.sharp >= 0).all()
+    lighting = registered.project(image, 4, options)
+    surf = surface(scene)
+    eye = np.array([-3.2, 0.4, 1.2])
+    got = registered.relight(values, lighting, view=eye, surface=surf)
+    tracer = raytrace.EmbreeOccluder(scene.points, scene.triangles)
+    material = brdf.Principled.from_row(row)
+    want = np.zeros_like(got, dtype=np.float64)
+    for k, (p, n) in enumerate(zip(surf["positions"], surf["normals"], strict=True)):
+        view = (eye - p) / np.linalg.norm(eye - p)
+
+        def radiance(w, p=p, n=n):
+            start = np.repeat((p + 1e-4 * n)[None], len(w), axis=0).astype(np.float32)
+            blocked = tracer.occluded(start, w.astype(np.float32))
+            return prefilter._bilinear(image, w)[:, :3] * (~blocked)[:, None]
+
+        want[k] = brdf.specular_reference(material, view, n, radiance, n_u=128, n_phi=64)
+    error = np.linalg.norm(got - want) / np.linalg.norm(want)
+    print(f"sharp reflections against the brute force: {error:.2%}")
+    assert error < SHARP_RMSE
+    # the box's shadow in the reflection: some vertices see it in their lobe, some the sky
+    assert want.min(axis=1).min() < 0.5 * np.median(want.min(axis=1))

@@ -371,6 +371,7 @@ def test_every_reason_code_is_worded_from_its_values():
         "lmax": 6,
         "error": 0.0123,
         "object": "Suzanne",
+        "grid": 32,
         "top": 10,
         "budget": 0.0141,
         "image": "forest.exr",

@@ -36,7 +36,7 @@ import numpy as np
 from ... import sh
 from ...codecs import Block, Encoded, check_blocks, register
 
-__all__ = ["NAME", "VERSION", "AFValues", "encode", "decode", "bit_texels", "texels"]
+__all__ = ["NAME", "VERSION", "AFValues", "encode", "decode", "bit_texels", "texels", "bits_as_texels"]
 
 NAME = "cube_bits"
 #: 2: the compact layout (``options['layout']`` 'COMPACT': only the bits of the texels the bright
@@ -224,6 +224,12 @@ def _as_24_bit_floats(words: np.ndarray) -> np.ndarray:
     out = np.zeros((v, per_vertex), dtype=np.float32)
     out[:, : min(per_vertex, chunks.shape[1])] = chunks[:, :per_vertex]
     return out.reshape(-1, 4)
+
+
+def bits_as_texels(words: np.ndarray) -> np.ndarray:
+    """``(V, W)`` 32-bit words as ``(V * bit_texels(W), 4)`` float32 texels of 24-bit integers
+    (bit ``t`` of a vertex is bit ``t % 24`` of its float ``t / 24``), as the shaders read bits."""
+    return _as_24_bit_floats(np.asarray(words, dtype=np.uint32))
 
 
 def texels(values: AFValues) -> tuple[np.ndarray, np.ndarray]:

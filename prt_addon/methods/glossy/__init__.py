@@ -22,22 +22,26 @@ view terms), :mod:`.cpca` (clustered PCA), :mod:`.glossy_cpca` (the codec), :mod
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
 
 import numpy as np
 
+from ... import prefilter, raytrace, reasons, sh, transfer
 from ... import principled as brdf
-from ... import raytrace, reasons, sh, transfer
+from ...bases.sh import SHLighting
 from ...progress import report as progress_report
 from ...reasons import Reason
 from .. import register
+from ..allfreq.cube_bits import bits_as_texels
 from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
 from ..diffuse.interreflected import scene_transfer
 from ..protocol import GPULighting, GPUPayload, Transfer, bands
 from . import cpca, glossy_cpca, specular
 from . import matrices as gt
+from . import sharp as sharp_mod
 from .glossy_cpca import GlossyValues
 
 __all__ = ["Glossy", "specular", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
@@ -63,6 +67,7 @@ CPCA_CANDIDATES = ((1, 4), (8, 4), (16, 8), (32, 8), (64, 8), (64, 16), (128, 16
 OPTIONS = {
     "glossy_lmax": "AUTO",  # band limit of the transfer matrices, or 'AUTO'
     "cpca_target": "AUTO",  # relative error of T L the compression may add ('AUTO': half the bake's target)
+    "sharp_reflections": True,  # materials sharper than glossy lmax holds: prefiltered lookups (.sharp)
 }
 
 
@@ -91,10 +96,69 @@ reasons.add_wording(
         ),
         "roughness_clamped": (
             "object {object!r}: roughness {roughness:.2f} is sharper than glossy lmax {lmax} holds; it is"
-            " drawn as roughness {clamped:.2f} (all-frequency glossy is not available yet)"
+            " drawn as roughness {clamped:.2f} (sharp reflections are off)"
+        ),
+        "sharp_reflections": (
+            "roughness {roughness:.2f}, sharper than glossy lmax {lmax} holds (below {clamped:.2f}):"
+            " the World's reflection is a prefiltered lookup along the reflection, shadowed by"
+            " {grid} x {grid} visibility bits a cube face; the scene's reflection at roughness {clamped:.2f}"
         ),
     }
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class GlossyLighting(SHLighting):
+    """The World for glossy relighting: its SH coefficients (:class:`SHLighting`) and, made on
+    first need and shared by its scaled copies, the environment prefiltered for sharp
+    reflections (:func:`prefilter.prefilter`)."""
+
+    image: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
+    scale: float = 1.0
+    cache: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+
+    def scaled(self, factor: float) -> GlossyLighting:
+        return GlossyLighting(self.coeffs * float(factor), self.image, self.scale * float(factor), self.cache)
+
+    def prefiltered_texels(self) -> tuple[np.ndarray, np.ndarray]:
+        """The levels for the GPU (cached): every level's texels row by row, one after another
+        ``(N, 4)`` float32 (rgb), and per level ``(offset, width, height, roughness)``."""
+        key = ("texels", self.scale)
+        if key not in self.cache:
+            levels = self.prefiltered()
+            parts, info, offset = [], [], 0
+            for level, r in zip(levels.levels, levels.roughness, strict=True):
+                h, w = level.shape[:2]
+                part = np.zeros((h * w, 4), dtype=np.float32)
+                part[:, :3] = level.reshape(-1, 3)
+                parts.append(part)
+                info.append((offset, w, h, r))
+                offset += h * w
+            self.cache[key] = (np.concatenate(parts), np.array(info, dtype=np.float32))
+        return self.cache[key]
+
+    def prefiltered(self) -> prefilter.Prefiltered:
+        if self.image is None:
+            raise ValueError("sharp reflections need the World's image; this lighting has none")
+        if "levels" not in self.cache:
+            image = np.nan_to_num(np.asarray(self.image, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            self.cache["levels"] = prefilter.prefilter(np.maximum(image, 0.0))
+        key = ("scaled", self.scale)
+        if key not in self.cache:
+            levels = self.cache["levels"]
+            self.cache[key] = prefilter.Prefiltered(
+                tuple((level * np.float32(self.scale)).astype(np.float32) for level in levels.levels),
+                levels.roughness,
+            )
+        return self.cache[key]
+
+    @staticmethod
+    def lookup_rotation(rotation) -> np.ndarray:
+        """``Q`` ``(3, 3)``: the World seen toward ``d`` is the image toward ``Q d`` (a Mapping
+        node's Z rotation in radians, or a lookup rotation as :meth:`SHLighting.rotated` takes)."""
+        if np.ndim(rotation) == 2:
+            return np.asarray(rotation, dtype=np.float64)
+        return sh.mapping_node_rotation(float(rotation)).T
 
 
 def principled(row) -> brdf.Principled:
@@ -270,6 +334,31 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
     return (*fits[hi], tried)
 
 
+def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpoint) -> tuple:
+    """:func:`compress` of one object's matrices ``(V, n, n)`` or ``(V, 3, n, n)``: ``(model,
+    its reasons, the options it resolves)``."""
+    v = len(matrices)
+    model, error, _ = compress(matrices.reshape(v, -1), lights, target, checkpoint=checkpoint)
+    sizes = {
+        "before_mb": 4.0 * matrices.size / 1e6,
+        "after_mb": (v * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
+        "clusters": int(model.n_clusters),
+        "vectors": int(model.n_vectors),
+        "error": float(error),
+        "target": float(target),
+    }
+    reasons = [Reason("cpca_chosen" if error <= target else "cpca_missed", sizes)]
+    record = {
+        "cpca_target": float(target),
+        "cpca_error": float(error),
+        "clusters": int(model.n_clusters),
+        "vectors": int(model.n_vectors),
+        "matrices_mb": sizes["before_mb"],
+        "compressed_mb": sizes["after_mb"],
+    }
+    return model, reasons, record
+
+
 def transferred(model: cpca.CPCA, light: np.ndarray, n: int) -> np.ndarray:
     """``T L`` per vertex ``(V, n, 3)`` float64 from the compressed matrices (one per vertex, or
     one per vertex and colour channel): each cluster's mean and basis matrices applied to
@@ -298,21 +387,31 @@ def block_texels(n: int) -> int:
     return 1 << max(0, int(n) - 1).bit_length()
 
 
-def material_texels(materials, lmax: int) -> tuple[np.ndarray, int, int, int]:
+def material_texels(materials, lmax: int, sharp=None) -> tuple[np.ndarray, int, int, int]:
     """The shader's ``material_tex`` (``glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
-    Metallic, dielectric albedo and zonal weights. Returns the texels and the texel counts per
-    material and cosine, of the grid, and of the directions."""
+    Metallic, dielectric albedo and zonal weights, then with ``sharp`` (:class:`GlossyValues`'
+    own roughness per material, or -1) the albedo at that roughness and the roughness. Returns
+    the texels and the texel counts per material and cosine, of the grid, and of the
+    directions."""
     tables = [_lobe_table(tuple(float(x) for x in row), lmax) for row in materials]
     directions = brdf.lobe_directions(lmax)
     n_dirs = len(directions)
-    m_texels = 2 + n_dirs * (lmax + 1)
+    m_texels = 2 + n_dirs * (lmax + 1) + (sharp is not None)
     rows = np.zeros((len(tables), len(brdf.MU_GRID), m_texels, 4), dtype=np.float32)
     for m, table in enumerate(tables):
         rows[m, :, 0, :3] = table.albedo
         rows[m, :, 0, 3] = materials[m, 3]
         rows[m, :, 1, :3] = table.dielectric
-        rows[m, :, 2:, :3] = table.weights.reshape(len(brdf.MU_GRID), n_dirs * (lmax + 1), 3)
+        rows[m, :, 2 : 2 + n_dirs * (lmax + 1), :3] = table.weights.reshape(
+            len(brdf.MU_GRID), n_dirs * (lmax + 1), 3
+        )
+        if sharp is not None:
+            rows[m, :, -1, 3] = sharp[m]
+            if sharp[m] >= 0.0:
+                own = tuple(float(x) for x in materials[m])
+                own = own[:4] + (float(sharp[m]),) + own[5:]
+                rows[m, :, -1, :3] = _lobe_table(own, 0).albedo
     mu_texels = math.ceil(len(brdf.MU_GRID) / 4)
     grid = np.zeros(4 * mu_texels, dtype=np.float32)
     grid[: len(brdf.MU_GRID)] = brdf.MU_GRID
@@ -341,8 +440,9 @@ def band_powers(environment) -> np.ndarray:
 
 def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tuple:
     """An object's glossy band limit and its reasons, with its material rows clamped to the
-    sharpest roughness that band limit holds (and a warning naming the object):
-    ``(lmax, lobe_error, rows, reasons, warnings)``."""
+    sharpest roughness that band limit holds: ``(lmax, lobe_error, rows, sharp, reasons,
+    warnings)``, ``sharp`` ``(M,)`` each row's own roughness where it was clamped and sharp
+    reflections are on (:mod:`.sharp`), else -1; with them off, a warning names the object."""
     asked = options["glossy_lmax"]
     lmax, lobe_error = auto_glossy_lmax(rows, power, settings.target, asked)
     sharpest = float(rows[:, 4].min()) if len(rows) else 0.5
@@ -366,13 +466,21 @@ def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tup
     warnings = []
     floor = brdf.min_roughness(lmax)
     sharp = rows[:, 4] < floor - 1e-6
+    own = (
+        np.where(sharp, rows[:, 4], -1.0)
+        if options.get("sharp_reflections", True)
+        else np.full(len(rows), -1.0)
+    )
     if sharp.any():
         rows = rows.copy()
         rows[sharp, 4] = floor
         values = {"object": name, "roughness": sharpest, "lmax": lmax, "clamped": floor}
-        warnings.append(Reason("roughness_clamped", values))
-        why.append(Reason("roughness_clamped", values))
-    return lmax, lobe_error, rows, why, warnings
+        if (own >= 0).any():
+            why.append(Reason("sharp_reflections", {**values, "grid": sharp_mod.GRID}))
+        else:
+            warnings.append(Reason("roughness_clamped", values))
+            why.append(Reason("roughness_clamped", values))
+    return lmax, lobe_error, rows, own, why, warnings
 
 
 class Glossy(SHVectorMethod):
@@ -402,6 +510,8 @@ class Glossy(SHVectorMethod):
         target = merged["cpca_target"]
         if target != "AUTO" and (isinstance(target, str) or not 0.0 < float(target) < 1.0):
             raise ValueError(f"cpca_target must be 'AUTO' or between 0 and 1, got {target!r}")
+        if not isinstance(merged["sharp_reflections"], bool):
+            raise ValueError(f"sharp_reflections must be True or False, got {merged['sharp_reflections']!r}")
         return merged
 
     def work(self, scene, names, settings) -> int:
@@ -429,7 +539,8 @@ class Glossy(SHVectorMethod):
         for name in names:
             idx = self.sites(scene, name)
             material, rows = _vertex_materials(scene, idx)
-            lmax, lobe_error, rows, why, warnings = band_limit_for(name, rows, power, settings, options)
+            lmax, lobe_error, rows, own, why, warnings = band_limit_for(name, rows, power, settings, options)
+            sharp_vertex = own[material] >= 0.0
             start = time.perf_counter()
             counter = raytrace.RayCounter(tracer.intersect)
 
@@ -446,40 +557,37 @@ class Glossy(SHVectorMethod):
                 threads=settings.threads,
                 intersect=counter,
                 bounced=bounced if settings.bounces != 0 else None,
+                direct=~sharp_vertex,
             )
+            words = None
+            if sharp_vertex.any():  # their direct light: the prefiltered lookup, shadowed by these bits
+                words, sharp_rays = sharp_mod.trace(
+                    scene.points[idx],
+                    scene.normals[idx],
+                    tracer.occluded,
+                    offset=offset,
+                    threads=settings.threads,
+                )
+                counter.rays += sharp_rays
             done += len(idx)
-            lights = _probe_lights(settings.environment, lmax)
-            model, error, tried = compress(
-                matrices.reshape(len(idx), -1),  # (V, n n), or (V, 3 n n) per colour channel
-                lights,
-                target,
-                checkpoint=functools.partial(progress_report, report, len(idx), total),
+            checkpoint = functools.partial(progress_report, report, len(idx), total)
+            model, compression, record = _compressed(
+                matrices, _probe_lights(settings.environment, lmax), target, checkpoint
             )
-            share = len(idx) / max(1, len(scene.points))
-            sizes = {
-                "before_mb": 4.0 * matrices.size / 1e6,  # (V, n, n), or per colour channel
-                "after_mb": (len(idx) * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
-                "clusters": int(model.n_clusters),
-                "vectors": int(model.n_vectors),
-                "error": float(error),
-                "target": float(target),
-            }
-            compression = [Reason("cpca_chosen" if error <= target else "cpca_missed", sizes)]
             resolved = dict(
                 options,
+                **record,
                 glossy_lmax=int(lmax),
-                cpca_target=float(target),
-                cpca_error=float(error),
-                clusters=int(model.n_clusters),
-                vectors=int(model.n_vectors),
                 lobe_error=None if math.isnan(lobe_error) else float(lobe_error),
-                matrices_mb=sizes["before_mb"],
-                compressed_mb=sizes["after_mb"],
+                sharp=words is not None,  # its sharp materials reflect through prefiltered lookups
             )
+            share = len(idx) / max(1, len(scene.points))
             out[name] = Transfer(
                 self.name,
                 settings.lmax,
-                GlossyValues(full[idx], model, material, rows, lmax),
+                GlossyValues(
+                    full[idx], model, material, rows, lmax, sharp=own, words=words, grid=sharp_mod.GRID
+                ),
                 samples=settings.samples,
                 bounces=len(energies) - 1,
                 rays=int(diffuse_rays * share) + counter.rays,
@@ -497,7 +605,8 @@ class Glossy(SHVectorMethod):
         return max(int(lmax), int(glossy_lmax) if glossy_lmax != "AUTO" else 0)
 
     def project(self, image, lmax: int, options: dict | None = None):
-        return super().project(image, self._order(lmax, options), options)
+        lighting = super().project(image, self._order(lmax, options), options)
+        return GlossyLighting(lighting.coeffs, np.asarray(image, dtype=np.float32))
 
     def lighting_key(self, lmax: int, options: dict | None = None) -> tuple:
         return super().lighting_key(self._order(lmax, options), options)
@@ -518,6 +627,7 @@ class Glossy(SHVectorMethod):
         radiance = np.asarray(surface["albedo"], dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
         n = sh.n_coeffs(values.lmax)
         radiance += np.maximum(gt.specular_from_radiance(transferred(values.model, light, n), terms), 0.0)
+        radiance += sharp_mod.reflections(values, lighting, rotation, terms) if values.words is not None else 0.0
         return radiance.astype(np.float32)
 
     # -- GPU ------------------------------------------------------------------------------
@@ -537,7 +647,10 @@ class Glossy(SHVectorMethod):
         vertex[:, 0] = model.cluster
         vertex[:, 1] = values.material
         vertex[:, 4 : 4 + nv] = model.weights
-        material_tex, m_texels, mu_texels, n_dirs = material_texels(values.materials, lmax)
+        sharp = values.words is not None and bool((values.sharp >= 0).any())
+        material_tex, m_texels, mu_texels, n_dirs = material_texels(
+            values.materials, lmax, values.sharp if sharp else None
+        )
         channels = model.means.shape[1] // (n * n)
         stacked = np.concatenate(
             [model.means.reshape(k, 1, -1), model.bases.reshape(k, nv, model.means.shape[1])], axis=1
@@ -558,22 +671,34 @@ class Glossy(SHVectorMethod):
             }
         )
         textures.update({"vertex_tex": vertex.reshape(-1, 4), "material_tex": material_tex})
+        frame = ()
+        if sharp:  # the sharp materials' visibility bits and the prefiltered World's levels
+            defines.update(sharp_mod.gpu_defines(values, rows))
+            textures["sharp_tex"] = bits_as_texels(values.words)
+            frame = ("prefiltered_tex",)
+            rows += sharp_mod.LIGHTING_ROWS
         return self.payload(
             defines=defines,
             textures=textures,
             lighting_vec4=rows,
+            frame_textures=frame,
             object_textures=("cluster_tex",),
             state=np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32),
             albedo_linear=False,  # the specular lobe is not scaled by the base colour
         )
 
     def gpu_lighting(self, lighting, rotation: float, lmax: int, options: dict | None = None) -> GPULighting:
-        """The diffuse rows (as :class:`SHVectorMethod`) and, per object, its cluster tables
-        applied to the rotated light (``cluster_tex``)."""
+        """The diffuse rows (as :class:`SHVectorMethod`), per object its cluster tables applied
+        to the rotated light (``cluster_tex``); with sharp materials (``options['sharp']``)
+        :func:`.sharp.gpu_lighting`'s rows and levels."""
         light = lighting.rotated(rotation, self._order(lmax, options))
         nd = sh.n_coeffs(lmax)
-        rows = np.zeros((nd, 4), dtype=np.float32)
-        rows[:, :3] = light[:nd]
+        sharp = bool((options or {}).get("sharp"))
+        rows = np.zeros((nd + (sharp_mod.LIGHTING_ROWS if sharp else 0), 4), dtype=np.float32)
+        rows[:nd, :3] = light[:nd]
+        textures, frame_key = {}, None
+        if sharp:
+            textures, frame_key = sharp_mod.gpu_lighting(lighting, rotation, rows[nd:])
         light32 = np.ascontiguousarray(light, dtype=np.float32)
 
         def per_object(payload) -> dict:
@@ -588,7 +713,7 @@ class Glossy(SHVectorMethod):
             texels[:, :n, :3] = products.T.reshape(-1, n, 3)
             return {"cluster_tex": texels.reshape(-1, 4)}
 
-        return GPULighting(rows, per_object=per_object, key=light32.tobytes())
+        return GPULighting(rows, textures, per_object=per_object, key=light32.tobytes(), frame_key=frame_key)
 
     def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
         # gpu_payload's: the diffuse vectors, each vertex's cluster and weights (at most the

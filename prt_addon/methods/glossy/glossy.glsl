@@ -14,7 +14,13 @@
  *   GS_BLOCK + i holds coefficient i < GS_N of the cluster's mean (j = 0) or basis vector j
  *   applied to the rotated light, rgb (GS_BLOCK: GS_N rounded up to a power of two).
  * The lobe is evaluated in the real SH of prt_addon/sh.py (index l(l+1)+m, no Condon-Shortley
- * phase, Z up). */
+ * phase, Z up).
+ * Sharp reflections (GS_SHARP, sharp.py): material_tex's last texel per material and cosine holds
+ *   the albedo at the material's own roughness and that roughness (w; -1: not sharp); sharp_tex
+ *   per vertex GS_BIT_TEXELS texels of 24-bit integers, its visibility bits on the 6 x GS_GRID x
+ *   GS_GRID cube grid (bit t: bit t % 24 of float t / 24); light.coeffs[GS_ROWS] x the level
+ *   count, [GS_ROWS + 1 .. 3] the lookup rotation's rows, [GS_ROWS + 4 + k] level k's texel
+ *   offset, width, height and roughness in prefiltered_tex (prt_addon/prefilter.py). */
 #define GS_PI 3.14159265358979
 
 float gs_mu_grid(int k)
@@ -70,6 +76,100 @@ void gs_sh(vec3 d, out float y[GS_N])
     }
   }
 }
+
+#ifdef GS_SHARP
+float gs_bit(int vertex, int index)
+{
+  int chunk = index / 24;
+  vec4 t = PRT_TEXEL(sharp_tex, vertex * GS_BIT_TEXELS + chunk / 4);
+  uint word = uint(t[chunk % 4]);
+  return float((word >> uint(index % 24)) & 1u);
+}
+
+/* the vertex's bits at direction d, bilinear between the texel centres about it on its face */
+float gs_visible(int vertex, vec3 d)
+{
+  vec3 a = abs(d);
+  int axis = (a.x >= a.y && a.x >= a.z) ? 0 : (a.y >= a.z ? 1 : 2);
+  float major = d[axis];
+  int face = 2 * axis + (major < 0.0 ? 1 : 0);
+  float u = d[axis == 0 ? 1 : 0] / abs(major);
+  float v = d[axis == 2 ? 1 : 2] / abs(major);
+  float n = float(GS_GRID);
+  float gx = clamp((u + 1.0) * 0.5 * n - 0.5, 0.0, n - 1.0);
+  float gy = clamp((v + 1.0) * 0.5 * n - 0.5, 0.0, n - 1.0);
+  int j0 = min(int(floor(gx)), GS_GRID - 2);
+  int i0 = min(int(floor(gy)), GS_GRID - 2);
+  float tx = gx - float(j0);
+  float ty = gy - float(i0);
+  int base = (face * GS_GRID + i0) * GS_GRID + j0;
+  float b00 = gs_bit(vertex, base);
+  float b01 = gs_bit(vertex, base + 1);
+  float b10 = gs_bit(vertex, base + GS_GRID);
+  float b11 = gs_bit(vertex, base + GS_GRID + 1);
+  return mix(mix(b00, b01, tx), mix(b10, b11, tx), ty);
+}
+
+/* v(R): the mean over R and six directions around it at the lobe's half-weight radius (at
+ * least half a texel), as sharp.lobe_visibility */
+float gs_lobe_visibility(int vertex, vec3 r, float roughness)
+{
+  float alpha = max(roughness, 0.02) * max(roughness, 0.02);
+  float radius = max(2.0 * atan(alpha), GS_PI / (4.0 * float(GS_GRID)));
+  vec3 helper = abs(r.z) < 0.9 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
+  vec3 t = normalize(cross(helper, r));
+  vec3 b = cross(r, t);
+  float sum = gs_visible(vertex, r);
+  for (int k = 0; k < 6; k++) {
+    float angle = 2.0 * GS_PI * float(k) / 6.0;
+    sum += gs_visible(vertex, cos(radius) * r + sin(radius) * (cos(angle) * t + sin(angle) * b));
+  }
+  return sum / 7.0;
+}
+
+vec3 gs_level(int k, vec3 d)
+{
+  vec4 info = light.coeffs[GS_ROWS + 4 + k];
+  int offset = int(info.x + 0.5);
+  int w = int(info.y + 0.5);
+  int h = int(info.z + 0.5);
+  float theta = atan(length(d.xy), d.z); /* acos loses float32's precision near the poles */
+  float phi = atan(d.y, d.x);
+  float x = mod((0.5 - phi / (2.0 * GS_PI)) * float(w) - 0.5, float(w));
+  float y = clamp(theta / GS_PI * float(h) - 0.5, 0.0, float(h - 1));
+  int x0 = int(floor(x)) % w;
+  int y0 = int(floor(y));
+  float tx = x - floor(x);
+  float ty = y - float(y0);
+  int x1 = (x0 + 1) % w;
+  int y1 = min(y0 + 1, h - 1);
+  vec3 top = mix(PRT_TEXEL(prefiltered_tex, offset + y0 * w + x0).rgb,
+                 PRT_TEXEL(prefiltered_tex, offset + y0 * w + x1).rgb, tx);
+  vec3 bottom = mix(PRT_TEXEL(prefiltered_tex, offset + y1 * w + x0).rgb,
+                    PRT_TEXEL(prefiltered_tex, offset + y1 * w + x1).rgb, tx);
+  return mix(top, bottom, ty);
+}
+
+/* PF(R, r): the World turned by the lookup rotation, linear between the levels about r */
+vec3 gs_prefiltered(vec3 r, float roughness)
+{
+  vec3 d = normalize(vec3(dot(light.coeffs[GS_ROWS + 1].xyz, r),
+                          dot(light.coeffs[GS_ROWS + 2].xyz, r),
+                          dot(light.coeffs[GS_ROWS + 3].xyz, r)));
+  float rough = clamp(roughness, 0.0, 1.0);
+  int upper = GS_LEVELS - 1;
+  for (int k = 1; k < GS_LEVELS; k++) {
+    if (light.coeffs[GS_ROWS + 4 + k].w > rough) {
+      upper = k;
+      break;
+    }
+  }
+  float r0 = light.coeffs[GS_ROWS + 4 + upper - 1].w;
+  float r1 = light.coeffs[GS_ROWS + 4 + upper].w;
+  float t = clamp((rough - r0) / (r1 - r0), 0.0, 1.0);
+  return mix(gs_level(upper - 1, d), gs_level(upper, d), t);
+}
+#endif
 
 vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_eye)
 {
@@ -147,5 +247,14 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     }
     transferred += w * sum;
   }
-  return radiance + max(transferred, vec3(0.0));
+  radiance += max(transferred, vec3(0.0));
+#ifdef GS_SHARP
+  /* a sharp material: the World's reflection along R, shadowed by the lobe's visibility */
+  vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
+  if (own.w >= 0.0) {
+    vec3 r = 2.0 * mu * normal - to_eye;
+    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w) * gs_prefiltered(r, own.w);
+  }
+#endif
+  return radiance;
 }

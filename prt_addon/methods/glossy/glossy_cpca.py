@@ -25,6 +25,8 @@ from . import cpca
 __all__ = ["NAME", "VERSION", "GlossyValues", "encode", "decode"]
 
 NAME = "glossy_cpca"
+#: 2: matrices per colour channel, and sharp materials' visibility bits (``prt_B*``, meta
+#: ``sharp_words``, ``sharp_grid``; table ``sharp``: each material's own roughness or -1).
 VERSION = 2
 FLOATS = 16
 
@@ -45,14 +47,30 @@ class GlossyValues:
         Base Color and the specular inputs of each material the object's vertices use.
     lmax : int
         Band limit of the matrices.
+    sharp : (M,) float32
+        Each material's own roughness where it is sharper than ``lmax`` holds and reflects the
+        World through prefiltered lookups (:mod:`.sharp`; its row of ``materials`` holds the
+        clamped roughness its SH lobe takes), else -1.
+    words : (V, W) uint32 or None
+        Visibility bits on the ``6 x grid x grid`` cube grid, where any material is sharp.
+    grid : int
+        Face size of that grid.
     """
 
-    def __init__(self, diffuse, model, material, materials, lmax):
+    def __init__(self, diffuse, model, material, materials, lmax, *, sharp=None, words=None, grid=None):
         self.diffuse = np.asarray(diffuse, dtype=np.float32)
         self.model = model
         self.material = np.asarray(material, dtype=np.int32)
         self.materials = np.asarray(materials, dtype=np.float32).reshape(-1, 10)
         self.lmax = int(lmax)
+        m = len(self.materials)
+        self.sharp = (
+            np.full(m, -1.0, np.float32) if sharp is None else np.asarray(sharp, np.float32).reshape(m)
+        )
+        self.words = None if words is None else np.ascontiguousarray(words, dtype=np.uint32)
+        self.grid = int(grid) if grid is not None else 32
+        if (self.sharp >= 0).any() and (self.words is None or len(self.words) != len(self.diffuse)):
+            raise ValueError("glossy transfer: sharp materials need the vertices' visibility bits")
 
     def __len__(self) -> int:
         return len(self.diffuse)
@@ -82,9 +100,21 @@ def encode(values: GlossyValues) -> Encoded:
         "n_clusters": int(model.n_clusters),
     }
     tables = {"cpca_means": model.means, "cpca_bases": model.bases, "materials": values.materials}
-    # a bake with scalar matrices stays readable by add-ons of schema version 1
+    sharp = values.words is not None and bool((values.sharp >= 0).any())
+    if sharp:  # raw bit patterns, 16 words an attribute, as the all-frequency bits
+        words = values.words
+        groups = math.ceil(words.shape[1] / FLOATS)
+        padded = np.zeros((len(words), groups * FLOATS), dtype="<u4")
+        padded[:, : words.shape[1]] = words
+        raw = padded.view(np.float32)
+        blocks += [
+            Block(f"prt_B{g}", "FLOAT4X4", raw[:, g * FLOATS : (g + 1) * FLOATS]) for g in range(groups)
+        ]
+        meta.update({"sharp_words": int(words.shape[1]), "sharp_grid": int(values.grid)})
+        tables["sharp"] = values.sharp
+    # a bake with scalar matrices and no sharp materials stays readable by schema version 1
     channels = model.means.shape[1] // max(1, (values.lmax + 1) ** 4)
-    return Encoded(NAME, VERSION if channels == 3 else 1, blocks, meta, tables)
+    return Encoded(NAME, VERSION if channels == 3 or sharp else 1, blocks, meta, tables)
 
 
 def decode(encoded: Encoded) -> GlossyValues:
@@ -115,8 +145,26 @@ def decode(encoded: Encoded) -> GlossyValues:
         raise ValueError("glossy transfer: the matrix tables do not match the band limit; bake again")
     if len(model.means) and int(model.cluster.max(initial=0)) >= len(model.means):
         raise ValueError("glossy transfer: a vertex names a cluster the tables do not have; bake again")
+    words, grid, sharp = None, None, None
+    if meta.get("sharp_words"):
+        n_words = int(meta["sharp_words"])
+        names = [f"prt_B{g}" for g in range(math.ceil(n_words / FLOATS))]
+        missing = [name for name in names if name not in by_name]
+        if missing or "sharp" not in tables:
+            raise ValueError("glossy transfer: the sharp reflections' visibility is missing; bake again")
+        check_blocks([by_name[name] for name in names], len(diffuse), "glossy transfer")
+        raw = np.concatenate([by_name[name].data for name in names], axis=1)
+        words = np.ascontiguousarray(raw).view("<u4")[:, :n_words].astype(np.uint32)
+        grid, sharp = int(meta["sharp_grid"]), tables["sharp"]
     return GlossyValues(
-        diffuse, model, by_name["prt_material"].data[:, 0], tables["materials"], int(meta["lmax"])
+        diffuse,
+        model,
+        by_name["prt_material"].data[:, 0],
+        tables["materials"],
+        int(meta["lmax"]),
+        sharp=sharp,
+        words=words,
+        grid=grid,
     )
 
 

@@ -69,6 +69,7 @@ def transfer_matrices(
     diffuse_lmax: int | None = None,
     intersect=None,
     bounced=None,
+    direct=None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Monte Carlo transfer matrices and, from the same rays, shadowed diffuse transfer vectors.
 
@@ -96,6 +97,8 @@ def transfer_matrices(
         ``T = sum_r w y(w_r) (V_r y(w_r) + (1 - V_r) g_r)^T``, no longer symmetric. Where
         ``bounced.channels`` is 3, it gives ``(N, n, 3)``, a transfer per colour channel (a
         coloured occluder), and the matrices are per channel.
+    direct : (V,) array_like of bool, optional
+        False: the matrix holds only what blocked directions bring (:mod:`.sharp`'s vertices).
 
     Returns
     -------
@@ -117,13 +120,15 @@ def transfer_matrices(
     channels = int(getattr(bounced, "channels", 1)) if intersect is not None and bounced is not None else 1
     if channels not in (1, 3):
         raise ValueError(f"bounced light has 1 or 3 channels, got {channels}")
-    shape = (len(p), n, n) if channels == 1 else (len(p), 3, n, n)
-    matrices = np.zeros(shape, dtype=np.float32)
+    matrices = np.zeros((len(p), n, n) if channels == 1 else (len(p), 3, n, n), dtype=np.float32)
     vectors = (
         None if diffuse_lmax is None else np.zeros((len(p), sh.n_coeffs(diffuse_lmax)), dtype=np.float32)
     )
     members = np.nonzero(valid)[0]
     tasks = [members[start : start + chunk] for start in range(0, len(members), chunk)]
+    keep = np.ones(len(p), dtype=np.float32) if direct is None else np.asarray(direct, dtype=np.float32)
+    if keep.shape != (len(p),):
+        raise ValueError(f"direct must have one flag a vertex ({len(p)}), got shape {keep.shape}")
 
     def run(idx):
         directions = np.matmul(local[None], frames32[idx].transpose(0, 2, 1))  # (v, H, 3)
@@ -148,7 +153,7 @@ def transfer_matrices(
             visible = (~hit).reshape(len(idx), samples).astype(np.float32)
         basis = sh.evaluate_basis(flat, top, dtype=np.float32).reshape(len(idx), samples, -1)
         yb = basis[:, :, :n]
-        right = yb * visible[:, :, None]
+        right = yb * (visible * keep[idx, None])[:, :, None]
         if gathered is None:
             matrices[idx] = weight * np.matmul(yb.transpose(0, 2, 1), right)
         else:  # (v, H, n, C): each channel's row, the channels side by side in one product
