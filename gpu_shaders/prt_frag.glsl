@@ -40,5 +40,11 @@ void main()
 #else
   vec3 radiance = v_color;
 #endif
+#ifdef PRT_PIXEL_SPECULAR
+  /* the method's per-pixel part at this pixel's normal and view (glossy: sharp reflections) */
+  vec3 pixel_normal = normalize(v_normal);
+  vec3 pixel_eye = light.eye.w > 0.5 ? normalize(light.eye.xyz - v_world) : normalize(light.eye.xyz);
+  radiance += max(prt_pixel_specular(v_material, v_specular, pixel_normal, pixel_eye), vec3(0.0)) * light.params.x;
+#endif
   frag_color = vec4(prt_display(radiance), 1.0);
 }

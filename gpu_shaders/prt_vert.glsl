@@ -7,7 +7,8 @@
  * (PRT_ALBEDO_MAP) it passes the light and the UV on, and the fragment stage multiplies and
  * clamps per pixel. With per-pixel lights (PRT_PIXEL_LIGHTS) it passes the light so too, and the
  * world position, normal and albedo, for the fragment stage to add their direct light and the
- * material's specular layer. */
+ * material's specular layer. A method with a per-pixel part (PRT_PIXEL_SPECULAR: glossy sharp
+ * reflections) passes what that part needs of the vertex, and the fragment stage adds it. */
 void main()
 {
   vec3 world = (model * vec4(pos, 1.0)).xyz;
@@ -34,11 +35,20 @@ void main()
   v_color = max(prt_radiance(vidx, albedo, world, normal, to_eye) * light.params.x, vec3(0.0)) +
             (emission + albedo * emitted / 3.14159265358979) * light.params.x;
 #endif
-#ifdef PRT_PIXEL_LIGHTS
-  /* the per-pixel lights (prt_shadow.glsl) need the surface where the fragment is */
+#if defined(PRT_PIXEL_LIGHTS) || defined(PRT_PIXEL_SPECULAR)
+  /* the per-pixel lights (prt_shadow.glsl) and the method's per-pixel part need the surface
+   * where the fragment is */
   v_world = world;
   v_normal = normal;
+#endif
+#ifdef PRT_PIXEL_LIGHTS
   v_albedo = albedo;
+#endif
+#ifdef PRT_PIXEL_SPECULAR
+  /* what the method's per-pixel part needs of the vertex (GPUPayload.pixel_specular) */
+  int material_row;
+  v_specular = prt_vertex_specular(vidx, normal, to_eye, material_row);
+  v_material = material_row;
 #endif
 #ifdef PRT_READBACK
   /* one pixel per vertex, row-major in a framebuffer params.z pixels wide (tests, read-back) */

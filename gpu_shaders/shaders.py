@@ -200,9 +200,15 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
         iface.smooth("VEC3", "v_light")
     if albedo_map:
         iface.smooth("VEC2", "v_uv")
-    if pixel_lights:
-        for varying in ("v_world", "v_normal", "v_albedo"):
+    pixel_specular = bool(getattr(payload, "pixel_specular", False)) and not readback
+    if pixel_lights or pixel_specular:
+        for varying in ("v_world", "v_normal"):
             iface.smooth("VEC3", varying)
+    if pixel_lights:
+        iface.smooth("VEC3", "v_albedo")
+    if pixel_specular:  # the method's per-pixel part (GPUPayload.pixel_specular)
+        iface.smooth("VEC4", "v_specular")
+        iface.flat("INT", "v_material")
     info = gpu.types.GPUShaderCreateInfo()
     for key, value in payload.defines.items():
         info.define(key, value)
@@ -211,6 +217,8 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     info.define("PRT_PART_ROWS", str(LAYER_ROWS * PART_LAYERS))
     if readback:
         info.define("PRT_READBACK", "1")
+    if pixel_specular:
+        info.define("PRT_PIXEL_SPECULAR", "1")
     if pixel_lights:
         info.define("PRT_PIXEL_LIGHTS", "1")
         info.define("PRT_MAX_MAPS", str(shadowmap.MAX_MAPS))
@@ -261,7 +269,8 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     )
     image = glsl_source("uv_image") if albedo_map else ""
     image += glsl_source("prt_layer") + glsl_source("prt_shadow") if pixel_lights else ""
-    info.fragment_source(glsl_source("display_lut") + image + glsl_source("prt_frag"))
+    method = fetch_source(parts) + glsl_source("prt_common") + payload.source if pixel_specular else ""
+    info.fragment_source(glsl_source("display_lut") + image + method + glsl_source("prt_frag"))
     return info
 
 

@@ -134,6 +134,12 @@ class GPUPayload:
         Whether ``prt_radiance`` is ``albedo`` times what it returns for an albedo of 1 (diffuse
         transfer); False where it is affine in it (a specular part that the albedo does not
         scale): a per-pixel albedo then evaluates it at 0 and 1.
+    pixel_specular : bool
+        Whether the GLSL draws part of its radiance per pixel: it defines ``vec4
+        prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material)`` and ``vec3
+        prt_pixel_specular(int material, vec4 values, vec3 normal, vec3 to_eye)``, and leaves that
+        part out of ``prt_radiance`` where ``PRT_PIXEL_SPECULAR`` is defined (every variant but
+        the per-vertex read-back).
     """
 
     source: str
@@ -145,6 +151,7 @@ class GPUPayload:
     object_textures: tuple = ()
     state: object = dataclasses.field(default=None, repr=False, compare=False)
     albedo_linear: bool = True
+    pixel_specular: bool = False
 
 
 @dataclasses.dataclass

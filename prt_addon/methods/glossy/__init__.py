@@ -685,6 +685,7 @@ class Glossy(SHVectorMethod):
             lighting_vec4=rows,
             frame_textures=frame,
             object_textures=("cluster_tex",),
+            pixel_specular=sharp,  # the sharp reflections' lookups per pixel (glossy.glsl)
             state=np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32),
             albedo_linear=False,  # the specular lobe is not scaled by the base colour
         )

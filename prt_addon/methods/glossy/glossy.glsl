@@ -77,6 +77,23 @@ void gs_sh(vec3 d, out float y[GS_N])
   }
 }
 
+/* the material's tables at a view cosine: linear between the grid's cosines i0 and i0 + 1 by t
+ * (the cell from the grid's sine spacing, then checked against its ends) */
+void gs_mu_cell(float mu, out int i0, out float t)
+{
+  float muc = clamp(mu, gs_mu_grid(0), 1.0);
+  float spacing = 0.98 / float(GS_NMU - 1);
+  i0 = clamp(int(floor((asin(muc) / (0.5 * GS_PI) - 0.02) / spacing)), 0, GS_NMU - 2);
+  if (i0 > 0 && muc < gs_mu_grid(i0)) {
+    i0 -= 1;
+  }
+  else if (i0 < GS_NMU - 2 && muc >= gs_mu_grid(i0 + 1)) {
+    i0 += 1;
+  }
+  float m0 = gs_mu_grid(i0);
+  t = (muc - m0) / (gs_mu_grid(i0 + 1) - m0);
+}
+
 #ifdef GS_SHARP
 float gs_bit(int vertex, int index)
 {
@@ -178,20 +195,10 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
   int cluster = int(info.x + 0.5);
   int material = int(info.y + 0.5);
 
-  /* the material's tables at this view cosine, linear between the grid's cosines (the cell
-   * from the grid's sine spacing, then checked against its ends) */
   float mu = dot(normal, to_eye);
-  float muc = clamp(mu, gs_mu_grid(0), 1.0);
-  float spacing = 0.98 / float(GS_NMU - 1);
-  int i0 = clamp(int(floor((asin(muc) / (0.5 * GS_PI) - 0.02) / spacing)), 0, GS_NMU - 2);
-  if (i0 > 0 && muc < gs_mu_grid(i0)) {
-    i0 -= 1;
-  }
-  else if (i0 < GS_NMU - 2 && muc >= gs_mu_grid(i0 + 1)) {
-    i0 += 1;
-  }
-  float m0 = gs_mu_grid(i0);
-  float t = (muc - m0) / (gs_mu_grid(i0 + 1) - m0);
+  int i0;
+  float t;
+  gs_mu_cell(mu, i0, t);
   vec4 spec_albedo = mix(gs_material(material, i0, 0), gs_material(material, i0 + 1, 0), t);
   vec4 dielectric = mix(gs_material(material, i0, 1), gs_material(material, i0 + 1, 1), t);
 
@@ -248,8 +255,9 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     transferred += w * sum;
   }
   radiance += max(transferred, vec3(0.0));
-#ifdef GS_SHARP
-  /* a sharp material: the World's reflection along R, shadowed by the lobe's visibility */
+#if defined(GS_SHARP) && !defined(PRT_PIXEL_SPECULAR)
+  /* a sharp material: the World's reflection along R, shadowed by the lobe's visibility (per
+   * pixel where the variant draws it so: prt_pixel_specular) */
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0) {
     vec3 r = 2.0 * mu * normal - to_eye;
@@ -258,3 +266,35 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
 #endif
   return radiance;
 }
+
+#ifdef GS_SHARP
+/* The vertex stage's share of a sharp reflection drawn per pixel (PRT_PIXEL_SPECULAR): the
+ * lobe's visibility v(R) at the vertex (x, interpolated across the triangle) and the material's
+ * own roughness (y; -1: not sharp); `material` its row, for the fragment stage. */
+vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material)
+{
+  material = int(PRT_TEXEL(vertex_tex, vertex * GS_VTEXELS).y + 0.5);
+  float roughness = gs_material(material, 0, GS_MTEXELS - 1).w;
+  float mu = dot(normal, to_eye);
+  if (roughness < 0.0 || mu <= 0.0) {
+    return vec4(0.0, roughness, 0.0, 0.0);
+  }
+  return vec4(gs_lobe_visibility(vertex, 2.0 * mu * normal - to_eye, roughness), roughness, 0.0, 0.0);
+}
+
+/* The fragment stage's: the albedo at the pixel's view cosine times v times PF at the pixel's
+ * reflection vector (the interpolated normal, or a normal map's). */
+vec3 prt_pixel_specular(int material, vec4 sharp, vec3 normal, vec3 to_eye)
+{
+  float mu = dot(normal, to_eye);
+  if (sharp.y < 0.0 || mu <= 0.0) {
+    return vec3(0.0);
+  }
+  int i0;
+  float t;
+  gs_mu_cell(mu, i0, t);
+  vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
+  vec3 r = 2.0 * mu * normal - to_eye;
+  return albedo * sharp.x * gs_prefiltered(r, sharp.y);
+}
+#endif
