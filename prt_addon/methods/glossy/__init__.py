@@ -380,6 +380,19 @@ def transferred(model: cpca.CPCA, light: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def stacked_tables(model: cpca.CPCA, n: int) -> np.ndarray:
+    """The cluster tables for :meth:`Glossy.gpu_lighting`'s products: every mean and basis
+    matrix's rows stacked and transposed, ``(n, K (n' + 1) n)`` float32, or ``(3, n, ...)`` for
+    matrices per colour channel."""
+    k, nv = model.n_clusters, model.n_vectors
+    channels = model.means.shape[1] // (n * n)
+    stacked = np.concatenate(
+        [model.means.reshape(k, 1, -1), model.bases.reshape(k, nv, model.means.shape[1])], axis=1
+    ).reshape(k * (nv + 1), channels, n, n)
+    stacked = stacked.transpose(1, 0, 2, 3).reshape(channels, -1, n).transpose(0, 2, 1)
+    return np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32)
+
+
 def block_texels(n: int) -> int:
     """Texels a cluster's mean or vector takes in ``cluster_tex``: ``n`` rounded up to a power
     of two, so that a block never straddles a texture row (rows are 4096 texels) and the shader
@@ -643,7 +656,7 @@ class Glossy(SHVectorMethod):
         defines, textures, rows = self.vector_layout(np.asarray(values.diffuse, dtype=np.float32))
         model, lmax = values.model, int(values.lmax)
         n = sh.n_coeffs(lmax)
-        k, nv = model.n_clusters, model.n_vectors
+        nv = model.n_vectors
         v_texels = 1 + math.ceil(nv / 4)
         vertex = np.zeros((len(values), 4 * v_texels), dtype=np.float32)
         vertex[:, 0] = model.cluster
@@ -653,12 +666,6 @@ class Glossy(SHVectorMethod):
         material_tex, m_texels, mu_texels, n_dirs = material_texels(
             values.materials, lmax, values.sharp if sharp else None
         )
-        channels = model.means.shape[1] // (n * n)
-        stacked = np.concatenate(
-            [model.means.reshape(k, 1, -1), model.bases.reshape(k, nv, model.means.shape[1])], axis=1
-        ).reshape(k * (nv + 1), channels, n, n)
-        # per channel, the blocks' rows stacked and transposed: (C, n, K (n' + 1) n)
-        stacked = stacked.transpose(1, 0, 2, 3).reshape(channels, -1, n).transpose(0, 2, 1)
         defines.update(
             {
                 "GS_N": str(n),
@@ -686,7 +693,7 @@ class Glossy(SHVectorMethod):
             frame_textures=frame,
             object_textures=("cluster_tex",),
             pixel_specular=sharp,  # the sharp reflections' lookups per pixel (glossy.glsl)
-            state=np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32),
+            state=stacked_tables(model, n),
             albedo_linear=False,  # the specular lobe is not scaled by the base colour
         )
 
