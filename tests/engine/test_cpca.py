@@ -99,3 +99,25 @@ def test_bad_input_is_refused_and_fits_are_deterministic():
     small = cpca.fit(x[:3], 10, 20)  # more clusters than rows, more vectors than dimensions
     assert small.n_clusters == 3 and small.n_vectors == 9
     np.testing.assert_allclose(small.reconstruct(), x[:3], atol=1e-5)
+
+
+def test_a_fit_in_the_rows_global_subspace_lifts_back_to_the_same_reconstruction():
+    """Rows on 5 affine 3-dimensional subspaces of a 2500-dimensional space (a rank-20 span): the
+    randomized range finder's subspace holds them to round-off, the fit of their projections
+    lifted back reconstructs them as the fit of the rows themselves does, with orthonormal
+    bases; a rank below the span loses what it leaves out."""
+    rng = np.random.default_rng(4)
+    x = _subspace_data(rng, d=2500, per=120)
+    space = cpca.subspace(x, 32, seed=1)
+    np.testing.assert_allclose(space.basis @ space.basis.T, np.eye(len(space.basis)), atol=1e-4)
+    truncated = space.as_model(x).reconstruct()
+    assert np.abs(truncated - x).max() < 1e-3 * np.abs(x).max()
+    lifted = space.lift(cpca.fit(space.project(x), 5, 3))
+    direct = cpca.fit(x, 5, 3)
+    scale = np.abs(x).max()
+    assert np.abs(lifted.reconstruct() - x).max() < 2e-3 * scale
+    assert np.abs(direct.reconstruct() - x).max() < 2e-3 * scale
+    gram = np.einsum("kid,kjd->kij", lifted.bases, lifted.bases)
+    np.testing.assert_allclose(gram, np.broadcast_to(np.eye(3), gram.shape), atol=1e-4)
+    small = cpca.subspace(x, 8, seed=1)
+    assert np.linalg.norm(small.as_model(x).reconstruct() - x) > 100.0 * np.linalg.norm(truncated - x)

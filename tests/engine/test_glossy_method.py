@@ -389,3 +389,22 @@ def test_sharp_reflections_match_the_brute_force_lobe_with_traced_visibility(reg
     assert error < SHARP_RMSE
     # the box's shadow in the reflection: some vertices see it in their lobe, some the sky
     assert want.min(axis=1).min() < 0.5 * np.median(want.min(axis=1))
+
+
+def test_long_rows_are_compressed_in_a_global_subspace_within_the_target():
+    """Matrices per colour channel at lmax 6 (7203 floats a vertex) are fitted in the rows' global
+    subspace (its truncation within a third of the target), and the model chosen meets the
+    target on T L measured afresh over every vertex."""
+    rng = np.random.default_rng(7)
+    n = sh.n_coeffs(6)
+    atoms = rng.normal(size=(40, 3 * n * n)).astype(np.float32)
+    packed = (rng.normal(size=(500, 40)) @ atoms + 0.01 * rng.normal(size=(500, 3 * n * n))).astype(
+        np.float32
+    )
+    lights = rng.normal(size=(n, 24))
+    rows = np.arange(len(packed))
+    space = glossy._fit_space(packed, lights, 0.02, rows, 0, None)
+    assert space is not None and len(space.basis) < 3 * n * n
+    model, error, tried = glossy.compress(packed, lights, 0.02)
+    assert error <= 0.02 and glossy.matrix_error(packed, model, lights, rows) <= 0.02
+    assert model.means.shape[1] == 3 * n * n

@@ -304,6 +304,8 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
     rows = np.arange(v)
     if v > ERROR_ROWS:
         rows = np.sort(np.random.default_rng(seed).choice(v, ERROR_ROWS, replace=False))
+    space = _fit_space(packed, lights, target, rows, seed, checkpoint)
+    data = packed if space is None else space.project(packed)
 
     def attempt(i):
         if i not in fits:
@@ -317,7 +319,8 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
                     weights=np.zeros((v, 0), dtype=np.float32),
                 )
             else:
-                model = cpca.fit(packed, *sized[i], seed=seed)
+                model = cpca.fit(data, *sized[i], seed=seed)
+                model = model if space is None else space.lift(model)
             fits[i] = (model, matrix_error(packed, model, lights, rows))
             tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
         return fits[i][1] <= target
@@ -332,6 +335,35 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
         else:
             lo = mid + 1
     return (*fits[hi], tried)
+
+
+#: Rows at least this long are fitted in a global subspace (:func:`_fit_space`): its top
+#: directions to this rank at most (one randomized range finder), the fewest of them (from
+#: :data:`SUBSPACE_MIN` up, doubling) whose truncation alone costs at most a third of the target.
+SUBSPACE_ABOVE = 2048
+SUBSPACE_RANK = 768
+SUBSPACE_MIN = 192
+
+
+def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint):
+    """The global subspace CPCA is fitted in (:class:`.cpca.Subspace`), or None where the rows
+    are short, the mesh small, or no rank up to :data:`SUBSPACE_RANK` keeps the truncation within
+    a third of ``target`` (the fit's error adds to it in quadrature): fitted as they are."""
+    v, d = packed.shape
+    top = min(SUBSPACE_RANK, min(v, d) // 2)
+    if d < SUBSPACE_ABOVE or top < SUBSPACE_MIN:
+        return None
+    if checkpoint is not None:
+        checkpoint()
+    space = cpca.subspace(packed, top, seed=seed, power_iterations=0)
+    rank = SUBSPACE_MIN
+    while True:
+        part = cpca.Subspace(space.mean, space.basis[:rank])
+        if matrix_error(packed, part.as_model(packed), lights, rows) <= target / 3.0:
+            return part
+        if rank >= len(space.basis):
+            return None
+        rank = min(2 * rank, len(space.basis))
 
 
 def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpoint) -> tuple:

@@ -16,6 +16,10 @@ The fit here:
    best, among its few nearest means (the full search is ``K`` times the cost and moves almost
    nothing more), then the bases are refitted; repeated a few times.
 
+Long rows (glossy matrices per colour channel, ``D = 3 n^2``) may be fitted in a global
+subspace first (:func:`subspace`, :class:`Subspace`): their projections on the top principal
+directions, the fitted model lifted back.
+
 :func:`shading_error` measures what the codec costs where it matters, the relit result: the
 relative RMSE of ``x . L`` over probe lightings (for example the bundled HDRIs' SH vectors).
 
@@ -31,7 +35,7 @@ import numpy as np
 
 from ... import blas
 
-__all__ = ["CPCA", "fit", "shading_error", "choose", "CANDIDATES"]
+__all__ = ["CPCA", "Subspace", "subspace", "fit", "shading_error", "choose", "CANDIDATES"]
 
 #: (clusters, vectors) tried by :func:`choose`, in order of per-vertex storage then tables.
 CANDIDATES = (
@@ -77,7 +81,15 @@ class CPCA:
         """``(V, D)`` float32 rows back (``rows``: a subset of vertex indices)."""
         idx = np.arange(len(self.cluster)) if rows is None else np.asarray(rows)
         k = self.cluster[idx]
-        return self.means[k] + np.einsum("vi,vid->vd", self.weights[idx], self.bases[k])
+        out = self.means[k].astype(np.float32)
+        if self.n_vectors:  # one GEMM per cluster, not a gathered (V, n', D) array
+            order = np.argsort(k, kind="stable")
+            bounds = np.searchsorted(k[order], np.arange(self.n_clusters + 1))
+            for c in range(self.n_clusters):
+                members = order[bounds[c] : bounds[c + 1]]
+                if len(members):
+                    out[members] += self.weights[idx[members]] @ self.bases[c]
+        return out
 
     def apply(self, lighting: np.ndarray) -> np.ndarray:
         """Per-vertex ``x . L`` for lighting ``(D,)`` or ``(D, C)``: the relighting path, cluster
@@ -266,6 +278,53 @@ def fit(
         refit()
     weights = _project(x, means, bases, assign).astype(np.float32)
     return CPCA(means=means, bases=bases, cluster=assign.astype(np.int32), weights=weights)
+
+
+@dataclasses.dataclass
+class Subspace:
+    """A global linear subspace the rows are fitted in: ``x ~ mean + y basis`` with ``y = (x -
+    mean) basis^T`` (``basis`` ``(r, D)`` orthonormal rows). CPCA of ``y`` (``r`` columns
+    instead of ``D``) lifted back (:meth:`lift`) is CPCA of ``x`` whose error is the subspace's
+    truncation plus the fit's in it (orthogonal parts)."""
+
+    mean: np.ndarray
+    basis: np.ndarray
+
+    def project(self, x) -> np.ndarray:
+        return ((np.asarray(x, dtype=np.float32) - self.mean) @ self.basis.T).astype(np.float32)
+
+    def lift(self, model: CPCA) -> CPCA:
+        """``model`` (fitted to :meth:`project`'s rows) in the rows' own space."""
+        k, nv, _ = model.bases.shape
+        means = (self.mean + model.means @ self.basis).astype(np.float32)
+        bases = (model.bases.reshape(k * nv, -1) @ self.basis).reshape(k, nv, -1).astype(np.float32)
+        return CPCA(means=means, bases=bases, cluster=model.cluster, weights=model.weights)
+
+    def as_model(self, x) -> CPCA:
+        """The subspace itself as a one-cluster model of ``x`` (its truncation error)."""
+        return CPCA(
+            means=self.mean[None].astype(np.float32),
+            bases=self.basis[None].astype(np.float32),
+            cluster=np.zeros(len(x), dtype=np.int32),
+            weights=self.project(x),
+        )
+
+
+def subspace(x, rank: int, *, seed: int = 0, power_iterations: int = 1) -> Subspace:
+    """The rows' mean and their top ``rank`` principal directions by Halko, Martinsson and
+    Tropp's randomized range finder (``rank + 10`` columns, ``power_iterations`` power
+    iterations), in float32."""
+    x = np.asarray(x, dtype=np.float32)
+    mean = x.mean(axis=0, dtype=np.float64).astype(np.float32)
+    centred = x - mean
+    rng = np.random.default_rng(seed)
+    width = min(int(rank) + OVERSAMPLE, *centred.shape)
+    q, _ = np.linalg.qr(centred @ rng.standard_normal((centred.shape[1], width)).astype(np.float32))
+    for _ in range(power_iterations):
+        q, _ = np.linalg.qr(centred.T @ q)
+        q, _ = np.linalg.qr(centred @ q)
+    _, _, vt = np.linalg.svd((q.T @ centred).astype(np.float64), full_matrices=False)
+    return Subspace(mean, vt[: min(int(rank), len(vt))].astype(np.float32))
 
 
 def _project(x, means, bases, assign):
