@@ -408,3 +408,26 @@ def test_long_rows_are_compressed_in_a_global_subspace_within_the_target():
     model, error, tried = glossy.compress(packed, lights, 0.02)
     assert error <= 0.02 and glossy.matrix_error(packed, model, lights, rows) <= 0.02
     assert model.means.shape[1] == 3 * n * n
+
+
+def test_a_black_mirror_metal_reflects_only_toward_grazing_views(registered):
+    """Hard cases: a metal of black Base Color at roughness 0 (a sharp material: F82 from F0 = 0
+    reflects nothing head-on and more toward grazing), viewed from straight above and at 85
+    degrees: finite and non-negative, next to nothing head-on, its grazing reflection larger."""
+    black = (0.0, 0.0, 0.0, 1.0, 0.0, 1.5, 0.5, 1.0, 1.0, 1.0)
+    scene = patch_scene(black)
+    image = _fine_sky()
+    _, values, options = bake(scene, image, glossy_lmax=3, bounces=1)
+    assert (values.sharp >= 0).all()
+    lighting = registered.project(image, 4, options)
+    surf = surface(scene)
+    surf["albedo"] = np.zeros_like(surf["albedo"])
+    centre = surf["positions"].mean(axis=0)
+    above = registered.relight(values, lighting, view=centre + np.array([0.0, 0.0, 50.0]), surface=surf)
+    far = np.array([-math.sin(math.radians(85.0)), 0.0, math.cos(math.radians(85.0))]) * 50.0
+    grazing = registered.relight(values, lighting, view=centre + far, surface=surf)
+    for radiance in (above, grazing):
+        assert np.isfinite(radiance).all() and (radiance >= 0).all()
+    sky = float(image.mean())
+    assert above.mean() < 0.01 * sky
+    assert grazing.mean() > 10.0 * max(above.mean(), 1e-6)

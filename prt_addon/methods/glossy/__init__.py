@@ -79,7 +79,7 @@ reasons.add_wording(
         ),
         "glossy_lmax_capped": (
             "glossy band limit {lmax} (the most Auto takes; roughness {roughness:.2f} would need more: lobe"
-            " error {error:.1%}); all-frequency glossy is not available yet"
+            " error {error:.1%})"
         ),
         "glossy_lmax_floor": (
             "glossy band limit {lmax}, the fewest Auto takes: the lobe alone needs {needed}, but the matrices"
