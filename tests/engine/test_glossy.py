@@ -449,7 +449,9 @@ def test_bounce_albedo_is_what_the_bsdf_reflects_of_uniform_light():
     table = brdf.lobe_table(brdf.Principled.from_row(gold), 2)
     mu = np.linspace(0.0, 1.0, 401)
     e = np.stack([np.interp(mu, brdf.MU_GRID, table.albedo[:, k]) for k in range(3)], axis=1)
-    np.testing.assert_allclose(got[0], 2.0 * np.trapezoid(e * mu[:, None], mu, axis=0), rtol=0.01)
+    integrand = e * mu[:, None]  # the trapezoidal rule (numpy 1.x has no trapezoid)
+    mean = (0.5 * (integrand[1:] + integrand[:-1]) * np.diff(mu)[:, None]).sum(axis=0)
+    np.testing.assert_allclose(got[0], 2.0 * mean, rtol=0.01)
     assert got[0][0] > got[0][1] > got[0][2]  # gold bounces gold
 
 
