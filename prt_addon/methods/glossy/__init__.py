@@ -672,9 +672,8 @@ class Glossy(SHVectorMethod):
         radiance = np.asarray(surface["albedo"], dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
         n = sh.n_coeffs(values.lmax)
         radiance += np.maximum(gt.specular_from_radiance(transferred(values.model, light, n), terms), 0.0)
-        radiance += (
-            sharp_mod.reflections(values, lighting, rotation, terms) if values.words is not None else 0.0
-        )
+        if values.words is not None:
+            radiance += sharp_mod.reflections(values, lighting, rotation, terms, surface["normals"])
         return radiance.astype(np.float32)
 
     # -- GPU ------------------------------------------------------------------------------

@@ -127,9 +127,9 @@ float gs_visible(int vertex, vec3 d)
   return mix(mix(b00, b01, tx), mix(b10, b11, tx), ty);
 }
 
-/* v(R): the mean over R and six directions around it at the lobe's half-weight radius (at
- * least half a texel), as sharp.lobe_visibility */
-float gs_lobe_visibility(int vertex, vec3 r, float roughness)
+/* v(R): the mean over R and the six directions around it at the lobe's half-weight radius (at
+ * least half a texel) above the horizon of `normal`, as sharp.lobe_visibility */
+float gs_lobe_visibility(int vertex, vec3 r, float roughness, vec3 normal)
 {
   float alpha = max(roughness, 0.02) * max(roughness, 0.02);
   float radius = max(2.0 * atan(alpha), GS_PI / (4.0 * float(GS_GRID)));
@@ -137,11 +137,16 @@ float gs_lobe_visibility(int vertex, vec3 r, float roughness)
   vec3 t = normalize(cross(helper, r));
   vec3 b = cross(r, t);
   float sum = gs_visible(vertex, r);
+  float count = 1.0;
   for (int k = 0; k < 6; k++) {
     float angle = 2.0 * GS_PI * float(k) / 6.0;
-    sum += gs_visible(vertex, cos(radius) * r + sin(radius) * (cos(angle) * t + sin(angle) * b));
+    vec3 tap = cos(radius) * r + sin(radius) * (cos(angle) * t + sin(angle) * b);
+    if (dot(tap, normal) > 0.0) {
+      sum += gs_visible(vertex, tap);
+      count += 1.0;
+    }
   }
-  return sum / 7.0;
+  return sum / count;
 }
 
 vec3 gs_level(int k, vec3 d)
@@ -261,7 +266,7 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0) {
     vec3 r = 2.0 * mu * normal - to_eye;
-    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w) * gs_prefiltered(r, own.w);
+    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal) * gs_prefiltered(r, own.w);
   }
 #endif
   return radiance;
@@ -279,7 +284,7 @@ vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material)
   if (roughness < 0.0 || mu <= 0.0) {
     return vec4(0.0, roughness, 0.0, 0.0);
   }
-  return vec4(gs_lobe_visibility(vertex, 2.0 * mu * normal - to_eye, roughness), roughness, 0.0, 0.0);
+  return vec4(gs_lobe_visibility(vertex, 2.0 * mu * normal - to_eye, roughness, normal), roughness, 0.0, 0.0);
 }
 
 /* The fragment stage's: the albedo at the pixel's view cosine times v times PF at the pixel's

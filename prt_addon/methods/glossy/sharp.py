@@ -13,9 +13,9 @@ the object's glossy lmax), the specular radiance toward the eye is
   transfer as such lookups);
 - ``v(R)``: the share of the lobe's directions that reach the sky, from the vertex's visibility
   bits on a ``6 x GRID x GRID`` cube grid (:mod:`..allfreq.visibility`, one ray a texel): the mean
-  of the bits at ``R`` and at :data:`RING` directions around it, at the lobe's half-weight
-  radius or half a texel, whichever is wider, each bilinear between the texel centres about it
-  (within its face);
+  of the bits at ``R`` and at :data:`RING` directions around it above the vertex's horizon, at
+  the lobe's half-weight radius or half a texel, whichever is wider, each bilinear between the
+  texel centres about it (within its face);
 - ``T_b``: the transfer matrix of what blocked directions bring alone (the occluders' reflected
   light, per colour channel where it is coloured), relit through the lobe at the band limit's
   sharpest roughness: the scene in the reflection, blurred to what SH holds.
@@ -81,9 +81,11 @@ def tap_radius(roughness, n: int = GRID) -> np.ndarray:
     return np.maximum(prefilter.lobe_radius(roughness), math.pi / (4.0 * n))
 
 
-def lobe_visibility(words, n: int, reflect, roughness) -> np.ndarray:
+def lobe_visibility(words, n: int, reflect, roughness, normals=None) -> np.ndarray:
     """``v(R)`` ``(V,)`` float64 in [0, 1]: the mean of each vertex's bits ``words`` ``(V, W)``
-    (a ``6 x n x n`` grid) over :func:`tap_directions` about ``reflect`` ``(V, 3)``."""
+    (a ``6 x n x n`` grid) over :func:`tap_directions` about ``reflect`` ``(V, 3)``; with
+    ``normals`` ``(V, 3)`` over the taps above the vertex's horizon only (the lobe's albedo
+    ``E`` already leaves out what falls below it), ``R`` itself always counted."""
     taps = tap_directions(reflect, tap_radius(roughness, n))
     face, _, _, x, y = cube.direction_to_texel(taps, n)
     words = np.asarray(words, dtype=np.uint32)
@@ -104,7 +106,11 @@ def lobe_visibility(words, n: int, reflect, roughness) -> np.ndarray:
         flat = (face * n + i0 + di) * n + j0 + dj  # (V, K)
         picked = np.take_along_axis(words, flat >> 5, axis=1)
         out += w * ((picked >> (flat & 31).astype(np.uint32)) & np.uint32(1))
-    return out.mean(axis=1)
+    if normals is None:
+        return out.mean(axis=1)
+    above = np.einsum("vkj,vj->vk", taps, np.asarray(normals, dtype=np.float64)) > 0.0
+    above[:, 0] = True
+    return (out * above).sum(axis=1) / above.sum(axis=1)
 
 
 def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=None, threads=None):
@@ -116,7 +122,7 @@ def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=Non
     return words, rays
 
 
-def specular(words, n: int, rows, reflect, mu, lookup) -> np.ndarray:
+def specular(words, n: int, rows, reflect, mu, lookup, normals=None) -> np.ndarray:
     """``E(mu_o) v(R) PF(R, r)`` ``(V, 3)`` float64 for vertices of material rows ``rows``
     ``(V, 10)`` (their own roughness), reflection vectors ``reflect`` ``(V, 3)`` (world),
     view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives ``PF`` (turned with the
@@ -132,7 +138,7 @@ def specular(words, n: int, rows, reflect, mu, lookup) -> np.ndarray:
     for k, row in enumerate(unique):
         sel = inverse == k
         albedo[sel] = directional_albedo(tuple(float(x) for x in row), mu[sel])
-    v = lobe_visibility(words, n, reflect, rows[:, 4])
+    v = lobe_visibility(words, n, reflect, rows[:, 4], normals)
     env = lookup(reflect, rows[:, 4])
     out[facing] = (albedo * v[:, None] * env)[facing]
     return out
@@ -151,7 +157,7 @@ def _albedo_table(row: tuple) -> np.ndarray:
     return brdf.lobe_table(brdf.Principled.from_row(row), 0).albedo
 
 
-def reflections(values, lighting, rotation, terms) -> np.ndarray:
+def reflections(values, lighting, rotation, terms, normals) -> np.ndarray:
     """What a glossy bake's sharp materials add toward the view: :func:`specular` for the
     vertices whose material is sharp (``values``: :class:`.glossy_cpca.GlossyValues`), 0
     elsewhere, ``(V, 3)`` float64. ``lighting``: the glossy method's lighting (its
@@ -169,7 +175,10 @@ def reflections(values, lighting, rotation, terms) -> np.ndarray:
     def lookup(directions, roughness):
         return prefilter.lookup(levels, directions @ turn.T, roughness)
 
-    out[sel] = specular(values.words[sel], values.grid, rows, terms["reflect"][sel], terms["mu"][sel], lookup)
+    normals = np.asarray(normals, dtype=np.float64)[sel]
+    out[sel] = specular(
+        values.words[sel], values.grid, rows, terms["reflect"][sel], terms["mu"][sel], lookup, normals
+    )
     return out
 
 
