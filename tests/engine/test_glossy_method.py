@@ -359,17 +359,22 @@ def _fine_sky():
     return image
 
 
+def _sharp_patch(method, row, *, bounces):
+    """The patch in material ``row`` (sharper than glossy lmax 3 holds) baked under
+    :func:`_fine_sky`: ``(scene, image, values, lighting, surface)``."""
+    scene = patch_scene(row)
+    image = _fine_sky()
+    _, values, options = bake(scene, image, glossy_lmax=3, bounces=bounces)
+    assert (values.sharp >= 0).all()
+    return scene, image, values, method.project(image, 4, options), surface(scene)
+
+
 def test_sharp_reflections_match_the_brute_force_lobe_with_traced_visibility(registered):
     from prt_addon import prefilter
     from prt_addon import principled as brdf
 
     row = GOLD[:4] + (0.15,) + GOLD[5:]
-    scene = patch_scene(row)
-    image = _fine_sky()
-    _, values, options = bake(scene, image, glossy_lmax=3, bounces=0)
-    assert (values.sharp >= 0).all()
-    lighting = registered.project(image, 4, options)
-    surf = surface(scene)
+    scene, image, values, lighting, surf = _sharp_patch(registered, row, bounces=0)
     eye = np.array([-3.2, 0.4, 1.2])
     got = registered.relight(values, lighting, view=eye, surface=surf)
     tracer = raytrace.EmbreeOccluder(scene.points, scene.triangles)
@@ -415,12 +420,7 @@ def test_a_black_mirror_metal_reflects_only_toward_grazing_views(registered):
     reflects nothing head-on and more toward grazing), viewed from straight above and at 85
     degrees: finite and non-negative, next to nothing head-on, its grazing reflection larger."""
     black = (0.0, 0.0, 0.0, 1.0, 0.0, 1.5, 0.5, 1.0, 1.0, 1.0)
-    scene = patch_scene(black)
-    image = _fine_sky()
-    _, values, options = bake(scene, image, glossy_lmax=3, bounces=1)
-    assert (values.sharp >= 0).all()
-    lighting = registered.project(image, 4, options)
-    surf = surface(scene)
+    _, image, values, lighting, surf = _sharp_patch(registered, black, bounces=1)
     surf["albedo"] = np.zeros_like(surf["albedo"])
     centre = surf["positions"].mean(axis=0)
     above = registered.relight(values, lighting, view=centre + np.array([0.0, 0.0, 50.0]), surface=surf)
