@@ -67,10 +67,6 @@ class Prefiltered:
     levels: tuple
     roughness: tuple = ROUGHNESS_LEVELS
 
-    @property
-    def nbytes(self) -> int:
-        return int(sum(level.nbytes for level in self.levels))
-
 
 def lobe_radius(roughness) -> np.ndarray:
     """The angle (radians) about ``R`` holding half of the prefiltering lobe's ``D``-weight:

@@ -42,14 +42,21 @@ def _image(name="pattern", width=64, height=32):
     return image
 
 
-def _textured_material(kind: str, image):
-    material = bpy.data.materials.new(f"textured {kind}")
+def _image_material(name: str, image):
+    """A new material whose Principled BSDF has an Image Texture of ``image`` beside it:
+    ``(material, nodes, links, bsdf, texture)``."""
+    material = bpy.data.materials.new(name)
     if bpy.app.version < (5, 0, 0):
         material.use_nodes = True
     nodes, links = material.node_tree.nodes, material.node_tree.links
     bsdf = nodes["Principled BSDF"]
     tex = nodes.new("ShaderNodeTexImage")
     tex.image = image
+    return material, nodes, links, bsdf, tex
+
+
+def _textured_material(kind: str, image):
+    material, nodes, links, bsdf, tex = _image_material(f"textured {kind}", image)
     colour = tex.outputs["Color"]
     if kind == "hue_mix":
         hue = nodes.new("ShaderNodeHueSaturation")
@@ -584,13 +591,7 @@ def _metal_rough_material(image, into=None):
     """What Blender's glTF importer builds for pbrMetallicRoughness: the image through Separate
     Color, green times the roughness factor (a Math node) into Roughness, blue into Metallic.
     ``into``: also link the metallic chain to this input (a reference bake reads it there)."""
-    material = bpy.data.materials.new("gltf metal rough")
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
-    nodes, links = material.node_tree.nodes, material.node_tree.links
-    bsdf = nodes["Principled BSDF"]
-    tex = nodes.new("ShaderNodeTexImage")
-    tex.image = image
+    material, nodes, links, bsdf, tex = _image_material("gltf metal rough", image)
     separate = nodes.new("ShaderNodeSeparateColor")
     links.new(tex.outputs["Color"], separate.inputs["Color"])
     factor = nodes.new("ShaderNodeMath")

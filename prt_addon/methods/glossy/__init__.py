@@ -356,10 +356,10 @@ def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint):
     if checkpoint is not None:
         checkpoint()
     space = cpca.subspace(packed, top, seed=seed, power_iterations=0)
-    rank = SUBSPACE_MIN
+    rank, probed = SUBSPACE_MIN, packed[rows]  # the truncation measured on the error rows only
     while True:
         part = cpca.Subspace(space.mean, space.basis[:rank])
-        if matrix_error(packed, part.as_model(packed), lights, rows) <= target / 3.0:
+        if matrix_error(probed, part.as_model(probed), lights, np.arange(len(rows))) <= target / 3.0:
             return part
         if rank >= len(space.basis):
             return None
@@ -455,8 +455,7 @@ def material_texels(materials, lmax: int, sharp=None) -> tuple[np.ndarray, int, 
             rows[m, :, -1, 3] = sharp[m]
             if sharp[m] >= 0.0:
                 own = tuple(float(x) for x in materials[m])
-                own = own[:4] + (float(sharp[m]),) + own[5:]
-                rows[m, :, -1, :3] = _lobe_table(own, 0).albedo
+                rows[m, :, -1, :3] = sharp_mod.albedo_table(own[:4] + (float(sharp[m]),) + own[5:])
     mu_texels = math.ceil(len(brdf.MU_GRID) / 4)
     grid = np.zeros(4 * mu_texels, dtype=np.float32)
     grid[: len(brdf.MU_GRID)] = brdf.MU_GRID

@@ -147,13 +147,15 @@ def specular(words, n: int, rows, reflect, mu, lookup, normals=None) -> np.ndarr
 def directional_albedo(row: tuple, mu) -> np.ndarray:
     """``E(mu_o)`` ``(N, 3)`` of a material row at its own roughness (:class:`brdf.LobeTable`'s
     albedo, which does not depend on the band limit)."""
-    table = _albedo_table(row)
+    table = albedo_table(row)
     m = np.clip(np.asarray(mu, dtype=np.float64), brdf.MU_GRID[0], 1.0)
     return np.stack([np.interp(m, brdf.MU_GRID, table[:, c]) for c in range(3)], axis=1)
 
 
 @functools.lru_cache(maxsize=64)
-def _albedo_table(row: tuple) -> np.ndarray:
+def albedo_table(row: tuple) -> np.ndarray:
+    """``E(mu_o)`` of a material row on :data:`prt_addon.principled.MU_GRID`, ``(M, 3)`` (cached;
+    what the shader's tables hold for a sharp material too)."""
     return brdf.lobe_table(brdf.Principled.from_row(row), 0).albedo
 
 
