@@ -71,6 +71,12 @@ class Encoded:
     meta: dict
     tables: dict = dataclasses.field(default_factory=dict)
 
+    def __post_init__(self):
+        names = [b.name for b in self.blocks]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:  # two blocks of one name would overwrite each other's attribute
+            raise ValueError(f"{self.codec}: attribute {repeated[0]} is written by two blocks")
+
     @property
     def n_vertices(self) -> int:
         return len(self.blocks[0].data) if self.blocks else 0

@@ -237,9 +237,11 @@ def test_a_mirror_reflects_through_sharp_lookups_or_is_clamped_with_a_warning(re
     assert not result.warnings and result.reasons["glossy_lmax"][-1].code == "sharp_reflections"
     np.testing.assert_array_equal(values.sharp, [0.0])  # its own roughness, kept for the lookups
     assert values.words is not None and values.words.shape == (144, 192)
+    assert values.diffuse.ndim == 3  # gold bounces gold: per-channel diffuse (prt_R*, prt_G*, prt_B*)
     again = registered.decode(registered.encode(result))
     np.testing.assert_array_equal(again.words, values.words)
     np.testing.assert_array_equal(again.sharp, values.sharp)
+    np.testing.assert_array_equal(again.diffuse, values.diffuse)  # the bits overwrite no channel
     outcome, values, _ = bake(patch_scene(mirror), sky_with_sun(), glossy_lmax=3, sharp_reflections=False)
     result = outcome.results["Patch"]
     assert values.words is None and (values.sharp < 0).all()

@@ -113,6 +113,17 @@ def test_uniform_sky_has_radiance_one_everywhere():
 # -- vector codec ----------------------------------------------------------------------------
 
 
+def test_an_encoding_refuses_two_blocks_of_one_attribute_name():
+    # two blocks of one name would overwrite each other's mesh attribute (the sharp bits once
+    # shared the blue channel's prefix)
+    rows = np.zeros((3, 16), dtype=np.float32)
+    codecs.Encoded(
+        "x", 1, [codecs.Block("prt_A0", "FLOAT4X4", rows), codecs.Block("prt_B0", "FLOAT4X4", rows)], {}
+    )
+    with pytest.raises(ValueError, match="prt_B0 is written by two blocks"):
+        codecs.Encoded("x", 1, [codecs.Block("prt_B0", "FLOAT4X4", rows)] * 2, {})
+
+
 @pytest.mark.parametrize("in_place", [False, True, "rows"], ids=["copied", "in-place", "rows-of-a-scene"])
 @pytest.mark.parametrize("shape", [(7, 9), (7, 25, 3), (5, 441)])
 def test_vector_codec_round_trips_and_zeroes_non_finite_values(shape, in_place):

@@ -25,7 +25,7 @@ from . import cpca
 __all__ = ["NAME", "VERSION", "GlossyValues", "encode", "decode"]
 
 NAME = "glossy_cpca"
-#: 2: matrices per colour channel, and sharp materials' visibility bits (``prt_B*``, meta
+#: 2: matrices per colour channel, and sharp materials' visibility bits (``prt_Q*``, meta
 #: ``sharp_words``, ``sharp_grid``; table ``sharp``: each material's own roughness or -1).
 VERSION = 2
 FLOATS = 16
@@ -108,7 +108,7 @@ def encode(values: GlossyValues) -> Encoded:
         padded[:, : words.shape[1]] = words
         raw = padded.view(np.float32)
         blocks += [
-            Block(f"prt_B{g}", "FLOAT4X4", raw[:, g * FLOATS : (g + 1) * FLOATS]) for g in range(groups)
+            Block(f"prt_Q{g}", "FLOAT4X4", raw[:, g * FLOATS : (g + 1) * FLOATS]) for g in range(groups)
         ]
         meta.update({"sharp_words": int(words.shape[1]), "sharp_grid": int(values.grid)})
         tables["sharp"] = values.sharp
@@ -148,7 +148,7 @@ def decode(encoded: Encoded) -> GlossyValues:
     words, grid, sharp = None, None, None
     if meta.get("sharp_words"):
         n_words = int(meta["sharp_words"])
-        names = [f"prt_B{g}" for g in range(math.ceil(n_words / FLOATS))]
+        names = [f"prt_Q{g}" for g in range(math.ceil(n_words / FLOATS))]
         missing = [name for name in names if name not in by_name]
         if missing or "sharp" not in tables:
             raise ValueError("glossy transfer: the sharp reflections' visibility is missing; bake again")
