@@ -10,6 +10,11 @@ The bottle's pixels: where PRT draws it alone, one pixel in from its outline. Th
 (benchmarks/results/gltf_model.png): per camera PRT, Cycles and the per-pixel error (black 0,
 red 10%, yellow 20%, white 30%).
 
+Its normal map against the mesh's normals, over the texels of its UV map: the angle between the
+mapped and the interpolated normal, and the unshadowed diffuse light (forest's SH to l = 2, times
+the Base Color) at the one against the other, relative RMS: what shading the environment's
+diffuse light per pixel by the map would change (docs/glossy.md, Normal maps).
+
 The asset (CC0, textures scaled to 512 pixels): benchmarks/assets/WaterBottle/. Writes
 benchmarks/results/gltf_model.md and gltf_model.png.
 Command: ./dev run benchmarks/gltf_model.py [--samples N] [--quick].
@@ -86,6 +91,47 @@ def measures(image, reference, where) -> tuple[float, float]:
     return rmse, float(np.median(relative))
 
 
+def normal_map_effect(bottle) -> dict:
+    """The normal map's tilt and its effect on the unshadowed diffuse light, over the texels."""
+    from bl_ext.prt_source.prt.bridge import materials, normal_map
+    from bl_ext.prt_source.prt.prt_addon import sh, uvmaps
+
+    mesh = bottle.data
+    mesh.calc_loop_triangles()
+    loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    loops = loops.reshape(-1, 3)
+    layer = next((u for u in mesh.uv_layers if u.active_render), mesh.uv_layers.active)
+    uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+    layer.uv.foreach_get("vector", uv)
+    coverage = uvmaps.rasterize(uv.reshape(-1, 2)[loops], 512, 512)
+    corners, bary = loops[coverage.triangle], coverage.bary
+    mapped = normal_map.point_normals(bottle, mesh, corners, bary)
+    corner_normals = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+    mesh.corner_normals.foreach_get("vector", corner_normals)
+    smooth = np.einsum("nk,nkd->nd", bary, corner_normals.reshape(-1, 3)[corners].astype(np.float64))
+    smooth /= np.linalg.norm(smooth, axis=1, keepdims=True)
+    to_world = np.linalg.inv(np.array(bottle.matrix_world)[:3, :3])  # normals: the inverse transpose
+
+    def world(n):
+        w = n @ to_world
+        return w / np.linalg.norm(w, axis=1, keepdims=True)
+
+    angle = np.degrees(np.arccos(np.clip((mapped * smooth).sum(axis=1), -1.0, 1.0)))
+    light = sh.irradiance(sh.project_equirect(envmap.load(bundled_hdris()["forest"]), 2))
+    albedo = materials.point_albedo(bottle, mesh, corners, bary)
+    at_map = (sh.reconstruct(light, world(mapped)) * albedo).sum(axis=1)
+    at_mesh = (sh.reconstruct(light, world(smooth)) * albedo).sum(axis=1)
+    change = math.sqrt(((at_map - at_mesh) ** 2).sum() / max((at_mesh**2).sum(), 1e-30))
+    return {
+        "texels": len(angle),
+        "median": float(np.median(angle)),
+        "p90": float(np.quantile(angle, 0.9)),
+        "max": float(angle.max()),
+        "change": change,
+    }
+
+
 def heat(relative):
     t = np.clip(relative / 0.3, 0.0, 1.0)
     rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], axis=-1)
@@ -100,6 +146,7 @@ def main() -> None:
     samples = 32 if args.quick else args.samples
     bottle, ground = build()
     names = [bottle.name, ground.name]
+    bumps = normal_map_effect(bottle)
     started = time.perf_counter()
     report = api.bake(names)
     bake_seconds = time.perf_counter() - started
@@ -138,7 +185,7 @@ def main() -> None:
             )
             hot = np.where(where[..., None], heat(relative), 0.0)
             strips.append(np.concatenate([np.where(where[..., None], frame[..., :3], c), c, hot], axis=1))
-    text = results(report, entry, bake_seconds, rows, samples)
+    text = results(report, entry, bake_seconds, rows, samples, bumps)
     if not args.quick:
         write("gltf_model.md", text)
         image = np.concatenate(strips, axis=0)
@@ -147,7 +194,7 @@ def main() -> None:
     print(text)
 
 
-def results(report, entry, bake_seconds, rows, samples) -> str:
+def results(report, entry, bake_seconds, rows, samples, bumps) -> str:
     lines = [
         "# A glTF PBR asset against Cycles (F12)",
         "",
@@ -176,7 +223,17 @@ def results(report, entry, bake_seconds, rows, samples) -> str:
             f"| {k} | {n:,} | {rmse:.1%} | {median:.1%} | {noise[0]:.1%} / {noise[1]:.1%} | {prt_s[0]:.2f} / {prt_s[1]:.2f} |"
             f" {cycles_s:.1f} | {met} |"
         )
-    lines += ["", "![Per camera: PRT, Cycles, the error per pixel](gltf_model.png)", ""]
+    lines += [
+        "",
+        f"Its normal map over {bumps['texels']:,} texels: the mapped normal {bumps['median']:.1f} degrees"
+        f" from the mesh's at the median, {bumps['p90']:.1f} at the 90th percentile, {bumps['max']:.0f} at"
+        f" most; the unshadowed diffuse light at the mapped normals differs from that at the mesh's by"
+        f" {bumps['change']:.1%} RMS (the environment's diffuse light stays at the mesh's normals; sharp"
+        " reflections and suns follow the map per pixel).",
+        "",
+        "![Per camera: PRT, Cycles, the error per pixel](gltf_model.png)",
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -28,7 +28,7 @@ import hashlib
 import numpy as np
 
 from ..prt_addon import uvmaps
-from . import materials
+from . import materials, normal_map
 
 __all__ = ["AlbedoMap", "albedo_map", "map_size", "clear", "PADDING"]
 
@@ -45,11 +45,14 @@ MAX_CACHE = 8
 class AlbedoMap:
     """An object's Base Color in UV space: ``image`` ``(H, W, 4)`` float32 linear RGBA (row 0 at
     ``v = 0``), in the UV map ``uv_layer`` of its mesh; ``emission`` likewise its emitted radiance
-    where a material's Emission Color is textured (None otherwise: emission is per corner)."""
+    where a material's Emission Color is textured (None otherwise: emission is per corner);
+    ``normal`` the unit object-space shading normal (rgb) where a material has a normal map
+    (:mod:`bridge.normal_map`; None otherwise)."""
 
     image: np.ndarray
     uv_layer: str
     emission: np.ndarray | None = None
+    normal: np.ndarray | None = None
 
 
 def _uv_layer(mesh):
@@ -73,9 +76,10 @@ def map_size(obj) -> int:
 
 def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
     """The :class:`AlbedoMap` of ``obj`` drawn with ``mesh`` (the one holding its transfer), or
-    None where no material's Base Color is textured (its colours are per face, and its corners
-    carry them exactly) or the mesh has no UV map."""
-    if not (materials.textured(obj) or materials.textured_emission(obj)):
+    None where no material's Base Color or Emission Color is textured and none has a normal map
+    (its colours are per face, and its corners carry them exactly) or the mesh has no UV map."""
+    bumped = normal_map.mapped(obj)
+    if not (materials.textured(obj) or materials.textured_emission(obj) or bumped):
         return None
     layer = _uv_layer(mesh)
     if layer is None:
@@ -107,6 +111,9 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
     if materials.textured_emission(obj):
         glow = materials.point_emission(obj, mesh, loops[coverage.triangle], coverage.bary, warnings)
         result.emission = _rgba(coverage, glow)
+    if bumped:
+        facing = normal_map.point_normals(obj, mesh, loops[coverage.triangle], coverage.bary, warnings)
+        result.normal = _rgba(coverage, facing)
     _CACHE[key] = result
     while len(_CACHE) > MAX_CACHE:
         _CACHE.popitem(last=False)

@@ -40,6 +40,7 @@ __all__ = [
     "triangle_albedo",
     "triangle_specular",
     "corner_specular",
+    "corner_slots",
     "dominant_specular",
     "vertex_albedo",
 ]
@@ -142,12 +143,12 @@ def _slot_corners(
     :func:`bridge.base_color_bake.current`, read by calling it) when there is one."""
     node = principled(material)
     if node is not None:
-        normal = node.inputs.get("Normal")
-        if normal is not None and normal.is_linked and warnings is not None:
-            warnings.append(
-                f"material {material.name!r}: its normal or bump map is not modelled; the bake uses the"
-                " mesh's normals"
-            )
+        if warnings is not None:
+            from . import normal_map
+
+            problem = normal_map.normal_map_node(material)[1]
+            if problem is not None:
+                warnings.append(f"material {material.name!r}: {problem}")
         base = node.inputs["Base Color"]
         if base.is_linked:
             try:
@@ -259,6 +260,11 @@ def _loop_materials(obj, mesh) -> np.ndarray:
     if len(per_loop) != len(mesh.loops):
         raise RuntimeError(f"mesh {mesh.name!r}: its faces do not cover its corners")
     return np.clip(per_loop, 0, max(len(obj.material_slots), 1) - 1)
+
+
+def corner_slots(obj, mesh) -> np.ndarray:
+    """The material slot of each corner of ``mesh`` ``(L,)`` int64, clipped to ``obj``'s slots."""
+    return _loop_materials(obj, mesh)
 
 
 class _Baked:

@@ -53,6 +53,8 @@ class PRTMesh:
     #: image added per pixel (a textured Emission Color), or None
     albedo_texture: object = None
     emission_texture: object = None
+    #: the object-space shading normal image (a normal map), or None
+    normal_texture: object = None
     #: ``(8, 3)`` float64 corners of its object-space bounding box (a shadow caster's bounds)
     corners: np.ndarray | None = None
     #: The specular inputs of its main material (a row of bridge.materials.DEFAULT_SPECULAR),
@@ -145,7 +147,8 @@ def build(data) -> PRTMesh:
     payload = data.payload
     image = getattr(data, "albedo_map", None)
     glow_map = image is not None and image.emission is not None
-    shader = shaders.prt(payload, albedo_map=image is not None, emission_map=glow_map)
+    bumped = image is not None and getattr(image, "normal", None) is not None
+    shader = shaders.prt(payload, albedo_map=image is not None, emission_map=glow_map, normal_map=bumped)
     n_vertices = len(data.positions)
     positions = np.asarray(data.positions, dtype=np.float32)
     normals = np.asarray(data.normals, dtype=np.float32)
@@ -189,12 +192,15 @@ def build(data) -> PRTMesh:
     for sampler, texels in payload.textures.items():
         textures[sampler], buffer = _texture(texels, data.name)
         buffers.append(buffer)
-    albedo_texture = emission_texture = None
+    albedo_texture = emission_texture = normal_texture = None
     if image is not None:
         albedo_texture, buffer = _albedo_texture(image.image)
         buffers.append(buffer)
         if glow_map:
             emission_texture, buffer = _albedo_texture(image.emission)
+            buffers.append(buffer)
+        if bumped:
+            normal_texture, buffer = _albedo_texture(image.normal)
             buffers.append(buffer)
     # the shader variant needs each texture's part count only, not its texels
     parts = {name: shaders.texture_parts(len(texels)) for name, texels in payload.textures.items()}
@@ -213,6 +219,7 @@ def build(data) -> PRTMesh:
         buffers,
         albedo_texture=albedo_texture,
         emission_texture=emission_texture,
+        normal_texture=normal_texture,
         corners=_box_corners(positions),
         specular=getattr(data, "specular", None),
     )
@@ -314,7 +321,17 @@ def object_textures(mesh: PRTMesh, block: LightingBlock) -> dict:
     return cached[1]
 
 
-def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None, readback: bool = False) -> None:
+def _bind(
+    shader,
+    mesh: PRTMesh,
+    block: LightingBlock,
+    *,
+    display_lut=None,
+    readback: bool = False,
+    shaded: bool = False,
+) -> None:
+    """Bind ``shader`` with the object's textures and matrices; ``shaded``: its variant reads the
+    normal image (:func:`shaders.prt`'s ``normal_map``)."""
     shader.bind()
     shader.uniform_block("light", block.ubo)
     textures = (*mesh.textures.items(), *block.textures.items(), *object_textures(mesh, block).items())
@@ -327,6 +344,8 @@ def _bind(shader, mesh: PRTMesh, block: LightingBlock, *, display_lut=None, read
         shader.uniform_sampler("albedo_tex", mesh.albedo_texture)
         if mesh.emission_texture is not None:
             shader.uniform_sampler("emission_tex", mesh.emission_texture)
+        if mesh.normal_texture is not None and shaded:
+            shader.uniform_sampler("normal_tex", mesh.normal_texture)
     normal_matrix = np.linalg.inv(mesh.model.astype(np.float64)).T.astype(np.float32)
     for name, matrix in (("model", mesh.model), ("normal_matrix", normal_matrix)):
         try:
@@ -351,8 +370,10 @@ def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None, shadows=None)
         albedo_map=mesh.albedo_texture is not None,
         emission_map=mesh.emission_texture is not None,
         pixel_lights=shadows is not None,
+        normal_map=mesh.normal_texture is not None,
     )
-    _bind(shader, mesh, block, display_lut=display_lut)
+    shaded = mesh.normal_texture is not None and (shadows is not None or bool(mesh.payload.pixel_specular))
+    _bind(shader, mesh, block, display_lut=display_lut, shaded=shaded)
     if shadows is not None:
         shadows.bind(shader)
         shader.uniform_block("surface", mesh.surface_block())

@@ -47,6 +47,8 @@ LAYER_ROWS = 16384
 PART_LAYERS = 1
 #: Samplers a PRT shader may declare (OpenGL guarantees 16 to a vertex shader).
 MAX_SAMPLERS = 16
+#: Samplers an object's images in UV space take (albedo, emission, shading normal).
+IMAGE_SLOTS = 3
 
 
 def texture_parts(n_texels: int) -> int:
@@ -163,12 +165,14 @@ class _Variant:
     albedo_map: bool = False
     emission_map: bool = False
     pixel_lights: bool = False
+    normal_map: bool = False
 
     def __post_init__(self):
         per_pixel = not self.readback
         object.__setattr__(self, "albedo_map", self.albedo_map and per_pixel)
         object.__setattr__(self, "emission_map", self.emission_map and self.albedo_map)
         object.__setattr__(self, "pixel_lights", self.pixel_lights and per_pixel)
+        object.__setattr__(self, "normal_map", self.normal_map and self.albedo_map)
 
 
 def _prt_name(payload, variant: _Variant) -> str:
@@ -181,6 +185,7 @@ def _prt_name(payload, variant: _Variant) -> str:
         + ("_albedo_map" if variant.albedo_map else "")
         + ("_emission_map" if variant.emission_map else "")
         + ("_pixel_lights" if variant.pixel_lights else "")
+        + ("_normal_map" if variant.normal_map else "")
     )
 
 
@@ -190,7 +195,9 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     pixel (bridge/albedo_map.py); ``emission_map``: and the emission one (``emission_tex``);
     ``pixel_lights``: the brightest lights' direct light per pixel through their shadow maps
     (``shadow`` block, ``shadow_0`` ...; gpu_shaders/shadows.py), and the material's specular
-    layer over the diffuse light (``surface`` block: prt_layer.glsl)."""
+    layer over the diffuse light (``surface`` block: prt_layer.glsl); ``normal_map``: the
+    object-space shading normal as an image beside the albedo one (``normal_tex``), for what is
+    per pixel (the lights, the method's per-pixel part)."""
     readback, display = variant.readback, variant.display
     albedo_map, emission_map, pixel_lights = variant.albedo_map, variant.emission_map, variant.pixel_lights
     name = _prt_name(payload, variant)
@@ -201,6 +208,7 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     if albedo_map:
         iface.smooth("VEC2", "v_uv")
     pixel_specular = bool(getattr(payload, "pixel_specular", False)) and not readback
+    normal_map = variant.normal_map
     if pixel_lights or pixel_specular:
         for varying in ("v_world", "v_normal"):
             iface.smooth("VEC3", varying)
@@ -230,7 +238,7 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     info.uniform_buf(0, "PRTLighting", "light")
     parts = sampler_parts(payload)
     samplers = [f"{name}_p{k}" for name, count in parts.items() for k in range(count)]
-    images = (2 if albedo_map else 0) + (shadowmap.MAX_MAPS if pixel_lights else 0)
+    images = (IMAGE_SLOTS if albedo_map else 0) + (shadowmap.MAX_MAPS if pixel_lights else 0)
     if len(samplers) + display + images > MAX_SAMPLERS:
         raise ValueError(
             f"the transfer needs {len(samplers)} textures, over the {MAX_SAMPLERS} a shader may use"
@@ -247,8 +255,11 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
         if emission_map:
             info.define("PRT_EMISSION_MAP", "1")
             info.sampler(len(samplers) + display + 1, "FLOAT_2D", "emission_tex")
+        if normal_map:
+            info.define("PRT_NORMAL_MAP", "1")
+            info.sampler(len(samplers) + display + 2, "FLOAT_2D", "normal_tex")
     if pixel_lights:
-        first = len(samplers) + display + (2 if albedo_map else 0)
+        first = len(samplers) + display + (IMAGE_SLOTS if albedo_map else 0)
         for k in range(shadowmap.MAX_MAPS):
             info.sampler(first + k, "FLOAT_2D", f"shadow_{k}")
     info.push_constant("MAT4", "model")
@@ -277,7 +288,7 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
 def fits_pixel_lights(payload, *, display: bool = False, albedo_map: bool = False) -> bool:
     """Whether the per-pixel lights' maps fit beside a payload's textures in one shader's
     samplers (else its lights stay per vertex)."""
-    used = sum(sampler_parts(payload).values()) + display + (2 if albedo_map else 0)
+    used = sum(sampler_parts(payload).values()) + display + (IMAGE_SLOTS if albedo_map else 0)
     return used + shadowmap.MAX_MAPS <= MAX_SAMPLERS
 
 
@@ -289,6 +300,7 @@ def prt(
     albedo_map: bool = False,
     emission_map: bool = False,
     pixel_lights: bool = False,
+    normal_map: bool = False,
 ) -> gpu.types.GPUShader:
     """The PRT shader of a method's payload variant (built on first use).
 
@@ -297,9 +309,11 @@ def prt(
     the variant that multiplies an albedo image per pixel (not for the read-back, which is per
     vertex); with it ``emission_map=True``: an emission image added per pixel too.
     ``pixel_lights=True``: the variant that draws the lights its lighting marks per pixel, through
-    shadow maps (not for the read-back, which keeps every light per vertex).
+    shadow maps (not for the read-back, which keeps every light per vertex). ``normal_map=True``
+    (with ``albedo_map``): the shading normal read per pixel from an object-space image.
     """
-    variant = _Variant(readback, display, albedo_map, emission_map, pixel_lights)
+    normal_map = normal_map and (pixel_lights or bool(getattr(payload, "pixel_specular", False)))
+    variant = _Variant(readback, display, albedo_map, emission_map, pixel_lights, normal_map)
     name = _prt_name(payload, variant)
     shader = _cache.get(name)
     if shader is None:
