@@ -182,6 +182,29 @@ def test_sharp_reflections_draw_on_the_gpu_as_the_cpu_relights_them(api, baked_s
     assert np.std(relit[0.0].sum(axis=1)) > 1.1 * np.std(clamped.sum(axis=1))
 
 
+def test_a_metal_region_beside_a_rough_one_draws_on_the_gpu_as_the_cpu_relights_it(api, baked_scene):
+    """Suzanne with a sharp gold material on half her faces and a rough dielectric on the rest:
+    the bake models the gold region (sharp lookups too) and draws the rough one diffuse (no
+    matrices, the appended zero cluster); the GPU agrees with the CPU per vertex."""
+    monkey, _ = baked_scene
+    obj = bpy.data.objects[monkey]
+    gold = scenes.principled(bpy, "Gold", (1.0, 0.766, 0.336))
+    gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.15
+    obj.data.materials.append(gold)
+    centres = np.array([f.center.x for f in obj.data.polygons])
+    indices = np.where(centres > 0.0, 1, 0).astype(np.int32)
+    obj.data.polygons.foreach_set("material_index", indices)
+    obj.data.update()
+    report = api.bake([monkey], method="GLOSSY", lmax=4, samples=64, bounces=1, adaptive=False)
+    reasons = report["objects"][monkey]["reasons"]
+    assert "drawn diffuse" in reasons["regions"], reasons
+    for rotation in (0.0, 1.1):
+        cpu = api.relight(monkey, rotation=rotation)
+        gpu = api.gpu_relight(monkey, rotation=rotation)
+        np.testing.assert_allclose(gpu, cpu, rtol=0, atol=1e-4 * cpu.max())
+
+
 def test_a_mirror_plane_of_four_vertices_shows_the_sun_per_pixel(api, empty_scene, gpu_backend):
     """Add > Mesh > Plane (4 vertices) in gold at roughness 0.05 under sunset.exr, seen so that
     the sun's mirror image falls inside it: no vertex's reflection meets the sun, yet the render

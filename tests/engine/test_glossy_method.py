@@ -433,3 +433,83 @@ def test_a_black_mirror_metal_reflects_only_toward_grazing_views(registered):
     sky = float(image.mean())
     assert above.mean() < 0.01 * sky
     assert grazing.mean() > 10.0 * max(above.mean(), 1e-6)
+
+
+ROUGH = (0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.5, 1.0, 1.0, 1.0)  # a rough dielectric
+
+
+def two_region_patch():
+    """The patch half gold (the triangles of x < -0.65), half a rough dielectric."""
+    scene = patch_scene()
+    lo, _ = scene.ranges["Patch"]
+    tris = np.asarray(scene.triangles)
+    mine = np.flatnonzero(tris[:, 0] >= lo)
+    centre_x = np.asarray(scene.points)[tris[mine]].mean(axis=1)[:, 0]
+    rough = mine[centre_x > -0.65]
+    scene.surface["albedo"][rough] = ROUGH[:3]
+    scene.surface["specular"][rough] = ROUGH[3:]
+    return scene
+
+
+def test_auto_models_the_metal_region_and_draws_the_rough_one_diffuse(registered):
+    """Half gold, half a rough dielectric: Auto bakes it glossy (the metal region needs it), the
+    rough region holds no matrices and relights exactly as diffuse transfer does, and what that
+    leaves out against modelling it too is within the change Auto measured for it."""
+    scene = two_region_patch()
+    image = sky_with_sun()
+    outcome = auto_bake(scene, image)
+    choice = outcome.plan.choices["Patch"]
+    assert choice.method == "GLOSSY"
+    assert choice.reasons["surface"][0].code == "surface_glossy_regions"
+    surface_values = choice.reasons["surface"][0].values
+    assert (surface_values["glossy"], surface_values["regions"]) == (1, 2)
+    assert 0.3 < surface_values["share"] < 0.8
+    result = outcome.results["Patch"]
+    region = result.reasons["regions"][0]
+    assert region.code == "glossy_regions" and "'Patch'" in region.text()
+    values = registered.decode(outcome.encoded["Patch"])
+    gold_row = np.flatnonzero(values.materials[:, 3] == 1.0)
+    rough_row = np.flatnonzero(values.materials[:, 3] == 0.0)
+    assert len(gold_row) == 1 and len(rough_row) == 1
+    np.testing.assert_array_equal(values.materials[rough_row, 6], [0.0])  # drawn without a specular layer
+    rough_v = values.material == rough_row[0]
+    zero = values.model.n_clusters - 1  # the appended cluster of no matrices
+    assert rough_v.any() and (values.model.cluster[rough_v] == zero).all()
+    assert not (values.model.means[zero].any() or values.model.bases[zero].any())
+    assert (values.model.cluster[~rough_v] < zero).all()
+    lighting = registered.project(image, 4, result.options)
+    lo, hi = scene.ranges["Patch"]
+    albedo = np.where(rough_v[:, None], ROUGH[:3], GOLD[:3])
+    surf = {"albedo": albedo, "positions": scene.points[lo:hi], "normals": scene.normals[lo:hi]}
+    eye = np.array([-3.0, 0.5, 1.5])
+    got = registered.relight(values, lighting, rotation=0.3, view=eye, surface=surf)
+    light = lighting.rotated(0.3, 4)
+    d = values.diffuse
+    irr = np.einsum("vkc,kc->vc", d, light[: d.shape[1]]) if d.ndim == 3 else d @ light[: d.shape[1]]
+    np.testing.assert_allclose(
+        got[rough_v], albedo[rough_v] / np.pi * np.maximum(irr[rough_v], 0.0), rtol=1e-5
+    )
+    # every region modelled: the rough region's radiance moves by no more than Auto measured
+    request = pipeline.Request(
+        ["Patch"], method="GLOSSY", environment=image, target=0.02, lmax=4, adaptive=False,
+        samples=result.samples, options={"diffuse_regions": False},
+    )  # fmt: skip
+    whole = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+    assert "regions" not in whole.results["Patch"].reasons
+    all_values = registered.decode(whole.encoded["Patch"])
+    full = registered.relight(all_values, lighting, rotation=0.3, view=eye, surface=surf)
+    change = np.sqrt(((full[rough_v] - got[rough_v]) ** 2).sum() / (full[rough_v] ** 2).sum())
+    assert change <= 1.5 * region.values["limit"], (change, region.values)
+    # and the gold region is the same in both (its own matrices, compressed alike)
+    np.testing.assert_allclose(got[~rough_v], full[~rough_v], rtol=0.05, atol=0.02 * full[~rough_v].max())
+    # the rough region's vertices cost no matrix rays
+    assert result.rays < whole.results["Patch"].rays
+
+
+def test_one_region_is_modelled_whole_and_the_option_is_checked(registered):
+    outcome, values, _ = bake(patch_scene(ROUGH), sky_with_sun(), glossy_lmax=3)  # GLOSSY asked
+    assert "regions" not in outcome.results["Patch"].reasons
+    assert values.materials[0, 6] == pytest.approx(0.5)  # its specular layer kept
+    assert (values.model.cluster < values.model.n_clusters).all()
+    with pytest.raises(ValueError, match="diffuse_regions must be True or False"):
+        registered.check_options({"diffuse_regions": "yes"})

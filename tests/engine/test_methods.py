@@ -383,6 +383,8 @@ def test_every_reason_code_is_worded_from_its_values():
         "error": 0.0123,
         "object": "Suzanne",
         "grid": 32,
+        "glossy": 2,
+        "regions": 3,
         "top": 10,
         "budget": 0.0141,
         "image": "forest.exr",

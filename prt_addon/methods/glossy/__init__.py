@@ -68,11 +68,16 @@ OPTIONS = {
     "glossy_lmax": "AUTO",  # band limit of the transfer matrices, or 'AUTO'
     "cpca_target": "AUTO",  # relative error of T L the compression may add ('AUTO': half the bake's target)
     "sharp_reflections": True,  # materials sharper than glossy lmax holds: prefiltered lookups (.sharp)
+    "diffuse_regions": True,  # regions whose specular part is under the target: drawn diffuse
 }
 
 
 reasons.add_wording(
     {
+        "glossy_regions": (
+            "object {object!r}: {glossy} of its {regions} material regions get glossy transfer; the others are"
+            " drawn diffuse (their specular reflection changes them by at most {effect:.1%}, under {limit:.1%})"
+        ),
         "glossy_lmax_auto": (
             "glossy band limit {lmax}: the roughest-to-sharpest lobe (roughness {roughness:.2f}) keeps its"
             " response within {error:.1%} of the target {target:.1%}"
@@ -180,9 +185,11 @@ def _triangle_rows(scene) -> np.ndarray:
     return np.concatenate([albedo, np.asarray(inputs, dtype=np.float64)], axis=1)
 
 
-def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
+def _vertex_materials(scene, idx, *, albedo: bool = False) -> tuple:
     """Each vertex's material row (that of the first triangle using it) as indices into the
-    unique rows: ``(V,) int32``, ``(M, 10)`` float64."""
+    unique rows: ``(V,) int32``, ``(M, 10)`` float64; with ``albedo``, also each row's mean
+    Base Color over its vertices ``(M, 3)`` (the rows themselves are lobes: a textured Base
+    Color's is left out)."""
     rows = _triangle_rows(scene)
     tris = scene.triangles
     first = np.full(len(scene.points), len(tris), dtype=np.int64)
@@ -192,7 +199,13 @@ def _vertex_materials(scene, idx) -> tuple[np.ndarray, np.ndarray]:
     padded = np.concatenate([rows, fallback[None]])
     picked = brdf.lobe_rows(padded[owner])  # a textured Base Color: one lobe per material
     unique, inverse = np.unique(np.round(picked, 6), axis=0, return_inverse=True)
-    return inverse.reshape(-1).astype(np.int32), unique
+    inverse = inverse.reshape(-1).astype(np.int32)
+    if not albedo:
+        return inverse, unique
+    count = np.maximum(np.bincount(inverse, minlength=len(unique)), 1)
+    colour = padded[owner][:, :3]
+    means = np.stack([np.bincount(inverse, weights=colour[:, c], minlength=len(unique)) for c in range(3)], 1)
+    return inverse, unique, means / count[:, None]
 
 
 def _probe_lights(environment, lmax: int) -> np.ndarray:
@@ -366,14 +379,17 @@ def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint):
         rank = min(2 * rank, len(space.basis))
 
 
-def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpoint) -> tuple:
-    """:func:`compress` of one object's matrices ``(V, n, n)`` or ``(V, 3, n, n)``: ``(model,
-    its reasons, the options it resolves)``."""
+def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpoint, keep=None) -> tuple:
+    """:func:`compress` of one object's matrices ``(V', n, n)`` or ``(V', 3, n, n)``: ``(model,
+    its reasons, the options it resolves)``; ``keep`` ``(V,)`` bool: the vertices the rows are
+    of, the others given none (:func:`.cpca.spread`)."""
     v = len(matrices)
     model, error, _ = compress(matrices.reshape(v, -1), lights, target, checkpoint=checkpoint)
+    if keep is not None:
+        model = cpca.spread(model, keep)
     sizes = {
         "before_mb": 4.0 * matrices.size / 1e6,
-        "after_mb": (v * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
+        "after_mb": (len(model.cluster) * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
         "clusters": int(model.n_clusters),
         "vectors": int(model.n_vectors),
         "error": float(error),
@@ -482,6 +498,89 @@ def band_powers(environment) -> np.ndarray:
     return brdf.band_power(sh.project_equirect(environment, 24))
 
 
+def regions_for(
+    name: str, rows: np.ndarray, albedo, settings, options
+) -> tuple[np.ndarray, np.ndarray, list]:
+    """Which of an object's material rows (regions) get glossy transfer, the rows as drawn, and
+    the reason: ``(modelled (M,) bool, rows (M, 10), reasons)``.
+
+    Where some regions need their specular reflection and others do not
+    (:func:`.specular.glossy_regions`, under the World), the others are drawn as diffuse
+    transfer draws them: their rows lose the specular layer (Metallic and Specular IOR Level 0),
+    and their vertices hold no matrices. Every region is modelled when all or none need it, with
+    ``diffuse_regions`` off, or without a World to measure under. ``albedo`` ``(M, 3)``: each
+    row's mean Base Color, which the measure weighs the specular part against.
+    """
+    modelled = np.ones(len(rows), dtype=bool)
+    if not options["diffuse_regions"] or len(rows) < 2 or settings.environment is None:
+        return modelled, rows, []
+    coeffs = sh.project_equirect(settings.environment, gt.EFFECT_LMAX)
+    measured = np.asarray(rows, dtype=np.float64).copy()
+    measured[:, :3] = albedo
+    need, effect = specular.glossy_regions(measured, coeffs, settings.target)
+    if need.all() or not need.any():
+        return modelled, rows, []
+    drawn = rows.copy()
+    drawn[~need, 3] = 0.0  # Metallic
+    drawn[~need, 6] = 0.0  # Specular IOR Level: no specular layer
+    values = {
+        "object": name,
+        "glossy": int(need.sum()),
+        "regions": len(rows),
+        "effect": float(np.nanmax(effect[~need], initial=0.0)),
+        "limit": specular.GLOSSY_SHARE * float(settings.target),
+    }
+    return need, drawn, [Reason("glossy_regions", values)]
+
+
+@dataclasses.dataclass
+class _ObjectPlan:
+    """What one object's glossy bake models: each vertex's material row, the rows as drawn
+    (clamped to the band limit, diffuse regions without their specular layer), each row's own
+    roughness where it reflects through sharp lookups (else -1), which rows are modelled, the
+    band limit and the reasons."""
+
+    material: np.ndarray
+    rows: np.ndarray
+    own: np.ndarray
+    modelled: np.ndarray
+    lmax: int
+    lobe_error: float
+    why: list
+    warnings: list
+    regions: list
+
+    @classmethod
+    def of(cls, name, scene, idx, settings, options, power) -> _ObjectPlan:
+        material, rows, albedo = _vertex_materials(scene, idx, albedo=True)
+        modelled, rows, regions = regions_for(name, rows, albedo, settings, options)
+        lmax, lobe_error, clamped, own_rows, why, warnings = band_limit_for(
+            name, rows[modelled], power, settings, options
+        )
+        rows = rows.copy()
+        rows[modelled] = clamped
+        own = np.full(len(rows), -1.0)
+        own[modelled] = own_rows
+        return cls(material, rows, own, modelled, lmax, lobe_error, why, warnings, regions)
+
+
+def _sharp_words(scene, idx, sharp_vertex, tracer, offset, threads) -> tuple:
+    """``(words (V, W) uint32 or None, rays)``: the visibility bits of the sharp vertices
+    (their direct light is the prefiltered lookup, shadowed by these bits), zero elsewhere."""
+    if not sharp_vertex.any():
+        return None, 0
+    traced, rays = sharp_mod.trace(
+        scene.points[idx[sharp_vertex]],
+        scene.normals[idx[sharp_vertex]],
+        tracer.occluded,
+        offset=offset,
+        threads=threads,
+    )
+    words = np.zeros((len(idx), traced.shape[1]), dtype=np.uint32)
+    words[sharp_vertex] = traced
+    return words, rays
+
+
 def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tuple:
     """An object's glossy band limit and its reasons, with its material rows clamped to the
     sharpest roughness that band limit holds: ``(lmax, lobe_error, rows, sharp, reasons,
@@ -554,8 +653,9 @@ class Glossy(SHVectorMethod):
         target = merged["cpca_target"]
         if target != "AUTO" and (isinstance(target, str) or not 0.0 < float(target) < 1.0):
             raise ValueError(f"cpca_target must be 'AUTO' or between 0 and 1, got {target!r}")
-        if not isinstance(merged["sharp_reflections"], bool):
-            raise ValueError(f"sharp_reflections must be True or False, got {merged['sharp_reflections']!r}")
+        for key in ("sharp_reflections", "diffuse_regions"):
+            if not isinstance(merged[key], bool):
+                raise ValueError(f"{key} must be True or False, got {merged[key]!r}")
         return merged
 
     def work(self, scene, names, settings) -> int:
@@ -582,8 +682,9 @@ class Glossy(SHVectorMethod):
         power = band_powers(settings.environment)
         for name in names:
             idx = self.sites(scene, name)
-            material, rows = _vertex_materials(scene, idx)
-            lmax, lobe_error, rows, own, why, warnings = band_limit_for(name, rows, power, settings, options)
+            plan = _ObjectPlan.of(name, scene, idx, settings, options, power)
+            material, rows, own, lmax = plan.material, plan.rows, plan.own, plan.lmax
+            glossy = plan.modelled[material]  # the vertices that hold matrices
             sharp_vertex = own[material] >= 0.0
             start = time.perf_counter()
             counter = raytrace.RayCounter(tracer.intersect)
@@ -592,8 +693,8 @@ class Glossy(SHVectorMethod):
                 return progress(base + count, total) if progress is not None else False
 
             matrices, _ = gt.transfer_matrices(
-                scene.points[idx],
-                scene.normals[idx],
+                scene.points[idx[glossy]],
+                scene.normals[idx[glossy]],
                 lmax,
                 samples=max(1, int(settings.samples)),
                 offset=offset,
@@ -601,28 +702,20 @@ class Glossy(SHVectorMethod):
                 threads=settings.threads,
                 intersect=counter,
                 bounced=bounced if settings.bounces != 0 else None,
-                direct=~sharp_vertex,
+                direct=~sharp_vertex[glossy],
             )
-            words = None
-            if sharp_vertex.any():  # their direct light: the prefiltered lookup, shadowed by these bits
-                words, sharp_rays = sharp_mod.trace(
-                    scene.points[idx],
-                    scene.normals[idx],
-                    tracer.occluded,
-                    offset=offset,
-                    threads=settings.threads,
-                )
-                counter.rays += sharp_rays
+            words, sharp_rays = _sharp_words(scene, idx, sharp_vertex, tracer, offset, settings.threads)
+            counter.rays += sharp_rays
             done += len(idx)
             checkpoint = functools.partial(progress_report, report, len(idx), total)
             model, compression, record = _compressed(
-                matrices, _probe_lights(settings.environment, lmax), target, checkpoint
+                matrices, _probe_lights(settings.environment, lmax), target, checkpoint, keep=glossy
             )
             resolved = dict(
                 options,
                 **record,
                 glossy_lmax=int(lmax),
-                lobe_error=None if math.isnan(lobe_error) else float(lobe_error),
+                lobe_error=None if math.isnan(plan.lobe_error) else float(plan.lobe_error),
                 sharp=words is not None,  # its sharp materials reflect through prefiltered lookups
             )
             share = len(idx) / max(1, len(scene.points))
@@ -638,8 +731,12 @@ class Glossy(SHVectorMethod):
                 seconds=diffuse_seconds * share + time.perf_counter() - start,
                 bounce_energy=energies,
                 options=resolved,
-                reasons={"glossy_lmax": why, "compression": compression},
-                warnings=warnings,
+                reasons={
+                    "glossy_lmax": plan.why,
+                    "compression": compression,
+                    **({"regions": plan.regions} if plan.regions else {}),
+                },
+                warnings=plan.warnings,
             )
         return out
 

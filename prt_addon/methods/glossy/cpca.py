@@ -35,7 +35,7 @@ import numpy as np
 
 from ... import blas
 
-__all__ = ["CPCA", "Subspace", "subspace", "fit", "shading_error", "choose", "CANDIDATES"]
+__all__ = ["CPCA", "Subspace", "subspace", "fit", "shading_error", "choose", "spread", "CANDIDATES"]
 
 #: (clusters, vectors) tried by :func:`choose`, in order of per-vertex storage then tables.
 CANDIDATES = (
@@ -107,6 +107,28 @@ class CPCA:
     @property
     def table_nbytes(self) -> int:
         return int(self.means.nbytes + self.bases.nbytes)
+
+
+def spread(model: CPCA, keep: np.ndarray) -> CPCA:
+    """``model``, fitted on the rows where ``keep`` (``(V,)`` bool) is set, as a model of all
+    ``V`` rows: the others in one cluster appended with a zero mean and basis, weights 0 (they
+    reconstruct to 0 exactly)."""
+    keep = np.asarray(keep, dtype=bool)
+    if keep.sum() != len(model.cluster):
+        raise ValueError(f"the model has {len(model.cluster)} rows, the mask keeps {int(keep.sum())}")
+    if keep.all():
+        return model
+    k, nv, d = model.bases.shape
+    cluster = np.full(len(keep), k, dtype=np.int32)
+    cluster[keep] = model.cluster
+    weights = np.zeros((len(keep), nv), dtype=np.float32)
+    weights[keep] = model.weights
+    return CPCA(
+        means=np.concatenate([model.means, np.zeros((1, d), dtype=np.float32)]),
+        bases=np.concatenate([model.bases, np.zeros((1, nv, d), dtype=np.float32)]),
+        cluster=cluster,
+        weights=weights,
+    )
 
 
 def _nearest(x, x_sq, centres, chunk=16384):

@@ -1,10 +1,13 @@
 """The glossy method's part of Auto: the 'specular' effect and how it is measured.
 
-An object needs its specular reflection modelled when any of its materials is a metal
-(Metallic at least :data:`METAL`: its look is all specular), or when the Principled BSDF's
-specular layer changes its radiance by more than :data:`GLOSSY_SHARE` of the error target
-under the World's light turned as the artist will turn it (:func:`specular_change`: the
-unshadowed specular part against the whole, at Auto's rotations).
+The decision is per material region (each lobe row of :func:`object_materials`: a material,
+or a step of a textured Metallic or Roughness): a region needs its specular reflection modelled
+when it is a metal (Metallic at least :data:`METAL`: its look is all specular), or when the
+Principled BSDF's specular layer changes its radiance by more than :data:`GLOSSY_SHARE` of the
+error target under the World's light turned as the artist will turn it (:func:`specular_change`:
+the unshadowed specular part against the whole, at Auto's rotations). An object needs glossy
+transfer when any of its regions does (:func:`glossy_regions`); the glossy bake then models the
+regions that need it and draws the others diffuse.
 """
 
 from __future__ import annotations
@@ -19,7 +22,15 @@ from ... import principled as brdf
 from ...reasons import Reason
 from . import matrices as gt
 
-__all__ = ["EFFECT", "GLOSSY_SHARE", "METAL", "object_materials", "specular_change", "measure"]
+__all__ = [
+    "EFFECT",
+    "GLOSSY_SHARE",
+    "METAL",
+    "object_materials",
+    "specular_change",
+    "glossy_regions",
+    "measure",
+]
 
 #: A specular part that changes an object's radiance by more than this share of the target:
 #: the object needs it modelled.
@@ -31,6 +42,11 @@ reasons.add_wording(
     {
         "surface_metal": "a metal (Metallic {metallic:.2f}): its look is all specular",
         "surface_glossy": "its specular reflection changes its radiance by {effect:.1%} (over {limit:.1%})",
+        "surface_glossy_regions": (
+            "{glossy} of its {regions} material regions ({share:.0%} of its surface) change by more than"
+            " {limit:.1%} through their specular reflection (at most {effect:.1%}): glossy there, diffuse"
+            " elsewhere"
+        ),
         "surface_diffuse": (
             "its specular reflection changes its radiance by only {effect:.2%} (under {limit:.1%}): diffuse"
             " transfer suffices"
@@ -86,28 +102,67 @@ def specular_change(rows, weights, coeffs) -> float:
     return math.sqrt(num / den) if den > 0.0 else 0.0
 
 
+def glossy_regions(rows, coeffs, target: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which material regions need their specular reflection modelled, and each one's
+    :func:`specular_change` alone: ``(M,) bool``, ``(M,) float64`` (``rows`` ``(M, 10)``;
+    ``coeffs`` the lighting in SH). Metals always need it; their change is not measured (NaN)."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    metal = rows[:, 3] >= METAL
+    effect = np.array(
+        [
+            np.nan if m else specular_change(row[None], [1.0], coeffs)
+            for row, m in zip(rows, metal, strict=True)
+        ]
+    )
+    return metal | (np.nan_to_num(effect) > GLOSSY_SHARE * target), effect
+
+
+def specular_lighting(probe: effects.Probe) -> np.ndarray:
+    """The lighting the lobes are measured under (a few bands where the bake may need fewer)."""
+    if "specular_lighting" not in probe.cache:
+        probe.cache["specular_lighting"] = (
+            sh.project_equirect(probe.environment, gt.EFFECT_LMAX)
+            if probe.environment is not None
+            else probe.lighting
+        )
+    return probe.cache["specular_lighting"]
+
+
 def measure(probe: effects.Probe, name: str) -> effects.Measured | None:
     """Whether object ``name`` needs its specular reflection modelled (see the module
     docstring); None without material inputs."""
     rows, weights = object_materials(probe.scene, name)
     if not len(rows):
         return None
-    metallic = float(rows[:, 3].max(initial=0.0))
-    if metallic >= METAL:
+    coeffs = specular_lighting(probe)
+    need, each = glossy_regions(rows, coeffs, probe.target)
+    limit = GLOSSY_SHARE * probe.target
+    metal = rows[:, 3] >= METAL
+    if not need.any():
+        effect = specular_change(rows, weights, coeffs)
+        values = {"effect": effect, "limit": limit}
+        return effects.Measured(False, [Reason("surface_diffuse", values)], {"specular_change": effect})
+    if need.all() and metal.any():
+        metallic = float(rows[:, 3].max())
         return effects.Measured(
             True, [Reason("surface_metal", {"metallic": metallic})], {"metallic": metallic}
         )
-    if "specular_lighting" not in probe.cache:  # the lobes need a few bands where the bake needs fewer
-        probe.cache["specular_lighting"] = (
-            sh.project_equirect(probe.environment, gt.EFFECT_LMAX)
-            if probe.environment is not None
-            else probe.lighting
-        )
-    effect = specular_change(rows, weights, probe.cache["specular_lighting"])
-    limit = GLOSSY_SHARE * probe.target
-    values = {"effect": effect, "limit": limit}
-    code = "surface_glossy" if effect > limit else "surface_diffuse"
-    return effects.Measured(effect > limit, [Reason(code, values)], {"specular_change": effect})
+    effect = float(np.nanmax(each, initial=0.0))
+    if need.all():
+        values = {"effect": effect, "limit": limit}
+        return effects.Measured(True, [Reason("surface_glossy", values)], {"specular_change": effect})
+    values = {
+        "glossy": int(need.sum()),
+        "regions": len(rows),
+        "share": float(weights[need].sum()),
+        "effect": float(np.nanmax(np.where(need, each, np.nan), initial=0.0))
+        if (need & ~metal).any()
+        else 1.0,
+        "limit": limit,
+    }
+    return effects.Measured(
+        True, [Reason("surface_glossy_regions", values)], {"specular_change": values["effect"]}
+    )
 
 
 EFFECT = effects.register(
