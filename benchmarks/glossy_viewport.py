@@ -27,9 +27,15 @@ glossy_cpca = importlib.import_module(module + ".prt_addon.methods.glossy.glossy
 GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + the specular inputs
 
 
-def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng):
+#: A material row the bake draws diffuse (a region whose specular part is under the target:
+#: no specular layer, prt_addon/methods/glossy regions_for).
+DIFFUSE_REGION = (0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.0, 1.0, 1.0, 1.0)
+
+
+def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng, diffuse_share=0.0):
     """A synthetic glossy bake: diffuse SH at lmax 6 (scalar), a CPCA model of ``clusters`` x
-    ``vectors`` on matrices at ``glossy_lmax``, one gold material."""
+    ``vectors`` on matrices at ``glossy_lmax``, one gold material; with ``diffuse_share``, that
+    share of the vertices a region drawn diffuse (the zero cluster, as the bake stores them)."""
     n = (glossy_lmax + 1) ** 2
     model = cpca.CPCA(
         means=rng.normal(size=(clusters, n * n)).astype(np.float32) * 0.01,
@@ -38,7 +44,15 @@ def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng):
         weights=rng.normal(size=(n_vertices, vectors)).astype(np.float32),
     )
     diffuse = rng.normal(size=(n_vertices, 49)).astype(np.float32) * 0.1
-    return glossy_cpca.GlossyValues(diffuse, model, np.zeros(n_vertices, np.int32), [GOLD], glossy_lmax)
+    material = np.zeros(n_vertices, np.int32)
+    if diffuse_share:
+        plain = rng.random(n_vertices) < diffuse_share
+        material[plain] = 1
+        model = cpca.spread(
+            cpca.CPCA(model.means, model.bases, model.cluster[~plain], model.weights[~plain]), ~plain
+        )
+    rows = np.array([GOLD, DIFFUSE_REGION])
+    return glossy_cpca.GlossyValues(diffuse, model, material, rows, glossy_lmax)
 
 
 def main() -> None:
@@ -53,12 +67,14 @@ def main() -> None:
         f"Machine: {machine()}; GPU: {context.backend_description()}. Command: `./dev bench glossy_viewport`.",
         "Synthetic bakes on a vertex grid: glossy with 256 clusters x 16 vectors at glossy lmax 4 (and 6",
         "at 100k), its diffuse part at lmax 6; diffuse: SH scalar transfer at lmax 6, the same as the",
-        "glossy bake's diffuse part. Best of 2 draws after a warm-up (1M vertices: 1 draw).",
+        "glossy bake's diffuse part. Best of 2 draws after a warm-up (1M vertices: 1 draw). The last",
+        "columns: the same glossy lmax 4 bake with 90% of its vertices a region drawn diffuse (their",
+        "shader path is the diffuse one).",
         "",
         "## Draw time",
         "",
-        "| vertices | diffuse draw, ms | glossy lmax 4 draw, ms | ratio | glossy lmax 6 draw, ms | ratio | glossy upload, s |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| vertices | diffuse draw, ms | glossy lmax 4 draw, ms | ratio | glossy lmax 6 draw, ms | ratio | glossy upload, s | lmax 4, 90% diffuse regions, ms | ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     worst = 0.0
     for n, sizes, repeat in ((317, (4, 6), 2), (1000, (4,), 1)):
@@ -80,6 +96,15 @@ def main() -> None:
                 np.eye(4), glossy.gpu_lighting(lighting, 0.3, 6, options), eye=(0.3, -2.0, 2.0, 1.0)
             )
             times[glossy_lmax] = timed_draws(lambda m=mesh, b=frame: prt_draw.draw(m, b), repeat=repeat)
+        if n == 317:  # most of the object drawn diffuse: what the glossy draw costs then
+            values = glossy_values(len(pos), 4, 256, 16, rng, diffuse_share=0.9)
+            options = {"glossy_lmax": 4}
+            mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
+            lighting = glossy.project(image, 6, options)
+            frame = prt_draw.lighting_block(
+                np.eye(4), glossy.gpu_lighting(lighting, 0.3, 6, options), eye=(0.3, -2.0, 2.0, 1.0)
+            )
+            times["regions"] = timed_draws(lambda m=mesh, b=frame: prt_draw.draw(m, b), repeat=repeat)
         cells = []
         for glossy_lmax in (4, 6):
             if glossy_lmax in times:
@@ -88,8 +113,15 @@ def main() -> None:
                 cells += [f"{1e3 * times[glossy_lmax]:.1f}", f"{ratio:.2f}"]
             else:
                 cells += ["-", "-"]
+        regions = (
+            f" | {1e3 * times['regions']:.1f} | {times['regions'] / times['diffuse']:.2f}"
+            if "regions" in times
+            else " | - | -"
+        )
         lines.append(
-            f"| {len(pos):,} | {1e3 * times['diffuse']:.1f} | " + " | ".join(cells) + f" | {upload:.2f} |"
+            f"| {len(pos):,} | {1e3 * times['diffuse']:.1f} | "
+            + " | ".join(cells)
+            + f" | {upload:.2f}{regions} |"
         )
         print(lines[-1], flush=True)
     lines += [
@@ -99,11 +131,14 @@ def main() -> None:
         "",
         "## A turn of the HDRI for a glossy object",
         "",
-        "Rotated SH, each cluster's mean and vectors applied to it on the CPU (one GEMM), the per-object",
-        "texture of those products uploaded; 40 turns.",
+        "Each cluster's mean and vectors applied to the turned light on the CPU and the per-object",
+        "texture of those products uploaded. The first turn under a World is one product; the second",
+        "also makes the products' 2 L + 1 Fourier terms in the angle (prt_addon/methods/glossy/turns.py),",
+        "and every later turn sums them (the mean of 40 turns after those two). The last column: a",
+        "turn as one product each time, as before the terms, for comparison.",
         "",
-        "| glossy lmax | clusters x vectors | ms per turn | goal (2 ms) |",
-        "|---:|---|---:|---|",
+        "| glossy lmax | clusters x vectors | first turn, ms | second, ms | ms per turn | goal (2 ms) | one product a turn, ms |",
+        "|---:|---|---:|---:|---:|---|---:|",
     ]
     pos, tris = grid(64)
     for glossy_lmax in (2, 3, 4, 6):
@@ -112,16 +147,28 @@ def main() -> None:
             options = {"glossy_lmax": glossy_lmax}
             mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
             lighting = glossy.project(image, 6, options)
+
+            def turn(angle, light=lighting, m=mesh, options=options):
+                frame = prt_draw.lighting_block(np.eye(4), glossy.gpu_lighting(light, angle, 6, options))
+                prt_draw.object_textures(m, frame)  # the object's cluster products for this turn
+
+            firsts = []
+            for i in range(2):
+                start = time.perf_counter()
+                turn(0.01 * i)
+                firsts.append(1e3 * (time.perf_counter() - start))
             count = 40
             start = time.perf_counter()
             for i in range(count):
-                frame = prt_draw.lighting_block(
-                    np.eye(4), glossy.gpu_lighting(lighting, 0.01 * i, 6, options)
-                )
-                prt_draw.object_textures(mesh, frame)  # the object's cluster products for this turn
+                turn(0.02 + 0.01 * i)
             ms = 1e3 * (time.perf_counter() - start) / count
+            start = time.perf_counter()
+            for i in range(10):  # a new World each turn: one product each time
+                turn(0.01 * i, light=lighting.scaled(1.0 + 1e-3 * i))
+            product = 1e3 * (time.perf_counter() - start) / 10
             lines.append(
-                f"| {glossy_lmax} | 256 x {vectors} | {ms:.2f} | {'met' if ms <= 2.0 else 'missed'} |"
+                f"| {glossy_lmax} | 256 x {vectors} | {firsts[0]:.1f} | {firsts[1]:.1f} | {ms:.2f} |"
+                f" {'met' if ms <= 2.0 else 'missed'} | {product:.2f} |"
             )
             print(lines[-1], flush=True)
     print(write("glossy_viewport.md", "\n".join(lines) + "\n"))

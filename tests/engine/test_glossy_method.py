@@ -513,3 +513,43 @@ def test_one_region_is_modelled_whole_and_the_option_is_checked(registered):
     assert (values.model.cluster < values.model.n_clusters).all()
     with pytest.raises(ValueError, match="diffuse_regions must be True or False"):
         registered.check_options({"diffuse_regions": "yes"})
+
+
+def test_turns_sum_fourier_terms_that_equal_the_product_at_every_angle(registered):
+    """A turn of the World about Z: after the first, the cluster products come from their
+    2 L + 1 Fourier terms (prt_addon/methods/glossy/turns.py) and equal the direct product
+    (float32: 2e-6 of the largest), at angles not sampled; a new light or a rotated frame is
+    the product itself."""
+    from prt_addon.methods.glossy import turns
+
+    _, values, options = bake(patch_scene(), sky_with_sun(), glossy_lmax=3)
+    payload = registered.gpu_payload(values)
+    lighting = registered.project(sky_with_sun(), 4, options)
+    order = registered._order(4, options)
+
+    def direct(angle):
+        return turns.cluster_texels(payload.state, lighting.rotated(angle, order))
+
+    for k, angle in enumerate((0.3, 0.3001, 1.7, -2.9, 12.0)):
+        got = registered.gpu_lighting(lighting, angle, 4, options).per_object(payload)["cluster_tex"]
+        want = direct(angle)
+        np.testing.assert_allclose(got, want, rtol=0, atol=2e-6 * np.abs(want).max(), err_msg=str(k))
+    other = lighting.scaled(2.0)
+    got = registered.gpu_lighting(other, 0.5, 4, options).per_object(payload)["cluster_tex"]
+    want = turns.cluster_texels(payload.state, other.rotated(0.5, order))
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-6 * np.abs(want).max())
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, 0.8, -0.6], [0.0, 0.6, 0.8]])
+    got = registered.gpu_lighting(lighting, tilt, 4, options).per_object(payload)["cluster_tex"]
+    np.testing.assert_array_equal(got, turns.cluster_texels(payload.state, lighting.rotated(tilt, order)))
+    # the terms reproduce any light of degree L in the angle, exactly up to round-off
+    n = 16
+    rng = np.random.default_rng(0)
+    coeffs = rng.normal(size=(25, 3))
+    from prt_addon.bases.sh import SHLighting
+
+    light = SHLighting(coeffs)
+    terms = turns.fourier_lights(lambda a: light.rotated(a, 4), n)
+    for angle in (0.0, 0.77, 4.0):
+        np.testing.assert_allclose(
+            turns._harmonics(angle, 3) @ terms.reshape(7, -1), light.rotated(angle, 4)[:n].ravel(), atol=1e-12
+        )

@@ -39,10 +39,11 @@ from ..allfreq.cube_bits import bits_as_texels
 from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
 from ..diffuse.interreflected import scene_transfer
 from ..protocol import GPULighting, GPUPayload, Transfer, bands
-from . import cpca, glossy_cpca, specular
+from . import cpca, glossy_cpca, specular, turns
 from . import matrices as gt
 from . import sharp as sharp_mod
 from .glossy_cpca import GlossyValues
+from .turns import block_texels
 
 __all__ = ["Glossy", "specular", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
 
@@ -441,13 +442,6 @@ def stacked_tables(model: cpca.CPCA, n: int) -> np.ndarray:
     return np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32)
 
 
-def block_texels(n: int) -> int:
-    """Texels a cluster's mean or vector takes in ``cluster_tex``: ``n`` rounded up to a power
-    of two, so that a block never straddles a texture row (rows are 4096 texels) and the shader
-    finds a block's row and column once, not per texel."""
-    return 1 << max(0, int(n) - 1).bit_length()
-
-
 def material_texels(materials, lmax: int, sharp=None) -> tuple[np.ndarray, int, int, int]:
     """The shader's ``material_tex`` (``glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
@@ -624,6 +618,10 @@ def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tup
             warnings.append(Reason("roughness_clamped", values))
             why.append(Reason("roughness_clamped", values))
     return lmax, lobe_error, rows, own, why, warnings
+
+
+#: Each drawn object's cluster products per World, as Fourier terms of the turn (.turns).
+_TURNS = turns.TurnCache()
 
 
 class Glossy(SHVectorMethod):
@@ -837,18 +835,15 @@ class Glossy(SHVectorMethod):
         if sharp:
             textures, frame_key = sharp_mod.gpu_lighting(lighting, rotation, rows[nd:])
         light32 = np.ascontiguousarray(light, dtype=np.float32)
+        order = self._order(lmax, options)
 
         def per_object(payload) -> dict:
             stacked_t = payload.state  # (n, rows) or (3, n, rows): the light's rows times it
-            n = stacked_t.shape[-2]
-            if stacked_t.ndim == 2:  # one GEMM for the three channels
-                products = light32[:n].T @ stacked_t  # (3, blocks * n)
-            else:  # a matrix per channel: each channel's light times its tables
-                products = np.stack([light32[:n, c] @ stacked_t[c] for c in range(3)])
-            block = block_texels(n)
-            texels = np.zeros((products.shape[1] // n, block, 4), dtype=np.float32)
-            texels[:, :n, :3] = products.T.reshape(-1, n, 3)
-            return {"cluster_tex": texels.reshape(-1, 4)}
+            if np.ndim(rotation) == 2:  # a rotated object's frame: the product itself
+                return {"cluster_tex": turns.cluster_texels(stacked_t, light32)}
+            key = (np.asarray(lighting.coeffs).tobytes(), order)  # a turn about Z: the sum of its terms
+            texels = _TURNS.texels(stacked_t, key, lambda a: lighting.rotated(a, order), float(rotation))
+            return {"cluster_tex": texels}
 
         return GPULighting(rows, textures, per_object=per_object, key=light32.tobytes(), frame_key=frame_key)
 

@@ -209,8 +209,10 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
 
   float weight = (1.0 - spec_albedo.w) * (1.0 - max(dielectric.r, max(dielectric.g, dielectric.b)));
   vec3 radiance = albedo * weight / GS_PI * max(irradiance, vec3(0.0));
-  if (mu <= 0.0) {
-    return radiance; /* facing away from the eye: no specular part */
+  if (mu <= 0.0 || max(spec_albedo.r, max(spec_albedo.g, spec_albedo.b)) <= 0.0) {
+    /* facing away from the eye, or a material without a specular layer (a region the bake
+     * draws diffuse: regions_for): no specular part, and none of its cost */
+    return radiance;
   }
 
   /* the lobe in world SH per channel: the table's zonal harmonics about the local directions
