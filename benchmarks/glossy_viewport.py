@@ -32,21 +32,24 @@ GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + th
 DIFFUSE_REGION = (0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.0, 1.0, 1.0, 1.0)
 
 
-def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng, diffuse_share=0.0):
+def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng, diffuse_share=0.0, channels=1):
     """A synthetic glossy bake: diffuse SH at lmax 6 (scalar), a CPCA model of ``clusters`` x
     ``vectors`` on matrices at ``glossy_lmax``, one gold material; with ``diffuse_share``, that
-    share of the vertices a region drawn diffuse (the zero cluster, as the bake stores them)."""
+    share of the vertices a region drawn diffuse (the zero cluster, as the bake stores them);
+    ``channels`` 3: matrices per colour channel (a metal beside coloured occluders)."""
     n = (glossy_lmax + 1) ** 2
     model = cpca.CPCA(
-        means=rng.normal(size=(clusters, n * n)).astype(np.float32) * 0.01,
-        bases=rng.normal(size=(clusters, vectors, n * n)).astype(np.float32) * 0.01,
+        means=rng.normal(size=(clusters, channels * n * n)).astype(np.float32) * 0.01,
+        bases=rng.normal(size=(clusters, vectors, channels * n * n)).astype(np.float32) * 0.01,
         cluster=rng.integers(0, clusters, size=n_vertices).astype(np.int32),
         weights=rng.normal(size=(n_vertices, vectors)).astype(np.float32),
     )
     diffuse = rng.normal(size=(n_vertices, 49)).astype(np.float32) * 0.1
     material = np.zeros(n_vertices, np.int32)
     if diffuse_share:
-        plain = rng.random(n_vertices) < diffuse_share
+        plain = (
+            np.arange(n_vertices) < diffuse_share * n_vertices
+        )  # one region of the grid, as artists paint them
         material[plain] = 1
         model = cpca.spread(
             cpca.CPCA(model.means, model.bases, model.cluster[~plain], model.weights[~plain]), ~plain
@@ -131,44 +134,35 @@ def main() -> None:
         "",
         "## A turn of the HDRI for a glossy object",
         "",
-        "Each cluster's mean and vectors applied to the turned light on the CPU and the per-object",
-        "texture of those products uploaded. The first turn under a World is one product; the second",
-        "also makes the products' 2 L + 1 Fourier terms in the angle (prt_addon/methods/glossy/turns.py),",
-        "and every later turn sums them (the mean of 40 turns after those two). The last column: a",
-        "turn as one product each time, as before the terms, for comparison.",
+        "Rotated SH, each cluster's mean and vectors applied to it on the CPU (one GEMM, or one a",
+        "colour channel), the per-object texture of those products uploaded; 40 turns after one.",
         "",
-        "| glossy lmax | clusters x vectors | first turn, ms | second, ms | ms per turn | goal (2 ms) | one product a turn, ms |",
-        "|---:|---|---:|---:|---:|---|---:|",
+        "| glossy lmax | clusters x vectors | matrices | ms per turn | goal (2 ms) |",
+        "|---:|---|---|---:|---|",
     ]
     pos, tris = grid(64)
-    for glossy_lmax in (2, 3, 4, 6):
-        for vectors in (8, 16):
-            values = glossy_values(len(pos), glossy_lmax, 256, vectors, rng)
+    cases = [(lmax, vectors, 1) for lmax in (2, 3, 4, 6) for vectors in (8, 16)]
+    cases += [(6, 24, 1), (4, 16, 3), (6, 24, 3)]  # Auto's largest; per colour channel
+    for glossy_lmax, vectors, channels in cases:
+        for _ in (0,):
+            values = glossy_values(len(pos), glossy_lmax, 256, vectors, rng, channels=channels)
             options = {"glossy_lmax": glossy_lmax}
             mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
             lighting = glossy.project(image, 6, options)
 
-            def turn(angle, light=lighting, m=mesh, options=options):
-                frame = prt_draw.lighting_block(np.eye(4), glossy.gpu_lighting(light, angle, 6, options))
+            def turn(angle, m=mesh, options=options, lighting=lighting):
+                frame = prt_draw.lighting_block(np.eye(4), glossy.gpu_lighting(lighting, angle, 6, options))
                 prt_draw.object_textures(m, frame)  # the object's cluster products for this turn
 
-            firsts = []
-            for i in range(2):
-                start = time.perf_counter()
-                turn(0.01 * i)
-                firsts.append(1e3 * (time.perf_counter() - start))
+            turn(0.0)  # warm-up
             count = 40
             start = time.perf_counter()
             for i in range(count):
-                turn(0.02 + 0.01 * i)
+                turn(0.01 * (i + 1))
             ms = 1e3 * (time.perf_counter() - start) / count
-            start = time.perf_counter()
-            for i in range(10):  # a new World each turn: one product each time
-                turn(0.01 * i, light=lighting.scaled(1.0 + 1e-3 * i))
-            product = 1e3 * (time.perf_counter() - start) / 10
             lines.append(
-                f"| {glossy_lmax} | 256 x {vectors} | {firsts[0]:.1f} | {firsts[1]:.1f} | {ms:.2f} |"
-                f" {'met' if ms <= 2.0 else 'missed'} | {product:.2f} |"
+                f"| {glossy_lmax} | 256 x {vectors} | {'per channel' if channels == 3 else 'one'} |"
+                f" {ms:.2f} | {'met' if ms <= 2.0 else 'missed'} |"
             )
             print(lines[-1], flush=True)
     print(write("glossy_viewport.md", "\n".join(lines) + "\n"))

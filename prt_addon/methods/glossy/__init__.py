@@ -620,10 +620,6 @@ def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tup
     return lmax, lobe_error, rows, own, why, warnings
 
 
-#: Each drawn object's cluster products per World, as Fourier terms of the turn (.turns).
-_TURNS = turns.TurnCache()
-
-
 class Glossy(SHVectorMethod):
     name = "GLOSSY"
     label = "Glossy"
@@ -835,15 +831,10 @@ class Glossy(SHVectorMethod):
         if sharp:
             textures, frame_key = sharp_mod.gpu_lighting(lighting, rotation, rows[nd:])
         light32 = np.ascontiguousarray(light, dtype=np.float32)
-        order = self._order(lmax, options)
 
         def per_object(payload) -> dict:
-            stacked_t = payload.state  # (n, rows) or (3, n, rows): the light's rows times it
-            if np.ndim(rotation) == 2:  # a rotated object's frame: the product itself
-                return {"cluster_tex": turns.cluster_texels(stacked_t, light32)}
-            key = (np.asarray(lighting.coeffs).tobytes(), order)  # a turn about Z: the sum of its terms
-            texels = _TURNS.texels(stacked_t, key, lambda a: lighting.rotated(a, order), float(rotation))
-            return {"cluster_tex": texels}
+            # payload.state: (n, rows) or (3, n, rows), the light's rows times it
+            return {"cluster_tex": turns.cluster_texels(payload.state, light32)}
 
         return GPULighting(rows, textures, per_object=per_object, key=light32.tobytes(), frame_key=frame_key)
 
