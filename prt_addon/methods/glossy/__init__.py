@@ -283,12 +283,15 @@ def apply_packed(packed: np.ndarray, lights: np.ndarray) -> np.ndarray:
     return out.reshape(len(mats), n, 3 * per.shape[1])
 
 
-def matrix_error(packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray) -> float:
+def matrix_error(
+    packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray, exact=None
+) -> float:
     """Relative RMSE of ``T L`` over the lights ``(n, 3 R)`` between the matrices ``packed``
     ``(V, C n n)`` and their CPCA reconstruction, on the vertices ``rows``: for scalar
     matrices the same as :func:`.cpca.shading_error` with :func:`_matrix_probes`, without
-    multiplying by its zeros."""
-    exact = apply_packed(packed[rows], lights)
+    multiplying by its zeros. ``exact``: ``apply_packed(packed[rows], lights)`` when the caller
+    has it (one CPCA choice measures many fits on the same rows)."""
+    exact = apply_packed(packed[rows], lights) if exact is None else exact
     approx = apply_packed(model.reconstruct(rows), lights)
     return float(np.linalg.norm(approx - exact) / max(np.linalg.norm(exact), 1e-300))
 
@@ -318,7 +321,8 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
     rows = np.arange(v)
     if v > ERROR_ROWS:
         rows = np.sort(np.random.default_rng(seed).choice(v, ERROR_ROWS, replace=False))
-    space = _fit_space(packed, lights, target, rows, seed, checkpoint)
+    exact = apply_packed(packed[rows], lights)  # every fit is measured on these rows
+    space = _fit_space(packed, lights, target, rows, seed, checkpoint, exact)
     data = packed if space is None else space.project(packed)
 
     def attempt(i):
@@ -335,7 +339,7 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
             else:
                 model = cpca.fit(data, *sized[i], seed=seed)
                 model = model if space is None else space.lift(model)
-            fits[i] = (model, matrix_error(packed, model, lights, rows))
+            fits[i] = (model, matrix_error(packed, model, lights, rows, exact))
             tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
         return fits[i][1] <= target
 
@@ -359,7 +363,7 @@ SUBSPACE_RANK = 768
 SUBSPACE_MIN = 192
 
 
-def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint):
+def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint, exact=None):
     """The global subspace CPCA is fitted in (:class:`.cpca.Subspace`), or None where the rows
     are short, the mesh small, or no rank up to :data:`SUBSPACE_RANK` keeps the truncation within
     a third of ``target`` (the fit's error adds to it in quadrature): fitted as they are."""
@@ -373,7 +377,7 @@ def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint):
     rank, probed = SUBSPACE_MIN, packed[rows]  # the truncation measured on the error rows only
     while True:
         part = cpca.Subspace(space.mean, space.basis[:rank])
-        if matrix_error(probed, part.as_model(probed), lights, np.arange(len(rows))) <= target / 3.0:
+        if matrix_error(probed, part.as_model(probed), lights, np.arange(len(rows)), exact) <= target / 3.0:
             return part
         if rank >= len(space.basis):
             return None
