@@ -5,6 +5,7 @@ clamp, and the GPU payload's layouts against the CPU relight's inputs."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -272,16 +273,24 @@ def test_the_up_front_texture_sizes_bound_what_the_bake_draws(registered):
         4, 64, 1, options=registered.check_options({"glossy_lmax": 3}), environment=image
     )
     estimate = registered.gpu_textures(len(values), settings, 3)  # gold: coloured bounces
-    assert len(estimate) == len(drawn)
+    assert len(estimate) == len(drawn) + 2  # and, with sharp reflections on, the bits and levels
     assert estimate[0] == drawn[0]  # the diffuse vectors: known before the bake
     assert estimate[1] >= drawn[1] and estimate[1] == 7 * len(values)  # the weights: CPCA's largest
-    assert estimate[2:] == [1, 1] and max(drawn[2:]) < 4096 * 16384  # tables: one texture part each
-    limits = (drawn[0], 3)  # a part the size of the diffuse vectors, three samplers: four textures
+    assert estimate[2:4] == [1, 1] and max(drawn[2:]) < 4096 * 16384  # tables: one texture part each
+    # a mirror draws them: the bits' texels as counted, the prefiltered World one part
+    _, sharp, _ = bake(patch_scene(GOLD[:4] + (0.0,) + GOLD[5:]), image, glossy_lmax=3)
+    sharp_payload = registered.gpu_payload(sharp)
+    assert len(sharp_payload.textures["sharp_tex"]) == estimate[4] and estimate[5] == 1
+    off = dataclasses.replace(
+        settings, options=registered.check_options({"glossy_lmax": 3, "sharp_reflections": False})
+    )
+    assert len(registered.gpu_textures(len(values), off, 3)) == len(drawn)
+    limits = (max(estimate), 5)  # a part the size of the largest texture, five samplers: six textures
     request = pipeline.Request(
         ["Patch"], method="GLOSSY", lmax=4, samples=64, options={"glossy_lmax": 3}, environment=image,
         gpu_limits=limits,
     )  # fmt: skip
-    with pytest.raises(ValueError, match=r"'Patch': at lmax 4 .* in 4 textures, over the 3 .*; no lmax fits"):
+    with pytest.raises(ValueError, match=r"'Patch': at lmax 4 .* in 6 textures, over the 5 .*; no lmax fits"):
         pipeline.run(scene, request, raytrace.EmbreeOccluder)
 
 

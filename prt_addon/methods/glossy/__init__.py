@@ -35,7 +35,7 @@ from ...bases.sh import SHLighting
 from ...progress import report as progress_report
 from ...reasons import Reason
 from .. import register
-from ..allfreq.cube_bits import bits_as_texels
+from ..allfreq.cube_bits import bit_texels, bits_as_texels
 from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
 from ..diffuse.interreflected import scene_transfer
 from ..protocol import GPULighting, GPUPayload, Transfer, bands
@@ -844,10 +844,15 @@ class Glossy(SHVectorMethod):
 
     def gpu_textures(self, n_vertices: int, settings, channels: int) -> list[int]:
         # gpu_payload's: the diffuse vectors, each vertex's cluster and weights (at most the
-        # largest compression CPCA may choose), and the material and cluster tables (small)
+        # largest compression CPCA may choose), and the material and cluster tables (small);
+        # where sharp reflections may be drawn, each vertex's visibility bits (known only once
+        # the materials are: counted whenever the option is on) and the prefiltered World
         vectors = max(nv for _, nv in CPCA_CANDIDATES)
         diffuse = super().gpu_textures(n_vertices, settings, channels)  # the SH vectors'
-        return [*diffuse, n_vertices * (1 + math.ceil(vectors / 4)), 1, 1]
+        textures = [*diffuse, n_vertices * (1 + math.ceil(vectors / 4)), 1, 1]
+        if self.check_options(settings.options)["sharp_reflections"]:
+            textures += [n_vertices * bit_texels(6 * sharp_mod.GRID * sharp_mod.GRID // 32), 1]
+        return textures
 
     def summary(self, record: dict) -> str:
         options = record.get("options") or {}
