@@ -182,6 +182,25 @@ def test_sharp_reflections_draw_on_the_gpu_as_the_cpu_relights_them(api, baked_s
     assert np.std(relit[0.0].sum(axis=1)) > 1.1 * np.std(clamped.sum(axis=1))
 
 
+def test_a_sharp_bake_prefilters_the_world_so_the_first_draw_does_not(addon, api, baked_scene, monkeypatch):
+    """The prefiltered World (a few seconds at 1024 texels) is made by the bake, in its worker
+    with its progress, not by the first draw in the viewport's callback."""
+    prefilter = importlib.import_module(addon.__name__ + ".prt_addon.prefilter")  # the add-on's own
+    importlib.import_module(addon.__name__ + ".bridge.world").clear()  # as a file load does
+    monkey, _ = baked_scene
+    gold = scenes.principled(bpy, "Chrome", (0.9, 0.9, 0.9))
+    gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.05
+    bpy.data.objects[monkey].data.materials[0] = gold
+    made = []
+    original = prefilter.prefilter
+    monkeypatch.setattr(prefilter, "prefilter", lambda *a, **k: made.append(1) or original(*a, **k))
+    api.bake([monkey], method="GLOSSY", lmax=4, samples=32, bounces=0, adaptive=False)
+    assert made == [1]
+    frame = api.render([monkey], width=32, height=24, background="NONE")
+    assert (frame[..., 3] > 0).any() and made == [1]  # drawn with the bake's levels
+
+
 def test_a_metal_region_beside_a_rough_one_draws_on_the_gpu_as_the_cpu_relights_it(api, baked_scene):
     """Suzanne with a sharp gold material on half her faces and a rough dielectric on the rest:
     the bake models the gold region (sharp lookups too) and draws the rough one diffuse (no

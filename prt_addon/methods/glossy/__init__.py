@@ -26,6 +26,7 @@ import dataclasses
 import functools
 import math
 import time
+import weakref
 
 import numpy as np
 
@@ -113,6 +114,29 @@ reasons.add_wording(
 )
 
 
+#: The environments prefiltered so far: id(image) -> (weak reference to it, its levels).
+_LEVELS: dict = {}
+
+
+def prefiltered_environment(image) -> prefilter.Prefiltered:
+    """The environment ``image`` ``(H, W, 3)`` prefiltered for sharp reflections
+    (:func:`prefilter.prefilter`, non-finite and negative pixels as 0), made once per image
+    array: a sharp bake makes it (in its worker, with its progress) so that the first draw
+    finds it made. Thread-safe in effect (a race makes it twice, never wrong)."""
+    ident = id(image)
+    entry = _LEVELS.get(ident)
+    if entry is not None and entry[0]() is image:
+        return entry[1]
+    clean = np.nan_to_num(np.asarray(image, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    levels = prefilter.prefilter(np.maximum(clean, 0.0))
+    try:
+        ref = weakref.ref(image, lambda _ref, ident=ident: _LEVELS.pop(ident, None))
+    except TypeError:  # not weakly referable (a list): not kept
+        return levels
+    _LEVELS[ident] = (ref, levels)
+    return levels
+
+
 @dataclasses.dataclass(frozen=True)
 class GlossyLighting(SHLighting):
     """The World for glossy relighting: its SH coefficients (:class:`SHLighting`) and, made on
@@ -147,8 +171,7 @@ class GlossyLighting(SHLighting):
         if self.image is None:
             raise ValueError("sharp reflections need the World's image; this lighting has none")
         if "levels" not in self.cache:
-            image = np.nan_to_num(np.asarray(self.image, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-            self.cache["levels"] = prefilter.prefilter(np.maximum(image, 0.0))
+            self.cache["levels"] = prefiltered_environment(self.image)
         key = ("scaled", self.scale)
         if key not in self.cache:
             levels = self.cache["levels"]
@@ -736,6 +759,8 @@ class Glossy(SHVectorMethod):
                 },
                 warnings=plan.warnings,
             )
+        if settings.environment is not None and any(t.values.words is not None for t in out.values()):
+            prefiltered_environment(settings.environment)  # the first draw finds it made
         return out
 
     # -- relighting ------------------------------------------------------------------------
