@@ -96,6 +96,7 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
         materials.signature(obj),
         obj.prt.base_color_signature,  # a Cycles bake of a procedural Base Color, made again
         obj.prt.base_color_image.name_full if obj.prt.base_color_image is not None else None,
+        _normals_digest(mesh) if bumped else None,  # Shade Flat/Smooth, an edit: normals anew
     )
     if key in _CACHE:
         _CACHE.move_to_end(key)
@@ -118,6 +119,12 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
     while len(_CACHE) > MAX_CACHE:
         _CACHE.popitem(last=False)
     return result
+
+
+def _normals_digest(mesh) -> bytes:
+    normals = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+    mesh.corner_normals.foreach_get("vector", normals)
+    return hashlib.blake2b(normals.tobytes(), digest_size=12).digest()
 
 
 def _rgba(coverage, values) -> np.ndarray:

@@ -146,9 +146,7 @@ def _slot_corners(
         if warnings is not None:
             from . import normal_map
 
-            problem = normal_map.normal_map_node(material)[1]
-            if problem is not None:
-                warnings.append(f"material {material.name!r}: {problem}")
+            warnings.extend(normal_map.check(material, mesh))
         base = node.inputs["Base Color"]
         if base.is_linked:
             try:
@@ -191,6 +189,7 @@ def _node_signature(node) -> tuple:
         "projection",
         "vector_type",
         "uv_map",
+        "space",
     ):
         parts.append(getattr(node, name, None))
     image = getattr(node, "image", None)

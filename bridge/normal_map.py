@@ -19,7 +19,7 @@ import numpy as np
 from ..prt_addon import normals
 from . import base_color
 
-__all__ = ["normal_map_node", "mapped", "point_normals"]
+__all__ = ["normal_map_node", "mapped", "check", "point_normals"]
 
 SPACES = ("TANGENT", "OBJECT")
 
@@ -52,6 +52,32 @@ def normal_map_node(material):
             f"its Normal Map's {source.space.title()} space is not modelled; the mesh's normals are used",
         )
     return source, None
+
+
+def check(material, mesh) -> list[str]:
+    """What of ``material``'s normal map the bake and the draws cannot follow on ``mesh``, as
+    warnings naming the material (cheap: no texel is read). The bake reports them; the draws
+    then use the mesh's normals where they say so."""
+    node, problem = normal_map_node(material)
+    if problem is not None:
+        return [f"material {material.name!r}: {problem}"]
+    if node is None:
+        return []
+    out = []
+    if node.inputs["Strength"].is_linked:
+        out.append(f"material {material.name!r}: its Normal Map's linked Strength is read as its value")
+    if node.space == "TANGENT":
+        layers = mesh.uv_layers
+        if (layers.get(node.uv_map) if node.uv_map else (layers.active or None)) is None:
+            out.append(
+                f"material {material.name!r}: its normal map needs a UV map the mesh {mesh.name!r} lacks"
+            )
+        elif any(p.loop_total > 4 for p in mesh.polygons):
+            out.append(
+                f"material {material.name!r}: its normal map's tangents need triangles and quads; mesh"
+                f" {mesh.name!r} has n-gons, so its mesh normals are used (triangulate it)"
+            )
+    return out
 
 
 def mapped(obj) -> bool:

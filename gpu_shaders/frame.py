@@ -45,9 +45,8 @@ def _shadow_maps(drawn, *, display: bool, skip_broken: bool) -> list:
         lights = getattr(contents, "pixel_lights", None)
         if lights is None or placed.relative is not None:
             continue
-        if not shaders.fits_pixel_lights(
-            mesh.payload, display=display, albedo_map=mesh.albedo_texture is not None
-        ):
+        images = sum(t is not None for t in (mesh.albedo_texture, mesh.emission_texture, mesh.normal_texture))
+        if not shaders.fits_pixel_lights(mesh.payload, display=display, images=images):
             continue
         key = b"".join(np.asarray(a, dtype=np.float64).tobytes() for a in lights)
         wanted[k] = sets.setdefault(key, (len(sets), lights))

@@ -47,8 +47,6 @@ LAYER_ROWS = 16384
 PART_LAYERS = 1
 #: Samplers a PRT shader may declare (OpenGL guarantees 16 to a vertex shader).
 MAX_SAMPLERS = 16
-#: Samplers an object's images in UV space take (albedo, emission, shading normal).
-IMAGE_SLOTS = 3
 
 
 def texture_parts(n_texels: int) -> int:
@@ -238,7 +236,8 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     info.uniform_buf(0, "PRTLighting", "light")
     parts = sampler_parts(payload)
     samplers = [f"{name}_p{k}" for name, count in parts.items() for k in range(count)]
-    images = (IMAGE_SLOTS if albedo_map else 0) + (shadowmap.MAX_MAPS if pixel_lights else 0)
+    uv_images = albedo_map + emission_map + normal_map  # the object's images in UV space
+    images = uv_images + (shadowmap.MAX_MAPS if pixel_lights else 0)
     if len(samplers) + display + images > MAX_SAMPLERS:
         raise ValueError(
             f"the transfer needs {len(samplers)} textures, over the {MAX_SAMPLERS} a shader may use"
@@ -257,9 +256,9 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
             info.sampler(len(samplers) + display + 1, "FLOAT_2D", "emission_tex")
         if normal_map:
             info.define("PRT_NORMAL_MAP", "1")
-            info.sampler(len(samplers) + display + 2, "FLOAT_2D", "normal_tex")
+            info.sampler(len(samplers) + display + 1 + emission_map, "FLOAT_2D", "normal_tex")
     if pixel_lights:
-        first = len(samplers) + display + (IMAGE_SLOTS if albedo_map else 0)
+        first = len(samplers) + display + uv_images
         for k in range(shadowmap.MAX_MAPS):
             info.sampler(first + k, "FLOAT_2D", f"shadow_{k}")
     info.push_constant("MAT4", "model")
@@ -285,10 +284,11 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     return info
 
 
-def fits_pixel_lights(payload, *, display: bool = False, albedo_map: bool = False) -> bool:
-    """Whether the per-pixel lights' maps fit beside a payload's textures in one shader's
-    samplers (else its lights stay per vertex)."""
-    used = sum(sampler_parts(payload).values()) + display + (IMAGE_SLOTS if albedo_map else 0)
+def fits_pixel_lights(payload, *, display: bool = False, images: int = 0) -> bool:
+    """Whether the per-pixel lights' maps fit beside a payload's textures and ``images`` images
+    in UV space (albedo, emission, shading normal) in one shader's samplers (else its lights
+    stay per vertex)."""
+    used = sum(sampler_parts(payload).values()) + display + int(images)
     return used + shadowmap.MAX_MAPS <= MAX_SAMPLERS
 
 

@@ -192,3 +192,35 @@ def test_a_normal_map_turns_a_mirror_planes_sun_reflection_per_pixel(api, empty_
     want, plain, got = spot(mapped), spot(normal), np.unravel_index(np.argmax(luminance), luminance.shape)
     assert max(abs(want[0] - plain[0]), abs(want[1] - plain[1])) >= 8, (want, plain)
     assert abs(want[0] - got[0]) <= 2 and abs(want[1] - got[1]) <= 2, (want, got, plain)
+
+
+def test_what_a_normal_map_cannot_follow_is_reported_and_its_edits_reach_the_draw(api, empty_scene):
+    """A cylinder's n-gon caps (MikkTSpace needs triangles and quads) and a mesh without a UV map
+    are named in the bake's warnings; Shade Flat, or switching the node to Object space, makes
+    the shading-normal image again."""
+    albedo_map = importlib.import_module("bl_ext.prt_source.prt.bridge.albedo_map")
+    bpy.ops.mesh.primitive_cylinder_add(vertices=12)
+    cylinder = bpy.context.object
+    cylinder.data.materials.append(_normal_mapped("capped", _bumpy_image()))
+    report = api.bake([cylinder.name], method="UNSHADOWED", lmax=2)
+    assert any("'capped'" in w and "n-gons" in w for w in report["warnings"]), report["warnings"]
+    bpy.ops.mesh.primitive_plane_add(size=2.0, location=(4.0, 0.0, 0.0))
+    plane = bpy.context.object
+    plane.data.uv_layers.remove(plane.data.uv_layers[0])
+    plane.data.materials.append(_normal_mapped("unwrapped", _bumpy_image("bumps2")))
+    report = api.bake([plane.name], method="UNSHADOWED", lmax=2)
+    assert any("'unwrapped'" in w and "UV map" in w for w in report["warnings"]), report["warnings"]
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8, calc_uvs=True, location=(-4.0, 0.0, 0.0))
+    sphere = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    material = _normal_mapped("edited", _bumpy_image("bumps3"))
+    sphere.data.materials.append(material)
+    first = albedo_map.albedo_map(sphere, sphere.data)
+    assert first is not None and first.normal is not None
+    assert albedo_map.albedo_map(sphere, sphere.data) is first  # cached while nothing changes
+    bpy.ops.object.shade_flat()  # the tangent frame's normal is the face's now
+    second = albedo_map.albedo_map(sphere, sphere.data)
+    assert second is not first and not np.allclose(second.normal, first.normal)
+    next(n for n in material.node_tree.nodes if n.type == "NORMAL_MAP").space = "OBJECT"
+    third = albedo_map.albedo_map(sphere, sphere.data)
+    assert third is not second and not np.allclose(third.normal, second.normal)

@@ -486,6 +486,7 @@ def test_auto_models_the_metal_region_and_draws_the_rough_one_diffuse(registered
     assert rough_v.any() and (values.model.cluster[rough_v] == zero).all()
     assert not (values.model.means[zero].any() or values.model.bases[zero].any())
     assert (values.model.cluster[~rough_v] < zero).all()
+    assert result.options["clusters"] == values.model.n_clusters - 1  # the fitted ones reported
     lighting = registered.project(image, 4, result.options)
     lo, hi = scene.ranges["Patch"]
     albedo = np.where(rough_v[:, None], ROUGH[:3], GOLD[:3])
@@ -519,6 +520,6 @@ def test_one_region_is_modelled_whole_and_the_option_is_checked(registered):
     outcome, values, _ = bake(patch_scene(ROUGH), sky_with_sun(), glossy_lmax=3)  # GLOSSY asked
     assert "regions" not in outcome.results["Patch"].reasons
     assert values.materials[0, 6] == pytest.approx(0.5)  # its specular layer kept
-    assert (values.model.cluster < values.model.n_clusters).all()
+    assert np.abs(values.model.means).sum(axis=1).min() > 0.0  # no zero cluster appended
     with pytest.raises(ValueError, match="diffuse_regions must be True or False"):
         registered.check_options({"diffuse_regions": "yes"})

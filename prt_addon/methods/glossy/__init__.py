@@ -413,12 +413,13 @@ def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpo
     of, the others given none (:func:`.cpca.spread`)."""
     v = len(matrices)
     model, error, _ = compress(matrices.reshape(v, -1), lights, target, checkpoint=checkpoint)
+    fitted = model.n_clusters  # what the reasons say: the zero cluster of spread() is no fit
     if keep is not None:
         model = cpca.spread(model, keep)
     sizes = {
         "before_mb": 4.0 * matrices.size / 1e6,
         "after_mb": (len(model.cluster) * model.nbytes_per_vertex + model.table_nbytes) / 1e6,
-        "clusters": int(model.n_clusters),
+        "clusters": int(fitted),
         "vectors": int(model.n_vectors),
         "error": float(error),
         "target": float(target),
@@ -427,7 +428,7 @@ def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpo
     record = {
         "cpca_target": float(target),
         "cpca_error": float(error),
-        "clusters": int(model.n_clusters),
+        "clusters": int(fitted),
         "vectors": int(model.n_vectors),
         "matrices_mb": sizes["before_mb"],
         "compressed_mb": sizes["after_mb"],
@@ -519,9 +520,7 @@ def band_powers(environment) -> np.ndarray:
     return brdf.band_power(sh.project_equirect(environment, 24))
 
 
-def regions_for(
-    name: str, rows: np.ndarray, albedo, settings, options
-) -> tuple[np.ndarray, np.ndarray, list]:
+def regions_for(name: str, rows: np.ndarray, albedo, settings, options, coeffs=None) -> tuple:
     """Which of an object's material rows (regions) get glossy transfer, the rows as drawn, and
     the reason: ``(modelled (M,) bool, rows (M, 10), reasons)``.
 
@@ -530,12 +529,13 @@ def regions_for(
     transfer draws them: their rows lose the specular layer (Metallic and Specular IOR Level 0),
     and their vertices hold no matrices. Every region is modelled when all or none need it, with
     ``diffuse_regions`` off, or without a World to measure under. ``albedo`` ``(M, 3)``: each
-    row's mean Base Color, which the measure weighs the specular part against.
+    row's mean Base Color, which the measure weighs the specular part against; ``coeffs``: the
+    World in SH to :data:`.matrices.EFFECT_LMAX` when the caller has it.
     """
     modelled = np.ones(len(rows), dtype=bool)
     if not options["diffuse_regions"] or len(rows) < 2 or settings.environment is None:
         return modelled, rows, []
-    coeffs = sh.project_equirect(settings.environment, gt.EFFECT_LMAX)
+    coeffs = sh.project_equirect(settings.environment, gt.EFFECT_LMAX) if coeffs is None else coeffs
     measured = np.asarray(rows, dtype=np.float64).copy()
     measured[:, :3] = albedo
     need, effect = specular.glossy_regions(measured, coeffs, settings.target)
@@ -572,9 +572,9 @@ class _ObjectPlan:
     regions: list
 
     @classmethod
-    def of(cls, name, scene, idx, settings, options, power) -> _ObjectPlan:
+    def of(cls, name, scene, idx, settings, options, power, coeffs=None) -> _ObjectPlan:
         material, rows, albedo = _vertex_materials(scene, idx, albedo=True)
-        modelled, rows, regions = regions_for(name, rows, albedo, settings, options)
+        modelled, rows, regions = regions_for(name, rows, albedo, settings, options, coeffs)
         lmax, lobe_error, clamped, own_rows, why, warnings = band_limit_for(
             name, rows[modelled], power, settings, options
         )
@@ -701,9 +701,14 @@ class Glossy(SHVectorMethod):
         target = 0.5 * settings.target if options["cpca_target"] == "AUTO" else float(options["cpca_target"])
         out, done = {}, 0
         power = band_powers(settings.environment)
+        coeffs = (
+            None
+            if settings.environment is None
+            else sh.project_equirect(settings.environment, gt.EFFECT_LMAX)
+        )
         for name in names:
             idx = self.sites(scene, name)
-            plan = _ObjectPlan.of(name, scene, idx, settings, options, power)
+            plan = _ObjectPlan.of(name, scene, idx, settings, options, power, coeffs)
             material, rows, own, lmax = plan.material, plan.rows, plan.own, plan.lmax
             glossy = plan.modelled[material]  # the vertices that hold matrices
             sharp_vertex = own[material] >= 0.0
