@@ -27,7 +27,7 @@ CASES = tuple(
     (material, roughness, hdri)
     for hdri in ("forest", "city", "sunset")
     for material in ("dielectric", "gold")
-    for roughness in (0.2, 0.4, 0.6, 0.8)
+    for roughness in ((0.05,) if material == "gold" else ()) + (0.2, 0.4, 0.6, 0.8)
 )
 GOAL = 0.05
 
@@ -85,7 +85,7 @@ def main() -> None:
     by_roughness = {}
     for material, roughness, hdri in CASES:
         obj = scene_for(material, roughness, hdri)
-        refs = [np.load(os.path.join(REFS, f"{material}_r{roughness:.1f}_{hdri}_cam{k}.npz")) for k in (0, 1)]
+        refs = [np.load(os.path.join(REFS, f"{material}_r{roughness:g}_{hdri}_cam{k}.npz")) for k in (0, 1)]
         start = time.perf_counter()
         report = api.bake([obj.name], method="GLOSSY", lmax=6, samples=512, bounces=2, adaptive=False)
         bake = time.perf_counter() - start

@@ -223,7 +223,7 @@ def main() -> None:
         inputs = {**scenes.GLOSSY_MATERIALS["gold"], "Roughness": roughness}
         scenes.assign(obj, scenes.principled_with(bpy, "gold", inputs))
         scenes.environment_world(bpy, maps[hdri])
-        ref = np.load(os.path.join(REFS, f"gold_r{roughness:.1f}_{hdri}_cam0.npz"))
+        ref = np.load(os.path.join(REFS, f"gold_r{roughness:g}_{hdri}_cam0.npz"))
         camera = np.asarray(ref["camera"], dtype=np.float64)
         keep = np.flatnonzero(facing(obj, camera))
         subset = np.sort(

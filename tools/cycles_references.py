@@ -12,10 +12,10 @@ turn, into ``tests/data/cycles/sweep/<hdri>_<k>of<N>.npz`` (keys ``full``, ``rot
 ``samples``): the references of the rotation sweep (``benchmarks/rotation_sweep.py``).
 
 ``--glossy`` bakes the glossy references: Suzanne with a grey dielectric (Base Color 0.5, IOR
-1.5) or a gold metal, at roughness 0.2, 0.4, 0.6 and 0.8, under forest, city and sunset, seen
+1.5) or a gold metal, at roughness 0.2, 0.4, 0.6 and 0.8 (gold at 0.05 too: ``GLOSSY_SHARP``), under forest, city and sunset, seen
 from two cameras (``GLOSSY_CAMERAS``): Cycles COMBINED with ``view_from = 'ACTIVE_CAMERA'``, the
 radiance toward the camera per vertex (diffuse and glossy, direct and indirect), into
-``tests/data/cycles/glossy/<material>_r<roughness>_<hdri>_cam<k>.npz`` (keys ``radiance``,
+``tests/data/cycles/glossy/<material>_r<roughness>_<hdri>_cam<k>.npz`` (roughness as ``%g``: r0.2, r0.05) (keys ``radiance``,
 ``camera``, ``samples``, the material's inputs). About 50 s a bake at 256 samples.
 
 Usage: .venv/blender-5.3/bin/python tools/cycles_references.py [--samples 256] [--hdri forest ...]
@@ -102,6 +102,8 @@ def sweep(bpy, np, maps, args) -> int:
 
 
 GLOSSY_ROUGHNESS = (0.2, 0.4, 0.6, 0.8)
+#: Sharper references, per material (a chrome-like metal: issue 24's goal at 0.05).
+GLOSSY_SHARP = {"gold": (0.05,)}
 #: Camera locations (looking at Suzanne's centre): in front of her face, and 50 degrees to her left.
 GLOSSY_CAMERAS = ((1.7, -3.6, 1.4), (3.9, -1.0, 1.9))
 GLOSSY_TARGET = (0.0, 0.0, 0.72)
@@ -115,10 +117,10 @@ def glossy(bpy, np, maps, args) -> int:
     out = os.path.join(OUT, "glossy")
     os.makedirs(out, exist_ok=True)
     for material, inputs in scenes.GLOSSY_MATERIALS.items():
-        for roughness in GLOSSY_ROUGHNESS:
+        for roughness in GLOSSY_SHARP.get(material, ()) + GLOSSY_ROUGHNESS:
             for name in args.hdri:
                 for k, location in enumerate(GLOSSY_CAMERAS):
-                    path = os.path.join(out, f"{material}_r{roughness:.1f}_{name}_cam{k}.npz")
+                    path = os.path.join(out, f"{material}_r{roughness:g}_{name}_cam{k}.npz")
                     if os.path.exists(path):
                         continue
                     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
