@@ -78,3 +78,48 @@ def box_on_floor():
     # vertex normals: floor up, box corners along the outward diagonal
     normals = np.concatenate([np.tile([0, 0, 1.0], (4, 1)), box - box.mean(axis=0)])
     return vertices, triangles, normals / np.linalg.norm(normals, axis=1)[:, None]
+
+
+def mirror_plane_under_the_sun(bpy, material):
+    """Add > Mesh > Plane (3 m) in ``material``, turned halfway between sunset.exr's sun and a
+    camera 6 m away so that its centre mirrors the sun, the World that HDRI:
+    ``(plane, camera, eye, sun, normal)`` (unit world vectors ``sun`` and ``normal``)."""
+    from mathutils import Vector
+
+    from prt_addon import envmap, sh
+
+    path = bundled_hdris()["sunset"]
+    image = envmap.load(path)
+    dirs = sh.equirect_directions(*image.shape[:2]).reshape(-1, 3)
+    sun = dirs[np.argmax(image.reshape(-1, 3).sum(axis=1))]
+    to_camera = np.array([0.3, -1.0, 0.45]) / np.linalg.norm([0.3, -1.0, 0.45])
+    normal = (sun + to_camera) / np.linalg.norm(sun + to_camera)
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    plane = bpy.context.object
+    plane.rotation_euler = Vector(normal).to_track_quat("Z", "Y").to_euler()
+    plane.data.materials.append(material)
+    import scenes
+
+    scenes.environment_world(bpy, path)
+    eye = to_camera * 6.0
+    bpy.ops.object.camera_add(location=tuple(eye))
+    camera = bpy.context.object
+    camera.rotation_euler = Vector(-to_camera).to_track_quat("-Z", "Y").to_euler()
+    bpy.context.scene.camera = camera
+    return plane, camera, eye, sun, normal
+
+
+def pixel_rays(bpy, camera, eye, width: int, height: int) -> np.ndarray:
+    """``(height * width, 3)`` unit directions from ``eye`` through each pixel's centre of a
+    ``width x height`` render from ``camera`` (row 0 at the bottom, as renders are read)."""
+    bpy.context.view_layer.update()
+    inverse = np.linalg.inv(
+        np.array(camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=width, y=height))
+        @ np.array(camera.matrix_world.inverted())
+    )
+    ys, xs = np.mgrid[0:height, 0:width]
+    ones = np.ones(xs.shape)
+    ndc = np.stack([(xs + 0.5) / width * 2 - 1, (ys + 0.5) / height * 2 - 1, ones, ones], -1)
+    far = ndc.reshape(-1, 4) @ inverse.T
+    ray = far[:, :3] / far[:, 3:] - eye
+    return ray / np.linalg.norm(ray, axis=1, keepdims=True)

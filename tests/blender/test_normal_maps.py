@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 import pytest
 import scenes
-from helpers import bundled_hdris
+from helpers import mirror_plane_under_the_sun, pixel_rays
 
 # Named tolerance: the largest angle between our shading normal and Cycles' Normal bake (object
 # space) of the same corner. Both read the same byte texels (a step is about 0.45 degrees) and
@@ -127,20 +127,6 @@ def test_a_normal_map_turns_a_mirror_planes_sun_reflection_per_pixel(api, empty_
     """Add > Mesh > Plane in gold at roughness 0.05 under sunset.exr, its Normal Map tilting the
     normal 3 degrees along the plane's U: the sun's reflection is drawn where the tilted
     normal mirrors it (within 2 pixels), 8 or more pixels from where the mesh's normal would."""
-    from mathutils import Vector
-
-    from prt_addon import envmap
-
-    path = bundled_hdris()["sunset"]
-    image = envmap.load(path)
-    sh = importlib.import_module("prt_addon.sh")
-    dirs = sh.equirect_directions(*image.shape[:2]).reshape(-1, 3)
-    sun = dirs[np.argmax(image.reshape(-1, 3).sum(axis=1))]
-    to_camera = np.array([0.3, -1.0, 0.45]) / np.linalg.norm([0.3, -1.0, 0.45])
-    normal = (sun + to_camera) / np.linalg.norm(sun + to_camera)
-    bpy.ops.mesh.primitive_plane_add(size=3.0)
-    plane = bpy.context.object
-    plane.rotation_euler = Vector(normal).to_track_quat("Z", "Y").to_euler()
     tilt = np.radians(3.0)
     tilted = bpy.data.images.new("tilt", 4, 4, alpha=True)
     rgba = np.ones((4, 4, 4), dtype=np.float32)
@@ -157,30 +143,13 @@ def test_a_normal_map_turns_a_mirror_planes_sun_reflection_per_pixel(api, empty_
     bsdf.inputs["Base Color"].default_value = (1.0, 0.766, 0.336, 1.0)
     bsdf.inputs["Metallic"].default_value = 1.0
     bsdf.inputs["Roughness"].default_value = 0.05
-    plane.data.materials.append(gold)
-    scenes.environment_world(bpy, path)
-    eye = to_camera * 6.0
-    bpy.ops.object.camera_add(location=tuple(eye))
-    camera = bpy.context.object
-    camera.rotation_euler = Vector(-to_camera).to_track_quat("-Z", "Y").to_euler()
-    bpy.context.scene.camera = camera
+    plane, camera, eye, sun, normal = mirror_plane_under_the_sun(bpy, gold)
     api.bake([plane.name], method="GLOSSY", lmax=4, samples=64, bounces=0, adaptive=False)
     width, height = 64, 48
     frame = api.render([plane.name], camera=camera.name, width=width, height=height, background="NONE")
     covered = frame[..., 3] > 0.99
     luminance = frame[..., :3].sum(axis=2) * covered
-    bpy.context.view_layer.update()
-    inverse = np.linalg.inv(
-        np.array(camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=width, y=height))
-        @ np.array(camera.matrix_world.inverted())
-    )
-    ys, xs = np.mgrid[0:height, 0:width]
-    ndc = np.stack(
-        [(xs + 0.5) / width * 2 - 1, (ys + 0.5) / height * 2 - 1, np.ones(xs.shape), np.ones(xs.shape)], -1
-    )
-    far = ndc.reshape(-1, 4) @ inverse.T
-    ray = far[:, :3] / far[:, 3:] - eye
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    ray = pixel_rays(bpy, camera, eye, width, height)
     rotation = np.array(plane.matrix_world)[:3, :3]
     u_axis = rotation[:, 0] / np.linalg.norm(rotation[:, 0])  # the plane's tangent: its UV's u
     mapped = np.cos(tilt) * normal + np.sin(tilt) * u_axis

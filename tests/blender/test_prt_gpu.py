@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 import pytest
 import scenes
-from helpers import bundled_hdris
+from helpers import bundled_hdris, mirror_plane_under_the_sun, pixel_rays
 
 pytestmark = pytest.mark.gpu
 
@@ -229,31 +229,10 @@ def test_a_mirror_plane_of_four_vertices_shows_the_sun_per_pixel(api, empty_scen
     the sun's mirror image falls inside it: no vertex's reflection meets the sun, yet the render
     draws the sun's reflection per pixel, brightest where the pixel's reflection vector is closest
     to the sun's direction (within 2 pixels)."""
-    from prt_addon import envmap
-
-    path = bundled_hdris()["sunset"]
-    image = envmap.load(path)
-    sh = importlib.import_module("prt_addon.sh")
-    dirs = sh.equirect_directions(*image.shape[:2]).reshape(-1, 3)
-    sun = dirs[np.argmax(image.reshape(-1, 3).sum(axis=1))]
-    # the plane turned halfway between the sun and the camera: its centre mirrors the sun
-    to_camera = np.array([0.3, -1.0, 0.45]) / np.linalg.norm([0.3, -1.0, 0.45])
-    normal = (sun + to_camera) / np.linalg.norm(sun + to_camera)
-    from mathutils import Vector
-
-    bpy.ops.mesh.primitive_plane_add(size=3.0)
-    plane = bpy.context.object
-    plane.rotation_euler = Vector(normal).to_track_quat("Z", "Y").to_euler()
     gold = scenes.principled(bpy, "Mirror", (1.0, 0.766, 0.336))
     gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
     gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.05
-    plane.data.materials.append(gold)
-    scenes.environment_world(bpy, path)
-    eye = to_camera * 6.0
-    bpy.ops.object.camera_add(location=tuple(eye))
-    camera = bpy.context.object
-    camera.rotation_euler = Vector(-to_camera).to_track_quat("-Z", "Y").to_euler()
-    bpy.context.scene.camera = camera
+    plane, camera, eye, sun, normal = mirror_plane_under_the_sun(bpy, gold)
     api.bake([plane.name], method="GLOSSY", lmax=4, samples=64, bounces=0, adaptive=False)
     per_vertex = api.relight(plane.name)
     width, height = 64, 48
@@ -262,25 +241,7 @@ def test_a_mirror_plane_of_four_vertices_shows_the_sun_per_pixel(api, empty_scen
     luminance = frame[..., :3].sum(axis=2) * covered
     assert luminance.max() > 5.0 * per_vertex.sum(axis=1).max()
     # where each pixel's reflection vector is closest to the sun
-    bpy.context.view_layer.update()
-    inverse = np.linalg.inv(
-        np.array(camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=width, y=height))
-        @ np.array(camera.matrix_world.inverted())
-    )
-    ys, xs = np.mgrid[0:height, 0:width]
-    ndc = np.stack(
-        [
-            (xs + 0.5) / width * 2 - 1,
-            (ys + 0.5) / height * 2 - 1,
-            np.ones_like(xs, float),
-            np.ones_like(xs, float),
-        ],
-        -1,
-    )
-    far = ndc.reshape(-1, 4) @ inverse.T
-    far = far[:, :3] / far[:, 3:]
-    ray = far - eye
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    ray = pixel_rays(bpy, camera, eye, width, height)
     reflect = ray - 2.0 * (ray @ normal)[:, None] * normal
     closeness = (reflect @ sun).reshape(height, width) * covered
     want = np.unravel_index(np.argmax(closeness), closeness.shape)
