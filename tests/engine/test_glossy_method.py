@@ -523,3 +523,24 @@ def test_one_region_is_modelled_whole_and_the_option_is_checked(registered):
     assert np.abs(values.model.means).sum(axis=1).min() > 0.0  # no zero cluster appended
     with pytest.raises(ValueError, match="diffuse_regions must be True or False"):
         registered.check_options({"diffuse_regions": "yes"})
+
+
+def test_each_regions_change_is_its_own_material_measured_alone():
+    from prt_addon.methods.glossy import specular
+
+    coeffs = sh.project_equirect(sky_with_sun(), gt.EFFECT_LMAX)
+    rows = np.array(
+        [
+            ROUGH,
+            GOLD,
+            (0.2, 0.1, 0.05, 0.0, 0.3, 1.5, 0.5, 1.0, 1.0, 1.0),
+            (0.6,) * 3 + (0.0, 1.0, 1.0) + (0.5, 1, 1, 1),
+        ]
+    )
+    need, effect = specular.glossy_regions(rows, coeffs, 0.02)
+    assert need[1] and np.isnan(effect[1])  # a metal: always, not measured
+    for k in (0, 2, 3):
+        assert effect[k] == pytest.approx(specular.specular_change(rows[k : k + 1], [1.0], coeffs), rel=1e-12)
+        assert need[k] == (effect[k] > 0.02)
+    assert effect[3] == pytest.approx(0.0, abs=1e-12)  # IOR 1: no reflection at all
+    assert need[2] and not need[0]  # a dark smooth plastic is its reflection; a rough grey is not

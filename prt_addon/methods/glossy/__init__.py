@@ -121,8 +121,8 @@ _LEVELS: dict = {}
 def prefiltered_environment(image) -> prefilter.Prefiltered:
     """The environment ``image`` ``(H, W, 3)`` prefiltered for sharp reflections
     (:func:`prefilter.prefilter`, non-finite and negative pixels as 0), made once per image
-    array: a sharp bake makes it (in its worker, with its progress) so that the first draw
-    finds it made. Thread-safe in effect (a race makes it twice, never wrong)."""
+    array: a sharp bake makes it (in its worker, at the end of its compute) so that the first
+    draw finds it made. Thread-safe in effect (a race makes it twice, never wrong)."""
     ident = id(image)
     entry = _LEVELS.get(ident)
     if entry is not None and entry[0]() is image:

@@ -86,6 +86,14 @@ def _lobe_table(row: tuple):
     return brdf.lobe_table(brdf.Principled.from_row(row), gt.EFFECT_LMAX)
 
 
+def _effect_sums(rows, coeffs) -> np.ndarray:
+    """Per row ``(M, 2)``: the specular part's squared change and the radiance's squared sum
+    (:func:`.matrices.specular_effect`, unshadowed, at Auto's rotations)."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    tables = [_lobe_table(tuple(float(x) for x in row)) for row in rows]
+    return gt.specular_effect(tables, rows[:, :3], rows[:, 3], coeffs, rotations=auto.ROTATIONS)
+
+
 def specular_change(rows, weights, coeffs) -> float:
     """Relative RMS change the specular part makes to the radiance of a surface with these
     materials (:func:`.matrices.specular_effect`, unshadowed, at Auto's rotations).
@@ -93,9 +101,7 @@ def specular_change(rows, weights, coeffs) -> float:
     ``rows``: ``(M, 10)`` material rows (:meth:`.brdf.Principled.from_row`); ``weights``:
     ``(M,)`` their shares of the surface; ``coeffs``: the lighting in SH.
     """
-    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
-    tables = [_lobe_table(tuple(float(x) for x in row)) for row in rows]
-    sums = gt.specular_effect(tables, rows[:, :3], rows[:, 3], coeffs, rotations=auto.ROTATIONS)
+    sums = _effect_sums(rows, coeffs)
     w = np.asarray(weights, dtype=np.float64).reshape(-1)
     w = w / max(w.sum(), 1e-30)
     num, den = float(w @ sums[:, 0]), float(w @ sums[:, 1])
@@ -108,12 +114,10 @@ def glossy_regions(rows, coeffs, target: float) -> tuple[np.ndarray, np.ndarray]
     ``coeffs`` the lighting in SH). Metals always need it; their change is not measured (NaN)."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
     metal = rows[:, 3] >= METAL
-    effect = np.array(
-        [
-            np.nan if m else specular_change(row[None], [1.0], coeffs)
-            for row, m in zip(rows, metal, strict=True)
-        ]
-    )
+    effect = np.full(len(rows), np.nan)
+    if (~metal).any():  # one product for every region's lobe
+        sums = _effect_sums(rows[~metal], coeffs)
+        effect[~metal] = np.sqrt(sums[:, 0] / np.where(sums[:, 1] > 0.0, sums[:, 1], np.inf))
     return metal | (np.nan_to_num(effect) > GLOSSY_SHARE * target), effect
 
 
