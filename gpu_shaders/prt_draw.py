@@ -372,7 +372,9 @@ def draw(mesh: PRTMesh, block: LightingBlock, *, display_lut=None, shadows=None)
         pixel_lights=shadows is not None,
         normal_map=mesh.normal_texture is not None,
     )
-    shaded = mesh.normal_texture is not None and (shadows is not None or bool(mesh.payload.pixel_specular))
+    shaded = mesh.normal_texture is not None and shaders.reads_normal_map(
+        mesh.payload, pixel_lights=shadows is not None
+    )
     _bind(shader, mesh, block, display_lut=display_lut, shaded=shaded)
     if shadows is not None:
         shadows.bind(shader)

@@ -27,6 +27,7 @@ __all__ = [
     "gpu_limits",
     "sampler_parts",
     "fits_pixel_lights",
+    "reads_normal_map",
     "CLAY_PARAMS_FLOATS",
     "TEXTURE_WIDTH",
     "LAYER_ROWS",
@@ -284,6 +285,12 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
     return info
 
 
+def reads_normal_map(payload, *, pixel_lights: bool) -> bool:
+    """Whether a variant shades anything per pixel by a normal image: its per-pixel lights, or
+    the method's per-pixel part (``GPUPayload.pixel_specular``)."""
+    return bool(pixel_lights) or bool(getattr(payload, "pixel_specular", False))
+
+
 def fits_pixel_lights(payload, *, display: bool = False, images: int = 0) -> bool:
     """Whether the per-pixel lights' maps fit beside a payload's textures and ``images`` images
     in UV space (albedo, emission, shading normal) in one shader's samplers (else its lights
@@ -312,7 +319,7 @@ def prt(
     shadow maps (not for the read-back, which keeps every light per vertex). ``normal_map=True``
     (with ``albedo_map``): the shading normal read per pixel from an object-space image.
     """
-    normal_map = normal_map and (pixel_lights or bool(getattr(payload, "pixel_specular", False)))
+    normal_map = normal_map and reads_normal_map(payload, pixel_lights=pixel_lights)
     variant = _Variant(readback, display, albedo_map, emission_map, pixel_lights, normal_map)
     name = _prt_name(payload, variant)
     shader = _cache.get(name)
