@@ -93,7 +93,7 @@ def measures(image, reference, where) -> tuple[float, float]:
 
 def normal_map_effect(bottle) -> dict:
     """The normal map's tilt and its effect on the unshadowed diffuse light, over the texels."""
-    from bl_ext.prt_source.prt.bridge import materials, normal_map
+    from bl_ext.prt_source.prt.bridge import base_color, materials, normal_map
     from bl_ext.prt_source.prt.prt_addon import sh, uvmaps
 
     mesh = bottle.data
@@ -101,7 +101,7 @@ def normal_map_effect(bottle) -> dict:
     loops = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
     mesh.loop_triangles.foreach_get("loops", loops)
     loops = loops.reshape(-1, 3)
-    layer = next((u for u in mesh.uv_layers if u.active_render), mesh.uv_layers.active)
+    layer = base_color.render_uv_layer(mesh)
     uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
     layer.uv.foreach_get("vector", uv)
     coverage = uvmaps.rasterize(uv.reshape(-1, 2)[loops], 512, 512)

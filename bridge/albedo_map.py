@@ -28,7 +28,7 @@ import hashlib
 import numpy as np
 
 from ..prt_addon import uvmaps
-from . import materials, normal_map
+from . import base_color, materials, normal_map
 
 __all__ = ["AlbedoMap", "albedo_map", "map_size", "clear", "PADDING"]
 
@@ -55,11 +55,6 @@ class AlbedoMap:
     normal: np.ndarray | None = None
 
 
-def _uv_layer(mesh):
-    layers = mesh.uv_layers
-    return next((u for u in layers if u.active_render), None) or layers.active
-
-
 def map_size(obj) -> int:
     """The albedo image's side for ``obj``: its materials' largest Image Texture, clamped."""
     largest = 0
@@ -81,7 +76,7 @@ def albedo_map(obj, mesh, warnings: list | None = None) -> AlbedoMap | None:
     bumped = normal_map.mapped(obj)
     if not (materials.textured(obj) or materials.textured_emission(obj) or bumped):
         return None
-    layer = _uv_layer(mesh)
+    layer = base_color.render_uv_layer(mesh)
     if layer is None:
         return None
     uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)

@@ -25,11 +25,20 @@ import numpy as np
 
 from ..prt_addon import texturing
 
-__all__ = ["Unsupported", "evaluate"]
+__all__ = ["Unsupported", "evaluate", "render_uv_layer"]
 
 #: Colour spaces whose pixels are used as they are (data or already linear).
 _LINEAR_SPACES = {"Non-Color", "Linear", "Linear Rec.709", "Linear CIE-XYZ E", "Raw", "Linear Rec.2020"}
 _MAX_DEPTH = 64
+
+
+def render_uv_layer(mesh, name: str = ""):
+    """The UV map ``name`` of ``mesh``, or (``name`` empty) the one Cycles renders with: the
+    render-active one, else the active one; None when there is none."""
+    layers = mesh.uv_layers
+    if name:
+        return layers.get(name)
+    return next((u for u in layers if u.active_render), None) or layers.active
 
 
 class Unsupported(Exception):
@@ -61,7 +70,7 @@ class _Context:
             if layer is None:
                 raise Unsupported(f"the UV map {name!r} is not on mesh {self.mesh.name!r}", bakeable=False)
         else:
-            layer = next((u for u in layers if u.active_render), None) or layers.active
+            layer = render_uv_layer(self.mesh)
             if layer is None:
                 raise Unsupported(
                     f"mesh {self.mesh.name!r} has no UV map for its image texture", bakeable=False

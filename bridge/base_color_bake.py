@@ -39,11 +39,6 @@ def _signature(obj) -> str:
     return hashlib.blake2b(repr(materials.signature(obj)).encode(), digest_size=10).hexdigest()
 
 
-def _uv_layer(mesh):
-    layers = mesh.uv_layers
-    return next((u for u in layers if u.active_render), None) or layers.active
-
-
 def unsupported(obj) -> list:
     """The materials of ``obj`` whose linked Base Color the node walk cannot follow and Cycles
     can (procedural textures, groups, attributes)."""
@@ -118,7 +113,7 @@ def ensure(obj, made: list) -> str | None:
         return None
     if current(obj) is not None:
         return None
-    layer = _uv_layer(obj.data)
+    layer = base_color.render_uv_layer(obj.data)
     names = ", ".join(repr(m.name) for m in materials_)
     if layer is None:
         return f"object {obj.name!r}: Base Color of {names} is procedural and the object has no UV map to bake it into"
@@ -192,7 +187,7 @@ def _cycles_bake(obj, image) -> None:
             other.select_set(False)
         obj.select_set(True)
         view_layer.objects.active = obj
-        layer = _uv_layer(obj.data)
+        layer = base_color.render_uv_layer(obj.data)
         try:
             result = bpy.ops.object.bake(
                 type="DIFFUSE", pass_filter={"COLOR"}, target="IMAGE_TEXTURES", uv_layer=layer.name

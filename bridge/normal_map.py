@@ -67,12 +67,13 @@ def check(material, mesh) -> list[str]:
     if node.inputs["Strength"].is_linked:
         out.append(f"material {material.name!r}: its Normal Map's linked Strength is read as its value")
     if node.space == "TANGENT":
-        layers = mesh.uv_layers
-        if (layers.get(node.uv_map) if node.uv_map else (layers.active or None)) is None:
+        totals = np.empty(len(mesh.polygons), dtype=np.int64)
+        mesh.polygons.foreach_get("loop_total", totals)
+        if base_color.render_uv_layer(mesh, node.uv_map) is None:
             out.append(
                 f"material {material.name!r}: its normal map needs a UV map the mesh {mesh.name!r} lacks"
             )
-        elif any(p.loop_total > 4 for p in mesh.polygons):
+        elif (totals > 4).any():
             out.append(
                 f"material {material.name!r}: its normal map's tangents need triangles and quads; mesh"
                 f" {mesh.name!r} has n-gons, so its mesh normals are used (triangulate it)"
@@ -97,8 +98,7 @@ def _corner_normals(mesh) -> np.ndarray:
 def _tangents(mesh, uv_map: str):
     """``(tangent (L, 3), sign (L,))`` of the UV map ``uv_map`` (the render one if empty), or a
     reason they cannot be computed."""
-    layers = mesh.uv_layers
-    layer = layers.get(uv_map) if uv_map else next((u for u in layers if u.active_render), layers.active)
+    layer = base_color.render_uv_layer(mesh, uv_map)
     if layer is None:
         return f"its UV map {uv_map!r} is not on the mesh" if uv_map else "the mesh has no UV map"
     try:
@@ -131,11 +131,6 @@ def point_normals(obj, mesh, corners, bary, warnings: list | None = None) -> np.
         node, problem = normal_map_node(slot.material) if slot.material is not None else (None, None)
         if not len(rows) or node is None:
             continue
-        strength_socket = node.inputs["Strength"]
-        if strength_socket.is_linked and warnings is not None:
-            warnings.append(
-                f"material {slot.material.name!r}: its Normal Map's linked Strength is read as its value"
-            )
         try:
             color, notes = base_color.evaluate(node.inputs["Color"], mesh, corners[rows], bary[rows])
         except base_color.Unsupported as exc:
@@ -144,7 +139,7 @@ def point_normals(obj, mesh, corners, bary, warnings: list | None = None) -> np.
             continue
         if warnings is not None:
             warnings.extend(notes)
-        strength = float(strength_socket.default_value)
+        strength = float(node.inputs["Strength"].default_value)  # a linked one: check() says so
         if node.space == "OBJECT":
             out[rows] = normals.object_space(color, smooth[rows], strength)
             continue
