@@ -32,11 +32,15 @@ GOLD = (1.0, 0.766, 0.336, 1.0, 0.4, 1.5, 0.5, 1.0, 1.0, 1.0)  # Base Color + th
 DIFFUSE_REGION = (0.6, 0.6, 0.6, 0.0, 1.0, 1.5, 0.0, 1.0, 1.0, 1.0)
 
 
-def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng, diffuse_share=0.0, channels=1):
+def glossy_values(
+    n_vertices, glossy_lmax, clusters, vectors, rng, diffuse_share=0.0, channels=1, lookups=False
+):
     """A synthetic glossy bake: diffuse SH at lmax 6 (scalar), a CPCA model of ``clusters`` x
     ``vectors`` on matrices at ``glossy_lmax``, one gold material; with ``diffuse_share``, that
     share of the vertices a region drawn diffuse (the zero cluster, as the bake stores them);
-    ``channels`` 3: matrices per colour channel (a metal beside coloured occluders)."""
+    ``channels`` 3: matrices per colour channel (a metal beside coloured occluders); ``lookups``:
+    the World looked up per pixel over the SH lobe, as a default bake of roughness 0.45 or more
+    draws it (random bits on the 16 x 16 grid)."""
     n = (glossy_lmax + 1) ** 2
     model = cpca.CPCA(
         means=rng.normal(size=(clusters, channels * n * n)).astype(np.float32) * 0.01,
@@ -55,7 +59,20 @@ def glossy_values(n_vertices, glossy_lmax, clusters, vectors, rng, diffuse_share
             cpca.CPCA(model.means, model.bases, model.cluster[~plain], model.weights[~plain]), ~plain
         )
     rows = np.array([GOLD, DIFFUSE_REGION])
-    return glossy_cpca.GlossyValues(diffuse, model, material, rows, glossy_lmax)
+    if not lookups:
+        return glossy_cpca.GlossyValues(diffuse, model, material, rows, glossy_lmax)
+    words = rng.integers(0, 2**32, size=(n_vertices, 48), dtype=np.uint32)
+    return glossy_cpca.GlossyValues(
+        diffuse,
+        model,
+        material,
+        rows,
+        glossy_lmax,
+        sharp=[GOLD[4], -1.0],
+        alone=[False, False],
+        words=words,
+        grid=16,
+    )
 
 
 def main() -> None:
@@ -72,12 +89,13 @@ def main() -> None:
         "at 100k), its diffuse part at lmax 6; diffuse: SH scalar transfer at lmax 6, the same as the",
         "glossy bake's diffuse part. Best of 2 draws after a warm-up (1M vertices: 1 draw). The last",
         "columns: the same glossy lmax 4 bake with 90% of its vertices a region drawn diffuse (their",
-        "shader path is the diffuse one).",
+        "shader path is the diffuse one), and with the World looked up per pixel over the SH lobe (what",
+        "a default bake draws, its visibility bits on the 16 x 16 grid).",
         "",
         "## Draw time",
         "",
-        "| vertices | diffuse draw, ms | glossy lmax 4 draw, ms | ratio | glossy lmax 6 draw, ms | ratio | glossy upload, s | lmax 4, 90% diffuse regions, ms | ratio |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| vertices | diffuse draw, ms | glossy lmax 4 draw, ms | ratio | glossy lmax 6 draw, ms | ratio | glossy upload, s | lmax 4, 90% diffuse regions, ms | ratio | lmax 4, the World per pixel, ms | ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     worst = 0.0
     for n, sizes, repeat in ((317, (4, 6), 2), (1000, (4,), 1)):
@@ -108,6 +126,14 @@ def main() -> None:
                 np.eye(4), glossy.gpu_lighting(lighting, 0.3, 6, options), eye=(0.3, -2.0, 2.0, 1.0)
             )
             times["regions"] = timed_draws(lambda m=mesh, b=frame: prt_draw.draw(m, b), repeat=repeat)
+            values = glossy_values(len(pos), 4, 256, 16, rng, lookups=True)
+            options = {"glossy_lmax": 4, "sharp": True}
+            mesh = prt_draw.build(draw_data("glossy", pos, tris, "GLOSSY", values, 6, options))
+            lighting = glossy.project(image, 6, options)
+            frame = prt_draw.lighting_block(
+                np.eye(4), glossy.gpu_lighting(lighting, 0.3, 6, options), eye=(0.3, -2.0, 2.0, 1.0)
+            )
+            times["lookups"] = timed_draws(lambda m=mesh, b=frame: prt_draw.draw(m, b), repeat=repeat)
         cells = []
         for glossy_lmax in (4, 6):
             if glossy_lmax in times:
@@ -119,6 +145,11 @@ def main() -> None:
         regions = (
             f" | {1e3 * times['regions']:.1f} | {times['regions'] / times['diffuse']:.2f}"
             if "regions" in times
+            else " | - | -"
+        )
+        regions += (
+            f" | {1e3 * times['lookups']:.1f} | {times['lookups'] / times['diffuse']:.2f}"
+            if "lookups" in times
             else " | - | -"
         )
         lines.append(

@@ -228,8 +228,8 @@ def results(report, entry, bake_seconds, rows, samples, bumps) -> str:
         f"Its normal map over {bumps['texels']:,} texels: the mapped normal {bumps['median']:.1f} degrees"
         f" from the mesh's at the median, {bumps['p90']:.1f} at the 90th percentile, {bumps['max']:.0f} at"
         f" most; the unshadowed diffuse light at the mapped normals differs from that at the mesh's by"
-        f" {bumps['change']:.1%} RMS (the environment's diffuse light stays at the mesh's normals; sharp"
-        " reflections and suns follow the map per pixel).",
+        f" {bumps['change']:.1%} RMS (the environment's diffuse light stays at the mesh's normals; the"
+        " World's reflection and the suns follow the map per pixel).",
         "",
         "![Per camera: PRT, Cycles, the error per pixel](gltf_model.png)",
         "",

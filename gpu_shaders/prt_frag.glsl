@@ -86,14 +86,16 @@ void main()
   vec3 radiance = v_color;
 #endif
 #ifdef PRT_PIXEL_SPECULAR
-  /* the method's per-pixel part at this pixel's normal and view (glossy: sharp reflections) */
+  /* the method's per-pixel part at this pixel's normal and view (glossy: the World's reflection) */
   vec3 pixel_normal = normalize(v_normal);
   vec3 pixel_eye = light.eye.w > 0.5 ? normalize(light.eye.xyz - v_world) : normalize(light.eye.xyz);
 #  ifdef PRT_NORMAL_MAP
   pixel_normal = prt_valid_reflection(
       prt_shading_normal(pixel_normal), prt_geometric_normal(v_world, pixel_normal), pixel_eye);
 #  endif
-  radiance += max(prt_pixel_specular(v_material, v_specular, pixel_normal, pixel_eye), vec3(0.0)) * light.params.x;
+  /* what the pixel's lookup adds, less the vertices' own lookups interpolated (v_specular_base) */
+  radiance = max(radiance + prt_pixel_specular(v_material, v_specular, pixel_normal, pixel_eye) * light.params.x
+                 - v_specular_base, vec3(0.0));
 #endif
   frag_color = vec4(prt_display(radiance), 1.0);
 }

@@ -7,8 +7,10 @@
  * (PRT_ALBEDO_MAP) it passes the light and the UV on, and the fragment stage multiplies and
  * clamps per pixel. With per-pixel lights (PRT_PIXEL_LIGHTS) it passes the light so too, and the
  * world position, normal and albedo, for the fragment stage to add their direct light and the
- * material's specular layer. A method with a per-pixel part (PRT_PIXEL_SPECULAR: glossy sharp
- * reflections) passes what that part needs of the vertex, and the fragment stage adds it. */
+ * material's specular layer. A method with a per-pixel part (PRT_PIXEL_SPECULAR: glossy
+ * reflections of the World) passes what that part needs of the vertex (v_specular) and what it
+ * replaces of the vertex's radiance (v_specular_base), and the fragment stage adds the one less
+ * the other. */
 void main()
 {
   vec3 world = (model * vec4(pos, 1.0)).xyz;
@@ -47,7 +49,9 @@ void main()
 #ifdef PRT_PIXEL_SPECULAR
   /* what the method's per-pixel part needs of the vertex (GPUPayload.pixel_specular) */
   int material_row;
-  v_specular = prt_vertex_specular(vidx, normal, to_eye, material_row);
+  vec3 specular_base;
+  v_specular = prt_vertex_specular(vidx, normal, to_eye, material_row, specular_base);
+  v_specular_base = specular_base * light.params.x;
   v_material = material_row;
 #endif
 #ifdef PRT_READBACK

@@ -215,6 +215,7 @@ def _prt_info(payload, variant: _Variant) -> gpu.types.GPUShaderCreateInfo:
         iface.smooth("VEC3", "v_albedo")
     if pixel_specular:  # the method's per-pixel part (GPUPayload.pixel_specular)
         iface.smooth("VEC4", "v_specular")
+        iface.smooth("VEC3", "v_specular_base")
         iface.flat("INT", "v_material")
     info = gpu.types.GPUShaderCreateInfo()
     for key, value in payload.defines.items():

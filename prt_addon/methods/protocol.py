@@ -136,10 +136,12 @@ class GPUPayload:
         scale): a per-pixel albedo then evaluates it at 0 and 1.
     pixel_specular : bool
         Whether the GLSL draws part of its radiance per pixel: it defines ``vec4
-        prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material)`` and ``vec3
-        prt_pixel_specular(int material, vec4 values, vec3 normal, vec3 to_eye)``, and leaves that
-        part out of ``prt_radiance`` where ``PRT_PIXEL_SPECULAR`` is defined (every variant but
-        the per-vertex read-back).
+        prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material, out vec3
+        base)`` and ``vec3 prt_pixel_specular(int material, vec4 values, vec3 normal, vec3
+        to_eye)``, and leaves that part out of ``prt_radiance`` where ``PRT_PIXEL_SPECULAR`` is
+        defined (every variant but the per-vertex read-back); the vertex's ``values`` reach the
+        pixel interpolated, and the pixel adds its part less the interpolated ``base`` (what its
+        part replaces of the vertex's radiance).
     """
 
     source: str

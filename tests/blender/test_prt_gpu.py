@@ -249,6 +249,44 @@ def test_a_mirror_plane_of_four_vertices_shows_the_sun_per_pixel(api, empty_scen
     assert abs(want[0] - got[0]) <= 2 and abs(want[1] - got[1]) <= 2, (want, got)
 
 
+@pytest.mark.parametrize("lookups", [True, False])
+def test_a_rough_metal_plane_of_four_vertices_shows_the_suns_highlight_per_pixel(
+    api, empty_scene, gpu_backend, lookups
+):
+    """The same plane at roughness 0.5, which the band limit holds (the SH lobe per vertex): the
+    World's lookup at each pixel's reflection less the vertices' own adds what is finer than the
+    four vertices, so the sun's highlight peaks inside the plane, brighter than every vertex;
+    with the lookups off the render is the vertices' light interpolated, no brighter than the
+    brightest of them."""
+    gold = scenes.principled(bpy, "Gold", (1.0, 0.766, 0.336))
+    gold.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    gold.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.5
+    plane, camera, eye, sun, normal = mirror_plane_under_the_sun(bpy, gold)
+    api.bake(
+        [plane.name], method="GLOSSY", lmax=4, samples=64, bounces=0, adaptive=False,
+        options={"sharp_reflections": lookups},
+    )  # fmt: skip
+    values = api.read_bake(plane.name)["values"]
+    assert values.materials[0, 4] == pytest.approx(0.5)  # not clamped: the SH lobe is its own
+    brightest_vertex = api.relight(plane.name).sum(axis=1).max()
+    width, height = 64, 48
+    frame = api.render([plane.name], camera=camera.name, width=width, height=height, background="NONE")
+    covered = frame[..., 3] > 0.99
+    inner = covered.copy()
+    for axis in (0, 1):
+        for step in (-2, -1, 1, 2):
+            inner &= np.roll(covered, step, axis=axis)
+    luminance = frame[..., :3].sum(axis=2) * covered
+    peak = np.unravel_index(np.argmax(luminance), luminance.shape)
+    print(
+        f"lookups {lookups}: brightest pixel {luminance.max():.3f}, brightest vertex {brightest_vertex:.3f}"
+    )
+    if lookups:
+        assert inner[peak] and luminance.max() > 1.05 * brightest_vertex, peak
+    else:
+        assert luminance.max() <= 1.01 * brightest_vertex
+
+
 def test_glossy_matrices_at_lmax_8_bake_relight_and_draw(api, baked_scene):
     """The highest band limit glossy transfer allows by hand (81 x 81 matrices): the shader's
     arrays and loops at their largest still give the CPU relight."""

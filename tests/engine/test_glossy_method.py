@@ -263,6 +263,33 @@ def test_a_mirror_reflects_through_sharp_lookups_or_is_clamped_with_a_warning(re
     assert not outcome.results["Patch"].warnings and values.materials[0, 4] == pytest.approx(0.5)
 
 
+def test_the_lookup_alone_below_0_45_and_over_the_sh_lobe_above(registered):
+    """Roughness 0.43, which glossy lmax 4 holds (its floor is about 0.41), is below 0.45: its
+    World is the lookup alone, its SH lobe (the scene's reflection) at its own roughness, not
+    clamped. At 0.5 the lookup only adds what is finer than the vertices: per vertex the bake
+    relights exactly as with the lookups off (the same rays, the same matrices)."""
+    from prt_addon import principled as brdf
+
+    assert brdf.min_roughness(4) < 0.43 < glossy.SHARP_ROUGHNESS
+    brushed = GOLD[:4] + (0.43,) + GOLD[5:]
+    outcome, values, _ = bake(patch_scene(brushed), sky_with_sun(), glossy_lmax=4)
+    assert outcome.results["Patch"].reasons["glossy_lmax"][-1].code == "sharp_reflections"
+    assert values.materials[0, 4] == pytest.approx(0.43) and values.sharp[0] == pytest.approx(0.43)
+    assert values.alone.tolist() == [True] and values.grid == 32
+    again = registered.decode(registered.encode(outcome.results["Patch"]))
+    assert again.alone.tolist() == [True]
+    scene = patch_scene()  # 0.5
+    image = sky_with_sun()
+    _, values, options = bake(scene, image, glossy_lmax=4)
+    assert values.alone.tolist() == [False] and values.sharp[0] == pytest.approx(0.5)
+    _, plain, _ = bake(scene, image, glossy_lmax=4, sharp_reflections=False)
+    lighting = registered.project(image, 4, options)
+    eye = np.array([-3.2, 0.4, 1.2])
+    with_lookups = registered.relight(values, lighting, view=eye, surface=surface(scene))
+    without = registered.relight(plain, lighting, view=eye, surface=surface(scene))
+    np.testing.assert_allclose(with_lookups, without, rtol=1e-6, atol=1e-7)
+
+
 def test_the_up_front_texture_sizes_bound_what_the_bake_draws(registered):
     scene = patch_scene()
     image = sky_with_sun()
@@ -273,18 +300,24 @@ def test_the_up_front_texture_sizes_bound_what_the_bake_draws(registered):
         4, 64, 1, options=registered.check_options({"glossy_lmax": 3}), environment=image
     )
     estimate = registered.gpu_textures(len(values), settings, 3)  # gold: coloured bounces
-    assert len(estimate) == len(drawn) + 2  # and, with sharp reflections on, the bits and levels
+    # the lookups of the World (on by default): the bits drawn beside the tables, and the
+    # prefiltered World, a frame texture of one part
+    assert len(estimate) == len(drawn) + 1
     assert estimate[0] == drawn[0]  # the diffuse vectors: known before the bake
     assert estimate[1] >= drawn[1] and estimate[1] == 7 * len(values)  # the weights: CPCA's largest
     assert estimate[2:4] == [1, 1] and max(drawn[2:]) < 4096 * 16384  # tables: one texture part each
-    # a mirror draws them: the bits' texels as counted, the prefiltered World one part
+    # roughness 0.5, which the band limit holds: the coarser grid's bits, within the count
+    assert values.grid == 16 and len(payload.textures["sharp_tex"]) < estimate[4] and estimate[5] == 1
+    # a mirror: the finer grid's, as counted
     _, sharp, _ = bake(patch_scene(GOLD[:4] + (0.0,) + GOLD[5:]), image, glossy_lmax=3)
     sharp_payload = registered.gpu_payload(sharp)
-    assert len(sharp_payload.textures["sharp_tex"]) == estimate[4] and estimate[5] == 1
+    assert sharp.grid == 32 and len(sharp_payload.textures["sharp_tex"]) == estimate[4]
     off = dataclasses.replace(
         settings, options=registered.check_options({"glossy_lmax": 3, "sharp_reflections": False})
     )
-    assert len(registered.gpu_textures(len(values), off, 3)) == len(drawn)
+    _, plain, _ = bake(scene, image, glossy_lmax=3, sharp_reflections=False)
+    plain_drawn = [len(t) for t in registered.gpu_payload(plain).textures.values()] + [1]
+    assert len(registered.gpu_textures(len(values), off, 3)) == len(plain_drawn)
     limits = (max(estimate), 5)  # a part the size of the largest texture, five samplers: six textures
     request = pipeline.Request(
         ["Patch"], method="GLOSSY", lmax=4, samples=64, options={"glossy_lmax": 3}, environment=image,

@@ -46,7 +46,7 @@ from . import sharp as sharp_mod
 from .glossy_cpca import GlossyValues
 from .turns import block_texels
 
-__all__ = ["Glossy", "specular", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX"]
+__all__ = ["Glossy", "specular", "SPECULAR", "AUTO_LMAX_CAP", "AUTO_LMAX_MIN", "MAX_LMAX", "SHARP_ROUGHNESS"]
 
 #: The specular inputs per row (after Base Color), as ``bridge.materials.DEFAULT_SPECULAR``.
 SPECULAR = ("metallic", "roughness", "ior", "specular_ior_level", "tint_r", "tint_g", "tint_b")
@@ -57,6 +57,13 @@ DEFAULT_SPECULAR = (0.0, 0.5, 1.5, 0.0, 1.0, 1.0, 1.0)
 #: The highest band limit 'AUTO' takes for the matrices ((lmax + 1)^4 floats a vertex before
 #: compression), and the highest allowed by hand.
 AUTO_LMAX_CAP = 6
+#: Materials below this roughness (or below what the band limit holds, where that is rougher)
+#: reflect the World through the prefiltered lookup alone, shadowed by the bits, and the scene
+#: through the SH lobe at their roughness or the band limit's sharpest, whichever is rougher
+#: (.sharp). Chosen against Cycles: gold Suzanne at 0.4 is closer so than through the SH lobe
+#: (metal_split.md, glossy_cycles.md), so is the WaterBottle's body at 0.35 in F12
+#: (gltf_model.md); at 0.6 the lookup was three times worse than the SH lobe.
+SHARP_ROUGHNESS = 0.45
 #: The lowest band limit 'AUTO' takes: the matrices carry the shadowing as well as the lobe, and
 #: below 4 bands the shadows in the reflections blur away (measured against Cycles: gold at
 #: roughness 0.8 under sunset.exr at glossy lmax 2, which the lobe alone asks for, missed by
@@ -69,7 +76,7 @@ CPCA_CANDIDATES = ((1, 4), (8, 4), (16, 8), (32, 8), (64, 8), (64, 16), (128, 16
 OPTIONS = {
     "glossy_lmax": "AUTO",  # band limit of the transfer matrices, or 'AUTO'
     "cpca_target": "AUTO",  # relative error of T L the compression may add ('AUTO': half the bake's target)
-    "sharp_reflections": True,  # materials sharper than glossy lmax holds: prefiltered lookups (.sharp)
+    "sharp_reflections": True,  # the World looked up per pixel, alone below SHARP_ROUGHNESS (.sharp)
     "diffuse_regions": True,  # regions whose specular part is under the target: drawn diffuse
 }
 
@@ -106,9 +113,10 @@ reasons.add_wording(
             " drawn as roughness {clamped:.2f} (sharp reflections are off)"
         ),
         "sharp_reflections": (
-            "roughness {roughness:.2f}, sharper than glossy lmax {lmax} holds (below {clamped:.2f}):"
-            " the World's reflection is a prefiltered lookup along the reflection, shadowed by"
-            " {grid} x {grid} visibility bits a cube face; the scene's reflection at roughness {clamped:.2f}"
+            "roughness {roughness:.2f}: the World's reflection is a prefiltered lookup along the"
+            " reflection, shadowed by {grid} x {grid} visibility bits a cube face; the scene's"
+            " reflection at its own roughness or {clamped:.2f} (what glossy lmax {lmax} holds),"
+            " whichever is rougher"
         ),
     }
 )
@@ -470,11 +478,12 @@ def stacked_tables(model: cpca.CPCA, n: int) -> np.ndarray:
     return np.ascontiguousarray(stacked[0] if channels == 1 else stacked, dtype=np.float32)
 
 
-def material_texels(materials, lmax: int, sharp=None) -> tuple[np.ndarray, int, int, int]:
+def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.ndarray, int, int, int]:
     """The shader's ``material_tex`` (``glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
     Metallic, dielectric albedo and zonal weights, then with ``sharp`` (:class:`GlossyValues`'
-    own roughness per material, or -1) the albedo at that roughness and the roughness. Returns
+    own roughness per material, or -1) the albedo at that roughness and the roughness, and in
+    the dielectric albedo's fourth component ``alone`` (1 where the World is the lookup alone). Returns
     the texels and the texel counts per material and cosine, of the grid, and of the
     directions."""
     tables = [_lobe_table(tuple(float(x) for x in row), lmax) for row in materials]
@@ -486,6 +495,8 @@ def material_texels(materials, lmax: int, sharp=None) -> tuple[np.ndarray, int, 
         rows[m, :, 0, :3] = table.albedo
         rows[m, :, 0, 3] = materials[m, 3]
         rows[m, :, 1, :3] = table.dielectric
+        if alone is not None:  # 1: the World is the lookup alone, 0: the lookup adds detail (.sharp)
+            rows[m, :, 1, 3] = float(alone[m])
         rows[m, :, 2 : 2 + n_dirs * (lmax + 1), :3] = table.weights.reshape(
             len(brdf.MU_GRID), n_dirs * (lmax + 1), 3
         )
@@ -564,6 +575,7 @@ class _ObjectPlan:
     material: np.ndarray
     rows: np.ndarray
     own: np.ndarray
+    alone: np.ndarray
     modelled: np.ndarray
     lmax: int
     lobe_error: float
@@ -575,25 +587,38 @@ class _ObjectPlan:
     def of(cls, name, scene, idx, settings, options, power, coeffs=None) -> _ObjectPlan:
         material, rows, albedo = _vertex_materials(scene, idx, albedo=True)
         modelled, rows, regions = regions_for(name, rows, albedo, settings, options, coeffs)
-        lmax, lobe_error, clamped, own_rows, why, warnings = band_limit_for(
+        lmax, lobe_error, clamped, own_rows, alone_rows, why, warnings = band_limit_for(
             name, rows[modelled], power, settings, options
         )
         rows = rows.copy()
         rows[modelled] = clamped
         own = np.full(len(rows), -1.0)
         own[modelled] = own_rows
-        return cls(material, rows, own, modelled, lmax, lobe_error, why, warnings, regions)
+        alone = np.zeros(len(rows), dtype=bool)
+        alone[modelled] = alone_rows
+        return cls(material, rows, own, alone, modelled, lmax, lobe_error, why, warnings, regions)
+
+    def lookups(self) -> tuple:
+        """``(looks, beyond, grid)``: the vertices that look the World up (:mod:`.sharp`), those
+        of them whose World is the lookup alone (their matrices: the blocked light alone), and
+        the bits' grid: the finer where any is (the bits shadow the sharp reflection itself), the
+        coarser where the lookups only add what is finer than the vertices."""
+        own = self.own[self.material]
+        looks = (own >= 0.0) & self.modelled[self.material]
+        beyond = looks & self.alone[self.material]
+        return looks, beyond, sharp_mod.GRID if beyond.any() else sharp_mod.ROUGH_GRID
 
 
-def _sharp_words(scene, idx, sharp_vertex, tracer, offset, threads) -> tuple:
-    """``(words (V, W) uint32 or None, rays)``: the visibility bits of the sharp vertices
-    (their direct light is the prefiltered lookup, shadowed by these bits), zero elsewhere."""
+def _sharp_words(scene, idx, sharp_vertex, tracer, offset, threads, grid) -> tuple:
+    """``(words (V, W) uint32 or None, rays)``: the visibility bits on the ``6 x grid x grid``
+    cube of the vertices that look the World up (:mod:`.sharp`), zero elsewhere."""
     if not sharp_vertex.any():
         return None, 0
     traced, rays = sharp_mod.trace(
         scene.points[idx[sharp_vertex]],
         scene.normals[idx[sharp_vertex]],
         tracer.occluded,
+        n=grid,
         offset=offset,
         threads=threads,
     )
@@ -604,9 +629,11 @@ def _sharp_words(scene, idx, sharp_vertex, tracer, offset, threads) -> tuple:
 
 def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tuple:
     """An object's glossy band limit and its reasons, with its material rows clamped to the
-    sharpest roughness that band limit holds: ``(lmax, lobe_error, rows, sharp, reasons,
-    warnings)``, ``sharp`` ``(M,)`` each row's own roughness where it was clamped and sharp
-    reflections are on (:mod:`.sharp`), else -1; with them off, a warning names the object."""
+    sharpest roughness that band limit holds: ``(lmax, lobe_error, rows, own, alone, reasons,
+    warnings)``, ``own`` ``(M,)`` each row's own roughness, its lookups' (:mod:`.sharp`), where
+    those are on, else -1, ``alone`` ``(M,)`` the rows below :data:`SHARP_ROUGHNESS` (or what
+    the band limit holds, where that is rougher) whose World is the lookup alone; with the
+    lookups off a clamped row gets a warning naming the object."""
     asked = options["glossy_lmax"]
     lmax, lobe_error = auto_glossy_lmax(rows, power, settings.target, asked)
     sharpest = float(rows[:, 4].min()) if len(rows) else 0.5
@@ -628,23 +655,24 @@ def band_limit_for(name: str, rows: np.ndarray, power, settings, options) -> tup
             )
         ]
     warnings = []
+    lookups = bool(options.get("sharp_reflections", True))
     floor = brdf.min_roughness(lmax)
-    sharp = rows[:, 4] < floor - 1e-6
-    own = (
-        np.where(sharp, rows[:, 4], -1.0)
-        if options.get("sharp_reflections", True)
-        else np.full(len(rows), -1.0)
-    )
-    if sharp.any():
+    edge = max(floor, SHARP_ROUGHNESS)
+    # every row looks the World up per pixel at its own roughness (.sharp): the lookup alone
+    # below the edge, what is finer than the vertices over the SH lobe above it
+    own = rows[:, 4].astype(np.float64).copy() if lookups else np.full(len(rows), -1.0)
+    alone = (rows[:, 4] < edge - 1e-6) if lookups else np.zeros(len(rows), dtype=bool)
+    clamp = rows[:, 4] < floor - 1e-6
+    values = {"object": name, "roughness": sharpest, "lmax": lmax, "clamped": floor}
+    if clamp.any():
         rows = rows.copy()
-        rows[sharp, 4] = floor
-        values = {"object": name, "roughness": sharpest, "lmax": lmax, "clamped": floor}
-        if (own >= 0).any():
-            why.append(Reason("sharp_reflections", {**values, "grid": sharp_mod.GRID}))
-        else:
-            warnings.append(Reason("roughness_clamped", values))
-            why.append(Reason("roughness_clamped", values))
-    return lmax, lobe_error, rows, own, why, warnings
+        rows[clamp, 4] = floor
+    if alone.any():
+        why.append(Reason("sharp_reflections", {**values, "grid": sharp_mod.GRID}))
+    elif clamp.any():
+        warnings.append(Reason("roughness_clamped", values))
+        why.append(Reason("roughness_clamped", values))
+    return lmax, lobe_error, rows, own, alone, why, warnings
 
 
 class Glossy(SHVectorMethod):
@@ -711,7 +739,7 @@ class Glossy(SHVectorMethod):
             plan = _ObjectPlan.of(name, scene, idx, settings, options, power, coeffs)
             material, rows, own, lmax = plan.material, plan.rows, plan.own, plan.lmax
             glossy = plan.modelled[material]  # the vertices that hold matrices
-            sharp_vertex = own[material] >= 0.0
+            looks, beyond, grid = plan.lookups()
             start = time.perf_counter()
             counter = raytrace.RayCounter(tracer.intersect)
 
@@ -728,9 +756,9 @@ class Glossy(SHVectorMethod):
                 threads=settings.threads,
                 intersect=counter,
                 bounced=bounced if settings.bounces != 0 else None,
-                direct=~sharp_vertex[glossy],
+                direct=~beyond[glossy],  # the World by the lookup alone: the blocked light alone
             )
-            words, sharp_rays = _sharp_words(scene, idx, sharp_vertex, tracer, offset, settings.threads)
+            words, sharp_rays = _sharp_words(scene, idx, looks, tracer, offset, settings.threads, grid)
             counter.rays += sharp_rays
             done += len(idx)
             checkpoint = functools.partial(progress_report, report, len(idx), total)
@@ -742,14 +770,22 @@ class Glossy(SHVectorMethod):
                 **record,
                 glossy_lmax=int(lmax),
                 lobe_error=None if math.isnan(plan.lobe_error) else float(plan.lobe_error),
-                sharp=words is not None,  # its sharp materials reflect through prefiltered lookups
+                sharp=words is not None,  # its materials look the World up (.sharp)
             )
             share = len(idx) / max(1, len(scene.points))
             out[name] = Transfer(
                 self.name,
                 settings.lmax,
                 GlossyValues(
-                    full[idx], model, material, rows, lmax, sharp=own, words=words, grid=sharp_mod.GRID
+                    full[idx],
+                    model,
+                    material,
+                    rows,
+                    lmax,
+                    sharp=own,
+                    alone=plan.alone,
+                    words=words,
+                    grid=grid,
                 ),
                 samples=settings.samples,
                 bounces=len(energies) - 1,
@@ -796,8 +832,10 @@ class Glossy(SHVectorMethod):
         radiance = np.asarray(surface["albedo"], dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
         n = sh.n_coeffs(values.lmax)
         radiance += np.maximum(gt.specular_from_radiance(transferred(values.model, light, n), terms), 0.0)
-        if values.words is not None:
-            radiance += sharp_mod.reflections(values, lighting, rotation, terms, surface["normals"])
+        if values.words is not None:  # the lookup-alone World, the sum clamped as the shader does
+            radiance = np.maximum(
+                radiance + sharp_mod.reflections(values, lighting, rotation, terms, surface["normals"]), 0.0
+            )
         return radiance.astype(np.float32)
 
     # -- GPU ------------------------------------------------------------------------------
@@ -819,7 +857,7 @@ class Glossy(SHVectorMethod):
         vertex[:, 4 : 4 + nv] = model.weights
         sharp = values.words is not None and bool((values.sharp >= 0).any())
         material_tex, m_texels, mu_texels, n_dirs = material_texels(
-            values.materials, lmax, values.sharp if sharp else None
+            values.materials, lmax, values.sharp if sharp else None, values.alone if sharp else None
         )
         defines.update(
             {
@@ -885,16 +923,22 @@ class Glossy(SHVectorMethod):
         return textures
 
     def summary(self, record: dict) -> str:
-        options = record.get("options") or {}
-        text = super().summary(record)  # with its bounces
-        if options.get("glossy_lmax") is not None:
-            text += f", {bands(options['glossy_lmax'])} glossy"
-        if options.get("clusters"):
-            if options.get("vectors"):
-                text += f", reflections compressed to {options['clusters']} clusters of {options['vectors']} vectors"
-            else:
-                text += ", reflections stored whole"  # each vertex its own matrix: exact, smaller here
-        return text
+        return summary_of(super().summary(record), record.get("options") or {})  # with its bounces
+
+
+def summary_of(text: str, options: dict) -> str:
+    """The bake summary's glossy part after the diffuse one's ``text``: the glossy band limit and
+    how the matrices are stored."""
+    if options.get("glossy_lmax") is not None:
+        text += f", {bands(options['glossy_lmax'])} glossy"
+    if options.get("clusters"):
+        if options.get("vectors"):
+            text += (
+                f", reflections compressed to {options['clusters']} clusters of {options['vectors']} vectors"
+            )
+        else:
+            text += ", reflections stored whole"  # each vertex its own matrix: exact, smaller here
+    return text
 
 
 METHOD = register(Glossy())

@@ -8,15 +8,16 @@
  * material_tex: GS_MU_TEXELS texels holding the GS_NMU view cosines of the tables
  *   (brdf.py, MU_GRID) and GS_K texels of the lobe's local directions d_k
  *   (brdf.py, lobe_directions), then per material and cosine GS_MTEXELS texels:
- *   (specular albedo rgb, metallic), (dielectric albedo rgb, 0), and per direction k and band l
+ *   (specular albedo rgb, metallic), (dielectric albedo rgb, 1 where the World's reflection is the
+ *   lookup alone, sharp.py), and per direction k and band l
  *   the zonal weight rgb at 2 + k (GS_LMAX + 1) + l (brdf.py, LobeTable).
  * cluster_tex (per object, remade when the light turns): texel (cluster * (GS_NV + 1) + j) *
  *   GS_BLOCK + i holds coefficient i < GS_N of the cluster's mean (j = 0) or basis vector j
  *   applied to the rotated light, rgb (GS_BLOCK: GS_N rounded up to a power of two).
  * The lobe is evaluated in the real SH of prt_addon/sh.py (index l(l+1)+m, no Condon-Shortley
  * phase, Z up).
- * Sharp reflections (GS_SHARP, sharp.py): material_tex's last texel per material and cosine holds
- *   the albedo at the material's own roughness and that roughness (w; -1: not sharp); sharp_tex
+ * Lookups of the World (GS_SHARP, sharp.py): material_tex's last texel per material and cosine
+ *   holds the albedo at the material's own roughness and that roughness (w; -1: none); sharp_tex
  *   per vertex GS_BIT_TEXELS texels of 24-bit integers, its visibility bits on the 6 x GS_GRID x
  *   GS_GRID cube grid (bit t: bit t % 24 of float t / 24); light.coeffs[GS_ROWS] x the level
  *   count, [GS_ROWS + 1 .. 3] the lookup rotation's rows, [GS_ROWS + 4 + k] level k's texel
@@ -263,10 +264,11 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
   }
   radiance += max(transferred, vec3(0.0));
 #if defined(GS_SHARP) && !defined(PRT_PIXEL_SPECULAR)
-  /* a sharp material: the World's reflection along R, shadowed by the lobe's visibility (per
-   * pixel where the variant draws it so: prt_pixel_specular) */
+  /* a material whose World is the lookup alone (sharp.py): the World's reflection along R,
+   * shadowed by the lobe's visibility (per pixel where the variant draws it so:
+   * prt_vertex_specular, prt_pixel_specular) */
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
-  if (own.w >= 0.0) {
+  if (own.w >= 0.0 && dielectric.w > 0.5) {
     vec3 r = 2.0 * mu * normal - to_eye;
     radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal) * gs_prefiltered(r, own.w);
   }
@@ -275,22 +277,35 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
 }
 
 #ifdef GS_SHARP
-/* The vertex stage's share of a sharp reflection drawn per pixel (PRT_PIXEL_SPECULAR): the
- * lobe's visibility v(R) at the vertex (x, interpolated across the triangle) and the material's
- * own roughness (y; -1: not sharp); `material` its row, for the fragment stage. */
-vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material)
+/* The vertex stage's share of the lookups drawn per pixel (PRT_PIXEL_SPECULAR): the lobe's
+ * visibility v(R) at the vertex (x, interpolated across the triangle) and the material's own
+ * roughness (y; -1: none), and in `base` what the pixel's lookup replaces (interpolated;
+ * sharp.py): where the lookup adds detail over the SH lobe, v(R) E_r PF(R, r) at the vertex's own
+ * reflection, where it is the World alone nothing; `material` its row, for the fragment stage. */
+vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material, out vec3 base)
 {
   material = int(PRT_TEXEL(vertex_tex, vertex * GS_VTEXELS).y + 0.5);
   float roughness = gs_material(material, 0, GS_MTEXELS - 1).w;
   float mu = dot(normal, to_eye);
+  base = vec3(0.0);
   if (roughness < 0.0 || mu <= 0.0) {
     return vec4(0.0, roughness, 0.0, 0.0);
   }
-  return vec4(gs_lobe_visibility(vertex, 2.0 * mu * normal - to_eye, roughness, normal), roughness, 0.0, 0.0);
+  int i0;
+  float t;
+  gs_mu_cell(mu, i0, t);
+  vec3 r = 2.0 * mu * normal - to_eye;
+  float v = gs_lobe_visibility(vertex, r, roughness, normal);
+  if (gs_material(material, 0, 1).w < 0.5) {
+    vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
+    base = v * albedo * gs_prefiltered(r, roughness);
+  }
+  return vec4(v, roughness, 0.0, 0.0);
 }
 
 /* The fragment stage's: the albedo at the pixel's view cosine times v times PF at the pixel's
- * reflection vector (the interpolated normal, or a normal map's). */
+ * reflection vector (the interpolated normal, or a normal map's), at the material's own
+ * roughness. */
 vec3 prt_pixel_specular(int material, vec4 sharp, vec3 normal, vec3 to_eye)
 {
   float mu = dot(normal, to_eye);

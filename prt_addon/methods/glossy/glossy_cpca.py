@@ -27,7 +27,10 @@ __all__ = ["NAME", "VERSION", "GlossyValues", "encode", "decode"]
 NAME = "glossy_cpca"
 #: 2: matrices per colour channel, and sharp materials' visibility bits (``prt_Q*``, meta
 #: ``sharp_words``, ``sharp_grid``; table ``sharp``: each material's own roughness or -1).
-VERSION = 2
+#: 3: materials whose lookup adds the pixels' detail to the SH lobe look the World up too (table
+#: ``sharp``: their own roughness; ``sharp_alone``: 1 where the lookup is the World's reflection
+#: alone, as every version 2 lookup was).
+VERSION = 3
 FLOATS = 16
 
 
@@ -48,16 +51,22 @@ class GlossyValues:
     lmax : int
         Band limit of the matrices.
     sharp : (M,) float32
-        Each material's own roughness where it is sharper than ``lmax`` holds and reflects the
-        World through prefiltered lookups (:mod:`.sharp`; its row of ``materials`` holds the
+        Each material's own roughness where it looks the World up per pixel (:mod:`.sharp`;
+        where it is sharper than ``lmax`` holds, its row of ``materials`` holds the
         clamped roughness its SH lobe takes), else -1.
+    alone : (M,) bool
+        Where the World's reflection is that lookup alone (the vertices' matrices hold what
+        blocked directions bring); elsewhere the lookup adds what is finer than the vertices.
+        Default: every material with a lookup (version 2 bakes).
     words : (V, W) uint32 or None
-        Visibility bits on the ``6 x grid x grid`` cube grid, where any material is sharp.
+        Visibility bits on the ``6 x grid x grid`` cube grid, where any material looks the World up.
     grid : int
         Face size of that grid.
     """
 
-    def __init__(self, diffuse, model, material, materials, lmax, *, sharp=None, words=None, grid=None):
+    def __init__(
+        self, diffuse, model, material, materials, lmax, *, sharp=None, alone=None, words=None, grid=None
+    ):
         self.diffuse = np.asarray(diffuse, dtype=np.float32)
         self.model = model
         self.material = np.asarray(material, dtype=np.int32)
@@ -66,6 +75,9 @@ class GlossyValues:
         m = len(self.materials)
         self.sharp = (
             np.full(m, -1.0, np.float32) if sharp is None else np.asarray(sharp, np.float32).reshape(m)
+        )
+        self.alone = (
+            self.sharp >= 0 if alone is None else np.asarray(alone, dtype=bool).reshape(m) & (self.sharp >= 0)
         )
         self.words = None if words is None else np.ascontiguousarray(words, dtype=np.uint32)
         self.grid = int(grid) if grid is not None else 32
@@ -112,9 +124,10 @@ def encode(values: GlossyValues) -> Encoded:
         ]
         meta.update({"sharp_words": int(words.shape[1]), "sharp_grid": int(values.grid)})
         tables["sharp"] = values.sharp
+        tables["sharp_alone"] = values.alone.astype(np.float32)
     # a bake with scalar matrices and no sharp materials stays readable by schema version 1
     channels = model.means.shape[1] // max(1, (values.lmax + 1) ** 4)
-    return Encoded(NAME, VERSION if channels == 3 or sharp else 1, blocks, meta, tables)
+    return Encoded(NAME, VERSION if sharp else 2 if channels == 3 else 1, blocks, meta, tables)
 
 
 def decode(encoded: Encoded) -> GlossyValues:
@@ -145,7 +158,7 @@ def decode(encoded: Encoded) -> GlossyValues:
         raise ValueError("glossy transfer: the matrix tables do not match the band limit; bake again")
     if len(model.means) and int(model.cluster.max(initial=0)) >= len(model.means):
         raise ValueError("glossy transfer: a vertex names a cluster the tables do not have; bake again")
-    words, grid, sharp = None, None, None
+    words, grid, sharp, alone = None, None, None, None
     if meta.get("sharp_words"):
         n_words = int(meta["sharp_words"])
         names = [f"prt_Q{g}" for g in range(math.ceil(n_words / FLOATS))]
@@ -156,6 +169,9 @@ def decode(encoded: Encoded) -> GlossyValues:
         raw = np.concatenate([by_name[name].data for name in names], axis=1)
         words = np.ascontiguousarray(raw).view("<u4")[:, :n_words].astype(np.uint32)
         grid, sharp = int(meta["sharp_grid"]), tables["sharp"]
+        if encoded.version >= 3 and "sharp_alone" not in tables:
+            raise ValueError("glossy transfer: which materials' lookups stand alone is missing; bake again")
+        alone = np.asarray(tables["sharp_alone"]) > 0.5 if "sharp_alone" in tables else None
     return GlossyValues(
         diffuse,
         model,
@@ -163,6 +179,7 @@ def decode(encoded: Encoded) -> GlossyValues:
         tables["materials"],
         int(meta["lmax"]),
         sharp=sharp,
+        alone=alone,
         words=words,
         grid=grid,
     )

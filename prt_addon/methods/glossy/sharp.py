@@ -1,26 +1,31 @@
-"""Sharp reflections: materials sharper than the glossy band limit holds reflect the World
-through the prefiltered environment (:mod:`prt_addon.prefilter`) along the reflection vector,
-shadowed by the vertex's visibility in that direction, and the scene through the SH matrices.
+"""Reflections of the World per pixel: the prefiltered environment (:mod:`prt_addon.prefilter`)
+looked up along the reflection vector, shadowed by the vertex's visibility in that direction.
 
-For a vertex of such a material (roughness below :func:`prt_addon.principled.min_roughness` of
-the object's glossy lmax), the specular radiance toward the eye is
+A material's lookups are at its own roughness ``r``; the SH lobe of its row is at
+``f = max(r, brdf.min_roughness(glossy lmax))``, the sharpest the band limit holds.
 
-    E(mu_o) v(R) PF(R, r)  +  lobe . (T_b L)
+- **The lookup alone** (``alone``: ``r`` below ``SHARP_ROUGHNESS`` or below ``f``: a mirror,
+  chrome, a visor, brushed metal): per vertex and per pixel the specular radiance toward the
+  eye is
 
-- ``E(mu_o)``: the lobe's directional albedo at the material's own roughness (Fresnel and
-  compensation included); ``PF``: the environment prefiltered by GGX at that roughness, looked
-  up at ``R`` turned with the HDRI (the split sum; Green et al. 2006 evaluate view-dependent
-  transfer as such lookups);
-- ``v(R)``: the share of the lobe's directions that reach the sky, from the vertex's visibility
-  bits on a ``6 x GRID x GRID`` cube grid (:mod:`..allfreq.visibility`, one ray a texel): the mean
-  of the bits at ``R`` and at :data:`RING` directions around it above the vertex's horizon, at
-  the lobe's half-weight radius or half a texel, whichever is wider, each bilinear between the
-  texel centres about it (within its face);
-- ``T_b``: the transfer matrix of what blocked directions bring alone (the occluders' reflected
-  light, per colour channel where it is coloured), relit through the lobe at the band limit's
-  sharpest roughness: the scene in the reflection, blurred to what SH holds.
+      E_r(mu_o) v(R) PF(R, r)  +  lobe_f . (T_b L)
 
-The rougher materials keep the full matrices ``T`` (visible and bounced light) through their lobe.
+  with ``T_b`` the transfer matrix of what blocked directions bring alone (the occluders'
+  reflected light, per colour channel where it is coloured), relit through the lobe at ``f``:
+  the scene in a sharp reflection is blurred to what SH holds, the World is not.
+- **The lookup over the SH lobe** (rougher): per vertex the SH path ``lobe_f . (T L)`` (``T``:
+  all the vertex's light); per pixel the lookup adds the World finer than the vertices: at the
+  pixel's reflection vector ``R_p``, ``v(R) [E_r(mu_p) PF(R_p, r)] - [v(R) E_r(mu_o) PF(R, r)]``,
+  the second bracket the vertices' own lookups interpolated (zero at a vertex).
+
+``E_r``: the lobe's directional albedo at ``r`` (Fresnel and compensation included); ``PF``: the
+environment prefiltered by GGX at that roughness, looked up at ``R`` turned with the HDRI (the
+split sum; Green et al. 2006 evaluate view-dependent transfer as such lookups); ``v(R)``: the
+share of the lobe's directions that reach the sky, from the vertex's visibility bits on a
+``6 x grid x grid`` cube grid (:mod:`..allfreq.visibility`, one ray a texel): the mean of the
+bits at ``R`` and at :data:`RING` directions around it above the vertex's horizon, at the lobe's
+half-weight radius or half a texel, whichever is wider, each bilinear between the texel centres
+about it (within its face).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from ..allfreq import visibility
 
 __all__ = [
     "GRID",
+    "ROUGH_GRID",
     "RING",
     "LIGHTING_ROWS",
     "tap_directions",
@@ -49,9 +55,13 @@ __all__ = [
     "gpu_lighting",
 ]
 
-#: Face size of the visibility grid a sharp material's vertices store (6 x 32 x 32 bits, 192 words):
-#: at 16 a box's edge seen in a roughness-0.15 reflection is 10% off the brute force, at 32 3%.
+#: Face size of the visibility grid where any material draws the World by the lookup alone (6 x
+#: 32 x 32 bits, 192 words): at 16 a box's edge seen in a roughness-0.15 reflection is 10% off the
+#: brute force, at 32 3%.
 GRID = 32
+#: The grid where no material does (48 words): its bits only shadow what the lookups add finer
+#: than the vertices.
+ROUGH_GRID = 16
 #: Directions around the reflection vector the visibility is averaged over (besides itself).
 RING = 6
 #: Lighting rows a bake with sharp materials adds on the GPU (:func:`gpu_lighting`).
@@ -122,25 +132,31 @@ def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=Non
     return words, rays
 
 
-def specular(words, n: int, rows, reflect, mu, lookup, normals=None) -> np.ndarray:
-    """``E(mu_o) v(R) PF(R, r)`` ``(V, 3)`` float64 for vertices of material rows ``rows``
-    ``(V, 10)`` (their own roughness), reflection vectors ``reflect`` ``(V, 3)`` (world),
-    view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives ``PF`` (turned with the
-    HDRI). Vertices facing away (``mu <= 0``) get 0."""
+def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None, alone=None) -> np.ndarray:
+    """``E_r(mu_o) v(R) PF(R, r)`` ``(V, 3)`` float64 for vertices of material rows ``rows``
+    ``(V, 10)`` and lookup roughness ``own`` ``(V,)`` (``r``), reflection vectors ``reflect``
+    ``(V, 3)`` (world), view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives
+    ``PF`` (turned with the HDRI). Vertices facing away (``mu <= 0``) get 0, and so do those
+    not ``alone`` ``(V,)`` bool (default all: per vertex the SH path is theirs)."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    own = np.asarray(own, dtype=np.float64).reshape(-1)
     out = np.zeros((len(rows), 3))
-    facing = np.asarray(mu) > 0.0
-    if not facing.any():
+    alone = np.ones(len(rows), dtype=bool) if alone is None else np.asarray(alone, dtype=bool)
+    sel = np.flatnonzero((np.asarray(mu) > 0.0) & alone & (own >= 0.0))
+    if not len(sel):
         return out
-    albedo = np.zeros((len(rows), 3))
-    unique, inverse = np.unique(np.round(rows, 6), axis=0, return_inverse=True)
+    sharp_rows = rows[sel].copy()
+    sharp_rows[:, 4] = own[sel]
+    mu_s = np.asarray(mu, dtype=np.float64)[sel]
+    albedo = np.zeros((len(sel), 3))
+    unique, inverse = np.unique(np.round(sharp_rows, 6), axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     for k, row in enumerate(unique):
-        sel = inverse == k
-        albedo[sel] = directional_albedo(tuple(float(x) for x in row), mu[sel])
-    v = lobe_visibility(words, n, reflect, rows[:, 4], normals)
-    env = lookup(reflect, rows[:, 4])
-    out[facing] = (albedo * v[:, None] * env)[facing]
+        pick = inverse == k
+        albedo[pick] = directional_albedo(tuple(float(x) for x in row), mu_s[pick])
+    r = np.asarray(reflect, dtype=np.float64)[sel]
+    v = lobe_visibility(words[sel], n, r, own[sel], None if normals is None else np.asarray(normals)[sel])
+    out[sel] = v[:, None] * albedo * lookup(r, own[sel])
     return out
 
 
@@ -160,17 +176,16 @@ def albedo_table(row: tuple) -> np.ndarray:
 
 
 def reflections(values, lighting, rotation, terms, normals) -> np.ndarray:
-    """What a glossy bake's sharp materials add toward the view: :func:`specular` for the
-    vertices whose material is sharp (``values``: :class:`.glossy_cpca.GlossyValues`), 0
-    elsewhere, ``(V, 3)`` float64. ``lighting``: the glossy method's lighting (its
-    ``prefiltered()`` levels and ``lookup_rotation``); ``terms``: :func:`.matrices.view_terms`'s."""
+    """What a glossy bake's lookups add toward the view per vertex: :func:`specular` for the
+    vertices whose material's World is the lookup alone, 0 elsewhere, ``(V, 3)`` float64
+    (``values``: :class:`.glossy_cpca.GlossyValues`). ``lighting``: the glossy method's lighting
+    (its ``prefiltered()`` levels and ``lookup_rotation``); ``terms``: :func:`.matrices.view_terms`'s."""
     out = np.zeros((len(values), 3))
-    own = values.sharp[values.material]
-    sel = own >= 0.0
-    if not sel.any():
-        return out
-    rows = values.materials[values.material[sel]].astype(np.float64)
-    rows[:, 4] = own[sel]
+    own = values.sharp[values.material].astype(np.float64)
+    rows = values.materials[values.material].astype(np.float64)
+    sel = np.flatnonzero((own >= 0.0) & values.alone[values.material])
+    if not len(sel):
+        return out  # every lookup adds only what is finer than the vertices: nothing per vertex
     turn = lighting.lookup_rotation(rotation)
     levels = lighting.prefiltered()
 
@@ -179,8 +194,9 @@ def reflections(values, lighting, rotation, terms, normals) -> np.ndarray:
 
     normals = np.asarray(normals, dtype=np.float64)[sel]
     out[sel] = specular(
-        values.words[sel], values.grid, rows, terms["reflect"][sel], terms["mu"][sel], lookup, normals
-    )
+        values.words[sel], values.grid, rows[sel], own[sel], terms["reflect"][sel], terms["mu"][sel],
+        lookup, normals,
+    )  # fmt: skip
     return out
 
 
