@@ -203,7 +203,7 @@ def principled(row) -> brdf.Principled:
     return brdf.Principled.from_row(row)
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=256)
 def _lobe_table(row: tuple, lmax: int) -> brdf.LobeTable:
     return brdf.lobe_table(principled(row), lmax)
 
@@ -502,7 +502,9 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
         )
         if sharp is not None:
             rows[m, :, -1, 3] = sharp[m]
-            if sharp[m] >= 0.0:
+            if sharp[m] >= 0.0 and abs(float(sharp[m]) - float(materials[m, 4])) <= 1e-6:
+                rows[m, :, -1, :3] = table.albedo  # its own roughness is its lobe's: the same albedo
+            elif sharp[m] >= 0.0:
                 own = tuple(float(x) for x in materials[m])
                 rows[m, :, -1, :3] = sharp_mod.albedo_table(own[:4] + (float(sharp[m]),) + own[5:])
     mu_texels = math.ceil(len(brdf.MU_GRID) / 4)

@@ -168,7 +168,7 @@ def directional_albedo(row: tuple, mu) -> np.ndarray:
     return np.stack([np.interp(m, brdf.MU_GRID, table[:, c]) for c in range(3)], axis=1)
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=256)
 def albedo_table(row: tuple) -> np.ndarray:
     """``E(mu_o)`` of a material row on :data:`prt_addon.principled.MU_GRID`, ``(M, 3)`` (cached;
     what the shader's tables hold for a sharp material too)."""
