@@ -132,17 +132,16 @@ def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=Non
     return words, rays
 
 
-def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None, alone=None) -> np.ndarray:
+def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None) -> np.ndarray:
     """``E_r(mu_o) v(R) PF(R, r)`` ``(V, 3)`` float64 for vertices of material rows ``rows``
     ``(V, 10)`` and lookup roughness ``own`` ``(V,)`` (``r``), reflection vectors ``reflect``
     ``(V, 3)`` (world), view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives
-    ``PF`` (turned with the HDRI). Vertices facing away (``mu <= 0``) get 0, and so do those
-    not ``alone`` ``(V,)`` bool (default all: per vertex the SH path is theirs)."""
+    ``PF`` (turned with the HDRI). Vertices facing away (``mu <= 0``) or without a lookup
+    (``own < 0``) get 0."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
     own = np.asarray(own, dtype=np.float64).reshape(-1)
     out = np.zeros((len(rows), 3))
-    alone = np.ones(len(rows), dtype=bool) if alone is None else np.asarray(alone, dtype=bool)
-    sel = np.flatnonzero((np.asarray(mu) > 0.0) & alone & (own >= 0.0))
+    sel = np.flatnonzero((np.asarray(mu) > 0.0) & (own >= 0.0))
     if not len(sel):
         return out
     sharp_rows = rows[sel].copy()
