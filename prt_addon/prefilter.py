@@ -111,20 +111,36 @@ def _resample(image: np.ndarray, width: int) -> np.ndarray:
 def _bilinear(image: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Bilinear lookup of ``(N, 3)`` directions in an equirect image (wrapping in azimuth,
     clamped at the poles): ``(N, C)`` float64."""
-    h, w = image.shape[:2]
+    u, v = _image_coordinates(directions)
+    return _sample(image, u, v).astype(np.float64)
+
+
+def _image_coordinates(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each direction's place in any equirect image of this layout, ``u`` (azimuth) and ``v``
+    (polar angle) in ``[0, 1]``, float64 (one conversion for every level a sample reads)."""
     d = np.asarray(directions, dtype=np.float64)
     z = np.clip(d[:, 2] / np.maximum(np.linalg.norm(d, axis=1), 1e-300), -1.0, 1.0)
-    theta = np.arccos(z)
-    phi = np.arctan2(d[:, 1], d[:, 0])
-    x = ((0.5 - phi / (2.0 * np.pi)) * w - 0.5) % w
-    y = np.clip(theta / np.pi * h - 0.5, 0.0, h - 1.0)
-    x0 = np.floor(x).astype(np.int64) % w
-    y0 = np.floor(y).astype(np.int64)
-    tx, ty = (x - np.floor(x))[:, None], (y - y0)[:, None]
+    return (0.5 - np.arctan2(d[:, 1], d[:, 0]) / (2.0 * np.pi)) % 1.0, np.arccos(z) / np.pi
+
+
+def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The bilinear sample of ``image`` ``(H, W, C)`` at :func:`_image_coordinates`' ``u, v``:
+    ``(N, C)`` in the image's dtype, weights in float32 (a texel's position to 1e-7 of it)."""
+    h, w = image.shape[:2]
+    x = (u * w - 0.5) % w
+    y = np.clip(v * h - 0.5, 0.0, h - 1.0)
+    x0f, y0f = np.floor(x), np.floor(y)
+    tx, ty = (x - x0f).astype(np.float32)[:, None], (y - y0f).astype(np.float32)[:, None]
+    x0 = x0f.astype(np.int64) % w
+    y0 = y0f.astype(np.int64)
     x1, y1 = (x0 + 1) % w, np.minimum(y0 + 1, h - 1)
-    top = image[y0, x0] * (1.0 - tx) + image[y0, x1] * tx
-    bottom = image[y1, x0] * (1.0 - tx) + image[y1, x1] * tx
-    return top * (1.0 - ty) + bottom * ty
+    flat = image.reshape(h * w, -1)
+    r0, r1 = y0 * w, y1 * w
+    out = np.take(flat, r0 + x0, axis=0) * ((1.0 - tx) * (1.0 - ty))
+    out += np.take(flat, r0 + x1, axis=0) * (tx * (1.0 - ty))
+    out += np.take(flat, r1 + x0, axis=0) * ((1.0 - tx) * ty)
+    out += np.take(flat, r1 + x1, axis=0) * (tx * ty)
+    return out
 
 
 def _half_vectors(roughness: float, samples: int = SAMPLES):
@@ -173,7 +189,8 @@ def _level(pyramid: list, roughness: float, width: int, samples=SAMPLES) -> np.n
         lo = int(math.floor(lod))
         hi = min(lo + 1, len(pyramid) - 1)
         t = lod - lo
-        value = _bilinear(pyramid[lo], w) * (1.0 - t) + (_bilinear(pyramid[hi], w) * t if t > 0.0 else 0.0)
+        u, v = _image_coordinates(w)
+        value = _sample(pyramid[lo], u, v) * (1.0 - t) + (_sample(pyramid[hi], u, v) * t if t > 0.0 else 0.0)
         total += cos_wr * value
         weight += cos_wr
     return (total / np.maximum(weight, 1e-300)[:, None]).reshape(height, width, -1).astype(np.float32)

@@ -165,6 +165,58 @@ def test_matrix_probes_are_the_product_with_each_light():
     assert direct == pytest.approx(via_probes, rel=1e-9)
 
 
+def test_the_open_light_is_the_half_sphere_integral_of_the_squared_light():
+    """``open_light`` against closed forms: a constant light ``c Y_00`` gives ``c^2 / 2`` for every
+    normal; the light ``Y_10`` (``z``) gives ``1/2`` on either pole and by symmetry, and against a
+    brute-force midpoint rule in (theta, phi) for a tilted normal, summed over two probes."""
+    lmax = 2
+    n = (lmax + 1) ** 2
+    lights = np.zeros((n, 2))
+    lights[0, 0] = 3.0  # constant radiance 3 / sqrt(4 pi)
+    lights[2, 1] = 1.0  # Y_10 = sqrt(3 / 4 pi) z
+    normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.6, 0.0, 0.8]])
+    got = glossy.open_light(normals, lights, lmax)
+    # brute force: Y_00^2 and Y_10^2 over each normal's half sphere, on a fine midpoint grid
+    t = (np.arange(800) + 0.5) * np.pi / 800
+    f = (np.arange(1600) + 0.5) * 2 * np.pi / 1600
+    tt, ff = np.meshgrid(t, f, indexing="ij")
+    d = np.stack([np.sin(tt) * np.cos(ff), np.sin(tt) * np.sin(ff), np.cos(tt)], -1).reshape(-1, 3)
+    w = (np.sin(tt) * (np.pi / 800) * (2 * np.pi / 1600)).ravel()
+    radiance = 9.0 / (4 * np.pi) + 3.0 / (4 * np.pi) * d[:, 2] ** 2
+    want = [float((w * radiance * (d @ nrm > 0)).sum()) for nrm in normals]
+    np.testing.assert_allclose(got, want, rtol=0.01)  # 2048 Fibonacci directions: within 1%
+    np.testing.assert_allclose(got[:3], 9.0 / 2 + 0.5, rtol=0.01)  # closed form: c^2 / 2 + 1 / 2
+
+
+def test_the_compression_counts_the_light_left_to_the_lookups():
+    """Matrices that hold a small share of the light (the blocked directions', the World through
+    the lookups) are measured against all of it: the same fit's error falls by the light's
+    share, so the target is met by a smaller model, and no floor gives back the plain error."""
+    from prt_addon.methods.glossy import cpca
+
+    rng = np.random.default_rng(4)
+    n = 9
+    shape = rng.normal(size=(6, n * n))  # six patterns, and noise of a tenth of their size
+    packed = (rng.normal(size=(300, 6)) @ shape + 0.1 * rng.normal(size=(300, n * n))).astype(np.float32)
+    lights = rng.normal(size=(n, 4))
+    model = cpca.fit(packed, 4, 2)
+    rows = np.arange(300)
+    plain = glossy.matrix_error(packed, model, lights, rows)
+    exact = glossy.apply_packed(packed, lights)
+    floor = 99.0 * float(np.sum(exact * exact))  # the matrices' light is 1% of the squared total
+    assert glossy.matrix_error(packed, model, lights, rows, floor=floor) == pytest.approx(
+        plain / 10, rel=1e-9
+    )
+    assert glossy.matrix_error(packed, model, lights, rows, floor=0.0) == plain
+    small, error, _ = glossy.compress(packed, lights, 0.05, open_norms=np.full(300, floor / 300))
+    large, plain_error, _ = glossy.compress(packed, lights, 0.05)
+    assert error <= 0.05 and plain_error <= 0.05
+    assert (
+        small.nbytes_per_vertex * 300 + small.table_nbytes
+        < large.nbytes_per_vertex * 300 + large.table_nbytes
+    )
+
+
 def test_a_cancel_stops_the_compression_between_two_fits():
     """Esc during CPCA (the longest part of a glossy bake) stops it before the next fit."""
     from prt_addon.progress import Cancelled

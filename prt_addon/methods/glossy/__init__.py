@@ -30,7 +30,7 @@ import weakref
 
 import numpy as np
 
-from ... import prefilter, raytrace, reasons, sh, transfer
+from ... import prefilter, raytrace, reasons, sh, transfer, windowing
 from ... import principled as brdf
 from ...bases.sh import SHLighting
 from ...progress import report as progress_report
@@ -315,19 +315,55 @@ def apply_packed(packed: np.ndarray, lights: np.ndarray) -> np.ndarray:
 
 
 def matrix_error(
-    packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray, exact=None
+    packed: np.ndarray, model: cpca.CPCA, lights: np.ndarray, rows: np.ndarray, exact=None, floor: float = 0.0
 ) -> float:
     """Relative RMSE of ``T L`` over the lights ``(n, 3 R)`` between the matrices ``packed``
     ``(V, C n n)`` and their CPCA reconstruction, on the vertices ``rows``: for scalar
     matrices the same as :func:`.cpca.shading_error` with :func:`_matrix_probes`, without
     multiplying by its zeros. ``exact``: ``apply_packed(packed[rows], lights)`` when the caller
-    has it (one CPCA choice measures many fits on the same rows)."""
+    has it (one CPCA choice measures many fits on the same rows). ``floor``: a squared norm
+    added to the exact products' (the light the matrices leave to the lookups,
+    :func:`open_light`)."""
     exact = apply_packed(packed[rows], lights) if exact is None else exact
     approx = apply_packed(model.reconstruct(rows), lights)
-    return float(np.linalg.norm(approx - exact) / max(np.linalg.norm(exact), 1e-300))
+    total = math.sqrt(float(np.sum(exact * exact)) + float(floor))
+    return float(np.linalg.norm(approx - exact) / max(total, 1e-300))
 
 
-def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 0, checkpoint=None):
+#: Directions (a Fibonacci sphere) of :func:`open_light`'s quadrature.
+OPEN_DIRECTIONS = 2048
+
+
+def open_light(normals: np.ndarray, lights: np.ndarray, lmax: int, *, chunk: int = 8192) -> np.ndarray:
+    """``(V,)`` float64: per unit normal ``(V, 3)``, the squared norm over the lights ``(n, 3 R)``
+    of the light that reaches an unoccluded vertex, ``sum_p integral over n . w > 0 of L_p(w)^2
+    dw`` (the SH lights evaluated on :data:`OPEN_DIRECTIONS` directions). For a vertex whose
+    matrix holds the blocked directions' light alone (the World through the lookup), this is the
+    light its matrix is measured against: a matrix error relative to the blocked light alone
+    would spend clusters on light the lookups outweigh."""
+    directions = windowing.fibonacci_sphere(OPEN_DIRECTIONS)
+    values = sh.evaluate_basis(directions, lmax) @ np.asarray(lights, dtype=np.float64)  # (D, P)
+    power = (values * values).sum(axis=1) * (4.0 * np.pi / OPEN_DIRECTIONS)  # (D,)
+    normals = np.asarray(normals, dtype=np.float64)
+    out = np.empty(len(normals))
+    for s in range(0, len(normals), chunk):
+        out[s : s + chunk] = (normals[s : s + chunk] @ directions.T > 0.0) @ power
+    return out
+
+
+def _open_norms(normals, alone, lights, lmax: int) -> np.ndarray:
+    """:func:`compress`'s ``open_norms`` for matrices at ``normals`` ``(V, 3)``: the
+    :func:`open_light` of the rows ``alone`` ``(V,)`` (their World through the lookup alone),
+    zero elsewhere."""
+    out = np.zeros(len(alone))
+    if np.any(alone):
+        out[alone] = open_light(normals[alone], lights, lmax)
+    return out
+
+
+def compress(
+    packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 0, checkpoint=None, open_norms=None
+):
     """CPCA of packed matrices at the smallest total storage (weights plus tables) whose error
     on ``T L`` over the lights ``(n, P)`` is within ``target`` (:func:`matrix_error` on up to
     :data:`ERROR_ROWS` vertices; the largest candidate when none is): ``(model, error,
@@ -335,6 +371,10 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
 
     Where storing every matrix whole (a cluster per vertex, no vectors: exact) is smaller than
     the largest candidate, as on a small mesh, it replaces the candidates larger than it.
+
+    ``open_norms`` ``(V,)``: per vertex, light its matrix leaves to the lookups
+    (:func:`open_light`, zero where the matrix holds all its light); the error is relative to
+    the exact products and that light together.
 
     ``checkpoint()``, when given, is called before each fit (a cancelled bake raises there)."""
     v, d = packed.shape
@@ -353,7 +393,8 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
     if v > ERROR_ROWS:
         rows = np.sort(np.random.default_rng(seed).choice(v, ERROR_ROWS, replace=False))
     exact = apply_packed(packed[rows], lights)  # every fit is measured on these rows
-    space = _fit_space(packed, lights, target, rows, seed, checkpoint, exact)
+    floor = 0.0 if open_norms is None else float(np.sum(np.asarray(open_norms, dtype=np.float64)[rows]))
+    space = _fit_space(packed, lights, target, rows, seed, checkpoint, exact, floor)
     data = packed if space is None else space.project(packed)
 
     def attempt(i):
@@ -370,7 +411,7 @@ def compress(packed: np.ndarray, lights: np.ndarray, target: float, seed: int = 
             else:
                 model = cpca.fit(data, *sized[i], seed=seed)
                 model = model if space is None else space.lift(model)
-            fits[i] = (model, matrix_error(packed, model, lights, rows, exact))
+            fits[i] = (model, matrix_error(packed, model, lights, rows, exact, floor))
             tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
         return fits[i][1] <= target
 
@@ -394,7 +435,7 @@ SUBSPACE_RANK = 768
 SUBSPACE_MIN = 192
 
 
-def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint, exact=None):
+def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint, exact=None, floor: float = 0.0):
     """The global subspace CPCA is fitted in (:class:`.cpca.Subspace`), or None where the rows
     are short, the mesh small, or no rank up to :data:`SUBSPACE_RANK` keeps the truncation within
     a third of ``target`` (the fit's error adds to it in quadrature): fitted as they are."""
@@ -408,19 +449,24 @@ def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint, exact
     rank, probed = SUBSPACE_MIN, packed[rows]  # the truncation measured on the error rows only
     while True:
         part = cpca.Subspace(space.mean, space.basis[:rank])
-        if matrix_error(probed, part.as_model(probed), lights, np.arange(len(rows)), exact) <= target / 3.0:
+        error = matrix_error(probed, part.as_model(probed), lights, np.arange(len(rows)), exact, floor)
+        if error <= target / 3.0:
             return part
         if rank >= len(space.basis):
             return None
         rank = min(2 * rank, len(space.basis))
 
 
-def _compressed(matrices: np.ndarray, lights: np.ndarray, target: float, checkpoint, keep=None) -> tuple:
+def _compressed(
+    matrices: np.ndarray, lights: np.ndarray, target: float, checkpoint, keep=None, open_norms=None
+) -> tuple:
     """:func:`compress` of one object's matrices ``(V', n, n)`` or ``(V', 3, n, n)``: ``(model,
     its reasons, the options it resolves)``; ``keep`` ``(V,)`` bool: the vertices the rows are
-    of, the others given none (:func:`.cpca.spread`)."""
+    of, the others given none (:func:`.cpca.spread`); ``open_norms``: :func:`compress`'s."""
     v = len(matrices)
-    model, error, _ = compress(matrices.reshape(v, -1), lights, target, checkpoint=checkpoint)
+    model, error, _ = compress(
+        matrices.reshape(v, -1), lights, target, checkpoint=checkpoint, open_norms=open_norms
+    )
     fitted = model.n_clusters  # what the reasons say: the zero cluster of spread() is no fit
     if keep is not None:
         model = cpca.spread(model, keep)
@@ -764,9 +810,9 @@ class Glossy(SHVectorMethod):
             counter.rays += sharp_rays
             done += len(idx)
             checkpoint = functools.partial(progress_report, report, len(idx), total)
-            model, compression, record = _compressed(
-                matrices, _probe_lights(settings.environment, lmax), target, checkpoint, keep=glossy
-            )
+            lights = _probe_lights(settings.environment, lmax)
+            opened = _open_norms(scene.normals[idx[glossy]], beyond[glossy], lights, lmax)
+            model, compression, record = _compressed(matrices, lights, target, checkpoint, glossy, opened)
             resolved = dict(
                 options,
                 **record,
