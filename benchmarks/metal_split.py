@@ -2,7 +2,7 @@
 is the light metal reflects onto itself (issue 24's measurement).
 
 For a seeded subset of the vertices facing the camera (the committed references
-``tests/data/cycles/glossy/gold_r*_cam0.npz``: Cycles COMBINED toward the camera, 256 samples), the
+``tests/data/cycles/glossy/gold_r*_cam0.npz``: Cycles COMBINED toward the camera, 1024 samples), the
 radiance toward the camera is computed four ways and each held to Cycles (relative RMSE over the
 subset, and the mean of each colour channel over Cycles'):
 
@@ -259,7 +259,8 @@ def main() -> None:
         "",
         f"Machine: {machine()}; Blender {bpy.app.version_string}. Command: `./dev run benchmarks/metal_split.py`.",
         "Radiance toward camera 0 on a seeded subset of the vertices facing it, against Cycles COMBINED"
-        " (256 samples, `tests/data/cycles/glossy/`). PRT: the glossy bake (lmax 6, 512 rays, 2 bounces; and"
+        f" ({int(np.load(os.path.join(REFS, 'gold_r0.4_forest_cam0.npz'))['samples'])} samples,"
+        " `tests/data/cycles/glossy/`). PRT: the glossy bake (lmax 6, 512 rays, 2 bounces; and"
         " with its matrices built without the blocked directions' light, the band-limited counterpart"
         " of exact visibility, blocked directions black)."
         " The others: the same Principled GGX BRDF by brute force over the half vector"

@@ -16,7 +16,9 @@ turn, into ``tests/data/cycles/sweep/<hdri>_<k>of<N>.npz`` (keys ``full``, ``rot
 from two cameras (``GLOSSY_CAMERAS``): Cycles COMBINED with ``view_from = 'ACTIVE_CAMERA'``, the
 radiance toward the camera per vertex (diffuse and glossy, direct and indirect), into
 ``tests/data/cycles/glossy/<material>_r<roughness>_<hdri>_cam<k>.npz`` (roughness as ``%g``: r0.2, r0.05) (keys ``radiance``,
-``camera``, ``samples``, the material's inputs). About 50 s a bake at 256 samples.
+``camera``, ``samples``, the material's inputs). The committed glossy references are 1024-sample
+bakes (``--glossy --samples 1024``, about 41 s each): at 256 samples two seeds differ by about
+as much as the 4.5% and 5% goals allow.
 
 Usage: .venv/blender-5.3/bin/python tools/cycles_references.py [--samples 256] [--hdri forest ...]
        [--sweep 16] [--glossy]
