@@ -35,7 +35,7 @@ CASES = tuple(
     for roughness in ((0.05,) if material == "gold" else ()) + (0.2, 0.4, 0.6, 0.8)
 )
 #: Issue 24's goals against Cycles, the worst of both cameras: (material, lowest roughness) to
-#: the error allowed from that roughness up, the sharpest entry at or below a case applying.
+#: the error allowed from that roughness up; a case takes the roughest entry at or below it.
 GOALS = {("dielectric", 0.2): 0.045, ("gold", 0.05): 0.15, ("gold", 0.2): 0.10, ("gold", 0.4): 0.05}
 
 

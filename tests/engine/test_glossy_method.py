@@ -165,27 +165,37 @@ def test_matrix_probes_are_the_product_with_each_light():
     assert direct == pytest.approx(via_probes, rel=1e-9)
 
 
+#: open_light's 2048 Fibonacci directions against a fine midpoint rule: within 1% for low-order
+#: lights (measured under 0.9% for random lights to lmax 6, about 1e-4 for these).
+OPEN_LIGHT_RTOL = 0.01
+
+
 def test_the_open_light_is_the_half_sphere_integral_of_the_squared_light():
-    """``open_light`` against closed forms: a constant light ``c Y_00`` gives ``c^2 / 2`` for every
-    normal; the light ``Y_10`` (``z``) gives ``1/2`` on either pole and by symmetry, and against a
-    brute-force midpoint rule in (theta, phi) for a tilted normal, summed over two probes."""
+    """``open_light`` against closed forms and a brute-force midpoint rule in (theta, phi): a
+    constant light ``c Y_00`` gives ``c^2 / 2`` for every normal; a light ``Y_00 + Y_10``
+    (brighter up) has a cross term that depends on the normal: more on the upper half sphere than
+    the lower, the tilted normal in between."""
     lmax = 2
     n = (lmax + 1) ** 2
     lights = np.zeros((n, 2))
     lights[0, 0] = 3.0  # constant radiance 3 / sqrt(4 pi)
-    lights[2, 1] = 1.0  # Y_10 = sqrt(3 / 4 pi) z
+    lights[0, 1], lights[2, 1] = 1.0, 1.0  # Y_00 + Y_10 = (1 + sqrt(3) z) / sqrt(4 pi)
     normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.6, 0.0, 0.8]])
     got = glossy.open_light(normals, lights, lmax)
-    # brute force: Y_00^2 and Y_10^2 over each normal's half sphere, on a fine midpoint grid
     t = (np.arange(800) + 0.5) * np.pi / 800
     f = (np.arange(1600) + 0.5) * 2 * np.pi / 1600
     tt, ff = np.meshgrid(t, f, indexing="ij")
     d = np.stack([np.sin(tt) * np.cos(ff), np.sin(tt) * np.sin(ff), np.cos(tt)], -1).reshape(-1, 3)
     w = (np.sin(tt) * (np.pi / 800) * (2 * np.pi / 1600)).ravel()
-    radiance = 9.0 / (4 * np.pi) + 3.0 / (4 * np.pi) * d[:, 2] ** 2
-    want = [float((w * radiance * (d @ nrm > 0)).sum()) for nrm in normals]
-    np.testing.assert_allclose(got, want, rtol=0.01)  # 2048 Fibonacci directions: within 1%
-    np.testing.assert_allclose(got[:3], 9.0 / 2 + 0.5, rtol=0.01)  # closed form: c^2 / 2 + 1 / 2
+    squared = 9.0 / (4 * np.pi) + (1.0 + np.sqrt(3.0) * d[:, 2]) ** 2 / (4 * np.pi)
+    want = [float((w * squared * (d @ nrm > 0)).sum()) for nrm in normals]
+    np.testing.assert_allclose(got, want, rtol=OPEN_LIGHT_RTOL)
+    # closed forms: c^2 / 2 from the constant; (1 + 3 z^2 +- 2 sqrt 3 z) over a half sphere
+    # about +-Z gives (1 + 1 +- sqrt 3) / 2, and 1 about X (the cross term cancels)
+    root3 = np.sqrt(3.0)
+    closed = [4.5 + (2.0 + root3) / 2, 4.5 + (2.0 - root3) / 2, 4.5 + 1.0]
+    np.testing.assert_allclose(got[:3], closed, rtol=OPEN_LIGHT_RTOL)
+    assert got[0] > got[3] > got[2] > got[1]  # the normal matters: up, tilted, sideways, down
 
 
 def test_the_compression_counts_the_light_left_to_the_lookups():
@@ -215,6 +225,38 @@ def test_the_compression_counts_the_light_left_to_the_lookups():
         small.nbytes_per_vertex * 300 + small.table_nbytes
         < large.nbytes_per_vertex * 300 + large.table_nbytes
     )
+    # on a mesh larger than the error rows, the floor is summed over the same rows as the error
+    uneven = np.where(np.arange(300) % 2 == 0, 2.0 * floor / 300, 0.0)
+    old_rows = glossy.ERROR_ROWS
+    glossy.ERROR_ROWS = 120
+    try:
+        model, error, _ = glossy.compress(packed, lights, 0.05, open_norms=uneven)
+    finally:
+        glossy.ERROR_ROWS = old_rows
+    rows = np.sort(np.random.default_rng(0).choice(300, 120, replace=False))
+    want = glossy.matrix_error(packed, model, lights, rows, floor=float(uneven[rows].sum()))
+    assert error == pytest.approx(want, rel=1e-12)
+
+
+def test_the_bake_measures_only_lookup_rows_against_the_open_light(registered, monkeypatch):
+    """The bake passes the open light for the rows whose World is the lookup alone (gold at 0.2)
+    and none for rows over the SH lobe (gold at 0.5), each for its own normals."""
+    seen = []
+    original = glossy.compress
+
+    def spy(packed, lights, target, *args, **kwargs):
+        seen.append((len(packed), kwargs.get("open_norms"), lights))
+        return original(packed, lights, target, *args, **kwargs)
+
+    monkeypatch.setattr(glossy, "compress", spy)
+    scene = patch_scene(GOLD[:4] + (0.2,) + GOLD[5:])
+    bake(scene, sky_with_sun(), glossy_lmax=3)
+    rows, norms, lights = seen[-1]
+    lo, hi = scene.ranges["Patch"]
+    assert norms is not None and len(norms) == rows == hi - lo
+    np.testing.assert_allclose(norms, glossy.open_light(scene.normals[lo:hi], lights, 3), rtol=1e-12)
+    bake(patch_scene(), sky_with_sun(), glossy_lmax=3)  # 0.5: the SH lobe, full matrices
+    assert not np.any(seen[-1][1])
 
 
 def test_a_cancel_stops_the_compression_between_two_fits():
