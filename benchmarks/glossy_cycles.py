@@ -76,6 +76,21 @@ def rmse(a, b):
     return float(np.sqrt(((a - b) ** 2).mean()) / np.sqrt((b**2).mean()))
 
 
+def goal_cell(material: str, roughness: float, errors) -> str:
+    """The goal column: met or missed by the worst camera, with the error allowed."""
+    goal = goal_for(material, roughness)
+    return "(none)" if goal is None else ("met" if max(errors) <= goal else "missed") + f" ({goal:.1%})"
+
+
+def worst_lines(title: str, worst: dict) -> list:
+    """The summary under a table: per material, the worst error of each roughness."""
+    lines = ["", title, ""]
+    for material in ("dielectric", "gold"):
+        cells = [f"{r}: {max(e):.1%}" for (m, r), e in sorted(worst.items()) if m == material]
+        lines.append(f"- {material}: " + ", ".join(cells))
+    return lines
+
+
 def turn_ms(obj) -> float:
     """The CPU's share of a turn of the HDRI for the baked object (``turns.cluster_texels``: its
     cluster tables applied to one rotated light), median of 20 after a warm-up, milliseconds."""
@@ -120,20 +135,16 @@ def defaults(lines: list) -> None:
         for ref in refs:
             keep = facing(obj, ref["camera"])
             errors.append(rmse(api.relight(obj.name, view=ref["camera"])[keep], ref["radiance"][keep]))
-        goal = goal_for(material, roughness)
         worst.setdefault((material, roughness), []).append(max(errors))
         cpca_cell = f"{options['clusters']} x {options['vectors']}" if glossy else "-"
         lines.append(
             f"| {material} | {roughness} | {hdri} | {record['method']} | {record['lmax']} | {record['samples']} |"
             f" {record['bounces']} | {options.get('glossy_lmax', '-') if glossy else '-'} | {cpca_cell} |"
             f" {bake:.0f} | {f'{turn_ms(obj):.1f}' if glossy else '-'} | {errors[0]:.2%} | {errors[1]:.2%} |"
-            f" {'(none)' if goal is None else ('met' if max(errors) <= goal else 'missed') + f' ({goal:.1%})'} |"
+            f" {goal_cell(material, roughness, errors)} |"
         )
         print(f"defaults: {material} {roughness} {hdri}: {errors[0]:.2%} / {errors[1]:.2%}", flush=True)
-    lines += ["", "Worst error against Cycles by roughness, the defaults:", ""]
-    for material in ("dielectric", "gold"):
-        cells = [f"{r}: {max(e):.1%}" for (m, r), e in sorted(worst.items()) if m == material]
-        lines.append(f"- {material}: " + ", ".join(cells))
+    lines += worst_lines("Worst error against Cycles by roughness, the defaults:", worst)
 
 
 def main() -> None:
@@ -189,7 +200,6 @@ def main() -> None:
         start = time.perf_counter()
         api.bake([obj.name], method="SHADOWED", lmax=6, samples=512, adaptive=False)
         shadowed = time.perf_counter() - start
-        goal = goal_for(material, roughness)
         ratios.append((bake / shadowed, bake / interreflected))
         turn_times.append(turn)
         by_roughness.setdefault((material, roughness), []).append(max(errors))
@@ -198,17 +208,12 @@ def main() -> None:
             f" {options['vectors']} ({options['cpca_error']:.2%}) | {bake:.0f} | {shadowed:.1f} |"
             f" {bake / shadowed:.1f} | {interreflected:.1f} ({bake / interreflected:.1f}) | {before:,.0f} | {stored:,.0f} | {1e3 * min(times):.0f} | {turn:.1f} |"
             f" {errors[0]:.2%} | {errors[1]:.2%} | {flat[0]:.2%} / {flat[1]:.2%} |"
-            f" {'(none)' if goal is None else ('met' if max(errors) <= goal else 'missed') + f' ({goal:.1%})'} |"
+            f" {goal_cell(material, roughness, errors)} |"
         )
         print(f"glossy: {material} {roughness} {hdri}: {errors[0]:.2%} / {errors[1]:.2%}", flush=True)
-    lines += ["", "Worst error against Cycles by roughness (all HDRIs and cameras above):", ""]
-    for material in ("dielectric", "gold"):
-        cells = [
-            f"{roughness}: {max(errs):.1%}"
-            for (m, roughness), errs in sorted(by_roughness.items())
-            if m == material
-        ]
-        lines.append(f"- {material}: " + ", ".join(cells))
+    lines += worst_lines(
+        "Worst error against Cycles by roughness (all HDRIs and cameras above):", by_roughness
+    )
     over_shadowed, over_interreflected = zip(*ratios, strict=True)
     lines += [
         "",

@@ -334,7 +334,7 @@ def matrix_error(
 OPEN_DIRECTIONS = 2048
 
 
-def open_light(normals: np.ndarray, lights: np.ndarray, lmax: int, *, chunk: int = 8192) -> np.ndarray:
+def open_light(normals: np.ndarray, lights: np.ndarray, lmax: int, *, chunk: int = 2048) -> np.ndarray:
     """``(V,)`` float64: per unit normal ``(V, 3)``, the squared norm over the lights ``(n, 3 R)``
     of the light that reaches an unoccluded vertex, ``sum_p integral over n . w > 0 of L_p(w)^2
     dw`` (the SH lights evaluated on :data:`OPEN_DIRECTIONS` directions). For a vertex whose
