@@ -353,6 +353,12 @@ def test_interreflection_memory_stays_within_its_budget(coloured):
     snapshot = channels * len(vertices) * 49 * 2  # float16
     some = snapshot + 1_000_000  # a part of the operator kept
     peaks = {}
+    # a first, unmeasured bake: what the first call of a process builds once and keeps (tables,
+    # caches) would otherwise count in whichever measured bake comes first
+    transfer.interreflected_transfer(
+        vertices, normals, triangles, albedo, 6, intersect=occ.intersect, samples=32, bounces=2,
+        chunk=64, threads=2, memory=0,
+    )  # fmt: skip
     for memory in (None, 0, some):
         tracemalloc.start()
         result, _ = transfer.interreflected_transfer(
