@@ -20,8 +20,9 @@ subset, and the mean of each colour channel over Cycles'):
 
 The difference between PRT with blocked directions black and "exact visibility" is what
 band-limiting visibility and the BRDF costs; the steps from there to PRT and to "+ metal on
-metal" are the light blocked directions bring, in the bake (its occluders' diffuse transfer times
-what each occluder's whole BSDF reflects, per colour channel) and by brute force. Writes
+metal" are the light blocked directions bring, in the bake (a metal occluder's lobe applied to
+the light reaching it, one level, ``prt_addon.methods.glossy.bounces``; other occluders' diffuse
+transfer times what their whole BSDF reflects, per colour channel) and by brute force. Writes
 benchmarks/results/metal_split.md.
 Command: ./dev run benchmarks/metal_split.py [--vertices N].
 """

@@ -67,6 +67,7 @@ __all__ = [
     "layer_block",
     "point_specular",
     "bounce_albedo",
+    "bounce_parts",
 ]
 
 #: Roughness below which the lobe is clamped (GGX with alpha = 0 is a mirror).
@@ -723,6 +724,21 @@ def _bounce_terms(row: tuple) -> tuple:
     return tuple(float(c) for c in reflected), float(base_weight)
 
 
+def bounce_parts(rows) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bounce_albedo`'s two parts per material row ``(N, 10)``: what the specular part
+    reflects of uniform light (``2 integral E(mu) mu dmu``, per channel) and what the Base Color
+    under the dielectric layer does (``base 2 integral (1 - metallic)(1 - max_rgb E_d) mu dmu``),
+    each ``(N, 3)`` float64, unclipped."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
+    keys = lobe_rows(rows)
+    unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
+    terms = [_bounce_terms(tuple(float(x) for x in row)) for row in unique]
+    reflected = np.array([t[0] for t in terms]).reshape(-1, 3)
+    weight = np.array([t[1] for t in terms])
+    inverse = inverse.reshape(-1)
+    return reflected[inverse], np.clip(rows[:, :3], 0.0, 1.0) * weight[inverse, None]
+
+
 def bounce_albedo(rows) -> np.ndarray:
     """The share of uniform incident light the whole BSDF reflects, as a diffuse surface of
     that albedo would, per material row ``(N, 10)`` (Base Color, then the specular inputs of
@@ -735,12 +751,5 @@ def bounce_albedo(rows) -> np.ndarray:
     metal bounces its specular colour (about its Base Color, its ``F0``), not nothing; a
     dielectric its Base Color under the layer plus the layer's white reflection. The Base
     Color under the layer enters exactly; a metal's ``F0`` as :func:`lobe_rows` keys it."""
-    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
-    keys = lobe_rows(rows)
-    unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
-    terms = [_bounce_terms(tuple(float(x) for x in row)) for row in unique]
-    reflected = np.array([t[0] for t in terms]).reshape(-1, 3)
-    weight = np.array([t[1] for t in terms])
-    inverse = inverse.reshape(-1)
-    base = np.clip(rows[:, :3], 0.0, 1.0)
-    return np.clip(reflected[inverse] + base * weight[inverse, None], 0.0, 1.0)
+    reflected, base = bounce_parts(rows)
+    return np.clip(reflected + base, 0.0, 1.0)

@@ -359,19 +359,21 @@ def test_interreflection_memory_stays_within_its_budget(coloured):
         vertices, normals, triangles, albedo, 6, intersect=occ.intersect, samples=32, bounces=2,
         chunk=64, threads=2, memory=0,
     )  # fmt: skip
+    # one thread: with two, when their tasks' buffers overlap moves the peak by about 1 MB, as
+    # much as the part of the operator kept, under load
     for memory in (None, 0, some):
         tracemalloc.start()
         result, _ = transfer.interreflected_transfer(
             vertices, normals, triangles, albedo, 6, intersect=occ.intersect, samples=32, bounces=2,
-            chunk=64, threads=2, memory=memory,
+            chunk=64, threads=1, memory=memory,
         )  # fmt: skip
         _, peaks[memory] = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         stored = result.base.nbytes  # the result, padded as stored
         assert stored == channels * len(vertices) * 64 * 4
     # beside the result and the budget: the bake's own tables (float32 normals, albedo, the
-    # tasks), about the scene's size, and two threads' tasks (their blocks' sums per channel,
-    # about 1.3 MB a channel measured); a copy of the result would not fit in it
+    # tasks), about the scene's size, and up to two threads' tasks (their blocks' sums per
+    # channel, about 1.3 MB a channel measured); a copy of the result would not fit in it
     scene = vertices.nbytes + triangles.nbytes + albedo.nbytes
     fixed = 2 * scene + 2_000_000 * channels
     assert peaks[0] < stored + snapshot + fixed

@@ -40,7 +40,7 @@ from ..allfreq.cube_bits import bit_texels, bits_as_texels
 from ..diffuse import IRRADIANCE_GLSL, SHVectorMethod
 from ..diffuse.interreflected import scene_transfer
 from ..protocol import GPULighting, GPUPayload, Transfer, bands
-from . import cpca, glossy_cpca, specular, turns
+from . import bounces, cpca, glossy_cpca, specular, turns
 from . import matrices as gt
 from . import sharp as sharp_mod
 from .glossy_cpca import GlossyValues
@@ -270,17 +270,20 @@ def bounce_rows(points, triangles, albedo, diffuse):
     per channel ``(N, n, 3)`` (the matrices are then per channel too); 0 on the back of a
     triangle, as the diffuse bounces. ``albedo`` ``(T, 3)``: what each triangle reflects
     (:func:`prt_addon.principled.bounce_albedo`: a metal its specular colour). The returned
-    callable's ``channels`` says which (1 or 3)."""
+    callable's ``channels`` says which (1 or 3). A corner the diffuse transfer says sees almost
+    no light while another corner does (one sunk inside another surface) is left out of the
+    interpolation (:func:`.bounces.lit_weights`)."""
     tris = np.asarray(triangles, dtype=np.int64)
     p = np.asarray(points, dtype=np.float64)
     face = np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]])
     rho = np.asarray(albedo, dtype=np.float64).reshape(-1, 3) / math.pi  # (T, 3)
     t = np.asarray(diffuse, dtype=np.float64)
     grey = t.ndim == 2 and (len(rho) == 0 or float(np.ptp(rho, axis=1).max()) <= 1e-9)
+    seen = np.maximum((t[:, 0] if t.ndim == 2 else t[:, 0].mean(axis=1)) if len(t) else np.zeros(0), 0.0)
 
     def bounced(prim, u, v, directions):
         corners = tris[prim]
-        bary = np.stack([1.0 - u - v, u, v], axis=1).astype(np.float64)
+        bary = bounces.lit_weights(np.stack([1.0 - u - v, u, v], axis=1), seen[corners])
         if t.ndim == 3:  # (N, n, 3): rho per channel times its transfer
             rows = np.einsum("nk,nkic->nic", bary, t[corners]) * rho[prim][:, None, :]
         elif grey:
@@ -769,9 +772,9 @@ class Glossy(SHVectorMethod):
 
         counter = raytrace.RayCounter(tracer.intersect)
         # every surface bounces what its whole BSDF reflects (a metal its specular colour)
-        reflects = brdf.bounce_albedo(_triangle_rows(scene))
+        triangle_rows = _triangle_rows(scene)
+        reflects = brdf.bounce_albedo(triangle_rows)
         full, energies = scene_transfer(scene, settings, counter, diffuse_progress, albedo=reflects)
-        bounced = bounce_rows(scene.points, scene.triangles, reflects, full)
         diffuse_rays, diffuse_seconds = counter.rays, time.perf_counter() - start
         offset = transfer.default_offset(scene.points)
         target = 0.5 * settings.target if options["cpca_target"] == "AUTO" else float(options["cpca_target"])
@@ -782,9 +785,15 @@ class Glossy(SHVectorMethod):
             if settings.environment is None
             else sh.project_equirect(settings.environment, gt.EFFECT_LMAX)
         )
+        plans = {
+            n: _ObjectPlan.of(n, scene, self.sites(scene, n), settings, options, power, coeffs) for n in names
+        }
+        # a metal occluder reflects the light reaching it along a blocked direction (.bounces)
+        top = max(p.lmax for p in plans.values())
+        blocked = bounces.BlockedLight(scene, triangle_rows, reflects, full, top, bounce_rows)
         for name in names:
             idx = self.sites(scene, name)
-            plan = _ObjectPlan.of(name, scene, idx, settings, options, power, coeffs)
+            plan = plans[name]
             material, rows, own, lmax = plan.material, plan.rows, plan.own, plan.lmax
             glossy = plan.modelled[material]  # the vertices that hold matrices
             looks, beyond, grid = plan.lookups()
@@ -794,18 +803,15 @@ class Glossy(SHVectorMethod):
             def report(count, _total, base=first + done):
                 return progress(base + count, total) if progress is not None else False
 
+            bounced = None if settings.bounces == 0 else blocked.for_sites(
+                idx[glossy], samples=max(1, int(settings.samples)), offset=offset, threads=settings.threads,
+                intersect=counter, cancelled=lambda: report(0, 0),
+            )  # fmt: skip
             matrices, _ = gt.transfer_matrices(
-                scene.points[idx[glossy]],
-                scene.normals[idx[glossy]],
-                lmax,
-                samples=max(1, int(settings.samples)),
-                offset=offset,
-                progress=report,
-                threads=settings.threads,
-                intersect=counter,
-                bounced=bounced if settings.bounces != 0 else None,
+                scene.points[idx[glossy]], scene.normals[idx[glossy]], lmax, samples=max(1, int(settings.samples)),
+                offset=offset, progress=report, threads=settings.threads, intersect=counter, bounced=bounced,
                 direct=~beyond[glossy],  # the World by the lookup alone: the blocked light alone
-            )
+            )  # fmt: skip
             words, sharp_rays = _sharp_words(scene, idx, looks, tracer, offset, settings.threads, grid)
             counter.rays += sharp_rays
             done += len(idx)
@@ -814,40 +820,22 @@ class Glossy(SHVectorMethod):
             opened = _open_norms(scene.normals[idx[glossy]], beyond[glossy], lights, lmax)
             model, compression, record = _compressed(matrices, lights, target, checkpoint, glossy, opened)
             resolved = dict(
-                options,
-                **record,
-                glossy_lmax=int(lmax),
+                options, **record, glossy_lmax=int(lmax),
                 lobe_error=None if math.isnan(plan.lobe_error) else float(plan.lobe_error),
                 sharp=words is not None,  # its materials look the World up (.sharp)
-            )
-            share = len(idx) / max(1, len(scene.points))
+            )  # fmt: skip
+            share = len(idx) / max(1, len(scene.points))  # of the diffuse pass
             out[name] = Transfer(
-                self.name,
-                settings.lmax,
-                GlossyValues(
-                    full[idx],
-                    model,
-                    material,
-                    rows,
-                    lmax,
-                    sharp=own,
-                    alone=plan.alone,
-                    words=words,
-                    grid=grid,
-                ),
-                samples=settings.samples,
-                bounces=len(energies) - 1,
-                rays=int(diffuse_rays * share) + counter.rays,
-                seconds=diffuse_seconds * share + time.perf_counter() - start,
-                bounce_energy=energies,
-                options=resolved,
+                self.name, settings.lmax,
+                GlossyValues(full[idx], model, material, rows, lmax, sharp=own, alone=plan.alone, words=words, grid=grid),
+                samples=settings.samples, bounces=len(energies) - 1, rays=int(diffuse_rays * share) + counter.rays,
+                seconds=diffuse_seconds * share + time.perf_counter() - start, bounce_energy=energies, options=resolved,
                 reasons={
-                    "glossy_lmax": plan.why,
-                    "compression": compression,
+                    "glossy_lmax": plan.why, "compression": compression,
                     **({"regions": plan.regions} if plan.regions else {}),
                 },
                 warnings=plan.warnings,
-            )
+            )  # fmt: skip
         if settings.environment is not None and any(t.values.words is not None for t in out.values()):
             prefiltered_environment(settings.environment)  # the first draw finds it made
         return out
