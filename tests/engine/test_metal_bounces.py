@@ -179,3 +179,17 @@ def test_a_corner_sunk_inside_another_surface_is_left_out_of_a_hits_light():
     got = rows(np.array([0]), np.array([0.25]), np.array([0.5]), np.array([[0.0, 0.0, -1.0]]))
     want = (0.25 * full[0] + 0.25 * full[1]) / 0.5 * 0.5 / np.pi  # corners 0 and 1, half each
     np.testing.assert_allclose(got[0], want, rtol=1e-6)
+
+
+def test_bounce_parts_split_what_a_bsdf_reflects_into_its_lobe_and_the_base_under_it():
+    """bounce_parts: a metal has no base part (its lobe is all it reflects), a dielectric's
+    specular part is white (the layer does not read the Base Color) and its base part is the
+    Base Color times the share under the layer; the parts sum to bounce_albedo."""
+    dielectric = (0.8, 0.2, 0.1, 0.0, 0.5, 1.5, 0.5, 1.0, 1.0, 1.0)
+    rows = np.array([GOLD, dielectric])
+    specular, base = brdf.bounce_parts(rows)
+    np.testing.assert_allclose(base[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(specular[1], specular[1, 0], rtol=1e-9)  # white
+    assert 0.02 < specular[1, 0] < 0.1
+    np.testing.assert_allclose(base[1] / base[1, 0], np.array([0.8, 0.2, 0.1]) / 0.8, rtol=1e-9)
+    np.testing.assert_allclose(specular + base, brdf.bounce_albedo(rows), rtol=1e-12)
