@@ -36,17 +36,19 @@ __all__ = [
 #: Band limit of the first pass's incident light and of the hits' lobes (a metal's reflection
 #: seen along a blocked direction; the receiving vertex's own lobe keeps the bake's limit).
 INCIDENT_LMAX = 4
+
+
+@functools.lru_cache(maxsize=256)
+def _table(row: tuple, lmax: int) -> brdf.LobeTable:
+    return brdf.lobe_table(brdf.Principled.from_row(row), lmax)
+
+
 #: Metallic from which a triangle's hits reflect as a metal's lobe (below it, and for the
 #: dielectric layer's few percent, the whole BSDF's reflection as diffuse light is the stand-in:
 #: a textured Metallic a little above 0 does not make a scene trace the first pass).
 METAL = 0.5
 #: Hits whose rows are made at once (the gathered matrices: 7.5 kB a hit at lmax 4).
 HIT_CHUNK = 2048
-
-
-@functools.lru_cache(maxsize=256)
-def _table(row: tuple, lmax: int) -> brdf.LobeTable:
-    return brdf.lobe_table(brdf.Principled.from_row(row), lmax)
 
 
 class SpecularBounce:
@@ -75,14 +77,13 @@ class SpecularBounce:
         unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
         self.index = inverse.reshape(-1)
         self.tables = [_table(tuple(float(x) for x in row), self.lmax) for row in unique]
-        self.degrees = sh.degrees_orders(self.lmax)[0]
 
     def rows(self, prim, u, v, directions) -> np.ndarray:
         """``(N, n, 3)`` float64: each hit's specular lobe toward the ray's origin in world SH
         (0 where the ray meets a triangle's back). A ray meeting a triangle's front below its
         shading normal's horizon (smooth shading bends the normal away at grazing hits) takes
         the triangle's own normal."""
-        from .matrices import local_frames
+        from .matrices import local_frames, world_lobe
 
         prim = np.asarray(prim, dtype=np.int64)
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
@@ -108,12 +109,7 @@ class SpecularBounce:
             if not len(sel):
                 continue
             _, _, weights = table.at(mu[sel])  # (s, K, L + 1, 3)
-            frame = np.stack([tangent[sel], bitangent[sel], normal[sel]], axis=1)
-            world = np.einsum("kj,sjc->skc", table.directions, frame)  # (s, K, 3)
-            y = sh.evaluate_basis(world.reshape(-1, 3), self.lmax).reshape(
-                len(sel), len(table.directions), -1
-            )
-            out[sel] = np.einsum("ski,skic->sic", y, weights[:, :, self.degrees, :])
+            out[sel] = world_lobe(table, weights, tangent[sel], bitangent[sel], normal[sel])
         return out
 
 

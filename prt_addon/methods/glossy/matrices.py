@@ -216,6 +216,17 @@ def local_frames(normals, to_eye) -> tuple[np.ndarray, np.ndarray]:
     return tangent, np.cross(nrm, tangent)
 
 
+def world_lobe(table, weights, tangent, bitangent, normal) -> np.ndarray:
+    """A lobe's world SH vector per vertex and channel ``(s, n, 3)``: ``sum_k weights[k, l]
+    y_lm(F d_k)``, ``weights`` :meth:`LobeTable.at`'s ``(s, K, lmax + 1, 3)`` and ``F`` the
+    vertex's frame (``tangent``, ``bitangent``, ``normal``, each ``(s, 3)``)."""
+    lmax = table.lmax
+    frame = np.stack([tangent, bitangent, normal], axis=1)  # (s, 3 axes, 3)
+    world = np.einsum("kj,sjc->skc", table.directions, frame)  # (s, K, 3)
+    y = sh.evaluate_basis(world.reshape(-1, 3), lmax).reshape(len(frame), len(table.directions), -1)
+    return np.einsum("ski,skic->sic", y, weights[:, :, sh.degrees_orders(lmax)[0], :])
+
+
 def view_terms(normals, positions, eye, tables, material_index, *, chunk: int = 8192) -> dict:
     """Per-vertex view quantities: ``mu_o`` (clamped at 0), the reflection vector ``R``, and from
     each vertex's material table (:class:`prt_addon.principled.LobeTable`) the specular albedo, the
@@ -234,8 +245,6 @@ def view_terms(normals, positions, eye, tables, material_index, *, chunk: int = 
     refl = 2.0 * mu[:, None] * nrm - to_eye
     lmax = tables[0].lmax
     n = sh.n_coeffs(lmax)
-    ls, _ = sh.degrees_orders(lmax)
-    local = tables[0].directions  # (K, 3), the same for every table of one lmax
     albedo = np.zeros((len(nrm), 3))
     dielectric = np.zeros((len(nrm), 3))
     lobe = np.zeros((len(nrm), n, 3))
@@ -247,10 +256,7 @@ def view_terms(normals, positions, eye, tables, material_index, *, chunk: int = 
             if not len(sel):
                 continue
             albedo[sel], dielectric[sel], weights = table.at(mu[sel])
-            frame = np.stack([tangent[sel], bitangent[sel], nrm[sel]], axis=1)  # (s, 3 axes, 3)
-            world = np.einsum("kj,sjc->skc", local, frame)  # (s, K, 3)
-            y = sh.evaluate_basis(world.reshape(-1, 3), lmax).reshape(len(sel), len(local), n)
-            lobe[sel] = np.einsum("ski,skic->sic", y, weights[:, :, ls, :])
+            lobe[sel] = world_lobe(table, weights, tangent[sel], bitangent[sel], nrm[sel])
     facing = mu > 0.0
     albedo[~facing] = 0.0
     lobe[~facing] = 0.0
