@@ -21,8 +21,13 @@ a box-filtered pyramid of the source at the sample's footprint (filtered importa
 Krivanek and Colbert, "Real-time Shading with Filtered Importance Sampling", EGSR 2008), so no
 sample aliases a sun; the rough levels, few texels wide, are the exact sum over a source twice
 their width. A lookup is bilinear in each level and linear in roughness between the
-two levels about it. :func:`reference` is the slow brute force over every source pixel the
-tests compare with.
+two levels about it; between the mirror (level 0, no core) and the first blurred level linear in
+``alpha^2``, the share of a GGX lobe's weight beyond an angle well outside its core (``alpha^2 /
+tan^2(theta / 2)``): that blend has the tails of the lobe between them, where a blend linear in
+roughness gave roughness 0.05 half of the roughness-0.1 level (eight times its own tails) and
+lost a fifth of a small sun's reflection. Between blurred levels the core matters as much, and
+linear in roughness is the closer (5% against 9% toward a sun at 0.45).
+:func:`reference` is the slow brute force over every source pixel the tests compare with.
 
 Conventions: the layout of :func:`prt_addon.sh.equirect_directions` (row 0 at +Z, the centre
 column along +X); Z up; radiance in the image's units; a rotation ``angle`` turns the light
@@ -50,10 +55,14 @@ __all__ = [
 ]
 
 #: Roughness of each level (level 0: the environment itself, a mirror).
-ROUGHNESS_LEVELS = (0.0, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.85, 1.0)
+ROUGHNESS_LEVELS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.85, 1.0)
 #: Width of level 0 at most (wider environments are box-filtered down to it), and of the others.
 MAX_WIDTH = 1024
 MAX_BLURRED_WIDTH = 512
+#: Levels sharper than this are as wide as the mirror level (a lobe of roughness 0.05 is 0.29
+#: degrees about its half weight, under a texel of 1024): a level there, rather than a blend of
+#: the mirror and roughness 0.1, keeps the core of a small sun's reflection.
+SHARP_LEVELS = 0.1
 MIN_WIDTH = 32
 #: Half-vector samples of a level's quadrature.
 SAMPLES = 48
@@ -78,12 +87,14 @@ def lobe_radius(roughness) -> np.ndarray:
 def level_width(roughness: float, source_width: int) -> int:
     """Width of a level: a power of two whose texel is about a third of the lobe's half-weight
     radius (at least :data:`MIN_WIDTH`, at most the source's, capped at :data:`MAX_WIDTH` for the
-    mirror level and :data:`MAX_BLURRED_WIDTH` for the others)."""
+    mirror level and those sharper than :data:`SHARP_LEVELS`, :data:`MAX_BLURRED_WIDTH` for the
+    others)."""
     top = max(MIN_WIDTH, min(MAX_WIDTH, 1 << int(math.floor(math.log2(max(int(source_width), 2))))))
     if roughness <= 0.0:
         return top
     want = 3.0 * 2.0 * math.pi / float(lobe_radius(roughness))
-    return int(min(top, MAX_BLURRED_WIDTH, max(MIN_WIDTH, 1 << round(math.log2(want)))))
+    cap = top if roughness < SHARP_LEVELS else MAX_BLURRED_WIDTH
+    return int(min(top, cap, max(MIN_WIDTH, 1 << round(math.log2(want)))))
 
 
 def _box_down(image: np.ndarray) -> np.ndarray:
@@ -221,6 +232,38 @@ def _exact_level(source: np.ndarray, roughness: float, width: int, chunk: int = 
     return out.reshape(width // 2, width, -1).astype(np.float32)
 
 
+#: A level sharper than :data:`SHARP_LEVELS` is summed exactly over the source rows within this
+#: many half-weight radii of each texel's (every pixel of them, as :func:`reference`), the lobe's
+#: weight beyond them (1.8% at roughness 0.05) spread as the window's: a quadrature of 48 half
+#: vectors about a lobe under a texel wide aliased a small sun by 24%.
+WINDOW = 6.0
+
+
+def _windowed_level(source: np.ndarray, roughness: float) -> np.ndarray:
+    """A sharp level on the grid of ``source`` ``(H, 2H, C)``: for each texel the sum over the
+    pixels of the rows within :data:`WINDOW` half-weight radii (all their columns) of ``D(h) (w .
+    R) dOmega`` times the light, over the same sum of weights. A row's weights are the same for
+    every column of it (the map turns about Z), so each output row is a circular correlation
+    along the azimuth, by FFT. ``(H, 2H, C)`` float32."""
+    h, w = source.shape[:2]
+    a = float(principled.alpha(roughness))
+    reach = max(1, math.ceil(WINDOW * float(lobe_radius(roughness)) / (math.pi / h)))
+    dirs = sh.equirect_directions(h, w)  # (H, W, 3)
+    solid = sh.equirect_solid_angles(h, w)
+    spectra = np.fft.rfft(source.astype(np.float64), axis=1)  # (H, W/2 + 1, C)
+    out = np.empty(source.shape, dtype=np.float32)
+    for i in range(h):
+        rows = np.arange(max(0, i - reach), min(h, i + reach + 1))
+        d = dirs[i, 0]
+        cos_wr = dirs[rows] @ d  # (R, W): the source pixels about column 0
+        cos_h = np.sqrt(np.clip(0.5 * (1.0 + cos_wr), 0.0, 1.0))
+        weight = np.where(cos_wr > 0.0, principled.ggx_d(cos_h, a) * cos_wr, 0.0) * solid[rows, None]
+        # out(j) = sum_c weight(c) src(j + c): a correlation, conj(K) S in the spectrum
+        total = np.einsum("rk,rkc->kc", np.conj(np.fft.rfft(weight, axis=1)), spectra[rows])
+        out[i] = np.fft.irfft(total, n=w, axis=0) / weight.sum()
+    return np.maximum(out, 0.0)
+
+
 def prefilter(image, *, samples=SAMPLES) -> Prefiltered:
     """The prefiltered levels of an equirect environment ``(H, W, 3)`` (finite, non-negative:
     :func:`prt_addon.envmap.sanitize` first; resampled to ``W = 2 H`` when it is not)."""
@@ -238,7 +281,9 @@ def prefilter(image, *, samples=SAMPLES) -> Prefiltered:
     levels = [base]
     for r in ROUGHNESS_LEVELS[1:]:
         width = level_width(r, image.shape[1])
-        if width <= EXACT_WIDTH:
+        if r < SHARP_LEVELS and width == top:
+            levels.append(_windowed_level(base, r))
+        elif width <= EXACT_WIDTH:
             source = next(p for p in reversed(pyramid) if p.shape[1] >= min(EXACT_SOURCE * width, top))
             levels.append(_exact_level(source, r, width))
         else:  # a narrower level has fewer texels for the same work: more samples each
@@ -257,13 +302,16 @@ def _turned(directions, angle: float) -> np.ndarray:
 def lookup(prefiltered: Prefiltered, directions, roughness, angle: float = 0.0) -> np.ndarray:
     """``PF(R, r)`` at directions ``(N, 3)`` and roughness (scalar or ``(N,)``, clamped to
     [0, 1]) under the light turned by ``angle``: ``(N, 3)`` float64 (bilinear in each level,
-    linear in roughness between the two levels about it)."""
+    linear in roughness between the two levels about it, in ``alpha^2`` between the mirror and the
+    first blurred level)."""
     d = _turned(directions, float(angle))
     r = np.clip(np.broadcast_to(np.asarray(roughness, dtype=np.float64), (len(d),)), 0.0, 1.0)
     grid = np.asarray(prefiltered.roughness, dtype=np.float64)
     upper = np.clip(np.searchsorted(grid, r, side="right"), 1, len(grid) - 1)
     lower = upper - 1
     t = np.clip((r - grid[lower]) / (grid[upper] - grid[lower]), 0.0, 1.0)
+    a2, lo2, hi2 = (principled.alpha(x) ** 2 for x in (r, grid[lower], grid[upper]))
+    t = np.where(lower == 0, np.clip((a2 - lo2) / (hi2 - lo2), 0.0, 1.0), t)  # from the mirror: by the tails
     out = np.zeros((len(d), 3))
     for k, level in enumerate(prefiltered.levels):
         weight = np.where(lower == k, 1.0 - t, 0.0) + np.where(upper == k, t, 0.0)

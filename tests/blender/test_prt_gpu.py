@@ -51,7 +51,11 @@ def test_transfer_across_texture_layers_draws_as_in_one(addon, api, baked_scene,
     prt_draw = importlib.import_module(addon.__name__ + ".gpu_shaders.prt_draw")
     drawing = importlib.import_module(addon.__name__ + ".bridge.drawing")
     monkey, plane = baked_scene
-    api.bake([monkey], method=method, lmax=4, samples=32, adaptive=False)
+    # the sharp levels are lighting, one texture of as many layers as it needs: at layers of 2
+    # rows of 256 their 1.3 million texels (two levels 1024 wide) would need 2669, over the
+    # GPU's 2048; the transfer's own textures are what this splits
+    options = {"sharp_reflections": False} if method == "GLOSSY" else None
+    api.bake([monkey], method=method, lmax=4, samples=32, adaptive=False, options=options)
     cpu = api.relight(monkey, rotation=0.8)
     monkeypatch.setattr(shaders, "LAYER_ROWS", 2)
     monkeypatch.setattr(shaders, "TEXTURE_WIDTH", 256)  # a power of two: glossy blocks stay in a row

@@ -18,6 +18,13 @@ from prt_addon import prefilter, sh
 # force itself is coarse.
 NEAR_SUN = 0.06
 TAIL = 0.04
+# Roughness 0.05 toward the centre of a sun of 1 degree radius on a 1024-texel map (the lobe under
+# a texel): the level at 0.05, summed over the rows about each texel, measured +0.8% against the
+# brute force over every pixel.
+SHARP_SUN = 0.02
+# the same 0.9 and 1.6 degrees from the sun's centre (its rim, and the sky its tails light):
+# measured -5.2% and +1.0%.
+SHARP_RIM = 0.06
 
 
 @pytest.fixture(scope="module")
@@ -81,3 +88,38 @@ def test_bad_environments_are_refused():
     bad[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="sanitize"):
         prefilter.prefilter(bad)
+
+
+def test_a_sharp_lobe_blends_the_mirror_and_the_next_level_by_its_tails():
+    """Toward the centre of a sun two degrees across on a 1024-texel map, roughness 0.05 (a lobe
+    of half-weight radius 0.29 degrees, under a texel; 7.6% of its weight beyond the sun's rim):
+    within :data:`SHARP_SUN` of the brute force over every pixel, where a blend linear in
+    roughness (half the roughness-0.1 level, a lobe 1.15 degrees across) lost a fifth of it."""
+    h, w = 512, 1024
+    dirs = sh.equirect_directions(h, w)
+    sun = np.array([0.2, -0.4, 0.7]) / np.linalg.norm([0.2, -0.4, 0.7])
+    image = np.full((h, w, 3), 0.3, dtype=np.float32)
+    image[dirs @ sun > math.cos(math.radians(1.0))] = (900.0, 600.0, 300.0)
+    levels = prefilter.prefilter(image)
+    want = prefilter.reference(image, sun, 0.05)
+    got = prefilter.lookup(levels, sun[None], 0.05)[0]
+    print(f"roughness 0.05 toward a small sun against the brute force: {got[0] / want[0] - 1:+.1%}")
+    np.testing.assert_allclose(got, want, rtol=SHARP_SUN)
+    # its rim, and the sky beside it (the sun's tails)
+    side = np.cross(sun, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    for degrees in (0.9, 1.6):
+        d = math.cos(math.radians(degrees)) * sun + math.sin(math.radians(degrees)) * side
+        np.testing.assert_allclose(
+            prefilter.lookup(levels, d[None], 0.05)[0], prefilter.reference(image, d, 0.05), rtol=SHARP_RIM
+        )
+    linear = (
+        0.5 * prefilter.lookup(levels, sun[None], 0.0)[0] + 0.5 * prefilter.lookup(levels, sun[None], 0.1)[0]
+    )
+    assert (linear < 0.85 * want).all()
+    # between blurred levels the blend stays within the levels about it
+    r = np.array([0.12, 0.45, 0.9])
+    lo = prefilter.lookup(levels, np.repeat(sun[None], 3, 0), np.array([0.1, 0.4, 0.85]))
+    hi = prefilter.lookup(levels, np.repeat(sun[None], 3, 0), np.array([0.15, 0.5, 1.0]))
+    mid = prefilter.lookup(levels, np.repeat(sun[None], 3, 0), r)
+    assert ((mid <= np.maximum(lo, hi) + 1e-9) & (mid >= np.minimum(lo, hi) - 1e-9)).all()

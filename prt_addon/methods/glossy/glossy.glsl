@@ -128,28 +128,6 @@ float gs_visible(int vertex, vec3 d)
   return mix(mix(b00, b01, tx), mix(b10, b11, tx), ty);
 }
 
-/* v(R): the mean over R and the six directions around it at the lobe's half-weight radius (at
- * least half a texel) above the horizon of `normal`, as sharp.lobe_visibility */
-float gs_lobe_visibility(int vertex, vec3 r, float roughness, vec3 normal)
-{
-  float alpha = max(roughness, 0.02) * max(roughness, 0.02);
-  float radius = max(2.0 * atan(alpha), GS_PI / (4.0 * float(GS_GRID)));
-  vec3 helper = abs(r.z) < 0.9 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
-  vec3 t = normalize(cross(helper, r));
-  vec3 b = cross(r, t);
-  float sum = gs_visible(vertex, r);
-  float count = 1.0;
-  for (int k = 0; k < 6; k++) {
-    float angle = 2.0 * GS_PI * float(k) / 6.0;
-    vec3 tap = cos(radius) * r + sin(radius) * (cos(angle) * t + sin(angle) * b);
-    if (dot(tap, normal) > 0.0) {
-      sum += gs_visible(vertex, tap);
-      count += 1.0;
-    }
-  }
-  return sum / count;
-}
-
 vec3 gs_level(int k, vec3 d)
 {
   vec4 info = light.coeffs[GS_ROWS + 4 + k];
@@ -173,12 +151,19 @@ vec3 gs_level(int k, vec3 d)
   return mix(top, bottom, ty);
 }
 
-/* PF(R, r): the World turned by the lookup rotation, linear between the levels about r */
+/* the lookup rotation applied to a world direction */
+vec3 gs_turn(vec3 r)
+{
+  return normalize(vec3(dot(light.coeffs[GS_ROWS + 1].xyz, r),
+                        dot(light.coeffs[GS_ROWS + 2].xyz, r),
+                        dot(light.coeffs[GS_ROWS + 3].xyz, r)));
+}
+
+/* PF(R, r): the World turned by the lookup rotation, linear between the levels about r (in
+ * alpha^2 from the mirror level) */
 vec3 gs_prefiltered(vec3 r, float roughness)
 {
-  vec3 d = normalize(vec3(dot(light.coeffs[GS_ROWS + 1].xyz, r),
-                          dot(light.coeffs[GS_ROWS + 2].xyz, r),
-                          dot(light.coeffs[GS_ROWS + 3].xyz, r)));
+  vec3 d = gs_turn(r);
   float rough = clamp(roughness, 0.0, 1.0);
   int upper = GS_LEVELS - 1;
   for (int k = 1; k < GS_LEVELS; k++) {
@@ -190,7 +175,60 @@ vec3 gs_prefiltered(vec3 r, float roughness)
   float r0 = light.coeffs[GS_ROWS + 4 + upper - 1].w;
   float r1 = light.coeffs[GS_ROWS + 4 + upper].w;
   float t = clamp((rough - r0) / (r1 - r0), 0.0, 1.0);
+  if (upper == 1) {
+    /* from the mirror: linear in alpha^2 (the lobe's tails), as prefilter.lookup */
+    float a = pow(max(rough, 0.02), 4.0);
+    float a0 = pow(max(r0, 0.02), 4.0);
+    float a1 = pow(max(r1, 0.02), 4.0);
+    t = clamp((a - a0) / (a1 - a0), 0.0, 1.0);
+  }
   return mix(gs_level(upper - 1, d), gs_level(upper, d), t);
+}
+
+/* v(R), as sharp.lobe_visibility: the bits at 4 rings of 6 taps about R (ring i at the angle
+ * holding (i + 1/2) / 4 of the GGX lobe's weight, at least half a texel; odd rings turned by
+ * half a step), averaged over the taps above the horizon of `normal` weighted by the World's
+ * luminance there in the blurred level nearest 0.4 of the roughness (a black World: equal
+ * weights; no tap above the horizon: the bits at R); y: the same taps unweighted (the share of
+ * the lobe's directions, what shadows the detail a pixel's own reflection adds) */
+vec2 gs_lobe_visibility(int vertex, vec3 r, float roughness, vec3 normal)
+{
+  float alpha = max(roughness, 0.02) * max(roughness, 0.02);
+  float texel = GS_PI / (4.0 * float(GS_GRID));
+  vec3 helper = abs(r.z) < 0.9 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
+  vec3 t = normalize(cross(helper, r));
+  vec3 b = cross(r, t);
+  int level = 1;
+  float best = 1e30;
+  for (int k = 1; k < GS_LEVELS; k++) {
+    float gap = abs(light.coeffs[GS_ROWS + 4 + k].w - 0.4 * roughness);
+    if (gap < best) {
+      best = gap;
+      level = k;
+    }
+  }
+  float lit_sum = 0.0;
+  float lit_bits = 0.0;
+  float count = 0.0;
+  float bits = 0.0;
+  for (int i = 0; i < 4; i++) {
+    float q = (float(i) + 0.5) / 4.0;
+    float radius = max(2.0 * atan(alpha * sqrt(q / (1.0 - q))), texel);
+    for (int k = 0; k < 6; k++) {
+      float angle = 2.0 * GS_PI * (float(k) + 0.5 * float(i % 2)) / 6.0;
+      vec3 tap = cos(radius) * r + sin(radius) * (cos(angle) * t + sin(angle) * b);
+      if (dot(tap, normal) > 0.0) {
+        float seen = gs_visible(vertex, tap);
+        float lum = max(dot(gs_level(level, gs_turn(tap)), vec3(0.2126, 0.7152, 0.0722)), 0.0);
+        lit_sum += lum;
+        lit_bits += lum * seen;
+        count += 1.0;
+        bits += seen;
+      }
+    }
+  }
+  float plain = count > 0.0 ? bits / count : gs_visible(vertex, r);
+  return vec2(lit_sum > 0.0 ? lit_bits / lit_sum : plain, plain);
 }
 #endif
 
@@ -270,18 +308,20 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0 && dielectric.w > 0.5) {
     vec3 r = 2.0 * mu * normal - to_eye;
-    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal) * gs_prefiltered(r, own.w);
+    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal).x * gs_prefiltered(r, own.w);
   }
 #endif
   return radiance;
 }
 
 #ifdef GS_SHARP
-/* The vertex stage's share of the lookups drawn per pixel (PRT_PIXEL_SPECULAR): the lobe's
- * visibility v(R) at the vertex (x, interpolated across the triangle) and the material's own
- * roughness (y; -1: none), and in `base` what the pixel's lookup replaces (interpolated;
- * sharp.py): where the lookup adds detail over the SH lobe, v(R) E_r PF(R, r) at the vertex's own
- * reflection, where it is the World alone nothing; `material` its row, for the fragment stage. */
+/* The vertex stage's share of the lookups drawn per pixel (PRT_PIXEL_SPECULAR): the share of
+ * the lobe's directions that see the sky, v_d(R), at the vertex (x, interpolated across the
+ * triangle) and the material's own roughness (y; -1: none), and in `base` what is taken off the
+ * pixel's lookup (interpolated; sharp.py): where the lookup adds detail over the SH lobe,
+ * v_d(R) E_r PF(R, r) at the vertex's own reflection; where it is the World alone,
+ * (v_d - v(R)) E_r PF(R, r), so that at the vertex the pixel is v(R) E_r PF(R, r), the share of
+ * the lobe's light, as prt_radiance; `material` its row, for the fragment stage. */
 vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material, out vec3 base)
 {
   material = int(PRT_TEXEL(vertex_tex, vertex * GS_VTEXELS).y + 0.5);
@@ -295,12 +335,14 @@ vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material,
   float t;
   gs_mu_cell(mu, i0, t);
   vec3 r = 2.0 * mu * normal - to_eye;
-  float v = gs_lobe_visibility(vertex, r, roughness, normal);
-  if (gs_material(material, 0, 1).w < 0.5) {
-    vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
-    base = v * albedo * gs_prefiltered(r, roughness);
-  }
-  return vec4(v, roughness, 0.0, 0.0);
+  vec2 v = gs_lobe_visibility(vertex, r, roughness, normal);
+  vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
+  /* the lookup alone: the pixels' reflections shadowed by the share of the lobe's directions,
+   * less what the share of its light takes off at the vertex; over the SH lobe: less the
+   * vertex's own lookup */
+  bool alone = gs_material(material, 0, 1).w >= 0.5;
+  base = (alone ? v.y - v.x : v.y) * albedo * gs_prefiltered(r, roughness);
+  return vec4(v.y, roughness, 0.0, 0.0);
 }
 
 /* The fragment stage's: the albedo at the pixel's view cosine times v times PF at the pixel's

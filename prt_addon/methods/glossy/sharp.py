@@ -12,20 +12,27 @@ A material's lookups are at its own roughness ``r``; the SH lobe of its row is a
 
   with ``T_b`` the transfer matrix of what blocked directions bring alone (the occluders'
   reflected light, per colour channel where it is coloured), relit through the lobe at ``f``:
-  the scene in a sharp reflection is blurred to what SH holds, the World is not.
+  the scene in a sharp reflection is blurred to what SH holds, the World is not. Per pixel (the
+  shader) the first term is ``E_r(mu_p) v_d PF(R_p, r) - [(v_d - v(R)) E_r(mu_o) PF(R, r)]``,
+  the bracket the vertices' interpolated and ``v_d`` the taps unweighted (the share of the
+  lobe's directions): at a vertex the share of its light, the detail a pixel's own reflection
+  adds shadowed by the geometry alone (the light-weighted share belongs to the vertex's ``R``).
 - **The lookup over the SH lobe** (rougher): per vertex the SH path ``lobe_f . (T L)`` (``T``:
   all the vertex's light); per pixel the lookup adds the World finer than the vertices: at the
-  pixel's reflection vector ``R_p``, ``v(R) [E_r(mu_p) PF(R_p, r)] - [v(R) E_r(mu_o) PF(R, r)]``,
+  pixel's reflection vector ``R_p``, ``v_d [E_r(mu_p) PF(R_p, r)] - [v_d E_r(mu_o) PF(R, r)]``,
   the second bracket the vertices' own lookups interpolated (zero at a vertex).
 
 ``E_r``: the lobe's directional albedo at ``r`` (Fresnel and compensation included); ``PF``: the
 environment prefiltered by GGX at that roughness, looked up at ``R`` turned with the HDRI (the
 split sum; Green et al. 2006 evaluate view-dependent transfer as such lookups); ``v(R)``: the
-share of the lobe's directions that reach the sky, from the vertex's visibility bits on a
-``6 x grid x grid`` cube grid (:mod:`..allfreq.visibility`, one ray a texel): the mean of the
-bits at ``R`` and at :data:`RING` directions around it above the vertex's horizon, at the lobe's
-half-weight radius or half a texel, whichever is wider, each bilinear between the texel centres
-about it (within its face).
+share of the lobe's light that reaches the vertex, from its visibility bits on a
+``6 x grid x grid`` cube grid (:mod:`..allfreq.visibility`, one ray a texel): the bits at
+:data:`RINGS` rings of :data:`RING` taps about ``R`` (each ring at the angle that splits the GGX
+lobe's weight in equal parts, at least half a texel), each bilinear between the texel centres
+about it (within its face), averaged over the taps above the vertex's horizon weighted by the
+World's luminance there (prefiltered at :data:`WEIGHT_SHARE` of the roughness). Where the
+lobe's bright part is the blocked part (a sky seen past an ear) the share of its light is what
+shadows the reflection, not the share of its directions.
 """
 
 from __future__ import annotations
@@ -44,9 +51,12 @@ from ..allfreq import visibility
 __all__ = [
     "GRID",
     "ROUGH_GRID",
+    "RINGS",
     "RING",
+    "WEIGHT_SHARE",
     "LIGHTING_ROWS",
     "tap_directions",
+    "weight_roughness",
     "lobe_visibility",
     "trace",
     "specular",
@@ -62,51 +72,66 @@ GRID = 32
 #: The grid where no material does (48 words): its bits only shadow what the lookups add finer
 #: than the vertices.
 ROUGH_GRID = 16
-#: Directions around the reflection vector the visibility is averaged over (besides itself).
+#: Rings of taps about the reflection vector the visibility is averaged over: ring ``i`` at the
+#: angle holding ``(i + 1/2) / RINGS`` of the GGX lobe's weight (the normal and view along ``R``,
+#: as the prefiltering's lobe).
+RINGS = 4
+#: Taps a ring (odd rings turned by half a step).
 RING = 6
+#: The taps are weighted by the World prefiltered at the level nearest this share of the
+#: material's roughness (at least the first blurred level). Measured on gold Suzanne at roughness
+#: 0.4 against Cycles (glossy_cycles.md; shares 0.3 to 0.7 within 0.2% of each other), relative
+#: RMSE per camera, the seven unweighted taps of before to these: forest 10.5 / 13.7% to
+#: 8.2 / 11.6%, sunset 11.9 / 15.1% to 7.6 / 9.3%, city 10.0 / 11.3% to 9.6 / 11.0%.
+WEIGHT_SHARE = 0.4
+#: Rec. 709 luminance of linear RGB: what the taps' weights read of the World.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 #: Lighting rows a bake with sharp materials adds on the GPU (:func:`gpu_lighting`).
 LIGHTING_ROWS = 4 + len(prefilter.ROUGHNESS_LEVELS)
 
 
-def tap_directions(reflect, radius) -> np.ndarray:
-    """``(V, RING + 1, 3)``: each unit ``reflect`` and :data:`RING` directions at angle ``radius``
-    ``(V,)`` around it (azimuths from a frame fixed by the direction alone)."""
+def tap_directions(reflect, roughness, n: int = GRID) -> np.ndarray:
+    """``(V, RINGS * RING, 3)`` unit directions about each ``reflect`` ``(V, 3)``: ring ``i`` at
+    the angle ``2 atan(alpha sqrt(q / (1 - q)))``, ``q = (i + 1/2) / RINGS`` (the GGX half
+    vector's ``tan^2`` has the distribution ``t / (alpha^2 + t)``; the reflection turns twice as
+    far), at least half a texel of the grid (``pi / (4 n)``); azimuths from a frame fixed by the
+    direction alone."""
     r = np.asarray(reflect, dtype=np.float64)
     r = r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-30)
     helper = np.where(np.abs(r[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     t = np.cross(helper, r)
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
     b = np.cross(r, t)
-    angle = 2.0 * math.pi * np.arange(RING) / RING
-    rad = np.asarray(radius, dtype=np.float64)[:, None, None]
-    ring = np.cos(rad) * r[:, None, :] + np.sin(rad) * (
-        np.cos(angle)[None, :, None] * t[:, None, :] + np.sin(angle)[None, :, None] * b[:, None, :]
+    alpha = brdf.alpha(np.broadcast_to(np.asarray(roughness, dtype=np.float64), (len(r),)))
+    q = (np.arange(RINGS) + 0.5) / RINGS
+    radius = np.maximum(2.0 * np.arctan(alpha[:, None] * np.sqrt(q / (1.0 - q))), math.pi / (4.0 * n))
+    angle = 2.0 * math.pi * (np.arange(RING)[None, :] + 0.5 * (np.arange(RINGS)[:, None] % 2)) / RING
+    rad = radius[:, :, None, None]  # (V, RINGS, 1, 1)
+    ring = np.cos(rad) * r[:, None, None, :] + np.sin(rad) * (
+        np.cos(angle)[None, :, :, None] * t[:, None, None, :]
+        + np.sin(angle)[None, :, :, None] * b[:, None, None, :]
     )
-    return np.concatenate([r[:, None, :], ring], axis=1)
+    return ring.reshape(len(r), RINGS * RING, 3)
 
 
-def tap_radius(roughness, n: int = GRID) -> np.ndarray:
-    """The ring's angle: the lobe's half-weight radius, at least half a texel of the grid
-    (``pi / (4 n)``, a face spanning 90 degrees)."""
-    return np.maximum(prefilter.lobe_radius(roughness), math.pi / (4.0 * n))
+def weight_roughness(roughness) -> np.ndarray:
+    """The roughness of the prefiltered level the taps are weighted by: the level nearest
+    :data:`WEIGHT_SHARE` of ``roughness`` among the blurred ones (:data:`prefilter.ROUGHNESS_LEVELS`
+    from the second), exactly a level's so that a lookup reads that level alone."""
+    grid = np.asarray(prefilter.ROUGHNESS_LEVELS[1:], dtype=np.float64)
+    want = WEIGHT_SHARE * np.asarray(roughness, dtype=np.float64)
+    return grid[np.argmin(np.abs(want[..., None] - grid), axis=-1)]
 
 
-def lobe_visibility(words, n: int, reflect, roughness, normals=None) -> np.ndarray:
-    """``v(R)`` ``(V,)`` float64 in [0, 1]: the mean of each vertex's bits ``words`` ``(V, W)``
-    (a ``6 x n x n`` grid) over :func:`tap_directions` about ``reflect`` ``(V, 3)``; with
-    ``normals`` ``(V, 3)`` over the taps above the vertex's horizon only (the lobe's albedo
-    ``E`` already leaves out what falls below it), ``R`` itself always counted."""
-    taps = tap_directions(reflect, tap_radius(roughness, n))
-    face, _, _, x, y = cube.direction_to_texel(taps, n)
-    words = np.asarray(words, dtype=np.uint32)
-    # bilinear between the four texel centres about each tap, clamped to its face
+def _bits_at(words, n: int, directions) -> np.ndarray:
+    """Each vertex's bits ``words`` ``(V, W)`` at ``directions`` ``(V, K, 3)``, bilinear between
+    the four texel centres about each (clamped to its face): ``(V, K)`` float64 in [0, 1]."""
+    face, _, _, x, y = cube.direction_to_texel(directions, n)
     gx, gy = np.clip(x - 0.5, 0.0, n - 1.0), np.clip(y - 0.5, 0.0, n - 1.0)
-    j0, i0 = (
-        np.minimum(np.floor(gx).astype(np.int64), n - 2),
-        np.minimum(np.floor(gy).astype(np.int64), n - 2),
-    )
+    j0 = np.minimum(np.floor(gx).astype(np.int64), n - 2)
+    i0 = np.minimum(np.floor(gy).astype(np.int64), n - 2)
     tx, ty = gx - j0, gy - i0
-    out = np.zeros(taps.shape[:2])
+    out = np.zeros(directions.shape[:2])
     for di, dj, w in (
         (0, 0, (1 - tx) * (1 - ty)),
         (0, 1, tx * (1 - ty)),
@@ -116,11 +141,37 @@ def lobe_visibility(words, n: int, reflect, roughness, normals=None) -> np.ndarr
         flat = (face * n + i0 + di) * n + j0 + dj  # (V, K)
         picked = np.take_along_axis(words, flat >> 5, axis=1)
         out += w * ((picked >> (flat & 31).astype(np.uint32)) & np.uint32(1))
-    if normals is None:
-        return out.mean(axis=1)
-    above = np.einsum("vkj,vj->vk", taps, np.asarray(normals, dtype=np.float64)) > 0.0
-    above[:, 0] = True
-    return (out * above).sum(axis=1) / above.sum(axis=1)
+    return out
+
+
+def lobe_visibility(words, n: int, reflect, roughness, normals=None, lookup=None) -> np.ndarray:
+    """``v(R)`` ``(V,)`` float64 in [0, 1]: each vertex's bits ``words`` ``(V, W)`` (a ``6 x n x
+    n`` grid) averaged over :func:`tap_directions` about ``reflect`` ``(V, 3)`` at ``roughness``
+    ``(V,)``; with ``normals`` ``(V, 3)`` over the taps above the vertex's horizon only (the
+    lobe's albedo ``E`` already leaves out what falls below it; none above: the bits at ``R``);
+    with ``lookup(directions (N, 3), roughness (N,)) -> (N, 3)`` (the prefiltered World) each tap
+    weighted by the World's luminance there at :func:`weight_roughness` (a black World around
+    the lobe: equal weights)."""
+    reflect = np.asarray(reflect, dtype=np.float64)
+    roughness = np.broadcast_to(np.asarray(roughness, dtype=np.float64), (len(reflect),))
+    words = np.asarray(words, dtype=np.uint32)
+    taps = tap_directions(reflect, roughness, n)
+    bits = _bits_at(words, n, taps)
+    weight = np.ones(bits.shape)
+    if normals is not None:
+        weight *= np.einsum("vkj,vj->vk", taps, np.asarray(normals, dtype=np.float64)) > 0.0
+    if lookup is not None:
+        shape = taps.shape
+        level = np.repeat(weight_roughness(roughness), shape[1])
+        light = np.asarray(lookup(taps.reshape(-1, 3), level), dtype=np.float64).reshape(shape) @ LUMINANCE
+        lit = weight * np.maximum(light, 0.0)
+        weight = np.where(lit.sum(axis=1, keepdims=True) > 0.0, lit, weight)
+    total = weight.sum(axis=1)
+    out = (weight * bits).sum(axis=1) / np.maximum(total, 1e-300)
+    none = total <= 0.0
+    if none.any():
+        out[none] = _bits_at(words[none], n, reflect[none][:, None, :])[:, 0]
+    return out
 
 
 def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=None, threads=None):
@@ -136,8 +187,8 @@ def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None) -> np.
     """``E_r(mu_o) v(R) PF(R, r)`` ``(V, 3)`` float64 for vertices of material rows ``rows``
     ``(V, 10)`` and lookup roughness ``own`` ``(V,)`` (``r``), reflection vectors ``reflect``
     ``(V, 3)`` (world), view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives
-    ``PF`` (turned with the HDRI). Vertices facing away (``mu <= 0``) or without a lookup
-    (``own < 0``) get 0."""
+    ``PF`` (turned with the HDRI), and the World that weighs :func:`lobe_visibility`'s taps.
+    Vertices facing away (``mu <= 0``) or without a lookup (``own < 0``) get 0."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
     own = np.asarray(own, dtype=np.float64).reshape(-1)
     out = np.zeros((len(rows), 3))
@@ -154,7 +205,9 @@ def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None) -> np.
         pick = inverse == k
         albedo[pick] = directional_albedo(tuple(float(x) for x in row), mu_s[pick])
     r = np.asarray(reflect, dtype=np.float64)[sel]
-    v = lobe_visibility(words[sel], n, r, own[sel], None if normals is None else np.asarray(normals)[sel])
+    v = lobe_visibility(
+        words[sel], n, r, own[sel], None if normals is None else np.asarray(normals)[sel], lookup
+    )
     out[sel] = v[:, None] * albedo * lookup(r, own[sel])
     return out
 
