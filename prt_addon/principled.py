@@ -55,6 +55,7 @@ __all__ = [
     "f82_tint",
     "LobeTable",
     "lobe_table",
+    "row_lobe_table",
     "single_scatter",
     "specular_reference",
     "band_limit",
@@ -518,6 +519,14 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
         for l in range(lmax + 1):
             weights[k, :, l, :] = (4.0 * math.pi / (2 * l + 1)) * (fit[l] @ coeffs[l * l : (l + 1) ** 2])
     return LobeTable(albedo=albedo, dielectric=dielectric, weights=weights, directions=directions)
+
+
+@functools.lru_cache(maxsize=256)
+def row_lobe_table(row: tuple, lmax: int) -> LobeTable:
+    """:func:`lobe_table` of a material row (:meth:`Principled.from_row`; a tuple of floats),
+    cached: the one table per row and band limit that the glossy bake, its relighting, a metal
+    hit's lobe and the shader's tables share. Read-only."""
+    return lobe_table(Principled.from_row(row), int(lmax))
 
 
 def band_limit(roughness: float, power, target: float, lmax_cap: int = 8) -> tuple[int, float]:

@@ -13,6 +13,7 @@ import pytest
 from helpers import box_on_floor
 
 from prt_addon import methods, pipeline, raytrace, sh
+from prt_addon import principled as brdf
 from prt_addon.methods import glossy
 from prt_addon.methods.glossy import matrices as gt
 from prt_addon.scene import SceneArrays
@@ -101,7 +102,7 @@ def test_relight_through_cluster_products_equals_the_reconstructed_matrices(regi
     light = lighting.rotated(0.4, 4)
     n = sh.n_coeffs(values.lmax)
     matrices = values.model.reconstruct().reshape(-1, 3, n, n)  # gold: a matrix per channel
-    table = glossy._lobe_table(tuple(float(x) for x in values.materials[0]), values.lmax)
+    table = brdf.row_lobe_table(tuple(float(x) for x in values.materials[0]), values.lmax)
     terms = gt.view_terms(
         surf["normals"], surf["positions"], eye, [table] * len(values.materials), values.material
     )
@@ -347,7 +348,6 @@ def test_a_mirror_reflects_through_sharp_lookups_or_is_clamped_with_a_warning(re
     np.testing.assert_allclose(values.materials[:, 4], floor)
     # the floor is the sharpest lobe that keeps half its response to a point light at that band
     # limit, and it falls as the band limit grows
-    from prt_addon import principled as brdf
 
     flat = 2.0 * np.arange(33) + 1.0
     assert brdf.band_limit(floor, flat, 0.5, lmax_cap=3)[1] <= 0.5
@@ -362,7 +362,6 @@ def test_the_lookup_alone_below_0_45_and_over_the_sh_lobe_above(registered):
     World is the lookup alone, its SH lobe (the scene's reflection) at its own roughness, not
     clamped. At 0.5 the lookup only adds what is finer than the vertices: per vertex the bake
     relights exactly as with the lookups off (the same rays, the same matrices)."""
-    from prt_addon import principled as brdf
 
     assert brdf.min_roughness(4) < 0.43 < glossy.SHARP_ROUGHNESS
     brushed = GOLD[:4] + (0.43,) + GOLD[5:]
@@ -439,7 +438,6 @@ def test_gpu_payload_holds_the_relight_inputs(registered, base, channels):
     and weights, the material tables on the view-cosine grid, and the stacked cluster tables
     whose product with a light is the per-cluster T L (per colour channel where the bounced
     light is coloured: the gold patch lights the floor gold)."""
-    from prt_addon import principled as brdf
 
     scene = patch_scene(base)
     _, values, options = bake(scene, sky_with_sun(), glossy_lmax=3)
@@ -509,7 +507,6 @@ def _sharp_patch(method, row, *, bounces):
 
 def test_sharp_reflections_match_the_brute_force_lobe_with_traced_visibility(registered):
     from prt_addon import prefilter
-    from prt_addon import principled as brdf
 
     row = GOLD[:4] + (0.15,) + GOLD[5:]
     scene, image, values, lighting, surf = _sharp_patch(registered, row, bounces=0)

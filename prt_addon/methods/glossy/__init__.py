@@ -203,11 +203,6 @@ def principled(row) -> brdf.Principled:
     return brdf.Principled.from_row(row)
 
 
-@functools.lru_cache(maxsize=256)
-def _lobe_table(row: tuple, lmax: int) -> brdf.LobeTable:
-    return brdf.lobe_table(principled(row), lmax)
-
-
 def _triangle_rows(scene) -> np.ndarray:
     """Each triangle's material row: Base Color, then :data:`SPECULAR` ``(T, 10)`` float64."""
     albedo = np.asarray(scene.surface["albedo"], dtype=np.float64)
@@ -535,7 +530,7 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
     the dielectric albedo's fourth component ``alone`` (1 where the World is the lookup alone). Returns
     the texels and the texel counts per material and cosine, of the grid, and of the
     directions."""
-    tables = [_lobe_table(tuple(float(x) for x in row), lmax) for row in materials]
+    tables = [brdf.row_lobe_table(tuple(float(x) for x in row), lmax) for row in materials]
     directions = brdf.lobe_directions(lmax)
     n_dirs = len(directions)
     m_texels = 2 + n_dirs * (lmax + 1) + (sharp is not None)
@@ -861,7 +856,7 @@ class Glossy(SHVectorMethod):
         light = lighting.rotated(rotation, top)
         diffuse = np.asarray(values.diffuse, dtype=np.float64)
         irr = np.einsum("vkc,kc->vc", diffuse, light[:nd]) if diffuse.ndim == 3 else diffuse @ light[:nd]
-        tables = [_lobe_table(tuple(float(x) for x in row), values.lmax) for row in values.materials]
+        tables = [brdf.row_lobe_table(tuple(float(x) for x in row), values.lmax) for row in values.materials]
         terms = gt.view_terms(surface["normals"], surface["positions"], view, tables, values.material)
         metallic = values.materials[values.material, 3].astype(np.float64)
         weight = (1.0 - metallic)[:, None] * (1.0 - terms["dielectric"].max(axis=1, keepdims=True))

@@ -16,8 +16,6 @@ pi`` times the diffuse transfer) are. Measured against Cycles in ``metal_split.m
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from ... import principled as brdf
@@ -36,11 +34,6 @@ __all__ = [
 #: Band limit of the first pass's incident light and of the hits' lobes (a metal's reflection
 #: seen along a blocked direction; the receiving vertex's own lobe keeps the bake's limit).
 INCIDENT_LMAX = 4
-
-
-@functools.lru_cache(maxsize=256)
-def _table(row: tuple, lmax: int) -> brdf.LobeTable:
-    return brdf.lobe_table(brdf.Principled.from_row(row), lmax)
 
 
 #: Metallic from which a triangle's hits reflect as a metal's lobe (below it, and for the
@@ -76,7 +69,7 @@ class SpecularBounce:
         keys = brdf.lobe_rows(np.asarray(rows, dtype=np.float64).reshape(-1, 10))
         unique, inverse = np.unique(np.round(keys, 6), axis=0, return_inverse=True)
         self.index = inverse.reshape(-1)
-        self.tables = [_table(tuple(float(x) for x in row), self.lmax) for row in unique]
+        self.tables = [brdf.row_lobe_table(tuple(float(x) for x in row), self.lmax) for row in unique]
 
     def rows(self, prim, u, v, directions) -> np.ndarray:
         """``(N, n, 3)`` float64: each hit's specular lobe toward the ray's origin in world SH

@@ -37,7 +37,6 @@ shadows the reflection, not the share of its directions.
 
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 
@@ -220,11 +219,11 @@ def directional_albedo(row: tuple, mu) -> np.ndarray:
     return np.stack([np.interp(m, brdf.MU_GRID, table[:, c]) for c in range(3)], axis=1)
 
 
-@functools.lru_cache(maxsize=256)
 def albedo_table(row: tuple) -> np.ndarray:
-    """``E(mu_o)`` of a material row on :data:`prt_addon.principled.MU_GRID`, ``(M, 3)`` (cached;
-    what the shader's tables hold for a sharp material too)."""
-    return brdf.lobe_table(brdf.Principled.from_row(row), 0).albedo
+    """``E(mu_o)`` of a material row on :data:`prt_addon.principled.MU_GRID`, ``(M, 3)``
+    (:func:`brdf.row_lobe_table`'s, cached there; what the shader's tables hold for a sharp
+    material too)."""
+    return brdf.row_lobe_table(tuple(float(x) for x in row), 0).albedo
 
 
 def reflections(values, lighting, rotation, terms, normals) -> np.ndarray:

@@ -12,7 +12,6 @@ regions that need it and draws the others diffuse.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -81,16 +80,11 @@ def object_materials(scene, name: str) -> tuple[np.ndarray, np.ndarray]:
     return unique, share / max(share.sum(), 1e-30)
 
 
-@functools.lru_cache(maxsize=64)
-def _lobe_table(row: tuple):
-    return brdf.lobe_table(brdf.Principled.from_row(row), gt.EFFECT_LMAX)
-
-
 def _effect_sums(rows, coeffs) -> np.ndarray:
     """Per row ``(M, 2)``: the specular part's squared change and the radiance's squared sum
     (:func:`.matrices.specular_effect`, unshadowed, at Auto's rotations)."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
-    tables = [_lobe_table(tuple(float(x) for x in row)) for row in rows]
+    tables = [brdf.row_lobe_table(tuple(float(x) for x in row), gt.EFFECT_LMAX) for row in rows]
     return gt.specular_effect(tables, rows[:, :3], rows[:, 3], coeffs, rotations=auto.ROTATIONS)
 
 
