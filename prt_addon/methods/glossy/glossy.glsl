@@ -190,8 +190,9 @@ vec3 gs_prefiltered(vec3 r, float roughness)
  * half a step), averaged over the taps above the horizon of `normal` weighted by the World's
  * luminance there in the blurred level nearest 0.4 of the roughness (a black World: equal
  * weights; no tap above the horizon: the bits at R); y: the same taps unweighted (the share of
- * the lobe's directions, what shadows the detail a pixel's own reflection adds) */
-vec2 gs_lobe_visibility(int vertex, vec3 r, float roughness, vec3 normal)
+ * the lobe's directions, what shadows the detail a pixel's own reflection adds). Without
+ * `weighted` the World is not read and x is y (a rough material's lookups need y alone). */
+vec2 gs_lobe_visibility(int vertex, vec3 r, float roughness, vec3 normal, bool weighted)
 {
   float alpha = max(roughness, 0.02) * max(roughness, 0.02);
   float texel = GS_PI / (4.0 * float(GS_GRID));
@@ -219,7 +220,7 @@ vec2 gs_lobe_visibility(int vertex, vec3 r, float roughness, vec3 normal)
       vec3 tap = cos(radius) * r + sin(radius) * (cos(angle) * t + sin(angle) * b);
       if (dot(tap, normal) > 0.0) {
         float seen = gs_visible(vertex, tap);
-        float lum = max(dot(gs_level(level, gs_turn(tap)), vec3(0.2126, 0.7152, 0.0722)), 0.0);
+        float lum = weighted ? max(dot(gs_level(level, gs_turn(tap)), vec3(0.2126, 0.7152, 0.0722)), 0.0) : 0.0;
         lit_sum += lum;
         lit_bits += lum * seen;
         count += 1.0;
@@ -308,7 +309,7 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0 && dielectric.w > 0.5) {
     vec3 r = 2.0 * mu * normal - to_eye;
-    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal).x * gs_prefiltered(r, own.w);
+    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal, true).x * gs_prefiltered(r, own.w);
   }
 #endif
   return radiance;
@@ -335,12 +336,12 @@ vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material,
   float t;
   gs_mu_cell(mu, i0, t);
   vec3 r = 2.0 * mu * normal - to_eye;
-  vec2 v = gs_lobe_visibility(vertex, r, roughness, normal);
-  vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
   /* the lookup alone: the pixels' reflections shadowed by the share of the lobe's directions,
    * less what the share of its light takes off at the vertex; over the SH lobe: less the
-   * vertex's own lookup */
+   * vertex's own lookup (the share of its light not needed) */
   bool alone = gs_material(material, 0, 1).w >= 0.5;
+  vec2 v = gs_lobe_visibility(vertex, r, roughness, normal, alone);
+  vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
   base = (alone ? v.y - v.x : v.y) * albedo * gs_prefiltered(r, roughness);
   return vec4(v.y, roughness, 0.0, 0.0);
 }
