@@ -121,3 +121,40 @@ def test_a_fit_in_the_rows_global_subspace_lifts_back_to_the_same_reconstruction
     np.testing.assert_allclose(gram, np.broadcast_to(np.eye(3), gram.shape), atol=1e-4)
     small = cpca.subspace(x, 8, seed=1)
     assert np.linalg.norm(small.as_model(x).reconstruct() - x) > 100.0 * np.linalg.norm(truncated - x)
+
+
+def test_clustering_on_the_top_directions_fits_as_clustering_on_the_rows():
+    """Rows on 5 affine 3-dimensional subspaces of a 2500-dimensional space, clustered on their
+    projection on 16 top principal directions (``cluster_rows``): exact as the fit clustered on
+    the rows themselves; a fit started from its clusters (``assign``) the same; bad clustering
+    rows or starting clusters are refused."""
+    rng = np.random.default_rng(8)
+    x = _subspace_data(rng, d=2500, per=120)
+    top = cpca.subspace(x, 16, seed=1).project(x)
+    model = cpca.fit(x, 5, 3, cluster_rows=top)
+    scale = np.abs(x).max()
+    assert np.abs(model.reconstruct() - x).max() < 2e-3 * scale
+    again = cpca.fit(x, 5, 3, assign=model.cluster)
+    np.testing.assert_array_equal(again.cluster, model.cluster)
+    assert np.abs(again.reconstruct() - x).max() < 2e-3 * scale
+    with pytest.raises(ValueError, match="clustering rows"):
+        cpca.fit(x, 5, 3, cluster_rows=top[:10])
+    with pytest.raises(ValueError, match="cluster indices"):
+        cpca.fit(x, 5, 3, assign=np.full(len(x), 5))
+
+
+def test_clustering_on_the_top_directions_costs_little_on_smooth_data():
+    """Smooth transfer-like rows (a few latent factors mixed nonlinearly, rank 24, 2401 wide):
+    clustered on their 8 top principal directions the shading error is within 10% of clustering
+    on the rows (measured 4.7% above it)."""
+    rng = np.random.default_rng(4)
+    t = rng.uniform(0, 2 * np.pi, size=(3000, 3))
+    feats = np.concatenate(
+        [np.cos(k * t) for k in range(1, 5)] + [np.sin(k * t) for k in range(1, 5)], axis=1
+    )
+    x = (feats @ rng.normal(size=(24, 2401))).astype(np.float32)
+    probes = rng.normal(size=(2401, 8))
+    top = cpca.subspace(x, 8, seed=1).project(x)
+    direct = cpca.shading_error(x, cpca.fit(x, 32, 4), probes)
+    projected = cpca.shading_error(x, cpca.fit(x, 32, 4, cluster_rows=top), probes)
+    assert projected <= 1.1 * direct, (projected, direct)

@@ -543,8 +543,9 @@ def test_long_rows_are_compressed_in_a_global_subspace_within_the_target():
     )
     lights = rng.normal(size=(n, 24))
     rows = np.arange(len(packed))
-    space = glossy._fit_space(packed, lights, 0.02, rows, 0, None)
+    space, directions = glossy._fit_space(packed, lights, 0.02, rows, 0, None)
     assert space is not None and len(space.basis) < 3 * n * n
+    assert directions is not None and len(directions.basis) >= len(space.basis)
     model, error, tried = glossy.compress(packed, lights, 0.02)
     assert error <= 0.02 and glossy.matrix_error(packed, model, lights, rows) <= 0.02
     assert model.means.shape[1] == 3 * n * n

@@ -107,3 +107,54 @@ def test_edge_cases_of_the_taps():
     levels = sharp.weight_roughness(np.array([0.0, 0.05, 0.4, 1.0]))
     assert set(levels.tolist()) <= set(prefilter.ROUGHNESS_LEVELS[1:])
     assert levels[2] == pytest.approx(0.15)
+
+
+def _blocked_share(roughness, inside):
+    """The share of the GGX lobe about +Z (dense quadrature) in the blocked set ``inside(d)``."""
+    d = _lobe_directions(roughness)
+    return float(inside(d).mean())
+
+
+@pytest.mark.parametrize("share", [0.4, 0.6])
+def test_the_blocked_part_scales_by_the_sharp_lobes_blocked_share_over_the_wide_ones(share):
+    """An occluder filling a cone about R that holds ``share`` of the SH lobe's weight (roughness
+    0.3) and all of the sharp lobe's (0.05): the scale is the ratio of the two lobes' blocked
+    shares by a dense quadrature, within half a ring's share of the wide lobe's (the rings
+    quantise it) and the bilinear edge."""
+    sharp_r, wide_r = 0.05, 0.3
+    a = float(brdf.alpha(wide_r))
+    cone = 2.0 * math.atan(a * math.sqrt(share / (1.0 - share)))
+
+    def inside(d):
+        return d[:, 2] >= math.cos(cone)
+
+    words = _bits(inside)
+    got = sharp.blocked_scale(words, sharp.GRID, UP, [sharp_r], [wide_r], UP)[0]
+    sharp_blocked, wide_blocked = _blocked_share(sharp_r, inside), _blocked_share(wide_r, inside)
+    assert sharp_blocked == pytest.approx(1.0, abs=1e-3) and wide_blocked == pytest.approx(share, abs=0.01)
+    want = sharp_blocked / wide_blocked
+    assert abs(sharp_blocked / got - wide_blocked) <= 0.5 / sharp.RINGS + 0.03, (got, want)
+
+
+def test_edge_cases_of_the_blocked_scale():
+    """1 where the lookup's roughness is the SH lobe's or there is no lookup, and where both
+    lobes are blocked alike (all, or half through R); 0 where nothing blocks the sharp lobe; at
+    most :data:`BLOCKED_SCALE_MAX` where the sharp lobe is blocked and the wide one barely."""
+    half = _bits(lambda d: d[:, 0] > 0.0)
+    everything = _bits(lambda d: np.ones(len(d), dtype=bool))
+    nothing = _bits(lambda d: np.zeros(len(d), dtype=bool))
+
+    def scale(words, own, lobe):
+        return sharp.blocked_scale(words, sharp.GRID, UP, [own], [lobe], UP)[0]
+
+    assert scale(half, 0.3, 0.3) == 1.0 and scale(half, -1.0, 0.3) == 1.0 and scale(half, 0.4, 0.3) == 1.0
+    assert scale(everything, 0.05, 0.3) == pytest.approx(1.0)
+    assert scale(half, 0.05, 0.3) == pytest.approx(1.0, abs=0.05)
+    assert scale(nothing, 0.05, 0.3) == pytest.approx(0.0)
+    tiny = _bits(lambda d: d[:, 2] > math.cos(math.radians(6.0)))  # inside the wide lobe's first ring
+    assert scale(tiny, 0.0, 0.6) == pytest.approx(sharp.BLOCKED_SCALE_MAX)
+    many = np.repeat(half, 3, axis=0)
+    out = sharp.blocked_scale(
+        many, sharp.GRID, np.repeat(UP, 3, axis=0), [0.05, 0.3, -1.0], 0.3, np.repeat(UP, 3, axis=0)
+    )
+    assert out[1] == 1.0 and out[2] == 1.0 and np.isfinite(out).all()

@@ -392,8 +392,38 @@ def compress(
         rows = np.sort(np.random.default_rng(seed).choice(v, ERROR_ROWS, replace=False))
     exact = apply_packed(packed[rows], lights)  # every fit is measured on these rows
     floor = 0.0 if open_norms is None else float(np.sum(np.asarray(open_norms, dtype=np.float64)[rows]))
-    space = _fit_space(packed, lights, target, rows, seed, checkpoint, exact, floor)
+    space, directions = _fit_space(packed, lights, target, rows, seed, checkpoint, exact, floor)
     data = packed if space is None else space.project(packed)
+    # k-means on the rows' top principal directions (cpca.fit's cluster_rows), where known
+    clustering = None
+    if directions is not None:
+        clustering = directions.project(packed)[:, :CLUSTER_RANK] if space is None else data[:, :CLUSTER_RANK]
+
+    def fitted(i):
+        """A fit of candidate ``i``: a larger fit's truncation where one has its clusters and
+        more vectors and that is within the target (the leading vectors of each cluster's PCA
+        are the smaller fit's, up to the refinement's moves), else a fit started from that
+        fit's clusters, else from k-means."""
+        k, n = sized[i]
+        larger = [
+            fits[j][0] for j in sorted(fits) if sized[j][0] == k and sized[j][1] > n and sized[j] != whole
+        ]
+        if larger:
+            big = larger[0]
+            cut = cpca.CPCA(
+                means=big.means,
+                bases=np.ascontiguousarray(big.bases[:, :n]),
+                cluster=big.cluster,
+                weights=np.ascontiguousarray(big.weights[:, :n]),
+            )
+            error = matrix_error(packed, cut, lights, rows, exact, floor)
+            if error <= target:
+                return cut, error
+            model = cpca.fit(data, k, n, seed=seed, assign=big.cluster)
+        else:
+            model = cpca.fit(data, k, n, seed=seed, cluster_rows=clustering)
+        model = model if space is None else space.lift(model)
+        return model, matrix_error(packed, model, lights, rows, exact, floor)
 
     def attempt(i):
         if i not in fits:
@@ -406,11 +436,10 @@ def compress(
                     cluster=np.arange(v, dtype=np.int32),
                     weights=np.zeros((v, 0), dtype=np.float32),
                 )
+                fits[i] = (model, matrix_error(packed, model, lights, rows, exact, floor))
             else:
-                model = cpca.fit(data, *sized[i], seed=seed)
-                model = model if space is None else space.lift(model)
-            fits[i] = (model, matrix_error(packed, model, lights, rows, exact, floor))
-            tried.append((model.n_clusters, model.n_vectors, fits[i][1]))
+                fits[i] = fitted(i)
+            tried.append((fits[i][0].n_clusters, fits[i][0].n_vectors, fits[i][1]))
         return fits[i][1] <= target
 
     lo, hi = 0, len(sized) - 1
@@ -431,16 +460,23 @@ def compress(
 SUBSPACE_ABOVE = 2048
 SUBSPACE_RANK = 768
 SUBSPACE_MIN = 192
+#: Long rows are clustered (k-means, before the refinement) on their projection on this many
+#: top principal directions (``cpca.fit``'s ``cluster_rows``). Measured on gold Suzanne's
+#: matrices (7,958 x 7,203, roughness 0.4 under forest.exr): 256 clusters' k-means 18 times
+#: faster, the fits' error within 0.3% of clustering on the rows themselves.
+CLUSTER_RANK = 192
 
 
 def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint, exact=None, floor: float = 0.0):
-    """The global subspace CPCA is fitted in (:class:`.cpca.Subspace`), or None where the rows
-    are short, the mesh small, or no rank up to :data:`SUBSPACE_RANK` keeps the truncation within
-    a third of ``target`` (the fit's error adds to it in quadrature): fitted as they are."""
+    """``(space, directions)``: the global subspace CPCA is fitted in (:class:`.cpca.Subspace`),
+    or None where the rows are short, the mesh small, or no rank up to :data:`SUBSPACE_RANK`
+    keeps the truncation within a third of ``target`` (the fit's error adds to it in
+    quadrature): fitted as they are; ``directions`` the top principal directions found (None
+    where none were sought), which the clustering reads whether or not the fit is in them."""
     v, d = packed.shape
     top = min(SUBSPACE_RANK, min(v, d) // 2)
     if d < SUBSPACE_ABOVE or top < SUBSPACE_MIN:
-        return None
+        return None, None
     if checkpoint is not None:
         checkpoint()
     space = cpca.subspace(packed, top, seed=seed, power_iterations=0)
@@ -449,9 +485,9 @@ def _fit_space(packed, lights, target: float, rows, seed: int, checkpoint, exact
         part = cpca.Subspace(space.mean, space.basis[:rank])
         error = matrix_error(probed, part.as_model(probed), lights, np.arange(len(rows)), exact, floor)
         if error <= target / 3.0:
-            return part
+            return part, space
         if rank >= len(space.basis):
-            return None
+            return None, space
         rank = min(2 * rank, len(space.basis))
 
 
@@ -526,7 +562,8 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
     """The shader's ``material_tex`` (``glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
     Metallic, dielectric albedo and zonal weights, then with ``sharp`` (:class:`GlossyValues`'
-    own roughness per material, or -1) the albedo at that roughness and the roughness, and in
+    own roughness per material, or -1) the albedo at that roughness and the roughness, the SH
+    lobe's roughness in the first zonal weight's fourth component, and in
     the dielectric albedo's fourth component ``alone`` (1 where the World is the lookup alone). Returns
     the texels and the texel counts per material and cosine, of the grid, and of the
     directions."""
@@ -545,6 +582,7 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
             len(brdf.MU_GRID), n_dirs * (lmax + 1), 3
         )
         if sharp is not None:
+            rows[m, :, 2, 3] = materials[m, 4]  # the SH lobe's roughness (.sharp.blocked_scale)
             rows[m, :, -1, 3] = sharp[m]
             if sharp[m] >= 0.0 and abs(float(sharp[m]) - float(materials[m, 4])) <= 1e-6:
                 rows[m, :, -1, :3] = table.albedo  # its own roughness is its lobe's: the same albedo
@@ -862,7 +900,10 @@ class Glossy(SHVectorMethod):
         weight = (1.0 - metallic)[:, None] * (1.0 - terms["dielectric"].max(axis=1, keepdims=True))
         radiance = np.asarray(surface["albedo"], dtype=np.float64) * weight / np.pi * np.maximum(irr, 0.0)
         n = sh.n_coeffs(values.lmax)
-        radiance += np.maximum(gt.specular_from_radiance(transferred(values.model, light, n), terms), 0.0)
+        specular = gt.specular_from_radiance(transferred(values.model, light, n), terms)
+        if values.words is not None:  # the blocked part covers the sharp lobe's blocked share
+            specular *= sharp_mod.blocked_scales(values, terms, surface["normals"])[:, None]
+        radiance += np.maximum(specular, 0.0)
         if values.words is not None:  # the lookup-alone World, the sum clamped as the shader does
             radiance = np.maximum(
                 radiance + sharp_mod.reflections(values, lighting, rotation, terms, surface["normals"]), 0.0

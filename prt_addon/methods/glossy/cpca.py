@@ -9,7 +9,9 @@ rotation (``K (n' + 1)`` products) and a vertex sums its ``n'`` weights.
 The fit here:
 
 1. k-means (Lloyd) on the rows, seeded from a deterministic sample of them, distances by one
-   matrix product per pass (``|x|^2 - 2 x . c + |c|^2``);
+   matrix product per pass (``|x|^2 - 2 x . c + |c|^2``); long rows may be clustered on their
+   projection on a few top principal directions instead (``cluster_rows``), the refinement
+   below measuring in the rows themselves;
 2. per cluster, PCA of its rows (eigenvectors of the ``D x D`` scatter, or of the Gram matrix
    when the cluster has fewer rows than ``D``);
 3. Sloan's refinement: each vertex moves to the cluster whose mean and basis reconstruct it
@@ -28,8 +30,10 @@ Shapes: ``X`` is ``(V, D)`` float32 or float64; results are float32 except the e
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
+import os
 
 import numpy as np
 
@@ -242,11 +246,18 @@ def fit(
     refinements: int = 3,
     candidates: int = 4,
     seed: int = 0,
+    cluster_rows=None,
+    assign=None,
 ) -> CPCA:
     """Fit CPCA with ``clusters`` clusters of ``vectors`` PCA vectors to rows ``x`` ``(V, D)``.
 
     ``clusters`` is capped at the number of rows; ``vectors`` at ``D``. Deterministic for a
     given ``seed``. Non-finite rows are refused (ValueError).
+
+    ``cluster_rows`` ``(V, r)``: the rows k-means runs on in place of ``x`` (step 1), for
+    example ``x`` projected on its top principal directions (:func:`subspace`): k-means is then
+    ``D / r`` times cheaper, and the refinement (step 3) measures in ``x`` itself. ``assign``
+    ``(V,)``: clusters to start from in place of k-means (another fit's, with as many clusters).
     """
     x = np.asarray(x)
     if x.ndim != 2 or len(x) == 0:
@@ -258,7 +269,21 @@ def fit(
     k = max(1, min(int(clusters), v))
     n = max(0, min(int(vectors), d))
     rng = np.random.default_rng(seed)
-    assign, centres = _kmeans(x, k, iterations, rng)
+    if assign is not None:
+        assign = np.asarray(assign, dtype=np.int64).reshape(-1)
+        if len(assign) != v or (len(assign) and (assign.min() < 0 or assign.max() >= k)):
+            raise ValueError(f"CPCA start: {len(assign)} cluster indices below {k} needed for {v} rows")
+        counts = np.bincount(assign, minlength=k)
+        centres = (_cluster_sums(x, assign, k) / np.maximum(counts, 1)[:, None]).astype(x.dtype)
+    elif cluster_rows is not None:
+        y = np.asarray(cluster_rows, dtype=np.float32)
+        if y.ndim != 2 or len(y) != v or not np.isfinite(y).all():
+            raise ValueError(f"CPCA clustering rows: finite (V, r) with V = {v} needed, got {y.shape}")
+        assign, _ = _kmeans(y, k, iterations, rng)
+        counts = np.bincount(assign, minlength=k)
+        centres = (_cluster_sums(x, assign, k) / np.maximum(counts, 1)[:, None]).astype(x.dtype)
+    else:
+        assign, centres = _kmeans(x, k, iterations, rng)
     x_sq = (x.astype(np.float64) ** 2).sum(axis=1)
     means = np.zeros((k, d), dtype=np.float32)
     bases = np.zeros((k, n, d), dtype=np.float32)
@@ -266,13 +291,15 @@ def fit(
     def refit():
         order = np.argsort(assign, kind="stable")
         bounds = np.searchsorted(assign[order], np.arange(k + 1))
-        with blas.single_threaded():  # many small factorizations: threads only add overhead
-            for c in range(k):
-                members = order[bounds[c] : bounds[c + 1]]
-                if len(members) == 0:
-                    means[c], bases[c] = centres[c], 0.0
-                    continue
-                means[c], bases[c] = _pca(x[members], n, rng)
+
+        def one(c):  # its own generator: the same draws whichever thread runs it
+            members = order[bounds[c] : bounds[c + 1]]
+            if len(members) == 0:
+                means[c], bases[c] = centres[c], 0.0
+            else:
+                means[c], bases[c] = _pca(x[members], n, np.random.default_rng((seed, c)))
+
+        _each_cluster(one, k)
 
     refit()
     c_near = min(candidates, k)
@@ -348,6 +375,21 @@ def subspace(x, rank: int, *, seed: int = 0, power_iterations: int = 1) -> Subsp
     return Subspace(mean, vt[: min(int(rank), len(vt))].astype(np.float32))
 
 
+def _each_cluster(work, k: int) -> None:
+    """``work(c)`` for every cluster ``c < k``, on as many threads as there are cores, numpy's
+    BLAS at one thread each (many small factorizations and products: BLAS's own threads only
+    add overhead; numpy releases the GIL inside them, so the threads run side by side)."""
+    threads = min(os.cpu_count() or 1, k)
+    with blas.single_threaded():
+        if threads <= 1:
+            for c in range(k):
+                work(c)
+            return
+        with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+            for _ in pool.map(work, range(k), chunksize=max(1, k // (4 * threads))):
+                pass
+
+
 def _project(x, means, bases, assign):
     """``B_c (x - m_c)`` for every row with its cluster ``c = assign[row]``: ``(V, n')``, one
     GEMM per cluster (rows grouped by a stable sort), not a gathered ``(V, n', D)`` array."""
@@ -356,11 +398,13 @@ def _project(x, means, bases, assign):
         return out
     order = np.argsort(assign, kind="stable")
     bounds = np.searchsorted(assign[order], np.arange(len(means) + 1))
-    with blas.single_threaded():  # one small GEMM a cluster: threads cost more than they give
-        for c in range(len(means)):
-            rows = order[bounds[c] : bounds[c + 1]]
-            if len(rows):
-                out[rows] = (x[rows] - means[c]) @ bases[c].T
+
+    def one(c):
+        rows = order[bounds[c] : bounds[c + 1]]
+        if len(rows):
+            out[rows] = (x[rows] - means[c]) @ bases[c].T
+
+    _each_cluster(one, len(means))
     return out
 
 

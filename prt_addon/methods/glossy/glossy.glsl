@@ -10,7 +10,8 @@
  *   (brdf.py, lobe_directions), then per material and cosine GS_MTEXELS texels:
  *   (specular albedo rgb, metallic), (dielectric albedo rgb, 1 where the World's reflection is the
  *   lookup alone, sharp.py), and per direction k and band l
- *   the zonal weight rgb at 2 + k (GS_LMAX + 1) + l (brdf.py, LobeTable).
+ *   the zonal weight rgb at 2 + k (GS_LMAX + 1) + l (brdf.py, LobeTable); with GS_SHARP the
+ *   first weight's w is the SH lobe's roughness (sharp.blocked_scale).
  * cluster_tex (per object, remade when the light turns): texel (cluster * (GS_NV + 1) + j) *
  *   GS_BLOCK + i holds coefficient i < GS_N of the cluster's mean (j = 0) or basis vector j
  *   applied to the rotated light, rgb (GS_BLOCK: GS_N rounded up to a power of two).
@@ -301,17 +302,28 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     }
     transferred += w * sum;
   }
-  radiance += max(transferred, vec3(0.0));
-#if defined(GS_SHARP) && !defined(PRT_PIXEL_SPECULAR)
+#ifdef GS_SHARP
   /* a material whose World is the lookup alone (sharp.py): the World's reflection along R,
    * shadowed by the lobe's visibility (per pixel where the variant draws it so:
-   * prt_vertex_specular, prt_pixel_specular) */
+   * prt_vertex_specular, prt_pixel_specular); the blocked part scaled to the sharp lobe's
+   * blocked share where the SH lobe is wider (sharp.blocked_scale) */
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0 && dielectric.w > 0.5) {
     vec3 r = 2.0 * mu * normal - to_eye;
-    radiance += own.rgb * gs_lobe_visibility(vertex, r, own.w, normal, true).x * gs_prefiltered(r, own.w);
+#ifdef PRT_PIXEL_SPECULAR
+    vec2 v = gs_lobe_visibility(vertex, r, own.w, normal, false);
+#else
+    vec2 v = gs_lobe_visibility(vertex, r, own.w, normal, true);
+    radiance += own.rgb * v.x * gs_prefiltered(r, own.w);
+#endif
+    float lobe_roughness = gs_material(material, 0, 2).w;
+    if (own.w < lobe_roughness - 1e-6) {
+      float wide = gs_lobe_visibility(vertex, r, lobe_roughness, normal, false).y;
+      transferred *= min((1.0 - v.y) / max(1.0 - wide, 1e-3), GS_BLOCKED_MAX);
+    }
   }
 #endif
+  radiance += max(transferred, vec3(0.0));
   return radiance;
 }
 

@@ -8,11 +8,15 @@ A material's lookups are at its own roughness ``r``; the SH lobe of its row is a
   chrome, a visor, brushed metal): per vertex and per pixel the specular radiance toward the
   eye is
 
-      E_r(mu_o) v(R) PF(R, r)  +  lobe_f . (T_b L)
+      E_r(mu_o) v(R) PF(R, r)  +  s lobe_f . (T_b L),   s = (1 - v_d(r)) / (1 - v_d(f))
 
   with ``T_b`` the transfer matrix of what blocked directions bring alone (the occluders'
   reflected light, per colour channel where it is coloured), relit through the lobe at ``f``:
-  the scene in a sharp reflection is blurred to what SH holds, the World is not. Per pixel (the
+  the scene in a sharp reflection is blurred to what SH holds, the World is not. ``s``
+  (:func:`blocked_scale`; 1 where ``r = f``) is the blocked share of the lobe at ``r`` over that
+  of the lobe at ``f`` (``v_d``: the taps' share of directions, unweighted): the wider lobe
+  gathers the occluders' light over more of their extent than the sharp one is shadowed by, and
+  the two parts must cover the sharp lobe once. Per pixel (the
   shader) the first term is ``E_r(mu_p) v_d PF(R_p, r) - [(v_d - v(R)) E_r(mu_o) PF(R, r)]``,
   the bracket the vertices' interpolated and ``v_d`` the taps unweighted (the share of the
   lobe's directions): at a vertex the share of its light, the detail a pixel's own reflection
@@ -57,6 +61,8 @@ __all__ = [
     "tap_directions",
     "weight_roughness",
     "lobe_visibility",
+    "blocked_scale",
+    "BLOCKED_SCALE_MAX",
     "trace",
     "specular",
     "reflections",
@@ -173,6 +179,58 @@ def lobe_visibility(words, n: int, reflect, roughness, normals=None, lookup=None
     return out
 
 
+#: At most this scale of the blocked part (:func:`blocked_scale`): where the wide lobe is barely
+#: blocked and the sharp one is, the wide lobe's blocked light is too little to stretch further.
+#: Measured on gold Suzanne at roughness 0.2 and 0.05 under forest.exr, caps 2, 4 and 8 gave the
+#: same figures against Cycles (glossy_cycles' scene).
+BLOCKED_SCALE_MAX = 4.0
+
+
+def blocked_scale(words, n: int, reflect, own, lobe, normals) -> np.ndarray:
+    """``s`` ``(V,)`` float64: ``(1 - v_d(own)) / max(1 - v_d(lobe), 1e-3)``, at most
+    :data:`BLOCKED_SCALE_MAX`, with ``v_d`` :func:`lobe_visibility` unweighted over the taps
+    above ``normals``' horizon about ``reflect`` ``(V, 3)``; 1 where ``own >= lobe`` (the SH lobe
+    is the material's own) or ``own < 0`` (no lookup). ``own``, ``lobe``: ``(V,)`` the
+    lookup's roughness and the SH lobe's (the clamped row's)."""
+    reflect = np.asarray(reflect, dtype=np.float64)
+    own = np.broadcast_to(np.asarray(own, dtype=np.float64), (len(reflect),))
+    lobe = np.broadcast_to(np.asarray(lobe, dtype=np.float64), (len(reflect),))
+    out = np.ones(len(reflect))
+    sel = np.flatnonzero((own >= 0.0) & (own < lobe - 1e-6))
+    if not len(sel):
+        return out
+    words = np.asarray(words, dtype=np.uint32)[sel]
+    normals = np.asarray(normals, dtype=np.float64)[sel]
+    sharp_open = lobe_visibility(words, n, reflect[sel], own[sel], normals)
+    wide_open = lobe_visibility(words, n, reflect[sel], lobe[sel], normals)
+    out[sel] = np.minimum((1.0 - sharp_open) / np.maximum(1.0 - wide_open, 1e-3), BLOCKED_SCALE_MAX)
+    return out
+
+
+def blocked_scales(values, terms, normals) -> np.ndarray:
+    """:func:`blocked_scale` of a glossy bake's vertices (``values``:
+    :class:`.glossy_cpca.GlossyValues`) whose World is the lookup alone and that face the view
+    (``terms``: :func:`.matrices.view_terms`'s), 1 elsewhere: ``(V,)`` float64."""
+    out = np.ones(len(values))
+    if values.words is None:
+        return out
+    own = values.sharp[values.material].astype(np.float64)
+    lobe = values.materials[values.material, 4].astype(np.float64)
+    sel = np.flatnonzero(
+        (own >= 0.0) & values.alone[values.material] & (own < lobe - 1e-6) & (terms["mu"] > 0.0)
+    )
+    if len(sel):
+        out[sel] = blocked_scale(
+            values.words[sel],
+            values.grid,
+            terms["reflect"][sel],
+            own[sel],
+            lobe[sel],
+            np.asarray(normals)[sel],
+        )
+    return out
+
+
 def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=None, threads=None):
     """Visibility bits of the vertices on the ``6 x n x n`` grid, one ray a texel above the
     horizon: ``(words (V, W) uint32, rays)``."""
@@ -262,6 +320,7 @@ def gpu_defines(values, first_row: int) -> dict:
         "GS_BIT_TEXELS": str(bit_texels(values.words.shape[1])),
         "GS_LEVELS": str(len(prefilter.ROUGHNESS_LEVELS)),
         "GS_ROWS": str(int(first_row)),
+        "GS_BLOCKED_MAX": repr(float(BLOCKED_SCALE_MAX)),
     }
 
 
