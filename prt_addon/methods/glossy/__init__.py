@@ -265,7 +265,7 @@ def bounce_rows(points, triangles, albedo, diffuse):
     per channel ``(N, n, 3)`` (the matrices are then per channel too); 0 on the back of a
     triangle, as the diffuse bounces. ``albedo`` ``(T, 3)``: what each triangle reflects
     (:func:`prt_addon.principled.bounce_albedo`: a metal its specular colour). The returned
-    callable's ``channels`` says which (1 or 3). A corner the diffuse transfer says sees almost
+    callable's ``channels`` says which (1 or 3), its ``width`` ``n``. A corner the diffuse transfer says sees almost
     no light while another corner does (one sunk inside another surface) is left out of the
     interpolation (:func:`.bounces.lit_weights`)."""
     tris = np.asarray(triangles, dtype=np.int64)
@@ -276,20 +276,30 @@ def bounce_rows(points, triangles, albedo, diffuse):
     grey = t.ndim == 2 and (len(rho) == 0 or float(np.ptp(rho, axis=1).max()) <= 1e-9)
     seen = np.maximum((t[:, 0] if t.ndim == 2 else t[:, 0].mean(axis=1)) if len(t) else np.zeros(0), 0.0)
 
+    black = ~(rho > 0.0).any(axis=1) if len(rho) else np.zeros(0, dtype=bool)  # reflects nothing
+
     def bounced(prim, u, v, directions):
-        corners = tris[prim]
-        bary = bounces.lit_weights(np.stack([1.0 - u - v, u, v], axis=1), seen[corners])
-        if t.ndim == 3:  # (N, n, 3): rho per channel times its transfer
-            rows = np.einsum("nk,nkic->nic", bary, t[corners]) * rho[prim][:, None, :]
-        elif grey:
-            rows = np.einsum("nk,nki->ni", bary, t[corners]) * rho[prim, :1]
-        else:
-            rows = np.einsum("nk,nki->ni", bary, t[corners])[:, :, None] * rho[prim][:, None, :]
+        prim = np.asarray(prim, dtype=np.int64)
+        shape = (len(prim), t.shape[1]) if grey else (len(prim), t.shape[1], 3)
+        out = np.zeros(shape, dtype=np.float32)
         front = np.einsum("ij,ij->i", np.asarray(directions, dtype=np.float64), face[prim]) < 0.0
-        front = front.reshape((-1,) + (1,) * (rows.ndim - 1))
-        return np.where(front, rows, 0.0).astype(np.float32)
+        keep = np.flatnonzero(front & ~black[prim])  # the others' rows are 0: not made
+        if not len(keep):
+            return out
+        hit, corners = prim[keep], tris[prim[keep]]
+        uk, vk = np.asarray(u)[keep], np.asarray(v)[keep]
+        bary = bounces.lit_weights(np.stack([1.0 - uk - vk, uk, vk], axis=1), seen[corners])
+        if t.ndim == 3:  # (N, n, 3): rho per channel times its transfer
+            rows = np.einsum("nk,nkic->nic", bary, t[corners]) * rho[hit][:, None, :]
+        elif grey:
+            rows = np.einsum("nk,nki->ni", bary, t[corners]) * rho[hit, :1]
+        else:
+            rows = np.einsum("nk,nki->ni", bary, t[corners])[:, :, None] * rho[hit][:, None, :]
+        out[keep] = rows
+        return out
 
     bounced.channels = 1 if grey else 3
+    bounced.width = t.shape[1]
     return bounced
 
 

@@ -142,7 +142,8 @@ def reflected_rows(incident, rows_of, specular: SpecularBounce, metal, diffuse, 
         Triangles whose specular part is a metal's (Metallic at least :data:`METAL`).
     diffuse, fallback : callables
         :func:`prt_addon.methods.glossy.bounce_rows` of the Base Color under the layer alone,
-        and of the whole BSDF taken as diffuse (what the other hits bring).
+        and of the whole BSDF taken as diffuse (what the other hits bring); ``width`` their
+        rows' length.
 
     A hit on a ``metal`` triangle takes its nearest corner among those :func:`lit_weights`
     keeps (by ``T``'s constant-to-constant entry, the light reaching it; a corner without a row
@@ -163,12 +164,16 @@ def reflected_rows(incident, rows_of, specular: SpecularBounce, metal, diffuse, 
 
     def bounced(prim, u, v, directions):
         prim = np.asarray(prim, dtype=np.int64)
-        directions = np.asarray(directions)
-        out = per_channel(fallback(prim, u, v, directions)).copy()
+        u, v, directions = np.asarray(u), np.asarray(v), np.asarray(directions)
         corners = tris[prim]
         bary = lit_weights(np.stack([1.0 - u - v, u, v], axis=1), seen[corners])
         row = rows_of[corners[np.arange(len(prim)), np.argmax(bary, axis=1)]]
-        sel = np.flatnonzero(metal[prim] & (row >= 0))
+        reflecting = metal[prim] & (row >= 0)
+        sel = np.flatnonzero(reflecting)
+        out = np.zeros((len(prim), fallback.width, 3), dtype=np.float32)
+        rest = np.flatnonzero(~reflecting)  # the stand-in only where no metal lobe replaces it
+        if len(rest):
+            out[rest] = per_channel(fallback(prim[rest], u[rest], v[rest], directions[rest]))
         for start in range(0, len(sel), HIT_CHUNK):
             s = sel[start : start + HIT_CHUNK]
             lobe = specular.rows(prim[s], u[s], v[s], directions[s])[:, :n_b].astype(np.float32)
@@ -177,6 +182,7 @@ def reflected_rows(incident, rows_of, specular: SpecularBounce, metal, diffuse, 
         return out
 
     bounced.channels = 3
+    bounced.width = fallback.width
     return bounced
 
 
