@@ -193,3 +193,25 @@ def test_bounce_parts_split_what_a_bsdf_reflects_into_its_lobe_and_the_base_unde
     assert 0.02 < specular[1, 0] < 0.1
     np.testing.assert_allclose(base[1] / base[1, 0], np.array([0.8, 0.2, 0.1]) / 0.8, rtol=1e-9)
     np.testing.assert_allclose(specular + base, brdf.bounce_albedo(rows), rtol=1e-12)
+
+
+def test_a_black_triangle_and_a_triangles_back_bring_no_light():
+    """bounce_rows: a hit on a triangle that reflects nothing (a metal's base under its layer) or
+    on a triangle's back is 0; beside them a lit front hit keeps its row, grey and per channel;
+    ``width`` is the rows' length."""
+    points = np.concatenate([POINTS, POINTS + [0.0, 0.0, 1.0]])
+    tris = [[0, 1, 2], [3, 4, 5]]
+    full = np.zeros((6, sh.n_coeffs(LMAX)))
+    full[:, 0] = 1.0
+    full[:, 3] = 0.5
+    down = np.array([[0.0, 0.0, -1.0]] * 3)  # toward the triangles' fronts (+Z)
+    prim, u, v = np.array([0, 1, 1]), np.array([0.2, 0.2, 0.2]), np.array([0.3, 0.3, 0.3])
+    for albedo in ([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5]], [[0.0, 0.0, 0.0], [0.5, 0.3, 0.1]]):
+        rows = bounce_rows(points, tris, np.array(albedo), full)
+        assert rows.width == sh.n_coeffs(LMAX)
+        got = rows(prim, u, v, np.array([down[0], down[1], -down[2]]))  # the third from below: its back
+        assert got.shape[:2] == (3, rows.width)
+        assert not got[0].any() and not got[2].any()
+        lit = got[1].reshape(rows.width, -1)  # (n, 1) grey, (n, 3) per channel
+        want = np.outer(full[3], albedo[1]) / np.pi
+        np.testing.assert_allclose(lit, want[:, : lit.shape[1]], rtol=1e-6)

@@ -310,16 +310,18 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0 && dielectric.w > 0.5) {
     vec3 r = 2.0 * mu * normal - to_eye;
+    float lobe_roughness = gs_material(material, 0, 2).w;
+    bool wider = own.w < lobe_roughness - 1e-6;
 #ifdef PRT_PIXEL_SPECULAR
-    vec2 v = gs_lobe_visibility(vertex, r, own.w, normal, false);
+    float sharp_open = wider ? gs_lobe_visibility(vertex, r, own.w, normal, false).y : 1.0;
 #else
     vec2 v = gs_lobe_visibility(vertex, r, own.w, normal, true);
     radiance += own.rgb * v.x * gs_prefiltered(r, own.w);
+    float sharp_open = v.y;
 #endif
-    float lobe_roughness = gs_material(material, 0, 2).w;
-    if (own.w < lobe_roughness - 1e-6) {
-      float wide = gs_lobe_visibility(vertex, r, lobe_roughness, normal, false).y;
-      transferred *= min((1.0 - v.y) / max(1.0 - wide, 1e-3), GS_BLOCKED_MAX);
+    if (wider) {
+      float wide_open = gs_lobe_visibility(vertex, r, lobe_roughness, normal, false).y;
+      transferred *= min((1.0 - sharp_open) / max(1.0 - wide_open, 1e-3), GS_BLOCKED_MAX);
     }
   }
 #endif
