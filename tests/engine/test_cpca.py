@@ -19,6 +19,16 @@ def _subspace_data(rng, clusters=5, dim=3, d=25, per=200):
     return np.concatenate(rows).astype(np.float32)
 
 
+def _smooth_rows(rng, v, d):
+    """Smooth-ish rows ``(V, D)`` float32: 24 latent factors, a nonlinear mix of three angles
+    (their cosines and sines at frequencies 1 to 4), like transfer over a mesh."""
+    t = rng.uniform(0, 2 * np.pi, size=(v, 3))
+    feats = np.concatenate(
+        [np.cos(k * t) for k in range(1, 5)] + [np.sin(k * t) for k in range(1, 5)], axis=1
+    )
+    return (feats @ rng.normal(size=(24, d))).astype(np.float32)
+
+
 def test_exact_on_clustered_subspaces():
     x = _subspace_data(np.random.default_rng(0))
     model = cpca.fit(x, 5, 3)
@@ -58,12 +68,7 @@ def test_shading_error_against_a_direct_sum():
 
 def test_more_clusters_and_vectors_reduce_the_error():
     rng = np.random.default_rng(4)
-    # smooth-ish data: a few latent factors with a nonlinear mix, like transfer over a mesh
-    t = rng.uniform(0, 2 * np.pi, size=(4000, 3))
-    feats = np.concatenate(
-        [np.cos(k * t) for k in range(1, 5)] + [np.sin(k * t) for k in range(1, 5)], axis=1
-    )
-    x = (feats @ rng.normal(size=(24, 49))).astype(np.float32)
+    x = _smooth_rows(rng, 4000, 49)
     probes = rng.normal(size=(49, 8))
     errors = [
         cpca.shading_error(x, cpca.fit(x, k, n), probes) for k, n in ((1, 4), (16, 4), (16, 12), (64, 12))
@@ -148,11 +153,7 @@ def test_clustering_on_the_top_directions_costs_little_on_smooth_data():
     clustered on their 8 top principal directions the shading error is within 10% of clustering
     on the rows (measured 4.7% above it)."""
     rng = np.random.default_rng(4)
-    t = rng.uniform(0, 2 * np.pi, size=(3000, 3))
-    feats = np.concatenate(
-        [np.cos(k * t) for k in range(1, 5)] + [np.sin(k * t) for k in range(1, 5)], axis=1
-    )
-    x = (feats @ rng.normal(size=(24, 2401))).astype(np.float32)
+    x = _smooth_rows(rng, 3000, 2401)
     probes = rng.normal(size=(2401, 8))
     top = cpca.subspace(x, 8, seed=1).project(x)
     direct = cpca.shading_error(x, cpca.fit(x, 32, 4), probes)

@@ -415,9 +415,7 @@ def compress(
         are the smaller fit's, up to the refinement's moves), else a fit started from that
         fit's clusters, else from k-means."""
         k, n = sized[i]
-        larger = [
-            fits[j][0] for j in sorted(fits) if sized[j][0] == k and sized[j][1] > n and sized[j] != whole
-        ]
+        larger = [fits[j][0] for j in sorted(fits) if sized[j][0] == k and sized[j][1] > n]
         if larger:
             big = larger[0]
             cut = cpca.CPCA(

@@ -159,6 +159,16 @@ def _cluster_sums(x, assign, k):
     return sums
 
 
+def _centres(x, assign, k, previous=None):
+    """``(k, D)`` the mean row of each cluster in ``assign``, in ``x``'s dtype; an empty
+    cluster keeps its ``previous`` centre (0 without one)."""
+    counts = np.bincount(assign, minlength=k)
+    centres = _cluster_sums(x, assign, k) / np.maximum(counts, 1)[:, None]
+    if previous is not None:
+        centres = np.where((counts == 0)[:, None], previous, centres)
+    return centres.astype(x.dtype)
+
+
 def _kmeans(x, k, iterations, rng):
     v = len(x)
     x_sq = (x.astype(np.float64) ** 2).sum(axis=1)
@@ -186,10 +196,7 @@ def _kmeans(x, k, iterations, rng):
         if assign is not None and np.array_equal(new, assign):
             break
         assign = new
-        counts = np.bincount(assign, minlength=k)
-        sums = _cluster_sums(x, assign, k)
-        empty = counts == 0
-        centres = np.where(empty[:, None], centres, sums / np.maximum(counts, 1)[:, None]).astype(x.dtype)
+        centres = _centres(x, assign, k, centres)
     return assign, centres
 
 
@@ -273,15 +280,13 @@ def fit(
         assign = np.asarray(assign, dtype=np.int64).reshape(-1)
         if len(assign) != v or (len(assign) and (assign.min() < 0 or assign.max() >= k)):
             raise ValueError(f"CPCA start: {len(assign)} cluster indices below {k} needed for {v} rows")
-        counts = np.bincount(assign, minlength=k)
-        centres = (_cluster_sums(x, assign, k) / np.maximum(counts, 1)[:, None]).astype(x.dtype)
+        centres = _centres(x, assign, k)
     elif cluster_rows is not None:
         y = np.asarray(cluster_rows, dtype=np.float32)
         if y.ndim != 2 or len(y) != v or not np.isfinite(y).all():
             raise ValueError(f"CPCA clustering rows: finite (V, r) with V = {v} needed, got {y.shape}")
         assign, _ = _kmeans(y, k, iterations, rng)
-        counts = np.bincount(assign, minlength=k)
-        centres = (_cluster_sums(x, assign, k) / np.maximum(counts, 1)[:, None]).astype(x.dtype)
+        centres = _centres(x, assign, k)
     else:
         assign, centres = _kmeans(x, k, iterations, rng)
     x_sq = (x.astype(np.float64) ** 2).sum(axis=1)

@@ -211,24 +211,12 @@ def blocked_scales(values, terms, normals) -> np.ndarray:
     """:func:`blocked_scale` of a glossy bake's vertices (``values``:
     :class:`.glossy_cpca.GlossyValues`) whose World is the lookup alone and that face the view
     (``terms``: :func:`.matrices.view_terms`'s), 1 elsewhere: ``(V,)`` float64."""
-    out = np.ones(len(values))
     if values.words is None:
-        return out
+        return np.ones(len(values))
     own = values.sharp[values.material].astype(np.float64)
+    own[~(values.alone[values.material] & (terms["mu"] > 0.0))] = -1.0  # no scale: as no lookup
     lobe = values.materials[values.material, 4].astype(np.float64)
-    sel = np.flatnonzero(
-        (own >= 0.0) & values.alone[values.material] & (own < lobe - 1e-6) & (terms["mu"] > 0.0)
-    )
-    if len(sel):
-        out[sel] = blocked_scale(
-            values.words[sel],
-            values.grid,
-            terms["reflect"][sel],
-            own[sel],
-            lobe[sel],
-            np.asarray(normals)[sel],
-        )
-    return out
+    return blocked_scale(values.words, values.grid, terms["reflect"], own, lobe, normals)
 
 
 def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=None, threads=None):
