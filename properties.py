@@ -223,7 +223,8 @@ class PRT_PG_object(bpy.types.PropertyGroup):
         name="Detail Budget",
         description=(
             "Vertices a bake may add to this object (Adaptive Detail); 0 shares the bake's pool:"
-            f" 1/{adaptive.POOL_SHARE} of the baked objects' vertices (at least {adaptive.DEFAULT_BUDGET}),"
+            f" 1/{adaptive.POOL_SHARE} of the baked objects' vertices (at least {adaptive.DEFAULT_BUDGET},"
+            f" {max(methods.get(n).detail_pool for n in methods.names())} with glossy reflections),"
             " given where their light varies most"
         ),
         default=0,

@@ -930,7 +930,8 @@ def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = Fals
     ``request.adaptive`` is True), :func:`refine` within the object's limits (``slow``: the
     tracer casts rays one by one, Blender's BVH; Auto then adds no detail, and says why)
     (``request.limits``). Objects whose budget is automatic share one pool, the bake's objects'
-    vertices over :data:`POOL_SHARE` (at least :data:`DEFAULT_BUDGET`),
+    vertices over :data:`POOL_SHARE` (at least :data:`DEFAULT_BUDGET`, or the largest
+    ``detail_pool`` of their methods),
     so that a bake costs at most about twice the unrefined one, given where interpolation
     misses most (:func:`shares`). Returns
     ``{name: Refinement}``, the reasons per object (topic 'detail') and the warnings (a budget
@@ -975,7 +976,9 @@ def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = Fals
             continue
         wanted[name] = (probe, points, normals, triangles, error, limits)
     automatic = {name: (w[4], _area(w[1], w[3])) for name, w in wanted.items() if w[5].budget is None}
-    pool = max(DEFAULT_BUDGET, scene.count([name for _, name in names]) // POOL_SHARE)
+    method_of = {name: method_name for method_name, name in names}
+    floor = max([DEFAULT_BUDGET] + [methods.get(method_of[name]).detail_pool for name in automatic])
+    pool = max(floor, scene.count([name for _, name in names]) // POOL_SHARE)
     budgets = shares(automatic, pool)
     order = list(budgets) + [name for name in wanted if name not in budgets]
     left = pool

@@ -56,6 +56,7 @@ __all__ = [
     "LobeTable",
     "lobe_table",
     "row_lobe_table",
+    "lookup_direction",
     "single_scatter",
     "specular_reference",
     "band_limit",
@@ -74,6 +75,8 @@ __all__ = [
 #: Roughness below which the lobe is clamped (GGX with alpha = 0 is a mirror).
 MIN_ROUGHNESS = 0.02
 #: View cosines of the tables (denser towards grazing, where the lobe changes fastest).
+#: Rec. 709 luminance of linear RGB (the lobe's mean direction is weighted by it).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 MU_GRID = np.sin(np.linspace(0.02, 1.0, 24) * (np.pi / 2)).astype(np.float64)
 
 
@@ -393,12 +396,22 @@ class LobeTable:
         constant light on an open vertex) is its albedo.
     directions : (K, 3) ndarray of float64
         :func:`lobe_directions` of ``lmax``.
+    lookup_angle : (M,) ndarray of float64
+        Per view cosine, the polar angle (radians, from the normal, on the reflection vector's
+        side of the plane of the normal and the view) of the lobe's mean incident direction,
+        weighted by its luminance: where a prefiltered environment is read
+        (:func:`lookup_direction`). It equals ``R``'s angle ``acos(mu_o)`` for a mirror and
+        turns toward the normal at grazing views, where the GGX lobe's reflected directions are
+        cut by the horizon and its peak is off the mirror direction (Lagarde and de Rousiers,
+        "Moving Frostbite to Physically Based Rendering", SIGGRAPH 2014 course, section 4.9.3,
+        fit this shift; here it is tabulated from the lobe itself).
     """
 
     albedo: np.ndarray
     dielectric: np.ndarray
     weights: np.ndarray
     directions: np.ndarray
+    lookup_angle: np.ndarray
 
     @property
     def lmax(self) -> int:
@@ -417,6 +430,39 @@ class LobeTable:
             return table[i0] * (1.0 - tt) + table[i0 + 1] * tt
 
         return pick(self.albedo), pick(self.dielectric), pick(self.weights)
+
+    @property
+    def lookup_turn(self) -> np.ndarray:
+        """``acos(MU_GRID) - lookup_angle`` ``(M,)``: how far the lookup turns from ``R`` toward
+        the normal (0 for a mirror; what the shader interpolates)."""
+        return np.arccos(np.clip(MU_GRID, -1.0, 1.0)) - self.lookup_angle
+
+    def turn_at(self, mu_o) -> np.ndarray:
+        """:attr:`lookup_turn` at view cosines ``mu_o`` ``(N,)``, linear between the cosines
+        (clamped to the grid's ends) and at most ``acos(mu_o)`` (the normal): the turn, not the
+        angle, is interpolated, so that a sharp lobe reads along ``R`` between them too."""
+        mu = np.clip(np.asarray(mu_o, dtype=np.float64), 0.0, 1.0)
+        return np.clip(np.interp(mu, MU_GRID, self.lookup_turn), 0.0, np.arccos(mu))
+
+    def angle_at(self, mu_o) -> np.ndarray:
+        """:attr:`lookup_angle` at view cosines ``mu_o`` ``(N,)``: ``acos(mu_o)`` less
+        :meth:`turn_at`."""
+        mu = np.clip(np.asarray(mu_o, dtype=np.float64), 0.0, 1.0)
+        return np.arccos(mu) - self.turn_at(mu)
+
+
+def lookup_direction(normals, reflect, turn) -> np.ndarray:
+    """The reflection vectors ``reflect`` ``(N, 3)`` turned by ``turn`` ``(N,)`` radians toward
+    ``normals`` ``(N, 3)`` in the plane of the two, unit ``(N, 3)`` (``reflect`` itself where it
+    is the normal): ``cos(t) R + sin(t) p``, ``p`` the unit vector along ``n - (n . R) R``. No
+    arc cosine, which float32 loses near the normal (the shader does the same)."""
+    n = np.asarray(normals, dtype=np.float64)
+    r = np.asarray(reflect, dtype=np.float64)
+    toward = n - np.einsum("vk,vk->v", r, n)[:, None] * r
+    length = np.linalg.norm(toward, axis=1, keepdims=True)
+    turn = np.asarray(turn, dtype=np.float64)[:, None]
+    out = np.cos(turn) * r + np.sin(turn) * toward / np.maximum(length, 1e-12)
+    return np.where(length > 1e-9, out, r)
 
 
 #: Base Color steps a metal's lobe is keyed by (:func:`lobe_rows`) when its exact colours would
@@ -499,6 +545,7 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
     albedo = np.empty((len(MU_GRID), 3))
     dielectric = np.empty((len(MU_GRID), 3))
     weights = np.empty((len(MU_GRID), len(directions), lmax + 1, 3))
+    angle = np.empty(len(MU_GRID))
     for k, mu in enumerate(MU_GRID):
         wi, vh, w = _lobe_samples(float(mu), a)
         e_ss = float(w.sum())
@@ -509,6 +556,8 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
         f = w[:, None] * ((1.0 - m) * fd + m * fm)  # (S, 3): each sample's share per channel
         albedo[k] = f.sum(axis=0)
         dielectric[k] = w @ fd
+        mean = (f @ LUMINANCE) @ wi  # the lobe's mean direction (the view is at +X, R toward -X)
+        angle[k] = math.atan2(-mean[0], mean[2]) if mean @ mean > 0.0 else math.acos(float(mu))
         keep = w > 0.0
         coeffs = sh.evaluate_basis(wi[keep], lmax).T @ f[keep]  # (n, 3): the lobe in local SH
         # the truncated lobe's response to the truncated hemisphere falls short of the albedo
@@ -518,7 +567,9 @@ def lobe_table(material: Principled, lmax: int) -> LobeTable:
         coeffs = coeffs * scale
         for l in range(lmax + 1):
             weights[k, :, l, :] = (4.0 * math.pi / (2 * l + 1)) * (fit[l] @ coeffs[l * l : (l + 1) ** 2])
-    return LobeTable(albedo=albedo, dielectric=dielectric, weights=weights, directions=directions)
+    return LobeTable(
+        albedo=albedo, dielectric=dielectric, weights=weights, directions=directions, lookup_angle=angle
+    )
 
 
 @functools.lru_cache(maxsize=256)

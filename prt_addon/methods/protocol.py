@@ -234,6 +234,9 @@ class TransferMethod:
     interreflects: bool = False
     #: Whether relighting depends on the view direction.
     view_dependent: bool = False
+    #: Vertices the automatic adaptive detail pool holds at least when an object of this method
+    #: is refined (:func:`prt_addon.adaptive.adapt`; 0: the default pool).
+    detail_pool: int = 0
 
     # -- its lighting -----------------------------------------------------------------------
     #: Lighting basis (:mod:`prt_addon.bases`), and how that lighting may turn (:data:`ROTATIONS`).

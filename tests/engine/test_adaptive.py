@@ -519,3 +519,33 @@ def test_only_long_triangles_are_probed_inside_and_a_fine_floor_still_converges(
     coarse = refine_floor(target=0.05)[0]
     assert coarse.added > 0 and len(np.concatenate(seen)) > 0
     assert all((lengths > adaptive.SCREEN_LENGTH_SHARE * 4 * math.sqrt(2)).all() for lengths in seen)
+
+
+def test_the_pool_holds_at_least_what_the_refined_objects_methods_ask(monkeypatch):
+    """A method's ``detail_pool`` raises the automatic pool (glossy asks for 8192: its
+    reflections' visibility is the vertices'); the default floor holds otherwise."""
+    from prt_addon import methods, pipeline
+    from prt_addon.methods.glossy import DETAIL_POOL
+
+    assert methods.get("GLOSSY").detail_pool == DETAIL_POOL > adaptive.DEFAULT_BUDGET
+    vertices, triangles, normals = ground_under_box()
+    scene = SceneArrays(
+        vertices,
+        normals,
+        triangles,
+        {"albedo": np.full((len(triangles), 3), 0.5)},
+        {"Floor": (0, 4), "Box": (4, 12)},
+    )
+    monkeypatch.setattr(adaptive, "DEFAULT_BUDGET", 100)
+    added = {}
+    for asked in (0, 300):
+        monkeypatch.setattr(type(methods.get("SHADOWED")), "detail_pool", asked)
+        request = pipeline.Request(
+            ["Floor"], method="SHADOWED", lmax=3, samples=64, adaptive=True, target=0.001
+        )
+        outcome = pipeline.run(scene, request, raytrace.EmbreeOccluder)
+        detail = outcome.plan.groups[0].reasons["Floor"]["detail"]
+        pooled = [r for r in detail if r.code == "detail_pool"]
+        assert pooled and pooled[0].values["pool"] == max(100, asked)  # spent: the target is tiny
+        added[asked] = outcome.refinements["Floor"].added
+    assert added[0] <= 100 < added[300] <= 300

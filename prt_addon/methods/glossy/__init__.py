@@ -64,6 +64,13 @@ AUTO_LMAX_CAP = 6
 #: (metal_split.md, glossy_cycles.md), so is the WaterBottle's body at 0.35 in F12
 #: (gltf_model.md); at 0.6 the lookup was three times worse than the SH lobe.
 SHARP_ROUGHNESS = 0.45
+#: The adaptive detail pool a glossy bake has at least (``TransferMethod.detail_pool``): its
+#: reflections' visibility is each vertex's, interpolated to the pixels, so detail shows in every
+#: reflection, and its cost is mostly per object. Measured on the glTF WaterBottle under
+#: forest.exr (`benchmarks/gltf_model.py`, 2,549 vertices, F12 against Cycles): the default pool
+#: of 4,096 left 24% / 21% relative RMSE and 14% / 11% median error, 8,192 18% / 19% and 10% / 8%,
+#: for a bake of 36.5 s against 36.3 s unrefined (16,384: 56.6 s).
+DETAIL_POOL = 8192
 #: The lowest band limit 'AUTO' takes: the matrices carry the shadowing as well as the lobe, and
 #: below 4 bands the shadows in the reflections blur away (measured against Cycles: gold at
 #: roughness 0.8 under sunset.exr at glossy lmax 2, which the lobe alone asks for, missed by
@@ -570,15 +577,17 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
     """The shader's ``material_tex`` (``glossy.glsl`` has the layout): the
     view-cosine grid, the lobe's local directions, and per material row and cosine its albedo,
     Metallic, dielectric albedo and zonal weights, then with ``sharp`` (:class:`GlossyValues`'
-    own roughness per material, or -1) the albedo at that roughness and the roughness, the SH
-    lobe's roughness in the first zonal weight's fourth component, and in
+    own roughness per material, or -1) the lookups' turns from ``R`` toward the normal at that
+    roughness and at the SH lobe's (:attr:`brdf.LobeTable.lookup_turn`), the albedo at that
+    roughness and the roughness, the SH lobe's roughness in the first zonal weight's fourth
+    component, and in
     the dielectric albedo's fourth component ``alone`` (1 where the World is the lookup alone). Returns
     the texels and the texel counts per material and cosine, of the grid, and of the
     directions."""
     tables = [brdf.row_lobe_table(tuple(float(x) for x in row), lmax) for row in materials]
     directions = brdf.lobe_directions(lmax)
     n_dirs = len(directions)
-    m_texels = 2 + n_dirs * (lmax + 1) + (sharp is not None)
+    m_texels = 2 + n_dirs * (lmax + 1) + 2 * (sharp is not None)
     rows = np.zeros((len(tables), len(brdf.MU_GRID), m_texels, 4), dtype=np.float32)
     for m, table in enumerate(tables):
         rows[m, :, 0, :3] = table.albedo
@@ -592,6 +601,10 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
         if sharp is not None:
             rows[m, :, 2, 3] = materials[m, 4]  # the SH lobe's roughness (.sharp.blocked_scale)
             rows[m, :, -1, 3] = sharp[m]
+            row = tuple(float(x) for x in materials[m])
+            rows[m, :, -2, 1] = brdf.row_lobe_table(row, 0).lookup_turn
+            if sharp[m] >= 0.0:  # where the lookups read (.sharp.lookup_reflect): own, lobe
+                rows[m, :, -2, 0] = brdf.row_lobe_table(row[:4] + (float(sharp[m]),) + row[5:], 0).lookup_turn
             if sharp[m] >= 0.0 and abs(float(sharp[m]) - float(materials[m, 4])) <= 1e-6:
                 rows[m, :, -1, :3] = table.albedo  # its own roughness is its lobe's: the same albedo
             elif sharp[m] >= 0.0:
@@ -782,6 +795,7 @@ class Glossy(SHVectorMethod):
     scope = "SCENE"
     interreflects = True
     view_dependent = True
+    detail_pool = DETAIL_POOL
     order = 60
     enum_number = 6
     OPTIONS = OPTIONS

@@ -18,7 +18,9 @@
  * The lobe is evaluated in the real SH of prt_addon/sh.py (index l(l+1)+m, no Condon-Shortley
  * phase, Z up).
  * Lookups of the World (GS_SHARP, sharp.py): material_tex's last texel per material and cosine
- *   holds the albedo at the material's own roughness and that roughness (w; -1: none); sharp_tex
+ *   holds the albedo at the material's own roughness and that roughness (w; -1: none), the one
+ *   before it how far the lookups turn from R toward the normal at that roughness (x) and at the
+ *   SH lobe's (y) (principled.py, LobeTable.lookup_turn); sharp_tex
  *   per vertex GS_BIT_TEXELS texels of 24-bit integers, its visibility bits on the 6 x GS_GRID x
  *   GS_GRID cube grid (bit t: bit t % 24 of float t / 24); light.coeffs[GS_ROWS] x the level
  *   count, [GS_ROWS + 1 .. 3] the lookup rotation's rows, [GS_ROWS + 4 + k] level k's texel
@@ -158,6 +160,20 @@ vec3 gs_turn(vec3 r)
   return normalize(vec3(dot(light.coeffs[GS_ROWS + 1].xyz, r),
                         dot(light.coeffs[GS_ROWS + 2].xyz, r),
                         dot(light.coeffs[GS_ROWS + 3].xyz, r)));
+}
+
+/* where a lookup reads (sharp.lookup_reflect, principled.lookup_direction): R turned by `turn`
+ * toward the normal in their plane (to the lobe's mean direction, off R at grazing views), at
+ * most to the normal; R itself where it is the normal. No acos of mu: float32 loses it near 1. */
+vec3 gs_lookup_dir(vec3 normal, vec3 r, float mu, float turn)
+{
+  vec3 toward = normal - mu * r;
+  float toward_length = length(toward);
+  if (toward_length <= 1e-9) {
+    return r;
+  }
+  float t = min(max(turn, 0.0), atan(toward_length, mu));
+  return cos(t) * r + sin(t) * (toward / toward_length);
 }
 
 /* PF(R, r): the World turned by the lookup rotation, linear between the levels about r (in
@@ -309,7 +325,9 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
    * blocked share where the SH lobe is wider (sharp.blocked_scale) */
   vec4 own = mix(gs_material(material, i0, GS_MTEXELS - 1), gs_material(material, i0 + 1, GS_MTEXELS - 1), t);
   if (own.w >= 0.0 && dielectric.w > 0.5) {
-    vec3 r = 2.0 * mu * normal - to_eye;
+    vec2 turn = mix(gs_material(material, i0, GS_MTEXELS - 2).xy, gs_material(material, i0 + 1, GS_MTEXELS - 2).xy, t);
+    vec3 mirror = 2.0 * mu * normal - to_eye;
+    vec3 r = gs_lookup_dir(normal, mirror, mu, turn.x);
     float lobe_roughness = gs_material(material, 0, 2).w;
     bool wider = own.w < lobe_roughness - 1e-6;
 #ifdef PRT_PIXEL_SPECULAR
@@ -320,7 +338,7 @@ vec3 prt_radiance(int vertex, vec3 albedo, vec3 position, vec3 normal, vec3 to_e
     float sharp_open = v.y;
 #endif
     if (wider) {
-      float wide_open = gs_lobe_visibility(vertex, r, lobe_roughness, normal, false).y;
+      float wide_open = gs_lobe_visibility(vertex, gs_lookup_dir(normal, mirror, mu, turn.y), lobe_roughness, normal, false).y;
       transferred *= min((1.0 - sharp_open) / max(1.0 - wide_open, 1e-3), GS_BLOCKED_MAX);
     }
   }
@@ -349,7 +367,8 @@ vec4 prt_vertex_specular(int vertex, vec3 normal, vec3 to_eye, out int material,
   int i0;
   float t;
   gs_mu_cell(mu, i0, t);
-  vec3 r = 2.0 * mu * normal - to_eye;
+  float turn = mix(gs_material(material, i0, GS_MTEXELS - 2).x, gs_material(material, i0 + 1, GS_MTEXELS - 2).x, t);
+  vec3 r = gs_lookup_dir(normal, 2.0 * mu * normal - to_eye, mu, turn);
   /* the lookup alone: the pixels' reflections shadowed by the share of the lobe's directions,
    * less what the share of its light takes off at the vertex; over the SH lobe: less the
    * vertex's own lookup (the share of its light not needed) */
@@ -373,7 +392,8 @@ vec3 prt_pixel_specular(int material, vec4 sharp, vec3 normal, vec3 to_eye)
   float t;
   gs_mu_cell(mu, i0, t);
   vec3 albedo = mix(gs_material(material, i0, GS_MTEXELS - 1).rgb, gs_material(material, i0 + 1, GS_MTEXELS - 1).rgb, t);
-  vec3 r = 2.0 * mu * normal - to_eye;
+  float turn = mix(gs_material(material, i0, GS_MTEXELS - 2).x, gs_material(material, i0 + 1, GS_MTEXELS - 2).x, t);
+  vec3 r = gs_lookup_dir(normal, 2.0 * mu * normal - to_eye, mu, turn);
   return albedo * sharp.x * gs_prefiltered(r, sharp.y);
 }
 #endif

@@ -1,5 +1,7 @@
 """Reflections of the World per pixel: the prefiltered environment (:mod:`prt_addon.prefilter`)
 looked up along the reflection vector, shadowed by the vertex's visibility in that direction.
+``R`` below is that vector turned toward the normal to the lobe's mean direction
+(:func:`lookup_reflect`; at grazing views the GGX lobe's peak is off the mirror direction).
 
 A material's lookups are at its own roughness ``r``; the SH lobe of its row is at
 ``f = max(r, brdf.min_roughness(glossy lmax))``, the sharpest the band limit holds.
@@ -62,6 +64,8 @@ __all__ = [
     "weight_roughness",
     "lobe_visibility",
     "blocked_scale",
+    "blocked_scales",
+    "lookup_reflect",
     "BLOCKED_SCALE_MAX",
     "trace",
     "specular",
@@ -186,13 +190,15 @@ def lobe_visibility(words, n: int, reflect, roughness, normals=None, lookup=None
 BLOCKED_SCALE_MAX = 4.0
 
 
-def blocked_scale(words, n: int, reflect, own, lobe, normals) -> np.ndarray:
+def blocked_scale(words, n: int, reflect, own, lobe, normals, lobe_reflect=None) -> np.ndarray:
     """``s`` ``(V,)`` float64: ``(1 - v_d(own)) / max(1 - v_d(lobe), 1e-3)``, at most
     :data:`BLOCKED_SCALE_MAX`, with ``v_d`` :func:`lobe_visibility` unweighted over the taps
-    above ``normals``' horizon about ``reflect`` ``(V, 3)``; 1 where ``own >= lobe`` (the SH lobe
-    is the material's own) or ``own < 0`` (no lookup). ``own``, ``lobe``: ``(V,)`` the
+    above ``normals``' horizon about ``reflect`` ``(V, 3)`` (the lookup's direction at ``own``)
+    and ``lobe_reflect`` (at ``lobe``; ``reflect`` when not given); 1 where ``own >= lobe`` (the
+    SH lobe is the material's own) or ``own < 0`` (no lookup). ``own``, ``lobe``: ``(V,)`` the
     lookup's roughness and the SH lobe's (the clamped row's)."""
     reflect = np.asarray(reflect, dtype=np.float64)
+    lobe_reflect = reflect if lobe_reflect is None else np.asarray(lobe_reflect, dtype=np.float64)
     own = np.broadcast_to(np.asarray(own, dtype=np.float64), (len(reflect),))
     lobe = np.broadcast_to(np.asarray(lobe, dtype=np.float64), (len(reflect),))
     out = np.ones(len(reflect))
@@ -202,7 +208,7 @@ def blocked_scale(words, n: int, reflect, own, lobe, normals) -> np.ndarray:
     words = np.asarray(words, dtype=np.uint32)[sel]
     normals = np.asarray(normals, dtype=np.float64)[sel]
     sharp_open = lobe_visibility(words, n, reflect[sel], own[sel], normals)
-    wide_open = lobe_visibility(words, n, reflect[sel], lobe[sel], normals)
+    wide_open = lobe_visibility(words, n, lobe_reflect[sel], lobe[sel], normals)
     out[sel] = np.minimum((1.0 - sharp_open) / np.maximum(1.0 - wide_open, 1e-3), BLOCKED_SCALE_MAX)
     return out
 
@@ -210,13 +216,43 @@ def blocked_scale(words, n: int, reflect, own, lobe, normals) -> np.ndarray:
 def blocked_scales(values, terms, normals) -> np.ndarray:
     """:func:`blocked_scale` of a glossy bake's vertices (``values``:
     :class:`.glossy_cpca.GlossyValues`) whose World is the lookup alone and that face the view
-    (``terms``: :func:`.matrices.view_terms`'s), 1 elsewhere: ``(V,)`` float64."""
+    (``terms``: :func:`.matrices.view_terms`'s), 1 elsewhere, each lobe's taps about its
+    :func:`lookup_reflect`: ``(V,)`` float64."""
     if values.words is None:
         return np.ones(len(values))
     own = values.sharp[values.material].astype(np.float64)
     own[~(values.alone[values.material] & (terms["mu"] > 0.0))] = -1.0  # no scale: as no lookup
-    lobe = values.materials[values.material, 4].astype(np.float64)
-    return blocked_scale(values.words, values.grid, terms["reflect"], own, lobe, normals)
+    rows = values.materials[values.material].astype(np.float64)
+    lobe = rows[:, 4].copy()
+    out = np.ones(len(values))
+    sel = np.flatnonzero((own >= 0.0) & (own < lobe - 1e-6))
+    if not len(sel):
+        return out
+    normals = np.asarray(normals, dtype=np.float64)[sel]
+    reflect, mu = terms["reflect"][sel], terms["mu"][sel]
+    out[sel] = blocked_scale(
+        values.words[sel], values.grid, lookup_reflect(rows[sel], own[sel], mu, reflect, normals),
+        own[sel], lobe[sel], normals, lookup_reflect(rows[sel], lobe[sel], mu, reflect, normals),
+    )  # fmt: skip
+    return out
+
+
+def lookup_reflect(rows, roughness, mu, reflect, normals) -> np.ndarray:
+    """Where the lookups of material rows ``rows`` ``(V, 10)`` at ``roughness`` ``(V,)`` read
+    and their taps centre, ``(V, 3)``: the reflection vectors ``reflect`` ``(V, 3)`` turned
+    toward ``normals`` by the lobe's :meth:`~principled.LobeTable.turn_at` the view cosines
+    ``mu`` ``(V,)`` (to its mean direction, :attr:`~principled.LobeTable.lookup_angle`;
+    :func:`principled.lookup_direction`)."""
+    rows = np.array(rows, dtype=np.float64).reshape(-1, 10)
+    rows[:, 4] = roughness
+    mu = np.asarray(mu, dtype=np.float64).reshape(-1)
+    turn = np.zeros(len(rows))
+    unique, inverse = np.unique(np.round(rows, 6), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    for k, row in enumerate(unique):
+        pick = inverse == k
+        turn[pick] = brdf.row_lobe_table(tuple(float(x) for x in row), 0).turn_at(mu[pick])
+    return brdf.lookup_direction(normals, reflect, turn)
 
 
 def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=None, threads=None):
@@ -250,6 +286,8 @@ def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None) -> np.
         pick = inverse == k
         albedo[pick] = directional_albedo(tuple(float(x) for x in row), mu_s[pick])
     r = np.asarray(reflect, dtype=np.float64)[sel]
+    if normals is not None:  # the lobe's mean direction, off the mirror one at grazing views
+        r = lookup_reflect(sharp_rows, own[sel], mu_s, r, np.asarray(normals, dtype=np.float64)[sel])
     v = lobe_visibility(
         words[sel], n, r, own[sel], None if normals is None else np.asarray(normals)[sel], lookup
     )
