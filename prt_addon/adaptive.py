@@ -977,7 +977,7 @@ def adapt(scene, bake_plan, request, tracer, progress=None, *, slow: bool = Fals
         wanted[name] = (probe, points, normals, triangles, error, limits)
     automatic = {name: (w[4], _area(w[1], w[3])) for name, w in wanted.items() if w[5].budget is None}
     method_of = {name: method_name for method_name, name in names}
-    floor = max([DEFAULT_BUDGET] + [methods.get(method_of[name]).detail_pool for name in automatic])
+    floor = max([DEFAULT_BUDGET] + [int(methods.get(method_of[name]).detail_pool or 0) for name in automatic])
     pool = max(floor, scene.count([name for _, name in names]) // POOL_SHARE)
     budgets = shares(automatic, pool)
     order = list(budgets) + [name for name in wanted if name not in budgets]

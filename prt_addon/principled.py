@@ -74,9 +74,9 @@ __all__ = [
 
 #: Roughness below which the lobe is clamped (GGX with alpha = 0 is a mirror).
 MIN_ROUGHNESS = 0.02
-#: View cosines of the tables (denser towards grazing, where the lobe changes fastest).
 #: Rec. 709 luminance of linear RGB (the lobe's mean direction is weighted by it).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+#: View cosines of the tables (denser towards grazing, where the lobe changes fastest).
 MU_GRID = np.sin(np.linspace(0.02, 1.0, 24) * (np.pi / 2)).astype(np.float64)
 
 
@@ -454,13 +454,16 @@ class LobeTable:
 def lookup_direction(normals, reflect, turn) -> np.ndarray:
     """The reflection vectors ``reflect`` ``(N, 3)`` turned by ``turn`` ``(N,)`` radians toward
     ``normals`` ``(N, 3)`` in the plane of the two, unit ``(N, 3)`` (``reflect`` itself where it
-    is the normal): ``cos(t) R + sin(t) p``, ``p`` the unit vector along ``n - (n . R) R``. No
+    is the normal; ``turn`` at most the angle between them): ``cos(t) R + sin(t) p``, ``p`` the
+    unit vector along ``n - (n . R) R``. No
     arc cosine, which float32 loses near the normal (the shader does the same)."""
     n = np.asarray(normals, dtype=np.float64)
     r = np.asarray(reflect, dtype=np.float64)
-    toward = n - np.einsum("vk,vk->v", r, n)[:, None] * r
+    cosine = np.einsum("vk,vk->v", r, n)
+    toward = n - cosine[:, None] * r
     length = np.linalg.norm(toward, axis=1, keepdims=True)
-    turn = np.asarray(turn, dtype=np.float64)[:, None]
+    # at most to the normal (the shader's clamp)
+    turn = np.clip(np.asarray(turn, dtype=np.float64), 0.0, np.arctan2(length[:, 0], cosine))[:, None]
     out = np.cos(turn) * r + np.sin(turn) * toward / np.maximum(length, 1e-12)
     return np.where(length > 1e-9, out, r)
 

@@ -66,10 +66,11 @@ AUTO_LMAX_CAP = 6
 SHARP_ROUGHNESS = 0.45
 #: The adaptive detail pool a glossy bake has at least (``TransferMethod.detail_pool``): its
 #: reflections' visibility is each vertex's, interpolated to the pixels, so detail shows in every
-#: reflection, and its cost is mostly per object. Measured on the glTF WaterBottle under
-#: forest.exr (`benchmarks/gltf_model.py`, 2,549 vertices, F12 against Cycles): the default pool
-#: of 4,096 left 24% / 21% relative RMSE and 14% / 11% median error, 8,192 18% / 19% and 10% / 8%,
-#: for a bake of 36.5 s against 36.3 s unrefined (16,384: 56.6 s).
+#: reflection. Measured on the glTF WaterBottle under forest.exr (2,549 vertices, F12 against
+#: Cycles at 256 samples, `benchmarks/gltf_model.py`): the default pool of 4,096 left 24% / 21%
+#: relative RMSE and 14% / 11% median error, 8,192 18% / 19% and 10% / 8.5%, 16,384 20% / 19%
+#: and 9% / 8%. Its bake, in one run of each on a quiet machine: 36.3 s unrefined, 33.1 s with
+#: 4,096, 36.5 s with 8,192, 56.6 s with 16,384 (the benchmark's own: 43.2 s before, 52.0 s).
 DETAIL_POOL = 8192
 #: The lowest band limit 'AUTO' takes: the matrices carry the shadowing as well as the lobe, and
 #: below 4 bands the shadows in the reflections blur away (measured against Cycles: gold at
@@ -120,8 +121,8 @@ reasons.add_wording(
             " drawn as roughness {clamped:.2f} (sharp reflections are off)"
         ),
         "sharp_reflections": (
-            "roughness {roughness:.2f}: the World's reflection is a prefiltered lookup along the"
-            " reflection, shadowed by {grid} x {grid} visibility bits a cube face; the scene's"
+            "roughness {roughness:.2f}: the World's reflection is a prefiltered lookup where the"
+            " lobe points, shadowed by {grid} x {grid} visibility bits a cube face; the scene's"
             " reflection at its own roughness or {clamped:.2f} (what glossy lmax {lmax} holds),"
             " whichever is rougher"
         ),
@@ -602,7 +603,7 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
             rows[m, :, 2, 3] = materials[m, 4]  # the SH lobe's roughness (.sharp.blocked_scale)
             rows[m, :, -1, 3] = sharp[m]
             row = tuple(float(x) for x in materials[m])
-            rows[m, :, -2, 1] = brdf.row_lobe_table(row, 0).lookup_turn
+            rows[m, :, -2, 1] = table.lookup_turn  # the mean direction does not depend on lmax
             if sharp[m] >= 0.0:  # where the lookups read (.sharp.lookup_reflect): own, lobe
                 rows[m, :, -2, 0] = brdf.row_lobe_table(row[:4] + (float(sharp[m]),) + row[5:], 0).lookup_turn
             if sharp[m] >= 0.0 and abs(float(sharp[m]) - float(materials[m, 4])) <= 1e-6:

@@ -267,7 +267,8 @@ def trace(points, normals, occluded, *, n: int = GRID, offset=None, progress=Non
 def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None) -> np.ndarray:
     """``E_r(mu_o) v(R) PF(R, r)`` ``(V, 3)`` float64 for vertices of material rows ``rows``
     ``(V, 10)`` and lookup roughness ``own`` ``(V,)`` (``r``), reflection vectors ``reflect``
-    ``(V, 3)`` (world), view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives
+    ``(V, 3)`` (world; turned to the lobe's mean direction, :func:`lookup_reflect`, where
+    ``normals`` are given), view cosines ``mu`` ``(V,)``; ``lookup(directions, roughness)`` gives
     ``PF`` (turned with the HDRI), and the World that weighs :func:`lobe_visibility`'s taps.
     Vertices facing away (``mu <= 0``) or without a lookup (``own < 0``) get 0."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
