@@ -444,19 +444,13 @@ class LobeTable:
         mu = np.clip(np.asarray(mu_o, dtype=np.float64), 0.0, 1.0)
         return np.clip(np.interp(mu, MU_GRID, self.lookup_turn), 0.0, np.arccos(mu))
 
-    def angle_at(self, mu_o) -> np.ndarray:
-        """:attr:`lookup_angle` at view cosines ``mu_o`` ``(N,)``: ``acos(mu_o)`` less
-        :meth:`turn_at`."""
-        mu = np.clip(np.asarray(mu_o, dtype=np.float64), 0.0, 1.0)
-        return np.arccos(mu) - self.turn_at(mu)
-
 
 def lookup_direction(normals, reflect, turn) -> np.ndarray:
     """The reflection vectors ``reflect`` ``(N, 3)`` turned by ``turn`` ``(N,)`` radians toward
     ``normals`` ``(N, 3)`` in the plane of the two, unit ``(N, 3)`` (``reflect`` itself where it
     is the normal; ``turn`` at most the angle between them): ``cos(t) R + sin(t) p``, ``p`` the
-    unit vector along ``n - (n . R) R``. No
-    arc cosine, which float32 loses near the normal (the shader does the same)."""
+    unit vector along ``n - (n . R) R``. No arc cosine, which float32 loses near the normal (the
+    shader does the same)."""
     n = np.asarray(normals, dtype=np.float64)
     r = np.asarray(reflect, dtype=np.float64)
     cosine = np.einsum("vk,vk->v", r, n)

@@ -123,3 +123,23 @@ def pixel_rays(bpy, camera, eye, width: int, height: int) -> np.ndarray:
     far = ndc.reshape(-1, 4) @ inverse.T
     ray = far[:, :3] / far[:, 3:] - eye
     return ray / np.linalg.norm(ray, axis=1, keepdims=True)
+
+
+def ggx_on_grid(mu_o: float, roughness: float, n: int):
+    """The single-scatter GGX lobe (F = 1) seen from ``mu_o`` (the view in the XZ plane) on a
+    uniform ``n x n`` (cos theta_i, phi) grid of incident directions: ``(wi (n^2, 3), f_cos
+    (n^2,))`` with ``f cos = D G2 / (4 mu_o)``, the half vector from the two directions; each
+    node's solid angle is ``2 pi / n^2``. Independent of the engine's half-vector quadrature."""
+    from prt_addon import principled as brdf
+
+    a = float(brdf.alpha(roughness))
+    z = (np.arange(n) + 0.5) / n
+    phi = (np.arange(n) + 0.5) / n * 2 * np.pi
+    zz, pp = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(1 - zz**2)
+    wi = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
+    v = np.array([np.sqrt(1 - mu_o**2), 0.0, mu_o])
+    h = wi + v
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    g2 = 1 / (1 + brdf.smith_lambda(wi[:, 2], a) + brdf.smith_lambda(mu_o, a))
+    return wi, brdf.ggx_d(h[:, 2], a) * g2 / (4 * mu_o)

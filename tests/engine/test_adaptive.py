@@ -31,6 +31,17 @@ def ground_under_box(lift=0.0):
     return vertices, triangles, normals
 
 
+def ground_scene(vertices, triangles, normals):
+    """:func:`ground_under_box`'s arrays as a scene of two objects, Floor and Box, albedo 0.5."""
+    return SceneArrays(
+        vertices,
+        normals,
+        triangles,
+        {"albedo": np.full((len(triangles), 3), 0.5)},
+        {"Floor": (0, 4), "Box": (4, 12)},
+    )
+
+
 def probe_for(vertices, triangles, lmax=4, lights=None):
     tracer = raytrace.EmbreeOccluder(vertices, triangles)
     return adaptive.Probe(
@@ -283,13 +294,7 @@ def test_a_bake_with_detail_stores_the_refined_vertices_and_fingerprints_the_art
     from prt_addon import pipeline
 
     vertices, triangles, normals = ground_under_box()
-    scene = SceneArrays(
-        vertices,
-        normals,
-        triangles,
-        {"albedo": np.full((len(triangles), 3), 0.5)},
-        {"Floor": (0, 4), "Box": (4, 12)},
-    )
+    scene = ground_scene(vertices, triangles, normals)
     request = pipeline.Request(
         ["Floor"], method="SHADOWED", lmax=3, samples=64, limits={"Floor": (200, 0.0)}, target=0.05
     )
@@ -318,13 +323,7 @@ def test_auto_finds_a_4_vertex_ground_shadowed_by_sampling_it_by_area():
     from prt_addon import auto, pipeline
 
     vertices, triangles, normals = ground_under_box(lift=0.3)
-    scene = SceneArrays(
-        vertices,
-        normals,
-        triangles,
-        {"albedo": np.full((len(triangles), 3), 0.5)},
-        {"Floor": (0, 4), "Box": (4, 12)},
-    )
+    scene = ground_scene(vertices, triangles, normals)
     tracer = raytrace.EmbreeOccluder(vertices, triangles)
     corners = adaptive.Probe(sh.project_equirect(sun_sky(), 6), 6, tracer.occluded, 1e-4)
     lit = np.linalg.norm(corners.scaled(corners.values(vertices[:4], normals[:4])), axis=1)
@@ -529,13 +528,7 @@ def test_the_pool_holds_at_least_what_the_refined_objects_methods_ask(monkeypatc
 
     assert methods.get("GLOSSY").detail_pool == DETAIL_POOL > adaptive.DEFAULT_BUDGET
     vertices, triangles, normals = ground_under_box()
-    scene = SceneArrays(
-        vertices,
-        normals,
-        triangles,
-        {"albedo": np.full((len(triangles), 3), 0.5)},
-        {"Floor": (0, 4), "Box": (4, 12)},
-    )
+    scene = ground_scene(vertices, triangles, normals)
     monkeypatch.setattr(adaptive, "DEFAULT_BUDGET", 100)
     added = {}
     for asked in (0, 300):

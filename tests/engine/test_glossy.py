@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import ggx_on_grid
 
 from prt_addon import principled as brdf
 from prt_addon import sh
@@ -48,19 +49,9 @@ def test_f82_tint_meets_its_definition():
 
 def _albedo_brute_force(mu_o, roughness, n=1200):
     """Single-scatter GGX albedo (F = 1) on a uniform (cos theta_i, phi) grid of incident
-    directions: f cos = D G2 / (4 mu_o), the half vector from the two directions."""
-    a = float(brdf.alpha(roughness))
-    z = (np.arange(n) + 0.5) / n
-    phi = (np.arange(n) + 0.5) / n * 2 * np.pi
-    zz, pp = np.meshgrid(z, phi, indexing="ij")
-    r = np.sqrt(1 - zz**2)
-    wi = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
-    v = np.array([math.sqrt(1 - mu_o**2), 0.0, mu_o])
-    h = wi + v
-    h /= np.linalg.norm(h, axis=1, keepdims=True)
-    g2 = 1 / (1 + brdf.smith_lambda(wi[:, 2], a) + brdf.smith_lambda(mu_o, a))
-    f_cos = brdf.ggx_d(h[:, 2], a) * g2 / (4 * mu_o)
-    return float(f_cos.sum() * 2 * np.pi / len(wi))
+    directions (:func:`helpers.ggx_on_grid`)."""
+    _, f_cos = ggx_on_grid(mu_o, roughness, n)
+    return float(f_cos.sum() * 2 * np.pi / len(f_cos))
 
 
 @pytest.mark.parametrize("roughness", [0.5, 0.8, 1.0])

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import ggx_on_grid
 
 from prt_addon import prefilter, sh
 from prt_addon import principled as brdf
@@ -23,19 +24,9 @@ WHITE_METAL = (1.0, 1.0, 1.0)  # F0 = 1 with a white tint: F = 1, the bare GGX l
 
 def _mean_angle_brute_force(mu_o: float, roughness: float, n: int = 1500) -> float:
     """The polar angle of the single-scatter lobe's mean incident direction (F = 1) on a
-    uniform (cos theta_i, phi) grid of incident directions: independent of the half-vector
-    quadrature the table integrates over."""
-    a = float(brdf.alpha(roughness))
-    z = (np.arange(n) + 0.5) / n
-    phi = (np.arange(n) + 0.5) / n * 2 * np.pi
-    zz, pp = np.meshgrid(z, phi, indexing="ij")
-    r = np.sqrt(1 - zz**2)
-    wi = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
-    v = np.array([math.sqrt(1 - mu_o**2), 0.0, mu_o])
-    h = wi + v
-    h /= np.linalg.norm(h, axis=1, keepdims=True)
-    g2 = 1 / (1 + brdf.smith_lambda(wi[:, 2], a) + brdf.smith_lambda(mu_o, a))
-    f_cos = brdf.ggx_d(h[:, 2], a) * g2 / (4 * mu_o)
+    uniform (cos theta_i, phi) grid of incident directions (:func:`helpers.ggx_on_grid`):
+    independent of the half-vector quadrature the table integrates over."""
+    wi, f_cos = ggx_on_grid(mu_o, roughness, n)
     mean = f_cos @ wi
     return math.atan2(-mean[0], mean[2])
 
@@ -49,7 +40,7 @@ def test_the_lookup_angle_is_the_lobes_mean_direction(roughness, k):
     table = brdf.lobe_table(brdf.Principled(WHITE_METAL, 1.0, roughness), 0)
     mu = float(brdf.MU_GRID[k])
     want = _mean_angle_brute_force(mu, roughness)
-    assert math.degrees(float(table.angle_at([mu])[0])) == pytest.approx(math.degrees(want), abs=0.5)
+    assert math.degrees(float(table.lookup_angle[k])) == pytest.approx(math.degrees(want), abs=0.5)
     assert table.lookup_angle[k] <= math.acos(mu) + 1e-9  # toward the normal, never past R
 
 

@@ -602,15 +602,12 @@ def material_texels(materials, lmax: int, sharp=None, alone=None) -> tuple[np.nd
         if sharp is not None:
             rows[m, :, 2, 3] = materials[m, 4]  # the SH lobe's roughness (.sharp.blocked_scale)
             rows[m, :, -1, 3] = sharp[m]
-            row = tuple(float(x) for x in materials[m])
             rows[m, :, -2, 1] = table.lookup_turn  # the mean direction does not depend on lmax
-            if sharp[m] >= 0.0:  # where the lookups read (.sharp.lookup_reflect): own, lobe
-                rows[m, :, -2, 0] = brdf.row_lobe_table(row[:4] + (float(sharp[m]),) + row[5:], 0).lookup_turn
-            if sharp[m] >= 0.0 and abs(float(sharp[m]) - float(materials[m, 4])) <= 1e-6:
-                rows[m, :, -1, :3] = table.albedo  # its own roughness is its lobe's: the same albedo
-            elif sharp[m] >= 0.0:
-                own = tuple(float(x) for x in materials[m])
-                rows[m, :, -1, :3] = sharp_mod.albedo_table(own[:4] + (float(sharp[m]),) + own[5:])
+            if sharp[m] >= 0.0:  # its own roughness's lookup: where it reads, its albedo
+                row = tuple(float(x) for x in materials[m])
+                own = brdf.row_lobe_table(row[:4] + (float(sharp[m]),) + row[5:], 0)
+                rows[m, :, -2, 0] = own.lookup_turn  # (.sharp.lookup_reflect)
+                rows[m, :, -1, :3] = own.albedo
     mu_texels = math.ceil(len(brdf.MU_GRID) / 4)
     grid = np.zeros(4 * mu_texels, dtype=np.float32)
     grid[: len(brdf.MU_GRID)] = brdf.MU_GRID

@@ -94,7 +94,7 @@ RING = 6
 #: 8.2 / 11.6%, sunset 11.9 / 15.1% to 7.6 / 9.3%, city 10.0 / 11.3% to 9.6 / 11.0%.
 WEIGHT_SHARE = 0.4
 #: Rec. 709 luminance of linear RGB: what the taps' weights read of the World.
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+LUMINANCE = brdf.LUMINANCE
 #: Lighting rows a bake with sharp materials adds on the GPU (:func:`gpu_lighting`).
 LIGHTING_ROWS = 4 + len(prefilter.ROUGHNESS_LEVELS)
 
@@ -281,14 +281,17 @@ def specular(words, n: int, rows, own, reflect, mu, lookup, normals=None) -> np.
     sharp_rows[:, 4] = own[sel]
     mu_s = np.asarray(mu, dtype=np.float64)[sel]
     albedo = np.zeros((len(sel), 3))
+    turn = np.zeros(len(sel))
     unique, inverse = np.unique(np.round(sharp_rows, 6), axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     for k, row in enumerate(unique):
         pick = inverse == k
-        albedo[pick] = directional_albedo(tuple(float(x) for x in row), mu_s[pick])
+        key = tuple(float(x) for x in row)
+        albedo[pick] = directional_albedo(key, mu_s[pick])
+        turn[pick] = brdf.row_lobe_table(key, 0).turn_at(mu_s[pick])
     r = np.asarray(reflect, dtype=np.float64)[sel]
     if normals is not None:  # the lobe's mean direction, off the mirror one at grazing views
-        r = lookup_reflect(sharp_rows, own[sel], mu_s, r, np.asarray(normals, dtype=np.float64)[sel])
+        r = brdf.lookup_direction(np.asarray(normals, dtype=np.float64)[sel], r, turn)
     v = lobe_visibility(
         words[sel], n, r, own[sel], None if normals is None else np.asarray(normals)[sel], lookup
     )
